@@ -1,0 +1,1 @@
+"""Device side of warpfibre: Warp kernels and wp.funcs only (installed as warpfibre.kernels)."""

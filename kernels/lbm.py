@@ -1,0 +1,241 @@
+"""Fused pull stream-collide for D3Q19, and the kernels that share its streaming rule.
+
+Layout: populations are float32 arrays shaped (Q, B*nx, ny, nz): B scenes of nx*ny*nz nodes side by
+side along x (DESIGN.md principle 5), z fastest. Launches are 4-D over (B, nx, ny, nz), so a node
+knows its scene without an integer division; per-scene run-time numbers (relaxation rates, body
+force, wall velocities) are arrays indexed by scene, so a sweep over them never recompiles.
+
+Each buffer holds post-collision populations. A step pulls f_i(x) from x - c_i of the source buffer
+(streaming), collides, and writes the destination buffer at x. Along a wall axis a source outside
+[0, n) lies beyond a half-way wall: the population is bounced back from the node itself, with the
+moving-wall term 6 w_i rho_w c_i . u_w (rho_w = 1), METHOD.md §1 and Krüger et al. §5.3.
+
+Kernels are built by cached factories keyed by the scene's structure (wall axis, force field), so a
+fully periodic scene compiles no wall code and a scene without a force field never reads one.
+"""
+
+import functools
+
+import warp as wp
+
+from .lattice import OPPOSITE, Q, VELOCITIES, WEIGHTS, collide_trt, equilibrium_deviation, node_moments, \
+    populations_vector
+
+NO_WALLS = -1
+
+
+@wp.func
+def wrap_below(s: int, n: int):
+    """Periodic index for s >= -1."""
+    return wp.where(s < 0, s + n, s)
+
+
+@wp.func
+def wrap_above(s: int, n: int):
+    """Periodic index for s <= n."""
+    return wp.where(s >= n, s - n, s)
+
+
+def _make_gather(wall_axis: int):
+    """Return a wp.func that pulls the 19 pre-collision populations of one node (streaming + walls)."""
+
+    @wp.func
+    def gather(src: wp.array4d(dtype=wp.float32), b: int, x: int, y: int, z: int, nx: int, ny: int, nz: int,
+               wall_lower: wp.vec3, wall_upper: wp.vec3):
+        g = populations_vector()
+        xg = b * nx + x
+        for i in range(Q):
+            cx = wp.static(VELOCITIES[i][0])
+            cy = wp.static(VELOCITIES[i][1])
+            cz = wp.static(VELOCITIES[i][2])
+            sx = x - cx
+            sy = y - cy
+            sz = z - cz
+            # Which side, if any, this direction's source can cross along the wall axis:
+            # +1 the lower wall (source below 0), -1 the upper wall (source at n), 0 neither.
+            cw = wp.static(0 if wall_axis == NO_WALLS else VELOCITIES[i][max(wall_axis, 0)])
+            crossed = False
+            if wp.static(cw == 1):
+                if wp.static(wall_axis == 0):
+                    crossed = sx < 0
+                elif wp.static(wall_axis == 1):
+                    crossed = sy < 0
+                else:
+                    crossed = sz < 0
+            if wp.static(cw == -1):
+                if wp.static(wall_axis == 0):
+                    crossed = sx >= nx
+                elif wp.static(wall_axis == 1):
+                    crossed = sy >= ny
+                else:
+                    crossed = sz >= nz
+            if wp.static(cx == 1):
+                sx = wrap_below(sx, nx)
+            if wp.static(cx == -1):
+                sx = wrap_above(sx, nx)
+            if wp.static(cy == 1):
+                sy = wrap_below(sy, ny)
+            if wp.static(cy == -1):
+                sy = wrap_above(sy, ny)
+            if wp.static(cz == 1):
+                sz = wrap_below(sz, nz)
+            if wp.static(cz == -1):
+                sz = wrap_above(sz, nz)
+            if wp.static(cw != 0):
+                if crossed:
+                    c = wp.vec3(float(cx), float(cy), float(cz))
+                    uw = wall_lower
+                    if wp.static(cw == -1):
+                        uw = wall_upper
+                    g[i] = src[wp.static(OPPOSITE[i]), xg, y, z] + float(wp.static(6.0 * WEIGHTS[i])) * wp.dot(c, uw)
+                else:
+                    g[i] = src[i, b * nx + sx, sy, sz]
+            else:
+                g[i] = src[i, b * nx + sx, sy, sz]
+        return g
+
+    return gather
+
+
+def _make_node_force(has_force_field: bool):
+    @wp.func
+    def node_force(force_field: wp.array3d(dtype=wp.vec3), body_force: wp.vec3, xg: int, y: int, z: int):
+        f = body_force
+        if wp.static(has_force_field):
+            f = f + force_field[xg, y, z]
+        return f
+
+    return node_force
+
+
+@functools.cache
+def stream_collide_kernel(wall_axis: int, has_force_field: bool):
+    """The fused stream-collide kernel for one scene structure.
+
+    Kernel arguments:
+        src, dst: populations (Q, B*nx, ny, nz) float32, deviations from the weights; read / written.
+        force_field: per-node force density (B*nx, ny, nz) vec3; read only if has_force_field.
+        omega_plus, omega_minus: (B,) float32 even / odd relaxation rates (BGK: equal).
+        body_force: (B,) vec3 uniform force density per scene.
+        wall_lower, wall_upper: (B,) vec3 velocities of the walls at -1/2 and n-1/2 along wall_axis.
+        step_counter: (1,) int32, incremented once per launch (the device-side step count).
+        nx, ny, nz: nodes of one scene.
+    Launch dim: (B, nx, ny, nz).
+    """
+    gather = _make_gather(wall_axis)
+    node_force = _make_node_force(has_force_field)
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def stream_collide(src: wp.array4d(dtype=wp.float32), dst: wp.array4d(dtype=wp.float32),
+                       force_field: wp.array3d(dtype=wp.vec3), omega_plus: wp.array(dtype=wp.float32),
+                       omega_minus: wp.array(dtype=wp.float32), body_force: wp.array(dtype=wp.vec3),
+                       wall_lower: wp.array(dtype=wp.vec3), wall_upper: wp.array(dtype=wp.vec3),
+                       step_counter: wp.array(dtype=wp.int32), nx: int, ny: int, nz: int):
+        b, x, y, z = wp.tid()
+        xg = b * nx + x
+        g = gather(src, b, x, y, z, nx, ny, nz, wall_lower[b], wall_upper[b])
+        force = node_force(force_field, body_force[b], xg, y, z)
+        drho, u = node_moments(g, force)
+        out = collide_trt(g, drho, u, force, omega_plus[b], omega_minus[b])
+        for i in range(Q):
+            dst[i, xg, y, z] = out[i]
+        if b == 0 and x == 0 and y == 0 and z == 0:
+            step_counter[0] = step_counter[0] + 1
+
+    return stream_collide
+
+
+@functools.cache
+def moments_kernel(wall_axis: int, has_force_field: bool):
+    """Density and shifted velocity of every node from the pre-collision (streamed) populations.
+
+    Same arguments as stream_collide_kernel, with density (B*nx, ny, nz) float32 and velocity
+    (B*nx, ny, nz) vec3 as outputs instead of dst and the relaxation rates.
+    """
+    gather = _make_gather(wall_axis)
+    node_force = _make_node_force(has_force_field)
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def moments(src: wp.array4d(dtype=wp.float32), force_field: wp.array3d(dtype=wp.vec3),
+                body_force: wp.array(dtype=wp.vec3), wall_lower: wp.array(dtype=wp.vec3),
+                wall_upper: wp.array(dtype=wp.vec3), nx: int, ny: int, nz: int,
+                density: wp.array3d(dtype=wp.float32), velocity: wp.array3d(dtype=wp.vec3)):
+        b, x, y, z = wp.tid()
+        xg = b * nx + x
+        g = gather(src, b, x, y, z, nx, ny, nz, wall_lower[b], wall_upper[b])
+        drho, u = node_moments(g, node_force(force_field, body_force[b], xg, y, z))
+        density[xg, y, z] = 1.0 + drho
+        velocity[xg, y, z] = u
+
+    return moments
+
+
+@functools.cache
+def equilibrium_init_kernel(has_force_field: bool):
+    """Fill a population buffer with the equilibrium of given density and velocity fields.
+
+    The stored populations carry the momentum rho u - F/2, so that the shifted velocity of the first
+    step equals the requested u (METHOD.md §1.3). Writes at x directly: the buffer is read by the
+    next step's pull as post-collision populations, and equilibrium is invariant under collision.
+    Launch dim: (B, nx, ny, nz).
+    """
+    node_force = _make_node_force(has_force_field)
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def equilibrium_init(density: wp.array3d(dtype=wp.float32), velocity: wp.array3d(dtype=wp.vec3),
+                         force_field: wp.array3d(dtype=wp.vec3), body_force: wp.array(dtype=wp.vec3), nx: int,
+                         dst: wp.array4d(dtype=wp.float32)):
+        b, x, y, z = wp.tid()
+        xg = b * nx + x
+        rho = density[xg, y, z]
+        u = velocity[xg, y, z] - 0.5 * node_force(force_field, body_force[b], xg, y, z) / rho
+        for i in range(Q):
+            c = wp.vec3(float(wp.static(VELOCITIES[i][0])), float(wp.static(VELOCITIES[i][1])),
+                        float(wp.static(VELOCITIES[i][2])))
+            dst[i, xg, y, z] = equilibrium_deviation(float(wp.static(WEIGHTS[i])), c, rho - 1.0, u)
+
+    return equilibrium_init
+
+
+@wp.kernel(enable_backward=False)
+def field_totals(density: wp.array3d(dtype=wp.float32), velocity: wp.array3d(dtype=wp.vec3), nx: int,
+                 totals: wp.array2d(dtype=wp.float64), speed_max: wp.array(dtype=wp.float32),
+                 nonfinite: wp.array(dtype=wp.int32)):
+    """Per-scene float64 sums of mass, momentum and kinetic energy, the largest speed, non-finite count.
+
+    One thread per (b, x, z) walks y, so neighbouring threads read neighbouring addresses.
+    totals: (B, 5) float64 accumulated (mass, px, py, pz, kinetic energy); zero it first.
+    speed_max: (B,) float32, atomic max of |u|; nonfinite: (B,) int32 count of non-finite nodes.
+    Launch dim: (B, nx, nz).
+    """
+    b, x, z = wp.tid()
+    xg = b * nx + x
+    mass = wp.float64(0.0)
+    px = wp.float64(0.0)
+    py = wp.float64(0.0)
+    pz = wp.float64(0.0)
+    energy = wp.float64(0.0)
+    vmax = float(0.0)
+    bad = int(0)
+    for y in range(density.shape[1]):
+        rho = density[xg, y, z]
+        u = velocity[xg, y, z]
+        speed2 = wp.dot(u, u)
+        if wp.isfinite(rho) and wp.isfinite(speed2):
+            r = wp.float64(rho)
+            mass += r
+            px += r * wp.float64(u[0])
+            py += r * wp.float64(u[1])
+            pz += r * wp.float64(u[2])
+            energy += wp.float64(0.5) * r * wp.float64(speed2)
+            vmax = wp.max(vmax, wp.sqrt(speed2))
+        else:
+            bad += 1
+    wp.atomic_add(totals, b, 0, mass)
+    wp.atomic_add(totals, b, 1, px)
+    wp.atomic_add(totals, b, 2, py)
+    wp.atomic_add(totals, b, 3, pz)
+    wp.atomic_add(totals, b, 4, energy)
+    wp.atomic_max(speed_max, b, vmax)
+    if bad > 0:
+        wp.atomic_add(nonfinite, b, bad)

@@ -1,0 +1,142 @@
+"""Scenes: every scenario runs; bad input is refused with one clear message before anything is written."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+from conftest import ROOT
+
+from warpfibre.cli import EXIT_BAD_INPUT, main
+from warpfibre.derive import derive
+from warpfibre.scene import SceneError, load_scene, scene_from_dict
+
+SCENARIOS = sorted((ROOT / "scenarios").glob("*.toml"))
+
+
+def small_overrides(path):
+    """Reduced size for a scenario: at most 12 nodes per axis, a few steps."""
+    scene = load_scene(path)
+    shape = [min(n, 12) for n in scene.domain.shape]
+    return [f"domain.shape={shape}", "run.steps=6", "run.diagnostics_every=3"]
+
+
+@pytest.mark.parametrize("path", SCENARIOS, ids=lambda p: p.stem)
+def test_every_scenario_runs_reduced(path, tmp_path, device, capsys):
+    code = main(["run", str(path), "--device", device, "--out", str(tmp_path), "--quiet", *sum(
+        (["--set", o] for o in small_overrides(path)), [])])
+    assert code == 0
+    record = json.loads((tmp_path / "run.json").read_text())
+    assert record["summary"]["status"] == "finished" and record["summary"]["steps"] == 6
+    assert "tau" in record["derived"]["numbers"] and "mach" in record["derived"]["numbers"]
+    assert (tmp_path / "timeseries.csv").read_text().startswith("step,mass")
+
+
+def test_quickstart_prints_summary_and_writes_results(tmp_path, device, capsys):
+    code = main(["run", str(ROOT / "scenarios/quickstart.toml"), "--device", device, "--out", str(tmp_path),
+                 "--set", "run.steps=400"])
+    out = capsys.readouterr().out
+    assert code == 0
+    assert "tau = 0.8" in out and "shear_reynolds" in out and "finished: 400 steps" in out
+    for name in ("run.json", "timeseries.csv", "fields.h5", "profile.csv"):
+        assert (tmp_path / name).exists()
+    summary = json.loads((tmp_path / "run.json").read_text())["summary"]
+    assert summary["profile_error"] < 0.01
+
+
+BAD = [
+    ({"fluid": {"tau": 0.5}}, "fluid.tau", "> 0.5"),
+    ({"fluid": {"tau": "fast"}}, "fluid.tau", "a number"),
+    ({"fluid": {"taux": 0.8}}, "fluid.taux", "unknown key"),
+    ({"fluids": {"tau": 0.8}}, "fluids", "unknown section"),
+    ({"domain": {"shape": [32, 0, 32]}}, "domain.shape", ">= 1"),
+    ({"domain": {"shape": [32, 32]}}, "domain.shape", "a list of 3 integers"),
+    ({"domain": {"shape": [32, 32.5, 32]}}, "domain.shape", "a list of 3 integers"),
+    ({"fluid": {"collision": "mrt"}}, "fluid.collision", "one of 'trt', 'bgk'"),
+    ({"initial": {"kind": "uniform", "velocity": [0.2, 0, 0]}}, "initial.velocity", "Mach"),
+    ({"domain": {"walls": "z"}, "shear": {"rate": 0.02}}, "shear.rate", "Mach"),
+    ({"domain": {"walls": "z"}, "fluid": {"tau": 0.6, "body_force": [1e-3, 0, 0]}}, "fluid.body_force", "Mach"),
+    ({"fluid": {"tau": 0.8, "viscosity": 0.1}}, "fluid.viscosity", "only one of"),
+    ({"shear": {"rate": 1e-4}}, "shear", "needs walls"),
+    ({"domain": {"walls": "z"}, "walls": {"upper_velocity": [0, 0, 0.01]}}, "walls.upper_velocity", "tangential"),
+    ({"run": {"steps": True}}, "run.steps", "an integer"),
+]
+
+
+@pytest.mark.parametrize("data, key, allowed", BAD, ids=[b[1] + "-" + b[2] for b in BAD])
+def test_bad_input_message(data, key, allowed):
+    with pytest.raises(SceneError) as error:
+        derive(scene_from_dict(data, "bad.toml"))
+    message = str(error.value)
+    assert message.startswith(f"bad.toml: {key} = ") and allowed in message
+
+
+def test_bad_input_from_the_command_line_writes_nothing(tmp_path, capsys):
+    out = tmp_path / "out"
+    code = main(["run", str(ROOT / "scenarios/quickstart.toml"), "--out", str(out), "--set", "fluid.tau=0.4"])
+    err = capsys.readouterr().err
+    assert code == EXIT_BAD_INPUT
+    assert "quickstart.toml with --set fluid.tau=0.4: fluid.tau = 0.4 is refused: must be a number > 0.5" in err
+    assert "Traceback" not in err and not out.exists()
+
+
+def test_override_unknown_key_and_bad_form(tmp_path, capsys):
+    assert main(["run", str(ROOT / "scenarios/quickstart.toml"), "--out", str(tmp_path / "o"), "--set",
+                 "fluid.tua=0.8"]) == EXIT_BAD_INPUT
+    assert "fluid.tua = 0.8 is refused: unknown key; [fluid] takes tau" in capsys.readouterr().err
+    assert main(["run", str(ROOT / "scenarios/quickstart.toml"), "--set", "tau"]) == EXIT_BAD_INPUT
+    assert "section.key=value" in capsys.readouterr().err
+    assert main(["run", str(tmp_path / "missing.toml")]) == EXIT_BAD_INPUT
+    assert "an existing TOML file" in capsys.readouterr().err
+
+
+def test_overrides_apply_with_toml_values():
+    scene = load_scene(ROOT / "scenarios/quickstart.toml", ["fluid.tau=0.9", "domain.shape=[8,8,8]",
+                                                             "fluid.collision=bgk"])
+    assert scene.fluid.tau == 0.9 and scene.domain.shape == (8, 8, 8) and scene.fluid.collision == "bgk"
+
+
+def test_dimensionless_targets_derive_lattice_values():
+    """Re = U L / nu fixes nu; a shear Reynolds number fixes the shear rate and the wall speeds."""
+    d = derive(scene_from_dict({"flow": {"reynolds": 10, "velocity": 0.02, "length": 50},
+                                "domain": {"shape": [8, 8, 20], "walls": "z"}, "shear": {"reynolds": 0.05, "length": 6}}))
+    assert d.fluid.viscosity == pytest.approx(0.1)
+    assert d.fluid.tau == pytest.approx(0.8)
+    assert d.fluid.shear_rate == pytest.approx(0.05 * 0.1 / 36)
+    assert d.fluid.wall_upper_velocity[0] == pytest.approx(0.5 * d.fluid.shear_rate * 20)
+    assert d.numbers["shear_reynolds"] == pytest.approx(0.05)
+
+
+def test_trt_magic_and_bgk_rates():
+    d = derive(scene_from_dict({"fluid": {"tau": 0.6}}))
+    assert d.fluid.magic == pytest.approx(3 / 16) and 1 / d.fluid.omega_minus == pytest.approx(0.5 + (3 / 16) / 0.1)
+    b = derive(scene_from_dict({"fluid": {"tau": 0.6, "collision": "bgk"}}))
+    assert b.fluid.omega_minus == b.fluid.omega_plus
+    assert any("fragile" in w for w in derive(scene_from_dict({"fluid": {"tau": 0.505, "collision": "bgk"}})).warnings)
+
+
+def test_python_dash_m_works_like_the_console_script():
+    result = subprocess.run([sys.executable, "-m", "warpfibre", "info", "--keys"], capture_output=True, text=True,
+                            timeout=120)
+    assert result.returncode == 0 and "[fluid]" in result.stdout and "magic" in result.stdout
+
+
+def test_bench_writes_json(tmp_path, device):
+    code = main(["bench", "lbm", "--sizes", "8", "--device", device, "--seconds", "0.05", "--out", str(tmp_path)])
+    assert code == 0
+    result = json.loads((tmp_path / "bench-lbm.json").read_text())
+    assert result["copy_bandwidth_bytes_per_s"] > 0
+    assert {(c["collision"], c["force_field"]) for c in result["cases"]} == {("trt", False), ("bgk", False),
+                                                                             ("trt", True), ("bgk", True)}
+    assert all(c["mlups"] > 0 and c["bytes_per_node"] in (152, 164) for c in result["cases"])
+
+
+def test_unstable_run_stops_with_a_clear_message(tmp_path, capsys):
+    """BGK at tau = 0.5001 with a strong vortex diverges: the run stops, says so and exits 3."""
+    code = main(["run", str(ROOT / "scenarios/taylor_green.toml"), "--out", str(tmp_path), "--set", "fluid.tau=0.5001",
+                 "--set", "fluid.collision=bgk", "--set", "initial.amplitude=0.15", "--set", "domain.shape=[16,16,1]",
+                 "--set", "run.steps=4000"])
+    out = capsys.readouterr().out
+    assert code == 3
+    assert "unstable:" in out and "raise tau" in out
+    assert json.loads((tmp_path / "run.json").read_text())["summary"]["status"] == "unstable"

@@ -1,0 +1,7 @@
+"""`python -m warpfibre ...` works like the `warpfibre` console script."""
+
+import sys
+
+from .cli import main
+
+sys.exit(main())

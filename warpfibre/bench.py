@@ -1,0 +1,110 @@
+"""`warpfibre bench`: speed against the memory roofline measured in the same run (DESIGN.md, performance).
+
+The roofline of a two-buffer float32 D3Q19 update is the device copy bandwidth divided by the bytes
+each node moves per step: 152 (19 reads + 19 writes), plus 12 when a force field is read. The copy
+bandwidth is measured here, on the same device and in the same process, by timing wp.copy of a
+buffer as large as one population array (bytes read + bytes written over the time).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .derive import FluidParameters, relaxation_rates
+from .fluid import Fluid, wp
+from .kernels.lattice import BYTES_PER_NODE, FORCE_FIELD_BYTES_PER_NODE, Q
+
+
+def copy_bandwidth(device: str, nbytes: int, repeats: int = 20) -> float:
+    """Device-to-device copy bandwidth in bytes/s (read + write), best of three timings."""
+    count = max(nbytes // 4, 1 << 20)
+    src = wp.zeros(count, dtype=wp.float32, device=device)
+    dst = wp.zeros_like(src)
+    wp.copy(dst, src)
+    wp.synchronize_device(device)
+    best = np.inf
+    for _ in range(3):
+        start = time.perf_counter()
+        for _ in range(repeats):
+            wp.copy(dst, src)
+        wp.synchronize_device(device)
+        best = min(best, time.perf_counter() - start)
+    return 2.0 * 4 * count * repeats / best
+
+
+def fluid_parameters(collision: str, tau: float = 0.8, magic: float = 3.0 / 16.0) -> FluidParameters:
+    """Periodic fluid parameters for benchmarking."""
+    op, om = relaxation_rates(tau, collision, magic)
+    return FluidParameters(tau=tau, viscosity=(tau - 0.5) / 3, omega_plus=op, omega_minus=om, collision=collision,
+                           magic=magic, body_force=(1e-7, 0.0, 0.0), wall_axis=-1, wall_lower_velocity=(0.0,) * 3,
+                           wall_upper_velocity=(0.0,) * 3, shear_rate=None, expected_max_speed=0.0)
+
+
+def time_fluid_steps(fluid: Fluid, device: str, seconds: float, captured: bool) -> tuple[float, int]:
+    """Seconds per step of fluid.step(), eager or replayed from a two-step CUDA graph."""
+    for _ in range(2):
+        fluid.step()
+    wp.synchronize_device(device)
+    graph = None
+    if captured:
+        with wp.ScopedCapture(device=device) as capture:
+            fluid.step()
+            fluid.step()
+        graph = capture.graph
+
+    def pair():
+        if graph is not None:
+            wp.capture_launch(graph)
+        else:
+            fluid.step()
+            fluid.step()
+
+    start = time.perf_counter()
+    pair()
+    wp.synchronize_device(device)
+    probe = time.perf_counter() - start
+    pairs = max(2, int(seconds / max(probe, 1e-6) / 2))
+    best = np.inf
+    for _ in range(2):
+        start = time.perf_counter()
+        for _ in range(pairs):
+            pair()
+        wp.synchronize_device(device)
+        best = min(best, time.perf_counter() - start)
+    return best / (2 * pairs), 2 * pairs
+
+
+def bench_lbm(device: str, sizes: list[int], seconds: float = 1.0, say=print) -> dict:
+    """LBM throughput for TRT/BGK with and without a force field at each cubic size."""
+    is_cuda = wp.get_device(device).is_cuda
+    largest = max(sizes) ** 3 * Q * 4
+    bandwidth = copy_bandwidth(device, min(largest, 2 << 30), repeats=20 if is_cuda else 3)
+    say(f"device {device} ({wp.get_device(device).name}): copy bandwidth {bandwidth / 1e9:.1f} GB/s "
+        f"(read + write, {min(largest, 2 << 30) / 2**20:.0f} MiB buffer)")
+    say(f"{'size':>6} {'collision':>9} {'force field':>11} {'mode':>8} {'ms/step':>9} {'MLUPS':>9} {'% roofline':>10}")
+    cases = []
+    for n in sizes:
+        for has_field in (False, True):
+            for collision in ("trt", "bgk"):
+                fluid = Fluid(fluid_parameters(collision), (n, n, n), device, force_field=has_field)
+                fluid.initialise()
+                modes = [("captured", True), ("eager", False)] if is_cuda else [("eager", False)]
+                for mode, captured in modes:
+                    if mode == "eager" and is_cuda and n != min(sizes):
+                        continue  # eager vs captured is a launch-overhead question: report it at the small size
+                    per_step, steps = time_fluid_steps(fluid, device, seconds, captured)
+                    mlups = n ** 3 / per_step / 1e6
+                    bytes_per_node = BYTES_PER_NODE + (FORCE_FIELD_BYTES_PER_NODE if has_field else 0)
+                    roofline = bandwidth / bytes_per_node / 1e6
+                    case = {"size": n, "collision": collision, "force_field": has_field, "mode": mode,
+                            "ms_per_step": per_step * 1e3, "mlups": mlups, "bytes_per_node": bytes_per_node,
+                            "roofline_mlups": roofline, "percent_of_roofline": 100.0 * mlups / roofline,
+                            "steps_timed": steps}
+                    cases.append(case)
+                    say(f"{n:>5}^3 {collision:>9} {'yes' if has_field else 'no':>11} {mode:>8} "
+                        f"{per_step * 1e3:>9.3f} {mlups:>9.1f} {case['percent_of_roofline']:>9.1f}%")
+                del fluid
+    return {"benchmark": "lbm", "device": device, "device_name": wp.get_device(device).name,
+            "copy_bandwidth_bytes_per_s": bandwidth, "cases": cases}

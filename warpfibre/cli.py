@@ -1,0 +1,123 @@
+"""Command line: warpfibre run | bench | info.
+
+Bad input is refused before anything runs or is written: one line on stderr naming the file, the
+key, the value and what is allowed, and exit status 2. A run that goes unstable exits with 3.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from .scene import SceneError
+
+EXIT_BAD_INPUT = 2
+EXIT_UNSTABLE = 3
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="warpfibre", description="Fully resolved flexible fibres in liquid flow "
+                                     "(lattice Boltzmann + immersed boundaries, NVIDIA Warp).")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    run = sub.add_parser("run", help="run a scene")
+    run.add_argument("scene", help="TOML scene file (see scenarios/)")
+    run.add_argument("--device", default=None, help="cpu or cuda:0 (default: cuda:0 where there is one, else cpu)")
+    run.add_argument("--steps", type=int, default=None, help="override run.steps")
+    run.add_argument("--out", default=None, help="output folder (default: runs/<scene name>)")
+    run.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                     help="override a scene key, e.g. --set fluid.tau=0.8 --set domain.shape=[32,32,32]")
+    run.add_argument("--quiet", action="store_true", help="print nothing but errors")
+
+    bench = sub.add_parser("bench", help="measure speed against the copy-bandwidth roofline")
+    bench.add_argument("what", choices=["lbm"], help="what to benchmark")
+    bench.add_argument("--sizes", default=None, help="cubic sizes, e.g. 128,256 (default: 128,256 on a GPU, 32,64 on "
+                       "the CPU)")
+    bench.add_argument("--device", default=None)
+    bench.add_argument("--seconds", type=float, default=1.0, help="timing length per case")
+    bench.add_argument("--out", default="runs/bench", help="folder for the JSON result")
+
+    info = sub.add_parser("info", help="versions, devices, kernel cache, scene keys")
+    info.add_argument("--keys", action="store_true", help="list every scene key with its default and meaning")
+    return parser
+
+
+def _fail(message: str, code: int = EXIT_BAD_INPUT) -> int:
+    print(f"warpfibre: {message}", file=sys.stderr)
+    return code
+
+
+def cmd_run(args) -> int:
+    from .derive import derive
+    from .scene import load_scene
+
+    overrides = list(args.overrides) + ([f"run.steps={args.steps}"] if args.steps is not None else [])
+    try:
+        scene = load_scene(args.scene, overrides)
+        derived = derive(scene)
+    except SceneError as error:
+        return _fail(str(error))
+    from .runtime import resolve_device
+
+    try:
+        device = resolve_device(args.device)
+    except ValueError as error:
+        return _fail(str(error))
+    from .runner import run_scene
+
+    out = Path(args.out) if args.out else Path("runs") / scene.scene.name
+    summary = run_scene(scene, derived, device, out, quiet=args.quiet)
+    return EXIT_UNSTABLE if summary["status"] == "unstable" else 0
+
+
+def cmd_bench(args) -> int:
+    from .runtime import resolve_device
+
+    try:
+        device = resolve_device(args.device)
+        sizes = [int(s) for s in args.sizes.split(",")] if args.sizes else None
+    except ValueError as error:
+        return _fail(str(error) if "device" in str(error) else f"--sizes {args.sizes!r} is refused: must be "
+                     "comma-separated integers, e.g. 128,256")
+    from .bench import bench_lbm
+    from .output import write_json
+
+    if sizes is None:
+        sizes = [128, 256] if device.startswith("cuda") else [32, 64]
+    if any(n < 4 for n in sizes):
+        return _fail(f"--sizes {args.sizes!r} is refused: each size must be >= 4")
+    result = bench_lbm(device, sizes, seconds=args.seconds)
+    result["date"] = time.strftime("%Y-%m-%d %H:%M:%S")
+    from .runtime import versions
+
+    result["versions"] = versions()
+    path = Path(args.out) / f"bench-{args.what}.json"
+    write_json(path, result)
+    print(f"wrote {path}")
+    return 0
+
+
+def cmd_info(args) -> int:
+    if args.keys:
+        from .scene import describe_keys
+
+        print(describe_keys())
+        return 0
+    from .runtime import init_warp, versions
+
+    wp = init_warp()
+    print(json.dumps({"versions": versions(), "devices": [f"{d.alias}: {d.name}" for d in wp.get_devices()],
+                      "kernel_cache": wp.config.kernel_cache_dir}, indent=2))
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    return {"run": cmd_run, "bench": cmd_bench, "info": cmd_info}[args.command](args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

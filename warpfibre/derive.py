@@ -1,0 +1,162 @@
+"""From a validated scene to the lattice numbers the kernels run with, and the run's dimensionless numbers.
+
+This is the only place where dimensionless targets (a Reynolds number, a shear rate in units of the
+viscous time) become lattice values. Everything it derives is checked against the known limits
+(METHOD.md §1.4): what cannot work is refused with a SceneError before anything runs, what works with
+a known cost is returned as a warning.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+
+from .scene import MACH_WARN_SPEED, Scene, SceneError, check_speed
+
+AXES = "xyz"
+#: BGK loses robustness below this tau once gradients are under-resolved (METHOD.md §1.4).
+BGK_FRAGILE_TAU = 0.51
+#: Wall axis value that means "fully periodic" (matches kernels.lbm.NO_WALLS).
+NO_WALLS = -1
+
+
+@dataclass(frozen=True)
+class FluidParameters:
+    """Lattice parameters of the fluid of one scene (lattice units).
+
+    Attributes:
+        tau: even relaxation time, nu = (tau - 1/2)/3.
+        viscosity: kinematic viscosity nu.
+        omega_plus, omega_minus: even / odd relaxation rates (equal for BGK).
+        collision: 'trt' or 'bgk'.
+        magic: the TRT parameter Lambda = (1/omega_plus - 1/2)(1/omega_minus - 1/2) in force.
+        body_force: uniform force density (3,).
+        wall_axis: 0, 1, 2 for walls normal to x, y, z; -1 when fully periodic.
+        wall_lower_velocity, wall_upper_velocity: (3,) velocities of the walls.
+        shear_rate: the imposed shear rate, or None.
+        expected_max_speed: the largest lattice speed the set-up implies (walls, initial field, Poiseuille peak).
+    """
+
+    tau: float
+    viscosity: float
+    omega_plus: float
+    omega_minus: float
+    collision: str
+    magic: float
+    body_force: tuple[float, float, float]
+    wall_axis: int
+    wall_lower_velocity: tuple[float, float, float]
+    wall_upper_velocity: tuple[float, float, float]
+    shear_rate: float | None
+    expected_max_speed: float
+
+
+@dataclass(frozen=True)
+class Derived:
+    """Everything derived from a scene: the fluid parameters, dimensionless numbers, warnings."""
+
+    fluid: FluidParameters
+    numbers: dict[str, float] = field(default_factory=dict)
+    warnings: tuple[str, ...] = ()
+
+    def to_dict(self) -> dict:
+        return {"fluid": asdict(self.fluid), "numbers": dict(self.numbers), "warnings": list(self.warnings)}
+
+
+def relaxation_rates(tau: float, collision: str, magic: float) -> tuple[float, float]:
+    """(omega_plus, omega_minus) for TRT at fixed magic parameter, or BGK (both 1/tau)."""
+    omega_plus = 1.0 / tau
+    if collision == "bgk":
+        return omega_plus, omega_plus
+    tau_minus = 0.5 + magic / (tau - 0.5)
+    return omega_plus, 1.0 / tau_minus
+
+
+def viscosity_of(scene: Scene) -> tuple[float, str]:
+    """The kinematic viscosity and the key it came from."""
+    if scene.fluid.tau is not None:
+        return (scene.fluid.tau - 0.5) / 3.0, "fluid.tau"
+    if scene.fluid.viscosity is not None:
+        return scene.fluid.viscosity, "fluid.viscosity"
+    if scene.flow is not None:
+        return scene.flow.velocity * scene.flow.length / scene.flow.reynolds, "flow.reynolds"
+    return 0.5 / 3.0, "default tau = 1"
+
+
+def derive(scene: Scene) -> Derived:
+    """Derive the lattice parameters of a scene; raise SceneError when they are past a hard limit."""
+    src = scene.source
+    warnings: list[str] = []
+    nu, nu_key = viscosity_of(scene)
+    tau = 3.0 * nu + 0.5
+    if tau > 20.0:
+        raise SceneError(src, nu_key, nu, f"must give tau <= 20 (it gives tau = {tau:.4g}); lower the viscosity")
+    collision = scene.fluid.collision
+    omega_plus, omega_minus = relaxation_rates(tau, collision, scene.fluid.magic)
+    if collision == "bgk" and tau < BGK_FRAGILE_TAU:
+        warnings.append(f"tau = {tau:.5g} with BGK: BGK turns fragile below {BGK_FRAGILE_TAU} where gradients are "
+                        "steep; use fluid.collision = 'trt'")
+    if collision == "bgk" and scene.domain.walls != "none":
+        warnings.append("BGK puts a bounce-back wall at a tau-dependent distance from half-way (exact only at "
+                        "tau = 0.5 + sqrt(3/16)); TRT with magic = 3/16 keeps it half-way")
+
+    axis = NO_WALLS if scene.domain.walls == "none" else AXES.index(scene.domain.walls)
+    lower, upper = scene.walls.lower_velocity, scene.walls.upper_velocity
+    numbers: dict[str, float] = {"tau": tau, "viscosity": nu}
+    if collision == "trt":
+        numbers["tau_minus"] = 1.0 / omega_minus
+    shear_rate = None
+    if scene.shear is not None:
+        shear = scene.shear
+        shear_rate = shear.rate if shear.rate is not None else shear.reynolds * nu / shear.length ** 2
+        height = scene.domain.shape[axis]
+        wall_speed = 0.5 * shear_rate * height
+        flow = AXES.index(shear.flow_axis)
+        check_speed(src, "shear.rate" if shear.rate is not None else "shear.reynolds",
+                    shear.rate if shear.rate is not None else shear.reynolds, wall_speed)
+        lower = tuple(-wall_speed if i == flow else 0.0 for i in range(3))
+        upper = tuple(wall_speed if i == flow else 0.0 for i in range(3))
+        numbers["shear_rate"] = shear_rate
+        numbers["shear_reynolds"] = shear_rate * shear.length ** 2 / nu
+        numbers["wall_speed"] = wall_speed
+
+    speeds = [math.hypot(*lower), math.hypot(*upper), math.hypot(*scene.initial.velocity)]
+    if scene.initial.kind in ("taylor_green", "shear_wave"):
+        speeds.append(scene.initial.amplitude)
+    body = scene.fluid.body_force
+    g = math.hypot(*body)
+    if g > 0.0:
+        if axis != NO_WALLS:
+            if body[axis] != 0.0:
+                warnings.append(f"fluid.body_force has a component normal to the walls ({body[axis]:g}): it builds a "
+                                "hydrostatic density gradient")
+            height = scene.domain.shape[axis]
+            peak = g * height ** 2 / (8.0 * nu)  # Poiseuille centre-line speed between the walls
+            check_speed(src, "fluid.body_force", list(body), peak)
+            speeds.append(peak)
+            numbers["poiseuille_peak_speed"] = peak
+        else:
+            final = g * scene.run.steps
+            speeds.append(final)
+            if final > MACH_WARN_SPEED:
+                warnings.append(f"fluid.body_force accelerates a fully periodic fluid without bound: after "
+                                f"{scene.run.steps} steps |u| = {final:.3g} (Mach {math.sqrt(3) * final:.2f})")
+    expected = max(speeds)
+    numbers["mach"] = math.sqrt(3.0) * expected
+    if expected > MACH_WARN_SPEED:
+        warnings.append(f"the largest expected speed {expected:.3g} (Mach {math.sqrt(3) * expected:.2f}) is above "
+                        f"{MACH_WARN_SPEED}: compressibility errors of a few percent")
+    if scene.flow is not None:
+        numbers["reynolds"] = scene.flow.reynolds
+    if axis != NO_WALLS:
+        wall_speed_max = max(math.hypot(*lower), math.hypot(*upper))
+        if wall_speed_max > 0.0:
+            numbers["wall_reynolds"] = wall_speed_max * scene.domain.shape[axis] / nu
+
+    fluid = FluidParameters(tau=tau, viscosity=nu, omega_plus=omega_plus, omega_minus=omega_minus,
+                            collision=collision, magic=(1.0 / omega_plus - 0.5) * (1.0 / omega_minus - 0.5),
+                            body_force=tuple(float(b) for b in body), wall_axis=axis,
+                            wall_lower_velocity=tuple(float(v) for v in lower),
+                            wall_upper_velocity=tuple(float(v) for v in upper), shear_rate=shear_rate,
+                            expected_max_speed=expected)
+    return Derived(fluid=fluid, numbers=numbers, warnings=tuple(warnings))

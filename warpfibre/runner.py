@@ -1,0 +1,190 @@
+"""`warpfibre run`: one scene from start to summary, with progress, health checks and result files."""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import analytic
+from .derive import AXES, Derived
+from .output import RunDirectory, write_csv, write_fields, write_json
+from .runtime import device_description, versions
+from .scene import Scene
+
+
+class Progress:
+    """Progress of a long run: a self-updating line on a terminal, a plain line every `every` seconds otherwise."""
+
+    def __init__(self, total_steps: int, node_count: int, stream=None, every: float = 10.0):
+        self.total, self.nodes, self.every = total_steps, node_count, every
+        self.stream = stream or sys.stdout
+        self.tty = self.stream.isatty()
+        self.start = time.perf_counter()
+        self.last = self.start
+
+    def update(self, step: int, extra: str = "", force: bool = False) -> None:
+        now = time.perf_counter()
+        if not (self.tty or force or now - self.last >= self.every):
+            return
+        self.last = now
+        elapsed = now - self.start
+        rate = step / elapsed if elapsed > 0 else 0.0
+        left = (self.total - step) / rate if rate > 0 else math.inf
+        line = (f"step {step}/{self.total}  {rate:.1f} steps/s  {rate * self.nodes / 1e6:.2f} MLUPS  "
+                f"{_duration(left)} left  {extra}")
+        if self.tty:
+            self.stream.write("\r" + line.ljust(110)[:150])
+            if step >= self.total:
+                self.stream.write("\n")
+        else:
+            self.stream.write(line + "\n")
+        self.stream.flush()
+
+
+def _duration(seconds: float) -> str:
+    if not math.isfinite(seconds):
+        return "?"
+    if seconds < 120:
+        return f"{seconds:.0f} s"
+    return f"{seconds / 60:.1f} min"
+
+
+def describe(scene: Scene, derived: Derived, device: str) -> str:
+    """The start-of-run header: what runs, with which lattice values and dimensionless numbers."""
+    nx, ny, nz = scene.domain.shape
+    f = derived.fluid
+    lines = [f"warpfibre run: {scene.scene.name} ({scene.source}) on {device}",
+             f"  lattice {nx} x {ny} x {nz} = {scene.node_count} nodes, walls: {scene.domain.walls}, "
+             f"{scene.run.steps} steps",
+             f"  fluid: {f.collision.upper()} tau = {f.tau:.6g}, nu = {f.viscosity:.6g}"
+             + (f", magic = {f.magic:.4g} (tau- = {1 / f.omega_minus:.5g})" if f.collision == "trt" else "")]
+    numbers = ", ".join(f"{k} = {v:.4g}" for k, v in derived.numbers.items() if k not in ("tau", "viscosity",
+                                                                                           "tau_minus"))
+    lines.append(f"  numbers: {numbers}")
+    for w in derived.warnings:
+        lines.append(f"  warning: {w}")
+    return "\n".join(lines)
+
+
+def wall_profile(scene: Scene, derived: Derived, velocity: np.ndarray, t: float) -> list[dict] | None:
+    """Mean velocity across the walls with the exact solution where there is one (shear start-up, Poiseuille)."""
+    axis = derived.fluid.wall_axis
+    if axis < 0:
+        return None
+    others = tuple(i for i in range(3) if i != axis)
+    mean = velocity.mean(axis=others)  # (n, 3)
+    n = scene.domain.shape[axis]
+    f = derived.fluid
+    exact = None
+    lower, upper = np.array(f.wall_lower_velocity), np.array(f.wall_upper_velocity)
+    flow = int(np.argmax(np.abs(upper - lower))) if np.any(upper != lower) else None
+    if flow is not None and not any(f.body_force):
+        exact = analytic.couette_startup(n, lower[flow], upper[flow], f.viscosity, t)
+    elif flow is None and any(f.body_force) and scene.initial.kind == "rest":
+        flow = int(np.argmax(np.abs(f.body_force)))
+        exact = analytic.poiseuille(n, f.body_force[flow], f.viscosity) if t > 3 * n * n / f.viscosity else None
+    rows = []
+    for i, s in enumerate(analytic.wall_coordinate(n)):
+        row = {f"distance_from_lower_wall": float(s), "u_x": float(mean[i, 0]), "u_y": float(mean[i, 1]),
+               "u_z": float(mean[i, 2])}
+        if exact is not None:
+            row[f"u_{AXES[flow]}_exact"] = float(exact[i])
+        rows.append(row)
+    return rows
+
+
+def plot_profile(rows: list[dict], path: Path, title: str) -> bool:
+    """Profile figure (matplotlib, Agg). Returns False if matplotlib is missing."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return False
+    s = [r["distance_from_lower_wall"] for r in rows]
+    fig, ax = plt.subplots(figsize=(5, 4))
+    for comp in ("u_x", "u_y", "u_z"):
+        values = [r[comp] for r in rows]
+        if max(map(abs, values)) > 0:
+            ax.plot(values, s, "o", ms=4, label=f"{comp} (lattice Boltzmann)")
+    for k in rows[0]:
+        if k.endswith("_exact"):
+            ax.plot([r[k] for r in rows], s, "-", label=k.replace("_exact", " exact"))
+    ax.set_xlabel("velocity (lattice units)")
+    ax.set_ylabel("distance from the lower wall (lattice units)")
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return True
+
+
+def run_scene(scene: Scene, derived: Derived, device: str, out: Path, quiet: bool = False) -> dict:
+    """Run a validated scene and write its results under out. Returns the summary."""
+    from .simulation import Simulation, UnstableRunError
+
+    say = (lambda *a: None) if quiet else print
+    run_dir = RunDirectory(out)
+    record = {"scene": scene.to_dict(), "source": scene.source, "derived": derived.to_dict(), "versions": versions(),
+              "device": device_description(device)}
+    write_json(run_dir.file("run.json"), record)
+    say(describe(scene, derived, device))
+
+    t0 = time.perf_counter()
+    sim = Simulation(scene, device, derived)
+    setup_seconds = time.perf_counter() - t0
+    steps, every = scene.run.steps, scene.run.diagnostics_every
+    rows = [sim.diagnostics().as_row()]
+    progress = Progress(steps, scene.node_count) if not quiet else None
+    t_run = time.perf_counter()
+    status, message = "finished", ""
+    try:
+        while sim.step_index < steps:
+            sim.advance(min(every, steps - sim.step_index))
+            d = sim.diagnostics()
+            rows.append(d.as_row())
+            sim.check_health(d)
+            if progress:
+                progress.update(sim.step_index, f"max |u| = {d.max_speed:.3g}")
+    except UnstableRunError as error:
+        status, message = "unstable", str(error)
+    run_seconds = time.perf_counter() - t_run
+    write_csv(run_dir.file("timeseries.csv"), rows)
+
+    density, velocity = sim.fields()
+    write_fields(run_dir.file("fields.h5"), density, velocity,
+                 {"step": sim.step_index, "scene": scene.to_dict(), "derived": derived.to_dict()})
+    summary = {"status": status, "message": message, "steps": sim.step_index, "setup_seconds": setup_seconds,
+               "run_seconds": run_seconds,
+               "mlups": scene.node_count * sim.step_index / run_seconds / 1e6 if run_seconds > 0 else 0.0,
+               "mass_drift": rows[-1]["mass"] / rows[0]["mass"] - 1.0, "final": rows[-1]}
+    profile = wall_profile(scene, derived, velocity, float(sim.step_index))
+    if profile:
+        write_csv(run_dir.file("profile.csv"), profile)
+        exact_key = next((k for k in profile[0] if k.endswith("_exact")), None)
+        if exact_key:
+            comp = exact_key[:3]
+            err = max(abs(r[comp] - r[exact_key]) for r in profile)
+            scale = max(abs(r[exact_key]) for r in profile)
+            summary["profile_error"] = err / scale if scale > 0 else err
+        if plot_profile(profile, run_dir.file("profile.png"), f"{scene.scene.name}, step {sim.step_index}"):
+            summary["profile_figure"] = str(run_dir.file("profile.png"))
+    record["summary"] = summary
+    write_json(run_dir.file("run.json"), record)
+
+    say(f"{status}: {sim.step_index} steps in {run_seconds:.1f} s ({summary['mlups']:.2f} MLUPS, set-up "
+        f"{setup_seconds:.1f} s); mass drift {summary['mass_drift']:.2e}, max |u| = {rows[-1]['max_speed']:.4g}")
+    if "profile_error" in summary:
+        say(f"  profile across the walls against the exact solution: max error {summary['profile_error']:.2e} "
+            "of the peak")
+    if message:
+        say(f"  {message}")
+    say(f"  results in {run_dir.path}/: run.json, timeseries.csv, fields.h5"
+        + (", profile.csv" if profile else "") + (", profile.png" if "profile_figure" in summary else ""))
+    return summary

@@ -1,0 +1,377 @@
+"""Scenes: TOML files read into frozen dataclasses and validated before anything runs.
+
+A scene file has one table per section below ([domain], [fluid], ...). Every key is declared once,
+with its type, default, allowed range and meaning, in the section dataclasses of this module; the
+reader and the validator are generic over those declarations, so adding a key is one line.
+A section that a scene leaves out keeps its defaults, and an optional feature (shear, ...) is off
+unless its section is present: a scene carries only what it needs.
+
+Any key can be overridden from the command line: ``--set fluid.tau=0.8 --set domain.shape=[32,32,32]``
+(values are TOML; bare words are taken as strings).
+
+All values are in lattice units (spacing 1, time step 1, rest density 1) unless a key says otherwise.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+#: Largest lattice speed accepted anywhere in a scene: Ma = sqrt(3) |u| = 0.3 (METHOD.md §1.4).
+MACH_LIMIT_SPEED = 0.17
+#: Speed above which compressibility errors (~Ma^2) exceed about 3 %: warned.
+MACH_WARN_SPEED = 0.1
+
+
+class SceneError(ValueError):
+    """Bad scene input: one message naming the file, the key, the value and what is allowed."""
+
+    def __init__(self, source: str, key: str, value: Any, allowed: str):
+        self.source, self.key, self.value, self.allowed = source, key, value, allowed
+        super().__init__(f"{source}: {key} = {_show(value)} is refused: {allowed}")
+
+
+def _show(value: Any) -> str:
+    if isinstance(value, str):
+        return repr(value)
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_show(v) for v in value) + "]"
+    return str(value)
+
+
+def key(default: Any, doc: str, *, gt: float | None = None, ge: float | None = None, lt: float | None = None,
+        le: float | None = None, choices: tuple | None = None, length: int | None = None) -> Any:
+    """Declare a scene key: its default, meaning (with units) and allowed values."""
+    meta = {"doc": doc, "gt": gt, "ge": ge, "lt": lt, "le": le, "choices": choices, "length": length}
+    return field(default=default, metadata=meta)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Sections
+
+
+@dataclass(frozen=True)
+class SceneInfo:
+    """[scene]: what the scene is."""
+
+    name: str = key("scene", "short name, used for the output folder")
+    description: str = key("", "what the scene studies")
+
+
+@dataclass(frozen=True)
+class Domain:
+    """[domain]: the lattice."""
+
+    shape: tuple[int, ...] = key((32, 32, 32), "nodes along x, y, z", ge=1, length=3)
+    walls: str = key("none", "axis normal to a pair of flat half-way walls at -1/2 and n-1/2, or none (fully periodic)",
+                     choices=("none", "x", "y", "z"))
+
+
+@dataclass(frozen=True)
+class Fluid:
+    """[fluid]: the lattice-Boltzmann fluid. Give tau or viscosity (or [flow].reynolds), not two of them."""
+
+    tau: float | None = key(None, "relaxation time of the even moments, nu = (tau - 1/2)/3; 1.0 unless viscosity or "
+                            "[flow] is given", gt=0.5, le=20.0)
+    viscosity: float | None = key(None, "kinematic viscosity nu (lattice units)", gt=0.0, le=6.5)
+    collision: str = key("trt", "collision operator: two-relaxation-time (trt) or single-relaxation-time (bgk)",
+                         choices=("trt", "bgk"))
+    magic: float = key(3.0 / 16.0, "TRT magic parameter Lambda; 3/16 puts bounce-back walls exactly half-way", gt=0.0,
+                       le=10.0)
+    body_force: tuple[float, ...] = key((0.0, 0.0, 0.0), "uniform force density on the fluid (lattice units)",
+                                        length=3)
+
+
+@dataclass(frozen=True)
+class Walls:
+    """[walls]: velocities of the two walls normal to domain.walls (tangential only)."""
+
+    lower_velocity: tuple[float, ...] = key((0.0, 0.0, 0.0), "velocity of the wall at -1/2", length=3)
+    upper_velocity: tuple[float, ...] = key((0.0, 0.0, 0.0), "velocity of the wall at n-1/2", length=3)
+
+
+@dataclass(frozen=True)
+class Flow:
+    """[flow]: a dimensionless target that fixes the viscosity, nu = velocity * length / reynolds."""
+
+    reynolds: float = key(1.0, "Reynolds number velocity * length / nu", gt=0.0)
+    velocity: float = key(0.01, "lattice velocity scale of the Reynolds number", gt=0.0)
+    length: float = key(1.0, "lattice length scale of the Reynolds number", gt=0.0)
+
+
+@dataclass(frozen=True)
+class Shear:
+    """[shear]: simple shear driven by the walls, moving at -/+ rate * H / 2 (H = nodes across the walls).
+
+    Give rate (lattice units) or reynolds, the shear rate in units of the viscous time length^2/nu.
+    """
+
+    rate: float | None = key(None, "shear rate (1/time step)", gt=0.0)
+    reynolds: float | None = key(None, "shear Reynolds number rate * length^2 / nu", gt=0.0)
+    length: float = key(1.0, "length scale of the shear Reynolds number (lattice units)", gt=0.0)
+    flow_axis: str = key("x", "direction of the wall motion; must be tangential to the walls", choices=("x", "y", "z"))
+
+
+@dataclass(frozen=True)
+class Initial:
+    """[initial]: the starting velocity field (density 1)."""
+
+    kind: str = key("rest", "rest, uniform (velocity), taylor_green (2-D vortex in x-y) or shear_wave (u_x = A sin ky)",
+                    choices=("rest", "uniform", "taylor_green", "shear_wave"))
+    velocity: tuple[float, ...] = key((0.0, 0.0, 0.0), "the uniform velocity", length=3)
+    amplitude: float = key(0.01, "peak velocity of taylor_green / shear_wave", ge=0.0)
+    wavenumber: int = key(1, "periods of taylor_green / shear_wave across the box", ge=1)
+
+
+@dataclass(frozen=True)
+class Run:
+    """[run]: how long and how often to look."""
+
+    steps: int = key(1000, "time steps to run", ge=0)
+    diagnostics_every: int = key(100, "steps between diagnostics (mass, momentum, energy, max speed) and health checks",
+                                 ge=1)
+    seed: int = key(0, "random seed for anything random in the scene", ge=0)
+
+
+@dataclass(frozen=True)
+class Scene:
+    """A whole scene. Optional sections are None when the scene leaves them out (the feature is off)."""
+
+    scene: SceneInfo = SceneInfo()
+    domain: Domain = Domain()
+    fluid: Fluid = Fluid()
+    walls: Walls = Walls()
+    flow: Flow | None = None
+    shear: Shear | None = None
+    initial: Initial = Initial()
+    run: Run = Run()
+    source: str = "<defaults>"
+
+    @property
+    def node_count(self) -> int:
+        nx, ny, nz = self.domain.shape
+        return nx * ny * nz
+
+    def to_dict(self) -> dict:
+        """The resolved scene as plain data (sections that are off are left out)."""
+        out = {}
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if dataclasses.is_dataclass(value):
+                out[f.name] = {k: (list(v) if isinstance(v, tuple) else v)
+                               for k, v in dataclasses.asdict(value).items() if v is not None}
+        return out
+
+
+def _section_type(annotation: Any) -> type | None:
+    return next((a for a in typing.get_args(annotation) or (annotation,) if dataclasses.is_dataclass(a)), None)
+
+
+_SCENE_HINTS = typing.get_type_hints(Scene)
+#: Section name -> its dataclass, in file order.
+SECTIONS: dict[str, type] = {f.name: _section_type(_SCENE_HINTS[f.name]) for f in dataclasses.fields(Scene)
+                             if _section_type(_SCENE_HINTS[f.name]) is not None}
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Reading and validation
+
+
+def _allowed_text(annotation: Any, meta: dict) -> str:
+    """What a key accepts, as the second half of an error message."""
+    base = _base_type(annotation)
+    noun = {int: "an integer", float: "a number", str: "a string", bool: "true or false"}[base]
+    if meta.get("length"):
+        noun = f"a list of {meta['length']} {'integers' if base is int else 'numbers'}"
+    if meta.get("choices"):
+        noun = "one of " + ", ".join(repr(c) for c in meta["choices"])
+    bounds = " and ".join(f"{op} {meta[k]}" for k, op in (("gt", ">"), ("ge", ">="), ("lt", "<"), ("le", "<="))
+                          if meta.get(k) is not None)
+    if bounds:
+        noun += (", each " if meta.get("length") else " ") + bounds
+    return f"must be {noun}" + (f" ({meta['doc']})" if meta.get("doc") else "")
+
+
+def _base_type(annotation: Any) -> type:
+    args = [a for a in typing.get_args(annotation) if a is not type(None)]
+    if typing.get_origin(annotation) in (typing.Union, types.UnionType):
+        return _base_type(args[0])
+    if typing.get_origin(annotation) is tuple:
+        return args[0]
+    return annotation
+
+
+def _coerce_scalar(value: Any, base: type) -> Any:
+    """Return value as base, or raise TypeError. Integers pass as floats; booleans never pass as numbers."""
+    if isinstance(value, bool) and base is not bool:
+        raise TypeError
+    if base is float and isinstance(value, (int, float)):
+        if not math.isfinite(value):
+            raise TypeError
+        return float(value)
+    if base is int and isinstance(value, int):
+        return value
+    if base in (str, bool) and isinstance(value, base):
+        return value
+    raise TypeError
+
+
+def _check_bounds(value: float, meta: dict) -> bool:
+    return not ((meta["gt"] is not None and not value > meta["gt"]) or (meta["ge"] is not None and not value >= meta["ge"])
+                or (meta["lt"] is not None and not value < meta["lt"]) or (meta["le"] is not None and
+                                                                             not value <= meta["le"]))
+
+
+def _read_section(cls: type, table: Any, section: str, source: str):
+    if not isinstance(table, dict):
+        raise SceneError(source, section, table, f"a table [{section}]")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    values = {}
+    for name, raw in table.items():
+        where = f"{section}.{name}"
+        if name not in fields:
+            raise SceneError(source, where, raw, f"unknown key; [{section}] takes {', '.join(fields)}")
+        meta, annotation = fields[name].metadata, hints[name]
+        base = _base_type(annotation)
+        try:
+            if meta.get("length"):
+                if not isinstance(raw, list) or len(raw) != meta["length"]:
+                    raise TypeError
+                value = tuple(_coerce_scalar(v, base) for v in raw)
+            else:
+                value = _coerce_scalar(raw, base)
+        except TypeError:
+            raise SceneError(source, where, raw, _allowed_text(annotation, meta)) from None
+        scalars = value if isinstance(value, tuple) else (value,)
+        if base in (int, float) and not all(_check_bounds(v, meta) for v in scalars):
+            raise SceneError(source, where, raw, _allowed_text(annotation, meta))
+        if meta.get("choices") and value not in meta["choices"]:
+            raise SceneError(source, where, raw, _allowed_text(annotation, meta))
+        values[name] = value
+    return cls(**values)
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """Split ``section.key=value`` into its path and TOML value (bare words become strings)."""
+    path, sep, raw = text.partition("=")
+    if not sep or not path.strip():
+        raise SceneError("--set", text, text, "the form section.key=value, e.g. fluid.tau=0.8")
+    try:
+        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    return path.strip().split("."), value
+
+
+def apply_overrides(data: dict, overrides: list[str] | tuple[str, ...]) -> dict:
+    """Return a copy of raw scene data with ``section.key=value`` overrides applied."""
+    data = {k: dict(v) if isinstance(v, dict) else v for k, v in data.items()}
+    for text in overrides:
+        path, value = parse_override(text)
+        if len(path) != 2:
+            raise SceneError("--set", ".".join(path), value, "a key of the form section.key, e.g. fluid.tau")
+        section, name = path
+        if section not in SECTIONS:
+            raise SceneError("--set", section, value, f"unknown section; sections are {', '.join(SECTIONS)}")
+        data.setdefault(section, {})
+        if not isinstance(data[section], dict):
+            raise SceneError("--set", section, data[section], f"a table [{section}]")
+        data[section][name] = value
+    return data
+
+
+def scene_from_dict(data: dict, source: str = "<dict>") -> Scene:
+    """Validate raw scene data (as read from TOML) into a Scene; raise SceneError on the first problem."""
+    sections = {}
+    for name, table in data.items():
+        if name not in SECTIONS:
+            raise SceneError(source, name, table, f"unknown section; sections are {', '.join(SECTIONS)}")
+        sections[name] = _read_section(SECTIONS[name], table, name, source)
+    scene = Scene(**sections, source=source)
+    _check_consistency(scene)
+    return scene
+
+
+def load_scene(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> Scene:
+    """Read, override and validate a TOML scene file."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as handle:
+            data = tomllib.load(handle)
+    except FileNotFoundError:
+        raise SceneError(str(path), "scene", str(path), "an existing TOML file") from None
+    except tomllib.TOMLDecodeError as error:
+        raise SceneError(str(path), "scene", str(path), f"valid TOML ({error})") from None
+    source = str(path) + (" with --set " + " ".join(overrides) if overrides else "")
+    return scene_from_dict(apply_overrides(data, overrides), source)
+
+
+def _check_consistency(scene: Scene) -> None:
+    """Rules between keys (range rules per key are in the declarations)."""
+    src = scene.source
+    fluid = scene.fluid
+    given = [name for name, v in (("fluid.tau", fluid.tau), ("fluid.viscosity", fluid.viscosity),
+                                  ("flow.reynolds", scene.flow)) if v is not None]
+    if len(given) > 1:
+        raise SceneError(src, given[1], "given", f"give only one of {', '.join(given)}: each fixes the viscosity")
+    axes = "xyz"
+    if scene.domain.walls != "none":
+        axis = axes.index(scene.domain.walls)
+        if scene.domain.shape[axis] < 2:
+            raise SceneError(src, "domain.shape", list(scene.domain.shape),
+                             f"at least 2 nodes across the walls (domain.walls = {scene.domain.walls!r})")
+        for name in ("lower_velocity", "upper_velocity"):
+            if getattr(scene.walls, name)[axis] != 0.0:
+                raise SceneError(src, f"walls.{name}", list(getattr(scene.walls, name)),
+                                 f"a tangential velocity: its {scene.domain.walls} component must be 0")
+    elif scene.walls != Walls():
+        raise SceneError(src, "walls", "given", "wall velocities only with domain.walls = 'x', 'y' or 'z'")
+    if scene.shear is not None:
+        shear = scene.shear
+        if scene.domain.walls == "none":
+            raise SceneError(src, "shear", "given", "a shear needs walls: set domain.walls to 'x', 'y' or 'z'")
+        if shear.flow_axis == scene.domain.walls:
+            raise SceneError(src, "shear.flow_axis", shear.flow_axis,
+                             f"a direction tangential to the walls (not {scene.domain.walls!r})")
+        if (shear.rate is None) == (shear.reynolds is None):
+            raise SceneError(src, "shear.rate", shear.rate, "give exactly one of shear.rate and shear.reynolds")
+        if scene.walls != Walls():
+            raise SceneError(src, "walls", "given", "either [shear] or explicit [walls] velocities, not both")
+    initial = scene.initial
+    speeds = {"initial.velocity": (list(initial.velocity), _norm(initial.velocity)),
+              "walls.lower_velocity": (list(scene.walls.lower_velocity), _norm(scene.walls.lower_velocity)),
+              "walls.upper_velocity": (list(scene.walls.upper_velocity), _norm(scene.walls.upper_velocity))}
+    if initial.kind in ("taylor_green", "shear_wave"):
+        speeds["initial.amplitude"] = (initial.amplitude, initial.amplitude)
+    for name, (value, speed) in speeds.items():
+        check_speed(src, name, value, speed)
+
+
+def check_speed(source: str, name: str, value: Any, speed: float) -> None:
+    """Refuse a lattice speed past the Mach limit (METHOD.md §1.4)."""
+    if speed > MACH_LIMIT_SPEED:
+        raise SceneError(source, name, value, f"must give a lattice speed <= {MACH_LIMIT_SPEED} (|u| = {speed:.3g} is "
+                         f"Mach {math.sqrt(3) * speed:.2f}, past the limit 0.3; lower the velocity)")
+
+
+def _norm(v: tuple[float, ...]) -> float:
+    return math.sqrt(sum(c * c for c in v))
+
+
+def describe_keys() -> str:
+    """Every section and key with its default and meaning (for ``warpfibre info --keys``)."""
+    lines = []
+    for section, cls in SECTIONS.items():
+        lines.append(f"[{section}]  {cls.__doc__.splitlines()[0].split(':', 1)[-1].strip()}")
+        hints = typing.get_type_hints(cls)
+        for f in dataclasses.fields(cls):
+            lines.append(f"  {f.name} = {_show(f.default) if f.default is not None else '(unset)'}    "
+                         f"{_allowed_text(hints[f.name], f.metadata)}")
+    return "\n".join(lines)

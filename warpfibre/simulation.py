@@ -1,0 +1,160 @@
+"""Simulation: owns the state of a run, the order of one step, and diagnostics.
+
+One step (METHOD.md §3.3; DESIGN.md principle 3), written once here and read top to bottom:
+    1. immersed-boundary forcing and particle sub-steps   (spheres and fibres, when the scene has them)
+    2. fused collide-stream with the total Guo force
+On a CUDA device, steps are replayed from a captured graph of two steps (the two population buffers
+swap each step, so two steps bring them back): no host sync, allocation or branching inside. On
+the CPU the same launches run eagerly.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .derive import Derived, derive
+from .fluid import Fluid, wp
+from .scene import Scene
+
+
+class UnstableRunError(RuntimeError):
+    """A health check failed: the message says what, where and what to change."""
+
+
+@dataclass
+class Diagnostics:
+    """One row of the time series (per scene; index 0 for a single scene)."""
+
+    step: int
+    mass: float
+    momentum: tuple[float, float, float]
+    kinetic_energy: float
+    max_speed: float
+    nonfinite_nodes: int
+
+    def as_row(self) -> dict:
+        return {"step": self.step, "mass": self.mass, "momentum_x": self.momentum[0], "momentum_y": self.momentum[1],
+                "momentum_z": self.momentum[2], "kinetic_energy": self.kinetic_energy, "max_speed": self.max_speed,
+                "mach": math.sqrt(3.0) * self.max_speed}
+
+
+def initial_velocity(scene: Scene, derived: Derived) -> np.ndarray:
+    """The scene's initial velocity field, (nx, ny, nz, 3) float32, at node positions 0..n-1."""
+    nx, ny, nz = scene.domain.shape
+    init = scene.initial
+    u = np.zeros((nx, ny, nz, 3), np.float32)
+    x, y = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
+    if init.kind == "uniform":
+        u[...] = init.velocity
+    elif init.kind == "taylor_green":
+        kx, ky = 2 * np.pi * init.wavenumber / nx, 2 * np.pi * init.wavenumber / ny
+        u[..., 0] = (-init.amplitude * np.cos(kx * x) * np.sin(ky * y))[..., None]
+        u[..., 1] = (init.amplitude * np.sin(kx * x) * np.cos(ky * y))[..., None]
+    elif init.kind == "shear_wave":
+        ky = 2 * np.pi * init.wavenumber / ny
+        u[..., 0] = (init.amplitude * np.sin(ky * y))[..., None]
+    return u
+
+
+def initial_density(scene: Scene) -> np.ndarray:
+    """Initial density, (nx, ny, nz): the Taylor-Green pressure field, else 1 (METHOD.md §7.3)."""
+    nx, ny, nz = scene.domain.shape
+    init = scene.initial
+    rho = np.ones((nx, ny, nz), np.float32)
+    if init.kind == "taylor_green":
+        x, y = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
+        kx, ky = 2 * np.pi * init.wavenumber / nx, 2 * np.pi * init.wavenumber / ny
+        p = -(init.amplitude ** 2 / 4.0) * (np.cos(2 * kx * x) + np.cos(2 * ky * y))
+        rho[...] = (1.0 + 3.0 * p)[..., None]
+    return rho
+
+
+class Simulation:
+    """A scene on a device: build the state, advance it, look at it.
+
+    Args:
+        scene: a validated scene.
+        device: Warp device alias ('cpu', 'cuda:0').
+        derived: the scene's derived parameters (computed if None).
+        capture: replay steps from a CUDA graph (None: on CUDA devices).
+    """
+
+    def __init__(self, scene: Scene, device: str, derived: Derived | None = None, capture: bool | None = None):
+        self.scene = scene
+        self.derived = derived or derive(scene)
+        self.device = device
+        self.fluid = Fluid(self.derived.fluid, scene.domain.shape, device)
+        self.fluid.initialise(initial_velocity(scene, self.derived), initial_density(scene))
+        self.step_index = 0
+        self.capture = wp.get_device(device).is_cuda if capture is None else capture
+        self._graph = None
+
+    # -- the step ------------------------------------------------------------------------------------------------
+    def step(self) -> None:
+        """One time step, in the order of METHOD.md §3.3 (only the parts this scene has)."""
+        self.fluid.step()
+
+    def advance(self, steps: int) -> None:
+        """Advance by a number of steps (graph replay on CUDA, eager elsewhere)."""
+        if steps <= 0:
+            return
+        if not self.capture:
+            for _ in range(steps):
+                self.step()
+            self.step_index += steps
+            return
+        if self._graph is None:
+            # the first two steps run eagerly to compile and load every kernel before capture
+            warm = min(steps, 2)
+            for _ in range(warm):
+                self.step()
+            self.step_index += warm
+            steps -= warm
+            with wp.ScopedCapture(device=self.device) as capture:
+                self.step()
+                self.step()
+            self._graph = capture.graph
+        for _ in range(steps // 2):
+            wp.capture_launch(self._graph)
+        if steps % 2:
+            self.step()
+        self.step_index += steps
+
+    # -- looking at it -------------------------------------------------------------------------------------------
+    def diagnostics(self) -> Diagnostics:
+        """Totals of the current state (one small device-to-host copy)."""
+        t = self.fluid.totals()
+        return Diagnostics(step=self.step_index, mass=float(t["mass"][0]), momentum=tuple(map(float, t["momentum"][0])),
+                           kinetic_energy=float(t["kinetic_energy"][0]), max_speed=float(t["max_speed"][0]),
+                           nonfinite_nodes=int(t["nonfinite_nodes"][0]))
+
+    def check_health(self, d: Diagnostics) -> None:
+        """Stop with a clear message if the state is no longer physical."""
+        if d.nonfinite_nodes:
+            raise UnstableRunError(
+                f"step {d.step}: {d.nonfinite_nodes} nodes have non-finite density or velocity. The fluid went unstable;"
+                f" lower the velocities (largest before: see the time series) or raise tau (now "
+                f"{self.derived.fluid.tau:.4g}), or use fluid.collision = 'trt'")
+        if d.max_speed > 0.3:
+            raise UnstableRunError(
+                f"step {d.step}: the largest lattice speed is {d.max_speed:.3g} (Mach {math.sqrt(3) * d.max_speed:.2f}),"
+                f" past what lattice Boltzmann can represent (the run is diverging). Lower the driving velocity or force,"
+                f" or raise tau (now {self.derived.fluid.tau:.4g})" + (", or use fluid.collision = 'trt'"
+                                                                       if self.derived.fluid.collision == "bgk" else ""))
+
+    def fields(self) -> tuple[np.ndarray, np.ndarray]:
+        """Density (nx, ny, nz) and velocity (nx, ny, nz, 3) on the host."""
+        return self.fluid.fields()
+
+
+def timed(fn, *args, device: str | None = None):
+    """Run fn(*args), synchronise the device, return (result, seconds)."""
+    start = time.perf_counter()
+    out = fn(*args)
+    if device is not None:
+        wp.synchronize_device(device)
+    return out, time.perf_counter() - start
