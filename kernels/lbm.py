@@ -18,8 +18,16 @@ import functools
 
 import warp as wp
 
-from .lattice import OPPOSITE, Q, VELOCITIES, WEIGHTS, collide_trt, equilibrium_deviation, node_moments, \
-    populations_vector
+from .lattice import (
+    OPPOSITE,
+    VELOCITIES,
+    WEIGHTS,
+    Q,
+    collide_trt,
+    equilibrium_deviation,
+    node_moments,
+    populations_vector,
+)
 
 NO_WALLS = -1
 

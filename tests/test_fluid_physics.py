@@ -81,7 +81,8 @@ def test_shear_startup_matches_series(device):
 def test_poiseuille_trt_magic(device):
     """Body-force channel flow is parabolic within 1 % (TRT, magic 3/16: wall exactly half-way)."""
     n, tau, g = 16, 0.9, 1e-6
-    scene = scene_from_dict({"domain": {"shape": [2, 2, n], "walls": "z"}, "fluid": {"tau": tau, "body_force": [g, 0, 0]}})
+    scene = scene_from_dict({"domain": {"shape": [2, 2, n], "walls": "z"},
+                             "fluid": {"tau": tau, "body_force": [g, 0, 0]}})
     sim = Simulation(scene, device)
     nu = (tau - 0.5) / 3
     sim.advance(int(14 * n * n / (np.pi ** 2 * nu)))

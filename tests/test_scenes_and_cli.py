@@ -5,8 +5,8 @@ import subprocess
 import sys
 
 import pytest
-from conftest import ROOT
 
+from conftest import ROOT
 from warpfibre.cli import EXIT_BAD_INPUT, main
 from warpfibre.derive import derive
 from warpfibre.scene import SceneError, load_scene, scene_from_dict
@@ -99,7 +99,8 @@ def test_overrides_apply_with_toml_values():
 def test_dimensionless_targets_derive_lattice_values():
     """Re = U L / nu fixes nu; a shear Reynolds number fixes the shear rate and the wall speeds."""
     d = derive(scene_from_dict({"flow": {"reynolds": 10, "velocity": 0.02, "length": 50},
-                                "domain": {"shape": [8, 8, 20], "walls": "z"}, "shear": {"reynolds": 0.05, "length": 6}}))
+                                "domain": {"shape": [8, 8, 20], "walls": "z"},
+                                "shear": {"reynolds": 0.05, "length": 6}}))
     assert d.fluid.viscosity == pytest.approx(0.1)
     assert d.fluid.tau == pytest.approx(0.8)
     assert d.fluid.shear_rate == pytest.approx(0.05 * 0.1 / 36)

@@ -106,5 +106,18 @@ def bench_lbm(device: str, sizes: list[int], seconds: float = 1.0, say=print) ->
                     say(f"{n:>5}^3 {collision:>9} {'yes' if has_field else 'no':>11} {mode:>8} "
                         f"{per_step * 1e3:>9.3f} {mlups:>9.1f} {case['percent_of_roofline']:>9.1f}%")
                 del fluid
+    tuning = []
+    if is_cuda:
+        n = max(sizes)
+        say(f"threads per block at {n}^3 (TRT, no force field, captured):")
+        for block_dim in (128, 256, 512):
+            fluid = Fluid(fluid_parameters("trt"), (n, n, n), device, block_dim=block_dim)
+            fluid.initialise()
+            per_step, _ = time_fluid_steps(fluid, device, seconds, True)
+            mlups = n ** 3 / per_step / 1e6
+            pct = 100.0 * mlups / (bandwidth / BYTES_PER_NODE / 1e6)
+            tuning.append({"size": n, "block_dim": block_dim, "mlups": mlups, "percent_of_roofline": pct})
+            say(f"  block_dim {block_dim:>4}: {mlups:9.1f} MLUPS {pct:6.1f}%")
+            del fluid
     return {"benchmark": "lbm", "device": device, "device_name": wp.get_device(device).name,
-            "copy_bandwidth_bytes_per_s": bandwidth, "cases": cases}
+            "copy_bandwidth_bytes_per_s": bandwidth, "cases": cases, "block_dim_tuning": tuning}

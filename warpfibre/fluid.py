@@ -28,10 +28,11 @@ class Fluid:
         shape: (nx, ny, nz) nodes of one scene.
         device: Warp device alias.
         force_field: allocate and read a per-node force field (immersed boundaries, tests).
+        block_dim: CUDA threads per block of the stream-collide launch (a tuning knob for the benchmark).
     """
 
     def __init__(self, parameters: list[FluidParameters] | FluidParameters, shape: tuple[int, int, int], device: str,
-                 force_field: bool = False):
+                 force_field: bool = False, block_dim: int = 256):
         self.parameters = [parameters] if isinstance(parameters, FluidParameters) else list(parameters)
         axes = {p.wall_axis for p in self.parameters}
         if len(axes) != 1:
@@ -41,6 +42,7 @@ class Fluid:
         self.batch = len(self.parameters)
         self.device = device
         self.has_force_field = force_field
+        self.block_dim = block_dim
         nx, ny, nz = self.shape
         field_shape = (self.batch * nx, ny, nz)
         self._buffers = [wp.zeros((Q, *field_shape), dtype=wp.float32, device=device) for _ in range(2)]
@@ -100,7 +102,7 @@ class Fluid:
     def step(self) -> None:
         """One fused stream-collide with the current force field; swaps the buffers (graph-capturable)."""
         src, dst = self._buffers
-        wp.launch(self._stream_collide, dim=self.launch_dim, device=self.device,
+        wp.launch(self._stream_collide, dim=self.launch_dim, device=self.device, block_dim=self.block_dim,
                   inputs=[src, dst, self.force_field, self._omega_plus, self._omega_minus, self._body_force,
                           self._wall_lower, self._wall_upper, self.step_counter, *self.shape])
         self._buffers.reverse()

@@ -89,7 +89,7 @@ def wall_profile(scene: Scene, derived: Derived, velocity: np.ndarray, t: float)
         exact = analytic.poiseuille(n, f.body_force[flow], f.viscosity) if t > 3 * n * n / f.viscosity else None
     rows = []
     for i, s in enumerate(analytic.wall_coordinate(n)):
-        row = {f"distance_from_lower_wall": float(s), "u_x": float(mean[i, 0]), "u_y": float(mean[i, 1]),
+        row = {"distance_from_lower_wall": float(s), "u_x": float(mean[i, 0]), "u_y": float(mean[i, 1]),
                "u_z": float(mean[i, 2])}
         if exact is not None:
             row[f"u_{AXES[flow]}_exact"] = float(exact[i])

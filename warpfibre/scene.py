@@ -223,9 +223,9 @@ def _coerce_scalar(value: Any, base: type) -> Any:
 
 
 def _check_bounds(value: float, meta: dict) -> bool:
-    return not ((meta["gt"] is not None and not value > meta["gt"]) or (meta["ge"] is not None and not value >= meta["ge"])
-                or (meta["lt"] is not None and not value < meta["lt"]) or (meta["le"] is not None and
-                                                                             not value <= meta["le"]))
+    tests = {"gt": lambda lim: value > lim, "ge": lambda lim: value >= lim, "lt": lambda lim: value < lim,
+             "le": lambda lim: value <= lim}
+    return all(test(meta[name]) for name, test in tests.items() if meta[name] is not None)
 
 
 def _read_section(cls: type, table: Any, section: str, source: str):

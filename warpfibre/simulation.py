@@ -134,17 +134,17 @@ class Simulation:
 
     def check_health(self, d: Diagnostics) -> None:
         """Stop with a clear message if the state is no longer physical."""
+        tau = self.derived.fluid.tau
+        advice = f"lower the driving velocity or force, or raise tau (now {tau:.4g})"
+        if self.derived.fluid.collision == "bgk":
+            advice += ", or use fluid.collision = 'trt'"
         if d.nonfinite_nodes:
-            raise UnstableRunError(
-                f"step {d.step}: {d.nonfinite_nodes} nodes have non-finite density or velocity. The fluid went unstable;"
-                f" lower the velocities (largest before: see the time series) or raise tau (now "
-                f"{self.derived.fluid.tau:.4g}), or use fluid.collision = 'trt'")
+            raise UnstableRunError(f"step {d.step}: {d.nonfinite_nodes} nodes have non-finite density or velocity: the "
+                                   f"fluid went unstable; {advice}")
         if d.max_speed > 0.3:
-            raise UnstableRunError(
-                f"step {d.step}: the largest lattice speed is {d.max_speed:.3g} (Mach {math.sqrt(3) * d.max_speed:.2f}),"
-                f" past what lattice Boltzmann can represent (the run is diverging). Lower the driving velocity or force,"
-                f" or raise tau (now {self.derived.fluid.tau:.4g})" + (", or use fluid.collision = 'trt'"
-                                                                       if self.derived.fluid.collision == "bgk" else ""))
+            raise UnstableRunError(f"step {d.step}: the largest lattice speed is {d.max_speed:.3g} (Mach "
+                                   f"{math.sqrt(3) * d.max_speed:.2f}), past what lattice Boltzmann can represent (the "
+                                   f"run is diverging); {advice}")
 
     def fields(self) -> tuple[np.ndarray, np.ndarray]:
         """Density (nx, ny, nz) and velocity (nx, ny, nz, 3) on the host."""
