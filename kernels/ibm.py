@@ -5,6 +5,7 @@ total force and, to leading order, the torque are the same on the Eulerian and L
 """
 
 import functools
+import math
 
 import warp as wp
 
@@ -57,6 +58,29 @@ def wrap_index(i: int, n: int):
     return wp.where(r < 0, r + n, r)
 
 
+def _make_spread(kernel: str):
+    delta = _delta_for(kernel)
+
+    @wp.func
+    def spread_at(p: wp.vec3, f: wp.vec3, base: int, nx: int, ny: int, nz: int, force_field: wp.array3d(dtype=wp.vec3)):
+        """force_field(x) += f delta(x - p) over the stencil of p (atomics; periodic wrap)."""
+        x0 = int(wp.floor(p[0])) - 1
+        y0 = int(wp.floor(p[1])) - 1
+        z0 = int(wp.floor(p[2])) - 1
+        for i in range(4):
+            wx = delta(float(x0 + i) - p[0])
+            xi = base + wrap_index(x0 + i, nx)
+            for j in range(4):
+                wxy = wx * delta(float(y0 + j) - p[1])
+                yj = wrap_index(y0 + j, ny)
+                for k in range(4):
+                    w = wxy * delta(float(z0 + k) - p[2])
+                    if w > 0.0:
+                        wp.atomic_add(force_field, xi, yj, wrap_index(z0 + k, nz), w * f)
+
+    return spread_at
+
+
 @functools.cache
 def interpolate_kernel(kernel: str = "roma"):
     """Velocity at markers, U_l = sum_x u(x) delta_h(x - X_l) (METHOD.md §2.2), one thread per marker.
@@ -71,9 +95,15 @@ def interpolate_kernel(kernel: str = "roma"):
     delta = _delta_for(kernel)
 
     @wp.kernel(enable_backward=False, module="unique")
-    def interpolate(marker_position: wp.array(dtype=wp.vec3), marker_scene: wp.array(dtype=wp.int32),
-                    velocity: wp.array3d(dtype=wp.vec3), nx: int, ny: int, nz: int,
-                    marker_velocity: wp.array(dtype=wp.vec3)):
+    def interpolate(
+        marker_position: wp.array(dtype=wp.vec3),
+        marker_scene: wp.array(dtype=wp.int32),
+        velocity: wp.array3d(dtype=wp.vec3),
+        nx: int,
+        ny: int,
+        nz: int,
+        marker_velocity: wp.array(dtype=wp.vec3),
+    ):
         m = wp.tid()
         p = marker_position[m]
         base = marker_scene[m] * nx
@@ -106,28 +136,366 @@ def spread_kernel(kernel: str = "roma"):
         marker_force: (M,) vec3 force density of each marker; marker_volume: (M,) float32 dV_l.
         force_field: (B*nx, ny, nz) vec3, accumulated into.
     """
+    spread_at = _make_spread(kernel)
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def spread(
+        marker_position: wp.array(dtype=wp.vec3),
+        marker_scene: wp.array(dtype=wp.int32),
+        marker_force: wp.array(dtype=wp.vec3),
+        marker_volume: wp.array(dtype=wp.float32),
+        nx: int,
+        ny: int,
+        nz: int,
+        force_field: wp.array3d(dtype=wp.vec3),
+    ):
+        m = wp.tid()
+        spread_at(marker_position[m], marker_force[m] * marker_volume[m], marker_scene[m] * nx, nx, ny, nz, force_field)
+
+    return spread
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Multi-direct forcing over sphere boxes (METHOD.md §2.2, §2.6).
+#
+# Each sphere owns a cubic box of `width` nodes around it that holds every node its markers' stencils
+# touch and every node inside it. Once per step the pre-IB moments are computed in the boxes only
+# (from the streamed populations, so no full-field pass), the marker loop reads them plus the IB force
+# accumulated so far in the global force field (u = u0 + f_IB / 2 rho), and after the fluid step the
+# boxes' force-field nodes are cleared again.
+
+
+def box_half_width(marker_radius: float) -> int:
+    """Nodes from a sphere box's first node to floor(centre): ceil(R_L) + 2.
+
+    The markers' stencils reach from floor(c - R_L) - 1 >= floor(c) - ceil(R_L) - 1 to at most
+    floor(c) + ceil(R_L) + 2, and the cells inside the sphere (radius a <= R_L + 1) lie within that too.
+    """
+    return int(math.ceil(marker_radius)) + 2
+
+
+def box_width(marker_radius: float) -> int:
+    """Nodes per side of a sphere box: 2 ceil(R_L) + 5."""
+    return 2 * int(math.ceil(marker_radius)) + 5
+
+
+@wp.func
+def box_origin_of(p: wp.vec3d, half_width: int):
+    """First node of a sphere's box, unwrapped (may be negative or past the box end)."""
+    return wp.vec3i(
+        int(wp.floor(p[0])) - half_width, int(wp.floor(p[1])) - half_width, int(wp.floor(p[2])) - half_width
+    )
+
+
+@functools.cache
+def box_moments_kernel(wall_axis: int):
+    """Pre-IB density and velocity at every node of every sphere box (streamed populations, body force shift).
+
+    Kernel arguments:
+        populations: (Q, B*nx, ny, nz) current post-collision buffer.
+        sphere_position: (S,) vec3d; half_width: box_half_width; sphere_scene: (S,) int32.
+        box_origin: (S,) vec3i output, the box of this step (read by the marker, internal and clear kernels).
+        body_force, wall_lower, wall_upper: (B,) vec3 per scene.
+        nx, ny, nz: nodes of one scene.
+        box_density: (S, W, W, W) float32; box_velocity: (S, W, W, W) vec3 outputs.
+    Launch dim: (S, W, W, W).
+    """
+    from .lattice import node_moments
+    from .lbm import make_gather
+
+    gather = make_gather(wall_axis)
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def box_moments(
+        populations: wp.array4d(dtype=wp.float32),
+        sphere_position: wp.array(dtype=wp.vec3d),
+        half_width: int,
+        sphere_scene: wp.array(dtype=wp.int32),
+        box_origin: wp.array(dtype=wp.vec3i),
+        body_force: wp.array(dtype=wp.vec3),
+        wall_lower: wp.array(dtype=wp.vec3),
+        wall_upper: wp.array(dtype=wp.vec3),
+        nx: int,
+        ny: int,
+        nz: int,
+        box_density: wp.array4d(dtype=wp.float32),
+        box_velocity: wp.array4d(dtype=wp.vec3),
+    ):
+        s, i, j, k = wp.tid()
+        o = box_origin_of(sphere_position[s], half_width)
+        if i == 0 and j == 0 and k == 0:
+            box_origin[s] = o
+        b = sphere_scene[s]
+        x = wrap_index(o[0] + i, nx)
+        y = wrap_index(o[1] + j, ny)
+        z = wrap_index(o[2] + k, nz)
+        g = gather(populations, b, x, y, z, nx, ny, nz, wall_lower[b], wall_upper[b])
+        drho, u = node_moments(g, body_force[b])
+        box_density[s, i, j, k] = 1.0 + drho
+        box_velocity[s, i, j, k] = u
+
+    return box_moments
+
+
+@functools.cache
+def marker_forcing_kernel(kernel: str = "roma"):
+    """One multi-direct iteration at the markers: interpolate u = u0 + f_IB/(2 rho), add 2 rho_l (U_d - U_l).
+
+    Kernel arguments:
+        first: 1 on the first iteration of a step: place the markers, X_l = x_p + R_L n_l, and start F_l at zero.
+        marker_position: (M,) vec3 unwrapped (written when first); marker_sphere: (M,) int32.
+        marker_direction: (M,) vec3 unit vectors n_l; marker_radius: (S,) float32 R_L.
+        sphere_position, sphere_velocity, sphere_angular_velocity: (S,) vec3d.
+        box_origin: (S,) vec3i; box_density, box_velocity: (S, W, W, W) pre-IB moments.
+        force_field: (B*nx, ny, nz) vec3 IB force accumulated so far; sphere_scene: (S,) int32.
+        nx, ny, nz: nodes of one scene.
+        marker_force: (M,) vec3 accumulated marker force density F_l (added to).
+        marker_increment: (M,) vec3 this iteration's increment (to be spread).
+        marker_density: (M,) float32 interpolated density rho_l (for the implicit particle update).
+    Launch dim: M.
+    """
     delta = _delta_for(kernel)
 
     @wp.kernel(enable_backward=False, module="unique")
-    def spread(marker_position: wp.array(dtype=wp.vec3), marker_scene: wp.array(dtype=wp.int32),
-               marker_force: wp.array(dtype=wp.vec3), marker_volume: wp.array(dtype=wp.float32), nx: int, ny: int,
-               nz: int, force_field: wp.array3d(dtype=wp.vec3)):
+    def marker_forcing(
+        first: int,
+        marker_position: wp.array(dtype=wp.vec3),
+        marker_sphere: wp.array(dtype=wp.int32),
+        marker_direction: wp.array(dtype=wp.vec3),
+        marker_radius: wp.array(dtype=wp.float32),
+        sphere_position: wp.array(dtype=wp.vec3d),
+        sphere_velocity: wp.array(dtype=wp.vec3d),
+        sphere_angular_velocity: wp.array(dtype=wp.vec3d),
+        box_origin: wp.array(dtype=wp.vec3i),
+        box_density: wp.array4d(dtype=wp.float32),
+        box_velocity: wp.array4d(dtype=wp.vec3),
+        force_field: wp.array3d(dtype=wp.vec3),
+        sphere_scene: wp.array(dtype=wp.int32),
+        nx: int,
+        ny: int,
+        nz: int,
+        marker_force: wp.array(dtype=wp.vec3),
+        marker_increment: wp.array(dtype=wp.vec3),
+        marker_density: wp.array(dtype=wp.float32),
+    ):
         m = wp.tid()
-        p = marker_position[m]
-        f = marker_force[m] * marker_volume[m]
-        base = marker_scene[m] * nx
+        s = marker_sphere[m]
+        c = sphere_position[s]
+        p = wp.vec3()
+        accumulated = wp.vec3()
+        if first == 1:
+            p = wp.vec3(float(c[0]), float(c[1]), float(c[2])) + marker_radius[s] * marker_direction[m]
+            marker_position[m] = p
+        else:
+            p = marker_position[m]
+            accumulated = marker_force[m]
+        o = box_origin[s]
+        base = sphere_scene[s] * nx
         x0 = int(wp.floor(p[0])) - 1
         y0 = int(wp.floor(p[1])) - 1
         z0 = int(wp.floor(p[2])) - 1
+        u = wp.vec3(0.0)
+        rho = float(0.0)
         for i in range(4):
             wx = delta(float(x0 + i) - p[0])
-            xi = base + wrap_index(x0 + i, nx)
             for j in range(4):
                 wxy = wx * delta(float(y0 + j) - p[1])
-                yj = wrap_index(y0 + j, ny)
                 for k in range(4):
                     w = wxy * delta(float(z0 + k) - p[2])
                     if w > 0.0:
-                        wp.atomic_add(force_field, xi, yj, wrap_index(z0 + k, nz), w * f)
+                        li = x0 + i - o[0]
+                        lj = y0 + j - o[1]
+                        lk = z0 + k - o[2]
+                        r = box_density[s, li, lj, lk]
+                        f = force_field[base + wrap_index(x0 + i, nx), wrap_index(y0 + j, ny), wrap_index(z0 + k, nz)]
+                        u += w * (box_velocity[s, li, lj, lk] + f / (2.0 * r))
+                        rho += w * r
+        arm = wp.vec3d(wp.float64(p[0]), wp.float64(p[1]), wp.float64(p[2])) - c
+        desired = sphere_velocity[s] + wp.cross(sphere_angular_velocity[s], arm)
+        ud = wp.vec3(float(desired[0]), float(desired[1]), float(desired[2]))
+        increment = 2.0 * rho * (ud - u)
+        marker_force[m] = accumulated + increment
+        marker_increment[m] = increment
+        marker_density[m] = rho
 
-    return spread
+    return marker_forcing
+
+
+@functools.cache
+def spread_increment_kernel(kernel: str = "roma"):
+    """Spread marker increments into the force field: f(x) += sum_l dF_l dV_l delta(x - X_l). Launch dim: M.
+
+    Arguments: marker_position (M,) vec3, marker_sphere (M,) int32, sphere_scene (S,) int32,
+    marker_increment (M,) vec3, marker_volume (M,) float32, nx, ny, nz, force_field (B*nx, ny, nz) vec3.
+    """
+    spread_at = _make_spread(kernel)
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def spread_increment(
+        marker_position: wp.array(dtype=wp.vec3),
+        marker_sphere: wp.array(dtype=wp.int32),
+        sphere_scene: wp.array(dtype=wp.int32),
+        marker_increment: wp.array(dtype=wp.vec3),
+        marker_volume: wp.array(dtype=wp.float32),
+        nx: int,
+        ny: int,
+        nz: int,
+        force_field: wp.array3d(dtype=wp.vec3),
+    ):
+        m = wp.tid()
+        spread_at(
+            marker_position[m],
+            marker_increment[m] * marker_volume[m],
+            sphere_scene[marker_sphere[m]] * nx,
+            nx,
+            ny,
+            nz,
+            force_field,
+        )
+
+    return spread_increment
+
+
+@functools.cache
+def implicit_correction_kernel(kernel: str = "roma"):
+    """Marker forces that carry the fluid along with the particle's velocity change of this step,
+    dF_l = 2 rho_l (dU + dOmega x r_l), added to F_l and spread at once (kernels.rigid explains why). Launch dim: M.
+    """
+    spread_at = _make_spread(kernel)
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def implicit_correction(
+        marker_position: wp.array(dtype=wp.vec3),
+        marker_sphere: wp.array(dtype=wp.int32),
+        marker_density: wp.array(dtype=wp.float32),
+        marker_volume: wp.array(dtype=wp.float32),
+        sphere_position: wp.array(dtype=wp.vec3d),
+        sphere_scene: wp.array(dtype=wp.int32),
+        velocity_change: wp.array(dtype=wp.vec3d),
+        angular_velocity_change: wp.array(dtype=wp.vec3d),
+        nx: int,
+        ny: int,
+        nz: int,
+        marker_force: wp.array(dtype=wp.vec3),
+        force_field: wp.array3d(dtype=wp.vec3),
+    ):
+        m = wp.tid()
+        s = marker_sphere[m]
+        p = marker_position[m]
+        arm = wp.vec3d(wp.float64(p[0]), wp.float64(p[1]), wp.float64(p[2])) - sphere_position[s]
+        d = velocity_change[s] + wp.cross(angular_velocity_change[s], arm)
+        increment = 2.0 * marker_density[m] * wp.vec3(float(d[0]), float(d[1]), float(d[2]))
+        marker_force[m] = marker_force[m] + increment
+        spread_at(p, increment * marker_volume[m], sphere_scene[s] * nx, nx, ny, nz, force_field)
+
+    return implicit_correction
+
+
+@wp.func
+def sphere_loads(
+    s: int,
+    marker_position: wp.array(dtype=wp.vec3),
+    marker_force: wp.array(dtype=wp.vec3),
+    marker_volume: wp.array(dtype=wp.float32),
+    marker_density: wp.array(dtype=wp.float32),
+    marker_offset: wp.array(dtype=wp.int32),
+    centre: wp.vec3d,
+):
+    """Reaction of the IB on sphere s, F = -sum_l F_l dV_l and T = -sum_l (X_l - x_p) x F_l dV_l, and the marker
+    coupling moments of the implicit particle update (kernels.rigid): m_c = sum 2 rho_l dV_l,
+    s_c = sum 2 rho_l dV_l r_l, J_c = sum 2 rho_l dV_l (|r_l|^2 1 - r_l r_l^T). float64; markers of s are
+    marker_offset[s] .. marker_offset[s+1]-1.
+
+    Returns (F, T, m_c, s_c, J_c).
+    """
+    force = wp.vec3d(wp.float64(0.0))
+    torque = wp.vec3d(wp.float64(0.0))
+    mass = wp.float64(0.0)
+    moment = wp.vec3d(wp.float64(0.0))
+    inertia = wp.mat33d(wp.float64(0.0))
+    for m in range(marker_offset[s], marker_offset[s + 1]):
+        fv = marker_force[m] * marker_volume[m]
+        f = wp.vec3d(wp.float64(fv[0]), wp.float64(fv[1]), wp.float64(fv[2]))
+        p = marker_position[m]
+        arm = wp.vec3d(wp.float64(p[0]), wp.float64(p[1]), wp.float64(p[2])) - centre
+        force -= f
+        torque -= wp.cross(arm, f)
+        weight = wp.float64(2.0) * wp.float64(marker_density[m]) * wp.float64(marker_volume[m])
+        mass += weight
+        moment += weight * arm
+        inertia += weight * (wp.dot(arm, arm) * wp.identity(n=3, dtype=wp.float64) - wp.outer(arm, arm))
+    return force, torque, mass, moment, inertia
+
+
+@wp.func
+def solid_fraction(cell: wp.vec3d, centre: wp.vec3d, radius: wp.float64):
+    """Volume fraction of the unit cell around a node inside a sphere, from 4^3 sub-samples."""
+    d = wp.length(cell - centre)
+    h = wp.float64(0.8660254037844386)  # half diagonal of a unit cell
+    fraction = wp.float64(0.0)
+    if d <= radius - h:
+        fraction = wp.float64(1.0)
+    elif d < radius + h:
+        inside = int(0)
+        for a in range(4):
+            for b in range(4):
+                for e in range(4):
+                    q = cell + wp.vec3d(
+                        wp.float64(a) * wp.float64(0.25) - wp.float64(0.375),
+                        wp.float64(b) * wp.float64(0.25) - wp.float64(0.375),
+                        wp.float64(e) * wp.float64(0.25) - wp.float64(0.375),
+                    )
+                    if wp.length(q - centre) < radius:
+                        inside += 1
+        fraction = wp.float64(inside) / wp.float64(64.0)
+    return fraction
+
+
+@wp.kernel(enable_backward=False)
+def internal_momentum(
+    box_origin: wp.array(dtype=wp.vec3i),
+    box_density: wp.array4d(dtype=wp.float32),
+    box_velocity: wp.array4d(dtype=wp.vec3),
+    force_field: wp.array3d(dtype=wp.vec3),
+    sphere_position: wp.array(dtype=wp.vec3d),
+    sphere_radius: wp.array(dtype=wp.float64),
+    sphere_scene: wp.array(dtype=wp.int32),
+    nx: int,
+    ny: int,
+    nz: int,
+    linear: wp.array(dtype=wp.vec3d),
+    angular: wp.array(dtype=wp.vec3d),
+):
+    """Momentum and angular momentum of the fluid inside each sphere, sum_x alpha rho u and sum_x alpha rho r x u,
+    with the IB-corrected u = u0 + f_IB/(2 rho) (METHOD.md §2.6 (b)). Zero linear/angular first. Launch: (S,W,W,W).
+    """
+    s, i, j, k = wp.tid()
+    o = box_origin[s]
+    c = sphere_position[s]
+    cell = wp.vec3d(wp.float64(o[0] + i), wp.float64(o[1] + j), wp.float64(o[2] + k))
+    alpha = solid_fraction(cell, c, sphere_radius[s])
+    if alpha > wp.float64(0.0):
+        r = box_density[s, i, j, k]
+        f = force_field[
+            sphere_scene[s] * nx + wrap_index(o[0] + i, nx), wrap_index(o[1] + j, ny), wrap_index(o[2] + k, nz)
+        ]
+        mom = r * box_velocity[s, i, j, k] + 0.5 * f
+        m = alpha * wp.vec3d(wp.float64(mom[0]), wp.float64(mom[1]), wp.float64(mom[2]))
+        wp.atomic_add(linear, s, m)
+        wp.atomic_add(angular, s, wp.cross(cell - c, m))
+
+
+@wp.kernel(enable_backward=False)
+def clear_boxes(
+    box_origin: wp.array(dtype=wp.vec3i),
+    sphere_scene: wp.array(dtype=wp.int32),
+    nx: int,
+    ny: int,
+    nz: int,
+    force_field: wp.array3d(dtype=wp.vec3),
+):
+    """Zero the force field over every sphere box (after the fluid step consumed it). Launch dim: (S, W, W, W)."""
+    s, i, j, k = wp.tid()
+    o = box_origin[s]
+    xg = sphere_scene[s] * nx + wrap_index(o[0] + i, nx)
+    force_field[xg, wrap_index(o[1] + j, ny), wrap_index(o[2] + k, nz)] = wp.vec3(0.0)

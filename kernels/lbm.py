@@ -44,7 +44,7 @@ def wrap_above(s: int, n: int):
     return wp.where(s >= n, s - n, s)
 
 
-def _make_gather(wall_axis: int):
+def make_gather(wall_axis: int):
     """Return a wp.func that pulls the 19 pre-collision populations of one node (streaming + walls)."""
 
     @wp.func
@@ -105,7 +105,7 @@ def _make_gather(wall_axis: int):
     return gather
 
 
-def _make_node_force(has_force_field: bool):
+def make_node_force(has_force_field: bool):
     @wp.func
     def node_force(force_field: wp.array3d(dtype=wp.vec3), body_force: wp.vec3, xg: int, y: int, z: int):
         f = body_force
@@ -130,8 +130,8 @@ def stream_collide_kernel(wall_axis: int, has_force_field: bool):
         nx, ny, nz: nodes of one scene.
     Launch dim: (B, nx, ny, nz).
     """
-    gather = _make_gather(wall_axis)
-    node_force = _make_node_force(has_force_field)
+    gather = make_gather(wall_axis)
+    node_force = make_node_force(has_force_field)
 
     @wp.kernel(enable_backward=False, module="unique")
     def stream_collide(src: wp.array4d(dtype=wp.float32), dst: wp.array4d(dtype=wp.float32),
@@ -160,8 +160,8 @@ def moments_kernel(wall_axis: int, has_force_field: bool):
     Same arguments as stream_collide_kernel, with density (B*nx, ny, nz) float32 and velocity
     (B*nx, ny, nz) vec3 as outputs instead of dst and the relaxation rates.
     """
-    gather = _make_gather(wall_axis)
-    node_force = _make_node_force(has_force_field)
+    gather = make_gather(wall_axis)
+    node_force = make_node_force(has_force_field)
 
     @wp.kernel(enable_backward=False, module="unique")
     def moments(src: wp.array4d(dtype=wp.float32), force_field: wp.array3d(dtype=wp.vec3),
@@ -187,7 +187,7 @@ def equilibrium_init_kernel(has_force_field: bool):
     next step's pull as post-collision populations, and equilibrium is invariant under collision.
     Launch dim: (B, nx, ny, nz).
     """
-    node_force = _make_node_force(has_force_field)
+    node_force = make_node_force(has_force_field)
 
     @wp.kernel(enable_backward=False, module="unique")
     def equilibrium_init(density: wp.array3d(dtype=wp.float32), velocity: wp.array3d(dtype=wp.vec3),

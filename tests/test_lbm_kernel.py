@@ -2,8 +2,8 @@
 
 import numpy as np
 import pytest
-from reference import W, collide, stream
 
+from reference import W, collide, stream
 from warpfibre.scene import scene_from_dict
 from warpfibre.simulation import Simulation
 

@@ -1,4 +1,4 @@
-"""Command line: warpfibre run | bench | info.
+"""Command line: warpfibre run | bench | validate | info.
 
 Bad input is refused before anything runs or is written: one line on stderr naming the file, the
 key, the value and what is allowed, and exit status 2. A run that goes unstable exits with 3.
@@ -39,6 +39,12 @@ def _parser() -> argparse.ArgumentParser:
     bench.add_argument("--device", default=None)
     bench.add_argument("--seconds", type=float, default=1.0, help="timing length per case")
     bench.add_argument("--out", default="runs/bench", help="folder for the JSON result")
+
+    validate = sub.add_parser("validate", help="physics cases against analytical and published values")
+    validate.add_argument("suite", choices=["sphere"], help="which validation table")
+    validate.add_argument("--quick", action="store_true", help="small sizes on the CPU, looser stated tolerances")
+    validate.add_argument("--device", default=None)
+    validate.add_argument("--out", default="runs/validate", help="folder for the JSON table")
 
     info = sub.add_parser("info", help="versions, devices, kernel cache, scene keys")
     info.add_argument("--keys", action="store_true", help="list every scene key with its default and meaning")
@@ -100,6 +106,29 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def cmd_validate(args) -> int:
+    from .runtime import resolve_device
+
+    try:
+        device = resolve_device(args.device)
+    except ValueError as error:
+        return _fail(str(error))
+    from .output import write_json
+    from .runtime import device_description, versions
+    from .validate import run_suite
+
+    start = time.perf_counter()
+    results = run_suite(args.suite, device, args.quick)
+    failed = [r for r in results if not r.passed]
+    path = Path(args.out) / f"validate-{args.suite}{'-quick' if args.quick else ''}.json"
+    write_json(path, {"suite": args.suite, "quick": args.quick, "device": device_description(device),
+                      "versions": versions(), "date": time.strftime("%Y-%m-%d %H:%M:%S"),
+                      "wall_seconds": time.perf_counter() - start, "cases": [r.to_dict() for r in results]})
+    print(f"{len(results) - len(failed)} of {len(results)} cases within tolerance in "
+          f"{time.perf_counter() - start:.0f} s; wrote {path}")
+    return 1 if failed else 0
+
+
 def cmd_info(args) -> int:
     if args.keys:
         from .scene import describe_keys
@@ -116,7 +145,8 @@ def cmd_info(args) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    return {"run": cmd_run, "bench": cmd_bench, "info": cmd_info}[args.command](args)
+    commands = {"run": cmd_run, "bench": cmd_bench, "validate": cmd_validate, "info": cmd_info}
+    return commands[args.command](args)
 
 
 if __name__ == "__main__":

@@ -58,9 +58,11 @@ class Derived:
     fluid: FluidParameters
     numbers: dict[str, float] = field(default_factory=dict)
     warnings: tuple[str, ...] = ()
+    sphere_centres: tuple[tuple[float, float, float], ...] = ()
 
     def to_dict(self) -> dict:
-        return {"fluid": asdict(self.fluid), "numbers": dict(self.numbers), "warnings": list(self.warnings)}
+        return {"fluid": asdict(self.fluid), "numbers": dict(self.numbers), "warnings": list(self.warnings),
+                "sphere_centres": [list(c) for c in self.sphere_centres]}
 
 
 def relaxation_rates(tau: float, collision: str, magic: float) -> tuple[float, float]:
@@ -153,10 +155,49 @@ def derive(scene: Scene) -> Derived:
         if wall_speed_max > 0.0:
             numbers["wall_reynolds"] = wall_speed_max * scene.domain.shape[axis] / nu
 
+    centres: tuple = ()
+    if scene.spheres is not None:
+        centres = derive_spheres(scene, nu, numbers, warnings, speeds)
+        expected = max(speeds)
+        numbers["mach"] = math.sqrt(3.0) * expected
+
     fluid = FluidParameters(tau=tau, viscosity=nu, omega_plus=omega_plus, omega_minus=omega_minus,
                             collision=collision, magic=(1.0 / omega_plus - 0.5) * (1.0 / omega_minus - 0.5),
                             body_force=tuple(float(b) for b in body), wall_axis=axis,
                             wall_lower_velocity=tuple(float(v) for v in lower),
                             wall_upper_velocity=tuple(float(v) for v in upper), shear_rate=shear_rate,
                             expected_max_speed=expected)
-    return Derived(fluid=fluid, numbers=numbers, warnings=tuple(warnings))
+    return Derived(fluid=fluid, numbers=numbers, warnings=tuple(warnings), sphere_centres=centres)
+
+
+def derive_spheres(scene: Scene, nu: float, numbers: dict, warnings: list[str], speeds: list[float]) -> tuple:
+    """Sphere layout, its checks, and the sphere numbers (radius in lattice units, particle Reynolds numbers)."""
+    from .layout import check_sphere_layout, sphere_centres
+    from .markers import default_marker_count
+
+    spec, src = scene.spheres, scene.source
+    centres = sphere_centres(scene)
+    warnings.extend(check_sphere_layout(scene, centres))
+    if spec.internal_fluid == "rigid" and spec.density_ratio <= 1.0:
+        raise SceneError(src, "spheres.density_ratio", spec.density_ratio, "must be > 1 with internal_fluid = "
+                         "'rigid' (the effective mass (rho_s - rho_f) V vanishes); use internal_fluid = 'integrate'")
+    if spec.internal_fluid == "rigid" and spec.density_ratio < 1.2:
+        warnings.append(f"density ratio {spec.density_ratio} with the rigid-body approximation: unstable below about "
+                        "1.2 (METHOD.md §8); use spheres.internal_fluid = 'integrate'")
+    if spec.internal_fluid == "integrate" and spec.density_ratio < 0.3:
+        warnings.append(f"density ratio {spec.density_ratio}: direct internal-fluid integration is reported stable "
+                        "down to about 0.3 only")
+    if spec.retraction >= spec.radius - 1.0:
+        raise SceneError(src, "spheres.retraction", spec.retraction, "must leave a marker radius above 1")
+    spin = math.hypot(*spec.angular_velocity) * spec.radius
+    speed = math.hypot(*spec.velocity) + spin
+    check_speed(src, "spheres.velocity" if spin == 0.0 else "spheres.angular_velocity",
+                list(spec.velocity if spin == 0.0 else spec.angular_velocity), speed)
+    speeds.append(speed)
+    numbers["sphere_count"] = len(centres)
+    numbers["sphere_radius"] = spec.radius
+    numbers["markers_per_sphere"] = spec.markers or default_marker_count(spec.radius, spec.retraction)
+    numbers["density_ratio"] = spec.density_ratio
+    if speed > 0.0:
+        numbers["particle_reynolds"] = 2.0 * spec.radius * speed / nu
+    return tuple(tuple(float(v) for v in c) for c in centres)

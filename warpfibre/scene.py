@@ -46,9 +46,14 @@ def _show(value: Any) -> str:
 
 
 def key(default: Any, doc: str, *, gt: float | None = None, ge: float | None = None, lt: float | None = None,
-        le: float | None = None, choices: tuple | None = None, length: int | None = None) -> Any:
-    """Declare a scene key: its default, meaning (with units) and allowed values."""
-    meta = {"doc": doc, "gt": gt, "ge": ge, "lt": lt, "le": le, "choices": choices, "length": length}
+        le: float | None = None, choices: tuple | None = None, length: int | None = None,
+        item_length: int | None = None) -> Any:
+    """Declare a scene key: its default, meaning (with units) and allowed values.
+
+    length: a fixed-length list (a vector); item_length: a list of any length of such vectors.
+    """
+    meta = {"doc": doc, "gt": gt, "ge": ge, "lt": lt, "le": le, "choices": choices, "length": length,
+            "item_length": item_length}
     return field(default=default, metadata=meta)
 
 
@@ -119,6 +124,38 @@ class Shear:
 
 
 @dataclass(frozen=True)
+class Spheres:
+    """[spheres]: rigid spheres coupled to the fluid through an immersed boundary (METHOD.md §2-3)."""
+
+    radius: float = key(6.0, "sphere radius a (lattice units)", ge=3.0, le=64.0)
+    density_ratio: float = key(3.0, "solid over fluid density rho_s/rho_f", gt=0.0, le=1000.0)
+    positions: tuple[tuple[float, ...], ...] = key((), "sphere centres [[x, y, z], ...] in node coordinates; empty: "
+                                                   "use arrangement and count", item_length=3)
+    arrangement: str = key("positions", "positions (as listed), lattice (count spheres on a cubic lattice filling "
+                           "the box) or random (count spheres without overlap, seeded by run.seed)",
+                           choices=("positions", "lattice", "random"))
+    count: int = key(0, "number of spheres for the lattice and random arrangements", ge=0, le=100000)
+    velocity: tuple[float, ...] = key((0.0, 0.0, 0.0), "initial (or prescribed) velocity of every sphere", length=3)
+    angular_velocity: tuple[float, ...] = key((0.0, 0.0, 0.0), "initial (or prescribed) angular velocity",
+                                              length=3)
+    translation: str = key("free", "free (moves with the loads), fixed (held at rest) or prescribed (moves at "
+                           "velocity)", choices=("free", "fixed", "prescribed"))
+    rotation: str = key("free", "free, fixed or prescribed (spins at angular_velocity)",
+                        choices=("free", "fixed", "prescribed"))
+    gravity: tuple[float, ...] = key((0.0, 0.0, 0.0), "gravitational acceleration; spheres feel (rho_s - rho_f) V g",
+                                     length=3)
+    markers: int = key(0, "markers per sphere; 0: about one per lattice spacing, pi/3 (12 R_L^2 + 1)", ge=0)
+    retraction: float = key(0.4, "inward retraction r_d of the marker shell, R_L = a - r_d (calibrated at a = 6, "
+                            "tau = 1: drag radius 1.004 a, torque radius 0.996 a)",
+                            ge=0.0, le=1.0)
+    delta: str = key("roma", "regularised delta kernel: roma (3-point) or peskin (4-point)", choices=("roma", "peskin"))
+    iterations: int = key(2, "multi-direct forcing iterations per step", ge=1, le=10)
+    internal_fluid: str = key("integrate", "integrate (the fluid momentum inside each sphere, stable down to density "
+                              "ratio ~0.3) or rigid (rigid-body approximation, unstable below ~1.2)",
+                              choices=("integrate", "rigid"))
+
+
+@dataclass(frozen=True)
 class Initial:
     """[initial]: the starting velocity field (density 1)."""
 
@@ -149,6 +186,7 @@ class Scene:
     walls: Walls = Walls()
     flow: Flow | None = None
     shear: Shear | None = None
+    spheres: Spheres | None = None
     initial: Initial = Initial()
     run: Run = Run()
     source: str = "<defaults>"
@@ -189,6 +227,8 @@ def _allowed_text(annotation: Any, meta: dict) -> str:
     noun = {int: "an integer", float: "a number", str: "a string", bool: "true or false"}[base]
     if meta.get("length"):
         noun = f"a list of {meta['length']} {'integers' if base is int else 'numbers'}"
+    if meta.get("item_length"):
+        noun = f"a list of [{', '.join('x y z'.split()[:meta['item_length']])}] lists of numbers"
     if meta.get("choices"):
         noun = "one of " + ", ".join(repr(c) for c in meta["choices"])
     bounds = " and ".join(f"{op} {meta[k]}" for k, op in (("gt", ">"), ("ge", ">="), ("lt", "<"), ("le", "<="))
@@ -203,7 +243,7 @@ def _base_type(annotation: Any) -> type:
     if typing.get_origin(annotation) in (typing.Union, types.UnionType):
         return _base_type(args[0])
     if typing.get_origin(annotation) is tuple:
-        return args[0]
+        return _base_type(args[0])
     return annotation
 
 
@@ -241,7 +281,12 @@ def _read_section(cls: type, table: Any, section: str, source: str):
         meta, annotation = fields[name].metadata, hints[name]
         base = _base_type(annotation)
         try:
-            if meta.get("length"):
+            if meta.get("item_length"):
+                if not isinstance(raw, list) or not all(isinstance(v, list) and len(v) == meta["item_length"]
+                                                        for v in raw):
+                    raise TypeError
+                value = tuple(tuple(_coerce_scalar(c, base) for c in v) for v in raw)
+            elif meta.get("length"):
                 if not isinstance(raw, list) or len(raw) != meta["length"]:
                     raise TypeError
                 value = tuple(_coerce_scalar(v, base) for v in raw)
@@ -249,7 +294,8 @@ def _read_section(cls: type, table: Any, section: str, source: str):
                 value = _coerce_scalar(raw, base)
         except TypeError:
             raise SceneError(source, where, raw, _allowed_text(annotation, meta)) from None
-        scalars = value if isinstance(value, tuple) else (value,)
+        scalars = tuple(c for v in value for c in v) if meta.get("item_length") else (
+            value if isinstance(value, tuple) else (value,))
         if base in (int, float) and not all(_check_bounds(v, meta) for v in scalars):
             raise SceneError(source, where, raw, _allowed_text(annotation, meta))
         if meta.get("choices") and value not in meta["choices"]:

@@ -87,8 +87,13 @@ class Simulation:
         self.scene = scene
         self.derived = derived or derive(scene)
         self.device = device
-        self.fluid = Fluid(self.derived.fluid, scene.domain.shape, device)
+        self.fluid = Fluid(self.derived.fluid, scene.domain.shape, device, force_field=scene.spheres is not None)
         self.fluid.initialise(initial_velocity(scene, self.derived), initial_density(scene))
+        self.spheres = None
+        if scene.spheres is not None:
+            from .spheres import SphereSystem
+
+            self.spheres = SphereSystem(scene.spheres, np.array(self.derived.sphere_centres), self.fluid)
         self.step_index = 0
         self.capture = wp.get_device(device).is_cuda if capture is None else capture
         self._graph = None
@@ -96,7 +101,11 @@ class Simulation:
     # -- the step ------------------------------------------------------------------------------------------------
     def step(self) -> None:
         """One time step, in the order of METHOD.md §3.3 (only the parts this scene has)."""
-        self.fluid.step()
+        if self.spheres is not None:
+            self.spheres.couple()  # IB forcing into the force field, hydrodynamic loads, rigid-body update
+        self.fluid.step()  # fused collide-stream with the total Guo force
+        if self.spheres is not None:
+            self.spheres.release()  # clear the IB force the fluid step has used
 
     def advance(self, steps: int) -> None:
         """Advance by a number of steps (graph replay on CUDA, eager elsewhere)."""

@@ -1,0 +1,146 @@
+"""Rigid-body update of the spheres (METHOD.md §3.1-3.2), float64, one thread per sphere.
+
+Velocities are advanced with the immersed-boundary reaction treated implicitly in the particle
+velocity: the marker forces of this step were computed for the old velocity (U, Omega); had they been
+computed for the new one, each marker would have pushed the fluid by a further 2 rho_l dV_l
+(dU + dOmega x r_l). Moving that term to the left-hand side gives the 6x6 system
+
+    (M + m_c) dU - [s_c]x dOmega            = dt F
+    [s_c]x dU    + (I 1 + J_c) dOmega       = dt T
+
+with the marker coupling moments m_c, s_c, J_c (kernels.ibm.marker_loads). The fluid then receives
+the matching marker increments (kernels.ibm.implicit_marker_correction), so momentum stays balanced.
+Explicit coupling is unstable once the fluid shell the markers drive has an inertia comparable to the
+particle's (small, light spheres; rotation first, since I = 2/5 M a^2 while the shell's is 2/3 m a^2);
+the implicit form is not. Positions and orientations then advance with the new velocities
+(semi-implicit Euler); q (body to world) by the exact rotation of angle |Omega| dt, renormalised.
+"""
+
+import warp as wp
+
+from .ibm import sphere_loads
+
+#: Motion modes per degree-of-freedom set (translation, rotation).
+FREE = 0
+FIXED = 1
+PRESCRIBED = 2
+
+
+@wp.func
+def rotate_quaternion(q: wp.quatd, omega: wp.vec3d, dt: wp.float64):
+    """exp(dt Omega / 2) (x) q, renormalised."""
+    rate = wp.length(omega)
+    result = q
+    if rate > wp.float64(0.0):
+        half = wp.float64(0.5) * rate * dt
+        axis = omega / rate
+        sh = wp.sin(half)
+        dq = wp.quatd(axis[0] * sh, axis[1] * sh, axis[2] * sh, wp.cos(half))
+        result = wp.normalize(dq * q)
+    return result
+
+
+@wp.func
+def skew(v: wp.vec3d):
+    """[v]x, the matrix of v x (.)."""
+    zero = wp.float64(0.0)
+    return wp.mat33d(zero, -v[2], v[1], v[2], zero, -v[0], -v[1], v[0], zero)
+
+
+@wp.kernel(enable_backward=False)
+def update_sphere_velocities(
+    marker_position: wp.array(dtype=wp.vec3),
+    marker_force: wp.array(dtype=wp.vec3),
+    marker_volume: wp.array(dtype=wp.float32),
+    marker_density: wp.array(dtype=wp.float32),
+    marker_offset: wp.array(dtype=wp.int32),
+    sphere_position: wp.array(dtype=wp.vec3d),
+    internal_linear: wp.array(dtype=wp.vec3d),
+    internal_angular: wp.array(dtype=wp.vec3d),
+    internal_linear_previous: wp.array(dtype=wp.vec3d),
+    internal_angular_previous: wp.array(dtype=wp.vec3d),
+    external_force: wp.array(dtype=wp.vec3d),
+    translational_mass: wp.array(dtype=wp.float64),
+    rotational_inertia: wp.array(dtype=wp.float64),
+    translation_mode: wp.array(dtype=wp.int32),
+    rotation_mode: wp.array(dtype=wp.int32),
+    use_internal: int,
+    dt: wp.float64,
+    velocity: wp.array(dtype=wp.vec3d),
+    angular_velocity: wp.array(dtype=wp.vec3d),
+    velocity_change: wp.array(dtype=wp.vec3d),
+    angular_velocity_change: wp.array(dtype=wp.vec3d),
+    hydro_force: wp.array(dtype=wp.vec3d),
+    hydro_torque: wp.array(dtype=wp.vec3d),
+):
+    """New sphere velocities from this step's loads (implicit in the IB reaction, see the module docstring).
+
+    With use_internal = 1 (METHOD.md §2.6 (b)) the hydrodynamic load is the IB reaction plus the rate of
+    change of the fluid momentum inside the sphere, with the true masses; with 0 (rigid-body approximation
+    (a)) that term is left out and the masses must be the effective (rho_p - rho_f) V and (1 - rho_f/rho_p) I.
+    The IB reaction is summed here from the marker forces (kernels.ibm.sphere_loads). Records the velocity
+    changes (for the marker correction) and the step's hydrodynamic load, including its implicit part, and
+    keeps this step's internal momenta as the previous ones, zeroing the accumulators for the next step.
+    Launch dim: S.
+    """
+    s = wp.tid()
+    force, torque, coupling_mass, coupling_moment, coupling_inertia = sphere_loads(
+        s, marker_position, marker_force, marker_volume, marker_density, marker_offset, sphere_position[s]
+    )
+    if use_internal == 1:
+        force += (internal_linear[s] - internal_linear_previous[s]) / dt
+        torque += (internal_angular[s] - internal_angular_previous[s]) / dt
+        internal_linear_previous[s] = internal_linear[s]
+        internal_angular_previous[s] = internal_angular[s]
+    zero = wp.vec3d(wp.float64(0.0))
+    internal_linear[s] = zero  # kernels.ibm.internal_momentum accumulates into these next step
+    internal_angular[s] = zero
+    du = zero
+    dw = zero
+    mass = translational_mass[s] + coupling_mass
+    inertia = rotational_inertia[s] * wp.identity(n=3, dtype=wp.float64) + coupling_inertia
+    free_t = translation_mode[s] == FREE
+    free_r = rotation_mode[s] == FREE
+    load = dt * (force + external_force[s])
+    spin = dt * torque
+    if free_t and free_r:
+        sk = skew(coupling_moment)
+        dw = wp.inverse(inertia + sk * sk / mass) * (spin - sk * load / mass)
+        du = (load + sk * dw) / mass
+    elif free_t:
+        du = load / mass
+    elif free_r:
+        dw = wp.inverse(inertia) * spin
+    v = velocity[s] + du
+    w = angular_velocity[s] + dw
+    if translation_mode[s] == FIXED:
+        v = zero
+    if rotation_mode[s] == FIXED:
+        w = zero
+    velocity[s] = v
+    angular_velocity[s] = w
+    velocity_change[s] = du
+    angular_velocity_change[s] = dw
+    # the hydrodynamic load the sphere felt, its implicit part included
+    if free_t:
+        hydro_force[s] = du * translational_mass[s] / dt - external_force[s]
+    else:
+        hydro_force[s] = force
+    if free_r:
+        hydro_torque[s] = rotational_inertia[s] * dw / dt
+    else:
+        hydro_torque[s] = torque
+
+
+@wp.kernel(enable_backward=False)
+def move_spheres(
+    velocity: wp.array(dtype=wp.vec3d),
+    angular_velocity: wp.array(dtype=wp.vec3d),
+    dt: wp.float64,
+    position: wp.array(dtype=wp.vec3d),
+    orientation: wp.array(dtype=wp.quatd),
+):
+    """x += dt U, q <- exp(dt Omega / 2) (x) q. Launch dim: S."""
+    s = wp.tid()
+    position[s] = position[s] + dt * velocity[s]
+    orientation[s] = rotate_quaternion(orientation[s], angular_velocity[s], dt)

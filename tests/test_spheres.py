@@ -1,0 +1,104 @@
+"""Spheres coupled through the immersed boundary (METHOD.md §2-3, §7.2, §7.4), CPU device, small radii."""
+
+import numpy as np
+import pytest
+
+from warpfibre.derive import derive
+from warpfibre.scene import SceneError, scene_from_dict
+from warpfibre.simulation import Simulation
+from warpfibre.validate import fixed_sphere_drag, sphere_in_shear, spinning_sphere
+
+
+def test_spinning_sphere_torque(device):
+    """T = -8 pi mu a^3 Omega: the torque radius is within 3 % of a at a = 4 (2 % is the a = 6 target)."""
+    r = spinning_sphere(4.0, 32, device, steps=500, tolerance=0.03)
+    assert r.passed, r
+
+
+def test_fixed_sphere_drag_against_hasimoto(device):
+    """Drag on a fixed sphere in a periodic box: the drag radius is within 3 % of a at a = 4."""
+    r = fixed_sphere_drag(4.0, 32, device, steps=800, tolerance=0.03)
+    assert r.passed, r
+
+
+def test_torque_free_sphere_spins_at_half_the_shear_rate(device):
+    """Omega = shear rate / 2 within 1 % (a = 3 on the mid-plane between moving walls)."""
+    r = sphere_in_shear(3.0, 24, 32, device, steps=2100, tolerance=0.01)
+    assert r.passed, r
+
+
+@pytest.mark.parametrize("internal_fluid", ["integrate", "rigid"])
+def test_fluid_plus_sphere_momentum_is_conserved(device, internal_fluid):
+    """Periodic box, no external force, a moving and spinning sphere: total momentum is conserved to float32
+    round-off (the fluid momentum changes by ~10 % of the total while the sphere slows down)."""
+    scene = scene_from_dict({"domain": {"shape": [20, 20, 20]}, "fluid": {"tau": 0.8},
+                             "spheres": {"radius": 4.0, "positions": [[9.3, 9.6, 9.5]], "velocity": [0.01, 0.002, 0],
+                                         "angular_velocity": [0, 0, 0.001], "internal_fluid": internal_fluid}})
+    sim = Simulation(scene, device)
+
+    def total():
+        return np.array(sim.diagnostics().momentum) + sim.spheres.momentum()
+
+    p0 = total()
+    u0 = sim.spheres.state()["velocity"][0].copy()
+    sim.advance(300)
+    assert np.linalg.norm(sim.spheres.state()["velocity"][0]) < 0.5 * np.linalg.norm(u0)  # it did slow down
+    assert np.linalg.norm(total() - p0) < 1e-5 * np.linalg.norm(p0)
+
+
+def test_neutrally_buoyant_sphere_is_stable(device):
+    """Density ratio 1.0 with the internal-fluid integration: a released sphere slows down smoothly, no blow-up."""
+    scene = scene_from_dict({"domain": {"shape": [20, 20, 20]}, "fluid": {"tau": 0.8},
+                             "spheres": {"radius": 4.0, "density_ratio": 1.0, "positions": [[9.5, 9.5, 9.5]],
+                                         "velocity": [0.01, 0, 0], "angular_velocity": [0, 0.002, 0]}})
+    sim = Simulation(scene, device)
+    speeds = []
+    for _ in range(6):
+        sim.advance(50)
+        state = sim.spheres.state()
+        assert np.all(np.isfinite(state["velocity"])) and np.all(np.isfinite(state["angular_velocity"]))
+        speeds.append(np.linalg.norm(state["velocity"][0]))
+    assert speeds[-1] < speeds[0] < 0.01
+    assert sim.diagnostics().max_speed < 0.02
+
+
+def test_explicitly_unstable_case_is_stable_with_the_implicit_update(device):
+    """A light small sphere spinning freely (rho_s/rho_f = 0.5, a = 3): spin decays, nothing diverges."""
+    scene = scene_from_dict({"domain": {"shape": [16, 16, 16]}, "fluid": {"tau": 1.0},
+                             "spheres": {"radius": 3.0, "density_ratio": 0.5, "positions": [[7.5, 7.5, 7.5]],
+                                         "translation": "free", "angular_velocity": [0, 0, 2e-3]}})
+    sim = Simulation(scene, device)
+    sim.advance(200)
+    w = sim.spheres.state()["angular_velocity"][0]
+    assert np.all(np.isfinite(w)) and abs(w[2]) < 2e-3
+
+
+def test_scene_without_spheres_reads_no_force_field(device):
+    sim = Simulation(scene_from_dict({"domain": {"shape": [4, 4, 4]}}), device)
+    assert sim.spheres is None and not sim.fluid.has_force_field and sim.fluid.force_field.size == 0
+
+
+@pytest.mark.parametrize("spheres, domain, key, text", [
+    ({"positions": [[10, 10, 10], [14, 10, 10]]}, {}, "spheres.positions[1]", "must not overlap"),
+    ({"positions": [[10, 10, 4]]}, {"walls": "z"}, "spheres.positions[0]", "from the walls"),
+    ({"positions": [[10, 10, 10]], "density_ratio": 1.0, "internal_fluid": "rigid"}, {}, "spheres.density_ratio",
+     "must be > 1"),
+    ({"positions": [[10, 10, 10]], "angular_velocity": [0, 0, 0.05]}, {}, "spheres.angular_velocity", "Mach"),
+    ({"positions": [[30, 10, 10]]}, {}, "spheres.positions[0]", "inside the box"),
+    ({"arrangement": "random", "count": 500}, {}, "spheres.count", "without overlap"),
+])
+def test_bad_sphere_layouts_are_refused(spheres, domain, key, text):
+    data = {"domain": {"shape": [24, 24, 24], **domain}, "spheres": {"radius": 4.0, **spheres}}
+    with pytest.raises(SceneError) as error:
+        derive(scene_from_dict(data, "s.toml"))
+    assert str(error.value).startswith(f"s.toml: {key} = ") and text in str(error.value)
+
+
+def test_sphere_generators_are_seeded_and_non_overlapping():
+    data = {"domain": {"shape": [48, 48, 48]}, "spheres": {"radius": 4.0, "arrangement": "random", "count": 12},
+            "run": {"seed": 7}}
+    a = derive(scene_from_dict(data)).sphere_centres
+    assert a == derive(scene_from_dict(data)).sphere_centres and len(a) == 12
+    lattice = derive(scene_from_dict({"domain": {"shape": [48, 48, 48]},
+                                      "spheres": {"radius": 4.0, "arrangement": "lattice", "count": 8}}))
+    assert len(lattice.sphere_centres) == 8

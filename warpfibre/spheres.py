@@ -1,0 +1,203 @@
+"""Rigid spheres coupled to the fluid by multi-direct immersed-boundary forcing (METHOD.md §2-3).
+
+State on the device (S spheres, M markers; float64 for the particle dynamics, METHOD.md §1.4):
+    position, velocity, angular_velocity (S,) vec3d; orientation (S,) quatd (body to world)
+    hydro_force, hydro_torque (S,) vec3d: the hydrodynamic load of the last step
+    marker_direction (M,) vec3 unit vectors; marker_sphere (M,) int32; markers of sphere s are contiguous
+One call of `couple(fluid)` per step, before the fluid step, does (all launches, graph-capturable):
+    box origins -> pre-IB moments in the sphere boxes -> marker positions ->
+    N_s x (interpolate + force increment, spread) -> sphere loads (-sum F dV, torque) ->
+    internal fluid momentum (option b) -> rigid-body update.
+`release(fluid)` after the fluid step clears the force field over the boxes.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .fluid import Fluid, wp
+from .kernels import ibm, rigid
+from .markers import default_marker_count, fibonacci_directions, marker_volume
+from .scene import Spheres
+
+MODES = {"free": rigid.FREE, "fixed": rigid.FIXED, "prescribed": rigid.PRESCRIBED}
+
+
+@dataclass(frozen=True)
+class SphereProperties:
+    """Derived per-sphere constants (lattice units)."""
+
+    radius: float
+    marker_radius: float
+    marker_count: int
+    marker_volume: float
+    mass: float  # rho_s V
+    inertia: float  # (2/5) M a^2
+    fluid_mass: float  # rho_f V (rho_f = 1)
+
+    @classmethod
+    def of(cls, spec: Spheres) -> SphereProperties:
+        volume = 4.0 / 3.0 * math.pi * spec.radius ** 3
+        mass = spec.density_ratio * volume
+        count = spec.markers or default_marker_count(spec.radius, spec.retraction)
+        return cls(radius=spec.radius, marker_radius=spec.radius - spec.retraction, marker_count=count,
+                   marker_volume=marker_volume(spec.radius, spec.retraction, count), mass=mass,
+                   inertia=0.4 * mass * spec.radius ** 2, fluid_mass=volume)
+
+
+class SphereSystem:
+    """Spheres of one scene (or batch) on the device, and their immersed-boundary coupling to a Fluid.
+
+    Args:
+        spec: the [spheres] section.
+        centres: (S, 3) initial positions.
+        fluid: the Fluid they are coupled to (must have a force field).
+        scene_index: (S,) scene of each sphere in a batch (zeros for one scene).
+    """
+
+    def __init__(self, spec: Spheres, centres: np.ndarray, fluid: Fluid, scene_index: np.ndarray | None = None):
+        if not fluid.has_force_field:
+            raise ValueError("spheres need a fluid with a force field")
+        self.spec = spec
+        self.fluid = fluid
+        self.device = device = fluid.device
+        self.properties = p = SphereProperties.of(spec)
+        self.count = s_count = len(centres)
+        self.marker_total = m_count = s_count * p.marker_count
+        scenes = np.zeros(s_count, np.int32) if scene_index is None else np.asarray(scene_index, np.int32)
+
+        def array(values, dtype):
+            return wp.array(np.asarray(values), dtype=dtype, device=device)
+
+        self.position = array(centres.astype(np.float64), wp.vec3d)
+        self.velocity = array(np.tile(np.array(spec.velocity, np.float64), (s_count, 1)), wp.vec3d)
+        self.angular_velocity = array(np.tile(np.array(spec.angular_velocity, np.float64), (s_count, 1)), wp.vec3d)
+        self.orientation = array(np.tile([0.0, 0.0, 0.0, 1.0], (s_count, 1)), wp.quatd)
+        self.hydro_force = wp.zeros(s_count, dtype=wp.vec3d, device=device)
+        self.hydro_torque = wp.zeros(s_count, dtype=wp.vec3d, device=device)
+        self.sphere_scene = array(scenes, wp.int32)
+        self.sphere_radius = array(np.full(s_count, p.radius), wp.float64)
+        self.marker_radius = array(np.full(s_count, p.marker_radius, np.float32), wp.float32)
+        self.marker_sphere = array(np.repeat(np.arange(s_count, dtype=np.int32), p.marker_count), wp.int32)
+        self.marker_offset = array(np.arange(s_count + 1, dtype=np.int32) * p.marker_count, wp.int32)
+        directions = np.tile(fibonacci_directions(p.marker_count), (s_count, 1)).astype(np.float32)
+        self.marker_direction = array(directions, wp.vec3)
+        self.marker_volume = array(np.full(m_count, p.marker_volume, np.float32), wp.float32)
+        self.marker_position = wp.zeros(m_count, dtype=wp.vec3, device=device)
+        self.marker_force = wp.zeros(m_count, dtype=wp.vec3, device=device)
+        self.marker_increment = wp.zeros(m_count, dtype=wp.vec3, device=device)
+        self.marker_density = wp.zeros(m_count, dtype=wp.float32, device=device)
+        self.velocity_change = wp.zeros(s_count, dtype=wp.vec3d, device=device)
+        self.angular_velocity_change = wp.zeros(s_count, dtype=wp.vec3d, device=device)
+        self.internal_linear = wp.zeros(s_count, dtype=wp.vec3d, device=device)
+        self.internal_angular = wp.zeros(s_count, dtype=wp.vec3d, device=device)
+        self.internal_linear_previous = wp.zeros(s_count, dtype=wp.vec3d, device=device)
+        self.internal_angular_previous = wp.zeros(s_count, dtype=wp.vec3d, device=device)
+        self.use_internal = 1 if spec.internal_fluid == "integrate" else 0
+        if self.use_internal:
+            mass, inertia = p.mass, p.inertia
+        else:  # rigid-body approximation: effective inertia (METHOD.md §2.6 (a)); every other load uses it too
+            mass, inertia = p.mass - p.fluid_mass, p.inertia * (1.0 - 1.0 / spec.density_ratio)
+        self.translational_mass = array(np.full(s_count, mass), wp.float64)
+        self.rotational_inertia = array(np.full(s_count, inertia), wp.float64)
+        gravity = np.array(spec.gravity, np.float64) * (p.mass - p.fluid_mass)  # weight less buoyancy
+        self.external_force = array(np.tile(gravity, (s_count, 1)), wp.vec3d)
+        self.translation_mode = array(np.full(s_count, MODES[spec.translation], np.int32), wp.int32)
+        self.rotation_mode = array(np.full(s_count, MODES[spec.rotation], np.int32), wp.int32)
+
+        self.half_width = ibm.box_half_width(p.marker_radius)
+        self.width = ibm.box_width(p.marker_radius)
+        w = self.width
+        self.box_origin = wp.zeros(s_count, dtype=wp.vec3i, device=device)
+        self.box_density = wp.zeros((s_count, w, w, w), dtype=wp.float32, device=device)
+        self.box_velocity = wp.zeros((s_count, w, w, w), dtype=wp.vec3, device=device)
+        self._box_moments = ibm.box_moments_kernel(fluid.wall_axis)
+        self._forcing = ibm.marker_forcing_kernel(spec.delta)
+        self._spread = ibm.spread_increment_kernel(spec.delta)
+        self._correction = ibm.implicit_correction_kernel(spec.delta)
+        self.box_dim = (s_count, w, w, w)
+        if self.use_internal:  # start the internal-momentum history from the initial state
+            self._locate()
+            self._internal()
+            wp.copy(self.internal_linear_previous, self.internal_linear)
+            wp.copy(self.internal_angular_previous, self.internal_angular)
+            self.internal_linear.zero_()
+            self.internal_angular.zero_()
+
+    # -- one step ------------------------------------------------------------------------------------------------
+    def _locate(self) -> None:
+        """This step's boxes and the pre-IB moments in them, from the current populations."""
+        f = self.fluid
+        wp.launch(self._box_moments, dim=self.box_dim, device=self.device,
+                  inputs=[f.populations, self.position, self.half_width, self.sphere_scene, self.box_origin,
+                          f._body_force, f._wall_lower, f._wall_upper, *f.shape, self.box_density, self.box_velocity])
+
+    def _internal(self) -> None:
+        """Fluid momentum inside each sphere, accumulated into internal_linear / internal_angular (zero on entry)."""
+        wp.launch(ibm.internal_momentum, dim=self.box_dim, device=self.device,
+                  inputs=[self.box_origin, self.box_density, self.box_velocity, self.fluid.force_field, self.position,
+                          self.sphere_radius, self.sphere_scene, *self.fluid.shape, self.internal_linear,
+                          self.internal_angular])
+
+    def couple(self) -> None:
+        """IB forcing into the fluid's force field, the hydrodynamic loads, and the rigid-body update."""
+        f, dev = self.fluid, self.device
+        if self.count == 0:
+            return
+        self._locate()
+        for iteration in range(self.spec.iterations):
+            wp.launch(self._forcing, dim=self.marker_total, device=dev,
+                      inputs=[int(iteration == 0), self.marker_position, self.marker_sphere, self.marker_direction,
+                              self.marker_radius, self.position, self.velocity, self.angular_velocity,
+                              self.box_origin, self.box_density, self.box_velocity, f.force_field, self.sphere_scene,
+                              *f.shape, self.marker_force, self.marker_increment, self.marker_density])
+            self._spread_increments()
+        if self.use_internal:
+            self._internal()
+        wp.launch(rigid.update_sphere_velocities, dim=self.count, device=dev,
+                  inputs=[self.marker_position, self.marker_force, self.marker_volume, self.marker_density,
+                          self.marker_offset, self.position, self.internal_linear, self.internal_angular,
+                          self.internal_linear_previous, self.internal_angular_previous, self.external_force,
+                          self.translational_mass, self.rotational_inertia, self.translation_mode,
+                          self.rotation_mode, self.use_internal, 1.0, self.velocity, self.angular_velocity,
+                          self.velocity_change, self.angular_velocity_change, self.hydro_force, self.hydro_torque])
+        # the fluid follows the implicit part of the particle update (momentum balance)
+        wp.launch(self._correction, dim=self.marker_total, device=dev,
+                  inputs=[self.marker_position, self.marker_sphere, self.marker_density, self.marker_volume,
+                          self.position, self.sphere_scene, self.velocity_change, self.angular_velocity_change,
+                          *f.shape, self.marker_force, f.force_field])
+        wp.launch(rigid.move_spheres, dim=self.count, device=dev,
+                  inputs=[self.velocity, self.angular_velocity, 1.0, self.position, self.orientation])
+
+    def _spread_increments(self) -> None:
+        f = self.fluid
+        wp.launch(self._spread, dim=self.marker_total, device=self.device,
+                  inputs=[self.marker_position, self.marker_sphere, self.sphere_scene, self.marker_increment,
+                          self.marker_volume, *f.shape, f.force_field])
+
+    def release(self) -> None:
+        """Clear the IB force over the boxes of this step, after the fluid step has used it."""
+        if self.count:
+            wp.launch(ibm.clear_boxes, dim=self.box_dim, device=self.device,
+                      inputs=[self.box_origin, self.sphere_scene, *self.fluid.shape, self.fluid.force_field])
+
+    # -- looking at it -------------------------------------------------------------------------------------------
+    def state(self) -> dict[str, np.ndarray]:
+        """Host copies of the sphere state and last hydrodynamic loads."""
+        return {"position": self.position.numpy(), "velocity": self.velocity.numpy(),
+                "angular_velocity": self.angular_velocity.numpy(), "orientation": self.orientation.numpy(),
+                "hydro_force": self.hydro_force.numpy(), "hydro_torque": self.hydro_torque.numpy()}
+
+    def momentum(self) -> np.ndarray:
+        """Total particle momentum (3,) as the chosen internal-fluid treatment books it.
+
+        (b) integrate: M_p U_p minus the fluid momentum inside the spheres (which the fluid total counts).
+        (a) rigid: (M_p - rho_f V) U_p.
+        """
+        u = self.velocity.numpy().sum(axis=0)
+        if self.use_internal:
+            return self.properties.mass * u - self.internal_linear_previous.numpy().sum(axis=0)
+        return (self.properties.mass - self.properties.fluid_mass) * u
