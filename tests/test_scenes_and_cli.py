@@ -15,10 +15,14 @@ SCENARIOS = sorted((ROOT / "scenarios").glob("*.toml"))
 
 
 def small_overrides(path):
-    """Reduced size for a scenario: at most 12 nodes per axis, a few steps."""
+    """Reduced size for a scenario: at most 12 nodes per axis (spheres: a = 3 in 16 nodes), a few steps."""
     scene = load_scene(path)
-    shape = [min(n, 12) for n in scene.domain.shape]
-    return [f"domain.shape={shape}", "run.steps=6", "run.diagnostics_every=3"]
+    steps = ["run.steps=6", "run.diagnostics_every=3"]
+    if scene.spheres is None:
+        return [f"domain.shape={[min(n, 12) for n in scene.domain.shape]}", *steps]
+    shape = [min(n, 16) for n in scene.domain.shape]
+    centre = [n / 2 - 0.5 for n in shape]
+    return [f"domain.shape={shape}", "spheres.radius=3.0", f"spheres.positions=[{centre}]", *steps]
 
 
 @pytest.mark.parametrize("path", SCENARIOS, ids=lambda p: p.stem)
@@ -38,7 +42,7 @@ def test_quickstart_prints_summary_and_writes_results(tmp_path, device, capsys):
     out = capsys.readouterr().out
     assert code == 0
     assert "tau = 0.8" in out and "shear_reynolds" in out and "finished: 400 steps" in out
-    for name in ("run.json", "timeseries.csv", "fields.h5", "profile.csv"):
+    for name in ("run.json", "timeseries.csv", "snapshots/series.xdmf", "snapshots/snapshot_000400.h5", "profile.csv"):
         assert (tmp_path / name).exists()
     summary = json.loads((tmp_path / "run.json").read_text())["summary"]
     assert summary["profile_error"] < 0.01

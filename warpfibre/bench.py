@@ -121,3 +121,56 @@ def bench_lbm(device: str, sizes: list[int], seconds: float = 1.0, say=print) ->
             del fluid
     return {"benchmark": "lbm", "device": device, "device_name": wp.get_device(device).name,
             "copy_bandwidth_bytes_per_s": bandwidth, "cases": cases, "block_dim_tuning": tuning}
+
+
+def bench_spheres(device: str, size: int, count: int, radius: float, seconds: float = 1.0, say=print) -> dict:
+    """Step time of a periodic box with `count` free spheres against the bare LBM step of the same box.
+
+    The immersed-boundary stage is the difference of the two captured (CUDA) or eager (CPU) step times;
+    the per-kernel breakdown comes from timing each launch group eagerly with a device sync.
+    """
+    from .scene import scene_from_dict
+    from .simulation import Simulation
+
+    is_cuda = wp.get_device(device).is_cuda
+    data = {"domain": {"shape": [size] * 3}, "fluid": {"tau": 0.52},
+            "spheres": {"radius": radius, "arrangement": "random", "count": count, "velocity": [0.01, 0.0, 0.0]}}
+    sim = Simulation(scene_from_dict(data, "bench"), device, capture=is_cuda)
+    bare = Fluid(sim.fluid.parameters, (size,) * 3, device, force_field=True)
+    bare.initialise()
+    bare_step, _ = time_fluid_steps(bare, device, seconds, captured=is_cuda)
+    sim.advance(4)
+    wp.synchronize_device(device)
+    steps = max(4, int(seconds / max(bare_step, 1e-6)))
+    steps += steps % 2
+    best = np.inf
+    for _ in range(2):
+        start = time.perf_counter()
+        sim.advance(steps)
+        wp.synchronize_device(device)
+        best = min(best, (time.perf_counter() - start) / steps)
+    spheres = sim.spheres
+    stages = {}
+
+    def stage(name, fn, repeats=20):
+        wp.synchronize_device(device)
+        start = time.perf_counter()
+        for _ in range(repeats):
+            fn()
+        wp.synchronize_device(device)
+        stages[name] = (time.perf_counter() - start) / repeats * 1e3
+
+    stage("lbm (eager)", sim.fluid.step)
+    stage("ib coupling (eager)", spheres.couple)
+    stage("clear boxes (eager)", spheres.release)
+    ib = best - bare_step
+    say(f"{size}^3, {count} spheres of a = {radius:g} ({spheres.marker_total} markers) on {device}:")
+    say(f"  bare LBM step (force field) {bare_step * 1e3:.4f} ms, full step {best * 1e3:.4f} ms "
+        f"({'captured' if is_cuda else 'eager'}): immersed boundary {ib * 1e3:.4f} ms = "
+        f"{100 * ib / bare_step:.1f} % of the LBM step")
+    for name, ms in stages.items():
+        say(f"  {name:<24} {ms:.4f} ms")
+    return {"benchmark": "spheres", "device": device, "device_name": wp.get_device(device).name, "size": size,
+            "sphere_count": count, "radius": radius, "markers": spheres.marker_total, "captured": is_cuda,
+            "bare_lbm_ms": bare_step * 1e3, "step_ms": best * 1e3, "ib_ms": ib * 1e3,
+            "ib_percent_of_lbm": 100 * ib / bare_step, "eager_stages_ms": stages}

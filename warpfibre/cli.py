@@ -33,11 +33,14 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--quiet", action="store_true", help="print nothing but errors")
 
     bench = sub.add_parser("bench", help="measure speed against the copy-bandwidth roofline")
-    bench.add_argument("what", choices=["lbm"], help="what to benchmark")
+    bench.add_argument("what", choices=["lbm", "spheres"], help="what to benchmark: the fluid kernel, or the "
+                       "immersed-boundary stage of spheres against it")
     bench.add_argument("--sizes", default=None, help="cubic sizes, e.g. 128,256 (default: 128,256 on a GPU, 32,64 on "
                        "the CPU)")
     bench.add_argument("--device", default=None)
     bench.add_argument("--seconds", type=float, default=1.0, help="timing length per case")
+    bench.add_argument("--count", type=int, default=6, help="spheres (bench spheres)")
+    bench.add_argument("--radius", type=float, default=6.0, help="sphere radius (bench spheres)")
     bench.add_argument("--out", default="runs/bench", help="folder for the JSON result")
 
     validate = sub.add_parser("validate", help="physics cases against analytical and published values")
@@ -88,14 +91,21 @@ def cmd_bench(args) -> int:
     except ValueError as error:
         return _fail(str(error) if "device" in str(error) else f"--sizes {args.sizes!r} is refused: must be "
                      "comma-separated integers, e.g. 128,256")
-    from .bench import bench_lbm
+    from .bench import bench_lbm, bench_spheres
     from .output import write_json
 
     if sizes is None:
-        sizes = [128, 256] if device.startswith("cuda") else [32, 64]
+        sizes = ([128, 256] if device.startswith("cuda") else [32, 64]) if args.what == "lbm" else (
+            [128] if device.startswith("cuda") else [48])
     if any(n < 4 for n in sizes):
         return _fail(f"--sizes {args.sizes!r} is refused: each size must be >= 4")
-    result = bench_lbm(device, sizes, seconds=args.seconds)
+    if args.what == "lbm":
+        result = bench_lbm(device, sizes, seconds=args.seconds)
+    else:
+        try:
+            result = bench_spheres(device, sizes[0], args.count, args.radius, seconds=args.seconds)
+        except SceneError as error:
+            return _fail(str(error))
     result["date"] = time.strftime("%Y-%m-%d %H:%M:%S")
     from .runtime import versions
 

@@ -4,7 +4,8 @@ run stopped at any moment leaves only complete files.
 Layout of a run folder:
     run.json          resolved scene, derived lattice values, dimensionless numbers, versions, device, timings
     timeseries.csv    one row per diagnostics step (np.genfromtxt(..., names=True, delimiter=",") or pandas)
-    fields.h5         the final density and velocity, stored (nz, ny, nx[, 3]) as XDMF/ParaView expect
+    spheres.csv       per sphere and diagnostics step: position, velocity, angular velocity, force, torque
+    snapshots/        HDF5 snapshots (fields stored (nz, ny, nx[, 3]), spheres) and series.xdmf (warpfibre.snapshots)
     profile.csv/.png  the mean velocity across the walls against the exact solution, when the scene has one
 """
 
@@ -60,28 +61,6 @@ def write_csv(path: Path, rows: list[dict]) -> None:
         for row in rows:
             writer.writerow({k: (f"{v:.10g}" if isinstance(v, float) else v) for k, v in row.items()})
     atomic_write_bytes(path, buffer.getvalue().encode())
-
-
-def write_fields(path: Path, density: np.ndarray, velocity: np.ndarray, attributes: dict) -> None:
-    """Final fields: density (nx, ny, nz) and velocity (nx, ny, nz, 3), stored z-y-x major."""
-    import h5py
-
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        with h5py.File(tmp, "w") as h5:
-            opts = {"compression": "gzip", "shuffle": True}
-            h5.create_dataset("density", data=np.ascontiguousarray(density.transpose(2, 1, 0)), **opts)
-            h5.create_dataset("velocity", data=np.ascontiguousarray(velocity.transpose(2, 1, 0, 3)), **opts)
-            h5.attrs["axes"] = "z, y, x (velocity components x, y, z last)"
-            h5.attrs["units"] = "lattice units: spacing 1, time step 1, rest density 1"
-            for k, v in attributes.items():
-                h5.attrs[k] = json.dumps(_jsonable(v)) if isinstance(v, (dict, list, tuple)) else v
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 class RunDirectory:

@@ -11,9 +11,10 @@ import numpy as np
 
 from . import analytic
 from .derive import AXES, Derived
-from .output import RunDirectory, write_csv, write_fields, write_json
+from .output import RunDirectory, write_csv, write_json
 from .runtime import device_description, versions
 from .scene import Scene
+from .snapshots import SnapshotSeries
 
 
 class Progress:
@@ -97,6 +98,38 @@ def wall_profile(scene: Scene, derived: Derived, velocity: np.ndarray, t: float)
     return rows
 
 
+def sphere_table(sim) -> list[dict]:
+    """One row per sphere of its state and hydrodynamic load (empty without spheres)."""
+    if sim.spheres is None:
+        return []
+    state = sim.spheres.state()
+    rows = []
+    for s in range(sim.spheres.count):
+        row = {"step": sim.step_index, "sphere": s}
+        for name, key in (("position", "position"), ("velocity", "velocity"),
+                          ("angular_velocity", "angular_velocity"), ("force", "hydro_force"),
+                          ("torque", "hydro_torque")):
+            for axis, value in zip("xyz", state[key][s], strict=True):
+                row[f"{name}_{axis}"] = float(value)
+        rows.append(row)
+    return rows
+
+
+def write_snapshot(series, sim, attributes: dict):
+    """A snapshot of the current state (fields and spheres); returns the host fields (density, velocity)."""
+    density, velocity = sim.fields()
+    particles = None
+    if sim.spheres is not None:
+        state = sim.spheres.state()
+        particles = {"positions": state["position"], "velocity": state["velocity"],
+                     "angular_velocity": state["angular_velocity"], "orientation": state["orientation"],
+                     "radius": np.full(sim.spheres.count, sim.spheres.properties.radius),
+                     "hydro_force": state["hydro_force"], "hydro_torque": state["hydro_torque"]}
+    series.write(sim.step_index, float(sim.step_index), density, velocity, particles=particles,
+                 attributes=attributes)
+    return density, velocity
+
+
 def plot_profile(rows: list[dict], path: Path, title: str) -> bool:
     """Profile figure (matplotlib, Agg). Returns False if matplotlib is missing."""
     try:
@@ -140,26 +173,37 @@ def run_scene(scene: Scene, derived: Derived, device: str, out: Path, quiet: boo
     sim = Simulation(scene, device, derived)
     setup_seconds = time.perf_counter() - t0
     steps, every = scene.run.steps, scene.run.diagnostics_every
+    out_cfg = scene.output
+    snapshots = SnapshotSeries(run_dir.file("snapshots"), every=out_cfg.snapshot_every or max(steps, 1),
+                               fields=out_cfg.snapshot_fields, subsample=out_cfg.subsample)
+    attributes = {"scene": scene.to_dict(), "derived": derived.to_dict()}
     rows = [sim.diagnostics().as_row()]
+    sphere_rows = sphere_table(sim)
     progress = Progress(steps, scene.node_count) if not quiet else None
     t_run = time.perf_counter()
     status, message = "finished", ""
     try:
         while sim.step_index < steps:
-            sim.advance(min(every, steps - sim.step_index))
-            d = sim.diagnostics()
-            rows.append(d.as_row())
-            sim.check_health(d)
-            if progress:
-                progress.update(sim.step_index, f"max |u| = {d.max_speed:.3g}")
+            chunk = min(every, steps - sim.step_index)
+            if out_cfg.snapshot_every:
+                chunk = min(chunk, out_cfg.snapshot_every - sim.step_index % out_cfg.snapshot_every)
+            sim.advance(chunk)
+            if sim.step_index % every == 0 or sim.step_index == steps:
+                d = sim.diagnostics()
+                rows.append(d.as_row())
+                sphere_rows += sphere_table(sim)
+                sim.check_health(d)
+                if progress:
+                    progress.update(sim.step_index, f"max |u| = {d.max_speed:.3g}")
+            if out_cfg.snapshot_every and snapshots.due(sim.step_index) and sim.step_index < steps:
+                write_snapshot(snapshots, sim, attributes)
     except UnstableRunError as error:
         status, message = "unstable", str(error)
     run_seconds = time.perf_counter() - t_run
     write_csv(run_dir.file("timeseries.csv"), rows)
-
-    density, velocity = sim.fields()
-    write_fields(run_dir.file("fields.h5"), density, velocity,
-                 {"step": sim.step_index, "scene": scene.to_dict(), "derived": derived.to_dict()})
+    if sphere_rows:
+        write_csv(run_dir.file("spheres.csv"), sphere_rows)
+    density, velocity = write_snapshot(snapshots, sim, attributes)
     summary = {"status": status, "message": message, "steps": sim.step_index, "setup_seconds": setup_seconds,
                "run_seconds": run_seconds,
                "mlups": scene.node_count * sim.step_index / run_seconds / 1e6 if run_seconds > 0 else 0.0,
@@ -185,6 +229,7 @@ def run_scene(scene: Scene, derived: Derived, device: str, out: Path, quiet: boo
             "of the peak")
     if message:
         say(f"  {message}")
-    say(f"  results in {run_dir.path}/: run.json, timeseries.csv, fields.h5"
-        + (", profile.csv" if profile else "") + (", profile.png" if "profile_figure" in summary else ""))
+    say(f"  results in {run_dir.path}/: run.json, timeseries.csv" + (", spheres.csv" if sphere_rows else "")
+        + ", snapshots/ (HDF5 + series.xdmf for ParaView)" + (", profile.csv" if profile else "")
+        + (", profile.png" if "profile_figure" in summary else ""))
     return summary

@@ -177,6 +177,17 @@ class Run:
 
 
 @dataclass(frozen=True)
+class Output:
+    """[output]: what a run writes besides run.json and the time series."""
+
+    snapshot_every: int = key(0, "steps between snapshots (HDF5 + XDMF under snapshots/); 0: the final state only",
+                              ge=0)
+    snapshot_fields: str = key("full", "full (every node), slices (the three mid-planes) or subsample",
+                               choices=("full", "slices", "subsample"))
+    subsample: int = key(2, "keep every k-th node with snapshot_fields = subsample", ge=1)
+
+
+@dataclass(frozen=True)
 class Scene:
     """A whole scene. Optional sections are None when the scene leaves them out (the feature is off)."""
 
@@ -189,6 +200,7 @@ class Scene:
     spheres: Spheres | None = None
     initial: Initial = Initial()
     run: Run = Run()
+    output: Output = Output()
     source: str = "<defaults>"
 
     @property
