@@ -102,3 +102,56 @@ def test_sphere_generators_are_seeded_and_non_overlapping():
     lattice = derive(scene_from_dict({"domain": {"shape": [48, 48, 48]},
                                       "spheres": {"radius": 4.0, "arrangement": "lattice", "count": 8}}))
     assert len(lattice.sphere_centres) == 8
+
+
+def test_settling_sphere_reaches_the_stokes_hasimoto_velocity(device):
+    """Gravity with buoyancy: (rho_s - rho_f) V g = 6 pi mu a U K(phi) at terminal velocity, within 3 % (a = 4).
+
+    The fully periodic box carries the counter-force that keeps the mixture's momentum zero (derive.counter_force).
+    """
+    from warpfibre.validate import hasimoto_drag_factor
+
+    a, box, tau, ratio, g = 4.0, 32, 1.0, 3.0, 2e-6
+    scene = scene_from_dict({"domain": {"shape": [box] * 3}, "fluid": {"tau": tau},
+                             "spheres": {"radius": a, "density_ratio": ratio, "positions": [[15.5, 15.5, 15.5]],
+                                         "gravity": [0, 0, -g]}})
+    sim = Simulation(scene, device)
+    assert sim.derived.fluid.body_force[2] == pytest.approx((ratio - 1) * 4 / 3 * np.pi * a ** 3 * g / box ** 3)
+    sim.advance(1200)
+    d = sim.diagnostics()
+    relative = sim.spheres.state()["velocity"][0][2] - d.momentum[2] / d.mass
+    volume = 4 / 3 * np.pi * a ** 3
+    stokes = -(ratio - 1) * volume * g / (6 * np.pi * (tau - 0.5) / 3 * a * hasimoto_drag_factor(volume / box ** 3))
+    assert relative / stokes == pytest.approx(1.0, abs=0.03)
+
+
+def test_peskin_kernel_couples_too(device):
+    """The 4-point kernel couples too: its torque radius is within 4 % of a at a = 4 (measured 1.033 a). The wider
+    kernel smears the surface further out, and the retraction is calibrated for the Roma kernel."""
+    scene = scene_from_dict({"domain": {"shape": [28] * 3}, "fluid": {"tau": 1.0},
+                             "spheres": {"radius": 4.0, "delta": "peskin", "positions": [[13.5, 13.5, 13.5]],
+                                         "translation": "fixed", "rotation": "prescribed",
+                                         "angular_velocity": [1e-3, 0, 0]}})
+    sim = Simulation(scene, device)
+    sim.advance(400)
+    torque = sim.spheres.state()["hydro_torque"][0][0]
+    assert torque < 0
+    radius = (torque / (-8 * np.pi * (0.5 / 3) * 1e-3)) ** (1 / 3)
+    assert radius / 4.0 == pytest.approx(1.0, abs=0.04)
+
+
+def test_many_spheres_run_and_conserve_momentum(device):
+    """40 moving spheres (a = 3, random, seeded) in 40^3: all state finite, total momentum conserved."""
+    scene = scene_from_dict({"domain": {"shape": [40] * 3}, "fluid": {"tau": 0.8},
+                             "spheres": {"radius": 3.0, "arrangement": "random", "count": 40,
+                                         "velocity": [0.005, -0.003, 0.002]}, "run": {"seed": 3}})
+    sim = Simulation(scene, device)
+
+    def total():
+        return np.array(sim.diagnostics().momentum) + sim.spheres.momentum()
+
+    p0 = total()
+    sim.advance(30)
+    state = sim.spheres.state()
+    assert all(np.all(np.isfinite(v)) for v in state.values())
+    assert np.linalg.norm(total() - p0) < 1e-5 * np.linalg.norm(p0)

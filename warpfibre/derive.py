@@ -11,6 +11,8 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass, field
 
+import numpy as np
+
 from .scene import MACH_WARN_SPEED, Scene, SceneError, check_speed
 
 AXES = "xyz"
@@ -126,6 +128,8 @@ def derive(scene: Scene) -> Derived:
     if scene.initial.kind in ("taylor_green", "shear_wave"):
         speeds.append(scene.initial.amplitude)
     body = scene.fluid.body_force
+    if scene.spheres is not None and any(scene.spheres.gravity):
+        body = tuple(b + c for b, c in zip(body, counter_force(scene), strict=True))
     g = math.hypot(*body)
     if g > 0.0:
         if axis != NO_WALLS:
@@ -168,6 +172,23 @@ def derive(scene: Scene) -> Derived:
                             wall_upper_velocity=tuple(float(v) for v in upper), shear_rate=shear_rate,
                             expected_max_speed=expected)
     return Derived(fluid=fluid, numbers=numbers, warnings=tuple(warnings), sphere_centres=centres)
+
+
+def counter_force(scene: Scene) -> tuple[float, float, float]:
+    """Uniform force density on the fluid that balances the spheres' net weight along periodic directions.
+
+    In a periodic box nothing else holds the suspension up: without it fluid and spheres accelerate together
+    without bound. With it the mixture's momentum stays zero and a sphere settles at its terminal velocity
+    relative to the fluid (a hydrostatic pressure gradient, as a wall-bounded container would build).
+    """
+    from .layout import sphere_centres
+
+    spec = scene.spheres
+    count = len(sphere_centres(scene))
+    weight = (spec.density_ratio - 1.0) * 4.0 / 3.0 * math.pi * spec.radius ** 3 * count
+    volume = float(np.prod(scene.domain.shape))
+    wall = AXES.index(scene.domain.walls) if scene.domain.walls != "none" else NO_WALLS
+    return tuple(0.0 if i == wall else -weight * spec.gravity[i] / volume for i in range(3))
 
 
 def derive_spheres(scene: Scene, nu: float, numbers: dict, warnings: list[str], speeds: list[float]) -> tuple:

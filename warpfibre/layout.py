@@ -23,18 +23,20 @@ def sphere_centres(scene: Scene) -> np.ndarray:
         grid = np.stack(np.meshgrid(*[np.arange(per_axis)] * 3, indexing="ij"), -1).reshape(-1, 3)[:count]
         return (grid + 0.5) * box / per_axis - 0.5
     rng = np.random.default_rng(scene.run.seed)
-    centres: list[np.ndarray] = []
     wall = "xyz".index(scene.domain.walls) if scene.domain.walls != "none" else -1
     low, high = np.zeros(3) - 0.5, box - 0.5
     if wall >= 0:
         low[wall] += spec.radius + 2.0
         high[wall] -= spec.radius + 2.0
+    accepted = np.empty((0, 3))
     for _ in range(200 * count):
         c = rng.uniform(low, high)
-        if all(np.linalg.norm(periodic_difference(c - o, box)) >= 2 * spec.radius + 2.0 for o in centres):
-            centres.append(c)
-            if len(centres) == count:
-                return np.array(centres)
+        if len(accepted) == 0 or np.min(np.linalg.norm(periodic_difference(accepted - c, box), axis=1)) >= \
+                2 * spec.radius + 2.0:
+            accepted = np.vstack([accepted, c])
+            if len(accepted) == count:
+                return accepted
+    centres = accepted
     raise SceneError(scene.source, "spheres.count", count, f"must fit in the box without overlap: only "
                      f"{len(centres)} spheres of radius {spec.radius} found room (gap 2) in {200 * count} tries")
 
