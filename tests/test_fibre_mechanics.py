@@ -85,7 +85,8 @@ def test_bent_doublet_oscillates_at_the_bending_frequency():
         e1 = quat_rotate(state.orientation[0], fibres.b_plus0[0])
         e2 = -quat_rotate(state.orientation[1], fibres.b_minus0[1])
         signed.append(np.cross(e1, e2)[2] / (1.2 * A) ** 2)
-        kinetic = 0.5 * (mass[:, None] * state.velocity ** 2).sum() + 0.5 * INERTIA * (state.angular_velocity ** 2).sum()
+        kinetic = 0.5 * (mass[:, None] * state.velocity ** 2).sum() + 0.5 * INERTIA * (
+            state.angular_velocity ** 2).sum()
         energies.append(kinetic + result.bending_energy[0])
     crossings = np.nonzero(np.diff(np.sign(signed)) > 0)[0]
     period = np.diff(crossings).mean()
