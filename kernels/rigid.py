@@ -47,6 +47,76 @@ def skew(v: wp.vec3d):
     return wp.mat33d(zero, -v[2], v[1], v[2], zero, -v[0], -v[1], v[0], zero)
 
 
+@wp.func
+def step_loads(
+    s: int,
+    marker_position: wp.array(dtype=wp.vec3),
+    marker_force: wp.array(dtype=wp.vec3),
+    marker_volume: wp.array(dtype=wp.float32),
+    marker_density: wp.array(dtype=wp.float32),
+    marker_offset: wp.array(dtype=wp.int32),
+    sphere_position: wp.array(dtype=wp.vec3d),
+    internal_linear: wp.array(dtype=wp.vec3d),
+    internal_angular: wp.array(dtype=wp.vec3d),
+    internal_linear_previous: wp.array(dtype=wp.vec3d),
+    internal_angular_previous: wp.array(dtype=wp.vec3d),
+    use_internal: int,
+    dt: wp.float64,
+):
+    """Hydrodynamic load of sphere s this step and its marker coupling moments (m_c, s_c, J_c).
+
+    The IB reaction plus, with use_internal = 1, the rate of change of the fluid momentum inside the sphere;
+    this step's internal momenta become the previous ones and the accumulators are zeroed for the next step.
+    """
+    force, torque, coupling_mass, coupling_moment, coupling_inertia = sphere_loads(
+        s, marker_position, marker_force, marker_volume, marker_density, marker_offset, sphere_position[s]
+    )
+    if use_internal == 1:
+        force += (internal_linear[s] - internal_linear_previous[s]) / dt
+        torque += (internal_angular[s] - internal_angular_previous[s]) / dt
+        internal_linear_previous[s] = internal_linear[s]
+        internal_angular_previous[s] = internal_angular[s]
+    zero = wp.vec3d(wp.float64(0.0))
+    internal_linear[s] = zero  # kernels.ibm.internal_momentum accumulates into these next step
+    internal_angular[s] = zero
+    return force, torque, coupling_mass, coupling_moment, coupling_inertia
+
+
+@wp.kernel(enable_backward=False)
+def sphere_loads_and_masses(
+    marker_position: wp.array(dtype=wp.vec3),
+    marker_force: wp.array(dtype=wp.vec3),
+    marker_volume: wp.array(dtype=wp.float32),
+    marker_density: wp.array(dtype=wp.float32),
+    marker_offset: wp.array(dtype=wp.int32),
+    sphere_position: wp.array(dtype=wp.vec3d),
+    internal_linear: wp.array(dtype=wp.vec3d),
+    internal_angular: wp.array(dtype=wp.vec3d),
+    internal_linear_previous: wp.array(dtype=wp.vec3d),
+    internal_angular_previous: wp.array(dtype=wp.vec3d),
+    external_force: wp.array(dtype=wp.vec3d),
+    translational_mass: wp.array(dtype=wp.float64),
+    rotational_inertia: wp.array(dtype=wp.float64),
+    use_internal: int,
+    dt: wp.float64,
+    load_force: wp.array(dtype=wp.vec3d),
+    load_torque: wp.array(dtype=wp.vec3d),
+    effective_mass: wp.array(dtype=wp.float64),
+    effective_inertia: wp.array(dtype=wp.mat33d),
+):
+    """For the fibre path: each sphere's total load (hydrodynamic + external) and its effective mass M + m_c and
+    inertia I 1 + J_c of the implicit IB update (the s_c coupling, ~0 for a symmetric marker shell, is left out
+    so that translation and rotation stay separate in the joint solve). Launch dim: S."""
+    s = wp.tid()
+    force, torque, coupling_mass, coupling_moment, coupling_inertia = step_loads(
+        s, marker_position, marker_force, marker_volume, marker_density, marker_offset, sphere_position,
+        internal_linear, internal_angular, internal_linear_previous, internal_angular_previous, use_internal, dt)
+    load_force[s] = force + external_force[s]
+    load_torque[s] = torque
+    effective_mass[s] = translational_mass[s] + coupling_mass
+    effective_inertia[s] = rotational_inertia[s] * wp.identity(n=3, dtype=wp.float64) + coupling_inertia
+
+
 @wp.kernel(enable_backward=False)
 def update_sphere_velocities(
     marker_position: wp.array(dtype=wp.vec3),
@@ -84,17 +154,10 @@ def update_sphere_velocities(
     Launch dim: S.
     """
     s = wp.tid()
-    force, torque, coupling_mass, coupling_moment, coupling_inertia = sphere_loads(
-        s, marker_position, marker_force, marker_volume, marker_density, marker_offset, sphere_position[s]
-    )
-    if use_internal == 1:
-        force += (internal_linear[s] - internal_linear_previous[s]) / dt
-        torque += (internal_angular[s] - internal_angular_previous[s]) / dt
-        internal_linear_previous[s] = internal_linear[s]
-        internal_angular_previous[s] = internal_angular[s]
+    force, torque, coupling_mass, coupling_moment, coupling_inertia = step_loads(
+        s, marker_position, marker_force, marker_volume, marker_density, marker_offset, sphere_position,
+        internal_linear, internal_angular, internal_linear_previous, internal_angular_previous, use_internal, dt)
     zero = wp.vec3d(wp.float64(0.0))
-    internal_linear[s] = zero  # kernels.ibm.internal_momentum accumulates into these next step
-    internal_angular[s] = zero
     du = zero
     dw = zero
     mass = translational_mass[s] + coupling_mass

@@ -4,6 +4,7 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from conftest import ROOT
@@ -18,10 +19,15 @@ def small_overrides(path):
     """Reduced size for a scenario: at most 12 nodes per axis (spheres: a = 3 in 16 nodes), a few steps."""
     scene = load_scene(path)
     steps = ["run.steps=6", "run.diagnostics_every=3"]
-    if scene.spheres is None:
+    if scene.spheres is None and scene.fibres is None:
         return [f"domain.shape={[min(n, 12) for n in scene.domain.shape]}", *steps]
     shape = [min(n, 16) for n in scene.domain.shape]
     centre = [n / 2 - 0.5 for n in shape]
+    if scene.fibres is not None:  # two spheres of a = 3 along x
+        shape[0] = 32
+        centre = [n / 2 - 0.5 for n in shape]
+        return [f"domain.shape={shape}", "spheres.radius=3.0", "fibres.spheres=2", f"fibres.positions=[{centre}]",
+                "fibres.directions=[[1.0, 0.0, 0.0]]", *steps]
     return [f"domain.shape={shape}", "spheres.radius=3.0", f"spheres.positions=[{centre}]", *steps]
 
 
@@ -36,8 +42,8 @@ def test_every_scenario_runs_reduced(path, tmp_path, device, capsys):
     assert (tmp_path / "timeseries.csv").read_text().startswith("step,mass")
 
 
-def test_quickstart_prints_summary_and_writes_results(tmp_path, device, capsys):
-    code = main(["run", str(ROOT / "scenarios/quickstart.toml"), "--device", device, "--out", str(tmp_path),
+def test_shear_startup_prints_summary_and_writes_results(tmp_path, device, capsys):
+    code = main(["run", str(ROOT / "scenarios/shear_startup.toml"), "--device", device, "--out", str(tmp_path),
                  "--set", "run.steps=400"])
     out = capsys.readouterr().out
     assert code == 0
@@ -46,6 +52,19 @@ def test_quickstart_prints_summary_and_writes_results(tmp_path, device, capsys):
         assert (tmp_path / name).exists()
     summary = json.loads((tmp_path / "run.json").read_text())["summary"]
     assert summary["profile_error"] < 0.01
+
+
+def test_quickstart_fibre_reports_joints(tmp_path, device, capsys):
+    """The README's main job, shortened: a fibre in shear writes its joint angles and forces."""
+    code = main(["run", str(ROOT / "scenarios/quickstart.toml"), "--device", device, "--out", str(tmp_path),
+                 "--set", "run.steps=200"])
+    out = capsys.readouterr().out
+    assert code == 0 and "fibre 0: mean joint angle" in out
+    fibres = np.genfromtxt(tmp_path / "fibres.csv", delimiter=",", names=True)
+    joints = np.genfromtxt(tmp_path / "joints.csv", delimiter=",", names=True)
+    assert len(fibres) == 3 and len(joints) == 6  # steps 0, 100, 200; two joints each
+    assert np.all(np.isfinite(joints["force_magnitude"])) and joints["force_magnitude"][-1] > 0
+    assert fibres["psi_max_deg"][0] == pytest.approx(2 * np.degrees(np.arccos(1 / 1.2)))
 
 
 BAD = [
@@ -95,7 +114,7 @@ def test_override_unknown_key_and_bad_form(tmp_path, capsys):
 
 
 def test_overrides_apply_with_toml_values():
-    scene = load_scene(ROOT / "scenarios/quickstart.toml", ["fluid.tau=0.9", "domain.shape=[8,8,8]",
+    scene = load_scene(ROOT / "scenarios/shear_startup.toml", ["fluid.tau=0.9", "domain.shape=[8,8,8]",
                                                              "fluid.collision=bgk"])
     assert scene.fluid.tau == 0.9 and scene.domain.shape == (8, 8, 8) and scene.fluid.collision == "bgk"
 

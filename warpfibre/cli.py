@@ -44,7 +44,7 @@ def _parser() -> argparse.ArgumentParser:
     bench.add_argument("--out", default="runs/bench", help="folder for the JSON result")
 
     validate = sub.add_parser("validate", help="physics cases against analytical and published values")
-    validate.add_argument("suite", choices=["sphere"], help="which validation table")
+    validate.add_argument("suite", choices=["sphere", "doublet"], help="which validation table")
     validate.add_argument("--quick", action="store_true", help="small sizes on the CPU, looser stated tolerances")
     validate.add_argument("--device", default=None)
     validate.add_argument("--out", default="runs/validate", help="folder for the JSON table")

@@ -61,10 +61,31 @@ class Derived:
     numbers: dict[str, float] = field(default_factory=dict)
     warnings: tuple[str, ...] = ()
     sphere_centres: tuple[tuple[float, float, float], ...] = ()
+    fibres: FibreParameters | None = None
 
     def to_dict(self) -> dict:
         return {"fluid": asdict(self.fluid), "numbers": dict(self.numbers), "warnings": list(self.warnings),
-                "sphere_centres": [list(c) for c in self.sphere_centres]}
+                "sphere_centres": [list(c) for c in self.sphere_centres],
+                "fibres": None if self.fibres is None else asdict(self.fibres)}
+
+
+@dataclass(frozen=True)
+class FibreParameters:
+    """Lattice parameters of the fibres (all fibres of a scene share them).
+
+    Attributes:
+        bending_stiffness: gamma (lattice units), 0 for flexible and stiff joints.
+        stiffness_star: gamma / (12 pi nu rho a^2 u_ref), or None without a reference velocity.
+        rod_length: j; psi_max: the bend at which neighbouring spheres touch, cos(psi_max / 2) = a / j.
+        substeps: particle sub-steps per lattice step.
+    """
+
+    bending_stiffness: float
+    stiffness_star: float | None
+    reference_velocity: float | None
+    rod_length: float
+    psi_max: float
+    substeps: int
 
 
 def relaxation_rates(tau: float, collision: str, magic: float) -> tuple[float, float]:
@@ -160,10 +181,13 @@ def derive(scene: Scene) -> Derived:
             numbers["wall_reynolds"] = wall_speed_max * scene.domain.shape[axis] / nu
 
     centres: tuple = ()
-    if scene.spheres is not None:
+    fibre_parameters = None
+    if scene.spheres is not None or scene.fibres is not None:
         centres = derive_spheres(scene, nu, numbers, warnings, speeds)
         expected = max(speeds)
         numbers["mach"] = math.sqrt(3.0) * expected
+    if scene.fibres is not None:
+        fibre_parameters = derive_fibres(scene, nu, shear_rate, numbers, warnings)
 
     fluid = FluidParameters(tau=tau, viscosity=nu, omega_plus=omega_plus, omega_minus=omega_minus,
                             collision=collision, magic=(1.0 / omega_plus - 0.5) * (1.0 / omega_minus - 0.5),
@@ -171,7 +195,57 @@ def derive(scene: Scene) -> Derived:
                             wall_lower_velocity=tuple(float(v) for v in lower),
                             wall_upper_velocity=tuple(float(v) for v in upper), shear_rate=shear_rate,
                             expected_max_speed=expected)
-    return Derived(fluid=fluid, numbers=numbers, warnings=tuple(warnings), sphere_centres=centres)
+    return Derived(fluid=fluid, numbers=numbers, warnings=tuple(warnings), sphere_centres=centres,
+                   fibres=fibre_parameters)
+
+
+def derive_fibres(scene: Scene, nu: float, shear_rate: float | None, numbers: dict, warnings: list[str]):
+    """Bending stiffness from gamma or gamma*, the sub-step count, psi_max, and the checks on fibre length."""
+    from .scene import Spheres
+
+    spec, src = scene.fibres, scene.source
+    radius = (scene.spheres or Spheres()).radius
+    density = (scene.spheres or Spheres()).density_ratio
+    rod = spec.rod_ratio * radius
+    u_ref = spec.reference_velocity or (shear_rate * radius if shear_rate else None)
+    scale = 12.0 * math.pi * nu * radius ** 2 * u_ref if u_ref else None
+    if spec.bending_stiffness is not None and spec.stiffness_star is not None:
+        raise SceneError(src, "fibres.stiffness_star", spec.stiffness_star,
+                         "give only one of fibres.bending_stiffness and fibres.stiffness_star")
+    if spec.stiffness_star is not None and scale is None:
+        raise SceneError(src, "fibres.stiffness_star", spec.stiffness_star,
+                         "needs fibres.reference_velocity (or a [shear] to take shear rate * a from)")
+    gamma = spec.bending_stiffness if spec.bending_stiffness is not None else (
+        spec.stiffness_star * scale if spec.stiffness_star is not None else 0.0)
+    if spec.joints != "bending":
+        if gamma:
+            warnings.append(f"fibres.joints = {spec.joints!r} ignores the bending stiffness")
+        gamma = 0.0
+    elif spec.bending_stiffness is None and spec.stiffness_star is None:
+        raise SceneError(src, "fibres.joints", spec.joints, "needs fibres.bending_stiffness or fibres.stiffness_star")
+    inertia = 0.4 * density * 4.0 / 3.0 * math.pi * radius ** 5
+    # highest bending mode of a chain, omega_max ~ 2 sqrt(gamma / I) (METHOD.md §8); resolve it with >= 25
+    # sub-steps per radian so the symplectic update is stable and accurate
+    omega_max = 2.0 * math.sqrt(gamma / inertia)
+    substeps = spec.substeps or max(1, math.ceil(omega_max / 0.04))
+    if spec.substeps and omega_max / spec.substeps > 2.0:
+        raise SceneError(src, "fibres.substeps", spec.substeps, f"must be >= {math.ceil(omega_max / 2.0)}: the "
+                         f"bending mode omega = {omega_max:.3g} per step is unstable at fewer sub-steps")
+    if substeps > 256:
+        warnings.append(f"gamma = {gamma:.4g} needs {substeps} particle sub-steps per lattice step; for a fibre this "
+                        "stiff use fibres.joints = 'stiff'")
+    span = 2.0 * rod * (spec.spheres - 1) + 2.0 * radius
+    if span > 0.5 * min(scene.domain.shape):
+        warnings.append(f"a fibre spans {span:.1f} lattice spacings, more than half the box: it interacts with its "
+                        "periodic images (METHOD.md §8)")
+    psi_max = 2.0 * math.acos(min(radius / rod, 1.0))
+    numbers.update({"fibre_count": spec.count, "spheres_per_fibre": spec.spheres, "rod_ratio": spec.rod_ratio,
+                    "bending_stiffness": gamma, "substeps": substeps, "psi_max_degrees": math.degrees(psi_max)})
+    star = gamma / scale if scale else None
+    if star is not None:
+        numbers["stiffness_star"] = star
+    return FibreParameters(bending_stiffness=gamma, stiffness_star=star, reference_velocity=u_ref, rod_length=rod,
+                           psi_max=psi_max, substeps=substeps)
 
 
 def counter_force(scene: Scene) -> tuple[float, float, float]:
@@ -192,13 +266,18 @@ def counter_force(scene: Scene) -> tuple[float, float, float]:
 
 
 def derive_spheres(scene: Scene, nu: float, numbers: dict, warnings: list[str], speeds: list[float]) -> tuple:
-    """Sphere layout, its checks, and the sphere numbers (radius in lattice units, particle Reynolds numbers)."""
-    from .layout import check_sphere_layout, sphere_centres
+    """Sphere layout (fibre spheres first), its checks, and the sphere numbers (radius, particle Reynolds numbers)."""
+    from .layout import all_sphere_centres, check_sphere_layout
     from .markers import default_marker_count
+    from .scene import Spheres
 
-    spec, src = scene.spheres, scene.source
-    centres = sphere_centres(scene)
-    warnings.extend(check_sphere_layout(scene, centres))
+    spec, src = scene.spheres or Spheres(), scene.source
+    centres, chains = all_sphere_centres(scene)
+    bonded, first = set(), 0
+    for chain, _ in chains:
+        bonded |= {(first + m, first + m + 1) for m in range(len(chain) - 1)}
+        first += len(chain)
+    warnings.extend(check_sphere_layout(scene, centres, bonded))
     if spec.internal_fluid == "rigid" and spec.density_ratio <= 1.0:
         raise SceneError(src, "spheres.density_ratio", spec.density_ratio, "must be > 1 with internal_fluid = "
                          "'rigid' (the effective mass (rho_s - rho_f) V vanishes); use internal_fluid = 'integrate'")

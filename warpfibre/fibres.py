@@ -388,3 +388,26 @@ def project_positions(fibres: FibreSet, state: ChainState, w: np.ndarray, passes
         delta = (w @ apply_impulses(fibres, mu, ja, jb, s_count)[..., None])[..., 0]
         state.position = state.position + delta[:, :3]
         state.orientation = quat_integrate(state.orientation, delta[:, 3:], 1.0)
+
+
+def joint_table(fibres: FibreSet, q: np.ndarray, result: StepResult | None) -> dict[str, np.ndarray]:
+    """Per joint (F, K): bend angle psi, joint force F_jm (on the first sphere) and torque T_jm with magnitudes.
+
+    T_jm is the torque the joint passes from sphere k+1 to sphere k: the bending torque gamma e1 x e2 of bending
+    joints, the weld's constraint torque of stiff joints, zero for flexible ones (the paper's Eq. 1 and Fig. 6).
+    """
+    psi = joint_angles(fibres, q)
+    force = np.zeros(psi.shape + (3,)) if result is None else result.joint_force
+    torque = np.zeros(psi.shape + (3,)) if result is None else result.joint_torque.copy()
+    bending = (fibres.joint_type == JOINT_TYPES.index("bending"))[:, None] & fibres.active
+    if bending.any():
+        bp, bm = world_rods(fibres, q)
+        k0 = fibres.joint_sphere[bending]
+        j = fibres.rod_length[np.nonzero(bending)[0]][:, None]
+        gamma = fibres.bending_stiffness[np.nonzero(bending)[0]][:, None]
+        torque[bending] = gamma * np.cross(bp[k0] / j, -bm[k0 + 1] / j)
+    active = fibres.active
+    return {"psi": psi, "force": np.where(active[..., None], force, np.nan),
+            "torque": np.where(active[..., None], torque, np.nan),
+            "force_magnitude": np.where(active, np.linalg.norm(force, axis=-1), np.nan),
+            "torque_magnitude": np.where(active, np.linalg.norm(torque, axis=-1), np.nan)}

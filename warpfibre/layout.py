@@ -46,9 +46,19 @@ def periodic_difference(d: np.ndarray, box: np.ndarray) -> np.ndarray:
     return d - box * np.round(d / box)
 
 
-def check_sphere_layout(scene: Scene, centres: np.ndarray) -> list[str]:
-    """Refuse overlapping spheres or spheres reaching into a wall's kernel support; warn on close pairs."""
-    spec, src = scene.spheres, scene.source
+def _default_spheres():
+    from .scene import Spheres
+
+    return Spheres()
+
+
+def check_sphere_layout(scene: Scene, centres: np.ndarray, bonded: set | None = None) -> list[str]:
+    """Refuse overlapping spheres or spheres reaching into a wall's kernel support; warn on close pairs.
+
+    bonded: pairs (i, j), i < j, of neighbours in a fibre: their gap (2 j - 2 a) is set by the rods, not warned.
+    """
+    spec, src = scene.spheres or _default_spheres(), scene.source
+    bonded = bonded or set()
     box = np.array(scene.domain.shape, dtype=float)
     warnings = []
     wall = "xyz".index(scene.domain.walls) if scene.domain.walls != "none" else -1
@@ -69,7 +79,61 @@ def check_sphere_layout(scene: Scene, centres: np.ndarray) -> list[str]:
             if gap < 0:
                 raise SceneError(src, f"spheres.positions[{j}]", list(centres[j]), f"must not overlap sphere {i} "
                                  f"(gap {gap:.3g})")
-            if gap < 2.0:
+            if gap < 2.0 and (i, j) not in bonded:
                 warnings.append(f"spheres {i} and {j} start {gap:.2f} lattice spacings apart: their immersed-boundary "
                                 "stencils overlap (force noise, METHOD.md §2.7)")
     return warnings
+
+
+def fibre_chains(scene: Scene) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Sphere centres and joint positions of every fibre: (centres (N, 3), joints (N-1, 3)) per fibre."""
+    from .fibres import straight_chain
+
+    spec, src = scene.fibres, scene.source
+    radius = scene.spheres.radius if scene.spheres is not None else 6.0
+    rod = spec.rod_ratio * radius
+    bend = math.radians(spec.bend_angle)
+    box = np.array(scene.domain.shape, float)
+    if spec.arrangement == "positions":
+        if len(spec.positions) != spec.count:
+            raise SceneError(src, "fibres.positions", [list(p) for p in spec.positions],
+                             f"must list fibres.count = {spec.count} centres (or use arrangement = 'random')")
+        if len(spec.directions) not in (1, spec.count):
+            raise SceneError(src, "fibres.directions", [list(d) for d in spec.directions],
+                             f"must give one axis or fibres.count = {spec.count} axes")
+        chains = []
+        for f, centre in enumerate(spec.positions):
+            direction = np.array(spec.directions[0 if len(spec.directions) == 1 else f], float)
+            if np.linalg.norm(direction) == 0:
+                raise SceneError(src, "fibres.directions", list(direction), "must be non-zero vectors")
+            chains.append(straight_chain(np.array(centre), direction, spec.spheres, rod, bend,
+                                         np.array(spec.bend_axis)))
+        return chains
+    rng = np.random.default_rng(scene.run.seed + 1)
+    chains, placed = [], np.empty((0, 3))
+    wall = "xyz".index(scene.domain.walls) if scene.domain.walls != "none" else -1
+    for _ in range(200 * spec.count):
+        direction = rng.normal(size=3)
+        centres, joints = straight_chain(rng.uniform(0, 1, 3) * box - 0.5, direction, spec.spheres, rod, bend,
+                                         np.cross(direction, rng.normal(size=3)))
+        if wall >= 0 and (centres[:, wall].min() < radius + 1.5 or centres[:, wall].max() > box[wall] - radius - 2.5):
+            continue
+        if len(placed):
+            d = np.linalg.norm(periodic_difference(centres[:, None] - placed[None], box), axis=-1)
+            if d.min() < 2 * radius + 2.0:
+                continue
+        chains.append((centres, joints))
+        placed = np.vstack([placed, centres])
+        if len(chains) == spec.count:
+            return chains
+    raise SceneError(src, "fibres.count", spec.count, f"must fit in the box without overlap: only {len(chains)} "
+                     f"fibres found room in {200 * spec.count} tries")
+
+
+def all_sphere_centres(scene: Scene) -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]]]:
+    """Every sphere centre, fibre spheres first (fibre by fibre), then the free spheres of [spheres]; and the chains."""
+    chains = fibre_chains(scene) if scene.fibres is not None else []
+    free = sphere_centres(scene) if scene.spheres is not None and (scene.spheres.positions or scene.spheres.count) \
+        else np.empty((0, 3))
+    fibre_centres = np.concatenate([c for c, _ in chains]) if chains else np.empty((0, 3))
+    return np.concatenate([fibre_centres, free]), chains

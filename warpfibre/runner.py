@@ -115,6 +115,34 @@ def sphere_table(sim) -> list[dict]:
     return rows
 
 
+def fibre_tables(sim) -> tuple[list[dict], list[dict]]:
+    """Rows per fibre (psi-bar, psi max, F_j = <|F_jm|>, T_j = <|T_jm|>) and per joint, at the current step."""
+    if sim.fibres is None:
+        return [], []
+    from .fibres import joint_table
+
+    table = joint_table(sim.fibres, sim.spheres.orientation.numpy(), sim.spheres.last_fibre_step)
+    psi_max = np.degrees(sim.derived.fibres.psi_max)
+    fibre_rows, joint_rows = [], []
+    for f in range(sim.fibres.count):
+        joints = int(sim.fibres.length[f]) - 1
+        if joints == 0:
+            continue
+        psi = np.degrees(table["psi"][f, :joints])
+        fibre_rows.append({"step": sim.step_index, "fibre": f, "psi_mean_deg": float(psi.mean()),
+                           "psi_largest_deg": float(psi.max()), "psi_max_deg": float(psi_max),
+                           "joint_force_mean": float(table["force_magnitude"][f, :joints].mean()),
+                           "joint_torque_mean": float(table["torque_magnitude"][f, :joints].mean())})
+        for k in range(joints):
+            row = {"step": sim.step_index, "fibre": f, "joint": k, "psi_deg": float(psi[k])}
+            for name in ("force", "torque"):
+                for axis, value in zip("xyz", table[name][f, k], strict=True):
+                    row[f"{name}_{axis}"] = float(value)
+                row[f"{name}_magnitude"] = float(table[f"{name}_magnitude"][f, k])
+            joint_rows.append(row)
+    return fibre_rows, joint_rows
+
+
 def write_snapshot(series, sim, attributes: dict):
     """A snapshot of the current state (fields and spheres); returns the host fields (density, velocity)."""
     density, velocity = sim.fields()
@@ -179,6 +207,7 @@ def run_scene(scene: Scene, derived: Derived, device: str, out: Path, quiet: boo
     attributes = {"scene": scene.to_dict(), "derived": derived.to_dict()}
     rows = [sim.diagnostics().as_row()]
     sphere_rows = sphere_table(sim)
+    fibre_rows, joint_rows = fibre_tables(sim)
     progress = Progress(steps, scene.node_count) if not quiet else None
     t_run = time.perf_counter()
     status, message = "finished", ""
@@ -192,6 +221,9 @@ def run_scene(scene: Scene, derived: Derived, device: str, out: Path, quiet: boo
                 d = sim.diagnostics()
                 rows.append(d.as_row())
                 sphere_rows += sphere_table(sim)
+                more_fibres, more_joints = fibre_tables(sim)
+                fibre_rows += more_fibres
+                joint_rows += more_joints
                 sim.check_health(d)
                 if progress:
                     progress.update(sim.step_index, f"max |u| = {d.max_speed:.3g}")
@@ -203,6 +235,9 @@ def run_scene(scene: Scene, derived: Derived, device: str, out: Path, quiet: boo
     write_csv(run_dir.file("timeseries.csv"), rows)
     if sphere_rows:
         write_csv(run_dir.file("spheres.csv"), sphere_rows)
+    if fibre_rows:
+        write_csv(run_dir.file("fibres.csv"), fibre_rows)
+        write_csv(run_dir.file("joints.csv"), joint_rows)
     density, velocity = write_snapshot(snapshots, sim, attributes)
     summary = {"status": status, "message": message, "steps": sim.step_index, "setup_seconds": setup_seconds,
                "run_seconds": run_seconds,
@@ -229,7 +264,12 @@ def run_scene(scene: Scene, derived: Derived, device: str, out: Path, quiet: boo
             "of the peak")
     if message:
         say(f"  {message}")
+    if fibre_rows:
+        last = fibre_rows[-1]
+        say(f"  fibre 0: mean joint angle {last['psi_mean_deg']:.2f} deg (psi_max {last['psi_max_deg']:.1f}), mean "
+            f"joint force {last['joint_force_mean']:.4g}, mean joint torque {last['joint_torque_mean']:.4g}")
     say(f"  results in {run_dir.path}/: run.json, timeseries.csv" + (", spheres.csv" if sphere_rows else "")
+        + (", fibres.csv, joints.csv" if fibre_rows else "")
         + ", snapshots/ (HDF5 + series.xdmf for ParaView)" + (", profile.csv" if profile else "")
         + (", profile.png" if "profile_figure" in summary else ""))
     return summary

@@ -156,11 +156,40 @@ class Spheres:
 
 
 @dataclass(frozen=True)
+class Fibres:
+    """[fibres]: chains of spheres (their properties from [spheres]) joined by ball joints (METHOD.md §4)."""
+
+    count: int = key(1, "number of fibres", ge=1, le=100000)
+    spheres: int = key(6, "spheres per fibre", ge=1, le=1000)
+    rod_ratio: float = key(1.2, "rod length j / a, sphere centre to joint (the paper's j)", ge=1.0, le=10.0)
+    joints: str = key("flexible", "flexible (no torque), bending (torque -gamma (j_m x j_m+1)/j^2) or stiff (welded)",
+                      choices=("flexible", "bending", "stiff"))
+    bending_stiffness: float | None = key(None, "gamma (lattice units); or give stiffness_star", ge=0.0)
+    stiffness_star: float | None = key(None, "gamma* = gamma / (12 pi nu rho a^2 u_ref), with reference_velocity",
+                                       ge=0.0)
+    reference_velocity: float | None = key(None, "u_ref of stiffness_star (u_rms in turbulence; default: the shear "
+                                           "rate times a)", gt=0.0)
+    positions: tuple[tuple[float, ...], ...] = key((), "fibre centres [[x, y, z], ...]; empty with arrangement "
+                                                   "random", item_length=3)
+    directions: tuple[tuple[float, ...], ...] = key(((1.0, 0.0, 0.0),), "fibre axes (one entry: all fibres)",
+                                                    item_length=3)
+    bend_angle: float = key(0.0, "initial bend of every joint (degrees), in the plane of the axis and bend_axis",
+                            ge=0.0, lt=180.0)
+    bend_axis: tuple[float, ...] = key((0.0, 0.0, 1.0), "axis the joints are bent about", length=3)
+    arrangement: str = key("positions", "positions (as listed) or random (centres and axes, without overlap, seeded by "
+                           "run.seed)", choices=("positions", "random"))
+    substeps: int = key(0, "particle sub-steps per lattice step; 0: chosen from the bending stiffness", ge=0, le=4096)
+    baumgarte: float = key(0.2, "drift-control factor beta of the velocity constraint", ge=0.0, le=1.0)
+    projection: bool = key(True, "project positions back onto the joints after every sub-step")
+
+
+@dataclass(frozen=True)
 class Initial:
     """[initial]: the starting velocity field (density 1)."""
 
-    kind: str = key("rest", "rest, uniform (velocity), taylor_green (2-D vortex in x-y) or shear_wave (u_x = A sin ky)",
-                    choices=("rest", "uniform", "taylor_green", "shear_wave"))
+    kind: str = key("rest", "rest, uniform (velocity), taylor_green (2-D vortex in x-y), shear_wave (u_x = A sin ky) "
+                    "or couette (the steady linear profile between the walls)",
+                    choices=("rest", "uniform", "taylor_green", "shear_wave", "couette"))
     velocity: tuple[float, ...] = key((0.0, 0.0, 0.0), "the uniform velocity", length=3)
     amplitude: float = key(0.01, "peak velocity of taylor_green / shear_wave", ge=0.0)
     wavenumber: int = key(1, "periods of taylor_green / shear_wave across the box", ge=1)
@@ -198,6 +227,7 @@ class Scene:
     flow: Flow | None = None
     shear: Shear | None = None
     spheres: Spheres | None = None
+    fibres: Fibres | None = None
     initial: Initial = Initial()
     run: Run = Run()
     output: Output = Output()

@@ -54,6 +54,17 @@ def initial_velocity(scene: Scene, derived: Derived) -> np.ndarray:
         kx, ky = 2 * np.pi * init.wavenumber / nx, 2 * np.pi * init.wavenumber / ny
         u[..., 0] = (-init.amplitude * np.cos(kx * x) * np.sin(ky * y))[..., None]
         u[..., 1] = (init.amplitude * np.sin(kx * x) * np.cos(ky * y))[..., None]
+    elif init.kind == "couette":
+        f = derived.fluid
+        if f.wall_axis < 0:
+            return u
+        n = scene.domain.shape[f.wall_axis]
+        s = (np.arange(n) + 0.5) / n  # half-way walls at -1/2 and n - 1/2
+        lower, upper = np.array(f.wall_lower_velocity), np.array(f.wall_upper_velocity)
+        profile = lower[None, :] + (upper - lower)[None, :] * s[:, None]  # (n, 3)
+        shape = [1, 1, 1, 3]
+        shape[f.wall_axis] = n
+        u[...] = profile.reshape(shape)
     elif init.kind == "shear_wave":
         ky = 2 * np.pi * init.wavenumber / ny
         u[..., 0] = (init.amplitude * np.sin(ky * y))[..., None]
@@ -87,16 +98,35 @@ class Simulation:
         self.scene = scene
         self.derived = derived or derive(scene)
         self.device = device
-        self.fluid = Fluid(self.derived.fluid, scene.domain.shape, device, force_field=scene.spheres is not None)
+        particles = scene.spheres is not None or scene.fibres is not None
+        self.fluid = Fluid(self.derived.fluid, scene.domain.shape, device, force_field=particles)
         self.fluid.initialise(initial_velocity(scene, self.derived), initial_density(scene))
         self.spheres = None
-        if scene.spheres is not None:
-            from .spheres import SphereSystem
-
-            self.spheres = SphereSystem(scene.spheres, np.array(self.derived.sphere_centres), self.fluid)
+        self.fibres = None
+        if particles:
+            self._build_particles()
         self.step_index = 0
-        self.capture = wp.get_device(device).is_cuda if capture is None else capture
+        # the host-side fibre solve copies to and from the host every step: no graph capture then
+        host_sync = self.fibres is not None
+        self.capture = (wp.get_device(device).is_cuda and not host_sync) if capture is None else capture
         self._graph = None
+
+    def _build_particles(self) -> None:
+        from .fibres import build_fibres
+        from .layout import fibre_chains
+        from .scene import Spheres
+        from .spheres import SphereSystem
+
+        scene = self.scene
+        options = None
+        if scene.fibres is not None:
+            spec, params = scene.fibres, self.derived.fibres
+            chains = fibre_chains(scene)
+            self.fibres = build_fibres(chains, [spec.joints] * spec.count, [params.bending_stiffness] * spec.count,
+                                       [params.rod_length] * spec.count)
+            options = dict(substeps=params.substeps, baumgarte=spec.baumgarte, projection=spec.projection)
+        self.spheres = SphereSystem(scene.spheres or Spheres(), np.array(self.derived.sphere_centres), self.fluid,
+                                    fibres=self.fibres, fibre_options=options)
 
     # -- the step ------------------------------------------------------------------------------------------------
     def step(self) -> None:

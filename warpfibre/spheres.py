@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .fibres import ChainState, FibreSet, advance_chains
 from .fluid import Fluid, wp
 from .kernels import ibm, rigid
 from .markers import default_marker_count, fibonacci_directions, marker_volume
@@ -56,9 +57,13 @@ class SphereSystem:
         centres: (S, 3) initial positions.
         fluid: the Fluid they are coupled to (must have a force field).
         scene_index: (S,) scene of each sphere in a batch (zeros for one scene).
+        fibres: the fibre structure when some spheres form fibres (their spheres first); the particle update then
+            runs on the host (warpfibre.fibres, one copy each way per step).
+        fibre_options: substeps, baumgarte, projection for the fibre update.
     """
 
-    def __init__(self, spec: Spheres, centres: np.ndarray, fluid: Fluid, scene_index: np.ndarray | None = None):
+    def __init__(self, spec: Spheres, centres: np.ndarray, fluid: Fluid, scene_index: np.ndarray | None = None,
+                 fibres: FibreSet | None = None, fibre_options: dict | None = None):
         if not fluid.has_force_field:
             raise ValueError("spheres need a fluid with a force field")
         self.spec = spec
@@ -119,6 +124,19 @@ class SphereSystem:
         self._spread = ibm.spread_increment_kernel(spec.delta)
         self._correction = ibm.implicit_correction_kernel(spec.delta)
         self.box_dim = (s_count, w, w, w)
+        self.fibres = fibres
+        self.fibre_options = {"substeps": 1, "baumgarte": 0.2, "projection": True, **(fibre_options or {})}
+        self.last_fibre_step = None
+        if fibres is not None:
+            self.load_force = wp.zeros(s_count, dtype=wp.vec3d, device=device)
+            self.load_torque = wp.zeros(s_count, dtype=wp.vec3d, device=device)
+            self.effective_mass = wp.zeros(s_count, dtype=wp.float64, device=device)
+            self.effective_inertia = wp.zeros(s_count, dtype=wp.mat33d, device=device)
+            modes = (np.full(s_count, MODES[spec.translation]), np.full(s_count, MODES[spec.rotation]))
+            fibre_spheres = np.zeros(s_count, bool)
+            fibre_spheres[:int(fibres.length.sum())] = True
+            # fibre spheres are always free; free spheres follow their modes (both free, or held)
+            self._free = fibre_spheres | ((modes[0] == rigid.FREE) & (modes[1] == rigid.FREE))
         if self.use_internal:  # start the internal-momentum history from the initial state
             self._locate()
             self._internal()
@@ -157,6 +175,9 @@ class SphereSystem:
             self._spread_increments()
         if self.use_internal:
             self._internal()
+        if self.fibres is not None:
+            self._advance_on_host()
+            return
         wp.launch(rigid.update_sphere_velocities, dim=self.count, device=dev,
                   inputs=[self.marker_position, self.marker_force, self.marker_volume, self.marker_density,
                           self.marker_offset, self.position, self.internal_linear, self.internal_angular,
@@ -171,6 +192,41 @@ class SphereSystem:
                           *f.shape, self.marker_force, f.force_field])
         wp.launch(rigid.move_spheres, dim=self.count, device=dev,
                   inputs=[self.velocity, self.angular_velocity, 1.0, self.position, self.orientation])
+
+    def _advance_on_host(self) -> None:
+        """Particle sub-steps with the fibre joints, in NumPy (warpfibre.fibres), then the implicit IB correction."""
+        dev, f = self.device, self.fluid
+        wp.launch(rigid.sphere_loads_and_masses, dim=self.count, device=dev,
+                  inputs=[self.marker_position, self.marker_force, self.marker_volume, self.marker_density,
+                          self.marker_offset, self.position, self.internal_linear, self.internal_angular,
+                          self.internal_linear_previous, self.internal_angular_previous, self.external_force,
+                          self.translational_mass, self.rotational_inertia, self.use_internal, 1.0, self.load_force,
+                          self.load_torque, self.effective_mass, self.effective_inertia])
+        state = ChainState(position=self.position.numpy(), velocity=self.velocity.numpy(),
+                           angular_velocity=self.angular_velocity.numpy(), orientation=self.orientation.numpy())
+        u0, w0 = state.velocity.copy(), state.angular_velocity.copy()
+        load_f, load_t = self.load_force.numpy(), self.load_torque.numpy()
+        mass, inertia = self.effective_mass.numpy(), self.effective_inertia.numpy()
+        options = self.fibre_options
+        self.last_fibre_step = advance_chains(self.fibres, state, load_f, load_t, mass, inertia, dt=1.0,
+                                              substeps=options["substeps"], baumgarte=options["baumgarte"],
+                                              projection=options["projection"], free=self._free)
+        du, dw = state.velocity - u0, state.angular_velocity - w0
+        for array, values in ((self.velocity, state.velocity), (self.angular_velocity, state.angular_velocity),
+                              (self.velocity_change, du), (self.angular_velocity_change, dw)):
+            array.assign(values)
+        # hydrodynamic load felt, with its implicit part: F^E - m_c dU (the joint forces are internal)
+        coupling_mass = mass - self.translational_mass.numpy()
+        coupling_inertia = inertia - self.rotational_inertia.numpy()[:, None, None] * np.eye(3)
+        external = self.external_force.numpy()
+        self.hydro_force.assign(load_f - external - coupling_mass[:, None] * du)
+        self.hydro_torque.assign(load_t - (coupling_inertia @ dw[..., None])[..., 0])
+        wp.launch(self._correction, dim=self.marker_total, device=dev,
+                  inputs=[self.marker_position, self.marker_sphere, self.marker_density, self.marker_volume,
+                          self.position, self.sphere_scene, self.velocity_change, self.angular_velocity_change,
+                          *f.shape, self.marker_force, f.force_field])
+        self.position.assign(state.position)  # after the correction, which works at this step's marker positions
+        self.orientation.assign(state.orientation)
 
     def _spread_increments(self) -> None:
         f = self.fluid

@@ -172,3 +172,75 @@ def run_suite(name: str, device: str, quick: bool, say=print) -> list[CaseResult
             f"{100 * r.tolerance:>5.1f}% {r.steps:>7} {r.nodes:>9} {r.wall_seconds:>8.1f}  "
             f"{'yes' if r.passed else 'NO'}")
     return results
+
+
+#: Arp & Mason (1977) C of a rigid sphere doublet in simple shear, by rod ratio j/a (METHOD.md §7.1; paper Table 1).
+ARP_MASON = {1.2: 0.654, 1.5: 0.724, 2.0: 0.805}
+
+
+def fit_doublet_coefficient(theta: np.ndarray, omega: np.ndarray, rate: float) -> float:
+    """Least-squares C of Omega_y = (rate/2)(1 + C cos 2 theta), theta from the velocity-gradient axis."""
+    c2 = np.cos(2.0 * theta)
+    return float(np.sum((2.0 * omega / rate - 1.0) * c2) / np.sum(c2 * c2))
+
+
+def doublet_in_shear(rod_ratio: float, radius: float, device: str, tolerance: float = 0.01,
+                     box: tuple[int, int, int] | None = None, tau: float = 1.0, reynolds: float = 0.05,
+                     samples: int = 60) -> CaseResult:
+    """A rigid (welded) sphere doublet on the mid-plane of simple shear rotates at
+    Omega_y = (rate/2)(1 + C cos 2 theta); C is fitted over one flip (theta from 95 to 265 degrees) and compared
+    with Arp & Mason (paper Table 1).
+
+    The fluid starts from the steady Couette profile, the doublet's axis in the x-z plane at 95 degrees from z.
+    Returns the CaseResult, with the (theta, Omega_y) samples in `samples_theta` / `samples_omega` attributes.
+    """
+    from .simulation import Simulation
+
+    length = 2.0 * rod_ratio * radius + 2.0 * radius
+    box = box or (int(2 * length + 8 * radius), int(6 * radius + 8), int(6 * radius + length))
+    angle = np.radians(95.0)
+    data = {"domain": {"shape": list(box), "walls": "z"}, "fluid": {"tau": tau},
+            "shear": {"reynolds": reynolds, "length": radius}, "initial": {"kind": "couette"},
+            "spheres": {"radius": radius},
+            "fibres": {"count": 1, "spheres": 2, "joints": "stiff", "rod_ratio": rod_ratio,
+                       "positions": [[n / 2 - 0.5 for n in box]], "directions": [[np.sin(angle), 0.0, np.cos(angle)]]}}
+    start = time.perf_counter()
+    sim = Simulation(scene_from_dict(data, "validate doublet"), device)
+    rate = sim.derived.fluid.shear_rate
+    c_ref = ARP_MASON[rod_ratio]
+    flip = 2.0 * np.pi / np.sqrt(1.0 - c_ref ** 2) / rate  # time for theta to advance by pi
+    chunk = max(1, int(flip * (170.0 / 180.0) / samples))
+    thetas, omegas = [], []
+    while True:
+        sim.advance(chunk)
+        state = sim.spheres.state()
+        axis = state["position"][1] - state["position"][0]
+        theta = np.arctan2(axis[0], axis[2]) % (2 * np.pi)  # from +z toward +x
+        thetas.append(theta)
+        omegas.append(state["angular_velocity"][:2, 1].mean())
+        if theta > np.radians(265.0) or sim.step_index > 3 * flip:
+            break
+    seconds = time.perf_counter() - start
+    c = fit_doublet_coefficient(np.array(thetas), np.array(omegas), rate)
+    result = CaseResult(f"doublet in shear, C (j/a = {rod_ratio})", radius, c, c_ref, c / c_ref - 1.0, tolerance,
+                        sim.step_index, int(np.prod(box)), seconds, device,
+                        f"box {box[0]}x{box[1]}x{box[2]}, Re = {reynolds}, tau {tau}, {len(thetas)} samples")
+    result.samples_theta = thetas
+    result.samples_omega = [2.0 * w / rate for w in omegas]
+    return result
+
+
+def doublet_suite(device: str, quick: bool) -> list:
+    """The paper's Table 1 (Arp & Mason C for j/a = 1.2, 1.5, 2.0): a = 6 at 1 % on the GPU, with a = 3, 4 (8 where
+    affordable) for the error against the run time; --quick: a = 3 (three nodes per radius) in a tight box on the
+    CPU at a looser 8 % (measured: +5 % at j/a = 1.2, +3 % at 2.0)."""
+    if quick:
+        return [(doublet_in_shear, dict(rod_ratio=r, radius=3.0, tolerance=0.08, tau=1.5)) for r in ARP_MASON]
+    cases = []
+    for a in (3.0, 4.0, 6.0):
+        for r in ARP_MASON:
+            cases.append((doublet_in_shear, dict(rod_ratio=r, radius=a, tolerance=0.01 if a >= 6 else 0.05)))
+    return cases
+
+
+SUITES["doublet"] = doublet_suite
