@@ -71,8 +71,10 @@ def describe(scene: Scene, derived: Derived, device: str) -> str:
     return "\n".join(lines)
 
 
-def wall_profile(scene: Scene, derived: Derived, velocity: np.ndarray, t: float) -> list[dict] | None:
-    """Mean velocity across the walls with the exact solution where there is one (shear start-up, Poiseuille)."""
+def wall_profile(scene: Scene, derived: Derived, velocity: np.ndarray, t: float,
+                 with_exact: bool = True) -> list[dict] | None:
+    """Mean velocity across the walls, with the exact solution where there is one (shear start-up, Poiseuille;
+    not with particles, which disturb the flow)."""
     axis = derived.fluid.wall_axis
     if axis < 0:
         return None
@@ -83,9 +85,10 @@ def wall_profile(scene: Scene, derived: Derived, velocity: np.ndarray, t: float)
     exact = None
     lower, upper = np.array(f.wall_lower_velocity), np.array(f.wall_upper_velocity)
     flow = int(np.argmax(np.abs(upper - lower))) if np.any(upper != lower) else None
-    if flow is not None and not any(f.body_force):
-        exact = analytic.couette_startup(n, lower[flow], upper[flow], f.viscosity, t)
-    elif flow is None and any(f.body_force) and scene.initial.kind == "rest":
+    if with_exact and flow is not None and not any(f.body_force):
+        started = np.inf if scene.initial.kind == "couette" else t  # a Couette start is already steady
+        exact = analytic.couette_startup(n, lower[flow], upper[flow], f.viscosity, started)
+    elif with_exact and flow is None and any(f.body_force) and scene.initial.kind == "rest":
         flow = int(np.argmax(np.abs(f.body_force)))
         exact = analytic.poiseuille(n, f.body_force[flow], f.viscosity) if t > 3 * n * n / f.viscosity else None
     rows = []
@@ -243,7 +246,7 @@ def run_scene(scene: Scene, derived: Derived, device: str, out: Path, quiet: boo
                "run_seconds": run_seconds,
                "mlups": scene.node_count * sim.step_index / run_seconds / 1e6 if run_seconds > 0 else 0.0,
                "mass_drift": rows[-1]["mass"] / rows[0]["mass"] - 1.0, "final": rows[-1]}
-    profile = wall_profile(scene, derived, velocity, float(sim.step_index))
+    profile = wall_profile(scene, derived, velocity, float(sim.step_index), with_exact=sim.spheres is None)
     if profile:
         write_csv(run_dir.file("profile.csv"), profile)
         exact_key = next((k for k in profile[0] if k.endswith("_exact")), None)
