@@ -207,3 +207,31 @@ def move_spheres(
     s = wp.tid()
     position[s] = position[s] + dt * velocity[s]
     orientation[s] = rotate_quaternion(orientation[s], angular_velocity[s], dt)
+
+
+@wp.kernel(enable_backward=False)
+def record_velocity_changes(
+    velocity: wp.array(dtype=wp.vec3d),
+    angular_velocity: wp.array(dtype=wp.vec3d),
+    load_force: wp.array(dtype=wp.vec3d),
+    load_torque: wp.array(dtype=wp.vec3d),
+    external_force: wp.array(dtype=wp.vec3d),
+    translational_mass: wp.array(dtype=wp.float64),
+    rotational_inertia: wp.array(dtype=wp.float64),
+    effective_mass: wp.array(dtype=wp.float64),
+    effective_inertia: wp.array(dtype=wp.mat33d),
+    velocity_change: wp.array(dtype=wp.vec3d),
+    angular_velocity_change: wp.array(dtype=wp.vec3d),
+    hydro_force: wp.array(dtype=wp.vec3d),
+    hydro_torque: wp.array(dtype=wp.vec3d),
+):
+    """After the fibre sub-steps: velocity_change held the old velocities and becomes new - old; the recorded
+    hydrodynamic load is the explicit one less its implicit part, F^E - m_c dU and T^E - J_c dOmega. Launch: S."""
+    s = wp.tid()
+    du = velocity[s] - velocity_change[s]
+    dw = angular_velocity[s] - angular_velocity_change[s]
+    velocity_change[s] = du
+    angular_velocity_change[s] = dw
+    coupling_inertia = effective_inertia[s] - rotational_inertia[s] * wp.identity(n=3, dtype=wp.float64)
+    hydro_force[s] = load_force[s] - external_force[s] - (effective_mass[s] - translational_mass[s]) * du
+    hydro_torque[s] = load_torque[s] - coupling_inertia * dw

@@ -204,6 +204,10 @@ def derive_fibres(scene: Scene, nu: float, shear_rate: float | None, numbers: di
     from .scene import Spheres
 
     spec, src = scene.fibres, scene.source
+    if scene.spheres is not None and (scene.spheres.translation != "free" or scene.spheres.rotation != "free") and (
+            scene.spheres.positions or scene.spheres.count):
+        raise SceneError(src, "spheres.translation", scene.spheres.translation, "must be 'free' (and spheres.rotation "
+                         "too) for the free spheres of a scene with fibres")
     radius = (scene.spheres or Spheres()).radius
     density = (scene.spheres or Spheres()).density_ratio
     rod = spec.rod_ratio * radius

@@ -124,7 +124,7 @@ def fibre_tables(sim) -> tuple[list[dict], list[dict]]:
         return [], []
     from .fibres import joint_table
 
-    table = joint_table(sim.fibres, sim.spheres.orientation.numpy(), sim.spheres.last_fibre_step)
+    table = joint_table(sim.fibres, sim.spheres.orientation.numpy(), sim.spheres.fibre_step())
     psi_max = np.degrees(sim.derived.fibres.psi_max)
     fibre_rows, joint_rows = [], []
     for f in range(sim.fibres.count):

@@ -107,7 +107,7 @@ class Simulation:
             self._build_particles()
         self.step_index = 0
         # the host-side fibre solve copies to and from the host every step: no graph capture then
-        host_sync = self.fibres is not None
+        host_sync = self.fibres is not None and self.spheres.device_fibres is None
         self.capture = (wp.get_device(device).is_cuda and not host_sync) if capture is None else capture
         self._graph = None
 
@@ -122,9 +122,16 @@ class Simulation:
         if scene.fibres is not None:
             spec, params = scene.fibres, self.derived.fibres
             chains = fibre_chains(scene)
-            self.fibres = build_fibres(chains, [spec.joints] * spec.count, [params.bending_stiffness] * spec.count,
-                                       [params.rod_length] * spec.count)
-            options = dict(substeps=params.substeps, baumgarte=spec.baumgarte, projection=spec.projection)
+            free = np.array(self.derived.sphere_centres)[sum(len(c) for c, _ in chains):]
+            chains += [(c[None, :], np.empty((0, 3))) for c in free]  # free spheres: fibres of one sphere
+            count = len(chains)
+            self.fibres = build_fibres(chains, [spec.joints] * count, [params.bending_stiffness] * count,
+                                       [params.rod_length] * count)
+            solver = spec.solver
+            if solver == "auto":
+                solver = "device" if wp.get_device(self.device).is_cuda else "host"
+            options = {"substeps": params.substeps, "baumgarte": spec.baumgarte, "projection": spec.projection,
+                       "solver": solver}
         self.spheres = SphereSystem(scene.spheres or Spheres(), np.array(self.derived.sphere_centres), self.fluid,
                                     fibres=self.fibres, fibre_options=options)
 

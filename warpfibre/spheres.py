@@ -57,9 +57,10 @@ class SphereSystem:
         centres: (S, 3) initial positions.
         fluid: the Fluid they are coupled to (must have a force field).
         scene_index: (S,) scene of each sphere in a batch (zeros for one scene).
-        fibres: the fibre structure when some spheres form fibres (their spheres first); the particle update then
-            runs on the host (warpfibre.fibres, one copy each way per step).
-        fibre_options: substeps, baumgarte, projection for the fibre update.
+        fibres: the fibre structure when spheres form fibres (every sphere in one; free spheres are fibres of a
+            single sphere); the particle update then runs through the fibre solver.
+        fibre_options: substeps, baumgarte, projection, and solver: 'device' (kernels.fibres, capturable) or
+            'host' (warpfibre.fibres, NumPy, one copy each way per step).
     """
 
     def __init__(self, spec: Spheres, centres: np.ndarray, fluid: Fluid, scene_index: np.ndarray | None = None,
@@ -127,7 +128,13 @@ class SphereSystem:
         self.fibres = fibres
         self.fibre_options = {"substeps": 1, "baumgarte": 0.2, "projection": True, **(fibre_options or {})}
         self.last_fibre_step = None
+        self.device_fibres = None
         if fibres is not None:
+            self.position_old = wp.zeros(s_count, dtype=wp.vec3d, device=device)
+            if self.fibre_options.pop("solver", "host") == "device":
+                from .fibre_device import DeviceFibres
+
+                self.device_fibres = DeviceFibres(fibres, s_count, device)
             self.load_force = wp.zeros(s_count, dtype=wp.vec3d, device=device)
             self.load_torque = wp.zeros(s_count, dtype=wp.vec3d, device=device)
             self.effective_mass = wp.zeros(s_count, dtype=wp.float64, device=device)
@@ -176,7 +183,7 @@ class SphereSystem:
         if self.use_internal:
             self._internal()
         if self.fibres is not None:
-            self._advance_on_host()
+            self._advance_fibres()
             return
         wp.launch(rigid.update_sphere_velocities, dim=self.count, device=dev,
                   inputs=[self.marker_position, self.marker_force, self.marker_volume, self.marker_density,
@@ -193,8 +200,9 @@ class SphereSystem:
         wp.launch(rigid.move_spheres, dim=self.count, device=dev,
                   inputs=[self.velocity, self.angular_velocity, 1.0, self.position, self.orientation])
 
-    def _advance_on_host(self) -> None:
-        """Particle sub-steps with the fibre joints, in NumPy (warpfibre.fibres), then the implicit IB correction."""
+    def _advance_fibres(self) -> None:
+        """Particle sub-steps with the fibre joints (every sphere belongs to a fibre, free spheres to fibres of one),
+        on the device (kernels.fibres) or the host (warpfibre.fibres), then the implicit IB correction."""
         dev, f = self.device, self.fluid
         wp.launch(rigid.sphere_loads_and_masses, dim=self.count, device=dev,
                   inputs=[self.marker_position, self.marker_force, self.marker_volume, self.marker_density,
@@ -202,31 +210,42 @@ class SphereSystem:
                           self.internal_linear_previous, self.internal_angular_previous, self.external_force,
                           self.translational_mass, self.rotational_inertia, self.use_internal, 1.0, self.load_force,
                           self.load_torque, self.effective_mass, self.effective_inertia])
-        state = ChainState(position=self.position.numpy(), velocity=self.velocity.numpy(),
-                           angular_velocity=self.angular_velocity.numpy(), orientation=self.orientation.numpy())
-        u0, w0 = state.velocity.copy(), state.angular_velocity.copy()
-        load_f, load_t = self.load_force.numpy(), self.load_torque.numpy()
-        mass, inertia = self.effective_mass.numpy(), self.effective_inertia.numpy()
+        wp.copy(self.position_old, self.position)
+        wp.copy(self.velocity_change, self.velocity)
+        wp.copy(self.angular_velocity_change, self.angular_velocity)
         options = self.fibre_options
-        self.last_fibre_step = advance_chains(self.fibres, state, load_f, load_t, mass, inertia, dt=1.0,
-                                              substeps=options["substeps"], baumgarte=options["baumgarte"],
-                                              projection=options["projection"], free=self._free)
-        du, dw = state.velocity - u0, state.angular_velocity - w0
-        for array, values in ((self.velocity, state.velocity), (self.angular_velocity, state.angular_velocity),
-                              (self.velocity_change, du), (self.angular_velocity_change, dw)):
-            array.assign(values)
-        # hydrodynamic load felt, with its implicit part: F^E - m_c dU (the joint forces are internal)
-        coupling_mass = mass - self.translational_mass.numpy()
-        coupling_inertia = inertia - self.rotational_inertia.numpy()[:, None, None] * np.eye(3)
-        external = self.external_force.numpy()
-        self.hydro_force.assign(load_f - external - coupling_mass[:, None] * du)
-        self.hydro_torque.assign(load_t - (coupling_inertia @ dw[..., None])[..., 0])
+        if self.device_fibres is not None:
+            self.device_fibres.advance(self.load_force, self.load_torque, self.effective_mass, self.effective_inertia,
+                                       self.position, self.velocity, self.angular_velocity, self.orientation,
+                                       substeps=options["substeps"], baumgarte=options["baumgarte"],
+                                       projection=options["projection"])
+        else:
+            state = ChainState(position=self.position.numpy(), velocity=self.velocity.numpy(),
+                               angular_velocity=self.angular_velocity.numpy(), orientation=self.orientation.numpy())
+            self.last_fibre_step = advance_chains(
+                self.fibres, state, self.load_force.numpy(), self.load_torque.numpy(), self.effective_mass.numpy(),
+                self.effective_inertia.numpy(), dt=1.0, substeps=options["substeps"],
+                baumgarte=options["baumgarte"], projection=options["projection"], free=self._free)
+            for array, values in ((self.position, state.position), (self.velocity, state.velocity),
+                                  (self.angular_velocity, state.angular_velocity),
+                                  (self.orientation, state.orientation)):
+                array.assign(values)
+        wp.launch(rigid.record_velocity_changes, dim=self.count, device=dev,
+                  inputs=[self.velocity, self.angular_velocity, self.load_force, self.load_torque, self.external_force,
+                          self.translational_mass, self.rotational_inertia, self.effective_mass,
+                          self.effective_inertia, self.velocity_change, self.angular_velocity_change,
+                          self.hydro_force, self.hydro_torque])
+        # the fluid follows the implicit part of the particle update, at this step's marker positions
         wp.launch(self._correction, dim=self.marker_total, device=dev,
                   inputs=[self.marker_position, self.marker_sphere, self.marker_density, self.marker_volume,
-                          self.position, self.sphere_scene, self.velocity_change, self.angular_velocity_change,
+                          self.position_old, self.sphere_scene, self.velocity_change, self.angular_velocity_change,
                           *f.shape, self.marker_force, f.force_field])
-        self.position.assign(state.position)  # after the correction, which works at this step's marker positions
-        self.orientation.assign(state.orientation)
+
+    def fibre_step(self):
+        """Joint forces and torques of the last step (host solver: kept; device solver: read back)."""
+        if self.device_fibres is not None:
+            return self.device_fibres.step_result()
+        return self.last_fibre_step
 
     def _spread_increments(self) -> None:
         f = self.fluid
