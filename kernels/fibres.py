@@ -65,15 +65,20 @@ def skew(v: wp.vec3d):
 
 
 @wp.func
-def inverse_mass(mass: wp.float64, inertia: wp.mat33d):
-    """Block-diagonal 6x6 inverse mass diag(1/M 1, I^-1)."""
-    w = mat66d()
-    k = wp.inverse(inertia)
+def inverse_mass(mass: wp.float64, inertia: wp.mat33d, moment: wp.vec3d):
+    """Inverse of the generalised mass [[M 1, -[s]x], [[s]x, I]] (s: the markers' first moment, kernels.rigid)."""
+    full = mat66d()
+    sk = skew(moment)
     for i in range(3):
-        w[i, i] = wp.float64(1.0) / mass
+        full[i, i] = mass
         for j in range(3):
-            w[3 + i, 3 + j] = k[i, j]
-    return w
+            full[3 + i, 3 + j] = inertia[i, j]
+            full[i, 3 + j] = -sk[i, j]
+            full[3 + i, j] = sk[i, j]
+    identity = mat66d()
+    for i in range(6):
+        identity[i, i] = wp.float64(1.0)
+    return solve_columns(full, identity)
 
 
 @wp.func
@@ -138,12 +143,29 @@ def rotate_quat(q: wp.quatd, w: wp.vec3d, dt: wp.float64):
 
 
 @wp.func
-def solve_fibre(f: int, start: int, joints: int, joint0: int, weld: int, rhs_kind: int, dt: wp.float64,
-                beta: wp.float64, position: wp.array(dtype=wp.vec3d), orientation: wp.array(dtype=wp.quatd),
-                b_plus0: wp.array(dtype=wp.vec3d), b_minus0: wp.array(dtype=wp.vec3d),
-                rel0: wp.array(dtype=wp.quatd), w: wp.array(dtype=mat66d), v: wp.array(dtype=vec6d),
-                ja_s: wp.array(dtype=mat66d), jb_s: wp.array(dtype=mat66d), d_s: wp.array(dtype=mat66d),
-                up_s: wp.array(dtype=mat66d), y_s: wp.array(dtype=vec6d), lam_s: wp.array(dtype=vec6d)):
+def solve_fibre(
+    f: int,
+    start: int,
+    joints: int,
+    joint0: int,
+    weld: int,
+    rhs_kind: int,
+    dt: wp.float64,
+    beta: wp.float64,
+    position: wp.array(dtype=wp.vec3d),
+    orientation: wp.array(dtype=wp.quatd),
+    b_plus0: wp.array(dtype=wp.vec3d),
+    b_minus0: wp.array(dtype=wp.vec3d),
+    rel0: wp.array(dtype=wp.quatd),
+    w: wp.array(dtype=mat66d),
+    v: wp.array(dtype=vec6d),
+    ja_s: wp.array(dtype=mat66d),
+    jb_s: wp.array(dtype=mat66d),
+    d_s: wp.array(dtype=mat66d),
+    up_s: wp.array(dtype=mat66d),
+    y_s: wp.array(dtype=vec6d),
+    lam_s: wp.array(dtype=vec6d),
+):
     """Joint impulses of one fibre: (J W J^T) lambda = rhs, with rhs = -J v - beta g / dt (rhs_kind 0, velocity
     level) or -error (rhs_kind 1, position projection). Writes lam_s for the fibre's joints."""
     for k in range(joints):
@@ -197,8 +219,17 @@ def solve_fibre(f: int, start: int, joints: int, joint0: int, weld: int, rhs_kin
 
 
 @wp.func
-def apply_impulses(start: int, joints: int, joint0: int, w: wp.array(dtype=mat66d), ja_s: wp.array(dtype=mat66d),
-                   jb_s: wp.array(dtype=mat66d), lam_s: wp.array(dtype=vec6d), v: wp.array(dtype=vec6d), scale: int):
+def apply_impulses(
+    start: int,
+    joints: int,
+    joint0: int,
+    w: wp.array(dtype=mat66d),
+    ja_s: wp.array(dtype=mat66d),
+    jb_s: wp.array(dtype=mat66d),
+    lam_s: wp.array(dtype=vec6d),
+    v: wp.array(dtype=vec6d),
+    scale: int,
+):
     """v += W J^T lambda (scale 1) for the fibre's spheres."""
     for k in range(joints):
         a = start + k
@@ -208,18 +239,39 @@ def apply_impulses(start: int, joints: int, joint0: int, w: wp.array(dtype=mat66
 
 
 @wp.kernel(enable_backward=False)
-def advance_fibres(start: wp.array(dtype=wp.int32), length: wp.array(dtype=wp.int32),
-                   joint_offset: wp.array(dtype=wp.int32), joint_type: wp.array(dtype=wp.int32),
-                   bending_stiffness: wp.array(dtype=wp.float64), rod_length: wp.array(dtype=wp.float64),
-                   b_plus0: wp.array(dtype=wp.vec3d), b_minus0: wp.array(dtype=wp.vec3d),
-                   rel0: wp.array(dtype=wp.quatd), load_force: wp.array(dtype=wp.vec3d),
-                   load_torque: wp.array(dtype=wp.vec3d), mass: wp.array(dtype=wp.float64),
-                   inertia: wp.array(dtype=wp.mat33d), substeps: int, dt: wp.float64, beta: wp.float64,
-                   projection: int, position: wp.array(dtype=wp.vec3d), velocity: wp.array(dtype=wp.vec3d),
-                   angular_velocity: wp.array(dtype=wp.vec3d), orientation: wp.array(dtype=wp.quatd),
-                   w: wp.array(dtype=mat66d), v: wp.array(dtype=vec6d), ja_s: wp.array(dtype=mat66d),
-                   jb_s: wp.array(dtype=mat66d), d_s: wp.array(dtype=mat66d), up_s: wp.array(dtype=mat66d),
-                   y_s: wp.array(dtype=vec6d), lam_s: wp.array(dtype=vec6d), joint_force: wp.array(dtype=vec6d)):
+def advance_fibres(
+    start: wp.array(dtype=wp.int32),
+    length: wp.array(dtype=wp.int32),
+    joint_offset: wp.array(dtype=wp.int32),
+    joint_type: wp.array(dtype=wp.int32),
+    bending_stiffness: wp.array(dtype=wp.float64),
+    rod_length: wp.array(dtype=wp.float64),
+    b_plus0: wp.array(dtype=wp.vec3d),
+    b_minus0: wp.array(dtype=wp.vec3d),
+    rel0: wp.array(dtype=wp.quatd),
+    load_force: wp.array(dtype=wp.vec3d),
+    load_torque: wp.array(dtype=wp.vec3d),
+    mass: wp.array(dtype=wp.float64),
+    inertia: wp.array(dtype=wp.mat33d),
+    moment: wp.array(dtype=wp.vec3d),
+    substeps: int,
+    dt: wp.float64,
+    beta: wp.float64,
+    projection: int,
+    position: wp.array(dtype=wp.vec3d),
+    velocity: wp.array(dtype=wp.vec3d),
+    angular_velocity: wp.array(dtype=wp.vec3d),
+    orientation: wp.array(dtype=wp.quatd),
+    w: wp.array(dtype=mat66d),
+    v: wp.array(dtype=vec6d),
+    ja_s: wp.array(dtype=mat66d),
+    jb_s: wp.array(dtype=mat66d),
+    d_s: wp.array(dtype=mat66d),
+    up_s: wp.array(dtype=mat66d),
+    y_s: wp.array(dtype=vec6d),
+    lam_s: wp.array(dtype=vec6d),
+    joint_force: wp.array(dtype=vec6d),
+):
     """Advance the spheres of each fibre by dt in `substeps` symplectic-Euler sub-steps with the joints enforced.
 
     Same algorithm and arguments as warpfibre.fibres.advance_chains (loads held over the step, effective masses,
@@ -236,7 +288,7 @@ def advance_fibres(start: wp.array(dtype=wp.int32), length: wp.array(dtype=wp.in
         weld = 1
     dts = dt / wp.float64(substeps)
     for m in range(n):
-        w[s0 + m] = inverse_mass(mass[s0 + m], inertia[s0 + m])
+        w[s0 + m] = inverse_mass(mass[s0 + m], inertia[s0 + m], moment[s0 + m])
     for k in range(joints):
         joint_force[j0 + k] = vec6d()
     for _sub in range(substeps):
@@ -256,8 +308,29 @@ def advance_fibres(start: wp.array(dtype=wp.int32), length: wp.array(dtype=wp.in
                     torque -= bending_stiffness[f] * wp.cross(e1, e2)
             v[a] = to6(velocity[a], angular_velocity[a]) + dts * (w[a] * to6(load_force[a], torque))
         if joints > 0:
-            solve_fibre(f, s0, joints, j0, weld, 0, dts, beta, position, orientation, b_plus0, b_minus0, rel0, w, v,
-                        ja_s, jb_s, d_s, up_s, y_s, lam_s)
+            solve_fibre(
+                f,
+                s0,
+                joints,
+                j0,
+                weld,
+                0,
+                dts,
+                beta,
+                position,
+                orientation,
+                b_plus0,
+                b_minus0,
+                rel0,
+                w,
+                v,
+                ja_s,
+                jb_s,
+                d_s,
+                up_s,
+                y_s,
+                lam_s,
+            )
             apply_impulses(s0, joints, j0, w, ja_s, jb_s, lam_s, v, 1)
             for k in range(joints):
                 joint_force[j0 + k] = joint_force[j0 + k] + lam_s[j0 + k] / (dts * wp.float64(substeps))
@@ -270,8 +343,29 @@ def advance_fibres(start: wp.array(dtype=wp.int32), length: wp.array(dtype=wp.in
             position[a] = position[a] + dts * u
             orientation[a] = rotate_quat(orientation[a], om, dts)
         if projection == 1 and joints > 0:
-            solve_fibre(f, s0, joints, j0, weld, 1, dts, beta, position, orientation, b_plus0, b_minus0, rel0, w, v,
-                        ja_s, jb_s, d_s, up_s, y_s, lam_s)
+            solve_fibre(
+                f,
+                s0,
+                joints,
+                j0,
+                weld,
+                1,
+                dts,
+                beta,
+                position,
+                orientation,
+                b_plus0,
+                b_minus0,
+                rel0,
+                w,
+                v,
+                ja_s,
+                jb_s,
+                d_s,
+                up_s,
+                y_s,
+                lam_s,
+            )
             for m in range(n):
                 v[s0 + m] = vec6d()
             apply_impulses(s0, joints, j0, w, ja_s, jb_s, lam_s, v, 1)

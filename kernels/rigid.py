@@ -8,8 +8,8 @@ computed for the new one, each marker would have pushed the fluid by a further 2
     (M + m_c) dU - [s_c]x dOmega            = dt F
     [s_c]x dU    + (I 1 + J_c) dOmega       = dt T
 
-with the marker coupling moments m_c, s_c, J_c (kernels.ibm.marker_loads). The fluid then receives
-the matching marker increments (kernels.ibm.implicit_marker_correction), so momentum stays balanced.
+with the marker coupling moments m_c, s_c, J_c (kernels.ibm.sphere_loads). The fluid then receives
+the matching marker increments (kernels.ibm.implicit_correction_kernel), so momentum stays balanced.
 Explicit coupling is unstable once the fluid shell the markers drive has an inertia comparable to the
 particle's (small, light spheres; rotation first, since I = 2/5 M a^2 while the shell's is 2/3 m a^2);
 the implicit form is not. Positions and orientations then advance with the new velocities
@@ -103,10 +103,10 @@ def sphere_loads_and_masses(
     load_torque: wp.array(dtype=wp.vec3d),
     effective_mass: wp.array(dtype=wp.float64),
     effective_inertia: wp.array(dtype=wp.mat33d),
+    effective_moment: wp.array(dtype=wp.vec3d),
 ):
-    """For the fibre path: each sphere's total load (hydrodynamic + external) and its effective mass M + m_c and
-    inertia I 1 + J_c of the implicit IB update (the s_c coupling, ~0 for a symmetric marker shell, is left out
-    so that translation and rotation stay separate in the joint solve). Launch dim: S."""
+    """For the fibre path: each sphere's total load (hydrodynamic + external) and the parts of its effective
+    generalised mass [[(M + m_c) 1, -[s_c]x], [[s_c]x, I 1 + J_c]] of the implicit IB update. Launch dim: S."""
     s = wp.tid()
     force, torque, coupling_mass, coupling_moment, coupling_inertia = step_loads(
         s, marker_position, marker_force, marker_volume, marker_density, marker_offset, sphere_position,
@@ -115,6 +115,7 @@ def sphere_loads_and_masses(
     load_torque[s] = torque
     effective_mass[s] = translational_mass[s] + coupling_mass
     effective_inertia[s] = rotational_inertia[s] * wp.identity(n=3, dtype=wp.float64) + coupling_inertia
+    effective_moment[s] = coupling_moment
 
 
 @wp.kernel(enable_backward=False)
@@ -220,18 +221,22 @@ def record_velocity_changes(
     rotational_inertia: wp.array(dtype=wp.float64),
     effective_mass: wp.array(dtype=wp.float64),
     effective_inertia: wp.array(dtype=wp.mat33d),
+    effective_moment: wp.array(dtype=wp.vec3d),
     velocity_change: wp.array(dtype=wp.vec3d),
     angular_velocity_change: wp.array(dtype=wp.vec3d),
     hydro_force: wp.array(dtype=wp.vec3d),
     hydro_torque: wp.array(dtype=wp.vec3d),
 ):
     """After the fibre sub-steps: velocity_change held the old velocities and becomes new - old; the recorded
-    hydrodynamic load is the explicit one less its implicit part, F^E - m_c dU and T^E - J_c dOmega. Launch: S."""
+    hydrodynamic load is the explicit one plus its implicit part, the reaction of the marker increments
+    2 rho_l dV_l (dU + dOmega x r_l): F^E - m_c dU + s_c x dOmega and T^E - s_c x dU - J_c dOmega. Launch: S."""
     s = wp.tid()
     du = velocity[s] - velocity_change[s]
     dw = angular_velocity[s] - angular_velocity_change[s]
     velocity_change[s] = du
     angular_velocity_change[s] = dw
     coupling_inertia = effective_inertia[s] - rotational_inertia[s] * wp.identity(n=3, dtype=wp.float64)
-    hydro_force[s] = load_force[s] - external_force[s] - (effective_mass[s] - translational_mass[s]) * du
-    hydro_torque[s] = load_torque[s] - coupling_inertia * dw
+    moment = effective_moment[s]
+    hydro_force[s] = load_force[s] - external_force[s] - (effective_mass[s] - translational_mass[s]) * du + wp.cross(
+        moment, dw)
+    hydro_torque[s] = load_torque[s] - wp.cross(moment, du) - coupling_inertia * dw

@@ -25,13 +25,15 @@ def test_device_solver_matches_numpy(device, joint_type, gamma):
     arrays = {name: wp.array(getattr(host, name).copy(), dtype=dtype, device=device) for name, dtype in
               (("position", wp.vec3d), ("velocity", wp.vec3d), ("angular_velocity", wp.vec3d),
                ("orientation", wp.quatd))}
+    moment = rng.normal(0, 50.0, (s, 3))  # couples translation and rotation in the generalised mass
     mass_d = wp.array(mass, dtype=wp.float64, device=device)
+    moment_d = wp.array(moment, dtype=wp.vec3d, device=device)
     inertia_d = wp.array(inertia, dtype=wp.mat33d, device=device)
     for _ in range(5):
         force, torque = rng.normal(0, 1e-2, (s, 3)), rng.normal(0, 1e-1, (s, 3))
-        result = advance_chains(fibres, host, force, torque, mass, inertia, substeps=3)
+        result = advance_chains(fibres, host, force, torque, mass, inertia, substeps=3, moment=moment)
         dev.advance(wp.array(force, dtype=wp.vec3d, device=device), wp.array(torque, dtype=wp.vec3d, device=device),
-                    mass_d, inertia_d, arrays["position"], arrays["velocity"], arrays["angular_velocity"],
+                    mass_d, inertia_d, moment_d, arrays["position"], arrays["velocity"], arrays["angular_velocity"],
                     arrays["orientation"], substeps=3)
     assert np.abs(arrays["position"].numpy() - host.position).max() < 1e-10
     assert np.abs(arrays["velocity"].numpy() - host.velocity).max() < 1e-13

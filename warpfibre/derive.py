@@ -149,7 +149,7 @@ def derive(scene: Scene) -> Derived:
     if scene.initial.kind in ("taylor_green", "shear_wave"):
         speeds.append(scene.initial.amplitude)
     body = scene.fluid.body_force
-    if scene.spheres is not None and any(scene.spheres.gravity):
+    if scene.spheres is not None and any(scene.spheres.gravity):  # fibres take gravity from [spheres] as well
         body = tuple(b + c for b, c in zip(body, counter_force(scene), strict=True))
     g = math.hypot(*body)
     if g > 0.0:
@@ -204,10 +204,10 @@ def derive_fibres(scene: Scene, nu: float, shear_rate: float | None, numbers: di
     from .scene import Spheres
 
     spec, src = scene.fibres, scene.source
-    if scene.spheres is not None and (scene.spheres.translation != "free" or scene.spheres.rotation != "free") and (
-            scene.spheres.positions or scene.spheres.count):
-        raise SceneError(src, "spheres.translation", scene.spheres.translation, "must be 'free' (and spheres.rotation "
-                         "too) for the free spheres of a scene with fibres")
+    if scene.spheres is not None and (scene.spheres.translation != "free" or scene.spheres.rotation != "free"):
+        key = "spheres.translation" if scene.spheres.translation != "free" else "spheres.rotation"
+        raise SceneError(src, key, getattr(scene.spheres, key.split(".")[1]), "must be 'free' in a scene with fibres "
+                         "(fibre spheres, and free spheres beside them, move with their loads)")
     radius = (scene.spheres or Spheres()).radius
     density = (scene.spheres or Spheres()).density_ratio
     rod = spec.rod_ratio * radius
@@ -228,6 +228,8 @@ def derive_fibres(scene: Scene, nu: float, shear_rate: float | None, numbers: di
     elif spec.bending_stiffness is None and spec.stiffness_star is None:
         raise SceneError(src, "fibres.joints", spec.joints, "needs fibres.bending_stiffness or fibres.stiffness_star")
     inertia = 0.4 * density * 4.0 / 3.0 * math.pi * radius ** 5
+    if (scene.spheres or Spheres()).internal_fluid == "rigid":
+        inertia *= 1.0 - 1.0 / density  # the effective inertia the update divides by (METHOD.md §2.6 (a))
     # highest bending mode of a chain, omega_max ~ 2 sqrt(gamma / I) (METHOD.md §8); resolve it with >= 25
     # sub-steps per radian so the symplectic update is stable and accurate
     omega_max = 2.0 * math.sqrt(gamma / inertia)
@@ -259,10 +261,11 @@ def counter_force(scene: Scene) -> tuple[float, float, float]:
     without bound. With it the mixture's momentum stays zero and a sphere settles at its terminal velocity
     relative to the fluid (a hydrostatic pressure gradient, as a wall-bounded container would build).
     """
-    from .layout import sphere_centres
+    from .layout import all_sphere_centres
+    from .scene import Spheres
 
-    spec = scene.spheres
-    count = len(sphere_centres(scene))
+    spec = scene.spheres or Spheres()
+    count = len(all_sphere_centres(scene)[0])  # fibre spheres feel gravity too
     weight = (spec.density_ratio - 1.0) * 4.0 / 3.0 * math.pi * spec.radius ** 3 * count
     volume = float(np.prod(scene.domain.shape))
     wall = AXES.index(scene.domain.walls) if scene.domain.walls != "none" else NO_WALLS

@@ -48,16 +48,63 @@ class DeviceFibres:
         self.lam = wp.zeros(n_j, dtype=kf.vec6d, device=device)
         self.joint_force = wp.zeros(n_j, dtype=kf.vec6d, device=device)
 
-    def advance(self, load_force, load_torque, mass, inertia, position, velocity, angular_velocity, orientation,
-                dt: float = 1.0, substeps: int = 1, baumgarte: float = 0.2, projection: bool = True) -> None:
-        """One launch: every fibre's sub-steps (device arrays of all spheres, updated in place)."""
+    def advance(
+        self,
+        load_force,
+        load_torque,
+        mass,
+        inertia,
+        moment,
+        position,
+        velocity,
+        angular_velocity,
+        orientation,
+        dt: float = 1.0,
+        substeps: int = 1,
+        baumgarte: float = 0.2,
+        projection: bool = True,
+    ) -> None:
+        """One launch: every fibre's sub-steps (device arrays of all spheres, updated in place); moment: (S,) vec3d
+        first moment s of the generalised mass (zeros for plain rigid bodies)."""
         ja, jb, d, up = self.scratch
-        wp.launch(kf.advance_fibres, dim=self.fibres.count, device=self.device,
-                  inputs=[self.start, self.length, self.joint_offset, self.joint_type, self.bending_stiffness,
-                          self.rod_length, self.b_plus0, self.b_minus0, self.rel0, load_force, load_torque, mass,
-                          inertia, int(substeps), float(dt), float(baumgarte), int(projection), position, velocity,
-                          angular_velocity, orientation, self.w, self.v, ja, jb, d, up, self.y, self.lam,
-                          self.joint_force])
+        wp.launch(
+            kf.advance_fibres,
+            dim=self.fibres.count,
+            device=self.device,
+            inputs=[
+                self.start,
+                self.length,
+                self.joint_offset,
+                self.joint_type,
+                self.bending_stiffness,
+                self.rod_length,
+                self.b_plus0,
+                self.b_minus0,
+                self.rel0,
+                load_force,
+                load_torque,
+                mass,
+                inertia,
+                moment,
+                int(substeps),
+                float(dt),
+                float(baumgarte),
+                int(projection),
+                position,
+                velocity,
+                angular_velocity,
+                orientation,
+                self.w,
+                self.v,
+                ja,
+                jb,
+                d,
+                up,
+                self.y,
+                self.lam,
+                self.joint_force,
+            ],
+        )
 
     def step_result(self) -> StepResult:
         """The last step's joint forces and torques as (F, K, 3) arrays like the host solver's (one read-back)."""
@@ -68,6 +115,6 @@ class DeviceFibres:
         offset = 0
         for i, n in enumerate(f.length):
             k = int(n) - 1
-            force[i, :k], torque[i, :k] = values[offset:offset + k, :3], values[offset:offset + k, 3:]
+            force[i, :k], torque[i, :k] = values[offset : offset + k, :3], values[offset : offset + k, 3:]
             offset += k
         return StepResult(joint_force=force, joint_torque=torque, bending_energy=np.zeros(f.count))

@@ -323,17 +323,21 @@ class StepResult:
     bending_energy: np.ndarray
 
 
-def inverse_mass_matrices(mass: np.ndarray, inertia: np.ndarray) -> np.ndarray:
-    """(S, 6, 6) block-diagonal inverse masses from masses (S,) and world inertia tensors (S, 3, 3)."""
-    w = np.zeros((len(mass), 6, 6))
-    w[:, :3, :3] = np.eye(3) / mass[:, None, None]
-    w[:, 3:, 3:] = np.linalg.inv(inertia)
-    return w
+def inverse_mass_matrices(mass: np.ndarray, inertia: np.ndarray, moment: np.ndarray | None = None) -> np.ndarray:
+    """(S, 6, 6) inverses of the generalised masses [[M 1, -[s]x], [[s]x, I]] from masses (S,), world inertia
+    tensors (S, 3, 3) and first moments s (S, 3) (None: zero, plain rigid bodies)."""
+    full = np.zeros((len(mass), 6, 6))
+    full[:, :3, :3] = np.eye(3) * mass[:, None, None]
+    full[:, 3:, 3:] = inertia
+    if moment is not None:
+        full[:, :3, 3:] = -skew(moment)
+        full[:, 3:, :3] = skew(moment)
+    return np.linalg.inv(full)
 
 
 def advance_chains(fibres: FibreSet, state: ChainState, force: np.ndarray, torque: np.ndarray, mass: np.ndarray,
                    inertia: np.ndarray, dt: float = 1.0, substeps: int = 1, baumgarte: float = 0.2,
-                   projection: bool = True, free: np.ndarray | None = None) -> StepResult:
+                   projection: bool = True, moment: np.ndarray | None = None) -> StepResult:
     """Advance every sphere by dt in `substeps` symplectic-Euler sub-steps with the fibre joints enforced.
 
     Args:
@@ -341,21 +345,21 @@ def advance_chains(fibres: FibreSet, state: ChainState, force: np.ndarray, torqu
         mass: (S,) translational (effective) masses; inertia: (S, 3, 3) (effective) world inertia tensors.
         baumgarte: beta of the velocity-level drift term -beta g / dt_s.
         projection: after each position update, project the positions back onto the joints (one Newton pass).
-        free: (S,) spheres that move; others keep their velocities (fixed or prescribed).
+        moment: (S, 3) first moments coupling translation and rotation in the generalised mass (the implicit
+            immersed-boundary update, kernels.rigid); None for plain rigid bodies.
     Returns:
         StepResult with the joint forces lambda/dt_s (on the first sphere of each joint) averaged over sub-steps.
     """
     s_count = len(mass)
     dts = dt / substeps
-    w = inverse_mass_matrices(mass, inertia)
-    free = np.ones(s_count, bool) if free is None else free
+    w = inverse_mass_matrices(mass, inertia, moment)
     force_sum = np.zeros((fibres.count, fibres.max_joints, 6))
     energy = np.zeros(fibres.count)
     for _ in range(substeps):
         bend, energy = bending_torques(fibres, state.orientation, s_count)
         load = np.concatenate([force, torque + bend], axis=1)
         v = np.concatenate([state.velocity, state.angular_velocity], axis=1)
-        v = np.where(free[:, None], v + dts * (w @ load[..., None])[..., 0], v)
+        v = v + dts * (w @ load[..., None])[..., 0]
         lam = np.zeros((fibres.count, fibres.max_joints, 6))
         if fibres.max_joints:
             bp, bm = world_rods(fibres, state.orientation)

@@ -46,6 +46,7 @@ class Fluid:
         nx, ny, nz = self.shape
         field_shape = (self.batch * nx, ny, nz)
         self._buffers = [wp.zeros((Q, *field_shape), dtype=wp.float32, device=device) for _ in range(2)]
+        self._first_buffer = self._buffers[0]
         self.force_field = wp.zeros(field_shape if force_field else (0, 0, 0), dtype=wp.vec3, device=device)
         self.density = wp.zeros(field_shape, dtype=wp.float32, device=device)
         self.velocity = wp.zeros(field_shape, dtype=wp.vec3, device=device)
@@ -63,6 +64,11 @@ class Fluid:
         self._moments = lbm.moments_kernel(self.wall_axis, force_field)
         self._init = lbm.equilibrium_init_kernel(force_field)
         self.launch_dim = (self.batch, nx, ny, nz)
+
+    @property
+    def phase(self) -> int:
+        """0 while the first buffer holds the current populations, 1 while the second does."""
+        return 0 if self._buffers[0] is self._first_buffer else 1
 
     @property
     def populations(self):

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from .scene import Scene, SceneError
+from .scene import Scene, SceneError, Spheres
 
 
 def sphere_centres(scene: Scene) -> np.ndarray:
@@ -46,28 +46,22 @@ def periodic_difference(d: np.ndarray, box: np.ndarray) -> np.ndarray:
     return d - box * np.round(d / box)
 
 
-def _default_spheres():
-    from .scene import Spheres
-
-    return Spheres()
-
-
 def check_sphere_layout(scene: Scene, centres: np.ndarray, bonded: set | None = None) -> list[str]:
     """Refuse overlapping spheres or spheres reaching into a wall's kernel support; warn on close pairs.
 
     bonded: pairs (i, j), i < j, of neighbours in a fibre: their gap (2 j - 2 a) is set by the rods, not warned.
     """
-    spec, src = scene.spheres or _default_spheres(), scene.source
+    spec, src = scene.spheres or Spheres(), scene.source
     bonded = bonded or set()
     box = np.array(scene.domain.shape, dtype=float)
     warnings = []
     wall = "xyz".index(scene.domain.walls) if scene.domain.walls != "none" else -1
     for s, c in enumerate(centres):
-        if np.any(c < -0.5) or np.any(c > box - 0.5):
-            raise SceneError(src, f"spheres.positions[{s}]", list(c),
+        if not np.all(np.isfinite(c)) or np.any(c < -0.5) or np.any(c > box - 0.5):
+            raise SceneError(src, f"spheres.positions[{s}]", c.tolist(),
                              f"must lie inside the box 0 .. n-1 = {list(box - 1)}")
         if wall >= 0 and min(c[wall] + 0.5, box[wall] - 0.5 - c[wall]) < spec.radius + 2.0:
-            raise SceneError(src, f"spheres.positions[{s}]", list(c),
+            raise SceneError(src, f"spheres.positions[{s}]", c.tolist(),
                              f"must keep the sphere surface at least 2 lattice spacings (the delta kernel support) "
                              f"from the walls normal to {scene.domain.walls}")
     if np.min(box) < 2 * spec.radius + 4:
@@ -77,7 +71,7 @@ def check_sphere_layout(scene: Scene, centres: np.ndarray, bonded: set | None = 
         for j in range(i + 1, len(centres)):
             gap = np.linalg.norm(periodic_difference(centres[j] - centres[i], box)) - 2 * spec.radius
             if gap < 0:
-                raise SceneError(src, f"spheres.positions[{j}]", list(centres[j]), f"must not overlap sphere {i} "
+                raise SceneError(src, f"spheres.positions[{j}]", centres[j].tolist(), f"must not overlap sphere {i} "
                                  f"(gap {gap:.3g})")
             if gap < 2.0 and (i, j) not in bonded:
                 warnings.append(f"spheres {i} and {j} start {gap:.2f} lattice spacings apart: their immersed-boundary "
@@ -105,7 +99,11 @@ def fibre_chains(scene: Scene) -> list[tuple[np.ndarray, np.ndarray]]:
         for f, centre in enumerate(spec.positions):
             direction = np.array(spec.directions[0 if len(spec.directions) == 1 else f], float)
             if np.linalg.norm(direction) == 0:
-                raise SceneError(src, "fibres.directions", list(direction), "must be non-zero vectors")
+                raise SceneError(src, "fibres.directions", direction.tolist(), "must be non-zero vectors")
+            if spec.bend_angle > 0 and np.linalg.norm(np.cross(direction, spec.bend_axis)) < 1e-9 * np.linalg.norm(
+                    direction):
+                raise SceneError(src, "fibres.bend_axis", list(spec.bend_axis), f"must be a non-zero axis not parallel "
+                                 f"to the fibre axis {direction.tolist()} when fibres.bend_angle > 0")
             chains.append(straight_chain(np.array(centre), direction, spec.spheres, rod, bend,
                                          np.array(spec.bend_axis)))
         return chains

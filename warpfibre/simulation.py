@@ -109,7 +109,8 @@ class Simulation:
         # the host-side fibre solve copies to and from the host every step: no graph capture then
         host_sync = self.fibres is not None and self.spheres.device_fibres is None
         self.capture = (wp.get_device(device).is_cuda and not host_sync) if capture is None else capture
-        self._graph = None
+        self._graphs: dict[int, object] = {}
+        self._warm = False
 
     def _build_particles(self) -> None:
         from .fibres import build_fibres
@@ -145,7 +146,12 @@ class Simulation:
             self.spheres.release()  # clear the IB force the fluid step has used
 
     def advance(self, steps: int) -> None:
-        """Advance by a number of steps (graph replay on CUDA, eager elsewhere)."""
+        """Advance by a number of steps (graph replay on CUDA, eager elsewhere).
+
+        A captured graph holds the buffer pointers of its capture: two steps from the buffer that holds the
+        populations back to it. An odd step count leaves the other buffer current, so there is one graph per
+        buffer phase, each captured the first time it is needed.
+        """
         if steps <= 0:
             return
         if not self.capture:
@@ -153,20 +159,25 @@ class Simulation:
                 self.step()
             self.step_index += steps
             return
-        if self._graph is None:
-            # the first two steps run eagerly to compile and load every kernel before capture
+        if not self._warm:
+            # the first steps run eagerly, so every kernel is compiled and loaded before a capture
             warm = min(steps, 2)
             for _ in range(warm):
                 self.step()
             self.step_index += warm
             steps -= warm
-            with wp.ScopedCapture(device=self.device) as capture:
-                self.step()
-                self.step()
-            self._graph = capture.graph
-        for _ in range(steps // 2):
-            wp.capture_launch(self._graph)
-        if steps % 2:
+            self._warm = True
+        pairs, odd = divmod(steps, 2)
+        if pairs:
+            phase = self.fluid.phase
+            if phase not in self._graphs:
+                with wp.ScopedCapture(device=self.device) as capture:
+                    self.step()
+                    self.step()
+                self._graphs[phase] = capture.graph
+            for _ in range(pairs):
+                wp.capture_launch(self._graphs[phase])
+        if odd:
             self.step()
         self.step_index += steps
 

@@ -4,11 +4,11 @@ State on the device (S spheres, M markers; float64 for the particle dynamics, ME
     position, velocity, angular_velocity (S,) vec3d; orientation (S,) quatd (body to world)
     hydro_force, hydro_torque (S,) vec3d: the hydrodynamic load of the last step
     marker_direction (M,) vec3 unit vectors; marker_sphere (M,) int32; markers of sphere s are contiguous
-One call of `couple(fluid)` per step, before the fluid step, does (all launches, graph-capturable):
+One call of `couple()` per step, before the fluid step, does (all launches, graph-capturable):
     box origins -> pre-IB moments in the sphere boxes -> marker positions ->
     N_s x (interpolate + force increment, spread) -> sphere loads (-sum F dV, torque) ->
     internal fluid momentum (option b) -> rigid-body update.
-`release(fluid)` after the fluid step clears the force field over the boxes.
+`release()` after the fluid step clears the force field over the boxes.
 """
 
 from __future__ import annotations
@@ -41,12 +41,18 @@ class SphereProperties:
 
     @classmethod
     def of(cls, spec: Spheres) -> SphereProperties:
-        volume = 4.0 / 3.0 * math.pi * spec.radius ** 3
+        volume = 4.0 / 3.0 * math.pi * spec.radius**3
         mass = spec.density_ratio * volume
         count = spec.markers or default_marker_count(spec.radius, spec.retraction)
-        return cls(radius=spec.radius, marker_radius=spec.radius - spec.retraction, marker_count=count,
-                   marker_volume=marker_volume(spec.radius, spec.retraction, count), mass=mass,
-                   inertia=0.4 * mass * spec.radius ** 2, fluid_mass=volume)
+        return cls(
+            radius=spec.radius,
+            marker_radius=spec.radius - spec.retraction,
+            marker_count=count,
+            marker_volume=marker_volume(spec.radius, spec.retraction, count),
+            mass=mass,
+            inertia=0.4 * mass * spec.radius**2,
+            fluid_mass=volume,
+        )
 
 
 class SphereSystem:
@@ -63,8 +69,15 @@ class SphereSystem:
             'host' (warpfibre.fibres, NumPy, one copy each way per step).
     """
 
-    def __init__(self, spec: Spheres, centres: np.ndarray, fluid: Fluid, scene_index: np.ndarray | None = None,
-                 fibres: FibreSet | None = None, fibre_options: dict | None = None):
+    def __init__(
+        self,
+        spec: Spheres,
+        centres: np.ndarray,
+        fluid: Fluid,
+        scene_index: np.ndarray | None = None,
+        fibres: FibreSet | None = None,
+        fibre_options: dict | None = None,
+    ):
         if not fluid.has_force_field:
             raise ValueError("spheres need a fluid with a force field")
         self.spec = spec
@@ -139,11 +152,7 @@ class SphereSystem:
             self.load_torque = wp.zeros(s_count, dtype=wp.vec3d, device=device)
             self.effective_mass = wp.zeros(s_count, dtype=wp.float64, device=device)
             self.effective_inertia = wp.zeros(s_count, dtype=wp.mat33d, device=device)
-            modes = (np.full(s_count, MODES[spec.translation]), np.full(s_count, MODES[spec.rotation]))
-            fibre_spheres = np.zeros(s_count, bool)
-            fibre_spheres[:int(fibres.length.sum())] = True
-            # fibre spheres are always free; free spheres follow their modes (both free, or held)
-            self._free = fibre_spheres | ((modes[0] == rigid.FREE) & (modes[1] == rigid.FREE))
+            self.effective_moment = wp.zeros(s_count, dtype=wp.vec3d, device=device)
         if self.use_internal:  # start the internal-momentum history from the initial state
             self._locate()
             self._internal()
@@ -156,16 +165,44 @@ class SphereSystem:
     def _locate(self) -> None:
         """This step's boxes and the pre-IB moments in them, from the current populations."""
         f = self.fluid
-        wp.launch(self._box_moments, dim=self.box_dim, device=self.device,
-                  inputs=[f.populations, self.position, self.half_width, self.sphere_scene, self.box_origin,
-                          f._body_force, f._wall_lower, f._wall_upper, *f.shape, self.box_density, self.box_velocity])
+        wp.launch(
+            self._box_moments,
+            dim=self.box_dim,
+            device=self.device,
+            inputs=[
+                f.populations,
+                self.position,
+                self.half_width,
+                self.sphere_scene,
+                self.box_origin,
+                f._body_force,
+                f._wall_lower,
+                f._wall_upper,
+                *f.shape,
+                self.box_density,
+                self.box_velocity,
+            ],
+        )
 
     def _internal(self) -> None:
         """Fluid momentum inside each sphere, accumulated into internal_linear / internal_angular (zero on entry)."""
-        wp.launch(ibm.internal_momentum, dim=self.box_dim, device=self.device,
-                  inputs=[self.box_origin, self.box_density, self.box_velocity, self.fluid.force_field, self.position,
-                          self.sphere_radius, self.sphere_scene, *self.fluid.shape, self.internal_linear,
-                          self.internal_angular])
+        wp.launch(
+            ibm.internal_momentum,
+            dim=self.box_dim,
+            device=self.device,
+            inputs=[
+                self.box_origin,
+                self.box_density,
+                self.box_velocity,
+                self.fluid.force_field,
+                self.position,
+                self.sphere_radius,
+                self.sphere_scene,
+                *self.fluid.shape,
+                self.internal_linear,
+                self.internal_angular,
+            ],
+        )
 
     def couple(self) -> None:
         """IB forcing into the fluid's force field, the hydrodynamic loads, and the rigid-body update."""
@@ -174,72 +211,209 @@ class SphereSystem:
             return
         self._locate()
         for iteration in range(self.spec.iterations):
-            wp.launch(self._forcing, dim=self.marker_total, device=dev,
-                      inputs=[int(iteration == 0), self.marker_position, self.marker_sphere, self.marker_direction,
-                              self.marker_radius, self.position, self.velocity, self.angular_velocity,
-                              self.box_origin, self.box_density, self.box_velocity, f.force_field, self.sphere_scene,
-                              *f.shape, self.marker_force, self.marker_increment, self.marker_density])
+            wp.launch(
+                self._forcing,
+                dim=self.marker_total,
+                device=dev,
+                inputs=[
+                    int(iteration == 0),
+                    self.marker_position,
+                    self.marker_sphere,
+                    self.marker_direction,
+                    self.marker_radius,
+                    self.position,
+                    self.velocity,
+                    self.angular_velocity,
+                    self.box_origin,
+                    self.box_density,
+                    self.box_velocity,
+                    f.force_field,
+                    self.sphere_scene,
+                    *f.shape,
+                    self.marker_force,
+                    self.marker_increment,
+                    self.marker_density,
+                ],
+            )
             self._spread_increments()
         if self.use_internal:
             self._internal()
         if self.fibres is not None:
             self._advance_fibres()
             return
-        wp.launch(rigid.update_sphere_velocities, dim=self.count, device=dev,
-                  inputs=[self.marker_position, self.marker_force, self.marker_volume, self.marker_density,
-                          self.marker_offset, self.position, self.internal_linear, self.internal_angular,
-                          self.internal_linear_previous, self.internal_angular_previous, self.external_force,
-                          self.translational_mass, self.rotational_inertia, self.translation_mode,
-                          self.rotation_mode, self.use_internal, 1.0, self.velocity, self.angular_velocity,
-                          self.velocity_change, self.angular_velocity_change, self.hydro_force, self.hydro_torque])
+        wp.launch(
+            rigid.update_sphere_velocities,
+            dim=self.count,
+            device=dev,
+            inputs=[
+                self.marker_position,
+                self.marker_force,
+                self.marker_volume,
+                self.marker_density,
+                self.marker_offset,
+                self.position,
+                self.internal_linear,
+                self.internal_angular,
+                self.internal_linear_previous,
+                self.internal_angular_previous,
+                self.external_force,
+                self.translational_mass,
+                self.rotational_inertia,
+                self.translation_mode,
+                self.rotation_mode,
+                self.use_internal,
+                1.0,
+                self.velocity,
+                self.angular_velocity,
+                self.velocity_change,
+                self.angular_velocity_change,
+                self.hydro_force,
+                self.hydro_torque,
+            ],
+        )
         # the fluid follows the implicit part of the particle update (momentum balance)
-        wp.launch(self._correction, dim=self.marker_total, device=dev,
-                  inputs=[self.marker_position, self.marker_sphere, self.marker_density, self.marker_volume,
-                          self.position, self.sphere_scene, self.velocity_change, self.angular_velocity_change,
-                          *f.shape, self.marker_force, f.force_field])
-        wp.launch(rigid.move_spheres, dim=self.count, device=dev,
-                  inputs=[self.velocity, self.angular_velocity, 1.0, self.position, self.orientation])
+        wp.launch(
+            self._correction,
+            dim=self.marker_total,
+            device=dev,
+            inputs=[
+                self.marker_position,
+                self.marker_sphere,
+                self.marker_density,
+                self.marker_volume,
+                self.position,
+                self.sphere_scene,
+                self.velocity_change,
+                self.angular_velocity_change,
+                *f.shape,
+                self.marker_force,
+                f.force_field,
+            ],
+        )
+        wp.launch(
+            rigid.move_spheres,
+            dim=self.count,
+            device=dev,
+            inputs=[self.velocity, self.angular_velocity, 1.0, self.position, self.orientation],
+        )
 
     def _advance_fibres(self) -> None:
         """Particle sub-steps with the fibre joints (every sphere belongs to a fibre, free spheres to fibres of one),
         on the device (kernels.fibres) or the host (warpfibre.fibres), then the implicit IB correction."""
         dev, f = self.device, self.fluid
-        wp.launch(rigid.sphere_loads_and_masses, dim=self.count, device=dev,
-                  inputs=[self.marker_position, self.marker_force, self.marker_volume, self.marker_density,
-                          self.marker_offset, self.position, self.internal_linear, self.internal_angular,
-                          self.internal_linear_previous, self.internal_angular_previous, self.external_force,
-                          self.translational_mass, self.rotational_inertia, self.use_internal, 1.0, self.load_force,
-                          self.load_torque, self.effective_mass, self.effective_inertia])
+        wp.launch(
+            rigid.sphere_loads_and_masses,
+            dim=self.count,
+            device=dev,
+            inputs=[
+                self.marker_position,
+                self.marker_force,
+                self.marker_volume,
+                self.marker_density,
+                self.marker_offset,
+                self.position,
+                self.internal_linear,
+                self.internal_angular,
+                self.internal_linear_previous,
+                self.internal_angular_previous,
+                self.external_force,
+                self.translational_mass,
+                self.rotational_inertia,
+                self.use_internal,
+                1.0,
+                self.load_force,
+                self.load_torque,
+                self.effective_mass,
+                self.effective_inertia,
+                self.effective_moment,
+            ],
+        )
         wp.copy(self.position_old, self.position)
         wp.copy(self.velocity_change, self.velocity)
         wp.copy(self.angular_velocity_change, self.angular_velocity)
         options = self.fibre_options
         if self.device_fibres is not None:
-            self.device_fibres.advance(self.load_force, self.load_torque, self.effective_mass, self.effective_inertia,
-                                       self.position, self.velocity, self.angular_velocity, self.orientation,
-                                       substeps=options["substeps"], baumgarte=options["baumgarte"],
-                                       projection=options["projection"])
+            self.device_fibres.advance(
+                self.load_force,
+                self.load_torque,
+                self.effective_mass,
+                self.effective_inertia,
+                self.effective_moment,
+                self.position,
+                self.velocity,
+                self.angular_velocity,
+                self.orientation,
+                substeps=options["substeps"],
+                baumgarte=options["baumgarte"],
+                projection=options["projection"],
+            )
         else:
-            state = ChainState(position=self.position.numpy(), velocity=self.velocity.numpy(),
-                               angular_velocity=self.angular_velocity.numpy(), orientation=self.orientation.numpy())
+            state = ChainState(
+                position=self.position.numpy(),
+                velocity=self.velocity.numpy(),
+                angular_velocity=self.angular_velocity.numpy(),
+                orientation=self.orientation.numpy(),
+            )
             self.last_fibre_step = advance_chains(
-                self.fibres, state, self.load_force.numpy(), self.load_torque.numpy(), self.effective_mass.numpy(),
-                self.effective_inertia.numpy(), dt=1.0, substeps=options["substeps"],
-                baumgarte=options["baumgarte"], projection=options["projection"], free=self._free)
-            for array, values in ((self.position, state.position), (self.velocity, state.velocity),
-                                  (self.angular_velocity, state.angular_velocity),
-                                  (self.orientation, state.orientation)):
+                self.fibres,
+                state,
+                self.load_force.numpy(),
+                self.load_torque.numpy(),
+                self.effective_mass.numpy(),
+                self.effective_inertia.numpy(),
+                dt=1.0,
+                substeps=options["substeps"],
+                baumgarte=options["baumgarte"],
+                projection=options["projection"],
+                moment=self.effective_moment.numpy(),
+            )
+            for array, values in (
+                (self.position, state.position),
+                (self.velocity, state.velocity),
+                (self.angular_velocity, state.angular_velocity),
+                (self.orientation, state.orientation),
+            ):
                 array.assign(values)
-        wp.launch(rigid.record_velocity_changes, dim=self.count, device=dev,
-                  inputs=[self.velocity, self.angular_velocity, self.load_force, self.load_torque, self.external_force,
-                          self.translational_mass, self.rotational_inertia, self.effective_mass,
-                          self.effective_inertia, self.velocity_change, self.angular_velocity_change,
-                          self.hydro_force, self.hydro_torque])
+        wp.launch(
+            rigid.record_velocity_changes,
+            dim=self.count,
+            device=dev,
+            inputs=[
+                self.velocity,
+                self.angular_velocity,
+                self.load_force,
+                self.load_torque,
+                self.external_force,
+                self.translational_mass,
+                self.rotational_inertia,
+                self.effective_mass,
+                self.effective_inertia,
+                self.effective_moment,
+                self.velocity_change,
+                self.angular_velocity_change,
+                self.hydro_force,
+                self.hydro_torque,
+            ],
+        )
         # the fluid follows the implicit part of the particle update, at this step's marker positions
-        wp.launch(self._correction, dim=self.marker_total, device=dev,
-                  inputs=[self.marker_position, self.marker_sphere, self.marker_density, self.marker_volume,
-                          self.position_old, self.sphere_scene, self.velocity_change, self.angular_velocity_change,
-                          *f.shape, self.marker_force, f.force_field])
+        wp.launch(
+            self._correction,
+            dim=self.marker_total,
+            device=dev,
+            inputs=[
+                self.marker_position,
+                self.marker_sphere,
+                self.marker_density,
+                self.marker_volume,
+                self.position_old,
+                self.sphere_scene,
+                self.velocity_change,
+                self.angular_velocity_change,
+                *f.shape,
+                self.marker_force,
+                f.force_field,
+            ],
+        )
 
     def fibre_step(self):
         """Joint forces and torques of the last step (host solver: kept; device solver: read back)."""
@@ -249,22 +423,42 @@ class SphereSystem:
 
     def _spread_increments(self) -> None:
         f = self.fluid
-        wp.launch(self._spread, dim=self.marker_total, device=self.device,
-                  inputs=[self.marker_position, self.marker_sphere, self.sphere_scene, self.marker_increment,
-                          self.marker_volume, *f.shape, f.force_field])
+        wp.launch(
+            self._spread,
+            dim=self.marker_total,
+            device=self.device,
+            inputs=[
+                self.marker_position,
+                self.marker_sphere,
+                self.sphere_scene,
+                self.marker_increment,
+                self.marker_volume,
+                *f.shape,
+                f.force_field,
+            ],
+        )
 
     def release(self) -> None:
         """Clear the IB force over the boxes of this step, after the fluid step has used it."""
         if self.count:
-            wp.launch(ibm.clear_boxes, dim=self.box_dim, device=self.device,
-                      inputs=[self.box_origin, self.sphere_scene, *self.fluid.shape, self.fluid.force_field])
+            wp.launch(
+                ibm.clear_boxes,
+                dim=self.box_dim,
+                device=self.device,
+                inputs=[self.box_origin, self.sphere_scene, *self.fluid.shape, self.fluid.force_field],
+            )
 
     # -- looking at it -------------------------------------------------------------------------------------------
     def state(self) -> dict[str, np.ndarray]:
         """Host copies of the sphere state and last hydrodynamic loads."""
-        return {"position": self.position.numpy(), "velocity": self.velocity.numpy(),
-                "angular_velocity": self.angular_velocity.numpy(), "orientation": self.orientation.numpy(),
-                "hydro_force": self.hydro_force.numpy(), "hydro_torque": self.hydro_torque.numpy()}
+        return {
+            "position": self.position.numpy(),
+            "velocity": self.velocity.numpy(),
+            "angular_velocity": self.angular_velocity.numpy(),
+            "orientation": self.orientation.numpy(),
+            "hydro_force": self.hydro_force.numpy(),
+            "hydro_torque": self.hydro_torque.numpy(),
+        }
 
     def momentum(self) -> np.ndarray:
         """Total particle momentum (3,) as the chosen internal-fluid treatment books it.
