@@ -134,6 +134,12 @@ def cmd_validate(args) -> int:
     write_json(path, {"suite": args.suite, "quick": args.quick, "device": device_description(device),
                       "versions": versions(), "date": time.strftime("%Y-%m-%d %H:%M:%S"),
                       "wall_seconds": time.perf_counter() - start, "cases": [r.to_dict() for r in results]})
+    if args.suite == "doublet":
+        from .validate import plot_doublet_samples
+
+        figure = path.with_suffix(".png")
+        if plot_doublet_samples(results, figure):
+            print(f"figure: {figure}")
     print(f"{len(results) - len(failed)} of {len(results)} cases within tolerance in "
           f"{time.perf_counter() - start:.0f} s; wrote {path}")
     return 1 if failed else 0

@@ -31,6 +31,7 @@ class CaseResult:
     wall_seconds: float
     device: str
     note: str = ""
+    samples: dict | None = None  # measured curves behind the value (e.g. theta, Omega of a doublet), for figures
 
     @property
     def passed(self) -> bool:
@@ -192,7 +193,7 @@ def doublet_in_shear(rod_ratio: float, radius: float, device: str, tolerance: fl
     with Arp & Mason (paper Table 1).
 
     The fluid starts from the steady Couette profile, the doublet's axis in the x-z plane at 95 degrees from z.
-    Returns the CaseResult, with the (theta, Omega_y) samples in `samples_theta` / `samples_omega` attributes.
+    Returns the CaseResult with the samples (theta, 2 Omega_y / rate) behind the fit.
     """
     from .simulation import Simulation
 
@@ -225,8 +226,7 @@ def doublet_in_shear(rod_ratio: float, radius: float, device: str, tolerance: fl
     result = CaseResult(f"doublet in shear, C (j/a = {rod_ratio})", radius, c, c_ref, c / c_ref - 1.0, tolerance,
                         sim.step_index, int(np.prod(box)), seconds, device,
                         f"box {box[0]}x{box[1]}x{box[2]}, Re = {reynolds}, tau {tau}, {len(thetas)} samples")
-    result.samples_theta = thetas
-    result.samples_omega = [2.0 * w / rate for w in omegas]
+    result.samples = {"theta": [float(t) for t in thetas], "omega_over_half_rate": [2.0 * w / rate for w in omegas]}
     return result
 
 
@@ -244,3 +244,33 @@ def doublet_suite(device: str, quick: bool) -> list:
 
 
 SUITES["doublet"] = doublet_suite
+
+
+def plot_doublet_samples(results: list[CaseResult], path) -> bool:
+    """The paper's Figure 2: 2 Omega_y / rate against theta for each case, with its fit and Arp & Mason's curve."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return False
+    fig, ax = plt.subplots(figsize=(6, 4))
+    theta = np.linspace(np.radians(90), np.radians(270), 200)
+    for i, r in enumerate(results):
+        if not r.samples:
+            continue
+        colour = f"C{i}"
+        t = np.array(r.samples["theta"])
+        ax.plot(np.degrees(t), r.samples["omega_over_half_rate"], "o", ms=3, color=colour,
+                label=f"a = {r.radius:g}, {r.case.split('(')[1].rstrip(')')}: C = {r.value:.3f}")
+        ax.plot(np.degrees(theta), 1 + r.value * np.cos(2 * theta), "-", color=colour, lw=1)
+        ax.plot(np.degrees(theta), 1 + r.reference * np.cos(2 * theta), ":", color=colour, lw=1)
+    ax.set_xlabel("theta (degrees from the velocity-gradient axis)")
+    ax.set_ylabel("Omega_y / (shear rate / 2)")
+    ax.set_title("rigid doublet in shear: fit (solid), Arp & Mason (dotted)")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+    return True
