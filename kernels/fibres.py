@@ -8,6 +8,8 @@ right-hand side, the coupling block; per sphere a 6-vector of velocities. Float6
 
 import warp as wp
 
+from .rigid import rotate_quaternion, skew
+
 mat66d = wp.types.matrix(shape=(6, 6), dtype=wp.float64)
 vec6d = wp.types.vector(length=6, dtype=wp.float64)
 
@@ -56,12 +58,6 @@ def solve_columns(a: mat66d, b: mat66d):
         for r in range(6):
             out[r, c] = x[r]
     return out
-
-
-@wp.func
-def skew(v: wp.vec3d):
-    zero = wp.float64(0.0)
-    return wp.mat33d(zero, -v[2], v[1], v[2], zero, -v[0], -v[1], v[0], zero)
 
 
 @wp.func
@@ -128,18 +124,6 @@ def orientation_error(qa: wp.quatd, qb: wp.quatd, rel0: wp.quatd):
     if e[3] < wp.float64(0.0):
         sign = wp.float64(-1.0)
     return wp.vec3d(wp.float64(2.0) * sign * e[0], wp.float64(2.0) * sign * e[1], wp.float64(2.0) * sign * e[2])
-
-
-@wp.func
-def rotate_quat(q: wp.quatd, w: wp.vec3d, dt: wp.float64):
-    rate = wp.length(w)
-    out = q
-    if rate > wp.float64(0.0):
-        half = wp.float64(0.5) * rate * dt
-        axis = w / rate
-        s = wp.sin(half)
-        out = wp.normalize(wp.quatd(axis[0] * s, axis[1] * s, axis[2] * s, wp.cos(half)) * q)
-    return out
 
 
 @wp.func
@@ -341,7 +325,7 @@ def advance_fibres(
             velocity[a] = u
             angular_velocity[a] = om
             position[a] = position[a] + dts * u
-            orientation[a] = rotate_quat(orientation[a], om, dts)
+            orientation[a] = rotate_quaternion(orientation[a], om, dts)
         if projection == 1 and joints > 0:
             solve_fibre(
                 f,
@@ -372,4 +356,4 @@ def advance_fibres(
             for m in range(n):
                 a = s0 + m
                 position[a] = position[a] + wp.vec3d(v[a][0], v[a][1], v[a][2])
-                orientation[a] = rotate_quat(orientation[a], wp.vec3d(v[a][3], v[a][4], v[a][5]), wp.float64(1.0))
+                orientation[a] = rotate_quaternion(orientation[a], wp.vec3d(v[a][3], v[a][4], v[a][5]), wp.float64(1.0))
