@@ -164,3 +164,14 @@ def test_unstable_run_stops_with_a_clear_message(tmp_path, capsys):
     assert code == 3
     assert "unstable:" in out and "raise tau" in out
     assert json.loads((tmp_path / "run.json").read_text())["summary"]["status"] == "unstable"
+
+
+def test_bench_spheres_and_fibres_write_json(tmp_path, device):
+    assert main(["bench", "spheres", "--sizes", "24", "--count", "2", "--radius", "3", "--device", device,
+                 "--seconds", "0.05", "--out", str(tmp_path)]) == 0
+    spheres = json.loads((tmp_path / "bench-spheres.json").read_text())
+    assert spheres["markers"] > 0 and spheres["step_ms"] > 0 and "ib_percent_of_lbm" in spheres
+    assert main(["bench", "fibres", "--sizes", "32", "--count", "1", "--radius", "3", "--device", device,
+                 "--seconds", "0.05", "--out", str(tmp_path)]) == 0
+    fibres = json.loads((tmp_path / "bench-fibres.json").read_text())
+    assert {c["solver"] for c in fibres["cases"]} == {"device", "host"}

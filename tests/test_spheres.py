@@ -84,7 +84,7 @@ def test_scene_without_spheres_reads_no_force_field(device):
     ({"positions": [[10, 10, 10]], "density_ratio": 1.0, "internal_fluid": "rigid"}, {}, "spheres.density_ratio",
      "must be > 1"),
     ({"positions": [[10, 10, 10]], "angular_velocity": [0, 0, 0.05]}, {}, "spheres.angular_velocity", "Mach"),
-    ({"positions": [[30, 10, 10]]}, {}, "spheres.positions[0]", "inside the box"),
+    ({"positions": [[10, 10, 30]]}, {"walls": "z"}, "spheres.positions[0]", "between the walls"),
     ({"arrangement": "random", "count": 500}, {}, "spheres.count", "without overlap"),
 ])
 def test_bad_sphere_layouts_are_refused(spheres, domain, key, text):

@@ -174,3 +174,47 @@ def bench_spheres(device: str, size: int, count: int, radius: float, seconds: fl
             "sphere_count": count, "radius": radius, "markers": spheres.marker_total, "captured": is_cuda,
             "bare_lbm_ms": bare_step * 1e3, "step_ms": best * 1e3, "ib_ms": ib * 1e3,
             "ib_percent_of_lbm": 100 * ib / bare_step, "eager_stages_ms": stages}
+
+
+def bench_fibres(device: str, size: int, counts: list[int], spheres: int = 6, radius: float = 6.0,
+                 seconds: float = 1.0, say=print) -> dict:
+    """Whole-step time (IB + joints + fluid) for fibres of `spheres` spheres against the bare LBM step, with the
+    joint solve on the device (captured on CUDA) and on the host (NumPy, eager: one copy each way per step)."""
+    from .scene import SceneError, scene_from_dict
+    from .simulation import Simulation
+
+    is_cuda = wp.get_device(device).is_cuda
+    bare = Fluid(fluid_parameters("trt", tau=0.52), (size,) * 3, device, force_field=True)
+    bare.initialise()
+    bare_step, _ = time_fluid_steps(bare, device, seconds, captured=is_cuda)
+    say(f"{size}^3 on {device}: bare LBM step (force field) {bare_step * 1e3:.4f} ms")
+    rows = []
+    for count in counts:
+        for solver in ("device", "host"):
+            data = {"domain": {"shape": [size] * 3}, "fluid": {"tau": 0.52},
+                    "spheres": {"radius": radius, "velocity": [0.005, 0.0, 0.0]},
+                    "fibres": {"count": count, "spheres": spheres, "joints": "bending", "bending_stiffness": 100.0,
+                               "arrangement": "random", "solver": solver}}
+            try:
+                sim = Simulation(scene_from_dict(data, "bench"), device)
+            except SceneError as error:
+                say(f"  {count} fibres: {error}")
+                break
+            sim.advance(4)
+            wp.synchronize_device(device)
+            steps = max(4, int(seconds / max(bare_step * 3, 1e-6)))
+            steps += steps % 2
+            start = time.perf_counter()
+            sim.advance(steps)
+            wp.synchronize_device(device)
+            per_step = (time.perf_counter() - start) / steps
+            row = {"fibres": count, "spheres_per_fibre": spheres, "solver": solver, "captured": sim.capture,
+                   "step_ms": per_step * 1e3, "added_ms": (per_step - bare_step) * 1e3,
+                   "added_percent_of_lbm": 100 * (per_step - bare_step) / bare_step,
+                   "substeps": sim.derived.fibres.substeps}
+            rows.append(row)
+            say(f"  {count:>4} fibres, {solver:>6} solve ({'captured' if sim.capture else 'eager'}): step "
+                f"{per_step * 1e3:.4f} ms, +{row['added_percent_of_lbm']:.1f} % over the bare LBM step")
+            del sim
+    return {"benchmark": "fibres", "device": device, "device_name": wp.get_device(device).name, "size": size,
+            "bare_lbm_ms": bare_step * 1e3, "cases": rows}

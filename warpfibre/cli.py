@@ -33,13 +33,15 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--quiet", action="store_true", help="print nothing but errors")
 
     bench = sub.add_parser("bench", help="measure speed against the copy-bandwidth roofline")
-    bench.add_argument("what", choices=["lbm", "spheres"], help="what to benchmark: the fluid kernel, or the "
-                       "immersed-boundary stage of spheres against it")
+    bench.add_argument("what", choices=["lbm", "spheres", "fibres"], help="what to benchmark: the fluid kernel, "
+                       "the immersed-boundary stage of spheres against it, or whole fibre steps (device and host "
+                       "joint solve)")
     bench.add_argument("--sizes", default=None, help="cubic sizes, e.g. 128,256 (default: 128,256 on a GPU, 32,64 on "
                        "the CPU)")
     bench.add_argument("--device", default=None)
     bench.add_argument("--seconds", type=float, default=1.0, help="timing length per case")
-    bench.add_argument("--count", type=int, default=6, help="spheres (bench spheres)")
+    bench.add_argument("--count", default=None, help="spheres (bench spheres, default 6) or fibre counts (bench "
+                       "fibres, default 1,10,100)")
     bench.add_argument("--radius", type=float, default=6.0, help="sphere radius (bench spheres)")
     bench.add_argument("--out", default="runs/bench", help="folder for the JSON result")
 
@@ -91,7 +93,7 @@ def cmd_bench(args) -> int:
     except ValueError as error:
         return _fail(str(error) if "device" in str(error) else f"--sizes {args.sizes!r} is refused: must be "
                      "comma-separated integers, e.g. 128,256")
-    from .bench import bench_lbm, bench_spheres
+    from .bench import bench_fibres, bench_lbm, bench_spheres
     from .output import write_json
 
     if sizes is None:
@@ -99,13 +101,19 @@ def cmd_bench(args) -> int:
             [128] if device.startswith("cuda") else [48])
     if any(n < 4 for n in sizes):
         return _fail(f"--sizes {args.sizes!r} is refused: each size must be >= 4")
+    try:
+        counts = [int(c) for c in (args.count or ("6" if args.what == "spheres" else "1,10,100")).split(",")]
+    except ValueError:
+        return _fail(f"--count {args.count!r} is refused: must be an integer or comma-separated integers")
     if args.what == "lbm":
         result = bench_lbm(device, sizes, seconds=args.seconds)
-    else:
+    elif args.what == "spheres":
         try:
-            result = bench_spheres(device, sizes[0], args.count, args.radius, seconds=args.seconds)
+            result = bench_spheres(device, sizes[0], counts[0], args.radius, seconds=args.seconds)
         except SceneError as error:
             return _fail(str(error))
+    else:
+        result = bench_fibres(device, sizes[0], counts, radius=args.radius, seconds=args.seconds)
     result["date"] = time.strftime("%Y-%m-%d %H:%M:%S")
     from .runtime import versions
 

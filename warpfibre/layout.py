@@ -57,15 +57,17 @@ def check_sphere_layout(scene: Scene, centres: np.ndarray, bonded: set | None = 
     warnings = []
     wall = "xyz".index(scene.domain.walls) if scene.domain.walls != "none" else -1
     for s, c in enumerate(centres):
-        if not np.all(np.isfinite(c)) or np.any(c < -0.5) or np.any(c > box - 0.5):
+        # periodic axes take any position (the kernels wrap it); across walls the sphere must be inside
+        if not np.all(np.isfinite(c)) or (wall >= 0 and not -0.5 <= c[wall] <= box[wall] - 0.5):
             raise SceneError(src, f"spheres.positions[{s}]", c.tolist(),
-                             f"must lie inside the box 0 .. n-1 = {list(box - 1)}")
+                             f"must be finite and lie between the walls, -0.5 .. {box[wall] - 0.5 if wall >= 0 else 0}"
+                             f" along {scene.domain.walls}")
         if wall >= 0 and min(c[wall] + 0.5, box[wall] - 0.5 - c[wall]) < spec.radius + 2.0:
             raise SceneError(src, f"spheres.positions[{s}]", c.tolist(),
                              f"must keep the sphere surface at least 2 lattice spacings (the delta kernel support) "
                              f"from the walls normal to {scene.domain.walls}")
     if np.min(box) < 2 * spec.radius + 4:
-        raise SceneError(src, "spheres.radius", spec.radius, f"must leave room in the box {list(box)}: the box needs "
+        raise SceneError(src, "spheres.radius", spec.radius, f"must leave room in the box {box.tolist()}: the box needs "
                          f"at least 2a + 4 nodes per axis")
     for i in range(len(centres)):
         for j in range(i + 1, len(centres)):
