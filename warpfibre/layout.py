@@ -67,8 +67,8 @@ def check_sphere_layout(scene: Scene, centres: np.ndarray, bonded: set | None = 
                              f"must keep the sphere surface at least 2 lattice spacings (the delta kernel support) "
                              f"from the walls normal to {scene.domain.walls}")
     if np.min(box) < 2 * spec.radius + 4:
-        raise SceneError(src, "spheres.radius", spec.radius, f"must leave room in the box {box.tolist()}: the box needs "
-                         f"at least 2a + 4 nodes per axis")
+        raise SceneError(src, "spheres.radius", spec.radius, f"must leave room in the box {box.tolist()}: the box "
+                         "needs at least 2a + 4 nodes per axis")
     for i in range(len(centres)):
         for j in range(i + 1, len(centres)):
             gap = np.linalg.norm(periodic_difference(centres[j] - centres[i], box)) - 2 * spec.radius
