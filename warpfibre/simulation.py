@@ -37,9 +37,16 @@ class Diagnostics:
     nonfinite_nodes: int
 
     def as_row(self) -> dict:
-        return {"step": self.step, "mass": self.mass, "momentum_x": self.momentum[0], "momentum_y": self.momentum[1],
-                "momentum_z": self.momentum[2], "kinetic_energy": self.kinetic_energy, "max_speed": self.max_speed,
-                "mach": math.sqrt(3.0) * self.max_speed}
+        return {
+            "step": self.step,
+            "mass": self.mass,
+            "momentum_x": self.momentum[0],
+            "momentum_y": self.momentum[1],
+            "momentum_z": self.momentum[2],
+            "kinetic_energy": self.kinetic_energy,
+            "max_speed": self.max_speed,
+            "mach": math.sqrt(3.0) * self.max_speed,
+        }
 
 
 def initial_velocity(scene: Scene, derived: Derived) -> np.ndarray:
@@ -79,7 +86,7 @@ def initial_density(scene: Scene) -> np.ndarray:
     if init.kind == "taylor_green":
         x, y = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
         kx, ky = 2 * np.pi * init.wavenumber / nx, 2 * np.pi * init.wavenumber / ny
-        p = -(init.amplitude ** 2 / 4.0) * (np.cos(2 * kx * x) + np.cos(2 * ky * y))
+        p = -(init.amplitude**2 / 4.0) * (np.cos(2 * kx * x) + np.cos(2 * ky * y))
         rho[...] = (1.0 + 3.0 * p)[..., None]
     return rho
 
@@ -123,18 +130,28 @@ class Simulation:
         if scene.fibres is not None:
             spec, params = scene.fibres, self.derived.fibres
             chains = fibre_chains(scene)
-            free = np.array(self.derived.sphere_centres)[sum(len(c) for c, _ in chains):]
+            free = np.array(self.derived.sphere_centres)[sum(len(c) for c, _ in chains) :]
             chains += [(c[None, :], np.empty((0, 3))) for c in free]  # free spheres: fibres of one sphere
             count = len(chains)
-            self.fibres = build_fibres(chains, [spec.joints] * count, [params.bending_stiffness] * count,
-                                       [params.rod_length] * count)
+            self.fibres = build_fibres(
+                chains, [spec.joints] * count, [params.bending_stiffness] * count, [params.rod_length] * count
+            )
             solver = spec.solver
             if solver == "auto":
                 solver = "device" if wp.get_device(self.device).is_cuda else "host"
-            options = {"substeps": params.substeps, "baumgarte": spec.baumgarte, "projection": spec.projection,
-                       "solver": solver}
-        self.spheres = SphereSystem(scene.spheres or Spheres(), np.array(self.derived.sphere_centres), self.fluid,
-                                    fibres=self.fibres, fibre_options=options)
+            options = {
+                "substeps": params.substeps,
+                "baumgarte": spec.baumgarte,
+                "projection": spec.projection,
+                "solver": solver,
+            }
+        self.spheres = SphereSystem(
+            scene.spheres or Spheres(),
+            np.array(self.derived.sphere_centres),
+            self.fluid,
+            fibres=self.fibres,
+            fibre_options=options,
+        )
 
     # -- the step ------------------------------------------------------------------------------------------------
     def step(self) -> None:
@@ -185,9 +202,14 @@ class Simulation:
     def diagnostics(self) -> Diagnostics:
         """Totals of the current state (one small device-to-host copy)."""
         t = self.fluid.totals()
-        return Diagnostics(step=self.step_index, mass=float(t["mass"][0]), momentum=tuple(map(float, t["momentum"][0])),
-                           kinetic_energy=float(t["kinetic_energy"][0]), max_speed=float(t["max_speed"][0]),
-                           nonfinite_nodes=int(t["nonfinite_nodes"][0]))
+        return Diagnostics(
+            step=self.step_index,
+            mass=float(t["mass"][0]),
+            momentum=tuple(map(float, t["momentum"][0])),
+            kinetic_energy=float(t["kinetic_energy"][0]),
+            max_speed=float(t["max_speed"][0]),
+            nonfinite_nodes=int(t["nonfinite_nodes"][0]),
+        )
 
     def check_health(self, d: Diagnostics) -> None:
         """Stop with a clear message if the state is no longer physical."""
@@ -196,12 +218,38 @@ class Simulation:
         if self.derived.fluid.collision == "bgk":
             advice += ", or use fluid.collision = 'trt'"
         if d.nonfinite_nodes:
-            raise UnstableRunError(f"step {d.step}: {d.nonfinite_nodes} nodes have non-finite density or velocity: the "
-                                   f"fluid went unstable; {advice}")
+            raise UnstableRunError(
+                f"step {d.step}: {d.nonfinite_nodes} nodes have non-finite density or velocity: the "
+                f"fluid went unstable; {advice}"
+            )
         if d.max_speed > 0.3:
-            raise UnstableRunError(f"step {d.step}: the largest lattice speed is {d.max_speed:.3g} (Mach "
-                                   f"{math.sqrt(3) * d.max_speed:.2f}), past what lattice Boltzmann can represent (the "
-                                   f"run is diverging); {advice}")
+            raise UnstableRunError(
+                f"step {d.step}: the largest lattice speed is {d.max_speed:.3g} (Mach "
+                f"{math.sqrt(3) * d.max_speed:.2f}), past what lattice Boltzmann can represent (the "
+                f"run is diverging); {advice}"
+            )
+        if self.spheres is not None:
+            state = self.spheres.state()
+            bad = np.nonzero(~np.all(np.isfinite(state["velocity"]) & np.isfinite(state["angular_velocity"]), axis=1))[
+                0
+            ]
+            if len(bad):
+                raise UnstableRunError(
+                    f"step {d.step}: sphere {bad[0]} has a non-finite velocity: the particle update "
+                    "diverged; raise the density ratio, use spheres.internal_fluid = 'integrate', or "
+                    "more fibres.substeps"
+                )
+            if self.fibres is not None and self.fibres.max_joints:
+                from .fibres import joint_gaps
+
+                gap = np.linalg.norm(joint_gaps(self.fibres, state["position"], state["orientation"]), axis=-1)
+                worst = np.unravel_index(np.argmax(gap), gap.shape)
+                if gap[worst] > 1e-3 * self.spheres.properties.radius:
+                    raise UnstableRunError(
+                        f"step {d.step}: joint {worst[1]} of fibre {worst[0]} has opened by "
+                        f"{gap[worst]:.3g} lattice spacings: raise fibres.substeps or keep "
+                        "fibres.projection = true"
+                    )
 
     def fields(self) -> tuple[np.ndarray, np.ndarray]:
         """Density (nx, ny, nz) and velocity (nx, ny, nz, 3) on the host."""
