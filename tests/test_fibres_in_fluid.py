@@ -77,3 +77,44 @@ def test_bad_fibre_input_is_refused(fibres, key, text):
 def test_fixed_spheres_with_fibres_are_refused():
     with pytest.raises(SceneError, match="must be 'free' in a scene with fibres"):
         derive(fibre_scene("host", spheres={"translation": "fixed"}))
+
+
+def test_fibres_of_different_kinds_in_one_scene(device, tmp_path):
+    """[[fibres]] tables: a stiff doublet and a bending three-sphere fibre side by side, each with its own joints,
+    stiffness and psi_max; overrides reach every table; errors name the table."""
+    from warpfibre.scene import load_scene
+
+    path = tmp_path / "two.toml"
+    path.write_text("""
+[domain]
+shape = [48, 24, 24]
+[fluid]
+tau = 0.8
+[spheres]
+radius = 3.0
+velocity = [0.003, 0.0, 0.0]
+[[fibres]]
+count = 1
+spheres = 2
+joints = "stiff"
+positions = [[12.0, 11.5, 11.5]]
+[[fibres]]
+count = 1
+spheres = 3
+joints = "bending"
+bending_stiffness = 150.0
+rod_ratio = 1.5
+positions = [[34.0, 11.5, 11.5]]
+""")
+    scene = load_scene(path)
+    assert [f.joints for f in scene.fibres] == ["stiff", "bending"]
+    sim = Simulation(scene, device)
+    assert list(sim.fibres.length) == [2, 3] and list(sim.fibres.joint_type) == [2, 1]
+    assert sim.fibres.rod_length == pytest.approx([3.6, 4.5])
+    sim.advance(20)
+    state = sim.spheres.state()
+    assert np.abs(joint_gaps(sim.fibres, state["position"], state["orientation"])).max() < 1e-9
+    assert [p.psi_max for p in sim.derived.fibres] == pytest.approx([2 * np.arccos(1 / 1.2), 2 * np.arccos(1 / 1.5)])
+    assert [f.substeps for f in load_scene(path, ["fibres.substeps=7"]).fibres] == [7, 7]
+    with pytest.raises(SceneError, match=r"fibres\[0\]\.count = 0 is refused"):
+        load_scene(path, ["fibres.count=0"])

@@ -19,11 +19,11 @@ def small_overrides(path):
     """Reduced size for a scenario: at most 12 nodes per axis (spheres: a = 3 in 16 nodes), a few steps."""
     scene = load_scene(path)
     steps = ["run.steps=6", "run.diagnostics_every=3"]
-    if scene.spheres is None and scene.fibres is None:
+    if scene.spheres is None and not scene.fibres:
         return [f"domain.shape={[min(n, 12) for n in scene.domain.shape]}", *steps]
     shape = [min(n, 16) for n in scene.domain.shape]
     centre = [n / 2 - 0.5 for n in shape]
-    if scene.fibres is not None:  # two spheres of a = 3 along x
+    if scene.fibres:  # two spheres of a = 3 along x
         shape[0] = 32
         centre = [n / 2 - 0.5 for n in shape]
         return [f"domain.shape={shape}", "spheres.radius=3.0", "fibres.spheres=2", f"fibres.positions=[{centre}]",

@@ -211,7 +211,7 @@ def bench_fibres(device: str, size: int, counts: list[int], spheres: int = 6, ra
             row = {"fibres": count, "spheres_per_fibre": spheres, "solver": solver, "captured": sim.capture,
                    "step_ms": per_step * 1e3, "added_ms": (per_step - bare_step) * 1e3,
                    "added_percent_of_lbm": 100 * (per_step - bare_step) / bare_step,
-                   "substeps": sim.derived.fibres.substeps}
+                   "substeps": sim.derived.fibres[0].substeps}
             rows.append(row)
             say(f"  {count:>4} fibres, {solver:>6} solve ({'captured' if sim.capture else 'eager'}): step "
                 f"{per_step * 1e3:.4f} ms, +{row['added_percent_of_lbm']:.1f} % over the bare LBM step")

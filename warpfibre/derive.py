@@ -9,7 +9,7 @@ a known cost is returned as a warning.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
@@ -61,12 +61,12 @@ class Derived:
     numbers: dict[str, float] = field(default_factory=dict)
     warnings: tuple[str, ...] = ()
     sphere_centres: tuple[tuple[float, float, float], ...] = ()
-    fibres: FibreParameters | None = None
+    fibres: tuple[FibreParameters, ...] = ()  # one per fibre table of the scene
 
     def to_dict(self) -> dict:
         return {"fluid": asdict(self.fluid), "numbers": dict(self.numbers), "warnings": list(self.warnings),
                 "sphere_centres": [list(c) for c in self.sphere_centres],
-                "fibres": None if self.fibres is None else asdict(self.fibres)}
+                "fibres": [asdict(f) for f in self.fibres]}
 
 
 @dataclass(frozen=True)
@@ -181,13 +181,20 @@ def derive(scene: Scene) -> Derived:
             numbers["wall_reynolds"] = wall_speed_max * scene.domain.shape[axis] / nu
 
     centres: tuple = ()
-    fibre_parameters = None
-    if scene.spheres is not None or scene.fibres is not None:
+    fibre_parameters: tuple = ()
+    if scene.spheres is not None or scene.fibres:
         centres = derive_spheres(scene, nu, numbers, warnings, speeds)
         expected = max(speeds)
         numbers["mach"] = math.sqrt(3.0) * expected
-    if scene.fibres is not None:
-        fibre_parameters = derive_fibres(scene, nu, shear_rate, numbers, warnings)
+    if scene.fibres:
+        if len({(f.solver, f.baumgarte, f.projection) for f in scene.fibres}) > 1:
+            raise SceneError(scene.source, "fibres.solver", [f.solver for f in scene.fibres],
+                             "must agree across the [[fibres]] tables, with fibres.baumgarte and fibres.projection")
+        fibre_parameters = tuple(derive_fibres(scene, spec, i, nu, shear_rate, numbers, warnings)
+                                 for i, spec in enumerate(scene.fibres))
+        substeps = max(p.substeps for p in fibre_parameters)
+        fibre_parameters = tuple(replace(p, substeps=substeps) for p in fibre_parameters)
+        numbers["substeps"] = substeps
 
     fluid = FluidParameters(tau=tau, viscosity=nu, omega_plus=omega_plus, omega_minus=omega_minus,
                             collision=collision, magic=(1.0 / omega_plus - 0.5) * (1.0 / omega_minus - 0.5),
@@ -199,11 +206,14 @@ def derive(scene: Scene) -> Derived:
                    fibres=fibre_parameters)
 
 
-def derive_fibres(scene: Scene, nu: float, shear_rate: float | None, numbers: dict, warnings: list[str]):
-    """Bending stiffness from gamma or gamma*, the sub-step count, psi_max, and the checks on fibre length."""
+def derive_fibres(scene: Scene, spec, index: int, nu: float, shear_rate: float | None, numbers: dict,
+                  warnings: list[str]):
+    """Bending stiffness from gamma or gamma*, the sub-step count, psi_max, and the checks on fibre length, for the
+    fibre table `spec` (number `index` of the scene's tables)."""
     from .scene import Spheres
 
-    spec, src = scene.fibres, scene.source
+    src = scene.source
+    name = "fibres" if len(scene.fibres) == 1 else f"fibres[{index}]"
     if scene.spheres is not None and (scene.spheres.translation != "free" or scene.spheres.rotation != "free"):
         key = "spheres.translation" if scene.spheres.translation != "free" else "spheres.rotation"
         raise SceneError(src, key, getattr(scene.spheres, key.split(".")[1]), "must be 'free' in a scene with fibres "
@@ -214,10 +224,10 @@ def derive_fibres(scene: Scene, nu: float, shear_rate: float | None, numbers: di
     u_ref = spec.reference_velocity or (shear_rate * radius if shear_rate else None)
     scale = 12.0 * math.pi * nu * radius ** 2 * u_ref if u_ref else None
     if spec.bending_stiffness is not None and spec.stiffness_star is not None:
-        raise SceneError(src, "fibres.stiffness_star", spec.stiffness_star,
+        raise SceneError(src, f"{name}.stiffness_star", spec.stiffness_star,
                          "give only one of fibres.bending_stiffness and fibres.stiffness_star")
     if spec.stiffness_star is not None and scale is None:
-        raise SceneError(src, "fibres.stiffness_star", spec.stiffness_star,
+        raise SceneError(src, f"{name}.stiffness_star", spec.stiffness_star,
                          "needs fibres.reference_velocity (or a [shear] to take shear rate * a from)")
     gamma = spec.bending_stiffness if spec.bending_stiffness is not None else (
         spec.stiffness_star * scale if spec.stiffness_star is not None else 0.0)
@@ -226,7 +236,7 @@ def derive_fibres(scene: Scene, nu: float, shear_rate: float | None, numbers: di
             warnings.append(f"fibres.joints = {spec.joints!r} ignores the bending stiffness")
         gamma = 0.0
     elif spec.bending_stiffness is None and spec.stiffness_star is None:
-        raise SceneError(src, "fibres.joints", spec.joints, "needs fibres.bending_stiffness or fibres.stiffness_star")
+        raise SceneError(src, f"{name}.joints", spec.joints, "needs fibres.bending_stiffness or fibres.stiffness_star")
     inertia = 0.4 * density * 4.0 / 3.0 * math.pi * radius ** 5
     if (scene.spheres or Spheres()).internal_fluid == "rigid":
         inertia *= 1.0 - 1.0 / density  # the effective inertia the update divides by (METHOD.md §2.6 (a))
@@ -235,7 +245,7 @@ def derive_fibres(scene: Scene, nu: float, shear_rate: float | None, numbers: di
     omega_max = 2.0 * math.sqrt(gamma / inertia)
     substeps = spec.substeps or max(1, math.ceil(omega_max / 0.04))
     if spec.substeps and omega_max / spec.substeps > 2.0:
-        raise SceneError(src, "fibres.substeps", spec.substeps, f"must be >= {math.ceil(omega_max / 2.0)}: the "
+        raise SceneError(src, f"{name}.substeps", spec.substeps, f"must be >= {math.ceil(omega_max / 2.0)}: the "
                          f"bending mode omega = {omega_max:.3g} per step is unstable at fewer sub-steps")
     if substeps > 256:
         warnings.append(f"gamma = {gamma:.4g} needs {substeps} particle sub-steps per lattice step; for a fibre this "
@@ -245,11 +255,13 @@ def derive_fibres(scene: Scene, nu: float, shear_rate: float | None, numbers: di
         warnings.append(f"a fibre spans {span:.1f} lattice spacings, more than half the box: it interacts with its "
                         "periodic images (METHOD.md §8)")
     psi_max = 2.0 * math.acos(min(radius / rod, 1.0))
-    numbers.update({"fibre_count": spec.count, "spheres_per_fibre": spec.spheres, "rod_ratio": spec.rod_ratio,
-                    "bending_stiffness": gamma, "substeps": substeps, "psi_max_degrees": math.degrees(psi_max)})
+    tag = "" if len(scene.fibres) == 1 else f"[{index}]"
+    numbers.update({f"fibre_count{tag}": spec.count, f"spheres_per_fibre{tag}": spec.spheres,
+                    f"rod_ratio{tag}": spec.rod_ratio, f"bending_stiffness{tag}": gamma,
+                    f"psi_max_degrees{tag}": math.degrees(psi_max)})
     star = gamma / scale if scale else None
     if star is not None:
-        numbers["stiffness_star"] = star
+        numbers[f"stiffness_star{tag}"] = star
     return FibreParameters(bending_stiffness=gamma, stiffness_star=star, reference_velocity=u_ref, rod_length=rod,
                            psi_max=psi_max, substeps=substeps)
 

@@ -82,35 +82,45 @@ def check_sphere_layout(scene: Scene, centres: np.ndarray, bonded: set | None = 
 
 
 def fibre_chains(scene: Scene) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Sphere centres and joint positions of every fibre: (centres (N, 3), joints (N-1, 3)) per fibre."""
+    """Sphere centres and joint positions of every fibre of every fibre table: (centres (N, 3), joints (N-1, 3))."""
+    chains: list = []
+    for index, spec in enumerate(scene.fibres):
+        name = "fibres" if len(scene.fibres) == 1 else f"fibres[{index}]"
+        chains += _table_chains(scene, spec, name, np.concatenate([c for c, _ in chains]) if chains else None)
+    return chains
+
+
+def _table_chains(scene: Scene, spec, name: str, placed: np.ndarray | None) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The chains of one fibre table; random ones avoid the spheres already placed."""
     from .fibres import straight_chain
 
-    spec, src = scene.fibres, scene.source
+    src = scene.source
     radius = scene.spheres.radius if scene.spheres is not None else 6.0
     rod = spec.rod_ratio * radius
     bend = math.radians(spec.bend_angle)
     box = np.array(scene.domain.shape, float)
     if spec.arrangement == "positions":
         if len(spec.positions) != spec.count:
-            raise SceneError(src, "fibres.positions", [list(p) for p in spec.positions],
+            raise SceneError(src, f"{name}.positions", [list(p) for p in spec.positions],
                              f"must list fibres.count = {spec.count} centres (or use arrangement = 'random')")
         if len(spec.directions) not in (1, spec.count):
-            raise SceneError(src, "fibres.directions", [list(d) for d in spec.directions],
+            raise SceneError(src, f"{name}.directions", [list(d) for d in spec.directions],
                              f"must give one axis or fibres.count = {spec.count} axes")
         chains = []
         for f, centre in enumerate(spec.positions):
             direction = np.array(spec.directions[0 if len(spec.directions) == 1 else f], float)
             if np.linalg.norm(direction) == 0:
-                raise SceneError(src, "fibres.directions", direction.tolist(), "must be non-zero vectors")
+                raise SceneError(src, f"{name}.directions", direction.tolist(), "must be non-zero vectors")
             if spec.bend_angle > 0 and np.linalg.norm(np.cross(direction, spec.bend_axis)) < 1e-9 * np.linalg.norm(
                     direction):
-                raise SceneError(src, "fibres.bend_axis", list(spec.bend_axis), f"must be a non-zero axis not parallel "
-                                 f"to the fibre axis {direction.tolist()} when fibres.bend_angle > 0")
+                raise SceneError(src, f"{name}.bend_axis", list(spec.bend_axis), "must be a non-zero axis not "
+                                 f"parallel to the fibre axis {direction.tolist()} when fibres.bend_angle > 0")
             chains.append(straight_chain(np.array(centre), direction, spec.spheres, rod, bend,
                                          np.array(spec.bend_axis)))
         return chains
-    rng = np.random.default_rng(scene.run.seed + 1)
-    chains, placed = [], np.empty((0, 3))
+    rng = np.random.default_rng(scene.run.seed + 1 + len(placed if placed is not None else ()))
+    chains = []
+    placed = np.empty((0, 3)) if placed is None else placed
     wall = "xyz".index(scene.domain.walls) if scene.domain.walls != "none" else -1
     for _ in range(200 * spec.count):
         direction = rng.normal(size=3)
@@ -126,13 +136,13 @@ def fibre_chains(scene: Scene) -> list[tuple[np.ndarray, np.ndarray]]:
         placed = np.vstack([placed, centres])
         if len(chains) == spec.count:
             return chains
-    raise SceneError(src, "fibres.count", spec.count, f"must fit in the box without overlap: only {len(chains)} "
+    raise SceneError(src, f"{name}.count", spec.count, f"must fit in the box without overlap: only {len(chains)} "
                      f"fibres found room in {200 * spec.count} tries")
 
 
 def all_sphere_centres(scene: Scene) -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]]]:
     """Every sphere centre, fibre spheres first (fibre by fibre), then the free spheres of [spheres]; and the chains."""
-    chains = fibre_chains(scene) if scene.fibres is not None else []
+    chains = fibre_chains(scene) if scene.fibres else []
     free = sphere_centres(scene) if scene.spheres is not None and (scene.spheres.positions or scene.spheres.count) \
         else np.empty((0, 3))
     fibre_centres = np.concatenate([c for c, _ in chains]) if chains else np.empty((0, 3))

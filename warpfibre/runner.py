@@ -125,12 +125,12 @@ def fibre_tables(sim) -> tuple[list[dict], list[dict]]:
     from .fibres import joint_table
 
     table = joint_table(sim.fibres, sim.spheres.orientation.numpy(), sim.spheres.fibre_step())
-    psi_max = np.degrees(sim.derived.fibres.psi_max)
     fibre_rows, joint_rows = [], []
     for f in range(sim.fibres.count):
         joints = int(sim.fibres.length[f]) - 1
         if joints == 0:
             continue
+        psi_max = np.degrees(sim.derived.fibres[sim.fibre_group[f]].psi_max)
         psi = np.degrees(table["psi"][f, :joints])
         fibre_rows.append({"step": sim.step_index, "fibre": f, "psi_mean_deg": float(psi.mean()),
                            "psi_largest_deg": float(psi.max()), "psi_max_deg": float(psi_max),

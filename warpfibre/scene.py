@@ -157,7 +157,12 @@ class Spheres:
 
 @dataclass(frozen=True)
 class Fibres:
-    """[fibres]: chains of spheres (their properties from [spheres]) joined by ball joints (METHOD.md §4)."""
+    """[fibres] or [[fibres]] (several kinds): chains of spheres (properties from [spheres]) joined by ball joints.
+
+    One [fibres] table describes count fibres of one kind; repeat it as [[fibres]] for fibres of different
+    sphere counts, joints or stiffness in one scene (METHOD.md §4). --set fibres.key=value sets the key in every
+    table.
+    """
 
     count: int = key(1, "number of fibres", ge=1, le=100000)
     spheres: int = key(6, "spheres per fibre", ge=1, le=1000)
@@ -230,7 +235,7 @@ class Scene:
     flow: Flow | None = None
     shear: Shear | None = None
     spheres: Spheres | None = None
-    fibres: Fibres | None = None
+    fibres: tuple[Fibres, ...] = ()
     initial: Initial = Initial()
     run: Run = Run()
     output: Output = Output()
@@ -244,16 +249,27 @@ class Scene:
     def to_dict(self) -> dict:
         """The resolved scene as plain data (sections that are off are left out)."""
         out = {}
+        def plain(section):
+            return {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(section).items()
+                    if v is not None}
+
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
             if dataclasses.is_dataclass(value):
-                out[f.name] = {k: (list(v) if isinstance(v, tuple) else v)
-                               for k, v in dataclasses.asdict(value).items() if v is not None}
+                out[f.name] = plain(value)
+            elif isinstance(value, tuple) and value and dataclasses.is_dataclass(value[0]):
+                out[f.name] = [plain(v) for v in value]
         return out
 
 
 def _section_type(annotation: Any) -> type | None:
+    if typing.get_origin(annotation) is tuple:  # a repeatable section, [[name]]
+        return _section_type(typing.get_args(annotation)[0])
     return next((a for a in typing.get_args(annotation) or (annotation,) if dataclasses.is_dataclass(a)), None)
+
+
+#: Sections that may be repeated as arrays of tables ([[name]]).
+REPEATABLE = {"fibres"}
 
 
 _SCENE_HINTS = typing.get_type_hints(Scene)
@@ -372,6 +388,9 @@ def apply_overrides(data: dict, overrides: list[str] | tuple[str, ...]) -> dict:
         if section not in SECTIONS:
             raise SceneError("--set", section, value, f"unknown section; sections are {', '.join(SECTIONS)}")
         data.setdefault(section, {})
+        if section in REPEATABLE and isinstance(data[section], list):
+            data[section] = [{**table, name: value} for table in data[section]]
+            continue
         if not isinstance(data[section], dict):
             raise SceneError("--set", section, data[section], f"a table [{section}]")
         data[section][name] = value
@@ -384,7 +403,14 @@ def scene_from_dict(data: dict, source: str = "<dict>") -> Scene:
     for name, table in data.items():
         if name not in SECTIONS:
             raise SceneError(source, name, table, f"unknown section; sections are {', '.join(SECTIONS)}")
-        sections[name] = _read_section(SECTIONS[name], table, name, source)
+        if name in REPEATABLE:
+            tables = table if isinstance(table, list) else [table]
+            if not tables:
+                raise SceneError(source, name, table, f"at least one [[{name}]] table")
+            sections[name] = tuple(_read_section(SECTIONS[name], t, name if len(tables) == 1 else f"{name}[{i}]",
+                                                 source) for i, t in enumerate(tables))
+        else:
+            sections[name] = _read_section(SECTIONS[name], table, name, source)
     scene = Scene(**sections, source=source)
     _check_consistency(scene)
     return scene

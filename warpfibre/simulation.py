@@ -105,7 +105,7 @@ class Simulation:
         self.scene = scene
         self.derived = derived or derive(scene)
         self.device = device
-        particles = scene.spheres is not None or scene.fibres is not None
+        particles = scene.spheres is not None or bool(scene.fibres)
         self.fluid = Fluid(self.derived.fluid, scene.domain.shape, device, force_field=particles)
         self.fluid.initialise(initial_velocity(scene, self.derived), initial_density(scene))
         self.spheres = None
@@ -127,22 +127,29 @@ class Simulation:
 
         scene = self.scene
         options = None
-        if scene.fibres is not None:
-            spec, params = scene.fibres, self.derived.fibres
+        if scene.fibres:
             chains = fibre_chains(scene)
+            # per fibre: the index of its [[fibres]] table (free spheres: fibres of one sphere, table -1)
+            groups = [i for i, spec in enumerate(scene.fibres) for _ in range(spec.count)]
             free = np.array(self.derived.sphere_centres)[sum(len(c) for c, _ in chains) :]
-            chains += [(c[None, :], np.empty((0, 3))) for c in free]  # free spheres: fibres of one sphere
-            count = len(chains)
+            chains += [(c[None, :], np.empty((0, 3))) for c in free]
+            groups += [-1] * len(free)
+            self.fibre_group = np.array(groups)
+            tables, params = scene.fibres, self.derived.fibres
             self.fibres = build_fibres(
-                chains, [spec.joints] * count, [params.bending_stiffness] * count, [params.rod_length] * count
+                chains,
+                [tables[g].joints if g >= 0 else "flexible" for g in groups],
+                [params[g].bending_stiffness if g >= 0 else 0.0 for g in groups],
+                [params[g].rod_length if g >= 0 else params[0].rod_length for g in groups],
             )
-            solver = spec.solver
+            first = tables[0]
+            solver = first.solver
             if solver == "auto":
                 solver = "device" if wp.get_device(self.device).is_cuda else "host"
             options = {
-                "substeps": params.substeps,
-                "baumgarte": spec.baumgarte,
-                "projection": spec.projection,
+                "substeps": params[0].substeps,  # derive gives every table the largest count
+                "baumgarte": first.baumgarte,
+                "projection": first.projection,
                 "solver": solver,
             }
         self.spheres = SphereSystem(
