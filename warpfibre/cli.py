@@ -19,29 +19,52 @@ EXIT_UNSTABLE = 3
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="warpfibre", description="Fully resolved flexible fibres in liquid flow "
-                                     "(lattice Boltzmann + immersed boundaries, NVIDIA Warp).")
+    parser = argparse.ArgumentParser(
+        prog="warpfibre",
+        description="Fully resolved flexible fibres in liquid flow "
+        "(lattice Boltzmann + immersed boundaries, NVIDIA Warp).",
+    )
     sub = parser.add_subparsers(dest="command", required=True)
 
     run = sub.add_parser("run", help="run a scene")
-    run.add_argument("scene", help="TOML scene file (see scenarios/)")
+    run.add_argument("scene", nargs="?", default=None, help="TOML scene file (see scenarios/); not with --resume")
+    run.add_argument(
+        "--resume",
+        default=None,
+        metavar="DIR",
+        help="continue the run in DIR from its checkpoint, to --steps N steps in total",
+    )
     run.add_argument("--device", default=None, help="cpu or cuda:0 (default: cuda:0 where there is one, else cpu)")
     run.add_argument("--steps", type=int, default=None, help="override run.steps")
     run.add_argument("--out", default=None, help="output folder (default: runs/<scene name>)")
-    run.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                     help="override a scene key, e.g. --set fluid.tau=0.8 --set domain.shape=[32,32,32]")
+    run.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a scene key, e.g. --set fluid.tau=0.8 --set domain.shape=[32,32,32]",
+    )
     run.add_argument("--quiet", action="store_true", help="print nothing but errors")
 
     bench = sub.add_parser("bench", help="measure speed against the copy-bandwidth roofline")
-    bench.add_argument("what", choices=["lbm", "spheres", "fibres"], help="what to benchmark: the fluid kernel, "
-                       "the immersed-boundary stage of spheres against it, or whole fibre steps (device and host "
-                       "joint solve)")
-    bench.add_argument("--sizes", default=None, help="cubic sizes, e.g. 128,256 (default: 128,256 on a GPU, 32,64 on "
-                       "the CPU)")
+    bench.add_argument(
+        "what",
+        choices=["lbm", "spheres", "fibres"],
+        help="what to benchmark: the fluid kernel, "
+        "the immersed-boundary stage of spheres against it, or whole fibre steps (device and host "
+        "joint solve)",
+    )
+    bench.add_argument(
+        "--sizes", default=None, help="cubic sizes, e.g. 128,256 (default: 128,256 on a GPU, 32,64 on the CPU)"
+    )
     bench.add_argument("--device", default=None)
     bench.add_argument("--seconds", type=float, default=1.0, help="timing length per case")
-    bench.add_argument("--count", default=None, help="spheres (bench spheres, default 6) or fibre counts (bench "
-                       "fibres, default 1,10,100)")
+    bench.add_argument(
+        "--count",
+        default=None,
+        help="spheres (bench spheres, default 6) or fibre counts (bench fibres, default 1,10,100)",
+    )
     bench.add_argument("--radius", type=float, default=6.0, help="sphere radius (bench spheres)")
     bench.add_argument("--out", default="runs/bench", help="folder for the JSON result")
 
@@ -66,8 +89,21 @@ def cmd_run(args) -> int:
     from .scene import load_scene
 
     overrides = list(args.overrides) + ([f"run.steps={args.steps}"] if args.steps is not None else [])
+    if (args.scene is None) == (args.resume is None):
+        return _fail("give a scene file, or --resume DIR to continue a run (not both)")
     try:
-        scene = load_scene(args.scene, overrides)
+        if args.resume:
+            from .checkpoint import NAME, read_scene_data
+            from .scene import apply_overrides, scene_from_dict
+
+            if not (Path(args.resume) / NAME).exists():
+                return _fail(f"--resume {args.resume!r} is refused: it holds no {NAME} (a run folder of warpfibre run)")
+            scene = scene_from_dict(
+                apply_overrides(read_scene_data(args.resume), overrides),
+                f"{args.resume}/{NAME}" + (" with --set " + " ".join(overrides) if overrides else ""),
+            )
+        else:
+            scene = load_scene(args.scene, overrides)
         derived = derive(scene)
     except SceneError as error:
         return _fail(str(error))
@@ -79,8 +115,8 @@ def cmd_run(args) -> int:
         return _fail(str(error))
     from .runner import run_scene
 
-    out = Path(args.out) if args.out else Path("runs") / scene.scene.name
-    summary = run_scene(scene, derived, device, out, quiet=args.quiet)
+    out = Path(args.resume) if args.resume else (Path(args.out) if args.out else Path("runs") / scene.scene.name)
+    summary = run_scene(scene, derived, device, out, quiet=args.quiet, resume=bool(args.resume))
     return EXIT_UNSTABLE if summary["status"] == "unstable" else 0
 
 
@@ -91,14 +127,20 @@ def cmd_bench(args) -> int:
         device = resolve_device(args.device)
         sizes = [int(s) for s in args.sizes.split(",")] if args.sizes else None
     except ValueError as error:
-        return _fail(str(error) if "device" in str(error) else f"--sizes {args.sizes!r} is refused: must be "
-                     "comma-separated integers, e.g. 128,256")
+        return _fail(
+            str(error)
+            if "device" in str(error)
+            else f"--sizes {args.sizes!r} is refused: must be comma-separated integers, e.g. 128,256"
+        )
     from .bench import bench_fibres, bench_lbm, bench_spheres
     from .output import write_json
 
     if sizes is None:
-        sizes = ([128, 256] if device.startswith("cuda") else [32, 64]) if args.what == "lbm" else (
-            [128] if device.startswith("cuda") else [48])
+        sizes = (
+            ([128, 256] if device.startswith("cuda") else [32, 64])
+            if args.what == "lbm"
+            else ([128] if device.startswith("cuda") else [48])
+        )
     if any(n < 4 for n in sizes):
         return _fail(f"--sizes {args.sizes!r} is refused: each size must be >= 4")
     try:
@@ -139,17 +181,28 @@ def cmd_validate(args) -> int:
     results = run_suite(args.suite, device, args.quick)
     failed = [r for r in results if not r.passed]
     path = Path(args.out) / f"validate-{args.suite}{'-quick' if args.quick else ''}.json"
-    write_json(path, {"suite": args.suite, "quick": args.quick, "device": device_description(device),
-                      "versions": versions(), "date": time.strftime("%Y-%m-%d %H:%M:%S"),
-                      "wall_seconds": time.perf_counter() - start, "cases": [r.to_dict() for r in results]})
+    write_json(
+        path,
+        {
+            "suite": args.suite,
+            "quick": args.quick,
+            "device": device_description(device),
+            "versions": versions(),
+            "date": time.strftime("%Y-%m-%d %H:%M:%S"),
+            "wall_seconds": time.perf_counter() - start,
+            "cases": [r.to_dict() for r in results],
+        },
+    )
     if args.suite == "doublet":
         from .validate import plot_doublet_samples
 
         figure = path.with_suffix(".png")
         if plot_doublet_samples(results, figure):
             print(f"figure: {figure}")
-    print(f"{len(results) - len(failed)} of {len(results)} cases within tolerance in "
-          f"{time.perf_counter() - start:.0f} s; wrote {path}")
+    print(
+        f"{len(results) - len(failed)} of {len(results)} cases within tolerance in "
+        f"{time.perf_counter() - start:.0f} s; wrote {path}"
+    )
     return 1 if failed else 0
 
 
@@ -162,8 +215,16 @@ def cmd_info(args) -> int:
     from .runtime import init_warp, versions
 
     wp = init_warp()
-    print(json.dumps({"versions": versions(), "devices": [f"{d.alias}: {d.name}" for d in wp.get_devices()],
-                      "kernel_cache": wp.config.kernel_cache_dir}, indent=2))
+    print(
+        json.dumps(
+            {
+                "versions": versions(),
+                "devices": [f"{d.alias}: {d.name}" for d in wp.get_devices()],
+                "kernel_cache": wp.config.kernel_cache_dir,
+            },
+            indent=2,
+        )
+    )
     return 0
 
 

@@ -35,8 +35,10 @@ class Progress:
         elapsed = now - self.start
         rate = step / elapsed if elapsed > 0 else 0.0
         left = (self.total - step) / rate if rate > 0 else math.inf
-        line = (f"step {step}/{self.total}  {rate:.1f} steps/s  {rate * self.nodes / 1e6:.2f} MLUPS  "
-                f"{_duration(left)} left  {extra}")
+        line = (
+            f"step {step}/{self.total}  {rate:.1f} steps/s  {rate * self.nodes / 1e6:.2f} MLUPS  "
+            f"{_duration(left)} left  {extra}"
+        )
         if self.tty:
             self.stream.write("\r" + line.ljust(110)[:150])
             if step >= self.total:
@@ -58,21 +60,25 @@ def describe(scene: Scene, derived: Derived, device: str) -> str:
     """The start-of-run header: what runs, with which lattice values and dimensionless numbers."""
     nx, ny, nz = scene.domain.shape
     f = derived.fluid
-    lines = [f"warpfibre run: {scene.scene.name} ({scene.source}) on {device}",
-             f"  lattice {nx} x {ny} x {nz} = {scene.node_count} nodes, walls: {scene.domain.walls}, "
-             f"{scene.run.steps} steps",
-             f"  fluid: {f.collision.upper()} tau = {f.tau:.6g}, nu = {f.viscosity:.6g}"
-             + (f", magic = {f.magic:.4g} (tau- = {1 / f.omega_minus:.5g})" if f.collision == "trt" else "")]
-    numbers = ", ".join(f"{k} = {v:.4g}" for k, v in derived.numbers.items() if k not in ("tau", "viscosity",
-                                                                                           "tau_minus"))
+    lines = [
+        f"warpfibre run: {scene.scene.name} ({scene.source}) on {device}",
+        f"  lattice {nx} x {ny} x {nz} = {scene.node_count} nodes, walls: {scene.domain.walls}, "
+        f"{scene.run.steps} steps",
+        f"  fluid: {f.collision.upper()} tau = {f.tau:.6g}, nu = {f.viscosity:.6g}"
+        + (f", magic = {f.magic:.4g} (tau- = {1 / f.omega_minus:.5g})" if f.collision == "trt" else ""),
+    ]
+    numbers = ", ".join(
+        f"{k} = {v:.4g}" for k, v in derived.numbers.items() if k not in ("tau", "viscosity", "tau_minus")
+    )
     lines.append(f"  numbers: {numbers}")
     for w in derived.warnings:
         lines.append(f"  warning: {w}")
     return "\n".join(lines)
 
 
-def wall_profile(scene: Scene, derived: Derived, velocity: np.ndarray, t: float,
-                 with_exact: bool = True) -> list[dict] | None:
+def wall_profile(
+    scene: Scene, derived: Derived, velocity: np.ndarray, t: float, with_exact: bool = True
+) -> list[dict] | None:
     """Mean velocity across the walls, with the exact solution where there is one (shear start-up, Poiseuille;
     not with particles, which disturb the flow)."""
     axis = derived.fluid.wall_axis
@@ -93,8 +99,12 @@ def wall_profile(scene: Scene, derived: Derived, velocity: np.ndarray, t: float,
         exact = analytic.poiseuille(n, f.body_force[flow], f.viscosity) if t > 3 * n * n / f.viscosity else None
     rows = []
     for i, s in enumerate(analytic.wall_coordinate(n)):
-        row = {"distance_from_lower_wall": float(s), "u_x": float(mean[i, 0]), "u_y": float(mean[i, 1]),
-               "u_z": float(mean[i, 2])}
+        row = {
+            "distance_from_lower_wall": float(s),
+            "u_x": float(mean[i, 0]),
+            "u_y": float(mean[i, 1]),
+            "u_z": float(mean[i, 2]),
+        }
         if exact is not None:
             row[f"u_{AXES[flow]}_exact"] = float(exact[i])
         rows.append(row)
@@ -109,9 +119,13 @@ def sphere_table(sim) -> list[dict]:
     rows = []
     for s in range(sim.spheres.count):
         row = {"step": sim.step_index, "sphere": s}
-        for name, key in (("position", "position"), ("velocity", "velocity"),
-                          ("angular_velocity", "angular_velocity"), ("force", "hydro_force"),
-                          ("torque", "hydro_torque")):
+        for name, key in (
+            ("position", "position"),
+            ("velocity", "velocity"),
+            ("angular_velocity", "angular_velocity"),
+            ("force", "hydro_force"),
+            ("torque", "hydro_torque"),
+        ):
             for axis, value in zip("xyz", state[key][s], strict=True):
                 row[f"{name}_{axis}"] = float(value)
         rows.append(row)
@@ -132,10 +146,17 @@ def fibre_tables(sim) -> tuple[list[dict], list[dict]]:
             continue
         psi_max = np.degrees(sim.derived.fibres[sim.fibre_group[f]].psi_max)
         psi = np.degrees(table["psi"][f, :joints])
-        fibre_rows.append({"step": sim.step_index, "fibre": f, "psi_mean_deg": float(psi.mean()),
-                           "psi_largest_deg": float(psi.max()), "psi_max_deg": float(psi_max),
-                           "joint_force_mean": float(table["force_magnitude"][f, :joints].mean()),
-                           "joint_torque_mean": float(table["torque_magnitude"][f, :joints].mean())})
+        fibre_rows.append(
+            {
+                "step": sim.step_index,
+                "fibre": f,
+                "psi_mean_deg": float(psi.mean()),
+                "psi_largest_deg": float(psi.max()),
+                "psi_max_deg": float(psi_max),
+                "joint_force_mean": float(table["force_magnitude"][f, :joints].mean()),
+                "joint_torque_mean": float(table["torque_magnitude"][f, :joints].mean()),
+            }
+        )
         for k in range(joints):
             row = {"step": sim.step_index, "fibre": f, "joint": k, "psi_deg": float(psi[k])}
             for name in ("force", "torque"):
@@ -152,12 +173,16 @@ def write_snapshot(series, sim, attributes: dict):
     particles = None
     if sim.spheres is not None:
         state = sim.spheres.state()
-        particles = {"positions": state["position"], "velocity": state["velocity"],
-                     "angular_velocity": state["angular_velocity"], "orientation": state["orientation"],
-                     "radius": np.full(sim.spheres.count, sim.spheres.properties.radius),
-                     "hydro_force": state["hydro_force"], "hydro_torque": state["hydro_torque"]}
-    series.write(sim.step_index, float(sim.step_index), density, velocity, particles=particles,
-                 attributes=attributes)
+        particles = {
+            "positions": state["position"],
+            "velocity": state["velocity"],
+            "angular_velocity": state["angular_velocity"],
+            "orientation": state["orientation"],
+            "radius": np.full(sim.spheres.count, sim.spheres.properties.radius),
+            "hydro_force": state["hydro_force"],
+            "hydro_torque": state["hydro_torque"],
+        }
+    series.write(sim.step_index, float(sim.step_index), density, velocity, particles=particles, attributes=attributes)
     return density, velocity
 
 
@@ -189,29 +214,72 @@ def plot_profile(rows: list[dict], path: Path, title: str) -> bool:
     return True
 
 
-def run_scene(scene: Scene, derived: Derived, device: str, out: Path, quiet: bool = False) -> dict:
-    """Run a validated scene and write its results under out. Returns the summary."""
+def _read_rows(path: Path) -> list[dict]:
+    """Rows of an earlier run's CSV (kept as text), or none."""
+    import csv
+
+    if not path.exists():
+        return []
+    with open(path, newline="") as handle:
+        return list(csv.DictReader(handle))
+
+
+def run_scene(
+    scene: Scene, derived: Derived, device: str, out: Path, quiet: bool = False, resume: bool = False
+) -> dict:
+    """Run a validated scene and write its results under out. Returns the summary.
+
+    resume: continue from out/checkpoint.h5 up to scene.run.steps in total, appending to the time series.
+    Checkpoints are written every output.checkpoint_every steps after a health check passed, and at the end of a
+    healthy run, so a run that goes unstable keeps its last good one.
+    """
+    from .checkpoint import load_checkpoint, write_checkpoint
     from .simulation import Simulation, UnstableRunError
 
     say = (lambda *a: None) if quiet else print
     run_dir = RunDirectory(out)
-    record = {"scene": scene.to_dict(), "source": scene.source, "derived": derived.to_dict(), "versions": versions(),
-              "device": device_description(device)}
+    record = {
+        "scene": scene.to_dict(),
+        "source": scene.source,
+        "derived": derived.to_dict(),
+        "versions": versions(),
+        "device": device_description(device),
+    }
     write_json(run_dir.file("run.json"), record)
     say(describe(scene, derived, device))
 
     t0 = time.perf_counter()
     sim = Simulation(scene, device, derived)
+    if resume:
+        start = load_checkpoint(sim, run_dir.path)
+        say(f"  resuming from the checkpoint at step {start}")
     setup_seconds = time.perf_counter() - t0
     steps, every = scene.run.steps, scene.run.diagnostics_every
     out_cfg = scene.output
-    snapshots = SnapshotSeries(run_dir.file("snapshots"), every=out_cfg.snapshot_every or max(steps, 1),
-                               fields=out_cfg.snapshot_fields, subsample=out_cfg.subsample)
+    snapshots = SnapshotSeries(
+        run_dir.file("snapshots"),
+        every=out_cfg.snapshot_every or max(steps, 1),
+        fields=out_cfg.snapshot_fields,
+        subsample=out_cfg.subsample,
+    )
     attributes = {"scene": scene.to_dict(), "derived": derived.to_dict()}
-    rows = [sim.diagnostics().as_row()]
-    sphere_rows = sphere_table(sim)
-    fibre_rows, joint_rows = fibre_tables(sim)
-    progress = Progress(steps, scene.node_count) if not quiet else None
+    if resume:
+        rows = _read_rows(run_dir.file("timeseries.csv"))
+        sphere_rows = _read_rows(run_dir.file("spheres.csv"))
+        fibre_rows = _read_rows(run_dir.file("fibres.csv"))
+        joint_rows = _read_rows(run_dir.file("joints.csv"))
+        # rows past the checkpoint were written by the run that stopped: they are replaced
+        rows, sphere_rows, fibre_rows, joint_rows = (
+            [r for r in table if int(r["step"]) <= sim.step_index]
+            for table in (rows, sphere_rows, fibre_rows, joint_rows)
+        )
+    else:
+        rows = [sim.diagnostics().as_row()]
+        sphere_rows = sphere_table(sim)
+        fibre_rows, joint_rows = fibre_tables(sim)
+    first_step = sim.step_index
+    checkpoint_every = out_cfg.checkpoint_every
+    progress = Progress(steps - first_step, scene.node_count) if not quiet else None
     t_run = time.perf_counter()
     status, message = "finished", ""
     try:
@@ -219,6 +287,8 @@ def run_scene(scene: Scene, derived: Derived, device: str, out: Path, quiet: boo
             chunk = min(every, steps - sim.step_index)
             if out_cfg.snapshot_every:
                 chunk = min(chunk, out_cfg.snapshot_every - sim.step_index % out_cfg.snapshot_every)
+            if checkpoint_every:
+                chunk = min(chunk, checkpoint_every - sim.step_index % checkpoint_every)
             sim.advance(chunk)
             if sim.step_index % every == 0 or sim.step_index == steps:
                 d = sim.diagnostics()
@@ -229,11 +299,18 @@ def run_scene(scene: Scene, derived: Derived, device: str, out: Path, quiet: boo
                 joint_rows += more_joints
                 sim.check_health(d)
                 if progress:
-                    progress.update(sim.step_index, f"max |u| = {d.max_speed:.3g}")
+                    progress.update(sim.step_index - first_step, f"max |u| = {d.max_speed:.3g}")
+            if checkpoint_every and sim.step_index % checkpoint_every == 0 and sim.step_index < steps:
+                sim.check_health(sim.diagnostics())  # only a healthy state becomes the checkpoint
+                write_checkpoint(sim, run_dir.path)
             if out_cfg.snapshot_every and snapshots.due(sim.step_index) and sim.step_index < steps:
                 write_snapshot(snapshots, sim, attributes)
     except UnstableRunError as error:
         status, message = "unstable", str(error)
+    if status == "finished":
+        write_checkpoint(sim, run_dir.path)
+    elif run_dir.file("checkpoint.h5").exists():
+        message += f" (the last good checkpoint is kept: warpfibre run --resume {run_dir.path})"
     run_seconds = time.perf_counter() - t_run
     write_csv(run_dir.file("timeseries.csv"), rows)
     if sphere_rows:
@@ -242,10 +319,18 @@ def run_scene(scene: Scene, derived: Derived, device: str, out: Path, quiet: boo
         write_csv(run_dir.file("fibres.csv"), fibre_rows)
         write_csv(run_dir.file("joints.csv"), joint_rows)
     density, velocity = write_snapshot(snapshots, sim, attributes)
-    summary = {"status": status, "message": message, "steps": sim.step_index, "setup_seconds": setup_seconds,
-               "run_seconds": run_seconds,
-               "mlups": scene.node_count * sim.step_index / run_seconds / 1e6 if run_seconds > 0 else 0.0,
-               "mass_drift": rows[-1]["mass"] / rows[0]["mass"] - 1.0, "final": rows[-1]}
+    done = sim.step_index - first_step
+    summary = {
+        "status": status,
+        "message": message,
+        "steps": sim.step_index,
+        "setup_seconds": setup_seconds,
+        "run_seconds": run_seconds,
+        "resumed_from": first_step if resume else None,
+        "mlups": scene.node_count * done / run_seconds / 1e6 if run_seconds > 0 else 0.0,
+        "mass_drift": float(rows[-1]["mass"]) / float(rows[0]["mass"]) - 1.0,
+        "final": rows[-1],
+    }
     profile = wall_profile(scene, derived, velocity, float(sim.step_index), with_exact=sim.spheres is None)
     if profile:
         write_csv(run_dir.file("profile.csv"), profile)
@@ -260,19 +345,29 @@ def run_scene(scene: Scene, derived: Derived, device: str, out: Path, quiet: boo
     record["summary"] = summary
     write_json(run_dir.file("run.json"), record)
 
-    say(f"{status}: {sim.step_index} steps in {run_seconds:.1f} s ({summary['mlups']:.2f} MLUPS, set-up "
-        f"{setup_seconds:.1f} s); mass drift {summary['mass_drift']:.2e}, max |u| = {rows[-1]['max_speed']:.4g}")
+    say(
+        f"{status}: {done} steps to step {sim.step_index} in {run_seconds:.1f} s ({summary['mlups']:.2f} MLUPS, set-up "
+        f"{setup_seconds:.1f} s); mass drift {summary['mass_drift']:.2e}, max |u| = {float(rows[-1]['max_speed']):.4g}"
+    )
     if "profile_error" in summary:
-        say(f"  profile across the walls against the exact solution: max error {summary['profile_error']:.2e} "
-            "of the peak")
+        say(
+            f"  profile across the walls against the exact solution: max error {summary['profile_error']:.2e} "
+            "of the peak"
+        )
     if message:
         say(f"  {message}")
     if fibre_rows:
         last = fibre_rows[-1]
-        say(f"  fibre 0: mean joint angle {last['psi_mean_deg']:.2f} deg (psi_max {last['psi_max_deg']:.1f}), mean "
-            f"joint force {last['joint_force_mean']:.4g}, mean joint torque {last['joint_torque_mean']:.4g}")
-    say(f"  results in {run_dir.path}/: run.json, timeseries.csv" + (", spheres.csv" if sphere_rows else "")
+        say(
+            f"  fibre 0: mean joint angle {last['psi_mean_deg']:.2f} deg (psi_max {last['psi_max_deg']:.1f}), mean "
+            f"joint force {last['joint_force_mean']:.4g}, mean joint torque {last['joint_torque_mean']:.4g}"
+        )
+    say(
+        f"  results in {run_dir.path}/: run.json, checkpoint.h5, timeseries.csv"
+        + (", spheres.csv" if sphere_rows else "")
         + (", fibres.csv, joints.csv" if fibre_rows else "")
-        + ", snapshots/ (HDF5 + series.xdmf for ParaView)" + (", profile.csv" if profile else "")
-        + (", profile.png" if "profile_figure" in summary else ""))
+        + ", snapshots/ (HDF5 + series.xdmf for ParaView)"
+        + (", profile.csv" if profile else "")
+        + (", profile.png" if "profile_figure" in summary else "")
+    )
     return summary

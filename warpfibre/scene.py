@@ -222,6 +222,8 @@ class Output:
     snapshot_fields: str = key("full", "full (every node), slices (the three mid-planes) or subsample",
                                choices=("full", "slices", "subsample"))
     subsample: int = key(2, "keep every k-th node with snapshot_fields = subsample", ge=1)
+    checkpoint_every: int = key(5000, "steps between checkpoints (checkpoint.h5, for --resume); 0: only at the end",
+                                ge=0)
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,97 @@
+"""Checkpoints: resume equivalence to the bit on the CPU, atomic writes, the last good checkpoint kept."""
+
+import json
+
+import h5py
+import numpy as np
+import pytest
+
+from conftest import ROOT
+from warpfibre import checkpoint
+from warpfibre.cli import main
+
+
+def write_scene(tmp_path, steps):
+    path = tmp_path / "scene.toml"
+    path.write_text(f"""
+[domain]
+shape = [24, 16, 16]
+[fluid]
+tau = 0.8
+[spheres]
+radius = 3.0
+positions = [[8.3, 7.6, 7.5]]
+velocity = [0.01, 0.002, 0.0]
+angular_velocity = [0.0, 0.0, 0.001]
+[fibres]
+count = 1
+spheres = 2
+joints = "bending"
+bending_stiffness = 100.0
+positions = [[17.5, 7.5, 7.5]]
+directions = [[0.2, 1.0, 0.0]]
+[run]
+steps = {steps}
+diagnostics_every = 10
+""")
+    return path
+
+
+def final_state(folder):
+    with h5py.File(folder / "checkpoint.h5") as h5:
+        return {"populations": h5["fluid/populations"][...], "step": int(h5.attrs["step"]),
+                **{k: h5[f"spheres/{k}"][...] for k in checkpoint.SPHERE_ARRAYS}}
+
+
+def test_resumed_run_matches_an_uninterrupted_one_to_the_bit(tmp_path, device, capsys):
+    scene = write_scene(tmp_path, 60)
+    straight, split = tmp_path / "straight", tmp_path / "split"
+    assert main(["run", str(scene), "--device", device, "--out", str(straight), "--quiet"]) == 0
+    assert main(["run", str(scene), "--device", device, "--out", str(split), "--quiet", "--steps", "30"]) == 0
+    assert main(["run", "--resume", str(split), "--device", device, "--steps", "60", "--quiet"]) == 0
+    a, b = final_state(straight), final_state(split)
+    assert a["step"] == b["step"] == 60
+    for key in a:
+        assert np.array_equal(a[key], b[key]), key
+    rows = np.genfromtxt(split / "timeseries.csv", delimiter=",", names=True)
+    assert list(rows["step"]) == list(range(0, 61, 10))
+    assert json.loads((split / "run.json").read_text())["summary"]["resumed_from"] == 30
+
+
+def test_a_write_killed_part_way_leaves_the_last_checkpoint(tmp_path, device, monkeypatch):
+    scene = write_scene(tmp_path, 20)
+    out = tmp_path / "run"
+    assert main(["run", str(scene), "--device", device, "--out", str(out), "--quiet"]) == 0
+    before = final_state(out)
+
+    def killed(*args):
+        raise KeyboardInterrupt("killed during the rename")
+
+    monkeypatch.setattr(checkpoint.os, "replace", killed)
+    with pytest.raises(KeyboardInterrupt):
+        main(["run", "--resume", str(out), "--device", device, "--steps", "30", "--quiet"])
+    monkeypatch.undo()
+    after = final_state(out)  # still the step-20 checkpoint, complete and readable
+    assert after["step"] == 20 and np.array_equal(after["populations"], before["populations"])
+    assert not list(out.glob(".checkpoint.h5.*.tmp"))
+
+
+def test_unstable_run_keeps_its_last_good_checkpoint(tmp_path, capsys):
+    out = tmp_path / "run"
+    code = main(["run", str(ROOT / "scenarios/taylor_green.toml"), "--out", str(out), "--set", "fluid.tau=0.5001",
+                 "--set", "fluid.collision=bgk", "--set", "initial.amplitude=0.15", "--set", "domain.shape=[16,16,1]",
+                 "--set", "run.steps=4000", "--set", "output.checkpoint_every=100"])
+    printed = capsys.readouterr().out
+    assert code == 3 and "last good checkpoint is kept" in printed
+    state = final_state_fluid(out)
+    assert 0 < state["step"] < 4000 and np.all(np.isfinite(state["populations"]))
+
+
+def final_state_fluid(folder):
+    with h5py.File(folder / "checkpoint.h5") as h5:
+        return {"populations": h5["fluid/populations"][...], "step": int(h5.attrs["step"])}
+
+
+def test_resume_needs_a_checkpoint(tmp_path, capsys):
+    assert main(["run", "--resume", str(tmp_path)]) == 2
+    assert "holds no checkpoint.h5" in capsys.readouterr().err
