@@ -1,4 +1,4 @@
-"""Command line: warpfibre run | bench | validate | info.
+"""Command line: warpfibre run | bench | validate | render | info.
 
 Bad input is refused before anything runs or is written: one line on stderr naming the file, the
 key, the value and what is allowed, and exit status 2. A run that goes unstable exits with 3.
@@ -67,6 +67,10 @@ def _parser() -> argparse.ArgumentParser:
     )
     bench.add_argument("--radius", type=float, default=6.0, help="sphere radius (bench spheres)")
     bench.add_argument("--out", default="runs/bench", help="folder for the JSON result")
+
+    render = sub.add_parser("render", help="pictures of a snapshot or of a run's latest snapshot (PyVista, off-screen)")
+    render.add_argument("path", help="a snapshot_*.h5 file or a run folder")
+    render.add_argument("--out", default=None, help="PNG file or folder (default: RUN/render/)")
 
     validate = sub.add_parser("validate", help="physics cases against analytical and published values")
     validate.add_argument("suite", choices=["sphere", "doublet"], help="which validation table")
@@ -206,6 +210,19 @@ def cmd_validate(args) -> int:
     return 1 if failed else 0
 
 
+def cmd_render(args) -> int:
+    from .render import render, rendering_works
+
+    ok, reason = rendering_works()
+    if not ok:
+        return _fail(f"cannot render here: {reason}", 1)
+    try:
+        written = render(args.path, args.out)
+    except (FileNotFoundError, ValueError) as error:
+        return _fail(str(error))
+    return 0 if written else _fail(f"{args.path}: nothing to render", 1)
+
+
 def cmd_info(args) -> int:
     if args.keys:
         from .scene import describe_keys
@@ -230,7 +247,7 @@ def cmd_info(args) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    commands = {"run": cmd_run, "bench": cmd_bench, "validate": cmd_validate, "info": cmd_info}
+    commands = {"run": cmd_run, "bench": cmd_bench, "validate": cmd_validate, "render": cmd_render, "info": cmd_info}
     return commands[args.command](args)
 
 

@@ -356,11 +356,22 @@ def run_scene(
         )
     if message:
         say(f"  {message}")
+    if out_cfg.render:
+        from .render import render, rendering_works
+
+        ok, reason = rendering_works()
+        if ok:
+            summary["pictures"] = [str(p) for p in render(run_dir.path, say=lambda *a: None)]
+            say(f"  pictures in {run_dir.path}/render/: " + ", ".join(Path(p).name for p in summary["pictures"]))
+        else:
+            say(f"  no pictures: {reason}")
+        write_json(run_dir.file("run.json"), record)
     if fibre_rows:
         last = fibre_rows[-1]
         say(
-            f"  fibre 0: mean joint angle {last['psi_mean_deg']:.2f} deg (psi_max {last['psi_max_deg']:.1f}), mean "
-            f"joint force {last['joint_force_mean']:.4g}, mean joint torque {last['joint_torque_mean']:.4g}"
+            f"  fibre 0: mean joint angle {float(last['psi_mean_deg']):.2f} deg (psi_max "
+            f"{float(last['psi_max_deg']):.1f}), mean joint force {float(last['joint_force_mean']):.4g}, mean joint "
+            f"torque {float(last['joint_torque_mean']):.4g}"
         )
     say(
         f"  results in {run_dir.path}/: run.json, checkpoint.h5, timeseries.csv"

@@ -222,6 +222,7 @@ class Output:
     snapshot_fields: str = key("full", "full (every node), slices (the three mid-planes) or subsample",
                                choices=("full", "slices", "subsample"))
     subsample: int = key(2, "keep every k-th node with snapshot_fields = subsample", ge=1)
+    render: bool = key(True, "render the final snapshot (PyVista, off-screen) where rendering works")
     checkpoint_every: int = key(5000, "steps between checkpoints (checkpoint.h5, for --resume); 0: only at the end",
                                 ge=0)
 

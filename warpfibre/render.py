@@ -1,0 +1,181 @@
+"""Pictures of a run: PyVista (off-screen) for snapshots, matplotlib for time series.
+
+    section   a cross-section of the velocity magnitude with in-plane vectors and the spheres it cuts (the paper's
+              Figure 3), in the x-z plane through the particles' mean y
+    fibres    side views of the spheres and fibres, along y and along z (Figure 4)
+    series    the fibre-averaged joint angle psi-bar(t) with psi_max marked, from fibres.csv (Figure 5)
+
+VTK crashes (rather than raising) on a machine without any OpenGL library, so `rendering_works()` probes it in
+a subprocess first; `warpfibre run` and `warpfibre render` say so plainly when it fails.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from .snapshots import list_snapshots, read_snapshot
+
+SPHERE_COLOUR = (0.85, 0.2, 0.15)
+OUTLINE_COLOUR = (0.0, 0.0, 0.0)
+
+_PROBE = """
+import pyvista as pv
+p = pv.Plotter(off_screen=True, window_size=(32, 32))
+p.add_mesh(pv.Sphere())
+p.screenshot(None)
+"""
+
+
+def rendering_works(timeout: float = 60.0) -> tuple[bool, str]:
+    """Whether off-screen PyVista rendering works here, probed in a subprocess; (ok, reason)."""
+    try:
+        result = subprocess.run([sys.executable, "-c", _PROBE], capture_output=True, text=True, timeout=timeout)
+    except subprocess.TimeoutExpired:
+        return False, "the off-screen renderer did not answer within a minute"
+    if result.returncode == 0:
+        return True, ""
+    if result.returncode < 0 or result.returncode == 139:
+        return False, ("VTK crashed while opening an off-screen OpenGL context (no OpenGL library?). On Debian "
+                       "`apt-get install libegl1 libgl1-mesa-dri` is enough")
+    tail = (result.stderr.strip().splitlines() or ["no message"])[-1]
+    return False, f"off-screen rendering failed: {tail}"
+
+
+def _latest_snapshot(path: Path) -> Path:
+    path = Path(path)
+    if path.is_file():
+        return path
+    found = list_snapshots(path / "snapshots") or list_snapshots(path)
+    if not found:
+        raise FileNotFoundError(f"{path}: no snapshot files (snapshot_*.h5) in it or in its snapshots/ folder")
+    return found[-1]
+
+
+def _spheres(snapshot: dict) -> tuple[np.ndarray, np.ndarray]:
+    particles = snapshot.get("particles") or {}
+    if "positions" not in particles:
+        return np.empty((0, 3)), np.empty(0)
+    return np.asarray(particles["positions"], float), np.asarray(particles["radius"], float)
+
+
+def _outline(plotter, pv, shape) -> None:
+    box = pv.Box(bounds=(-0.5, shape[0] - 0.5, -0.5, shape[1] - 0.5, -0.5, shape[2] - 0.5))
+    plotter.add_mesh(box.outline(), color=OUTLINE_COLOUR, line_width=2)
+
+
+def render_fibres(snapshot: dict, out: Path, window: tuple[int, int] = (1200, 600)) -> Path:
+    """Side views of the spheres (along y, left; along z, right), parallel projection, domain outlined."""
+    import pyvista as pv
+
+    centres, radii = _spheres(snapshot)
+    shape = snapshot["grid_shape"]
+    plotter = pv.Plotter(off_screen=True, shape=(1, 2), window_size=window)
+    for column, (view, title) in enumerate((("xz", "side view along y"), ("xy", "top view along z"))):
+        plotter.subplot(0, column)
+        _outline(plotter, pv, shape)
+        for c, r in zip(centres, radii, strict=True):
+            plotter.add_mesh(pv.Sphere(radius=r, center=c, theta_resolution=32, phi_resolution=32),
+                             color=SPHERE_COLOUR, smooth_shading=True)
+        plotter.add_text(f"{title}, step {snapshot['step']}", font_size=10, color="black")
+        plotter.camera_position = view
+        plotter.enable_parallel_projection()
+        plotter.reset_camera()
+    plotter.set_background("white")
+    plotter.screenshot(str(out))
+    plotter.close()
+    return out
+
+
+def render_section(snapshot: dict, out: Path, window: tuple[int, int] = (1000, 700)) -> Path:
+    """Velocity magnitude in the x-z plane through the particles' mean y, in-plane vectors, the cut spheres."""
+    import pyvista as pv
+
+    if "velocity" not in snapshot:
+        raise ValueError("a cross-section needs a full or subsampled snapshot (output.snapshot_fields)")
+    velocity = snapshot["velocity"]
+    nx, ny, nz = velocity.shape[:3]
+    spacing = tuple(snapshot.get("spacing", (1.0, 1.0, 1.0)))
+    centres, radii = _spheres(snapshot)
+    y = float(centres[:, 1].mean()) if len(centres) else (ny - 1) * spacing[1] / 2
+    grid = pv.ImageData(dimensions=(nx, ny, nz), spacing=spacing, origin=tuple(snapshot.get("origin", (0, 0, 0))))
+    grid.point_data["velocity"] = velocity.reshape(-1, 3, order="F")
+    grid.point_data["|u|"] = np.linalg.norm(velocity, axis=-1).ravel(order="F")
+    section = grid.slice(normal="y", origin=(0.0, y, 0.0))
+    plotter = pv.Plotter(off_screen=True, window_size=window)
+    plotter.add_mesh(section, scalars="|u|", cmap="viridis", scalar_bar_args={"title": "|u| (lattice units)"})
+    points = section.points[:: max(1, section.n_points // 600)]
+    vectors = section.point_data["velocity"][:: max(1, section.n_points // 600)].copy()
+    vectors[:, 1] = 0.0  # in-plane components
+    scale = 0.03 * max(nx, nz) / max(float(np.abs(vectors).max()), 1e-30)
+    plotter.add_arrows(points + np.array([0.0, -0.5, 0.0]), vectors, mag=scale, color="white")
+    for c, r in zip(centres, radii, strict=True):
+        cut = r * r - (c[1] - y) ** 2
+        if cut > 0:  # the circle where the plane cuts the sphere
+            disc = pv.Disc(center=(c[0], y - 1.0, c[2]), inner=0.0, outer=float(np.sqrt(cut)), normal=(0, 1, 0),
+                           c_res=48)
+            plotter.add_mesh(disc, color=SPHERE_COLOUR)
+    plotter.add_text(f"velocity in the x-z plane y = {y:.1f}, step {snapshot['step']}", font_size=10, color="black")
+    plotter.camera_position = "xz"
+    plotter.enable_parallel_projection()
+    plotter.set_background("white")
+    plotter.reset_camera()
+    plotter.screenshot(str(out))
+    plotter.close()
+    return out
+
+
+def plot_series(run: Path, out: Path) -> Path | None:
+    """psi-bar(t) of every fibre with psi_max marked (Figure 5), from run/fibres.csv; None without fibres."""
+    table = Path(run) / "fibres.csv"
+    if not table.exists():
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    data = np.genfromtxt(table, delimiter=",", names=True)
+    data = np.atleast_1d(data)
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    for f in np.unique(data["fibre"]):
+        rows = data[data["fibre"] == f]
+        ax.plot(rows["step"], rows["psi_mean_deg"], label=f"fibre {int(f)}")
+    ax.axhline(float(data["psi_max_deg"][0]), color="k", ls="--", lw=1, label="psi_max")
+    ax.set_xlabel("time step")
+    ax.set_ylabel("psi-bar (degrees)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out
+
+
+def render(path: str | Path, out: str | Path | None = None, kinds: tuple[str, ...] = ("section", "fibres", "series"),
+           say=print) -> list[Path]:
+    """Render a snapshot file or the latest snapshot of a run folder; returns the PNGs written."""
+    path = Path(path)
+    snapshot_path = _latest_snapshot(path)
+    run = path if path.is_dir() else snapshot_path.parent.parent
+    base = Path(out) if out else run / "render"
+    if base.suffix.lower() == ".png":
+        stem, folder = base.stem, base.parent
+    else:
+        stem, folder = snapshot_path.stem, base
+    folder.mkdir(parents=True, exist_ok=True)
+    snapshot = read_snapshot(snapshot_path)
+    written = []
+    if "section" in kinds and "velocity" in snapshot:
+        written.append(render_section(snapshot, folder / f"{stem}-section.png"))
+    if "fibres" in kinds and len(_spheres(snapshot)[0]):
+        written.append(render_fibres(snapshot, folder / f"{stem}-fibres.png"))
+    if "series" in kinds:
+        series = plot_series(run, folder / "psi-series.png")
+        if series:
+            written.append(series)
+    for p in written:
+        say(f"wrote {p}")
+    return written
