@@ -175,3 +175,16 @@ def test_bench_spheres_and_fibres_write_json(tmp_path, device):
                  "--seconds", "0.05", "--out", str(tmp_path)]) == 0
     fibres = json.loads((tmp_path / "bench-fibres.json").read_text())
     assert {c["solver"] for c in fibres["cases"]} == {"device", "host"}
+
+
+def test_snapshot_of_a_fibre_run_holds_joints_scene_and_versions(tmp_path, device):
+    from warpfibre.snapshots import list_snapshots, read_snapshot
+
+    assert main(["run", str(ROOT / "scenarios/quickstart.toml"), "--device", device, "--out", str(tmp_path),
+                 "--set", "run.steps=20", "--set", "output.render=false", "--quiet"]) == 0
+    snap = read_snapshot(list_snapshots(tmp_path / "snapshots")[-1])
+    particles = snap["particles"]
+    assert particles["positions"].shape == (3, 3) and particles["joint_force"].shape == (2, 3)
+    assert list(particles["fibre_length"]) == [3] and particles["joint_angle"].shape == (2,)
+    assert snap["attributes"]["versions"]["warp-lang"] != "not installed"
+    assert snap["attributes"]["scene"]["fibres"][0]["spheres"] == 3

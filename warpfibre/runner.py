@@ -182,6 +182,16 @@ def write_snapshot(series, sim, attributes: dict):
             "hydro_force": state["hydro_force"],
             "hydro_torque": state["hydro_torque"],
         }
+        if sim.fibres is not None and sim.fibres.max_joints:
+            from .fibres import joint_table
+
+            table = joint_table(sim.fibres, state["orientation"], sim.spheres.fibre_step())
+            active = sim.fibres.active
+            particles["fibre_start"] = sim.fibres.start
+            particles["fibre_length"] = sim.fibres.length
+            particles["joint_angle"] = table["psi"][active]  # (joints,) radians, fibre by fibre
+            particles["joint_force"] = table["force"][active]  # (joints, 3) on the first sphere of each joint
+            particles["joint_torque"] = table["torque"][active]
     series.write(sim.step_index, float(sim.step_index), density, velocity, particles=particles, attributes=attributes)
     return density, velocity
 
@@ -262,7 +272,7 @@ def run_scene(
         fields=out_cfg.snapshot_fields,
         subsample=out_cfg.subsample,
     )
-    attributes = {"scene": scene.to_dict(), "derived": derived.to_dict()}
+    attributes = {"scene": scene.to_dict(), "derived": derived.to_dict(), "versions": record["versions"]}
     if resume:
         rows = _read_rows(run_dir.file("timeseries.csv"))
         sphere_rows = _read_rows(run_dir.file("spheres.csv"))
