@@ -22,6 +22,18 @@ from typing import Any
 import numpy as np
 
 
+def pyplot():
+    """matplotlib.pyplot on the non-interactive Agg backend (files only), or None if matplotlib is missing."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return None
+    return plt
+
+
 def atomic_write_bytes(path: Path, data: bytes) -> None:
     """Write data to path through a temporary file in the same folder and an atomic rename."""
     path = Path(path)

@@ -133,11 +133,11 @@ def plot_series(run: Path, out: Path) -> Path | None:
     table = Path(run) / "fibres.csv"
     if not table.exists():
         return None
-    import matplotlib
+    from .output import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
+    if plt is None:
+        return None
     data = np.genfromtxt(table, delimiter=",", names=True)
     data = np.atleast_1d(data)
     fig, ax = plt.subplots(figsize=(7, 3.5))

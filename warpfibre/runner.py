@@ -11,7 +11,7 @@ import numpy as np
 
 from . import analytic
 from .derive import AXES, Derived
-from .output import RunDirectory, write_csv, write_json
+from .output import RunDirectory, pyplot, write_csv, write_json
 from .runtime import device_description, versions
 from .scene import Scene
 from .snapshots import SnapshotSeries
@@ -198,12 +198,8 @@ def write_snapshot(series, sim, attributes: dict):
 
 def plot_profile(rows: list[dict], path: Path, title: str) -> bool:
     """Profile figure (matplotlib, Agg). Returns False if matplotlib is missing."""
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
+    plt = pyplot()
+    if plt is None:
         return False
     s = [r["distance_from_lower_wall"] for r in rows]
     fig, ax = plt.subplots(figsize=(5, 4))

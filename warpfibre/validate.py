@@ -248,12 +248,10 @@ SUITES["doublet"] = doublet_suite
 
 def plot_doublet_samples(results: list[CaseResult], path) -> bool:
     """The paper's Figure 2: 2 Omega_y / rate against theta for each case, with its fit and Arp & Mason's curve."""
-    try:
-        import matplotlib
+    from .output import pyplot
 
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
+    plt = pyplot()
+    if plt is None:
         return False
     fig, ax = plt.subplots(figsize=(6, 4))
     theta = np.linspace(np.radians(90), np.radians(270), 200)
