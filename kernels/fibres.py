@@ -212,9 +212,8 @@ def apply_impulses(
     jb_s: wp.array(dtype=mat66d),
     lam_s: wp.array(dtype=vec6d),
     v: wp.array(dtype=vec6d),
-    scale: int,
 ):
-    """v += W J^T lambda (scale 1) for the fibre's spheres."""
+    """v += W J^T lambda for the fibre's spheres."""
     for k in range(joints):
         a = start + k
         lam = lam_s[joint0 + k]
@@ -315,7 +314,7 @@ def advance_fibres(
                 y_s,
                 lam_s,
             )
-            apply_impulses(s0, joints, j0, w, ja_s, jb_s, lam_s, v, 1)
+            apply_impulses(s0, joints, j0, w, ja_s, jb_s, lam_s, v)
             for k in range(joints):
                 joint_force[j0 + k] = joint_force[j0 + k] + lam_s[j0 + k] / (dts * wp.float64(substeps))
         for m in range(n):
@@ -352,7 +351,7 @@ def advance_fibres(
             )
             for m in range(n):
                 v[s0 + m] = vec6d()
-            apply_impulses(s0, joints, j0, w, ja_s, jb_s, lam_s, v, 1)
+            apply_impulses(s0, joints, j0, w, ja_s, jb_s, lam_s, v)
             for m in range(n):
                 a = s0 + m
                 position[a] = position[a] + wp.vec3d(v[a][0], v[a][1], v[a][2])

@@ -1,17 +1,16 @@
-"""Immersed-boundary pieces on the device: regularised delta kernels (METHOD.md §2.3).
+"""Immersed-boundary kernels (METHOD.md §2): regularised delta kernels, the sphere boxes, multi-direct forcing,
+spreading with atomics, the per-sphere loads and the fluid momentum inside each sphere.
 
-Both kernels satisfy sum_j phi(r - j) = 1 and sum_j (r - j) phi(r - j) = 0 for any shift r, so the
+Both delta kernels satisfy sum_j phi(r - j) = 1 and sum_j (r - j) phi(r - j) = 0 for any shift r, so the
 total force and, to leading order, the torque are the same on the Eulerian and Lagrangian sides.
+interpolate_kernel / spread_kernel work on a plain node field; they are the stencil references the tests
+check against NumPy, while a step uses the box-based marker_forcing_kernel / spread_increment_kernel.
 """
 
 import functools
 import math
 
 import warp as wp
-
-#: Half-widths of the kernel supports (lattice spacings) and the nodes per axis they touch.
-ROMA_SUPPORT = 1.5
-PESKIN_SUPPORT = 2.0
 
 
 @wp.func

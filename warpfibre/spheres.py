@@ -246,19 +246,7 @@ class SphereSystem:
             dim=self.count,
             device=dev,
             inputs=[
-                self.marker_position,
-                self.marker_force,
-                self.marker_volume,
-                self.marker_density,
-                self.marker_offset,
-                self.position,
-                self.internal_linear,
-                self.internal_angular,
-                self.internal_linear_previous,
-                self.internal_angular_previous,
-                self.external_force,
-                self.translational_mass,
-                self.rotational_inertia,
+                *self._load_inputs(),
                 self.translation_mode,
                 self.rotation_mode,
                 self.use_internal,
@@ -271,25 +259,7 @@ class SphereSystem:
                 self.hydro_torque,
             ],
         )
-        # the fluid follows the implicit part of the particle update (momentum balance)
-        wp.launch(
-            self._correction,
-            dim=self.marker_total,
-            device=dev,
-            inputs=[
-                self.marker_position,
-                self.marker_sphere,
-                self.marker_density,
-                self.marker_volume,
-                self.position,
-                self.sphere_scene,
-                self.velocity_change,
-                self.angular_velocity_change,
-                *f.shape,
-                self.marker_force,
-                f.force_field,
-            ],
-        )
+        self._correct(self.position)  # before the move: the markers are at this step's positions
         wp.launch(
             rigid.move_spheres,
             dim=self.count,
@@ -300,25 +270,13 @@ class SphereSystem:
     def _advance_fibres(self) -> None:
         """Particle sub-steps with the fibre joints (every sphere belongs to a fibre, free spheres to fibres of one),
         on the device (kernels.fibres) or the host (warpfibre.fibres), then the implicit IB correction."""
-        dev, f = self.device, self.fluid
+        dev = self.device
         wp.launch(
             rigid.sphere_loads_and_masses,
             dim=self.count,
             device=dev,
             inputs=[
-                self.marker_position,
-                self.marker_force,
-                self.marker_volume,
-                self.marker_density,
-                self.marker_offset,
-                self.position,
-                self.internal_linear,
-                self.internal_angular,
-                self.internal_linear_previous,
-                self.internal_angular_previous,
-                self.external_force,
-                self.translational_mass,
-                self.rotational_inertia,
+                *self._load_inputs(),
                 self.use_internal,
                 1.0,
                 self.load_force,
@@ -395,25 +353,23 @@ class SphereSystem:
                 self.hydro_torque,
             ],
         )
-        # the fluid follows the implicit part of the particle update, at this step's marker positions
-        wp.launch(
-            self._correction,
-            dim=self.marker_total,
-            device=dev,
-            inputs=[
-                self.marker_position,
-                self.marker_sphere,
-                self.marker_density,
-                self.marker_volume,
-                self.position_old,
-                self.sphere_scene,
-                self.velocity_change,
-                self.angular_velocity_change,
-                *f.shape,
-                self.marker_force,
-                f.force_field,
-            ],
-        )
+        self._correct(self.position_old)  # the markers are where the spheres were at the start of the step
+
+    def _load_inputs(self) -> list:
+        """The leading arguments of the per-sphere load kernels (kernels.rigid.step_loads)."""
+        return [self.marker_position, self.marker_force, self.marker_volume, self.marker_density, self.marker_offset,
+                self.position, self.internal_linear, self.internal_angular, self.internal_linear_previous,
+                self.internal_angular_previous, self.external_force, self.translational_mass,
+                self.rotational_inertia]
+
+    def _correct(self, sphere_position) -> None:
+        """Marker increments that make the fluid follow the implicit part of the particle update (momentum balance);
+        sphere_position: the centres the markers were placed around this step."""
+        f = self.fluid
+        wp.launch(self._correction, dim=self.marker_total, device=self.device,
+                  inputs=[self.marker_position, self.marker_sphere, self.marker_density, self.marker_volume,
+                          sphere_position, self.sphere_scene, self.velocity_change, self.angular_velocity_change,
+                          *f.shape, self.marker_force, f.force_field])
 
     def fibre_step(self):
         """Joint forces and torques of the last step (host solver: kept; device solver: read back)."""
