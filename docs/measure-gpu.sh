@@ -1,14 +1,21 @@
 #!/usr/bin/env bash
 # The measurements behind docs/PERFORMANCE.md and docs/VALIDATION.md, in one go on a GPU machine.
-# Usage (Warp and this package on PYTHONPATH, results under $OUT):  bash docs/measure-gpu.sh
+# Usage (Warp and this package on PYTHONPATH, results under $OUT):  bash docs/measure-gpu.sh [what ...]
+# what: bench (lbm, spheres, fibres, turbulence), sphere, doublet, turbulence (validate); default: all.
 set -u
 out=${OUT:-runs/gpu}
 mkdir -p "$out"
 py() { python3 -m warpfibre "$@"; }
+what=${*:-bench sphere doublet turbulence}
 nvidia-smi --query-gpu=name,memory.total,clocks.max.memory --format=csv > "$out/gpu.txt" 2>&1
-py info > "$out/info.json" 2>&1
-py bench lbm --sizes 128,256 --out "$out" 2>&1 | tee "$out/bench-lbm.txt"
-py bench spheres --sizes 128 --count 6 --radius 6 --out "$out" 2>&1 | tee "$out/bench-spheres.txt"
-py bench fibres --sizes 128 --count 1,10,100 --radius 6 --out "$out" 2>&1 | tee "$out/bench-fibres.txt"
-py validate sphere --out "$out" 2>&1 | tee "$out/validate-sphere.txt"
-py validate doublet --out "$out" 2>&1 | tee "$out/validate-doublet.txt"
+for w in $what; do
+  case $w in
+    bench)
+      { py bench lbm --sizes 128,256 --out "$out"
+        py bench spheres --sizes 128 --count 6 --radius 6 --out "$out"
+        py bench fibres --sizes 128 --count 1,10,100 --radius 6 --out "$out"
+        py bench turbulence --sizes 128 --out "$out"; } 2>&1 | tee "$out/bench.txt" ;;
+    sphere|doublet|turbulence|contacts)
+      py validate "$w" --out "$out" 2>&1 | tee "$out/validate-$w.txt" ;;
+  esac
+done

@@ -119,3 +119,4 @@ def collide_trt(g: populations_vector, drho: float, u: wp.vec3, force: wp.vec3, 
         out[i] = g[i] + d_even + d_odd
         out[j] = g[j] + d_even - d_odd
     return out
+

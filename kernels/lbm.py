@@ -10,14 +10,16 @@ Each buffer holds post-collision populations. A step pulls f_i(x) from x - c_i o
 [0, n) lies beyond a half-way wall: the population is bounced back from the node itself, with the
 moving-wall term 6 w_i rho_w c_i . u_w (rho_w = 1), METHOD.md §1 and Krüger et al. §5.3.
 
-Kernels are built by cached factories keyed by the scene's structure (wall axis, force field), so a
-fully periodic scene compiles no wall code and a scene without a force field never reads one.
+Kernels are built by cached factories keyed by the scene's structure (wall axis, force field, linear
+forcing), so a fully periodic scene compiles no wall code, a scene without a force field never reads one, and
+only a turbulence scene computes the linear force and its block reductions (kernels.forcing).
 """
 
 import functools
 
 import warp as wp
 
+from .forcing import A_EFF, STATISTICS_SUMS, forced_velocity, reduce_step_sums, state_mean, vec8d
 from .lattice import (
     OPPOSITE,
     VELOCITIES,
@@ -117,7 +119,7 @@ def make_node_force(has_force_field: bool):
 
 
 @functools.cache
-def stream_collide_kernel(wall_axis: int, has_force_field: bool):
+def stream_collide_kernel(wall_axis: int, has_force_field: bool, linear_forcing: bool = False):
     """The fused stream-collide kernel for one scene structure.
 
     Kernel arguments:
@@ -126,6 +128,10 @@ def stream_collide_kernel(wall_axis: int, has_force_field: bool):
         omega_plus, omega_minus: (B,) float32 even / odd relaxation rates (BGK: equal).
         body_force: (B,) vec3 uniform force density per scene.
         wall_lower, wall_upper: (B,) vec3 velocities of the walls at -1/2 and n-1/2 along wall_axis.
+        forcing_state: (B, kernels.forcing.FORCING_STATE) float64, the coefficient and mean of the linear force;
+            read only with linear_forcing.
+        step_sums: (B * kernels.forcing.STEP_SUMS,) float64, this step's sums for kernels.forcing.update_forcing;
+            accumulated only with linear_forcing (then launch with a block size that divides nx*ny*nz).
         step_counter: (1,) int32, incremented once per launch (the device-side step count).
         nx, ny, nz: nodes of one scene.
     Launch dim: (B, nx, ny, nz).
@@ -138,12 +144,19 @@ def stream_collide_kernel(wall_axis: int, has_force_field: bool):
                        force_field: wp.array3d(dtype=wp.vec3), omega_plus: wp.array(dtype=wp.float32),
                        omega_minus: wp.array(dtype=wp.float32), body_force: wp.array(dtype=wp.vec3),
                        wall_lower: wp.array(dtype=wp.vec3), wall_upper: wp.array(dtype=wp.vec3),
+                       forcing_state: wp.array2d(dtype=wp.float64), step_sums: wp.array(dtype=wp.float64),
                        step_counter: wp.array(dtype=wp.int32), nx: int, ny: int, nz: int):
         b, x, y, z = wp.tid()
         xg = b * nx + x
         g = gather(src, b, x, y, z, nx, ny, nz, wall_lower[b], wall_upper[b])
         force = node_force(force_field, body_force[b], xg, y, z)
         drho, u = node_moments(g, force)
+        if wp.static(linear_forcing):
+            coefficient = float(forcing_state[b, A_EFF])
+            mean = state_mean(forcing_state, b)
+            u = forced_velocity(u, coefficient, mean)
+            force = force + (1.0 + drho) * coefficient * (u - mean)
+            reduce_step_sums(drho, u, step_sums, b)
         out = collide_trt(g, drho, u, force, omega_plus[b], omega_minus[b])
         for i in range(Q):
             dst[i, xg, y, z] = out[i]
@@ -176,6 +189,67 @@ def moments_kernel(wall_axis: int, has_force_field: bool):
         velocity[xg, y, z] = u
 
     return moments
+
+
+@functools.cache
+def statistics_kernel(wall_axis: int, has_force_field: bool, linear_forcing: bool):
+    """A pass over the current populations that sums, per scene: drho, rho u, rho u_i^2 and the squared
+    strain rate S:S from the non-equilibrium stress (METHOD.md §6.4):
+
+        S = -(3 omega+ / (2 rho)) [sum_i c_i c_i (f_i - f_i^eq) + (F u + u F) / 2],
+
+    with the pre-collision populations, the shifted velocity and the total force (linear forcing included, with the
+    coefficient and mean the next step will use): the state is read exactly as the next step reads it.
+
+    The non-equilibrium estimate carries a bias from the odd non-equilibrium moments streamed into the stress: it
+    grows with the TRT magic parameter and as tau approaches 1/2 (measured at tau = 0.512, 32^3, a smooth random
+    field: +40 % at Lambda = 3/16, +7 % with BGK), so it is reported beside the estimate from velocity gradients
+    (kernels.forcing.strain_square_sums over the velocity written here) and the energy budget.
+
+    Kernel arguments: src (Q, B*nx, ny, nz); force_field; body_force, wall_lower, wall_upper, omega_plus (B,);
+    forcing_state (B, FORCING_STATE); nx, ny, nz; sums (B * STATISTICS_SUMS,) float64, accumulated (zero it first);
+    velocity (B*nx, ny, nz) vec3, written: the shifted velocity (linear force included).
+    Launch dim: (B, nx, ny, nz) with a block size that divides nx*ny*nz.
+    """
+    gather = make_gather(wall_axis)
+    node_force = make_node_force(has_force_field)
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def turbulence_statistics(src: wp.array4d(dtype=wp.float32), force_field: wp.array3d(dtype=wp.vec3),
+                              body_force: wp.array(dtype=wp.vec3), wall_lower: wp.array(dtype=wp.vec3),
+                              wall_upper: wp.array(dtype=wp.vec3), omega_plus: wp.array(dtype=wp.float32),
+                              forcing_state: wp.array2d(dtype=wp.float64), nx: int, ny: int, nz: int,
+                              sums: wp.array(dtype=wp.float64), velocity: wp.array3d(dtype=wp.vec3)):
+        b, x, y, z = wp.tid()
+        xg = b * nx + x
+        g = gather(src, b, x, y, z, nx, ny, nz, wall_lower[b], wall_upper[b])
+        force = node_force(force_field, body_force[b], xg, y, z)
+        drho, u = node_moments(g, force)
+        if wp.static(linear_forcing):
+            coefficient = float(forcing_state[b, A_EFF])
+            mean = state_mean(forcing_state, b)
+            u = forced_velocity(u, coefficient, mean)
+            force = force + (1.0 + drho) * coefficient * (u - mean)
+        velocity[xg, y, z] = u
+        rho = 1.0 + drho
+        # second moment of the populations minus its equilibrium part drho/3 I + rho u u
+        pi = wp.mat33(0.0)
+        for i in range(Q):
+            c = wp.vec3(float(wp.static(VELOCITIES[i][0])), float(wp.static(VELOCITIES[i][1])),
+                        float(wp.static(VELOCITIES[i][2])))
+            pi += g[i] * wp.outer(c, c)
+        neq = pi - (drho / 3.0) * wp.identity(3, dtype=float) - rho * wp.outer(u, u)
+        neq += 0.5 * (wp.outer(force, u) + wp.outer(u, force))
+        strain = (-1.5 * omega_plus[b] / rho) * neq
+        ss = wp.float64(wp.ddot(strain, strain))
+        rd = wp.float64(rho)
+        ud = wp.vec3d(wp.float64(u[0]), wp.float64(u[1]), wp.float64(u[2]))
+        values = vec8d(wp.float64(drho), rd * ud[0], rd * ud[1], rd * ud[2],
+                       rd * ud[0] * ud[0], rd * ud[1] * ud[1], rd * ud[2] * ud[2], ss)
+        total = wp.tile_sum(wp.tile(values), axis=1)
+        wp.tile_atomic_add(sums, total, b * STATISTICS_SUMS)
+
+    return turbulence_statistics
 
 
 @functools.cache

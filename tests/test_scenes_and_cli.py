@@ -171,7 +171,7 @@ def test_bench_spheres_and_fibres_write_json(tmp_path, device):
                  "--seconds", "0.05", "--out", str(tmp_path)]) == 0
     spheres = json.loads((tmp_path / "bench-spheres.json").read_text())
     assert spheres["markers"] > 0 and spheres["step_ms"] > 0 and "ib_percent_of_lbm" in spheres
-    assert main(["bench", "fibres", "--sizes", "32", "--count", "1", "--radius", "3", "--device", device,
+    assert main(["bench", "fibres", "--sizes", "48", "--count", "1", "--radius", "3", "--device", device,
                  "--seconds", "0.05", "--out", str(tmp_path)]) == 0
     fibres = json.loads((tmp_path / "bench-fibres.json").read_text())
     assert {c["solver"] for c in fibres["cases"]} == {"device", "host"}

@@ -8,6 +8,7 @@ buffer as large as one population array (bytes read + bytes written over the tim
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -32,6 +33,39 @@ def copy_bandwidth(device: str, nbytes: int, repeats: int = 20) -> float:
         wp.synchronize_device(device)
         best = min(best, time.perf_counter() - start)
     return 2.0 * 4 * count * repeats / best
+
+
+def kernel_profile(fn, device: str, repeats: int = 10) -> list[tuple[str, float, float]]:
+    """Per-kernel GPU time of fn() (CUDA activity timing over `repeats` eager calls).
+
+    Returns [(kernel name, launches per call, ms per call)], slowest first; empty on the CPU (no activity timer).
+    """
+    if not wp.get_device(device).is_cuda:
+        return []
+    fn()
+    wp.synchronize_device(device)
+    wp.timing_begin(cuda_filter=wp.TIMING_KERNEL)
+    for _ in range(repeats):
+        fn()
+    results = wp.timing_end()
+    table: dict[str, list[float]] = {}
+    for r in results:
+        name = r.name.split("_cuda_kernel_forward")[0]
+        entry = table.setdefault(name, [0, 0.0])
+        entry[0] += 1
+        entry[1] += r.elapsed
+    rows = [(name, count / repeats, total / repeats) for name, (count, total) in table.items()]
+    return sorted(rows, key=lambda row: -row[2])
+
+
+def say_profile(rows: list[tuple[str, float, float]], say, limit: int = 14) -> None:
+    """Print the slowest kernels of a kernel_profile."""
+    if not rows:
+        return
+    total = sum(r[2] for r in rows)
+    say(f"  kernels (GPU time per step, {total:.4f} ms in all):")
+    for name, launches, ms in rows[:limit]:
+        say(f"    {name[:60]:<60} x{launches:<5g} {ms:.4f} ms")
 
 
 def fluid_parameters(collision: str, tau: float = 0.8, magic: float = 3.0 / 16.0) -> FluidParameters:
@@ -164,16 +198,19 @@ def bench_spheres(device: str, size: int, count: int, radius: float, seconds: fl
     stage("ib coupling (eager)", spheres.couple)
     stage("clear boxes (eager)", spheres.release)
     ib = best - bare_step
+    profile = kernel_profile(sim.step, device)
     say(f"{size}^3, {count} spheres of a = {radius:g} ({spheres.marker_total} markers) on {device}:")
     say(f"  bare LBM step (force field) {bare_step * 1e3:.4f} ms, full step {best * 1e3:.4f} ms "
         f"({'captured' if is_cuda else 'eager'}): immersed boundary {ib * 1e3:.4f} ms = "
         f"{100 * ib / bare_step:.1f} % of the LBM step")
     for name, ms in stages.items():
         say(f"  {name:<24} {ms:.4f} ms")
+    say_profile(profile, say)
     return {"benchmark": "spheres", "device": device, "device_name": wp.get_device(device).name, "size": size,
             "sphere_count": count, "radius": radius, "markers": spheres.marker_total, "captured": is_cuda,
             "bare_lbm_ms": bare_step * 1e3, "step_ms": best * 1e3, "ib_ms": ib * 1e3,
-            "ib_percent_of_lbm": 100 * ib / bare_step, "eager_stages_ms": stages}
+            "ib_percent_of_lbm": 100 * ib / bare_step, "eager_stages_ms": stages,
+            "kernels": [list(r) for r in profile]}
 
 
 def bench_fibres(device: str, size: int, counts: list[int], spheres: int = 6, radius: float = 6.0,
@@ -191,10 +228,15 @@ def bench_fibres(device: str, size: int, counts: list[int], spheres: int = 6, ra
     rows = []
     for count in counts:
         for solver in ("device", "host"):
+            # parallel straight fibres along x on a square grid across y-z: any count that fits, deterministic
+            side = math.ceil(math.sqrt(count))
+            pitch = size / side
+            centres = [[size / 2 - 0.5, (i + 0.5) * pitch, (j + 0.5) * pitch] for i in range(side)
+                       for j in range(side)][:count]
             data = {"domain": {"shape": [size] * 3}, "fluid": {"tau": 0.52},
                     "spheres": {"radius": radius, "velocity": [0.005, 0.0, 0.0]},
                     "fibres": {"count": count, "spheres": spheres, "joints": "bending", "bending_stiffness": 100.0,
-                               "arrangement": "random", "solver": solver}}
+                               "positions": centres, "directions": [[1.0, 0.0, 0.0]], "solver": solver}}
             try:
                 sim = Simulation(scene_from_dict(data, "bench"), device)
             except SceneError as error:
@@ -215,6 +257,43 @@ def bench_fibres(device: str, size: int, counts: list[int], spheres: int = 6, ra
             rows.append(row)
             say(f"  {count:>4} fibres, {solver:>6} solve ({'captured' if sim.capture else 'eager'}): step "
                 f"{per_step * 1e3:.4f} ms, +{row['added_percent_of_lbm']:.1f} % over the bare LBM step")
+            if solver == "device" and count == counts[-1]:
+                profile = kernel_profile(sim.step, device)
+                row["kernels"] = [list(r) for r in profile]
+                say_profile(profile, say)
             del sim
     return {"benchmark": "fibres", "device": device, "device_name": wp.get_device(device).name, "size": size,
             "bare_lbm_ms": bare_step * 1e3, "cases": rows}
+
+
+def bench_turbulence(device: str, size: int, seconds: float = 1.0, every: int = 100, say=print) -> dict:
+    """Cost of linear forcing in the fused kernel (with its block reductions and the per-scene update) and of the
+    statistics pass, against the bare LBM step of the same periodic box (captured on CUDA)."""
+    from .scene import scene_from_dict
+    from .simulation import Simulation
+
+    is_cuda = wp.get_device(device).is_cuda
+    data = {"domain": {"shape": [size] * 3}, "initial": {"kind": "random", "wavenumber": 3},
+            "turbulence": {"radius_over_eta": 8.1, "reynolds_rms": 25.0, "rms_velocity": 0.02}}
+    sim = Simulation(scene_from_dict(data, "bench"), device)
+    bare = Fluid(fluid_parameters("trt", tau=sim.derived.fluid.tau), (size,) * 3, device)
+    bare.initialise()
+    bare_step, _ = time_fluid_steps(bare, device, seconds, captured=is_cuda)
+    forced_step, _ = time_fluid_steps(sim.fluid, device, seconds, captured=is_cuda)
+    repeats = max(3, int(seconds / max(forced_step * 5, 1e-6)))
+    sim.fluid.turbulence_sums()
+    wp.synchronize_device(device)
+    start = time.perf_counter()
+    for _ in range(repeats):
+        sim.fluid.turbulence_sums()  # two passes and a small read-back, as a statistics row costs
+    statistics = (time.perf_counter() - start) / repeats
+    forcing_percent = 100 * (forced_step - bare_step) / bare_step
+    statistics_percent = 100 * statistics / every / forced_step
+    say(f"{size}^3 on {device} ({'captured' if is_cuda else 'eager'}): bare LBM step {bare_step * 1e3:.4f} ms, with "
+        f"linear forcing {forced_step * 1e3:.4f} ms (+{forcing_percent:.1f} %)")
+    say(f"  statistics pass {statistics * 1e3:.4f} ms: +{statistics_percent:.2f} % of the forced step at one row "
+        f"every {every} steps")
+    say_profile(kernel_profile(sim.fluid.step, device), say)
+    return {"benchmark": "turbulence", "device": device, "device_name": wp.get_device(device).name, "size": size,
+            "bare_lbm_ms": bare_step * 1e3, "forced_ms": forced_step * 1e3, "forcing_percent": forcing_percent,
+            "statistics_ms": statistics * 1e3, "statistics_every": every, "statistics_percent": statistics_percent}

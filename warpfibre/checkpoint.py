@@ -2,7 +2,8 @@
 
 Contents of checkpoint.h5:
     attrs       step, format version, the resolved scene (JSON)
-    /fluid      populations (19, B*nx, ny, nz) float32 (the current buffer), step_counter
+    /fluid      populations (19, B*nx, ny, nz) float32 (the current buffer), step_counter, and forcing_state
+                (B, 9) float64 in turbulence scenes (controller gain, injected energy, ...)
     /spheres    position, velocity, angular_velocity, orientation, internal momenta of the last step, the last
                 hydrodynamic loads (float64), when the scene has spheres or fibres
 The fibre structure (rods in the body frames) is rebuilt from the scene, which is deterministic. A resumed run
@@ -42,6 +43,8 @@ def write_checkpoint(sim, folder: str | Path) -> Path:
             fluid = h5.create_group("fluid")
             fluid.create_dataset("populations", data=sim.fluid.populations.numpy())
             fluid.create_dataset("step_counter", data=sim.fluid.step_counter.numpy())
+            if sim.fluid.linear_forcing:
+                fluid.create_dataset("forcing_state", data=sim.fluid.forcing_state.numpy())
             if sim.spheres is not None:
                 group = h5.create_group("spheres")
                 for name in SPHERE_ARRAYS:
@@ -74,8 +77,38 @@ def load_checkpoint(sim, folder: str | Path) -> int:
                              f"{tuple(sim.fluid.populations.shape)}")
         sim.fluid.populations.assign(populations)
         sim.fluid.step_counter.assign(h5["fluid/step_counter"][...])
+        if sim.fluid.linear_forcing and "fluid/forcing_state" in h5:
+            sim.fluid.forcing_state.assign(h5["fluid/forcing_state"][...])
         if sim.spheres is not None:
             for name in SPHERE_ARRAYS:
                 getattr(sim.spheres, name).assign(np.asarray(h5[f"spheres/{name}"][...]))
         sim.step_index = int(h5.attrs["step"])
     return sim.step_index
+
+
+def load_fluid(fluid, source: str | Path) -> None:
+    """Start a Fluid from the populations of another run's checkpoint (a spin-up reused; initial.kind = checkpoint).
+
+    source: the checkpoint.h5 or the run folder that holds it. The lattice must match; the forcing state (mean,
+    gain) comes along when both are turbulence runs, so the controller continues where the spin-up left it; the
+    injected-energy total and the step count start again from zero.
+    """
+    import h5py
+
+    path = Path(source)
+    path = path / NAME if path.is_dir() else path
+    if not path.is_file():
+        raise FileNotFoundError(f"initial.file = {str(source)!r}: no checkpoint at {path}")
+    with h5py.File(path, "r") as h5:
+        populations = h5["fluid/populations"][...]
+        if populations.shape != tuple(fluid.populations.shape):
+            raise ValueError(f"initial.file = {str(source)!r}: its populations {populations.shape} do not fit this "
+                             f"scene's lattice {tuple(fluid.populations.shape)}")
+        fluid.populations.assign(populations)
+        if fluid.linear_forcing and "fluid/forcing_state" in h5:
+            from .kernels import forcing as kf
+
+            state = np.array(h5["fluid/forcing_state"][...])
+            state[:, kf.INJECTED] = 0.0
+            state[:, kf.STEPS] = 0.0
+            fluid.forcing_state.assign(state)

@@ -50,10 +50,10 @@ def _parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="measure speed against the copy-bandwidth roofline")
     bench.add_argument(
         "what",
-        choices=["lbm", "spheres", "fibres"],
+        choices=["lbm", "spheres", "fibres", "turbulence"],
         help="what to benchmark: the fluid kernel, "
-        "the immersed-boundary stage of spheres against it, or whole fibre steps (device and host "
-        "joint solve)",
+        "the immersed-boundary stage of spheres against it, whole fibre steps (device and host "
+        "joint solve), or linear forcing and the turbulence statistics against the bare fluid step",
     )
     bench.add_argument(
         "--sizes", default=None, help="cubic sizes, e.g. 128,256 (default: 128,256 on a GPU, 32,64 on the CPU)"
@@ -73,7 +73,7 @@ def _parser() -> argparse.ArgumentParser:
     render.add_argument("--out", default=None, help="PNG file or folder (default: RUN/render/)")
 
     validate = sub.add_parser("validate", help="physics cases against analytical and published values")
-    validate.add_argument("suite", choices=["sphere", "doublet"], help="which validation table")
+    validate.add_argument("suite", choices=["sphere", "doublet", "turbulence"], help="which validation table")
     validate.add_argument("--quick", action="store_true", help="small sizes on the CPU, looser stated tolerances")
     validate.add_argument("--device", default=None)
     validate.add_argument("--out", default="runs/validate", help="folder for the JSON table")
@@ -136,7 +136,7 @@ def cmd_bench(args) -> int:
             if "device" in str(error)
             else f"--sizes {args.sizes!r} is refused: must be comma-separated integers, e.g. 128,256"
         )
-    from .bench import bench_fibres, bench_lbm, bench_spheres
+    from .bench import bench_fibres, bench_lbm, bench_spheres, bench_turbulence
     from .output import write_json
 
     if sizes is None:
@@ -158,6 +158,8 @@ def cmd_bench(args) -> int:
             result = bench_spheres(device, sizes[0], counts[0], args.radius, seconds=args.seconds)
         except SceneError as error:
             return _fail(str(error))
+    elif args.what == "turbulence":
+        result = bench_turbulence(device, sizes[0], seconds=args.seconds)
     else:
         result = bench_fibres(device, sizes[0], counts, radius=args.radius, seconds=args.seconds)
     result["date"] = time.strftime("%Y-%m-%d %H:%M:%S")
@@ -202,6 +204,11 @@ def cmd_validate(args) -> int:
 
         figure = path.with_suffix(".png")
         if plot_doublet_samples(results, figure):
+            print(f"figure: {figure}")
+    if args.suite == "turbulence":
+        from .validate_turbulence import plot_turbulence
+
+        for figure in plot_turbulence(results, path.parent):
             print(f"figure: {figure}")
     print(
         f"{len(results) - len(failed)} of {len(results)} cases within tolerance in "

@@ -37,6 +37,7 @@ class FluidParameters:
         wall_lower_velocity, wall_upper_velocity: (3,) velocities of the walls.
         shear_rate: the imposed shear rate, or None.
         expected_max_speed: the largest lattice speed the set-up implies (walls, initial field, Poiseuille peak).
+        turbulence: the linear forcing of a turbulence scene, or None.
     """
 
     tau: float
@@ -51,6 +52,35 @@ class FluidParameters:
     wall_upper_velocity: tuple[float, float, float]
     shear_rate: float | None
     expected_max_speed: float
+    turbulence: TurbulenceParameters | None = None
+
+
+@dataclass(frozen=True)
+class TurbulenceParameters:
+    """Lattice parameters of linear forcing (METHOD.md §6; lattice units).
+
+    Attributes:
+        scheme: 'cb' or 'rm'; hold: 'both', 'energy' or 'dissipation'.
+        rms_velocity: target u' (one component); target_energy: k0 = 3/2 u'^2.
+        dissipation: target eps; forcing_coefficient: A = eps / (3 u'^2) = eps / (2 k0).
+        integral_scale: l = u'^3 / eps; eddy_turnover_time: T_L = l / u'.
+        kolmogorov_length: eta = (nu^3 / eps)^(1/4); length: a of the targets.
+        control_rate: 1 / (controller_time T_L) per step when a controller runs (hold 'energy' or 'both'), else 0.
+        statistics_every: steps between turbulence statistics.
+    """
+
+    scheme: str
+    hold: str
+    rms_velocity: float
+    target_energy: float
+    dissipation: float
+    forcing_coefficient: float
+    integral_scale: float
+    eddy_turnover_time: float
+    kolmogorov_length: float
+    length: float
+    control_rate: float
+    statistics_every: int
 
 
 @dataclass(frozen=True)
@@ -97,8 +127,23 @@ def relaxation_rates(tau: float, collision: str, magic: float) -> tuple[float, f
     return omega_plus, 1.0 / tau_minus
 
 
+def turbulence_length(scene: Scene) -> float:
+    """The length a of the turbulence targets: turbulence.length, else the sphere radius, else 6."""
+    if scene.turbulence is not None and scene.turbulence.length is not None:
+        return scene.turbulence.length
+    return scene.spheres.radius if scene.spheres is not None else 6.0
+
+
+def initial_rms(scene: Scene) -> float:
+    """u' of a random initial field: initial.rms, else the turbulence target."""
+    return scene.initial.rms if scene.initial.rms is not None else scene.turbulence.rms_velocity
+
+
 def viscosity_of(scene: Scene) -> tuple[float, str]:
     """The kinematic viscosity and the key it came from."""
+    t = scene.turbulence
+    if t is not None and t.reynolds_rms is not None:
+        return t.rms_velocity * turbulence_length(scene) / t.reynolds_rms, "turbulence.reynolds_rms"
     if scene.fluid.tau is not None:
         return (scene.fluid.tau - 0.5) / 3.0, "fluid.tau"
     if scene.fluid.viscosity is not None:
@@ -148,6 +193,8 @@ def derive(scene: Scene) -> Derived:
     speeds = [math.hypot(*lower), math.hypot(*upper), math.hypot(*scene.initial.velocity)]
     if scene.initial.kind in ("taylor_green", "shear_wave"):
         speeds.append(scene.initial.amplitude)
+    if scene.initial.kind == "random":
+        speeds.append(5.0 * initial_rms(scene))
     body = scene.fluid.body_force
     if scene.spheres is not None and any(scene.spheres.gravity):  # fibres take gravity from [spheres] as well
         body = tuple(b + c for b, c in zip(body, counter_force(scene), strict=True))
@@ -196,14 +243,64 @@ def derive(scene: Scene) -> Derived:
         fibre_parameters = tuple(replace(p, substeps=substeps) for p in fibre_parameters)
         numbers["substeps"] = substeps
 
+    turbulence = derive_turbulence(scene, nu, tau, numbers, warnings, speeds) if scene.turbulence else None
+    expected = max(speeds)
+    numbers["mach"] = math.sqrt(3.0) * expected
+
     fluid = FluidParameters(tau=tau, viscosity=nu, omega_plus=omega_plus, omega_minus=omega_minus,
                             collision=collision, magic=(1.0 / omega_plus - 0.5) * (1.0 / omega_minus - 0.5),
                             body_force=tuple(float(b) for b in body), wall_axis=axis,
                             wall_lower_velocity=tuple(float(v) for v in lower),
                             wall_upper_velocity=tuple(float(v) for v in upper), shear_rate=shear_rate,
-                            expected_max_speed=expected)
+                            expected_max_speed=expected, turbulence=turbulence)
     return Derived(fluid=fluid, numbers=numbers, warnings=tuple(warnings), sphere_centres=centres,
                    fibres=fibre_parameters)
+
+
+def derive_turbulence(scene: Scene, nu: float, tau: float, numbers: dict, warnings: list[str],
+                      speeds: list[float]) -> TurbulenceParameters:
+    """Forcing coefficient, targets and time scales of a turbulence scene, with their checks (METHOD.md §6.3)."""
+    src, t = scene.source, scene.turbulence
+    a = turbulence_length(scene)
+    u = t.rms_velocity
+    if t.radius_over_eta is not None:
+        eta = a / t.radius_over_eta
+        eps = nu ** 3 / eta ** 4
+    else:
+        eps = t.dissipation
+        eta = (nu ** 3 / eps) ** 0.25
+    k0 = 1.5 * u * u
+    coefficient = eps / (2.0 * k0)  # stationary: the injected 2 A k0 balances eps
+    integral = u ** 3 / eps
+    turnover = integral / u
+    n = min(scene.domain.shape)
+    if tau - 0.5 < 0.005:
+        raise SceneError(src, "turbulence.reynolds_rms" if t.reynolds_rms else "fluid.tau", t.reynolds_rms or tau,
+                         f"gives tau = {tau:.5f}, closer to 1/2 than 0.005, where the lattice cannot dissipate the "
+                         "small scales stably; lower reynolds_rms or raise rms_velocity")
+    if scene.fluid.collision == "bgk" and tau < BGK_FRAGILE_TAU:
+        warnings.append(f"turbulence at tau = {tau:.4f} with BGK: expect instability at the small scales; use TRT")
+    if math.pi * eta < 1.0:
+        warnings.append(f"k_max eta = {math.pi * eta:.2f} < 1: the Kolmogorov scale is under-resolved; eps measured "
+                        "on the lattice will fall short of the target")
+    if integral > 0.35 * n:
+        warnings.append(f"the integral scale l = u'^3/eps = {integral:.1f} is {integral / n:.2f} of the box: linear "
+                        "forcing settles near l = 0.2 L, so k or eps will miss its target")
+    speeds.append(5.0 * u)  # component peaks of about 5 u' (METHOD.md §6.3)
+    rate = 1.0 / (t.controller_time * turnover) if t.hold in ("energy", "both") else 0.0
+    if t.hold == "dissipation" and t.scheme == "rm":
+        warnings.append("turbulence.scheme = 'rm' with hold = 'dissipation' holds nothing: k and eps drift with the "
+                        "box's own balance (use cb)")
+    numbers.update({"turbulence_rms_velocity": u, "turbulence_dissipation": eps, "forcing_coefficient": coefficient,
+                    "integral_scale": integral, "integral_scale_over_box": integral / n,
+                    "eddy_turnover_time": turnover, "kolmogorov_length": eta, "kolmogorov_time": math.sqrt(nu / eps),
+                    "radius_over_eta": a / eta, "reynolds_rms": u * a / nu,
+                    "reynolds_lambda": u * math.sqrt(15.0 * nu * u * u / eps) / nu,
+                    "resolution_kmax_eta": math.pi * eta})
+    return TurbulenceParameters(scheme=t.scheme, hold=t.hold, rms_velocity=u, target_energy=k0, dissipation=eps,
+                                forcing_coefficient=coefficient, integral_scale=integral, eddy_turnover_time=turnover,
+                                kolmogorov_length=eta, length=a, control_rate=rate,
+                                statistics_every=t.statistics_every or scene.run.diagnostics_every)
 
 
 def derive_fibres(scene: Scene, spec, index: int, nu: float, shear_rate: float | None, numbers: dict,
@@ -222,6 +319,8 @@ def derive_fibres(scene: Scene, spec, index: int, nu: float, shear_rate: float |
     density = (scene.spheres or Spheres()).density_ratio
     rod = spec.rod_ratio * radius
     u_ref = spec.reference_velocity or (shear_rate * radius if shear_rate else None)
+    if u_ref is None and scene.turbulence is not None:
+        u_ref = scene.turbulence.rms_velocity  # the paper's gamma* uses u_rms
     scale = 12.0 * math.pi * nu * radius ** 2 * u_ref if u_ref else None
     if spec.bending_stiffness is not None and spec.stiffness_star is not None:
         raise SceneError(src, f"{name}.stiffness_star", spec.stiffness_star,

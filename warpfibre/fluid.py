@@ -4,10 +4,13 @@ Shapes (B scenes side by side along x, DESIGN.md principle 5):
     populations     (19, B*nx, ny, nz) float32, deviations from the weights, two buffers
     force_field     (B*nx, ny, nz) vec3 float32 force density, only when the scene has one
     density         (B*nx, ny, nz) float32, velocity (B*nx, ny, nz) vec3: filled by moments()
+    forcing_state   (B, kernels.forcing.FORCING_STATE) float64, linear forcing of turbulence scenes only
 Per-scene run-time numbers are (B,) arrays, so changing them never recompiles a kernel.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -16,6 +19,7 @@ from .runtime import init_warp
 
 wp = init_warp()
 
+from .kernels import forcing as kf  # noqa: E402
 from .kernels import lbm  # noqa: E402
 from .kernels.lattice import Q  # noqa: E402
 
@@ -38,12 +42,18 @@ class Fluid:
         if len(axes) != 1:
             raise ValueError("all scenes of a batch must share their wall axis")
         self.wall_axis = axes.pop()
+        forced = {p.turbulence is not None for p in self.parameters}
+        if len(forced) != 1:
+            raise ValueError("all scenes of a batch must have linear forcing, or none")
+        self.linear_forcing = forced.pop()
         self.shape = tuple(int(n) for n in shape)
         self.batch = len(self.parameters)
         self.device = device
         self.has_force_field = force_field
-        self.block_dim = block_dim
         nx, ny, nz = self.shape
+        # the block reductions of the forcing and the statistics need blocks that never straddle two scenes
+        self.block_dim = math.gcd(block_dim, nx * ny * nz) if self.linear_forcing else block_dim
+        self._reduce_block = math.gcd(256, nx * ny * nz)
         field_shape = (self.batch * nx, ny, nz)
         self._buffers = [wp.zeros((Q, *field_shape), dtype=wp.float32, device=device) for _ in range(2)]
         self._first_buffer = self._buffers[0]
@@ -59,8 +69,14 @@ class Fluid:
         self._body_force = wp.zeros(self.batch, dtype=wp.vec3, device=device)
         self._wall_lower = wp.zeros(self.batch, dtype=wp.vec3, device=device)
         self._wall_upper = wp.zeros(self.batch, dtype=wp.vec3, device=device)
+        rows = self.batch if self.linear_forcing else 0
+        self.forcing_state = wp.zeros((rows, kf.FORCING_STATE), dtype=wp.float64, device=device)
+        self._forcing_parameters = wp.zeros((rows, kf.FORCING_PARAMETERS), dtype=wp.float64, device=device)
+        self._step_sums = wp.zeros(rows * kf.STEP_SUMS, dtype=wp.float64, device=device)
+        self._statistics_sums = wp.zeros(self.batch * kf.STATISTICS_SUMS, dtype=wp.float64, device=device)
+        self._gradient_sums = wp.zeros(self.batch, dtype=wp.float64, device=device)
         self.set_parameters(self.parameters)
-        self._stream_collide = lbm.stream_collide_kernel(self.wall_axis, force_field)
+        self._stream_collide = lbm.stream_collide_kernel(self.wall_axis, force_field, self.linear_forcing)
         self._moments = lbm.moments_kernel(self.wall_axis, force_field)
         self._init = lbm.equilibrium_init_kernel(force_field)
         self.launch_dim = (self.batch, nx, ny, nz)
@@ -87,6 +103,16 @@ class Fluid:
         self._body_force.assign(np.array([p.body_force for p in parameters], dtype=np.float32))
         self._wall_lower.assign(np.array([p.wall_lower_velocity for p in parameters], dtype=np.float32))
         self._wall_upper.assign(np.array([p.wall_upper_velocity for p in parameters], dtype=np.float32))
+        if self.linear_forcing:
+            rows = np.zeros((self.batch, kf.FORCING_PARAMETERS))
+            for row, p in zip(rows, parameters, strict=True):
+                t = p.turbulence
+                row[kf.COEFFICIENT] = t.forcing_coefficient
+                row[kf.TARGET_ENERGY] = t.target_energy
+                row[kf.CONTROL_RATE] = t.control_rate
+                row[kf.SCHEME] = kf.CB if t.scheme == "cb" else kf.RM
+                row[kf.HOLD] = kf.HOLD_BOTH if t.hold == "both" else kf.HOLD_ENERGY
+            self._forcing_parameters.assign(rows)
 
     def initialise(self, velocity: np.ndarray | None = None, density: np.ndarray | None = None) -> None:
         """Set the populations to the equilibrium of the given fields.
@@ -104,14 +130,77 @@ class Fluid:
                   inputs=[self.density, self.velocity, self.force_field, self._body_force, self.shape[0],
                           self._buffers[0]])
         self.step_counter.zero_()
+        if self.linear_forcing:
+            self._start_forcing(rho, u)
+
+    def _start_forcing(self, rho: np.ndarray, u: np.ndarray) -> None:
+        """Forcing state of the first step from the initial fields (float64 on the host): the mean, k, A_eff.
+
+        The first step applies the equilibrium's physical velocity; the linear force's own shift is neglected
+        there (one step, a relative error of order A).
+        """
+        nx = self.shape[0]
+        state = np.zeros((self.batch, kf.FORCING_STATE))
+        for b, p in enumerate(self.parameters):
+            r = rho[b * nx : (b + 1) * nx].astype(np.float64)
+            v = u[b * nx : (b + 1) * nx].astype(np.float64)
+            mass = r.sum()
+            momentum = (r[..., None] * v).reshape(-1, 3).sum(axis=0)
+            energy = 0.5 * (np.sum(r[..., None] * v * v) - momentum @ momentum / mass) / mass
+            t = p.turbulence
+            coefficient = t.forcing_coefficient
+            if t.scheme == "cb" and energy > 0.0:
+                coefficient *= t.target_energy / energy
+            state[b, kf.A_EFF] = coefficient
+            state[b, kf.MEAN_X : kf.MEAN_Z + 1] = momentum / mass
+            state[b, kf.ENERGY] = energy
+            state[b, kf.SMOOTH_ENERGY] = energy
+            state[b, kf.GAIN] = 1.0
+        self.forcing_state.assign(state)
 
     def step(self) -> None:
         """One fused stream-collide with the current force field; swaps the buffers (graph-capturable)."""
         src, dst = self._buffers
         wp.launch(self._stream_collide, dim=self.launch_dim, device=self.device, block_dim=self.block_dim,
                   inputs=[src, dst, self.force_field, self._omega_plus, self._omega_minus, self._body_force,
-                          self._wall_lower, self._wall_upper, self.step_counter, *self.shape])
+                          self._wall_lower, self._wall_upper, self.forcing_state, self._step_sums,
+                          self.step_counter, *self.shape])
         self._buffers.reverse()
+        if self.linear_forcing:
+            wp.launch(kf.update_forcing, dim=self.batch, device=self.device,
+                      inputs=[self._step_sums, self._forcing_parameters, self.forcing_state,
+                              float(np.prod(self.shape))])
+
+    def turbulence_sums(self) -> dict[str, np.ndarray]:
+        """Per-scene float64 sums over the current state, one pass on the device and a small read-back.
+
+        Returns (per scene, (B,) or (B, 3)): mass, mean_velocity, component_variance <u_i'^2> (density-weighted,
+        about the mean), strain_square <S:S> from the non-equilibrium stress (kernels.lbm.statistics_kernel) and,
+        in a fully periodic box, strain_square_gradient <S:S> from fourth-order central differences of the velocity
+        (kernels.forcing.strain_square_sums; NaN with walls). Leaves the velocity field filled.
+        """
+        kernel = lbm.statistics_kernel(self.wall_axis, self.has_force_field, self.linear_forcing)
+        self._statistics_sums.zero_()
+        wp.launch(kernel, dim=self.launch_dim, device=self.device, block_dim=self._reduce_block,
+                  inputs=[self._buffers[0], self.force_field, self._body_force, self._wall_lower, self._wall_upper,
+                          self._omega_plus, self.forcing_state, *self.shape, self._statistics_sums, self.velocity])
+        nodes = float(np.prod(self.shape))
+        gradient = np.full(self.batch, np.nan)
+        if self.wall_axis == lbm.NO_WALLS and min(self.shape) >= 5:
+            self._gradient_sums.zero_()
+            wp.launch(kf.strain_square_sums, dim=self.launch_dim, device=self.device, block_dim=self._reduce_block,
+                      inputs=[self.velocity, *self.shape, self._gradient_sums])
+            gradient = self._gradient_sums.numpy() / nodes
+        sums = self._statistics_sums.numpy().reshape(self.batch, kf.STATISTICS_SUMS)
+        mass = nodes + sums[:, 0]
+        mean = sums[:, 1:4] / mass[:, None]
+        variance = sums[:, 4:7] / mass[:, None] - mean ** 2
+        return {"mass": mass, "mean_velocity": mean, "component_variance": variance,
+                "strain_square": sums[:, 7] / nodes, "strain_square_gradient": gradient}
+
+    def forcing(self) -> np.ndarray:
+        """Host copy of the per-scene forcing state (B, kernels.forcing.FORCING_STATE)."""
+        return self.forcing_state.numpy()
 
     def moments(self) -> None:
         """Fill density and velocity from the current populations (the state the next step collides)."""

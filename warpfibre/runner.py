@@ -230,6 +230,23 @@ def _read_rows(path: Path) -> list[dict]:
         return list(csv.DictReader(handle))
 
 
+def _finish_turbulence(sim, rows: list[dict], velocity: np.ndarray, run_dir: RunDirectory, scene: Scene) -> dict:
+    """turbulence.csv, its figure, and the spectrum of the final state (cubic boxes)."""
+    from .turbulence_series import plot_series, write_spectrum
+
+    t = sim.derived.fluid.turbulence
+    write_csv(run_dir.file("turbulence.csv"), rows)
+    out = {"rows": len(rows)}
+    targets = {"energy": t.target_energy, "dissipation": t.dissipation, "eddy_turnover_time": t.eddy_turnover_time}
+    if plot_series(rows, run_dir.file("turbulence.png"), targets, scene.scene.name):
+        out["figure"] = str(run_dir.file("turbulence.png"))
+    nx, ny, nz = scene.domain.shape
+    if nx == ny == nz:
+        out["spectrum"] = write_spectrum(velocity, sim.derived.fluid.viscosity, run_dir.path,
+                                         f"{scene.scene.name}, step {sim.step_index}")
+    return out
+
+
 def run_scene(
     scene: Scene, derived: Derived, device: str, out: Path, quiet: bool = False, resume: bool = False
 ) -> dict:
@@ -283,6 +300,17 @@ def run_scene(
         rows = [sim.diagnostics().as_row()]
         sphere_rows = sphere_table(sim)
         fibre_rows, joint_rows = fibre_tables(sim)
+    turbulence = sim.derived.fluid.turbulence
+    stats_every = turbulence.statistics_every if turbulence is not None else 0
+    turbulence_rows: list[dict] = []
+    if turbulence is not None:
+        from .turbulence_series import turbulence_row
+
+        if resume:
+            turbulence_rows = [{k: float(v) for k, v in r.items()} for r in _read_rows(run_dir.file("turbulence.csv"))
+                               if int(float(r["step"])) <= sim.step_index]
+        if not turbulence_rows or turbulence_rows[-1]["step"] < sim.step_index:
+            turbulence_rows.append(turbulence_row(sim, turbulence_rows[-1] if turbulence_rows else None))
     first_step = sim.step_index
     checkpoint_every = out_cfg.checkpoint_every
     progress = Progress(steps - first_step, scene.node_count) if not quiet else None
@@ -295,7 +323,11 @@ def run_scene(
                 chunk = min(chunk, out_cfg.snapshot_every - sim.step_index % out_cfg.snapshot_every)
             if checkpoint_every:
                 chunk = min(chunk, checkpoint_every - sim.step_index % checkpoint_every)
+            if stats_every:
+                chunk = min(chunk, stats_every - sim.step_index % stats_every)
             sim.advance(chunk)
+            if stats_every and (sim.step_index % stats_every == 0 or sim.step_index == steps):
+                turbulence_rows.append(turbulence_row(sim, turbulence_rows[-1]))
             if sim.step_index % every == 0 or sim.step_index == steps:
                 d = sim.diagnostics()
                 rows.append(d.as_row())
@@ -325,6 +357,7 @@ def run_scene(
         write_csv(run_dir.file("fibres.csv"), fibre_rows)
         write_csv(run_dir.file("joints.csv"), joint_rows)
     density, velocity = write_snapshot(snapshots, sim, attributes)
+    turbulence_summary = _finish_turbulence(sim, turbulence_rows, velocity, run_dir, scene) if turbulence else None
     done = sim.step_index - first_step
     summary = {
         "status": status,
@@ -337,6 +370,8 @@ def run_scene(
         "mass_drift": float(rows[-1]["mass"]) / float(rows[0]["mass"]) - 1.0,
         "final": rows[-1],
     }
+    if turbulence_summary:
+        summary["turbulence"] = turbulence_summary
     profile = wall_profile(scene, derived, velocity, float(sim.step_index), with_exact=sim.spheres is None)
     if profile:
         write_csv(run_dir.file("profile.csv"), profile)
@@ -372,6 +407,14 @@ def run_scene(
         else:
             say(f"  no pictures: {reason}")
         write_json(run_dir.file("run.json"), record)
+    if turbulence_summary:
+        last = turbulence_rows[-1]
+        say(f"  turbulence at step {int(last['step'])}: u' = {last['u_rms']:.4g} (target "
+            f"{turbulence.rms_velocity:.4g}), "
+            f"eps = {last['eps_gradient']:.3g} (target {turbulence.dissipation:.3g}), a/eta = "
+            f"{last['radius_over_eta']:.3g}, Re_lambda = {last['reynolds_lambda']:.3g}, isotropy "
+            f"{last['isotropy']:.3f}; turbulence.csv" + (", spectrum.csv/png" if "spectrum" in turbulence_summary
+                                                         else ""))
     if fibre_rows:
         last = fibre_rows[-1]
         say(

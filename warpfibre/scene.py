@@ -124,6 +124,34 @@ class Shear:
 
 
 @dataclass(frozen=True)
+class Turbulence:
+    """[turbulence]: homogeneous isotropic turbulence by linear forcing in a fully periodic box (METHOD.md §6).
+
+    Give the targets as radius_over_eta and reynolds_rms (the paper: 8.1 and 25 with a = 6): they fix the viscosity
+    and the dissipation; or give dissipation with the viscosity from [fluid]. rms_velocity sets the lattice speed.
+    Both targets together fix the integral scale l = u'^3 / eps, which the box chooses by itself (about 0.2 L with
+    linear forcing), so both are met only where the box agrees; hold says how the misfit is shared.
+    """
+
+    scheme: str = key("cb", "cb (Carroll & Blanquart: f = A (k0 / k) (u - <u>), constant injected power) or rm "
+                      "(Rosales & Meneveau: f = A (u - <u>))", choices=("cb", "rm"))
+    rms_velocity: float = key(0.02, "target u', the rms of ONE velocity component (lattice units)", gt=0.0, le=0.1)
+    radius_over_eta: float | None = key(None, "target a / eta_K (with reynolds_rms; sets nu and eps)", gt=0.0)
+    reynolds_rms: float | None = key(None, "target Re_rms = u' a / nu (with radius_over_eta)", gt=0.0)
+    length: float | None = key(None, "the length a of radius_over_eta and reynolds_rms (default: spheres.radius, "
+                               "else 6)", gt=0.0)
+    dissipation: float | None = key(None, "target eps (lattice units) instead of radius_over_eta and reynolds_rms; "
+                                    "nu then comes from [fluid]", gt=0.0)
+    hold: str = key("both", "what the slow controller holds: both (the least misfit of u' and a/eta_K, weighed by "
+                    "their 5 % and 3 % tolerances), energy (k = 3/2 u'^2; eps follows) or dissipation (no "
+                    "controller: cb injects eps exactly, u' follows)", choices=("both", "energy", "dissipation"))
+    controller_time: float = key(3.0, "relaxation time of the energy controller's integral part, in large-eddy "
+                                 "times T_L = l / u' of the targets", gt=0.0)
+    statistics_every: int = key(0, "steps between turbulence statistics (device sums: k, u_rms per component, eps); "
+                                "0: run.diagnostics_every", ge=0)
+
+
+@dataclass(frozen=True)
 class Spheres:
     """[spheres]: rigid spheres coupled to the fluid through an immersed boundary (METHOD.md §2-3)."""
 
@@ -195,12 +223,18 @@ class Fibres:
 class Initial:
     """[initial]: the starting velocity field (density 1)."""
 
-    kind: str = key("rest", "rest, uniform (velocity), taylor_green (2-D vortex in x-y), shear_wave (u_x = A sin ky) "
-                    "or couette (the steady linear profile between the walls)",
-                    choices=("rest", "uniform", "taylor_green", "shear_wave", "couette"))
+    kind: str = key("rest", "rest, uniform (velocity), taylor_green (2-D vortex in x-y), shear_wave (u_x = A sin ky), "
+                    "couette (the steady linear profile between the walls), random (a divergence-free field with "
+                    "the spectrum k^4 exp(-2 (k / k_p)^2), rms amplitude, seeded by run.seed) or checkpoint (the "
+                    "fluid of another run's checkpoint.h5, e.g. a turbulence spin-up)",
+                    choices=("rest", "uniform", "taylor_green", "shear_wave", "couette", "random", "checkpoint"))
     velocity: tuple[float, ...] = key((0.0, 0.0, 0.0), "the uniform velocity", length=3)
     amplitude: float = key(0.01, "peak velocity of taylor_green / shear_wave", ge=0.0)
-    wavenumber: int = key(1, "periods of taylor_green / shear_wave across the box", ge=1)
+    wavenumber: int = key(1, "periods of taylor_green / shear_wave across the box; the spectral peak k_p of random",
+                          ge=1)
+    rms: float | None = key(None, "rms of one component of the random field (default: turbulence.rms_velocity)",
+                            gt=0.0)
+    file: str = key("", "checkpoint.h5 (or the run folder holding it) whose fluid starts this run (kind = checkpoint)")
 
 
 @dataclass(frozen=True)
@@ -237,6 +271,7 @@ class Scene:
     walls: Walls = Walls()
     flow: Flow | None = None
     shear: Shear | None = None
+    turbulence: Turbulence | None = None
     spheres: Spheres | None = None
     fibres: tuple[Fibres, ...] = ()
     initial: Initial = Initial()
@@ -464,7 +499,15 @@ def _check_consistency(scene: Scene) -> None:
             raise SceneError(src, "shear.rate", shear.rate, "give exactly one of shear.rate and shear.reynolds")
         if scene.walls != Walls():
             raise SceneError(src, "walls", "given", "either [shear] or explicit [walls] velocities, not both")
+    if scene.turbulence is not None:
+        _check_turbulence(scene)
     initial = scene.initial
+    if initial.kind == "checkpoint" and not initial.file:
+        raise SceneError(src, "initial.file", initial.file, "a checkpoint.h5 path (or run folder) with kind = "
+                         "'checkpoint'")
+    if initial.kind == "random" and initial.rms is None and scene.turbulence is None:
+        raise SceneError(src, "initial.rms", None, "a positive rms velocity for kind = 'random' (or a [turbulence] "
+                         "section to take it from)")
     speeds = {"initial.velocity": (list(initial.velocity), _norm(initial.velocity)),
               "walls.lower_velocity": (list(scene.walls.lower_velocity), _norm(scene.walls.lower_velocity)),
               "walls.upper_velocity": (list(scene.walls.upper_velocity), _norm(scene.walls.upper_velocity))}
@@ -472,6 +515,33 @@ def _check_consistency(scene: Scene) -> None:
         speeds["initial.amplitude"] = (initial.amplitude, initial.amplitude)
     for name, (value, speed) in speeds.items():
         check_speed(src, name, value, speed)
+
+
+def _check_turbulence(scene: Scene) -> None:
+    """Linear forcing needs a fully periodic box and exactly one way of giving its targets."""
+    src, t = scene.source, scene.turbulence
+    if scene.domain.walls != "none":
+        raise SceneError(src, "domain.walls", scene.domain.walls, "'none' with [turbulence] (homogeneous turbulence "
+                         "needs a fully periodic box)")
+    if scene.shear is not None:
+        raise SceneError(src, "shear", "given", "either [shear] or [turbulence], not both")
+    pair = (t.radius_over_eta is not None, t.reynolds_rms is not None)
+    if pair[0] != pair[1]:
+        missing = "turbulence.reynolds_rms" if pair[0] else "turbulence.radius_over_eta"
+        raise SceneError(src, missing, None, "give turbulence.radius_over_eta and turbulence.reynolds_rms together")
+    if pair[0] and t.dissipation is not None:
+        raise SceneError(src, "turbulence.dissipation", t.dissipation, "give either turbulence.dissipation or "
+                         "radius_over_eta with reynolds_rms, not both")
+    if not pair[0] and t.dissipation is None:
+        raise SceneError(src, "turbulence", "given", "targets: radius_over_eta with reynolds_rms, or dissipation")
+    if pair[0]:
+        given = [n for n, v in (("fluid.tau", scene.fluid.tau), ("fluid.viscosity", scene.fluid.viscosity),
+                                ("flow", scene.flow)) if v is not None]
+        if given:
+            raise SceneError(src, given[0], "given", "leave the viscosity to [turbulence]: radius_over_eta and "
+                             "reynolds_rms fix it")
+    # peak speeds reach about 5 u' per component (METHOD.md §6.3)
+    check_speed(src, "turbulence.rms_velocity", t.rms_velocity, 5.0 * t.rms_velocity)
 
 
 def check_speed(source: str, name: str, value: Any, speed: float) -> None:

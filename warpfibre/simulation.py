@@ -75,6 +75,11 @@ def initial_velocity(scene: Scene, derived: Derived) -> np.ndarray:
     elif init.kind == "shear_wave":
         ky = 2 * np.pi * init.wavenumber / ny
         u[..., 0] = (init.amplitude * np.sin(ky * y))[..., None]
+    elif init.kind == "random":
+        from .derive import initial_rms
+        from .turbulence import random_solenoidal_field
+
+        u[...] = random_solenoidal_field((nx, ny, nz), initial_rms(scene), init.wavenumber, seed=scene.run.seed)
     return u
 
 
@@ -108,6 +113,10 @@ class Simulation:
         particles = scene.spheres is not None or bool(scene.fibres)
         self.fluid = Fluid(self.derived.fluid, scene.domain.shape, device, force_field=particles)
         self.fluid.initialise(initial_velocity(scene, self.derived), initial_density(scene))
+        if scene.initial.kind == "checkpoint":
+            from .checkpoint import load_fluid
+
+            load_fluid(self.fluid, scene.initial.file)
         self.spheres = None
         self.fibres = None
         if particles:

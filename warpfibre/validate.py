@@ -167,11 +167,12 @@ def run_suite(name: str, device: str, quick: bool, say=print) -> list[CaseResult
     say(f"{'case':<46} {'a':>4} {'value':>10} {'reference':>10} {'error':>8} {'tol':>6} {'steps':>7} "
         f"{'nodes':>9} {'wall s':>8}  ok")
     for case, kwargs in SUITES[name](device, quick):
-        r = case(device=device, **kwargs)
-        results.append(r)
-        say(f"{r.case:<46} {r.radius:>4g} {r.value:>10.5g} {r.reference:>10.5g} {100 * r.error:>7.2f}% "
-            f"{100 * r.tolerance:>5.1f}% {r.steps:>7} {r.nodes:>9} {r.wall_seconds:>8.1f}  "
-            f"{'yes' if r.passed else 'NO'}")
+        out = case(device=device, **kwargs)
+        for r in out if isinstance(out, list) else [out]:  # a case may report several values of one run
+            results.append(r)
+            say(f"{r.case:<46} {r.radius:>4g} {r.value:>10.5g} {r.reference:>10.5g} {100 * r.error:>7.2f}% "
+                f"{100 * r.tolerance:>5.1f}% {r.steps:>7} {r.nodes:>9} {r.wall_seconds:>8.1f}  "
+                f"{'yes' if r.passed else 'NO'}" + (f"\n    {r.note}" if r.note else ""))
     return results
 
 
@@ -244,6 +245,15 @@ def doublet_suite(device: str, quick: bool) -> list:
 
 
 SUITES["doublet"] = doublet_suite
+
+
+def _turbulence_suite(device: str, quick: bool) -> list:
+    from .validate_turbulence import turbulence_suite  # its own module: it imports CaseResult from here
+
+    return turbulence_suite(device, quick)
+
+
+SUITES["turbulence"] = _turbulence_suite
 
 
 def plot_doublet_samples(results: list[CaseResult], path) -> bool:
