@@ -1,10 +1,14 @@
 """Fibre sub-steps on the device: one thread per fibre runs the same algorithm as warpfibre.fibres.advance_chains
 (bending torques, prediction, block-Thomas joint solve with 6x6 blocks, impulses, integration, projection),
-so that the whole particle update stays inside a captured CUDA graph (no host round trip per step).
+so that the whole particle update stays inside a captured CUDA graph (no host round trip per step). The
+kernel comes in two variants (advance_fibres_kernel): without contacts, and with a per-sphere contact force
+added to the loads (launched once per sub-step, kernels.contact computing the force in between).
 
 Per-joint scratch (J = all joints of all fibres): the Jacobian blocks ja, jb, the Thomas diagonal and
 right-hand side, the coupling block; per sphere a 6-vector of velocities. Float64 throughout.
 """
+
+import functools
 
 import warp as wp
 
@@ -221,138 +225,155 @@ def apply_impulses(
         v[a + 1] = v[a + 1] + w[a + 1] * (wp.transpose(jb_s[joint0 + k]) * lam)
 
 
-@wp.kernel(enable_backward=False)
-def advance_fibres(
-    start: wp.array(dtype=wp.int32),
-    length: wp.array(dtype=wp.int32),
-    joint_offset: wp.array(dtype=wp.int32),
-    joint_type: wp.array(dtype=wp.int32),
-    bending_stiffness: wp.array(dtype=wp.float64),
-    rod_length: wp.array(dtype=wp.float64),
-    b_plus0: wp.array(dtype=wp.vec3d),
-    b_minus0: wp.array(dtype=wp.vec3d),
-    rel0: wp.array(dtype=wp.quatd),
-    load_force: wp.array(dtype=wp.vec3d),
-    load_torque: wp.array(dtype=wp.vec3d),
-    mass: wp.array(dtype=wp.float64),
-    inertia: wp.array(dtype=wp.mat33d),
-    moment: wp.array(dtype=wp.vec3d),
-    substeps: int,
-    dt: wp.float64,
-    beta: wp.float64,
-    projection: int,
-    position: wp.array(dtype=wp.vec3d),
-    velocity: wp.array(dtype=wp.vec3d),
-    angular_velocity: wp.array(dtype=wp.vec3d),
-    orientation: wp.array(dtype=wp.quatd),
-    w: wp.array(dtype=mat66d),
-    v: wp.array(dtype=vec6d),
-    ja_s: wp.array(dtype=mat66d),
-    jb_s: wp.array(dtype=mat66d),
-    d_s: wp.array(dtype=mat66d),
-    up_s: wp.array(dtype=mat66d),
-    y_s: wp.array(dtype=vec6d),
-    lam_s: wp.array(dtype=vec6d),
-    joint_force: wp.array(dtype=vec6d),
-):
-    """Advance the spheres of each fibre by dt in `substeps` symplectic-Euler sub-steps with the joints enforced.
+@functools.cache
+def advance_fibres_kernel(contacts: bool):
+    """The fibre sub-step kernel; with contacts it adds a per-sphere contact force to the loads (kernels.contact)."""
 
-    Same algorithm and arguments as warpfibre.fibres.advance_chains (loads held over the step, effective masses,
-    Baumgarte beta, optional projection); joint_force (J,) receives lambda / dt_s averaged over the sub-steps.
-    Launch dim: F.
-    """
-    f = wp.tid()
-    s0 = start[f]
-    n = length[f]
-    joints = n - 1
-    j0 = joint_offset[f]
-    weld = int(0)
-    if joint_type[f] == STIFF:
-        weld = 1
-    dts = dt / wp.float64(substeps)
-    for m in range(n):
-        w[s0 + m] = inverse_mass(mass[s0 + m], inertia[s0 + m], moment[s0 + m])
-    for k in range(joints):
-        joint_force[j0 + k] = vec6d()
-    for _sub in range(substeps):
-        # bending torques and the unconstrained prediction
+    @wp.kernel(enable_backward=False, module="unique")
+    def advance_fibres(
+        start: wp.array(dtype=wp.int32),
+        length: wp.array(dtype=wp.int32),
+        joint_offset: wp.array(dtype=wp.int32),
+        joint_type: wp.array(dtype=wp.int32),
+        bending_stiffness: wp.array(dtype=wp.float64),
+        rod_length: wp.array(dtype=wp.float64),
+        b_plus0: wp.array(dtype=wp.vec3d),
+        b_minus0: wp.array(dtype=wp.vec3d),
+        rel0: wp.array(dtype=wp.quatd),
+        load_force: wp.array(dtype=wp.vec3d),
+        load_torque: wp.array(dtype=wp.vec3d),
+        contact_force: wp.array(dtype=wp.vec3d),
+        mass: wp.array(dtype=wp.float64),
+        inertia: wp.array(dtype=wp.mat33d),
+        moment: wp.array(dtype=wp.vec3d),
+        substeps: int,
+        dt: wp.float64,
+        beta: wp.float64,
+        projection: int,
+        average_over: int,
+        reset: int,
+        position: wp.array(dtype=wp.vec3d),
+        velocity: wp.array(dtype=wp.vec3d),
+        angular_velocity: wp.array(dtype=wp.vec3d),
+        orientation: wp.array(dtype=wp.quatd),
+        w: wp.array(dtype=mat66d),
+        v: wp.array(dtype=vec6d),
+        ja_s: wp.array(dtype=mat66d),
+        jb_s: wp.array(dtype=mat66d),
+        d_s: wp.array(dtype=mat66d),
+        up_s: wp.array(dtype=mat66d),
+        y_s: wp.array(dtype=vec6d),
+        lam_s: wp.array(dtype=vec6d),
+        joint_force: wp.array(dtype=vec6d),
+    ):
+        """Advance the spheres of each fibre by dt in `substeps` symplectic-Euler sub-steps with the joints enforced.
+
+        Same algorithm and arguments as warpfibre.fibres.advance_chains (loads held over the step, effective masses,
+        Baumgarte beta, optional projection). joint_force (J,) receives lambda / (dt_s average_over) for each
+        sub-step, after being zeroed when reset = 1: one launch of all sub-steps (average_over = substeps) or one
+        launch per sub-step (substeps = 1, average_over = the sub-steps of the lattice step, reset on the first)
+        both give the average over the lattice step. contact_force (S,): added to load_force in the contacts
+        variant, not read otherwise. Launch dim: F.
+        """
+        f = wp.tid()
+        s0 = start[f]
+        n = length[f]
+        joints = n - 1
+        j0 = joint_offset[f]
+        weld = int(0)
+        if joint_type[f] == STIFF:
+            weld = 1
+        dts = dt / wp.float64(substeps)
         for m in range(n):
-            a = s0 + m
-            torque = load_torque[a]
-            if joint_type[f] == BENDING:
-                j = rod_length[f]
-                if m + 1 < n:
-                    e1 = wp.quat_rotate(orientation[a], b_plus0[a]) / j
-                    e2 = -wp.quat_rotate(orientation[a + 1], b_minus0[a + 1]) / j
-                    torque += bending_stiffness[f] * wp.cross(e1, e2)
-                if m > 0:
-                    e1 = wp.quat_rotate(orientation[a - 1], b_plus0[a - 1]) / j
-                    e2 = -wp.quat_rotate(orientation[a], b_minus0[a]) / j
-                    torque -= bending_stiffness[f] * wp.cross(e1, e2)
-            v[a] = to6(velocity[a], angular_velocity[a]) + dts * (w[a] * to6(load_force[a], torque))
-        if joints > 0:
-            solve_fibre(
-                f,
-                s0,
-                joints,
-                j0,
-                weld,
-                0,
-                dts,
-                beta,
-                position,
-                orientation,
-                b_plus0,
-                b_minus0,
-                rel0,
-                w,
-                v,
-                ja_s,
-                jb_s,
-                d_s,
-                up_s,
-                y_s,
-                lam_s,
-            )
-            apply_impulses(s0, joints, j0, w, ja_s, jb_s, lam_s, v)
+            w[s0 + m] = inverse_mass(mass[s0 + m], inertia[s0 + m], moment[s0 + m])
+        if reset == 1:
             for k in range(joints):
-                joint_force[j0 + k] = joint_force[j0 + k] + lam_s[j0 + k] / (dts * wp.float64(substeps))
-        for m in range(n):
-            a = s0 + m
-            u = wp.vec3d(v[a][0], v[a][1], v[a][2])
-            om = wp.vec3d(v[a][3], v[a][4], v[a][5])
-            velocity[a] = u
-            angular_velocity[a] = om
-            position[a] = position[a] + dts * u
-            orientation[a] = rotate_quaternion(orientation[a], om, dts)
-        if projection == 1 and joints > 0:
-            solve_fibre(
-                f,
-                s0,
-                joints,
-                j0,
-                weld,
-                1,
-                dts,
-                beta,
-                position,
-                orientation,
-                b_plus0,
-                b_minus0,
-                rel0,
-                w,
-                v,
-                ja_s,
-                jb_s,
-                d_s,
-                up_s,
-                y_s,
-                lam_s,
-            )
-            for m in range(n):
-                v[s0 + m] = vec6d()
-            apply_impulses(s0, joints, j0, w, ja_s, jb_s, lam_s, v)
+                joint_force[j0 + k] = vec6d()
+        for _sub in range(substeps):
+            # bending torques and the unconstrained prediction
             for m in range(n):
                 a = s0 + m
-                position[a] = position[a] + wp.vec3d(v[a][0], v[a][1], v[a][2])
-                orientation[a] = rotate_quaternion(orientation[a], wp.vec3d(v[a][3], v[a][4], v[a][5]), wp.float64(1.0))
+                torque = load_torque[a]
+                if joint_type[f] == BENDING:
+                    j = rod_length[f]
+                    if m + 1 < n:
+                        e1 = wp.quat_rotate(orientation[a], b_plus0[a]) / j
+                        e2 = -wp.quat_rotate(orientation[a + 1], b_minus0[a + 1]) / j
+                        torque += bending_stiffness[f] * wp.cross(e1, e2)
+                    if m > 0:
+                        e1 = wp.quat_rotate(orientation[a - 1], b_plus0[a - 1]) / j
+                        e2 = -wp.quat_rotate(orientation[a], b_minus0[a]) / j
+                        torque -= bending_stiffness[f] * wp.cross(e1, e2)
+                force = load_force[a]
+                if wp.static(contacts):
+                    force += contact_force[a]
+                v[a] = to6(velocity[a], angular_velocity[a]) + dts * (w[a] * to6(force, torque))
+            if joints > 0:
+                solve_fibre(
+                    f,
+                    s0,
+                    joints,
+                    j0,
+                    weld,
+                    0,
+                    dts,
+                    beta,
+                    position,
+                    orientation,
+                    b_plus0,
+                    b_minus0,
+                    rel0,
+                    w,
+                    v,
+                    ja_s,
+                    jb_s,
+                    d_s,
+                    up_s,
+                    y_s,
+                    lam_s,
+                )
+                apply_impulses(s0, joints, j0, w, ja_s, jb_s, lam_s, v)
+                for k in range(joints):
+                    joint_force[j0 + k] = joint_force[j0 + k] + lam_s[j0 + k] / (dts * wp.float64(average_over))
+            for m in range(n):
+                a = s0 + m
+                u = wp.vec3d(v[a][0], v[a][1], v[a][2])
+                om = wp.vec3d(v[a][3], v[a][4], v[a][5])
+                velocity[a] = u
+                angular_velocity[a] = om
+                position[a] = position[a] + dts * u
+                orientation[a] = rotate_quaternion(orientation[a], om, dts)
+            if projection == 1 and joints > 0:
+                solve_fibre(
+                    f,
+                    s0,
+                    joints,
+                    j0,
+                    weld,
+                    1,
+                    dts,
+                    beta,
+                    position,
+                    orientation,
+                    b_plus0,
+                    b_minus0,
+                    rel0,
+                    w,
+                    v,
+                    ja_s,
+                    jb_s,
+                    d_s,
+                    up_s,
+                    y_s,
+                    lam_s,
+                )
+                for m in range(n):
+                    v[s0 + m] = vec6d()
+                apply_impulses(s0, joints, j0, w, ja_s, jb_s, lam_s, v)
+                for m in range(n):
+                    a = s0 + m
+                    position[a] = position[a] + wp.vec3d(v[a][0], v[a][1], v[a][2])
+                    spin = wp.vec3d(v[a][3], v[a][4], v[a][5])
+                    orientation[a] = rotate_quaternion(orientation[a], spin, wp.float64(1.0))
+
+    return advance_fibres

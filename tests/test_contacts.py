@@ -1,12 +1,24 @@
-"""Pair search (kernels.contact) against a brute-force NumPy check, periodic wrap and buffer growth included."""
+"""Contacts (METHOD.md §5): pair search against brute force, soft-sphere collisions and lubrication without fluid
+against analytic laws, the device path against the NumPy reference, and [contacts] in a scene."""
+
 
 import numpy as np
 import pytest
 
+from warpfibre import validate
 from warpfibre.contacts import ContactList
+from warpfibre.derive import contact_parameters, derive
+from warpfibre.fibres import build_fibres, straight_chain
+from warpfibre.particles import granular_update
 from warpfibre.runtime import init_warp
+from warpfibre.scene import Contacts, SceneError, scene_from_dict
 
 wp = init_warp()
+
+A, RHO = 6.0, 3.0
+MASS = RHO * 4 / 3 * np.pi * A ** 3
+STATE = ("load_force", "load_torque", "mass", "inertia", "moment", "position", "velocity", "angular_velocity",
+         "orientation")
 
 
 def brute_force(position, radius, box, gap_range):
@@ -41,3 +53,234 @@ def test_no_pairs_when_far_apart(device):
     contacts = ContactList(np.array([1.0, 1.0]), (24.0, 24.0, 24.0), gap_range=1.0, device=device)
     contacts.update(wp.array(position, dtype=wp.vec3d, device=device))
     assert len(contacts.pair_array()) == 0
+
+
+def test_no_pairs_across_walls(device):
+    """Spheres touching opposite walls of a z-walled box are periodic images of a close pair, not a pair."""
+    position = np.array([[5.0, 5.0, 1.0], [5.0, 5.0, 22.5], [5.0, 11.5, 22.5]])
+    radius = np.full(3, 3.0)
+    for wall_axis, expected in ((-1, [[0, 1], [0, 2], [1, 2]]), (2, [[1, 2]])):
+        contacts = ContactList(radius, (24.0, 24.0, 24.0), gap_range=1.0, device=device, wall_axis=wall_axis)
+        contacts.update(wp.array(position, dtype=wp.vec3d, device=device))
+        assert contacts.pair_array().tolist() == expected
+
+
+def params(**keys):
+    """Contact parameters for a = 6, rho_p = 3 (viscosity 1/6 unless given; v_max 0.01 unless given)."""
+    viscosity = keys.pop("viscosity", 1.0 / 6.0)
+    v_max = keys.pop("v_max", 0.01)
+    return contact_parameters(Contacts(**keys), A, MASS, viscosity, v_max)
+
+
+@pytest.mark.parametrize("v_max, stiffness, contact_time, substeps", [(0.005, 4.2e2, 5.7, 4), (0.01, 1.7e3, 2.8, 8),
+                                                                      (0.02, 6.7e3, 1.4, 15)])
+def test_stiffness_and_substeps_follow_the_method_table(v_max, stiffness, contact_time, substeps):
+    """k_r = m* (v_max / (h_r / 2))^2, t_c = pi sqrt(m* / k_r), dt_s <= t_c / 20 (METHOD.md §5.3 table)."""
+    p = params(v_max=v_max)
+    assert p.stiffness == pytest.approx(stiffness, rel=0.03)  # the table gives two digits
+    assert p.contact_time == pytest.approx(contact_time, rel=0.02)
+    assert p.substeps == substeps
+
+
+def advance(update, arrays, dt=1.0):
+    update.advance(*[arrays[k] for k in STATE], dt=dt)
+
+
+@pytest.mark.parametrize("substeps, tolerance", [(None, 3e-3), (32, 3e-4)])
+def test_head_on_collision_is_elastic_and_penetrates_as_the_spring_law_says(device, substeps, tolerance):
+    """Repulsion alone: restitution 1 (to O(dt_s^2): 3e-3 at the derived dt_s = t_c / 22.6, 3e-4 at 4x finer),
+    momentum exact, smallest gap h_r - v_n sqrt(m*/k_r) = h_r / 2 at v_n = v_max (METHOD.md §5.3)."""
+    result = validate.head_on_collision(device, substeps=substeps, tolerance=tolerance)
+    s = result.samples
+    assert result.passed and abs(result.value - 1.0) < tolerance
+    assert s["momentum"] == pytest.approx(0.0, abs=1e-12)
+    assert s["predicted_gap"] == pytest.approx(0.5 * s["repulsion_range"], rel=1e-12)
+    assert s["smallest_gap"] == pytest.approx(s["predicted_gap"], rel=0.02)
+
+
+def test_dense_cloud_collides_elastically(device):
+    """27 spheres at volume fraction 0.33 in a periodic box, random velocities, repulsion only: over 100+
+    collisions the energy (validate.cloud_collisions) stays within 0.1 %, no pair ever overlaps, momentum holds."""
+    result = validate.cloud_collisions(device, steps=2800, tolerance=1e-3)
+    assert result.samples["collisions"] >= 100
+    assert abs(result.value - 1.0) < 1e-3 and result.passed
+    assert result.samples["smallest_gap"] > 0.0
+    assert result.samples["momentum_drift"] < 1e-10
+
+
+def test_approach_speeds_match_the_pair_law_without_overlap(device):
+    """Lubrication + repulsion (nu = 0.0048, k_r for v_max = 0.05): a slow approach stopped by lubrication and a
+    fast one stopped by the repulsion reach the smallest gap of the pair ODE to 1 %, never overlapping."""
+    for speed, steps in ((1e-3, 150), (5e-2, 20)):
+        result = validate.contact_approach(device, speed, steps, tolerance=0.01)
+        assert result.passed and result.value > 0.0, result.note
+
+
+def squeeze(device, force, h0, substeps, steps, p, mass=MASS, speed=0.0, observe=None):
+    """Two spheres pushed together by +-force (or approaching at +-speed/2), no fluid: gaps over time."""
+    x = np.array([[20.0, 20.0, 20.0], [20.0 + 2 * A + h0, 20.0, 20.0]])
+    v = np.array([[0.5 * speed, 0.0, 0.0], [-0.5 * speed, 0.0, 0.0]])
+    update, arrays = granular_update(x, np.full(2, A), np.full(2, mass), (64.0, 40.0, 40.0), p, device, substeps,
+                                     velocity=v)
+    arrays["load_force"].assign(np.array([[force, 0.0, 0.0], [-force, 0.0, 0.0]]))
+    gaps, speeds = [], []
+    for _ in range(steps):
+        advance(update, arrays)
+        x, u = arrays["position"].numpy(), arrays["velocity"].numpy()
+        gaps.append(x[1, 0] - x[0, 0] - 2 * A)
+        speeds.append(u[0, 0] - u[1, 0])
+    return np.array(gaps), np.array(speeds)
+
+
+def test_squeeze_film_under_a_constant_force_follows_the_lubrication_law(device):
+    """Lubrication alone, a light pair (zeta dt_s / m* up to 1e4: inertia negligible, and a test of the implicit
+    update's stability) pushed by F: t(h) = (6 pi mu a*^2 / F) [ln(h0/h) - (h0 - h)/h_c] to 1 %; below h_min the
+    approach speed is the saturated F / zeta(h_min) and the velocities stay finite."""
+    p = params(repulsion=False)
+    force, h0, light = 0.2, 0.9, 1.0
+    prefactor = 6 * np.pi * p.viscosity * (A / 2) ** 2
+    gaps, speeds = squeeze(device, force, h0, 4, 1000, p, mass=light)
+    time = np.arange(1, len(gaps) + 1)
+    for h in (0.5, 0.1, 0.02, 0.005):
+        t_sim = np.interp(-h, -gaps, time)
+        t_law = prefactor / force * (np.log(h0 / h) - (h0 - h) / p.cutoff)
+        assert t_sim == pytest.approx(t_law, rel=0.01), h
+    saturated = gaps < p.saturation_gap
+    assert saturated.sum() > 5 and np.all(np.isfinite(speeds))
+    zeta_max = prefactor * (1 / p.saturation_gap - 1 / p.cutoff)
+    assert speeds[saturated][1:] == pytest.approx(force / zeta_max, rel=1e-6)
+
+
+def test_inertial_approach_slows_as_the_lubrication_law_says(device):
+    """Lubrication alone, a = 6, rho_p = 3, nu = 0.0048 (the paper's), approach at 1e-3, no load: m* dv/dh =
+    zeta(h) gives v(h) = V - (6 pi mu a*^2 / m*) [ln(h_c/h) - 1 + h/h_c] (METHOD.md §5.2), to 1 %."""
+    p = params(repulsion=False, viscosity=0.0048)
+    speed = 1e-3
+    gaps, speeds = squeeze(device, 0.0, 0.99, 2, 1800, p, speed=speed)
+    rate = 6 * np.pi * p.viscosity * (A / 2) ** 2 / p.reduced_mass
+    for h in (0.5, 0.2, 0.1):
+        law = speed - rate * (np.log(p.cutoff / h) - 1 + h / p.cutoff)
+        assert np.interp(-h, -gaps, speeds) == pytest.approx(law, rel=0.01), h
+    assert gaps.min() > 0.0
+
+
+def mixed_system():
+    """Two bent fibres of 3 spheres (one flexible, one bending), close to each other, and three free spheres."""
+    rng = np.random.default_rng(8)
+    a1 = straight_chain([30.0, 30.0, 30.0], [1.0, 0.0, 0.0], 3, 1.2 * A, bend_angle=0.4, bend_axis=[0, 0, 1])
+    a2 = straight_chain([30.0, 30.0 + 2 * A + 0.3, 30.0], [1.0, 0.0, 0.0], 3, 1.2 * A, bend_angle=0.4,
+                        bend_axis=[0, 0, 1])
+    free = [a1[0][0] + [0.0, 0.0, 2 * A + 0.2], a2[0][2] + [0.0, 0.0, -2 * A - 0.5], [5.0, 5.0, 5.0]]
+    chains = [a1, a2] + [(np.array(c)[None, :], np.empty((0, 3))) for c in free]
+    fibres = build_fibres(chains, ["flexible", "bending", "flexible", "flexible", "flexible"], [0, 150.0, 0, 0, 0],
+                          [1.2 * A] * 5)
+    x = np.concatenate([c for c, _ in chains])
+    v = rng.normal(0.0, 0.004, x.shape)
+    return fibres, x, v, rng
+
+
+def test_device_and_host_paths_agree(device):
+    """Fibres and free spheres with lubrication and repulsion and random loads: the device path (one contact and
+    one fibre launch per sub-step) and the NumPy path (advance_chains with contact_forces) agree to round-off."""
+    fibres, x, v, rng = mixed_system()
+    p = params(v_max=0.02)
+    radius, mass = np.full(len(x), A), np.full(len(x), MASS)
+    runs = {}
+    loads = rng.normal(0.0, 0.02, (6, len(x), 3))
+    for solver in ("device", "host"):
+        update, arrays = granular_update(x, radius, mass, (60.0, 60.0, 60.0), p, device, p.substeps, solver=solver,
+                                         velocity=v, fibres=fibres)
+        first = None
+        for load in loads:
+            arrays["load_force"].assign(load)
+            if first is None and solver == "device":
+                update.contacts.update(arrays["position"])
+                update.contacts.compute(arrays["position"], arrays["velocity"], arrays["load_force"], arrays["mass"],
+                                        1.0 / p.substeps)
+                first = update.contacts.contact_force.numpy()
+                assert np.abs(first).max() > 1e-3  # lubrication acts between the fibres and on the free spheres
+            advance(update, arrays)
+        runs[solver] = ({k: arrays[k].numpy() for k in ("position", "velocity", "orientation")},
+                        update.step_result())
+    (dev, dev_joints), (host, host_joints) = runs["device"], runs["host"]
+    assert np.abs(dev["position"] - host["position"]).max() < 1e-10
+    assert np.abs(dev["velocity"] - host["velocity"]).max() < 1e-13
+    assert np.abs(dev["orientation"] - host["orientation"]).max() < 1e-12
+    assert np.abs(dev_joints.joint_force[fibres.active] - host_joints.joint_force[fibres.active]).max() < 1e-10
+
+
+def test_listed_pairs_in_the_skin_feel_nothing_until_they_come_into_range(device):
+    """A pair listed only through the skin (h_c < h < h_c + skin) gets no force; the forces use the current
+    positions every sub-step, so once it moves into range within the same list it does."""
+    p = params()
+    x = np.array([[20.0, 20.0, 20.0], [20.0 + 2 * A + p.cutoff + 0.3, 20.0, 20.0]])
+    update, arrays = granular_update(x, np.full(2, A), np.full(2, MASS), (64.0, 40.0, 40.0), p, device, 1,
+                                     velocity=np.array([[0.001, 0.0, 0.0], [-0.001, 0.0, 0.0]]))
+    forces = update.contacts
+    forces.update(arrays["position"])
+    assert forces.pairs.pair_array().tolist() == [[0, 1]]
+    forces.compute(arrays["position"], arrays["velocity"], arrays["load_force"], arrays["mass"], 1.0)
+    assert np.all(forces.contact_force.numpy() == 0.0)
+    arrays["position"].assign(x + [[0.2, 0, 0], [-0.2, 0, 0]])  # now h = h_c - 0.1, same list
+    forces.compute(arrays["position"], arrays["velocity"], arrays["load_force"], arrays["mass"], 1.0)
+    f = forces.contact_force.numpy()
+    assert f[0, 0] < 0.0 and f[1, 0] == pytest.approx(-f[0, 0], rel=1e-12)
+
+
+def two_sphere_scene(contacts: dict | None, gap: float = 0.3, **spheres):
+    a = 3.0
+    data = {"domain": {"shape": [32, 24, 24]}, "fluid": {"tau": 0.8},
+            "spheres": {"radius": a, "positions": [[12.0, 12.0, 12.0], [12.0 + 2 * a + gap, 12.0, 12.0]],
+                        **spheres}}
+    if contacts is not None:
+        data["contacts"] = contacts
+    return data
+
+
+def test_scene_with_contacts_keeps_spheres_apart_in_fluid(device):
+    """Two free spheres driven into each other in fluid: without [contacts] they overlap, with it they do not;
+    the scene without [contacts] builds no contact code."""
+    from warpfibre.simulation import Simulation
+
+    gaps = {}
+    for contacts in (None, {"max_approach_speed": 0.03}):
+        data = two_sphere_scene(contacts, density_ratio=50.0)  # heavy: the fluid barely slows them
+        sim = Simulation(scene_from_dict(data, "test"), device)
+        sim.spheres.velocity.assign(np.array([[0.015, 0.0, 0.0], [-0.015, 0.0, 0.0]]))
+        smallest = np.inf
+        for _ in range(12):
+            sim.advance(5)
+            x = sim.spheres.state()["position"]
+            smallest = min(smallest, np.linalg.norm(x[1] - x[0]) - 6.0)
+        sim.check_health(sim.diagnostics())
+        gaps[contacts is None] = smallest
+        if contacts is None:
+            assert sim.spheres.particles is None
+        else:
+            assert sim.spheres.particles.contacts is not None and sim.derived.numbers["contact_substeps"] >= 8
+    assert gaps[True] < 0.0 < gaps[False]
+
+
+def test_fibre_scene_without_contacts_has_none():
+    from warpfibre.simulation import Simulation
+
+    data = {"domain": {"shape": [40, 24, 24]}, "spheres": {"radius": 3.0},
+            "fibres": {"count": 1, "spheres": 3, "positions": [[20.0, 12.0, 12.0]]}}
+    sim = Simulation(scene_from_dict(data, "test"), "cpu")
+    assert sim.spheres.particles.contacts is None and sim.derived.contacts is None
+
+
+@pytest.mark.parametrize("change, key", [
+    (lambda d: d.pop("spheres"), "contacts"),
+    (lambda d: d["contacts"].update(saturation=0.5), "contacts.saturation"),
+    (lambda d: d["contacts"].update(stiffness=10.0), "contacts.stiffness"),
+    (lambda d: d["contacts"].update(skin=0.01) or d["spheres"].update(velocity=[0.01, 0.0, 0.0]), "contacts.skin"),
+    (lambda d: d["contacts"].update(cutoff=-1.0), "contacts.cutoff"),
+    (lambda d: d["spheres"].update(translation="fixed"), "spheres.translation"),
+])
+def test_bad_contact_input_is_refused_naming_the_key(change, key):
+    data = two_sphere_scene({})
+    change(data)
+    with pytest.raises(SceneError) as error:
+        derive(scene_from_dict(data, "test"))
+    assert error.value.key == key

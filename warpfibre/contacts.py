@@ -1,13 +1,43 @@
-"""Near pairs of spheres for lubrication and contact forces (METHOD.md §5): a cell list on the device with a
-fixed-capacity pair buffer, a device-side count and an overflow check the host makes every K steps.
+"""Sphere contacts (METHOD.md §5): near-pair search, soft-sphere repulsion and radial lubrication, on the device
+(kernels.contact) and as a NumPy reference (contact_forces).
 
-Only the pair search is here so far; the lubrication and repulsion forces that use the pairs come next.
+Every sphere pair counts: spheres of different fibres, free spheres, and spheres of one fibre, adjacent ones
+included (they come within range only at bends past psi_max). Per particle sub-step dt_s, for a pair (1, 2)
+with n from 1 to 2 and surface gap h:
+
+    repulsion    F_1 = -k_r (h_r - h) n                  for h < h_r   (conservative, no dashpot)
+    lubrication  F_1 = -zeta / (1 + zeta dt_s / m_s) v*_n n   for h < h_c,
+                 zeta = 6 pi mu a*^2 (1/h_e - 1/h_c), h_e = max(h, h_min), F_2 = -F_1.
+
+v*_n = (U*_1 - U*_2).n is the approach velocity predicted over the sub-step from the current velocities, the
+loads and the repulsion (everything but the joint impulses). Why this form:
+
+* For one free pair (m_s = m* = M_1 M_2 / (M_1 + M_2)) it is exactly the implicit pairwise update of METHOD.md
+  §5.2: the relative normal velocity becomes v*_n / (1 + zeta dt_s / m*), a factor in (0, 1] for any zeta:
+  unconditionally stable, never reversing the approach, and with the right steady state (under a constant
+  load F the approach speed settles at F / zeta, which a force from the *old* velocity would overestimate by
+  the factor 1 + zeta dt_s / m*).
+* Pairs are evaluated all at once (no Gauss-Seidel sweeps, so one thread per pair with atomics). A sphere in
+  several lubricated pairs could then be over-corrected; splitting each sphere's mass over its n lubrication
+  partners, m_s = 1 / (n_1 / M_1 + n_2 / M_2), prevents it: with K = sum_p c_p g_p g_p^T (g_p the pair's
+  normal Jacobian, c_p the coefficient above), Cauchy-Schwarz gives v^T dt_s K v < sum_i M_i |v_i|^2 for every
+  v, so the velocity update I - dt_s M^-1 K has eigenvalues in (0, 1]: kinetic energy never grows from
+  lubrication, however many pairs touch a sphere. The joint solve after it is an M-orthogonal projection
+  (norm 1), so the fibre's sub-step keeps the bound.
+* Repulsion is evaluated at the sub-step's start positions and integrated with the symplectic Euler
+  sub-steps: energy is conserved to O(dt_s^2) without drift (dry restitution 1), given dt_s <= t_c / 20.
+
+The pair list is rebuilt once per lattice step, not per sub-step: it lists pairs with gaps below the force
+range plus a skin (contacts.skin). Within one step a gap shrinks by at most |U_1 - U_2| dt <= 2 max|U| (lattice
+speeds are ~0.01-0.05, far below the default skin of 0.5), so no pair can enter the force range unlisted;
+the host checks this and the buffer's overflow flag every K steps (Simulation.check_health).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from .derive import ContactParameters
 from .fluid import wp
 from .kernels import contact as kc
 
@@ -18,12 +48,14 @@ class ContactList:
     Args:
         radius: (S,) sphere radii.
         box: (3,) periodic box lengths (lattice units).
-        gap_range: surface gap below which a pair is listed (the lubrication cut-off plus a skin).
+        gap_range: surface gap below which a pair is listed (the force range plus a skin).
         device: Warp device; capacity: initial pair-buffer size (grown on overflow).
+        wall_axis: axis normal to walls (no periodic image along it), -1 when fully periodic.
     """
 
-    def __init__(self, radius: np.ndarray, box, gap_range: float, device: str, capacity: int = 1024):
-        self.device, self.gap_range = device, float(gap_range)
+    def __init__(self, radius: np.ndarray, box, gap_range: float, device: str, capacity: int = 1024,
+                 wall_axis: int = -1):
+        self.device, self.gap_range, self.wall_axis = device, float(gap_range), int(wall_axis)
         self.box = np.asarray(box, float)
         self.count = len(radius)
         reach = 2.0 * float(np.max(radius)) + self.gap_range
@@ -53,8 +85,8 @@ class ContactList:
                   inputs=[self.sphere_cell, self.cell_start, self.cell_fill, self.cell_members])
         wp.launch(kc.find_pairs, dim=self.count, device=dev,
                   inputs=[position, self.radius, self.sphere_cell, self.cell_start, self.cell_count,
-                          self.cell_members, cells, wp.vec3d(*self.box.tolist()), self.gap_range, self.pairs,
-                          self.pair_count])
+                          self.cell_members, cells, wp.vec3d(*self.box.tolist()), self.wall_axis, self.gap_range,
+                          self.pairs, self.pair_count])
 
     def check_overflow(self, position) -> bool:
         """Host check (every K steps): if the buffer overflowed, grow it to fit with room and search again."""
@@ -71,3 +103,109 @@ class ContactList:
         n = min(int(self.pair_count.numpy()[0]), self.pairs.shape[0])
         pairs = self.pairs.numpy()[:n]
         return pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))] if n else pairs.reshape(0, 2)
+
+
+def default_capacity(sphere_count: int) -> int:
+    """Pair-buffer size that equal spheres within a gap of a fraction of their radius cannot fill: about 12
+    touching neighbours each (kissing number), so ~6 pairs per sphere; overflow then means a wrong layout."""
+    return max(1024, 8 * sphere_count)
+
+
+class ContactForces:
+    """Contact forces on the device: the pair list (rebuilt once per lattice step) and the per-sub-step forces.
+
+    Args:
+        params: the scene's derived contact parameters.
+        radius: (S,) sphere radii; box: (3,) box lengths; wall_axis: -1 or the axis normal to the walls.
+        device: Warp device.
+    Attributes:
+        contact_force: (S,) vec3d, the last sub-step's repulsion + lubrication on each sphere.
+    """
+
+    def __init__(self, params: ContactParameters, radius: np.ndarray, box, wall_axis: int, device: str,
+                 capacity: int | None = None):
+        self.params, self.device = params, device
+        count = len(radius)
+        self.pairs = ContactList(radius, box, params.search_range, device, capacity or default_capacity(count),
+                                 wall_axis)
+        self.repulsion_force = wp.zeros(count, dtype=wp.vec3d, device=device)
+        self.contact_force = wp.zeros(count, dtype=wp.vec3d, device=device)
+        self.partners = wp.zeros(count, dtype=wp.int32, device=device)
+
+    def update(self, position) -> None:
+        """Rebuild the pair list (once per lattice step)."""
+        self.pairs.update(position)
+
+    def compute(self, position, velocity, load_force, mass, dt: float) -> None:
+        """contact_force for the coming sub-step of length dt from (S,) vec3d positions, velocities and loads and
+        (S,) float64 translational masses (launches only, capturable)."""
+        p, lst, dev = self.params, self.pairs, self.device
+        box = wp.vec3d(*lst.box.tolist())
+        self.repulsion_force.zero_()
+        self.partners.zero_()
+        stiffness = p.stiffness if p.repulsion else 0.0
+        cutoff = p.cutoff if p.lubrication else -1.0  # no lubrication partners when lubrication is off
+        dim = lst.pairs.shape[0]
+        wp.launch(kc.repulsion_and_partners, dim=dim, device=dev,
+                  inputs=[lst.pairs, lst.pair_count, position, lst.radius, box, lst.wall_axis, p.repulsion_range,
+                          stiffness, cutoff, self.repulsion_force, self.partners])
+        wp.copy(self.contact_force, self.repulsion_force)
+        if p.lubrication:
+            wp.launch(kc.lubrication, dim=dim, device=dev,
+                      inputs=[lst.pairs, lst.pair_count, position, lst.radius, box, lst.wall_axis, velocity,
+                              load_force, self.repulsion_force, mass, self.partners, p.viscosity, p.cutoff,
+                              p.saturation_gap, float(dt), self.contact_force])
+
+    def check(self, position) -> bool:
+        """Host check every K steps: grow the pair buffer if it overflowed (True: arrays changed, recapture)."""
+        return self.pairs.check_overflow(position)
+
+
+# --- NumPy reference ---------------------------------------------------------------------------------------------
+
+
+def minimum_image(d: np.ndarray, box: np.ndarray, wall_axis: int = -1) -> np.ndarray:
+    """Periodic minimum image of difference vectors (..., 3), not wrapped along wall_axis."""
+    out = d - box * np.round(d / box)
+    if wall_axis >= 0:
+        out[..., wall_axis] = d[..., wall_axis]
+    return out
+
+
+def pair_gaps(position: np.ndarray, radius: np.ndarray, pairs: np.ndarray, box, wall_axis: int = -1):
+    """Unit vectors n (P, 3) from the first sphere of each pair to the second, and the surface gaps h (P,)."""
+    i, j = pairs[:, 0], pairs[:, 1]
+    d = minimum_image(position[j] - position[i], np.asarray(box, float), wall_axis)
+    distance = np.linalg.norm(d, axis=1)
+    return d / distance[:, None], distance - radius[i] - radius[j]
+
+
+def contact_forces(position: np.ndarray, velocity: np.ndarray, load_force: np.ndarray, mass: np.ndarray,
+                   radius: np.ndarray, pairs: np.ndarray, params: ContactParameters, box, wall_axis: int,
+                   dt: float) -> np.ndarray:
+    """Repulsion + lubrication on every sphere, (S, 3), for a sub-step of length dt: the reference of
+    ContactForces.compute (module docstring). position, velocity, load_force: (S, 3); mass, radius: (S,);
+    pairs: (P, 2) candidate pairs (i, j)."""
+    force = np.zeros_like(position)
+    if len(pairs) == 0:
+        return force
+    i, j = pairs[:, 0], pairs[:, 1]
+    n, h = pair_gaps(position, radius, pairs, box, wall_axis)
+    if params.repulsion:
+        f = np.where(h < params.repulsion_range, params.stiffness * (params.repulsion_range - h), 0.0)[:, None] * n
+        np.add.at(force, i, -f)
+        np.add.at(force, j, f)
+    if params.lubrication:
+        near = h < params.cutoff
+        partners = np.bincount(i[near], minlength=len(mass)) + np.bincount(j[near], minlength=len(mass))
+        i, j, n, h = i[near], j[near], n[near], h[near]
+        he = np.maximum(h, params.saturation_gap)
+        a_star = radius[i] * radius[j] / (radius[i] + radius[j])
+        zeta = 6.0 * np.pi * params.viscosity * a_star ** 2 * (1.0 / he - 1.0 / params.cutoff)
+        split_mass = 1.0 / (partners[i] / mass[i] + partners[j] / mass[j])
+        predicted = velocity + dt * (load_force + force) / mass[:, None]  # force holds the repulsion only here
+        vn = ((predicted[i] - predicted[j]) * n).sum(axis=1)
+        f = (zeta / (1.0 + zeta * dt / split_mass) * vn)[:, None] * n
+        np.add.at(force, i, -f)
+        np.add.at(force, j, f)
+    return force

@@ -62,11 +62,20 @@ class Derived:
     warnings: tuple[str, ...] = ()
     sphere_centres: tuple[tuple[float, float, float], ...] = ()
     fibres: tuple[FibreParameters, ...] = ()  # one per fibre table of the scene
+    contacts: ContactParameters | None = None  # None: the scene has no [contacts]
+
+    @property
+    def substeps(self) -> int:
+        """Particle sub-steps per lattice step: the largest the fibres and the contacts need."""
+        return max([1] + [f.substeps for f in self.fibres] + ([self.contacts.substeps] if self.contacts else []))
 
     def to_dict(self) -> dict:
-        return {"fluid": asdict(self.fluid), "numbers": dict(self.numbers), "warnings": list(self.warnings),
-                "sphere_centres": [list(c) for c in self.sphere_centres],
-                "fibres": [asdict(f) for f in self.fibres]}
+        out = {"fluid": asdict(self.fluid), "numbers": dict(self.numbers), "warnings": list(self.warnings),
+               "sphere_centres": [list(c) for c in self.sphere_centres],
+               "fibres": [asdict(f) for f in self.fibres]}
+        if self.contacts is not None:
+            out["contacts"] = asdict(self.contacts)
+        return out
 
 
 @dataclass(frozen=True)
@@ -86,6 +95,108 @@ class FibreParameters:
     rod_length: float
     psi_max: float
     substeps: int
+
+
+@dataclass(frozen=True)
+class ContactParameters:
+    """Lattice parameters of the sphere contacts (METHOD.md §5; warpfibre.contacts).
+
+    Attributes:
+        lubrication, repulsion: which forces act.
+        viscosity: dynamic viscosity mu = rho_f nu of the lubrication law.
+        cutoff: h_c; saturation_gap: h_min (lattice spacings, absolute); repulsion_range: h_r (absolute).
+        stiffness: k_r; max_approach_speed: the v_max it was chosen for; reduced_mass: m* of two spheres.
+        contact_time: t_c = pi sqrt(m* / k_r) (lattice steps); substeps: sub-steps per step with dt_s <= t_c / 20.
+        skin: extra gap of the pair list (rebuilt once per step).
+    """
+
+    lubrication: bool
+    repulsion: bool
+    viscosity: float
+    cutoff: float
+    saturation_gap: float
+    repulsion_range: float
+    stiffness: float
+    max_approach_speed: float
+    reduced_mass: float
+    contact_time: float
+    substeps: int
+    skin: float
+
+    @property
+    def search_range(self) -> float:
+        """Gap below which pairs are listed: the largest force range plus the skin."""
+        ranges = ([self.cutoff] if self.lubrication else []) + ([self.repulsion_range] if self.repulsion else [])
+        return max(ranges or [0.0]) + self.skin
+
+
+#: Contact-time resolution: particle sub-steps per contact duration t_c (DEM practice, METHOD.md §5.3).
+STEPS_PER_CONTACT = 20
+
+
+def contact_stiffness(reduced_mass: float, max_approach_speed: float, repulsion_range: float) -> float:
+    """k_r = m* (v_max / delta_allow)^2 with delta_allow = h_r / 2: a pair approaching at v_max penetrates the
+    repulsion zone by at most half its width, so the gap stays > 0 (METHOD.md §5.3)."""
+    return reduced_mass * (max_approach_speed / (0.5 * repulsion_range)) ** 2
+
+
+def contact_substeps(reduced_mass: float, stiffness: float, dt: float = 1.0) -> tuple[float, int]:
+    """(t_c, sub-steps) with t_c = pi sqrt(m* / k_r) and dt / substeps <= t_c / STEPS_PER_CONTACT."""
+    contact_time = math.pi * math.sqrt(reduced_mass / stiffness)
+    return contact_time, max(1, math.ceil(STEPS_PER_CONTACT * dt / contact_time))
+
+
+def contact_parameters(spec, radius: float, mass: float, viscosity: float, max_approach_speed: float,
+                       source: str = "<contacts>") -> ContactParameters:
+    """Contact parameters of a [contacts] section for equal spheres of radius a and (translational) mass M."""
+    saturation_gap, repulsion_range = spec.saturation * radius, spec.repulsion_range * radius
+    if spec.lubrication and saturation_gap >= spec.cutoff:
+        raise SceneError(source, "contacts.saturation", spec.saturation, f"must give h_min = saturation * a below "
+                         f"contacts.cutoff = {spec.cutoff:g} (now {saturation_gap:.4g})")
+    reduced_mass = 0.5 * mass
+    stiffness = spec.stiffness or contact_stiffness(reduced_mass, max_approach_speed, repulsion_range)
+    contact_time, substeps = contact_substeps(reduced_mass, stiffness)
+    return ContactParameters(lubrication=spec.lubrication, repulsion=spec.repulsion, viscosity=viscosity,
+                             cutoff=spec.cutoff, saturation_gap=saturation_gap, repulsion_range=repulsion_range,
+                             stiffness=stiffness, max_approach_speed=max_approach_speed, reduced_mass=reduced_mass,
+                             contact_time=contact_time, substeps=substeps if spec.repulsion else 1, skin=spec.skin)
+
+
+def derive_contacts(scene: Scene, nu: float, expected_speed: float, numbers: dict, warnings: list[str]):
+    """The [contacts] parameters of a scene: k_r from v_max, sub-steps from t_c, with their checks."""
+    from .scene import Spheres
+
+    src, spec = scene.source, scene.contacts
+    if scene.spheres is None and not scene.fibres:
+        raise SceneError(src, "contacts", "given", "needs spheres: add a [spheres] or [fibres] section")
+    spheres = scene.spheres or Spheres()
+    if spheres.translation != "free" or spheres.rotation != "free":
+        key = "spheres.translation" if spheres.translation != "free" else "spheres.rotation"
+        raise SceneError(src, key, getattr(spheres, key.split(".")[1]), "must be 'free' in a scene with [contacts] "
+                         "(contacts move the spheres through the particle sub-steps)")
+    volume = 4.0 / 3.0 * math.pi * spheres.radius ** 3
+    mass = spheres.density_ratio * volume
+    if spheres.internal_fluid == "rigid":
+        mass -= volume  # the effective mass the update divides by (METHOD.md §2.6 (a))
+    v_max = spec.max_approach_speed or max(0.01, expected_speed)
+    p = contact_parameters(spec, spheres.radius, mass, nu, v_max, src)
+    if spec.repulsion:
+        penetration = v_max * math.sqrt(p.reduced_mass / p.stiffness)
+        if penetration >= p.repulsion_range:
+            raise SceneError(src, "contacts.stiffness", spec.stiffness, f"must be >= "
+                             f"{contact_stiffness(p.reduced_mass, v_max, 2.0 * p.repulsion_range):.4g}: at "
+                             f"v_max = {v_max:g} a pair would penetrate {penetration:.3g} > h_r = "
+                             f"{p.repulsion_range:.3g} and overlap")
+        if p.substeps > 256:
+            warnings.append(f"contacts need {p.substeps} particle sub-steps per lattice step (t_c = "
+                            f"{p.contact_time:.3g}); lower contacts.max_approach_speed if approaches are slower")
+    if 2.0 * expected_speed >= spec.skin:
+        raise SceneError(src, "contacts.skin", spec.skin, f"must exceed twice the largest expected speed "
+                         f"({2.0 * expected_speed:.3g}): the pair list is rebuilt once per step")
+    numbers.update({"contact_stiffness": p.stiffness, "contact_time": p.contact_time,
+                    "contact_substeps": p.substeps, "contact_max_approach_speed": v_max,
+                    "lubrication_prefactor": 6.0 * math.pi * nu * (0.5 * spheres.radius) ** 2})
+    return p
 
 
 def relaxation_rates(tau: float, collision: str, magic: float) -> tuple[float, float]:
@@ -195,6 +306,12 @@ def derive(scene: Scene) -> Derived:
         substeps = max(p.substeps for p in fibre_parameters)
         fibre_parameters = tuple(replace(p, substeps=substeps) for p in fibre_parameters)
         numbers["substeps"] = substeps
+    contacts = None
+    if scene.contacts is not None:
+        contacts = derive_contacts(scene, nu, expected, numbers, warnings)
+        numbers["substeps"] = max(int(numbers.get("substeps", 1)), contacts.substeps)
+        # the fibres and the contacts share the particle sub-steps: the larger count serves both
+        fibre_parameters = tuple(replace(p, substeps=numbers["substeps"]) for p in fibre_parameters)
 
     fluid = FluidParameters(tau=tau, viscosity=nu, omega_plus=omega_plus, omega_minus=omega_minus,
                             collision=collision, magic=(1.0 / omega_plus - 0.5) * (1.0 / omega_minus - 0.5),
@@ -203,7 +320,7 @@ def derive(scene: Scene) -> Derived:
                             wall_upper_velocity=tuple(float(v) for v in upper), shear_rate=shear_rate,
                             expected_max_speed=expected)
     return Derived(fluid=fluid, numbers=numbers, warnings=tuple(warnings), sphere_centres=centres,
-                   fibres=fibre_parameters)
+                   fibres=fibre_parameters, contacts=contacts)
 
 
 def derive_fibres(scene: Scene, spec, index: int, nu: float, shear_rate: float | None, numbers: dict,

@@ -1,7 +1,9 @@
-"""The device twin of the fibre sub-steps (kernels.fibres.advance_fibres): arrays and one launch per step.
+"""The device twin of the fibre sub-steps (kernels.fibres.advance_fibres_kernel): arrays and the launch.
 
-Used inside the captured step on the GPU; warpfibre.fibres.advance_chains is the NumPy reference it is
-tested against (tests/test_fibre_device.py) and the CPU path.
+Without contacts one launch runs all sub-steps of a lattice step; with contacts (warpfibre.particles) the
+host launches one sub-step at a time, the contact forces between them. Used inside the captured step on the
+GPU; warpfibre.fibres.advance_chains is the NumPy reference it is tested against (tests/test_fibre_device.py)
+and the CPU path.
 """
 
 from __future__ import annotations
@@ -63,12 +65,20 @@ class DeviceFibres:
         substeps: int = 1,
         baumgarte: float = 0.2,
         projection: bool = True,
+        contact_force=None,
+        average_over: int | None = None,
+        reset: bool = True,
     ) -> None:
         """One launch: every fibre's sub-steps (device arrays of all spheres, updated in place); moment: (S,) vec3d
-        first moment s of the generalised mass (zeros for plain rigid bodies)."""
+        first moment s of the generalised mass (zeros for plain rigid bodies).
+
+        contact_force: (S,) vec3d added to load_force (None: the kernel without contacts). average_over: the
+        sub-steps the joint forces are averaged over (default: substeps); reset: zero the joint forces first.
+        """
         ja, jb, d, up = self.scratch
+        with_contacts = contact_force is not None
         wp.launch(
-            kf.advance_fibres,
+            kf.advance_fibres_kernel(with_contacts),
             dim=self.fibres.count,
             device=self.device,
             inputs=[
@@ -83,6 +93,7 @@ class DeviceFibres:
                 self.rel0,
                 load_force,
                 load_torque,
+                contact_force if with_contacts else load_force,  # not read without contacts
                 mass,
                 inertia,
                 moment,
@@ -90,6 +101,8 @@ class DeviceFibres:
                 float(dt),
                 float(baumgarte),
                 int(projection),
+                int(average_over or substeps),
+                int(reset),
                 position,
                 velocity,
                 angular_velocity,

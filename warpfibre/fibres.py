@@ -19,6 +19,7 @@ largest joint count; quaternions are (x, y, z, w), body to world.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -337,7 +338,8 @@ def inverse_mass_matrices(mass: np.ndarray, inertia: np.ndarray, moment: np.ndar
 
 def advance_chains(fibres: FibreSet, state: ChainState, force: np.ndarray, torque: np.ndarray, mass: np.ndarray,
                    inertia: np.ndarray, dt: float = 1.0, substeps: int = 1, baumgarte: float = 0.2,
-                   projection: bool = True, moment: np.ndarray | None = None) -> StepResult:
+                   projection: bool = True, moment: np.ndarray | None = None,
+                   contacts: Callable[[ChainState, float], np.ndarray] | None = None) -> StepResult:
     """Advance every sphere by dt in `substeps` symplectic-Euler sub-steps with the fibre joints enforced.
 
     Args:
@@ -347,6 +349,8 @@ def advance_chains(fibres: FibreSet, state: ChainState, force: np.ndarray, torqu
         projection: after each position update, project the positions back onto the joints (one Newton pass).
         moment: (S, 3) first moments coupling translation and rotation in the generalised mass (the implicit
             immersed-boundary update, kernels.rigid); None for plain rigid bodies.
+        contacts: contacts(state, dt_s) -> (S, 3) contact forces (warpfibre.contacts.contact_forces), evaluated at
+            the start of every sub-step and added to `force`; None: no contacts.
     Returns:
         StepResult with the joint forces lambda/dt_s (on the first sphere of each joint) averaged over sub-steps.
     """
@@ -357,7 +361,8 @@ def advance_chains(fibres: FibreSet, state: ChainState, force: np.ndarray, torqu
     energy = np.zeros(fibres.count)
     for _ in range(substeps):
         bend, energy = bending_torques(fibres, state.orientation, s_count)
-        load = np.concatenate([force, torque + bend], axis=1)
+        total = force if contacts is None else force + contacts(state, dts)
+        load = np.concatenate([total, torque + bend], axis=1)
         v = np.concatenate([state.velocity, state.angular_velocity], axis=1)
         v = v + dts * (w @ load[..., None])[..., 0]
         lam = np.zeros((fibres.count, fibres.max_joints, 6))

@@ -192,6 +192,25 @@ class Fibres:
 
 
 @dataclass(frozen=True)
+class Contacts:
+    """[contacts]: lubrication and soft-sphere repulsion between all sphere pairs (METHOD.md §5); off without it."""
+
+    lubrication: bool = key(True, "radial lubrication correction (Nguyen & Ladd) below the cut-off gap")
+    repulsion: bool = key(True, "linear soft-sphere repulsion -k_r (h_r - h) below the repulsion range")
+    cutoff: float = key(1.0, "lubrication cut-off gap h_c (lattice spacings): the lattice resolves the squeeze "
+                        "flow above it", gt=0.0, le=10.0)
+    saturation: float = key(2e-4, "lubrication saturation gap h_min / a (roughness)", gt=0.0, lt=1.0)
+    repulsion_range: float = key(3e-3, "repulsion range h_r / a", gt=0.0, lt=1.0)
+    max_approach_speed: float | None = key(None, "largest expected approach speed v_max (lattice units) that fixes "
+                                           "k_r; default: the scene's largest expected speed, at least 0.01",
+                                           gt=0.0, le=0.5)
+    stiffness: float | None = key(None, "repulsion stiffness k_r (force per lattice spacing); default: "
+                                  "m* (v_max / (h_r / 2))^2", gt=0.0)
+    skin: float = key(0.5, "extra gap of the pair list, rebuilt once per step (lattice spacings); must exceed "
+                      "twice the largest sphere speed", gt=0.0, le=10.0)
+
+
+@dataclass(frozen=True)
 class Initial:
     """[initial]: the starting velocity field (density 1)."""
 
@@ -239,6 +258,7 @@ class Scene:
     shear: Shear | None = None
     spheres: Spheres | None = None
     fibres: tuple[Fibres, ...] = ()
+    contacts: Contacts | None = None
     initial: Initial = Initial()
     run: Run = Run()
     output: Output = Output()

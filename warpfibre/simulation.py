@@ -122,13 +122,14 @@ class Simulation:
     def _build_particles(self) -> None:
         from .fibres import build_fibres
         from .layout import fibre_chains
-        from .scene import Spheres
+        from .scene import Fibres, Spheres
         from .spheres import SphereSystem
 
         scene = self.scene
         options = None
-        if scene.fibres:
-            chains = fibre_chains(scene)
+        contacts = self.derived.contacts
+        if scene.fibres or contacts is not None:  # contacts act through the fibre path: spheres become fibres of one
+            chains = fibre_chains(scene) if scene.fibres else []
             # per fibre: the index of its [[fibres]] table (free spheres: fibres of one sphere, table -1)
             groups = [i for i, spec in enumerate(scene.fibres) for _ in range(spec.count)]
             free = np.array(self.derived.sphere_centres)[sum(len(c) for c, _ in chains) :]
@@ -136,18 +137,19 @@ class Simulation:
             groups += [-1] * len(free)
             self.fibre_group = np.array(groups)
             tables, params = scene.fibres, self.derived.fibres
+            free_rod = params[0].rod_length if params else 1.0  # unused: a fibre of one sphere has no joint
             self.fibres = build_fibres(
                 chains,
                 [tables[g].joints if g >= 0 else "flexible" for g in groups],
                 [params[g].bending_stiffness if g >= 0 else 0.0 for g in groups],
-                [params[g].rod_length if g >= 0 else params[0].rod_length for g in groups],
+                [params[g].rod_length if g >= 0 else free_rod for g in groups],
             )
-            first = tables[0]
+            first = tables[0] if tables else Fibres()
             solver = first.solver
             if solver == "auto":
                 solver = "device" if wp.get_device(self.device).is_cuda else "host"
             options = {
-                "substeps": params[0].substeps,  # derive gives every table the largest count
+                "substeps": self.derived.substeps,  # the largest count the fibres and the contacts need
                 "baumgarte": first.baumgarte,
                 "projection": first.projection,
                 "solver": solver,
@@ -158,6 +160,7 @@ class Simulation:
             self.fluid,
             fibres=self.fibres,
             fibre_options=options,
+            contacts=contacts,
         )
 
     # -- the step ------------------------------------------------------------------------------------------------
@@ -246,6 +249,8 @@ class Simulation:
                     "diverged; raise the density ratio, use spheres.internal_fluid = 'integrate', or "
                     "more fibres.substeps"
                 )
+            if self.derived.contacts is not None:
+                self._check_contacts(d, state)
             if self.fibres is not None and self.fibres.max_joints:
                 from .fibres import joint_gaps
 
@@ -257,6 +262,20 @@ class Simulation:
                         f"{gap[worst]:.3g} lattice spacings: raise fibres.substeps or keep "
                         "fibres.projection = true"
                     )
+
+    def _check_contacts(self, d: Diagnostics, state: dict) -> None:
+        """Every K steps: grow the pair buffer if it overflowed (then capture the step again: the graph holds the
+        old buffer), and make sure no sphere moves far enough in a step to outrun the pair list's skin."""
+        if self.spheres.particles.check(self.spheres.position):
+            self._graphs.clear()
+        skin = self.derived.contacts.skin
+        speed = float(np.max(np.linalg.norm(state["velocity"], axis=1)))
+        if 2.0 * speed >= skin:
+            raise UnstableRunError(
+                f"step {d.step}: a sphere moves at {speed:.3g} per step, so a gap can shrink by {2 * speed:.3g} "
+                f"per step, more than contacts.skin = {skin:g} (the pair list is rebuilt once per step): raise "
+                "contacts.skin"
+            )
 
     def fields(self) -> tuple[np.ndarray, np.ndarray]:
         """Density (nx, ny, nz) and velocity (nx, ny, nz, 3) on the host."""

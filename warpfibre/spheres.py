@@ -18,10 +18,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .fibres import ChainState, FibreSet, advance_chains
+from .derive import ContactParameters
+from .fibres import FibreSet
 from .fluid import Fluid, wp
 from .kernels import ibm, rigid
 from .markers import default_marker_count, fibonacci_directions, marker_volume
+from .particles import ParticleUpdate
 from .scene import Spheres
 
 MODES = {"free": rigid.FREE, "fixed": rigid.FIXED, "prescribed": rigid.PRESCRIBED}
@@ -67,6 +69,7 @@ class SphereSystem:
             single sphere); the particle update then runs through the fibre solver.
         fibre_options: substeps, baumgarte, projection, and solver: 'device' (kernels.fibres, capturable) or
             'host' (warpfibre.fibres, NumPy, one copy each way per step).
+        contacts: lubrication and repulsion between all spheres (warpfibre.contacts); needs `fibres`.
     """
 
     def __init__(
@@ -77,6 +80,7 @@ class SphereSystem:
         scene_index: np.ndarray | None = None,
         fibres: FibreSet | None = None,
         fibre_options: dict | None = None,
+        contacts: ContactParameters | None = None,
     ):
         if not fluid.has_force_field:
             raise ValueError("spheres need a fluid with a force field")
@@ -140,19 +144,23 @@ class SphereSystem:
         self.box_dim = (s_count, w, w, w)
         self.fibres = fibres
         self.fibre_options = {"substeps": 1, "baumgarte": 0.2, "projection": True, **(fibre_options or {})}
-        self.last_fibre_step = None
-        self.device_fibres = None
+        self.particles = None
         if fibres is not None:
             self.position_old = wp.zeros(s_count, dtype=wp.vec3d, device=device)
-            if self.fibre_options.pop("solver", "host") == "device":
-                from .fibre_device import DeviceFibres
-
-                self.device_fibres = DeviceFibres(fibres, s_count, device)
+            options = dict(self.fibre_options)
+            self.particles = ParticleUpdate(fibres, np.full(s_count, p.radius), device,
+                                            solver=options.pop("solver", "host"), contacts=contacts,
+                                            box=fluid.shape[:3] if contacts else None, wall_axis=fluid.wall_axis,
+                                            **options)
             self.load_force = wp.zeros(s_count, dtype=wp.vec3d, device=device)
             self.load_torque = wp.zeros(s_count, dtype=wp.vec3d, device=device)
             self.effective_mass = wp.zeros(s_count, dtype=wp.float64, device=device)
             self.effective_inertia = wp.zeros(s_count, dtype=wp.mat33d, device=device)
             self.effective_moment = wp.zeros(s_count, dtype=wp.vec3d, device=device)
+        elif contacts is not None:
+            raise ValueError("contacts act through the particle sub-steps: give the spheres a fibre structure")
+        if contacts is not None and len(np.unique(scenes)) > 1:
+            raise ValueError("contacts between the spheres of a batch of scenes are not supported")
         if self.use_internal:  # start the internal-momentum history from the initial state
             self._locate()
             self._internal()
@@ -268,8 +276,8 @@ class SphereSystem:
         )
 
     def _advance_fibres(self) -> None:
-        """Particle sub-steps with the fibre joints (every sphere belongs to a fibre, free spheres to fibres of one),
-        on the device (kernels.fibres) or the host (warpfibre.fibres), then the implicit IB correction."""
+        """Particle sub-steps with the fibre joints (every sphere belongs to a fibre, free spheres to fibres of one)
+        and the contacts, on the device or the host (warpfibre.particles), then the implicit IB correction."""
         dev = self.device
         wp.launch(
             rigid.sphere_loads_and_masses,
@@ -289,49 +297,9 @@ class SphereSystem:
         wp.copy(self.position_old, self.position)
         wp.copy(self.velocity_change, self.velocity)
         wp.copy(self.angular_velocity_change, self.angular_velocity)
-        options = self.fibre_options
-        if self.device_fibres is not None:
-            self.device_fibres.advance(
-                self.load_force,
-                self.load_torque,
-                self.effective_mass,
-                self.effective_inertia,
-                self.effective_moment,
-                self.position,
-                self.velocity,
-                self.angular_velocity,
-                self.orientation,
-                substeps=options["substeps"],
-                baumgarte=options["baumgarte"],
-                projection=options["projection"],
-            )
-        else:
-            state = ChainState(
-                position=self.position.numpy(),
-                velocity=self.velocity.numpy(),
-                angular_velocity=self.angular_velocity.numpy(),
-                orientation=self.orientation.numpy(),
-            )
-            self.last_fibre_step = advance_chains(
-                self.fibres,
-                state,
-                self.load_force.numpy(),
-                self.load_torque.numpy(),
-                self.effective_mass.numpy(),
-                self.effective_inertia.numpy(),
-                dt=1.0,
-                substeps=options["substeps"],
-                baumgarte=options["baumgarte"],
-                projection=options["projection"],
-                moment=self.effective_moment.numpy(),
-            )
-            for array, values in (
-                (self.position, state.position),
-                (self.velocity, state.velocity),
-                (self.angular_velocity, state.angular_velocity),
-                (self.orientation, state.orientation),
-            ):
-                array.assign(values)
+        self.particles.advance(self.load_force, self.load_torque, self.effective_mass, self.effective_inertia,
+                               self.effective_moment, self.position, self.velocity, self.angular_velocity,
+                               self.orientation)
         wp.launch(
             rigid.record_velocity_changes,
             dim=self.count,
@@ -371,11 +339,14 @@ class SphereSystem:
                           sphere_position, self.sphere_scene, self.velocity_change, self.angular_velocity_change,
                           *f.shape, self.marker_force, f.force_field])
 
+    @property
+    def device_fibres(self):
+        """The device fibre solver, or None (host solver or no fibres)."""
+        return None if self.particles is None else self.particles.device_fibres
+
     def fibre_step(self):
         """Joint forces and torques of the last step (host solver: kept; device solver: read back)."""
-        if self.device_fibres is not None:
-            return self.device_fibres.step_result()
-        return self.last_fibre_step
+        return self.particles.step_result()
 
     def _spread_increments(self) -> None:
         f = self.fluid

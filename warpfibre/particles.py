@@ -1,0 +1,135 @@
+"""The particle sub-steps of one lattice step: the fibre joint solver (device or host) with or without contacts.
+
+SphereSystem calls it with the hydrodynamic loads of the step; tests and `warpfibre validate contacts` call it
+directly, without fluid (granular runs: the loads are whatever the caller gives).
+
+Without contacts the device path is one launch that runs all sub-steps inside the one-thread-per-fibre kernel.
+Contacts act between spheres of different fibres, so they cannot live inside that kernel's sub-step loop: the
+host then launches the sub-steps itself, each one (1) the contact forces over the pair list, (2) the fibre
+kernel for one sub-step with the contact force added to the load. Everything stays launches (capturable);
+the pair list is rebuilt once per lattice step (warpfibre.contacts says why that is safe).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .contacts import ContactForces, contact_forces
+from .derive import ContactParameters
+from .fibres import ChainState, FibreSet, StepResult, advance_chains
+from .fluid import wp
+
+
+class ParticleUpdate:
+    """Advances all spheres (every sphere in a fibre; free spheres are fibres of one) by one lattice step.
+
+    Args:
+        fibres: the fibre structure.
+        radius: (S,) sphere radii.
+        device: Warp device of the state arrays.
+        substeps, baumgarte, projection: the fibre solver options (warpfibre.fibres.advance_chains).
+        solver: 'device' (kernels.fibres, capturable) or 'host' (NumPy, one copy each way per step).
+        contacts: contact parameters, or None for no contacts.
+        box: (3,) periodic box lengths; wall_axis: axis normal to walls or -1 (contacts only).
+    """
+
+    def __init__(self, fibres: FibreSet, radius: np.ndarray, device: str, substeps: int = 1, baumgarte: float = 0.2,
+                 projection: bool = True, solver: str = "host", contacts: ContactParameters | None = None,
+                 box=None, wall_axis: int = -1):
+        self.fibres, self.device = fibres, device
+        self.radius = np.asarray(radius, float)
+        self.substeps, self.baumgarte, self.projection = int(substeps), float(baumgarte), bool(projection)
+        self.device_fibres = None
+        if solver == "device":
+            from .fibre_device import DeviceFibres
+
+            self.device_fibres = DeviceFibres(fibres, len(self.radius), device)
+        self.contacts = None
+        if contacts is not None:
+            self.box, self.wall_axis = np.asarray(box, float), int(wall_axis)
+            self.contacts = ContactForces(contacts, self.radius, self.box, self.wall_axis, device)
+        self.last_step: StepResult | None = None
+
+    def advance(self, load_force, load_torque, mass, inertia, moment, position, velocity, angular_velocity,
+                orientation, dt: float = 1.0) -> None:
+        """Advance the state by dt in self.substeps sub-steps, in place.
+
+        Args:
+            load_force, load_torque: (S,) vec3d loads held over the step (hydrodynamic + external).
+            mass: (S,) float64 translational masses; inertia: (S,) mat33d; moment: (S,) vec3d (kernels.rigid).
+            position, velocity, angular_velocity: (S,) vec3d; orientation: (S,) quatd (updated in place).
+        """
+        n = self.substeps
+        if self.contacts is not None:
+            self.contacts.update(position)
+        if self.device_fibres is not None:
+            dev = self.device_fibres
+            options = dict(baumgarte=self.baumgarte, projection=self.projection)
+            state = (position, velocity, angular_velocity, orientation)
+            if self.contacts is None:
+                dev.advance(load_force, load_torque, mass, inertia, moment, *state, dt=dt, substeps=n, **options)
+                return
+            for k in range(n):
+                self.contacts.compute(position, velocity, load_force, mass, dt / n)
+                dev.advance(load_force, load_torque, mass, inertia, moment, *state, dt=dt / n, substeps=1,
+                            contact_force=self.contacts.contact_force, average_over=n, reset=k == 0, **options)
+            return
+        state = ChainState(position=position.numpy(), velocity=velocity.numpy(),
+                           angular_velocity=angular_velocity.numpy(), orientation=orientation.numpy())
+        force, mass_h = load_force.numpy(), mass.numpy()
+        contact = None
+        if self.contacts is not None:
+            pairs, params = self.contacts.pairs.pair_array(), self.contacts.params
+
+            def contact(s: ChainState, dts: float) -> np.ndarray:
+                return contact_forces(s.position, s.velocity, force, mass_h, self.radius, pairs, params, self.box,
+                                      self.wall_axis, dts)
+
+        self.last_step = advance_chains(self.fibres, state, force, load_torque.numpy(), mass_h, inertia.numpy(),
+                                        dt=dt, substeps=n, baumgarte=self.baumgarte, projection=self.projection,
+                                        moment=moment.numpy(), contacts=contact)
+        for array, values in ((position, state.position), (velocity, state.velocity),
+                              (angular_velocity, state.angular_velocity), (orientation, state.orientation)):
+            array.assign(values)
+
+    def step_result(self) -> StepResult | None:
+        """Joint forces and torques of the last step (host solver: kept; device solver: read back)."""
+        if self.device_fibres is not None:
+            return self.device_fibres.step_result()
+        return self.last_step
+
+    def check(self, position) -> bool:
+        """Host check every K steps: grow the contact pair buffer on overflow (True: arrays changed, so a captured
+        graph must be captured again)."""
+        return self.contacts is not None and self.contacts.check(position)
+
+
+def granular_update(position: np.ndarray, radius: np.ndarray, mass: np.ndarray, box, contacts: ContactParameters,
+                    device: str, substeps: int, solver: str = "device", velocity: np.ndarray | None = None,
+                    fibres: FibreSet | None = None):
+    """A ParticleUpdate and its device state for spheres without fluid (tests, validate contacts): every sphere a
+    fibre of one unless `fibres` is given; inertia (2/5) M a^2, no IB moment.
+
+    Returns:
+        (update, arrays) with arrays a dict of the state and load arrays advance() takes, by argument name.
+    """
+    from .fibres import build_fibres
+
+    count = len(position)
+    if fibres is None:
+        fibres = build_fibres([(p[None, :], np.empty((0, 3))) for p in position], ["flexible"] * count,
+                              [0.0] * count, [1.0] * count)
+    update = ParticleUpdate(fibres, radius, device, substeps=substeps, solver=solver, contacts=contacts, box=box)
+
+    def vec(values):
+        return wp.array(np.asarray(values, float), dtype=wp.vec3d, device=device)
+
+    zeros = np.zeros((count, 3))
+    arrays = {"load_force": vec(zeros), "load_torque": vec(zeros),
+              "mass": wp.array(np.asarray(mass, float), dtype=wp.float64, device=device),
+              "inertia": wp.array(np.array([np.eye(3) * 0.4 * m * r * r for m, r in zip(mass, radius, strict=True)]),
+                                  dtype=wp.mat33d, device=device),
+              "moment": vec(zeros), "position": vec(position), "velocity": vec(zeros if velocity is None else velocity),
+              "angular_velocity": vec(zeros),
+              "orientation": wp.array(np.tile([0.0, 0.0, 0.0, 1.0], (count, 1)), dtype=wp.quatd, device=device)}
+    return update, arrays
