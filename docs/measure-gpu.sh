@@ -12,3 +12,4 @@ py bench spheres --sizes 128 --count 6 --radius 6 --out "$out" 2>&1 | tee "$out/
 py bench fibres --sizes 128 --count 1,10,100 --radius 6 --out "$out" 2>&1 | tee "$out/bench-fibres.txt"
 py validate sphere --out "$out" 2>&1 | tee "$out/validate-sphere.txt"
 py validate doublet --out "$out" 2>&1 | tee "$out/validate-doublet.txt"
+py validate contacts --out "$out" 2>&1 | tee "$out/validate-contacts.txt"

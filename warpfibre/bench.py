@@ -176,10 +176,44 @@ def bench_spheres(device: str, size: int, count: int, radius: float, seconds: fl
             "ib_percent_of_lbm": 100 * ib / bare_step, "eager_stages_ms": stages}
 
 
+def time_contact_stage(sim, device: str, seconds: float) -> float:
+    """Milliseconds per lattice step of the contact work alone: the pair search and, for each sub-step, the
+    repulsion + lubrication launches (captured as a graph on CUDA, eager elsewhere)."""
+    spheres = sim.spheres
+    particles = spheres.particles
+    contacts, n = particles.contacts, particles.substeps
+
+    def stage():
+        contacts.update(spheres.position)
+        for _ in range(n):
+            contacts.compute(spheres.position, spheres.velocity, spheres.load_force, spheres.effective_mass, 1.0 / n)
+
+    stage()
+    wp.synchronize_device(device)
+    run = stage
+    if wp.get_device(device).is_cuda:
+        with wp.ScopedCapture(device=device) as capture:
+            stage()
+        graph = capture.graph
+
+        def run():
+            wp.capture_launch(graph)
+    repeats, elapsed = 0, 0.0
+    start = time.perf_counter()
+    while elapsed < 0.2 * seconds or repeats < 5:
+        run()
+        repeats += 1
+        wp.synchronize_device(device)
+        elapsed = time.perf_counter() - start
+    return elapsed / repeats * 1e3
+
+
 def bench_fibres(device: str, size: int, counts: list[int], spheres: int = 6, radius: float = 6.0,
                  seconds: float = 1.0, say=print) -> dict:
     """Whole-step time (IB + joints + fluid) for fibres of `spheres` spheres against the bare LBM step, with the
-    joint solve on the device (captured on CUDA) and on the host (NumPy, eager: one copy each way per step)."""
+    joint solve on the device (captured on CUDA) and on the host (NumPy, eager: one copy each way per step),
+    and with [contacts] on the device: its whole step, and the contact stage alone (pair search once per step,
+    repulsion + lubrication every sub-step; captured on CUDA) against the bare LBM step (target <= 5 %)."""
     from .scene import SceneError, scene_from_dict
     from .simulation import Simulation
 
@@ -190,11 +224,13 @@ def bench_fibres(device: str, size: int, counts: list[int], spheres: int = 6, ra
     say(f"{size}^3 on {device}: bare LBM step (force field) {bare_step * 1e3:.4f} ms")
     rows = []
     for count in counts:
-        for solver in ("device", "host"):
+        for solver, contacts in (("device", False), ("host", False), ("device", True)):
             data = {"domain": {"shape": [size] * 3}, "fluid": {"tau": 0.52},
                     "spheres": {"radius": radius, "velocity": [0.005, 0.0, 0.0]},
                     "fibres": {"count": count, "spheres": spheres, "joints": "bending", "bending_stiffness": 100.0,
                                "arrangement": "random", "solver": solver}}
+            if contacts:
+                data["contacts"] = {}
             try:
                 sim = Simulation(scene_from_dict(data, "bench"), device)
             except SceneError as error:
@@ -208,13 +244,19 @@ def bench_fibres(device: str, size: int, counts: list[int], spheres: int = 6, ra
             sim.advance(steps)
             wp.synchronize_device(device)
             per_step = (time.perf_counter() - start) / steps
-            row = {"fibres": count, "spheres_per_fibre": spheres, "solver": solver, "captured": sim.capture,
-                   "step_ms": per_step * 1e3, "added_ms": (per_step - bare_step) * 1e3,
+            row = {"fibres": count, "spheres_per_fibre": spheres, "solver": solver, "contacts": contacts,
+                   "captured": sim.capture, "step_ms": per_step * 1e3, "added_ms": (per_step - bare_step) * 1e3,
                    "added_percent_of_lbm": 100 * (per_step - bare_step) / bare_step,
                    "substeps": sim.derived.fibres[0].substeps}
+            label = f"{solver} solve{' + contacts' if contacts else ''}"
+            if contacts:
+                ms = time_contact_stage(sim, device, seconds)
+                row.update({"contact_stage_ms": ms, "contact_percent_of_lbm": 100 * ms / (bare_step * 1e3)})
             rows.append(row)
-            say(f"  {count:>4} fibres, {solver:>6} solve ({'captured' if sim.capture else 'eager'}): step "
-                f"{per_step * 1e3:.4f} ms, +{row['added_percent_of_lbm']:.1f} % over the bare LBM step")
+            say(f"  {count:>4} fibres, {label:>24} ({'captured' if sim.capture else 'eager'}): step "
+                f"{per_step * 1e3:.4f} ms, +{row['added_percent_of_lbm']:.1f} % over the bare LBM step"
+                + (f"; contact stage {row['contact_stage_ms']:.4f} ms = {row['contact_percent_of_lbm']:.1f} %"
+                   if contacts else ""))
             del sim
     return {"benchmark": "fibres", "device": device, "device_name": wp.get_device(device).name, "size": size,
             "bare_lbm_ms": bare_step * 1e3, "cases": rows}

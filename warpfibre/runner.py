@@ -71,6 +71,12 @@ def describe(scene: Scene, derived: Derived, device: str) -> str:
         f"{k} = {v:.4g}" for k, v in derived.numbers.items() if k not in ("tau", "viscosity", "tau_minus")
     )
     lines.append(f"  numbers: {numbers}")
+    c = derived.contacts
+    if c is not None:
+        lines.append(f"  contacts: lubrication {'on' if c.lubrication else 'off'} (h_c = {c.cutoff:g}, h_min = "
+                     f"{c.saturation_gap:.3g}), repulsion {'on' if c.repulsion else 'off'} (h_r = "
+                     f"{c.repulsion_range:.3g}, k_r = {c.stiffness:.4g} for v_max = {c.max_approach_speed:g}, t_c = "
+                     f"{c.contact_time:.3g}), {derived.substeps} particle sub-steps, pair-list skin {c.skin:g}")
     for w in derived.warnings:
         lines.append(f"  warning: {w}")
     return "\n".join(lines)

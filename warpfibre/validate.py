@@ -170,7 +170,7 @@ def run_suite(name: str, device: str, quick: bool, say=print) -> list[CaseResult
         r = case(device=device, **kwargs)
         results.append(r)
         say(f"{r.case:<46} {r.radius:>4g} {r.value:>10.5g} {r.reference:>10.5g} {100 * r.error:>7.2f}% "
-            f"{100 * r.tolerance:>5.1f}% {r.steps:>7} {r.nodes:>9} {r.wall_seconds:>8.1f}  "
+            f"{100 * r.tolerance:>5.2g}% {r.steps:>7} {r.nodes:>9} {r.wall_seconds:>8.1f}  "
             f"{'yes' if r.passed else 'NO'}")
     return results
 
@@ -327,9 +327,10 @@ def head_on_collision(device: str, substeps: int | None = None, tolerance: float
     smallest = float(run["gap"].min())
     predicted = params.repulsion_range - 0.01 * math.sqrt(params.reduced_mass / params.stiffness)
     error = restitution - 1.0 if smallest > 0.0 else math.inf
-    result = CaseResult("head-on collision, restitution", CONTACT_RADIUS, restitution, 1.0, error, tolerance, 16,
-                        0, seconds, device, f"{substeps} sub-steps (t_c / dt_s = {params.contact_time * substeps:.3g}),"
-                        f" smallest gap {smallest:.4g} (spring law {predicted:.4g})")
+    result = CaseResult("head-on collision, restitution", CONTACT_RADIUS, restitution, 1.0, error, tolerance,
+                        16 * substeps, 0, seconds, device, f"{substeps} sub-steps (t_c / dt_s = "
+                        f"{params.contact_time * substeps:.3g}), smallest gap {smallest:.4g} (spring law "
+                        f"{predicted:.4g})")
     result.samples = {"smallest_gap": smallest, "predicted_gap": predicted, "repulsion_range": params.repulsion_range,
                       "momentum": float(mass * run["velocity"][:, 0].sum())}
     return result
@@ -397,7 +398,8 @@ def squeeze_film_time(device: str, tolerance: float = 0.01, gap: float = 0.01) -
     seconds = time.perf_counter() - start
     value = float(np.interp(-gap, -run["gap"], run["time"]))
     return CaseResult(f"squeeze film under F, t(h = {gap:g})", CONTACT_RADIUS, value, law, value / law - 1.0,
-                      tolerance, len(run["time"]), 0, seconds, device, f"F = {force}, h0 = {h0}, nu = 1/6, 4 sub-steps")
+                      tolerance, 4 * len(run["time"]), 0, seconds, device,
+                      f"F = {force}, h0 = {h0}, nu = 1/6, 4 sub-steps")
 
 
 def pair_ode_smallest_gap(params, mass: float, gap: float, speed: float, duration: float) -> float:
@@ -452,9 +454,9 @@ def contact_approach(device: str, speed: float, steps: int, tolerance: float = 0
 
 def contacts_suite(device: str, quick: bool) -> list:
     """Granular contact cases without fluid: head-on restitution, cloud energy, squeeze-film law, approach speeds
-    1e-4 .. 0.05 (quick: shorter slow approaches). Tolerances: restitution 3e-3 at the derived dt_s = t_c / 22.6
-    (O(dt_s^2): measured 0.8e-3 .. 1.7e-3 depending on the phase of entry), 3e-4 at 32 sub-steps, energy 1e-3,
-    squeeze law 1 %, smallest gaps 1 % (measured below 0.1 %)."""
+    1e-4 .. 0.05 (quick: shorter slow approaches). The steps column counts particle sub-steps. Tolerances:
+    restitution 3e-3 at the derived dt_s = t_c / 22.6 (O(dt_s^2): measured 0.8e-3 .. 1.7e-3 depending on the
+    phase of entry), 3e-4 at 32 sub-steps, energy 1e-3, squeeze law 1 %, smallest gaps 1 % (measured < 0.1 %)."""
     slow = 600 if quick else 1500
     return [(head_on_collision, {}),
             (head_on_collision, dict(substeps=32, tolerance=3e-4)),
