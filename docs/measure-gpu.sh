@@ -1,12 +1,12 @@
 #!/usr/bin/env bash
 # The measurements behind docs/PERFORMANCE.md and docs/VALIDATION.md, in one go on a GPU machine.
 # Usage (Warp and this package on PYTHONPATH, results under $OUT):  bash docs/measure-gpu.sh [what ...]
-# what: bench (lbm, spheres, fibres, turbulence), sphere, doublet, turbulence (validate); default: all.
+# what: bench (lbm, spheres, fibres, turbulence), sphere, doublet, contacts, turbulence (validate); default: all.
 set -u
 out=${OUT:-runs/gpu}
 mkdir -p "$out"
 py() { python3 -m warpfibre "$@"; }
-what=${*:-bench sphere doublet turbulence}
+what=${*:-bench sphere doublet contacts turbulence}
 nvidia-smi --query-gpu=name,memory.total,clocks.max.memory --format=csv > "$out/gpu.txt" 2>&1
 for w in $what; do
   case $w in
