@@ -390,40 +390,67 @@ def implicit_correction_kernel(kernel: str = "roma"):
     return implicit_correction
 
 
-@wp.func
-def sphere_loads(
-    s: int,
+#: Threads per sphere of marker_sums (one block each): the per-sphere sums over its ~400 markers run in parallel,
+#: where a serial loop in one thread per sphere is bound by memory latency on a GPU.
+MARKER_SUM_LANES = 128
+#: Values marker_sums adds up per sphere: F (3), T (3), m_c, s_c (3), J_c (9, row-major).
+MARKER_SUMS = 19
+vec19d = wp.types.vector(length=MARKER_SUMS, dtype=wp.float64)
+
+
+@wp.kernel(enable_backward=False)
+def marker_sums(
     marker_position: wp.array(dtype=wp.vec3),
     marker_force: wp.array(dtype=wp.vec3),
     marker_volume: wp.array(dtype=wp.float32),
     marker_density: wp.array(dtype=wp.float32),
     marker_offset: wp.array(dtype=wp.int32),
-    centre: wp.vec3d,
+    sphere_position: wp.array(dtype=wp.vec3d),
+    sums: wp.array(dtype=wp.float64),
 ):
-    """Reaction of the IB on sphere s, F = -sum_l F_l dV_l and T = -sum_l (X_l - x_p) x F_l dV_l, and the marker
+    """Reaction of the IB on each sphere, F = -sum_l F_l dV_l and T = -sum_l (X_l - x_p) x F_l dV_l, and the marker
     coupling moments of the implicit particle update (kernels.rigid): m_c = sum 2 rho_l dV_l,
-    s_c = sum 2 rho_l dV_l r_l, J_c = sum 2 rho_l dV_l (|r_l|^2 1 - r_l r_l^T). float64; markers of s are
-    marker_offset[s] .. marker_offset[s+1]-1.
+    s_c = sum 2 rho_l dV_l r_l, J_c = sum 2 rho_l dV_l (|r_l|^2 1 - r_l r_l^T), in float64. The markers of s are
+    marker_offset[s] .. marker_offset[s+1]-1; each lane sums every MARKER_SUM_LANES-th of them and the block adds
+    its lanes (a tile reduction, one atomic add per value).
 
-    Returns (F, T, m_c, s_c, J_c).
+    sums: (S * MARKER_SUMS,) float64, accumulated (zero it first); read back with sphere_loads.
+    Launch dim: (S, MARKER_SUM_LANES) with block_dim = MARKER_SUM_LANES.
     """
-    force = wp.vec3d(wp.float64(0.0))
-    torque = wp.vec3d(wp.float64(0.0))
-    mass = wp.float64(0.0)
-    moment = wp.vec3d(wp.float64(0.0))
-    inertia = wp.mat33d(wp.float64(0.0))
-    for m in range(marker_offset[s], marker_offset[s + 1]):
+    s, lane = wp.tid()
+    centre = sphere_position[s]
+    acc = vec19d()
+    m = marker_offset[s] + lane
+    while m < marker_offset[s + 1]:
         fv = marker_force[m] * marker_volume[m]
         f = wp.vec3d(wp.float64(fv[0]), wp.float64(fv[1]), wp.float64(fv[2]))
         p = marker_position[m]
         arm = wp.vec3d(wp.float64(p[0]), wp.float64(p[1]), wp.float64(p[2])) - centre
-        force -= f
-        torque -= wp.cross(arm, f)
+        t = wp.cross(arm, f)
         weight = wp.float64(2.0) * wp.float64(marker_density[m]) * wp.float64(marker_volume[m])
-        mass += weight
-        moment += weight * arm
-        inertia += weight * (wp.dot(arm, arm) * wp.identity(n=3, dtype=wp.float64) - wp.outer(arm, arm))
-    return force, torque, mass, moment, inertia
+        inertia = weight * (wp.dot(arm, arm) * wp.identity(n=3, dtype=wp.float64) - wp.outer(arm, arm))
+        for i in range(3):
+            acc[i] = acc[i] - f[i]
+            acc[3 + i] = acc[3 + i] - t[i]
+            acc[7 + i] = acc[7 + i] + weight * arm[i]
+            for j in range(3):
+                acc[10 + 3 * i + j] = acc[10 + 3 * i + j] + inertia[i, j]
+        acc[6] = acc[6] + weight
+        m += MARKER_SUM_LANES
+    total = wp.tile_sum(wp.tile(acc), axis=1)
+    wp.tile_atomic_add(sums, total, s * MARKER_SUMS)
+
+
+@wp.func
+def sphere_loads(s: int, sums: wp.array(dtype=wp.float64)):
+    """The IB reaction of sphere s and its coupling moments from marker_sums: (F, T, m_c, s_c, J_c)."""
+    o = s * MARKER_SUMS
+    force = wp.vec3d(sums[o], sums[o + 1], sums[o + 2])
+    torque = wp.vec3d(sums[o + 3], sums[o + 4], sums[o + 5])
+    moment = wp.vec3d(sums[o + 7], sums[o + 8], sums[o + 9])
+    inertia = wp.mat33d(sums[o + 10], sums[o + 11], sums[o + 12], sums[o + 13], sums[o + 14], sums[o + 15],
+                        sums[o + 16], sums[o + 17], sums[o + 18])
+    return force, torque, sums[o + 6], moment, inertia
 
 
 @wp.func

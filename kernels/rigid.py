@@ -8,7 +8,7 @@ computed for the new one, each marker would have pushed the fluid by a further 2
     (M + m_c) dU - [s_c]x dOmega            = dt F
     [s_c]x dU    + (I 1 + J_c) dOmega       = dt T
 
-with the marker coupling moments m_c, s_c, J_c (kernels.ibm.sphere_loads). The fluid then receives
+with the marker coupling moments m_c, s_c, J_c (kernels.ibm.marker_sums, read back with sphere_loads).
 the matching marker increments (kernels.ibm.implicit_correction_kernel), so momentum stays balanced.
 Explicit coupling is unstable once the fluid shell the markers drive has an inertia comparable to the
 particle's (small, light spheres; rotation first, since I = 2/5 M a^2 while the shell's is 2/3 m a^2);
@@ -50,12 +50,7 @@ def skew(v: wp.vec3d):
 @wp.func
 def step_loads(
     s: int,
-    marker_position: wp.array(dtype=wp.vec3),
-    marker_force: wp.array(dtype=wp.vec3),
-    marker_volume: wp.array(dtype=wp.float32),
-    marker_density: wp.array(dtype=wp.float32),
-    marker_offset: wp.array(dtype=wp.int32),
-    sphere_position: wp.array(dtype=wp.vec3d),
+    marker_sums: wp.array(dtype=wp.float64),
     internal_linear: wp.array(dtype=wp.vec3d),
     internal_angular: wp.array(dtype=wp.vec3d),
     internal_linear_previous: wp.array(dtype=wp.vec3d),
@@ -68,9 +63,7 @@ def step_loads(
     The IB reaction plus, with use_internal = 1, the rate of change of the fluid momentum inside the sphere;
     this step's internal momenta become the previous ones and the accumulators are zeroed for the next step.
     """
-    force, torque, coupling_mass, coupling_moment, coupling_inertia = sphere_loads(
-        s, marker_position, marker_force, marker_volume, marker_density, marker_offset, sphere_position[s]
-    )
+    force, torque, coupling_mass, coupling_moment, coupling_inertia = sphere_loads(s, marker_sums)
     if use_internal == 1:
         force += (internal_linear[s] - internal_linear_previous[s]) / dt
         torque += (internal_angular[s] - internal_angular_previous[s]) / dt
@@ -84,12 +77,7 @@ def step_loads(
 
 @wp.kernel(enable_backward=False)
 def sphere_loads_and_masses(
-    marker_position: wp.array(dtype=wp.vec3),
-    marker_force: wp.array(dtype=wp.vec3),
-    marker_volume: wp.array(dtype=wp.float32),
-    marker_density: wp.array(dtype=wp.float32),
-    marker_offset: wp.array(dtype=wp.int32),
-    sphere_position: wp.array(dtype=wp.vec3d),
+    marker_sums: wp.array(dtype=wp.float64),
     internal_linear: wp.array(dtype=wp.vec3d),
     internal_angular: wp.array(dtype=wp.vec3d),
     internal_linear_previous: wp.array(dtype=wp.vec3d),
@@ -109,8 +97,8 @@ def sphere_loads_and_masses(
     generalised mass [[(M + m_c) 1, -[s_c]x], [[s_c]x, I 1 + J_c]] of the implicit IB update. Launch dim: S."""
     s = wp.tid()
     force, torque, coupling_mass, coupling_moment, coupling_inertia = step_loads(
-        s, marker_position, marker_force, marker_volume, marker_density, marker_offset, sphere_position,
-        internal_linear, internal_angular, internal_linear_previous, internal_angular_previous, use_internal, dt)
+        s, marker_sums, internal_linear, internal_angular, internal_linear_previous, internal_angular_previous,
+        use_internal, dt)
     load_force[s] = force + external_force[s]
     load_torque[s] = torque
     effective_mass[s] = translational_mass[s] + coupling_mass
@@ -120,12 +108,7 @@ def sphere_loads_and_masses(
 
 @wp.kernel(enable_backward=False)
 def update_sphere_velocities(
-    marker_position: wp.array(dtype=wp.vec3),
-    marker_force: wp.array(dtype=wp.vec3),
-    marker_volume: wp.array(dtype=wp.float32),
-    marker_density: wp.array(dtype=wp.float32),
-    marker_offset: wp.array(dtype=wp.int32),
-    sphere_position: wp.array(dtype=wp.vec3d),
+    marker_sums: wp.array(dtype=wp.float64),
     internal_linear: wp.array(dtype=wp.vec3d),
     internal_angular: wp.array(dtype=wp.vec3d),
     internal_linear_previous: wp.array(dtype=wp.vec3d),
@@ -149,15 +132,15 @@ def update_sphere_velocities(
     With use_internal = 1 (METHOD.md §2.6 (b)) the hydrodynamic load is the IB reaction plus the rate of
     change of the fluid momentum inside the sphere, with the true masses; with 0 (rigid-body approximation
     (a)) that term is left out and the masses must be the effective (rho_p - rho_f) V and (1 - rho_f/rho_p) I.
-    The IB reaction is summed here from the marker forces (kernels.ibm.sphere_loads). Records the velocity
+    The IB reaction comes from the marker sums of this step (kernels.ibm.marker_sums). Records the velocity
     changes (for the marker correction) and the step's hydrodynamic load, including its implicit part, and
     keeps this step's internal momenta as the previous ones, zeroing the accumulators for the next step.
     Launch dim: S.
     """
     s = wp.tid()
     force, torque, coupling_mass, coupling_moment, coupling_inertia = step_loads(
-        s, marker_position, marker_force, marker_volume, marker_density, marker_offset, sphere_position,
-        internal_linear, internal_angular, internal_linear_previous, internal_angular_previous, use_internal, dt)
+        s, marker_sums, internal_linear, internal_angular, internal_linear_previous, internal_angular_previous,
+        use_internal, dt)
     zero = wp.vec3d(wp.float64(0.0))
     du = zero
     dw = zero

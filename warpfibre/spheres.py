@@ -111,6 +111,7 @@ class SphereSystem:
         self.marker_volume = array(np.full(m_count, p.marker_volume, np.float32), wp.float32)
         self.marker_position = wp.zeros(m_count, dtype=wp.vec3, device=device)
         self.marker_force = wp.zeros(m_count, dtype=wp.vec3, device=device)
+        self.marker_sums = wp.zeros(s_count * ibm.MARKER_SUMS, dtype=wp.float64, device=device)
         self.marker_increment = wp.zeros(m_count, dtype=wp.vec3, device=device)
         self.marker_density = wp.zeros(m_count, dtype=wp.float32, device=device)
         self.velocity_change = wp.zeros(s_count, dtype=wp.vec3d, device=device)
@@ -324,9 +325,13 @@ class SphereSystem:
         self._correct(self.position_old)  # the markers are where the spheres were at the start of the step
 
     def _load_inputs(self) -> list:
-        """The leading arguments of the per-sphere load kernels (kernels.rigid.step_loads)."""
-        return [self.marker_position, self.marker_force, self.marker_volume, self.marker_density, self.marker_offset,
-                self.position, self.internal_linear, self.internal_angular, self.internal_linear_previous,
+        """Sum this step's marker forces per sphere (kernels.ibm.marker_sums), and return the leading arguments of
+        the per-sphere load kernels (kernels.rigid.step_loads)."""
+        self.marker_sums.zero_()
+        wp.launch(ibm.marker_sums, dim=(self.count, ibm.MARKER_SUM_LANES), block_dim=ibm.MARKER_SUM_LANES,
+                  device=self.device, inputs=[self.marker_position, self.marker_force, self.marker_volume,
+                                              self.marker_density, self.marker_offset, self.position, self.marker_sums])
+        return [self.marker_sums, self.internal_linear, self.internal_angular, self.internal_linear_previous,
                 self.internal_angular_previous, self.external_force, self.translational_mass,
                 self.rotational_inertia]
 
