@@ -8,8 +8,9 @@ computed for the new one, each marker would have pushed the fluid by a further 2
     (M + m_c) dU - [s_c]x dOmega            = dt F
     [s_c]x dU    + (I 1 + J_c) dOmega       = dt T
 
-with the marker coupling moments m_c, s_c, J_c (kernels.ibm.marker_sums, read back with sphere_loads).
-the matching marker increments (kernels.ibm.implicit_correction_kernel), so momentum stays balanced.
+with the marker coupling moments m_c, s_c, J_c (kernels.ibm.marker_sums, read back with sphere_loads); the
+fluid then receives the matching marker increments (kernels.ibm.implicit_correction_kernel), so momentum stays
+balanced.
 Explicit coupling is unstable once the fluid shell the markers drive has an inertia comparable to the
 particle's (small, light spheres; rotation first, since I = 2/5 M a^2 while the shell's is 2/3 m a^2);
 the implicit form is not. Positions and orientations then advance with the new velocities
