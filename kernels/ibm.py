@@ -477,6 +477,15 @@ def solid_fraction(cell: wp.vec3d, centre: wp.vec3d, radius: wp.float64):
     return fraction
 
 
+#: Threads per block of internal_momentum; a sphere's box is covered by whole blocks (the last one padded).
+INTERNAL_LANES = 128
+
+
+def internal_launch(spheres: int, width: int) -> tuple[int, int, int]:
+    """Launch dim (S, blocks per box, INTERNAL_LANES) of internal_momentum for boxes of width^3 nodes."""
+    return (spheres, -(-width ** 3 // INTERNAL_LANES), INTERNAL_LANES)
+
+
 @wp.kernel(enable_backward=False)
 def internal_momentum(
     box_origin: wp.array(dtype=wp.vec3i),
@@ -493,22 +502,36 @@ def internal_momentum(
     angular: wp.array(dtype=wp.vec3d),
 ):
     """Momentum and angular momentum of the fluid inside each sphere, sum_x alpha rho u and sum_x alpha rho r x u,
-    with the IB-corrected u = u0 + f_IB/(2 rho) (METHOD.md §2.6 (b)). Zero linear/angular first. Launch: (S,W,W,W).
+    with the IB-corrected u = u0 + f_IB/(2 rho) (METHOD.md §2.6 (b)). Zero linear/angular first.
+
+    Each block of INTERNAL_LANES threads covers consecutive nodes of one box and adds its partial sums with one
+    atomic per value (a tile reduction): per-node atomics onto one sphere's six numbers serialise on a GPU.
+    Launch dim: internal_launch(S, W) with block_dim = INTERNAL_LANES.
     """
-    s, i, j, k = wp.tid()
-    o = box_origin[s]
-    c = sphere_position[s]
-    cell = wp.vec3d(wp.float64(o[0] + i), wp.float64(o[1] + j), wp.float64(o[2] + k))
-    alpha = solid_fraction(cell, c, sphere_radius[s])
-    if alpha > wp.float64(0.0):
-        r = box_density[s, i, j, k]
-        f = force_field[
-            sphere_scene[s] * nx + wrap_index(o[0] + i, nx), wrap_index(o[1] + j, ny), wrap_index(o[2] + k, nz)
-        ]
-        mom = r * box_velocity[s, i, j, k] + 0.5 * f
-        m = alpha * wp.vec3d(wp.float64(mom[0]), wp.float64(mom[1]), wp.float64(mom[2]))
-        wp.atomic_add(linear, s, m)
-        wp.atomic_add(angular, s, wp.cross(cell - c, m))
+    s, block, lane = wp.tid()
+    width = box_density.shape[1]
+    n = block * INTERNAL_LANES + lane
+    zero = wp.vec3d(wp.float64(0.0))
+    m = zero
+    a = zero
+    if n < width * width * width:
+        i = n / (width * width)
+        j = (n / width) % width
+        k = n % width
+        o = box_origin[s]
+        c = sphere_position[s]
+        cell = wp.vec3d(wp.float64(o[0] + i), wp.float64(o[1] + j), wp.float64(o[2] + k))
+        alpha = solid_fraction(cell, c, sphere_radius[s])
+        if alpha > wp.float64(0.0):
+            r = box_density[s, i, j, k]
+            f = force_field[
+                sphere_scene[s] * nx + wrap_index(o[0] + i, nx), wrap_index(o[1] + j, ny), wrap_index(o[2] + k, nz)
+            ]
+            mom = r * box_velocity[s, i, j, k] + 0.5 * f
+            m = alpha * wp.vec3d(wp.float64(mom[0]), wp.float64(mom[1]), wp.float64(mom[2]))
+            a = wp.cross(cell - c, m)
+    wp.tile_atomic_add(linear, wp.tile_sum(wp.tile(m, preserve_type=True)), s)
+    wp.tile_atomic_add(angular, wp.tile_sum(wp.tile(a, preserve_type=True)), s)
 
 
 @wp.kernel(enable_backward=False)

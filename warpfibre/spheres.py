@@ -197,7 +197,8 @@ class SphereSystem:
         """Fluid momentum inside each sphere, accumulated into internal_linear / internal_angular (zero on entry)."""
         wp.launch(
             ibm.internal_momentum,
-            dim=self.box_dim,
+            dim=ibm.internal_launch(self.count, self.width),
+            block_dim=ibm.INTERNAL_LANES,
             device=self.device,
             inputs=[
                 self.box_origin,
