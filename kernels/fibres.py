@@ -1,11 +1,23 @@
 """Fibre sub-steps on the device: one thread per fibre runs the same algorithm as warpfibre.fibres.advance_chains
-(bending torques, prediction, block-Thomas joint solve with 6x6 blocks, impulses, integration, projection),
-so that the whole particle update stays inside a captured CUDA graph (no host round trip per step). The
-kernel comes in two variants (advance_fibres_kernel): without contacts, and with a per-sphere contact force
-added to the loads (launched once per sub-step, kernels.contact computing the force in between).
+(bending torques, prediction, block-Thomas joint solve, impulses, integration, projection), so that the whole
+particle update stays inside a captured CUDA graph (no host round trip per step).
 
-Per-joint scratch (J = all joints of all fibres): the Jacobian blocks ja, jb, the Thomas diagonal and
-right-hand side, the coupling block; per sphere a 6-vector of velocities. Float64 throughout.
+One thread per fibre makes the step a latency problem (a fibre of six spheres is one serial chain of float64
+work), so the solver is written for short dependency chains rather than generality:
+
+* Ball joints (flexible, bending) have three active rows; their blocks are 3x3 throughout (Jacobian rows
+  [1, -[b]x] on each side), and each Thomas pivot is inverted once in closed form (symmetric adjugate). The NumPy
+  reference carries 6x6 blocks with the rotational rows switched off; in exact arithmetic the two are the same.
+* Welds (stiff) keep 6x6 blocks; each pivot is Cholesky-factored once and the factor is reused for the coupling
+  block's columns, the right-hand side and the back substitution.
+* The forward elimination carries the previous pivot, coupling block and right-hand side in registers; only
+  what the back substitution needs is written to the per-joint scratch. The back substitution applies each
+  sphere's impulse and (velocity level) integrates the sphere as soon as both of its joints are solved.
+* The inverse generalised mass is built in 3x3 blocks by a Schur complement on the mass (inverse_mass_blocks).
+
+advance_fibres_kernel(contacts, ball, weld) compiles only the joint kinds a fibre set has (wp.static); with
+contacts it adds a per-sphere contact force to the loads (launched once per sub-step, kernels.contact computing
+the force in between). Float64 throughout.
 """
 
 import functools
@@ -21,9 +33,57 @@ BENDING = 1
 STIFF = 2
 
 
+@wp.struct
+class InverseMass:
+    """Per sphere (S,) the blocks of the inverse generalised mass W = [[lin, mix], [mix^T, rot]] (kernels.rigid:
+    lin acts on forces, rot on torques; lattice units, 1 / mass and 1 / (mass length^2))."""
+
+    lin: wp.array(dtype=wp.mat33d)
+    mix: wp.array(dtype=wp.mat33d)
+    rot: wp.array(dtype=wp.mat33d)
+
+
+@wp.struct
+class JointScratch:
+    """Per joint (J,) what the forward elimination leaves for the back substitution.
+
+    rod_plus, rod_minus: world rods b+ of the joint's first sphere and b- of its second (lattice lengths).
+    Ball joints: ball_pivot the inverse Thomas pivot D'^-1, ball_upper the coupling block to the next joint,
+    ball_rhs the eliminated right-hand side (3x3, 3x3, 3). Welds: weld_factor the Cholesky factor of D' (with
+    1 / L_ii on the diagonal), weld_upper and weld_rhs (6x6, 6x6, 6). Arrays of a joint kind a fibre set lacks
+    may have length 1.
+    """
+
+    rod_plus: wp.array(dtype=wp.vec3d)
+    rod_minus: wp.array(dtype=wp.vec3d)
+    ball_pivot: wp.array(dtype=wp.mat33d)
+    ball_upper: wp.array(dtype=wp.mat33d)
+    ball_rhs: wp.array(dtype=wp.vec3d)
+    weld_factor: wp.array(dtype=mat66d)
+    weld_upper: wp.array(dtype=mat66d)
+    weld_rhs: wp.array(dtype=vec6d)
+
+
+# --- small dense algebra ----------------------------------------------------------------------------------------
+
+
 @wp.func
-def cholesky_solve(a: mat66d, b: vec6d):
-    """Solve a x = b for symmetric positive definite a (Cholesky, no pivoting)."""
+def spd_inverse3(a: wp.mat33d):
+    """Inverse of a symmetric 3x3 matrix by its adjugate (reads the upper triangle; one division, short chains)."""
+    c00 = a[1, 1] * a[2, 2] - a[1, 2] * a[1, 2]
+    c01 = a[0, 2] * a[1, 2] - a[0, 1] * a[2, 2]
+    c02 = a[0, 1] * a[1, 2] - a[0, 2] * a[1, 1]
+    c11 = a[0, 0] * a[2, 2] - a[0, 2] * a[0, 2]
+    c12 = a[0, 1] * a[0, 2] - a[0, 0] * a[1, 2]
+    c22 = a[0, 0] * a[1, 1] - a[0, 1] * a[0, 1]
+    r = wp.float64(1.0) / (a[0, 0] * c00 + a[0, 1] * c01 + a[0, 2] * c02)
+    return wp.mat33d(c00 * r, c01 * r, c02 * r, c01 * r, c11 * r, c12 * r, c02 * r, c12 * r, c22 * r)
+
+
+@wp.func
+def cholesky_factor(a: mat66d):
+    """Lower Cholesky factor L of a symmetric positive definite a = L L^T, with 1 / L_ii stored on the diagonal
+    so that cholesky_apply multiplies instead of dividing. Factor once, apply to many right-hand sides."""
     lower = mat66d()
     for i in range(6):
         for j in range(i + 1):
@@ -31,93 +91,108 @@ def cholesky_solve(a: mat66d, b: vec6d):
             for k in range(j):
                 total -= lower[i, k] * lower[j, k]
             if i == j:
-                lower[i, i] = wp.sqrt(total)
+                lower[i, i] = wp.float64(1.0) / wp.sqrt(total)
             else:
-                lower[i, j] = total / lower[j, j]
+                lower[i, j] = total * lower[j, j]
+    return lower
+
+
+@wp.func
+def cholesky_apply(lower: mat66d, b: vec6d):
+    """a^-1 b from the factor of cholesky_factor (forward then backward substitution)."""
     y = vec6d()
     for i in range(6):
         total = b[i]
         for k in range(i):
             total -= lower[i, k] * y[k]
-        y[i] = total / lower[i, i]
+        y[i] = total * lower[i, i]
     x = vec6d()
     for ii in range(6):
         i = 5 - ii
         total = y[i]
         for k in range(i + 1, 6):
             total -= lower[k, i] * x[k]
-        x[i] = total / lower[i, i]
+        x[i] = total * lower[i, i]
     return x
 
 
 @wp.func
-def solve_columns(a: mat66d, b: mat66d):
-    """a^-1 b, column by column."""
+def cholesky_apply_columns(lower: mat66d, b: mat66d):
+    """a^-1 b, column by column, from one factor."""
     out = mat66d()
     for c in range(6):
         col = vec6d()
         for r in range(6):
             col[r] = b[r, c]
-        x = cholesky_solve(a, col)
+        x = cholesky_apply(lower, col)
         for r in range(6):
             out[r, c] = x[r]
     return out
 
 
 @wp.func
-def inverse_mass(mass: wp.float64, inertia: wp.mat33d, moment: wp.vec3d):
-    """Inverse of the generalised mass [[M 1, -[s]x], [[s]x, I]] (s: the markers' first moment, kernels.rigid)."""
-    full = mat66d()
-    sk = skew(moment)
-    for i in range(3):
-        full[i, i] = mass
-        for j in range(3):
-            full[3 + i, 3 + j] = inertia[i, j]
-            full[i, 3 + j] = -sk[i, j]
-            full[3 + i, j] = sk[i, j]
-    identity = mat66d()
-    for i in range(6):
-        identity[i, i] = wp.float64(1.0)
-    return solve_columns(full, identity)
+def to6(a: wp.vec3d, b: wp.vec3d):
+    return vec6d(a[0], a[1], a[2], b[0], b[1], b[2])
 
 
 @wp.func
-def joint_blocks(bp: wp.vec3d, bm: wp.vec3d, weld: int):
-    """Jacobian blocks of a joint on its two spheres: rows 0-2 ball (U + Omega x b), rows 3-5 weld (Omega)."""
-    ja = mat66d()
-    jb = mat66d()
-    sa = skew(bp)
-    sb = skew(bm)
-    for i in range(3):
-        ja[i, i] = wp.float64(1.0)
-        jb[i, i] = wp.float64(-1.0)
-        for j in range(3):
-            ja[i, 3 + j] = -sa[i, j]
-            jb[i, 3 + j] = sb[i, j]
-        if weld == 1:
-            ja[3 + i, 3 + i] = wp.float64(1.0)
-            jb[3 + i, 3 + i] = wp.float64(-1.0)
-    return ja, jb
+def head(v: vec6d):
+    return wp.vec3d(v[0], v[1], v[2])
 
 
 @wp.func
-def switch_off_rotation(m: mat66d, rows: int, cols: int, diagonal: int):
-    """Zero the weld rows (rows = 1) and/or columns (cols = 1); put 1 on their diagonal when diagonal = 1."""
-    out = m
-    for i in range(3, 6):
-        for j in range(6):
-            if rows == 1:
-                out[i, j] = wp.float64(0.0)
-            if cols == 1:
-                out[j, i] = wp.float64(0.0)
-        if diagonal == 1:
-            out[i, i] = wp.float64(1.0)
+def tail(v: vec6d):
+    return wp.vec3d(v[3], v[4], v[5])
+
+
+@wp.func
+def from_blocks(tl: wp.mat33d, tr: wp.mat33d, bl: wp.mat33d, br: wp.mat33d):
+    """The 6x6 matrix [[tl, tr], [bl, br]]."""
+    out = mat66d()
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = tl[i, j]
+            out[i, 3 + j] = tr[i, j]
+            out[3 + i, j] = bl[i, j]
+            out[3 + i, 3 + j] = br[i, j]
     return out
 
 
+# --- the generalised inverse mass -------------------------------------------------------------------------------
+
+
 @wp.func
-def to6(a: wp.vec3d, b: wp.vec3d):
-    return vec6d(a[0], a[1], a[2], b[0], b[1], b[2])
+def inverse_mass_blocks(mass: wp.float64, inertia: wp.mat33d, moment: wp.vec3d):
+    """Blocks (lin, mix, rot) of W = [[M 1, -[s]x], [[s]x, I]]^-1 (s: the markers' first moment, kernels.rigid).
+
+    Schur complement on the (scalar) mass: rot = (I + [s]x [s]x / M)^-1, mix = [s]x rot / M,
+    lin = 1 / M - [s]x rot [s]x / M^2: one symmetric 3x3 inverse instead of a 6x6 one.
+    """
+    s = skew(moment)
+    inv_m = wp.float64(1.0) / mass
+    rot = spd_inverse3(inertia + s * s * inv_m)
+    sr = s * rot
+    lin = wp.identity(n=3, dtype=wp.float64) * inv_m - sr * s * (inv_m * inv_m)
+    return lin, sr * inv_m, rot
+
+
+@wp.func
+def apply_inverse_mass(w: InverseMass, a: int, lin_part: wp.vec3d, ang_part: wp.vec3d):
+    """W of sphere a times the generalised vector (lin_part, ang_part); returns (linear, angular)."""
+    mix = w.mix[a]
+    return w.lin[a] * lin_part + mix * ang_part, wp.transpose(mix) * lin_part + w.rot[a] * ang_part
+
+
+@wp.func
+def ball_block(lin: wp.mat33d, mix: wp.mat33d, rot: wp.mat33d, s1: wp.mat33d, s2: wp.mat33d):
+    """J1 W J2^T for ball rows J1 = [1, -S1], J2 = [1, -S2] on one sphere (S = [b]x of the rod): 3x3."""
+    return lin + mix * s2 - s1 * wp.transpose(mix) - s1 * (rot * s2)
+
+
+@wp.func
+def weld_block(lin: wp.mat33d, mix: wp.mat33d, rot: wp.mat33d, s1: wp.mat33d, s2: wp.mat33d):
+    """J1 W J2^T for weld rows J1 = [[1, -S1], [0, 1]], J2 = [[1, -S2], [0, 1]] on one sphere: 6x6."""
+    return from_blocks(ball_block(lin, mix, rot, s1, s2), mix - s1 * rot, wp.transpose(mix) + rot * s2, rot)
 
 
 @wp.func
@@ -131,103 +206,264 @@ def orientation_error(qa: wp.quatd, qb: wp.quatd, rel0: wp.quatd):
 
 
 @wp.func
-def solve_fibre(
-    f: int,
-    start: int,
-    joints: int,
-    joint0: int,
-    weld: int,
+def finish_sphere(
+    a: int,
+    impulse_lin: wp.vec3d,
+    impulse_ang: wp.vec3d,
     rhs_kind: int,
     dt: wp.float64,
-    beta: wp.float64,
+    w: InverseMass,
     position: wp.array(dtype=wp.vec3d),
+    velocity: wp.array(dtype=wp.vec3d),
+    angular_velocity: wp.array(dtype=wp.vec3d),
     orientation: wp.array(dtype=wp.quatd),
-    b_plus0: wp.array(dtype=wp.vec3d),
-    b_minus0: wp.array(dtype=wp.vec3d),
-    rel0: wp.array(dtype=wp.quatd),
-    w: wp.array(dtype=mat66d),
-    v: wp.array(dtype=vec6d),
-    ja_s: wp.array(dtype=mat66d),
-    jb_s: wp.array(dtype=mat66d),
-    d_s: wp.array(dtype=mat66d),
-    up_s: wp.array(dtype=mat66d),
-    y_s: wp.array(dtype=vec6d),
-    lam_s: wp.array(dtype=vec6d),
 ):
-    """Joint impulses of one fibre: (J W J^T) lambda = rhs, with rhs = -J v - beta g / dt (rhs_kind 0, velocity
-    level) or -error (rhs_kind 1, position projection). Writes lam_s for the fibre's joints."""
-    for k in range(joints):
-        a = start + k
-        bp = wp.quat_rotate(orientation[a], b_plus0[a])
-        bm = wp.quat_rotate(orientation[a + 1], b_minus0[a + 1])
-        ja, jb = joint_blocks(bp, bm, weld)
-        ja_s[joint0 + k] = ja
-        jb_s[joint0 + k] = jb
-        gap = position[a] + bp - position[a + 1] - bm
-        err = wp.vec3d(wp.float64(0.0))
-        if weld == 1:
-            err = -orientation_error(orientation[a], orientation[a + 1], rel0[a])
-        drift = to6(gap, err)
-        r = vec6d()
-        if rhs_kind == 0:
-            r = -(ja * v[a] + jb * v[a + 1]) - beta * drift / dt
-        else:
-            r = -drift
-        diag = ja * w[a] * wp.transpose(ja) + jb * w[a + 1] * wp.transpose(jb)
-        if weld == 0:
-            diag = switch_off_rotation(diag, 1, 1, 1)
-            for i in range(3, 6):
-                r[i] = wp.float64(0.0)
-        d_s[joint0 + k] = diag
-        y_s[joint0 + k] = r
-        if k + 1 < joints:
-            bp1 = wp.quat_rotate(orientation[a + 1], b_plus0[a + 1])
-            bm1 = wp.quat_rotate(orientation[a + 2], b_minus0[a + 2])
-            ja1, jb1 = joint_blocks(bp1, bm1, weld)
-            up = jb * w[a + 1] * wp.transpose(ja1)
-            if weld == 0:
-                up = switch_off_rotation(up, 1, 1, 0)
-            up_s[joint0 + k] = up
-    # block Thomas: forward elimination, back substitution
-    for k in range(1, joints):
-        up = up_s[joint0 + k - 1]
-        x = solve_columns(d_s[joint0 + k - 1], up)
-        d_s[joint0 + k] = d_s[joint0 + k] - wp.transpose(up) * x
-        y_s[joint0 + k] = y_s[joint0 + k] - wp.transpose(up) * cholesky_solve(d_s[joint0 + k - 1], y_s[joint0 + k - 1])
-    for kk in range(joints):
-        k = joints - 1 - kk
-        rhs = y_s[joint0 + k]
-        if k + 1 < joints:
-            rhs = rhs - up_s[joint0 + k] * lam_s[joint0 + k + 1]
-        lam = cholesky_solve(d_s[joint0 + k], rhs)
-        if weld == 0:
-            for i in range(3, 6):
-                lam[i] = wp.float64(0.0)
-        lam_s[joint0 + k] = lam
+    """Apply the generalised joint impulse J^T lambda of sphere a and move it.
+
+    rhs_kind 0 (velocity level): velocity holds the prediction; U += W J^T lambda, then x += dt U and q by dt
+    Omega. rhs_kind 1 (projection): x and q move by W J^T mu (one unit of time).
+    """
+    du, dom = apply_inverse_mass(w, a, impulse_lin, impulse_ang)
+    if rhs_kind == 0:
+        u = velocity[a] + du
+        om = angular_velocity[a] + dom
+        velocity[a] = u
+        angular_velocity[a] = om
+        position[a] = position[a] + dt * u
+        orientation[a] = rotate_quaternion(orientation[a], om, dt)
+    else:
+        position[a] = position[a] + du
+        orientation[a] = rotate_quaternion(orientation[a], dom, wp.float64(1.0))
+
+
+# --- the joint solves (one fibre, one thread) -------------------------------------------------------------------
 
 
 @wp.func
-def apply_impulses(
+def solve_ball_chain(
     start: int,
     joints: int,
     joint0: int,
-    w: wp.array(dtype=mat66d),
-    ja_s: wp.array(dtype=mat66d),
-    jb_s: wp.array(dtype=mat66d),
-    lam_s: wp.array(dtype=vec6d),
-    v: wp.array(dtype=vec6d),
+    rhs_kind: int,
+    dt: wp.float64,
+    beta: wp.float64,
+    force_scale: wp.float64,
+    b_plus0: wp.array(dtype=wp.vec3d),
+    b_minus0: wp.array(dtype=wp.vec3d),
+    w: InverseMass,
+    scratch: JointScratch,
+    position: wp.array(dtype=wp.vec3d),
+    velocity: wp.array(dtype=wp.vec3d),
+    angular_velocity: wp.array(dtype=wp.vec3d),
+    orientation: wp.array(dtype=wp.quatd),
+    joint_force: wp.array(dtype=vec6d),
 ):
-    """v += W J^T lambda for the fibre's spheres."""
+    """Ball-joint chain (joints >= 1): solve (J W J^T) lambda = rhs with 3x3 blocks, apply, move the spheres.
+
+    rhs = -J U - beta g / dt (rhs_kind 0, U the predicted velocities in velocity/angular_velocity; adds
+    force_scale lambda to joint_force) or -g (rhs_kind 1, the position projection). g: the joint gaps
+    x_k + b+_k - x_{k+1} - b-_{k+1}. Thomas: D'_k = D_k - U_{k-1}^T D'_{k-1}^-1 U_{k-1}, y_k likewise.
+    """
+    a = start
+    bp = wp.quat_rotate(orientation[a], b_plus0[a])
+    lin_a = w.lin[a]
+    mix_a = w.mix[a]
+    rot_a = w.rot[a]
+    x_a = position[a]
+    u_a = velocity[a]
+    om_a = angular_velocity[a]
+    # the previous joint's pivot inverse, coupling block and right-hand side (registers)
+    pivot_prev = wp.mat33d()
+    upper_prev = wp.mat33d()
+    y_prev = wp.vec3d()
     for k in range(joints):
         a = start + k
-        lam = lam_s[joint0 + k]
-        v[a] = v[a] + w[a] * (wp.transpose(ja_s[joint0 + k]) * lam)
-        v[a + 1] = v[a + 1] + w[a + 1] * (wp.transpose(jb_s[joint0 + k]) * lam)
+        b = a + 1
+        bm = wp.quat_rotate(orientation[b], b_minus0[b])
+        lin_b = w.lin[b]
+        mix_b = w.mix[b]
+        rot_b = w.rot[b]
+        x_b = position[b]
+        u_b = velocity[b]
+        om_b = angular_velocity[b]
+        sp = skew(bp)
+        sm = skew(bm)
+        gap = x_a + bp - x_b - bm
+        r = -gap
+        if rhs_kind == 0:
+            r = -((u_a + wp.cross(om_a, bp)) - (u_b + wp.cross(om_b, bm))) - beta * gap / dt
+        diag = ball_block(lin_a, mix_a, rot_a, sp, sp) + ball_block(lin_b, mix_b, rot_b, sm, sm)
+        if k > 0:
+            x = pivot_prev * upper_prev  # D'_{k-1}^-1 U_{k-1}
+            diag = diag - wp.transpose(upper_prev) * x
+            r = r - wp.transpose(x) * y_prev
+        pivot = spd_inverse3(diag)
+        j = joint0 + k
+        scratch.rod_plus[j] = bp
+        scratch.rod_minus[j] = bm
+        scratch.ball_pivot[j] = pivot
+        scratch.ball_rhs[j] = r
+        bp_next = wp.vec3d()
+        upper = wp.mat33d()
+        if k + 1 < joints:
+            # coupling to joint k+1 through sphere b: J_b,k W_b J_a,k+1^T with J_b = -[1, -[b-]x]
+            bp_next = wp.quat_rotate(orientation[b], b_plus0[b])
+            upper = -ball_block(lin_b, mix_b, rot_b, sm, skew(bp_next))
+            scratch.ball_upper[j] = upper
+        pivot_prev = pivot
+        upper_prev = upper
+        y_prev = r
+        bp = bp_next
+        lin_a = lin_b
+        mix_a = mix_b
+        rot_a = rot_b
+        x_a = x_b
+        u_a = u_b
+        om_a = om_b
+    # back substitution; sphere k+1 is final once lambda_k and lambda_{k+1} are known:
+    # J^T lambda there = [1; [b+]x] lambda_{k+1} - [1; [b-]x] lambda_k
+    lam_next = wp.vec3d()
+    bp_next = wp.vec3d()
+    for kk in range(joints):
+        k = joints - 1 - kk
+        j = joint0 + k
+        rhs = scratch.ball_rhs[j]
+        if k + 1 < joints:
+            rhs = rhs - scratch.ball_upper[j] * lam_next
+        lam = scratch.ball_pivot[j] * rhs
+        if rhs_kind == 0:
+            joint_force[j] = joint_force[j] + to6(lam, wp.vec3d()) * force_scale
+        bm = scratch.rod_minus[j]
+        p_lin = -lam
+        p_ang = -wp.cross(bm, lam)
+        if k + 1 < joints:
+            p_lin = lam_next - lam
+            p_ang = wp.cross(bp_next, lam_next) - wp.cross(bm, lam)
+        finish_sphere(start + k + 1, p_lin, p_ang, rhs_kind, dt, w, position, velocity, angular_velocity, orientation)
+        lam_next = lam
+        bp_next = scratch.rod_plus[j]
+    finish_sphere(start, lam_next, wp.cross(bp_next, lam_next), rhs_kind, dt, w, position, velocity,
+                  angular_velocity, orientation)
+
+
+@wp.func
+def solve_weld_chain(
+    start: int,
+    joints: int,
+    joint0: int,
+    rhs_kind: int,
+    dt: wp.float64,
+    beta: wp.float64,
+    force_scale: wp.float64,
+    b_plus0: wp.array(dtype=wp.vec3d),
+    b_minus0: wp.array(dtype=wp.vec3d),
+    rel0: wp.array(dtype=wp.quatd),
+    w: InverseMass,
+    scratch: JointScratch,
+    position: wp.array(dtype=wp.vec3d),
+    velocity: wp.array(dtype=wp.vec3d),
+    angular_velocity: wp.array(dtype=wp.vec3d),
+    orientation: wp.array(dtype=wp.quatd),
+    joint_force: wp.array(dtype=vec6d),
+):
+    """Welded chain (joints >= 1): as solve_ball_chain with 6x6 blocks, rows 3-5 the weld Omega_k = Omega_{k+1}
+    with the orientation error as drift. Each pivot is Cholesky-factored once."""
+    a = start
+    bp = wp.quat_rotate(orientation[a], b_plus0[a])
+    lin_a = w.lin[a]
+    mix_a = w.mix[a]
+    rot_a = w.rot[a]
+    x_a = position[a]
+    u_a = velocity[a]
+    om_a = angular_velocity[a]
+    q_a = orientation[a]
+    factor_prev = mat66d()
+    upper_prev = mat66d()
+    y_prev = vec6d()
+    for k in range(joints):
+        a = start + k
+        b = a + 1
+        q_b = orientation[b]
+        bm = wp.quat_rotate(q_b, b_minus0[b])
+        lin_b = w.lin[b]
+        mix_b = w.mix[b]
+        rot_b = w.rot[b]
+        x_b = position[b]
+        u_b = velocity[b]
+        om_b = angular_velocity[b]
+        sp = skew(bp)
+        sm = skew(bm)
+        drift = to6(x_a + bp - x_b - bm, -orientation_error(q_a, q_b, rel0[a]))
+        r = -drift
+        if rhs_kind == 0:
+            r = -to6((u_a + wp.cross(om_a, bp)) - (u_b + wp.cross(om_b, bm)), om_a - om_b) - beta * drift / dt
+        diag = weld_block(lin_a, mix_a, rot_a, sp, sp) + weld_block(lin_b, mix_b, rot_b, sm, sm)
+        if k > 0:
+            x = cholesky_apply_columns(factor_prev, upper_prev)  # D'_{k-1}^-1 U_{k-1}
+            diag = diag - wp.transpose(upper_prev) * x
+            r = r - wp.transpose(x) * y_prev
+        factor = cholesky_factor(diag)
+        j = joint0 + k
+        scratch.rod_plus[j] = bp
+        scratch.rod_minus[j] = bm
+        scratch.weld_factor[j] = factor
+        scratch.weld_rhs[j] = r
+        bp_next = wp.vec3d()
+        upper = mat66d()
+        if k + 1 < joints:
+            bp_next = wp.quat_rotate(q_b, b_plus0[b])
+            upper = -weld_block(lin_b, mix_b, rot_b, sm, skew(bp_next))
+            scratch.weld_upper[j] = upper
+        factor_prev = factor
+        upper_prev = upper
+        y_prev = r
+        bp = bp_next
+        lin_a = lin_b
+        mix_a = mix_b
+        rot_a = rot_b
+        x_a = x_b
+        u_a = u_b
+        om_a = om_b
+        q_a = q_b
+    # back substitution; J^T lambda on sphere k+1 = [[1, 0], [[b+]x, 1]] lambda_{k+1} - [[1, 0], [[b-]x, 1]] lambda_k
+    lam_next = vec6d()
+    bp_next = wp.vec3d()
+    for kk in range(joints):
+        k = joints - 1 - kk
+        j = joint0 + k
+        rhs = scratch.weld_rhs[j]
+        if k + 1 < joints:
+            rhs = rhs - scratch.weld_upper[j] * lam_next
+        lam = cholesky_apply(scratch.weld_factor[j], rhs)
+        if rhs_kind == 0:
+            joint_force[j] = joint_force[j] + lam * force_scale
+        bm = scratch.rod_minus[j]
+        f = head(lam)
+        p_lin = -f
+        p_ang = -(wp.cross(bm, f) + tail(lam))
+        if k + 1 < joints:
+            f_next = head(lam_next)
+            p_lin = f_next - f
+            p_ang = (wp.cross(bp_next, f_next) + tail(lam_next)) - (wp.cross(bm, f) + tail(lam))
+        finish_sphere(start + k + 1, p_lin, p_ang, rhs_kind, dt, w, position, velocity, angular_velocity, orientation)
+        lam_next = lam
+        bp_next = scratch.rod_plus[j]
+    f0 = head(lam_next)
+    finish_sphere(start, f0, wp.cross(bp_next, f0) + tail(lam_next), rhs_kind, dt, w, position, velocity,
+                  angular_velocity, orientation)
+
+
+# --- the kernel -------------------------------------------------------------------------------------------------
 
 
 @functools.cache
-def advance_fibres_kernel(contacts: bool):
-    """The fibre sub-step kernel; with contacts it adds a per-sphere contact force to the loads (kernels.contact)."""
+def advance_fibres_kernel(contacts: bool, ball: bool = True, weld: bool = True):
+    """The fibre sub-step kernel.
+
+    contacts: add a per-sphere contact force to the loads (kernels.contact). ball / weld: compile the solver of
+    ball-joint fibres (flexible, bending; also joint-less single spheres) / of welded (stiff) fibres; a fibre of
+    a kind not compiled is left unsolved, so pass both for a mixed set (warpfibre.fibre_device picks).
+    """
 
     @wp.kernel(enable_backward=False, module="unique")
     def advance_fibres(
@@ -256,14 +492,8 @@ def advance_fibres_kernel(contacts: bool):
         velocity: wp.array(dtype=wp.vec3d),
         angular_velocity: wp.array(dtype=wp.vec3d),
         orientation: wp.array(dtype=wp.quatd),
-        w: wp.array(dtype=mat66d),
-        v: wp.array(dtype=vec6d),
-        ja_s: wp.array(dtype=mat66d),
-        jb_s: wp.array(dtype=mat66d),
-        d_s: wp.array(dtype=mat66d),
-        up_s: wp.array(dtype=mat66d),
-        y_s: wp.array(dtype=vec6d),
-        lam_s: wp.array(dtype=vec6d),
+        w: InverseMass,
+        scratch: JointScratch,
         joint_force: wp.array(dtype=vec6d),
     ):
         """Advance the spheres of each fibre by dt in `substeps` symplectic-Euler sub-steps with the joints enforced.
@@ -273,107 +503,62 @@ def advance_fibres_kernel(contacts: bool):
         sub-step, after being zeroed when reset = 1: one launch of all sub-steps (average_over = substeps) or one
         launch per sub-step (substeps = 1, average_over = the sub-steps of the lattice step, reset on the first)
         both give the average over the lattice step. contact_force (S,): added to load_force in the contacts
-        variant, not read otherwise. Launch dim: F.
+        variant, not read otherwise. w (S,) and scratch (J,): solver scratch. Within a sub-step velocity and
+        angular_velocity first hold the unconstrained prediction. Launch dim: F.
         """
         f = wp.tid()
         s0 = start[f]
         n = length[f]
         joints = n - 1
         j0 = joint_offset[f]
-        weld = int(0)
-        if joint_type[f] == STIFF:
-            weld = 1
+        welded = joint_type[f] == STIFF
+        bending = joint_type[f] == BENDING
         dts = dt / wp.float64(substeps)
+        force_scale = wp.float64(1.0) / (dts * wp.float64(average_over))
         for m in range(n):
-            w[s0 + m] = inverse_mass(mass[s0 + m], inertia[s0 + m], moment[s0 + m])
+            lin, mix, rot = inverse_mass_blocks(mass[s0 + m], inertia[s0 + m], moment[s0 + m])
+            w.lin[s0 + m] = lin
+            w.mix[s0 + m] = mix
+            w.rot[s0 + m] = rot
         if reset == 1:
             for k in range(joints):
                 joint_force[j0 + k] = vec6d()
+        gamma = bending_stiffness[f]
+        rod = rod_length[f]
         for _sub in range(substeps):
-            # bending torques and the unconstrained prediction
+            # bending torques (joint k: gamma e1 x e2 on sphere k, its opposite on k+1) and the prediction
+            bend_prev = wp.vec3d()
             for m in range(n):
                 a = s0 + m
-                torque = load_torque[a]
-                if joint_type[f] == BENDING:
-                    j = rod_length[f]
-                    if m + 1 < n:
-                        e1 = wp.quat_rotate(orientation[a], b_plus0[a]) / j
-                        e2 = -wp.quat_rotate(orientation[a + 1], b_minus0[a + 1]) / j
-                        torque += bending_stiffness[f] * wp.cross(e1, e2)
-                    if m > 0:
-                        e1 = wp.quat_rotate(orientation[a - 1], b_plus0[a - 1]) / j
-                        e2 = -wp.quat_rotate(orientation[a], b_minus0[a]) / j
-                        torque -= bending_stiffness[f] * wp.cross(e1, e2)
+                bend = wp.vec3d()
+                bend_next = wp.vec3d()
+                if bending and m + 1 < n:
+                    e1 = wp.quat_rotate(orientation[a], b_plus0[a]) / rod
+                    e2 = -wp.quat_rotate(orientation[a + 1], b_minus0[a + 1]) / rod
+                    bend_next = gamma * wp.cross(e1, e2)
+                    bend = bend_next
+                if bending and m > 0:
+                    bend = bend - bend_prev
+                bend_prev = bend_next
                 force = load_force[a]
                 if wp.static(contacts):
                     force += contact_force[a]
-                v[a] = to6(velocity[a], angular_velocity[a]) + dts * (w[a] * to6(force, torque))
-            if joints > 0:
-                solve_fibre(
-                    f,
-                    s0,
-                    joints,
-                    j0,
-                    weld,
-                    0,
-                    dts,
-                    beta,
-                    position,
-                    orientation,
-                    b_plus0,
-                    b_minus0,
-                    rel0,
-                    w,
-                    v,
-                    ja_s,
-                    jb_s,
-                    d_s,
-                    up_s,
-                    y_s,
-                    lam_s,
-                )
-                apply_impulses(s0, joints, j0, w, ja_s, jb_s, lam_s, v)
-                for k in range(joints):
-                    joint_force[j0 + k] = joint_force[j0 + k] + lam_s[j0 + k] / (dts * wp.float64(average_over))
-            for m in range(n):
-                a = s0 + m
-                u = wp.vec3d(v[a][0], v[a][1], v[a][2])
-                om = wp.vec3d(v[a][3], v[a][4], v[a][5])
-                velocity[a] = u
-                angular_velocity[a] = om
-                position[a] = position[a] + dts * u
-                orientation[a] = rotate_quaternion(orientation[a], om, dts)
-            if projection == 1 and joints > 0:
-                solve_fibre(
-                    f,
-                    s0,
-                    joints,
-                    j0,
-                    weld,
-                    1,
-                    dts,
-                    beta,
-                    position,
-                    orientation,
-                    b_plus0,
-                    b_minus0,
-                    rel0,
-                    w,
-                    v,
-                    ja_s,
-                    jb_s,
-                    d_s,
-                    up_s,
-                    y_s,
-                    lam_s,
-                )
+                du, dom = apply_inverse_mass(w, a, force, load_torque[a] + bend)
+                velocity[a] = velocity[a] + dts * du
+                angular_velocity[a] = angular_velocity[a] + dts * dom
+            if joints == 0:
                 for m in range(n):
-                    v[s0 + m] = vec6d()
-                apply_impulses(s0, joints, j0, w, ja_s, jb_s, lam_s, v)
-                for m in range(n):
-                    a = s0 + m
-                    position[a] = position[a] + wp.vec3d(v[a][0], v[a][1], v[a][2])
-                    spin = wp.vec3d(v[a][3], v[a][4], v[a][5])
-                    orientation[a] = rotate_quaternion(orientation[a], spin, wp.float64(1.0))
+                    finish_sphere(s0 + m, wp.vec3d(), wp.vec3d(), 0, dts, w, position, velocity, angular_velocity,
+                                  orientation)
+                continue
+            for rhs_kind in range(1 + projection):
+                if wp.static(weld):
+                    if welded:
+                        solve_weld_chain(s0, joints, j0, rhs_kind, dts, beta, force_scale, b_plus0, b_minus0, rel0, w,
+                                         scratch, position, velocity, angular_velocity, orientation, joint_force)
+                if wp.static(ball):
+                    if not welded:
+                        solve_ball_chain(s0, joints, j0, rhs_kind, dts, beta, force_scale, b_plus0, b_minus0, w,
+                                         scratch, position, velocity, angular_velocity, orientation, joint_force)
 
     return advance_fibres

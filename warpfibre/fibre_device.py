@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .fibres import FibreSet, StepResult
+from .fibres import JOINT_TYPES, FibreSet, StepResult
 from .fluid import wp
 from .kernels import fibres as kf
 
@@ -43,12 +43,23 @@ class DeviceFibres:
         self.b_minus0 = arr(fibres.b_minus0, wp.vec3d)
         self.rel0 = arr(fibres.relative_orientation0, wp.quatd)
         n_j = max(self.joint_count, 1)
-        self.w = wp.zeros(sphere_count, dtype=kf.mat66d, device=device)
-        self.v = wp.zeros(sphere_count, dtype=kf.vec6d, device=device)
-        self.scratch = [wp.zeros(n_j, dtype=kf.mat66d, device=device) for _ in range(4)]
-        self.y = wp.zeros(n_j, dtype=kf.vec6d, device=device)
-        self.lam = wp.zeros(n_j, dtype=kf.vec6d, device=device)
-        self.joint_force = wp.zeros(n_j, dtype=kf.vec6d, device=device)
+        # compile only the joint solvers this set needs (kernels.fibres.advance_fibres_kernel)
+        stiff = fibres.joint_type == JOINT_TYPES.index("stiff")
+        self.ball, self.weld = bool((~stiff).any()), bool(stiff.any())
+        n_ball, n_weld = (n_j if self.ball else 1), (n_j if self.weld else 1)
+
+        def zeros(count, dtype):
+            return wp.zeros(count, dtype=dtype, device=device)
+
+        self.w = kf.InverseMass()
+        self.w.lin, self.w.mix, self.w.rot = (zeros(sphere_count, wp.mat33d) for _ in range(3))
+        self.scratch = kf.JointScratch()
+        self.scratch.rod_plus, self.scratch.rod_minus = zeros(n_j, wp.vec3d), zeros(n_j, wp.vec3d)
+        self.scratch.ball_pivot, self.scratch.ball_upper = zeros(n_ball, wp.mat33d), zeros(n_ball, wp.mat33d)
+        self.scratch.ball_rhs = zeros(n_ball, wp.vec3d)
+        self.scratch.weld_factor, self.scratch.weld_upper = zeros(n_weld, kf.mat66d), zeros(n_weld, kf.mat66d)
+        self.scratch.weld_rhs = zeros(n_weld, kf.vec6d)
+        self.joint_force = zeros(n_j, kf.vec6d)
 
     def advance(
         self,
@@ -75,10 +86,9 @@ class DeviceFibres:
         contact_force: (S,) vec3d added to load_force (None: the kernel without contacts). average_over: the
         sub-steps the joint forces are averaged over (default: substeps); reset: zero the joint forces first.
         """
-        ja, jb, d, up = self.scratch
         with_contacts = contact_force is not None
         wp.launch(
-            kf.advance_fibres_kernel(with_contacts),
+            kf.advance_fibres_kernel(with_contacts, self.ball, self.weld),
             dim=self.fibres.count,
             device=self.device,
             inputs=[
@@ -108,13 +118,7 @@ class DeviceFibres:
                 angular_velocity,
                 orientation,
                 self.w,
-                self.v,
-                ja,
-                jb,
-                d,
-                up,
-                self.y,
-                self.lam,
+                self.scratch,
                 self.joint_force,
             ],
         )
