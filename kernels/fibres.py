@@ -279,7 +279,11 @@ def solve_ball_chain(
     for k in range(joints):
         a = start + k
         b = a + 1
-        bm = wp.quat_rotate(orientation[b], b_minus0[b])
+        # every load of the iteration before its first store: the stores may alias later loads, so the compiler
+        # keeps that order, and grouped loads cost one memory latency per joint instead of several
+        q_b = orientation[b]
+        bp0_b = b_plus0[b]
+        bm = wp.quat_rotate(q_b, b_minus0[b])
         lin_b = w.lin[b]
         mix_b = w.mix[b]
         rot_b = w.rot[b]
@@ -307,7 +311,7 @@ def solve_ball_chain(
         upper = wp.mat33d()
         if k + 1 < joints:
             # coupling to joint k+1 through sphere b: J_b,k W_b J_a,k+1^T with J_b = -[1, -[b-]x]
-            bp_next = wp.quat_rotate(orientation[b], b_plus0[b])
+            bp_next = wp.quat_rotate(q_b, bp0_b)
             upper = -ball_block(lin_b, mix_b, rot_b, sm, skew(bp_next))
             scratch.ball_upper[j] = upper
         pivot_prev = pivot
@@ -327,21 +331,24 @@ def solve_ball_chain(
     for kk in range(joints):
         k = joints - 1 - kk
         j = joint0 + k
+        # loads first; finish_sphere loads before it stores and the joint force is stored last (see above)
         rhs = scratch.ball_rhs[j]
+        pivot = scratch.ball_pivot[j]
+        bm = scratch.rod_minus[j]
+        bp = scratch.rod_plus[j]
         if k + 1 < joints:
             rhs = rhs - scratch.ball_upper[j] * lam_next
-        lam = scratch.ball_pivot[j] * rhs
-        if rhs_kind == 0:
-            joint_force[j] = joint_force[j] + to6(lam, wp.vec3d()) * force_scale
-        bm = scratch.rod_minus[j]
+        lam = pivot * rhs
         p_lin = -lam
         p_ang = -wp.cross(bm, lam)
         if k + 1 < joints:
             p_lin = lam_next - lam
             p_ang = wp.cross(bp_next, lam_next) - wp.cross(bm, lam)
         finish_sphere(start + k + 1, p_lin, p_ang, rhs_kind, dt, w, position, velocity, angular_velocity, orientation)
+        if rhs_kind == 0:
+            joint_force[j] = joint_force[j] + to6(lam, wp.vec3d()) * force_scale
         lam_next = lam
-        bp_next = scratch.rod_plus[j]
+        bp_next = bp
     finish_sphere(start, lam_next, wp.cross(bp_next, lam_next), rhs_kind, dt, w, position, velocity,
                   angular_velocity, orientation)
 
@@ -383,7 +390,8 @@ def solve_weld_chain(
     for k in range(joints):
         a = start + k
         b = a + 1
-        q_b = orientation[b]
+        q_b = orientation[b]  # loads first, as in solve_ball_chain
+        bp0_b = b_plus0[b]
         bm = wp.quat_rotate(q_b, b_minus0[b])
         lin_b = w.lin[b]
         mix_b = w.mix[b]
@@ -411,7 +419,7 @@ def solve_weld_chain(
         bp_next = wp.vec3d()
         upper = mat66d()
         if k + 1 < joints:
-            bp_next = wp.quat_rotate(q_b, b_plus0[b])
+            bp_next = wp.quat_rotate(q_b, bp0_b)
             upper = -weld_block(lin_b, mix_b, rot_b, sm, skew(bp_next))
             scratch.weld_upper[j] = upper
         factor_prev = factor
@@ -431,13 +439,13 @@ def solve_weld_chain(
     for kk in range(joints):
         k = joints - 1 - kk
         j = joint0 + k
-        rhs = scratch.weld_rhs[j]
+        rhs = scratch.weld_rhs[j]  # loads first, as in solve_ball_chain
+        factor = scratch.weld_factor[j]
+        bm = scratch.rod_minus[j]
+        bp = scratch.rod_plus[j]
         if k + 1 < joints:
             rhs = rhs - scratch.weld_upper[j] * lam_next
-        lam = cholesky_apply(scratch.weld_factor[j], rhs)
-        if rhs_kind == 0:
-            joint_force[j] = joint_force[j] + lam * force_scale
-        bm = scratch.rod_minus[j]
+        lam = cholesky_apply(factor, rhs)
         f = head(lam)
         p_lin = -f
         p_ang = -(wp.cross(bm, f) + tail(lam))
@@ -446,8 +454,10 @@ def solve_weld_chain(
             p_lin = f_next - f
             p_ang = (wp.cross(bp_next, f_next) + tail(lam_next)) - (wp.cross(bm, f) + tail(lam))
         finish_sphere(start + k + 1, p_lin, p_ang, rhs_kind, dt, w, position, velocity, angular_velocity, orientation)
+        if rhs_kind == 0:
+            joint_force[j] = joint_force[j] + lam * force_scale
         lam_next = lam
-        bp_next = scratch.rod_plus[j]
+        bp_next = bp
     f0 = head(lam_next)
     finish_sphere(start, f0, wp.cross(bp_next, f0) + tail(lam_next), rhs_kind, dt, w, position, velocity,
                   angular_velocity, orientation)
