@@ -8,8 +8,8 @@ work), so the solver is written for short dependency chains rather than generali
 * Ball joints (flexible, bending) have three active rows; their blocks are 3x3 throughout (Jacobian rows
   [1, -[b]x] on each side), and each Thomas pivot is inverted once in closed form (symmetric adjugate). The NumPy
   reference carries 6x6 blocks with the rotational rows switched off; in exact arithmetic the two are the same.
-* Welds (stiff) keep 6x6 blocks; each pivot is Cholesky-factored once and the factor is reused for the coupling
-  block's columns, the right-hand side and the back substitution.
+* Welds (stiff) keep 6x6 blocks; each pivot is inverted once, by its 3x3 blocks (spd_inverse6), and the inverse
+  serves the coupling block, the right-hand side and the back substitution.
 * The forward elimination carries the previous pivot, coupling block and right-hand side in registers; only
   what the back substitution needs is written to the per-joint scratch. The back substitution applies each
   sphere's impulse and (velocity level) integrates the sphere as soon as both of its joints are solved.
@@ -49,8 +49,8 @@ class JointScratch:
 
     rod_plus, rod_minus: world rods b+ of the joint's first sphere and b- of its second (lattice lengths).
     Ball joints: ball_pivot the inverse Thomas pivot D'^-1, ball_upper the coupling block to the next joint,
-    ball_rhs the eliminated right-hand side (3x3, 3x3, 3). Welds: weld_factor the Cholesky factor of D' (with
-    1 / L_ii on the diagonal), weld_upper and weld_rhs (6x6, 6x6, 6). Arrays of a joint kind a fibre set lacks
+    ball_rhs the eliminated right-hand side (3x3, 3x3, 3). Welds: weld_pivot, weld_upper and weld_rhs likewise
+    (6x6, 6x6, 6). Arrays of a joint kind a fibre set lacks
     may have length 1.
     """
 
@@ -59,7 +59,7 @@ class JointScratch:
     ball_pivot: wp.array(dtype=wp.mat33d)
     ball_upper: wp.array(dtype=wp.mat33d)
     ball_rhs: wp.array(dtype=wp.vec3d)
-    weld_factor: wp.array(dtype=mat66d)
+    weld_pivot: wp.array(dtype=mat66d)
     weld_upper: wp.array(dtype=mat66d)
     weld_rhs: wp.array(dtype=vec6d)
 
@@ -81,53 +81,23 @@ def spd_inverse3(a: wp.mat33d):
 
 
 @wp.func
-def cholesky_factor(a: mat66d):
-    """Lower Cholesky factor L of a symmetric positive definite a = L L^T, with 1 / L_ii stored on the diagonal
-    so that cholesky_apply multiplies instead of dividing. Factor once, apply to many right-hand sides."""
-    lower = mat66d()
-    for i in range(6):
-        for j in range(i + 1):
-            total = a[i, j]
-            for k in range(j):
-                total -= lower[i, k] * lower[j, k]
-            if i == j:
-                lower[i, i] = wp.float64(1.0) / wp.sqrt(total)
-            else:
-                lower[i, j] = total * lower[j, j]
-    return lower
-
-
-@wp.func
-def cholesky_apply(lower: mat66d, b: vec6d):
-    """a^-1 b from the factor of cholesky_factor (forward then backward substitution)."""
-    y = vec6d()
-    for i in range(6):
-        total = b[i]
-        for k in range(i):
-            total -= lower[i, k] * y[k]
-        y[i] = total * lower[i, i]
-    x = vec6d()
-    for ii in range(6):
-        i = 5 - ii
-        total = y[i]
-        for k in range(i + 1, 6):
-            total -= lower[k, i] * x[k]
-        x[i] = total * lower[i, i]
-    return x
-
-
-@wp.func
-def cholesky_apply_columns(lower: mat66d, b: mat66d):
-    """a^-1 b, column by column, from one factor."""
-    out = mat66d()
-    for c in range(6):
-        col = vec6d()
-        for r in range(6):
-            col[r] = b[r, c]
-        x = cholesky_apply(lower, col)
-        for r in range(6):
-            out[r, c] = x[r]
-    return out
+def spd_inverse6(a: mat66d):
+    """Inverse of a symmetric positive definite 6x6 matrix [[P, Q], [Q^T, R]] by its 3x3 blocks (Schur complement
+    on R): with T = Q R^-1 and S = P - T Q^T, a^-1 = [[S^-1, -S^-1 T], [-(S^-1 T)^T, R^-1 + T^T S^-1 T]]. Two
+    closed-form 3x3 inverses and independent 3x3 products: shorter dependency chains than a 6x6 Cholesky."""
+    p = wp.mat33d()
+    q = wp.mat33d()
+    r = wp.mat33d()
+    for i in range(3):
+        for j in range(3):
+            p[i, j] = a[i, j]
+            q[i, j] = a[i, 3 + j]
+            r[i, j] = a[3 + i, 3 + j]
+    r_inv = spd_inverse3(r)
+    t = q * r_inv
+    s_inv = spd_inverse3(p - t * wp.transpose(q))
+    st = -(s_inv * t)
+    return from_blocks(s_inv, st, wp.transpose(st), r_inv - wp.transpose(t) * st)
 
 
 @wp.func
@@ -374,7 +344,7 @@ def solve_weld_chain(
     joint_force: wp.array(dtype=vec6d),
 ):
     """Welded chain (joints >= 1): as solve_ball_chain with 6x6 blocks, rows 3-5 the weld Omega_k = Omega_{k+1}
-    with the orientation error as drift. Each pivot is Cholesky-factored once."""
+    with the orientation error as drift. Each pivot is inverted once (spd_inverse6)."""
     a = start
     bp = wp.quat_rotate(orientation[a], b_plus0[a])
     lin_a = w.lin[a]
@@ -384,7 +354,7 @@ def solve_weld_chain(
     u_a = velocity[a]
     om_a = angular_velocity[a]
     q_a = orientation[a]
-    factor_prev = mat66d()
+    pivot_prev = mat66d()
     upper_prev = mat66d()
     y_prev = vec6d()
     for k in range(joints):
@@ -407,14 +377,14 @@ def solve_weld_chain(
             r = -to6((u_a + wp.cross(om_a, bp)) - (u_b + wp.cross(om_b, bm)), om_a - om_b) - beta * drift / dt
         diag = weld_block(lin_a, mix_a, rot_a, sp, sp) + weld_block(lin_b, mix_b, rot_b, sm, sm)
         if k > 0:
-            x = cholesky_apply_columns(factor_prev, upper_prev)  # D'_{k-1}^-1 U_{k-1}
+            x = pivot_prev * upper_prev  # D'_{k-1}^-1 U_{k-1}
             diag = diag - wp.transpose(upper_prev) * x
             r = r - wp.transpose(x) * y_prev
-        factor = cholesky_factor(diag)
+        pivot = spd_inverse6(diag)
         j = joint0 + k
         scratch.rod_plus[j] = bp
         scratch.rod_minus[j] = bm
-        scratch.weld_factor[j] = factor
+        scratch.weld_pivot[j] = pivot
         scratch.weld_rhs[j] = r
         bp_next = wp.vec3d()
         upper = mat66d()
@@ -422,7 +392,7 @@ def solve_weld_chain(
             bp_next = wp.quat_rotate(q_b, bp0_b)
             upper = -weld_block(lin_b, mix_b, rot_b, sm, skew(bp_next))
             scratch.weld_upper[j] = upper
-        factor_prev = factor
+        pivot_prev = pivot
         upper_prev = upper
         y_prev = r
         bp = bp_next
@@ -440,12 +410,12 @@ def solve_weld_chain(
         k = joints - 1 - kk
         j = joint0 + k
         rhs = scratch.weld_rhs[j]  # loads first, as in solve_ball_chain
-        factor = scratch.weld_factor[j]
+        pivot = scratch.weld_pivot[j]
         bm = scratch.rod_minus[j]
         bp = scratch.rod_plus[j]
         if k + 1 < joints:
             rhs = rhs - scratch.weld_upper[j] * lam_next
-        lam = cholesky_apply(factor, rhs)
+        lam = pivot * rhs
         f = head(lam)
         p_lin = -f
         p_ang = -(wp.cross(bm, f) + tail(lam))

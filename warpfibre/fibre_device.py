@@ -57,7 +57,7 @@ class DeviceFibres:
         self.scratch.rod_plus, self.scratch.rod_minus = zeros(n_j, wp.vec3d), zeros(n_j, wp.vec3d)
         self.scratch.ball_pivot, self.scratch.ball_upper = zeros(n_ball, wp.mat33d), zeros(n_ball, wp.mat33d)
         self.scratch.ball_rhs = zeros(n_ball, wp.vec3d)
-        self.scratch.weld_factor, self.scratch.weld_upper = zeros(n_weld, kf.mat66d), zeros(n_weld, kf.mat66d)
+        self.scratch.weld_pivot, self.scratch.weld_upper = zeros(n_weld, kf.mat66d), zeros(n_weld, kf.mat66d)
         self.scratch.weld_rhs = zeros(n_weld, kf.vec6d)
         self.joint_force = zeros(n_j, kf.vec6d)
 
