@@ -1,12 +1,13 @@
 #!/usr/bin/env bash
 # The measurements behind docs/PERFORMANCE.md and docs/VALIDATION.md, in one go on a GPU machine.
 # Usage (Warp and this package on PYTHONPATH, results under $OUT):  bash docs/measure-gpu.sh [what ...]
-# what: bench (lbm, spheres, fibres, turbulence), sphere, doublet, contacts, turbulence (validate); default: all.
+# what: bench (lbm, spheres, fibres, turbulence), fibrekernel (the fibre kernel alone), sphere, doublet, contacts,
+# turbulence (validate); default: all.
 set -u
 out=${OUT:-runs/gpu}
 mkdir -p "$out"
 py() { python3 -m warpfibre "$@"; }
-what=${*:-bench sphere doublet contacts turbulence}
+what=${*:-bench fibrekernel sphere doublet contacts turbulence}
 nvidia-smi --query-gpu=name,memory.total,clocks.max.memory --format=csv > "$out/gpu.txt" 2>&1
 for w in $what; do
   case $w in
@@ -15,6 +16,8 @@ for w in $what; do
         py bench spheres --sizes 128 --count 6 --radius 6 --out "$out"
         py bench fibres --sizes 128 --count 1,10,100 --radius 6 --out "$out"
         py bench turbulence --sizes 128 --out "$out"; } 2>&1 | tee "$out/bench.txt" ;;
+    fibrekernel)
+      python3 docs/time_fibre_kernel.py cuda:0 2>&1 | tee "$out/fibre-kernel.txt" ;;
     sphere|doublet|turbulence|contacts)
       py validate "$w" --out "$out" 2>&1 | tee "$out/validate-$w.txt" ;;
   esac

@@ -11,7 +11,8 @@ Notation (per fibre, spheres m = 0..N-1, joints k = 0..N-2 linking spheres k and
 The velocity-level constraints J V = rhs give per fibre a block-tridiagonal, symmetric positive definite
 system (J W J^T) lambda = -J V~ - beta g / dt for the joint impulses lambda, W the inverse (effective)
 mass of each sphere. Blocks are 6x6 for every joint; a ball joint's rotational rows are switched off
-(identity, zero right-hand side), so one solver serves all joint types. Solved by block Thomas.
+(identity, zero right-hand side), so one solver serves all joint types. Solved by block Thomas. (The device
+kernel, kernels.fibres, solves ball joints with 3x3 blocks instead: the same system in exact arithmetic.)
 
 Arrays: S spheres in total, fibre f owns spheres start[f] .. start[f] + length[f] - 1; F fibres; K = the
 largest joint count; quaternions are (x, y, z, w), body to world.
