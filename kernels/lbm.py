@@ -282,12 +282,15 @@ def equilibrium_init_kernel(has_force_field: bool):
 @wp.kernel(enable_backward=False)
 def field_totals(density: wp.array3d(dtype=wp.float32), velocity: wp.array3d(dtype=wp.vec3), nx: int,
                  totals: wp.array2d(dtype=wp.float64), speed_max: wp.array(dtype=wp.float32),
-                 nonfinite: wp.array(dtype=wp.int32)):
-    """Per-scene float64 sums of mass, momentum and kinetic energy, the largest speed, non-finite count.
+                 nonfinite: wp.array(dtype=wp.int32), density_min: wp.array(dtype=wp.float32),
+                 density_max: wp.array(dtype=wp.float32)):
+    """Per-scene float64 sums of mass, momentum and kinetic energy, the largest speed, non-finite count, and the
+    density range of the finite nodes.
 
     One thread per (b, x, z) walks y, so neighbouring threads read neighbouring addresses.
     totals: (B, 5) float64 accumulated (mass, px, py, pz, kinetic energy); zero it first.
     speed_max: (B,) float32, atomic max of |u|; nonfinite: (B,) int32 count of non-finite nodes.
+    density_min, density_max: (B,) float32 atomic min / max of rho; fill them with +inf / -inf first.
     Launch dim: (B, nx, nz).
     """
     b, x, z = wp.tid()
@@ -298,6 +301,8 @@ def field_totals(density: wp.array3d(dtype=wp.float32), velocity: wp.array3d(dty
     pz = wp.float64(0.0)
     energy = wp.float64(0.0)
     vmax = float(0.0)
+    rmin = float(1.0e30)
+    rmax = float(-1.0e30)
     bad = int(0)
     for y in range(density.shape[1]):
         rho = density[xg, y, z]
@@ -311,6 +316,8 @@ def field_totals(density: wp.array3d(dtype=wp.float32), velocity: wp.array3d(dty
             pz += r * wp.float64(u[2])
             energy += wp.float64(0.5) * r * wp.float64(speed2)
             vmax = wp.max(vmax, wp.sqrt(speed2))
+            rmin = wp.min(rmin, rho)
+            rmax = wp.max(rmax, rho)
         else:
             bad += 1
     wp.atomic_add(totals, b, 0, mass)
@@ -319,5 +326,7 @@ def field_totals(density: wp.array3d(dtype=wp.float32), velocity: wp.array3d(dty
     wp.atomic_add(totals, b, 3, pz)
     wp.atomic_add(totals, b, 4, energy)
     wp.atomic_max(speed_max, b, vmax)
+    wp.atomic_min(density_min, b, rmin)
+    wp.atomic_max(density_max, b, rmax)
     if bad > 0:
         wp.atomic_add(nonfinite, b, bad)

@@ -240,7 +240,7 @@ def two_sphere_scene(contacts: dict | None, gap: float = 0.3, **spheres):
 def test_scene_with_contacts_keeps_spheres_apart_in_fluid(device):
     """Two free spheres driven into each other in fluid: without [contacts] they overlap, with it they do not;
     the scene without [contacts] builds no contact code."""
-    from warpfibre.simulation import Simulation
+    from warpfibre.simulation import Simulation, UnstableRunError
 
     gaps = {}
     for contacts in (None, {"max_approach_speed": 0.03}):
@@ -252,7 +252,11 @@ def test_scene_with_contacts_keeps_spheres_apart_in_fluid(device):
             sim.advance(5)
             x = sim.spheres.state()["position"]
             smallest = min(smallest, np.linalg.norm(x[1] - x[0]) - 6.0)
-        sim.check_health(sim.diagnostics())
+        if contacts is None:  # the health check stops a run whose spheres overlap (issue #9)
+            with pytest.raises(UnstableRunError, match="overlap by .* add a \\[contacts\\] section"):
+                sim.check_health(sim.diagnostics())
+        else:
+            sim.check_health(sim.diagnostics())
         gaps[contacts is None] = smallest
         if contacts is None:
             assert sim.spheres.particles is None

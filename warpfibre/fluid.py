@@ -64,6 +64,8 @@ class Fluid:
         self._totals = wp.zeros((self.batch, 5), dtype=wp.float64, device=device)
         self._speed_max = wp.zeros(self.batch, dtype=wp.float32, device=device)
         self._nonfinite = wp.zeros(self.batch, dtype=wp.int32, device=device)
+        self._density_min = wp.zeros(self.batch, dtype=wp.float32, device=device)
+        self._density_max = wp.zeros(self.batch, dtype=wp.float32, device=device)
         self._omega_plus = wp.zeros(self.batch, dtype=wp.float32, device=device)
         self._omega_minus = wp.zeros(self.batch, dtype=wp.float32, device=device)
         self._body_force = wp.zeros(self.batch, dtype=wp.vec3, device=device)
@@ -209,17 +211,23 @@ class Fluid:
                           *self.shape, self.density, self.velocity])
 
     def totals(self) -> dict[str, np.ndarray]:
-        """Per-scene float64 totals (one small read-back): mass, momentum, kinetic energy, max speed, bad nodes."""
+        """Per-scene float64 totals (one small read-back): mass, momentum, kinetic energy, max speed, bad nodes, and
+        the smallest and largest density of the finite nodes."""
         self.moments()
         self._totals.zero_()
         self._speed_max.zero_()
         self._nonfinite.zero_()
+        self._density_min.fill_(np.inf)
+        self._density_max.fill_(-np.inf)
         nx, _, nz = self.shape
         wp.launch(lbm.field_totals, dim=(self.batch, nx, nz), device=self.device,
-                  inputs=[self.density, self.velocity, nx, self._totals, self._speed_max, self._nonfinite])
+                  inputs=[self.density, self.velocity, nx, self._totals, self._speed_max, self._nonfinite,
+                          self._density_min, self._density_max])
         t = self._totals.numpy()
         return {"mass": t[:, 0], "momentum": t[:, 1:4], "kinetic_energy": t[:, 4],
-                "max_speed": self._speed_max.numpy().astype(np.float64), "nonfinite_nodes": self._nonfinite.numpy()}
+                "max_speed": self._speed_max.numpy().astype(np.float64), "nonfinite_nodes": self._nonfinite.numpy(),
+                "density_min": self._density_min.numpy().astype(np.float64),
+                "density_max": self._density_max.numpy().astype(np.float64)}
 
     def fields(self) -> tuple[np.ndarray, np.ndarray]:
         """Host copies of density (B*nx, ny, nz) and velocity (B*nx, ny, nz, 3)."""

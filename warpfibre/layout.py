@@ -147,3 +147,32 @@ def all_sphere_centres(scene: Scene) -> tuple[np.ndarray, list[tuple[np.ndarray,
         else np.empty((0, 3))
     fibre_centres = np.concatenate([c for c, _ in chains]) if chains else np.empty((0, 3))
     return np.concatenate([fibre_centres, free]), chains
+
+
+def smallest_gaps(centres: np.ndarray, radius: float, box: np.ndarray, wall_axis: int = -1,
+                  chunk: int = 512) -> tuple[tuple[int, int] | None, float]:
+    """The pair (i, j), i < j, of equal spheres with the smallest surface gap |x_j - x_i| - 2a, and that gap.
+
+    Minimum image along the periodic axes (not across the walls normal to wall_axis). Brute force in chunks of rows:
+    O(S^2) work, a second for 10^4 spheres, which the health check does every K steps only.
+    """
+    centres = np.asarray(centres, float)
+    count = len(centres)
+    if count < 2:
+        return None, math.inf
+    period = np.array(box, float)
+    if wall_axis >= 0:
+        period[wall_axis] = np.inf
+    best, best_pair = math.inf, None
+    for first in range(0, count - 1, chunk):
+        rows = centres[first:first + chunk]
+        d = centres[None, :, :] - rows[:, None, :]
+        finite = np.isfinite(period)
+        d[..., finite] -= period[finite] * np.round(d[..., finite] / period[finite])
+        distance = np.linalg.norm(d, axis=-1)
+        i, j = np.indices(distance.shape)
+        distance[j <= i + first] = np.inf  # each pair once, no self-pairs
+        k = np.unravel_index(np.argmin(distance), distance.shape)
+        if distance[k] - 2.0 * radius < best:
+            best, best_pair = float(distance[k] - 2.0 * radius), (first + int(k[0]), int(k[1]))
+    return best_pair, best

@@ -349,8 +349,8 @@ def run_scene(
                 write_checkpoint(sim, run_dir.path)
             if out_cfg.snapshot_every and snapshots.due(sim.step_index) and sim.step_index < steps:
                 write_snapshot(snapshots, sim, attributes)
-    except UnstableRunError as error:
-        status, message = "unstable", str(error)
+    except UnstableRunError as error:  # say which scene: a sweep runs many
+        status, message = "unstable", f"{scene.scene.name} ({scene.source}): {error}"
     if status == "finished":
         write_checkpoint(sim, run_dir.path)
     elif run_dir.file("checkpoint.h5").exists():

@@ -25,6 +25,15 @@ class UnstableRunError(RuntimeError):
     """A health check failed: the message says what, where and what to change."""
 
 
+#: Largest lattice speed of fluid or sphere surface before a run counts as diverging (Ma = 0.52).
+DIVERGING_SPEED = 0.3
+#: Largest relative density excursion |rho - <rho>| / <rho> of a healthy run: at the Mach ceiling (|u| = 0.17)
+#: Bernoulli gives 3 u^2 / 2 = 0.04; 0.2 means pressure waves or a collapse the lattice cannot carry.
+DENSITY_EXCURSION_LIMIT = 0.2
+#: Largest weld orientation error |theta_err| of a stiff joint (radians) before the weld counts as broken.
+WELD_DRIFT_LIMIT = 1e-2
+
+
 @dataclass
 class Diagnostics:
     """One row of the time series (per scene; index 0 for a single scene)."""
@@ -35,6 +44,8 @@ class Diagnostics:
     kinetic_energy: float
     max_speed: float
     nonfinite_nodes: int
+    density_min: float = math.nan
+    density_max: float = math.nan
 
     def as_row(self) -> dict:
         return {
@@ -149,7 +160,7 @@ class Simulation:
             free_rod = params[0].rod_length if params else 1.0  # unused: a fibre of one sphere has no joint
             self.fibres = build_fibres(
                 chains,
-                [tables[g].joints if g >= 0 else "flexible" for g in groups],
+                [(params[g].joints or tables[g].joints) if g >= 0 else "flexible" for g in groups],
                 [params[g].bending_stiffness if g >= 0 else 0.0 for g in groups],
                 [params[g].rod_length if g >= 0 else free_rod for g in groups],
             )
@@ -228,6 +239,8 @@ class Simulation:
             kinetic_energy=float(t["kinetic_energy"][0]),
             max_speed=float(t["max_speed"][0]),
             nonfinite_nodes=int(t["nonfinite_nodes"][0]),
+            density_min=float(t["density_min"][0]),
+            density_max=float(t["density_max"][0]),
         )
 
     def check_health(self, d: Diagnostics) -> None:
@@ -241,12 +254,13 @@ class Simulation:
                 f"step {d.step}: {d.nonfinite_nodes} nodes have non-finite density or velocity: the "
                 f"fluid went unstable; {advice}"
             )
-        if d.max_speed > 0.3:
+        if d.max_speed > DIVERGING_SPEED:
             raise UnstableRunError(
                 f"step {d.step}: the largest lattice speed is {d.max_speed:.3g} (Mach "
                 f"{math.sqrt(3) * d.max_speed:.2f}), past what lattice Boltzmann can represent (the "
                 f"run is diverging); {advice}"
             )
+        self._check_density(d, advice)
         if self.spheres is not None:
             state = self.spheres.state()
             bad = np.nonzero(~np.all(np.isfinite(state["velocity"]) & np.isfinite(state["angular_velocity"]), axis=1))[
@@ -258,6 +272,7 @@ class Simulation:
                     "diverged; raise the density ratio, use spheres.internal_fluid = 'integrate', or "
                     "more fibres.substeps"
                 )
+            self._check_sphere_speed(d, state)
             if self.derived.contacts is not None:
                 self._check_contacts(d, state)
             if self.fibres is not None and self.fibres.max_joints:
@@ -271,6 +286,85 @@ class Simulation:
                         f"{gap[worst]:.3g} lattice spacings: raise fibres.substeps or keep "
                         "fibres.projection = true"
                     )
+                self._check_welds(d, state)
+            self._check_overlap(d, state)
+
+    def _check_density(self, d: Diagnostics, advice: str) -> None:
+        """The density must stay near its mean: a large excursion is a pressure wave or a collapse (Mach, tau)."""
+        mean = d.mass / self.fluid.node_count
+        if not (math.isfinite(d.density_min) and math.isfinite(d.density_max)) or mean <= 0.0:
+            return
+        excursion = max(mean - d.density_min, d.density_max - mean) / mean
+        if excursion > DENSITY_EXCURSION_LIMIT:
+            density, _ = self.fluid.fields()
+            deviation = np.abs(np.nan_to_num(density, nan=mean) - mean)
+            node = tuple(int(i) for i in np.unravel_index(np.argmax(deviation), deviation.shape))
+            raise UnstableRunError(
+                f"step {d.step}: the density ranges from {d.density_min:.4g} to {d.density_max:.4g} about its mean "
+                f"{mean:.4g} (excursion {100 * excursion:.0f} % at node {list(node)}, limit "
+                f"{100 * DENSITY_EXCURSION_LIMIT:.0f} %): the fluid is no longer nearly incompressible; {advice}"
+            )
+
+    def _check_sphere_speed(self, d: Diagnostics, state: dict) -> None:
+        """No sphere surface may move faster than the lattice can follow (the particle update is diverging)."""
+        radius = self.spheres.properties.radius
+        speed = np.linalg.norm(state["velocity"], axis=1) + radius * np.linalg.norm(state["angular_velocity"], axis=1)
+        worst = int(np.argmax(speed))
+        if speed[worst] > DIVERGING_SPEED:
+            where = self._sphere_name(worst)
+            raise UnstableRunError(
+                f"step {d.step}: {where} moves its surface at {speed[worst]:.3g} per step (Mach "
+                f"{math.sqrt(3) * speed[worst]:.2f}), faster than the immersed boundary can impose on the lattice: "
+                "the particle update is diverging; lower the bending stiffness or use fibres.joints = 'stiff', "
+                "raise fibres.substeps, raise the density ratio or use spheres.internal_fluid = 'integrate'"
+            )
+
+    def _sphere_name(self, s: int) -> str:
+        """'sphere s' with its fibre and place in the fibre, where it belongs to one of more than one sphere."""
+        if self.fibres is not None:
+            f = int(np.searchsorted(self.fibres.start, s, side="right") - 1)
+            if 0 <= f < self.fibres.count and self.fibres.length[f] > 1:
+                return f"sphere {s} (sphere {s - int(self.fibres.start[f])} of fibre {f})"
+        return f"sphere {s}"
+
+    def _check_welds(self, d: Diagnostics, state: dict) -> None:
+        """Welded (stiff) joints must keep their relative orientation: drift means the weld solve is failing."""
+        from .fibres import JOINT_TYPES, orientation_errors
+
+        stiff = (self.fibres.joint_type == JOINT_TYPES.index("stiff"))[:, None] & self.fibres.active
+        if not stiff.any():
+            return
+        drift = np.where(stiff, np.linalg.norm(orientation_errors(self.fibres, state["orientation"]), axis=-1), 0.0)
+        worst = np.unravel_index(np.argmax(drift), drift.shape)
+        if drift[worst] > WELD_DRIFT_LIMIT:
+            raise UnstableRunError(
+                f"step {d.step}: stiff joint {worst[1]} of fibre {worst[0]} has turned by "
+                f"{math.degrees(drift[worst]):.3g} degrees from its weld (limit "
+                f"{math.degrees(WELD_DRIFT_LIMIT):.2g}): the weld solve is failing; raise fibres.substeps, keep "
+                "fibres.baumgarte >= 0.1 and fibres.projection = true, or lower the driving velocity"
+            )
+
+    def _check_overlap(self, d: Diagnostics, state: dict) -> None:
+        """No two spheres may overlap: with [contacts] the repulsion failed to stop a pair; without, add them."""
+        from .layout import smallest_gaps
+
+        box = np.array(self.scene.domain.shape, float)
+        pair, gap = smallest_gaps(state["position"], self.spheres.properties.radius, box,
+                                  self.derived.fluid.wall_axis)
+        if pair is None or gap >= 0.0:
+            return
+        i, j = pair
+        if self.derived.contacts is not None and self.derived.contacts.repulsion:
+            c = self.derived.contacts
+            advice = (f"the repulsion (k_r = {c.stiffness:.3g}, chosen for approach speeds up to "
+                      f"v_max = {c.max_approach_speed:g}) is too soft for this approach: raise "
+                      "contacts.max_approach_speed or contacts.stiffness")
+        else:
+            advice = "nothing keeps them apart: add a [contacts] section (lubrication and repulsion)"
+        raise UnstableRunError(
+            f"step {d.step}: {self._sphere_name(i)} and {self._sphere_name(j)} overlap by {-gap:.3g} lattice "
+            f"spacings; {advice}"
+        )
 
     def _check_contacts(self, d: Diagnostics, state: dict) -> None:
         """Every K steps: grow the pair buffer if it overflowed (then capture the step again: the graph holds the
