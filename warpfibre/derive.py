@@ -18,8 +18,18 @@ from .scene import MACH_WARN_SPEED, Scene, SceneError, check_speed
 AXES = "xyz"
 #: BGK loses robustness below this tau once gradients are under-resolved (METHOD.md §1.4).
 BGK_FRAGILE_TAU = 0.51
+#: Smallest tau - 1/2 of a turbulent (random) field: as for forced turbulence (derive_turbulence).
+RANDOM_FIELD_TAU_MARGIN = 0.005
 #: Wall axis value that means "fully periodic" (matches kernels.lbm.NO_WALLS).
 NO_WALLS = -1
+#: Fastest bending mode omega_max = 2 sqrt(gamma / I) (radians per lattice step) the immersed-boundary coupling
+#: follows. The hydrodynamic load is computed once per lattice step and held over the particle sub-steps, so a
+#: bending mode that turns by about a radian within one step is driven by a lagging load: measured (validate
+#: stability, a = 3, rho_s = 3, tau = 1) a bent doublet relaxes at 0.61 and 0.86 rad per step and diverges at 1.05
+#: and 1.36 whatever the sub-steps. Past the limit a straight fibre is welded (the gamma -> infinity limit).
+BENDING_COUPLING_LIMIT = 0.9
+#: Bending mode above which the lag of the load costs accuracy (warned).
+BENDING_COUPLING_WARN = 0.6
 
 
 @dataclass(frozen=True)
@@ -117,6 +127,9 @@ class FibreParameters:
         stiffness_star: gamma / (12 pi nu rho a^2 u_ref), or None without a reference velocity.
         rod_length: j; psi_max: the bend at which neighbouring spheres touch, cos(psi_max / 2) = a / j.
         substeps: particle sub-steps per lattice step.
+        joints: the joints the run uses: the table's fibres.joints, or 'stiff' where a bending stiffness is past
+            the coupling limit (BENDING_COUPLING_LIMIT) and the fibre starts straight.
+        bending_rate: omega_max = 2 sqrt(gamma / I) of the spring (radians per lattice step; 0 without one).
     """
 
     bending_stiffness: float
@@ -125,6 +138,8 @@ class FibreParameters:
     rod_length: float
     psi_max: float
     substeps: int
+    joints: str = ""
+    bending_rate: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -273,6 +288,10 @@ def derive(scene: Scene) -> Derived:
     if tau > 20.0:
         raise SceneError(src, nu_key, nu, f"must give tau <= 20 (it gives tau = {tau:.4g}); lower the viscosity")
     collision = scene.fluid.collision
+    if scene.initial.kind == "random" and scene.turbulence is None and tau - 0.5 < RANDOM_FIELD_TAU_MARGIN:
+        raise SceneError(src, nu_key, nu, f"gives tau = {tau:.5f}, closer to 1/2 than {RANDOM_FIELD_TAU_MARGIN} "
+                         "with a random (turbulent) initial field: the lattice cannot dissipate its small scales "
+                         "stably; raise tau or lower the field's rms")
     omega_plus, omega_minus = relaxation_rates(tau, collision, scene.fluid.magic)
     if collision == "bgk" and tau < BGK_FRAGILE_TAU:
         warnings.append(f"tau = {tau:.5g} with BGK: BGK turns fragile below {BGK_FRAGILE_TAU} where gradients are "
@@ -459,10 +478,33 @@ def derive_fibres(scene: Scene, spec, index: int, nu: float, shear_rate: float |
     # highest bending mode of a chain, omega_max ~ 2 sqrt(gamma / I) (METHOD.md §8); resolve it with >= 25
     # sub-steps per radian so the symplectic update is stable and accurate
     omega_max = 2.0 * math.sqrt(gamma / inertia)
-    substeps = spec.substeps or max(1, math.ceil(omega_max / 0.04))
     if spec.substeps and omega_max / spec.substeps > 2.0:
         raise SceneError(src, f"{name}.substeps", spec.substeps, f"must be >= {math.ceil(omega_max / 2.0)}: the "
                          f"bending mode omega = {omega_max:.3g} per step is unstable at fewer sub-steps")
+    joints = spec.joints
+    if omega_max > BENDING_COUPLING_LIMIT and spec.spheres > 1:
+        key_name = f"{name}.stiffness_star" if spec.stiffness_star is not None else f"{name}.bending_stiffness"
+        key_value = spec.stiffness_star if spec.stiffness_star is not None else spec.bending_stiffness
+        limit = (0.5 * BENDING_COUPLING_LIMIT) ** 2 * inertia
+        if spec.bend_angle > 0.0:
+            raise SceneError(src, key_name, key_value, f"gives gamma = {gamma:.4g}, whose bending mode (omega = "
+                             f"{omega_max:.3g} rad per lattice step) is faster than the immersed-boundary coupling "
+                             f"follows ({BENDING_COUPLING_LIMIT} rad per step, gamma <= {limit:.4g}): released from "
+                             f"fibres.bend_angle = {spec.bend_angle:g} it would diverge; lower gamma, or start "
+                             "straight (it is then welded) or use fibres.joints = 'stiff'")
+        warnings.append(f"{name}: gamma = {gamma:.4g} is past the coupling limit gamma <= {limit:.4g} (bending mode "
+                        f"{omega_max:.3g} > {BENDING_COUPLING_LIMIT} rad per lattice step): its joints are welded "
+                        "(fibres.joints = 'stiff', the gamma -> infinity limit; the bend the spring would allow under "
+                        f"a torque T is T / gamma < T / {limit:.3g} radians)")
+        joints, gamma = "stiff", 0.0
+        omega_max_spring, omega_max = omega_max, 0.0
+    else:
+        omega_max_spring = omega_max
+        if omega_max > BENDING_COUPLING_WARN and spec.spheres > 1:
+            warnings.append(f"{name}: the bending mode (omega = {omega_max:.3g} rad per lattice step) is close to the "
+                            f"coupling limit {BENDING_COUPLING_LIMIT}: the hydrodynamic load lags the bending; expect "
+                            "errors of order omega^2 in its damping")
+    substeps = spec.substeps or max(1, math.ceil(omega_max / 0.04))
     if substeps > 256:
         warnings.append(f"gamma = {gamma:.4g} needs {substeps} particle sub-steps per lattice step; for a fibre this "
                         "stiff use fibres.joints = 'stiff'")
@@ -479,7 +521,7 @@ def derive_fibres(scene: Scene, spec, index: int, nu: float, shear_rate: float |
     if star is not None:
         numbers[f"stiffness_star{tag}"] = star
     return FibreParameters(bending_stiffness=gamma, stiffness_star=star, reference_velocity=u_ref, rod_length=rod,
-                           psi_max=psi_max, substeps=substeps)
+                           psi_max=psi_max, substeps=substeps, joints=joints, bending_rate=omega_max_spring)
 
 
 def counter_force(scene: Scene) -> tuple[float, float, float]:
