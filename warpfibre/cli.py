@@ -73,7 +73,7 @@ def _parser() -> argparse.ArgumentParser:
     render.add_argument("--out", default=None, help="PNG file or folder (default: RUN/render/)")
 
     validate = sub.add_parser("validate", help="physics cases against analytical and published values")
-    validate.add_argument("suite", choices=["sphere", "doublet", "contacts", "turbulence"],
+    validate.add_argument("suite", choices=["sphere", "doublet", "contacts", "turbulence", "stability"],
                           help="which validation table")
     validate.add_argument("--quick", action="store_true", help="small sizes on the CPU, looser stated tolerances")
     validate.add_argument("--device", default=None)

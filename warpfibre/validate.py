@@ -256,6 +256,15 @@ def _turbulence_suite(device: str, quick: bool) -> list:
 SUITES["turbulence"] = _turbulence_suite
 
 
+def _stability_suite(device: str, quick: bool) -> list:
+    from .validate_stability import stability_suite  # its own module: it imports CaseResult from here
+
+    return stability_suite(device, quick)
+
+
+SUITES["stability"] = _stability_suite
+
+
 def plot_doublet_samples(results: list[CaseResult], path) -> bool:
     """The paper's Figure 2: 2 Omega_y / rate against theta for each case, with its fit and Arp & Mason's curve."""
     from .output import pyplot
