@@ -237,7 +237,7 @@ def settling_sphere(ratio: float, device: str, internal: str = "integrate", box:
 
 
 def spinning_sphere_in_shear(ratio: float, device: str, tau: float = 1.0, collision: str = "trt",
-                             steps: int = 500, tolerance: float = 0.02) -> StabilityResult:
+                             steps: int = 500, tolerance: float = 0.02, sweep: str = "density") -> StabilityResult:
     """A torque-free sphere (free rotation, a = 3) on the mid-plane of simple shear (couette start, Re = rate a^2 /
     nu = 0.1) spins at rate / 2 whatever its density (2 %)."""
     nu = (tau - 0.5) / 3.0
@@ -249,7 +249,7 @@ def spinning_sphere_in_shear(ratio: float, device: str, tau: float = 1.0, collis
     run = _Run(data, device, steps, every=50)
     value = float(run.sim.spheres.state()["angular_velocity"][0][1] / (0.5 * rate)) if run.outcome == "finished" \
         else math.nan
-    name = f"spinning sphere in shear, density ratio {ratio:g}" if tau == 1.0 else \
+    name = f"spinning sphere in shear, density ratio {ratio:g}" if sweep == "density" else \
         f"sphere in shear, {collision.upper()} tau = {tau:g}"
     return _result(name, 3.0, run, 24 * 24 * 32, device, "stable", value, 1.0, value - 1.0, tolerance,
                    f"Omega / (rate/2) = {value:.4g}, rate {rate:.3g}")
@@ -406,11 +406,12 @@ def stability_suite(device: str, quick: bool) -> list:
     taus = (0.5005, 0.505, 0.51, 0.6, 1.0, 2.0)
     cases += [(decaying_turbulence, dict(tau=t, collision=c)) for c in ("trt", "bgk") for t in taus]
     shear_taus = (0.6, 1.0, 2.0) if quick else (0.51, 0.6, 1.0, 2.0)
-    cases += [(spinning_sphere_in_shear, dict(ratio=3.0, tau=t, collision=c, steps=500 if t >= 1.0 else 1500))
+    cases += [(spinning_sphere_in_shear, dict(ratio=3.0, tau=t, collision=c, steps=500 if t >= 1.0 else 1500,
+                                              sweep="tau"))
               for c in ("trt", "bgk") for t in shear_taus]
     cases += [(shear_wave, dict(amplitude=u)) for u in (0.01, 0.05, 0.1, 0.15, 0.2, 0.3)]
     cases += [(runaway_flow, {})]
     cases += [(collision_case, dict(speed=v, quick=quick)) for v in (1e-4, 1e-3, 1e-2, 5e-2)]
     cases += [(collision_too_fast, {}), (folding_fibre, {})]
-    cases += [(dense_suspension, dict(box=40) if quick else dict(box=64, steps=400))]
+    cases += [(dense_suspension, dict(box=48, steps=40) if quick else dict(box=64, steps=400))]
     return cases
