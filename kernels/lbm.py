@@ -280,6 +280,37 @@ def equilibrium_init_kernel(has_force_field: bool):
 
 
 @wp.kernel(enable_backward=False)
+def shift_equilibrium(density_old: wp.array3d(dtype=wp.float32), velocity_old: wp.array3d(dtype=wp.vec3),
+                      density_new: wp.array3d(dtype=wp.float32), velocity_new: wp.array3d(dtype=wp.vec3),
+                      nx: int, ny: int, nz: int, populations: wp.array4d(dtype=wp.float32)):
+    """Move every node's equilibrium from (rho, u)_old to (rho, u)_new and keep its non-equilibrium part, in a fully
+    periodic lattice: f_i(x) += f_i^eq(new) - f_i^eq(old) for the populations x will pull next step.
+
+    The fields are those of the streamed populations (Fluid.moments), while the buffer holds post-collision
+    populations before streaming: the change for direction i at x goes to the buffer at x - c_i, which is where x
+    pulls it from. (Adding it at x itself would shift each direction's share by one cell, a scramble of the
+    shortest waves that grows over repeated changes.) Launch dim: (B, nx, ny, nz).
+    """
+    b, x, y, z = wp.tid()
+    xg = b * nx + x
+    ro = density_old[xg, y, z] - 1.0
+    rn = density_new[xg, y, z] - 1.0
+    uo = velocity_old[xg, y, z]
+    un = velocity_new[xg, y, z]
+    for i in range(Q):
+        cx = wp.static(VELOCITIES[i][0])
+        cy = wp.static(VELOCITIES[i][1])
+        cz = wp.static(VELOCITIES[i][2])
+        c = wp.vec3(float(cx), float(cy), float(cz))
+        w = float(wp.static(WEIGHTS[i]))
+        sx = b * nx + (x - cx + nx) % nx
+        sy = (y - cy + ny) % ny
+        sz = (z - cz + nz) % nz
+        populations[i, sx, sy, sz] = populations[i, sx, sy, sz] + (equilibrium_deviation(w, c, rn, un)
+                                                                   - equilibrium_deviation(w, c, ro, uo))
+
+
+@wp.kernel(enable_backward=False)
 def field_totals(density: wp.array3d(dtype=wp.float32), velocity: wp.array3d(dtype=wp.vec3), nx: int,
                  totals: wp.array2d(dtype=wp.float64), speed_max: wp.array(dtype=wp.float32),
                  nonfinite: wp.array(dtype=wp.int32), density_min: wp.array(dtype=wp.float32),

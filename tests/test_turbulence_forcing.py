@@ -194,3 +194,59 @@ def test_bad_turbulence_scenes_are_refused(change, key):
         data[section] = {k: v for k, v in data[section].items() if v is not None}
     with pytest.raises(SceneError, match=key.replace(".", r"\.")):
         derive(scene_from_dict(data))
+
+
+def test_acoustic_projection_removes_sound_and_keeps_the_vortical_flow():
+    """remove_acoustic_part: a longitudinal wave on a solenoidal field goes, the solenoidal field stays to round-off,
+    and the density becomes its mean plus 3 p of the incompressible pressure (here checked for mass only)."""
+    from warpfibre.turbulence import remove_acoustic_part
+
+    n = 16
+    u = random_solenoidal_field(n, 0.02, 2, seed=1)
+    x = np.arange(n)
+    wave = np.zeros_like(u)
+    wave[..., 0] = 0.005 * np.sin(2 * np.pi * x / n)[:, None, None]
+    rho = 1.0 + 0.002 * np.cos(2 * np.pi * x / n)[:, None, None] * np.ones((n, n, n))
+    projected, density = remove_acoustic_part(u + wave, rho)
+    assert np.abs(projected - u).max() < 1e-12
+    assert density.mean() == pytest.approx(rho.mean(), rel=1e-12)
+    # a shear wave is solenoidal with zero pressure: nothing changes
+    shear = np.zeros_like(u)
+    shear[..., 0] = 0.01 * np.sin(2 * np.pi * x / n)[None, :, None]
+    same, flat = remove_acoustic_part(shear, np.ones((n, n, n)))
+    assert np.abs(same - shear).max() < 1e-12 and np.abs(flat - 1.0).max() < 1e-12
+
+
+def test_fluid_fields_can_be_replaced_in_place(device):
+    """Fluid.replace_fields moves the streamed moments to the new fields and keeps the non-equilibrium part."""
+    sim = Simulation(forced_scene(n=16, scheme="cb"), device)
+    sim.advance(20)
+    rho, u = (np.array(a) for a in sim.fluid.fields())
+    before = sim.fluid.populations.numpy().copy()
+    sim.fluid.replace_fields(rho, u)  # the same fields: nothing moves
+    assert np.abs(sim.fluid.populations.numpy() - before).max() < 1e-7
+    target = u * 0.5
+    sim.fluid.replace_fields(rho, target)
+    rho2, u2 = sim.fluid.fields()
+    assert np.abs(u2 - target).max() < 1e-6 and np.abs(rho2 - rho).max() < 1e-6
+
+
+def test_projection_takes_a_sound_wave_out_of_a_forced_box(device):
+    """A sound wave planted in a forced box (which linear forcing would keep feeding) is gone after the first
+    acoustic projection, down to the lattice's own small compressibility; without projections it stays."""
+    from warpfibre.turbulence import remove_acoustic_part
+
+    fractions = []
+    for every in (1.0, 0.0):
+        scene = forced_scene(n=16, scheme="cb", hold="dissipation", nu=0.005, eps=3e-6,
+                             turbulence={"projection_every": every})
+        sim = Simulation(scene, device)
+        u = random_solenoidal_field(16, 0.02, 2, seed=4)
+        u[..., 0] += 0.006 * np.sin(2 * np.pi * np.arange(16) / 16)[:, None, None]  # a standing sound wave
+        sim.fluid.initialise(u.astype(np.float32))
+        sim.advance(int(round(sim.derived.fluid.turbulence.eddy_turnover_time)) + 20)
+        rho, v = (np.array(a, dtype=np.float64) for a in sim.fluid.fields())
+        projected, _ = remove_acoustic_part(v, rho)
+        fractions.append(np.sqrt(np.mean((v - projected) ** 2) / np.mean(v ** 2)))
+    with_projection, without = fractions
+    assert with_projection < 0.03 < 0.1 < without

@@ -77,6 +77,7 @@ class TurbulenceParameters:
         kolmogorov_length: eta = (nu^3 / eps)^(1/4); length: a of the targets.
         control_rate: 1 / (controller_time T_L) per step when a controller runs (hold 'energy' or 'both'), else 0.
         statistics_every: steps between turbulence statistics.
+        projection_interval: steps between acoustic projections (0: none).
     """
 
     scheme: str
@@ -91,6 +92,7 @@ class TurbulenceParameters:
     length: float
     control_rate: float
     statistics_every: int
+    projection_interval: int = 0
 
 
 @dataclass(frozen=True)
@@ -436,7 +438,8 @@ def derive_turbulence(scene: Scene, nu: float, tau: float, numbers: dict, warnin
     return TurbulenceParameters(scheme=t.scheme, hold=t.hold, rms_velocity=u, target_energy=k0, dissipation=eps,
                                 forcing_coefficient=coefficient, integral_scale=integral, eddy_turnover_time=turnover,
                                 kolmogorov_length=eta, length=a, control_rate=rate,
-                                statistics_every=t.statistics_every or scene.run.diagnostics_every)
+                                statistics_every=t.statistics_every or scene.run.diagnostics_every,
+                                projection_interval=int(round(t.projection_every * turnover)))
 
 
 def derive_fibres(scene: Scene, spec, index: int, nu: float, shear_rate: float | None, numbers: dict,

@@ -200,6 +200,30 @@ class Fluid:
         return {"mass": mass, "mean_velocity": mean, "component_variance": variance,
                 "strain_square": sums[:, 7] / nodes, "strain_square_gradient": gradient}
 
+    def replace_fields(self, density: np.ndarray, velocity: np.ndarray) -> None:
+        """Give every node new macroscopic fields, keeping the non-equilibrium part of its populations
+        (kernels.lbm.shift_equilibrium; fully periodic lattices). density (B*nx, ny, nz), velocity (B*nx, ny, nz, 3).
+        """
+        if self.wall_axis != lbm.NO_WALLS:
+            raise ValueError("replace_fields needs a fully periodic lattice")
+        self.moments()
+        new_density = wp.array(np.asarray(density, np.float32), dtype=wp.float32, device=self.device)
+        new_velocity = wp.array(np.asarray(velocity, np.float32), dtype=wp.vec3, device=self.device)
+        wp.launch(lbm.shift_equilibrium, dim=self.launch_dim, device=self.device,
+                  inputs=[self.density, self.velocity, new_density, new_velocity, *self.shape, self._buffers[0]])
+
+    def remove_acoustic_part(self) -> None:
+        """Project the sound waves out of every scene (turbulence.remove_acoustic_part; host FFT, a few seconds at
+        128^3): the velocity's longitudinal part, and the density back to its incompressible value."""
+        from .turbulence import remove_acoustic_part
+
+        density, velocity = (np.array(a) for a in self.fields())  # copies: on the CPU .numpy() shares memory
+        nx = self.shape[0]
+        for b in range(self.batch):
+            block = slice(b * nx, (b + 1) * nx)
+            velocity[block], density[block] = remove_acoustic_part(velocity[block], density[block])
+        self.replace_fields(density, velocity)
+
     def forcing(self) -> np.ndarray:
         """Host copy of the per-scene forcing state (B, kernels.forcing.FORCING_STATE)."""
         return self.forcing_state.numpy()

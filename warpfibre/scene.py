@@ -147,6 +147,9 @@ class Turbulence:
                     "controller: cb injects eps exactly, u' follows)", choices=("both", "energy", "dissipation"))
     controller_time: float = key(3.0, "relaxation time of the energy controller's integral part, in large-eddy "
                                  "times T_L = l / u' of the targets", gt=0.0)
+    projection_every: float = key(5.0, "large-eddy times T_L between projections of the sound waves out of the "
+                                  "fluid (linear forcing amplifies them; host FFT, a few seconds at 128^3); 0: never",
+                                  ge=0.0)
     statistics_every: int = key(0, "steps between turbulence statistics (device sums: k, u_rms per component, eps); "
                                 "0: run.diagnostics_every", ge=0)
 

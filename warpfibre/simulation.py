@@ -193,6 +193,23 @@ class Simulation:
             self.spheres.release()  # clear the IB force the fluid step has used
 
     def advance(self, steps: int) -> None:
+        """Advance by a number of steps, projecting sound waves out of a turbulence scene every
+        turbulence.projection_every large-eddy times (Fluid.remove_acoustic_part, on the host between steps)."""
+        every = self.projection_interval
+        while steps > 0:
+            chunk = min(steps, every - self.step_index % every) if every else steps
+            self._advance_steps(chunk)
+            steps -= chunk
+            if every and self.step_index % every == 0:
+                self.fluid.remove_acoustic_part()
+
+    @property
+    def projection_interval(self) -> int:
+        """Steps between acoustic projections (0: none)."""
+        t = self.derived.fluid.turbulence
+        return t.projection_interval if t is not None else 0
+
+    def _advance_steps(self, steps: int) -> None:
         """Advance by a number of steps (graph replay on CUDA, eager elsewhere).
 
         A captured graph holds the buffer pointers of its capture: two steps from the buffer that holds the

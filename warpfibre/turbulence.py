@@ -377,3 +377,43 @@ def target_parameters(radius_over_eta: float, reynolds_rms: float, radius: float
         resolution=math.pi * eta,
         mach_rms=3.0 * u_rms,
     )
+
+
+def remove_acoustic_part(velocity: np.ndarray, density: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The velocity without its longitudinal (compressive) part and the density that an incompressible flow with
+    that velocity carries: the fields of a lattice fluid without sound waves (lattice units, periodic box).
+
+    Linear forcing amplifies every Fourier mode of u, the longitudinal ones, which are sound waves, included;
+    those are damped only by the bulk viscosity (2/3) nu, so in a forced box the lowest ones grow at about A
+    (METHOD.md §6; docs/VALIDATION.md). Projecting them out every few large-eddy times keeps them at the level the
+    turbulence radiates. The mean velocity is kept; the density becomes its mean plus 3 p, with p the
+    incompressible pressure of the projected velocity, grad^2 p = -d_i d_j (u_i u_j), so no new sound wave is
+    launched.
+
+    Args:
+        velocity: (nx, ny, nz, 3); density: (nx, ny, nz).
+
+    Returns:
+        (velocity, density), float64, the same shapes.
+    """
+    u = _as_velocity(velocity)
+    rho = np.asarray(density, dtype=np.float64)
+    shape = u.shape[:3]
+    axes = (0, 1, 2)
+    k = [2.0 * np.pi * np.fft.fftfreq(n) for n in shape[:2]] + [2.0 * np.pi * np.fft.rfftfreq(shape[2])]
+    kx, ky, kz = np.meshgrid(*k, indexing="ij")
+    kk = [kx, ky, kz]
+    k2 = kx ** 2 + ky ** 2 + kz ** 2
+    k2[0, 0, 0] = 1.0  # the mean mode has no longitudinal part
+    u_hat = [np.fft.rfftn(u[..., i], axes=axes) for i in range(3)]
+    along = sum(kk[i] * u_hat[i] for i in range(3)) / k2
+    projected = np.stack([np.fft.irfftn(u_hat[i] - kk[i] * along, s=shape, axes=axes) for i in range(3)], axis=-1)
+    # incompressible pressure: -k^2 p_hat = k_i k_j (u_i u_j)_hat
+    source = np.zeros_like(u_hat[0])
+    for i in range(3):
+        for j in range(3):
+            source += kk[i] * kk[j] * np.fft.rfftn(projected[..., i] * projected[..., j], axes=axes)
+    p_hat = -source / k2
+    p_hat[0, 0, 0] = 0.0
+    pressure = np.fft.irfftn(p_hat, s=shape, axes=axes)
+    return projected, rho.mean() + 3.0 * pressure

@@ -92,16 +92,20 @@ def spinning_sphere(radius: float, box: int, device: str, tau: float = 1.0, step
 
 
 def fixed_sphere_drag(radius: float, box: int, device: str, tau: float = 1.0, steps: int | None = None,
-                      tolerance: float = 0.02, retraction: float | None = None) -> CaseResult:
+                      tolerance: float = 0.02, retraction: float | None = None,
+                      reynolds: float = 0.1) -> CaseResult:
     """Drag on a fixed sphere in a periodic box under a body force, against Hasimoto's dilute array (METHOD.md §7.2).
 
-    The fluid starts at the superficial velocity Hasimoto predicts for a_h = a, so only the local flow has to
-    develop (~L^2 / (4 pi^2 nu)); the drag is read against the superficial velocity of the same step, which holds
-    quasi-statically while U_s still adjusts. Reported value: the drag radius a_h against a.
+    The body force is chosen for the particle Reynolds number 2 a U_s / nu = reynolds (Stokes conditions; a fixed
+    force would put a = 8 at Re = 2.7 and tau = 0.7 at Re = 8.6, where inertia adds drag). The fluid starts at the
+    superficial velocity Hasimoto predicts for a_h = a, so only the local flow has to develop (~L^2 / (4 pi^2 nu));
+    the drag is read against the superficial velocity of the same step, which holds quasi-statically while U_s
+    still adjusts. Reported value: the drag radius a_h against a.
     """
-    nu, force = (tau - 0.5) / 3.0, 2e-6
+    nu = (tau - 0.5) / 3.0
     phi = 4.0 / 3.0 * math.pi * radius ** 3 / box ** 3
-    guess = force * box ** 3 / (6.0 * math.pi * nu * radius * hasimoto_drag_factor(phi))
+    guess = reynolds * nu / (2.0 * radius)
+    force = guess * 6.0 * math.pi * nu * radius * hasimoto_drag_factor(phi) / box ** 3
     steps = steps or int(0.15 * box ** 2 / nu)  # six e-folds of the slowest box mode
     extra = {} if retraction is None else {"retraction": retraction}
     centre = [n / 2 - 0.5 + d for n, d in zip((box,) * 3, (0.13, 0.27, 0.0), strict=True)]  # off the node grid
@@ -115,7 +119,9 @@ def fixed_sphere_drag(radius: float, box: int, device: str, tau: float = 1.0, st
     superficial = d.momentum[0] / d.mass
     a_h = drag_hydrodynamic_radius(drag, superficial, nu, box)
     return CaseResult("fixed sphere drag radius (Hasimoto)", radius, a_h, radius, a_h / radius - 1.0, tolerance, steps,
-                      box ** 3, seconds, device, f"F = {drag:.5g}, U_s = {superficial:.5g}, box {box}^3, tau {tau}")
+                      box ** 3, seconds, device,
+                      f"F = {drag:.5g}, U_s = {superficial:.5g}, Re = {2 * radius * superficial / nu:.3g}, "
+                      f"box {box}^3, tau {tau}")
 
 
 def sphere_in_shear(radius: float, box: int, height: int, device: str, steps: int | None = None,
