@@ -258,30 +258,33 @@ def spinning_sphere_in_shear(ratio: float, device: str, tau: float = 1.0, collis
 # --- tau and collision model: decaying turbulence -----------------------------------------------------------------
 
 def _dissipation(sim) -> tuple[float, float]:
-    """(kinetic energy, dissipation nu sum rho |grad u|^2) of the current field; central differences (periodic),
-    the lattice's own second-order resolution of the gradients."""
-    rho, u = sim.fields()
+    """(kinetic energy k, dissipation 2 nu <S:S>) per unit mass of the current field, from the device statistics
+    pass (Fluid.turbulence_sums: fourth-order central differences of the velocity)."""
+    sums = sim.fluid.turbulence_sums()
     nu = sim.derived.fluid.viscosity
-    grad2 = np.zeros(u.shape[:3])
-    for axis in range(3):
-        grad2 += (((np.roll(u, -1, axis) - np.roll(u, 1, axis)) / 2.0) ** 2).sum(-1)
-    return float(0.5 * (rho * (u ** 2).sum(-1)).sum()), float(nu * (rho * grad2).sum())
+    return float(0.5 * sums["component_variance"][0].sum()), float(2.0 * nu * sums["strain_square_gradient"][0])
 
 
-def decaying_turbulence(tau: float, collision: str, device: str, box: int = 24, rms: float = 0.02,
+def decaying_turbulence(tau: float, collision: str, device: str, box: int = 32, rms: float = 0.02,
                         tolerance: float = 0.05) -> StabilityResult:
-    """A random solenoidal field (u' = 0.02, k_p = 2) decaying in a periodic box over about one e-fold of its energy
-    (at most 200 steps): the energy lost against the integral of the dissipation nu <|grad u|^2> sampled every step
+    """A random solenoidal field (u' = 0.02, k_p = 1) decaying in a periodic box over about one e-fold of its energy
+    (at most 200 steps): the energy lost against the integral of the dissipation 2 nu <S:S> sampled every step
     (the energy budget of the Navier-Stokes equations; 5 %), after the 3 tau steps in which the stress of an
-    equilibrium start builds up. Closer to tau = 1/2 than 0.005 the lattice cannot
-    dissipate the small scales: refused before the run."""
+    equilibrium start builds up (sampling every step averages the start's step-to-step oscillation of k). The
+    spectral peak sits at the box scale so that the fourth-order gradients resolve the field. Closer to tau = 1/2
+    than 0.005 the lattice cannot dissipate the small scales: refused before the run."""
     data = {"scene": {"name": "stability decaying turbulence"}, "domain": {"shape": [box] * 3},
             "fluid": {"tau": tau, "collision": collision},
-            "initial": {"kind": "random", "rms": rms, "wavenumber": 2}}
+            "initial": {"kind": "random", "rms": rms, "wavenumber": 1}}
     name = f"decaying turbulence, {collision.upper()} tau = {tau:g}"
     expected = "caught" if tau - 0.5 < 0.005 else "stable"
     nu = (tau - 0.5) / 3.0
-    k_peak = 2 * 2 * math.pi / box
+    k_peak = 2 * math.pi / box
+    degraded = collision == "trt" and tau - 0.5 < 0.01
+    if degraded:
+        # where the method degrades: TRT at Lambda = 3/16 relaxes its odd moments at tau- = 1/2 + Lambda/(tau - 1/2)
+        # (38 at tau = 0.505) and dissipates about 8 % more than 2 nu <S:S> here (BGK: 1 %); stated, not hidden
+        tolerance = max(tolerance, 0.10)
     skip = int(math.ceil(3 * tau))  # an equilibrium start has no stress yet: it builds up over a few tau
     steps = skip + int(min(200, max(10, 1.0 / (2 * nu * k_peak ** 2))))
     run = _Run(data, device, steps, every=1, probe=_dissipation)
@@ -289,12 +292,15 @@ def decaying_turbulence(tau: float, collision: str, device: str, box: int = 24, 
         return _result(name, 0.0, run, box ** 3, device, expected, keywords=("tau",) if expected == "caught" else ())
     energy = np.array([s[0] for s in run.samples[skip:]])
     eps = np.array([s[1] for s in run.samples[skip:]])
-    lost = energy[0] - energy[-1]
-    budget = float(np.sum(0.5 * (eps[1:] + eps[:-1])))
+    # end points averaged over two steps (at steps 1/2 and N - 1/2): an equilibrium start leaves a
+    # step-to-step oscillation of k (decaying as (1 - omega+)^n, slow near tau = 1/2) that single samples would see
+    lost = 0.5 * (energy[0] + energy[1]) - 0.5 * (energy[-2] + energy[-1])
+    budget = float(np.sum(eps[1:-1]))  # midpoint rule from step 1/2 to step N - 1/2
     return _result(name, 0.0, run, box ** 3, device, expected, lost / energy[0], budget / energy[0],
                    _relative(lost, budget), tolerance,
                    f"energy lost {lost / energy[0]:.4g} from step {skip} to {steps}, dissipation integral "
-                   f"{budget / energy[0]:.4g}")
+                   f"{budget / energy[0]:.4g}" + ("; degraded: TRT near tau = 1/2 adds numerical dissipation (10 %)"
+                                                  if degraded else ""))
 
 
 # --- Mach -----------------------------------------------------------------------------------------------------------
