@@ -24,9 +24,9 @@ Per-scene parameters ((B, FORCING_PARAMETERS) float64): A, the target k0 = 3/2 u
 steps; 0: hold nothing), the scheme (0 RM, 1 CB), what is held (HOLD_ENERGY: k; HOLD_BOTH: the least misfit of k
 and eps, which cannot both be met unless the box settles at the integral scale the two targets imply).
 
-Reductions: the fused kernel sums, per scene, the density deviation, rho u and rho |u|^2 in float64 (METHOD.md §8
-item 12) over a thread block with a tile reduction and one atomic add per block; a block must not straddle two
-scenes, so the fluid picks a block size that divides the node count of a scene.
+Reductions: the fused kernel sums, per scene, the density deviation, rho u and rho |u|^2 over a thread block with a
+tile reduction (float32 within the block) and one float64 atomic add per block (METHOD.md §8 item 12); a block
+must not straddle two scenes, so the fluid picks a block size that divides the node count of a scene.
 """
 
 import warp as wp
@@ -54,7 +54,7 @@ GAIN_FLOOR = 1.0 / GAIN_LIMIT
 #: Proportional part of the energy controller: the power falls by this fraction per unit relative excess of k.
 PROPORTIONAL_GAIN = 1.5
 
-vec5d = wp.types.vector(length=STEP_SUMS, dtype=wp.float64)
+vec5f = wp.types.vector(length=STEP_SUMS, dtype=wp.float32)
 vec8d = wp.types.vector(length=STATISTICS_SUMS, dtype=wp.float64)
 
 
@@ -71,12 +71,15 @@ def state_mean(state: wp.array2d(dtype=wp.float64), b: int):
 
 @wp.func
 def reduce_step_sums(drho: float, u: wp.vec3, sums: wp.array(dtype=wp.float64), b: int):
-    """Add this node's drho, rho u and rho |u|^2 to scene b's sums (cooperative: every thread of the block calls it)."""
-    rho = wp.float64(1.0 + drho)
-    ud = wp.vec3d(wp.float64(u[0]), wp.float64(u[1]), wp.float64(u[2]))
-    values = vec5d(wp.float64(drho), rho * ud[0], rho * ud[1], rho * ud[2], rho * wp.dot(ud, ud))
+    """Add this node's drho, rho u and rho |u|^2 to scene b's sums (cooperative: every thread of the block calls it).
+
+    The block's partial sums are float32 (256 terms: relative error ~1e-6, while float64 partials would double the
+    shared memory the reduction takes from the memory-bound kernel's occupancy); across blocks they add in float64.
+    """
+    rho = 1.0 + drho
+    values = vec5f(drho, rho * u[0], rho * u[1], rho * u[2], rho * wp.dot(u, u))
     total = wp.tile_sum(wp.tile(values), axis=1)
-    wp.tile_atomic_add(sums, total, b * STEP_SUMS)
+    wp.tile_atomic_add(sums, wp.tile_astype(total, wp.float64), b * STEP_SUMS)
 
 
 @wp.kernel(enable_backward=False)
