@@ -236,6 +236,94 @@ def box_moments_kernel(wall_axis: int):
     return box_moments
 
 
+# ---------------------------------------------------------------------------------------------------------------
+# Marker stencils in parallel lanes.
+#
+# marker_forcing, spread_increment and implicit_correction give each marker one thread block of
+# stencil_lanes(kernel, device) lanes: lane l handles the stencil nodes l, l + lanes, ... of the marker's
+# width^3 stencil (stencil_width: 3 for Roma, whose support |r| <= 3/2 holds 3 nodes per axis, 4 for Peskin), so
+# on a GPU the 2-3 dependent loads (or the atomics) of each node are issued by many threads at once instead of
+# one thread walking the stencil serially (one thread per marker is a few warps per GPU: pure memory latency).
+# Interpolation sums are a block tile reduction. The lane stride is wp.block_dim(), so a block always covers the
+# whole stencil: on a GPU lanes = block_dim = 32 (Roma: 27 nodes, one warp) or 64 (Peskin: 64 nodes); Warp's CPU
+# device runs blocks of width 1, where the launch is (M, 1) and the single lane walks the stencil as before.
+# Launch: dim=(M, lanes), block_dim=lanes (stencil_launch).
+
+
+def stencil_width(kernel: str) -> int:
+    """Stencil nodes per axis holding every non-zero weight: 3 (Roma, |r| <= 3/2) or 4 (Peskin, |r| <= 2)."""
+    return 3 if kernel == "roma" else 4
+
+
+def stencil_lanes(kernel: str, device) -> int:
+    """Threads (one block) per marker of the stencil kernels: one per stencil node, rounded up to a warp, on a
+    GPU (32 for Roma's 27 nodes, 64 for Peskin's); 1 on the CPU, whose blocks have width 1."""
+    if wp.get_device(device).is_cpu:
+        return 1
+    return 32 if kernel == "roma" else 64
+
+
+def stencil_launch(kernel: str, markers: int, device) -> dict:
+    """wp.launch keywords dim=(M, lanes), block_dim=lanes of marker_forcing / spread_increment /
+    implicit_correction for `markers` markers."""
+    lanes = stencil_lanes(kernel, device)
+    return {"dim": (markers, lanes), "block_dim": lanes, "device": device}
+
+
+def _make_stencil(kernel: str):
+    """(stencil_start, stencil_node) wp.funcs of a delta kernel: the first node of a marker's width^3 stencil per
+    axis, and node n (k fastest) of it with its weight delta(x - p) delta(y - p) delta(z - p).
+
+    The weights are the ones of the 4^3 loops of interpolate_kernel / spread_kernel, node for node; Roma's 3 nodes
+    per axis start at floor(p) - 1 when frac(p) < 1/2 and at floor(p) otherwise (the dropped fourth node is at
+    distance >= 3/2, weight exactly 0; frac is exact in float32).
+    """
+    delta = _delta_for(kernel)
+    width = stencil_width(kernel)
+
+    @wp.func
+    def stencil_start(p: wp.vec3):
+        fx = wp.floor(p[0])
+        fy = wp.floor(p[1])
+        fz = wp.floor(p[2])
+        start = wp.vec3i(int(fx) - 1, int(fy) - 1, int(fz) - 1)
+        if wp.static(width == 3):
+            start = start + wp.vec3i(
+                wp.where(p[0] - fx >= 0.5, 1, 0), wp.where(p[1] - fy >= 0.5, 1, 0), wp.where(p[2] - fz >= 0.5, 1, 0)
+            )
+        return start
+
+    @wp.func
+    def stencil_node(p: wp.vec3, start: wp.vec3i, n: int):
+        node = start + wp.vec3i(n / wp.static(width * width), (n / wp.static(width)) % wp.static(width),
+                                n % wp.static(width))
+        w = delta(float(node[0]) - p[0]) * delta(float(node[1]) - p[1]) * delta(float(node[2]) - p[2])
+        return node, w
+
+    return stencil_start, stencil_node
+
+
+def _make_stencil_spread(kernel: str):
+    """spread_lanes(p, f, lane, base, nx, ny, nz, force_field): this lane's share of force_field(x) += f delta(x - p)
+    over the stencil of p (atomics, periodic wrap; lane stride wp.block_dim())."""
+    stencil_start, stencil_node = _make_stencil(kernel)
+    points = stencil_width(kernel) ** 3
+
+    @wp.func
+    def spread_lanes(p: wp.vec3, f: wp.vec3, lane: int, base: int, nx: int, ny: int, nz: int,
+                     force_field: wp.array3d(dtype=wp.vec3)):
+        start = stencil_start(p)
+        n = lane
+        while n < wp.static(points):
+            node, w = stencil_node(p, start, n)
+            if w > 0.0:
+                wp.atomic_add(force_field, base + wrap_index(node[0], nx), wrap_index(node[1], ny),
+                              wrap_index(node[2], nz), w * f)
+            n += wp.block_dim()
+
+    return spread_lanes
+
+
 @functools.cache
 def marker_forcing_kernel(kernel: str = "roma"):
     """One multi-direct iteration at the markers: interpolate u = u0 + f_IB/(2 rho), add 2 rho_l (U_d - U_l).
@@ -251,9 +339,12 @@ def marker_forcing_kernel(kernel: str = "roma"):
         marker_force: (M,) vec3 accumulated marker force density F_l (added to).
         marker_increment: (M,) vec3 this iteration's increment (to be spread).
         marker_density: (M,) float32 interpolated density rho_l (for the implicit particle update).
-    Launch dim: M.
+    Launch: stencil_launch(kernel, M, device), dim (M, lanes) with block_dim = lanes: the lanes of marker m's block
+    each interpolate their stencil nodes, a tile reduction adds (rho u, rho) over the block and lane 0 writes the
+    marker's outputs (every lane of a block holds the whole sum, on the CPU's width-1 blocks too).
     """
-    delta = _delta_for(kernel)
+    stencil_start, stencil_node = _make_stencil(kernel)
+    points = stencil_width(kernel) ** 3
 
     @wp.kernel(enable_backward=False, module="unique")
     def marker_forcing(
@@ -277,57 +368,60 @@ def marker_forcing_kernel(kernel: str = "roma"):
         marker_increment: wp.array(dtype=wp.vec3),
         marker_density: wp.array(dtype=wp.float32),
     ):
-        m = wp.tid()
+        m, lane = wp.tid()
         s = marker_sphere[m]
         c = sphere_position[s]
         p = wp.vec3()
-        accumulated = wp.vec3()
         if first == 1:
             p = wp.vec3(float(c[0]), float(c[1]), float(c[2])) + marker_radius[s] * marker_direction[m]
-            marker_position[m] = p
         else:
             p = marker_position[m]
-            accumulated = marker_force[m]
         o = box_origin[s]
         base = sphere_scene[s] * nx
-        x0 = int(wp.floor(p[0])) - 1
-        y0 = int(wp.floor(p[1])) - 1
-        z0 = int(wp.floor(p[2])) - 1
-        u = wp.vec3(0.0)
-        rho = float(0.0)
-        for i in range(4):
-            wx = delta(float(x0 + i) - p[0])
-            for j in range(4):
-                wxy = wx * delta(float(y0 + j) - p[1])
-                for k in range(4):
-                    w = wxy * delta(float(z0 + k) - p[2])
-                    if w > 0.0:
-                        li = x0 + i - o[0]
-                        lj = y0 + j - o[1]
-                        lk = z0 + k - o[2]
-                        r = box_density[s, li, lj, lk]
-                        f = force_field[base + wrap_index(x0 + i, nx), wrap_index(y0 + j, ny), wrap_index(z0 + k, nz)]
-                        u += w * (box_velocity[s, li, lj, lk] + f / (2.0 * r))
-                        rho += w * r
-        arm = wp.vec3d(wp.float64(p[0]), wp.float64(p[1]), wp.float64(p[2])) - c
-        desired = sphere_velocity[s] + wp.cross(sphere_angular_velocity[s], arm)
-        ud = wp.vec3(float(desired[0]), float(desired[1]), float(desired[2]))
-        increment = 2.0 * rho * (ud - u)
-        marker_force[m] = accumulated + increment
-        marker_increment[m] = increment
-        marker_density[m] = rho
+        start = stencil_start(p)
+        partial = wp.vec4(0.0)  # (sum w u, sum w rho) of this lane's nodes
+        n = lane
+        while n < wp.static(points):
+            node, w = stencil_node(p, start, n)
+            if w > 0.0:
+                li = node[0] - o[0]
+                lj = node[1] - o[1]
+                lk = node[2] - o[2]
+                r = box_density[s, li, lj, lk]
+                f = force_field[base + wrap_index(node[0], nx), wrap_index(node[1], ny), wrap_index(node[2], nz)]
+                v = w * (box_velocity[s, li, lj, lk] + f / (2.0 * r))
+                partial += wp.vec4(v[0], v[1], v[2], w * r)
+            n += wp.block_dim()
+        total = wp.tile_sum(wp.tile(partial, preserve_type=True))[0]
+        if lane == 0:
+            u = wp.vec3(total[0], total[1], total[2])
+            rho = total[3]
+            arm = wp.vec3d(wp.float64(p[0]), wp.float64(p[1]), wp.float64(p[2])) - c
+            desired = sphere_velocity[s] + wp.cross(sphere_angular_velocity[s], arm)
+            ud = wp.vec3(float(desired[0]), float(desired[1]), float(desired[2]))
+            increment = 2.0 * rho * (ud - u)
+            accumulated = wp.vec3()
+            if first == 1:
+                marker_position[m] = p
+            else:
+                accumulated = marker_force[m]
+            marker_force[m] = accumulated + increment
+            marker_increment[m] = increment
+            marker_density[m] = rho
 
     return marker_forcing
 
 
 @functools.cache
 def spread_increment_kernel(kernel: str = "roma"):
-    """Spread marker increments into the force field: f(x) += sum_l dF_l dV_l delta(x - X_l). Launch dim: M.
+    """Spread marker increments into the force field: f(x) += sum_l dF_l dV_l delta(x - X_l).
 
     Arguments: marker_position (M,) vec3, marker_sphere (M,) int32, sphere_scene (S,) int32,
     marker_increment (M,) vec3, marker_volume (M,) float32, nx, ny, nz, force_field (B*nx, ny, nz) vec3.
+    Launch: stencil_launch(kernel, M, device), dim (M, lanes) with block_dim = lanes; each lane issues the atomic
+    adds of its stencil nodes.
     """
-    spread_at = _make_spread(kernel)
+    spread_lanes = _make_stencil_spread(kernel)
 
     @wp.kernel(enable_backward=False, module="unique")
     def spread_increment(
@@ -341,10 +435,11 @@ def spread_increment_kernel(kernel: str = "roma"):
         nz: int,
         force_field: wp.array3d(dtype=wp.vec3),
     ):
-        m = wp.tid()
-        spread_at(
+        m, lane = wp.tid()
+        spread_lanes(
             marker_position[m],
             marker_increment[m] * marker_volume[m],
+            lane,
             sphere_scene[marker_sphere[m]] * nx,
             nx,
             ny,
@@ -358,9 +453,12 @@ def spread_increment_kernel(kernel: str = "roma"):
 @functools.cache
 def implicit_correction_kernel(kernel: str = "roma"):
     """Marker forces that carry the fluid along with the particle's velocity change of this step,
-    dF_l = 2 rho_l (dU + dOmega x r_l), added to F_l and spread at once (kernels.rigid explains why). Launch dim: M.
+    dF_l = 2 rho_l (dU + dOmega x r_l), added to F_l and spread at once (kernels.rigid explains why).
+
+    Launch: stencil_launch(kernel, M, device), dim (M, lanes) with block_dim = lanes; every lane computes dF_l,
+    lane 0 adds it to F_l and each lane spreads its stencil nodes.
     """
-    spread_at = _make_spread(kernel)
+    spread_lanes = _make_stencil_spread(kernel)
 
     @wp.kernel(enable_backward=False, module="unique")
     def implicit_correction(
@@ -378,14 +476,15 @@ def implicit_correction_kernel(kernel: str = "roma"):
         marker_force: wp.array(dtype=wp.vec3),
         force_field: wp.array3d(dtype=wp.vec3),
     ):
-        m = wp.tid()
+        m, lane = wp.tid()
         s = marker_sphere[m]
         p = marker_position[m]
         arm = wp.vec3d(wp.float64(p[0]), wp.float64(p[1]), wp.float64(p[2])) - sphere_position[s]
         d = velocity_change[s] + wp.cross(angular_velocity_change[s], arm)
         increment = 2.0 * marker_density[m] * wp.vec3(float(d[0]), float(d[1]), float(d[2]))
-        marker_force[m] = marker_force[m] + increment
-        spread_at(p, increment * marker_volume[m], sphere_scene[s] * nx, nx, ny, nz, force_field)
+        if lane == 0:
+            marker_force[m] = marker_force[m] + increment
+        spread_lanes(p, increment * marker_volume[m], lane, sphere_scene[s] * nx, nx, ny, nz, force_field)
 
     return implicit_correction
 

@@ -2,7 +2,8 @@
 against a float64 NumPy evaluation of the same formulas (METHOD.md §2.2, §2.6)."""
 
 import numpy as np
-from test_markers_and_deltas import numpy_weights, roma_np
+import pytest
+from test_markers_and_deltas import numpy_weights, peskin_np, roma_np
 
 from reference import C, stream
 from warpfibre.kernels import ibm
@@ -35,11 +36,7 @@ def test_first_forcing_iteration_and_spreading_match_numpy(device):
     # run exactly the first forcing iteration and its spreading, as couple() does
     sp._locate()
     sim.fluid.force_field.zero_()
-    wp.launch(sp._forcing, dim=sp.marker_total, device=device,
-              inputs=[1, sp.marker_position, sp.marker_sphere, sp.marker_direction, sp.marker_radius, sp.position,
-                      sp.velocity, sp.angular_velocity, sp.box_origin, sp.box_density, sp.box_velocity,
-                      sim.fluid.force_field, sp.sphere_scene, *shape, sp.marker_force, sp.marker_increment,
-                      sp.marker_density])
+    sp._force_iteration(1)  # the marker_forcing launch of couple(): one block of stencil lanes per marker
     sp._spread_increments()
 
     markers = sp.marker_position.numpy().astype(np.float64)
@@ -54,6 +51,69 @@ def test_first_forcing_iteration_and_spreading_match_numpy(device):
     assert np.abs(sp.marker_density.numpy() - rho_l).max() < 1e-6
     spread = np.einsum("mxyz,mc->xyzc", w, f_l * sp.marker_volume.numpy()[:, None])
     assert np.abs(sim.fluid.force_field.numpy() - spread).max() < 1e-6 * np.abs(spread).max()
+
+
+@pytest.mark.parametrize("delta, phi", [("roma", roma_np), ("peskin", peskin_np)])
+def test_stencil_lanes_match_numpy_for_both_deltas(device, delta, phi):
+    """The per-marker stencil kernels (marker_forcing, spread_increment, implicit_correction) against dense NumPy
+    weights for both delta kernels, with markers moved onto half-integer and integer coordinates (the edges of
+    Roma's 3-node stencil) and a non-zero force field in the interpolation."""
+    shape = (16, 14, 12)
+    scene = scene_from_dict({"domain": {"shape": list(shape)}, "fluid": {"tau": 0.8},
+                             "initial": {"kind": "taylor_green", "amplitude": 0.01},
+                             "spheres": {"radius": 3.0, "positions": [[7.3, 6.8, 5.6]], "delta": delta,
+                                         "velocity": [0.004, -0.002, 0.001], "angular_velocity": [0.0, 0.001, 0.0005],
+                                         "iterations": 1}})
+    sim = Simulation(scene, device)
+    sim.advance(2)
+    sp = sim.spheres
+    sp._locate()
+    rho = sp.box_density.numpy()[0].astype(np.float64)
+    u0 = sp.box_velocity.numpy()[0].astype(np.float64)
+    o = sp.box_origin.numpy()[0]
+    width = rho.shape[0]
+    rng = np.random.default_rng(5)
+    field = np.zeros((*shape, 3), np.float32)
+    index = tuple(np.ix_(*[(o[a] + np.arange(width)) % shape[a] for a in range(3)]))
+    field[index] = rng.normal(scale=1e-4, size=(width, width, width, 3))
+    sim.fluid.force_field.assign(field)
+    centre = sp.position.numpy()[0]
+    markers = centre + sp.properties.marker_radius * sp.marker_direction.numpy().astype(np.float64)
+    markers[:40] = np.round(markers[:40] * 2) / 2  # half-integer and integer coordinates
+    sp.marker_position.assign(markers.astype(np.float32))
+    sp.marker_force.zero_()
+    sp._force_iteration(0)
+
+    markers = markers.astype(np.float32).astype(np.float64)
+    w = numpy_weights(markers, shape, phi)
+    rho_full = np.ones(shape)
+    u_full = np.zeros((*shape, 3))
+    rho_full[index] = rho
+    u_full[index] = u0 + field[index] / (2 * rho[..., None])
+    u_l = np.einsum("mxyz,xyzc->mc", w, u_full)
+    rho_l = np.einsum("mxyz,xyz->m", w, rho_full)
+    desired = sp.velocity.numpy()[0] + np.cross(sp.angular_velocity.numpy()[0], markers - centre)
+    f_l = 2 * rho_l[:, None] * (desired - u_l)
+    assert np.abs(sp.marker_density.numpy() - rho_l).max() < 1e-6
+    assert np.abs(sp.marker_increment.numpy() - f_l).max() < 1e-5 * np.abs(f_l).max()
+    assert np.abs(sp.marker_force.numpy() - f_l).max() < 1e-5 * np.abs(f_l).max()
+
+    volume = sp.marker_volume.numpy()[:, None].astype(np.float64)
+    sim.fluid.force_field.zero_()
+    sp._spread_increments()
+    spread = np.einsum("mxyz,mc->xyzc", w, sp.marker_increment.numpy() * volume)
+    assert np.abs(sim.fluid.force_field.numpy() - spread).max() < 1e-6 * np.abs(spread).max()
+
+    dv, dw = np.array([1e-3, -2e-3, 5e-4]), np.array([2e-4, 1e-4, -3e-4])
+    sp.velocity_change.assign(dv[None])
+    sp.angular_velocity_change.assign(dw[None])
+    before = sp.marker_force.numpy().astype(np.float64)
+    sim.fluid.force_field.zero_()
+    sp._correct(sp.position)
+    correction = 2 * sp.marker_density.numpy()[:, None] * (dv + np.cross(dw, markers - centre))
+    assert np.abs(sp.marker_force.numpy() - before - correction).max() < 1e-5 * np.abs(correction).max()
+    spread = np.einsum("mxyz,mc->xyzc", w, correction * volume)
+    assert np.abs(sim.fluid.force_field.numpy() - spread).max() < 1e-5 * np.abs(spread).max()
 
 
 def test_internal_momentum_matches_numpy(device):

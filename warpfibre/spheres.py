@@ -142,6 +142,8 @@ class SphereSystem:
         self._forcing = ibm.marker_forcing_kernel(spec.delta)
         self._spread = ibm.spread_increment_kernel(spec.delta)
         self._correction = ibm.implicit_correction_kernel(spec.delta)
+        # the marker stencil kernels run one block of lanes per marker: dim (M, lanes), block_dim = lanes
+        self._stencil_launch = ibm.stencil_launch(spec.delta, m_count, device)
         self.box_dim = (s_count, w, w, w)
         self.fibres = fibres
         self.fibre_options = {"substeps": 1, "baumgarte": 0.2, "projection": True, **(fibre_options or {})}
@@ -214,37 +216,42 @@ class SphereSystem:
             ],
         )
 
+    def _force_iteration(self, first: int) -> None:
+        """One multi-direct iteration at the markers (kernels.ibm.marker_forcing_kernel): this iteration's marker
+        increments, added to the marker forces; first = 1 places the markers and restarts the forces."""
+        f = self.fluid
+        wp.launch(
+            self._forcing,
+            **self._stencil_launch,
+            inputs=[
+                first,
+                self.marker_position,
+                self.marker_sphere,
+                self.marker_direction,
+                self.marker_radius,
+                self.position,
+                self.velocity,
+                self.angular_velocity,
+                self.box_origin,
+                self.box_density,
+                self.box_velocity,
+                f.force_field,
+                self.sphere_scene,
+                *f.shape,
+                self.marker_force,
+                self.marker_increment,
+                self.marker_density,
+            ],
+        )
+
     def couple(self) -> None:
         """IB forcing into the fluid's force field, the hydrodynamic loads, and the rigid-body update."""
-        f, dev = self.fluid, self.device
+        dev = self.device
         if self.count == 0:
             return
         self._locate()
         for iteration in range(self.spec.iterations):
-            wp.launch(
-                self._forcing,
-                dim=self.marker_total,
-                device=dev,
-                inputs=[
-                    int(iteration == 0),
-                    self.marker_position,
-                    self.marker_sphere,
-                    self.marker_direction,
-                    self.marker_radius,
-                    self.position,
-                    self.velocity,
-                    self.angular_velocity,
-                    self.box_origin,
-                    self.box_density,
-                    self.box_velocity,
-                    f.force_field,
-                    self.sphere_scene,
-                    *f.shape,
-                    self.marker_force,
-                    self.marker_increment,
-                    self.marker_density,
-                ],
-            )
+            self._force_iteration(int(iteration == 0))
             self._spread_increments()
         if self.use_internal:
             self._internal()
@@ -340,7 +347,7 @@ class SphereSystem:
         """Marker increments that make the fluid follow the implicit part of the particle update (momentum balance);
         sphere_position: the centres the markers were placed around this step."""
         f = self.fluid
-        wp.launch(self._correction, dim=self.marker_total, device=self.device,
+        wp.launch(self._correction, **self._stencil_launch,
                   inputs=[self.marker_position, self.marker_sphere, self.marker_density, self.marker_volume,
                           sphere_position, self.sphere_scene, self.velocity_change, self.angular_velocity_change,
                           *f.shape, self.marker_force, f.force_field])
@@ -358,8 +365,7 @@ class SphereSystem:
         f = self.fluid
         wp.launch(
             self._spread,
-            dim=self.marker_total,
-            device=self.device,
+            **self._stencil_launch,
             inputs=[
                 self.marker_position,
                 self.marker_sphere,
