@@ -271,34 +271,64 @@ def stencil_launch(kernel: str, markers: int, device) -> dict:
 
 
 def _make_stencil(kernel: str):
-    """(stencil_start, stencil_node) wp.funcs of a delta kernel: the first node of a marker's width^3 stencil per
-    axis, and node n (k fastest) of it with its weight delta(x - p) delta(y - p) delta(z - p).
+    """(stencil_start, stencil_node) wp.funcs of a delta kernel.
 
-    The weights are the ones of the 4^3 loops of interpolate_kernel / spread_kernel, node for node; Roma's 3 nodes
-    per axis start at floor(p) - 1 when frac(p) < 1/2 and at floor(p) otherwise (the dropped fourth node is at
-    distance >= 3/2, weight exactly 0; frac is exact in float32).
+    stencil_start(p, nx, ny, nz) -> (start, wrapped, wx, wy, wz): the first node of the marker's width^3 stencil
+    per axis (vec3i, unwrapped and periodically wrapped into one scene of nx, ny, nz nodes) and the 1D weights
+    delta(start + i - p) along each axis (vectors of `width`); stencil_node(start, wrapped, wx, wy, wz, n, nx, ny,
+    nz) -> (node, wrapped node, w): node n of the stencil (k fastest) and its weight wx[i] wy[j] wz[k].
+    The weights are those of the
+    4^3 loops of interpolate_kernel / spread_kernel, node for node and bit for bit; Roma's 3 nodes per axis start
+    at floor(p) - 1 when frac(p) < 1/2 and at floor(p) otherwise (the dropped fourth node is at distance >= 3/2,
+    weight exactly 0; frac is exact in float32). The 1D weights and the wrapped start are evaluated once per lane
+    (not per node: on the CPU's single lane the per-node deltas and integer modulos cost more than the memory) and
+    picked with selects, not a dynamic vector index (which may spill to local memory on a GPU).
     """
     delta = _delta_for(kernel)
     width = stencil_width(kernel)
+    axis_weights = wp.types.vector(length=width, dtype=wp.float32)
 
     @wp.func
-    def stencil_start(p: wp.vec3):
-        fx = wp.floor(p[0])
-        fy = wp.floor(p[1])
-        fz = wp.floor(p[2])
-        start = wp.vec3i(int(fx) - 1, int(fy) - 1, int(fz) - 1)
+    def axis_start(x: float):
+        fx = wp.floor(x)
+        first = int(fx) - 1
         if wp.static(width == 3):
-            start = start + wp.vec3i(
-                wp.where(p[0] - fx >= 0.5, 1, 0), wp.where(p[1] - fy >= 0.5, 1, 0), wp.where(p[2] - fz >= 0.5, 1, 0)
-            )
-        return start
+            first = first + wp.where(x - fx >= 0.5, 1, 0)
+        return first
 
     @wp.func
-    def stencil_node(p: wp.vec3, start: wp.vec3i, n: int):
-        node = start + wp.vec3i(n / wp.static(width * width), (n / wp.static(width)) % wp.static(width),
-                                n % wp.static(width))
-        w = delta(float(node[0]) - p[0]) * delta(float(node[1]) - p[1]) * delta(float(node[2]) - p[2])
-        return node, w
+    def weights_along(first: int, x: float):
+        w = axis_weights()
+        for i in range(wp.static(width)):
+            w[i] = delta(float(first + i) - x)
+        return w
+
+    @wp.func
+    def pick(w: axis_weights, i: int):
+        value = wp.where(i == 0, w[0], w[1])
+        value = wp.where(i == 2, w[2], value)
+        if wp.static(width == 4):
+            value = wp.where(i == 3, w[3], value)
+        return value
+
+    @wp.func
+    def stencil_start(p: wp.vec3, nx: int, ny: int, nz: int):
+        start = wp.vec3i(axis_start(p[0]), axis_start(p[1]), axis_start(p[2]))
+        wrapped = wp.vec3i(wrap_index(start[0], nx), wrap_index(start[1], ny), wrap_index(start[2], nz))
+        return (start, wrapped, weights_along(start[0], p[0]), weights_along(start[1], p[1]),
+                weights_along(start[2], p[2]))
+
+    @wp.func
+    def stencil_node(start: wp.vec3i, wrapped: wp.vec3i, wx: axis_weights, wy: axis_weights, wz: axis_weights,
+                     n: int, nx: int, ny: int, nz: int):
+        i = n / wp.static(width * width)
+        j = (n / wp.static(width)) % wp.static(width)
+        k = n % wp.static(width)
+        x = wrapped[0] + i
+        y = wrapped[1] + j
+        z = wrapped[2] + k
+        periodic = wp.vec3i(wp.where(x >= nx, x - nx, x), wp.where(y >= ny, y - ny, y), wp.where(z >= nz, z - nz, z))
+        return start + wp.vec3i(i, j, k), periodic, pick(wx, i) * pick(wy, j) * pick(wz, k)
 
     return stencil_start, stencil_node
 
@@ -312,13 +342,12 @@ def _make_stencil_spread(kernel: str):
     @wp.func
     def spread_lanes(p: wp.vec3, f: wp.vec3, lane: int, base: int, nx: int, ny: int, nz: int,
                      force_field: wp.array3d(dtype=wp.vec3)):
-        start = stencil_start(p)
+        start, wrapped, wx, wy, wz = stencil_start(p, nx, ny, nz)
         n = lane
         while n < wp.static(points):
-            node, w = stencil_node(p, start, n)
+            node, x, w = stencil_node(start, wrapped, wx, wy, wz, n, nx, ny, nz)
             if w > 0.0:
-                wp.atomic_add(force_field, base + wrap_index(node[0], nx), wrap_index(node[1], ny),
-                              wrap_index(node[2], nz), w * f)
+                wp.atomic_add(force_field, base + x[0], x[1], x[2], w * f)
             n += wp.block_dim()
 
     return spread_lanes
@@ -378,17 +407,17 @@ def marker_forcing_kernel(kernel: str = "roma"):
             p = marker_position[m]
         o = box_origin[s]
         base = sphere_scene[s] * nx
-        start = stencil_start(p)
+        start, wrapped, wx, wy, wz = stencil_start(p, nx, ny, nz)
         partial = wp.vec4(0.0)  # (sum w u, sum w rho) of this lane's nodes
         n = lane
         while n < wp.static(points):
-            node, w = stencil_node(p, start, n)
+            node, x, w = stencil_node(start, wrapped, wx, wy, wz, n, nx, ny, nz)
             if w > 0.0:
                 li = node[0] - o[0]
                 lj = node[1] - o[1]
                 lk = node[2] - o[2]
                 r = box_density[s, li, lj, lk]
-                f = force_field[base + wrap_index(node[0], nx), wrap_index(node[1], ny), wrap_index(node[2], nz)]
+                f = force_field[base + x[0], x[1], x[2]]
                 v = w * (box_velocity[s, li, lj, lk] + f / (2.0 * r))
                 partial += wp.vec4(v[0], v[1], v[2], w * r)
             n += wp.block_dim()
