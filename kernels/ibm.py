@@ -421,19 +421,20 @@ def marker_forcing_kernel(kernel: str = "roma"):
                 v = w * (box_velocity[s, li, lj, lk] + f / (2.0 * r))
                 partial += wp.vec4(v[0], v[1], v[2], w * r)
             n += wp.block_dim()
+        # the rigid-body velocity at the marker and F_l so far are loaded before the reduction (off its critical path)
+        arm = wp.vec3d(wp.float64(p[0]), wp.float64(p[1]), wp.float64(p[2])) - c
+        desired = sphere_velocity[s] + wp.cross(sphere_angular_velocity[s], arm)
+        ud = wp.vec3(float(desired[0]), float(desired[1]), float(desired[2]))
+        accumulated = wp.vec3()
+        if first == 0:
+            accumulated = marker_force[m]
         total = wp.tile_sum(wp.tile(partial, preserve_type=True))[0]
         if lane == 0:
             u = wp.vec3(total[0], total[1], total[2])
             rho = total[3]
-            arm = wp.vec3d(wp.float64(p[0]), wp.float64(p[1]), wp.float64(p[2])) - c
-            desired = sphere_velocity[s] + wp.cross(sphere_angular_velocity[s], arm)
-            ud = wp.vec3(float(desired[0]), float(desired[1]), float(desired[2]))
             increment = 2.0 * rho * (ud - u)
-            accumulated = wp.vec3()
             if first == 1:
                 marker_position[m] = p
-            else:
-                accumulated = marker_force[m]
             marker_force[m] = accumulated + increment
             marker_increment[m] = increment
             marker_density[m] = rho
