@@ -70,6 +70,16 @@ def state_mean(state: wp.array2d(dtype=wp.float64), b: int):
 
 
 @wp.func
+def add_linear_force(drho: float, u_star: wp.vec3, force: wp.vec3, state: wp.array2d(dtype=wp.float64), b: int):
+    """(u, F + f): the shifted velocity with the linear force's own share and the total force, for a node whose
+    moments without the linear force are drho, u_star and force (scene b's coefficient and mean from state)."""
+    coefficient = float(state[b, A_EFF])
+    mean = state_mean(state, b)
+    u = forced_velocity(u_star, coefficient, mean)
+    return u, force + (1.0 + drho) * coefficient * (u - mean)
+
+
+@wp.func
 def reduce_step_sums(drho: float, u: wp.vec3, sums: wp.array(dtype=wp.float64), b: int):
     """Add this node's drho, rho u and rho |u|^2 to scene b's sums (cooperative: every thread of the block calls it).
 

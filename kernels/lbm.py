@@ -19,7 +19,7 @@ import functools
 
 import warp as wp
 
-from .forcing import A_EFF, STATISTICS_SUMS, forced_velocity, reduce_step_sums, state_mean, vec8d
+from .forcing import STATISTICS_SUMS, add_linear_force, reduce_step_sums, vec8d
 from .lattice import (
     OPPOSITE,
     VELOCITIES,
@@ -152,10 +152,7 @@ def stream_collide_kernel(wall_axis: int, has_force_field: bool, linear_forcing:
         force = node_force(force_field, body_force[b], xg, y, z)
         drho, u = node_moments(g, force)
         if wp.static(linear_forcing):
-            coefficient = float(forcing_state[b, A_EFF])
-            mean = state_mean(forcing_state, b)
-            u = forced_velocity(u, coefficient, mean)
-            force = force + (1.0 + drho) * coefficient * (u - mean)
+            u, force = add_linear_force(drho, u, force, forcing_state, b)
             reduce_step_sums(drho, u, step_sums, b)
         out = collide_trt(g, drho, u, force, omega_plus[b], omega_minus[b])
         for i in range(Q):
@@ -226,10 +223,7 @@ def statistics_kernel(wall_axis: int, has_force_field: bool, linear_forcing: boo
         force = node_force(force_field, body_force[b], xg, y, z)
         drho, u = node_moments(g, force)
         if wp.static(linear_forcing):
-            coefficient = float(forcing_state[b, A_EFF])
-            mean = state_mean(forcing_state, b)
-            u = forced_velocity(u, coefficient, mean)
-            force = force + (1.0 + drho) * coefficient * (u - mean)
+            u, force = add_linear_force(drho, u, force, forcing_state, b)
         velocity[xg, y, z] = u
         rho = 1.0 + drho
         # second moment of the populations minus its equilibrium part drho/3 I + rho u u
