@@ -1,4 +1,4 @@
-"""Command line: warpfibre run | bench | validate | render | info.
+"""Command line: warpfibre run | sweep | bench | validate | render | info.
 
 Bad input is refused before anything runs or is written: one line on stderr naming the file, the
 key, the value and what is allowed, and exit status 2. A run that goes unstable exits with 3.
@@ -46,6 +46,16 @@ def _parser() -> argparse.ArgumentParser:
         help="override a scene key, e.g. --set fluid.tau=0.8 --set domain.shape=[32,32,32]",
     )
     run.add_argument("--quiet", action="store_true", help="print nothing but errors")
+
+    sweep = sub.add_parser("sweep", help="run every combination of varied scene keys, each in its own folder")
+    sweep.add_argument("scene", help="TOML scene file")
+    sweep.add_argument("--vary", action="append", default=[], metavar="KEY=V1,V2,...",
+                       help="a key and its values (TOML), e.g. fibres.stiffness_star=0,1.78,14.2; repeat for more")
+    sweep.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                       help="an override for every scene of the sweep")
+    sweep.add_argument("--device", default=None, help="cpu or cuda:0 (default: cuda:0 where there is one, else cpu)")
+    sweep.add_argument("--out", default=None, help="output folder (default: runs/<scene name>-sweep)")
+    sweep.add_argument("--resume", action="store_true", help="keep finished scenes, continue stopped ones")
 
     bench = sub.add_parser("bench", help="measure speed against the copy-bandwidth roofline")
     bench.add_argument(
@@ -123,6 +133,30 @@ def cmd_run(args) -> int:
     out = Path(args.resume) if args.resume else (Path(args.out) if args.out else Path("runs") / scene.scene.name)
     summary = run_scene(scene, derived, device, out, quiet=args.quiet, resume=bool(args.resume))
     return EXIT_UNSTABLE if summary["status"] == "unstable" else 0
+
+
+def cmd_sweep(args) -> int:
+    from .sweep import plan, run_sweep
+
+    if not args.vary:
+        return _fail("give at least one --vary KEY=V1,V2,... (e.g. --vary fluid.tau=0.6,0.8)")
+    try:
+        points = plan(args.scene, args.vary, tuple(args.overrides))
+    except SceneError as error:
+        return _fail(str(error))
+    from .runtime import resolve_device
+
+    try:
+        device = resolve_device(args.device)
+    except ValueError as error:
+        return _fail(str(error))
+    out = Path(args.out) if args.out else Path("runs") / f"{points[0].scene.scene.name}-sweep"
+    print(f"sweep of {len(points)} scenes on {device} into {out}/ (one after the other)")
+    rows = run_sweep(points, device, out, resume=args.resume)
+    unstable = [r["folder"] for r in rows if r["status"] != "finished"]
+    print(f"{len(rows) - len(unstable)} of {len(rows)} scenes finished; table: {out}/sweep.csv"
+          + (f"; not finished: {', '.join(unstable)}" if unstable else ""))
+    return EXIT_UNSTABLE if unstable else 0
 
 
 def cmd_bench(args) -> int:
@@ -255,7 +289,8 @@ def cmd_info(args) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    commands = {"run": cmd_run, "bench": cmd_bench, "validate": cmd_validate, "render": cmd_render, "info": cmd_info}
+    commands = {"run": cmd_run, "sweep": cmd_sweep, "bench": cmd_bench, "validate": cmd_validate,
+                "render": cmd_render, "info": cmd_info}
     return commands[args.command](args)
 
 
