@@ -69,15 +69,13 @@ def check_sphere_layout(scene: Scene, centres: np.ndarray, bonded: set | None = 
     if np.min(box) < 2 * spec.radius + 4:
         raise SceneError(src, "spheres.radius", spec.radius, f"must leave room in the box {box.tolist()}: the box "
                          "needs at least 2a + 4 nodes per axis")
-    for i in range(len(centres)):
-        for j in range(i + 1, len(centres)):
-            gap = np.linalg.norm(periodic_difference(centres[j] - centres[i], box)) - 2 * spec.radius
-            if gap < 0:
-                raise SceneError(src, f"spheres.positions[{j}]", centres[j].tolist(), f"must not overlap sphere {i} "
-                                 f"(gap {gap:.3g})")
-            if gap < 2.0 and (i, j) not in bonded:
-                warnings.append(f"spheres {i} and {j} start {gap:.2f} lattice spacings apart: their immersed-boundary "
-                                "stencils overlap (force noise, METHOD.md §2.7)")
+    for i, j, gap in close_pairs(centres, spec.radius, box, wall, below=2.0):
+        if gap < 0:
+            raise SceneError(src, f"spheres.positions[{j}]", np.asarray(centres[j]).tolist(),
+                             f"must not overlap sphere {i} (gap {gap:.3g})")
+        if (i, j) not in bonded:
+            warnings.append(f"spheres {i} and {j} start {gap:.2f} lattice spacings apart: their immersed-boundary "
+                            "stencils overlap (force noise, METHOD.md §2.7)")
     return warnings
 
 
@@ -149,29 +147,46 @@ def all_sphere_centres(scene: Scene) -> tuple[np.ndarray, list[tuple[np.ndarray,
     return np.concatenate([fibre_centres, free]), chains
 
 
-def smallest_gaps(centres: np.ndarray, radius: float, box: np.ndarray, wall_axis: int = -1,
-                  chunk: int = 512) -> tuple[tuple[int, int] | None, float]:
-    """The pair (i, j), i < j, of equal spheres with the smallest surface gap |x_j - x_i| - 2a, and that gap.
-
-    Minimum image along the periodic axes (not across the walls normal to wall_axis). Brute force in chunks of rows:
-    O(S^2) work, a second for 10^4 spheres, which the health check does every K steps only.
-    """
+def _pair_distances(centres: np.ndarray, box, wall_axis: int, chunk: int = 512):
+    """Yield (first row, distances (rows, S)) of equal-sphere centres in chunks of rows, each pair (i < j) once: the
+    other entries are inf. Minimum image along the periodic axes, not across the walls normal to wall_axis.
+    O(S^2) work in NumPy, about a second for 10^4 spheres."""
     centres = np.asarray(centres, float)
-    count = len(centres)
-    if count < 2:
-        return None, math.inf
     period = np.array(box, float)
     if wall_axis >= 0:
         period[wall_axis] = np.inf
-    best, best_pair = math.inf, None
-    for first in range(0, count - 1, chunk):
+    finite = np.isfinite(period)
+    for first in range(0, max(len(centres) - 1, 0), chunk):
         rows = centres[first:first + chunk]
         d = centres[None, :, :] - rows[:, None, :]
-        finite = np.isfinite(period)
         d[..., finite] -= period[finite] * np.round(d[..., finite] / period[finite])
         distance = np.linalg.norm(d, axis=-1)
         i, j = np.indices(distance.shape)
         distance[j <= i + first] = np.inf  # each pair once, no self-pairs
+        yield first, distance
+
+
+def close_pairs(centres: np.ndarray, radius: float, box, wall_axis: int = -1,
+                below: float = 2.0) -> list[tuple[int, int, float]]:
+    """Every pair (i, j), i < j, of equal spheres whose surface gap |x_j - x_i| - 2a is below `below`, with the gap,
+    in order of i then j."""
+    pairs = []
+    for first, distance in _pair_distances(centres, box, wall_axis):
+        rows, cols = np.nonzero(distance - 2.0 * radius < below)
+        pairs += [(first + int(r), int(c), float(distance[r, c] - 2.0 * radius)) for r, c in zip(rows, cols,
+                                                                                              strict=True)]
+    return sorted(pairs)
+
+
+def smallest_gaps(centres: np.ndarray, radius: float, box: np.ndarray, wall_axis: int = -1,
+                  chunk: int = 512) -> tuple[tuple[int, int] | None, float]:
+    """The pair (i, j), i < j, of equal spheres with the smallest surface gap |x_j - x_i| - 2a, and that gap.
+
+    Minimum image along the periodic axes (not across the walls normal to wall_axis); the health check does it every
+    K steps only.
+    """
+    best, best_pair = math.inf, None
+    for first, distance in _pair_distances(centres, box, wall_axis, chunk):
         k = np.unravel_index(np.argmin(distance), distance.shape)
         if distance[k] - 2.0 * radius < best:
             best, best_pair = float(distance[k] - 2.0 * radius), (first + int(k[0]), int(k[1]))
