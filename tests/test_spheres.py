@@ -155,3 +155,31 @@ def test_many_spheres_run_and_conserve_momentum(device):
     state = sim.spheres.state()
     assert all(np.all(np.isfinite(v)) for v in state.values())
     assert np.linalg.norm(total() - p0) < 1e-5 * np.linalg.norm(p0)
+
+
+def test_close_pairs_match_brute_force_with_periodic_images_and_walls():
+    """layout.close_pairs: the pairs closer than a gap, against a direct double loop; across a wall axis no
+    periodic image counts (two spheres near opposite walls are far apart)."""
+    import itertools
+
+    from warpfibre.layout import close_pairs
+
+    rng = np.random.default_rng(3)
+    box = np.array([30.0, 30.0, 30.0])
+    centres = rng.uniform(0, 30, (300, 3))
+    for wall in (-1, 2):
+        expected = []
+        for i, j in itertools.combinations(range(len(centres)), 2):
+            d = centres[j] - centres[i]
+            for axis in range(3):
+                if axis != wall:
+                    d[axis] -= box[axis] * np.round(d[axis] / box[axis])
+            gap = np.linalg.norm(d) - 6.0
+            if gap < 1.0:
+                expected.append((i, j, gap))
+        found = close_pairs(centres, 3.0, box, wall, below=1.0)
+        assert [(i, j) for i, j, _ in found] == [(i, j) for i, j, _ in expected]
+        assert np.allclose([g for *_, g in found], [g for *_, g in expected])
+    near_walls = np.array([[15.0, 15.0, 3.5], [15.0, 15.0, 26.5]])  # 23 apart, 7 through the periodic image
+    assert close_pairs(near_walls, 3.0, box, 2, below=2.0) == []
+    assert len(close_pairs(near_walls, 3.0, box, -1, below=2.0)) == 1
