@@ -250,3 +250,17 @@ def test_projection_takes_a_sound_wave_out_of_a_forced_box(device):
         fractions.append(np.sqrt(np.mean((v - projected) ** 2) / np.mean(v ** 2)))
     with_projection, without = fractions
     assert with_projection < 0.03 < 0.1 < without
+
+
+def test_validate_turbulence_case_reports_its_targets(tmp_path, device):
+    """The validate case at 16^3, 2 + 8 T_L: three results against their targets with the run's samples, and the two
+    figures; u' is held by the controller, so Re_rms is near its target even in so small a box."""
+    from warpfibre.validate_turbulence import forced_turbulence, plot_turbulence
+
+    results = forced_turbulence(16, 12.8, 29.0, 0.025, device, spin_up=2.0, average=8.0)
+    assert [r.reference for r in results] == [12.8, 29.0, 1.0]
+    assert all(np.isfinite(r.value) for r in results)
+    # a 16^3 box wanders too much for the 10 % stationarity band (the case then reports its error as NaN, not passed)
+    assert abs(results[1].value / 29.0 - 1.0) < 0.15
+    assert len(results[0].samples["step"]) == len(results[0].samples["eps_budget"]) > 40
+    assert len(plot_turbulence(results, tmp_path)) == 2

@@ -185,6 +185,7 @@ def plot_series(rows: list[dict], path: Path, targets: dict, title: str) -> bool
         ax.plot(*zip(*budget, strict=True), lw=0.6, alpha=0.6, label="eps_budget / eps_target")
     ax.axhline(1.0, color="k", lw=0.5)
     ax.set_xlabel("t / T_L")
+    ax.set_ylim(0, 2)
     ax.legend(fontsize=8)
     ax.set_title(title)
     fig.tight_layout()

@@ -129,31 +129,20 @@ def plot_turbulence(results: list[CaseResult], folder) -> list[str]:
     """turbulence-series.png (k and eps against t / T_L) and turbulence-spectrum.png from a case's samples."""
     from pathlib import Path
 
-    from .output import pyplot
-    from .turbulence_series import plot_spectrum
+    from .turbulence_series import plot_series, plot_spectrum
 
-    plt = pyplot()
     s = next((r.samples for r in results if r.samples), None)
-    if plt is None or s is None:
+    if s is None:
         return []
     folder = Path(folder)
-    t = np.array(s["step"], float) / s["eddy_turnover_time"]
-    fig, ax = plt.subplots(figsize=(7, 3.6))
-    ax.plot(t, np.array(s["kinetic_energy"]) / s["target_energy"], label="k / k_target")
-    ax.plot(t, np.array(s["eps_gradient"]) / s["target_dissipation"], label="eps (gradients) / eps_target")
-    budget = np.array(s["eps_budget"], float) / s["target_dissipation"]
-    ax.plot(t, budget, lw=0.5, alpha=0.5, label="eps (energy budget) / eps_target")
-    ax.axhline(1.0, color="k", lw=0.5)
-    ax.set_xlabel("t / T_L")
-    ax.set_ylim(0, 2)
-    ax.legend(fontsize=8)
-    ax.set_title(results[0].case.split(":")[0])
-    fig.tight_layout()
-    paths = [folder / "turbulence-series.png"]
-    fig.savefig(paths[0], dpi=120)
-    plt.close(fig)
-    spectrum_path = folder / "turbulence-spectrum.png"
-    if plot_spectrum(np.array(s["kappa"]), np.array(s["spectrum"]), s["box"], s["viscosity"], spectrum_path,
-                     "final energy spectrum (compensated on the right)"):
-        paths.append(spectrum_path)
+    rows = [{"step": step, "kinetic_energy": k, "eps_gradient": e, "eps_budget": b} for step, k, e, b in
+            zip(s["step"], s["kinetic_energy"], s["eps_gradient"], s["eps_budget"], strict=True)]
+    targets = {"energy": s["target_energy"], "dissipation": s["target_dissipation"],
+               "eddy_turnover_time": s["eddy_turnover_time"]}
+    paths = []
+    if plot_series(rows, folder / "turbulence-series.png", targets, results[0].case.split(":")[0]):
+        paths.append(folder / "turbulence-series.png")
+    if plot_spectrum(np.array(s["kappa"]), np.array(s["spectrum"]), s["box"], s["viscosity"],
+                     folder / "turbulence-spectrum.png", "final energy spectrum (compensated on the right)"):
+        paths.append(folder / "turbulence-spectrum.png")
     return [str(p) for p in paths]
