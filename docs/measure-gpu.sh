@@ -7,7 +7,7 @@ set -u
 out=${OUT:-runs/gpu}
 mkdir -p "$out"
 py() { python3 -m warpfibre "$@"; }
-what=${*:-bench fibrekernel sphere doublet contacts turbulence}
+what=${*:-bench fibrekernel sphere doublet contacts turbulence stability}
 nvidia-smi --query-gpu=name,memory.total,clocks.max.memory --format=csv > "$out/gpu.txt" 2>&1
 for w in $what; do
   case $w in
@@ -18,7 +18,7 @@ for w in $what; do
         py bench turbulence --sizes 128 --out "$out"; } 2>&1 | tee "$out/bench.txt" ;;
     fibrekernel)
       python3 docs/time_fibre_kernel.py cuda:0 2>&1 | tee "$out/fibre-kernel.txt" ;;
-    sphere|doublet|turbulence|contacts)
+    sphere|doublet|turbulence|contacts|stability)
       py validate "$w" --out "$out" 2>&1 | tee "$out/validate-$w.txt" ;;
   esac
 done
