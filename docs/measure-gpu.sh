@@ -2,7 +2,8 @@
 # The measurements behind docs/PERFORMANCE.md and docs/VALIDATION.md, in one go on a GPU machine.
 # Usage (Warp and this package on PYTHONPATH, results under $OUT):  bash docs/measure-gpu.sh [what ...]
 # what: bench (lbm, spheres, fibres, turbulence), fibrekernel (the fibre kernel alone), sphere, doublet, contacts,
-# turbulence (validate); default: all.
+# turbulence, stability (validate); default: all. The IB tile kernels have a GPU test: carry a pytest wheel and run
+# WARPFIBRE_TEST_DEVICE=cuda:0 python3 -m pytest -q tests/test_ib_reference.py first.
 set -u
 out=${OUT:-runs/gpu}
 mkdir -p "$out"
