@@ -412,8 +412,9 @@ def stability_suite(device: str, quick: bool) -> list:
     taus = (0.5005, 0.505, 0.51, 0.6, 1.0, 2.0)
     cases += [(decaying_turbulence, dict(tau=t, collision=c)) for c in ("trt", "bgk") for t in taus]
     shear_taus = (0.6, 1.0, 2.0) if quick else (0.51, 0.6, 1.0, 2.0)
-    cases += [(spinning_sphere_in_shear, dict(ratio=3.0, tau=t, collision=c, steps=500 if t >= 1.0 else 1500,
-                                              sweep="tau"))
+    # ten rotational response times rho_p a^2 / (15 nu) of the a = 3 sphere, at least 500 steps (5400 at tau 0.51)
+    cases += [(spinning_sphere_in_shear, dict(ratio=3.0, tau=t, collision=c, sweep="tau",
+                                              steps=max(500, math.ceil(10 * 3.0 * 9.0 / (15 * (t - 0.5) / 3.0)))))
               for c in ("trt", "bgk") for t in shear_taus]
     cases += [(shear_wave, dict(amplitude=u)) for u in (0.01, 0.05, 0.1, 0.15, 0.2, 0.3)]
     cases += [(runaway_flow, {})]
