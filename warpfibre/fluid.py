@@ -204,9 +204,13 @@ class Fluid:
         """Give every node new macroscopic fields, keeping the non-equilibrium part of its populations
         (kernels.lbm.shift_equilibrium; fully periodic lattices). density (B*nx, ny, nz), velocity (B*nx, ny, nz, 3).
         """
+        self.moments()
+        self._shift_equilibrium(density, velocity)
+
+    def _shift_equilibrium(self, density: np.ndarray, velocity: np.ndarray) -> None:
+        """replace_fields once self.density / self.velocity hold the current moments."""
         if self.wall_axis != lbm.NO_WALLS:
             raise ValueError("replace_fields needs a fully periodic lattice")
-        self.moments()
         new_density = wp.array(np.asarray(density, np.float32), dtype=wp.float32, device=self.device)
         new_velocity = wp.array(np.asarray(velocity, np.float32), dtype=wp.vec3, device=self.device)
         wp.launch(lbm.shift_equilibrium, dim=self.launch_dim, device=self.device,
@@ -222,7 +226,7 @@ class Fluid:
         for b in range(self.batch):
             block = slice(b * nx, (b + 1) * nx)
             velocity[block], density[block] = remove_acoustic_part(velocity[block], density[block])
-        self.replace_fields(density, velocity)
+        self._shift_equilibrium(density, velocity)  # fields() left the current moments on the device
 
     def forcing(self) -> np.ndarray:
         """Host copy of the per-scene forcing state (B, kernels.forcing.FORCING_STATE)."""

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .derive import turbulence_length
 from .kernels import forcing as kf
 
 
@@ -56,14 +57,9 @@ def turbulence_row(sim, previous: dict | None = None, scene_index: int = 0) -> d
             power = (row["injected_energy"] - previous["injected_energy"]) / dt
             row["injected_power"] = power
             row["eps_budget"] = power - (energy - previous["kinetic_energy"]) / dt
-    row.update(derived_scales(u_rms, row["eps_gradient"], nu, _length(sim)))
+    row.update(derived_scales(u_rms, row["eps_gradient"], nu, turbulence_length(sim.scene)))
     row["isotropy"] = float(component_rms.max() / component_rms.min()) if component_rms.min() > 0 else math.inf
     return row
-
-
-def _length(sim) -> float:
-    t = sim.derived.fluid.turbulence
-    return t.length if t is not None else (sim.scene.spheres.radius if sim.scene.spheres is not None else 6.0)
 
 
 def derived_scales(u_rms: float, eps: float, nu: float, length: float) -> dict:

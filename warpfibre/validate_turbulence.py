@@ -56,18 +56,17 @@ def forced_turbulence(shape: int, radius_over_eta: float, reynolds_rms: float, r
     spin_up, average: lengths in large-eddy times T_L of the targets; every: steps between statistics rows
     (0: about T_L / 10). The results carry the time series and the final spectrum as samples (for figures).
     """
-    from .derive import derive
     from .simulation import Simulation
     from .turbulence import energy_spectrum
     from .turbulence_series import stationary_averages, turbulence_row
 
     start = time.perf_counter()
-    probe = derive(scene_from_dict(_scene(shape, radius_over_eta, reynolds_rms, rms_velocity, length, 1, seed)))
-    t = probe.fluid.turbulence
-    every = every or max(1, int(t.eddy_turnover_time / 10))
-    scene = scene_from_dict(_scene(shape, radius_over_eta, reynolds_rms, rms_velocity, length, every, seed),
+    # this loop takes the statistics rows itself, so the scene's statistics_every does not matter here
+    scene = scene_from_dict(_scene(shape, radius_over_eta, reynolds_rms, rms_velocity, length, 1, seed),
                             "validate turbulence")
     sim = Simulation(scene, device)
+    t = sim.derived.fluid.turbulence
+    every = every or max(1, int(t.eddy_turnover_time / 10))
     steps_total = int(math.ceil((spin_up + average) * t.eddy_turnover_time / every)) * every
     rows = [turbulence_row(sim)]
     while sim.step_index < steps_total:
