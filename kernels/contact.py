@@ -66,10 +66,12 @@ def fill_cells(sphere_cell: wp.array(dtype=wp.int32), cell_start: wp.array(dtype
 def find_pairs(position: wp.array(dtype=wp.vec3d), radius: wp.array(dtype=wp.float64),
                sphere_cell: wp.array(dtype=wp.int32), cell_start: wp.array(dtype=wp.int32),
                cell_count: wp.array(dtype=wp.int32), cell_members: wp.array(dtype=wp.int32), cells: wp.vec3i,
-               box: wp.vec3d, wall_axis: int, gap_range: wp.float64, pairs: wp.array(dtype=wp.vec2i),
-               pair_count: wp.array(dtype=wp.int32)):
-    """Every pair (i < j) whose surface gap |x_j - x_i| - a_i - a_j (minimum image) is below gap_range.
+               box: wp.vec3d, wall_axis: int, gap_range: wp.float64, sphere_scene: wp.array(dtype=wp.int32),
+               pairs: wp.array(dtype=wp.vec2i), pair_count: wp.array(dtype=wp.int32)):
+    """Every pair (i < j) of one scene whose surface gap |x_j - x_i| - a_i - a_j (minimum image) is below gap_range.
 
+    sphere_scene: (S,) scene of each sphere in a batch. The scenes share one box of coordinates and so one cell
+    list; spheres of different scenes sit in the same cells but never pair.
     pairs: (capacity,) output; pair_count[0]: the number of pairs found (may exceed capacity: overflow).
     Launch: S (one thread per sphere i, looking at partners j > i in the 27 surrounding cells).
     """
@@ -91,7 +93,7 @@ def find_pairs(position: wp.array(dtype=wp.vec3d), radius: wp.array(dtype=wp.flo
                 other = (ox * cells[1] + oy) * cells[2] + oz
                 for k in range(cell_start[other], cell_start[other] + cell_count[other]):
                     j = cell_members[k]
-                    if j > i:
+                    if j > i and sphere_scene[j] == sphere_scene[i]:
                         d = minimum_image(position[j] - position[i], box, wall_axis)
                         if wp.length(d) - radius[i] - radius[j] < gap_range:
                             slot = wp.atomic_add(pair_count, 0, 1)

@@ -2,8 +2,8 @@
 
 Contents of checkpoint.h5:
     attrs       step, format version, the resolved scene (JSON)
-    /fluid      populations (19, B*nx, ny, nz) float32 (the current buffer), step_counter, and forcing_state
-                (B, 9) float64 in turbulence scenes (controller gain, injected energy, ...)
+    /fluid      populations (19, nx, ny, nz) float32 (the current buffer), step_counter, and forcing_state
+                (1, 9) float64 in turbulence scenes (controller gain, injected energy, ...)
     /spheres    position, velocity, angular_velocity, orientation, internal momenta of the last step, the last
                 hydrodynamic loads (float64), when the scene has spheres or fibres
 The fibre structure (rods in the body frames) is rebuilt from the scene, which is deterministic. A resumed run
@@ -28,27 +28,33 @@ SPHERE_ARRAYS = ("position", "velocity", "angular_velocity", "orientation", "int
 
 
 def write_checkpoint(sim, folder: str | Path) -> Path:
-    """Write the state of a Simulation to folder/checkpoint.h5 (atomically: temporary name, then rename)."""
+    """Write the state of a one-scene Simulation, or of one scene of a batch (Simulation.view(b)), to
+    folder/checkpoint.h5 (atomically: temporary name, then rename). A scene's checkpoint is the same whether it ran
+    alone or in a batch, so either can resume it."""
     import h5py
 
+    from .simulation import as_view
+
+    view = as_view(sim)
     folder = Path(folder)
     path = folder / NAME
     fd, tmp = tempfile.mkstemp(prefix=f".{NAME}.", suffix=".tmp", dir=folder)
     os.close(fd)
     try:
         with h5py.File(tmp, "w") as h5:
-            h5.attrs["step"] = sim.step_index
+            b, f = view.index, view.fluid
+            h5.attrs["step"] = view.step_index
             h5.attrs["format"] = FORMAT
-            h5.attrs["scene"] = json.dumps(sim.scene.to_dict())
+            h5.attrs["scene"] = json.dumps(view.scene.to_dict())
             fluid = h5.create_group("fluid")
-            fluid.create_dataset("populations", data=sim.fluid.populations.numpy())
-            fluid.create_dataset("step_counter", data=sim.fluid.step_counter.numpy())
-            if sim.fluid.linear_forcing:
-                fluid.create_dataset("forcing_state", data=sim.fluid.forcing_state.numpy())
-            if sim.spheres is not None:
+            fluid.create_dataset("populations", data=f.populations[:, f.scene_rows(b)].numpy())
+            fluid.create_dataset("step_counter", data=f.step_counter.numpy())
+            if f.linear_forcing:
+                fluid.create_dataset("forcing_state", data=f.forcing_state.numpy()[b : b + 1])
+            if view.spheres is not None:
                 group = h5.create_group("spheres")
                 for name in SPHERE_ARRAYS:
-                    group.create_dataset(name, data=getattr(sim.spheres, name).numpy())
+                    group.create_dataset(name, data=getattr(view.spheres, name)[view.spheres_slice].numpy())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -65,31 +71,45 @@ def read_scene_data(folder: str | Path) -> dict:
 
 
 def load_checkpoint(sim, folder: str | Path) -> int:
-    """Put a checkpoint's state into a Simulation built from the same scene; returns the step it continues from."""
+    """Put a checkpoint's state into a one-scene Simulation, or into one scene of a batch (Simulation.view(b)),
+    built from the same scene; returns the step it continues from (the scenes of a batch must all resume from the
+    same step)."""
     import h5py
 
+    from .simulation import as_view
+
+    view = as_view(sim)
+    b, f = view.index, view.fluid
     with h5py.File(Path(folder) / NAME, "r") as h5:
         if int(h5.attrs["format"]) != FORMAT:
             raise ValueError(f"{folder}/{NAME}: checkpoint format {h5.attrs['format']} is not {FORMAT}")
         populations = h5["fluid/populations"][...]
-        if populations.shape != tuple(sim.fluid.populations.shape):
+        target = f.populations[:, f.scene_rows(b)]
+        if populations.shape != tuple(target.shape):
             raise ValueError(f"{folder}/{NAME}: populations {populations.shape} do not fit the scene's lattice "
-                             f"{tuple(sim.fluid.populations.shape)}")
-        sim.fluid.populations.assign(populations)
-        sim.fluid.step_counter.assign(h5["fluid/step_counter"][...])
-        if sim.fluid.linear_forcing and "fluid/forcing_state" in h5:
-            sim.fluid.forcing_state.assign(h5["fluid/forcing_state"][...])
-        if sim.spheres is not None:
+                             f"{tuple(target.shape)}")
+        step = int(h5.attrs["step"])
+        if view.sim.batch > 1 and b > 0 and step != view.sim.step_index:
+            raise ValueError(f"{folder}/{NAME}: a checkpoint at step {step}, but this batch resumes at step "
+                             f"{view.sim.step_index}: the scenes of a batch continue from one step")
+        target.assign(populations)
+        f.step_counter.assign(h5["fluid/step_counter"][...])
+        if f.linear_forcing and "fluid/forcing_state" in h5:
+            state = np.array(f.forcing_state.numpy())
+            state[b] = h5["fluid/forcing_state"][0]
+            f.forcing_state.assign(state)
+        if view.spheres is not None:
             for name in SPHERE_ARRAYS:
-                getattr(sim.spheres, name).assign(np.asarray(h5[f"spheres/{name}"][...]))
-        sim.step_index = int(h5.attrs["step"])
-    return sim.step_index
+                getattr(view.spheres, name)[view.spheres_slice].assign(np.asarray(h5[f"spheres/{name}"][...]))
+        view.sim.step_index = step
+    return step
 
 
-def load_fluid(fluid, source: str | Path) -> None:
+def load_fluid(fluid, source: str | Path, scene_index: int = 0) -> None:
     """Start a Fluid from the populations of another run's checkpoint (a spin-up reused; initial.kind = checkpoint).
 
-    source: the checkpoint.h5 or the run folder that holds it. The lattice must match; the forcing state (mean,
+    source: the checkpoint.h5 or the run folder that holds it; scene_index: the scene of a batch it starts (the
+    checkpoint holds one scene). The lattice must match; the forcing state (mean,
     gain) comes along when both are turbulence runs, so the controller continues where the spin-up left it; the
     injected-energy total and the step count start again from zero.
     """
@@ -101,14 +121,16 @@ def load_fluid(fluid, source: str | Path) -> None:
         raise FileNotFoundError(f"initial.file = {str(source)!r}: no checkpoint at {path}")
     with h5py.File(path, "r") as h5:
         populations = h5["fluid/populations"][...]
-        if populations.shape != tuple(fluid.populations.shape):
+        target = fluid.populations[:, fluid.scene_rows(scene_index)]
+        if populations.shape != tuple(target.shape):
             raise ValueError(f"initial.file = {str(source)!r}: its populations {populations.shape} do not fit this "
-                             f"scene's lattice {tuple(fluid.populations.shape)}")
-        fluid.populations.assign(populations)
+                             f"scene's lattice {tuple(target.shape)}")
+        target.assign(populations)
         if fluid.linear_forcing and "fluid/forcing_state" in h5:
             from .kernels import forcing as kf
 
-            state = np.array(h5["fluid/forcing_state"][...])
-            state[:, kf.INJECTED] = 0.0
-            state[:, kf.STEPS] = 0.0
+            state = np.array(fluid.forcing_state.numpy())
+            state[scene_index] = h5["fluid/forcing_state"][0]
+            state[scene_index, kf.INJECTED] = 0.0
+            state[scene_index, kf.STEPS] = 0.0
             fluid.forcing_state.assign(state)

@@ -51,10 +51,11 @@ class ContactList:
         gap_range: surface gap below which a pair is listed (the force range plus a skin).
         device: Warp device; capacity: initial pair-buffer size (grown on overflow).
         wall_axis: axis normal to walls (no periodic image along it), -1 when fully periodic.
+        scene_index: (S,) scene of each sphere in a batch (None: one scene); only pairs within a scene are listed.
     """
 
     def __init__(self, radius: np.ndarray, box, gap_range: float, device: str, capacity: int = 1024,
-                 wall_axis: int = -1):
+                 wall_axis: int = -1, scene_index: np.ndarray | None = None):
         self.device, self.gap_range, self.wall_axis = device, float(gap_range), int(wall_axis)
         self.box = np.asarray(box, float)
         self.count = len(radius)
@@ -63,6 +64,8 @@ class ContactList:
         self.cell_size = self.box / self.cells
         n_cells = int(np.prod(self.cells))
         self.radius = wp.array(np.asarray(radius, float), dtype=wp.float64, device=device)
+        scenes = np.zeros(self.count, np.int32) if scene_index is None else np.asarray(scene_index, np.int32)
+        self.sphere_scene = wp.array(scenes, dtype=wp.int32, device=device)
         self.sphere_cell = wp.zeros(self.count, dtype=wp.int32, device=device)
         self.cell_count = wp.zeros(n_cells, dtype=wp.int32, device=device)
         self.cell_start = wp.zeros(n_cells, dtype=wp.int32, device=device)
@@ -86,7 +89,7 @@ class ContactList:
         wp.launch(kc.find_pairs, dim=self.count, device=dev,
                   inputs=[position, self.radius, self.sphere_cell, self.cell_start, self.cell_count,
                           self.cell_members, cells, wp.vec3d(*self.box.tolist()), self.wall_axis, self.gap_range,
-                          self.pairs, self.pair_count])
+                          self.sphere_scene, self.pairs, self.pair_count])
 
     def check_overflow(self, position) -> bool:
         """Host check (every K steps): if the buffer overflowed, grow it to fit with room and search again."""
@@ -117,17 +120,17 @@ class ContactForces:
     Args:
         params: the scene's derived contact parameters.
         radius: (S,) sphere radii; box: (3,) box lengths; wall_axis: -1 or the axis normal to the walls.
-        device: Warp device.
+        device: Warp device; scene_index: (S,) scene of each sphere in a batch (None: one scene).
     Attributes:
         contact_force: (S,) vec3d, the last sub-step's repulsion + lubrication on each sphere.
     """
 
     def __init__(self, params: ContactParameters, radius: np.ndarray, box, wall_axis: int, device: str,
-                 capacity: int | None = None):
+                 capacity: int | None = None, scene_index: np.ndarray | None = None):
         self.params, self.device = params, device
         count = len(radius)
         self.pairs = ContactList(radius, box, params.search_range, device, capacity or default_capacity(count),
-                                 wall_axis)
+                                 wall_axis, scene_index)
         self.repulsion_force = wp.zeros(count, dtype=wp.vec3d, device=device)
         self.contact_force = wp.zeros(count, dtype=wp.vec3d, device=device)
         self.partners = wp.zeros(count, dtype=wp.int32, device=device)

@@ -115,6 +115,22 @@ class FibreSet:
         return self.joint_sphere >= 0
 
 
+def fibre_subset(fibres: FibreSet, first: int, stop: int) -> FibreSet:
+    """Fibres first .. stop - 1 as a FibreSet of their own, sphere indices counted from their first sphere (the
+    fibres of one scene of a batch: contiguous, with contiguous spheres)."""
+    if stop <= first:
+        return FibreSet(start=np.zeros(0, int), length=np.zeros(0, int), joint_type=np.zeros(0, int),
+                        bending_stiffness=np.zeros(0), rod_length=np.zeros(0), b_plus0=np.zeros((0, 3)),
+                        b_minus0=np.zeros((0, 3)), relative_orientation0=np.zeros((0, 4)))
+    s0 = int(fibres.start[first])
+    s1 = int(fibres.start[stop - 1] + fibres.length[stop - 1])
+    f = slice(first, stop)
+    return FibreSet(start=fibres.start[f] - s0, length=fibres.length[f], joint_type=fibres.joint_type[f],
+                    bending_stiffness=fibres.bending_stiffness[f], rod_length=fibres.rod_length[f],
+                    b_plus0=fibres.b_plus0[s0:s1], b_minus0=fibres.b_minus0[s0:s1],
+                    relative_orientation0=fibres.relative_orientation0[s0:s1])
+
+
 def straight_chain(centre: np.ndarray, direction: np.ndarray, count: int, rod: float, bend_angle: float = 0.0,
                    bend_axis: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """A chain of spheres joined by rods of length `rod`: straight along `direction`, or with every joint bent by

@@ -257,10 +257,19 @@ class Fluid:
                 "density_min": self._density_min.numpy().astype(np.float64),
                 "density_max": self._density_max.numpy().astype(np.float64)}
 
-    def fields(self) -> tuple[np.ndarray, np.ndarray]:
-        """Host copies of density (B*nx, ny, nz) and velocity (B*nx, ny, nz, 3)."""
+    def fields(self, scene: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Host copies of density (B*nx, ny, nz) and velocity (B*nx, ny, nz, 3), or of one scene's nodes only
+        ((nx, ny, nz), (nx, ny, nz, 3); sliced on the device, so a batch's scenes each copy only their own)."""
         self.moments()
-        return self.density.numpy(), self.velocity.numpy()
+        if scene is None:
+            return self.density.numpy(), self.velocity.numpy()
+        rows = self.scene_rows(scene)
+        return self.density[rows].numpy(), self.velocity[rows].numpy()
+
+    def scene_rows(self, scene: int) -> slice:
+        """The x range of scene `scene` in the (B*nx, ny, nz) fields."""
+        nx = self.shape[0]
+        return slice(scene * nx, (scene + 1) * nx)
 
     def steps_done(self) -> int:
         """Steps counted on the device since initialise()."""

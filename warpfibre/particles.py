@@ -31,11 +31,12 @@ class ParticleUpdate:
         solver: 'device' (kernels.fibres, capturable) or 'host' (NumPy, one copy each way per step).
         contacts: contact parameters, or None for no contacts.
         box: (3,) periodic box lengths; wall_axis: axis normal to walls or -1 (contacts only).
+        scene_index: (S,) scene of each sphere in a batch (contacts pair spheres of one scene only).
     """
 
     def __init__(self, fibres: FibreSet, radius: np.ndarray, device: str, substeps: int = 1, baumgarte: float = 0.2,
                  projection: bool = True, solver: str = "host", contacts: ContactParameters | None = None,
-                 box=None, wall_axis: int = -1):
+                 box=None, wall_axis: int = -1, scene_index: np.ndarray | None = None):
         self.fibres, self.device = fibres, device
         self.radius = np.asarray(radius, float)
         self.substeps, self.baumgarte, self.projection = int(substeps), float(baumgarte), bool(projection)
@@ -47,7 +48,8 @@ class ParticleUpdate:
         self.contacts = None
         if contacts is not None:
             self.box, self.wall_axis = np.asarray(box, float), int(wall_axis)
-            self.contacts = ContactForces(contacts, self.radius, self.box, self.wall_axis, device)
+            self.contacts = ContactForces(contacts, self.radius, self.box, self.wall_axis, device,
+                                          scene_index=scene_index)
         self.last_step: StepResult | None = None
 
     def advance(self, load_force, load_torque, mass, inertia, moment, position, velocity, angular_velocity,

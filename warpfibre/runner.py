@@ -117,14 +117,14 @@ def wall_profile(
     return rows
 
 
-def sphere_table(sim) -> list[dict]:
-    """One row per sphere of its state and hydrodynamic load (empty without spheres)."""
-    if sim.spheres is None:
+def sphere_table(view) -> list[dict]:
+    """One row per sphere of the scene (a SceneView) with its state and hydrodynamic load (empty without spheres)."""
+    if view.spheres is None:
         return []
-    state = sim.spheres.state()
+    state = view.sphere_state()
     rows = []
-    for s in range(sim.spheres.count):
-        row = {"step": sim.step_index, "sphere": s}
+    for s in range(view.sphere_count):
+        row = {"step": view.step_index, "sphere": s}
         for name, key in (
             ("position", "position"),
             ("velocity", "velocity"),
@@ -139,12 +139,13 @@ def sphere_table(sim) -> list[dict]:
 
 
 def fibre_tables(sim) -> tuple[list[dict], list[dict]]:
-    """Rows per fibre (psi-bar, psi max, F_j = <|F_jm|>, T_j = <|T_jm|>) and per joint, at the current step."""
+    """Rows per fibre (psi-bar, psi max, F_j = <|F_jm|>, T_j = <|T_jm|>) and per joint of the scene (a SceneView), at
+    the current step."""
     if sim.fibres is None:
         return [], []
     from .fibres import joint_table
 
-    table = joint_table(sim.fibres, sim.spheres.orientation.numpy(), sim.spheres.fibre_step())
+    table = joint_table(sim.fibres, sim.sphere_state()["orientation"], sim.fibre_step())
     fibre_rows, joint_rows = [], []
     for f in range(sim.fibres.count):
         joints = int(sim.fibres.length[f]) - 1
@@ -174,24 +175,25 @@ def fibre_tables(sim) -> tuple[list[dict], list[dict]]:
 
 
 def write_snapshot(series, sim, attributes: dict):
-    """A snapshot of the current state (fields and spheres); returns the host fields (density, velocity)."""
+    """A snapshot of the scene's current state (a SceneView: fields and spheres); returns the host fields (density,
+    velocity)."""
     density, velocity = sim.fields()
     particles = None
-    if sim.spheres is not None:
-        state = sim.spheres.state()
+    if sim.spheres is not None and sim.sphere_count:
+        state = sim.sphere_state()
         particles = {
             "positions": state["position"],
             "velocity": state["velocity"],
             "angular_velocity": state["angular_velocity"],
             "orientation": state["orientation"],
-            "radius": np.full(sim.spheres.count, sim.spheres.properties.radius),
+            "radius": np.full(sim.sphere_count, sim.sphere_radius),
             "hydro_force": state["hydro_force"],
             "hydro_torque": state["hydro_torque"],
         }
         if sim.fibres is not None and sim.fibres.max_joints:
             from .fibres import joint_table
 
-            table = joint_table(sim.fibres, state["orientation"], sim.spheres.fibre_step())
+            table = joint_table(sim.fibres, state["orientation"], sim.fibre_step())
             active = sim.fibres.active
             particles["fibre_start"] = sim.fibres.start
             particles["fibre_length"] = sim.fibres.length
@@ -253,6 +255,65 @@ def _finish_turbulence(sim, rows: list[dict], velocity: np.ndarray, run_dir: Run
     return out
 
 
+class SceneRun:
+    """One scene of a run (solo, or one of a batch): its folder, its time series so far and how it ended."""
+
+    def __init__(self, scene: Scene, derived: Derived, out: Path, device: str, resume: bool):
+        self.scene, self.derived, self.resume = scene, derived, resume
+        self.run_dir = RunDirectory(out)
+        self.record = {"scene": scene.to_dict(), "source": scene.source, "derived": derived.to_dict(),
+                       "versions": versions(), "device": device_description(device)}
+        write_json(self.run_dir.file("run.json"), self.record)
+        cfg = scene.output
+        self.snapshots = SnapshotSeries(self.run_dir.file("snapshots"),
+                                        every=cfg.snapshot_every or max(scene.run.steps, 1),
+                                        fields=cfg.snapshot_fields, subsample=cfg.subsample)
+        self.attributes = {"scene": scene.to_dict(), "derived": derived.to_dict(), "versions": self.record["versions"]}
+        self.rows: list[dict] = []
+        self.sphere_rows: list[dict] = []
+        self.fibre_rows: list[dict] = []
+        self.joint_rows: list[dict] = []
+        self.turbulence_rows: list[dict] = []
+        self.status, self.message = "running", ""
+        self.first_step = 0
+        self.resumed_from = None  # the checkpoint step a resumed run continued from
+        self.started = False  # the time series hold the first rows
+        self.view = None
+
+    def start(self, view) -> None:
+        """Attach to the scene's view of a (new) simulation; on the first attach, resume or open the time series."""
+        from .checkpoint import load_checkpoint
+
+        self.view = view
+        if self.resume:
+            load_checkpoint(view, self.run_dir.path)
+        if self.started:
+            return
+        self.started = True
+        self.first_step = view.step_index
+        if self.resume:
+            self.resumed_from = view.step_index
+            read = [_read_rows(self.run_dir.file(n)) for n in ("timeseries.csv", "spheres.csv", "fibres.csv",
+                                                               "joints.csv")]
+            # rows past the checkpoint were written by the run that stopped: they are replaced
+            self.rows, self.sphere_rows, self.fibre_rows, self.joint_rows = (
+                [r for r in table if int(r["step"]) <= view.step_index] for table in read)
+            self.turbulence_rows = [{k: float(v) for k, v in r.items()}
+                                    for r in _read_rows(self.run_dir.file("turbulence.csv"))
+                                    if int(float(r["step"])) <= view.step_index]
+        else:
+            self.rows = [view.diagnostics().as_row()]
+            self.sphere_rows = sphere_table(view)
+            self.fibre_rows, self.joint_rows = fibre_tables(view)
+
+    def record_diagnostics(self, d) -> None:
+        self.rows.append(d.as_row())
+        self.sphere_rows += sphere_table(self.view)
+        more_fibres, more_joints = fibre_tables(self.view)
+        self.fibre_rows += more_fibres
+        self.joint_rows += more_joints
+
+
 def run_scene(
     scene: Scene, derived: Derived, device: str, out: Path, quiet: bool = False, resume: bool = False
 ) -> dict:
@@ -262,116 +323,151 @@ def run_scene(
     Checkpoints are written every output.checkpoint_every steps after a health check passed, and at the end of a
     healthy run, so a run that goes unstable keeps its last good one.
     """
-    from .checkpoint import load_checkpoint, write_checkpoint
-    from .simulation import Simulation, UnstableRunError
+    return run_scenes([(scene, derived, Path(out))], device, quiet=quiet, resume=[resume])[0]
+
+
+def run_scenes(jobs: list[tuple[Scene, Derived, Path]], device: str, quiet: bool = False,
+               resume: list[bool] | None = None) -> list[dict]:
+    """Run scenes of one structure together as one batched simulation (warpfibre.batch), each writing its own
+    results under its folder exactly as a solo run would; returns their summaries in order.
+
+    jobs: (scene, derived, folder) per scene; resume: per scene, continue from its folder's checkpoint (all resumed
+    scenes of a batch must stand at one step). A scene that goes unstable stops with its message and keeps its last
+    good checkpoint; the others write a checkpoint of their (healthy) state and go on as a smaller batch.
+    """
+    from .simulation import Simulation
 
     say = (lambda *a: None) if quiet else print
-    run_dir = RunDirectory(out)
-    record = {
-        "scene": scene.to_dict(),
-        "source": scene.source,
-        "derived": derived.to_dict(),
-        "versions": versions(),
-        "device": device_description(device),
-    }
-    write_json(run_dir.file("run.json"), record)
-    say(describe(scene, derived, device))
-
+    resume = resume or [False] * len(jobs)
+    runs = [SceneRun(scene, derived, Path(out), device, again)
+            for (scene, derived, out), again in zip(jobs, resume, strict=True)]
+    for r in runs:
+        say(describe(r.scene, r.derived, device))
+    if len(runs) > 1:
+        say(f"  {len(runs)} scenes as one batch: {len(runs)} x {runs[0].scene.node_count} nodes")
     t0 = time.perf_counter()
-    sim = Simulation(scene, device, derived)
-    if resume:
-        start = load_checkpoint(sim, run_dir.path)
-        say(f"  resuming from the checkpoint at step {start}")
-    setup_seconds = time.perf_counter() - t0
-    steps, every = scene.run.steps, scene.run.diagnostics_every
-    out_cfg = scene.output
-    snapshots = SnapshotSeries(
-        run_dir.file("snapshots"),
-        every=out_cfg.snapshot_every or max(steps, 1),
-        fields=out_cfg.snapshot_fields,
-        subsample=out_cfg.subsample,
-    )
-    attributes = {"scene": scene.to_dict(), "derived": derived.to_dict(), "versions": record["versions"]}
-    if resume:
-        rows = _read_rows(run_dir.file("timeseries.csv"))
-        sphere_rows = _read_rows(run_dir.file("spheres.csv"))
-        fibre_rows = _read_rows(run_dir.file("fibres.csv"))
-        joint_rows = _read_rows(run_dir.file("joints.csv"))
-        # rows past the checkpoint were written by the run that stopped: they are replaced
-        rows, sphere_rows, fibre_rows, joint_rows = (
-            [r for r in table if int(r["step"]) <= sim.step_index]
-            for table in (rows, sphere_rows, fibre_rows, joint_rows)
-        )
-    else:
-        rows = [sim.diagnostics().as_row()]
-        sphere_rows = sphere_table(sim)
-        fibre_rows, joint_rows = fibre_tables(sim)
+    active, setup_seconds, run_seconds = list(runs), 0.0, 0.0
+    while active:
+        sim = Simulation([r.scene for r in active], device, [r.derived for r in active])
+        for b, r in enumerate(active):
+            first = not r.started
+            r.start(sim.view(b))
+            if first and r.resumed_from is not None:
+                say(f"  {r.scene.scene.name}: resuming from the checkpoint at step {r.resumed_from}")
+        if not setup_seconds:
+            setup_seconds = time.perf_counter() - t0
+        t_run = time.perf_counter()
+        failed = _advance_batch(sim, active, quiet)
+        run_seconds += time.perf_counter() - t_run
+        for r in active:
+            if r in failed:
+                continue
+            if sim.step_index >= r.scene.run.steps:
+                r.status = "finished"
+            else:  # a smaller batch continues from here: keep this healthy state
+                from .checkpoint import write_checkpoint
+
+                write_checkpoint(r.view, r.run_dir.path)
+                r.resume = True
+        for r in active:
+            if r.status != "running":
+                r.summary = _finish_scene(r, setup_seconds, run_seconds, len(active), say)
+        active = [r for r in active if r.status == "running"]
+    return [r.summary for r in runs]
+
+
+def _advance_batch(sim, runs: list[SceneRun], quiet: bool) -> list[SceneRun]:
+    """Advance a batch to the end of its run, recording every scene's time series; returns the scenes whose health
+    check failed (their status set to unstable), which stops the batch at that step."""
+    from .checkpoint import write_checkpoint
+    from .simulation import UnstableRunError
+    from .turbulence_series import turbulence_row
+
+    scene = sim.scene
+    steps, every, cfg = scene.run.steps, scene.run.diagnostics_every, scene.output
     turbulence = sim.derived.fluid.turbulence
     stats_every = turbulence.statistics_every if turbulence is not None else 0
-    turbulence_rows: list[dict] = []
     if turbulence is not None:
-        from .turbulence_series import turbulence_row
-
-        if resume:
-            turbulence_rows = [{k: float(v) for k, v in r.items()} for r in _read_rows(run_dir.file("turbulence.csv"))
-                               if int(float(r["step"])) <= sim.step_index]
-        if not turbulence_rows or turbulence_rows[-1]["step"] < sim.step_index:
-            turbulence_rows.append(turbulence_row(sim, turbulence_rows[-1] if turbulence_rows else None))
+        sums = sim.fluid.turbulence_sums()
+        for r in runs:
+            if not r.turbulence_rows or r.turbulence_rows[-1]["step"] < sim.step_index:
+                r.turbulence_rows.append(turbulence_row(r.view, r.turbulence_rows[-1] if r.turbulence_rows else None,
+                                                        sums=sums))
     first_step = sim.step_index
-    checkpoint_every = out_cfg.checkpoint_every
-    progress = Progress(steps - first_step, scene.node_count) if not quiet else None
-    t_run = time.perf_counter()
-    status, message = "finished", ""
-    try:
-        while sim.step_index < steps:
-            chunk = min(every, steps - sim.step_index)
-            if out_cfg.snapshot_every:
-                chunk = min(chunk, out_cfg.snapshot_every - sim.step_index % out_cfg.snapshot_every)
-            if checkpoint_every:
-                chunk = min(chunk, checkpoint_every - sim.step_index % checkpoint_every)
-            if stats_every:
-                chunk = min(chunk, stats_every - sim.step_index % stats_every)
-            sim.advance(chunk)
-            if stats_every and (sim.step_index % stats_every == 0 or sim.step_index == steps):
-                turbulence_rows.append(turbulence_row(sim, turbulence_rows[-1]))
-            if sim.step_index % every == 0 or sim.step_index == steps:
-                d = sim.diagnostics()
-                rows.append(d.as_row())
-                sphere_rows += sphere_table(sim)
-                more_fibres, more_joints = fibre_tables(sim)
-                fibre_rows += more_fibres
-                joint_rows += more_joints
-                sim.check_health(d)
-                if progress:
-                    progress.update(sim.step_index - first_step, f"max |u| = {d.max_speed:.3g}")
-            if checkpoint_every and sim.step_index % checkpoint_every == 0 and sim.step_index < steps:
-                sim.check_health(sim.diagnostics())  # only a healthy state becomes the checkpoint
-                write_checkpoint(sim, run_dir.path)
-            if out_cfg.snapshot_every and snapshots.due(sim.step_index) and sim.step_index < steps:
-                write_snapshot(snapshots, sim, attributes)
-    except UnstableRunError as error:  # say which scene: a sweep runs many
-        status, message = "unstable", f"{scene.scene.name} ({scene.source}): {error}"
+    progress = Progress(steps - first_step, scene.node_count * sim.batch) if not quiet else None
+
+    def check(diagnostics) -> list[SceneRun]:
+        failed = []
+        for r, d in zip(runs, diagnostics, strict=True):
+            try:
+                r.view.check_health(d)
+            except UnstableRunError as error:  # say which scene: a sweep runs many
+                r.status, r.message = "unstable", f"{r.scene.scene.name} ({r.scene.source}): {error}"
+                failed.append(r)
+        return failed
+
+    while sim.step_index < steps:
+        chunk = min(every, steps - sim.step_index)
+        for cadence in (cfg.snapshot_every, cfg.checkpoint_every, stats_every):
+            if cadence:
+                chunk = min(chunk, cadence - sim.step_index % cadence)
+        sim.advance(chunk)
+        if stats_every and (sim.step_index % stats_every == 0 or sim.step_index == steps):
+            sums = sim.fluid.turbulence_sums()
+            for r in runs:
+                r.turbulence_rows.append(turbulence_row(r.view, r.turbulence_rows[-1], sums=sums))
+        if sim.step_index % every == 0 or sim.step_index == steps:
+            diagnostics = sim.all_diagnostics()
+            for r, d in zip(runs, diagnostics, strict=True):
+                r.record_diagnostics(d)
+            failed = check(diagnostics)
+            if failed:
+                return failed
+            if progress:
+                worst = max(d.max_speed for d in diagnostics)
+                progress.update(sim.step_index - first_step, f"max |u| = {worst:.3g}")
+        if cfg.checkpoint_every and sim.step_index % cfg.checkpoint_every == 0 and sim.step_index < steps:
+            failed = check(sim.all_diagnostics())  # only a healthy state becomes the checkpoint
+            if failed:
+                return failed
+            for r in runs:
+                write_checkpoint(r.view, r.run_dir.path)
+        if cfg.snapshot_every and runs[0].snapshots.due(sim.step_index) and sim.step_index < steps:
+            for r in runs:
+                write_snapshot(r.snapshots, r.view, r.attributes)
+    return []
+
+
+def _finish_scene(r: SceneRun, setup_seconds: float, run_seconds: float, batch: int, say) -> dict:
+    """Write a scene's results (time series, final snapshot, figures, run.json) and print its summary lines."""
+    from .checkpoint import write_checkpoint
+
+    sim, scene, derived, run_dir, out_cfg = r.view, r.scene, r.derived, r.run_dir, r.scene.output
+    status, message = r.status, r.message
     if status == "finished":
         write_checkpoint(sim, run_dir.path)
     elif run_dir.file("checkpoint.h5").exists():
         message += f" (the last good checkpoint is kept: warpfibre run --resume {run_dir.path})"
-    run_seconds = time.perf_counter() - t_run
+    rows, sphere_rows, fibre_rows, turbulence_rows = r.rows, r.sphere_rows, r.fibre_rows, r.turbulence_rows
     write_csv(run_dir.file("timeseries.csv"), rows)
     if sphere_rows:
         write_csv(run_dir.file("spheres.csv"), sphere_rows)
     if fibre_rows:
         write_csv(run_dir.file("fibres.csv"), fibre_rows)
-        write_csv(run_dir.file("joints.csv"), joint_rows)
-    density, velocity = write_snapshot(snapshots, sim, attributes)
+        write_csv(run_dir.file("joints.csv"), r.joint_rows)
+    density, velocity = write_snapshot(r.snapshots, sim, r.attributes)
+    turbulence = derived.fluid.turbulence
     turbulence_summary = _finish_turbulence(sim, turbulence_rows, velocity, run_dir, scene) if turbulence else None
-    done = sim.step_index - first_step
+    done = sim.step_index - r.first_step
     summary = {
         "status": status,
         "message": message,
         "steps": sim.step_index,
         "setup_seconds": setup_seconds,
         "run_seconds": run_seconds,
-        "resumed_from": first_step if resume else None,
+        "resumed_from": r.resumed_from,
+        "batch": batch,
+        # a batch's wall time is shared: each scene's rate is its share of the batch's
         "mlups": scene.node_count * done / run_seconds / 1e6 if run_seconds > 0 else 0.0,
         "mass_drift": float(rows[-1]["mass"]) / float(rows[0]["mass"]) - 1.0,
         "final": rows[-1],
@@ -384,17 +480,20 @@ def run_scene(
         exact_key = next((k for k in profile[0] if k.endswith("_exact")), None)
         if exact_key:
             comp = exact_key[:3]
-            err = max(abs(r[comp] - r[exact_key]) for r in profile)
-            scale = max(abs(r[exact_key]) for r in profile)
+            err = max(abs(row[comp] - row[exact_key]) for row in profile)
+            scale = max(abs(row[exact_key]) for row in profile)
             summary["profile_error"] = err / scale if scale > 0 else err
         if plot_profile(profile, run_dir.file("profile.png"), f"{scene.scene.name}, step {sim.step_index}"):
             summary["profile_figure"] = str(run_dir.file("profile.png"))
+    record = r.record
     record["summary"] = summary
     write_json(run_dir.file("run.json"), record)
 
+    name = f"{scene.scene.name}: " if batch > 1 else ""
     say(
-        f"{status}: {done} steps to step {sim.step_index} in {run_seconds:.1f} s ({summary['mlups']:.2f} MLUPS, set-up "
-        f"{setup_seconds:.1f} s); mass drift {summary['mass_drift']:.2e}, max |u| = {float(rows[-1]['max_speed']):.4g}"
+        f"{name}{status}: {done} steps to step {sim.step_index} in {run_seconds:.1f} s ({summary['mlups']:.2f} MLUPS, "
+        f"set-up {setup_seconds:.1f} s); mass drift {summary['mass_drift']:.2e}, max |u| = "
+        f"{float(rows[-1]['max_speed']):.4g}"
     )
     if "profile_error" in summary:
         say(

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -107,29 +108,74 @@ def initial_density(scene: Scene) -> np.ndarray:
     return rho
 
 
+def scene_has_particles(scene: Scene) -> bool:
+    """Whether the scene has spheres or fibres (then the fluid carries a force field)."""
+    return scene.spheres is not None or bool(scene.fibres)
+
+
+def scene_chains(scene: Scene, derived: Derived) -> tuple[list, list[int]]:
+    """The fibre chains of a scene (centres (N, 3), joints (N-1, 3)), free spheres appended as fibres of one, and
+    per chain the index of its [[fibres]] table (-1 for a free sphere)."""
+    from .layout import fibre_chains
+
+    chains = fibre_chains(scene) if scene.fibres else []
+    groups = [i for i, spec in enumerate(scene.fibres) for _ in range(spec.count)]
+    free = np.reshape(derived.sphere_centres, (-1, 3))[sum(len(c) for c, _ in chains) :]
+    chains += [(c[None, :], np.empty((0, 3))) for c in free]
+    groups += [-1] * len(free)
+    return chains, groups
+
+
 class Simulation:
-    """A scene on a device: build the state, advance it, look at it.
+    """One scene, or a batch of scenes of one structure (warpfibre.batch), on a device: build the state, advance it,
+    look at it.
 
     Args:
-        scene: a validated scene.
+        scene: a validated scene, or a list of them to run side by side as one batch.
         device: Warp device alias ('cpu', 'cuda:0').
-        derived: the scene's derived parameters (computed if None).
+        derived: the scenes' derived parameters (one, or a list matching the scenes; computed if None).
         capture: replay steps from a CUDA graph (None: on CUDA devices).
+
+    Attributes:
+        scenes, deriveds: the scenes of the batch and their derived parameters; scene, derived: the first ones.
+        batch: the number of scenes B. view(b) gives scene b as the runner and the output functions see it.
+        fibre_group: (F,) the [[fibres]] table of each fibre within its scene (-1: a free sphere).
+        fibre_scene, sphere_scene: (F,), (S,) the scene of each fibre and sphere.
     """
 
-    def __init__(self, scene: Scene, device: str, derived: Derived | None = None, capture: bool | None = None):
-        self.scene = scene
-        self.derived = derived or derive(scene)
-        self.device = device
-        particles = scene.spheres is not None or bool(scene.fibres)
-        self.fluid = Fluid(self.derived.fluid, scene.domain.shape, device, force_field=particles)
-        self.fluid.initialise(initial_velocity(scene, self.derived), initial_density(scene))
-        if scene.initial.kind == "checkpoint":
-            from .checkpoint import load_fluid
+    def __init__(self, scene: Scene | Sequence[Scene], device: str, derived: Derived | Sequence[Derived] | None = None,
+                 capture: bool | None = None):
+        from .batch import check_batchable
 
-            load_fluid(self.fluid, scene.initial.file)
+        self.scenes = [scene] if isinstance(scene, Scene) else list(scene)
+        if derived is None:
+            self.deriveds = [derive(s) for s in self.scenes]
+        else:
+            self.deriveds = [derived] if isinstance(derived, Derived) else list(derived)
+        if len(self.deriveds) != len(self.scenes):
+            raise ValueError(f"{len(self.scenes)} scenes but {len(self.deriveds)} derived parameter sets")
+        if len(self.scenes) > 1:
+            check_batchable(self.scenes, self.deriveds)
+        self.scene, self.derived = self.scenes[0], self.deriveds[0]
+        self.batch = len(self.scenes)
+        self.device = device
+        particles = scene_has_particles(self.scene)
+        self.fluid = Fluid([d.fluid for d in self.deriveds], self.scene.domain.shape, device, force_field=particles)
+        self.fluid.initialise(
+            np.concatenate([initial_velocity(s, d) for s, d in zip(self.scenes, self.deriveds, strict=True)]),
+            np.concatenate([initial_density(s) for s in self.scenes]))
+        for b, s in enumerate(self.scenes):
+            if s.initial.kind == "checkpoint":
+                from .checkpoint import load_fluid
+
+                load_fluid(self.fluid, s.initial.file, scene_index=b)
         self.spheres = None
         self.fibres = None
+        counts = [len(d.sphere_centres) for d in self.deriveds]
+        self.sphere_range = np.concatenate([[0], np.cumsum(counts)]).astype(int)  # scene b: spheres [r[b], r[b+1])
+        self.sphere_scene = np.repeat(np.arange(self.batch), counts).astype(np.int32)
+        self.fibre_range = np.zeros(self.batch + 1, int)
+        self.fibre_scene = np.zeros(0, np.int32)
         if particles:
             self._build_particles()
         self.step_index = 0
@@ -141,7 +187,6 @@ class Simulation:
 
     def _build_particles(self) -> None:
         from .fibres import build_fibres
-        from .layout import fibre_chains
         from .scene import Fibres, Spheres
         from .spheres import SphereSystem
 
@@ -149,22 +194,22 @@ class Simulation:
         options = None
         contacts = self.derived.contacts
         if scene.fibres or contacts is not None:  # contacts act through the fibre path: spheres become fibres of one
-            chains = fibre_chains(scene) if scene.fibres else []
-            # per fibre: the index of its [[fibres]] table (free spheres: fibres of one sphere, table -1)
-            groups = [i for i, spec in enumerate(scene.fibres) for _ in range(spec.count)]
-            free = np.array(self.derived.sphere_centres)[sum(len(c) for c, _ in chains) :]
-            chains += [(c[None, :], np.empty((0, 3))) for c in free]
-            groups += [-1] * len(free)
-            self.fibre_group = np.array(groups)
-            tables, params = scene.fibres, self.derived.fibres
-            free_rod = params[0].rod_length if params else 1.0  # unused: a fibre of one sphere has no joint
-            self.fibres = build_fibres(
-                chains,
-                [(params[g].joints or tables[g].joints) if g >= 0 else "flexible" for g in groups],
-                [params[g].bending_stiffness if g >= 0 else 0.0 for g in groups],
-                [params[g].rod_length if g >= 0 else free_rod for g in groups],
-            )
-            first = tables[0] if tables else Fibres()
+            chains, groups, scenes, joints, stiffness, rods = [], [], [], [], [], []
+            for b, (s, d) in enumerate(zip(self.scenes, self.deriveds, strict=True)):
+                c, g = scene_chains(s, d)
+                chains += c
+                groups += g
+                scenes += [b] * len(c)
+                params = d.fibres
+                free_rod = params[0].rod_length if params else 1.0  # unused: a fibre of one sphere has no joint
+                joints += [(params[k].joints or s.fibres[k].joints) if k >= 0 else "flexible" for k in g]
+                stiffness += [params[k].bending_stiffness if k >= 0 else 0.0 for k in g]
+                rods += [params[k].rod_length if k >= 0 else free_rod for k in g]
+                self.fibre_range[b + 1] = len(chains)
+            self.fibre_group = np.array(groups, int)
+            self.fibre_scene = np.array(scenes, np.int32)
+            self.fibres = build_fibres(chains, joints, stiffness, rods)
+            first = scene.fibres[0] if scene.fibres else Fibres()
             solver = first.solver
             if solver == "auto":
                 solver = "device" if wp.get_device(self.device).is_cuda else "host"
@@ -176,12 +221,19 @@ class Simulation:
             }
         self.spheres = SphereSystem(
             scene.spheres or Spheres(),
-            np.array(self.derived.sphere_centres),
+            np.concatenate([np.reshape(d.sphere_centres, (-1, 3)) for d in self.deriveds]),
             self.fluid,
+            scene_index=self.sphere_scene,
             fibres=self.fibres,
             fibre_options=options,
             contacts=contacts,
         )
+
+    def view(self, index: int = 0) -> SceneView:
+        """Scene `index` of the batch, as a solo run of it would be seen."""
+        if not 0 <= index < self.batch:
+            raise IndexError(f"scene {index} of a batch of {self.batch}")
+        return SceneView(self, index)
 
     # -- the step ------------------------------------------------------------------------------------------------
     def step(self) -> None:
@@ -246,20 +298,80 @@ class Simulation:
         self.step_index += steps
 
     # -- looking at it -------------------------------------------------------------------------------------------
-    def diagnostics(self) -> Diagnostics:
-        """Totals of the current state (one small device-to-host copy)."""
-        t = self.fluid.totals()
-        return Diagnostics(
-            step=self.step_index,
-            mass=float(t["mass"][0]),
-            momentum=tuple(map(float, t["momentum"][0])),
-            kinetic_energy=float(t["kinetic_energy"][0]),
-            max_speed=float(t["max_speed"][0]),
-            nonfinite_nodes=int(t["nonfinite_nodes"][0]),
-            density_min=float(t["density_min"][0]),
-            density_max=float(t["density_max"][0]),
-        )
+    def diagnostics(self, index: int = 0) -> Diagnostics:
+        """Totals of scene `index` now (one small device-to-host copy)."""
+        return self.all_diagnostics()[index]
 
+    def all_diagnostics(self) -> list[Diagnostics]:
+        """The totals of every scene of the batch, from one pass."""
+        t = self.fluid.totals()
+        return [Diagnostics(step=self.step_index, mass=float(t["mass"][b]),
+                            momentum=tuple(map(float, t["momentum"][b])), kinetic_energy=float(t["kinetic_energy"][b]),
+                            max_speed=float(t["max_speed"][b]), nonfinite_nodes=int(t["nonfinite_nodes"][b]),
+                            density_min=float(t["density_min"][b]), density_max=float(t["density_max"][b]))
+                for b in range(self.batch)]
+
+    def check_health(self, d: Diagnostics, index: int = 0) -> None:
+        """Stop with a clear message if scene `index` is no longer physical."""
+        self.view(index).check_health(d)
+
+    def fields(self, index: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Host copies of density (nx, ny, nz) and velocity (nx, ny, nz, 3) of scene `index` (None: the whole batch,
+        (B*nx, ny, nz) and (B*nx, ny, nz, 3))."""
+        return self.fluid.fields(index)
+
+
+class SceneView:
+    """Scene b of a Simulation, seen as a solo run of it would be: its own spheres, fibres, fields, health checks and
+    statistics, with sphere and fibre indices counted from the scene's first (used by the runner, the checkpoints
+    and the output functions; a Simulation of one scene has view(0) for the same calls)."""
+
+    def __init__(self, sim: Simulation, index: int):
+        self.sim, self.index = sim, index
+        self.scene, self.derived = sim.scenes[index], sim.deriveds[index]
+        self.fluid = sim.fluid
+        s0, s1 = (int(v) for v in sim.sphere_range[index : index + 2])
+        f0, f1 = (int(v) for v in sim.fibre_range[index : index + 2])
+        self.spheres_slice, self.fibres_slice = slice(s0, s1), slice(f0, f1)
+        self.sphere_count = s1 - s0
+        self.spheres = sim.spheres  # the batch's SphereSystem (None without spheres); sphere_state() slices it
+        self.fibres = None
+        if sim.fibres is not None:
+            from .fibres import fibre_subset
+
+            self.fibres = fibre_subset(sim.fibres, f0, f1)
+            self.fibre_group = sim.fibre_group[f0:f1]
+
+    @property
+    def step_index(self) -> int:
+        return self.sim.step_index
+
+    @property
+    def sphere_radius(self) -> float:
+        return self.sim.spheres.properties.radius
+
+    def sphere_state(self) -> dict[str, np.ndarray]:
+        """This scene's rows of SphereSystem.state() (position, velocity, ..., hydro_force, hydro_torque)."""
+        return {k: v[self.spheres_slice] for k, v in self.sim.spheres.state().items()}
+
+    def fibre_step(self):
+        """This scene's fibres of the last step's joint forces and torques (warpfibre.fibres.StepResult or None)."""
+        from .fibres import StepResult
+
+        result = self.sim.spheres.fibre_step()
+        if result is None:
+            return None
+        k, f = self.fibres.max_joints, self.fibres_slice
+        return StepResult(joint_force=result.joint_force[f, :k], joint_torque=result.joint_torque[f, :k],
+                          bending_energy=result.bending_energy[f])
+
+    def fields(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.sim.fields(self.index)
+
+    def diagnostics(self) -> Diagnostics:
+        return self.sim.diagnostics(self.index)
+
+    # -- health -----------------------------------------------------------------------------------------------------
     def check_health(self, d: Diagnostics) -> None:
         """Stop with a clear message if the state is no longer physical."""
         tau = self.derived.fluid.tau
@@ -278,42 +390,41 @@ class Simulation:
                 f"run is diverging); {advice}"
             )
         self._check_density(d, advice)
-        if self.spheres is not None:
-            state = self.spheres.state()
-            bad = np.nonzero(~np.all(np.isfinite(state["velocity"]) & np.isfinite(state["angular_velocity"]), axis=1))[
-                0
-            ]
-            if len(bad):
-                raise UnstableRunError(
-                    f"step {d.step}: sphere {bad[0]} has a non-finite velocity: the particle update "
-                    "diverged; raise the density ratio, use spheres.internal_fluid = 'integrate', or "
-                    "more fibres.substeps"
-                )
-            self._check_sphere_speed(d, state)
-            if self.derived.contacts is not None:
-                self._check_contacts(d, state)
-            if self.fibres is not None and self.fibres.max_joints:
-                from .fibres import joint_gaps
+        if self.spheres is None or self.sphere_count == 0:
+            return
+        state = self.sphere_state()
+        bad = np.nonzero(~np.all(np.isfinite(state["velocity"]) & np.isfinite(state["angular_velocity"]), axis=1))[0]
+        if len(bad):
+            raise UnstableRunError(
+                f"step {d.step}: sphere {bad[0]} has a non-finite velocity: the particle update "
+                "diverged; raise the density ratio, use spheres.internal_fluid = 'integrate', or "
+                "more fibres.substeps"
+            )
+        self._check_sphere_speed(d, state)
+        if self.derived.contacts is not None:
+            self._check_contacts(d, state)
+        if self.fibres is not None and self.fibres.max_joints:
+            from .fibres import joint_gaps
 
-                gap = np.linalg.norm(joint_gaps(self.fibres, state["position"], state["orientation"]), axis=-1)
-                worst = np.unravel_index(np.argmax(gap), gap.shape)
-                if gap[worst] > 1e-3 * self.spheres.properties.radius:
-                    raise UnstableRunError(
-                        f"step {d.step}: joint {worst[1]} of fibre {worst[0]} has opened by "
-                        f"{gap[worst]:.3g} lattice spacings: raise fibres.substeps or keep "
-                        "fibres.projection = true"
-                    )
-                self._check_welds(d, state)
-            self._check_overlap(d, state)
+            gap = np.linalg.norm(joint_gaps(self.fibres, state["position"], state["orientation"]), axis=-1)
+            worst = np.unravel_index(np.argmax(gap), gap.shape)
+            if gap[worst] > 1e-3 * self.sphere_radius:
+                raise UnstableRunError(
+                    f"step {d.step}: joint {worst[1]} of fibre {worst[0]} has opened by "
+                    f"{gap[worst]:.3g} lattice spacings: raise fibres.substeps or keep "
+                    "fibres.projection = true"
+                )
+            self._check_welds(d, state)
+        self._check_overlap(d, state)
 
     def _check_density(self, d: Diagnostics, advice: str) -> None:
         """The density must stay near its mean: a large excursion is a pressure wave or a collapse (Mach, tau)."""
-        mean = d.mass / self.fluid.node_count
+        mean = d.mass / self.scene.node_count
         if not (math.isfinite(d.density_min) and math.isfinite(d.density_max)) or mean <= 0.0:
             return
         excursion = max(mean - d.density_min, d.density_max - mean) / mean
         if excursion > DENSITY_EXCURSION_LIMIT:
-            density, _ = self.fluid.fields()
+            density, _ = self.fields()
             deviation = np.abs(np.nan_to_num(density, nan=mean) - mean)
             node = tuple(int(i) for i in np.unravel_index(np.argmax(deviation), deviation.shape))
             raise UnstableRunError(
@@ -324,11 +435,11 @@ class Simulation:
 
     def _check_sphere_speed(self, d: Diagnostics, state: dict) -> None:
         """No sphere surface may move faster than the lattice can follow (the particle update is diverging)."""
-        radius = self.spheres.properties.radius
-        speed = np.linalg.norm(state["velocity"], axis=1) + radius * np.linalg.norm(state["angular_velocity"], axis=1)
+        speed = np.linalg.norm(state["velocity"], axis=1) + self.sphere_radius * np.linalg.norm(
+            state["angular_velocity"], axis=1)
         worst = int(np.argmax(speed))
         if speed[worst] > DIVERGING_SPEED:
-            where = self._sphere_name(worst)
+            where = self.sphere_name(worst)
             raise UnstableRunError(
                 f"step {d.step}: {where} moves its surface at {speed[worst]:.3g} per step (Mach "
                 f"{math.sqrt(3) * speed[worst]:.2f}), faster than the immersed boundary can impose on the lattice: "
@@ -336,7 +447,7 @@ class Simulation:
                 "raise fibres.substeps, raise the density ratio or use spheres.internal_fluid = 'integrate'"
             )
 
-    def _sphere_name(self, s: int) -> str:
+    def sphere_name(self, s: int) -> str:
         """'sphere s' with its fibre and place in the fibre, where it belongs to one of more than one sphere."""
         if self.fibres is not None:
             f = int(np.searchsorted(self.fibres.start, s, side="right") - 1)
@@ -366,8 +477,7 @@ class Simulation:
         from .layout import smallest_gaps
 
         box = np.array(self.scene.domain.shape, float)
-        pair, gap = smallest_gaps(state["position"], self.spheres.properties.radius, box,
-                                  self.derived.fluid.wall_axis)
+        pair, gap = smallest_gaps(state["position"], self.sphere_radius, box, self.derived.fluid.wall_axis)
         if pair is None or gap >= 0.0:
             return
         i, j = pair
@@ -379,15 +489,16 @@ class Simulation:
         else:
             advice = "nothing keeps them apart: add a [contacts] section (lubrication and repulsion)"
         raise UnstableRunError(
-            f"step {d.step}: {self._sphere_name(i)} and {self._sphere_name(j)} overlap by {-gap:.3g} lattice "
+            f"step {d.step}: {self.sphere_name(i)} and {self.sphere_name(j)} overlap by {-gap:.3g} lattice "
             f"spacings; {advice}"
         )
 
     def _check_contacts(self, d: Diagnostics, state: dict) -> None:
         """Every K steps: grow the pair buffer if it overflowed (then capture the step again: the graph holds the
         old buffer), and make sure no sphere moves far enough in a step to outrun the pair list's skin."""
-        if self.spheres.particles.check(self.spheres.position):
-            self._graphs.clear()
+        sim = self.sim
+        if sim.spheres.particles.check(sim.spheres.position):
+            sim._graphs.clear()
         skin = self.derived.contacts.skin
         speed = float(np.max(np.linalg.norm(state["velocity"], axis=1)))
         if 2.0 * speed >= skin:
@@ -397,9 +508,14 @@ class Simulation:
                 "contacts.skin"
             )
 
-    def fields(self) -> tuple[np.ndarray, np.ndarray]:
-        """Density (nx, ny, nz) and velocity (nx, ny, nz, 3) on the host."""
-        return self.fluid.fields()
+
+def as_view(sim) -> SceneView:
+    """A SceneView of a one-scene Simulation (or the view itself): what checkpoints and output functions work on."""
+    if isinstance(sim, SceneView):
+        return sim
+    if sim.batch != 1:
+        raise ValueError(f"a batch of {sim.batch} scenes: pass sim.view(b) for one of them")
+    return sim.view(0)
 
 
 def timed(fn, *args, device: str | None = None):

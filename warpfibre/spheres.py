@@ -154,6 +154,7 @@ class SphereSystem:
             self.particles = ParticleUpdate(fibres, np.full(s_count, p.radius), device,
                                             solver=options.pop("solver", "host"), contacts=contacts,
                                             box=fluid.shape[:3] if contacts else None, wall_axis=fluid.wall_axis,
+                                            scene_index=scenes,
                                             **options)
             self.load_force = wp.zeros(s_count, dtype=wp.vec3d, device=device)
             self.load_torque = wp.zeros(s_count, dtype=wp.vec3d, device=device)
@@ -162,8 +163,6 @@ class SphereSystem:
             self.effective_moment = wp.zeros(s_count, dtype=wp.vec3d, device=device)
         elif contacts is not None:
             raise ValueError("contacts act through the particle sub-steps: give the spheres a fibre structure")
-        if contacts is not None and len(np.unique(scenes)) > 1:
-            raise ValueError("contacts between the spheres of a batch of scenes are not supported")
         if self.use_internal:  # start the internal-momentum history from the initial state
             self._locate()
             self._internal()

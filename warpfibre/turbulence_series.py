@@ -26,10 +26,16 @@ from .derive import turbulence_length
 from .kernels import forcing as kf
 
 
-def turbulence_row(sim, previous: dict | None = None, scene_index: int = 0) -> dict:
-    """The statistics of one scene of a simulation now (lattice units); previous: the row before (for eps_budget)."""
+def turbulence_row(sim, previous: dict | None = None, sums: dict | None = None) -> dict:
+    """The statistics of a scene now (lattice units): sim a one-scene Simulation or a SceneView of a batch;
+    previous: the row before (for eps_budget); sums: Fluid.turbulence_sums() of this step, when the caller has it
+    (one pass serves every scene of a batch)."""
+    from .simulation import as_view
+
+    sim = as_view(sim)
+    scene_index = sim.index
     fluid = sim.fluid
-    sums = fluid.turbulence_sums()
+    sums = sums if sums is not None else fluid.turbulence_sums()
     nu = sim.derived.fluid.viscosity
     variance = sums["component_variance"][scene_index]
     component_rms = np.sqrt(np.maximum(variance, 0.0))

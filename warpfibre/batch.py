@@ -1,0 +1,147 @@
+"""Which scenes can run together as one batched simulation, and how many at a time.
+
+A batch puts B scenes side by side on one device (DESIGN.md principle 5): one set of kernel launches per step,
+the populations of scene b at x in [b nx, (b + 1) nx), every sphere and fibre carrying its scene index, the joint
+solve over all fibres of all scenes at once. That works when the scenes share their *structure* (what sizes the
+arrays and picks the compiled kernels) and differ only in *run-time numbers*, which live in per-scene or
+per-fibre arrays:
+
+    run-time      fluid (tau, viscosity, collision, magic, body force), wall velocities, shear, flow, turbulence
+                  targets and controller, the initial fields (kind, seed, amplitude, checkpoint file), sphere and
+                  fibre positions and directions, joint type, bending stiffness, rod ratio, run.seed, the name
+    structure     everything else: the lattice, the walls, the [spheres] section, each fibre table's count, sphere
+                  count and solver options, the contact parameters, run length and output cadences, and the
+                  projection interval of turbulence scenes
+
+The particle sub-step count is structural too (the fibre kernel runs one count for all fibres), but it follows
+from the bending stiffness, so a stiffness sweep would split into one group per scene. harmonise_substeps gives
+every scene of a group the group's largest count instead (more sub-steps only cost time; they change the result
+by the sub-step error, and the scene then records the count it ran with, so a solo run of the recorded scene
+reproduces it to round-off).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+
+from .scene import Scene
+
+#: Keys of scene sections that per-scene arrays carry (section -> keys; "*": the whole section).
+RUN_TIME_KEYS = {
+    "scene": "*",
+    "fluid": "*",
+    "walls": "*",
+    "flow": "*",
+    "shear": "*",
+    "initial": "*",
+    "turbulence": ("scheme", "rms_velocity", "radius_over_eta", "reynolds_rms", "length", "dissipation", "hold",
+                   "controller_time"),
+    "spheres": ("positions",),
+    "fibres": ("rod_ratio", "joints", "bending_stiffness", "stiffness_star", "reference_velocity", "positions",
+               "directions", "bend_angle", "bend_axis"),
+    "run": ("seed",),
+}
+#: Bytes per lattice node of one scene on the device: two population buffers (2 x 19 float32), the force field
+#: (vec3), density (float32) and velocity (vec3), and 8 more for the IB boxes, reductions and host-side staging.
+BYTES_PER_NODE = 2 * 19 * 4 + 12 + 4 + 12 + 8
+#: Fraction of the free device memory a batch may take.
+MEMORY_FRACTION = 0.8
+
+
+def structure_key(scene: Scene, derived) -> str:
+    """What must agree for two scenes to share a batch, as a canonical JSON string (equal strings: batchable)."""
+    data = scene.to_dict()
+    for section, keys in RUN_TIME_KEYS.items():
+        if section not in data:
+            continue
+        if keys == "*":
+            data.pop(section)
+            continue
+        tables = data[section] if isinstance(data[section], list) else [data[section]]
+        for table in tables:
+            for k in keys:
+                table.pop(k, None)
+    data["has_sections"] = [s for s in ("flow", "shear", "turbulence", "spheres", "contacts") if s in scene.to_dict()]
+    data["wall_axis"] = derived.fluid.wall_axis
+    data["substeps"] = derived.substeps
+    data["contacts"] = dataclasses.asdict(derived.contacts) if derived.contacts is not None else None
+    t = derived.fluid.turbulence
+    data["projection_interval"] = t.projection_interval if t is not None else 0
+    return json.dumps(data, sort_keys=True, default=str)
+
+
+def differences(a: Scene, da, b: Scene, db) -> list[str]:
+    """The structural keys in which two scenes differ (for the message when they cannot share a batch)."""
+    ka, kb = json.loads(structure_key(a, da)), json.loads(structure_key(b, db))
+
+    def walk(x, y, path):
+        if isinstance(x, dict) and isinstance(y, dict):
+            out = []
+            for k in sorted(set(x) | set(y)):
+                out += walk(x.get(k), y.get(k), f"{path}.{k}" if path else k)
+            return out
+        if isinstance(x, list) and isinstance(y, list) and len(x) == len(y) and x and isinstance(x[0], dict):
+            return [d for i, (u, v) in enumerate(zip(x, y, strict=True)) for d in walk(u, v, f"{path}[{i}]")]
+        return [] if x == y else [f"{path} ({x!r} against {y!r})"]
+
+    return walk(ka, kb, "")
+
+
+def check_batchable(scenes: list[Scene], deriveds: list) -> None:
+    """Raise ValueError naming the first structural difference if the scenes cannot share one batch."""
+    first = structure_key(scenes[0], deriveds[0])
+    for scene, derived in zip(scenes[1:], deriveds[1:], strict=True):
+        if structure_key(scene, derived) != first:
+            diff = differences(scenes[0], deriveds[0], scene, derived)
+            raise ValueError(f"scenes {scenes[0].scene.name!r} and {scene.scene.name!r} differ in structure and cannot "
+                             f"share a batch: {'; '.join(diff[:4])}")
+
+
+def harmonise_substeps(scenes: list[Scene]) -> list[Scene]:
+    """The scenes with every fibre table's sub-step count set to the largest any of them derives (see the module
+    docstring); scenes without fibres are returned as they are."""
+    from .derive import derive
+
+    counts = [derive(s).substeps for s in scenes if s.fibres]
+    if not counts or len(set(counts)) == 1:
+        return list(scenes)
+    most = max(counts)
+    return [dataclasses.replace(s, fibres=tuple(dataclasses.replace(f, substeps=most) for f in s.fibres))
+            if s.fibres else s for s in scenes]
+
+
+def scene_bytes(scene: Scene) -> int:
+    """Device memory one scene of a batch takes (an estimate that errs high)."""
+    return scene.node_count * BYTES_PER_NODE
+
+
+def free_memory(device: str) -> int:
+    """Free memory of the device in bytes (the host's available memory for the CPU)."""
+    from .fluid import wp
+
+    d = wp.get_device(device)
+    if d.is_cuda:
+        return int(d.free_memory)
+    import os
+
+    try:
+        return int(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+    except (ValueError, OSError):
+        return 8 << 30
+
+
+def batch_size(scene: Scene, device: str, limit: int | None = None) -> int:
+    """How many scenes like this one fit on the device at once (at least 1), capped at limit."""
+    fit = max(1, math.floor(MEMORY_FRACTION * free_memory(device) / scene_bytes(scene)))
+    return min(fit, limit) if limit else fit
+
+
+def group(points: list, key=lambda p: (p.scene, p.derived)) -> list[list[int]]:
+    """Indices of the points grouped by structure, in order of first appearance."""
+    groups: dict[str, list[int]] = {}
+    for i, p in enumerate(points):
+        scene, derived = key(p)
+        groups.setdefault(structure_key(scene, derived), []).append(i)
+    return list(groups.values())
