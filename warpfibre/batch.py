@@ -10,8 +10,8 @@ per-fibre arrays:
                   targets and controller, the initial fields (kind, seed, amplitude, checkpoint file), sphere and
                   fibre positions and directions, joint type, bending stiffness, rod ratio, run.seed, the name
     structure     everything else: the lattice, the walls, the [spheres] section, each fibre table's count, sphere
-                  count and solver options, the contact parameters, run length and output cadences, and the
-                  projection interval of turbulence scenes
+                  count and solver options, the contact parameters, run length and output cadences (each
+                  turbulence scene projects its sound waves out at its own interval)
 
 The particle sub-step count is structural too (the fibre kernel runs one count for all fibres), but it follows
 from the bending stiffness, so a stiffness sweep would split into one group per scene. harmonise_substeps gives
@@ -50,8 +50,9 @@ BYTES_PER_NODE = 2 * 19 * 4 + 12 + 4 + 12 + 8
 MEMORY_FRACTION = 0.8
 
 
-def structure_key(scene: Scene, derived) -> str:
-    """What must agree for two scenes to share a batch, as a canonical JSON string (equal strings: batchable)."""
+def structure_key(scene: Scene, derived, substeps: bool = True) -> str:
+    """What must agree for two scenes to share a batch, as a canonical JSON string (equal strings: batchable).
+    substeps=False leaves the particle sub-step count out (scenes that harmonise_substeps can bring together)."""
     data = scene.to_dict()
     for section, keys in RUN_TIME_KEYS.items():
         if section not in data:
@@ -65,10 +66,11 @@ def structure_key(scene: Scene, derived) -> str:
                 table.pop(k, None)
     data["has_sections"] = [s for s in ("flow", "shear", "turbulence", "spheres", "contacts") if s in scene.to_dict()]
     data["wall_axis"] = derived.fluid.wall_axis
-    data["substeps"] = derived.substeps
+    if substeps:
+        data["substeps"] = derived.substeps
+    for table in data.get("fibres", []):
+        table.pop("substeps", None)  # the derived count above is what runs
     data["contacts"] = dataclasses.asdict(derived.contacts) if derived.contacts is not None else None
-    t = derived.fluid.turbulence
-    data["projection_interval"] = t.projection_interval if t is not None else 0
     return json.dumps(data, sort_keys=True, default=str)
 
 
@@ -138,10 +140,9 @@ def batch_size(scene: Scene, device: str, limit: int | None = None) -> int:
     return min(fit, limit) if limit else fit
 
 
-def group(points: list, key=lambda p: (p.scene, p.derived)) -> list[list[int]]:
-    """Indices of the points grouped by structure, in order of first appearance."""
+def group(scenes: list[Scene], deriveds: list, substeps: bool = True) -> list[list[int]]:
+    """Indices of the scenes grouped by structure, in order of first appearance (substeps: as structure_key)."""
     groups: dict[str, list[int]] = {}
-    for i, p in enumerate(points):
-        scene, derived = key(p)
-        groups.setdefault(structure_key(scene, derived), []).append(i)
+    for i, (scene, derived) in enumerate(zip(scenes, deriveds, strict=True)):
+        groups.setdefault(structure_key(scene, derived, substeps), []).append(i)
     return list(groups.values())

@@ -56,6 +56,9 @@ def _parser() -> argparse.ArgumentParser:
     sweep.add_argument("--device", default=None, help="cpu or cuda:0 (default: cuda:0 where there is one, else cpu)")
     sweep.add_argument("--out", default=None, help="output folder (default: runs/<scene name>-sweep)")
     sweep.add_argument("--resume", action="store_true", help="keep finished scenes, continue stopped ones")
+    sweep.add_argument("--batch", type=int, default=None, metavar="B",
+                       help="scenes per batched simulation (default: as many as the device memory holds; 1: one "
+                            "after the other)")
 
     bench = sub.add_parser("bench", help="measure speed against the copy-bandwidth roofline")
     bench.add_argument(
@@ -150,9 +153,13 @@ def cmd_sweep(args) -> int:
         device = resolve_device(args.device)
     except ValueError as error:
         return _fail(str(error))
+    if args.batch is not None and args.batch < 1:
+        return _fail(f"--batch = {args.batch}: must be at least 1")
     out = Path(args.out) if args.out else Path("runs") / f"{points[0].scene.scene.name}-sweep"
-    print(f"sweep of {len(points)} scenes on {device} into {out}/ (one after the other)")
-    rows = run_sweep(points, device, out, resume=args.resume)
+    how = "one after the other" if args.batch == 1 else (f"in batches of up to {args.batch}" if args.batch else
+                                                           "batched as the device memory allows")
+    print(f"sweep of {len(points)} scenes on {device} into {out}/ ({how})")
+    rows = run_sweep(points, device, out, resume=args.resume, batch=args.batch)
     unstable = [r["folder"] for r in rows if r["status"] != "finished"]
     print(f"{len(rows) - len(unstable)} of {len(rows)} scenes finished; table: {out}/sweep.csv"
           + (f"; not finished: {', '.join(unstable)}" if unstable else ""))

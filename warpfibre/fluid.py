@@ -216,16 +216,16 @@ class Fluid:
         wp.launch(lbm.shift_equilibrium, dim=self.launch_dim, device=self.device,
                   inputs=[self.density, self.velocity, new_density, new_velocity, *self.shape, self._buffers[0]])
 
-    def remove_acoustic_part(self) -> None:
-        """Project the sound waves out of every scene (turbulence.remove_acoustic_part; host FFT, a few seconds at
-        128^3): the velocity's longitudinal part, and the density back to its incompressible value."""
+    def remove_acoustic_part(self, scenes: list[int] | None = None) -> None:
+        """Project the sound waves out of the given scenes (None: every scene; turbulence.remove_acoustic_part, host
+        FFT, a few seconds at 128^3): the velocity's longitudinal part, and the density back to its incompressible
+        value. Scenes left out keep their populations exactly."""
         from .turbulence import remove_acoustic_part
 
         density, velocity = (np.array(a) for a in self.fields())  # copies: on the CPU .numpy() shares memory
-        nx = self.shape[0]
-        for b in range(self.batch):
-            block = slice(b * nx, (b + 1) * nx)
-            velocity[block], density[block] = remove_acoustic_part(velocity[block], density[block])
+        for b in range(self.batch) if scenes is None else scenes:
+            rows = self.scene_rows(b)
+            velocity[rows], density[rows] = remove_acoustic_part(velocity[rows], density[rows])
         self._shift_equilibrium(density, velocity)  # fields() left the current moments on the device
 
     def forcing(self) -> np.ndarray:

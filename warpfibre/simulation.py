@@ -245,21 +245,27 @@ class Simulation:
             self.spheres.release()  # clear the IB force the fluid step has used
 
     def advance(self, steps: int) -> None:
-        """Advance by a number of steps, projecting sound waves out of a turbulence scene every
-        turbulence.projection_every large-eddy times (Fluid.remove_acoustic_part, on the host between steps)."""
-        every = self.projection_interval
+        """Advance by a number of steps, projecting sound waves out of each turbulence scene every
+        turbulence.projection_every large-eddy times of its own (Fluid.remove_acoustic_part, on the host between
+        steps)."""
+        intervals = self.projection_intervals
         while steps > 0:
-            chunk = min(steps, every - self.step_index % every) if every else steps
+            chunk = min([steps] + [n - self.step_index % n for n in intervals if n])
             self._advance_steps(chunk)
             steps -= chunk
-            if every and self.step_index % every == 0:
-                self.fluid.remove_acoustic_part()
+            due = [b for b, n in enumerate(intervals) if n and self.step_index % n == 0]
+            if due:
+                self.fluid.remove_acoustic_part(due)
+
+    @property
+    def projection_intervals(self) -> list[int]:
+        """Per scene, the steps between acoustic projections (0: none)."""
+        return [d.fluid.turbulence.projection_interval if d.fluid.turbulence is not None else 0 for d in self.deriveds]
 
     @property
     def projection_interval(self) -> int:
-        """Steps between acoustic projections (0: none)."""
-        t = self.derived.fluid.turbulence
-        return t.projection_interval if t is not None else 0
+        """Steps between acoustic projections of the first scene (0: none)."""
+        return self.projection_intervals[0]
 
     def _advance_steps(self, steps: int) -> None:
         """Advance by a number of steps (graph replay on CUDA, eager elsewhere).

@@ -6,9 +6,11 @@ Each scene writes its own run folder, OUT/<combination>/ (run.json, time series,
 sweep writes OUT/sweep.csv and OUT/sweep.json with the varied values and each scene's summary numbers.
 `--resume` skips the scenes whose run finished and continues a stopped one from its checkpoint.
 
-The scenes run one after the other. Running scenes that differ only in run-time numbers as one batched simulation
-(the kernels already take per-scene parameter arrays) is the next step (issue #8); this module is the driver it
-will plug into.
+Scenes that differ only in run-time numbers (warpfibre.batch says which) run together as one batched simulation:
+one set of kernel launches per step for all of them. Scenes that differ in structure run in separate groups, one
+group after the other; within a group, batches of `--batch B` scenes, or as many as the device memory holds. Inside
+a batch every scene gets the largest particle sub-step count any of them needs (batch.harmonise_substeps); its
+run.json records that count. `--batch 1` runs the scenes one after the other, each with its own count.
 """
 
 from __future__ import annotations
@@ -97,33 +99,84 @@ def summary_row(point: SweepPoint, summary: dict, seconds: float) -> dict:
     row = {text.partition("=")[0]: text.partition("=")[2] for text in point.overrides}
     final = summary.get("final", {})
     row.update({"folder": point.name, "status": summary.get("status", ""), "steps": summary.get("steps", 0),
-                "wall_seconds": seconds, "mlups": summary.get("mlups", 0.0),
+                "batch": summary.get("batch", 1), "wall_seconds": seconds, "mlups": summary.get("mlups", 0.0),
                 "kinetic_energy": final.get("kinetic_energy", ""), "max_speed": final.get("max_speed", ""),
                 "mass_drift": summary.get("mass_drift", "")})
     return row
 
 
-def run_sweep(points: list[SweepPoint], device: str, out: Path, resume: bool = False, say=print) -> list[dict]:
-    """Run the points one after the other into out/<name>/; write out/sweep.csv and out/sweep.json."""
+def batches(points: list[SweepPoint], device: str, batch: int | None = None, out: Path | None = None,
+            resume: bool = False) -> list[list[SweepPoint]]:
+    """The points as batches to run: grouped by structure, each batch's sub-steps harmonised (points re-derived),
+    at most `batch` scenes each (None: as many as fit the device's memory). Resumed scenes batch only with scenes
+    that continue from the same checkpoint step."""
+    import dataclasses
+
+    from .batch import batch_size, group, harmonise_substeps
+    from .derive import derive
+
+    def start_step(point: SweepPoint) -> int:
+        path = out / point.name / "checkpoint.h5" if out is not None else None
+        if not (resume and path is not None and path.exists()):
+            return 0
+        import h5py
+
+        with h5py.File(path, "r") as h5:
+            return int(h5.attrs["step"])
+
+    out_batches = []
+    for indices in group([p.scene for p in points], [p.derived for p in points], substeps=batch == 1):
+        members = [points[i] for i in indices]
+        size = batch or batch_size(members[0].scene, device, len(members))
+        by_step: dict[int, list[SweepPoint]] = {}
+        for p in members:
+            by_step.setdefault(start_step(p), []).append(p)
+        for same in by_step.values():
+            for k in range(0, len(same), size):
+                chunk = same[k : k + size]
+                if len(chunk) > 1:
+                    scenes = harmonise_substeps([p.scene for p in chunk])
+                    chunk = [p if s is p.scene else dataclasses.replace(p, scene=s, derived=derive(s))
+                             for p, s in zip(chunk, scenes, strict=True)]
+                out_batches.append(chunk)
+    return out_batches
+
+
+def run_sweep(points: list[SweepPoint], device: str, out: Path, resume: bool = False, batch: int | None = None,
+              say=print) -> list[dict]:
+    """Run the points into out/<name>/, batched (see batches); write out/sweep.csv and out/sweep.json (rows in the
+    order of the points)."""
     from .output import write_csv, write_json
-    from .runner import run_scene
+    from .runner import run_scenes
 
     out.mkdir(parents=True, exist_ok=True)
-    rows = []
-    for i, point in enumerate(points):
-        folder = out / point.name
-        label = f"[{i + 1}/{len(points)}] {point.name}"
-        start = time.perf_counter()
-        if resume and _finished(folder):
-            say(f"{label}: finished before, kept")
-            summary = json.loads((folder / "run.json").read_text())["summary"]
+    rows: dict[str, dict] = {}
+    order = [p.name for p in points]
+    todo = []
+    for point in points:
+        if resume and _finished(out / point.name):
+            say(f"{point.name}: finished before, kept")
+            rows[point.name] = summary_row(point, json.loads((out / point.name / "run.json").read_text())["summary"],
+                                           0.0)
         else:
-            again = resume and (folder / "checkpoint.h5").exists()
-            say(f"{label}: {'continuing from its checkpoint' if again else 'running'}")
-            summary = run_scene(point.scene, point.derived, device, folder, quiet=True, resume=again)
-            say(f"{label}: {summary['status']} at step {summary['steps']} in {time.perf_counter() - start:.1f} s"
+            todo.append(point)
+    plan_ = batches(todo, device, batch, out, resume)
+    for k, chunk in enumerate(plan_):
+        names = ", ".join(p.name for p in chunk)
+        again = [resume and (out / p.name / "checkpoint.h5").exists() for p in chunk]
+        say(f"[batch {k + 1}/{len(plan_)}] {len(chunk)} scene{'s' if len(chunk) > 1 else ''}: {names}"
+            + (" (continuing from their checkpoints)" if any(again) else ""))
+        start = time.perf_counter()
+        summaries = run_scenes([(p.scene, p.derived, out / p.name) for p in chunk], device, quiet=True,
+                               resume=again)
+        seconds = time.perf_counter() - start
+        for p, summary in zip(chunk, summaries, strict=True):
+            say(f"  {p.name}: {summary['status']} at step {summary['steps']}"
                 + (f" ({summary['message']})" if summary.get("message") else ""))
-        rows.append(summary_row(point, summary, time.perf_counter() - start))
-        write_csv(out / "sweep.csv", rows)  # after every scene, so a stopped sweep keeps its table
-    write_json(out / "sweep.json", {"device": device, "scenes": rows})
-    return rows
+            rows[p.name] = summary_row(p, summary, seconds)
+        say(f"  batch done in {seconds:.1f} s")
+        write_csv(out / "sweep.csv", [rows[n] for n in order if n in rows])  # a stopped sweep keeps its table
+    table = [rows[n] for n in order]
+    write_csv(out / "sweep.csv", table)
+    write_json(out / "sweep.json", {"device": device, "scenes": table})
+    return table

@@ -1,0 +1,127 @@
+"""Batched simulation (warpfibre.batch, Simulation of several scenes): a scene inside a batch gives what it gives
+alone, results per scene, an unstable scene stops alone, and scenes of different structure are refused."""
+
+import csv
+
+import numpy as np
+import pytest
+
+from conftest import ROOT
+from warpfibre.batch import check_batchable, group, harmonise_substeps, structure_key
+from warpfibre.derive import derive
+from warpfibre.runner import run_scene, run_scenes
+from warpfibre.scene import load_scene, scene_from_dict
+from warpfibre.simulation import Simulation
+from warpfibre.sweep import batches, plan
+
+QUICKSTART = ROOT / "scenarios" / "quickstart.toml"
+# a bent three-sphere fibre with bending joints and contacts in shear: every particle stage of a step runs
+FIBRE = ["fibres.joints=bending", "contacts.skin=0.5", "fibres.bend_angle=30"]
+
+
+def fibre_scene(stiffness: float):
+    return load_scene(QUICKSTART, FIBRE + [f"fibres.stiffness_star={stiffness}"])
+
+
+def turbulence_scene(rms: float, seed: int):
+    return scene_from_dict({"domain": {"shape": [16, 16, 16]}, "initial": {"kind": "random", "wavenumber": 2},
+                            "turbulence": {"rms_velocity": rms, "radius_over_eta": 2.0, "reynolds_rms": 6.0,
+                                           "length": 2.0, "statistics_every": 10},
+                            "run": {"seed": seed, "steps": 40, "diagnostics_every": 10}}, "test")
+
+
+def final_state(sim: Simulation, b: int) -> dict:
+    view = sim.view(b)
+    state = {"populations": np.array(sim.fluid.populations[:, sim.fluid.scene_rows(b)].numpy())}
+    if sim.spheres is not None:
+        state.update({k: v.copy() for k, v in view.sphere_state().items()})
+    if sim.fluid.linear_forcing:
+        state["forcing"] = np.array(sim.fluid.forcing()[b])
+    return state
+
+
+def assert_same(alone: dict, batched: dict):
+    for key, value in alone.items():
+        scale = max(float(np.max(np.abs(value))), 1e-30)
+        assert np.max(np.abs(batched[key] - value)) <= 1e-6 * scale, key
+
+
+@pytest.mark.parametrize("kind", ["fibres", "turbulence"])
+def test_scene_in_batch_matches_scene_alone(device, kind):
+    """Two scenes that differ in run-time numbers (bending stiffness; forcing target and seed), advanced as one
+    batch, end where each ends alone: populations, sphere state and forcing state to round-off."""
+    if kind == "fibres":
+        scenes, steps = harmonise_substeps([fibre_scene(0.5), fibre_scene(3.0)]), 20
+    else:
+        scenes, steps = [turbulence_scene(0.02, 1), turbulence_scene(0.03, 2)], 30
+    alone = []
+    for scene in scenes:
+        sim = Simulation(scene, device)
+        sim.advance(steps)
+        alone.append(final_state(sim, 0))
+    batch = Simulation(scenes, device)
+    batch.advance(steps)
+    for b in range(2):
+        assert_same(alone[b], final_state(batch, b))
+    # the two scenes really differ, so the comparison above can fail
+    key = "position" if kind == "fibres" else "populations"
+    assert np.max(np.abs(alone[0][key] - alone[1][key])) > 1e-4
+
+
+def test_batched_run_writes_each_scene_as_alone(device, tmp_path):
+    """run_scenes writes every scene's folder as run_scene would: the same time series, to round-off."""
+    scenes = [turbulence_scene(0.02, 1), turbulence_scene(0.03, 2)]
+    summaries = run_scenes([(s, derive(s), tmp_path / f"batch{b}") for b, s in enumerate(scenes)], device,
+                           quiet=True)
+    assert [s["status"] for s in summaries] == ["finished", "finished"]
+    assert all(s["batch"] == 2 for s in summaries)
+    for b, scene in enumerate(scenes):
+        run_scene(scene, derive(scene), device, tmp_path / f"alone{b}", quiet=True)
+        for name in ("timeseries.csv", "turbulence.csv"):
+            rows = [list(csv.DictReader(open(tmp_path / f"{where}{b}" / name))) for where in ("alone", "batch")]
+            assert len(rows[0]) == len(rows[1]) > 2
+            for r0, r1 in zip(*rows, strict=True):
+                for k in ("kinetic_energy", "mass", "u_rms", "injected_energy"):
+                    if k in r0:
+                        assert float(r1[k]) == pytest.approx(float(r0[k]), rel=1e-6, abs=1e-12), (name, k)
+        assert (tmp_path / f"batch{b}" / "checkpoint.h5").exists()
+
+
+def test_unstable_scene_stops_alone(device, tmp_path):
+    """A scene of a batch that diverges stops with its message; the other finishes, as a smaller batch."""
+    def scene(force):  # a body force on a periodic box: 1e-3 runs away past the lattice speed limit in ~300 steps
+        return scene_from_dict({"domain": {"shape": [8, 8, 8]}, "fluid": {"tau": 0.8, "body_force": [force, 0, 0]},
+                                "run": {"steps": 400, "diagnostics_every": 20},
+                                "output": {"checkpoint_every": 100, "render": False}}, f"force-{force}")
+    good, bad = scene(1e-6), scene(1e-3)
+    summaries = run_scenes([(s, derive(s), tmp_path / n) for s, n in ((bad, "bad"), (good, "good"))], device,
+                           quiet=True)
+    assert summaries[0]["status"] == "unstable" and "lattice speed" in summaries[0]["message"]
+    assert 100 < summaries[0]["steps"] < 400 and "checkpoint is kept" in summaries[0]["message"]
+    assert summaries[1]["status"] == "finished" and summaries[1]["steps"] == 400
+    alone = run_scene(good, derive(good), device, tmp_path / "alone", quiet=True)
+    assert summaries[1]["final"]["momentum_x"] == pytest.approx(alone["final"]["momentum_x"], rel=1e-6)
+
+
+def test_structure_decides_the_batch():
+    """Scenes that differ in run-time numbers share a structure; a different lattice does not, and the refusal
+    names the key."""
+    a, b = fibre_scene(0.5), fibre_scene(3.0)
+    assert structure_key(a, derive(a), substeps=False) == structure_key(b, derive(b), substeps=False)
+    c = load_scene(QUICKSTART, FIBRE + ["fibres.stiffness_star=0.5", "domain.shape=[40,24,32]",
+                                       "fibres.positions=[[19.5,11.5,15.5]]"])
+    with pytest.raises(ValueError, match="domain.shape"):
+        check_batchable([a, c], [derive(a), derive(c)])
+    assert group([a, b, c], [derive(s) for s in (a, b, c)], substeps=False) == [[0, 1], [2]]
+
+
+def test_sweep_batches(tmp_path):
+    """The sweep puts scenes of one structure into batches of the requested size, sub-steps harmonised."""
+    points = plan(QUICKSTART, ["fibres.stiffness_star=0.5,3,100", "domain.shape=[48,24,32],[40,24,32]"],
+                  tuple(FIBRE + ["fibres.positions=[[19.5,11.5,15.5]]"]))
+    plan_ = batches(points, "cpu", batch=2)
+    assert [len(b) for b in plan_] == [2, 1, 2, 1]
+    for chunk in plan_:
+        assert len({p.derived.substeps for p in chunk}) == 1
+        shapes = {p.scene.domain.shape for p in chunk}
+        assert len(shapes) == 1
