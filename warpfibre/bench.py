@@ -339,3 +339,79 @@ def bench_turbulence(device: str, size: int, seconds: float = 1.0, every: int = 
     return {"benchmark": "turbulence", "device": device, "device_name": wp.get_device(device).name, "size": size,
             "bare_lbm_ms": bare_step * 1e3, "forced_ms": forced_step * 1e3, "forcing_percent": forcing_percent,
             "statistics_ms": statistics * 1e3, "statistics_every": every, "statistics_percent": statistics_percent}
+
+
+def study_scene_data(size: int, radius: float, stiffness_star: float) -> dict:
+    """The study's scene (scenarios/fibre_turbulence.toml: forced turbulence, one six-sphere fibre with contacts) in
+    a size^3 box with spheres of `radius`, started from a random field."""
+    import json
+
+    from .scene import load_scene, scenario_path
+
+    data = json.loads(json.dumps(load_scene(scenario_path("fibre_turbulence")).to_dict()))  # nested tuples -> lists
+    c = (size - 1) / 2.0
+    data["domain"]["shape"] = [size] * 3
+    data["initial"] = {"kind": "random", "wavenumber": 3}
+    data["spheres"]["radius"] = radius
+    data["turbulence"]["length"] = radius
+    data["fibres"][0].update({"stiffness_star": stiffness_star, "positions": [[c, c, c]]})
+    data["output"]["render"] = False
+    return data
+
+
+def bench_batch(device: str, size: int, count: int = 4, radius: float = 6.0, seconds: float = 1.0,
+                say=print) -> dict:
+    """Aggregate speed of `count` scenes of the study (one fibre each, differing in bending stiffness) run as one
+    batch, against the same scenes run one after the other, as MLUPS and as a share of the copy-bandwidth roofline
+    (164 bytes per node: populations and the force field)."""
+    from .scene import scene_from_dict
+    from .simulation import Simulation
+
+    nodes = size ** 3
+    bandwidth = copy_bandwidth(device, Q * nodes * 4)
+    roofline = bandwidth / (BYTES_PER_NODE + FORCE_FIELD_BYTES_PER_NODE) / 1e6  # MLUPS
+    stiffness = [0.0, 1.78, 14.2, 56.8, 100.0, 200.0, 400.0, 800.0][:count] + [1.0] * max(0, count - 8)
+    scenes = [scene_from_dict(study_scene_data(size, radius, g), f"bench-{g}") for g in stiffness]
+    from .batch import harmonise_substeps
+
+    scenes = harmonise_substeps(scenes)
+
+    def per_step(sim) -> float:
+        sim.advance(4)
+        wp.synchronize_device(device)
+        probe = time.perf_counter()
+        sim.advance(2)
+        wp.synchronize_device(device)
+        steps = max(4, int(seconds / max(time.perf_counter() - probe, 1e-6) * 2))
+        steps += steps % 2
+        start = time.perf_counter()
+        sim.advance(steps)
+        wp.synchronize_device(device)
+        return (time.perf_counter() - start) / steps
+
+    solo = []
+    for scene in scenes:
+        sim = Simulation(scene, device)
+        solo.append(per_step(sim))
+        del sim
+    batch = Simulation(scenes, device)
+    batched = per_step(batch)
+    profile = kernel_profile(batch.step, device)
+    sequential = sum(solo)
+    rows = {"one_after_the_other": {"ms_per_step_of_all": sequential * 1e3, "mlups": count * nodes / sequential / 1e6},
+            "batched": {"ms_per_step_of_all": batched * 1e3, "mlups": count * nodes / batched / 1e6}}
+    for row in rows.values():
+        row["percent_of_roofline"] = 100 * row["mlups"] / roofline
+    say(f"device {device} ({wp.get_device(device).name}): copy bandwidth {bandwidth / 1e9:.1f} GB/s, roofline "
+        f"{roofline:.0f} MLUPS (164 B per node); {count} scenes of {size}^3 with one fibre of six spheres, a = "
+        f"{radius:g}, contacts, forced turbulence ({'captured' if batch.capture else 'eager'}), "
+        f"{batch.derived.substeps} particle sub-steps")
+    for name, row in rows.items():
+        say(f"  {name.replace('_', ' '):>22}: {row['ms_per_step_of_all']:.4f} ms per step of all {count}, "
+            f"{row['mlups']:.0f} MLUPS = {row['percent_of_roofline']:.1f} % of the roofline")
+    say(f"  batched / one after the other: {sequential / batched:.2f} x")
+    say_profile(profile, say)
+    return {"benchmark": "batch", "device": device, "device_name": wp.get_device(device).name, "size": size,
+            "scenes": count, "radius": radius, "copy_bandwidth_gbs": bandwidth / 1e9, "roofline_mlups": roofline,
+            "solo_ms": [t * 1e3 for t in solo], **rows, "speedup": sequential / batched,
+            "kernels": [list(r) for r in profile]}

@@ -1,4 +1,4 @@
-"""Command line: warpfibre run | sweep | bench | validate | render | info.
+"""Command line: warpfibre run | sweep | study | bench | validate | render | info.
 
 Bad input is refused before anything runs or is written: one line on stderr naming the file, the
 key, the value and what is allowed, and exit status 2. A run that goes unstable exits with 3.
@@ -60,10 +60,21 @@ def _parser() -> argparse.ArgumentParser:
                        help="scenes per batched simulation (default: as many as the device memory holds; 1: one "
                             "after the other)")
 
+    study = sub.add_parser("study", help="the paper's fibre-in-turbulence stiffness study (spin-up, batched sweep, "
+                           "figures)")
+    study.add_argument("--quick", action="store_true", help="a reduced version for the CPU (40^3, a = 3), minutes")
+    study.add_argument("--device", default=None, help="cpu or cuda:0 (default: cuda:0 where there is one, else cpu)")
+    study.add_argument("--out", default=None, help="output folder (default: runs/study or runs/study-quick)")
+    study.add_argument("--batch", type=int, default=None, metavar="B", help="scenes per batch (default: all five)")
+    study.add_argument("--sample", type=float, default=None, metavar="T_L",
+                       help="large-eddy times per case after the release (default: 40; --quick 16)")
+    study.add_argument("--spinup", type=float, default=None, metavar="T_L",
+                       help="large-eddy times of turbulence before the fibres are released (default: 10; --quick 6)")
+
     bench = sub.add_parser("bench", help="measure speed against the copy-bandwidth roofline")
     bench.add_argument(
         "what",
-        choices=["lbm", "spheres", "fibres", "turbulence"],
+        choices=["lbm", "spheres", "fibres", "turbulence", "batch"],
         help="what to benchmark: the fluid kernel, "
         "the immersed-boundary stage of spheres against it, whole fibre steps (device and host "
         "joint solve), or linear forcing and the turbulence statistics against the bare fluid step",
@@ -166,6 +177,36 @@ def cmd_sweep(args) -> int:
     return EXIT_UNSTABLE if unstable else 0
 
 
+def cmd_study(args) -> int:
+    import dataclasses
+
+    from .runtime import resolve_device
+    from .study import FULL, QUICK, run_study
+
+    try:
+        device = resolve_device(args.device)
+    except ValueError as error:
+        return _fail(str(error))
+    size = QUICK if args.quick else FULL
+    for key in ("sample", "spinup"):
+        value = getattr(args, key)
+        if value is not None:
+            if not value > 0:
+                return _fail(f"--{key} = {value}: must be a positive number of large-eddy times")
+            size = dataclasses.replace(size, **{key: value})
+    if size.sample <= size.release:
+        return _fail(f"--sample = {size.sample:g}: must exceed the {size.release:g} T_L of release transient")
+    if args.batch is not None and args.batch < 1:
+        return _fail(f"--batch = {args.batch}: must be at least 1")
+    out = Path(args.out) if args.out else Path("runs") / ("study-quick" if args.quick else "study")
+    try:
+        results = run_study(size, device, out, batch=args.batch)
+    except (SceneError, RuntimeError) as error:
+        return _fail(str(error))
+    unstable = [r["folder"] for r in results["sweep"] if r["status"] != "finished"]
+    return EXIT_UNSTABLE if unstable else 0
+
+
 def cmd_bench(args) -> int:
     from .runtime import resolve_device
 
@@ -178,7 +219,7 @@ def cmd_bench(args) -> int:
             if "device" in str(error)
             else f"--sizes {args.sizes!r} is refused: must be comma-separated integers, e.g. 128,256"
         )
-    from .bench import bench_fibres, bench_lbm, bench_spheres, bench_turbulence
+    from .bench import bench_batch, bench_fibres, bench_lbm, bench_spheres, bench_turbulence
     from .output import write_json
 
     if sizes is None:
@@ -202,6 +243,11 @@ def cmd_bench(args) -> int:
             return _fail(str(error))
     elif args.what == "turbulence":
         result = bench_turbulence(device, sizes[0], seconds=args.seconds)
+    elif args.what == "batch":
+        try:
+            result = bench_batch(device, sizes[0], int(args.count or 4), args.radius, seconds=args.seconds)
+        except SceneError as error:
+            return _fail(str(error))
     else:
         result = bench_fibres(device, sizes[0], counts, radius=args.radius, seconds=args.seconds)
     result["date"] = time.strftime("%Y-%m-%d %H:%M:%S")
@@ -296,7 +342,7 @@ def cmd_info(args) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    commands = {"run": cmd_run, "sweep": cmd_sweep, "bench": cmd_bench, "validate": cmd_validate,
+    commands = {"run": cmd_run, "sweep": cmd_sweep, "study": cmd_study, "bench": cmd_bench, "validate": cmd_validate,
                 "render": cmd_render, "info": cmd_info}
     return commands[args.command](args)
 

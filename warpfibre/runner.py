@@ -327,13 +327,14 @@ def run_scene(
 
 
 def run_scenes(jobs: list[tuple[Scene, Derived, Path]], device: str, quiet: bool = False,
-               resume: list[bool] | None = None) -> list[dict]:
+               resume: list[bool] | None = None, progress: bool | None = None) -> list[dict]:
     """Run scenes of one structure together as one batched simulation (warpfibre.batch), each writing its own
     results under its folder exactly as a solo run would; returns their summaries in order.
 
     jobs: (scene, derived, folder) per scene; resume: per scene, continue from its folder's checkpoint (all resumed
-    scenes of a batch must stand at one step). A scene that goes unstable stops with its message and keeps its last
-    good checkpoint; the others write a checkpoint of their (healthy) state and go on as a smaller batch.
+    scenes of a batch must stand at one step); progress: print the progress line (default: unless quiet). A scene
+    that goes unstable stops with its message and keeps its last good checkpoint; the others write a checkpoint of
+    their (healthy) state and go on as a smaller batch.
     """
     from .simulation import Simulation
 
@@ -357,7 +358,7 @@ def run_scenes(jobs: list[tuple[Scene, Derived, Path]], device: str, quiet: bool
         if not setup_seconds:
             setup_seconds = time.perf_counter() - t0
         t_run = time.perf_counter()
-        failed = _advance_batch(sim, active, quiet)
+        failed = _advance_batch(sim, active, not (progress if progress is not None else not quiet))
         run_seconds += time.perf_counter() - t_run
         for r in active:
             if r in failed:

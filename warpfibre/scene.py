@@ -477,6 +477,16 @@ def scene_from_dict(data: dict, source: str = "<dict>") -> Scene:
     return scene
 
 
+def scenario_path(name: str) -> Path:
+    """A scene file shipped with the package (scenarios/NAME.toml): installed as warpfibre/scenarios, or beside the
+    package in a source checkout."""
+    here = Path(__file__).resolve().parent
+    for folder in (here / "scenarios", here.parent / "scenarios"):
+        if (folder / f"{name}.toml").is_file():
+            return folder / f"{name}.toml"
+    raise FileNotFoundError(f"no scenarios/{name}.toml beside the package {here}")
+
+
 def load_scene(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> Scene:
     """Read, override and validate a TOML scene file."""
     path = Path(path)

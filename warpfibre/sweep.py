@@ -143,9 +143,9 @@ def batches(points: list[SweepPoint], device: str, batch: int | None = None, out
 
 
 def run_sweep(points: list[SweepPoint], device: str, out: Path, resume: bool = False, batch: int | None = None,
-              say=print) -> list[dict]:
+              say=print, progress: bool = True) -> list[dict]:
     """Run the points into out/<name>/, batched (see batches); write out/sweep.csv and out/sweep.json (rows in the
-    order of the points)."""
+    order of the points). progress: a progress line per batch (every 10 s off a terminal)."""
     from .output import write_csv, write_json
     from .runner import run_scenes
 
@@ -168,7 +168,7 @@ def run_sweep(points: list[SweepPoint], device: str, out: Path, resume: bool = F
             + (" (continuing from their checkpoints)" if any(again) else ""))
         start = time.perf_counter()
         summaries = run_scenes([(p.scene, p.derived, out / p.name) for p in chunk], device, quiet=True,
-                               resume=again)
+                               resume=again, progress=progress)
         seconds = time.perf_counter() - start
         for p, summary in zip(chunk, summaries, strict=True):
             say(f"  {p.name}: {summary['status']} at step {summary['steps']}"
