@@ -67,7 +67,7 @@ def _parser() -> argparse.ArgumentParser:
     study.add_argument("--out", default=None, help="output folder (default: runs/study or runs/study-quick)")
     study.add_argument("--batch", type=int, default=None, metavar="B", help="scenes per batch (default: all five)")
     study.add_argument("--sample", type=float, default=None, metavar="T_L",
-                       help="large-eddy times per case after the release (default: 40; --quick 16)")
+                       help="large-eddy times per case after the release (default: 40; --quick 14)")
     study.add_argument("--spinup", type=float, default=None, metavar="T_L",
                        help="large-eddy times of turbulence before the fibres are released (default: 10; --quick 6)")
 

@@ -63,9 +63,9 @@ class StudySize:
 #: The paper's study (a single H100: target under 15 minutes for all five cases).
 FULL = StudySize()
 #: A reduced version for a CPU: 40^3, four spheres of a = 3, Re_rms = 12 and a/eta = 5 (l = u'^3/eps near 0.2 L, as
-#: linear forcing settles), 6 T_L of spin-up and 16 T_L per case, the joint solve in the Warp kernel (on the CPU it
+#: linear forcing settles), 6 T_L of spin-up and 14 T_L per case, the joint solve in the Warp kernel (on the CPU it
 #: is ten times faster than the NumPy reference path, docs/PERFORMANCE.md).
-QUICK = StudySize(shape=40, radius=3.0, spheres=4, reynolds_rms=12.0, radius_over_eta=5.0, spinup=6.0, sample=16.0,
+QUICK = StudySize(shape=40, radius=3.0, spheres=4, reynolds_rms=12.0, radius_over_eta=5.0, spinup=6.0, sample=14.0,
                   release=3.0, solver="device")
 
 
@@ -255,7 +255,9 @@ def plot_study(out: Path, results: dict, points: list, turnover: float) -> list[
         err = "psi_mean_err" if key == "psi_mean_deg" else key + "_err"
         ax.errorbar(x, [c[key] for c in cases], yerr=[c[err] for c in cases], fmt="o-", capsize=3)
         ax.set_xscale("symlog", linthresh=1.0)
-        ax.set_xlabel("gamma* (rightmost: stiff)")
+        ax.set_xticks(x, [f"{c['gamma_star']:g}" if c["gamma_star"] != "stiff" else "stiff" for c in cases],
+                      fontsize=7)
+        ax.set_xlabel("gamma* = gamma / (12 pi nu rho a^2 u_rms)")
         ax.set_ylabel(label)
     fig.tight_layout()
     files.append(_save(fig, out / "figure6_averages.png", plt))
@@ -274,9 +276,8 @@ def plot_study(out: Path, results: dict, points: list, turnover: float) -> list[
                 ax.add_patch(plt.Circle((p[0], p[2]), a, fill=False, lw=0.8))
         ax.set_aspect("equal")
         ax.autoscale_view()
-        ax.set_title(name, fontsize=8)
-        ax.set_xticks([])
-        ax.set_yticks([])
+        ax.set_title(f"{name}: x-z, three times", fontsize=8)
+        ax.axis("off")
     fig.tight_layout()
     files.append(_save(fig, out / "figure4_side_views.png", plt))
     # Figure 3: the velocity in the plane through the flexible fibre's middle sphere, final state
@@ -322,19 +323,26 @@ def plot_cross_section(folder: Path, point, plt):
     if "velocity" not in snap:
         return None
     velocity = snap["velocity"]  # (nx, ny, nz, 3)
-    positions = snap["particles"]["positions"]
+    box = np.array(velocity.shape[:3], float)
+    positions = np.mod(snap["particles"]["positions"], box)  # centres as drawn: wrapped into the box
     a = point.scene.spheres.radius
     y = int(round(positions[len(positions) // 2][1])) % velocity.shape[1]
     plane = velocity[:, y, :, :]
-    step = 4
+    step = 4  # one vector in four, as in the paper's Figure 3
     xs, zs = np.meshgrid(np.arange(0, plane.shape[0], step), np.arange(0, plane.shape[1], step), indexing="ij")
+    shown = plane[::step, ::step]
+    typical = float(np.percentile(np.linalg.norm(shown[..., [0, 2]], axis=-1), 90)) or 1.0
     fig, ax = plt.subplots(figsize=(5.5, 5.5))
-    ax.quiver(xs, zs, plane[::step, ::step, 0], plane[::step, ::step, 2], scale_units="xy", angles="xy",
-              scale=0.25 / step * 20, width=0.002)
+    ax.quiver(xs, zs, shown[..., 0], shown[..., 2], scale_units="xy", angles="xy", scale=typical / step,
+              width=0.002)
     for p in positions:
         dy = abs(p[1] - y)
+        dy = min(dy, box[1] - dy)
         if dy < a:
-            ax.add_patch(plt.Circle((p[0], p[2]), math.sqrt(a * a - dy * dy), fill=False, color="r", lw=1.0))
+            for ox in (-box[0], 0.0, box[0]):  # a cut sphere near a boundary shows on both sides
+                for oz in (-box[2], 0.0, box[2]):
+                    ax.add_patch(plt.Circle((p[0] + ox, p[2] + oz), math.sqrt(a * a - dy * dy), fill=False,
+                                            color="r", lw=1.0))
     ax.set_aspect("equal")
     ax.set_xlim(0, plane.shape[0])
     ax.set_ylim(0, plane.shape[1])
