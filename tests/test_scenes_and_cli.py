@@ -3,6 +3,7 @@
 import json
 import subprocess
 import sys
+import tomllib
 
 import numpy as np
 import pytest
@@ -17,14 +18,16 @@ SCENARIOS = sorted((ROOT / "scenarios").glob("*.toml"))
 
 def small_overrides(path):
     """Reduced size for a scenario: at most 12 nodes per axis (spheres: a = 3 in 16 nodes), a few steps."""
-    scene = load_scene(path)
     steps = ["run.steps=6", "run.diagnostics_every=3"]
+    if tomllib.loads(path.read_text()).get("initial", {}).get("kind") == "checkpoint":
+        steps.append("initial.kind=random")  # a scene that starts from a spin-up's checkpoint starts here from noise
+    scene = load_scene(path, steps)
     if scene.spheres is None and not scene.fibres:
         return [f"domain.shape={[min(n, 12) for n in scene.domain.shape]}", *steps]
     shape = [min(n, 16) for n in scene.domain.shape]
     centre = [n / 2 - 0.5 for n in shape]
     if scene.fibres:  # two spheres of a = 3 along x
-        shape[0] = 32
+        shape = [32] * 3 if scene.turbulence else [32, *shape[1:]]  # a random start needs a cubic box
         centre = [n / 2 - 0.5 for n in shape]
         return [f"domain.shape={shape}", "spheres.radius=3.0", "fibres.spheres=2", f"fibres.positions=[{centre}]",
                 "fibres.directions=[[1.0, 0.0, 0.0]]", *steps]

@@ -504,6 +504,12 @@ def load_scene(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) ->
 def _check_consistency(scene: Scene) -> None:
     """Rules between keys (range rules per key are in the declarations)."""
     src = scene.source
+    if scene.initial.kind == "checkpoint":
+        source = Path(scene.initial.file) if scene.initial.file else None
+        if source is None or not ((source / "checkpoint.h5").is_file() if source.is_dir() else source.is_file()):
+            raise SceneError(src, "initial.file", scene.initial.file, "must name a checkpoint.h5, or a run folder "
+                             "holding one, when initial.kind = 'checkpoint' (e.g. run scenarios/turbulence.toml --out "
+                             "runs/turbulence first)")
     fluid = scene.fluid
     given = [name for name, v in (("fluid.tau", fluid.tau), ("fluid.viscosity", fluid.viscosity),
                                   ("flow.reynolds", scene.flow)) if v is not None]

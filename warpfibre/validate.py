@@ -194,18 +194,24 @@ def fit_doublet_coefficient(theta: np.ndarray, omega: np.ndarray, rate: float) -
 
 def doublet_in_shear(rod_ratio: float, radius: float, device: str, tolerance: float = 0.01,
                      box: tuple[int, int, int] | None = None, tau: float = 1.0, reynolds: float = 0.05,
-                     samples: int = 60) -> CaseResult:
+                     samples: int = 60, tight: bool = False) -> CaseResult:
     """A rigid (welded) sphere doublet on the mid-plane of simple shear rotates at
     Omega_y = (rate/2)(1 + C cos 2 theta); C is fitted over one flip (theta from 95 to 265 degrees) and compared
     with Arp & Mason (paper Table 1).
 
     The fluid starts from the steady Couette profile, the doublet's axis in the x-z plane at 95 degrees from z.
+    The walls stand 15 a + L/2 from the doublet's centre (L its length), the periodic width across the shear plane is
+    14 a + 4: closer walls slow the flip and raise C (measured on an H200 at a = 4, j/a = 1.5: +4.6 % with the walls at
+    3 a + L/2, +1.3 % at 15 a + L/2, +1.1 % with the width doubled as well). tight: the walls at 3 a + L/2 and a width
+    of 6 a + 8 (the CPU quick version, with its looser tolerance).
     Returns the CaseResult with the samples (theta, 2 Omega_y / rate) behind the fit.
     """
     from .simulation import Simulation
 
     length = 2.0 * rod_ratio * radius + 2.0 * radius
-    box = box or (int(2 * length + 8 * radius), int(6 * radius + 8), int(6 * radius + length))
+    if box is None:
+        box = ((int(2 * length + 8 * radius), int(6 * radius + 8), int(6 * radius + length)) if tight else
+               (int(2 * length + 8 * radius), int(14 * radius + 4), int(30 * radius + length)))
     angle = np.radians(95.0)
     data = {"domain": {"shape": list(box), "walls": "z"}, "fluid": {"tau": tau},
             "shear": {"reynolds": reynolds, "length": radius}, "initial": {"kind": "couette"},
@@ -238,13 +244,14 @@ def doublet_in_shear(rod_ratio: float, radius: float, device: str, tolerance: fl
 
 
 def doublet_suite(device: str, quick: bool) -> list:
-    """The paper's Table 1 (Arp & Mason C for j/a = 1.2, 1.5, 2.0): a = 6 at 1 % on the GPU, with a = 3, 4 (8 where
-    affordable) for the error against the run time; --quick: a = 3 (three nodes per radius) in a tight box on the
-    CPU at a looser 8 % (measured: +5 % at j/a = 1.2, +3 % at 2.0)."""
+    """The paper's Table 1 (Arp & Mason C for j/a = 1.2, 1.5, 2.0): a = 6 and 8 at 1 % on the GPU, with a = 3, 4 for
+    the error against the run time; --quick: a = 3 (three nodes per radius) in a tight box on the CPU at a looser 8 %
+    (measured: +5 % at j/a = 1.2, +3 % at 2.0, mostly the walls' confinement)."""
     if quick:
-        return [(doublet_in_shear, dict(rod_ratio=r, radius=3.0, tolerance=0.08, tau=1.5)) for r in ARP_MASON]
+        return [(doublet_in_shear, dict(rod_ratio=r, radius=3.0, tolerance=0.08, tau=1.5, tight=True))
+                for r in ARP_MASON]
     cases = []
-    for a in (3.0, 4.0, 6.0):
+    for a in (3.0, 4.0, 6.0, 8.0):
         for r in ARP_MASON:
             cases.append((doublet_in_shear, dict(rod_ratio=r, radius=a, tolerance=0.01 if a >= 6 else 0.05)))
     return cases
