@@ -268,10 +268,11 @@ def plot_study(out: Path, results: dict, points: list, turnover: float) -> list[
         steps = sorted(positions)
         a = point.scene.spheres.radius
         box = np.array(point.scene.domain.shape, float)
+        length = 2.0 * point.derived.fibres[0].rod_length * (point.scene.fibres[0].spheres - 1) + 2.0 * a
         for k, step in enumerate([steps[len(steps) // 3], steps[2 * len(steps) // 3], steps[-1]]):
             chain = unwrap_chain(positions[step], box)
             chain -= chain.mean(axis=0)
-            chain[:, 0] += (k - 1) * 3.0 * a * point.scene.fibres[0].spheres / 2.0
+            chain[:, 0] += (k - 1) * 1.1 * length  # side by side, a fibre length apart
             for p in chain:
                 ax.add_patch(plt.Circle((p[0], p[2]), a, fill=False, lw=0.8))
         ax.set_aspect("equal")
