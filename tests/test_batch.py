@@ -92,7 +92,8 @@ def test_unstable_scene_stops_alone(device, tmp_path):
     def scene(force):  # a body force on a periodic box: 1e-3 runs away past the lattice speed limit in ~300 steps
         return scene_from_dict({"domain": {"shape": [8, 8, 8]}, "fluid": {"tau": 0.8, "body_force": [force, 0, 0]},
                                 "run": {"steps": 400, "diagnostics_every": 20},
-                                "output": {"checkpoint_every": 100, "render": False}}, f"force-{force}")
+                                "output": {"checkpoint_every": 100, "snapshot_every": 20, "render": False}},
+                               f"force-{force}")
     good, bad = scene(1e-6), scene(1e-3)
     summaries = run_scenes([(s, derive(s), tmp_path / n) for s, n in ((bad, "bad"), (good, "good"))], device,
                            quiet=True)
@@ -101,6 +102,20 @@ def test_unstable_scene_stops_alone(device, tmp_path):
     assert summaries[1]["status"] == "finished" and summaries[1]["steps"] == 400
     alone = run_scene(good, derive(good), device, tmp_path / "alone", quiet=True)
     assert summaries[1]["final"]["momentum_x"] == pytest.approx(alone["final"]["momentum_x"], rel=1e-6)
+    # the survivor writes what it writes alone, at the step where its partner failed too
+    names = [sorted(p.name for p in (tmp_path / where / "snapshots").glob("*.h5")) for where in ("good", "alone")]
+    assert names[0] == names[1]
+    rows = [(tmp_path / where / "timeseries.csv").read_text().splitlines() for where in ("good", "alone")]
+    assert len(rows[0]) == len(rows[1])
+
+
+def test_fresh_scene_cannot_join_a_resumed_batch(device, tmp_path):
+    """Scenes of a batch continue from one step: a fresh scene beside a resumed one is refused, not run short."""
+    first, second = turbulence_scene(0.02, 1), turbulence_scene(0.03, 2)
+    run_scene(first, derive(first), device, tmp_path / "a", quiet=True)
+    with pytest.raises(ValueError, match="continue from one step"):
+        run_scenes([(first, derive(first), tmp_path / "a"), (second, derive(second), tmp_path / "b")], device,
+                   quiet=True, resume=[True, False])
 
 
 def test_structure_decides_the_batch():
@@ -122,6 +137,10 @@ def test_sweep_batches(tmp_path):
     plan_ = batches(points, "cpu", batch=2)
     assert [len(b) for b in plan_] == [2, 1, 2, 1]
     for chunk in plan_:
-        assert len({p.derived.substeps for p in chunk}) == 1
-        shapes = {p.scene.domain.shape for p in chunk}
-        assert len(shapes) == 1
+        assert len({p.scene.domain.shape for p in chunk}) == 1
+    # one sub-step count per structure group, whatever shares a batch or was finished before
+    counts = {p.name: p.derived.substeps for chunk in plan_ for p in chunk}
+    assert len({counts[p.name] for p in points if p.scene.domain.shape == (48, 24, 32)}) == 1
+    again = {p.name: p.derived.substeps for chunk in batches(points, "cpu", batch=3, skip={points[-1].name})
+             for p in chunk}
+    assert all(again[name] == counts[name] for name in again)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import math
 import sys
 import time
@@ -302,9 +303,18 @@ class SceneRun:
                                     for r in _read_rows(self.run_dir.file("turbulence.csv"))
                                     if int(float(r["step"])) <= view.step_index]
         else:
+            if view.step_index != 0:
+                raise ValueError(f"{self.scene.scene.name}: a fresh scene cannot join a batch that resumes at step "
+                                 f"{view.step_index}: the scenes of a batch continue from one step")
             self.rows = [view.diagnostics().as_row()]
             self.sphere_rows = sphere_table(view)
             self.fibre_rows, self.joint_rows = fibre_tables(view)
+        if view.derived.fluid.turbulence is not None:
+            from .turbulence_series import turbulence_row
+
+            if not self.turbulence_rows or self.turbulence_rows[-1]["step"] < view.step_index:
+                self.turbulence_rows.append(turbulence_row(view, self.turbulence_rows[-1] if self.turbulence_rows
+                                                           else None))
 
     def record_diagnostics(self, d) -> None:
         self.rows.append(d.as_row())
@@ -365,15 +375,20 @@ def run_scenes(jobs: list[tuple[Scene, Derived, Path]], device: str, quiet: bool
                 continue
             if sim.step_index >= r.scene.run.steps:
                 r.status = "finished"
-            else:  # a smaller batch continues from here: keep this healthy state
+            else:  # a smaller batch continues from here: keep this healthy state, and what a solo run writes here
                 from .checkpoint import write_checkpoint
 
                 write_checkpoint(r.view, r.run_dir.path)
                 r.resume = True
+                if r.scene.output.snapshot_every and r.snapshots.due(sim.step_index):
+                    write_snapshot(r.snapshots, r.view, r.attributes)
         for r in active:
             if r.status != "running":
                 r.summary = _finish_scene(r, setup_seconds, run_seconds, len(active), say)
+            r.view = None  # the views hold the batch's device arrays: let them go before the next batch is built
         active = [r for r in active if r.status == "running"]
+        del sim
+        gc.collect()
     return [r.summary for r in runs]
 
 
@@ -388,12 +403,6 @@ def _advance_batch(sim, runs: list[SceneRun], quiet: bool) -> list[SceneRun]:
     steps, every, cfg = scene.run.steps, scene.run.diagnostics_every, scene.output
     turbulence = sim.derived.fluid.turbulence
     stats_every = turbulence.statistics_every if turbulence is not None else 0
-    if turbulence is not None:
-        sums = sim.fluid.turbulence_sums()
-        for r in runs:
-            if not r.turbulence_rows or r.turbulence_rows[-1]["step"] < sim.step_index:
-                r.turbulence_rows.append(turbulence_row(r.view, r.turbulence_rows[-1] if r.turbulence_rows else None,
-                                                        sums=sums))
     first_step = sim.step_index
     progress = Progress(steps - first_step, scene.node_count * sim.batch) if not quiet else None
 

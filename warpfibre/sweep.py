@@ -106,9 +106,11 @@ def summary_row(point: SweepPoint, summary: dict, seconds: float) -> dict:
 
 
 def batches(points: list[SweepPoint], device: str, batch: int | None = None, out: Path | None = None,
-            resume: bool = False) -> list[list[SweepPoint]]:
-    """The points as batches to run: grouped by structure, each batch's sub-steps harmonised (points re-derived),
-    at most `batch` scenes each (None: as many as fit the device's memory). Resumed scenes batch only with scenes
+            resume: bool = False, skip: set[str] | frozenset = frozenset()) -> list[list[SweepPoint]]:
+    """The points as batches to run: grouped by structure, at most `batch` scenes each (None: as many as fit the
+    device's memory). Unless batch = 1, every scene of a structure group gets the group's largest sub-step count
+    (points re-derived), decided over all the sweep's points, so it does not depend on which scenes share a batch or
+    have finished (skip: names left out of the batches, e.g. finished before). Resumed scenes batch only with scenes
     that continue from the same checkpoint step."""
     import dataclasses
 
@@ -127,18 +129,19 @@ def batches(points: list[SweepPoint], device: str, batch: int | None = None, out
     out_batches = []
     for indices in group([p.scene for p in points], [p.derived for p in points], substeps=batch == 1):
         members = [points[i] for i in indices]
+        if batch != 1 and len(members) > 1:
+            scenes = harmonise_substeps([p.scene for p in members])
+            members = [p if s is p.scene else dataclasses.replace(p, scene=s, derived=derive(s))
+                       for p, s in zip(members, scenes, strict=True)]
+        members = [p for p in members if p.name not in skip]
+        if not members:
+            continue
         size = batch or batch_size(members[0].scene, device, len(members))
         by_step: dict[int, list[SweepPoint]] = {}
         for p in members:
             by_step.setdefault(start_step(p), []).append(p)
         for same in by_step.values():
-            for k in range(0, len(same), size):
-                chunk = same[k : k + size]
-                if len(chunk) > 1:
-                    scenes = harmonise_substeps([p.scene for p in chunk])
-                    chunk = [p if s is p.scene else dataclasses.replace(p, scene=s, derived=derive(s))
-                             for p, s in zip(chunk, scenes, strict=True)]
-                out_batches.append(chunk)
+            out_batches += [same[k : k + size] for k in range(0, len(same), size)]
     return out_batches
 
 
@@ -152,15 +155,12 @@ def run_sweep(points: list[SweepPoint], device: str, out: Path, resume: bool = F
     out.mkdir(parents=True, exist_ok=True)
     rows: dict[str, dict] = {}
     order = [p.name for p in points]
-    todo = []
     for point in points:
         if resume and _finished(out / point.name):
             say(f"{point.name}: finished before, kept")
             rows[point.name] = summary_row(point, json.loads((out / point.name / "run.json").read_text())["summary"],
                                            0.0)
-        else:
-            todo.append(point)
-    plan_ = batches(todo, device, batch, out, resume)
+    plan_ = batches(points, device, batch, out, resume, skip=set(rows))
     for k, chunk in enumerate(plan_):
         names = ", ".join(p.name for p in chunk)
         again = [resume and (out / p.name / "checkpoint.h5").exists() for p in chunk]
