@@ -25,9 +25,8 @@ steps; 0: hold nothing), the scheme (0 RM, 1 CB), what is held (HOLD_ENERGY: k; 
 and eps, which cannot both be met unless the box settles at the integral scale the two targets imply).
 
 Reductions: the fused kernel sums, per scene, the density deviation, rho u and rho |u|^2 over a thread block with a
-tile reduction (float32 within the block) and one float64 atomic add per block (METHOD.md §8 item 12) into one of
-STEP_SLOTS copies of the sums, which update_forcing adds up; a block must not straddle two scenes, so the fluid
-picks a block size that divides the node count of a scene.
+tile reduction (float32 within the block) and one float64 atomic add per block (METHOD.md §8 item 12); a block
+must not straddle two scenes, so the fluid picks a block size that divides the node count of a scene.
 """
 
 import warp as wp
@@ -47,9 +46,6 @@ BOTH_WEIGHT = 3.0 / 8.0 * (0.05 / 0.03) ** 2
 RM, CB = 0, 1
 #: Values summed per scene and step by the fused kernel: drho, rho u (3), rho |u|^2.
 STEP_SUMS = 5
-#: Copies of a scene's step sums that the blocks spread their atomic adds over (block index modulo STEP_SLOTS):
-#: with one copy, the 8192 blocks of a 128^3 scene queue on five addresses, a float64 atomic at a time.
-STEP_SLOTS = 32
 #: Values summed by the statistics pass: drho, rho u (3), rho u_i^2 (3), S:S.
 STATISTICS_SUMS = 8
 #: The controller's gain stays within [1 / GAIN_LIMIT, GAIN_LIMIT].
@@ -59,7 +55,6 @@ GAIN_FLOOR = 1.0 / GAIN_LIMIT
 PROPORTIONAL_GAIN = 1.5
 
 vec5f = wp.types.vector(length=STEP_SUMS, dtype=wp.float32)
-vec5d = wp.types.vector(length=STEP_SUMS, dtype=wp.float64)
 vec8d = wp.types.vector(length=STATISTICS_SUMS, dtype=wp.float64)
 
 
@@ -85,35 +80,31 @@ def add_linear_force(drho: float, u_star: wp.vec3, force: wp.vec3, state: wp.arr
 
 
 @wp.func
-def reduce_step_sums(drho: float, u: wp.vec3, sums: wp.array(dtype=wp.float64), b: int, node: int, block_nodes: int):
+def reduce_step_sums(drho: float, u: wp.vec3, sums: wp.array(dtype=wp.float64), b: int):
     """Add this node's drho, rho u and rho |u|^2 to scene b's sums (cooperative: every thread of the block calls it).
-    node: the node's index within its scene; block_nodes: the launch's block size (so the slot is the block's).
 
     The block's partial sums are float32 (256 terms: relative error ~1e-6, while float64 partials would double the
     shared memory the reduction takes from the memory-bound kernel's occupancy); across blocks they add in float64.
+    Measured on an H100 at 128^3 (docs/PERFORMANCE.md): the reduction costs the kernel ~13 %; spreading the atomics
+    over 32 slots did not lower it (so it is not atomic contention) and moving the reduction after the stores raised
+    it, so it stays here, one slot per scene.
     """
     rho = 1.0 + drho
     values = vec5f(drho, rho * u[0], rho * u[1], rho * u[2], rho * wp.dot(u, u))
     total = wp.tile_sum(wp.tile(values), axis=1)
-    slot = (node / block_nodes) % STEP_SLOTS
-    wp.tile_atomic_add(sums, wp.tile_astype(total, wp.float64), (b * STEP_SLOTS + slot) * STEP_SUMS)
+    wp.tile_atomic_add(sums, wp.tile_astype(total, wp.float64), b * STEP_SUMS)
 
 
 @wp.kernel(enable_backward=False)
 def update_forcing(sums: wp.array(dtype=wp.float64), parameters: wp.array2d(dtype=wp.float64),
                    state: wp.array2d(dtype=wp.float64), nodes: wp.float64):
     """After a forced step: the injected power, k and the mean of that step, the controller, A_eff and the mean for
-    the next step; zero the sums. sums: (B * STEP_SLOTS * STEP_SUMS,). Launch dim: B (one thread per scene)."""
+    the next step; zero the sums. Launch dim: B (one thread per scene)."""
     b = wp.tid()
-    total = vec5d()
-    for slot in range(STEP_SLOTS):
-        o = (b * STEP_SLOTS + slot) * STEP_SUMS
-        for i in range(STEP_SUMS):
-            total[i] = total[i] + sums[o + i]
-            sums[o + i] = wp.float64(0.0)
-    mass = nodes + total[0]
-    momentum = wp.vec3d(total[1], total[2], total[3])
-    rho_u2 = total[4]
+    o = b * STEP_SUMS
+    mass = nodes + sums[o]
+    momentum = wp.vec3d(sums[o + 1], sums[o + 2], sums[o + 3])
+    rho_u2 = sums[o + 4]
     used_mean = wp.vec3d(state[b, MEAN_X], state[b, MEAN_Y], state[b, MEAN_Z])
     # <f.u> / <rho> with f = rho A (u - mean): the work the force did on the fluid this step
     power = state[b, A_EFF] * (rho_u2 - wp.dot(used_mean, momentum)) / mass
@@ -152,6 +143,8 @@ def update_forcing(sums: wp.array(dtype=wp.float64), parameters: wp.array2d(dtyp
     state[b, INJECTED] = state[b, INJECTED] + power
     state[b, POWER] = power
     state[b, STEPS] = state[b, STEPS] + wp.float64(1.0)
+    for i in range(STEP_SUMS):
+        sums[o + i] = wp.float64(0.0)
 
 
 @wp.func

@@ -130,10 +130,10 @@ def stream_collide_kernel(wall_axis: int, has_force_field: bool, linear_forcing:
         wall_lower, wall_upper: (B,) vec3 velocities of the walls at -1/2 and n-1/2 along wall_axis.
         forcing_state: (B, kernels.forcing.FORCING_STATE) float64, the coefficient and mean of the linear force;
             read only with linear_forcing.
-        step_sums: (B * STEP_SLOTS * STEP_SUMS,) float64, this step's sums for kernels.forcing.update_forcing;
+        step_sums: (B * kernels.forcing.STEP_SUMS,) float64, this step's sums for kernels.forcing.update_forcing;
             accumulated only with linear_forcing (then launch with a block size that divides nx*ny*nz).
         step_counter: (1,) int32, incremented once per launch (the device-side step count).
-        nx, ny, nz: nodes of one scene; block_nodes: the launch's block size (picks the block's slot of the sums).
+        nx, ny, nz: nodes of one scene.
     Launch dim: (B, nx, ny, nz).
     """
     gather = make_gather(wall_axis)
@@ -145,7 +145,7 @@ def stream_collide_kernel(wall_axis: int, has_force_field: bool, linear_forcing:
                        omega_minus: wp.array(dtype=wp.float32), body_force: wp.array(dtype=wp.vec3),
                        wall_lower: wp.array(dtype=wp.vec3), wall_upper: wp.array(dtype=wp.vec3),
                        forcing_state: wp.array2d(dtype=wp.float64), step_sums: wp.array(dtype=wp.float64),
-                       step_counter: wp.array(dtype=wp.int32), nx: int, ny: int, nz: int, block_nodes: int):
+                       step_counter: wp.array(dtype=wp.int32), nx: int, ny: int, nz: int):
         b, x, y, z = wp.tid()
         xg = b * nx + x
         g = gather(src, b, x, y, z, nx, ny, nz, wall_lower[b], wall_upper[b])
@@ -153,12 +153,10 @@ def stream_collide_kernel(wall_axis: int, has_force_field: bool, linear_forcing:
         drho, u = node_moments(g, force)
         if wp.static(linear_forcing):
             u, force = add_linear_force(drho, u, force, forcing_state, b)
+            reduce_step_sums(drho, u, step_sums, b)
         out = collide_trt(g, drho, u, force, omega_plus[b], omega_minus[b])
         for i in range(Q):
             dst[i, xg, y, z] = out[i]
-        if wp.static(linear_forcing):
-            # after the stores: the block's barriers then wait on no outstanding load of this thread's populations
-            reduce_step_sums(drho, u, step_sums, b, (x * ny + y) * nz + z, block_nodes)
         if b == 0 and x == 0 and y == 0 and z == 0:
             step_counter[0] = step_counter[0] + 1
 

@@ -74,7 +74,7 @@ class Fluid:
         rows = self.batch if self.linear_forcing else 0
         self.forcing_state = wp.zeros((rows, kf.FORCING_STATE), dtype=wp.float64, device=device)
         self._forcing_parameters = wp.zeros((rows, kf.FORCING_PARAMETERS), dtype=wp.float64, device=device)
-        self._step_sums = wp.zeros(rows * kf.STEP_SLOTS * kf.STEP_SUMS, dtype=wp.float64, device=device)
+        self._step_sums = wp.zeros(rows * kf.STEP_SUMS, dtype=wp.float64, device=device)
         self._statistics_sums = wp.zeros(self.batch * kf.STATISTICS_SUMS, dtype=wp.float64, device=device)
         self._gradient_sums = wp.zeros(self.batch, dtype=wp.float64, device=device)
         self.set_parameters(self.parameters)
@@ -166,7 +166,7 @@ class Fluid:
         wp.launch(self._stream_collide, dim=self.launch_dim, device=self.device, block_dim=self.block_dim,
                   inputs=[src, dst, self.force_field, self._omega_plus, self._omega_minus, self._body_force,
                           self._wall_lower, self._wall_upper, self.forcing_state, self._step_sums,
-                          self.step_counter, *self.shape, self.block_dim])
+                          self.step_counter, *self.shape])
         self._buffers.reverse()
         if self.linear_forcing:
             wp.launch(kf.update_forcing, dim=self.batch, device=self.device,
