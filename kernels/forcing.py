@@ -10,15 +10,16 @@ The velocity shift of the Guo scheme makes u depend on f; the linear force is so
 
 with u* = (m + F_other / 2) / rho, so the energy budget holds without a lag in u.
 
-Per-scene state (FORCING_STATE slots of a (B, FORCING_STATE) float64 array), updated once per step on the device
-by update_forcing, so the whole step stays capturable:
+Per-scene state (FORCING_STATE slots of a (B, FORCING_STATE) float64 array), updated on the device by update_forcing
+once every turbulence.update_every steps (the steps between run the fused kernel without its reductions; k and the
+mean change over ~10^3 steps), so the whole step stays capturable:
     A_EFF           the coefficient the next step applies
     MEAN_X..MEAN_Z  the mean velocity the next step removes
     ENERGY          k = <rho |u - u_mean|^2> / (2 <rho>) of the last step (per unit mass)
     GAIN            the controller's integral gain g (A_eff also carries its proportional part)
     INJECTED        the injected energy per unit mass summed over all steps, sum of <f.u>/<rho>
     POWER           the injected power of the last step (per unit mass and step)
-    STEPS           the number of forced steps
+    STEPS           the number of forced steps accounted for in INJECTED (up to the last update)
     SMOOTH_ENERGY   k smoothed over SMOOTHING_STEPS steps (what CB and the controller use)
 Per-scene parameters ((B, FORCING_PARAMETERS) float64): A, the target k0 = 3/2 u'^2, the controller rate (1 / time
 steps; 0: hold nothing), the scheme (0 RM, 1 CB), what is held (HOLD_ENERGY: k; HOLD_BOTH: the least misfit of k
@@ -97,9 +98,11 @@ def reduce_step_sums(drho: float, u: wp.vec3, sums: wp.array(dtype=wp.float64), 
 
 @wp.kernel(enable_backward=False)
 def update_forcing(sums: wp.array(dtype=wp.float64), parameters: wp.array2d(dtype=wp.float64),
-                   state: wp.array2d(dtype=wp.float64), nodes: wp.float64):
-    """After a forced step: the injected power, k and the mean of that step, the controller, A_eff and the mean for
-    the next step; zero the sums. Launch dim: B (one thread per scene)."""
+                   state: wp.array2d(dtype=wp.float64), nodes: wp.float64, every: int):
+    """After a forced step that summed (one in `every` steps): the injected power, k and the mean of that step, the
+    controller, A_eff and the mean for the next `every` steps; zero the sums. The injected energy of the `every`
+    steps since the last update is the power interpolated linearly between the two updates (exact for every = 1).
+    Launch dim: B (one thread per scene)."""
     b = wp.tid()
     o = b * STEP_SUMS
     mass = nodes + sums[o]
@@ -110,7 +113,9 @@ def update_forcing(sums: wp.array(dtype=wp.float64), parameters: wp.array2d(dtyp
     power = state[b, A_EFF] * (rho_u2 - wp.dot(used_mean, momentum)) / mass
     mean = momentum / mass
     energy = wp.float64(0.5) * (rho_u2 - wp.dot(momentum, momentum) / mass) / mass
-    smooth = state[b, SMOOTH_ENERGY] + (energy - state[b, SMOOTH_ENERGY]) / wp.float64(SMOOTHING_STEPS)
+    interval = wp.float64(every)
+    smooth = state[b, SMOOTH_ENERGY] + (energy - state[b, SMOOTH_ENERGY]) * wp.min(
+        interval / wp.float64(SMOOTHING_STEPS), wp.float64(1.0))
     target = parameters[b, TARGET_ENERGY]
     # the controller (rate 0: hold nothing). hold = energy: proportional-integral on k / k0 - 1; the integral part,
     # the gain g, relaxes k to its target over 1 / rate steps, the proportional part damps the overshoot the integral
@@ -125,7 +130,7 @@ def update_forcing(sums: wp.array(dtype=wp.float64), parameters: wp.array2d(dtyp
         eps_target = wp.float64(2.0) * parameters[b, COEFFICIENT] * target
         error = wp.log(wp.max(smooth, wp.float64(1e-30)) / target) + wp.float64(BOTH_WEIGHT) * wp.log(
             wp.max(power, wp.float64(1e-30)) / eps_target)
-    gain = state[b, GAIN] * (wp.float64(1.0) - rate * error)
+    gain = state[b, GAIN] * (wp.float64(1.0) - rate * interval * error)
     gain = wp.clamp(gain, wp.float64(GAIN_FLOOR), wp.float64(GAIN_LIMIT))
     coefficient = parameters[b, COEFFICIENT] * gain
     if rate > wp.float64(0.0) and not both:
@@ -140,9 +145,12 @@ def update_forcing(sums: wp.array(dtype=wp.float64), parameters: wp.array2d(dtyp
     state[b, ENERGY] = energy
     state[b, SMOOTH_ENERGY] = smooth
     state[b, GAIN] = gain
-    state[b, INJECTED] = state[b, INJECTED] + power
+    previous = wp.where(state[b, STEPS] > wp.float64(0.0), state[b, POWER], power)
+    # steps s - every + 1 .. s with the power linear between the updates at s - every and s
+    injected = interval * previous + (power - previous) * (interval + wp.float64(1.0)) / wp.float64(2.0)
+    state[b, INJECTED] = state[b, INJECTED] + injected
     state[b, POWER] = power
-    state[b, STEPS] = state[b, STEPS] + wp.float64(1.0)
+    state[b, STEPS] = state[b, STEPS] + interval
     for i in range(STEP_SUMS):
         sums[o + i] = wp.float64(0.0)
 

@@ -119,8 +119,10 @@ def make_node_force(has_force_field: bool):
 
 
 @functools.cache
-def stream_collide_kernel(wall_axis: int, has_force_field: bool, linear_forcing: bool = False):
-    """The fused stream-collide kernel for one scene structure.
+def stream_collide_kernel(wall_axis: int, has_force_field: bool, linear_forcing: bool = False,
+                          reduce_sums: bool = True):
+    """The fused stream-collide kernel for one scene structure (reduce_sums: with linear forcing, also sum this
+    step's drho, rho u and rho |u|^2 for the forcing update; the steps between updates run the kernel without).
 
     Kernel arguments:
         src, dst: populations (Q, B*nx, ny, nz) float32, deviations from the weights; read / written.
@@ -131,7 +133,8 @@ def stream_collide_kernel(wall_axis: int, has_force_field: bool, linear_forcing:
         forcing_state: (B, kernels.forcing.FORCING_STATE) float64, the coefficient and mean of the linear force;
             read only with linear_forcing.
         step_sums: (B * kernels.forcing.STEP_SUMS,) float64, this step's sums for kernels.forcing.update_forcing;
-            accumulated only with linear_forcing (then launch with a block size that divides nx*ny*nz).
+            accumulated only with linear_forcing and reduce_sums (then launch with a block size that divides
+            nx*ny*nz).
         step_counter: (1,) int32, incremented once per launch (the device-side step count).
         nx, ny, nz: nodes of one scene.
     Launch dim: (B, nx, ny, nz).
@@ -153,7 +156,8 @@ def stream_collide_kernel(wall_axis: int, has_force_field: bool, linear_forcing:
         drho, u = node_moments(g, force)
         if wp.static(linear_forcing):
             u, force = add_linear_force(drho, u, force, forcing_state, b)
-            reduce_step_sums(drho, u, step_sums, b)
+            if wp.static(reduce_sums):
+                reduce_step_sums(drho, u, step_sums, b)
         out = collide_trt(g, drho, u, force, omega_plus[b], omega_minus[b])
         for i in range(Q):
             dst[i, xg, y, z] = out[i]

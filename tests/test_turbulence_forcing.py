@@ -48,15 +48,23 @@ def test_forcing_grows_a_shear_wave_at_rate_A(device):
 
 
 def test_injected_energy_is_2_A_k_summed(device):
-    """The device's account of the work done, sum <f.u> / <rho>, equals 2 A k summed over the steps (RM), and with
-    CB the injected power is 2 A k0 = eps_target at every step (to the smoothing of k)."""
-    sim = Simulation(forced_scene(scheme="rm"), device)
+    """The device's account of the work done, sum <f.u> / <rho>, equals 2 A k summed over the steps (RM): exactly
+    when the forcing updates every step, and to 1e-4 with an update every 8 steps (the power between updates is
+    interpolated); with CB the injected power is 2 A k0 = eps_target at every step (to the smoothing of k)."""
+    sim = Simulation(forced_scene(scheme="rm", turbulence={"update_every": 1}), device)
     coefficient = sim.derived.fluid.turbulence.forcing_coefficient
     total = 0.0
     for _ in range(20):
         total += 2.0 * coefficient * energy(sim)
         sim.advance(1)
     assert sim.fluid.forcing()[0, kf.INJECTED] == pytest.approx(total, rel=1e-3)
+    sparse = Simulation(forced_scene(scheme="rm", turbulence={"update_every": 8}), device)
+    sparse.advance(40)  # the random start's fastest decay is over by then
+    start, total = sparse.fluid.forcing()[0, kf.INJECTED], 0.0
+    for _ in range(64):
+        total += 2.0 * coefficient * energy(sparse)
+        sparse.advance(1)
+    assert sparse.fluid.forcing()[0, kf.INJECTED] - start == pytest.approx(total, rel=1e-4)
     cb = Simulation(forced_scene(scheme="cb", hold="dissipation", eps=3e-6), device)
     cb.advance(100)  # past the start-up transient
     powers = []

@@ -78,6 +78,7 @@ class TurbulenceParameters:
         control_rate: 1 / (controller_time T_L) per step when a controller runs (hold 'energy' or 'both'), else 0.
         statistics_every: steps between turbulence statistics.
         projection_interval: steps between acoustic projections (0: none).
+        update_every: steps between the device-side forcing updates (kernels.forcing.update_forcing).
     """
 
     scheme: str
@@ -93,6 +94,7 @@ class TurbulenceParameters:
     control_rate: float
     statistics_every: int
     projection_interval: int = 0
+    update_every: int = 1
 
 
 @dataclass(frozen=True)
@@ -439,7 +441,8 @@ def derive_turbulence(scene: Scene, nu: float, tau: float, numbers: dict, warnin
                                 forcing_coefficient=coefficient, integral_scale=integral, eddy_turnover_time=turnover,
                                 kolmogorov_length=eta, length=a, control_rate=rate,
                                 statistics_every=t.statistics_every or scene.run.diagnostics_every,
-                                projection_interval=int(round(t.projection_every * turnover)))
+                                projection_interval=int(round(t.projection_every * turnover)),
+                                update_every=t.update_every)
 
 
 def derive_fibres(scene: Scene, spec, index: int, nu: float, shear_rate: float | None, numbers: dict,

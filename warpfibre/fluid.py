@@ -46,6 +46,14 @@ class Fluid:
         if len(forced) != 1:
             raise ValueError("all scenes of a batch must have linear forcing, or none")
         self.linear_forcing = forced.pop()
+        intervals = {p.turbulence.update_every for p in self.parameters if p.turbulence is not None}
+        if len(intervals) > 1:
+            raise ValueError("all scenes of a batch must share turbulence.update_every")
+        #: steps per forcing update (kernels.forcing): the fused kernel reduces on the last step of each cycle only
+        self.update_every = intervals.pop() if intervals else 1
+        #: steps taken since initialise(), host-side; which steps reduce follows from it (Simulation keeps it equal
+        #: to its step index across graph replays and checkpoint loads)
+        self.host_step = 0
         self.shape = tuple(int(n) for n in shape)
         self.batch = len(self.parameters)
         self.device = device
@@ -79,6 +87,8 @@ class Fluid:
         self._gradient_sums = wp.zeros(self.batch, dtype=wp.float64, device=device)
         self.set_parameters(self.parameters)
         self._stream_collide = lbm.stream_collide_kernel(self.wall_axis, force_field, self.linear_forcing)
+        self._stream_collide_plain = (lbm.stream_collide_kernel(self.wall_axis, force_field, True, reduce_sums=False)
+                                      if self.linear_forcing and self.update_every > 1 else self._stream_collide)
         self._moments = lbm.moments_kernel(self.wall_axis, force_field)
         self._init = lbm.equilibrium_init_kernel(force_field)
         self.launch_dim = (self.batch, nx, ny, nz)
@@ -132,6 +142,7 @@ class Fluid:
                   inputs=[self.density, self.velocity, self.force_field, self._body_force, self.shape[0],
                           self._buffers[0]])
         self.step_counter.zero_()
+        self.host_step = 0
         if self.linear_forcing:
             self._start_forcing(rho, u)
 
@@ -158,20 +169,30 @@ class Fluid:
             state[b, kf.ENERGY] = energy
             state[b, kf.SMOOTH_ENERGY] = energy
             state[b, kf.GAIN] = 1.0
+            state[b, kf.POWER] = 2.0 * coefficient * energy  # what Fluid.forcing() adds up until the first update
         self.forcing_state.assign(state)
 
+    @property
+    def updates_forcing(self) -> bool:
+        """Whether the next step reduces the forcing sums and updates the forcing state (last step of a cycle)."""
+        return self.linear_forcing and (self.host_step + 1) % self.update_every == 0
+
     def step(self) -> None:
-        """One fused stream-collide with the current force field; swaps the buffers (graph-capturable)."""
+        """One fused stream-collide with the current force field; swaps the buffers (graph-capturable). In a
+        turbulence scene, one step in update_every also sums k and the mean and updates the forcing state."""
         src, dst = self._buffers
-        wp.launch(self._stream_collide, dim=self.launch_dim, device=self.device, block_dim=self.block_dim,
+        update = self.updates_forcing
+        kernel = self._stream_collide if update or not self.linear_forcing else self._stream_collide_plain
+        wp.launch(kernel, dim=self.launch_dim, device=self.device, block_dim=self.block_dim,
                   inputs=[src, dst, self.force_field, self._omega_plus, self._omega_minus, self._body_force,
                           self._wall_lower, self._wall_upper, self.forcing_state, self._step_sums,
                           self.step_counter, *self.shape])
         self._buffers.reverse()
-        if self.linear_forcing:
+        self.host_step += 1
+        if update:
             wp.launch(kf.update_forcing, dim=self.batch, device=self.device,
                       inputs=[self._step_sums, self._forcing_parameters, self.forcing_state,
-                              float(np.prod(self.shape))])
+                              float(np.prod(self.shape)), self.update_every])
 
     def turbulence_sums(self) -> dict[str, np.ndarray]:
         """Per-scene float64 sums over the current state, one pass on the device and a small read-back.
@@ -229,8 +250,14 @@ class Fluid:
         self._shift_equilibrium(density, velocity)  # fields() left the current moments on the device
 
     def forcing(self) -> np.ndarray:
-        """Host copy of the per-scene forcing state (B, kernels.forcing.FORCING_STATE)."""
-        return self.forcing_state.numpy()
+        """Host copy of the per-scene forcing state (B, kernels.forcing.FORCING_STATE) as of now: the injected energy
+        of the steps since the last update (at most update_every - 1) added at the last updated power."""
+        state = np.array(self.forcing_state.numpy())
+        if self.linear_forcing:
+            pending = np.maximum(self.host_step - state[:, kf.STEPS], 0.0)
+            state[:, kf.INJECTED] += state[:, kf.POWER] * pending
+            state[:, kf.STEPS] += pending
+        return state
 
     def moments(self) -> None:
         """Fill density and velocity from the current populations (the state the next step collides)."""

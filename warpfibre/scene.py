@@ -152,6 +152,9 @@ class Turbulence:
                                   ge=0.0)
     statistics_every: int = key(0, "steps between turbulence statistics (device sums: k, u_rms per component, eps); "
                                 "0: run.diagnostics_every", ge=0)
+    update_every: int = key(8, "steps between the device-side forcing updates: the fused kernel sums k and the mean "
+                            "on those steps only, and the coefficient, mean and controller are updated from them "
+                            "(k changes over a large-eddy time, ~10^3 steps); 1: every step", ge=1, le=64)
 
 
 @dataclass(frozen=True)

@@ -270,38 +270,58 @@ class Simulation:
     def _advance_steps(self, steps: int) -> None:
         """Advance by a number of steps (graph replay on CUDA, eager elsewhere).
 
-        A captured graph holds the buffer pointers of its capture: two steps from the buffer that holds the
-        populations back to it. An odd step count leaves the other buffer current, so there is one graph per
-        buffer phase, each captured the first time it is needed.
+        A captured graph holds the buffer pointers of its capture and the launches of its steps: a cycle of
+        `graph_steps` steps (even, so the two population buffers come back; a multiple of the forcing's update
+        interval, so the steps that reduce and update sit where they would run eagerly), starting at a step index
+        that is a multiple of the cycle. Steps up to the next such index run eagerly, then whole cycles replay, then
+        the rest runs eagerly; there is one graph per buffer phase, captured the first time it is needed.
         """
         if steps <= 0:
             return
+        fluid = self.fluid
+        fluid.host_step = self.step_index  # which steps reduce follows the step index (checkpoints, replays)
         if not self.capture:
             for _ in range(steps):
                 self.step()
             self.step_index += steps
             return
+        cycle = self.graph_steps
         if not self._warm:
             # the first steps run eagerly, so every kernel is compiled and loaded before a capture
-            warm = min(steps, 2)
+            warm = min(steps, cycle)
             for _ in range(warm):
                 self.step()
             self.step_index += warm
             steps -= warm
             self._warm = True
-        pairs, odd = divmod(steps, 2)
-        if pairs:
-            phase = self.fluid.phase
-            if phase not in self._graphs:
-                with wp.ScopedCapture(device=self.device) as capture:
-                    self.step()
-                    self.step()
-                self._graphs[phase] = capture.graph
-            for _ in range(pairs):
-                wp.capture_launch(self._graphs[phase])
-        if odd:
+        lead = min(steps, (-self.step_index) % cycle)
+        for _ in range(lead):
             self.step()
-        self.step_index += steps
+        self.step_index += lead
+        steps -= lead
+        cycles, rest = divmod(steps, cycle)
+        if cycles:
+            key = fluid.phase
+            if key not in self._graphs:
+                start = fluid.host_step
+                with wp.ScopedCapture(device=self.device) as capture:
+                    for _ in range(cycle):
+                        self.step()
+                self._graphs[key] = capture.graph
+                fluid.host_step = start  # the captured steps have not run yet
+            for _ in range(cycles):
+                wp.capture_launch(self._graphs[key])
+            fluid.host_step += cycles * cycle
+            self.step_index += cycles * cycle
+        for _ in range(rest):
+            self.step()
+        self.step_index += rest
+
+    @property
+    def graph_steps(self) -> int:
+        """Steps per captured graph: the least common multiple of 2 (the buffer swap) and the forcing's update
+        interval."""
+        return math.lcm(2, self.fluid.update_every)
 
     # -- looking at it -------------------------------------------------------------------------------------------
     def diagnostics(self, index: int = 0) -> Diagnostics:
