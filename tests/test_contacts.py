@@ -288,3 +288,17 @@ def test_bad_contact_input_is_refused_naming_the_key(change, key):
     with pytest.raises(SceneError) as error:
         derive(scene_from_dict(data, "test"))
     assert error.value.key == key
+
+
+def test_contact_stiffness_does_not_depend_on_how_turbulence_starts(tmp_path):
+    """The repulsion is sized by the largest expected speed, the turbulence's included: a random start and a
+    spin-up's checkpoint give the same contact parameters (they once differed, 0.1 against 0.01)."""
+    (tmp_path / "checkpoint.h5").write_bytes(b"")  # only its existence is checked before the run
+    base = {"domain": {"shape": [48, 48, 48]}, "turbulence": {"rms_velocity": 0.02, "radius_over_eta": 4.0,
+                                                              "reynolds_rms": 12.0, "length": 3.0},
+            "spheres": {"radius": 3.0}, "fibres": {"count": 1, "spheres": 2, "positions": [[23.5, 23.5, 23.5]]},
+            "contacts": {}}
+    starts = [{"kind": "random", "wavenumber": 3}, {"kind": "checkpoint", "file": str(tmp_path)}]
+    params = [derive(scene_from_dict({**base, "initial": start})).contacts for start in starts]
+    assert params[0] == params[1]
+    assert params[0].max_approach_speed == pytest.approx(5 * 0.02)

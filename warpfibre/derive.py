@@ -361,6 +361,12 @@ def derive(scene: Scene) -> Derived:
         if wall_speed_max > 0.0:
             numbers["wall_reynolds"] = wall_speed_max * scene.domain.shape[axis] / nu
 
+    # before the particles: the contacts size their repulsion by the largest expected speed, turbulence included
+    # (whatever the initial field: a random start and a spin-up's checkpoint must give the same contact parameters)
+    turbulence = derive_turbulence(scene, nu, tau, numbers, warnings, speeds) if scene.turbulence else None
+    expected = max(speeds)
+    numbers["mach"] = math.sqrt(3.0) * expected
+
     centres: tuple = ()
     fibre_parameters: tuple = ()
     if scene.spheres is not None or scene.fibres:
@@ -382,10 +388,6 @@ def derive(scene: Scene) -> Derived:
         numbers["substeps"] = max(int(numbers.get("substeps", 1)), contacts.substeps)
         # the fibres and the contacts share the particle sub-steps: the larger count serves both
         fibre_parameters = tuple(replace(p, substeps=numbers["substeps"]) for p in fibre_parameters)
-
-    turbulence = derive_turbulence(scene, nu, tau, numbers, warnings, speeds) if scene.turbulence else None
-    expected = max(speeds)
-    numbers["mach"] = math.sqrt(3.0) * expected
 
     fluid = FluidParameters(tau=tau, viscosity=nu, omega_plus=omega_plus, omega_minus=omega_minus,
                             collision=collision, magic=(1.0 / omega_plus - 0.5) * (1.0 / omega_minus - 0.5),
