@@ -1,14 +1,17 @@
 #!/usr/bin/env bash
 # The measurements behind docs/PERFORMANCE.md and docs/VALIDATION.md, in one go on a GPU machine.
 # Usage (Warp and this package on PYTHONPATH, results under $OUT):  bash docs/measure-gpu.sh [what ...]
-# what: bench (lbm, spheres, fibres, turbulence), fibrekernel (the fibre kernel alone), sphere, doublet, contacts,
-# turbulence, stability (validate); default: all. The IB tile kernels have a GPU test: carry a pytest wheel and run
+# what: bench (lbm, spheres, fibres, turbulence, batch), fibrekernel (the fibre kernel alone), sphere, doublet,
+# contacts, turbulence, stability (validate), study (the stiffness study, docs/STUDY.md); default: all.
+# Run it from outside the repository root (the source tree's warpfibre/ has no kernels/ inside: the wheel does),
+# e.g. cd /root && bash $REPO/docs/measure-gpu.sh. The IB tile kernels have a GPU test: carry a pytest wheel and run
 # WARPFIBRE_TEST_DEVICE=cuda:0 python3 -m pytest -q tests/test_ib_reference.py first.
 set -u
 out=${OUT:-runs/gpu}
 mkdir -p "$out"
 py() { python3 -m warpfibre "$@"; }
-what=${*:-bench fibrekernel sphere doublet contacts turbulence stability}
+what=${*:-bench fibrekernel sphere doublet contacts turbulence stability study}
+here=$(cd "$(dirname "$0")" && pwd)
 nvidia-smi --query-gpu=name,memory.total,clocks.max.memory --format=csv > "$out/gpu.txt" 2>&1
 for w in $what; do
   case $w in
@@ -16,9 +19,12 @@ for w in $what; do
       { py bench lbm --sizes 128,256 --out "$out"
         py bench spheres --sizes 128 --count 6 --radius 6 --out "$out"
         py bench fibres --sizes 128 --count 1,10,100 --radius 6 --out "$out"
-        py bench turbulence --sizes 128 --out "$out"; } 2>&1 | tee "$out/bench.txt" ;;
+        py bench turbulence --sizes 128 --out "$out"
+        py bench batch --sizes 128 --count 4 --out "$out"; } 2>&1 | tee "$out/bench.txt" ;;
     fibrekernel)
-      python3 docs/time_fibre_kernel.py cuda:0 2>&1 | tee "$out/fibre-kernel.txt" ;;
+      python3 "$here/time_fibre_kernel.py" cuda:0 2>&1 | tee "$out/fibre-kernel.txt" ;;
+    study)
+      py study --out "$out/study" 2>&1 | tee "$out/study.txt" ;;
     sphere|doublet|turbulence|contacts|stability)
       py validate "$w" --out "$out" 2>&1 | tee "$out/validate-$w.txt" ;;
   esac
