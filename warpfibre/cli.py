@@ -66,6 +66,7 @@ def _parser() -> argparse.ArgumentParser:
     study.add_argument("--device", default=None, help="cpu or cuda:0 (default: cuda:0 where there is one, else cpu)")
     study.add_argument("--out", default=None, help="output folder (default: runs/study or runs/study-quick)")
     study.add_argument("--batch", type=int, default=None, metavar="B", help="scenes per batch (default: all five)")
+    study.add_argument("--resume", action="store_true", help="keep finished cases, continue stopped ones")
     study.add_argument("--sample", type=float, default=None, metavar="T_L",
                        help="large-eddy times per case after the release (default: 40; --quick 14)")
     study.add_argument("--spinup", type=float, default=None, metavar="T_L",
@@ -200,7 +201,7 @@ def cmd_study(args) -> int:
         return _fail(f"--batch = {args.batch}: must be at least 1")
     out = Path(args.out) if args.out else Path("runs") / ("study-quick" if args.quick else "study")
     try:
-        results = run_study(size, device, out, batch=args.batch)
+        results = run_study(size, device, out, batch=args.batch, resume=args.resume)
     except (SceneError, RuntimeError) as error:
         return _fail(str(error))
     unstable = [r["folder"] for r in results["sweep"] if r["status"] != "finished"]

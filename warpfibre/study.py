@@ -90,8 +90,11 @@ def spinup_scene(size: StudySize, steps: int):
     return scene_from_dict(data, "warpfibre study (spin-up)")
 
 
-def run_study(size: StudySize, device: str, out: Path, batch: int | None = None, say=print) -> dict:
-    """Spin-up, batched sweep and analysis (module docstring); returns the study's summary (also OUT/study.json)."""
+def run_study(size: StudySize, device: str, out: Path, batch: int | None = None, resume: bool = False,
+              say=print) -> dict:
+    """Spin-up, batched sweep and analysis (module docstring); returns the study's summary (also OUT/study.json).
+    resume: keep the cases that finished before and continue stopped ones from their checkpoints (a finished spin-up
+    of the same length is always kept)."""
     from .derive import derive
     from .runner import run_scene
     from .sweep import SweepPoint, run_sweep
@@ -120,7 +123,7 @@ def run_study(size: StudySize, device: str, out: Path, batch: int | None = None,
         scene = study_scene(size, extra)
         points.append(SweepPoint(tuple(extra[:len(overrides)]), name, scene, derive(scene)))
     t1 = time.perf_counter()
-    rows = run_sweep(points, device, out / "sweep", batch=batch, say=lambda m: say("  " + m))
+    rows = run_sweep(points, device, out / "sweep", resume=resume, batch=batch, say=lambda m: say("  " + m))
     sweep_seconds = time.perf_counter() - t1
     results = analyse(out, points, turnover, size)
     results.update({"device": device, "size": size.__dict__, "eddy_turnover_time": turnover,
