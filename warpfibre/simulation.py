@@ -274,7 +274,8 @@ class Simulation:
         `graph_steps` steps (even, so the two population buffers come back; a multiple of the forcing's update
         interval, so the steps that reduce and update sit where they would run eagerly), starting at a step index
         that is a multiple of the cycle. Steps up to the next such index run eagerly, then whole cycles replay, then
-        the rest runs eagerly; there is one graph per buffer phase, captured the first time it is needed.
+        the rest runs eagerly; there is one graph per buffer phase, captured the first time it is needed. Chunks
+        (diagnostics, statistics, snapshot cadences) that are multiples of graph_steps therefore replay whole.
         """
         if steps <= 0:
             return
