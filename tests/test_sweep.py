@@ -61,3 +61,15 @@ def test_plan_names_each_combination():
     points = plan(SCENE, ["fluid.tau=0.6,0.9"], ("domain.shape=[16,16,1]",))
     assert [p.name for p in points] == ["tau-0.6", "tau-0.9"]
     assert [p.derived.fluid.tau for p in points] == [0.6, 0.9]
+
+
+def test_resume_refuses_a_folder_of_another_scene(tmp_path):
+    """--resume into a folder run with other values stops before anything runs, naming the keys."""
+    from warpfibre.sweep import run_sweep
+
+    scene = SCENE
+    short = plan(scene, ["fluid.tau=0.8"], ("domain.shape=[8,8,1]", "run.steps=20", "output.render=false"))
+    run_sweep(short, "cpu", tmp_path, say=lambda *a: None)
+    longer = plan(scene, ["fluid.tau=0.8"], ("domain.shape=[8,8,1]", "run.steps=40", "output.render=false"))
+    with pytest.raises(SceneError, match="run.steps"):
+        run_sweep(longer, "cpu", tmp_path, resume=True, say=lambda *a: None)

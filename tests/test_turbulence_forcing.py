@@ -6,7 +6,7 @@ import csv
 import numpy as np
 import pytest
 
-from warpfibre.checkpoint import write_checkpoint
+from warpfibre.checkpoint import load_checkpoint, write_checkpoint
 from warpfibre.derive import derive
 from warpfibre.kernels import forcing as kf
 from warpfibre.runner import run_scene
@@ -272,3 +272,19 @@ def test_validate_turbulence_case_reports_its_targets(tmp_path, device):
     assert abs(results[1].value / 29.0 - 1.0) < 0.15
     assert len(results[0].samples["step"]) == len(results[0].samples["eps_budget"]) > 40
     assert len(plot_turbulence(results, tmp_path)) == 2
+
+
+def test_checkpoint_mid_cycle_restores_the_injected_energy(device, tmp_path):
+    """A checkpoint between two forcing updates (step 27 of 8-step cycles) loads with the same injected-energy
+    account as the run that wrote it, before any step is taken, and both continue to the bit."""
+    scene = forced_scene(n=16, scheme="cb", hold="energy")
+    sim = Simulation(scene, device)
+    sim.advance(27)
+    write_checkpoint(sim, tmp_path)
+    other = Simulation(scene, device)
+    load_checkpoint(other, tmp_path)
+    assert other.fluid.forcing()[0, kf.INJECTED] == sim.fluid.forcing()[0, kf.INJECTED] > 0.0
+    sim.advance(13)
+    other.advance(13)
+    assert np.array_equal(other.fluid.populations.numpy(), sim.fluid.populations.numpy())
+    assert np.array_equal(other.fluid.forcing(), sim.fluid.forcing())

@@ -77,37 +77,41 @@ def fluid_parameters(collision: str, tau: float = 0.8, magic: float = 3.0 / 16.0
 
 
 def time_fluid_steps(fluid: Fluid, device: str, seconds: float, captured: bool) -> tuple[float, int]:
-    """Seconds per step of fluid.step(), eager or replayed from a two-step CUDA graph."""
-    for _ in range(2):
+    """Seconds per step of fluid.step(), eager or replayed from a CUDA graph of one cycle: lcm(2, update_every)
+    steps from a cycle boundary, so a forced fluid's graph holds its reducing step and its update in their share."""
+    cycle = math.lcm(2, fluid.update_every)
+    for _ in range(cycle + (-fluid.host_step) % cycle):  # warm: every kernel variant runs once, then align
         fluid.step()
     wp.synchronize_device(device)
     graph = None
     if captured:
+        start_step = fluid.host_step
         with wp.ScopedCapture(device=device) as capture:
-            fluid.step()
-            fluid.step()
+            for _ in range(cycle):
+                fluid.step()
         graph = capture.graph
+        fluid.host_step = start_step  # the captured steps run at each replay; every replay is one whole cycle
 
-    def pair():
+    def one_cycle():
         if graph is not None:
             wp.capture_launch(graph)
         else:
-            fluid.step()
-            fluid.step()
+            for _ in range(cycle):
+                fluid.step()
 
     start = time.perf_counter()
-    pair()
+    one_cycle()
     wp.synchronize_device(device)
     probe = time.perf_counter() - start
-    pairs = max(2, int(seconds / max(probe, 1e-6) / 2))
+    cycles = max(2, int(seconds / max(probe, 1e-6)))
     best = np.inf
     for _ in range(2):
         start = time.perf_counter()
-        for _ in range(pairs):
-            pair()
+        for _ in range(cycles):
+            one_cycle()
         wp.synchronize_device(device)
         best = min(best, time.perf_counter() - start)
-    return best / (2 * pairs), 2 * pairs
+    return best / (cycle * cycles), cycle * cycles
 
 
 def bench_lbm(device: str, sizes: list[int], seconds: float = 1.0, say=print) -> dict:
@@ -309,8 +313,9 @@ def bench_fibres(device: str, size: int, counts: list[int], spheres: int = 6, ra
 
 
 def bench_turbulence(device: str, size: int, seconds: float = 1.0, every: int = 100, say=print) -> dict:
-    """Cost of linear forcing in the fused kernel (with its block reductions and the per-scene update) and of the
-    statistics pass, against the bare LBM step of the same periodic box (captured on CUDA)."""
+    """Cost of linear forcing in the fused kernel (with its block reductions and the per-scene update, one step in
+    turbulence.update_every) and of the statistics pass, against the bare LBM step of the same periodic box
+    (captured on CUDA; per-kernel times per step, averaged over a forcing cycle)."""
     from .scene import scene_from_dict
     from .simulation import Simulation
 
@@ -335,7 +340,13 @@ def bench_turbulence(device: str, size: int, seconds: float = 1.0, every: int = 
         f"linear forcing {forced_step * 1e3:.4f} ms (+{forcing_percent:.1f} %)")
     say(f"  statistics pass {statistics * 1e3:.4f} ms: +{statistics_percent:.2f} % of the forced step at one row "
         f"every {every} steps")
-    say_profile(kernel_profile(sim.fluid.step, device), say)
+    cycle = math.lcm(2, sim.fluid.update_every)
+
+    def forced_cycle():
+        for _ in range(cycle):
+            sim.fluid.step()
+
+    say_profile([(name, count / cycle, ms / cycle) for name, count, ms in kernel_profile(forced_cycle, device)], say)
     return {"benchmark": "turbulence", "device": device, "device_name": wp.get_device(device).name, "size": size,
             "bare_lbm_ms": bare_step * 1e3, "forced_ms": forced_step * 1e3, "forcing_percent": forcing_percent,
             "statistics_ms": statistics * 1e3, "statistics_every": every, "statistics_percent": statistics_percent}
@@ -377,7 +388,7 @@ def bench_batch(device: str, size: int, count: int = 4, radius: float = 6.0, sec
     scenes = harmonise_substeps(scenes)
 
     def per_step(sim) -> float:
-        sim.advance(4)
+        sim.advance(2 * sim.graph_steps)  # compile, warm up and capture before the timing
         wp.synchronize_device(device)
         probe = time.perf_counter()
         sim.advance(2)

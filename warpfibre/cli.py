@@ -171,7 +171,10 @@ def cmd_sweep(args) -> int:
     how = "one after the other" if args.batch == 1 else (f"in batches of up to {args.batch}" if args.batch else
                                                            "batched as the device memory allows")
     print(f"sweep of {len(points)} scenes on {device} into {out}/ ({how})")
-    rows = run_sweep(points, device, out, resume=args.resume, batch=args.batch)
+    try:
+        rows = run_sweep(points, device, out, resume=args.resume, batch=args.batch)
+    except SceneError as error:
+        return _fail(str(error))
     unstable = [r["folder"] for r in rows if r["status"] != "finished"]
     print(f"{len(rows) - len(unstable)} of {len(rows)} scenes finished; table: {out}/sweep.csv"
           + (f"; not finished: {', '.join(unstable)}" if unstable else ""))

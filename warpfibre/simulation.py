@@ -3,9 +3,9 @@
 One step (METHOD.md §3.3; DESIGN.md principle 3), written once here and read top to bottom:
     1. immersed-boundary forcing and particle sub-steps   (spheres and fibres, when the scene has them)
     2. fused collide-stream with the total Guo force
-On a CUDA device, steps are replayed from a captured graph of two steps (the two population buffers
-swap each step, so two steps bring them back): no host sync, allocation or branching inside. On
-the CPU the same launches run eagerly.
+On a CUDA device, steps are replayed from a captured graph of a cycle of steps (two, as the two population buffers
+swap each step, or a multiple of the forcing's update interval in turbulence scenes): no host sync, allocation or
+branching inside. On the CPU the same launches run eagerly.
 """
 
 from __future__ import annotations

@@ -111,6 +111,7 @@ def run_study(size: StudySize, device: str, out: Path, batch: int | None = None,
     if (spin_dir / "checkpoint.h5").exists() and _finished(spin_dir, spin.run.steps):
         say(f"  spin-up: kept from {spin_dir}")
     else:
+        resume = False  # a new spin-up: cases run from an earlier one must not be kept
         summary = run_scene(spin, derive(spin), device, spin_dir, quiet=True)
         if summary["status"] != "finished":
             raise RuntimeError(f"the spin-up did not finish: {summary['message']}")

@@ -94,6 +94,28 @@ def _finished(folder: Path) -> bool:
     return summary.get("status") == "finished"
 
 
+def check_resumable(point: SweepPoint, folder: Path) -> None:
+    """Refuse --resume for a folder that holds a run of a different scene (other sizes, durations or options):
+    keeping or continuing it would mix two sweeps' results."""
+    record = folder / "run.json"
+    if not record.exists():
+        return
+    held = json.loads(record.read_text()).get("scene") or {}
+    wanted = json.loads(json.dumps(point.scene.to_dict()))  # as run.json stores it (tuples as lists)
+    differing = []
+    for section in sorted(set(held) | set(wanted)):
+        a, b = held.get(section), wanted.get(section)
+        if a == b:
+            continue
+        if isinstance(a, dict) and isinstance(b, dict):
+            differing += [f"{section}.{k}" for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
+        else:
+            differing.append(section)
+    if differing:
+        raise SceneError("--resume", str(folder), differing[:4], "the folder holds a run with other values of these "
+                         "keys; use a new --out, or leave out --resume to run again")
+
+
 def summary_row(point: SweepPoint, summary: dict, seconds: float) -> dict:
     """The sweep table's row of one scene: the varied values, then what its run reports."""
     row = {text.partition("=")[0]: text.partition("=")[2] for text in point.overrides}
@@ -155,6 +177,9 @@ def run_sweep(points: list[SweepPoint], device: str, out: Path, resume: bool = F
     out.mkdir(parents=True, exist_ok=True)
     rows: dict[str, dict] = {}
     order = [p.name for p in points]
+    if resume:  # the scenes as they run (sub-steps harmonised) must be the scenes the folders hold
+        for point in (p for chunk in batches(points, device, batch, out, resume) for p in chunk):
+            check_resumable(point, out / point.name)
     for point in points:
         if resume and _finished(out / point.name):
             say(f"{point.name}: finished before, kept")
