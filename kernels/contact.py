@@ -6,13 +6,16 @@ along every axis; along a wall axis the minimum image does not wrap, so no pair 
 Pairs are written with a device-side counter; when the buffer is full the counter keeps counting, so the
 host sees how many were needed and grows the buffer (overflow flag).
 
-Forces, per particle sub-step, over the listed pairs (launch dim: the buffer capacity, threads past the
-count return, so the launch is the same every step and capturable):
-    repulsion_and_partners   F_1 = -k_r (h_r - h) n for h < h_r; counts each sphere's lubrication partners
-    lubrication              F_1 = -zeta / (1 + zeta dt_s / m_s) v*_n n for h < h_c (linearly implicit)
+Once per lattice step, after the pair search, each sphere's partners go into a CSR list (count_partners, a scan,
+fill_partners; launch dim: the buffer capacity, threads past the count return, so the launches are the same every
+step and capturable). Per particle sub-step one launch, a thread per sphere (contact_forces_per_sphere), sums over
+its partners
+    repulsion     F_1 = -k_r (h_r - h) n for h < h_r
+    lubrication   F_1 = -zeta / (1 + zeta dt_s / m_s) v*_n n for h < h_c (linearly implicit)
 with n the unit vector from sphere 1 to 2, h the surface gap, v*_n = (U*_1 - U*_2).n the predicted approach
-velocity and m_s the reduced mass with each sphere's mass split over its partners (warpfibre.contacts
-explains why that update is unconditionally stable). Forces accumulate per sphere with float64 atomics.
+velocity (loads and repulsion of both spheres) and m_s the reduced mass with each sphere's mass split over its
+lubrication partners (warpfibre.contacts explains why that update is unconditionally stable). The two spheres of a
+pair compute its force with n and -n, so the pair's forces cancel exactly; no atomics, nothing to zero.
 """
 
 import math
@@ -110,58 +113,85 @@ def pair_geometry(i: int, j: int, position: wp.array(dtype=wp.vec3d), radius: wp
     return d / distance, distance - radius[i] - radius[j]
 
 
+# --- per-sphere partner lists and the fused contact force ---------------------------------------------------------
+# One launch per particle sub-step (it replaced two zeroings, a pair-parallel repulsion launch, a copy and a
+# pair-parallel lubrication launch): each sphere's thread walks its own partner list, so it needs no atomics and no
+# zeroed accumulators. The lubrication of a pair needs the partner's repulsion and partner count too; the thread
+# recomputes them from the partner's list (a dozen partners at most) rather than waiting for another launch.
+
+
 @wp.kernel(enable_backward=False)
-def repulsion_and_partners(pairs: wp.array(dtype=wp.vec2i), pair_count: wp.array(dtype=wp.int32),
-                           position: wp.array(dtype=wp.vec3d), radius: wp.array(dtype=wp.float64), box: wp.vec3d,
-                           wall_axis: int, repulsion_range: wp.float64, stiffness: wp.float64,
-                           lubrication_cutoff: wp.float64, repulsion_force: wp.array(dtype=wp.vec3d),
-                           partners: wp.array(dtype=wp.int32)):
-    """Soft-sphere repulsion of every listed pair into repulsion_force (S,) and the number of pairs of each sphere
-    within the lubrication cut-off into partners (S,) (both zeroed before). Launch dim: the pair capacity."""
+def count_partners(pairs: wp.array(dtype=wp.vec2i), pair_count: wp.array(dtype=wp.int32),
+                   degree: wp.array(dtype=wp.int32)):
+    """Listed pairs per sphere into degree (S,) (zeroed before). Launch dim: the pair capacity."""
+    p = wp.tid()
+    if p >= wp.min(pair_count[0], pairs.shape[0]):
+        return
+    wp.atomic_add(degree, pairs[p][0], 1)
+    wp.atomic_add(degree, pairs[p][1], 1)
+
+
+@wp.kernel(enable_backward=False)
+def fill_partners(pairs: wp.array(dtype=wp.vec2i), pair_count: wp.array(dtype=wp.int32),
+                  partner_start: wp.array(dtype=wp.int32), partner_fill: wp.array(dtype=wp.int32),
+                  partner: wp.array(dtype=wp.int32)):
+    """Each pair's two spheres into each other's partner list (partner_start: exclusive scan of the degrees;
+    partner_fill zeroed before; partner: (2 P,)). Launch dim: the pair capacity."""
     p = wp.tid()
     if p >= wp.min(pair_count[0], pairs.shape[0]):
         return
     i = pairs[p][0]
     j = pairs[p][1]
-    n, h = pair_geometry(i, j, position, radius, box, wall_axis)
-    if h < repulsion_range:
-        f = stiffness * (repulsion_range - h) * n
-        wp.atomic_sub(repulsion_force, i, f)
-        wp.atomic_add(repulsion_force, j, f)
-    if h < lubrication_cutoff:
-        wp.atomic_add(partners, i, 1)
-        wp.atomic_add(partners, j, 1)
+    partner[partner_start[i] + wp.atomic_add(partner_fill, i, 1)] = j
+    partner[partner_start[j] + wp.atomic_add(partner_fill, j, 1)] = i
+
+
+@wp.func
+def repulsion_and_count(i: int, partner_start: wp.array(dtype=wp.int32), degree: wp.array(dtype=wp.int32),
+                        partner: wp.array(dtype=wp.int32), position: wp.array(dtype=wp.vec3d),
+                        radius: wp.array(dtype=wp.float64), box: wp.vec3d, wall_axis: int,
+                        repulsion_range: wp.float64, stiffness: wp.float64, lubrication_cutoff: wp.float64):
+    """Sphere i's soft-sphere repulsion from all its partners, and how many of them are within the lubrication
+    cut-off (its lubrication partners)."""
+    force = wp.vec3d()
+    count = int(0)
+    for k in range(partner_start[i], partner_start[i] + degree[i]):
+        n, h = pair_geometry(i, partner[k], position, radius, box, wall_axis)
+        if h < repulsion_range:
+            force = force - stiffness * (repulsion_range - h) * n
+        if h < lubrication_cutoff:
+            count += 1
+    return force, count
 
 
 @wp.kernel(enable_backward=False)
-def lubrication(pairs: wp.array(dtype=wp.vec2i), pair_count: wp.array(dtype=wp.int32),
-                position: wp.array(dtype=wp.vec3d), radius: wp.array(dtype=wp.float64), box: wp.vec3d,
-                wall_axis: int, velocity: wp.array(dtype=wp.vec3d), load_force: wp.array(dtype=wp.vec3d),
-                repulsion_force: wp.array(dtype=wp.vec3d), mass: wp.array(dtype=wp.float64),
-                partners: wp.array(dtype=wp.int32), viscosity: wp.float64, cutoff: wp.float64,
-                saturation_gap: wp.float64, dt: wp.float64, contact_force: wp.array(dtype=wp.vec3d)):
-    """Radial lubrication (Nguyen & Ladd) of every listed pair with h < cutoff, added to contact_force (S,).
-
-    zeta = 6 pi mu a*^2 (1/h_e - 1/h_c), h_e = max(h, saturation_gap), a* = a_1 a_2 / (a_1 + a_2). The force is
-    -zeta / (1 + zeta dt / m_s) v*_n n on sphere 1, its opposite on 2, with v*_n the approach velocity predicted
-    over the sub-step from the velocities, the loads and the repulsion (mass: (S,) translational masses).
-    Launch dim: the pair capacity.
-    """
-    p = wp.tid()
-    if p >= wp.min(pair_count[0], pairs.shape[0]):
-        return
-    i = pairs[p][0]
-    j = pairs[p][1]
-    n, h = pair_geometry(i, j, position, radius, box, wall_axis)
-    if h >= cutoff:
-        return
-    he = wp.max(h, saturation_gap)
-    reduced_radius = radius[i] * radius[j] / (radius[i] + radius[j])
-    zeta = SIX_PI * viscosity * reduced_radius * reduced_radius * (
-        wp.float64(1.0) / he - wp.float64(1.0) / cutoff)
-    split_mass = wp.float64(1.0) / (wp.float64(partners[i]) / mass[i] + wp.float64(partners[j]) / mass[j])
-    ui = velocity[i] + dt * (load_force[i] + repulsion_force[i]) / mass[i]
-    uj = velocity[j] + dt * (load_force[j] + repulsion_force[j]) / mass[j]
-    f = zeta / (wp.float64(1.0) + zeta * dt / split_mass) * wp.dot(ui - uj, n) * n
-    wp.atomic_sub(contact_force, i, f)
-    wp.atomic_add(contact_force, j, f)
+def contact_forces_per_sphere(partner_start: wp.array(dtype=wp.int32), degree: wp.array(dtype=wp.int32),
+                              partner: wp.array(dtype=wp.int32), position: wp.array(dtype=wp.vec3d),
+                              radius: wp.array(dtype=wp.float64), box: wp.vec3d, wall_axis: int,
+                              repulsion_range: wp.float64, stiffness: wp.float64, lubrication: int,
+                              velocity: wp.array(dtype=wp.vec3d), load_force: wp.array(dtype=wp.vec3d),
+                              mass: wp.array(dtype=wp.float64), viscosity: wp.float64, cutoff: wp.float64,
+                              saturation_gap: wp.float64, dt: wp.float64, contact_force: wp.array(dtype=wp.vec3d)):
+    """Repulsion plus linearly implicit lubrication on each sphere from its partners (written, not accumulated; the
+    module docstring gives the forces). stiffness 0: no repulsion; lubrication: 0 or 1. Launch dim: S."""
+    i = wp.tid()
+    lub_cutoff = wp.where(lubrication != 0, cutoff, wp.float64(-1.0))
+    repulsion_i, count_i = repulsion_and_count(i, partner_start, degree, partner, position, radius, box, wall_axis,
+                                               repulsion_range, stiffness, lub_cutoff)
+    force = repulsion_i
+    if lubrication != 0 and count_i > 0:
+        ui = velocity[i] + dt * (load_force[i] + repulsion_i) / mass[i]
+        for k in range(partner_start[i], partner_start[i] + degree[i]):
+            j = partner[k]
+            n, h = pair_geometry(i, j, position, radius, box, wall_axis)
+            if h < cutoff:
+                repulsion_j, count_j = repulsion_and_count(j, partner_start, degree, partner, position, radius, box,
+                                                           wall_axis, repulsion_range, stiffness, lub_cutoff)
+                he = wp.max(h, saturation_gap)
+                reduced_radius = radius[i] * radius[j] / (radius[i] + radius[j])
+                zeta = SIX_PI * viscosity * reduced_radius * reduced_radius * (
+                    wp.float64(1.0) / he - wp.float64(1.0) / cutoff)
+                split_mass = wp.float64(1.0) / (wp.float64(count_i) / mass[i] + wp.float64(count_j) / mass[j])
+                uj = velocity[j] + dt * (load_force[j] + repulsion_j) / mass[j]
+                force = force - zeta / (wp.float64(1.0) + zeta * dt / split_mass) * wp.dot(ui - uj, n) * n
+    contact_force[i] = force

@@ -73,6 +73,11 @@ class ContactList:
         self.cell_members = wp.zeros(self.count, dtype=wp.int32, device=device)
         self.pair_count = wp.zeros(1, dtype=wp.int32, device=device)
         self.pairs = wp.zeros(capacity, dtype=wp.vec2i, device=device)
+        # each sphere's partners (CSR: partner_start, degree -> partner), for the per-sphere force kernel
+        self.degree = wp.zeros(self.count, dtype=wp.int32, device=device)
+        self.partner_start = wp.zeros(self.count, dtype=wp.int32, device=device)
+        self.partner_fill = wp.zeros(self.count, dtype=wp.int32, device=device)
+        self.partner = wp.zeros(2 * capacity, dtype=wp.int32, device=device)
         self.grown = 0
 
     def update(self, position) -> None:
@@ -90,6 +95,13 @@ class ContactList:
                   inputs=[position, self.radius, self.sphere_cell, self.cell_start, self.cell_count,
                           self.cell_members, cells, wp.vec3d(*self.box.tolist()), self.wall_axis, self.gap_range,
                           self.sphere_scene, self.pairs, self.pair_count])
+        self.degree.zero_()
+        self.partner_fill.zero_()
+        capacity = self.pairs.shape[0]
+        wp.launch(kc.count_partners, dim=capacity, device=dev, inputs=[self.pairs, self.pair_count, self.degree])
+        wp.utils.array_scan(self.degree, self.partner_start, inclusive=False)
+        wp.launch(kc.fill_partners, dim=capacity, device=dev,
+                  inputs=[self.pairs, self.pair_count, self.partner_start, self.partner_fill, self.partner])
 
     def check_overflow(self, position) -> bool:
         """Host check (every K steps): if the buffer overflowed, grow it to fit with room and search again."""
@@ -97,6 +109,7 @@ class ContactList:
         if needed <= self.pairs.shape[0]:
             return False
         self.pairs = wp.zeros(int(needed * 1.5) + 16, dtype=wp.vec2i, device=self.device)
+        self.partner = wp.zeros(2 * self.pairs.shape[0], dtype=wp.int32, device=self.device)
         self.grown += 1
         self.update(position)
         return True
@@ -131,9 +144,7 @@ class ContactForces:
         count = len(radius)
         self.pairs = ContactList(radius, box, params.search_range, device, capacity or default_capacity(count),
                                  wall_axis, scene_index)
-        self.repulsion_force = wp.zeros(count, dtype=wp.vec3d, device=device)
         self.contact_force = wp.zeros(count, dtype=wp.vec3d, device=device)
-        self.partners = wp.zeros(count, dtype=wp.int32, device=device)
 
     def update(self, position) -> None:
         """Rebuild the pair list (once per lattice step)."""
@@ -141,23 +152,13 @@ class ContactForces:
 
     def compute(self, position, velocity, load_force, mass, dt: float) -> None:
         """contact_force for the coming sub-step of length dt from (S,) vec3d positions, velocities and loads and
-        (S,) float64 translational masses (launches only, capturable)."""
-        p, lst, dev = self.params, self.pairs, self.device
-        box = wp.vec3d(*lst.box.tolist())
-        self.repulsion_force.zero_()
-        self.partners.zero_()
-        stiffness = p.stiffness if p.repulsion else 0.0
-        cutoff = p.cutoff if p.lubrication else -1.0  # no lubrication partners when lubrication is off
-        dim = lst.pairs.shape[0]
-        wp.launch(kc.repulsion_and_partners, dim=dim, device=dev,
-                  inputs=[lst.pairs, lst.pair_count, position, lst.radius, box, lst.wall_axis, p.repulsion_range,
-                          stiffness, cutoff, self.repulsion_force, self.partners])
-        wp.copy(self.contact_force, self.repulsion_force)
-        if p.lubrication:
-            wp.launch(kc.lubrication, dim=dim, device=dev,
-                      inputs=[lst.pairs, lst.pair_count, position, lst.radius, box, lst.wall_axis, velocity,
-                              load_force, self.repulsion_force, mass, self.partners, p.viscosity, p.cutoff,
-                              p.saturation_gap, float(dt), self.contact_force])
+        (S,) float64 translational masses: one launch, a thread per sphere over its partner list (capturable)."""
+        p, lst = self.params, self.pairs
+        wp.launch(kc.contact_forces_per_sphere, dim=lst.count, device=self.device,
+                  inputs=[lst.partner_start, lst.degree, lst.partner, position, lst.radius,
+                          wp.vec3d(*lst.box.tolist()), lst.wall_axis, p.repulsion_range,
+                          p.stiffness if p.repulsion else 0.0, int(p.lubrication), velocity, load_force, mass,
+                          p.viscosity, p.cutoff, p.saturation_gap, float(dt), self.contact_force])
 
     def check(self, position) -> bool:
         """Host check every K steps: grow the pair buffer if it overflowed (True: arrays changed, recapture)."""
