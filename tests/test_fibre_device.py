@@ -10,6 +10,31 @@ from warpfibre.runtime import init_warp
 wp = init_warp()
 
 
+def advance_and_compare(fibres, dev, host, mass, inertia, moment, rng, device, substeps):
+    """Five steps of random loads through the NumPy reference (host, in place) and the device solver; assert the
+    states and joint forces agree to round-off; return both step results (reference, device)."""
+    s = len(mass)
+    arrays = {name: wp.array(getattr(host, name).copy(), dtype=dtype, device=device) for name, dtype in
+              (("position", wp.vec3d), ("velocity", wp.vec3d), ("angular_velocity", wp.vec3d),
+               ("orientation", wp.quatd))}
+    coefficients = [wp.array(mass, dtype=wp.float64, device=device), wp.array(inertia, dtype=wp.mat33d, device=device),
+                    wp.array(moment, dtype=wp.vec3d, device=device)]
+    for _ in range(5):
+        force, torque = rng.normal(0, 1e-2, (s, 3)), rng.normal(0, 1e-1, (s, 3))
+        result = advance_chains(fibres, host, force, torque, mass, inertia, substeps=substeps, moment=moment)
+        dev.advance(wp.array(force, dtype=wp.vec3d, device=device), wp.array(torque, dtype=wp.vec3d, device=device),
+                    *coefficients, arrays["position"], arrays["velocity"], arrays["angular_velocity"],
+                    arrays["orientation"], substeps=substeps)
+    assert np.abs(arrays["position"].numpy() - host.position).max() < 1e-10
+    assert np.abs(arrays["velocity"].numpy() - host.velocity).max() < 1e-13
+    assert np.abs(arrays["angular_velocity"].numpy() - host.angular_velocity).max() < 1e-13
+    assert np.abs(arrays["orientation"].numpy() - host.orientation).max() < 1e-12
+    device_result = dev.step_result()
+    active = fibres.active
+    assert np.abs(device_result.joint_force[active] - result.joint_force[active]).max() < 1e-10
+    return result, device_result
+
+
 @pytest.mark.parametrize("joint_type, gamma", [("flexible", 0.0), ("bending", 200.0), ("stiff", 0.0)])
 def test_device_solver_matches_numpy(device, joint_type, gamma):
     rng = np.random.default_rng(5)
@@ -22,26 +47,8 @@ def test_device_solver_matches_numpy(device, joint_type, gamma):
     host = ChainState(position=x.copy(), velocity=rng.normal(0, 1e-3, (s, 3)),
                       angular_velocity=rng.normal(0, 1e-4, (s, 3)), orientation=np.tile([0.0, 0, 0, 1], (s, 1)))
     dev = DeviceFibres(fibres, s, device)
-    arrays = {name: wp.array(getattr(host, name).copy(), dtype=dtype, device=device) for name, dtype in
-              (("position", wp.vec3d), ("velocity", wp.vec3d), ("angular_velocity", wp.vec3d),
-               ("orientation", wp.quatd))}
     moment = rng.normal(0, 50.0, (s, 3))  # couples translation and rotation in the generalised mass
-    mass_d = wp.array(mass, dtype=wp.float64, device=device)
-    moment_d = wp.array(moment, dtype=wp.vec3d, device=device)
-    inertia_d = wp.array(inertia, dtype=wp.mat33d, device=device)
-    for _ in range(5):
-        force, torque = rng.normal(0, 1e-2, (s, 3)), rng.normal(0, 1e-1, (s, 3))
-        result = advance_chains(fibres, host, force, torque, mass, inertia, substeps=3, moment=moment)
-        dev.advance(wp.array(force, dtype=wp.vec3d, device=device), wp.array(torque, dtype=wp.vec3d, device=device),
-                    mass_d, inertia_d, moment_d, arrays["position"], arrays["velocity"], arrays["angular_velocity"],
-                    arrays["orientation"], substeps=3)
-    assert np.abs(arrays["position"].numpy() - host.position).max() < 1e-10
-    assert np.abs(arrays["velocity"].numpy() - host.velocity).max() < 1e-13
-    assert np.abs(arrays["angular_velocity"].numpy() - host.angular_velocity).max() < 1e-13
-    assert np.abs(arrays["orientation"].numpy() - host.orientation).max() < 1e-12
-    device_result = dev.step_result()
-    active = fibres.active
-    assert np.abs(device_result.joint_force[active] - result.joint_force[active]).max() < 1e-10
+    advance_and_compare(fibres, dev, host, mass, inertia, moment, rng, device, substeps=3)
 
 
 def test_mixed_joint_kinds_and_free_spheres_match_numpy(device):
@@ -60,22 +67,6 @@ def test_mixed_joint_kinds_and_free_spheres_match_numpy(device):
                       angular_velocity=rng.normal(0, 1e-4, (s, 3)), orientation=np.tile([0.0, 0, 0, 1], (s, 1)))
     dev = DeviceFibres(fibres, s, device)
     assert dev.ball and dev.weld
-    arrays = {name: wp.array(getattr(host, name).copy(), dtype=dtype, device=device) for name, dtype in
-              (("position", wp.vec3d), ("velocity", wp.vec3d), ("angular_velocity", wp.vec3d),
-               ("orientation", wp.quatd))}
-    coefficients = [wp.array(mass, dtype=wp.float64, device=device), wp.array(inertia, dtype=wp.mat33d, device=device),
-                    wp.array(moment, dtype=wp.vec3d, device=device)]
-    for _ in range(5):
-        force, torque = rng.normal(0, 1e-2, (s, 3)), rng.normal(0, 1e-1, (s, 3))
-        result = advance_chains(fibres, host, force, torque, mass, inertia, substeps=2, moment=moment)
-        dev.advance(wp.array(force, dtype=wp.vec3d, device=device), wp.array(torque, dtype=wp.vec3d, device=device),
-                    *coefficients, arrays["position"], arrays["velocity"], arrays["angular_velocity"],
-                    arrays["orientation"], substeps=2)
-    assert np.abs(arrays["position"].numpy() - host.position).max() < 1e-10
-    assert np.abs(arrays["velocity"].numpy() - host.velocity).max() < 1e-13
-    assert np.abs(arrays["angular_velocity"].numpy() - host.angular_velocity).max() < 1e-13
-    assert np.abs(arrays["orientation"].numpy() - host.orientation).max() < 1e-12
-    device_result = dev.step_result()
+    result, device_result = advance_and_compare(fibres, dev, host, mass, inertia, moment, rng, device, substeps=2)
     active = fibres.active
-    assert np.abs(device_result.joint_force[active] - result.joint_force[active]).max() < 1e-10
     assert np.abs(device_result.joint_torque[active] - result.joint_torque[active]).max() < 1e-9

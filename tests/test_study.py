@@ -36,10 +36,13 @@ def test_study_pipeline_at_toy_size(device, tmp_path):
     assert math.isclose(case["joint_force_stokes"], force / (6 * math.pi * nu * 3.0 * 0.02), rel_tol=1e-9)
     assert (tmp_path / "study.csv").exists() and json.loads((tmp_path / "study.json").read_text())["cases"]
     assert len(results["figures"]) == 4 and all((tmp_path / f).exists() for f in results["figures"])
-    # run again with --resume: every case finished, so nothing runs and the averages come out the same
+    # run again with --resume: every case finished, so nothing runs (no checkpoint rewritten) and the averages are
+    # the same
+    checkpoints = sorted((tmp_path / "sweep").glob("*/checkpoint.h5"))
+    written = [p.stat().st_mtime_ns for p in checkpoints]
     again = run_study(TOY, device, tmp_path, resume=True, say=lambda *a: None)
     assert [c["joint_force"] for c in again["cases"]] == [c["joint_force"] for c in results["cases"]]
-    assert again["sweep_seconds"] < 0.5 * results["sweep_seconds"]
+    assert len(checkpoints) == len(CASES) and [p.stat().st_mtime_ns for p in checkpoints] == written
 
 
 def test_batch_mean_and_chain_unwrapping():

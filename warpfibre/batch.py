@@ -54,6 +54,7 @@ def structure_key(scene: Scene, derived, substeps: bool = True) -> str:
     """What must agree for two scenes to share a batch, as a canonical JSON string (equal strings: batchable).
     substeps=False leaves the particle sub-step count out (scenes that harmonise_substeps can bring together)."""
     data = scene.to_dict()
+    sections = [s for s in ("flow", "shear", "turbulence", "spheres", "contacts") if s in data]
     for section, keys in RUN_TIME_KEYS.items():
         if section not in data:
             continue
@@ -64,7 +65,7 @@ def structure_key(scene: Scene, derived, substeps: bool = True) -> str:
         for table in tables:
             for k in keys:
                 table.pop(k, None)
-    data["has_sections"] = [s for s in ("flow", "shear", "turbulence", "spheres", "contacts") if s in scene.to_dict()]
+    data["has_sections"] = sections
     data["wall_axis"] = derived.fluid.wall_axis
     if substeps:
         data["substeps"] = derived.substeps

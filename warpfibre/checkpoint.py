@@ -102,6 +102,7 @@ def load_checkpoint(sim, folder: str | Path) -> int:
             for name in SPHERE_ARRAYS:
                 getattr(view.spheres, name)[view.spheres_slice].assign(np.asarray(h5[f"spheres/{name}"][...]))
         view.sim.step_index = step
+        view.sim.invalidate_particle_state()
         f.host_step = step  # which steps reduce the forcing sums, and what Fluid.forcing() adds since the last update
     return step
 

@@ -165,8 +165,6 @@ def cmd_sweep(args) -> int:
         device = resolve_device(args.device)
     except ValueError as error:
         return _fail(str(error))
-    if args.batch is not None and args.batch < 1:
-        return _fail(f"--batch = {args.batch}: must be at least 1")
     out = Path(args.out) if args.out else Path("runs") / f"{points[0].scene.scene.name}-sweep"
     how = "one after the other" if args.batch == 1 else (f"in batches of up to {args.batch}" if args.batch else
                                                            "batched as the device memory allows")
@@ -200,8 +198,6 @@ def cmd_study(args) -> int:
             size = dataclasses.replace(size, **{key: value})
     if size.sample <= size.release:
         return _fail(f"--sample = {size.sample:g}: must exceed the {size.release:g} T_L of release transient")
-    if args.batch is not None and args.batch < 1:
-        return _fail(f"--batch = {args.batch}: must be at least 1")
     out = Path(args.out) if args.out else Path("runs") / ("study-quick" if args.quick else "study")
     try:
         results = run_study(size, device, out, batch=args.batch, resume=args.resume)
@@ -346,6 +342,8 @@ def cmd_info(args) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    if getattr(args, "batch", None) is not None and args.batch < 1:  # sweep and study
+        return _fail(f"--batch = {args.batch}: must be at least 1")
     commands = {"run": cmd_run, "sweep": cmd_sweep, "study": cmd_study, "bench": cmd_bench, "validate": cmd_validate,
                 "render": cmd_render, "info": cmd_info}
     return commands[args.command](args)

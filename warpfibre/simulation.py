@@ -184,6 +184,8 @@ class Simulation:
         self.capture = (wp.get_device(device).is_cuda and not host_sync) if capture is None else capture
         self._graphs: dict[int, object] = {}
         self._warm = False
+        self._views: dict[int, SceneView] = {}
+        self._particle_state = None  # (step, sphere state, fibre step result): particle_state()'s copy
 
     def _build_particles(self) -> None:
         from .fibres import build_fibres
@@ -230,14 +232,29 @@ class Simulation:
         )
 
     def view(self, index: int = 0) -> SceneView:
-        """Scene `index` of the batch, as a solo run of it would be seen."""
+        """Scene `index` of the batch, as a solo run of it would be seen (built once per scene)."""
         if not 0 <= index < self.batch:
             raise IndexError(f"scene {index} of a batch of {self.batch}")
-        return SceneView(self, index)
+        if index not in self._views:
+            self._views[index] = SceneView(self, index)
+        return self._views[index]
+
+    def particle_state(self) -> tuple[dict[str, np.ndarray], object]:
+        """SphereSystem.state() and the last step's joint forces (StepResult or None) of the whole batch, read from
+        the device once per step: the views of all scenes slice the same copy (diagnostics, tables, health)."""
+        if self._particle_state is None or self._particle_state[0] != self.step_index:
+            fibre_step = self.spheres.fibre_step() if self.fibres is not None else None
+            self._particle_state = (self.step_index, self.spheres.state(), fibre_step)
+        return self._particle_state[1], self._particle_state[2]
+
+    def invalidate_particle_state(self) -> None:
+        """Forget the copy particle_state() holds (the sphere arrays were written outside a step)."""
+        self._particle_state = None
 
     # -- the step ------------------------------------------------------------------------------------------------
     def step(self) -> None:
         """One time step, in the order of METHOD.md §3.3 (only the parts this scene has)."""
+        self._particle_state = None  # (graph replays change step_index, which retires the copy too)
         if self.spheres is not None:
             self.spheres.couple()  # IB forcing into the force field, hydrodynamic loads, rigid-body update
         self.fluid.step()  # fused collide-stream with the total Guo force
@@ -379,13 +396,13 @@ class SceneView:
 
     def sphere_state(self) -> dict[str, np.ndarray]:
         """This scene's rows of SphereSystem.state() (position, velocity, ..., hydro_force, hydro_torque)."""
-        return {k: v[self.spheres_slice] for k, v in self.sim.spheres.state().items()}
+        return {k: v[self.spheres_slice] for k, v in self.sim.particle_state()[0].items()}
 
     def fibre_step(self):
         """This scene's fibres of the last step's joint forces and torques (warpfibre.fibres.StepResult or None)."""
         from .fibres import StepResult
 
-        result = self.sim.spheres.fibre_step()
+        result = self.sim.particle_state()[1]
         if result is None:
             return None
         k, f = self.fibres.max_joints, self.fibres_slice

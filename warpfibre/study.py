@@ -97,7 +97,7 @@ def run_study(size: StudySize, device: str, out: Path, batch: int | None = None,
     of the same length is always kept)."""
     from .derive import derive
     from .runner import run_scene
-    from .sweep import SweepPoint, run_sweep
+    from .sweep import SweepPoint, finished, run_sweep
 
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
@@ -108,7 +108,7 @@ def run_study(size: StudySize, device: str, out: Path, batch: int | None = None,
         f"a/eta = {size.radius_over_eta:g}, Re_rms = {size.reynolds_rms:g}; T_L = {turnover:.0f} steps; spin-up "
         f"{size.spinup:g} T_L, then {size.sample:g} T_L per case ({len(CASES)} cases, batched)")
     spin_dir = out / "spinup"
-    if (spin_dir / "checkpoint.h5").exists() and _finished(spin_dir, spin.run.steps):
+    if (spin_dir / "checkpoint.h5").exists() and finished(spin_dir, spin.run.steps):
         say(f"  spin-up: kept from {spin_dir}")
     else:
         resume = False  # a new spin-up: cases run from an earlier one must not be kept
@@ -140,14 +140,6 @@ def run_study(size: StudySize, device: str, out: Path, batch: int | None = None,
     say(f"  wall time {results['wall_seconds']:.0f} s (spin-up {spin_seconds:.0f} s, sweep {sweep_seconds:.0f} s); "
         f"{out}/study.json, study.csv, " + ", ".join(Path(f).name for f in figures))
     return results
-
-
-def _finished(folder: Path, steps: int) -> bool:
-    record = folder / "run.json"
-    if not record.exists():
-        return False
-    summary = json.loads(record.read_text()).get("summary") or {}
-    return summary.get("status") == "finished" and summary.get("steps") == steps
 
 
 def read_fibre_series(folder: Path) -> dict[str, np.ndarray]:

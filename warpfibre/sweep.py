@@ -86,12 +86,13 @@ def plan(scene_path: str | Path, vary: list[str], overrides: tuple[str, ...] = (
     return points
 
 
-def _finished(folder: Path) -> bool:
+def finished(folder: Path, steps: int | None = None) -> bool:
+    """Whether the run folder holds a finished run (of `steps` steps, when given)."""
     record = folder / "run.json"
     if not record.exists():
         return False
     summary = json.loads(record.read_text()).get("summary") or {}
-    return summary.get("status") == "finished"
+    return summary.get("status") == "finished" and (steps is None or summary.get("steps") == steps)
 
 
 def check_resumable(point: SweepPoint, folder: Path) -> None:
@@ -181,7 +182,7 @@ def run_sweep(points: list[SweepPoint], device: str, out: Path, resume: bool = F
         for point in (p for chunk in batches(points, device, batch, out, resume) for p in chunk):
             check_resumable(point, out / point.name)
     for point in points:
-        if resume and _finished(out / point.name):
+        if resume and finished(out / point.name):
             say(f"{point.name}: finished before, kept")
             rows[point.name] = summary_row(point, json.loads((out / point.name / "run.json").read_text())["summary"],
                                            0.0)
