@@ -109,6 +109,16 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _device(name: str | None) -> tuple[str | None, int | None]:
+    """(the Warp device for --device, None), or (None, the exit status after the message) when it is refused."""
+    from .runtime import resolve_device
+
+    try:
+        return resolve_device(name), None
+    except ValueError as error:
+        return None, _fail(str(error))
+
+
 def _fail(message: str, code: int = EXIT_BAD_INPUT) -> int:
     print(f"warpfibre: {message}", file=sys.stderr)
     return code
@@ -137,12 +147,9 @@ def cmd_run(args) -> int:
         derived = derive(scene)
     except SceneError as error:
         return _fail(str(error))
-    from .runtime import resolve_device
-
-    try:
-        device = resolve_device(args.device)
-    except ValueError as error:
-        return _fail(str(error))
+    device, failed = _device(args.device)
+    if failed is not None:
+        return failed
     from .runner import run_scene
 
     out = Path(args.resume) if args.resume else (Path(args.out) if args.out else Path("runs") / scene.scene.name)
@@ -159,12 +166,9 @@ def cmd_sweep(args) -> int:
         points = plan(args.scene, args.vary, tuple(args.overrides))
     except SceneError as error:
         return _fail(str(error))
-    from .runtime import resolve_device
-
-    try:
-        device = resolve_device(args.device)
-    except ValueError as error:
-        return _fail(str(error))
+    device, failed = _device(args.device)
+    if failed is not None:
+        return failed
     out = Path(args.out) if args.out else Path("runs") / f"{points[0].scene.scene.name}-sweep"
     how = "one after the other" if args.batch == 1 else (f"in batches of up to {args.batch}" if args.batch else
                                                            "batched as the device memory allows")
@@ -182,13 +186,11 @@ def cmd_sweep(args) -> int:
 def cmd_study(args) -> int:
     import dataclasses
 
-    from .runtime import resolve_device
     from .study import FULL, QUICK, run_study
 
-    try:
-        device = resolve_device(args.device)
-    except ValueError as error:
-        return _fail(str(error))
+    device, failed = _device(args.device)
+    if failed is not None:
+        return failed
     size = QUICK if args.quick else FULL
     for key in ("sample", "spinup"):
         value = getattr(args, key)
@@ -261,12 +263,9 @@ def cmd_bench(args) -> int:
 
 
 def cmd_validate(args) -> int:
-    from .runtime import resolve_device
-
-    try:
-        device = resolve_device(args.device)
-    except ValueError as error:
-        return _fail(str(error))
+    device, failed = _device(args.device)
+    if failed is not None:
+        return failed
     from .output import write_json
     from .runtime import device_description, versions
     from .validate import run_suite
