@@ -4,7 +4,12 @@ spreading with atomics, the per-sphere loads and the fluid momentum inside each 
 Both delta kernels satisfy sum_j phi(r - j) = 1 and sum_j (r - j) phi(r - j) = 0 for any shift r, so the
 total force and, to leading order, the torque are the same on the Eulerian and Lagrangian sides.
 interpolate_kernel / spread_kernel work on a plain node field; they are the stencil references the tests
-check against NumPy, while a step uses the box-based marker_forcing_kernel / spread_increment_kernel.
+check against NumPy, while a step uses the box-based kernels.
+
+One step's IB launches (SphereSystem.couple): box_moments (which also clears the last step's force), one
+marker_iteration per multi-direct iteration (interpolation, forcing and spreading fused), sphere_sums (loads,
+coupling moments, internal momentum), then the per-sphere update with its implicit marker correction
+(kernels.rigid): 3 + iterations launches, all capturable.
 """
 
 import functools
@@ -188,16 +193,23 @@ def box_origin_of(p: wp.vec3d, half_width: int):
 
 @functools.cache
 def box_moments_kernel(wall_axis: int):
-    """Pre-IB density and velocity at every node of every sphere box (streamed populations, body force shift).
+    """Pre-IB density and velocity at every node of every sphere box (streamed populations, body force shift); the
+    last step's IB force cleared over the last step's boxes; this step's per-sphere sums zeroed.
 
     Kernel arguments:
         populations: (Q, B*nx, ny, nz) current post-collision buffer.
         sphere_position: (S,) vec3d; half_width: box_half_width; sphere_scene: (S,) int32.
-        box_origin: (S,) vec3i output, the box of this step (read by the marker, internal and clear kernels).
+        box_origin: (S,) vec3i output, the box of this step (read by the marker, sum and update kernels).
         body_force, wall_lower, wall_upper: (B,) vec3 per scene.
         nx, ny, nz: nodes of one scene.
         box_density: (S, W, W, W) float32; box_velocity: (S, W, W, W) vec3 outputs.
+        cleared_origin: (S,) vec3i, the boxes of the last step (written by the update kernels of kernels.rigid).
+        force_field, aux_field: (B*nx, ny, nz) vec3, zeroed over those boxes (aux_field may be empty: one iteration).
+        sums: (S * SPHERE_SUMS,) float64, zeroed (sphere_sums accumulates into it).
     Launch dim: (S, W, W, W).
+    The force field is cleared here, at the start of the next step, not by a launch of its own after the fluid step
+    (one launch less per step); whoever reads the force field between steps (moments, statistics) clears it first
+    (SphereSystem.release, through Fluid.settle_forces).
     """
     from .lattice import node_moments
     from .lbm import make_gather
@@ -219,12 +231,27 @@ def box_moments_kernel(wall_axis: int):
         nz: int,
         box_density: wp.array4d(dtype=wp.float32),
         box_velocity: wp.array4d(dtype=wp.vec3),
+        cleared_origin: wp.array(dtype=wp.vec3i),
+        force_field: wp.array3d(dtype=wp.vec3),
+        aux_field: wp.array3d(dtype=wp.vec3),
+        sums: wp.array(dtype=wp.float64),
     ):
         s, i, j, k = wp.tid()
-        o = box_origin_of(sphere_position[s], half_width)
-        if i == 0 and j == 0 and k == 0:
-            box_origin[s] = o
         b = sphere_scene[s]
+        old = cleared_origin[s]
+        xo = b * nx + wrap_index(old[0] + i, nx)
+        yo = wrap_index(old[1] + j, ny)
+        zo = wrap_index(old[2] + k, nz)
+        force_field[xo, yo, zo] = wp.vec3(0.0)
+        if aux_field.shape[0] > 0:
+            aux_field[xo, yo, zo] = wp.vec3(0.0)
+        width = box_density.shape[1]
+        n = (i * width + j) * width + k
+        if n < SPHERE_SUMS:
+            sums[s * SPHERE_SUMS + n] = wp.float64(0.0)
+        o = box_origin_of(sphere_position[s], half_width)
+        if n == 0:
+            box_origin[s] = o
         x = wrap_index(o[0] + i, nx)
         y = wrap_index(o[1] + j, ny)
         z = wrap_index(o[2] + k, nz)
@@ -239,7 +266,7 @@ def box_moments_kernel(wall_axis: int):
 # ---------------------------------------------------------------------------------------------------------------
 # Marker stencils in parallel lanes.
 #
-# marker_forcing, spread_increment and implicit_correction give each marker one thread block of
+# marker_iteration gives each marker one thread block of
 # stencil_lanes(kernel, device) lanes: lane l handles the stencil nodes l, l + lanes, ... of the marker's
 # width^3 stencil (stencil_width: 3 for Roma, whose support |r| <= 3/2 holds 3 nodes per axis, 4 for Peskin), so
 # on a GPU the 2-3 dependent loads (or the atomics) of each node are issued by many threads at once instead of
@@ -264,8 +291,7 @@ def stencil_lanes(kernel: str, device) -> int:
 
 
 def stencil_launch(kernel: str, markers: int, device) -> dict:
-    """wp.launch keywords dim=(M, lanes), block_dim=lanes of marker_forcing / spread_increment /
-    implicit_correction for `markers` markers."""
+    """wp.launch keywords dim=(M, lanes), block_dim=lanes of marker_iteration for `markers` markers."""
     lanes = stencil_lanes(kernel, device)
     return {"dim": (markers, lanes), "block_dim": lanes, "device": device}
 
@@ -333,62 +359,75 @@ def _make_stencil(kernel: str):
     return stencil_start, stencil_node
 
 
-def _make_stencil_spread(kernel: str):
-    """spread_lanes(p, f, lane, base, nx, ny, nz, force_field): this lane's share of force_field(x) += f delta(x - p)
-    over the stencil of p (atomics, periodic wrap; lane stride wp.block_dim())."""
+def make_stencil_spread(kernel: str):
+    """spread_stencil(p, f, first, stride, base, nx, ny, nz, force_field): force_field(x) += f delta(x - p) over the
+    stencil nodes first, first + stride, ... of p (atomics, periodic wrap): a lane's share with (lane,
+    wp.block_dim()), the whole stencil with (0, 1)."""
     stencil_start, stencil_node = _make_stencil(kernel)
     points = stencil_width(kernel) ** 3
 
     @wp.func
-    def spread_lanes(p: wp.vec3, f: wp.vec3, lane: int, base: int, nx: int, ny: int, nz: int,
-                     force_field: wp.array3d(dtype=wp.vec3)):
+    def spread_stencil(p: wp.vec3, f: wp.vec3, first: int, stride: int, base: int, nx: int, ny: int, nz: int,
+                       force_field: wp.array3d(dtype=wp.vec3)):
         start, wrapped, wx, wy, wz = stencil_start(p, nx, ny, nz)
-        n = lane
+        n = first
         while n < wp.static(points):
             node, x, w = stencil_node(start, wrapped, wx, wy, wz, n, nx, ny, nz)
             if w > 0.0:
                 wp.atomic_add(force_field, base + x[0], x[1], x[2], w * f)
-            n += wp.block_dim()
+            n += stride
 
-    return spread_lanes
+    return spread_stencil
 
 
 @functools.cache
-def marker_forcing_kernel(kernel: str = "roma"):
-    """One multi-direct iteration at the markers: interpolate u = u0 + f_IB/(2 rho), add 2 rho_l (U_d - U_l).
+def marker_iteration_kernel(kernel: str = "roma"):
+    """One multi-direct iteration at the markers, interpolation, forcing and spreading in one launch:
+    u = u0 + f_IB/(2 rho) at X_l, dF_l = 2 rho_l (U_d - U_l), F_l += dF_l, and dF_l spread.
+
+    The interpolation must see the force of every earlier iteration of all markers and none of this one, so it
+    reads one field and spreads into another (METHOD.md §2.3). Iteration k of K writes the force field the fluid
+    step reads when K - k is even and the auxiliary field otherwise, and reads the other one: the field it writes
+    last held the force of iteration k - 2, so each marker spreads dF_l of iteration k - 1 and k together, and after
+    iteration K the force field holds the whole forcing. One launch per iteration, where interpolation and
+    spreading were two.
 
     Kernel arguments:
-        first: 1 on the first iteration of a step: place the markers, X_l = x_p + R_L n_l, and start F_l at zero.
+        first: 1 on the first iteration of a step: place the markers, X_l = x_p + R_L n_l, start F_l at zero, read no
+            field (no IB force yet).
         marker_position: (M,) vec3 unwrapped (written when first); marker_sphere: (M,) int32.
-        marker_direction: (M,) vec3 unit vectors n_l; marker_radius: (S,) float32 R_L.
+        marker_direction: (M,) vec3 unit vectors n_l; marker_radius: (S,) float32 R_L; marker_volume: (M,) float32.
         sphere_position, sphere_velocity, sphere_angular_velocity: (S,) vec3d.
         box_origin: (S,) vec3i; box_density, box_velocity: (S, W, W, W) pre-IB moments.
-        force_field: (B*nx, ny, nz) vec3 IB force accumulated so far; sphere_scene: (S,) int32.
-        nx, ny, nz: nodes of one scene.
-        marker_force: (M,) vec3 accumulated marker force density F_l (added to).
-        marker_increment: (M,) vec3 this iteration's increment (to be spread).
+        read_field: (B*nx, ny, nz) vec3, the IB force of all iterations before this one (unused when first).
+        write_field: (B*nx, ny, nz) vec3, receives dF_l of the last iteration and of this one, times dV_l.
+        sphere_scene: (S,) int32; nx, ny, nz: nodes of one scene.
+        marker_force: (M,) vec3 accumulated marker force density F_l.
+        marker_increment: (M,) vec3 this iteration's dF_l (the next iteration spreads it again).
         marker_density: (M,) float32 interpolated density rho_l (for the implicit particle update).
     Launch: stencil_launch(kernel, M, device), dim (M, lanes) with block_dim = lanes: the lanes of marker m's block
-    each interpolate their stencil nodes, a tile reduction adds (rho u, rho) over the block and lane 0 writes the
-    marker's outputs (every lane of a block holds the whole sum, on the CPU's width-1 blocks too).
+    each interpolate their stencil nodes, a tile reduction adds (rho u, rho) over the block (every lane holds the
+    sum, on the CPU's width-1 blocks too), every lane spreads its nodes and lane 0 writes the marker's outputs.
     """
     stencil_start, stencil_node = _make_stencil(kernel)
     points = stencil_width(kernel) ** 3
 
     @wp.kernel(enable_backward=False, module="unique")
-    def marker_forcing(
+    def marker_iteration(
         first: int,
         marker_position: wp.array(dtype=wp.vec3),
         marker_sphere: wp.array(dtype=wp.int32),
         marker_direction: wp.array(dtype=wp.vec3),
         marker_radius: wp.array(dtype=wp.float32),
+        marker_volume: wp.array(dtype=wp.float32),
         sphere_position: wp.array(dtype=wp.vec3d),
         sphere_velocity: wp.array(dtype=wp.vec3d),
         sphere_angular_velocity: wp.array(dtype=wp.vec3d),
         box_origin: wp.array(dtype=wp.vec3i),
         box_density: wp.array4d(dtype=wp.float32),
         box_velocity: wp.array4d(dtype=wp.vec3),
-        force_field: wp.array3d(dtype=wp.vec3),
+        read_field: wp.array3d(dtype=wp.vec3),
+        write_field: wp.array3d(dtype=wp.vec3),
         sphere_scene: wp.array(dtype=wp.int32),
         nx: int,
         ny: int,
@@ -417,206 +456,97 @@ def marker_forcing_kernel(kernel: str = "roma"):
                 lj = node[1] - o[1]
                 lk = node[2] - o[2]
                 r = box_density[s, li, lj, lk]
-                f = force_field[base + x[0], x[1], x[2]]
-                v = w * (box_velocity[s, li, lj, lk] + f / (2.0 * r))
+                v = box_velocity[s, li, lj, lk]
+                if first == 0:
+                    v = v + read_field[base + x[0], x[1], x[2]] / (2.0 * r)
+                v = w * v
                 partial += wp.vec4(v[0], v[1], v[2], w * r)
             n += wp.block_dim()
-        # the rigid-body velocity at the marker and F_l so far are loaded before the reduction (off its critical path)
+        # the rigid-body velocity at the marker, F_l and dF_l so far are loaded before the reduction (off its
+        # critical path; lane 0 overwrites them after it)
         arm = wp.vec3d(wp.float64(p[0]), wp.float64(p[1]), wp.float64(p[2])) - c
         desired = sphere_velocity[s] + wp.cross(sphere_angular_velocity[s], arm)
         ud = wp.vec3(float(desired[0]), float(desired[1]), float(desired[2]))
         accumulated = wp.vec3()
+        previous = wp.vec3()
         if first == 0:
             accumulated = marker_force[m]
+            previous = marker_increment[m]
+        volume = marker_volume[m]
         total = wp.tile_sum(wp.tile(partial, preserve_type=True))[0]
+        u = wp.vec3(total[0], total[1], total[2])
+        rho = total[3]
+        increment = 2.0 * rho * (ud - u)
         if lane == 0:
-            u = wp.vec3(total[0], total[1], total[2])
-            rho = total[3]
-            increment = 2.0 * rho * (ud - u)
             if first == 1:
                 marker_position[m] = p
             marker_force[m] = accumulated + increment
             marker_increment[m] = increment
             marker_density[m] = rho
+        f = (previous + increment) * volume
+        n = lane
+        while n < wp.static(points):
+            node, x, w = stencil_node(start, wrapped, wx, wy, wz, n, nx, ny, nz)
+            if w > 0.0:
+                wp.atomic_add(write_field, base + x[0], x[1], x[2], w * f)
+            n += wp.block_dim()
 
-    return marker_forcing
-
-
-@functools.cache
-def spread_increment_kernel(kernel: str = "roma"):
-    """Spread marker increments into the force field: f(x) += sum_l dF_l dV_l delta(x - X_l).
-
-    Arguments: marker_position (M,) vec3, marker_sphere (M,) int32, sphere_scene (S,) int32,
-    marker_increment (M,) vec3, marker_volume (M,) float32, nx, ny, nz, force_field (B*nx, ny, nz) vec3.
-    Launch: stencil_launch(kernel, M, device), dim (M, lanes) with block_dim = lanes; each lane issues the atomic
-    adds of its stencil nodes.
-    """
-    spread_lanes = _make_stencil_spread(kernel)
-
-    @wp.kernel(enable_backward=False, module="unique")
-    def spread_increment(
-        marker_position: wp.array(dtype=wp.vec3),
-        marker_sphere: wp.array(dtype=wp.int32),
-        sphere_scene: wp.array(dtype=wp.int32),
-        marker_increment: wp.array(dtype=wp.vec3),
-        marker_volume: wp.array(dtype=wp.float32),
-        nx: int,
-        ny: int,
-        nz: int,
-        force_field: wp.array3d(dtype=wp.vec3),
-    ):
-        m, lane = wp.tid()
-        spread_lanes(
-            marker_position[m],
-            marker_increment[m] * marker_volume[m],
-            lane,
-            sphere_scene[marker_sphere[m]] * nx,
-            nx,
-            ny,
-            nz,
-            force_field,
-        )
-
-    return spread_increment
+    return marker_iteration
 
 
-@functools.cache
-def implicit_correction_kernel(kernel: str = "roma"):
-    """Marker forces that carry the fluid along with the particle's velocity change of this step,
-    dF_l = 2 rho_l (dU + dOmega x r_l), added to F_l and spread at once (kernels.rigid explains why).
+# ---------------------------------------------------------------------------------------------------------------
+# Per-sphere sums: the IB reaction, the marker coupling moments and the fluid momentum inside each sphere, in one
+# launch after the last forcing iteration. SPHERE_SUMS float64 values per sphere:
+#   0-2 F = -sum F_l dV_l, 3-5 T = -sum r_l x F_l dV_l, 6 m_c, 7-9 s_c, 10-18 J_c (row-major),
+#   19-21 internal linear momentum sum alpha rho u, 22-24 internal angular momentum sum alpha r x rho u.
 
-    Launch: stencil_launch(kernel, M, device), dim (M, lanes) with block_dim = lanes; every lane computes dF_l,
-    lane 0 adds it to F_l and each lane spreads its stencil nodes.
-    """
-    spread_lanes = _make_stencil_spread(kernel)
-
-    @wp.kernel(enable_backward=False, module="unique")
-    def implicit_correction(
-        marker_position: wp.array(dtype=wp.vec3),
-        marker_sphere: wp.array(dtype=wp.int32),
-        marker_density: wp.array(dtype=wp.float32),
-        marker_volume: wp.array(dtype=wp.float32),
-        sphere_position: wp.array(dtype=wp.vec3d),
-        sphere_scene: wp.array(dtype=wp.int32),
-        velocity_change: wp.array(dtype=wp.vec3d),
-        angular_velocity_change: wp.array(dtype=wp.vec3d),
-        nx: int,
-        ny: int,
-        nz: int,
-        marker_force: wp.array(dtype=wp.vec3),
-        force_field: wp.array3d(dtype=wp.vec3),
-    ):
-        m, lane = wp.tid()
-        s = marker_sphere[m]
-        p = marker_position[m]
-        arm = wp.vec3d(wp.float64(p[0]), wp.float64(p[1]), wp.float64(p[2])) - sphere_position[s]
-        d = velocity_change[s] + wp.cross(angular_velocity_change[s], arm)
-        increment = 2.0 * marker_density[m] * wp.vec3(float(d[0]), float(d[1]), float(d[2]))
-        if lane == 0:
-            marker_force[m] = marker_force[m] + increment
-        spread_lanes(p, increment * marker_volume[m], lane, sphere_scene[s] * nx, nx, ny, nz, force_field)
-
-    return implicit_correction
+SPHERE_SUMS = 25
+vec25d = wp.types.vector(length=SPHERE_SUMS, dtype=wp.float64)
+#: Threads per block of sphere_sums on a GPU; a sphere's box nodes and markers are covered by whole blocks.
+SUM_LANES = 128
 
 
-#: Threads per sphere of marker_sums (one block each): the per-sphere sums over its ~400 markers run in parallel,
-#: where a serial loop in one thread per sphere is bound by memory latency on a GPU.
-MARKER_SUM_LANES = 128
-#: Values marker_sums adds up per sphere: F (3), T (3), m_c, s_c (3), J_c (9, row-major).
-MARKER_SUMS = 19
-vec19d = wp.types.vector(length=MARKER_SUMS, dtype=wp.float64)
-
-
-@wp.kernel(enable_backward=False)
-def marker_sums(
-    marker_position: wp.array(dtype=wp.vec3),
-    marker_force: wp.array(dtype=wp.vec3),
-    marker_volume: wp.array(dtype=wp.float32),
-    marker_density: wp.array(dtype=wp.float32),
-    marker_offset: wp.array(dtype=wp.int32),
-    sphere_position: wp.array(dtype=wp.vec3d),
-    sums: wp.array(dtype=wp.float64),
-):
-    """Reaction of the IB on each sphere, F = -sum_l F_l dV_l and T = -sum_l (X_l - x_p) x F_l dV_l, and the marker
-    coupling moments of the implicit particle update (kernels.rigid): m_c = sum 2 rho_l dV_l,
-    s_c = sum 2 rho_l dV_l r_l, J_c = sum 2 rho_l dV_l (|r_l|^2 1 - r_l r_l^T), in float64. The markers of s are
-    marker_offset[s] .. marker_offset[s+1]-1; each lane sums every MARKER_SUM_LANES-th of them and the block adds
-    its lanes (a tile reduction, one atomic add per value).
-
-    sums: (S * MARKER_SUMS,) float64, accumulated (zero it first); read back with sphere_loads.
-    Launch dim: (S, MARKER_SUM_LANES) with block_dim = MARKER_SUM_LANES.
-    """
-    s, lane = wp.tid()
-    centre = sphere_position[s]
-    acc = vec19d()
-    m = marker_offset[s] + lane
-    while m < marker_offset[s + 1]:
-        fv = marker_force[m] * marker_volume[m]
-        f = wp.vec3d(wp.float64(fv[0]), wp.float64(fv[1]), wp.float64(fv[2]))
-        p = marker_position[m]
-        arm = wp.vec3d(wp.float64(p[0]), wp.float64(p[1]), wp.float64(p[2])) - centre
-        t = wp.cross(arm, f)
-        weight = wp.float64(2.0) * wp.float64(marker_density[m]) * wp.float64(marker_volume[m])
-        inertia = weight * (wp.dot(arm, arm) * wp.identity(n=3, dtype=wp.float64) - wp.outer(arm, arm))
-        for i in range(3):
-            acc[i] = acc[i] - f[i]
-            acc[3 + i] = acc[3 + i] - t[i]
-            acc[7 + i] = acc[7 + i] + weight * arm[i]
-            for j in range(3):
-                acc[10 + 3 * i + j] = acc[10 + 3 * i + j] + inertia[i, j]
-        acc[6] = acc[6] + weight
-        m += MARKER_SUM_LANES
-    total = wp.tile_sum(wp.tile(acc), axis=1)
-    wp.tile_atomic_add(sums, total, s * MARKER_SUMS)
-
-
-@wp.func
-def sphere_loads(s: int, sums: wp.array(dtype=wp.float64)):
-    """The IB reaction of sphere s and its coupling moments from marker_sums: (F, T, m_c, s_c, J_c)."""
-    o = s * MARKER_SUMS
-    force = wp.vec3d(sums[o], sums[o + 1], sums[o + 2])
-    torque = wp.vec3d(sums[o + 3], sums[o + 4], sums[o + 5])
-    moment = wp.vec3d(sums[o + 7], sums[o + 8], sums[o + 9])
-    inertia = wp.mat33d(sums[o + 10], sums[o + 11], sums[o + 12], sums[o + 13], sums[o + 14], sums[o + 15],
-                        sums[o + 16], sums[o + 17], sums[o + 18])
-    return force, torque, sums[o + 6], moment, inertia
+def sums_launch(spheres: int, width: int, markers_per_sphere: int, device) -> dict:
+    """wp.launch keywords of sphere_sums: dim (S, blocks, lanes), block_dim = lanes, the blocks of a sphere covering
+    max(width^3 box nodes, its markers); lanes = SUM_LANES on a GPU, 1 on the CPU (blocks of width 1)."""
+    lanes = 1 if wp.get_device(device).is_cpu else SUM_LANES
+    items = max(width ** 3, markers_per_sphere)
+    return {"dim": (spheres, -(-items // lanes), lanes), "block_dim": lanes, "device": device}
 
 
 @wp.func
 def solid_fraction(cell: wp.vec3d, centre: wp.vec3d, radius: wp.float64):
-    """Volume fraction of the unit cell around a node inside a sphere, from 4^3 sub-samples."""
-    d = wp.length(cell - centre)
+    """Volume fraction of the unit cell around a node inside a sphere, from 4^3 sub-samples at offsets
+    (-3/8, -1/8, 1/8, 3/8) per axis. The squared distance of a sub-sample is a sum of one term per axis, so the 64
+    tests take 12 squares and 64 additions (no square roots)."""
+    d = cell - centre
+    distance = wp.length(d)
     h = wp.float64(0.8660254037844386)  # half diagonal of a unit cell
     fraction = wp.float64(0.0)
-    if d <= radius - h:
+    if distance <= radius - h:
         fraction = wp.float64(1.0)
-    elif d < radius + h:
+    elif distance < radius + h:
+        sx = wp.vec4d()
+        sy = wp.vec4d()
+        sz = wp.vec4d()
+        for a in range(4):
+            offset = wp.float64(a) * wp.float64(0.25) - wp.float64(0.375)
+            sx[a] = (d[0] + offset) * (d[0] + offset)
+            sy[a] = (d[1] + offset) * (d[1] + offset)
+            sz[a] = (d[2] + offset) * (d[2] + offset)
+        limit = radius * radius
         inside = int(0)
         for a in range(4):
             for b in range(4):
                 for e in range(4):
-                    q = cell + wp.vec3d(
-                        wp.float64(a) * wp.float64(0.25) - wp.float64(0.375),
-                        wp.float64(b) * wp.float64(0.25) - wp.float64(0.375),
-                        wp.float64(e) * wp.float64(0.25) - wp.float64(0.375),
-                    )
-                    if wp.length(q - centre) < radius:
+                    if sx[a] + sy[b] + sz[e] < limit:
                         inside += 1
         fraction = wp.float64(inside) / wp.float64(64.0)
     return fraction
 
 
-#: Threads per block of internal_momentum; a sphere's box is covered by whole blocks (the last one padded).
-INTERNAL_LANES = 128
-
-
-def internal_launch(spheres: int, width: int) -> tuple[int, int, int]:
-    """Launch dim (S, blocks per box, INTERNAL_LANES) of internal_momentum for boxes of width^3 nodes."""
-    return (spheres, -(-width ** 3 // INTERNAL_LANES), INTERNAL_LANES)
-
-
 @wp.kernel(enable_backward=False)
-def internal_momentum(
+def sphere_sums(
     box_origin: wp.array(dtype=wp.vec3i),
     box_density: wp.array4d(dtype=wp.float32),
     box_velocity: wp.array4d(dtype=wp.vec3),
@@ -627,40 +557,83 @@ def internal_momentum(
     nx: int,
     ny: int,
     nz: int,
-    linear: wp.array(dtype=wp.vec3d),
-    angular: wp.array(dtype=wp.vec3d),
+    use_internal: int,
+    marker_position: wp.array(dtype=wp.vec3),
+    marker_force: wp.array(dtype=wp.vec3),
+    marker_volume: wp.array(dtype=wp.float32),
+    marker_density: wp.array(dtype=wp.float32),
+    marker_offset: wp.array(dtype=wp.int32),
+    sums: wp.array(dtype=wp.float64),
 ):
-    """Momentum and angular momentum of the fluid inside each sphere, sum_x alpha rho u and sum_x alpha rho r x u,
-    with the IB-corrected u = u0 + f_IB/(2 rho) (METHOD.md §2.6 (b)). Zero linear/angular first.
+    """The SPHERE_SUMS values of each sphere, in float64 (added to sums, which kernels.ibm.box_moments zeroed).
 
-    Each block of INTERNAL_LANES threads covers consecutive nodes of one box and adds its partial sums with one
-    atomic per value (a tile reduction): per-node atomics onto one sphere's six numbers serialise on a GPU.
-    Launch dim: internal_launch(S, W) with block_dim = INTERNAL_LANES.
+    Thread `item` of sphere s adds marker marker_offset[s] + item (its reaction -F_l dV_l, its torque and its share
+    of the coupling moments m_c = sum 2 rho_l dV_l, s_c = sum 2 rho_l dV_l r_l, J_c = sum 2 rho_l dV_l
+    (|r_l|^2 1 - r_l r_l^T) of the implicit particle update, kernels.rigid) and, with use_internal = 1, box node
+    `item` (alpha rho u and alpha r x rho u with the IB-corrected u = u0 + f_IB/(2 rho), METHOD.md §2.6 (b)); each
+    block adds its lanes (a tile reduction) with one atomic per value: per-thread atomics onto one sphere's numbers
+    serialise on a GPU. Launch: sums_launch(S, W, markers per sphere, device).
     """
     s, block, lane = wp.tid()
+    item = block * wp.block_dim() + lane
+    centre = sphere_position[s]
+    acc = vec25d()
+    m = marker_offset[s] + item
+    if m < marker_offset[s + 1]:
+        fv = marker_force[m] * marker_volume[m]
+        f = wp.vec3d(wp.float64(fv[0]), wp.float64(fv[1]), wp.float64(fv[2]))
+        p = marker_position[m]
+        arm = wp.vec3d(wp.float64(p[0]), wp.float64(p[1]), wp.float64(p[2])) - centre
+        t = wp.cross(arm, f)
+        weight = wp.float64(2.0) * wp.float64(marker_density[m]) * wp.float64(marker_volume[m])
+        inertia = weight * (wp.dot(arm, arm) * wp.identity(n=3, dtype=wp.float64) - wp.outer(arm, arm))
+        for i in range(3):
+            acc[i] = -f[i]
+            acc[3 + i] = -t[i]
+            acc[7 + i] = weight * arm[i]
+            for j in range(3):
+                acc[10 + 3 * i + j] = inertia[i, j]
+        acc[6] = weight
     width = box_density.shape[1]
-    n = block * INTERNAL_LANES + lane
-    zero = wp.vec3d(wp.float64(0.0))
-    m = zero
-    a = zero
-    if n < width * width * width:
-        i = n / (width * width)
-        j = (n / width) % width
-        k = n % width
+    if use_internal == 1 and item < width * width * width:
+        i = item / (width * width)
+        j = (item / width) % width
+        k = item % width
         o = box_origin[s]
-        c = sphere_position[s]
         cell = wp.vec3d(wp.float64(o[0] + i), wp.float64(o[1] + j), wp.float64(o[2] + k))
-        alpha = solid_fraction(cell, c, sphere_radius[s])
+        alpha = solid_fraction(cell, centre, sphere_radius[s])
         if alpha > wp.float64(0.0):
             r = box_density[s, i, j, k]
-            f = force_field[
+            ib = force_field[
                 sphere_scene[s] * nx + wrap_index(o[0] + i, nx), wrap_index(o[1] + j, ny), wrap_index(o[2] + k, nz)
             ]
-            mom = r * box_velocity[s, i, j, k] + 0.5 * f
-            m = alpha * wp.vec3d(wp.float64(mom[0]), wp.float64(mom[1]), wp.float64(mom[2]))
-            a = wp.cross(cell - c, m)
-    wp.tile_atomic_add(linear, wp.tile_sum(wp.tile(m, preserve_type=True)), s)
-    wp.tile_atomic_add(angular, wp.tile_sum(wp.tile(a, preserve_type=True)), s)
+            mom = r * box_velocity[s, i, j, k] + 0.5 * ib
+            linear = alpha * wp.vec3d(wp.float64(mom[0]), wp.float64(mom[1]), wp.float64(mom[2]))
+            angular = wp.cross(cell - centre, linear)
+            for a in range(3):
+                acc[19 + a] = linear[a]
+                acc[22 + a] = angular[a]
+    total = wp.tile_sum(wp.tile(acc), axis=1)
+    wp.tile_atomic_add(sums, total, s * SPHERE_SUMS)
+
+
+@wp.func
+def sphere_loads(s: int, sums: wp.array(dtype=wp.float64)):
+    """The IB reaction of sphere s and its coupling moments from sphere_sums: (F, T, m_c, s_c, J_c)."""
+    o = s * SPHERE_SUMS
+    force = wp.vec3d(sums[o], sums[o + 1], sums[o + 2])
+    torque = wp.vec3d(sums[o + 3], sums[o + 4], sums[o + 5])
+    moment = wp.vec3d(sums[o + 7], sums[o + 8], sums[o + 9])
+    inertia = wp.mat33d(sums[o + 10], sums[o + 11], sums[o + 12], sums[o + 13], sums[o + 14], sums[o + 15],
+                        sums[o + 16], sums[o + 17], sums[o + 18])
+    return force, torque, sums[o + 6], moment, inertia
+
+
+@wp.func
+def internal_momentum(s: int, sums: wp.array(dtype=wp.float64)):
+    """The fluid momentum and angular momentum inside sphere s this step, from sphere_sums."""
+    o = s * SPHERE_SUMS
+    return wp.vec3d(sums[o + 19], sums[o + 20], sums[o + 21]), wp.vec3d(sums[o + 22], sums[o + 23], sums[o + 24])
 
 
 @wp.kernel(enable_backward=False)

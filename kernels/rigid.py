@@ -1,4 +1,4 @@
-"""Rigid-body update of the spheres (METHOD.md §3.1-3.2), float64, one thread per sphere.
+"""Rigid-body update of the spheres (METHOD.md §3.1-3.2) in float64, with the implicit marker correction.
 
 Velocities are advanced with the immersed-boundary reaction treated implicitly in the particle
 velocity: the marker forces of this step were computed for the old velocity (U, Omega); had they been
@@ -8,18 +8,34 @@ computed for the new one, each marker would have pushed the fluid by a further 2
     (M + m_c) dU - [s_c]x dOmega            = dt F
     [s_c]x dU    + (I 1 + J_c) dOmega       = dt T
 
-with the marker coupling moments m_c, s_c, J_c (kernels.ibm.marker_sums, read back with sphere_loads); the
-fluid then receives the matching marker increments (kernels.ibm.implicit_correction_kernel), so momentum stays
-balanced.
+with the marker coupling moments m_c, s_c, J_c (kernels.ibm.sphere_sums, read back with sphere_loads); the
+fluid then receives the matching marker increments 2 rho_l (dU + dOmega x r_l) dV_l, spread in the same launch
+(sphere_update_kernel, fibre_correction_kernel), so momentum stays balanced.
 Explicit coupling is unstable once the fluid shell the markers drive has an inertia comparable to the
 particle's (small, light spheres; rotation first, since I = 2/5 M a^2 while the shell's is 2/3 m a^2);
 the implicit form is not. Positions and orientations then advance with the new velocities
 (semi-implicit Euler); q (body to world) by the exact rotation of angle |Omega| dt, renormalised.
+
+The update kernels run one block per sphere: every lane evaluates the sphere's update from the sums (the same
+float64 numbers in each lane, so no lane waits for another), the lanes share the sphere's markers for the
+correction, and after a block barrier lane 0 writes the sphere's new state (no lane reads it after the barrier).
 """
+
+import functools
 
 import warp as wp
 
-from .ibm import sphere_loads
+from . import ibm
+from .ibm import internal_momentum, sphere_loads
+
+#: Threads per sphere of the update kernels on a GPU (one block each); 1 on the CPU (blocks of width 1).
+UPDATE_LANES = 128
+
+
+def update_launch(spheres: int, device) -> dict:
+    """wp.launch keywords of sphere_update / fibre_correction: dim (S, lanes), block_dim = lanes."""
+    lanes = 1 if wp.get_device(device).is_cpu else UPDATE_LANES
+    return {"dim": (spheres, lanes), "block_dim": lanes, "device": device}
 
 #: Motion modes per degree-of-freedom set (translation, rotation).
 FREE = 0
@@ -51,176 +67,259 @@ def skew(v: wp.vec3d):
 @wp.func
 def step_loads(
     s: int,
-    marker_sums: wp.array(dtype=wp.float64),
-    internal_linear: wp.array(dtype=wp.vec3d),
-    internal_angular: wp.array(dtype=wp.vec3d),
+    sums: wp.array(dtype=wp.float64),
     internal_linear_previous: wp.array(dtype=wp.vec3d),
     internal_angular_previous: wp.array(dtype=wp.vec3d),
     use_internal: int,
     dt: wp.float64,
 ):
-    """Hydrodynamic load of sphere s this step and its marker coupling moments (m_c, s_c, J_c).
+    """Hydrodynamic load of sphere s this step, its marker coupling moments (m_c, s_c, J_c) and this step's internal
+    momenta (which the caller keeps as the previous ones when use_internal = 1).
 
-    The IB reaction plus, with use_internal = 1, the rate of change of the fluid momentum inside the sphere;
-    this step's internal momenta become the previous ones and the accumulators are zeroed for the next step.
+    The IB reaction plus, with use_internal = 1, the rate of change of the fluid momentum inside the sphere.
     """
-    force, torque, coupling_mass, coupling_moment, coupling_inertia = sphere_loads(s, marker_sums)
+    force, torque, coupling_mass, coupling_moment, coupling_inertia = sphere_loads(s, sums)
+    linear, angular = internal_momentum(s, sums)
     if use_internal == 1:
-        force += (internal_linear[s] - internal_linear_previous[s]) / dt
-        torque += (internal_angular[s] - internal_angular_previous[s]) / dt
-        internal_linear_previous[s] = internal_linear[s]
-        internal_angular_previous[s] = internal_angular[s]
-    zero = wp.vec3d(wp.float64(0.0))
-    internal_linear[s] = zero  # kernels.ibm.internal_momentum accumulates into these next step
-    internal_angular[s] = zero
-    return force, torque, coupling_mass, coupling_moment, coupling_inertia
+        force += (linear - internal_linear_previous[s]) / dt
+        torque += (angular - internal_angular_previous[s]) / dt
+    return force, torque, coupling_mass, coupling_moment, coupling_inertia, linear, angular
+
+
+@functools.cache
+def _make_correction(kernel: str):
+    """correct_markers(s, lane, du, dw, centre, ...): this lane's markers of sphere s (every block_dim-th) get
+    dF_l = 2 rho_l (dU + dOmega x r_l), added to F_l and spread over their whole stencil into force_field."""
+    spread = ibm.make_stencil_spread(kernel)
+
+    @wp.func
+    def correct_markers(
+        s: int,
+        lane: int,
+        du: wp.vec3d,
+        dw: wp.vec3d,
+        centre: wp.vec3d,
+        marker_position: wp.array(dtype=wp.vec3),
+        marker_density: wp.array(dtype=wp.float32),
+        marker_volume: wp.array(dtype=wp.float32),
+        marker_offset: wp.array(dtype=wp.int32),
+        base: int,
+        nx: int,
+        ny: int,
+        nz: int,
+        marker_force: wp.array(dtype=wp.vec3),
+        force_field: wp.array3d(dtype=wp.vec3),
+    ):
+        m = marker_offset[s] + lane
+        while m < marker_offset[s + 1]:
+            p = marker_position[m]
+            arm = wp.vec3d(wp.float64(p[0]), wp.float64(p[1]), wp.float64(p[2])) - centre
+            d = du + wp.cross(dw, arm)
+            increment = 2.0 * marker_density[m] * wp.vec3(float(d[0]), float(d[1]), float(d[2]))
+            marker_force[m] = marker_force[m] + increment
+            spread(p, increment * marker_volume[m], 0, 1, base, nx, ny, nz, force_field)
+            m += wp.block_dim()
+
+    return correct_markers
+
+
+@functools.cache
+def sphere_update_kernel(kernel: str = "roma"):
+    """New velocities, the marker correction and the move of free, fixed or prescribed spheres, one block each.
+
+    With use_internal = 1 (METHOD.md §2.6 (b)) the hydrodynamic load is the IB reaction plus the rate of change of
+    the fluid momentum inside the sphere, with the true masses; with 0 (rigid-body approximation (a)) that term is
+    left out and the masses must be the effective (rho_p - rho_f) V and (1 - rho_f/rho_p) I. Records the velocity
+    changes and the step's hydrodynamic load, its implicit part included, keeps this step's internal momenta as
+    the previous ones, then x += dt U, q <- exp(dt Omega / 2) (x) q, and this step's box as the one the next
+    step's box_moments clears. Launch: update_launch(S, device).
+    """
+    correct_markers = _make_correction(kernel)
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def sphere_update(
+        sums: wp.array(dtype=wp.float64),
+        internal_linear_previous: wp.array(dtype=wp.vec3d),
+        internal_angular_previous: wp.array(dtype=wp.vec3d),
+        use_internal: int,
+        external_force: wp.array(dtype=wp.vec3d),
+        translational_mass: wp.array(dtype=wp.float64),
+        rotational_inertia: wp.array(dtype=wp.float64),
+        translation_mode: wp.array(dtype=wp.int32),
+        rotation_mode: wp.array(dtype=wp.int32),
+        dt: wp.float64,
+        marker_position: wp.array(dtype=wp.vec3),
+        marker_density: wp.array(dtype=wp.float32),
+        marker_volume: wp.array(dtype=wp.float32),
+        marker_offset: wp.array(dtype=wp.int32),
+        sphere_scene: wp.array(dtype=wp.int32),
+        box_origin: wp.array(dtype=wp.vec3i),
+        nx: int,
+        ny: int,
+        nz: int,
+        position: wp.array(dtype=wp.vec3d),
+        orientation: wp.array(dtype=wp.quatd),
+        velocity: wp.array(dtype=wp.vec3d),
+        angular_velocity: wp.array(dtype=wp.vec3d),
+        velocity_change: wp.array(dtype=wp.vec3d),
+        angular_velocity_change: wp.array(dtype=wp.vec3d),
+        hydro_force: wp.array(dtype=wp.vec3d),
+        hydro_torque: wp.array(dtype=wp.vec3d),
+        marker_force: wp.array(dtype=wp.vec3),
+        force_field: wp.array3d(dtype=wp.vec3),
+        cleared_origin: wp.array(dtype=wp.vec3i),
+    ):
+        s, lane = wp.tid()
+        force, torque, coupling_mass, coupling_moment, coupling_inertia, linear, angular = step_loads(
+            s, sums, internal_linear_previous, internal_angular_previous, use_internal, dt)
+        zero = wp.vec3d(wp.float64(0.0))
+        du = zero
+        dw = zero
+        mass = translational_mass[s] + coupling_mass
+        inertia = rotational_inertia[s] * wp.identity(n=3, dtype=wp.float64) + coupling_inertia
+        free_t = translation_mode[s] == FREE
+        free_r = rotation_mode[s] == FREE
+        load = dt * (force + external_force[s])
+        spin = dt * torque
+        if free_t and free_r:
+            sk = skew(coupling_moment)
+            dw = wp.inverse(inertia + sk * sk / mass) * (spin - sk * load / mass)
+            du = (load + sk * dw) / mass
+        elif free_t:
+            du = load / mass
+        elif free_r:
+            dw = wp.inverse(inertia) * spin
+        v = velocity[s] + du
+        w = angular_velocity[s] + dw
+        if translation_mode[s] == FIXED:
+            v = zero
+        if rotation_mode[s] == FIXED:
+            w = zero
+        centre = position[s]
+        q = orientation[s]
+        box = box_origin[s]
+        correct_markers(s, lane, du, dw, centre, marker_position, marker_density, marker_volume, marker_offset,
+                        sphere_scene[s] * nx, nx, ny, nz, marker_force, force_field)
+        done = wp.tile_sum(wp.tile(1))[0]  # a block barrier: every lane has read the old state
+        if lane == 0 and done > 0:
+            velocity[s] = v
+            angular_velocity[s] = w
+            velocity_change[s] = du
+            angular_velocity_change[s] = dw
+            # the hydrodynamic load the sphere felt, its implicit part included
+            if free_t:
+                hydro_force[s] = du * translational_mass[s] / dt - external_force[s]
+            else:
+                hydro_force[s] = force
+            if free_r:
+                hydro_torque[s] = rotational_inertia[s] * dw / dt
+            else:
+                hydro_torque[s] = torque
+            if use_internal == 1:
+                internal_linear_previous[s] = linear
+                internal_angular_previous[s] = angular
+            position[s] = centre + dt * v
+            orientation[s] = rotate_quaternion(q, w, dt)
+            cleared_origin[s] = box
+
+    return sphere_update
 
 
 @wp.kernel(enable_backward=False)
 def sphere_loads_and_masses(
-    marker_sums: wp.array(dtype=wp.float64),
-    internal_linear: wp.array(dtype=wp.vec3d),
-    internal_angular: wp.array(dtype=wp.vec3d),
+    sums: wp.array(dtype=wp.float64),
     internal_linear_previous: wp.array(dtype=wp.vec3d),
     internal_angular_previous: wp.array(dtype=wp.vec3d),
+    use_internal: int,
+    dt: wp.float64,
     external_force: wp.array(dtype=wp.vec3d),
     translational_mass: wp.array(dtype=wp.float64),
     rotational_inertia: wp.array(dtype=wp.float64),
-    use_internal: int,
-    dt: wp.float64,
+    position: wp.array(dtype=wp.vec3d),
+    velocity: wp.array(dtype=wp.vec3d),
+    angular_velocity: wp.array(dtype=wp.vec3d),
     load_force: wp.array(dtype=wp.vec3d),
     load_torque: wp.array(dtype=wp.vec3d),
     effective_mass: wp.array(dtype=wp.float64),
     effective_inertia: wp.array(dtype=wp.mat33d),
     effective_moment: wp.array(dtype=wp.vec3d),
+    position_old: wp.array(dtype=wp.vec3d),
+    velocity_old: wp.array(dtype=wp.vec3d),
+    angular_velocity_old: wp.array(dtype=wp.vec3d),
 ):
     """For the fibre path: each sphere's total load (hydrodynamic + external) and the parts of its effective
-    generalised mass [[(M + m_c) 1, -[s_c]x], [[s_c]x, I 1 + J_c]] of the implicit IB update. Launch dim: S."""
+    generalised mass [[(M + m_c) 1, -[s_c]x], [[s_c]x, I 1 + J_c]] of the implicit IB update; keeps this step's
+    internal momenta as the previous ones and the state the particle sub-steps start from (position_old,
+    velocity_old, angular_velocity_old). Launch dim: S."""
     s = wp.tid()
-    force, torque, coupling_mass, coupling_moment, coupling_inertia = step_loads(
-        s, marker_sums, internal_linear, internal_angular, internal_linear_previous, internal_angular_previous,
-        use_internal, dt)
+    force, torque, coupling_mass, coupling_moment, coupling_inertia, linear, angular = step_loads(
+        s, sums, internal_linear_previous, internal_angular_previous, use_internal, dt)
+    if use_internal == 1:
+        internal_linear_previous[s] = linear
+        internal_angular_previous[s] = angular
     load_force[s] = force + external_force[s]
     load_torque[s] = torque
     effective_mass[s] = translational_mass[s] + coupling_mass
     effective_inertia[s] = rotational_inertia[s] * wp.identity(n=3, dtype=wp.float64) + coupling_inertia
     effective_moment[s] = coupling_moment
+    position_old[s] = position[s]
+    velocity_old[s] = velocity[s]
+    angular_velocity_old[s] = angular_velocity[s]
 
 
-@wp.kernel(enable_backward=False)
-def update_sphere_velocities(
-    marker_sums: wp.array(dtype=wp.float64),
-    internal_linear: wp.array(dtype=wp.vec3d),
-    internal_angular: wp.array(dtype=wp.vec3d),
-    internal_linear_previous: wp.array(dtype=wp.vec3d),
-    internal_angular_previous: wp.array(dtype=wp.vec3d),
-    external_force: wp.array(dtype=wp.vec3d),
-    translational_mass: wp.array(dtype=wp.float64),
-    rotational_inertia: wp.array(dtype=wp.float64),
-    translation_mode: wp.array(dtype=wp.int32),
-    rotation_mode: wp.array(dtype=wp.int32),
-    use_internal: int,
-    dt: wp.float64,
-    velocity: wp.array(dtype=wp.vec3d),
-    angular_velocity: wp.array(dtype=wp.vec3d),
-    velocity_change: wp.array(dtype=wp.vec3d),
-    angular_velocity_change: wp.array(dtype=wp.vec3d),
-    hydro_force: wp.array(dtype=wp.vec3d),
-    hydro_torque: wp.array(dtype=wp.vec3d),
-):
-    """New sphere velocities from this step's loads (implicit in the IB reaction, see the module docstring).
+@functools.cache
+def fibre_correction_kernel(kernel: str = "roma"):
+    """After the fibre sub-steps: velocity_change held the old velocities and becomes new - old; the markers (placed
+    around position_old) get the matching correction, spread at once; the recorded hydrodynamic load is the explicit
+    one plus its implicit part, the reaction of the marker increments 2 rho_l dV_l (dU + dOmega x r_l):
+    F^E - m_c dU + s_c x dOmega and T^E - s_c x dU - J_c dOmega. Launch: update_launch(S, device)."""
+    correct_markers = _make_correction(kernel)
 
-    With use_internal = 1 (METHOD.md §2.6 (b)) the hydrodynamic load is the IB reaction plus the rate of
-    change of the fluid momentum inside the sphere, with the true masses; with 0 (rigid-body approximation
-    (a)) that term is left out and the masses must be the effective (rho_p - rho_f) V and (1 - rho_f/rho_p) I.
-    The IB reaction comes from the marker sums of this step (kernels.ibm.marker_sums). Records the velocity
-    changes (for the marker correction) and the step's hydrodynamic load, including its implicit part, and
-    keeps this step's internal momenta as the previous ones, zeroing the accumulators for the next step.
-    Launch dim: S.
-    """
-    s = wp.tid()
-    force, torque, coupling_mass, coupling_moment, coupling_inertia = step_loads(
-        s, marker_sums, internal_linear, internal_angular, internal_linear_previous, internal_angular_previous,
-        use_internal, dt)
-    zero = wp.vec3d(wp.float64(0.0))
-    du = zero
-    dw = zero
-    mass = translational_mass[s] + coupling_mass
-    inertia = rotational_inertia[s] * wp.identity(n=3, dtype=wp.float64) + coupling_inertia
-    free_t = translation_mode[s] == FREE
-    free_r = rotation_mode[s] == FREE
-    load = dt * (force + external_force[s])
-    spin = dt * torque
-    if free_t and free_r:
-        sk = skew(coupling_moment)
-        dw = wp.inverse(inertia + sk * sk / mass) * (spin - sk * load / mass)
-        du = (load + sk * dw) / mass
-    elif free_t:
-        du = load / mass
-    elif free_r:
-        dw = wp.inverse(inertia) * spin
-    v = velocity[s] + du
-    w = angular_velocity[s] + dw
-    if translation_mode[s] == FIXED:
-        v = zero
-    if rotation_mode[s] == FIXED:
-        w = zero
-    velocity[s] = v
-    angular_velocity[s] = w
-    velocity_change[s] = du
-    angular_velocity_change[s] = dw
-    # the hydrodynamic load the sphere felt, its implicit part included
-    if free_t:
-        hydro_force[s] = du * translational_mass[s] / dt - external_force[s]
-    else:
-        hydro_force[s] = force
-    if free_r:
-        hydro_torque[s] = rotational_inertia[s] * dw / dt
-    else:
-        hydro_torque[s] = torque
+    @wp.kernel(enable_backward=False, module="unique")
+    def fibre_correction(
+        velocity: wp.array(dtype=wp.vec3d),
+        angular_velocity: wp.array(dtype=wp.vec3d),
+        load_force: wp.array(dtype=wp.vec3d),
+        load_torque: wp.array(dtype=wp.vec3d),
+        external_force: wp.array(dtype=wp.vec3d),
+        translational_mass: wp.array(dtype=wp.float64),
+        rotational_inertia: wp.array(dtype=wp.float64),
+        effective_mass: wp.array(dtype=wp.float64),
+        effective_inertia: wp.array(dtype=wp.mat33d),
+        effective_moment: wp.array(dtype=wp.vec3d),
+        position_old: wp.array(dtype=wp.vec3d),
+        marker_position: wp.array(dtype=wp.vec3),
+        marker_density: wp.array(dtype=wp.float32),
+        marker_volume: wp.array(dtype=wp.float32),
+        marker_offset: wp.array(dtype=wp.int32),
+        sphere_scene: wp.array(dtype=wp.int32),
+        box_origin: wp.array(dtype=wp.vec3i),
+        nx: int,
+        ny: int,
+        nz: int,
+        velocity_change: wp.array(dtype=wp.vec3d),
+        angular_velocity_change: wp.array(dtype=wp.vec3d),
+        hydro_force: wp.array(dtype=wp.vec3d),
+        hydro_torque: wp.array(dtype=wp.vec3d),
+        marker_force: wp.array(dtype=wp.vec3),
+        force_field: wp.array3d(dtype=wp.vec3),
+        cleared_origin: wp.array(dtype=wp.vec3i),
+    ):
+        s, lane = wp.tid()
+        du = velocity[s] - velocity_change[s]
+        dw = angular_velocity[s] - angular_velocity_change[s]
+        box = box_origin[s]
+        correct_markers(s, lane, du, dw, position_old[s], marker_position, marker_density, marker_volume,
+                        marker_offset, sphere_scene[s] * nx, nx, ny, nz, marker_force, force_field)
+        done = wp.tile_sum(wp.tile(1))[0]  # a block barrier: every lane has read the old velocities
+        if lane == 0 and done > 0:
+            velocity_change[s] = du
+            angular_velocity_change[s] = dw
+            coupling_inertia = effective_inertia[s] - rotational_inertia[s] * wp.identity(n=3, dtype=wp.float64)
+            moment = effective_moment[s]
+            hydro_force[s] = (load_force[s] - external_force[s] - (effective_mass[s] - translational_mass[s]) * du
+                              + wp.cross(moment, dw))
+            hydro_torque[s] = load_torque[s] - wp.cross(moment, du) - coupling_inertia * dw
+            cleared_origin[s] = box
 
-
-@wp.kernel(enable_backward=False)
-def move_spheres(
-    velocity: wp.array(dtype=wp.vec3d),
-    angular_velocity: wp.array(dtype=wp.vec3d),
-    dt: wp.float64,
-    position: wp.array(dtype=wp.vec3d),
-    orientation: wp.array(dtype=wp.quatd),
-):
-    """x += dt U, q <- exp(dt Omega / 2) (x) q. Launch dim: S."""
-    s = wp.tid()
-    position[s] = position[s] + dt * velocity[s]
-    orientation[s] = rotate_quaternion(orientation[s], angular_velocity[s], dt)
-
-
-@wp.kernel(enable_backward=False)
-def record_velocity_changes(
-    velocity: wp.array(dtype=wp.vec3d),
-    angular_velocity: wp.array(dtype=wp.vec3d),
-    load_force: wp.array(dtype=wp.vec3d),
-    load_torque: wp.array(dtype=wp.vec3d),
-    external_force: wp.array(dtype=wp.vec3d),
-    translational_mass: wp.array(dtype=wp.float64),
-    rotational_inertia: wp.array(dtype=wp.float64),
-    effective_mass: wp.array(dtype=wp.float64),
-    effective_inertia: wp.array(dtype=wp.mat33d),
-    effective_moment: wp.array(dtype=wp.vec3d),
-    velocity_change: wp.array(dtype=wp.vec3d),
-    angular_velocity_change: wp.array(dtype=wp.vec3d),
-    hydro_force: wp.array(dtype=wp.vec3d),
-    hydro_torque: wp.array(dtype=wp.vec3d),
-):
-    """After the fibre sub-steps: velocity_change held the old velocities and becomes new - old; the recorded
-    hydrodynamic load is the explicit one plus its implicit part, the reaction of the marker increments
-    2 rho_l dV_l (dU + dOmega x r_l): F^E - m_c dU + s_c x dOmega and T^E - s_c x dU - J_c dOmega. Launch: S."""
-    s = wp.tid()
-    du = velocity[s] - velocity_change[s]
-    dw = angular_velocity[s] - angular_velocity_change[s]
-    velocity_change[s] = du
-    angular_velocity_change[s] = dw
-    coupling_inertia = effective_inertia[s] - rotational_inertia[s] * wp.identity(n=3, dtype=wp.float64)
-    moment = effective_moment[s]
-    hydro_force[s] = load_force[s] - external_force[s] - (effective_mass[s] - translational_mass[s]) * du + wp.cross(
-        moment, dw)
-    hydro_torque[s] = load_torque[s] - wp.cross(moment, du) - coupling_inertia * dw
+    return fibre_correction

@@ -6,7 +6,7 @@ import pytest
 from test_markers_and_deltas import numpy_weights, peskin_np, roma_np
 
 from reference import C, stream
-from warpfibre.kernels import ibm
+from warpfibre.kernels import ibm, rigid
 from warpfibre.kernels.lattice import WEIGHTS
 from warpfibre.runtime import init_warp
 from warpfibre.scene import scene_from_dict
@@ -33,11 +33,10 @@ def test_first_forcing_iteration_and_spreading_match_numpy(device):
     centre = sp.position.numpy()[0]
     velocity, omega = sp.velocity.numpy()[0], sp.angular_velocity.numpy()[0]
 
-    # run exactly the first forcing iteration and its spreading, as couple() does
-    sp._locate()
-    sim.fluid.force_field.zero_()
-    sp._force_iteration(1)  # the marker_forcing launch of couple(): one block of stencil lanes per marker
-    sp._spread_increments()
+    # run exactly the first forcing iteration, interpolation and spreading, as couple() does
+    sp._locate()  # clears the force of the last step over its boxes
+    assert not np.any(sim.fluid.force_field.numpy())
+    sp._force_iteration(0)  # iterations = 1: the marker_iteration launch of couple(), into the force field
 
     markers = sp.marker_position.numpy().astype(np.float64)
     expected_markers = centre + sp.properties.marker_radius * sp.marker_direction.numpy().astype(np.float64)
@@ -76,13 +75,15 @@ def test_stencil_lanes_match_numpy_for_both_deltas(device, delta, phi):
     field = np.zeros((*shape, 3), np.float32)
     index = tuple(np.ix_(*[(o[a] + np.arange(width)) % shape[a] for a in range(3)]))
     field[index] = rng.normal(scale=1e-4, size=(width, width, width, 3))
-    sim.fluid.force_field.assign(field)
+    read = wp.array(field, dtype=wp.vec3, device=device)
+    write = wp.zeros_like(read)
     centre = sp.position.numpy()[0]
     markers = centre + sp.properties.marker_radius * sp.marker_direction.numpy().astype(np.float64)
     markers[:40] = np.round(markers[:40] * 2) / 2  # half-integer and integer coordinates
     sp.marker_position.assign(markers.astype(np.float32))
     sp.marker_force.zero_()
-    sp._force_iteration(0)
+    sp.marker_increment.zero_()
+    sp._iterate(0, read, write)  # a later iteration: interpolates with the force in `read`
 
     markers = markers.astype(np.float32).astype(np.float64)
     w = numpy_weights(markers, shape, phi)
@@ -99,17 +100,33 @@ def test_stencil_lanes_match_numpy_for_both_deltas(device, delta, phi):
     assert np.abs(sp.marker_force.numpy() - f_l).max() < 1e-5 * np.abs(f_l).max()
 
     volume = sp.marker_volume.numpy()[:, None].astype(np.float64)
-    sim.fluid.force_field.zero_()
-    sp._spread_increments()
     spread = np.einsum("mxyz,mc->xyzc", w, sp.marker_increment.numpy() * volume)
-    assert np.abs(sim.fluid.force_field.numpy() - spread).max() < 1e-6 * np.abs(spread).max()
+    assert np.abs(write.numpy() - spread).max() < 1e-6 * np.abs(spread).max()
+    # the next iteration spreads its increment and the last one (its target held the force of two iterations ago)
+    again = wp.zeros_like(read)
+    sp._iterate(0, read, again)
+    assert np.abs(sp.marker_force.numpy() - 2 * f_l).max() < 2e-5 * np.abs(f_l).max()
+    assert np.abs(again.numpy() - 2 * spread).max() < 2e-6 * np.abs(spread).max()
 
+    # the implicit correction of the fibre path (kernels.rigid.fibre_correction_kernel), one block per sphere
     dv, dw = np.array([1e-3, -2e-3, 5e-4]), np.array([2e-4, 1e-4, -3e-4])
-    sp.velocity_change.assign(dv[None])
-    sp.angular_velocity_change.assign(dw[None])
+    v0, w0 = sp.velocity.numpy(), sp.angular_velocity.numpy()
+
+    def vectors(values):
+        return wp.array(np.asarray(values, np.float64), dtype=wp.vec3d, device=device)
+
+    zero, one = vectors(np.zeros((1, 3))), wp.array([1.0], dtype=wp.float64, device=device)
+    change, spin_change = vectors(v0), vectors(w0)  # the old velocities, as the loads kernel leaves them
+    hydro = [vectors(np.zeros((1, 3))), vectors(np.zeros((1, 3)))]
     before = sp.marker_force.numpy().astype(np.float64)
     sim.fluid.force_field.zero_()
-    sp._correct(sp.position)
+    wp.launch(rigid.fibre_correction_kernel(delta), **rigid.update_launch(1, device),
+              inputs=[vectors(v0 + dv), vectors(w0 + dw), zero, zero, zero, one, one, one,
+                      wp.zeros(1, dtype=wp.mat33d, device=device), zero, sp.position, sp.marker_position,
+                      sp.marker_density, sp.marker_volume, sp.marker_offset, sp.sphere_scene, sp.box_origin, *shape,
+                      change, spin_change, *hydro, sp.marker_force, sim.fluid.force_field, sp.cleared_origin])
+    assert np.allclose(change.numpy()[0], dv, atol=1e-15) and np.allclose(spin_change.numpy()[0], dw, atol=1e-15)
+    assert np.array_equal(sp.cleared_origin.numpy(), sp.box_origin.numpy())
     correction = 2 * sp.marker_density.numpy()[:, None] * (dv + np.cross(dw, markers - centre))
     assert np.abs(sp.marker_force.numpy() - before - correction).max() < 1e-5 * np.abs(correction).max()
     spread = np.einsum("mxyz,mc->xyzc", w, correction * volume)
@@ -126,9 +143,8 @@ def test_internal_momentum_matches_numpy(device):
     sp = sim.spheres
     sim.fluid.force_field.zero_()
     sp._locate()
-    sp.internal_linear.zero_()
-    sp.internal_angular.zero_()
-    sp._internal()
+    sp._sum_loads()  # kernels.ibm.sphere_sums: the internal momentum is values 19-24 of each sphere's sums
+    linear, angular = sp.internal_momentum()
     rho, u = sim.fields()
     centre = sp.position.numpy()[0]
     sub = (np.arange(4) * 0.25 - 0.375)
@@ -137,7 +153,7 @@ def test_internal_momentum_matches_numpy(device):
     alpha = (np.linalg.norm(x[..., None, :] + offsets - centre, axis=-1) < 3.0).mean(-1)
     expected = (alpha[..., None] * rho[..., None] * u).reshape(-1, 3).sum(0)
     expected_l = (alpha[..., None] * np.cross(x - centre, rho[..., None] * u)).reshape(-1, 3).sum(0)
-    assert np.allclose(sp.internal_linear.numpy()[0], expected, rtol=1e-5, atol=1e-10)
-    assert np.allclose(sp.internal_angular.numpy()[0], expected_l, rtol=1e-4, atol=1e-9)
+    assert np.allclose(linear[0], expected, rtol=1e-5, atol=1e-10)
+    assert np.allclose(angular[0], expected_l, rtol=1e-4, atol=1e-9)
     assert expected[0] > 0.9 * 0.01 * 4 / 3 * np.pi * 27  # the sphere volume of fluid moving at 0.01
     assert ibm.box_width(sp.properties.marker_radius) == sp.width

@@ -180,6 +180,14 @@ def test_bench_spheres_and_fibres_write_json(tmp_path, device):
     assert {c["solver"] for c in fibres["cases"]} == {"device", "host"}
 
 
+def test_bench_batch_runs_the_study_scene_without_its_spin_up(tmp_path, device):
+    """The study scene starts from a spin-up checkpoint; the batch bench starts it from a random field instead."""
+    assert main(["bench", "batch", "--sizes", "48", "--count", "2", "--radius", "3", "--device", device,
+                 "--seconds", "0.05", "--out", str(tmp_path)]) == 0
+    batch = json.loads((tmp_path / "bench-batch.json").read_text())
+    assert batch["scenes"] == 2 and len(batch["solo_ms"]) == 2 and batch["batched"]["ms_per_step_of_all"] > 0
+
+
 def test_snapshot_of_a_fibre_run_holds_joints_scene_and_versions(tmp_path, device):
     from warpfibre.snapshots import list_snapshots, read_snapshot
 

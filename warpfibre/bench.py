@@ -200,7 +200,6 @@ def bench_spheres(device: str, size: int, count: int, radius: float, seconds: fl
 
     stage("lbm (eager)", sim.fluid.step)
     stage("ib coupling (eager)", spheres.couple)
-    stage("clear boxes (eager)", spheres.release)
     ib = best - bare_step
     profile = kernel_profile(sim.step, device)
     say(f"{size}^3, {count} spheres of a = {radius:g} ({spheres.marker_total} markers) on {device}:")
@@ -359,7 +358,9 @@ def study_scene_data(size: int, radius: float, stiffness_star: float) -> dict:
 
     from .scene import load_scene, scenario_path
 
-    data = json.loads(json.dumps(load_scene(scenario_path("fibre_turbulence")).to_dict()))  # nested tuples -> lists
+    # started from a random field: the scenario's checkpoint of the spin-up need not exist here
+    scene = load_scene(scenario_path("fibre_turbulence"), ["initial.kind=random"])
+    data = json.loads(json.dumps(scene.to_dict()))  # nested tuples -> lists
     c = (size - 1) / 2.0
     data["domain"]["shape"] = [size] * 3
     data["initial"] = {"kind": "random", "wavenumber": 3}

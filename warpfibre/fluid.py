@@ -66,6 +66,9 @@ class Fluid:
         self._buffers = [wp.zeros((Q, *field_shape), dtype=wp.float32, device=device) for _ in range(2)]
         self._first_buffer = self._buffers[0]
         self.force_field = wp.zeros(field_shape if force_field else (0, 0, 0), dtype=wp.vec3, device=device)
+        #: callables that clear a force the last step has spent (SphereSystem.release: the IB force stays in the
+        #: field until the next step clears it), run before the force field is read between steps
+        self.settle_hooks: list = []
         self.density = wp.zeros(field_shape, dtype=wp.float32, device=device)
         self.velocity = wp.zeros(field_shape, dtype=wp.vec3, device=device)
         self.step_counter = wp.zeros(1, dtype=wp.int32, device=device)
@@ -133,6 +136,7 @@ class Fluid:
             velocity: (B*nx, ny, nz, 3) physical (shifted) velocity; zero if None.
             density: (B*nx, ny, nz) density; one if None.
         """
+        self.settle_forces()
         field_shape = self.density.shape
         rho = np.ones(field_shape, np.float32) if density is None else np.asarray(density, np.float32)
         u = np.zeros((*field_shape, 3), np.float32) if velocity is None else np.asarray(velocity, np.float32)
@@ -194,6 +198,11 @@ class Fluid:
                       inputs=[self._step_sums, self._forcing_parameters, self.forcing_state,
                               float(np.prod(self.shape)), self.update_every])
 
+    def settle_forces(self) -> None:
+        """Clear whatever force the last step spent and left in the force field (settle_hooks)."""
+        for hook in self.settle_hooks:
+            hook()
+
     def turbulence_sums(self) -> dict[str, np.ndarray]:
         """Per-scene float64 sums over the current state, one pass on the device and a small read-back.
 
@@ -202,6 +211,7 @@ class Fluid:
         in a fully periodic box, strain_square_gradient <S:S> from fourth-order central differences of the velocity
         (kernels.forcing.strain_square_sums; NaN with walls). Leaves the velocity field filled.
         """
+        self.settle_forces()
         kernel = lbm.statistics_kernel(self.wall_axis, self.has_force_field, self.linear_forcing)
         self._statistics_sums.zero_()
         wp.launch(kernel, dim=self.launch_dim, device=self.device, block_dim=self._reduce_block,
@@ -261,6 +271,7 @@ class Fluid:
 
     def moments(self) -> None:
         """Fill density and velocity from the current populations (the state the next step collides)."""
+        self.settle_forces()
         wp.launch(self._moments, dim=self.launch_dim, device=self.device,
                   inputs=[self._buffers[0], self.force_field, self._body_force, self._wall_lower, self._wall_upper,
                           *self.shape, self.density, self.velocity])

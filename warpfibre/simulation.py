@@ -257,9 +257,7 @@ class Simulation:
         self._particle_state = None  # (graph replays change step_index, which retires the copy too)
         if self.spheres is not None:
             self.spheres.couple()  # IB forcing into the force field, hydrodynamic loads, rigid-body update
-        self.fluid.step()  # fused collide-stream with the total Guo force
-        if self.spheres is not None:
-            self.spheres.release()  # clear the IB force the fluid step has used
+        self.fluid.step()  # fused collide-stream with the total Guo force (the next couple() clears its IB part)
 
     def advance(self, steps: int) -> None:
         """Advance by a number of steps, projecting sound waves out of each turbulence scene every

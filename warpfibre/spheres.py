@@ -5,10 +5,13 @@ State on the device (S spheres, M markers; float64 for the particle dynamics, ME
     hydro_force, hydro_torque (S,) vec3d: the hydrodynamic load of the last step
     marker_direction (M,) vec3 unit vectors; marker_sphere (M,) int32; markers of sphere s are contiguous
 One call of `couple()` per step, before the fluid step, does (all launches, graph-capturable):
-    box origins -> pre-IB moments in the sphere boxes -> marker positions ->
-    N_s x (interpolate + force increment, spread) -> sphere loads (-sum F dV, torque) ->
-    internal fluid momentum (option b) -> rigid-body update.
-`release()` after the fluid step clears the force field over the boxes.
+    box origins, pre-IB moments in the sphere boxes, the last step's force cleared (kernels.ibm.box_moments) ->
+    N_s x (interpolate, force increment, spread: kernels.ibm.marker_iteration) -> per-sphere sums of the loads, the
+    coupling moments and the internal fluid momentum (kernels.ibm.sphere_sums) -> rigid-body update, implicit marker
+    correction and move (kernels.rigid.sphere_update; with fibres: loads, the particle sub-steps, then
+    kernels.rigid.fibre_correction): 3 + N_s launches for free spheres.
+The force field keeps the IB force of the last step until the next step clears it; `release()` clears it at once
+(Fluid.settle_forces calls it before the fluid's fields are read between steps).
 """
 
 from __future__ import annotations
@@ -111,13 +114,11 @@ class SphereSystem:
         self.marker_volume = array(np.full(m_count, p.marker_volume, np.float32), wp.float32)
         self.marker_position = wp.zeros(m_count, dtype=wp.vec3, device=device)
         self.marker_force = wp.zeros(m_count, dtype=wp.vec3, device=device)
-        self.marker_sums = wp.zeros(s_count * ibm.MARKER_SUMS, dtype=wp.float64, device=device)
+        self.sums = wp.zeros(s_count * ibm.SPHERE_SUMS, dtype=wp.float64, device=device)
         self.marker_increment = wp.zeros(m_count, dtype=wp.vec3, device=device)
         self.marker_density = wp.zeros(m_count, dtype=wp.float32, device=device)
         self.velocity_change = wp.zeros(s_count, dtype=wp.vec3d, device=device)
         self.angular_velocity_change = wp.zeros(s_count, dtype=wp.vec3d, device=device)
-        self.internal_linear = wp.zeros(s_count, dtype=wp.vec3d, device=device)
-        self.internal_angular = wp.zeros(s_count, dtype=wp.vec3d, device=device)
         self.internal_linear_previous = wp.zeros(s_count, dtype=wp.vec3d, device=device)
         self.internal_angular_previous = wp.zeros(s_count, dtype=wp.vec3d, device=device)
         self.use_internal = 1 if spec.internal_fluid == "integrate" else 0
@@ -136,14 +137,21 @@ class SphereSystem:
         self.width = ibm.box_width(p.marker_radius)
         w = self.width
         self.box_origin = wp.zeros(s_count, dtype=wp.vec3i, device=device)
+        self.cleared_origin = wp.zeros(s_count, dtype=wp.vec3i, device=device)  # the boxes holding IB force
+        # multi-direct iterations alternate between the force field and this one (kernels.ibm.marker_iteration)
+        self.aux_field = wp.zeros(fluid.force_field.shape if spec.iterations > 1 else (0, 0, 0), dtype=wp.vec3,
+                                  device=device)
         self.box_density = wp.zeros((s_count, w, w, w), dtype=wp.float32, device=device)
         self.box_velocity = wp.zeros((s_count, w, w, w), dtype=wp.vec3, device=device)
         self._box_moments = ibm.box_moments_kernel(fluid.wall_axis)
-        self._forcing = ibm.marker_forcing_kernel(spec.delta)
-        self._spread = ibm.spread_increment_kernel(spec.delta)
-        self._correction = ibm.implicit_correction_kernel(spec.delta)
-        # the marker stencil kernels run one block of lanes per marker: dim (M, lanes), block_dim = lanes
+        self._iteration = ibm.marker_iteration_kernel(spec.delta)
+        self._update = rigid.sphere_update_kernel(spec.delta)
+        self._fibre_correction = rigid.fibre_correction_kernel(spec.delta)
+        # the marker iterations run one block of lanes per marker: dim (M, lanes), block_dim = lanes; the sums
+        # blocks of lanes over each sphere's box and markers; the updates one block per sphere
         self._stencil_launch = ibm.stencil_launch(spec.delta, m_count, device)
+        self._sums_launch = ibm.sums_launch(s_count, w, p.marker_count, device)
+        self._update_launch = rigid.update_launch(s_count, device)
         self.box_dim = (s_count, w, w, w)
         self.fibres = fibres
         self.fibre_options = {"substeps": 1, "baumgarte": 0.2, "projection": True, **(fibre_options or {})}
@@ -163,13 +171,13 @@ class SphereSystem:
             self.effective_moment = wp.zeros(s_count, dtype=wp.vec3d, device=device)
         elif contacts is not None:
             raise ValueError("contacts act through the particle sub-steps: give the spheres a fibre structure")
-        if self.use_internal:  # start the internal-momentum history from the initial state
+        if self.use_internal:  # start the internal-momentum history from the initial state (no IB force yet)
             self._locate()
-            self._internal()
-            wp.copy(self.internal_linear_previous, self.internal_linear)
-            wp.copy(self.internal_angular_previous, self.internal_angular)
-            self.internal_linear.zero_()
-            self.internal_angular.zero_()
+            self._sum_loads()
+            linear, angular = self.internal_momentum()
+            self.internal_linear_previous.assign(linear)
+            self.internal_angular_previous.assign(angular)
+        fluid.settle_hooks.append(self.release)
 
     # -- one step ------------------------------------------------------------------------------------------------
     def _locate(self) -> None:
@@ -191,36 +199,26 @@ class SphereSystem:
                 *f.shape,
                 self.box_density,
                 self.box_velocity,
+                self.cleared_origin,
+                f.force_field,
+                self.aux_field,
+                self.sums,
             ],
         )
 
-    def _internal(self) -> None:
-        """Fluid momentum inside each sphere, accumulated into internal_linear / internal_angular (zero on entry)."""
-        wp.launch(
-            ibm.internal_momentum,
-            dim=ibm.internal_launch(self.count, self.width),
-            block_dim=ibm.INTERNAL_LANES,
-            device=self.device,
-            inputs=[
-                self.box_origin,
-                self.box_density,
-                self.box_velocity,
-                self.fluid.force_field,
-                self.position,
-                self.sphere_radius,
-                self.sphere_scene,
-                *self.fluid.shape,
-                self.internal_linear,
-                self.internal_angular,
-            ],
-        )
+    def _force_iteration(self, k: int) -> None:
+        """Multi-direct iteration k (0 .. iterations - 1) of this step: the last one writes the force field the fluid
+        step reads, the ones before alternate with the auxiliary field (kernels.ibm.marker_iteration_kernel)."""
+        force, aux = self.fluid.force_field, self.aux_field
+        write = force if (self.spec.iterations - 1 - k) % 2 == 0 else aux
+        self._iterate(int(k == 0), aux if write is force else force, write)
 
-    def _force_iteration(self, first: int) -> None:
-        """One multi-direct iteration at the markers (kernels.ibm.marker_forcing_kernel): this iteration's marker
-        increments, added to the marker forces; first = 1 places the markers and restarts the forces."""
+    def _iterate(self, first: int, read, write) -> None:
+        """One marker_iteration launch: interpolate with the force in `read`, spread into `write`; first = 1 places
+        the markers, restarts F_l and reads no force."""
         f = self.fluid
         wp.launch(
-            self._forcing,
+            self._iteration,
             **self._stencil_launch,
             inputs=[
                 first,
@@ -228,13 +226,15 @@ class SphereSystem:
                 self.marker_sphere,
                 self.marker_direction,
                 self.marker_radius,
+                self.marker_volume,
                 self.position,
                 self.velocity,
                 self.angular_velocity,
                 self.box_origin,
                 self.box_density,
                 self.box_velocity,
-                f.force_field,
+                read,
+                write,
                 self.sphere_scene,
                 *f.shape,
                 self.marker_force,
@@ -243,75 +243,104 @@ class SphereSystem:
             ],
         )
 
+    def _sum_loads(self) -> None:
+        """This step's per-sphere sums (kernels.ibm.sphere_sums) into self.sums, which _locate zeroed."""
+        f = self.fluid
+        wp.launch(ibm.sphere_sums, **self._sums_launch,
+                  inputs=[self.box_origin, self.box_density, self.box_velocity, f.force_field, self.position,
+                          self.sphere_radius, self.sphere_scene, *f.shape, self.use_internal, self.marker_position,
+                          self.marker_force, self.marker_volume, self.marker_density, self.marker_offset, self.sums])
+
+    def internal_momentum(self) -> tuple[np.ndarray, np.ndarray]:
+        """(S, 3) fluid momentum and angular momentum inside each sphere from the last sums (host copies)."""
+        sums = self.sums.numpy().reshape(self.count, ibm.SPHERE_SUMS)
+        return sums[:, 19:22].copy(), sums[:, 22:25].copy()
+
     def couple(self) -> None:
         """IB forcing into the fluid's force field, the hydrodynamic loads, and the rigid-body update."""
-        dev = self.device
         if self.count == 0:
             return
         self._locate()
-        for iteration in range(self.spec.iterations):
-            self._force_iteration(int(iteration == 0))
-            self._spread_increments()
-        if self.use_internal:
-            self._internal()
+        for k in range(self.spec.iterations):
+            self._force_iteration(k)
+        self._sum_loads()
         if self.fibres is not None:
             self._advance_fibres()
             return
+        f = self.fluid
         wp.launch(
-            rigid.update_sphere_velocities,
-            dim=self.count,
-            device=dev,
+            self._update,
+            **self._update_launch,
             inputs=[
-                *self._load_inputs(),
+                self.sums,
+                self.internal_linear_previous,
+                self.internal_angular_previous,
+                self.use_internal,
+                self.external_force,
+                self.translational_mass,
+                self.rotational_inertia,
                 self.translation_mode,
                 self.rotation_mode,
-                self.use_internal,
                 1.0,
+                self.marker_position,
+                self.marker_density,
+                self.marker_volume,
+                self.marker_offset,
+                self.sphere_scene,
+                self.box_origin,
+                *f.shape,
+                self.position,
+                self.orientation,
                 self.velocity,
                 self.angular_velocity,
                 self.velocity_change,
                 self.angular_velocity_change,
                 self.hydro_force,
                 self.hydro_torque,
+                self.marker_force,
+                f.force_field,
+                self.cleared_origin,
             ],
-        )
-        self._correct(self.position)  # before the move: the markers are at this step's positions
-        wp.launch(
-            rigid.move_spheres,
-            dim=self.count,
-            device=dev,
-            inputs=[self.velocity, self.angular_velocity, 1.0, self.position, self.orientation],
         )
 
     def _advance_fibres(self) -> None:
         """Particle sub-steps with the fibre joints (every sphere belongs to a fibre, free spheres to fibres of one)
         and the contacts, on the device or the host (warpfibre.particles), then the implicit IB correction."""
         dev = self.device
+        f = self.fluid
         wp.launch(
             rigid.sphere_loads_and_masses,
             dim=self.count,
             device=dev,
             inputs=[
-                *self._load_inputs(),
+                self.sums,
+                self.internal_linear_previous,
+                self.internal_angular_previous,
                 self.use_internal,
                 1.0,
+                self.external_force,
+                self.translational_mass,
+                self.rotational_inertia,
+                self.position,
+                self.velocity,
+                self.angular_velocity,
                 self.load_force,
                 self.load_torque,
                 self.effective_mass,
                 self.effective_inertia,
                 self.effective_moment,
+                self.position_old,
+                self.velocity_change,
+                self.angular_velocity_change,
             ],
         )
-        wp.copy(self.position_old, self.position)
-        wp.copy(self.velocity_change, self.velocity)
-        wp.copy(self.angular_velocity_change, self.angular_velocity)
         self.particles.advance(self.load_force, self.load_torque, self.effective_mass, self.effective_inertia,
                                self.effective_moment, self.position, self.velocity, self.angular_velocity,
                                self.orientation)
+        # the markers are where the spheres were at the start of the step
         wp.launch(
-            rigid.record_velocity_changes,
-            dim=self.count,
-            device=dev,
+            self._fibre_correction,
+            **self._update_launch,
             inputs=[
                 self.velocity,
                 self.angular_velocity,
@@ -323,33 +352,23 @@ class SphereSystem:
                 self.effective_mass,
                 self.effective_inertia,
                 self.effective_moment,
+                self.position_old,
+                self.marker_position,
+                self.marker_density,
+                self.marker_volume,
+                self.marker_offset,
+                self.sphere_scene,
+                self.box_origin,
+                *f.shape,
                 self.velocity_change,
                 self.angular_velocity_change,
                 self.hydro_force,
                 self.hydro_torque,
+                self.marker_force,
+                f.force_field,
+                self.cleared_origin,
             ],
         )
-        self._correct(self.position_old)  # the markers are where the spheres were at the start of the step
-
-    def _load_inputs(self) -> list:
-        """Sum this step's marker forces per sphere (kernels.ibm.marker_sums), and return the leading arguments of
-        the per-sphere load kernels (kernels.rigid.step_loads)."""
-        self.marker_sums.zero_()
-        wp.launch(ibm.marker_sums, dim=(self.count, ibm.MARKER_SUM_LANES), block_dim=ibm.MARKER_SUM_LANES,
-                  device=self.device, inputs=[self.marker_position, self.marker_force, self.marker_volume,
-                                              self.marker_density, self.marker_offset, self.position, self.marker_sums])
-        return [self.marker_sums, self.internal_linear, self.internal_angular, self.internal_linear_previous,
-                self.internal_angular_previous, self.external_force, self.translational_mass,
-                self.rotational_inertia]
-
-    def _correct(self, sphere_position) -> None:
-        """Marker increments that make the fluid follow the implicit part of the particle update (momentum balance);
-        sphere_position: the centres the markers were placed around this step."""
-        f = self.fluid
-        wp.launch(self._correction, **self._stencil_launch,
-                  inputs=[self.marker_position, self.marker_sphere, self.marker_density, self.marker_volume,
-                          sphere_position, self.sphere_scene, self.velocity_change, self.angular_velocity_change,
-                          *f.shape, self.marker_force, f.force_field])
 
     @property
     def device_fibres(self):
@@ -360,24 +379,9 @@ class SphereSystem:
         """Joint forces and torques of the last step (host solver: kept; device solver: read back)."""
         return self.particles.step_result()
 
-    def _spread_increments(self) -> None:
-        f = self.fluid
-        wp.launch(
-            self._spread,
-            **self._stencil_launch,
-            inputs=[
-                self.marker_position,
-                self.marker_sphere,
-                self.sphere_scene,
-                self.marker_increment,
-                self.marker_volume,
-                *f.shape,
-                f.force_field,
-            ],
-        )
-
     def release(self) -> None:
-        """Clear the IB force over the boxes of this step, after the fluid step has used it."""
+        """Clear the IB force over the boxes of the last step now (the next step's box_moments would): before the
+        fluid's fields are read between steps, so that they hold no spent IB force."""
         if self.count:
             wp.launch(
                 ibm.clear_boxes,

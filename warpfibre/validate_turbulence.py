@@ -113,7 +113,9 @@ def forced_turbulence(shape: int, radius_over_eta: float, reynolds_rms: float, r
 
 
 def turbulence_suite(device: str, quick: bool) -> list:
-    """The paper's turbulence (128^3, a/eta_K = 8.1, Re_rms = 25, a = 6, u' = 0.02) at 3 %, 5 %, 5 %; --quick: 32^3
+    """The paper's turbulence (128^3, a/eta_K = 8.1, Re_rms = 25, a = 6, u' = 0.02) at 3 %, 5 %, 5 %, averaged over
+    100 T_L (the component rms of one box wander over tens of T_L: over 30 T_L two runs differed by 3 % and 9 % in
+    isotropy, with a/eta and Re_rms within 1 %; 100 T_L is under a minute on a GPU); --quick: 32^3
     with its own targets of the same l / L = 0.17 (a/eta = 12.8, Re_rms = 29, u' = 0.025, k_max eta = 1.5) at 5 %,
     5 %, 12 % (a 32^3 box holds few large eddies: over 40 T_L its component rms still differ by about 10 %), on the
     CPU in about a minute."""
@@ -121,7 +123,7 @@ def turbulence_suite(device: str, quick: bool) -> list:
         return [(forced_turbulence, dict(shape=32, radius_over_eta=12.8, reynolds_rms=29.0, rms_velocity=0.025,
                                                          average=40.0, tolerances=(0.05, 0.05, 0.12)))]
     return [(forced_turbulence, dict(shape=128, radius_over_eta=8.1, reynolds_rms=25.0, rms_velocity=0.02,
-                                     average=30.0))]
+                                     average=100.0))]
 
 
 def plot_turbulence(results: list[CaseResult], folder) -> list[str]:
