@@ -4,12 +4,12 @@ spreading with atomics, the per-sphere loads and the fluid momentum inside each 
 Both delta kernels satisfy sum_j phi(r - j) = 1 and sum_j (r - j) phi(r - j) = 0 for any shift r, so the
 total force and, to leading order, the torque are the same on the Eulerian and Lagrangian sides.
 interpolate_kernel / spread_kernel work on a plain node field; they are the stencil references the tests
-check against NumPy, while a step uses the box-based kernels.
+check against NumPy, while a step uses the marker-block kernels below.
 
-One step's IB launches (SphereSystem.couple): box_moments (which also clears the last step's force), one
-marker_iteration per multi-direct iteration (interpolation, forcing and spreading fused), sphere_sums (loads,
-coupling moments, internal momentum), then the per-sphere update with its implicit marker correction
-(kernels.rigid): 3 + iterations launches, all capturable.
+One step's IB launches (SphereSystem.couple): one marker_iteration per multi-direct iteration (interpolation,
+forcing and spreading fused; the first also gathers the markers' stencil moments and clears the last step's
+force), sphere_sums (loads, coupling moments, internal momentum), then the per-sphere update with its implicit
+marker correction (kernels.rigid): 2 + iterations launches for an even number of iterations, all capturable.
 """
 
 import functools
@@ -160,13 +160,10 @@ def spread_kernel(kernel: str = "roma"):
 
 
 # ---------------------------------------------------------------------------------------------------------------
-# Multi-direct forcing over sphere boxes (METHOD.md §2.2, §2.6).
+# Sphere boxes (METHOD.md §2.6).
 #
 # Each sphere owns a cubic box of `width` nodes around it that holds every node its markers' stencils
-# touch and every node inside it. Once per step the pre-IB moments are computed in the boxes only
-# (from the streamed populations, so no full-field pass), the marker loop reads them plus the IB force
-# accumulated so far in the global force field (u = u0 + f_IB / 2 rho), and after the fluid step the
-# boxes' force-field nodes are cleared again.
+# touch and every node inside it: sphere_sums walks it for the fluid momentum inside the sphere.
 
 
 def box_half_width(marker_radius: float) -> int:
@@ -189,78 +186,6 @@ def box_origin_of(p: wp.vec3d, half_width: int):
     return wp.vec3i(
         int(wp.floor(p[0])) - half_width, int(wp.floor(p[1])) - half_width, int(wp.floor(p[2])) - half_width
     )
-
-
-@functools.cache
-def box_moments_kernel(wall_axis: int):
-    """Pre-IB density and velocity at every node of every sphere box (streamed populations, body force shift); the
-    last step's IB force cleared over the last step's boxes; this step's per-sphere sums zeroed.
-
-    Kernel arguments:
-        populations: (Q, B*nx, ny, nz) current post-collision buffer.
-        sphere_position: (S,) vec3d; half_width: box_half_width; sphere_scene: (S,) int32.
-        box_origin: (S,) vec3i output, the box of this step (read by the marker, sum and update kernels).
-        body_force, wall_lower, wall_upper: (B,) vec3 per scene.
-        nx, ny, nz: nodes of one scene.
-        box_density: (S, W, W, W) float32; box_velocity: (S, W, W, W) vec3 outputs.
-        cleared_origin: (S,) vec3i, the boxes of the last step (written by the update kernels of kernels.rigid).
-        force_field, aux_field: (B*nx, ny, nz) vec3, zeroed over those boxes (aux_field may be empty: one iteration).
-        sums: (S * SPHERE_SUMS,) float64, zeroed (sphere_sums accumulates into it).
-    Launch dim: (S, W, W, W).
-    The force field is cleared here, at the start of the next step, not by a launch of its own after the fluid step
-    (one launch less per step); whoever reads the force field between steps (moments, statistics) clears it first
-    (SphereSystem.release, through Fluid.settle_forces).
-    """
-    from .lattice import node_moments
-    from .lbm import make_gather
-
-    gather = make_gather(wall_axis)
-
-    @wp.kernel(enable_backward=False, module="unique")
-    def box_moments(
-        populations: wp.array4d(dtype=wp.float32),
-        sphere_position: wp.array(dtype=wp.vec3d),
-        half_width: int,
-        sphere_scene: wp.array(dtype=wp.int32),
-        box_origin: wp.array(dtype=wp.vec3i),
-        body_force: wp.array(dtype=wp.vec3),
-        wall_lower: wp.array(dtype=wp.vec3),
-        wall_upper: wp.array(dtype=wp.vec3),
-        nx: int,
-        ny: int,
-        nz: int,
-        box_density: wp.array4d(dtype=wp.float32),
-        box_velocity: wp.array4d(dtype=wp.vec3),
-        cleared_origin: wp.array(dtype=wp.vec3i),
-        force_field: wp.array3d(dtype=wp.vec3),
-        aux_field: wp.array3d(dtype=wp.vec3),
-        sums: wp.array(dtype=wp.float64),
-    ):
-        s, i, j, k = wp.tid()
-        b = sphere_scene[s]
-        old = cleared_origin[s]
-        xo = b * nx + wrap_index(old[0] + i, nx)
-        yo = wrap_index(old[1] + j, ny)
-        zo = wrap_index(old[2] + k, nz)
-        force_field[xo, yo, zo] = wp.vec3(0.0)
-        if aux_field.shape[0] > 0:
-            aux_field[xo, yo, zo] = wp.vec3(0.0)
-        width = box_density.shape[1]
-        n = (i * width + j) * width + k
-        if n < SPHERE_SUMS:
-            sums[s * SPHERE_SUMS + n] = wp.float64(0.0)
-        o = box_origin_of(sphere_position[s], half_width)
-        if n == 0:
-            box_origin[s] = o
-        x = wrap_index(o[0] + i, nx)
-        y = wrap_index(o[1] + j, ny)
-        z = wrap_index(o[2] + k, nz)
-        g = gather(populations, b, x, y, z, nx, ny, nz, wall_lower[b], wall_upper[b])
-        drho, u = node_moments(g, body_force[b])
-        box_density[s, i, j, k] = 1.0 + drho
-        box_velocity[s, i, j, k] = u
-
-    return box_moments
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -380,8 +305,35 @@ def make_stencil_spread(kernel: str):
     return spread_stencil
 
 
+def make_stencil_point(kernel: str):
+    """stencil_point(p, n, nx, ny, nz) -> (wrapped node, w): node n of the stencil of p (k fastest), periodically
+    wrapped into one scene, and its weight, from the same 1D deltas as _make_stencil's (bit for bit), for loops that
+    take (marker, node) pairs one at a time."""
+    delta = _delta_for(kernel)
+    width = stencil_width(kernel)
+
+    @wp.func
+    def axis_node(x: float, i: int, n: int):
+        fx = wp.floor(x)
+        first = int(fx) - 1
+        if wp.static(width == 3):
+            first = first + wp.where(x - fx >= 0.5, 1, 0)
+        node = first + i
+        wrapped = wp.where(node < 0, node + n, wp.where(node >= n, node - n, node))
+        return wrapped, delta(float(node) - x)
+
+    @wp.func
+    def stencil_point(p: wp.vec3, n: int, nx: int, ny: int, nz: int):
+        x, wx = axis_node(p[0], n / wp.static(width * width), nx)
+        y, wy = axis_node(p[1], (n / wp.static(width)) % wp.static(width), ny)
+        z, wz = axis_node(p[2], n % wp.static(width), nz)
+        return wp.vec3i(x, y, z), wx * wy * wz
+
+    return stencil_point
+
+
 @functools.cache
-def marker_iteration_kernel(kernel: str = "roma"):
+def marker_iteration_kernel(kernel: str = "roma", wall_axis: int = -1):
     """One multi-direct iteration at the markers, interpolation, forcing and spreading in one launch:
     u = u0 + f_IB/(2 rho) at X_l, dF_l = 2 rho_l (U_d - U_l), F_l += dF_l, and dF_l spread.
 
@@ -392,42 +344,66 @@ def marker_iteration_kernel(kernel: str = "roma"):
     iteration K the force field holds the whole forcing. One launch per iteration, where interpolation and
     spreading were two.
 
+    The first iteration of a step also does what separate launches did before it:
+    - each lane gathers the streamed populations of its stencil node and keeps the pre-IB moments (u0, rho) in
+      stencil_moments for the later iterations (no pass over sphere boxes);
+    - with clear_old = 1 it zeroes clear_field over the marker's stencil of the last step, where the last step's
+      IB force lies (the fluid step has spent it; the first iteration of an even K writes the auxiliary field,
+      so nothing else touches the force field in this launch);
+    - the block of each sphere's first marker zeroes that sphere's sums (kernels.ibm.sphere_sums adds into them).
+
     Kernel arguments:
-        first: 1 on the first iteration of a step: place the markers, X_l = x_p + R_L n_l, start F_l at zero, read no
-            field (no IB force yet).
+        first: 1 on the first iteration of a step: start F_l at zero, gather the moments, read no field (no IB force
+            yet). place: with first, place the markers, X_l = x_p + R_L n_l (0: keep the given ones, for tests).
+            clear_old: see above (first iteration only).
+        populations: (Q, B*nx, ny, nz) current post-collision buffer; body_force, wall_lower, wall_upper: (B,) vec3.
         marker_position: (M,) vec3 unwrapped (written when first); marker_sphere: (M,) int32.
-        marker_direction: (M,) vec3 unit vectors n_l; marker_radius: (S,) float32 R_L; marker_volume: (M,) float32.
+        marker_direction: (M,) vec3 unit vectors n_l; marker_radius: (S,) float32 R_L; marker_volume: (M,) float32;
+        marker_offset: (S + 1,) int32, the markers of sphere s are marker_offset[s] .. marker_offset[s+1]-1.
         sphere_position, sphere_velocity, sphere_angular_velocity: (S,) vec3d.
-        box_origin: (S,) vec3i; box_density, box_velocity: (S, W, W, W) pre-IB moments.
+        stencil_moments: (M, stencil nodes) vec4 (u0, rho), written when first, read otherwise.
         read_field: (B*nx, ny, nz) vec3, the IB force of all iterations before this one (unused when first).
         write_field: (B*nx, ny, nz) vec3, receives dF_l of the last iteration and of this one, times dV_l.
+        clear_field: the force field (zeroed over the old stencils when clear_old).
+        sums: (S * SPHERE_SUMS,) float64, zeroed when first.
         sphere_scene: (S,) int32; nx, ny, nz: nodes of one scene.
         marker_force: (M,) vec3 accumulated marker force density F_l.
         marker_increment: (M,) vec3 this iteration's dF_l (the next iteration spreads it again).
         marker_density: (M,) float32 interpolated density rho_l (for the implicit particle update).
     Launch: stencil_launch(kernel, M, device), dim (M, lanes) with block_dim = lanes: the lanes of marker m's block
-    each interpolate their stencil nodes, a tile reduction adds (rho u, rho) over the block (every lane holds the
-    sum, on the CPU's width-1 blocks too), every lane spreads its nodes and lane 0 writes the marker's outputs.
+    each take stencil nodes, a tile reduction adds (rho u, rho) over the block (every lane holds the sum, on the
+    CPU's width-1 blocks too), every lane spreads its nodes and lane 0 writes the marker's outputs.
     """
+    from .lattice import node_moments
+    from .lbm import make_gather
+
+    gather = make_gather(wall_axis)
     stencil_start, stencil_node = _make_stencil(kernel)
     points = stencil_width(kernel) ** 3
 
     @wp.kernel(enable_backward=False, module="unique")
     def marker_iteration(
         first: int,
+        place: int,
+        clear_old: int,
+        populations: wp.array4d(dtype=wp.float32),
+        body_force: wp.array(dtype=wp.vec3),
+        wall_lower: wp.array(dtype=wp.vec3),
+        wall_upper: wp.array(dtype=wp.vec3),
         marker_position: wp.array(dtype=wp.vec3),
         marker_sphere: wp.array(dtype=wp.int32),
         marker_direction: wp.array(dtype=wp.vec3),
         marker_radius: wp.array(dtype=wp.float32),
         marker_volume: wp.array(dtype=wp.float32),
+        marker_offset: wp.array(dtype=wp.int32),
         sphere_position: wp.array(dtype=wp.vec3d),
         sphere_velocity: wp.array(dtype=wp.vec3d),
         sphere_angular_velocity: wp.array(dtype=wp.vec3d),
-        box_origin: wp.array(dtype=wp.vec3i),
-        box_density: wp.array4d(dtype=wp.float32),
-        box_velocity: wp.array4d(dtype=wp.vec3),
+        stencil_moments: wp.array2d(dtype=wp.vec4),
         read_field: wp.array3d(dtype=wp.vec3),
         write_field: wp.array3d(dtype=wp.vec3),
+        clear_field: wp.array3d(dtype=wp.vec3),
+        sums: wp.array(dtype=wp.float64),
         sphere_scene: wp.array(dtype=wp.int32),
         nx: int,
         ny: int,
@@ -439,24 +415,40 @@ def marker_iteration_kernel(kernel: str = "roma"):
         m, lane = wp.tid()
         s = marker_sphere[m]
         c = sphere_position[s]
-        p = wp.vec3()
+        b = sphere_scene[s]
+        base = b * nx
+        p = marker_position[m]  # the last step's (or, with place = 0, the given) position
         if first == 1:
-            p = wp.vec3(float(c[0]), float(c[1]), float(c[2])) + marker_radius[s] * marker_direction[m]
-        else:
-            p = marker_position[m]
-        o = box_origin[s]
-        base = sphere_scene[s] * nx
+            if clear_old == 1:
+                start, wrapped, wx, wy, wz = stencil_start(p, nx, ny, nz)
+                n = lane
+                while n < wp.static(points):
+                    node, x, w = stencil_node(start, wrapped, wx, wy, wz, n, nx, ny, nz)
+                    clear_field[base + x[0], x[1], x[2]] = wp.vec3(0.0)
+                    n += wp.block_dim()
+            if place == 1:
+                p = wp.vec3(float(c[0]), float(c[1]), float(c[2])) + marker_radius[s] * marker_direction[m]
+            if m == marker_offset[s]:
+                n = lane
+                while n < SPHERE_SUMS:
+                    sums[s * SPHERE_SUMS + n] = wp.float64(0.0)
+                    n += wp.block_dim()
         start, wrapped, wx, wy, wz = stencil_start(p, nx, ny, nz)
         partial = wp.vec4(0.0)  # (sum w u, sum w rho) of this lane's nodes
         n = lane
         while n < wp.static(points):
             node, x, w = stencil_node(start, wrapped, wx, wy, wz, n, nx, ny, nz)
+            moments = wp.vec4()
+            if first == 1:
+                g = gather(populations, b, x[0], x[1], x[2], nx, ny, nz, wall_lower[b], wall_upper[b])
+                drho, u0 = node_moments(g, body_force[b])
+                moments = wp.vec4(u0[0], u0[1], u0[2], 1.0 + drho)
+                stencil_moments[m, n] = moments
+            else:
+                moments = stencil_moments[m, n]
             if w > 0.0:
-                li = node[0] - o[0]
-                lj = node[1] - o[1]
-                lk = node[2] - o[2]
-                r = box_density[s, li, lj, lk]
-                v = box_velocity[s, li, lj, lk]
+                r = moments[3]
+                v = wp.vec3(moments[0], moments[1], moments[2])
                 if first == 0:
                     v = v + read_field[base + x[0], x[1], x[2]] / (2.0 * r)
                 v = w * v
@@ -478,7 +470,7 @@ def marker_iteration_kernel(kernel: str = "roma"):
         rho = total[3]
         increment = 2.0 * rho * (ud - u)
         if lane == 0:
-            if first == 1:
+            if place == 1:
                 marker_position[m] = p
             marker_force[m] = accumulated + increment
             marker_increment[m] = increment
@@ -492,6 +484,30 @@ def marker_iteration_kernel(kernel: str = "roma"):
             n += wp.block_dim()
 
     return marker_iteration
+
+
+@functools.cache
+def clear_stencils_kernel(kernel: str = "roma"):
+    """Zero a field over every marker's stencil at marker_position (where the last step spread its IB force).
+    Arguments: marker_position (M,) vec3, marker_sphere (M,) int32, sphere_scene (S,) int32, nx, ny, nz, field.
+    Launch: stencil_launch(kernel, M, device)."""
+    stencil_start, stencil_node = _make_stencil(kernel)
+    points = stencil_width(kernel) ** 3
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def clear_stencils(marker_position: wp.array(dtype=wp.vec3), marker_sphere: wp.array(dtype=wp.int32),
+                       sphere_scene: wp.array(dtype=wp.int32), nx: int, ny: int, nz: int,
+                       field: wp.array3d(dtype=wp.vec3)):
+        m, lane = wp.tid()
+        base = sphere_scene[marker_sphere[m]] * nx
+        start, wrapped, wx, wy, wz = stencil_start(marker_position[m], nx, ny, nz)
+        n = lane
+        while n < wp.static(points):
+            node, x, w = stencil_node(start, wrapped, wx, wy, wz, n, nx, ny, nz)
+            field[base + x[0], x[1], x[2]] = wp.vec3(0.0)
+            n += wp.block_dim()
+
+    return clear_stencils
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -545,76 +561,102 @@ def solid_fraction(cell: wp.vec3d, centre: wp.vec3d, radius: wp.float64):
     return fraction
 
 
-@wp.kernel(enable_backward=False)
-def sphere_sums(
-    box_origin: wp.array(dtype=wp.vec3i),
-    box_density: wp.array4d(dtype=wp.float32),
-    box_velocity: wp.array4d(dtype=wp.vec3),
-    force_field: wp.array3d(dtype=wp.vec3),
-    sphere_position: wp.array(dtype=wp.vec3d),
-    sphere_radius: wp.array(dtype=wp.float64),
-    sphere_scene: wp.array(dtype=wp.int32),
-    nx: int,
-    ny: int,
-    nz: int,
-    use_internal: int,
-    marker_position: wp.array(dtype=wp.vec3),
-    marker_force: wp.array(dtype=wp.vec3),
-    marker_volume: wp.array(dtype=wp.float32),
-    marker_density: wp.array(dtype=wp.float32),
-    marker_offset: wp.array(dtype=wp.int32),
-    sums: wp.array(dtype=wp.float64),
-):
-    """The SPHERE_SUMS values of each sphere, in float64 (added to sums, which kernels.ibm.box_moments zeroed).
+@functools.cache
+def sphere_sums_kernel(wall_axis: int = -1):
+    """The SPHERE_SUMS values of each sphere, in float64 (added to sums, which the first marker_iteration zeroed).
 
     Thread `item` of sphere s adds marker marker_offset[s] + item (its reaction -F_l dV_l, its torque and its share
     of the coupling moments m_c = sum 2 rho_l dV_l, s_c = sum 2 rho_l dV_l r_l, J_c = sum 2 rho_l dV_l
-    (|r_l|^2 1 - r_l r_l^T) of the implicit particle update, kernels.rigid) and, with use_internal = 1, box node
-    `item` (alpha rho u and alpha r x rho u with the IB-corrected u = u0 + f_IB/(2 rho), METHOD.md §2.6 (b)); each
-    block adds its lanes (a tile reduction) with one atomic per value: per-thread atomics onto one sphere's numbers
-    serialise on a GPU. Launch: sums_launch(S, W, markers per sphere, device).
+    (|r_l|^2 1 - r_l r_l^T) of the implicit particle update, kernels.rigid) and, with use_internal = 1, node `item`
+    of the sphere's box: alpha rho u and alpha r x rho u with the IB-corrected u = u0 + f_IB/(2 rho) from the
+    streamed populations (METHOD.md §2.6 (b)). It also zeroes aux_field over the box (the iterations are done with
+    it). Each block adds its lanes (a tile reduction) with one atomic per value: per-thread atomics onto one
+    sphere's numbers serialise on a GPU.
+
+    Kernel arguments: populations (Q, B*nx, ny, nz); body_force, wall_lower, wall_upper (B,) vec3; force_field
+    (B*nx, ny, nz) vec3 (this step's IB force, complete); aux_field (same, or empty); sphere_position (S,) vec3d;
+    sphere_radius (S,) float64; sphere_scene (S,) int32; half_width, width: the box (box_half_width, box_width);
+    nx, ny, nz; use_internal; marker_position (M,) vec3, marker_force (M,) vec3, marker_volume, marker_density (M,)
+    float32, marker_offset (S + 1,) int32; sums (S * SPHERE_SUMS,) float64.
+    Launch: sums_launch(S, width, markers per sphere, device).
     """
-    s, block, lane = wp.tid()
-    item = block * wp.block_dim() + lane
-    centre = sphere_position[s]
-    acc = vec25d()
-    m = marker_offset[s] + item
-    if m < marker_offset[s + 1]:
-        fv = marker_force[m] * marker_volume[m]
-        f = wp.vec3d(wp.float64(fv[0]), wp.float64(fv[1]), wp.float64(fv[2]))
-        p = marker_position[m]
-        arm = wp.vec3d(wp.float64(p[0]), wp.float64(p[1]), wp.float64(p[2])) - centre
-        t = wp.cross(arm, f)
-        weight = wp.float64(2.0) * wp.float64(marker_density[m]) * wp.float64(marker_volume[m])
-        inertia = weight * (wp.dot(arm, arm) * wp.identity(n=3, dtype=wp.float64) - wp.outer(arm, arm))
-        for i in range(3):
-            acc[i] = -f[i]
-            acc[3 + i] = -t[i]
-            acc[7 + i] = weight * arm[i]
-            for j in range(3):
-                acc[10 + 3 * i + j] = inertia[i, j]
-        acc[6] = weight
-    width = box_density.shape[1]
-    if use_internal == 1 and item < width * width * width:
-        i = item / (width * width)
-        j = (item / width) % width
-        k = item % width
-        o = box_origin[s]
-        cell = wp.vec3d(wp.float64(o[0] + i), wp.float64(o[1] + j), wp.float64(o[2] + k))
-        alpha = solid_fraction(cell, centre, sphere_radius[s])
-        if alpha > wp.float64(0.0):
-            r = box_density[s, i, j, k]
-            ib = force_field[
-                sphere_scene[s] * nx + wrap_index(o[0] + i, nx), wrap_index(o[1] + j, ny), wrap_index(o[2] + k, nz)
-            ]
-            mom = r * box_velocity[s, i, j, k] + 0.5 * ib
-            linear = alpha * wp.vec3d(wp.float64(mom[0]), wp.float64(mom[1]), wp.float64(mom[2]))
-            angular = wp.cross(cell - centre, linear)
-            for a in range(3):
-                acc[19 + a] = linear[a]
-                acc[22 + a] = angular[a]
-    total = wp.tile_sum(wp.tile(acc), axis=1)
-    wp.tile_atomic_add(sums, total, s * SPHERE_SUMS)
+    from .lattice import node_moments
+    from .lbm import make_gather
+
+    gather = make_gather(wall_axis)
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def sphere_sums(
+        populations: wp.array4d(dtype=wp.float32),
+        body_force: wp.array(dtype=wp.vec3),
+        wall_lower: wp.array(dtype=wp.vec3),
+        wall_upper: wp.array(dtype=wp.vec3),
+        force_field: wp.array3d(dtype=wp.vec3),
+        aux_field: wp.array3d(dtype=wp.vec3),
+        sphere_position: wp.array(dtype=wp.vec3d),
+        sphere_radius: wp.array(dtype=wp.float64),
+        sphere_scene: wp.array(dtype=wp.int32),
+        half_width: int,
+        width: int,
+        nx: int,
+        ny: int,
+        nz: int,
+        use_internal: int,
+        marker_position: wp.array(dtype=wp.vec3),
+        marker_force: wp.array(dtype=wp.vec3),
+        marker_volume: wp.array(dtype=wp.float32),
+        marker_density: wp.array(dtype=wp.float32),
+        marker_offset: wp.array(dtype=wp.int32),
+        sums: wp.array(dtype=wp.float64),
+    ):
+        s, block, lane = wp.tid()
+        item = block * wp.block_dim() + lane
+        centre = sphere_position[s]
+        acc = vec25d()
+        m = marker_offset[s] + item
+        if m < marker_offset[s + 1]:
+            fv = marker_force[m] * marker_volume[m]
+            f = wp.vec3d(wp.float64(fv[0]), wp.float64(fv[1]), wp.float64(fv[2]))
+            p = marker_position[m]
+            arm = wp.vec3d(wp.float64(p[0]), wp.float64(p[1]), wp.float64(p[2])) - centre
+            t = wp.cross(arm, f)
+            weight = wp.float64(2.0) * wp.float64(marker_density[m]) * wp.float64(marker_volume[m])
+            inertia = weight * (wp.dot(arm, arm) * wp.identity(n=3, dtype=wp.float64) - wp.outer(arm, arm))
+            for i in range(3):
+                acc[i] = -f[i]
+                acc[3 + i] = -t[i]
+                acc[7 + i] = weight * arm[i]
+                for j in range(3):
+                    acc[10 + 3 * i + j] = inertia[i, j]
+            acc[6] = weight
+        if item < width * width * width:
+            b = sphere_scene[s]
+            o = box_origin_of(centre, half_width)
+            i = item / (width * width)
+            j = (item / width) % width
+            k = item % width
+            x = wrap_index(o[0] + i, nx)
+            y = wrap_index(o[1] + j, ny)
+            z = wrap_index(o[2] + k, nz)
+            if aux_field.shape[0] > 0:
+                aux_field[b * nx + x, y, z] = wp.vec3(0.0)
+            if use_internal == 1:
+                cell = wp.vec3d(wp.float64(o[0] + i), wp.float64(o[1] + j), wp.float64(o[2] + k))
+                alpha = solid_fraction(cell, centre, sphere_radius[s])
+                if alpha > wp.float64(0.0):
+                    g = gather(populations, b, x, y, z, nx, ny, nz, wall_lower[b], wall_upper[b])
+                    drho, u0 = node_moments(g, body_force[b])
+                    ib = force_field[b * nx + x, y, z]
+                    mom = (1.0 + drho) * u0 + 0.5 * ib
+                    linear = alpha * wp.vec3d(wp.float64(mom[0]), wp.float64(mom[1]), wp.float64(mom[2]))
+                    angular = wp.cross(cell - centre, linear)
+                    for a in range(3):
+                        acc[19 + a] = linear[a]
+                        acc[22 + a] = angular[a]
+        total = wp.tile_sum(wp.tile(acc), axis=1)
+        wp.tile_atomic_add(sums, total, s * SPHERE_SUMS)
+
+    return sphere_sums
 
 
 @wp.func
@@ -634,19 +676,3 @@ def internal_momentum(s: int, sums: wp.array(dtype=wp.float64)):
     """The fluid momentum and angular momentum inside sphere s this step, from sphere_sums."""
     o = s * SPHERE_SUMS
     return wp.vec3d(sums[o + 19], sums[o + 20], sums[o + 21]), wp.vec3d(sums[o + 22], sums[o + 23], sums[o + 24])
-
-
-@wp.kernel(enable_backward=False)
-def clear_boxes(
-    box_origin: wp.array(dtype=wp.vec3i),
-    sphere_scene: wp.array(dtype=wp.int32),
-    nx: int,
-    ny: int,
-    nz: int,
-    force_field: wp.array3d(dtype=wp.vec3),
-):
-    """Zero the force field over every sphere box (after the fluid step consumed it). Launch dim: (S, W, W, W)."""
-    s, i, j, k = wp.tid()
-    o = box_origin[s]
-    xg = sphere_scene[s] * nx + wrap_index(o[0] + i, nx)
-    force_field[xg, wrap_index(o[1] + j, ny), wrap_index(o[2] + k, nz)] = wp.vec3(0.0)

@@ -29,7 +29,7 @@ from . import ibm
 from .ibm import internal_momentum, sphere_loads
 
 #: Threads per sphere of the update kernels on a GPU (one block each); 1 on the CPU (blocks of width 1).
-UPDATE_LANES = 128
+UPDATE_LANES = 256
 
 
 def update_launch(spheres: int, device) -> dict:
@@ -88,9 +88,11 @@ def step_loads(
 
 @functools.cache
 def _make_correction(kernel: str):
-    """correct_markers(s, lane, du, dw, centre, ...): this lane's markers of sphere s (every block_dim-th) get
-    dF_l = 2 rho_l (dU + dOmega x r_l), added to F_l and spread over their whole stencil into force_field."""
-    spread = ibm.make_stencil_spread(kernel)
+    """correct_markers(s, lane, du, dw, centre, ...): this lane's (marker, stencil node) pairs of sphere s (every
+    block_dim-th, so the block's atomics are spread evenly over its lanes) get dF_l = 2 rho_l (dU + dOmega x r_l)
+    spread into force_field; the lane holding a marker's node 0 adds dF_l to F_l."""
+    point = ibm.make_stencil_point(kernel)
+    points = ibm.stencil_width(kernel) ** 3
 
     @wp.func
     def correct_markers(
@@ -110,15 +112,23 @@ def _make_correction(kernel: str):
         marker_force: wp.array(dtype=wp.vec3),
         force_field: wp.array3d(dtype=wp.vec3),
     ):
-        m = marker_offset[s] + lane
-        while m < marker_offset[s + 1]:
+        first = marker_offset[s]
+        pairs = (marker_offset[s + 1] - first) * wp.static(points)
+        n = lane
+        while n < pairs:
+            m = first + n / wp.static(points)
+            node = n % wp.static(points)
             p = marker_position[m]
             arm = wp.vec3d(wp.float64(p[0]), wp.float64(p[1]), wp.float64(p[2])) - centre
             d = du + wp.cross(dw, arm)
             increment = 2.0 * marker_density[m] * wp.vec3(float(d[0]), float(d[1]), float(d[2]))
-            marker_force[m] = marker_force[m] + increment
-            spread(p, increment * marker_volume[m], 0, 1, base, nx, ny, nz, force_field)
-            m += wp.block_dim()
+            if node == 0:
+                marker_force[m] = marker_force[m] + increment
+            x, w = point(p, node, nx, ny, nz)
+            if w > 0.0:
+                f = increment * marker_volume[m]
+                wp.atomic_add(force_field, base + x[0], x[1], x[2], w * f)
+            n += wp.block_dim()
 
     return correct_markers
 
@@ -131,8 +141,7 @@ def sphere_update_kernel(kernel: str = "roma"):
     the fluid momentum inside the sphere, with the true masses; with 0 (rigid-body approximation (a)) that term is
     left out and the masses must be the effective (rho_p - rho_f) V and (1 - rho_f/rho_p) I. Records the velocity
     changes and the step's hydrodynamic load, its implicit part included, keeps this step's internal momenta as
-    the previous ones, then x += dt U, q <- exp(dt Omega / 2) (x) q, and this step's box as the one the next
-    step's box_moments clears. Launch: update_launch(S, device).
+    the previous ones, then x += dt U, q <- exp(dt Omega / 2) (x) q. Launch: update_launch(S, device).
     """
     correct_markers = _make_correction(kernel)
 
@@ -153,7 +162,6 @@ def sphere_update_kernel(kernel: str = "roma"):
         marker_volume: wp.array(dtype=wp.float32),
         marker_offset: wp.array(dtype=wp.int32),
         sphere_scene: wp.array(dtype=wp.int32),
-        box_origin: wp.array(dtype=wp.vec3i),
         nx: int,
         ny: int,
         nz: int,
@@ -167,7 +175,6 @@ def sphere_update_kernel(kernel: str = "roma"):
         hydro_torque: wp.array(dtype=wp.vec3d),
         marker_force: wp.array(dtype=wp.vec3),
         force_field: wp.array3d(dtype=wp.vec3),
-        cleared_origin: wp.array(dtype=wp.vec3i),
     ):
         s, lane = wp.tid()
         force, torque, coupling_mass, coupling_moment, coupling_inertia, linear, angular = step_loads(
@@ -197,7 +204,6 @@ def sphere_update_kernel(kernel: str = "roma"):
             w = zero
         centre = position[s]
         q = orientation[s]
-        box = box_origin[s]
         correct_markers(s, lane, du, dw, centre, marker_position, marker_density, marker_volume, marker_offset,
                         sphere_scene[s] * nx, nx, ny, nz, marker_force, force_field)
         done = wp.tile_sum(wp.tile(1))[0]  # a block barrier: every lane has read the old state
@@ -220,8 +226,6 @@ def sphere_update_kernel(kernel: str = "roma"):
                 internal_angular_previous[s] = angular
             position[s] = centre + dt * v
             orientation[s] = rotate_quaternion(q, w, dt)
-            cleared_origin[s] = box
-
     return sphere_update
 
 
@@ -293,7 +297,6 @@ def fibre_correction_kernel(kernel: str = "roma"):
         marker_volume: wp.array(dtype=wp.float32),
         marker_offset: wp.array(dtype=wp.int32),
         sphere_scene: wp.array(dtype=wp.int32),
-        box_origin: wp.array(dtype=wp.vec3i),
         nx: int,
         ny: int,
         nz: int,
@@ -303,12 +306,10 @@ def fibre_correction_kernel(kernel: str = "roma"):
         hydro_torque: wp.array(dtype=wp.vec3d),
         marker_force: wp.array(dtype=wp.vec3),
         force_field: wp.array3d(dtype=wp.vec3),
-        cleared_origin: wp.array(dtype=wp.vec3i),
     ):
         s, lane = wp.tid()
         du = velocity[s] - velocity_change[s]
         dw = angular_velocity[s] - angular_velocity_change[s]
-        box = box_origin[s]
         correct_markers(s, lane, du, dw, position_old[s], marker_position, marker_density, marker_volume,
                         marker_offset, sphere_scene[s] * nx, nx, ny, nz, marker_force, force_field)
         done = wp.tile_sum(wp.tile(1))[0]  # a block barrier: every lane has read the old velocities
@@ -320,6 +321,5 @@ def fibre_correction_kernel(kernel: str = "roma"):
             hydro_force[s] = (load_force[s] - external_force[s] - (effective_mass[s] - translational_mass[s]) * du
                               + wp.cross(moment, dw))
             hydro_torque[s] = load_torque[s] - wp.cross(moment, du) - coupling_inertia * dw
-            cleared_origin[s] = box
 
     return fibre_correction

@@ -1,5 +1,6 @@
-"""The production immersed-boundary kernels (sphere boxes, multi-direct forcing, spreading, internal momentum)
-against a float64 NumPy evaluation of the same formulas (METHOD.md §2.2, §2.6)."""
+"""The production immersed-boundary kernels (multi-direct forcing with its stencil moments and spreading, the
+implicit correction, internal momentum) against a float64 NumPy evaluation of the same formulas (METHOD.md §2.2,
+§2.6)."""
 
 import numpy as np
 import pytest
@@ -34,7 +35,7 @@ def test_first_forcing_iteration_and_spreading_match_numpy(device):
     velocity, omega = sp.velocity.numpy()[0], sp.angular_velocity.numpy()[0]
 
     # run exactly the first forcing iteration, interpolation and spreading, as couple() does
-    sp._locate()  # clears the force of the last step over its boxes
+    sp.release()  # clears the force of the last step over its markers' stencils, as couple() does for one iteration
     assert not np.any(sim.fluid.force_field.numpy())
     sp._force_iteration(0)  # iterations = 1: the marker_iteration launch of couple(), into the force field
 
@@ -54,7 +55,7 @@ def test_first_forcing_iteration_and_spreading_match_numpy(device):
 
 @pytest.mark.parametrize("delta, phi", [("roma", roma_np), ("peskin", peskin_np)])
 def test_stencil_lanes_match_numpy_for_both_deltas(device, delta, phi):
-    """The per-marker stencil kernels (marker_forcing, spread_increment, implicit_correction) against dense NumPy
+    """The per-marker stencil kernel (marker_iteration) and the fibre correction against dense NumPy
     weights for both delta kernels, with markers moved onto half-integer and integer coordinates (the edges of
     Roma's 3-node stencil) and a non-zero force field in the interpolation."""
     shape = (16, 14, 12)
@@ -66,47 +67,43 @@ def test_stencil_lanes_match_numpy_for_both_deltas(device, delta, phi):
     sim = Simulation(scene, device)
     sim.advance(2)
     sp = sim.spheres
-    sp._locate()
-    rho = sp.box_density.numpy()[0].astype(np.float64)
-    u0 = sp.box_velocity.numpy()[0].astype(np.float64)
-    o = sp.box_origin.numpy()[0]
-    width = rho.shape[0]
+    f_post = sim.fluid.populations.numpy().astype(np.float64) + np.array(WEIGHTS)[:, None, None, None]
+    pre = stream(f_post)
+    rho = pre.sum(0)
+    u0 = np.einsum("qa,qxyz->xyza", C, pre) / rho[..., None]
     rng = np.random.default_rng(5)
-    field = np.zeros((*shape, 3), np.float32)
-    index = tuple(np.ix_(*[(o[a] + np.arange(width)) % shape[a] for a in range(3)]))
-    field[index] = rng.normal(scale=1e-4, size=(width, width, width, 3))
+    field = rng.normal(scale=1e-4, size=(*shape, 3)).astype(np.float32)
     read = wp.array(field, dtype=wp.vec3, device=device)
     write = wp.zeros_like(read)
     centre = sp.position.numpy()[0]
     markers = centre + sp.properties.marker_radius * sp.marker_direction.numpy().astype(np.float64)
     markers[:40] = np.round(markers[:40] * 2) / 2  # half-integer and integer coordinates
     sp.marker_position.assign(markers.astype(np.float32))
-    sp.marker_force.zero_()
-    sp.marker_increment.zero_()
-    sp._iterate(0, read, write)  # a later iteration: interpolates with the force in `read`
-
     markers = markers.astype(np.float32).astype(np.float64)
     w = numpy_weights(markers, shape, phi)
-    rho_full = np.ones(shape)
-    u_full = np.zeros((*shape, 3))
-    rho_full[index] = rho
-    u_full[index] = u0 + field[index] / (2 * rho[..., None])
-    u_l = np.einsum("mxyz,xyzc->mc", w, u_full)
-    rho_l = np.einsum("mxyz,xyz->m", w, rho_full)
+    rho_l = np.einsum("mxyz,xyz->m", w, rho)
     desired = sp.velocity.numpy()[0] + np.cross(sp.angular_velocity.numpy()[0], markers - centre)
-    f_l = 2 * rho_l[:, None] * (desired - u_l)
-    assert np.abs(sp.marker_density.numpy() - rho_l).max() < 1e-6
-    assert np.abs(sp.marker_increment.numpy() - f_l).max() < 1e-5 * np.abs(f_l).max()
-    assert np.abs(sp.marker_force.numpy() - f_l).max() < 1e-5 * np.abs(f_l).max()
-
     volume = sp.marker_volume.numpy()[:, None].astype(np.float64)
-    spread = np.einsum("mxyz,mc->xyzc", w, sp.marker_increment.numpy() * volume)
-    assert np.abs(write.numpy() - spread).max() < 1e-6 * np.abs(spread).max()
-    # the next iteration spreads its increment and the last one (its target held the force of two iterations ago)
+
+    # a first iteration at the given markers: gathers the stencil moments, no IB force yet
+    sp._iterate(1, read, write, place=False)
+    first = 2 * rho_l[:, None] * (desired - np.einsum("mxyz,xyzc->mc", w, u0))
+    assert np.abs(sp.marker_density.numpy() - rho_l).max() < 1e-6
+    assert np.abs(sp.marker_increment.numpy() - first).max() < 1e-5 * np.abs(first).max()
+    assert np.abs(sp.marker_force.numpy() - first).max() < 1e-5 * np.abs(first).max()
+    spread = np.einsum("mxyz,mc->xyzc", w, first * volume)
+    assert np.abs(write.numpy() - spread).max() < 1e-5 * np.abs(spread).max()
+
+    # a later iteration: the stored moments with the force in `read`; it spreads its increment and the last one
+    # (its target field held the force of two iterations ago)
     again = wp.zeros_like(read)
     sp._iterate(0, read, again)
-    assert np.abs(sp.marker_force.numpy() - 2 * f_l).max() < 2e-5 * np.abs(f_l).max()
-    assert np.abs(again.numpy() - 2 * spread).max() < 2e-6 * np.abs(spread).max()
+    u_l = np.einsum("mxyz,xyzc->mc", w, u0 + field / (2 * rho[..., None]))
+    f_l = 2 * rho_l[:, None] * (desired - u_l)
+    assert np.abs(sp.marker_increment.numpy() - f_l).max() < 1e-5 * np.abs(f_l).max()
+    assert np.abs(sp.marker_force.numpy() - first - f_l).max() < 2e-5 * np.abs(f_l).max()
+    spread = np.einsum("mxyz,mc->xyzc", w, (first + f_l) * volume)
+    assert np.abs(again.numpy() - spread).max() < 2e-5 * np.abs(spread).max()
 
     # the implicit correction of the fibre path (kernels.rigid.fibre_correction_kernel), one block per sphere
     dv, dw = np.array([1e-3, -2e-3, 5e-4]), np.array([2e-4, 1e-4, -3e-4])
@@ -123,10 +120,9 @@ def test_stencil_lanes_match_numpy_for_both_deltas(device, delta, phi):
     wp.launch(rigid.fibre_correction_kernel(delta), **rigid.update_launch(1, device),
               inputs=[vectors(v0 + dv), vectors(w0 + dw), zero, zero, zero, one, one, one,
                       wp.zeros(1, dtype=wp.mat33d, device=device), zero, sp.position, sp.marker_position,
-                      sp.marker_density, sp.marker_volume, sp.marker_offset, sp.sphere_scene, sp.box_origin, *shape,
-                      change, spin_change, *hydro, sp.marker_force, sim.fluid.force_field, sp.cleared_origin])
+                      sp.marker_density, sp.marker_volume, sp.marker_offset, sp.sphere_scene, *shape,
+                      change, spin_change, *hydro, sp.marker_force, sim.fluid.force_field])
     assert np.allclose(change.numpy()[0], dv, atol=1e-15) and np.allclose(spin_change.numpy()[0], dw, atol=1e-15)
-    assert np.array_equal(sp.cleared_origin.numpy(), sp.box_origin.numpy())
     correction = 2 * sp.marker_density.numpy()[:, None] * (dv + np.cross(dw, markers - centre))
     assert np.abs(sp.marker_force.numpy() - before - correction).max() < 1e-5 * np.abs(correction).max()
     spread = np.einsum("mxyz,mc->xyzc", w, correction * volume)
@@ -142,7 +138,7 @@ def test_internal_momentum_matches_numpy(device):
     sim = Simulation(scene, device)
     sp = sim.spheres
     sim.fluid.force_field.zero_()
-    sp._locate()
+    sp.sums.zero_()
     sp._sum_loads()  # kernels.ibm.sphere_sums: the internal momentum is values 19-24 of each sphere's sums
     linear, angular = sp.internal_momentum()
     rho, u = sim.fields()

@@ -5,11 +5,11 @@ State on the device (S spheres, M markers; float64 for the particle dynamics, ME
     hydro_force, hydro_torque (S,) vec3d: the hydrodynamic load of the last step
     marker_direction (M,) vec3 unit vectors; marker_sphere (M,) int32; markers of sphere s are contiguous
 One call of `couple()` per step, before the fluid step, does (all launches, graph-capturable):
-    box origins, pre-IB moments in the sphere boxes, the last step's force cleared (kernels.ibm.box_moments) ->
-    N_s x (interpolate, force increment, spread: kernels.ibm.marker_iteration) -> per-sphere sums of the loads, the
-    coupling moments and the internal fluid momentum (kernels.ibm.sphere_sums) -> rigid-body update, implicit marker
+    N_s x (interpolate, force increment, spread: kernels.ibm.marker_iteration; the first also places the markers,
+    gathers their stencil moments and clears the last step's force) -> per-sphere sums of the loads, the coupling
+    moments and the internal fluid momentum (kernels.ibm.sphere_sums) -> rigid-body update, implicit marker
     correction and move (kernels.rigid.sphere_update; with fibres: loads, the particle sub-steps, then
-    kernels.rigid.fibre_correction): 3 + N_s launches for free spheres.
+    kernels.rigid.fibre_correction): 2 + N_s launches for free spheres (one more for an odd N_s).
 The force field keeps the IB force of the last step until the next step clears it; `release()` clears it at once
 (Fluid.settle_forces calls it before the fluid's fields are read between steps).
 """
@@ -136,15 +136,14 @@ class SphereSystem:
         self.half_width = ibm.box_half_width(p.marker_radius)
         self.width = ibm.box_width(p.marker_radius)
         w = self.width
-        self.box_origin = wp.zeros(s_count, dtype=wp.vec3i, device=device)
-        self.cleared_origin = wp.zeros(s_count, dtype=wp.vec3i, device=device)  # the boxes holding IB force
         # multi-direct iterations alternate between the force field and this one (kernels.ibm.marker_iteration)
         self.aux_field = wp.zeros(fluid.force_field.shape if spec.iterations > 1 else (0, 0, 0), dtype=wp.vec3,
                                   device=device)
-        self.box_density = wp.zeros((s_count, w, w, w), dtype=wp.float32, device=device)
-        self.box_velocity = wp.zeros((s_count, w, w, w), dtype=wp.vec3, device=device)
-        self._box_moments = ibm.box_moments_kernel(fluid.wall_axis)
-        self._iteration = ibm.marker_iteration_kernel(spec.delta)
+        # pre-IB (u0, rho) at each marker's stencil nodes, gathered by the first iteration of a step
+        self.stencil_moments = wp.zeros((m_count, ibm.stencil_width(spec.delta) ** 3), dtype=wp.vec4, device=device)
+        self._iteration = ibm.marker_iteration_kernel(spec.delta, fluid.wall_axis)
+        self._sums = ibm.sphere_sums_kernel(fluid.wall_axis)
+        self._clear = ibm.clear_stencils_kernel(spec.delta)
         self._update = rigid.sphere_update_kernel(spec.delta)
         self._fibre_correction = rigid.fibre_correction_kernel(spec.delta)
         # the marker iterations run one block of lanes per marker: dim (M, lanes), block_dim = lanes; the sums
@@ -152,7 +151,6 @@ class SphereSystem:
         self._stencil_launch = ibm.stencil_launch(spec.delta, m_count, device)
         self._sums_launch = ibm.sums_launch(s_count, w, p.marker_count, device)
         self._update_launch = rigid.update_launch(s_count, device)
-        self.box_dim = (s_count, w, w, w)
         self.fibres = fibres
         self.fibre_options = {"substeps": 1, "baumgarte": 0.2, "projection": True, **(fibre_options or {})}
         self.particles = None
@@ -172,69 +170,52 @@ class SphereSystem:
         elif contacts is not None:
             raise ValueError("contacts act through the particle sub-steps: give the spheres a fibre structure")
         if self.use_internal:  # start the internal-momentum history from the initial state (no IB force yet)
-            self._locate()
-            self._sum_loads()
+            self._sum_loads()  # the sums start at zero
             linear, angular = self.internal_momentum()
             self.internal_linear_previous.assign(linear)
             self.internal_angular_previous.assign(angular)
         fluid.settle_hooks.append(self.release)
 
     # -- one step ------------------------------------------------------------------------------------------------
-    def _locate(self) -> None:
-        """This step's boxes and the pre-IB moments in them, from the current populations."""
-        f = self.fluid
-        wp.launch(
-            self._box_moments,
-            dim=self.box_dim,
-            device=self.device,
-            inputs=[
-                f.populations,
-                self.position,
-                self.half_width,
-                self.sphere_scene,
-                self.box_origin,
-                f._body_force,
-                f._wall_lower,
-                f._wall_upper,
-                *f.shape,
-                self.box_density,
-                self.box_velocity,
-                self.cleared_origin,
-                f.force_field,
-                self.aux_field,
-                self.sums,
-            ],
-        )
-
     def _force_iteration(self, k: int) -> None:
         """Multi-direct iteration k (0 .. iterations - 1) of this step: the last one writes the force field the fluid
         step reads, the ones before alternate with the auxiliary field (kernels.ibm.marker_iteration_kernel)."""
         force, aux = self.fluid.force_field, self.aux_field
         write = force if (self.spec.iterations - 1 - k) % 2 == 0 else aux
-        self._iterate(int(k == 0), aux if write is force else force, write)
+        first = int(k == 0)
+        # the first of an even number of iterations writes the auxiliary field: it can clear the force field too
+        self._iterate(first, aux if write is force else force, write, clear_old=first and write is aux)
 
-    def _iterate(self, first: int, read, write) -> None:
+    def _iterate(self, first: int, read, write, clear_old: bool = False, place: bool = True) -> None:
         """One marker_iteration launch: interpolate with the force in `read`, spread into `write`; first = 1 places
-        the markers, restarts F_l and reads no force."""
+        the markers (unless place is False), gathers their stencil moments, restarts F_l and the sums and reads no
+        force; clear_old zeroes the force field over the markers' last stencils."""
         f = self.fluid
         wp.launch(
             self._iteration,
             **self._stencil_launch,
             inputs=[
                 first,
+                int(place),
+                int(clear_old),
+                f.populations,
+                f._body_force,
+                f._wall_lower,
+                f._wall_upper,
                 self.marker_position,
                 self.marker_sphere,
                 self.marker_direction,
                 self.marker_radius,
                 self.marker_volume,
+                self.marker_offset,
                 self.position,
                 self.velocity,
                 self.angular_velocity,
-                self.box_origin,
-                self.box_density,
-                self.box_velocity,
+                self.stencil_moments,
                 read,
                 write,
+                f.force_field,
+                self.sums,
                 self.sphere_scene,
                 *f.shape,
                 self.marker_force,
@@ -244,12 +225,13 @@ class SphereSystem:
         )
 
     def _sum_loads(self) -> None:
-        """This step's per-sphere sums (kernels.ibm.sphere_sums) into self.sums, which _locate zeroed."""
+        """This step's per-sphere sums (kernels.ibm.sphere_sums) into self.sums, which the first iteration zeroed."""
         f = self.fluid
-        wp.launch(ibm.sphere_sums, **self._sums_launch,
-                  inputs=[self.box_origin, self.box_density, self.box_velocity, f.force_field, self.position,
-                          self.sphere_radius, self.sphere_scene, *f.shape, self.use_internal, self.marker_position,
-                          self.marker_force, self.marker_volume, self.marker_density, self.marker_offset, self.sums])
+        wp.launch(self._sums, **self._sums_launch,
+                  inputs=[f.populations, f._body_force, f._wall_lower, f._wall_upper, f.force_field, self.aux_field,
+                          self.position, self.sphere_radius, self.sphere_scene, self.half_width, self.width, *f.shape,
+                          self.use_internal, self.marker_position, self.marker_force, self.marker_volume,
+                          self.marker_density, self.marker_offset, self.sums])
 
     def internal_momentum(self) -> tuple[np.ndarray, np.ndarray]:
         """(S, 3) fluid momentum and angular momentum inside each sphere from the last sums (host copies)."""
@@ -260,7 +242,8 @@ class SphereSystem:
         """IB forcing into the fluid's force field, the hydrodynamic loads, and the rigid-body update."""
         if self.count == 0:
             return
-        self._locate()
+        if self.spec.iterations % 2:  # the first iteration writes the force field: clear it beforehand
+            self.release()
         for k in range(self.spec.iterations):
             self._force_iteration(k)
         self._sum_loads()
@@ -287,7 +270,6 @@ class SphereSystem:
                 self.marker_volume,
                 self.marker_offset,
                 self.sphere_scene,
-                self.box_origin,
                 *f.shape,
                 self.position,
                 self.orientation,
@@ -299,7 +281,6 @@ class SphereSystem:
                 self.hydro_torque,
                 self.marker_force,
                 f.force_field,
-                self.cleared_origin,
             ],
         )
 
@@ -358,7 +339,6 @@ class SphereSystem:
                 self.marker_volume,
                 self.marker_offset,
                 self.sphere_scene,
-                self.box_origin,
                 *f.shape,
                 self.velocity_change,
                 self.angular_velocity_change,
@@ -366,7 +346,6 @@ class SphereSystem:
                 self.hydro_torque,
                 self.marker_force,
                 f.force_field,
-                self.cleared_origin,
             ],
         )
 
@@ -380,15 +359,12 @@ class SphereSystem:
         return self.particles.step_result()
 
     def release(self) -> None:
-        """Clear the IB force over the boxes of the last step now (the next step's box_moments would): before the
-        fluid's fields are read between steps, so that they hold no spent IB force."""
+        """Clear the IB force of the last step now, over the markers' stencils (the next step's first iteration
+        would): before the fluid's fields are read between steps, so that they hold no spent IB force."""
         if self.count:
-            wp.launch(
-                ibm.clear_boxes,
-                dim=self.box_dim,
-                device=self.device,
-                inputs=[self.box_origin, self.sphere_scene, *self.fluid.shape, self.fluid.force_field],
-            )
+            wp.launch(self._clear, **self._stencil_launch,
+                      inputs=[self.marker_position, self.marker_sphere, self.sphere_scene, *self.fluid.shape,
+                              self.fluid.force_field])
 
     # -- looking at it -------------------------------------------------------------------------------------------
     def state(self) -> dict[str, np.ndarray]:

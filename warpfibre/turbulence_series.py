@@ -112,7 +112,9 @@ def stationary_averages(rows: list[dict], start_step: int, batches: int = 5, nu:
             values = np.array([s[key] for s in scales])
             out[key + label] = (whole[key], float(np.std(values, ddof=1) / math.sqrt(batches)))
     rms = np.array([out[f"u_rms_{c}"][0] for c in "xyz"])
-    out["isotropy"] = (float(rms.max() / rms.min()), math.nan)
+    per_batch_rms = np.array([per_batch[f"u_rms_{c}"] for c in "xyz"])  # (3, batches)
+    per_batch_isotropy = per_batch_rms.max(axis=0) / per_batch_rms.min(axis=0)
+    out["isotropy"] = (float(rms.max() / rms.min()), float(np.std(per_batch_isotropy, ddof=1) / math.sqrt(batches)))
     out["samples"] = (len(kept), 0.0)
     return out
 

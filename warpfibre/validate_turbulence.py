@@ -103,7 +103,8 @@ def forced_turbulence(shape: int, radius_over_eta: float, reynolds_rms: float, r
     isotropy = stats["isotropy"][0]
     results.append(CaseResult(case=f"turbulence {shape}^3: isotropy max/min u_rms,i", value=isotropy, reference=1.0,
                               error=isotropy - 1.0, tolerance=tolerances[2],
-                              note="u_rms,i = " + ", ".join(f"{stats[f'u_rms_{c}'][0]:.4g}" for c in "xyz"),
+                              note=f"+- {stats['isotropy'][1]:.2g} (batch means); u_rms,i = " + ", ".join(
+                                  f"{stats[f'u_rms_{c}'][0]:.4g} +- {stats[f'u_rms_{c}'][1]:.2g}" for c in "xyz"),
                               **common))
     if not math.isfinite(spin):
         for r in results:
@@ -114,8 +115,8 @@ def forced_turbulence(shape: int, radius_over_eta: float, reynolds_rms: float, r
 
 def turbulence_suite(device: str, quick: bool) -> list:
     """The paper's turbulence (128^3, a/eta_K = 8.1, Re_rms = 25, a = 6, u' = 0.02) at 3 %, 5 %, 5 %, averaged over
-    100 T_L (the component rms of one box wander over tens of T_L: over 30 T_L two runs differed by 3 % and 9 % in
-    isotropy, with a/eta and Re_rms within 1 %; 100 T_L is under a minute on a GPU); --quick: 32^3
+    300 T_L (the component rms of one box wander over tens of T_L: on an H100 isotropy came out at 9.3 % over 30
+    T_L and 6.3 % over 100, with a/eta and Re_rms within 1 % both times; 300 T_L is two minutes on a GPU); --quick: 32^3
     with its own targets of the same l / L = 0.17 (a/eta = 12.8, Re_rms = 29, u' = 0.025, k_max eta = 1.5) at 5 %,
     5 %, 12 % (a 32^3 box holds few large eddies: over 40 T_L its component rms still differ by about 10 %), on the
     CPU in about a minute."""
@@ -123,7 +124,7 @@ def turbulence_suite(device: str, quick: bool) -> list:
         return [(forced_turbulence, dict(shape=32, radius_over_eta=12.8, reynolds_rms=29.0, rms_velocity=0.025,
                                                          average=40.0, tolerances=(0.05, 0.05, 0.12)))]
     return [(forced_turbulence, dict(shape=128, radius_over_eta=8.1, reynolds_rms=25.0, rms_velocity=0.02,
-                                     average=100.0))]
+                                     average=300.0))]
 
 
 def plot_turbulence(results: list[CaseResult], folder) -> list[str]:
