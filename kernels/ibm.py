@@ -9,7 +9,8 @@ check against NumPy, while a step uses the marker-block kernels below.
 One step's IB launches (SphereSystem.couple): one marker_iteration per multi-direct iteration (interpolation,
 forcing and spreading fused; the first also gathers the markers' stencil moments and clears the last step's
 force), sphere_sums (loads, coupling moments, internal momentum), then the per-sphere update with its implicit
-marker correction (kernels.rigid): 2 + iterations launches for an even number of iterations, all capturable.
+marker correction (kernels.rigid, marker_correction_kernel): 3 + iterations launches for an even number of
+iterations, all capturable.
 """
 
 import functools
@@ -305,33 +306,6 @@ def make_stencil_spread(kernel: str):
     return spread_stencil
 
 
-def make_stencil_point(kernel: str):
-    """stencil_point(p, n, nx, ny, nz) -> (wrapped node, w): node n of the stencil of p (k fastest), periodically
-    wrapped into one scene, and its weight, from the same 1D deltas as _make_stencil's (bit for bit), for loops that
-    take (marker, node) pairs one at a time."""
-    delta = _delta_for(kernel)
-    width = stencil_width(kernel)
-
-    @wp.func
-    def axis_node(x: float, i: int, n: int):
-        fx = wp.floor(x)
-        first = int(fx) - 1
-        if wp.static(width == 3):
-            first = first + wp.where(x - fx >= 0.5, 1, 0)
-        node = first + i
-        wrapped = wp.where(node < 0, node + n, wp.where(node >= n, node - n, node))
-        return wrapped, delta(float(node) - x)
-
-    @wp.func
-    def stencil_point(p: wp.vec3, n: int, nx: int, ny: int, nz: int):
-        x, wx = axis_node(p[0], n / wp.static(width * width), nx)
-        y, wy = axis_node(p[1], (n / wp.static(width)) % wp.static(width), ny)
-        z, wz = axis_node(p[2], n % wp.static(width), nz)
-        return wp.vec3i(x, y, z), wx * wy * wz
-
-    return stencil_point
-
-
 @functools.cache
 def marker_iteration_kernel(kernel: str = "roma", wall_axis: int = -1):
     """One multi-direct iteration at the markers, interpolation, forcing and spreading in one launch:
@@ -484,6 +458,52 @@ def marker_iteration_kernel(kernel: str = "roma", wall_axis: int = -1):
             n += wp.block_dim()
 
     return marker_iteration
+
+
+@functools.cache
+def marker_correction_kernel(kernel: str = "roma"):
+    """Marker forces that carry the fluid along with the particle's velocity change of this step,
+    dF_l = 2 rho_l (dU + dOmega x r_l) with the lever arm r_l = R_L n_l the marker was placed at, added to F_l and
+    spread at once (kernels.rigid explains why). The arm does not depend on the sphere's centre, so the particle
+    update may have moved the sphere already.
+
+    Arguments: marker_position (M,) vec3, marker_sphere (M,) int32, marker_direction (M,) vec3, marker_radius (S,)
+    float32, marker_density, marker_volume (M,) float32, sphere_scene (S,) int32, velocity_change,
+    angular_velocity_change (S,) vec3d, nx, ny, nz, marker_force (M,) vec3, force_field (B*nx, ny, nz) vec3.
+    Launch: stencil_launch(kernel, M, device); every lane computes dF_l, lane 0 adds it to F_l and each lane spreads
+    its stencil nodes (one atomic per lane: the atomics of a marker go out together).
+    """
+    spread = make_stencil_spread(kernel)
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def marker_correction(
+        marker_position: wp.array(dtype=wp.vec3),
+        marker_sphere: wp.array(dtype=wp.int32),
+        marker_direction: wp.array(dtype=wp.vec3),
+        marker_radius: wp.array(dtype=wp.float32),
+        marker_density: wp.array(dtype=wp.float32),
+        marker_volume: wp.array(dtype=wp.float32),
+        sphere_scene: wp.array(dtype=wp.int32),
+        velocity_change: wp.array(dtype=wp.vec3d),
+        angular_velocity_change: wp.array(dtype=wp.vec3d),
+        nx: int,
+        ny: int,
+        nz: int,
+        marker_force: wp.array(dtype=wp.vec3),
+        force_field: wp.array3d(dtype=wp.vec3),
+    ):
+        m, lane = wp.tid()
+        s = marker_sphere[m]
+        r = marker_radius[s] * marker_direction[m]
+        arm = wp.vec3d(wp.float64(r[0]), wp.float64(r[1]), wp.float64(r[2]))
+        d = velocity_change[s] + wp.cross(angular_velocity_change[s], arm)
+        increment = 2.0 * marker_density[m] * wp.vec3(float(d[0]), float(d[1]), float(d[2]))
+        if lane == 0:
+            marker_force[m] = marker_force[m] + increment
+        spread(marker_position[m], increment * marker_volume[m], lane, wp.block_dim(), sphere_scene[s] * nx, nx, ny,
+               nz, force_field)
+
+    return marker_correction
 
 
 @functools.cache

@@ -9,33 +9,21 @@ computed for the new one, each marker would have pushed the fluid by a further 2
     [s_c]x dU    + (I 1 + J_c) dOmega       = dt T
 
 with the marker coupling moments m_c, s_c, J_c (kernels.ibm.sphere_sums, read back with sphere_loads); the
-fluid then receives the matching marker increments 2 rho_l (dU + dOmega x r_l) dV_l, spread in the same launch
-(sphere_update_kernel, fibre_correction_kernel), so momentum stays balanced.
+fluid then receives the matching marker increments 2 rho_l (dU + dOmega x r_l) dV_l
+(kernels.ibm.marker_correction_kernel), so momentum stays balanced.
 Explicit coupling is unstable once the fluid shell the markers drive has an inertia comparable to the
 particle's (small, light spheres; rotation first, since I = 2/5 M a^2 while the shell's is 2/3 m a^2);
 the implicit form is not. Positions and orientations then advance with the new velocities
 (semi-implicit Euler); q (body to world) by the exact rotation of angle |Omega| dt, renormalised.
 
-The update kernels run one block per sphere: every lane evaluates the sphere's update from the sums (the same
-float64 numbers in each lane, so no lane waits for another), the lanes share the sphere's markers for the
-correction, and after a block barrier lane 0 writes the sphere's new state (no lane reads it after the barrier).
+The update runs one thread per sphere and writes the velocity changes; kernels.ibm.marker_correction_kernel then
+spreads the matching marker increments, one block per marker (its lever arm R_L n_l does not depend on the sphere's
+position, so the update may move the sphere first).
 """
-
-import functools
 
 import warp as wp
 
-from . import ibm
 from .ibm import internal_momentum, sphere_loads
-
-#: Threads per sphere of the update kernels on a GPU (one block each); 1 on the CPU (blocks of width 1).
-UPDATE_LANES = 256
-
-
-def update_launch(spheres: int, device) -> dict:
-    """wp.launch keywords of sphere_update / fibre_correction: dim (S, lanes), block_dim = lanes."""
-    lanes = 1 if wp.get_device(device).is_cpu else UPDATE_LANES
-    return {"dim": (spheres, lanes), "block_dim": lanes, "device": device}
 
 #: Motion modes per degree-of-freedom set (translation, rotation).
 FREE = 0
@@ -86,147 +74,81 @@ def step_loads(
     return force, torque, coupling_mass, coupling_moment, coupling_inertia, linear, angular
 
 
-@functools.cache
-def _make_correction(kernel: str):
-    """correct_markers(s, lane, du, dw, centre, ...): this lane's (marker, stencil node) pairs of sphere s (every
-    block_dim-th, so the block's atomics are spread evenly over its lanes) get dF_l = 2 rho_l (dU + dOmega x r_l)
-    spread into force_field; the lane holding a marker's node 0 adds dF_l to F_l."""
-    point = ibm.make_stencil_point(kernel)
-    points = ibm.stencil_width(kernel) ** 3
-
-    @wp.func
-    def correct_markers(
-        s: int,
-        lane: int,
-        du: wp.vec3d,
-        dw: wp.vec3d,
-        centre: wp.vec3d,
-        marker_position: wp.array(dtype=wp.vec3),
-        marker_density: wp.array(dtype=wp.float32),
-        marker_volume: wp.array(dtype=wp.float32),
-        marker_offset: wp.array(dtype=wp.int32),
-        base: int,
-        nx: int,
-        ny: int,
-        nz: int,
-        marker_force: wp.array(dtype=wp.vec3),
-        force_field: wp.array3d(dtype=wp.vec3),
-    ):
-        first = marker_offset[s]
-        pairs = (marker_offset[s + 1] - first) * wp.static(points)
-        n = lane
-        while n < pairs:
-            m = first + n / wp.static(points)
-            node = n % wp.static(points)
-            p = marker_position[m]
-            arm = wp.vec3d(wp.float64(p[0]), wp.float64(p[1]), wp.float64(p[2])) - centre
-            d = du + wp.cross(dw, arm)
-            increment = 2.0 * marker_density[m] * wp.vec3(float(d[0]), float(d[1]), float(d[2]))
-            if node == 0:
-                marker_force[m] = marker_force[m] + increment
-            x, w = point(p, node, nx, ny, nz)
-            if w > 0.0:
-                f = increment * marker_volume[m]
-                wp.atomic_add(force_field, base + x[0], x[1], x[2], w * f)
-            n += wp.block_dim()
-
-    return correct_markers
-
-
-@functools.cache
-def sphere_update_kernel(kernel: str = "roma"):
-    """New velocities, the marker correction and the move of free, fixed or prescribed spheres, one block each.
+@wp.kernel(enable_backward=False)
+def update_spheres(
+    sums: wp.array(dtype=wp.float64),
+    internal_linear_previous: wp.array(dtype=wp.vec3d),
+    internal_angular_previous: wp.array(dtype=wp.vec3d),
+    use_internal: int,
+    external_force: wp.array(dtype=wp.vec3d),
+    translational_mass: wp.array(dtype=wp.float64),
+    rotational_inertia: wp.array(dtype=wp.float64),
+    translation_mode: wp.array(dtype=wp.int32),
+    rotation_mode: wp.array(dtype=wp.int32),
+    dt: wp.float64,
+    position: wp.array(dtype=wp.vec3d),
+    orientation: wp.array(dtype=wp.quatd),
+    velocity: wp.array(dtype=wp.vec3d),
+    angular_velocity: wp.array(dtype=wp.vec3d),
+    velocity_change: wp.array(dtype=wp.vec3d),
+    angular_velocity_change: wp.array(dtype=wp.vec3d),
+    hydro_force: wp.array(dtype=wp.vec3d),
+    hydro_torque: wp.array(dtype=wp.vec3d),
+):
+    """New velocities and the move of free, fixed or prescribed spheres from this step's sums (implicit in the IB
+    reaction, see the module docstring).
 
     With use_internal = 1 (METHOD.md §2.6 (b)) the hydrodynamic load is the IB reaction plus the rate of change of
     the fluid momentum inside the sphere, with the true masses; with 0 (rigid-body approximation (a)) that term is
     left out and the masses must be the effective (rho_p - rho_f) V and (1 - rho_f/rho_p) I. Records the velocity
-    changes and the step's hydrodynamic load, its implicit part included, keeps this step's internal momenta as
-    the previous ones, then x += dt U, q <- exp(dt Omega / 2) (x) q. Launch: update_launch(S, device).
+    changes (for kernels.ibm.marker_correction_kernel) and the step's hydrodynamic load, its implicit part included,
+    keeps this step's internal momenta as the previous ones, then x += dt U, q <- exp(dt Omega / 2) (x) q.
+    Launch dim: S.
     """
-    correct_markers = _make_correction(kernel)
-
-    @wp.kernel(enable_backward=False, module="unique")
-    def sphere_update(
-        sums: wp.array(dtype=wp.float64),
-        internal_linear_previous: wp.array(dtype=wp.vec3d),
-        internal_angular_previous: wp.array(dtype=wp.vec3d),
-        use_internal: int,
-        external_force: wp.array(dtype=wp.vec3d),
-        translational_mass: wp.array(dtype=wp.float64),
-        rotational_inertia: wp.array(dtype=wp.float64),
-        translation_mode: wp.array(dtype=wp.int32),
-        rotation_mode: wp.array(dtype=wp.int32),
-        dt: wp.float64,
-        marker_position: wp.array(dtype=wp.vec3),
-        marker_density: wp.array(dtype=wp.float32),
-        marker_volume: wp.array(dtype=wp.float32),
-        marker_offset: wp.array(dtype=wp.int32),
-        sphere_scene: wp.array(dtype=wp.int32),
-        nx: int,
-        ny: int,
-        nz: int,
-        position: wp.array(dtype=wp.vec3d),
-        orientation: wp.array(dtype=wp.quatd),
-        velocity: wp.array(dtype=wp.vec3d),
-        angular_velocity: wp.array(dtype=wp.vec3d),
-        velocity_change: wp.array(dtype=wp.vec3d),
-        angular_velocity_change: wp.array(dtype=wp.vec3d),
-        hydro_force: wp.array(dtype=wp.vec3d),
-        hydro_torque: wp.array(dtype=wp.vec3d),
-        marker_force: wp.array(dtype=wp.vec3),
-        force_field: wp.array3d(dtype=wp.vec3),
-    ):
-        s, lane = wp.tid()
-        force, torque, coupling_mass, coupling_moment, coupling_inertia, linear, angular = step_loads(
-            s, sums, internal_linear_previous, internal_angular_previous, use_internal, dt)
-        zero = wp.vec3d(wp.float64(0.0))
-        du = zero
-        dw = zero
-        mass = translational_mass[s] + coupling_mass
-        inertia = rotational_inertia[s] * wp.identity(n=3, dtype=wp.float64) + coupling_inertia
-        free_t = translation_mode[s] == FREE
-        free_r = rotation_mode[s] == FREE
-        load = dt * (force + external_force[s])
-        spin = dt * torque
-        if free_t and free_r:
-            sk = skew(coupling_moment)
-            dw = wp.inverse(inertia + sk * sk / mass) * (spin - sk * load / mass)
-            du = (load + sk * dw) / mass
-        elif free_t:
-            du = load / mass
-        elif free_r:
-            dw = wp.inverse(inertia) * spin
-        v = velocity[s] + du
-        w = angular_velocity[s] + dw
-        if translation_mode[s] == FIXED:
-            v = zero
-        if rotation_mode[s] == FIXED:
-            w = zero
-        centre = position[s]
-        q = orientation[s]
-        correct_markers(s, lane, du, dw, centre, marker_position, marker_density, marker_volume, marker_offset,
-                        sphere_scene[s] * nx, nx, ny, nz, marker_force, force_field)
-        done = wp.tile_sum(wp.tile(1))[0]  # a block barrier: every lane has read the old state
-        if lane == 0 and done > 0:
-            velocity[s] = v
-            angular_velocity[s] = w
-            velocity_change[s] = du
-            angular_velocity_change[s] = dw
-            # the hydrodynamic load the sphere felt, its implicit part included
-            if free_t:
-                hydro_force[s] = du * translational_mass[s] / dt - external_force[s]
-            else:
-                hydro_force[s] = force
-            if free_r:
-                hydro_torque[s] = rotational_inertia[s] * dw / dt
-            else:
-                hydro_torque[s] = torque
-            if use_internal == 1:
-                internal_linear_previous[s] = linear
-                internal_angular_previous[s] = angular
-            position[s] = centre + dt * v
-            orientation[s] = rotate_quaternion(q, w, dt)
-    return sphere_update
+    s = wp.tid()
+    force, torque, coupling_mass, coupling_moment, coupling_inertia, linear, angular = step_loads(
+        s, sums, internal_linear_previous, internal_angular_previous, use_internal, dt)
+    zero = wp.vec3d(wp.float64(0.0))
+    du = zero
+    dw = zero
+    mass = translational_mass[s] + coupling_mass
+    inertia = rotational_inertia[s] * wp.identity(n=3, dtype=wp.float64) + coupling_inertia
+    free_t = translation_mode[s] == FREE
+    free_r = rotation_mode[s] == FREE
+    load = dt * (force + external_force[s])
+    spin = dt * torque
+    if free_t and free_r:
+        sk = skew(coupling_moment)
+        dw = wp.inverse(inertia + sk * sk / mass) * (spin - sk * load / mass)
+        du = (load + sk * dw) / mass
+    elif free_t:
+        du = load / mass
+    elif free_r:
+        dw = wp.inverse(inertia) * spin
+    v = velocity[s] + du
+    w = angular_velocity[s] + dw
+    if translation_mode[s] == FIXED:
+        v = zero
+    if rotation_mode[s] == FIXED:
+        w = zero
+    velocity[s] = v
+    angular_velocity[s] = w
+    velocity_change[s] = du
+    angular_velocity_change[s] = dw
+    # the hydrodynamic load the sphere felt, its implicit part included
+    if free_t:
+        hydro_force[s] = du * translational_mass[s] / dt - external_force[s]
+    else:
+        hydro_force[s] = force
+    if free_r:
+        hydro_torque[s] = rotational_inertia[s] * dw / dt
+    else:
+        hydro_torque[s] = torque
+    if use_internal == 1:
+        internal_linear_previous[s] = linear
+        internal_angular_previous[s] = angular
+    position[s] = position[s] + dt * v
+    orientation[s] = rotate_quaternion(orientation[s], w, dt)
 
 
 @wp.kernel(enable_backward=False)
@@ -239,7 +161,6 @@ def sphere_loads_and_masses(
     external_force: wp.array(dtype=wp.vec3d),
     translational_mass: wp.array(dtype=wp.float64),
     rotational_inertia: wp.array(dtype=wp.float64),
-    position: wp.array(dtype=wp.vec3d),
     velocity: wp.array(dtype=wp.vec3d),
     angular_velocity: wp.array(dtype=wp.vec3d),
     load_force: wp.array(dtype=wp.vec3d),
@@ -247,14 +168,13 @@ def sphere_loads_and_masses(
     effective_mass: wp.array(dtype=wp.float64),
     effective_inertia: wp.array(dtype=wp.mat33d),
     effective_moment: wp.array(dtype=wp.vec3d),
-    position_old: wp.array(dtype=wp.vec3d),
     velocity_old: wp.array(dtype=wp.vec3d),
     angular_velocity_old: wp.array(dtype=wp.vec3d),
 ):
     """For the fibre path: each sphere's total load (hydrodynamic + external) and the parts of its effective
     generalised mass [[(M + m_c) 1, -[s_c]x], [[s_c]x, I 1 + J_c]] of the implicit IB update; keeps this step's
-    internal momenta as the previous ones and the state the particle sub-steps start from (position_old,
-    velocity_old, angular_velocity_old). Launch dim: S."""
+    internal momenta as the previous ones and the velocities the particle sub-steps start from (velocity_old,
+    angular_velocity_old: record_velocity_changes takes the difference). Launch dim: S."""
     s = wp.tid()
     force, torque, coupling_mass, coupling_moment, coupling_inertia, linear, angular = step_loads(
         s, sums, internal_linear_previous, internal_angular_previous, use_internal, dt)
@@ -266,60 +186,38 @@ def sphere_loads_and_masses(
     effective_mass[s] = translational_mass[s] + coupling_mass
     effective_inertia[s] = rotational_inertia[s] * wp.identity(n=3, dtype=wp.float64) + coupling_inertia
     effective_moment[s] = coupling_moment
-    position_old[s] = position[s]
     velocity_old[s] = velocity[s]
     angular_velocity_old[s] = angular_velocity[s]
 
 
-@functools.cache
-def fibre_correction_kernel(kernel: str = "roma"):
-    """After the fibre sub-steps: velocity_change held the old velocities and becomes new - old; the markers (placed
-    around position_old) get the matching correction, spread at once; the recorded hydrodynamic load is the explicit
-    one plus its implicit part, the reaction of the marker increments 2 rho_l dV_l (dU + dOmega x r_l):
-    F^E - m_c dU + s_c x dOmega and T^E - s_c x dU - J_c dOmega. Launch: update_launch(S, device)."""
-    correct_markers = _make_correction(kernel)
-
-    @wp.kernel(enable_backward=False, module="unique")
-    def fibre_correction(
-        velocity: wp.array(dtype=wp.vec3d),
-        angular_velocity: wp.array(dtype=wp.vec3d),
-        load_force: wp.array(dtype=wp.vec3d),
-        load_torque: wp.array(dtype=wp.vec3d),
-        external_force: wp.array(dtype=wp.vec3d),
-        translational_mass: wp.array(dtype=wp.float64),
-        rotational_inertia: wp.array(dtype=wp.float64),
-        effective_mass: wp.array(dtype=wp.float64),
-        effective_inertia: wp.array(dtype=wp.mat33d),
-        effective_moment: wp.array(dtype=wp.vec3d),
-        position_old: wp.array(dtype=wp.vec3d),
-        marker_position: wp.array(dtype=wp.vec3),
-        marker_density: wp.array(dtype=wp.float32),
-        marker_volume: wp.array(dtype=wp.float32),
-        marker_offset: wp.array(dtype=wp.int32),
-        sphere_scene: wp.array(dtype=wp.int32),
-        nx: int,
-        ny: int,
-        nz: int,
-        velocity_change: wp.array(dtype=wp.vec3d),
-        angular_velocity_change: wp.array(dtype=wp.vec3d),
-        hydro_force: wp.array(dtype=wp.vec3d),
-        hydro_torque: wp.array(dtype=wp.vec3d),
-        marker_force: wp.array(dtype=wp.vec3),
-        force_field: wp.array3d(dtype=wp.vec3),
-    ):
-        s, lane = wp.tid()
-        du = velocity[s] - velocity_change[s]
-        dw = angular_velocity[s] - angular_velocity_change[s]
-        correct_markers(s, lane, du, dw, position_old[s], marker_position, marker_density, marker_volume,
-                        marker_offset, sphere_scene[s] * nx, nx, ny, nz, marker_force, force_field)
-        done = wp.tile_sum(wp.tile(1))[0]  # a block barrier: every lane has read the old velocities
-        if lane == 0 and done > 0:
-            velocity_change[s] = du
-            angular_velocity_change[s] = dw
-            coupling_inertia = effective_inertia[s] - rotational_inertia[s] * wp.identity(n=3, dtype=wp.float64)
-            moment = effective_moment[s]
-            hydro_force[s] = (load_force[s] - external_force[s] - (effective_mass[s] - translational_mass[s]) * du
-                              + wp.cross(moment, dw))
-            hydro_torque[s] = load_torque[s] - wp.cross(moment, du) - coupling_inertia * dw
-
-    return fibre_correction
+@wp.kernel(enable_backward=False)
+def record_velocity_changes(
+    velocity: wp.array(dtype=wp.vec3d),
+    angular_velocity: wp.array(dtype=wp.vec3d),
+    load_force: wp.array(dtype=wp.vec3d),
+    load_torque: wp.array(dtype=wp.vec3d),
+    external_force: wp.array(dtype=wp.vec3d),
+    translational_mass: wp.array(dtype=wp.float64),
+    rotational_inertia: wp.array(dtype=wp.float64),
+    effective_mass: wp.array(dtype=wp.float64),
+    effective_inertia: wp.array(dtype=wp.mat33d),
+    effective_moment: wp.array(dtype=wp.vec3d),
+    velocity_change: wp.array(dtype=wp.vec3d),
+    angular_velocity_change: wp.array(dtype=wp.vec3d),
+    hydro_force: wp.array(dtype=wp.vec3d),
+    hydro_torque: wp.array(dtype=wp.vec3d),
+):
+    """After the fibre sub-steps: velocity_change held the old velocities and becomes new - old (for
+    kernels.ibm.marker_correction_kernel); the recorded hydrodynamic load is the explicit one plus its implicit
+    part, the reaction of the marker increments 2 rho_l dV_l (dU + dOmega x r_l): F^E - m_c dU + s_c x dOmega and
+    T^E - s_c x dU - J_c dOmega. Launch dim: S."""
+    s = wp.tid()
+    du = velocity[s] - velocity_change[s]
+    dw = angular_velocity[s] - angular_velocity_change[s]
+    velocity_change[s] = du
+    angular_velocity_change[s] = dw
+    coupling_inertia = effective_inertia[s] - rotational_inertia[s] * wp.identity(n=3, dtype=wp.float64)
+    moment = effective_moment[s]
+    hydro_force[s] = load_force[s] - external_force[s] - (effective_mass[s] - translational_mass[s]) * du + wp.cross(
+        moment, dw)
+    hydro_torque[s] = load_torque[s] - wp.cross(moment, du) - coupling_inertia * dw

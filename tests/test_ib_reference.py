@@ -7,7 +7,7 @@ import pytest
 from test_markers_and_deltas import numpy_weights, peskin_np, roma_np
 
 from reference import C, stream
-from warpfibre.kernels import ibm, rigid
+from warpfibre.kernels import ibm
 from warpfibre.kernels.lattice import WEIGHTS
 from warpfibre.runtime import init_warp
 from warpfibre.scene import scene_from_dict
@@ -55,7 +55,7 @@ def test_first_forcing_iteration_and_spreading_match_numpy(device):
 
 @pytest.mark.parametrize("delta, phi", [("roma", roma_np), ("peskin", peskin_np)])
 def test_stencil_lanes_match_numpy_for_both_deltas(device, delta, phi):
-    """The per-marker stencil kernel (marker_iteration) and the fibre correction against dense NumPy
+    """The per-marker stencil kernels (marker_iteration, marker_correction) against dense NumPy
     weights for both delta kernels, with markers moved onto half-integer and integer coordinates (the edges of
     Roma's 3-node stencil) and a non-zero force field in the interpolation."""
     shape = (16, 14, 12)
@@ -105,25 +105,15 @@ def test_stencil_lanes_match_numpy_for_both_deltas(device, delta, phi):
     spread = np.einsum("mxyz,mc->xyzc", w, (first + f_l) * volume)
     assert np.abs(again.numpy() - spread).max() < 2e-5 * np.abs(spread).max()
 
-    # the implicit correction of the fibre path (kernels.rigid.fibre_correction_kernel), one block per sphere
+    # the implicit correction (kernels.ibm.marker_correction_kernel): lever arm R_L n_l, spread at the markers
     dv, dw = np.array([1e-3, -2e-3, 5e-4]), np.array([2e-4, 1e-4, -3e-4])
-    v0, w0 = sp.velocity.numpy(), sp.angular_velocity.numpy()
-
-    def vectors(values):
-        return wp.array(np.asarray(values, np.float64), dtype=wp.vec3d, device=device)
-
-    zero, one = vectors(np.zeros((1, 3))), wp.array([1.0], dtype=wp.float64, device=device)
-    change, spin_change = vectors(v0), vectors(w0)  # the old velocities, as the loads kernel leaves them
-    hydro = [vectors(np.zeros((1, 3))), vectors(np.zeros((1, 3)))]
+    sp.velocity_change.assign(dv[None])
+    sp.angular_velocity_change.assign(dw[None])
     before = sp.marker_force.numpy().astype(np.float64)
     sim.fluid.force_field.zero_()
-    wp.launch(rigid.fibre_correction_kernel(delta), **rigid.update_launch(1, device),
-              inputs=[vectors(v0 + dv), vectors(w0 + dw), zero, zero, zero, one, one, one,
-                      wp.zeros(1, dtype=wp.mat33d, device=device), zero, sp.position, sp.marker_position,
-                      sp.marker_density, sp.marker_volume, sp.marker_offset, sp.sphere_scene, *shape,
-                      change, spin_change, *hydro, sp.marker_force, sim.fluid.force_field])
-    assert np.allclose(change.numpy()[0], dv, atol=1e-15) and np.allclose(spin_change.numpy()[0], dw, atol=1e-15)
-    correction = 2 * sp.marker_density.numpy()[:, None] * (dv + np.cross(dw, markers - centre))
+    sp._correct()
+    arm = sp.properties.marker_radius * sp.marker_direction.numpy().astype(np.float64)
+    correction = 2 * sp.marker_density.numpy()[:, None] * (dv + np.cross(dw, arm))
     assert np.abs(sp.marker_force.numpy() - before - correction).max() < 1e-5 * np.abs(correction).max()
     spread = np.einsum("mxyz,mc->xyzc", w, correction * volume)
     assert np.abs(sim.fluid.force_field.numpy() - spread).max() < 1e-5 * np.abs(spread).max()

@@ -7,9 +7,10 @@ State on the device (S spheres, M markers; float64 for the particle dynamics, ME
 One call of `couple()` per step, before the fluid step, does (all launches, graph-capturable):
     N_s x (interpolate, force increment, spread: kernels.ibm.marker_iteration; the first also places the markers,
     gathers their stencil moments and clears the last step's force) -> per-sphere sums of the loads, the coupling
-    moments and the internal fluid momentum (kernels.ibm.sphere_sums) -> rigid-body update, implicit marker
-    correction and move (kernels.rigid.sphere_update; with fibres: loads, the particle sub-steps, then
-    kernels.rigid.fibre_correction): 2 + N_s launches for free spheres (one more for an odd N_s).
+    moments and the internal fluid momentum (kernels.ibm.sphere_sums) -> rigid-body update and move
+    (kernels.rigid.update_spheres; with fibres: loads, the particle sub-steps, kernels.rigid.record_velocity_changes)
+    -> implicit marker correction (kernels.ibm.marker_correction): 3 + N_s launches for free spheres (one more for
+    an odd N_s).
 The force field keeps the IB force of the last step until the next step clears it; `release()` clears it at once
 (Fluid.settle_forces calls it before the fluid's fields are read between steps).
 """
@@ -144,18 +145,15 @@ class SphereSystem:
         self._iteration = ibm.marker_iteration_kernel(spec.delta, fluid.wall_axis)
         self._sums = ibm.sphere_sums_kernel(fluid.wall_axis)
         self._clear = ibm.clear_stencils_kernel(spec.delta)
-        self._update = rigid.sphere_update_kernel(spec.delta)
-        self._fibre_correction = rigid.fibre_correction_kernel(spec.delta)
-        # the marker iterations run one block of lanes per marker: dim (M, lanes), block_dim = lanes; the sums
-        # blocks of lanes over each sphere's box and markers; the updates one block per sphere
+        self._correction = ibm.marker_correction_kernel(spec.delta)
+        # the marker kernels run one block of lanes per marker: dim (M, lanes), block_dim = lanes; the sums blocks
+        # of lanes over each sphere's box and markers
         self._stencil_launch = ibm.stencil_launch(spec.delta, m_count, device)
         self._sums_launch = ibm.sums_launch(s_count, w, p.marker_count, device)
-        self._update_launch = rigid.update_launch(s_count, device)
         self.fibres = fibres
         self.fibre_options = {"substeps": 1, "baumgarte": 0.2, "projection": True, **(fibre_options or {})}
         self.particles = None
         if fibres is not None:
-            self.position_old = wp.zeros(s_count, dtype=wp.vec3d, device=device)
             options = dict(self.fibre_options)
             self.particles = ParticleUpdate(fibres, np.full(s_count, p.radius), device,
                                             solver=options.pop("solver", "host"), contacts=contacts,
@@ -250,10 +248,10 @@ class SphereSystem:
         if self.fibres is not None:
             self._advance_fibres()
             return
-        f = self.fluid
         wp.launch(
-            self._update,
-            **self._update_launch,
+            rigid.update_spheres,
+            dim=self.count,
+            device=self.device,
             inputs=[
                 self.sums,
                 self.internal_linear_previous,
@@ -265,12 +263,6 @@ class SphereSystem:
                 self.translation_mode,
                 self.rotation_mode,
                 1.0,
-                self.marker_position,
-                self.marker_density,
-                self.marker_volume,
-                self.marker_offset,
-                self.sphere_scene,
-                *f.shape,
                 self.position,
                 self.orientation,
                 self.velocity,
@@ -279,16 +271,23 @@ class SphereSystem:
                 self.angular_velocity_change,
                 self.hydro_force,
                 self.hydro_torque,
-                self.marker_force,
-                f.force_field,
             ],
         )
+        self._correct()
+
+    def _correct(self) -> None:
+        """Marker increments that make the fluid follow the implicit part of the particle update (momentum balance),
+        from velocity_change / angular_velocity_change (kernels.ibm.marker_correction_kernel)."""
+        f = self.fluid
+        wp.launch(self._correction, **self._stencil_launch,
+                  inputs=[self.marker_position, self.marker_sphere, self.marker_direction, self.marker_radius,
+                          self.marker_density, self.marker_volume, self.sphere_scene, self.velocity_change,
+                          self.angular_velocity_change, *f.shape, self.marker_force, f.force_field])
 
     def _advance_fibres(self) -> None:
         """Particle sub-steps with the fibre joints (every sphere belongs to a fibre, free spheres to fibres of one)
         and the contacts, on the device or the host (warpfibre.particles), then the implicit IB correction."""
         dev = self.device
-        f = self.fluid
         wp.launch(
             rigid.sphere_loads_and_masses,
             dim=self.count,
@@ -302,7 +301,6 @@ class SphereSystem:
                 self.external_force,
                 self.translational_mass,
                 self.rotational_inertia,
-                self.position,
                 self.velocity,
                 self.angular_velocity,
                 self.load_force,
@@ -310,7 +308,6 @@ class SphereSystem:
                 self.effective_mass,
                 self.effective_inertia,
                 self.effective_moment,
-                self.position_old,
                 self.velocity_change,
                 self.angular_velocity_change,
             ],
@@ -318,10 +315,10 @@ class SphereSystem:
         self.particles.advance(self.load_force, self.load_torque, self.effective_mass, self.effective_inertia,
                                self.effective_moment, self.position, self.velocity, self.angular_velocity,
                                self.orientation)
-        # the markers are where the spheres were at the start of the step
         wp.launch(
-            self._fibre_correction,
-            **self._update_launch,
+            rigid.record_velocity_changes,
+            dim=self.count,
+            device=dev,
             inputs=[
                 self.velocity,
                 self.angular_velocity,
@@ -333,21 +330,13 @@ class SphereSystem:
                 self.effective_mass,
                 self.effective_inertia,
                 self.effective_moment,
-                self.position_old,
-                self.marker_position,
-                self.marker_density,
-                self.marker_volume,
-                self.marker_offset,
-                self.sphere_scene,
-                *f.shape,
                 self.velocity_change,
                 self.angular_velocity_change,
                 self.hydro_force,
                 self.hydro_torque,
-                self.marker_force,
-                f.force_field,
             ],
         )
+        self._correct()
 
     @property
     def device_fibres(self):
