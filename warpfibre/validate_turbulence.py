@@ -33,16 +33,26 @@ def _scene(shape: int, radius_over_eta: float, reynolds_rms: float, rms_velocity
 
 
 def spin_up_length(rows: list[dict], turnover: float, means: dict[str, float], band: float = 0.1,
-                   window_turnovers: float = 2.0) -> float:
+                   window_turnovers: float = 2.0, stationary_from: float = 0.0) -> float:
     """Steps after which every window average (window_turnovers T_L long) of each quantity in means (row name ->
-    stationary mean) stays within `band` of its mean (NaN if that never happens before the end)."""
+    stationary mean) stays within its band of the mean (NaN if that never happens before the end).
+
+    A quantity's band is `band` or four times the scatter of its window averages from step stationary_from on
+    (from successive windows' differences), whichever is wider: at Re_lambda ~ 40 the two-T_L averages of k scatter
+    by about 5 % in the stationary state, so a fixed 10 % band is left now and then however long the run, and the
+    spin-up read from it grew with the run (3.5, 4, 91 and 303 T_L over 30, 30, 100 and 300 T_L of averaging on the
+    GPU; 3.6 T_L for the 300 T_L run with this band).
+    """
     steps = np.array([r["step"] for r in rows], float)
     window = max(1, int(round(window_turnovers * turnover / max(steps[1] - steps[0], 1.0))))
     last = 0
     for name, mean in means.items():
         values = np.array([r[name] for r in rows])
         averages = np.convolve(values, np.ones(window) / window, mode="valid")
-        outside = np.nonzero(np.abs(averages / mean - 1.0) > band)[0]
+        # the scatter from the differences of successive non-overlapping windows, which a slow drift does not inflate
+        stationary = averages[steps[:len(averages)] >= stationary_from][::window]
+        scatter = float(np.std(np.diff(stationary)) / math.sqrt(2.0) / abs(mean)) if len(stationary) > 2 else 0.0
+        outside = np.nonzero(np.abs(averages / mean - 1.0) > max(band, 4.0 * scatter))[0]
         if len(outside):
             last = max(last, outside[-1] + 1)
     return float(steps[last]) if last < len(steps) - window + 1 else math.nan
@@ -79,7 +89,8 @@ def forced_turbulence(shape: int, radius_over_eta: float, reynolds_rms: float, r
     stationary_from = int(spin_up * t.eddy_turnover_time)
     stats = stationary_averages(rows, stationary_from, batches=5, nu=nu, length=length)
     spin = spin_up_length(rows, t.eddy_turnover_time, {"kinetic_energy": stats["kinetic_energy"][0],
-                                                       "eps_gradient": stats["eps_gradient"][0]})
+                                                       "eps_gradient": stats["eps_gradient"][0]},
+                          stationary_from=stationary_from)
     velocity = sim.fluid.velocity.numpy()  # filled by the last statistics pass
     kappa, spectrum = energy_spectrum(velocity - velocity.reshape(-1, 3).mean(axis=0))
     samples = {"step": [r["step"] for r in rows], "kinetic_energy": [r["kinetic_energy"] for r in rows],
