@@ -299,9 +299,9 @@ def test_target_parameters_scales_independent_of_u(u_rms, kolmogorov_velocity):
 
 @pytest.mark.parametrize("turnovers", [40, 300])
 def test_spin_up_length_does_not_grow_with_the_run(turnovers):
-    """A transient of ~4 T_L into a stationary signal whose two-T_L averages scatter by ~5 % (as k does at Re_lambda
-    ~ 40): the spin-up is the transient's length however long the run, and a signal that drifts to the end is not
-    stationary (NaN)."""
+    """A transient of a few T_L into a stationary signal whose two-T_L averages scatter by ~5 % (as k does at
+    Re_lambda ~ 40): the MSER spin-up is the transient's length however long the run, and a signal that drifts to the
+    end is not stationary (NaN)."""
     from warpfibre.validate_turbulence import spin_up_length
 
     turnover, every = 100, 10
@@ -311,7 +311,8 @@ def test_spin_up_length_does_not_grow_with_the_run(turnovers):
     noise *= 0.05 * np.sqrt(2.0) / noise.std()  # averages over 2 T_L keep about 5 % of scatter
     signal = 1.0 + 2.0 * np.exp(-steps / (1.0 * turnover)) + noise
     rows = [{"step": float(s), "k": float(v)} for s, v in zip(steps, signal, strict=True)]
-    spin = spin_up_length(rows, turnover, {"k": 1.0}, stationary_from=10 * turnover) / turnover
-    assert 1.0 < spin < 6.0
-    drifting = [{"step": r["step"], "k": 1.0 + r["step"] / steps[-1]} for r in rows]
-    assert math.isnan(spin_up_length(drifting, turnover, {"k": 1.5}, stationary_from=10 * turnover))
+    spin = spin_up_length(rows, turnover, ["k"]) / turnover
+    assert 1.0 < spin < 8.0
+    drifting = [{"step": r["step"], "k": 1.0 + r["step"] / steps[-1] + 0.01 * n} for r, n in zip(rows, noise,
+                                                                                                strict=True)]
+    assert math.isnan(spin_up_length(drifting, turnover, ["k"]))

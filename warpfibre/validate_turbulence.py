@@ -3,8 +3,8 @@
 One run per table: spin-up from a random solenoidal field, then statistics every K steps. The stationary state is
 compared with its targets: a / eta_K (from the mean dissipation, which in a stationary state is the mean injected
 power), Re_rms = u' a / nu (u' the rms of one component) and isotropy (the largest over the smallest component
-rms, minus one). Averages carry the spread of their batch means; the spin-up length is reported as the time after
-which every two-T_L window average of k and of eps stays within 10 % of its stationary mean.
+rms, minus one). Averages carry the spread of their batch means; the spin-up length is reported as the MSER
+truncation point of k and of eps (spin_up_length).
 
 The two targets together fix the integral scale l = u'^3 / eps (l / a = Re_rms^3 / (a / eta)^4), while linear
 forcing lets the box choose its own l: holding k alone would meet u' and miss a / eta by a quarter of the box's
@@ -32,30 +32,32 @@ def _scene(shape: int, radius_over_eta: float, reynolds_rms: float, rms_velocity
             "initial": {"kind": "random", "wavenumber": 3 if shape >= 64 else 2}, "run": {"seed": seed}}
 
 
-def spin_up_length(rows: list[dict], turnover: float, means: dict[str, float], band: float = 0.1,
-                   window_turnovers: float = 2.0, stationary_from: float = 0.0) -> float:
-    """Steps after which every window average (window_turnovers T_L long) of each quantity in means (row name ->
-    stationary mean) stays within its band of the mean (NaN if that never happens before the end).
+def spin_up_length(rows: list[dict], turnover: float, names: list[str], batch_turnovers: float = 1.0) -> float:
+    """Steps of spin-up before the stationary state: the largest over the quantities `names` of the MSER truncation
+    point (White 1997, the marginal standard error rule), NaN where a quantity is not stationary.
 
-    A quantity's band is `band` or four times the scatter of its window averages from step stationary_from on
-    (from successive windows' differences), whichever is wider: at Re_lambda ~ 40 the two-T_L averages of k scatter
-    by about 5 % in the stationary state, so a fixed 10 % band is left now and then however long the run, and the
-    spin-up read from it grew with the run (3.5, 4, 91 and 303 T_L over 30, 30, 100 and 300 T_L of averaging on the
-    GPU; 3.6 T_L for the 300 T_L run with this band).
+    The rows are cut into batches of batch_turnovers T_L; for each truncation d (in batches, up to half the run) the
+    batch means after d give var / (number left), the squared standard error of their mean; the spin-up is the d
+    that minimises it: where cutting more would cost more samples than the transient it removes. A quantity whose
+    minimum lies at the end of the allowed half keeps drifting: NaN. Unlike a fixed band on window averages (which
+    the stationary scatter of k, about 5 % over two T_L at Re_lambda ~ 40, leaves now and then however long the run:
+    a 10 % band gave 4, 91 and 303 T_L over 30, 100 and 300 T_L on the GPU), the rule does not grow with the run.
     """
     steps = np.array([r["step"] for r in rows], float)
-    window = max(1, int(round(window_turnovers * turnover / max(steps[1] - steps[0], 1.0))))
+    size = max(1, int(round(batch_turnovers * turnover / max(steps[1] - steps[0], 1.0))))
+    count = len(rows) // size
+    if count < 4:
+        return math.nan
     last = 0
-    for name, mean in means.items():
-        values = np.array([r[name] for r in rows])
-        averages = np.convolve(values, np.ones(window) / window, mode="valid")
-        # the scatter from the differences of successive non-overlapping windows, which a slow drift does not inflate
-        stationary = averages[steps[:len(averages)] >= stationary_from][::window]
-        scatter = float(np.std(np.diff(stationary)) / math.sqrt(2.0) / abs(mean)) if len(stationary) > 2 else 0.0
-        outside = np.nonzero(np.abs(averages / mean - 1.0) > max(band, 4.0 * scatter))[0]
-        if len(outside):
-            last = max(last, outside[-1] + 1)
-    return float(steps[last]) if last < len(steps) - window + 1 else math.nan
+    for name in names:
+        values = np.array([r[name] for r in rows[:count * size]], float)
+        batches = values.reshape(count, size).mean(axis=1)
+        statistic = [np.var(batches[d:]) / (count - d) for d in range(count // 2)]
+        d = int(np.argmin(statistic))
+        if d == count // 2 - 1:
+            return math.nan
+        last = max(last, d * size)
+    return float(steps[last])
 
 
 def forced_turbulence(shape: int, radius_over_eta: float, reynolds_rms: float, rms_velocity: float, device: str,
@@ -88,9 +90,7 @@ def forced_turbulence(shape: int, radius_over_eta: float, reynolds_rms: float, r
     nu = sim.derived.fluid.viscosity
     stationary_from = int(spin_up * t.eddy_turnover_time)
     stats = stationary_averages(rows, stationary_from, batches=5, nu=nu, length=length)
-    spin = spin_up_length(rows, t.eddy_turnover_time, {"kinetic_energy": stats["kinetic_energy"][0],
-                                                       "eps_gradient": stats["eps_gradient"][0]},
-                          stationary_from=stationary_from)
+    spin = spin_up_length(rows, t.eddy_turnover_time, ["kinetic_energy", "eps_gradient"])
     velocity = sim.fluid.velocity.numpy()  # filled by the last statistics pass
     kappa, spectrum = energy_spectrum(velocity - velocity.reshape(-1, 3).mean(axis=0))
     samples = {"step": [r["step"] for r in rows], "kinetic_energy": [r["kinetic_energy"] for r in rows],
@@ -120,7 +120,7 @@ def forced_turbulence(shape: int, radius_over_eta: float, reynolds_rms: float, r
     if not math.isfinite(spin):
         for r in results:
             r.error = math.nan
-            r.note = "not stationary: k kept leaving its 10 % band until the end; " + r.note
+            r.note = "not stationary: k or eps still drifts at the end (MSER); " + r.note
     return results
 
 
