@@ -115,8 +115,8 @@ def pair_geometry(i: int, j: int, position: wp.array(dtype=wp.vec3d), radius: wp
 
 # --- per-sphere partner lists and the fused contact force ---------------------------------------------------------
 # One launch per particle sub-step (it replaced two zeroings, a pair-parallel repulsion launch, a copy and a
-# pair-parallel lubrication launch): each sphere's thread walks its own partner list, so it needs no atomics and no
-# zeroed accumulators. The lubrication of a pair needs the partner's repulsion and partner count too; the thread
+# pair-parallel lubrication launch): each sphere's block walks its own partner list, so it needs no atomics and no
+# zeroed accumulators. The lubrication of a pair needs the partner's repulsion and partner count too; the lane
 # recomputes them from the partner's list (a dozen partners at most) rather than waiting for another launch.
 
 
@@ -164,6 +164,17 @@ def repulsion_and_count(i: int, partner_start: wp.array(dtype=wp.int32), degree:
     return force, count
 
 
+#: Lanes per sphere of contact_forces_per_sphere on a GPU (one warp; a sphere has a dozen partners at most).
+CONTACT_LANES = 32
+
+
+def contact_launch(spheres: int, device) -> dict:
+    """wp.launch keywords of contact_forces_per_sphere: dim (S, lanes), block_dim = lanes; lanes = CONTACT_LANES on a
+    GPU, 1 on the CPU (blocks of width 1)."""
+    lanes = 1 if wp.get_device(device).is_cpu else CONTACT_LANES
+    return {"dim": (spheres, lanes), "block_dim": lanes, "device": device}
+
+
 @wp.kernel(enable_backward=False)
 def contact_forces_per_sphere(partner_start: wp.array(dtype=wp.int32), degree: wp.array(dtype=wp.int32),
                               partner: wp.array(dtype=wp.int32), position: wp.array(dtype=wp.vec3d),
@@ -173,16 +184,37 @@ def contact_forces_per_sphere(partner_start: wp.array(dtype=wp.int32), degree: w
                               mass: wp.array(dtype=wp.float64), viscosity: wp.float64, cutoff: wp.float64,
                               saturation_gap: wp.float64, dt: wp.float64, contact_force: wp.array(dtype=wp.vec3d)):
     """Repulsion plus linearly implicit lubrication on each sphere from its partners (written, not accumulated; the
-    module docstring gives the forces). stiffness 0: no repulsion; lubrication: 0 or 1. Launch dim: S."""
-    i = wp.tid()
+    module docstring gives the forces). stiffness 0: no repulsion; lubrication: 0 or 1.
+
+    A block of lanes per sphere: lane l takes the partners l, l + lanes, ... (a tile reduction adds the sphere's
+    repulsion and its lubrication-partner count), then the same partners' lubrication, each lane walking its
+    partner's own list for the partner's repulsion and count. One thread per sphere walked its partners one after
+    the other and, for each, the partner's list: a chain of ~10^2 dependent loads (29 us per sub-step for 600
+    spheres on an H100). Launch: contact_launch(S, device).
+    """
+    i, lane = wp.tid()
     lub_cutoff = wp.where(lubrication != 0, cutoff, wp.float64(-1.0))
-    repulsion_i, count_i = repulsion_and_count(i, partner_start, degree, partner, position, radius, box, wall_axis,
-                                               repulsion_range, stiffness, lub_cutoff)
-    force = repulsion_i
+    start = partner_start[i]
+    partners = degree[i]
+    own = wp.vec4d()  # this lane's share of (repulsion, lubrication-partner count)
+    k = lane
+    while k < partners:
+        n, h = pair_geometry(i, partner[start + k], position, radius, box, wall_axis)
+        if h < repulsion_range:
+            f = -stiffness * (repulsion_range - h) * n
+            own = own + wp.vec4d(f[0], f[1], f[2], wp.float64(0.0))
+        if h < lub_cutoff:
+            own = own + wp.vec4d(wp.float64(0.0), wp.float64(0.0), wp.float64(0.0), wp.float64(1.0))
+        k += wp.block_dim()
+    sums = wp.tile_sum(wp.tile(own, preserve_type=True))[0]
+    repulsion_i = wp.vec3d(sums[0], sums[1], sums[2])
+    count_i = int(sums[3] + wp.float64(0.5))
+    lub = wp.vec3d()
     if lubrication != 0 and count_i > 0:
         ui = velocity[i] + dt * (load_force[i] + repulsion_i) / mass[i]
-        for k in range(partner_start[i], partner_start[i] + degree[i]):
-            j = partner[k]
+        k = lane
+        while k < partners:
+            j = partner[start + k]
             n, h = pair_geometry(i, j, position, radius, box, wall_axis)
             if h < cutoff:
                 repulsion_j, count_j = repulsion_and_count(j, partner_start, degree, partner, position, radius, box,
@@ -193,5 +225,8 @@ def contact_forces_per_sphere(partner_start: wp.array(dtype=wp.int32), degree: w
                     wp.float64(1.0) / he - wp.float64(1.0) / cutoff)
                 split_mass = wp.float64(1.0) / (wp.float64(count_i) / mass[i] + wp.float64(count_j) / mass[j])
                 uj = velocity[j] + dt * (load_force[j] + repulsion_j) / mass[j]
-                force = force - zeta / (wp.float64(1.0) + zeta * dt / split_mass) * wp.dot(ui - uj, n) * n
-    contact_force[i] = force
+                lub = lub - zeta / (wp.float64(1.0) + zeta * dt / split_mass) * wp.dot(ui - uj, n) * n
+            k += wp.block_dim()
+    total = wp.tile_sum(wp.tile(lub, preserve_type=True))[0]
+    if lane == 0:
+        contact_force[i] = repulsion_i + total

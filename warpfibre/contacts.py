@@ -152,9 +152,9 @@ class ContactForces:
 
     def compute(self, position, velocity, load_force, mass, dt: float) -> None:
         """contact_force for the coming sub-step of length dt from (S,) vec3d positions, velocities and loads and
-        (S,) float64 translational masses: one launch, a thread per sphere over its partner list (capturable)."""
+        (S,) float64 translational masses: one launch, a block of lanes per sphere over its partners (capturable)."""
         p, lst = self.params, self.pairs
-        wp.launch(kc.contact_forces_per_sphere, dim=lst.count, device=self.device,
+        wp.launch(kc.contact_forces_per_sphere, **kc.contact_launch(lst.count, self.device),
                   inputs=[lst.partner_start, lst.degree, lst.partner, position, lst.radius,
                           wp.vec3d(*lst.box.tolist()), lst.wall_axis, p.repulsion_range,
                           p.stiffness if p.repulsion else 0.0, int(p.lubrication), velocity, load_force, mass,
