@@ -198,6 +198,7 @@ def bench_spheres(device: str, size: int, count: int, radius: float, seconds: fl
         wp.synchronize_device(device)
         stages[name] = (time.perf_counter() - start) / repeats * 1e3
 
+    sim.fluid.settle_forces()  # the bare fluid steps must not re-apply the last step's IB force
     stage("lbm (eager)", sim.fluid.step)
     stage("ib coupling (eager)", spheres.couple)
     ib = best - bare_step
