@@ -91,8 +91,9 @@ def test_stencil_lanes_match_numpy_for_both_deltas(device, delta, phi):
     assert np.abs(sp.marker_density.numpy() - rho_l).max() < 1e-6
     assert np.abs(sp.marker_increment.numpy() - first).max() < 1e-5 * np.abs(first).max()
     assert np.abs(sp.marker_force.numpy() - first).max() < 1e-5 * np.abs(first).max()
-    spread = np.einsum("mxyz,mc->xyzc", w, first * volume)
-    assert np.abs(write.numpy() - spread).max() < 1e-5 * np.abs(spread).max()
+    increment = sp.marker_increment.numpy().astype(np.float64)
+    spread = np.einsum("mxyz,mc->xyzc", w, increment * volume)
+    assert np.abs(write.numpy() - spread).max() < 1e-6 * np.abs(spread).max()
 
     # a later iteration: the stored moments with the force in `read`; it spreads its increment and the last one
     # (its target field held the force of two iterations ago)
@@ -101,9 +102,9 @@ def test_stencil_lanes_match_numpy_for_both_deltas(device, delta, phi):
     u_l = np.einsum("mxyz,xyzc->mc", w, u0 + field / (2 * rho[..., None]))
     f_l = 2 * rho_l[:, None] * (desired - u_l)
     assert np.abs(sp.marker_increment.numpy() - f_l).max() < 1e-5 * np.abs(f_l).max()
-    assert np.abs(sp.marker_force.numpy() - first - f_l).max() < 2e-5 * np.abs(f_l).max()
-    spread = np.einsum("mxyz,mc->xyzc", w, (first + f_l) * volume)
-    assert np.abs(again.numpy() - spread).max() < 2e-5 * np.abs(spread).max()
+    assert np.abs(sp.marker_force.numpy() - increment - f_l).max() < 1e-5 * np.abs(f_l).max()
+    spread = np.einsum("mxyz,mc->xyzc", w, (increment + sp.marker_increment.numpy()) * volume)
+    assert np.abs(again.numpy() - spread).max() < 1e-6 * np.abs(spread).max()
 
     # the implicit correction (kernels.ibm.marker_correction_kernel): lever arm R_L n_l, spread at the markers
     dv, dw = np.array([1e-3, -2e-3, 5e-4]), np.array([2e-4, 1e-4, -3e-4])
