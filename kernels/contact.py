@@ -147,20 +147,24 @@ def fill_partners(pairs: wp.array(dtype=wp.vec2i), pair_count: wp.array(dtype=wp
 
 
 @wp.func
-def repulsion_and_count(i: int, partner_start: wp.array(dtype=wp.int32), degree: wp.array(dtype=wp.int32),
-                        partner: wp.array(dtype=wp.int32), position: wp.array(dtype=wp.vec3d),
-                        radius: wp.array(dtype=wp.float64), box: wp.vec3d, wall_axis: int,
-                        repulsion_range: wp.float64, stiffness: wp.float64, lubrication_cutoff: wp.float64):
-    """Sphere i's soft-sphere repulsion from all its partners, and how many of them are within the lubrication
-    cut-off (its lubrication partners)."""
+def repulsion_and_count(i: int, first: int, stride: int, partner_start: wp.array(dtype=wp.int32),
+                        degree: wp.array(dtype=wp.int32), partner: wp.array(dtype=wp.int32),
+                        position: wp.array(dtype=wp.vec3d), radius: wp.array(dtype=wp.float64), box: wp.vec3d,
+                        wall_axis: int, repulsion_range: wp.float64, stiffness: wp.float64,
+                        lubrication_cutoff: wp.float64):
+    """Sphere i's soft-sphere repulsion from its partners first, first + stride, ... of its list, and how many of
+    them are within the lubrication cut-off (lubrication partners): all of them with (0, 1), a lane's share with
+    (lane, wp.block_dim())."""
     force = wp.vec3d()
     count = int(0)
-    for k in range(partner_start[i], partner_start[i] + degree[i]):
-        n, h = pair_geometry(i, partner[k], position, radius, box, wall_axis)
+    k = first
+    while k < degree[i]:
+        n, h = pair_geometry(i, partner[partner_start[i] + k], position, radius, box, wall_axis)
         if h < repulsion_range:
             force = force - stiffness * (repulsion_range - h) * n
         if h < lubrication_cutoff:
             count += 1
+        k += stride
     return force, count
 
 
@@ -196,16 +200,9 @@ def contact_forces_per_sphere(partner_start: wp.array(dtype=wp.int32), degree: w
     lub_cutoff = wp.where(lubrication != 0, cutoff, wp.float64(-1.0))
     start = partner_start[i]
     partners = degree[i]
-    own = wp.vec4d()  # this lane's share of (repulsion, lubrication-partner count)
-    k = lane
-    while k < partners:
-        n, h = pair_geometry(i, partner[start + k], position, radius, box, wall_axis)
-        if h < repulsion_range:
-            f = -stiffness * (repulsion_range - h) * n
-            own = own + wp.vec4d(f[0], f[1], f[2], wp.float64(0.0))
-        if h < lub_cutoff:
-            own = own + wp.vec4d(wp.float64(0.0), wp.float64(0.0), wp.float64(0.0), wp.float64(1.0))
-        k += wp.block_dim()
+    f, c = repulsion_and_count(i, lane, wp.block_dim(), partner_start, degree, partner, position, radius, box,
+                               wall_axis, repulsion_range, stiffness, lub_cutoff)
+    own = wp.vec4d(f[0], f[1], f[2], wp.float64(c))  # this lane's share of (repulsion, lubrication-partner count)
     sums = wp.tile_sum(wp.tile(own, preserve_type=True))[0]
     repulsion_i = wp.vec3d(sums[0], sums[1], sums[2])
     count_i = int(sums[3] + wp.float64(0.5))
@@ -217,8 +214,8 @@ def contact_forces_per_sphere(partner_start: wp.array(dtype=wp.int32), degree: w
             j = partner[start + k]
             n, h = pair_geometry(i, j, position, radius, box, wall_axis)
             if h < cutoff:
-                repulsion_j, count_j = repulsion_and_count(j, partner_start, degree, partner, position, radius, box,
-                                                           wall_axis, repulsion_range, stiffness, lub_cutoff)
+                repulsion_j, count_j = repulsion_and_count(j, 0, 1, partner_start, degree, partner, position, radius,
+                                                           box, wall_axis, repulsion_range, stiffness, lub_cutoff)
                 he = wp.max(h, saturation_gap)
                 reduced_radius = radius[i] * radius[j] / (radius[i] + radius[j])
                 zeta = SIX_PI * viscosity * reduced_radius * reduced_radius * (

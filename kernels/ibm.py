@@ -306,6 +306,25 @@ def make_stencil_spread(kernel: str):
     return spread_stencil
 
 
+def make_stencil_clear(kernel: str):
+    """clear_stencil(p, first, stride, base, nx, ny, nz, field): zero field over the stencil nodes first, first +
+    stride, ... of p (all of them, the zero-weight ones too; periodic wrap)."""
+    stencil_start, stencil_node = _make_stencil(kernel)
+    points = stencil_width(kernel) ** 3
+
+    @wp.func
+    def clear_stencil(p: wp.vec3, first: int, stride: int, base: int, nx: int, ny: int, nz: int,
+                      field: wp.array3d(dtype=wp.vec3)):
+        start, wrapped, wx, wy, wz = stencil_start(p, nx, ny, nz)
+        n = first
+        while n < wp.static(points):
+            node, x, w = stencil_node(start, wrapped, wx, wy, wz, n, nx, ny, nz)
+            field[base + x[0], x[1], x[2]] = wp.vec3(0.0)
+            n += stride
+
+    return clear_stencil
+
+
 @functools.cache
 def marker_iteration_kernel(kernel: str = "roma", wall_axis: int = -1):
     """One multi-direct iteration at the markers, interpolation, forcing and spreading in one launch:
@@ -353,6 +372,7 @@ def marker_iteration_kernel(kernel: str = "roma", wall_axis: int = -1):
 
     gather = make_gather(wall_axis)
     stencil_start, stencil_node = _make_stencil(kernel)
+    clear_stencil = make_stencil_clear(kernel)
     points = stencil_width(kernel) ** 3
 
     @wp.kernel(enable_backward=False, module="unique")
@@ -394,12 +414,7 @@ def marker_iteration_kernel(kernel: str = "roma", wall_axis: int = -1):
         p = marker_position[m]  # the last step's (or, with place = 0, the given) position
         if first == 1:
             if clear_old == 1:
-                start, wrapped, wx, wy, wz = stencil_start(p, nx, ny, nz)
-                n = lane
-                while n < wp.static(points):
-                    node, x, w = stencil_node(start, wrapped, wx, wy, wz, n, nx, ny, nz)
-                    clear_field[base + x[0], x[1], x[2]] = wp.vec3(0.0)
-                    n += wp.block_dim()
+                clear_stencil(p, lane, wp.block_dim(), base, nx, ny, nz, clear_field)
             if place == 1:
                 p = wp.vec3(float(c[0]), float(c[1]), float(c[2])) + marker_radius[s] * marker_direction[m]
             if m == marker_offset[s]:
@@ -511,21 +526,15 @@ def clear_stencils_kernel(kernel: str = "roma"):
     """Zero a field over every marker's stencil at marker_position (where the last step spread its IB force).
     Arguments: marker_position (M,) vec3, marker_sphere (M,) int32, sphere_scene (S,) int32, nx, ny, nz, field.
     Launch: stencil_launch(kernel, M, device)."""
-    stencil_start, stencil_node = _make_stencil(kernel)
-    points = stencil_width(kernel) ** 3
+    clear_stencil = make_stencil_clear(kernel)
 
     @wp.kernel(enable_backward=False, module="unique")
     def clear_stencils(marker_position: wp.array(dtype=wp.vec3), marker_sphere: wp.array(dtype=wp.int32),
                        sphere_scene: wp.array(dtype=wp.int32), nx: int, ny: int, nz: int,
                        field: wp.array3d(dtype=wp.vec3)):
         m, lane = wp.tid()
-        base = sphere_scene[marker_sphere[m]] * nx
-        start, wrapped, wx, wy, wz = stencil_start(marker_position[m], nx, ny, nz)
-        n = lane
-        while n < wp.static(points):
-            node, x, w = stencil_node(start, wrapped, wx, wy, wz, n, nx, ny, nz)
-            field[base + x[0], x[1], x[2]] = wp.vec3(0.0)
-            n += wp.block_dim()
+        clear_stencil(marker_position[m], lane, wp.block_dim(), sphere_scene[marker_sphere[m]] * nx, nx, ny, nz,
+                      field)
 
     return clear_stencils
 
@@ -537,6 +546,9 @@ def clear_stencils_kernel(kernel: str = "roma"):
 #   19-21 internal linear momentum sum alpha rho u, 22-24 internal angular momentum sum alpha r x rho u.
 
 SPHERE_SUMS = 25
+#: Where the internal linear and angular momentum start in a sphere's sums.
+INTERNAL_LINEAR = 19
+INTERNAL_ANGULAR = 22
 vec25d = wp.types.vector(length=SPHERE_SUMS, dtype=wp.float64)
 #: Threads per block of sphere_sums on a GPU; a sphere's box nodes and markers are covered by whole blocks.
 SUM_LANES = 128
@@ -671,8 +683,8 @@ def sphere_sums_kernel(wall_axis: int = -1):
                     linear = alpha * wp.vec3d(wp.float64(mom[0]), wp.float64(mom[1]), wp.float64(mom[2]))
                     angular = wp.cross(cell - centre, linear)
                     for a in range(3):
-                        acc[19 + a] = linear[a]
-                        acc[22 + a] = angular[a]
+                        acc[INTERNAL_LINEAR + a] = linear[a]
+                        acc[INTERNAL_ANGULAR + a] = angular[a]
         total = wp.tile_sum(wp.tile(acc), axis=1)
         wp.tile_atomic_add(sums, total, s * SPHERE_SUMS)
 
@@ -695,4 +707,6 @@ def sphere_loads(s: int, sums: wp.array(dtype=wp.float64)):
 def internal_momentum(s: int, sums: wp.array(dtype=wp.float64)):
     """The fluid momentum and angular momentum inside sphere s this step, from sphere_sums."""
     o = s * SPHERE_SUMS
-    return wp.vec3d(sums[o + 19], sums[o + 20], sums[o + 21]), wp.vec3d(sums[o + 22], sums[o + 23], sums[o + 24])
+    lin = o + INTERNAL_LINEAR
+    ang = o + INTERNAL_ANGULAR
+    return wp.vec3d(sums[lin], sums[lin + 1], sums[lin + 2]), wp.vec3d(sums[ang], sums[ang + 1], sums[ang + 2])

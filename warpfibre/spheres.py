@@ -234,7 +234,8 @@ class SphereSystem:
     def internal_momentum(self) -> tuple[np.ndarray, np.ndarray]:
         """(S, 3) fluid momentum and angular momentum inside each sphere from the last sums (host copies)."""
         sums = self.sums.numpy().reshape(self.count, ibm.SPHERE_SUMS)
-        return sums[:, 19:22].copy(), sums[:, 22:25].copy()
+        lin, ang = ibm.INTERNAL_LINEAR, ibm.INTERNAL_ANGULAR
+        return sums[:, lin:lin + 3].copy(), sums[:, ang:ang + 3].copy()
 
     def couple(self) -> None:
         """IB forcing into the fluid's force field, the hydrodynamic loads, and the rigid-body update."""
