@@ -1,10 +1,12 @@
-"""Time the fibre kernel alone (DeviceFibres.advance: 6-sphere fibres, 3 sub-steps, projection on), without fluid.
+"""Time the fibre kernels alone (6-sphere fibres, 3 sub-steps, projection on), without fluid: the one-block
+particle kernel (DeviceFibres.advance_step, the default up to fibre_device.BLOCK_SPHERES spheres) and the
+thread-per-fibre kernel (DeviceFibres.advance).
 
 Usage: python3 docs/time_fibre_kernel.py [device]   (default cpu; e.g. cuda:0)
 
 One recorded launch replayed (no Python argument packing); on CUDA 100 launches captured in a graph and the
 graph replayed, so the figure is the kernel's own time. Prints ms per advance and us per fibre for 1 and 100
-fibres of each joint type.
+fibres of each joint type and kernel.
 """
 
 import sys
@@ -53,36 +55,36 @@ def setup(count: int, spheres: int, joint_type: str, device: str):
 
 def main(device: str) -> None:
     cuda = wp.get_device(device).is_cuda
-    for joint_type in ("bending", "flexible", "stiff"):
-        for count in (1, 100):
-            dev, args = setup(count, 6, joint_type, device)
-            _recorded.clear()
-            dev.advance(*args, substeps=3)
-            cmd = _recorded[0]
-            wp.synchronize_device(device)
-            per_replay, replays = 1, (2000 if count == 1 else 100)
-            run = cmd.launch
-            if cuda:
-                per_replay, replays = 100, 20
-                with wp.ScopedCapture(device=device) as capture:
-                    for _ in range(per_replay):
-                        cmd.launch()
-                graph = capture.graph
+    for joint_type, count, kernel in [(t, c, k) for t in ("bending", "flexible", "stiff") for c in (1, 100)
+                                      for k in ("one-block", "per-fibre")]:
+        dev, args = setup(count, 6, joint_type, device)
+        _recorded.clear()
+        (dev.advance_step if kernel == "one-block" else dev.advance)(*args, substeps=3)
+        cmd = _recorded[0]
+        wp.synchronize_device(device)
+        per_replay, replays = 1, (2000 if count == 1 else 100)
+        run = cmd.launch
+        if cuda:
+            per_replay, replays = 100, 20
+            with wp.ScopedCapture(device=device) as capture:
+                for _ in range(per_replay):
+                    cmd.launch()
+            graph = capture.graph
 
-                def run():
-                    wp.capture_launch(graph)
+            def run():
+                wp.capture_launch(graph)
 
+            run()
+        wp.synchronize_device(device)
+        best = float("inf")
+        for _ in range(3):
+            t0 = time.perf_counter()
+            for _ in range(replays):
                 run()
             wp.synchronize_device(device)
-            best = float("inf")
-            for _ in range(3):
-                t0 = time.perf_counter()
-                for _ in range(replays):
-                    run()
-                wp.synchronize_device(device)
-                best = min(best, (time.perf_counter() - t0) / (replays * per_replay))
-            print(f"{joint_type:9s} {count:4d} fibres x 6 spheres: {best * 1e3:8.4f} ms per advance "
-                  f"({best * 1e6 / count:8.2f} us per fibre)", flush=True)
+            best = min(best, (time.perf_counter() - t0) / (replays * per_replay))
+        print(f"{joint_type:9s} {kernel:9s} {count:4d} fibres x 6 spheres: {best * 1e3:8.4f} ms per advance "
+              f"({best * 1e6 / count:8.2f} us per fibre)", flush=True)
 
 
 if __name__ == "__main__":

@@ -168,6 +168,22 @@ def repulsion_and_count(i: int, first: int, stride: int, partner_start: wp.array
     return force, count
 
 
+@wp.func
+def lubrication_pair(i: int, j: int, n: wp.vec3d, h: wp.float64, ui: wp.vec3d, count_i: int, count_j: int,
+                     repulsion_j: wp.vec3d, velocity: wp.array(dtype=wp.vec3d), load_force: wp.array(dtype=wp.vec3d),
+                     mass: wp.array(dtype=wp.float64), radius: wp.array(dtype=wp.float64), viscosity: wp.float64,
+                     cutoff: wp.float64, saturation_gap: wp.float64, dt: wp.float64):
+    """The linearly implicit lubrication force on sphere i from partner j at gap h < h_c along n (i to j): ui is
+    i's predicted velocity, count_i / count_j the two spheres' lubrication-partner counts (each sphere's mass is
+    split over them), repulsion_j j's repulsion (it enters j's predicted velocity)."""
+    he = wp.max(h, saturation_gap)
+    reduced_radius = radius[i] * radius[j] / (radius[i] + radius[j])
+    zeta = SIX_PI * viscosity * reduced_radius * reduced_radius * (wp.float64(1.0) / he - wp.float64(1.0) / cutoff)
+    split_mass = wp.float64(1.0) / (wp.float64(count_i) / mass[i] + wp.float64(count_j) / mass[j])
+    uj = velocity[j] + dt * (load_force[j] + repulsion_j) / mass[j]
+    return -zeta / (wp.float64(1.0) + zeta * dt / split_mass) * wp.dot(ui - uj, n) * n
+
+
 #: Lanes per sphere of contact_forces_per_sphere on a GPU (one warp; a sphere has a dozen partners at most).
 CONTACT_LANES = 32
 
@@ -216,13 +232,8 @@ def contact_forces_per_sphere(partner_start: wp.array(dtype=wp.int32), degree: w
             if h < cutoff:
                 repulsion_j, count_j = repulsion_and_count(j, 0, 1, partner_start, degree, partner, position, radius,
                                                            box, wall_axis, repulsion_range, stiffness, lub_cutoff)
-                he = wp.max(h, saturation_gap)
-                reduced_radius = radius[i] * radius[j] / (radius[i] + radius[j])
-                zeta = SIX_PI * viscosity * reduced_radius * reduced_radius * (
-                    wp.float64(1.0) / he - wp.float64(1.0) / cutoff)
-                split_mass = wp.float64(1.0) / (wp.float64(count_i) / mass[i] + wp.float64(count_j) / mass[j])
-                uj = velocity[j] + dt * (load_force[j] + repulsion_j) / mass[j]
-                lub = lub - zeta / (wp.float64(1.0) + zeta * dt / split_mass) * wp.dot(ui - uj, n) * n
+                lub = lub + lubrication_pair(i, j, n, h, ui, count_i, count_j, repulsion_j, velocity, load_force, mass,
+                                             radius, viscosity, cutoff, saturation_gap, dt)
             k += wp.block_dim()
     total = wp.tile_sum(wp.tile(lub, preserve_type=True))[0]
     if lane == 0:

@@ -179,9 +179,11 @@ def mixed_system():
     return fibres, x, v, rng
 
 
-def test_device_and_host_paths_agree(device):
-    """Fibres and free spheres with lubrication and repulsion and random loads: the device path (one contact and
-    one fibre launch per sub-step) and the NumPy path (advance_chains with contact_forces) agree to round-off."""
+@pytest.mark.parametrize("single_block", [True, False], ids=["one-block", "per-sub-step"])
+def test_device_and_host_paths_agree(device, single_block):
+    """Fibres and free spheres with lubrication and repulsion and random loads: the device path (one block for the
+    whole step, or one contact and one fibre launch per sub-step) and the NumPy path (advance_chains with
+    contact_forces) agree to round-off."""
     fibres, x, v, rng = mixed_system()
     p = params(v_max=0.02)
     radius, mass = np.full(len(x), A), np.full(len(x), MASS)
@@ -189,11 +191,12 @@ def test_device_and_host_paths_agree(device):
     loads = rng.normal(0.0, 0.02, (6, len(x), 3))
     for solver in ("device", "host"):
         update, arrays = granular_update(x, radius, mass, (60.0, 60.0, 60.0), p, device, p.substeps, solver=solver,
-                                         velocity=v, fibres=fibres)
+                                         velocity=v, fibres=fibres, single_block=single_block)
         first = None
         for load in loads:
             arrays["load_force"].assign(load)
             if first is None and solver == "device":
+                assert update.device_fibres.single_block == single_block
                 update.contacts.update(arrays["position"])
                 update.contacts.compute(arrays["position"], arrays["velocity"], arrays["load_force"], arrays["mass"],
                                         1.0 / p.substeps)

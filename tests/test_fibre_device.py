@@ -11,8 +11,9 @@ wp = init_warp()
 
 
 def advance_and_compare(fibres, dev, host, mass, inertia, moment, rng, device, substeps):
-    """Five steps of random loads through the NumPy reference (host, in place) and the device solver; assert the
-    states and joint forces agree to round-off; return both step results (reference, device)."""
+    """Five steps of random loads through the NumPy reference (host, in place) and the device solver (its one-block
+    or its thread-per-fibre kernel, as dev.single_block says); assert the states and joint forces agree to
+    round-off; return both step results (reference, device)."""
     s = len(mass)
     arrays = {name: wp.array(getattr(host, name).copy(), dtype=dtype, device=device) for name, dtype in
               (("position", wp.vec3d), ("velocity", wp.vec3d), ("angular_velocity", wp.vec3d),
@@ -22,9 +23,10 @@ def advance_and_compare(fibres, dev, host, mass, inertia, moment, rng, device, s
     for _ in range(5):
         force, torque = rng.normal(0, 1e-2, (s, 3)), rng.normal(0, 1e-1, (s, 3))
         result = advance_chains(fibres, host, force, torque, mass, inertia, substeps=substeps, moment=moment)
-        dev.advance(wp.array(force, dtype=wp.vec3d, device=device), wp.array(torque, dtype=wp.vec3d, device=device),
-                    *coefficients, arrays["position"], arrays["velocity"], arrays["angular_velocity"],
-                    arrays["orientation"], substeps=substeps)
+        launch = dev.advance_step if dev.single_block else dev.advance
+        launch(wp.array(force, dtype=wp.vec3d, device=device), wp.array(torque, dtype=wp.vec3d, device=device),
+               *coefficients, arrays["position"], arrays["velocity"], arrays["angular_velocity"],
+               arrays["orientation"], substeps=substeps)
     assert np.abs(arrays["position"].numpy() - host.position).max() < 1e-10
     assert np.abs(arrays["velocity"].numpy() - host.velocity).max() < 1e-13
     assert np.abs(arrays["angular_velocity"].numpy() - host.angular_velocity).max() < 1e-13
@@ -35,8 +37,9 @@ def advance_and_compare(fibres, dev, host, mass, inertia, moment, rng, device, s
     return result, device_result
 
 
+@pytest.mark.parametrize("single_block", [True, False], ids=["one-block", "thread-per-fibre"])
 @pytest.mark.parametrize("joint_type, gamma", [("flexible", 0.0), ("bending", 200.0), ("stiff", 0.0)])
-def test_device_solver_matches_numpy(device, joint_type, gamma):
+def test_device_solver_matches_numpy(device, joint_type, gamma, single_block):
     rng = np.random.default_rng(5)
     chains = [straight_chain(rng.uniform(0, 50, 3), rng.normal(size=3), n, 7.2, bend_angle=0.2) for n in (2, 5, 3)]
     fibres = build_fibres(chains, [joint_type] * 3, [gamma] * 3, [7.2] * 3)
@@ -46,12 +49,13 @@ def test_device_solver_matches_numpy(device, joint_type, gamma):
     inertia = np.array([np.eye(3) * rng.uniform(3e4, 4e4) + 1e3 * np.diag(rng.uniform(0, 1, 3)) for _ in range(s)])
     host = ChainState(position=x.copy(), velocity=rng.normal(0, 1e-3, (s, 3)),
                       angular_velocity=rng.normal(0, 1e-4, (s, 3)), orientation=np.tile([0.0, 0, 0, 1], (s, 1)))
-    dev = DeviceFibres(fibres, s, device)
+    dev = DeviceFibres(fibres, s, device, single_block=single_block)
     moment = rng.normal(0, 50.0, (s, 3))  # couples translation and rotation in the generalised mass
     advance_and_compare(fibres, dev, host, mass, inertia, moment, rng, device, substeps=3)
 
 
-def test_mixed_joint_kinds_and_free_spheres_match_numpy(device):
+@pytest.mark.parametrize("single_block", [True, False], ids=["one-block", "thread-per-fibre"])
+def test_mixed_joint_kinds_and_free_spheres_match_numpy(device, single_block):
     """One set with welded, bending and flexible fibres and a free sphere: the kernel with both the 3x3 ball and
     the 6x6 weld solver compiled (runtime branch per fibre), and the joint-less path, against the reference."""
     rng = np.random.default_rng(11)
@@ -65,7 +69,7 @@ def test_mixed_joint_kinds_and_free_spheres_match_numpy(device):
     moment = rng.normal(0, 50.0, (s, 3))
     host = ChainState(position=np.concatenate([c for c, _ in chains]), velocity=rng.normal(0, 1e-3, (s, 3)),
                       angular_velocity=rng.normal(0, 1e-4, (s, 3)), orientation=np.tile([0.0, 0, 0, 1], (s, 1)))
-    dev = DeviceFibres(fibres, s, device)
+    dev = DeviceFibres(fibres, s, device, single_block=single_block)
     assert dev.ball and dev.weld
     result, device_result = advance_and_compare(fibres, dev, host, mass, inertia, moment, rng, device, substeps=2)
     active = fibres.active

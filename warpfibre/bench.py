@@ -219,16 +219,39 @@ def bench_spheres(device: str, size: int, count: int, radius: float, seconds: fl
 
 def time_contact_stage(sim, device: str, seconds: float) -> float:
     """Milliseconds per lattice step of the contact work alone: the pair search and, for each sub-step, the
-    repulsion + lubrication launches (captured as a graph on CUDA, eager elsewhere)."""
+    repulsion + lubrication (captured as a graph on CUDA, eager elsewhere). With the one-block particle kernel
+    the contacts run inside it: the stage is then the pair search plus that kernel with contacts, less the same
+    kernel without them (on copies of the state, so the scene is left as it was)."""
     spheres = sim.spheres
     particles = spheres.particles
     contacts, n = particles.contacts, particles.substeps
+    fused = particles.device_fibres is not None and particles.device_fibres.single_block
 
-    def stage():
+    def contact_launches():
         contacts.update(spheres.position)
         for _ in range(n):
             contacts.compute(spheres.position, spheres.velocity, spheres.load_force, spheres.effective_mass, 1.0 / n)
 
+    if not fused:
+        return time_stage(contact_launches, device, seconds)
+    dev = particles.device_fibres
+    state = [a.clone() for a in (spheres.position, spheres.velocity, spheres.angular_velocity, spheres.orientation)]
+    args = (spheres.load_force, spheres.load_torque, spheres.effective_mass, spheres.effective_inertia,
+            spheres.effective_moment, *state)
+    options = dict(dt=1.0, substeps=n, baumgarte=particles.baumgarte, projection=particles.projection)
+
+    def with_contacts():
+        contacts.update(state[0])
+        dev.advance_step(*args, contacts=contacts, **options)
+
+    def without_contacts():
+        dev.advance_step(*args, **options)
+
+    return time_stage(with_contacts, device, seconds) - time_stage(without_contacts, device, seconds)
+
+
+def time_stage(stage, device: str, seconds: float) -> float:
+    """Milliseconds per call of a function of launches (captured as a graph on CUDA, eager elsewhere)."""
     stage()
     wp.synchronize_device(device)
     run = stage

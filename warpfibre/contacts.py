@@ -136,6 +136,7 @@ class ContactForces:
         device: Warp device; scene_index: (S,) scene of each sphere in a batch (None: one scene).
     Attributes:
         contact_force: (S,) vec3d, the last sub-step's repulsion + lubrication on each sphere.
+        repulsion, partners_lubricated: (S,) scratch of the one-block particle kernel (kernel_set).
     """
 
     def __init__(self, params: ContactParameters, radius: np.ndarray, box, wall_axis: int, device: str,
@@ -145,6 +146,10 @@ class ContactForces:
         self.pairs = ContactList(radius, box, params.search_range, device, capacity or default_capacity(count),
                                  wall_axis, scene_index)
         self.contact_force = wp.zeros(count, dtype=wp.vec3d, device=device)
+        # scratch of the one-block particle kernel: each sphere's repulsion and lubrication-partner count
+        self.repulsion = wp.zeros(count, dtype=wp.vec3d, device=device)
+        self.partners_lubricated = wp.zeros(count, dtype=wp.int32, device=device)
+        self._kernel_set = None
 
     def update(self, position) -> None:
         """Rebuild the pair list (once per lattice step)."""
@@ -159,6 +164,26 @@ class ContactForces:
                           wp.vec3d(*lst.box.tolist()), lst.wall_axis, p.repulsion_range,
                           p.stiffness if p.repulsion else 0.0, int(p.lubrication), velocity, load_force, mass,
                           p.viscosity, p.cutoff, p.saturation_gap, float(dt), self.contact_force])
+
+    def kernel_set(self):
+        """The pair lists, parameters and per-sphere scratch as the one-block particle kernel reads them
+        (kernels.particle_block.ContactSet; its force array is contact_force); made again once check() grew the
+        buffer, since it holds the arrays of its making."""
+        from .kernels import particle_block as kpb
+
+        if self._kernel_set is not None and self._kernel_set.partner is self.pairs.partner:
+            return self._kernel_set
+        p, lst = self.params, self.pairs
+        c = kpb.ContactSet()
+        c.partner_start, c.degree, c.partner, c.radius = lst.partner_start, lst.degree, lst.partner, lst.radius
+        c.box, c.wall_axis = wp.vec3d(*lst.box.tolist()), lst.wall_axis
+        c.repulsion_range, c.stiffness = p.repulsion_range, p.stiffness if p.repulsion else 0.0
+        c.lubrication, c.viscosity = int(p.lubrication), p.viscosity
+        c.cutoff, c.saturation_gap = p.cutoff, p.saturation_gap
+        c.repulsion, c.partners_lubricated, c.force = self.repulsion, self.partners_lubricated, self.contact_force
+        self._kernel_set = c
+        return c
+        return c
 
     def check(self, position) -> bool:
         """Host check every K steps: grow the pair buffer if it overflowed (True: arrays changed, recapture)."""

@@ -1,9 +1,15 @@
-"""The device twin of the fibre sub-steps (kernels.fibres.advance_fibres_kernel): arrays and the launch.
+"""The device twin of the fibre sub-steps: arrays and the launches.
 
-Without contacts one launch runs all sub-steps of a lattice step; with contacts (warpfibre.particles) the
-host launches one sub-step at a time, the contact forces between them. Used inside the captured step on the
-GPU; warpfibre.fibres.advance_chains is the NumPy reference it is tested against (tests/test_fibre_device.py)
-and the CPU path.
+Two kernels run the same algorithm (warpfibre.fibres.advance_chains is the NumPy reference both are tested
+against, tests/test_fibre_device.py):
+
+* advance_step: kernels.particle_block, one thread block for every sphere, all sub-steps of a lattice step and
+  the contacts inside one launch. The default up to BLOCK_SPHERES spheres (what the fibre scenes hold).
+* advance: kernels.fibres, one thread per fibre over the whole device. Without contacts one launch runs all
+  sub-steps; with contacts (warpfibre.particles) the host launches one sub-step at a time, the contact forces
+  between them. For larger sets, where one block would serialise too much.
+
+Both are launches only, so they run inside the captured step on the GPU.
 """
 
 from __future__ import annotations
@@ -13,6 +19,12 @@ import numpy as np
 from .fibres import JOINT_TYPES, FibreSet, StepResult
 from .fluid import wp
 from .kernels import fibres as kf
+from .kernels import particle_block as kpb
+
+#: Spheres up to which one thread block runs the whole particle step (kernels.particle_block).
+BLOCK_SPHERES = 2048
+#: Threads of that block on a GPU (at most; fewer for small sets): the float64 solver needs ~200 registers.
+BLOCK_THREADS = 256
 
 
 class DeviceFibres:
@@ -22,10 +34,13 @@ class DeviceFibres:
         fibres: the fibre structure (host).
         sphere_count: all spheres of the simulation (fibre spheres first).
         device: Warp device.
+        single_block: run the particle step as one block (advance_step); None: when sphere_count <= BLOCK_SPHERES.
     """
 
-    def __init__(self, fibres: FibreSet, sphere_count: int, device: str):
+    def __init__(self, fibres: FibreSet, sphere_count: int, device: str, single_block: bool | None = None):
         self.fibres, self.device = fibres, device
+        self.single_block = sphere_count <= BLOCK_SPHERES if single_block is None else bool(single_block)
+        self.sphere_count = int(sphere_count)
         joints = np.maximum(fibres.length - 1, 0)
         self.joint_count = int(joints.sum())
         offsets = np.concatenate([[0], np.cumsum(joints)[:-1]]).astype(np.int32)
@@ -60,6 +75,22 @@ class DeviceFibres:
         self.scratch.weld_pivot, self.scratch.weld_upper = zeros(n_weld, kf.mat66d), zeros(n_weld, kf.mat66d)
         self.scratch.weld_rhs = zeros(n_weld, kf.vec6d)
         self.joint_force = zeros(n_j, kf.vec6d)
+        self.topology = kpb.FibreTopology()
+        t = self.topology
+        t.start, t.length, t.joint_offset, t.joint_type = self.start, self.length, self.joint_offset, self.joint_type
+        t.bending_stiffness, t.rod_length = self.bending_stiffness, self.rod_length
+        t.b_plus0, t.b_minus0, t.rel0 = self.b_plus0, self.b_minus0, self.rel0
+        sphere_fibre = np.full(sphere_count, -1, np.int32)
+        joint_fibre = np.zeros(n_j, np.int32)
+        for f, (first, n) in enumerate(zip(fibres.start, fibres.length, strict=True)):
+            sphere_fibre[first : first + n] = f
+            joint_fibre[offsets[f] : offsets[f] + max(int(n) - 1, 0)] = f
+        t.sphere_fibre, t.joint_fibre, t.joints = arr(sphere_fibre, wp.int32), arr(joint_fibre, wp.int32), self.joint_count
+        if wp.get_device(device).is_cpu:
+            self.block_threads = 1  # Warp's CPU blocks are one thread wide
+        else:
+            self.block_threads = int(min(BLOCK_THREADS, 32 * -(-max(sphere_count, 1) // 32)))
+        self._no_contacts = None
 
     def advance(
         self,
@@ -121,6 +152,42 @@ class DeviceFibres:
                 self.scratch,
                 self.joint_force,
             ],
+        )
+
+    def advance_step(
+        self,
+        load_force,
+        load_torque,
+        mass,
+        inertia,
+        moment,
+        position,
+        velocity,
+        angular_velocity,
+        orientation,
+        dt: float = 1.0,
+        substeps: int = 1,
+        baumgarte: float = 0.2,
+        projection: bool = True,
+        contacts=None,
+    ) -> None:
+        """One launch of one block: the whole lattice step's particle sub-steps (kernels.particle_block), arguments
+        as advance. contacts: warpfibre.contacts.ContactForces whose pair list is current (None: no contacts); its
+        contact_force ends holding the last sub-step's contact forces."""
+        if contacts is None:
+            if self._no_contacts is None:  # never read; the kernel still takes the struct
+                self._no_contacts = kpb.ContactSet()
+            contact_set = self._no_contacts
+        else:
+            contact_set = contacts.kernel_set()
+        wp.launch(
+            kpb.particle_block_kernel(contacts is not None, self.ball, self.weld),
+            dim=self.block_threads,
+            block_dim=self.block_threads,
+            device=self.device,
+            inputs=[self.topology, contact_set, load_force, load_torque, mass, inertia, moment, int(substeps),
+                    float(dt), float(baumgarte), int(projection), position, velocity, angular_velocity, orientation,
+                    self.w, self.scratch, self.joint_force],
         )
 
     def step_result(self) -> StepResult:

@@ -3,11 +3,13 @@
 SphereSystem calls it with the hydrodynamic loads of the step; tests and `warpfibre validate contacts` call it
 directly, without fluid (granular runs: the loads are whatever the caller gives).
 
-Without contacts the device path is one launch that runs all sub-steps inside the one-thread-per-fibre kernel.
-Contacts act between spheres of different fibres, so they cannot live inside that kernel's sub-step loop: the
-host then launches the sub-steps itself, each one (1) the contact forces over the pair list, (2) the fibre
-kernel for one sub-step with the contact force added to the load. Everything stays launches (capturable);
-the pair list is rebuilt once per lattice step (warpfibre.contacts says why that is safe).
+On the device, up to fibre_device.BLOCK_SPHERES spheres, the whole step is one launch of one thread block
+(kernels.particle_block): its threads share each phase of every sub-step, contacts included, and meet at
+barriers between them. Larger sets run the one-thread-per-fibre kernel over the whole device: without contacts
+one launch of all sub-steps; with contacts, which act between spheres of different fibres and so cannot live in
+that kernel's sub-step loop, the host launches the sub-steps itself, each (1) the contact forces over the pair
+list, (2) the fibre kernel for one sub-step with the contact force added to the load. Everything stays launches
+(capturable); the pair list is rebuilt once per lattice step (warpfibre.contacts says why that is safe).
 """
 
 from __future__ import annotations
@@ -32,11 +34,13 @@ class ParticleUpdate:
         contacts: contact parameters, or None for no contacts.
         box: (3,) periodic box lengths; wall_axis: axis normal to walls or -1 (contacts only).
         scene_index: (S,) scene of each sphere in a batch (contacts pair spheres of one scene only).
+        single_block: device solver in one block (None: fibre_device decides by the sphere count).
     """
 
     def __init__(self, fibres: FibreSet, radius: np.ndarray, device: str, substeps: int = 1, baumgarte: float = 0.2,
                  projection: bool = True, solver: str = "host", contacts: ContactParameters | None = None,
-                 box=None, wall_axis: int = -1, scene_index: np.ndarray | None = None):
+                 box=None, wall_axis: int = -1, scene_index: np.ndarray | None = None,
+                 single_block: bool | None = None):
         self.fibres, self.device = fibres, device
         self.radius = np.asarray(radius, float)
         self.substeps, self.baumgarte, self.projection = int(substeps), float(baumgarte), bool(projection)
@@ -44,7 +48,7 @@ class ParticleUpdate:
         if solver == "device":
             from .fibre_device import DeviceFibres
 
-            self.device_fibres = DeviceFibres(fibres, len(self.radius), device)
+            self.device_fibres = DeviceFibres(fibres, len(self.radius), device, single_block)
         self.contacts = None
         if contacts is not None:
             self.box, self.wall_axis = np.asarray(box, float), int(wall_axis)
@@ -68,6 +72,10 @@ class ParticleUpdate:
             dev = self.device_fibres
             options = dict(baumgarte=self.baumgarte, projection=self.projection)
             state = (position, velocity, angular_velocity, orientation)
+            if dev.single_block:
+                dev.advance_step(load_force, load_torque, mass, inertia, moment, *state, dt=dt, substeps=n,
+                                 contacts=self.contacts, **options)
+                return
             if self.contacts is None:
                 dev.advance(load_force, load_torque, mass, inertia, moment, *state, dt=dt, substeps=n, **options)
                 return
@@ -108,7 +116,7 @@ class ParticleUpdate:
 
 def granular_update(position: np.ndarray, radius: np.ndarray, mass: np.ndarray, box, contacts: ContactParameters,
                     device: str, substeps: int, solver: str = "device", velocity: np.ndarray | None = None,
-                    fibres: FibreSet | None = None):
+                    fibres: FibreSet | None = None, single_block: bool | None = None):
     """A ParticleUpdate and its device state for spheres without fluid (tests, validate contacts): every sphere a
     fibre of one unless `fibres` is given; inertia (2/5) M a^2, no IB moment.
 
@@ -121,7 +129,8 @@ def granular_update(position: np.ndarray, radius: np.ndarray, mass: np.ndarray, 
     if fibres is None:
         fibres = build_fibres([(p[None, :], np.empty((0, 3))) for p in position], ["flexible"] * count,
                               [0.0] * count, [1.0] * count)
-    update = ParticleUpdate(fibres, radius, device, substeps=substeps, solver=solver, contacts=contacts, box=box)
+    update = ParticleUpdate(fibres, radius, device, substeps=substeps, solver=solver, contacts=contacts, box=box,
+                            single_block=single_block)
 
     def vec(values):
         return wp.array(np.asarray(values, float), dtype=wp.vec3d, device=device)

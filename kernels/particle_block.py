@@ -1,0 +1,372 @@
+"""All particle sub-steps of a lattice step in one launch of one thread block: contacts, bending, the joint
+solve and the integration of every sphere (the same algorithm as kernels.fibres and kernels.contact, reordered).
+
+Why one block. A fibre sub-step is a short chain of dependent float64 work; run as one thread per fibre
+(kernels.fibres) it costs ~30 us of one thread's latency on an H100/H200, and with contacts the sub-steps
+were two launches each (the contact forces need every sphere's sub-step start, the joint solve every contact
+force). Here the block's threads share the work of each phase and meet at a barrier (block_sync) between
+phases, so a lattice step is one launch and each phase costs the latency of its longest item:
+
+    once:          inverse generalised masses (thread per sphere); joint forces zeroed
+    per sub-step:  contacts: repulsion and lubrication-partner count (sphere) | lubrication (sphere)
+                   prediction: loads, contact force, bending torques (sphere)
+                   per solve (velocity level, then the projection if on):
+                     ball joints: blocks of the joint (joint) | Thomas elimination (fibre) | impulses and the
+                     move (sphere), joint forces (joint);  welds: kernels.fibres.solve_weld_chain (fibre)
+
+The heavy 3x3 products of a ball joint's blocks (three ball_block calls) run in parallel over the joints; only
+the Schur updates and pivot inversions stay serial per fibre. A block holds at most a few hundred threads; they
+stride over the items, so any count works, and warpfibre.fibre_device falls back to the many-block kernels for
+large sets, where one block would serialise too much. On the CPU the block is one thread that runs every phase
+over all items in order; the barriers are then no-ops.
+
+Global memory written by a block's threads is visible to all of them after __syncthreads, so the phases pass
+their results through the solver scratch (kernels.fibres.JointScratch) and the state arrays. Float64 throughout.
+"""
+
+import functools
+
+import warp as wp
+
+from .contact import lubrication_pair, pair_geometry, repulsion_and_count
+from .fibres import (
+    BENDING,
+    STIFF,
+    InverseMass,
+    JointScratch,
+    apply_inverse_mass,
+    ball_block,
+    finish_sphere,
+    inverse_mass_blocks,
+    solve_weld_chain,
+    spd_inverse3,
+    to6,
+    vec6d,
+)
+from .rigid import skew
+
+_BARRIER = """
+#if defined(__CUDA_ARCH__)
+    __syncthreads();
+#endif
+"""
+
+
+@wp.func_native(_BARRIER)
+def block_sync():
+    """Barrier of the block's threads; their global stores before it are visible to all of them after it. A no-op
+    on the CPU, where a block is one thread."""
+    ...
+
+
+@wp.struct
+class FibreTopology:
+    """The fibre structure as the block kernel reads it (warpfibre.fibre_device builds it).
+
+    Per fibre (F,): start (first sphere), length (spheres), joint_offset (first joint), joint_type (0 flexible,
+    BENDING, STIFF), bending_stiffness gamma, rod_length j. Per sphere (S,): b_plus0, b_minus0 (body-frame rods to
+    the next and previous joint), rel0 (the weld's rest relative orientation), sphere_fibre (its fibre, -1: none).
+    Per joint (J,): joint_fibre. joints: J (the arrays have length >= 1).
+    """
+
+    start: wp.array(dtype=wp.int32)
+    length: wp.array(dtype=wp.int32)
+    joint_offset: wp.array(dtype=wp.int32)
+    joint_type: wp.array(dtype=wp.int32)
+    bending_stiffness: wp.array(dtype=wp.float64)
+    rod_length: wp.array(dtype=wp.float64)
+    b_plus0: wp.array(dtype=wp.vec3d)
+    b_minus0: wp.array(dtype=wp.vec3d)
+    rel0: wp.array(dtype=wp.quatd)
+    sphere_fibre: wp.array(dtype=wp.int32)
+    joint_fibre: wp.array(dtype=wp.int32)
+    joints: int
+
+
+@wp.struct
+class ContactSet:
+    """The contact pair lists and parameters as the block kernel reads them (warpfibre.contacts builds it).
+
+    partner_start, degree (S,), partner: each sphere's partners (CSR, rebuilt once per lattice step). radius (S,);
+    box, wall_axis: the periodic box and the wall normal (-1: none). repulsion_range h_r, stiffness k_r (0: no
+    repulsion); lubrication (0/1), viscosity mu, cutoff h_c, saturation_gap. Scratch per sphere: repulsion (the
+    sub-step's soft-sphere force), partners_lubricated (its lubrication-partner count); force: the sub-step's
+    total contact force (kept for diagnostics).
+    """
+
+    partner_start: wp.array(dtype=wp.int32)
+    degree: wp.array(dtype=wp.int32)
+    partner: wp.array(dtype=wp.int32)
+    radius: wp.array(dtype=wp.float64)
+    box: wp.vec3d
+    wall_axis: int
+    repulsion_range: wp.float64
+    stiffness: wp.float64
+    lubrication: int
+    viscosity: wp.float64
+    cutoff: wp.float64
+    saturation_gap: wp.float64
+    repulsion: wp.array(dtype=wp.vec3d)
+    partners_lubricated: wp.array(dtype=wp.int32)
+    force: wp.array(dtype=wp.vec3d)
+
+
+@wp.func
+def bending_torque(topo: FibreTopology, f: int, k: int, orientation: wp.array(dtype=wp.quatd)):
+    """gamma e1 x e2 of joint k of fibre f (on its first sphere; its opposite acts on the second), e1, e2 the unit
+    rods of the joint's two spheres (the paper's Eq. 1 with e = j / |j|)."""
+    a = topo.start[f] + k
+    rod = topo.rod_length[f]
+    e1 = wp.quat_rotate(orientation[a], topo.b_plus0[a]) / rod
+    e2 = -wp.quat_rotate(orientation[a + 1], topo.b_minus0[a + 1]) / rod
+    return topo.bending_stiffness[f] * wp.cross(e1, e2)
+
+
+@wp.func
+def assemble_ball_joint(
+    j: int,
+    rhs_kind: int,
+    dt: wp.float64,
+    beta: wp.float64,
+    topo: FibreTopology,
+    w: InverseMass,
+    scratch: JointScratch,
+    position: wp.array(dtype=wp.vec3d),
+    velocity: wp.array(dtype=wp.vec3d),
+    angular_velocity: wp.array(dtype=wp.vec3d),
+    orientation: wp.array(dtype=wp.quatd),
+):
+    """Joint j's row of the ball-chain system (the forward loop of kernels.fibres.solve_ball_chain before its
+    elimination): rods b+ and b-, the diagonal block J W J^T into ball_pivot, the coupling block to the next joint
+    into ball_upper (zero at the fibre's last joint), the right-hand side into ball_rhs."""
+    f = topo.joint_fibre[j]
+    k = j - topo.joint_offset[f]
+    a = topo.start[f] + k
+    b = a + 1
+    q_b = orientation[b]
+    bp = wp.quat_rotate(orientation[a], topo.b_plus0[a])
+    bm = wp.quat_rotate(q_b, topo.b_minus0[b])
+    sp = skew(bp)
+    sm = skew(bm)
+    gap = position[a] + bp - position[b] - bm
+    r = -gap
+    if rhs_kind == 0:
+        r = -((velocity[a] + wp.cross(angular_velocity[a], bp)) - (velocity[b] + wp.cross(angular_velocity[b], bm))) - (
+            beta * gap / dt)
+    lin_b = w.lin[b]
+    mix_b = w.mix[b]
+    rot_b = w.rot[b]
+    diag = ball_block(w.lin[a], w.mix[a], w.rot[a], sp, sp) + ball_block(lin_b, mix_b, rot_b, sm, sm)
+    upper = wp.mat33d()
+    if k + 2 < topo.length[f]:
+        # coupling to joint k+1 through sphere b: J_b,k W_b J_b,k+1^T with J_b = -[1, -[b-]x]
+        upper = -ball_block(lin_b, mix_b, rot_b, sm, skew(wp.quat_rotate(q_b, topo.b_plus0[b])))
+    scratch.rod_plus[j] = bp
+    scratch.rod_minus[j] = bm
+    scratch.ball_pivot[j] = diag
+    scratch.ball_upper[j] = upper
+    scratch.ball_rhs[j] = r
+
+
+@wp.func
+def eliminate_ball_chain(j0: int, joints: int, scratch: JointScratch):
+    """Block Thomas on one fibre's assembled rows (assemble_ball_joint): D'_k = D_k - U_{k-1}^T D'_{k-1}^-1 U_{k-1}
+    and y_k likewise forward, then lambda_k = D'_k^-1 (y_k - U_k lambda_{k+1}) backward, written over ball_rhs."""
+    pivot_prev = wp.mat33d()
+    upper_prev = wp.mat33d()
+    y_prev = wp.vec3d()
+    for k in range(joints):
+        j = j0 + k
+        diag = scratch.ball_pivot[j]
+        r = scratch.ball_rhs[j]
+        upper = scratch.ball_upper[j]
+        if k > 0:
+            x = pivot_prev * upper_prev  # D'_{k-1}^-1 U_{k-1}
+            diag = diag - wp.transpose(upper_prev) * x
+            r = r - wp.transpose(x) * y_prev
+        pivot = spd_inverse3(diag)
+        scratch.ball_pivot[j] = pivot
+        scratch.ball_rhs[j] = r
+        pivot_prev = pivot
+        upper_prev = upper
+        y_prev = r
+    lam_next = wp.vec3d()
+    for kk in range(joints):
+        k = joints - 1 - kk
+        j = j0 + k
+        rhs = scratch.ball_rhs[j]
+        if k + 1 < joints:
+            rhs = rhs - scratch.ball_upper[j] * lam_next
+        lam = scratch.ball_pivot[j] * rhs
+        scratch.ball_rhs[j] = lam
+        lam_next = lam
+
+
+@wp.func
+def ball_impulse(s: int, f: int, topo: FibreTopology, scratch: JointScratch):
+    """The generalised joint impulse J^T lambda on sphere s of ball fibre f, lambda in ball_rhs: +[1; [b+]x]
+    lambda of the joint it starts, -[1; [b-]x] lambda of the joint it ends."""
+    m = s - topo.start[f]
+    j0 = topo.joint_offset[f]
+    p_lin = wp.vec3d()
+    p_ang = wp.vec3d()
+    if m + 1 < topo.length[f]:
+        lam = scratch.ball_rhs[j0 + m]
+        p_lin = p_lin + lam
+        p_ang = p_ang + wp.cross(scratch.rod_plus[j0 + m], lam)
+    if m > 0:
+        lam = scratch.ball_rhs[j0 + m - 1]
+        p_lin = p_lin - lam
+        p_ang = p_ang - wp.cross(scratch.rod_minus[j0 + m - 1], lam)
+    return p_lin, p_ang
+
+
+@wp.func
+def contact_repulsion(s: int, c: ContactSet, position: wp.array(dtype=wp.vec3d)):
+    """Sphere s's soft-sphere repulsion and lubrication-partner count into the scratch of c."""
+    lub_cutoff = wp.where(c.lubrication != 0, c.cutoff, wp.float64(-1.0))
+    force, count = repulsion_and_count(s, 0, 1, c.partner_start, c.degree, c.partner, position, c.radius, c.box,
+                                       c.wall_axis, c.repulsion_range, c.stiffness, lub_cutoff)
+    c.repulsion[s] = force
+    c.partners_lubricated[s] = count
+
+
+@wp.func
+def contact_total(s: int, c: ContactSet, position: wp.array(dtype=wp.vec3d), velocity: wp.array(dtype=wp.vec3d),
+                  load_force: wp.array(dtype=wp.vec3d), mass: wp.array(dtype=wp.float64), dt: wp.float64):
+    """Repulsion plus linearly implicit lubrication on sphere s (kernels.contact's module docstring), from the
+    scratch contact_repulsion filled for every sphere; into c.force."""
+    repulsion_i = c.repulsion[s]
+    count_i = c.partners_lubricated[s]
+    lub = wp.vec3d()
+    if c.lubrication != 0 and count_i > 0:
+        ui = velocity[s] + dt * (load_force[s] + repulsion_i) / mass[s]
+        start = c.partner_start[s]
+        for k in range(c.degree[s]):
+            j = c.partner[start + k]
+            n, h = pair_geometry(s, j, position, c.radius, c.box, c.wall_axis)
+            if h < c.cutoff:
+                lub = lub + lubrication_pair(s, j, n, h, ui, count_i, c.partners_lubricated[j], c.repulsion[j],
+                                             velocity, load_force, mass, c.radius, c.viscosity, c.cutoff,
+                                             c.saturation_gap, dt)
+    c.force[s] = repulsion_i + lub
+
+
+@functools.cache
+def particle_block_kernel(contacts: bool, ball: bool = True, weld: bool = True):
+    """The one-block particle step. contacts: compute and add the contact forces every sub-step. ball / weld:
+    compile the ball-joint (flexible, bending; also joint-less spheres) / weld (stiff) solvers; a fibre of a kind
+    not compiled is left unsolved, so pass both for a mixed set (warpfibre.fibre_device picks)."""
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def particle_block(
+        topo: FibreTopology,
+        contact: ContactSet,
+        load_force: wp.array(dtype=wp.vec3d),
+        load_torque: wp.array(dtype=wp.vec3d),
+        mass: wp.array(dtype=wp.float64),
+        inertia: wp.array(dtype=wp.mat33d),
+        moment: wp.array(dtype=wp.vec3d),
+        substeps: int,
+        dt: wp.float64,
+        beta: wp.float64,
+        projection: int,
+        position: wp.array(dtype=wp.vec3d),
+        velocity: wp.array(dtype=wp.vec3d),
+        angular_velocity: wp.array(dtype=wp.vec3d),
+        orientation: wp.array(dtype=wp.quatd),
+        w: InverseMass,
+        scratch: JointScratch,
+        joint_force: wp.array(dtype=vec6d),
+    ):
+        """Advance every sphere by dt in `substeps` symplectic-Euler sub-steps with the joints enforced and (contacts)
+        the contact forces: warpfibre.fibres.advance_chains with its contacts callback, as one launch.
+
+        Arguments as kernels.fibres.advance_fibres (loads held over the step; mass, inertia, moment: the effective
+        generalised mass; beta: Baumgarte; projection: 0/1). joint_force (J,): lambda / dt averaged over the
+        sub-steps. contact: not read without contacts. Launch: dim = block_dim = the block's threads (one block).
+        """
+        lane = wp.tid()
+        threads = wp.block_dim()
+        spheres = position.shape[0]
+        fibres = topo.start.shape[0]
+        joints = topo.joints
+        dts = dt / wp.float64(substeps)
+        force_scale = wp.float64(1.0) / (dts * wp.float64(substeps))
+        for s in range(lane, spheres, threads):
+            lin, mix, rot = inverse_mass_blocks(mass[s], inertia[s], moment[s])
+            w.lin[s] = lin
+            w.mix[s] = mix
+            w.rot[s] = rot
+        for j in range(lane, joints, threads):
+            joint_force[j] = vec6d()
+        block_sync()
+        for _sub in range(substeps):
+            if wp.static(contacts):
+                for s in range(lane, spheres, threads):
+                    contact_repulsion(s, contact, position)
+                block_sync()
+                for s in range(lane, spheres, threads):
+                    contact_total(s, contact, position, velocity, load_force, mass, dts)
+                block_sync()
+            # the prediction: loads, contact force and bending torques (joint k: gamma e1 x e2 on sphere k, its
+            # opposite on k+1)
+            for s in range(lane, spheres, threads):
+                f = topo.sphere_fibre[s]
+                if f < 0:
+                    continue
+                m = s - topo.start[f]
+                bend = wp.vec3d()
+                if topo.joint_type[f] == BENDING:
+                    if m + 1 < topo.length[f]:
+                        bend = bending_torque(topo, f, m, orientation)
+                    if m > 0:
+                        bend = bend - bending_torque(topo, f, m - 1, orientation)
+                force = load_force[s]
+                if wp.static(contacts):
+                    force += contact.force[s]
+                du, dom = apply_inverse_mass(w, s, force, load_torque[s] + bend)
+                velocity[s] = velocity[s] + dts * du
+                angular_velocity[s] = angular_velocity[s] + dts * dom
+            block_sync()
+            for rhs_kind in range(1 + projection):
+                if wp.static(ball):
+                    for j in range(lane, joints, threads):
+                        if topo.joint_type[topo.joint_fibre[j]] != STIFF:
+                            assemble_ball_joint(j, rhs_kind, dts, beta, topo, w, scratch, position, velocity,
+                                                angular_velocity, orientation)
+                    block_sync()
+                for f in range(lane, fibres, threads):
+                    n = topo.length[f]
+                    if n < 2:
+                        continue
+                    if topo.joint_type[f] == STIFF:
+                        if wp.static(weld):
+                            solve_weld_chain(topo.start[f], n - 1, topo.joint_offset[f], rhs_kind, dts, beta,
+                                             force_scale, topo.b_plus0, topo.b_minus0, topo.rel0, w, scratch, position,
+                                             velocity, angular_velocity, orientation, joint_force)
+                    elif wp.static(ball):
+                        eliminate_ball_chain(topo.joint_offset[f], n - 1, scratch)
+                block_sync()
+                for s in range(lane, spheres, threads):
+                    f = topo.sphere_fibre[s]
+                    if f < 0:
+                        continue
+                    n = topo.length[f]
+                    # joint-less spheres move at the velocity level only; welded fibres moved in their solve
+                    if n == 1 and rhs_kind == 0:
+                        finish_sphere(s, wp.vec3d(), wp.vec3d(), 0, dts, w, position, velocity, angular_velocity,
+                                      orientation)
+                    if wp.static(ball):
+                        if n > 1 and topo.joint_type[f] != STIFF:
+                            p_lin, p_ang = ball_impulse(s, f, topo, scratch)
+                            finish_sphere(s, p_lin, p_ang, rhs_kind, dts, w, position, velocity, angular_velocity,
+                                          orientation)
+                if wp.static(ball):
+                    if rhs_kind == 0:
+                        for j in range(lane, joints, threads):
+                            if topo.joint_type[topo.joint_fibre[j]] != STIFF:
+                                joint_force[j] = joint_force[j] + to6(scratch.ball_rhs[j], wp.vec3d()) * force_scale
+                block_sync()
+
+    return particle_block
