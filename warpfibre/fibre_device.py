@@ -85,7 +85,8 @@ class DeviceFibres:
         for f, (first, n) in enumerate(zip(fibres.start, fibres.length, strict=True)):
             sphere_fibre[first : first + n] = f
             joint_fibre[offsets[f] : offsets[f] + max(int(n) - 1, 0)] = f
-        t.sphere_fibre, t.joint_fibre, t.joints = arr(sphere_fibre, wp.int32), arr(joint_fibre, wp.int32), self.joint_count
+        t.sphere_fibre, t.joint_fibre = arr(sphere_fibre, wp.int32), arr(joint_fibre, wp.int32)
+        t.joints = self.joint_count
         if wp.get_device(device).is_cpu:
             self.block_threads = 1  # Warp's CPU blocks are one thread wide
         else:
