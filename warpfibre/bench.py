@@ -235,7 +235,7 @@ def time_contact_stage(sim, device: str, seconds: float) -> float:
     if not fused:
         return time_stage(contact_launches, device, seconds)
     dev = particles.device_fibres
-    state = [a.clone() for a in (spheres.position, spheres.velocity, spheres.angular_velocity, spheres.orientation)]
+    state = [wp.clone(a) for a in (spheres.position, spheres.velocity, spheres.angular_velocity, spheres.orientation)]
     args = (spheres.load_force, spheres.load_torque, spheres.effective_mass, spheres.effective_inertia,
             spheres.effective_moment, *state)
     options = dict(dt=1.0, substeps=n, baumgarte=particles.baumgarte, projection=particles.projection)
