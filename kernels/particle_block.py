@@ -87,7 +87,7 @@ class FibreTopology:
 class ContactSet:
     """The contact pair lists and parameters as the block kernel reads them (warpfibre.contacts builds it).
 
-    partner_start, degree (S,), partner: each sphere's partners (CSR, rebuilt once per lattice step). radius (S,);
+    partner_start, degree (S,), partner: each sphere's partners (CSR, rebuilt every few lattice steps). radius (S,);
     box, wall_axis: the periodic box and the wall normal (-1: none). repulsion_range h_r, stiffness k_r (0: no
     repulsion); lubrication (0/1), viscosity mu, cutoff h_c, saturation_gap. Scratch per sphere: repulsion (the
     sub-step's soft-sphere force), partners_lubricated (its lubrication-partner count); force: the sub-step's

@@ -268,6 +268,56 @@ def test_scene_with_contacts_keeps_spheres_apart_in_fluid(device):
     assert gaps[True] < 0.0 < gaps[False]
 
 
+@pytest.mark.parametrize("skin, speed, interval", [(1.0, 0.1, 4), (1.0, 0.02, 8), (0.5, 0.1, 2), (0.5, 0.2, 1),
+                                                   (0.25, 0.01, 8)])
+def test_pair_list_interval_keeps_the_shrink_of_a_gap_within_the_skin(skin, speed, interval):
+    from warpfibre.derive import pair_list_interval
+
+    k = pair_list_interval(skin, speed)
+    assert k == interval and 2 * speed * k < skin and (k == 8 or 2 * speed * 2 * k >= skin)
+
+
+def test_pair_list_every_few_steps_gives_the_same_collision(device, tmp_path):
+    """Two spheres colliding in fluid, first out of the pair list's range, with the list rebuilt every K = 8 steps
+    (the derived interval) and every step: the same trajectory to round-off, with one rebuild per K steps; a
+    checkpoint loaded mid-interval rebuilds the list at its first step."""
+    from warpfibre.checkpoint import load_checkpoint, write_checkpoint
+    from warpfibre.simulation import Simulation
+
+    data = two_sphere_scene({"max_approach_speed": 0.03}, gap=3.0, density_ratio=50.0)
+    runs = {}
+    for every in (None, 1):
+        sim = Simulation(scene_from_dict(data, "test"), device)
+        particles = sim.spheres.particles
+        if every is not None:
+            particles.rebuild_every = every
+        rebuilds = []
+        update = particles.contacts.update
+        particles.contacts.update = lambda position, update=update: rebuilds.append(sim.fluid.host_step) or update(
+            position)
+        sim.spheres.velocity.assign(np.array([[0.015, 0.0, 0.0], [-0.015, 0.0, 0.0]]))
+        smallest = np.inf
+        for _ in range(12):
+            sim.advance(10)
+            x = sim.spheres.state()["position"]
+            smallest = min(smallest, np.linalg.norm(x[1] - x[0]) - 6.0)
+        runs[every] = x, rebuilds, sim, smallest
+    (x_k, rebuilds_k, sim_k, smallest), (x_1, rebuilds_1, _, _) = runs[None], runs[1]
+    assert sim_k.derived.contacts.rebuild_every == 8 and sim_k.graph_steps % 8 == 0
+    assert rebuilds_k == list(range(0, 120, 8)) and rebuilds_1 == list(range(120))
+    assert 0.0 < smallest < 0.5  # the pair entered the list at a rebuild, then the lubrication range
+    assert np.abs(x_k - x_1).max() < 1e-12
+    sim_k.advance(3)
+    write_checkpoint(sim_k, tmp_path)
+    fresh = Simulation(scene_from_dict(data, "test"), device)
+    load_checkpoint(fresh, tmp_path)
+    seen = []
+    update = fresh.spheres.particles.contacts.update
+    fresh.spheres.particles.contacts.update = lambda position: seen.append(fresh.fluid.host_step) or update(position)
+    fresh.advance(6)
+    assert seen == [123, 128]
+
+
 def test_fibre_scene_without_contacts_has_none():
     from warpfibre.simulation import Simulation
 

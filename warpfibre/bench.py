@@ -276,7 +276,7 @@ def bench_fibres(device: str, size: int, counts: list[int], spheres: int = 6, ra
                  seconds: float = 1.0, say=print) -> dict:
     """Whole-step time (IB + joints + fluid) for fibres of `spheres` spheres against the bare LBM step, with the
     joint solve on the device (captured on CUDA) and on the host (NumPy, eager: one copy each way per step),
-    and with [contacts] on the device: its whole step, and the contact stage alone (pair search once per step,
+    and with [contacts] on the device: its whole step, and the contact stage alone (pair search every few steps,
     repulsion + lubrication every sub-step; captured on CUDA) against the bare LBM step (target <= 5 %)."""
     from .scene import SceneError, scene_from_dict
     from .simulation import Simulation

@@ -27,10 +27,13 @@ loads and the repulsion (everything but the joint impulses). Why this form:
 * Repulsion is evaluated at the sub-step's start positions and integrated with the symplectic Euler
   sub-steps: energy is conserved to O(dt_s^2) without drift (dry restitution 1), given dt_s <= t_c / 20.
 
-The pair list is rebuilt once per lattice step, not per sub-step: it lists pairs with gaps below the force
-range plus a skin (contacts.skin). Within one step a gap shrinks by at most |U_1 - U_2| dt <= 2 max|U| (lattice
-speeds are ~0.01-0.05, far below the default skin of 0.5), so no pair can enter the force range unlisted;
-the host checks this and the buffer's overflow flag every K steps (Simulation.check_health).
+The pair list is rebuilt every rebuild_every lattice steps (derive.pair_list_interval: 1 to 8), not per
+sub-step: it lists pairs with gaps below the force range plus a skin (contacts.skin). Within K steps a gap
+shrinks by at most |U_1 - U_2| K dt <= 2 max|U| K (lattice speeds are ~0.01-0.05; K is chosen so that this stays
+below the skin, 1 lattice spacing by default, at the scene's largest expected speed), so no pair can enter the
+force range unlisted;
+the host checks this with the measured speeds, and the buffer's overflow flag, at every diagnostics step
+(Simulation.check_health).
 """
 
 from __future__ import annotations
@@ -128,7 +131,7 @@ def default_capacity(sphere_count: int) -> int:
 
 
 class ContactForces:
-    """Contact forces on the device: the pair list (rebuilt once per lattice step) and the per-sub-step forces.
+    """Contact forces on the device: the pair list (rebuilt every few lattice steps) and the per-sub-step forces.
 
     Args:
         params: the scene's derived contact parameters.
@@ -152,7 +155,7 @@ class ContactForces:
         self._kernel_set = None
 
     def update(self, position) -> None:
-        """Rebuild the pair list (once per lattice step)."""
+        """Rebuild the pair list (every ContactParameters.rebuild_every lattice steps)."""
         self.pairs.update(position)
 
     def compute(self, position, velocity, load_force, mass, dt: float) -> None:

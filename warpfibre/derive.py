@@ -156,7 +156,8 @@ class ContactParameters:
         cutoff: h_c; saturation_gap: h_min (lattice spacings, absolute); repulsion_range: h_r (absolute).
         stiffness: k_r; max_approach_speed: the v_max it was chosen for; reduced_mass: m* of two spheres.
         contact_time: t_c = pi sqrt(m* / k_r) (lattice steps); substeps: sub-steps per step with dt_s <= t_c / 20.
-        skin: extra gap of the pair list (rebuilt once per step).
+        skin: extra gap of the pair list.
+        rebuild_every: lattice steps between pair-list rebuilds (pair_list_interval).
     """
 
     lubrication: bool
@@ -171,12 +172,28 @@ class ContactParameters:
     contact_time: float
     substeps: int
     skin: float
+    rebuild_every: int = 1
 
     @property
     def search_range(self) -> float:
         """Gap below which pairs are listed: the largest force range plus the skin."""
         ranges = ([self.cutoff] if self.lubrication else []) + ([self.repulsion_range] if self.repulsion else [])
         return max(ranges or [0.0]) + self.skin
+
+
+#: Most lattice steps between pair-list rebuilds (a power of two: captured step cycles are powers of two).
+MAX_REBUILD_INTERVAL = 8
+
+
+def pair_list_interval(skin: float, expected_speed: float) -> int:
+    """Steps K between pair-list rebuilds: the largest power of two up to MAX_REBUILD_INTERVAL with
+    2 v K < skin (v: the scene's largest expected speed, a bound with margin: turbulence counts five u_rms). In K
+    steps a gap shrinks by at most 2 max|U| K, so a pair outside the list cannot reach the force range before the
+    next rebuild; the health check measures the speeds (Simulation._check_contacts)."""
+    k = 1
+    while 2 * k <= MAX_REBUILD_INTERVAL and 2.0 * expected_speed * (2 * k) < skin:
+        k *= 2
+    return k
 
 
 #: Contact-time resolution: particle sub-steps per contact duration t_c (DEM practice, METHOD.md §5.3).
@@ -241,9 +258,11 @@ def derive_contacts(scene: Scene, nu: float, expected_speed: float, numbers: dic
                             f"{p.contact_time:.3g}); lower contacts.max_approach_speed if approaches are slower")
     if 2.0 * expected_speed >= spec.skin:
         raise SceneError(src, "contacts.skin", spec.skin, f"must exceed twice the largest expected speed "
-                         f"({2.0 * expected_speed:.3g}): the pair list is rebuilt once per step")
+                         f"({2.0 * expected_speed:.3g}): a gap may shrink by that much in one step")
+    p = replace(p, rebuild_every=pair_list_interval(spec.skin, expected_speed))
     numbers.update({"contact_stiffness": p.stiffness, "contact_time": p.contact_time,
                     "contact_substeps": p.substeps, "contact_max_approach_speed": v_max,
+                    "contact_rebuild_every": p.rebuild_every,
                     "lubrication_prefactor": 6.0 * math.pi * nu * (0.5 * spheres.radius) ** 2})
     return p
 

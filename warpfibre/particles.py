@@ -9,7 +9,7 @@ barriers between them. Larger sets run the one-thread-per-fibre kernel over the 
 one launch of all sub-steps; with contacts, which act between spheres of different fibres and so cannot live in
 that kernel's sub-step loop, the host launches the sub-steps itself, each (1) the contact forces over the pair
 list, (2) the fibre kernel for one sub-step with the contact force added to the load. Everything stays launches
-(capturable); the pair list is rebuilt once per lattice step (warpfibre.contacts says why that is safe).
+(capturable); the pair list is rebuilt every few lattice steps (warpfibre.contacts says why that is safe).
 """
 
 from __future__ import annotations
@@ -54,11 +54,16 @@ class ParticleUpdate:
             self.box, self.wall_axis = np.asarray(box, float), int(wall_axis)
             self.contacts = ContactForces(contacts, self.radius, self.box, self.wall_axis, device,
                                           scene_index=scene_index)
+        self.rebuild_every = contacts.rebuild_every if contacts is not None else 1
+        self._list_stale = True
         self.last_step: StepResult | None = None
 
     def advance(self, load_force, load_torque, mass, inertia, moment, position, velocity, angular_velocity,
-                orientation, dt: float = 1.0) -> None:
+                orientation, dt: float = 1.0, step: int | None = None) -> None:
         """Advance the state by dt in self.substeps sub-steps, in place.
+
+        step: the lattice step's index; the contact pair list is rebuilt when it is a multiple of rebuild_every, on
+        the first call and after mark_stale() (None: every call).
 
         Args:
             load_force, load_torque: (S,) vec3d loads held over the step (hydrodynamic + external).
@@ -66,8 +71,9 @@ class ParticleUpdate:
             position, velocity, angular_velocity: (S,) vec3d; orientation: (S,) quatd (updated in place).
         """
         n = self.substeps
-        if self.contacts is not None:
+        if self.contacts is not None and (self._list_stale or step is None or step % self.rebuild_every == 0):
             self.contacts.update(position)
+            self._list_stale = False
         if self.device_fibres is not None:
             dev = self.device_fibres
             options = dict(baumgarte=self.baumgarte, projection=self.projection)
@@ -101,6 +107,10 @@ class ParticleUpdate:
         for array, values in ((position, state.position), (velocity, state.velocity),
                               (angular_velocity, state.angular_velocity), (orientation, state.orientation)):
             array.assign(values)
+
+    def mark_stale(self) -> None:
+        """The positions were written outside a step: rebuild the contact pair list at the next advance."""
+        self._list_stale = True
 
     def step_result(self) -> StepResult | None:
         """Joint forces and torques of the last step (host solver: kept; device solver: read back)."""

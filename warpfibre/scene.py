@@ -240,7 +240,7 @@ class Contacts:
                                            gt=0.0, le=0.5)
     stiffness: float | None = key(None, "repulsion stiffness k_r (force per lattice spacing); default: "
                                   "m* (v_max / (h_r / 2))^2", gt=0.0)
-    skin: float = key(0.5, "extra gap of the pair list, rebuilt once per step (lattice spacings); must exceed "
+    skin: float = key(1.0, "extra gap of the pair list, rebuilt every few steps (lattice spacings); must exceed "
                       "twice the largest sphere speed", gt=0.0, le=10.0)
 
 

@@ -248,8 +248,11 @@ class Simulation:
         return self._particle_state[1], self._particle_state[2]
 
     def invalidate_particle_state(self) -> None:
-        """Forget the copy particle_state() holds (the sphere arrays were written outside a step)."""
+        """Forget the copy particle_state() holds and rebuild the contact pair list at the next step (the sphere
+        arrays were written outside a step)."""
         self._particle_state = None
+        if self.spheres is not None and self.spheres.particles is not None:
+            self.spheres.particles.mark_stale()
 
     # -- the step ------------------------------------------------------------------------------------------------
     def step(self) -> None:
@@ -335,9 +338,10 @@ class Simulation:
 
     @property
     def graph_steps(self) -> int:
-        """Steps per captured graph: the least common multiple of 2 (the buffer swap) and the forcing's update
-        interval."""
-        return math.lcm(2, self.fluid.update_every)
+        """Steps per captured graph: the least common multiple of 2 (the buffer swap), the forcing's update
+        interval and the contact pair list's rebuild interval."""
+        rebuild = self.derived.contacts.rebuild_every if self.derived.contacts is not None else 1
+        return math.lcm(2, self.fluid.update_every, rebuild)
 
     # -- looking at it -------------------------------------------------------------------------------------------
     def diagnostics(self, index: int = 0) -> Diagnostics:
@@ -541,13 +545,13 @@ class SceneView:
         sim = self.sim
         if sim.spheres.particles.check(sim.spheres.position):
             sim._graphs.clear()
-        skin = self.derived.contacts.skin
+        skin, every = self.derived.contacts.skin, self.derived.contacts.rebuild_every
         speed = float(np.max(np.linalg.norm(state["velocity"], axis=1)))
-        if 2.0 * speed >= skin:
+        if 2.0 * speed * every >= skin:
             raise UnstableRunError(
-                f"step {d.step}: a sphere moves at {speed:.3g} per step, so a gap can shrink by {2 * speed:.3g} "
-                f"per step, more than contacts.skin = {skin:g} (the pair list is rebuilt once per step): raise "
-                "contacts.skin"
+                f"step {d.step}: a sphere moves at {speed:.3g} per step, so a gap can shrink by "
+                f"{2 * speed * every:.3g} between the pair list's rebuilds (every {every} steps), more than "
+                f"contacts.skin = {skin:g}: raise contacts.skin"
             )
 
 

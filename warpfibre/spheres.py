@@ -315,7 +315,7 @@ class SphereSystem:
         )
         self.particles.advance(self.load_force, self.load_torque, self.effective_mass, self.effective_inertia,
                                self.effective_moment, self.position, self.velocity, self.angular_velocity,
-                               self.orientation)
+                               self.orientation, step=self.fluid.host_step)
         wp.launch(
             rigid.record_velocity_changes,
             dim=self.count,
