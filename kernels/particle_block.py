@@ -7,12 +7,14 @@ were two launches each (the contact forces need every sphere's sub-step start, t
 force). Here the block's threads share the work of each phase and meet at a barrier (block_sync) between
 phases, so a lattice step is one launch and each phase costs the latency of its longest item:
 
-    once:          inverse generalised masses (thread per sphere); joint forces zeroed
+    first (fluid scenes): the loads and masses from the IB sums (sphere; kernels.rigid.sphere_load_and_mass)
+    once:          inverse generalised masses (sphere); joint forces zeroed
     per sub-step:  contacts: repulsion and lubrication-partner count (sphere) | lubrication (sphere)
                    prediction: loads, contact force, bending torques (sphere)
                    per solve (velocity level, then the projection if on):
                      ball joints: blocks of the joint (joint) | Thomas elimination (fibre) | impulses and the
                      move (sphere), joint forces (joint);  welds: kernels.fibres.solve_weld_chain (fibre)
+    last (fluid scenes): the velocity changes for the IB correction (sphere; kernels.rigid.sphere_velocity_record)
 
 The heavy 3x3 products of a ball joint's blocks (three ball_block calls) run in parallel over the joints; only
 the Schur updates and pivot inversions stay serial per fibre. A block holds at most a few hundred threads; they
@@ -43,7 +45,7 @@ from .fibres import (
     to6,
     vec6d,
 )
-from .rigid import skew
+from .rigid import SphereCoupling, skew, sphere_load_and_mass, sphere_velocity_record
 
 _BARRIER = """
 #if defined(__CUDA_ARCH__)
@@ -253,8 +255,9 @@ def contact_total(s: int, c: ContactSet, position: wp.array(dtype=wp.vec3d), vel
 
 
 @functools.cache
-def particle_block_kernel(contacts: bool, ball: bool = True, weld: bool = True):
-    """The one-block particle step. contacts: compute and add the contact forces every sub-step. ball / weld:
+def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = True, weld: bool = True):
+    """The one-block particle step. contacts: compute and add the contact forces every sub-step. coupled: first the
+    loads and masses from the IB sums, at the end the velocity record (kernels.rigid.SphereCoupling). ball / weld:
     compile the ball-joint (flexible, bending; also joint-less spheres) / weld (stiff) solvers; a fibre of a kind
     not compiled is left unsolved, so pass both for a mixed set (warpfibre.fibre_device picks)."""
 
@@ -262,6 +265,7 @@ def particle_block_kernel(contacts: bool, ball: bool = True, weld: bool = True):
     def particle_block(
         topo: FibreTopology,
         contact: ContactSet,
+        coupling: SphereCoupling,
         load_force: wp.array(dtype=wp.vec3d),
         load_torque: wp.array(dtype=wp.vec3d),
         mass: wp.array(dtype=wp.float64),
@@ -284,7 +288,10 @@ def particle_block_kernel(contacts: bool, ball: bool = True, weld: bool = True):
 
         Arguments as kernels.fibres.advance_fibres (loads held over the step; mass, inertia, moment: the effective
         generalised mass; beta: Baumgarte; projection: 0/1). joint_force (J,): lambda / dt averaged over the
-        sub-steps. contact: not read without contacts. Launch: dim = block_dim = the block's threads (one block).
+        sub-steps. contact: not read without contacts. coupled: load_force, load_torque, mass, inertia and moment are
+        coupling's arrays, filled here first (kernels.rigid.sphere_load_and_mass), and the velocity changes are
+        recorded at the end (sphere_velocity_record); coupling is not read otherwise. Launch: dim = block_dim = the
+        block's threads (one block).
         """
         lane = wp.tid()
         threads = wp.block_dim()
@@ -293,6 +300,10 @@ def particle_block_kernel(contacts: bool, ball: bool = True, weld: bool = True):
         joints = topo.joints
         dts = dt / wp.float64(substeps)
         force_scale = wp.float64(1.0) / (dts * wp.float64(substeps))
+        if wp.static(coupled):
+            for s in range(lane, spheres, threads):
+                sphere_load_and_mass(s, coupling, velocity, angular_velocity)
+            block_sync()
         for s in range(lane, spheres, threads):
             lin, mix, rot = inverse_mass_blocks(mass[s], inertia[s], moment[s])
             w.lin[s] = lin
@@ -368,5 +379,8 @@ def particle_block_kernel(contacts: bool, ball: bool = True, weld: bool = True):
                             if topo.joint_type[topo.joint_fibre[j]] != STIFF:
                                 joint_force[j] = joint_force[j] + to6(scratch.ball_rhs[j], wp.vec3d()) * force_scale
                 block_sync()
+        if wp.static(coupled):
+            for s in range(lane, spheres, threads):
+                sphere_velocity_record(s, coupling, velocity, angular_velocity)
 
     return particle_block

@@ -151,73 +151,85 @@ def update_spheres(
     orientation[s] = rotate_quaternion(orientation[s], w, dt)
 
 
-@wp.kernel(enable_backward=False)
-def sphere_loads_and_masses(
-    sums: wp.array(dtype=wp.float64),
-    internal_linear_previous: wp.array(dtype=wp.vec3d),
-    internal_angular_previous: wp.array(dtype=wp.vec3d),
-    use_internal: int,
-    dt: wp.float64,
-    external_force: wp.array(dtype=wp.vec3d),
-    translational_mass: wp.array(dtype=wp.float64),
-    rotational_inertia: wp.array(dtype=wp.float64),
-    velocity: wp.array(dtype=wp.vec3d),
-    angular_velocity: wp.array(dtype=wp.vec3d),
-    load_force: wp.array(dtype=wp.vec3d),
-    load_torque: wp.array(dtype=wp.vec3d),
-    effective_mass: wp.array(dtype=wp.float64),
-    effective_inertia: wp.array(dtype=wp.mat33d),
-    effective_moment: wp.array(dtype=wp.vec3d),
-    velocity_old: wp.array(dtype=wp.vec3d),
-    angular_velocity_old: wp.array(dtype=wp.vec3d),
-):
-    """For the fibre path: each sphere's total load (hydrodynamic + external) and the parts of its effective
+@wp.struct
+class SphereCoupling:
+    """What the fibre path's loads and velocity record read and write, per sphere (S,) (warpfibre.spheres builds
+    it; kernels.particle_block reads it when the loads and the record run inside its launch).
+
+    sums: kernels.ibm.sphere_sums (S x SPHERE_SUMS float64); internal_linear_previous / internal_angular_previous:
+    last step's internal fluid momenta; use_internal: 0/1; dt: the lattice step; external_force; translational_mass,
+    rotational_inertia (scalar). Written: load_force, load_torque (the loads held over the step), effective_mass,
+    effective_inertia, effective_moment (the implicit generalised mass), velocity_change / angular_velocity_change
+    (the old velocities, then new - old), hydro_force, hydro_torque (the load felt, implicit part included).
+    """
+
+    sums: wp.array(dtype=wp.float64)
+    internal_linear_previous: wp.array(dtype=wp.vec3d)
+    internal_angular_previous: wp.array(dtype=wp.vec3d)
+    use_internal: int
+    dt: wp.float64
+    external_force: wp.array(dtype=wp.vec3d)
+    translational_mass: wp.array(dtype=wp.float64)
+    rotational_inertia: wp.array(dtype=wp.float64)
+    load_force: wp.array(dtype=wp.vec3d)
+    load_torque: wp.array(dtype=wp.vec3d)
+    effective_mass: wp.array(dtype=wp.float64)
+    effective_inertia: wp.array(dtype=wp.mat33d)
+    effective_moment: wp.array(dtype=wp.vec3d)
+    velocity_change: wp.array(dtype=wp.vec3d)
+    angular_velocity_change: wp.array(dtype=wp.vec3d)
+    hydro_force: wp.array(dtype=wp.vec3d)
+    hydro_torque: wp.array(dtype=wp.vec3d)
+
+
+@wp.func
+def sphere_load_and_mass(s: int, c: SphereCoupling, velocity: wp.array(dtype=wp.vec3d),
+                         angular_velocity: wp.array(dtype=wp.vec3d)):
+    """For the fibre path: sphere s's total load (hydrodynamic + external) and the parts of its effective
     generalised mass [[(M + m_c) 1, -[s_c]x], [[s_c]x, I 1 + J_c]] of the implicit IB update; keeps this step's
-    internal momenta as the previous ones and the velocities the particle sub-steps start from (velocity_old,
-    angular_velocity_old: record_velocity_changes takes the difference). Launch dim: S."""
-    s = wp.tid()
+    internal momenta as the previous ones and the velocities the particle sub-steps start from (in
+    velocity_change, angular_velocity_change: sphere_velocity_record takes the difference)."""
     force, torque, coupling_mass, coupling_moment, coupling_inertia, linear, angular = step_loads(
-        s, sums, internal_linear_previous, internal_angular_previous, use_internal, dt)
-    if use_internal == 1:
-        internal_linear_previous[s] = linear
-        internal_angular_previous[s] = angular
-    load_force[s] = force + external_force[s]
-    load_torque[s] = torque
-    effective_mass[s] = translational_mass[s] + coupling_mass
-    effective_inertia[s] = rotational_inertia[s] * wp.identity(n=3, dtype=wp.float64) + coupling_inertia
-    effective_moment[s] = coupling_moment
-    velocity_old[s] = velocity[s]
-    angular_velocity_old[s] = angular_velocity[s]
+        s, c.sums, c.internal_linear_previous, c.internal_angular_previous, c.use_internal, c.dt)
+    if c.use_internal == 1:
+        c.internal_linear_previous[s] = linear
+        c.internal_angular_previous[s] = angular
+    c.load_force[s] = force + c.external_force[s]
+    c.load_torque[s] = torque
+    c.effective_mass[s] = c.translational_mass[s] + coupling_mass
+    c.effective_inertia[s] = c.rotational_inertia[s] * wp.identity(n=3, dtype=wp.float64) + coupling_inertia
+    c.effective_moment[s] = coupling_moment
+    c.velocity_change[s] = velocity[s]
+    c.angular_velocity_change[s] = angular_velocity[s]
 
 
-@wp.kernel(enable_backward=False)
-def record_velocity_changes(
-    velocity: wp.array(dtype=wp.vec3d),
-    angular_velocity: wp.array(dtype=wp.vec3d),
-    load_force: wp.array(dtype=wp.vec3d),
-    load_torque: wp.array(dtype=wp.vec3d),
-    external_force: wp.array(dtype=wp.vec3d),
-    translational_mass: wp.array(dtype=wp.float64),
-    rotational_inertia: wp.array(dtype=wp.float64),
-    effective_mass: wp.array(dtype=wp.float64),
-    effective_inertia: wp.array(dtype=wp.mat33d),
-    effective_moment: wp.array(dtype=wp.vec3d),
-    velocity_change: wp.array(dtype=wp.vec3d),
-    angular_velocity_change: wp.array(dtype=wp.vec3d),
-    hydro_force: wp.array(dtype=wp.vec3d),
-    hydro_torque: wp.array(dtype=wp.vec3d),
-):
+@wp.func
+def sphere_velocity_record(s: int, c: SphereCoupling, velocity: wp.array(dtype=wp.vec3d),
+                           angular_velocity: wp.array(dtype=wp.vec3d)):
     """After the fibre sub-steps: velocity_change held the old velocities and becomes new - old (for
     kernels.ibm.marker_correction_kernel); the recorded hydrodynamic load is the explicit one plus its implicit
     part, the reaction of the marker increments 2 rho_l dV_l (dU + dOmega x r_l): F^E - m_c dU + s_c x dOmega and
-    T^E - s_c x dU - J_c dOmega. Launch dim: S."""
-    s = wp.tid()
-    du = velocity[s] - velocity_change[s]
-    dw = angular_velocity[s] - angular_velocity_change[s]
-    velocity_change[s] = du
-    angular_velocity_change[s] = dw
-    coupling_inertia = effective_inertia[s] - rotational_inertia[s] * wp.identity(n=3, dtype=wp.float64)
-    moment = effective_moment[s]
-    hydro_force[s] = load_force[s] - external_force[s] - (effective_mass[s] - translational_mass[s]) * du + wp.cross(
-        moment, dw)
-    hydro_torque[s] = load_torque[s] - wp.cross(moment, du) - coupling_inertia * dw
+    T^E - s_c x dU - J_c dOmega."""
+    du = velocity[s] - c.velocity_change[s]
+    dw = angular_velocity[s] - c.angular_velocity_change[s]
+    c.velocity_change[s] = du
+    c.angular_velocity_change[s] = dw
+    coupling_inertia = c.effective_inertia[s] - c.rotational_inertia[s] * wp.identity(n=3, dtype=wp.float64)
+    moment = c.effective_moment[s]
+    c.hydro_force[s] = c.load_force[s] - c.external_force[s] - (
+        c.effective_mass[s] - c.translational_mass[s]) * du + wp.cross(moment, dw)
+    c.hydro_torque[s] = c.load_torque[s] - wp.cross(moment, du) - coupling_inertia * dw
+
+
+@wp.kernel(enable_backward=False)
+def sphere_loads_and_masses(c: SphereCoupling, velocity: wp.array(dtype=wp.vec3d),
+                            angular_velocity: wp.array(dtype=wp.vec3d)):
+    """sphere_load_and_mass for every sphere. Launch dim: S."""
+    sphere_load_and_mass(wp.tid(), c, velocity, angular_velocity)
+
+
+@wp.kernel(enable_backward=False)
+def record_velocity_changes(c: SphereCoupling, velocity: wp.array(dtype=wp.vec3d),
+                            angular_velocity: wp.array(dtype=wp.vec3d)):
+    """sphere_velocity_record for every sphere. Launch dim: S."""
+    sphere_velocity_record(wp.tid(), c, velocity, angular_velocity)

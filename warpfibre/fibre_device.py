@@ -20,6 +20,7 @@ from .fibres import JOINT_TYPES, FibreSet, StepResult
 from .fluid import wp
 from .kernels import fibres as kf
 from .kernels import particle_block as kpb
+from .kernels import rigid
 
 #: Spheres up to which one thread block runs the whole particle step (kernels.particle_block).
 BLOCK_SPHERES = 2048
@@ -91,7 +92,7 @@ class DeviceFibres:
             self.block_threads = 1  # Warp's CPU blocks are one thread wide
         else:
             self.block_threads = int(min(BLOCK_THREADS, 32 * -(-max(sphere_count, 1) // 32)))
-        self._no_contacts = None
+        self._unused = None
 
     def advance(
         self,
@@ -171,22 +172,23 @@ class DeviceFibres:
         baumgarte: float = 0.2,
         projection: bool = True,
         contacts=None,
+        coupling=None,
     ) -> None:
         """One launch of one block: the whole lattice step's particle sub-steps (kernels.particle_block), arguments
         as advance. contacts: warpfibre.contacts.ContactForces whose pair list is current (None: no contacts); its
-        contact_force ends holding the last sub-step's contact forces."""
-        if contacts is None:
-            if self._no_contacts is None:  # never read; the kernel still takes the struct
-                self._no_contacts = kpb.ContactSet()
-            contact_set = self._no_contacts
-        else:
-            contact_set = contacts.kernel_set()
+        contact_force ends holding the last sub-step's contact forces. coupling: kernels.rigid.SphereCoupling (None:
+        the loads and masses are given): the loads and masses are first computed from the IB sums into its arrays,
+        which the load and mass arguments must be, and the velocity changes are recorded at the end."""
+        if self._unused is None:  # structs the kernel takes but, in the variant launched, never reads
+            self._unused = (kpb.ContactSet(), rigid.SphereCoupling())
+        contact_set = self._unused[0] if contacts is None else contacts.kernel_set()
         wp.launch(
-            kpb.particle_block_kernel(contacts is not None, self.ball, self.weld),
+            kpb.particle_block_kernel(contacts is not None, coupling is not None, self.ball, self.weld),
             dim=self.block_threads,
             block_dim=self.block_threads,
             device=self.device,
-            inputs=[self.topology, contact_set, load_force, load_torque, mass, inertia, moment, int(substeps),
+            inputs=[self.topology, contact_set, coupling or self._unused[1], load_force, load_torque, mass, inertia,
+                    moment, int(substeps),
                     float(dt), float(baumgarte), int(projection), position, velocity, angular_velocity, orientation,
                     self.w, self.scratch, self.joint_force],
         )

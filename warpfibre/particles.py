@@ -58,18 +58,27 @@ class ParticleUpdate:
         self._list_stale = True
         self.last_step: StepResult | None = None
 
+    @property
+    def in_one_block(self) -> bool:
+        """The device's one-block particle kernel runs the step (advance may then take the IB coupling)."""
+        return self.device_fibres is not None and self.device_fibres.single_block
+
     def advance(self, load_force, load_torque, mass, inertia, moment, position, velocity, angular_velocity,
-                orientation, dt: float = 1.0, step: int | None = None) -> None:
+                orientation, dt: float = 1.0, step: int | None = None, coupling=None) -> None:
         """Advance the state by dt in self.substeps sub-steps, in place.
 
         step: the lattice step's index; the contact pair list is rebuilt when it is a multiple of rebuild_every, on
-        the first call and after mark_stale() (None: every call).
+        the first call and after mark_stale() (None: every call). coupling: kernels.rigid.SphereCoupling, only when
+        in_one_block: the kernel first computes the loads and masses from the IB sums into its arrays (which the
+        load and mass arguments must be) and records the velocity changes at the end.
 
         Args:
             load_force, load_torque: (S,) vec3d loads held over the step (hydrodynamic + external).
             mass: (S,) float64 translational masses; inertia: (S,) mat33d; moment: (S,) vec3d (kernels.rigid).
             position, velocity, angular_velocity: (S,) vec3d; orientation: (S,) quatd (updated in place).
         """
+        if coupling is not None and not self.in_one_block:
+            raise ValueError("the IB coupling runs inside the particle kernel only in one block (in_one_block)")
         n = self.substeps
         if self.contacts is not None and (self._list_stale or step is None or step % self.rebuild_every == 0):
             self.contacts.update(position)
@@ -80,7 +89,7 @@ class ParticleUpdate:
             state = (position, velocity, angular_velocity, orientation)
             if dev.single_block:
                 dev.advance_step(load_force, load_torque, mass, inertia, moment, *state, dt=dt, substeps=n,
-                                 contacts=self.contacts, **options)
+                                 contacts=self.contacts, coupling=coupling, **options)
                 return
             if self.contacts is None:
                 dev.advance(load_force, load_torque, mass, inertia, moment, *state, dt=dt, substeps=n, **options)

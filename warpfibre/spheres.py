@@ -165,6 +165,17 @@ class SphereSystem:
             self.effective_mass = wp.zeros(s_count, dtype=wp.float64, device=device)
             self.effective_inertia = wp.zeros(s_count, dtype=wp.mat33d, device=device)
             self.effective_moment = wp.zeros(s_count, dtype=wp.vec3d, device=device)
+            c = self.coupling = rigid.SphereCoupling()
+            c.sums, c.use_internal, c.dt = self.sums, int(self.use_internal), 1.0
+            c.internal_linear_previous, c.internal_angular_previous = (self.internal_linear_previous,
+                                                                       self.internal_angular_previous)
+            c.external_force, c.translational_mass = self.external_force, self.translational_mass
+            c.rotational_inertia = self.rotational_inertia
+            c.load_force, c.load_torque = self.load_force, self.load_torque
+            c.effective_mass, c.effective_inertia = self.effective_mass, self.effective_inertia
+            c.effective_moment = self.effective_moment
+            c.velocity_change, c.angular_velocity_change = self.velocity_change, self.angular_velocity_change
+            c.hydro_force, c.hydro_torque = self.hydro_force, self.hydro_torque
         elif contacts is not None:
             raise ValueError("contacts act through the particle sub-steps: give the spheres a fibre structure")
         if self.use_internal:  # start the internal-momentum history from the initial state (no IB force yet)
@@ -287,56 +298,19 @@ class SphereSystem:
 
     def _advance_fibres(self) -> None:
         """Particle sub-steps with the fibre joints (every sphere belongs to a fibre, free spheres to fibres of one)
-        and the contacts, on the device or the host (warpfibre.particles), then the implicit IB correction."""
-        dev = self.device
-        wp.launch(
-            rigid.sphere_loads_and_masses,
-            dim=self.count,
-            device=dev,
-            inputs=[
-                self.sums,
-                self.internal_linear_previous,
-                self.internal_angular_previous,
-                self.use_internal,
-                1.0,
-                self.external_force,
-                self.translational_mass,
-                self.rotational_inertia,
-                self.velocity,
-                self.angular_velocity,
-                self.load_force,
-                self.load_torque,
-                self.effective_mass,
-                self.effective_inertia,
-                self.effective_moment,
-                self.velocity_change,
-                self.angular_velocity_change,
-            ],
-        )
-        self.particles.advance(self.load_force, self.load_torque, self.effective_mass, self.effective_inertia,
-                               self.effective_moment, self.position, self.velocity, self.angular_velocity,
-                               self.orientation, step=self.fluid.host_step)
-        wp.launch(
-            rigid.record_velocity_changes,
-            dim=self.count,
-            device=dev,
-            inputs=[
-                self.velocity,
-                self.angular_velocity,
-                self.load_force,
-                self.load_torque,
-                self.external_force,
-                self.translational_mass,
-                self.rotational_inertia,
-                self.effective_mass,
-                self.effective_inertia,
-                self.effective_moment,
-                self.velocity_change,
-                self.angular_velocity_change,
-                self.hydro_force,
-                self.hydro_torque,
-            ],
-        )
+        and the contacts, on the device or the host (warpfibre.particles), then the implicit IB correction. The loads
+        and the velocity record (kernels.rigid) run as their own launches, or inside the one-block particle kernel."""
+        state = (self.position, self.velocity, self.angular_velocity, self.orientation)
+        coefficients = (self.load_force, self.load_torque, self.effective_mass, self.effective_inertia,
+                        self.effective_moment)
+        if self.particles.in_one_block:
+            self.particles.advance(*coefficients, *state, step=self.fluid.host_step, coupling=self.coupling)
+        else:
+            launch = dict(dim=self.count, device=self.device, inputs=[self.coupling, self.velocity,
+                                                                      self.angular_velocity])
+            wp.launch(rigid.sphere_loads_and_masses, **launch)
+            self.particles.advance(*coefficients, *state, step=self.fluid.host_step)
+            wp.launch(rigid.record_velocity_changes, **launch)
         self._correct()
 
     @property
