@@ -173,15 +173,26 @@ def assemble_ball_joint(
 @wp.func
 def eliminate_ball_chain(j0: int, joints: int, scratch: JointScratch):
     """Block Thomas on one fibre's assembled rows (assemble_ball_joint): D'_k = D_k - U_{k-1}^T D'_{k-1}^-1 U_{k-1}
-    and y_k likewise forward, then lambda_k = D'_k^-1 (y_k - U_k lambda_{k+1}) backward, written over ball_rhs."""
+    and y_k likewise forward, then lambda_k = D'_k^-1 (y_k - U_k lambda_{k+1}) backward, written over ball_rhs.
+
+    Software-pipelined: each iteration loads the next joint's row before it stores its own results. The stores may
+    alias later loads as far as the compiler knows, so in the plain order every joint would wait out a memory
+    latency; this way the next row is in flight while the current one is computed."""
+    diag = scratch.ball_pivot[j0]
+    r = scratch.ball_rhs[j0]
+    upper = scratch.ball_upper[j0]
     pivot_prev = wp.mat33d()
     upper_prev = wp.mat33d()
     y_prev = wp.vec3d()
     for k in range(joints):
         j = j0 + k
-        diag = scratch.ball_pivot[j]
-        r = scratch.ball_rhs[j]
-        upper = scratch.ball_upper[j]
+        diag_next = diag
+        r_next = r
+        upper_next = upper
+        if k + 1 < joints:
+            diag_next = scratch.ball_pivot[j + 1]
+            r_next = scratch.ball_rhs[j + 1]
+            upper_next = scratch.ball_upper[j + 1]
         if k > 0:
             x = pivot_prev * upper_prev  # D'_{k-1}^-1 U_{k-1}
             diag = diag - wp.transpose(upper_prev) * x
@@ -192,16 +203,34 @@ def eliminate_ball_chain(j0: int, joints: int, scratch: JointScratch):
         pivot_prev = pivot
         upper_prev = upper
         y_prev = r
-    lam_next = wp.vec3d()
-    for kk in range(joints):
-        k = joints - 1 - kk
-        j = j0 + k
-        rhs = scratch.ball_rhs[j]
-        if k + 1 < joints:
-            rhs = rhs - scratch.ball_upper[j] * lam_next
-        lam = scratch.ball_pivot[j] * rhs
+        diag = diag_next
+        r = r_next
+        upper = upper_next
+    # backward, pipelined the same way; the last joint's pivot and rhs are still in registers
+    last = j0 + joints - 1
+    lam = pivot_prev * y_prev
+    rhs = wp.vec3d()
+    upper = wp.mat33d()
+    pivot = wp.mat33d()
+    if joints > 1:
+        rhs = scratch.ball_rhs[last - 1]
+        upper = scratch.ball_upper[last - 1]
+        pivot = scratch.ball_pivot[last - 1]
+    scratch.ball_rhs[last] = lam
+    for kk in range(1, joints):
+        j = last - kk
+        rhs_next = rhs
+        upper_next = upper
+        pivot_next = pivot
+        if kk + 1 < joints:
+            rhs_next = scratch.ball_rhs[j - 1]
+            upper_next = scratch.ball_upper[j - 1]
+            pivot_next = scratch.ball_pivot[j - 1]
+        lam = pivot * (rhs - upper * lam)
         scratch.ball_rhs[j] = lam
-        lam_next = lam
+        rhs = rhs_next
+        upper = upper_next
+        pivot = pivot_next
 
 
 @wp.func
