@@ -11,16 +11,16 @@ phases, so a lattice step is one launch and each phase costs the latency of its 
     once:          inverse generalised masses (sphere); joint forces zeroed
     per sub-step:  contacts: repulsion and lubrication-partner count (sphere) | lubrication (sphere)
                    prediction: loads, contact force, bending torques (sphere)
-                   per solve (velocity level, then the projection if on):
-                     ball joints: blocks of the joint (joint) | Thomas elimination (fibre) | impulses and the
-                     move (sphere), joint forces (joint);  welds: kernels.fibres.solve_weld_chain (fibre)
+                   per solve (velocity level, then the projection if on): the blocks of each joint (joint) |
+                     the block Thomas elimination (fibre) | the impulses and the move (sphere), joint forces (joint)
     last (fluid scenes): the velocity changes for the IB correction (sphere; kernels.rigid.sphere_velocity_record)
 
-The heavy 3x3 products of a ball joint's blocks (three ball_block calls) run in parallel over the joints; only
-the Schur updates and pivot inversions stay serial per fibre. A block holds at most a few hundred threads; they
-stride over the items, so any count works, and warpfibre.fibre_device falls back to the many-block kernels for
-large sets, where one block would serialise too much. On the CPU the block is one thread that runs every phase
-over all items in order; the barriers are then no-ops.
+Ball joints (flexible, bending) have 3x3 blocks, welds (stiff) 6x6 blocks with the orientation rows, as in
+kernels.fibres. The heavy products of a joint's blocks (three ball_block or weld_block calls) run in parallel
+over the joints; only the Schur updates and pivot inversions stay serial per fibre, software-pipelined. A block
+holds at most a few hundred threads; they stride over the items, so any count works, and warpfibre.fibre_device
+falls back to the many-block kernels for large sets, where one block would serialise too much. On the CPU the
+block is one thread that runs every phase over all items in order; the barriers are then no-ops.
 
 Global memory written by a block's threads is visible to all of them after __syncthreads, so the phases pass
 their results through the solver scratch (kernels.fibres.JointScratch) and the state arrays. Float64 throughout.
@@ -39,11 +39,16 @@ from .fibres import (
     apply_inverse_mass,
     ball_block,
     finish_sphere,
+    head,
     inverse_mass_blocks,
-    solve_weld_chain,
+    mat66d,
+    orientation_error,
     spd_inverse3,
+    spd_inverse6,
+    tail,
     to6,
     vec6d,
+    weld_block,
 )
 from .rigid import SphereCoupling, skew, sphere_load_and_mass, sphere_velocity_record
 
@@ -253,6 +258,132 @@ def ball_impulse(s: int, f: int, topo: FibreTopology, scratch: JointScratch):
 
 
 @wp.func
+def assemble_weld_joint(
+    j: int,
+    rhs_kind: int,
+    dt: wp.float64,
+    beta: wp.float64,
+    topo: FibreTopology,
+    w: InverseMass,
+    scratch: JointScratch,
+    position: wp.array(dtype=wp.vec3d),
+    velocity: wp.array(dtype=wp.vec3d),
+    angular_velocity: wp.array(dtype=wp.vec3d),
+    orientation: wp.array(dtype=wp.quatd),
+):
+    """Weld j's row (the forward loop of kernels.fibres.solve_weld_chain before its elimination): 6x6 blocks, rows
+    3-5 the weld Omega_a = Omega_b with the orientation error as drift; into rod_plus, rod_minus, weld_pivot (the
+    diagonal block), weld_upper and weld_rhs."""
+    f = topo.joint_fibre[j]
+    k = j - topo.joint_offset[f]
+    a = topo.start[f] + k
+    b = a + 1
+    q_a = orientation[a]
+    q_b = orientation[b]
+    bp = wp.quat_rotate(q_a, topo.b_plus0[a])
+    bm = wp.quat_rotate(q_b, topo.b_minus0[b])
+    sp = skew(bp)
+    sm = skew(bm)
+    om_a = angular_velocity[a]
+    om_b = angular_velocity[b]
+    drift = to6(position[a] + bp - position[b] - bm, -orientation_error(q_a, q_b, topo.rel0[a]))
+    r = -drift
+    if rhs_kind == 0:
+        r = -to6((velocity[a] + wp.cross(om_a, bp)) - (velocity[b] + wp.cross(om_b, bm)), om_a - om_b) - (
+            beta * drift / dt)
+    lin_b = w.lin[b]
+    mix_b = w.mix[b]
+    rot_b = w.rot[b]
+    diag = weld_block(w.lin[a], w.mix[a], w.rot[a], sp, sp) + weld_block(lin_b, mix_b, rot_b, sm, sm)
+    upper = mat66d()
+    if k + 2 < topo.length[f]:
+        upper = -weld_block(lin_b, mix_b, rot_b, sm, skew(wp.quat_rotate(q_b, topo.b_plus0[b])))
+    scratch.rod_plus[j] = bp
+    scratch.rod_minus[j] = bm
+    scratch.weld_pivot[j] = diag
+    scratch.weld_upper[j] = upper
+    scratch.weld_rhs[j] = r
+
+
+@wp.func
+def eliminate_weld_chain(j0: int, joints: int, scratch: JointScratch):
+    """eliminate_ball_chain with 6x6 blocks (each pivot inverted once, spd_inverse6); lambda over weld_rhs."""
+    diag = scratch.weld_pivot[j0]
+    r = scratch.weld_rhs[j0]
+    upper = scratch.weld_upper[j0]
+    pivot_prev = mat66d()
+    upper_prev = mat66d()
+    y_prev = vec6d()
+    for k in range(joints):
+        j = j0 + k
+        diag_next = diag
+        r_next = r
+        upper_next = upper
+        if k + 1 < joints:
+            diag_next = scratch.weld_pivot[j + 1]
+            r_next = scratch.weld_rhs[j + 1]
+            upper_next = scratch.weld_upper[j + 1]
+        if k > 0:
+            x = pivot_prev * upper_prev
+            diag = diag - wp.transpose(upper_prev) * x
+            r = r - wp.transpose(x) * y_prev
+        pivot = spd_inverse6(diag)
+        scratch.weld_pivot[j] = pivot
+        scratch.weld_rhs[j] = r
+        pivot_prev = pivot
+        upper_prev = upper
+        y_prev = r
+        diag = diag_next
+        r = r_next
+        upper = upper_next
+    last = j0 + joints - 1
+    lam = pivot_prev * y_prev
+    rhs = vec6d()
+    upper = mat66d()
+    pivot = mat66d()
+    if joints > 1:
+        rhs = scratch.weld_rhs[last - 1]
+        upper = scratch.weld_upper[last - 1]
+        pivot = scratch.weld_pivot[last - 1]
+    scratch.weld_rhs[last] = lam
+    for kk in range(1, joints):
+        j = last - kk
+        rhs_next = rhs
+        upper_next = upper
+        pivot_next = pivot
+        if kk + 1 < joints:
+            rhs_next = scratch.weld_rhs[j - 1]
+            upper_next = scratch.weld_upper[j - 1]
+            pivot_next = scratch.weld_pivot[j - 1]
+        lam = pivot * (rhs - upper * lam)
+        scratch.weld_rhs[j] = lam
+        rhs = rhs_next
+        upper = upper_next
+        pivot = pivot_next
+
+
+@wp.func
+def weld_impulse(s: int, f: int, topo: FibreTopology, scratch: JointScratch):
+    """J^T lambda on sphere s of welded fibre f, lambda = (force, torque) in weld_rhs: [[1, 0], [[b+]x, 1]] lambda of
+    the joint it starts, minus [[1, 0], [[b-]x, 1]] lambda of the joint it ends."""
+    m = s - topo.start[f]
+    j0 = topo.joint_offset[f]
+    p_lin = wp.vec3d()
+    p_ang = wp.vec3d()
+    if m + 1 < topo.length[f]:
+        lam = scratch.weld_rhs[j0 + m]
+        force = head(lam)
+        p_lin = p_lin + force
+        p_ang = p_ang + (wp.cross(scratch.rod_plus[j0 + m], force) + tail(lam))
+    if m > 0:
+        lam = scratch.weld_rhs[j0 + m - 1]
+        force = head(lam)
+        p_lin = p_lin - force
+        p_ang = p_ang - (wp.cross(scratch.rod_minus[j0 + m - 1], force) + tail(lam))
+    return p_lin, p_ang
+
+
+@wp.func
 def contact_repulsion(s: int, c: ContactSet, position: wp.array(dtype=wp.vec3d)):
     """Sphere s's soft-sphere repulsion and lubrication-partner count into the scratch of c."""
     lub_cutoff = wp.where(c.lubrication != 0, c.cutoff, wp.float64(-1.0))
@@ -370,21 +501,22 @@ def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = Tr
                 angular_velocity[s] = angular_velocity[s] + dts * dom
             block_sync()
             for rhs_kind in range(1 + projection):
-                if wp.static(ball):
-                    for j in range(lane, joints, threads):
-                        if topo.joint_type[topo.joint_fibre[j]] != STIFF:
-                            assemble_ball_joint(j, rhs_kind, dts, beta, topo, w, scratch, position, velocity,
+                for j in range(lane, joints, threads):
+                    if topo.joint_type[topo.joint_fibre[j]] == STIFF:
+                        if wp.static(weld):
+                            assemble_weld_joint(j, rhs_kind, dts, beta, topo, w, scratch, position, velocity,
                                                 angular_velocity, orientation)
-                    block_sync()
+                    elif wp.static(ball):
+                        assemble_ball_joint(j, rhs_kind, dts, beta, topo, w, scratch, position, velocity,
+                                            angular_velocity, orientation)
+                block_sync()
                 for f in range(lane, fibres, threads):
                     n = topo.length[f]
                     if n < 2:
                         continue
                     if topo.joint_type[f] == STIFF:
                         if wp.static(weld):
-                            solve_weld_chain(topo.start[f], n - 1, topo.joint_offset[f], rhs_kind, dts, beta,
-                                             force_scale, topo.b_plus0, topo.b_minus0, topo.rel0, w, scratch, position,
-                                             velocity, angular_velocity, orientation, joint_force)
+                            eliminate_weld_chain(topo.joint_offset[f], n - 1, scratch)
                     elif wp.static(ball):
                         eliminate_ball_chain(topo.joint_offset[f], n - 1, scratch)
                 block_sync()
@@ -393,20 +525,26 @@ def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = Tr
                     if f < 0:
                         continue
                     n = topo.length[f]
-                    # joint-less spheres move at the velocity level only; welded fibres moved in their solve
-                    if n == 1 and rhs_kind == 0:
-                        finish_sphere(s, wp.vec3d(), wp.vec3d(), 0, dts, w, position, velocity, angular_velocity,
-                                      orientation)
-                    if wp.static(ball):
-                        if n > 1 and topo.joint_type[f] != STIFF:
-                            p_lin, p_ang = ball_impulse(s, f, topo, scratch)
-                            finish_sphere(s, p_lin, p_ang, rhs_kind, dts, w, position, velocity, angular_velocity,
+                    if n == 1:  # joint-less spheres move at the velocity level only
+                        if rhs_kind == 0:
+                            finish_sphere(s, wp.vec3d(), wp.vec3d(), 0, dts, w, position, velocity, angular_velocity,
                                           orientation)
-                if wp.static(ball):
-                    if rhs_kind == 0:
-                        for j in range(lane, joints, threads):
-                            if topo.joint_type[topo.joint_fibre[j]] != STIFF:
-                                joint_force[j] = joint_force[j] + to6(scratch.ball_rhs[j], wp.vec3d()) * force_scale
+                        continue
+                    p_lin = wp.vec3d()
+                    p_ang = wp.vec3d()
+                    if topo.joint_type[f] == STIFF:
+                        if wp.static(weld):
+                            p_lin, p_ang = weld_impulse(s, f, topo, scratch)
+                    elif wp.static(ball):
+                        p_lin, p_ang = ball_impulse(s, f, topo, scratch)
+                    finish_sphere(s, p_lin, p_ang, rhs_kind, dts, w, position, velocity, angular_velocity, orientation)
+                if rhs_kind == 0:
+                    for j in range(lane, joints, threads):
+                        if topo.joint_type[topo.joint_fibre[j]] == STIFF:
+                            if wp.static(weld):
+                                joint_force[j] = joint_force[j] + scratch.weld_rhs[j] * force_scale
+                        elif wp.static(ball):
+                            joint_force[j] = joint_force[j] + to6(scratch.ball_rhs[j], wp.vec3d()) * force_scale
                 block_sync()
         if wp.static(coupled):
             for s in range(lane, spheres, threads):
