@@ -27,6 +27,7 @@ their results through the solver scratch (kernels.fibres.JointScratch) and the s
 """
 
 import functools
+from typing import Any
 
 import warp as wp
 
@@ -130,6 +131,26 @@ def bending_torque(topo: FibreTopology, f: int, k: int, orientation: wp.array(dt
 
 
 @wp.func
+def joint_frame(j: int, topo: FibreTopology, orientation: wp.array(dtype=wp.quatd)):
+    """Joint j: its fibre f, its index k there, its spheres a and b = a + 1, their orientations q_a, q_b and the
+    world rods b+ of a and b- of b (lattice lengths)."""
+    f = topo.joint_fibre[j]
+    k = j - topo.joint_offset[f]
+    a = topo.start[f] + k
+    b = a + 1
+    q_a = orientation[a]
+    q_b = orientation[b]
+    return f, k, a, b, q_a, q_b, wp.quat_rotate(q_a, topo.b_plus0[a]), wp.quat_rotate(q_b, topo.b_minus0[b])
+
+
+@wp.func
+def joint_velocity(a: int, b: int, bp: wp.vec3d, bm: wp.vec3d, velocity: wp.array(dtype=wp.vec3d),
+                   angular_velocity: wp.array(dtype=wp.vec3d)):
+    """The rate of the joint gap: (U_a + Omega_a x b+) - (U_b + Omega_b x b-)."""
+    return (velocity[a] + wp.cross(angular_velocity[a], bp)) - (velocity[b] + wp.cross(angular_velocity[b], bm))
+
+
+@wp.func
 def assemble_ball_joint(
     j: int,
     rhs_kind: int,
@@ -146,20 +167,13 @@ def assemble_ball_joint(
     """Joint j's row of the ball-chain system (the forward loop of kernels.fibres.solve_ball_chain before its
     elimination): rods b+ and b-, the diagonal block J W J^T into ball_pivot, the coupling block to the next joint
     into ball_upper (zero at the fibre's last joint), the right-hand side into ball_rhs."""
-    f = topo.joint_fibre[j]
-    k = j - topo.joint_offset[f]
-    a = topo.start[f] + k
-    b = a + 1
-    q_b = orientation[b]
-    bp = wp.quat_rotate(orientation[a], topo.b_plus0[a])
-    bm = wp.quat_rotate(q_b, topo.b_minus0[b])
+    f, k, a, b, q_a, q_b, bp, bm = joint_frame(j, topo, orientation)
     sp = skew(bp)
     sm = skew(bm)
     gap = position[a] + bp - position[b] - bm
     r = -gap
     if rhs_kind == 0:
-        r = -((velocity[a] + wp.cross(angular_velocity[a], bp)) - (velocity[b] + wp.cross(angular_velocity[b], bm))) - (
-            beta * gap / dt)
+        r = -joint_velocity(a, b, bp, bm, velocity, angular_velocity) - beta * gap / dt
     lin_b = w.lin[b]
     mix_b = w.mix[b]
     rot_b = w.rot[b]
@@ -176,66 +190,81 @@ def assemble_ball_joint(
 
 
 @wp.func
-def eliminate_ball_chain(j0: int, joints: int, scratch: JointScratch):
-    """Block Thomas on one fibre's assembled rows (assemble_ball_joint): D'_k = D_k - U_{k-1}^T D'_{k-1}^-1 U_{k-1}
-    and y_k likewise forward, then lambda_k = D'_k^-1 (y_k - U_k lambda_{k+1}) backward, written over ball_rhs.
+def spd_inverse(a: wp.mat33d):
+    """The pivot inverse of a ball joint's 3x3 block."""
+    return spd_inverse3(a)
+
+
+@wp.func
+def spd_inverse(a: mat66d):  # noqa: F811 (a Warp overload by argument type)
+    """The pivot inverse of a weld's 6x6 block."""
+    return spd_inverse6(a)
+
+
+@wp.func
+def eliminate_chain(j0: int, joints: int, pivot: wp.array(dtype=Any), upper: wp.array(dtype=Any),
+                    rhs: wp.array(dtype=Any)):
+    """Block Thomas on one fibre's assembled rows (assemble_ball_joint into the ball_* scratch, 3x3 blocks, or
+    assemble_weld_joint into the weld_* scratch, 6x6): D'_k = D_k - U_{k-1}^T D'_{k-1}^-1 U_{k-1} and y_k likewise
+    forward, then lambda_k = D'_k^-1 (y_k - U_k lambda_{k+1}) backward, written over rhs (pivot ends holding the
+    pivot inverses).
 
     Software-pipelined: each iteration loads the next joint's row before it stores its own results. The stores may
     alias later loads as far as the compiler knows, so in the plain order every joint would wait out a memory
     latency; this way the next row is in flight while the current one is computed."""
-    diag = scratch.ball_pivot[j0]
-    r = scratch.ball_rhs[j0]
-    upper = scratch.ball_upper[j0]
-    pivot_prev = wp.mat33d()
-    upper_prev = wp.mat33d()
-    y_prev = wp.vec3d()
+    diag = pivot[j0]
+    r = rhs[j0]
+    coupling = upper[j0]
+    pivot_prev = diag  # (the previous joint's values; not read at the first joint)
+    upper_prev = coupling
+    y_prev = r
     for k in range(joints):
         j = j0 + k
         diag_next = diag
         r_next = r
-        upper_next = upper
+        coupling_next = coupling
         if k + 1 < joints:
-            diag_next = scratch.ball_pivot[j + 1]
-            r_next = scratch.ball_rhs[j + 1]
-            upper_next = scratch.ball_upper[j + 1]
+            diag_next = pivot[j + 1]
+            r_next = rhs[j + 1]
+            coupling_next = upper[j + 1]
         if k > 0:
             x = pivot_prev * upper_prev  # D'_{k-1}^-1 U_{k-1}
             diag = diag - wp.transpose(upper_prev) * x
             r = r - wp.transpose(x) * y_prev
-        pivot = spd_inverse3(diag)
-        scratch.ball_pivot[j] = pivot
-        scratch.ball_rhs[j] = r
-        pivot_prev = pivot
-        upper_prev = upper
+        inverse = spd_inverse(diag)
+        pivot[j] = inverse
+        rhs[j] = r
+        pivot_prev = inverse
+        upper_prev = coupling
         y_prev = r
         diag = diag_next
         r = r_next
-        upper = upper_next
+        coupling = coupling_next
     # backward, pipelined the same way; the last joint's pivot and rhs are still in registers
     last = j0 + joints - 1
     lam = pivot_prev * y_prev
-    rhs = wp.vec3d()
-    upper = wp.mat33d()
-    pivot = wp.mat33d()
+    row_rhs = y_prev
+    row_upper = upper_prev
+    row_pivot = pivot_prev
     if joints > 1:
-        rhs = scratch.ball_rhs[last - 1]
-        upper = scratch.ball_upper[last - 1]
-        pivot = scratch.ball_pivot[last - 1]
-    scratch.ball_rhs[last] = lam
+        row_rhs = rhs[last - 1]
+        row_upper = upper[last - 1]
+        row_pivot = pivot[last - 1]
+    rhs[last] = lam
     for kk in range(1, joints):
         j = last - kk
-        rhs_next = rhs
-        upper_next = upper
-        pivot_next = pivot
+        next_rhs = row_rhs
+        next_upper = row_upper
+        next_pivot = row_pivot
         if kk + 1 < joints:
-            rhs_next = scratch.ball_rhs[j - 1]
-            upper_next = scratch.ball_upper[j - 1]
-            pivot_next = scratch.ball_pivot[j - 1]
-        lam = pivot * (rhs - upper * lam)
-        scratch.ball_rhs[j] = lam
-        rhs = rhs_next
-        upper = upper_next
-        pivot = pivot_next
+            next_rhs = rhs[j - 1]
+            next_upper = upper[j - 1]
+            next_pivot = pivot[j - 1]
+        lam = row_pivot * (row_rhs - row_upper * lam)
+        rhs[j] = lam
+        row_rhs = next_rhs
+        row_upper = next_upper
+        row_pivot = next_pivot
 
 
 @wp.func
@@ -274,23 +303,14 @@ def assemble_weld_joint(
     """Weld j's row (the forward loop of kernels.fibres.solve_weld_chain before its elimination): 6x6 blocks, rows
     3-5 the weld Omega_a = Omega_b with the orientation error as drift; into rod_plus, rod_minus, weld_pivot (the
     diagonal block), weld_upper and weld_rhs."""
-    f = topo.joint_fibre[j]
-    k = j - topo.joint_offset[f]
-    a = topo.start[f] + k
-    b = a + 1
-    q_a = orientation[a]
-    q_b = orientation[b]
-    bp = wp.quat_rotate(q_a, topo.b_plus0[a])
-    bm = wp.quat_rotate(q_b, topo.b_minus0[b])
+    f, k, a, b, q_a, q_b, bp, bm = joint_frame(j, topo, orientation)
     sp = skew(bp)
     sm = skew(bm)
-    om_a = angular_velocity[a]
-    om_b = angular_velocity[b]
     drift = to6(position[a] + bp - position[b] - bm, -orientation_error(q_a, q_b, topo.rel0[a]))
     r = -drift
     if rhs_kind == 0:
-        r = -to6((velocity[a] + wp.cross(om_a, bp)) - (velocity[b] + wp.cross(om_b, bm)), om_a - om_b) - (
-            beta * drift / dt)
+        r = -to6(joint_velocity(a, b, bp, bm, velocity, angular_velocity),
+                 angular_velocity[a] - angular_velocity[b]) - beta * drift / dt
     lin_b = w.lin[b]
     mix_b = w.mix[b]
     rot_b = w.rot[b]
@@ -303,63 +323,6 @@ def assemble_weld_joint(
     scratch.weld_pivot[j] = diag
     scratch.weld_upper[j] = upper
     scratch.weld_rhs[j] = r
-
-
-@wp.func
-def eliminate_weld_chain(j0: int, joints: int, scratch: JointScratch):
-    """eliminate_ball_chain with 6x6 blocks (each pivot inverted once, spd_inverse6); lambda over weld_rhs."""
-    diag = scratch.weld_pivot[j0]
-    r = scratch.weld_rhs[j0]
-    upper = scratch.weld_upper[j0]
-    pivot_prev = mat66d()
-    upper_prev = mat66d()
-    y_prev = vec6d()
-    for k in range(joints):
-        j = j0 + k
-        diag_next = diag
-        r_next = r
-        upper_next = upper
-        if k + 1 < joints:
-            diag_next = scratch.weld_pivot[j + 1]
-            r_next = scratch.weld_rhs[j + 1]
-            upper_next = scratch.weld_upper[j + 1]
-        if k > 0:
-            x = pivot_prev * upper_prev
-            diag = diag - wp.transpose(upper_prev) * x
-            r = r - wp.transpose(x) * y_prev
-        pivot = spd_inverse6(diag)
-        scratch.weld_pivot[j] = pivot
-        scratch.weld_rhs[j] = r
-        pivot_prev = pivot
-        upper_prev = upper
-        y_prev = r
-        diag = diag_next
-        r = r_next
-        upper = upper_next
-    last = j0 + joints - 1
-    lam = pivot_prev * y_prev
-    rhs = vec6d()
-    upper = mat66d()
-    pivot = mat66d()
-    if joints > 1:
-        rhs = scratch.weld_rhs[last - 1]
-        upper = scratch.weld_upper[last - 1]
-        pivot = scratch.weld_pivot[last - 1]
-    scratch.weld_rhs[last] = lam
-    for kk in range(1, joints):
-        j = last - kk
-        rhs_next = rhs
-        upper_next = upper
-        pivot_next = pivot
-        if kk + 1 < joints:
-            rhs_next = scratch.weld_rhs[j - 1]
-            upper_next = scratch.weld_upper[j - 1]
-            pivot_next = scratch.weld_pivot[j - 1]
-        lam = pivot * (rhs - upper * lam)
-        scratch.weld_rhs[j] = lam
-        rhs = rhs_next
-        upper = upper_next
-        pivot = pivot_next
 
 
 @wp.func
@@ -516,9 +479,11 @@ def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = Tr
                         continue
                     if topo.joint_type[f] == STIFF:
                         if wp.static(weld):
-                            eliminate_weld_chain(topo.joint_offset[f], n - 1, scratch)
+                            eliminate_chain(topo.joint_offset[f], n - 1, scratch.weld_pivot, scratch.weld_upper,
+                                            scratch.weld_rhs)
                     elif wp.static(ball):
-                        eliminate_ball_chain(topo.joint_offset[f], n - 1, scratch)
+                        eliminate_chain(topo.joint_offset[f], n - 1, scratch.ball_pivot, scratch.ball_upper,
+                                        scratch.ball_rhs)
                 block_sync()
                 for s in range(lane, spheres, threads):
                     f = topo.sphere_fibre[s]
