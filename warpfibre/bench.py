@@ -220,8 +220,9 @@ def bench_spheres(device: str, size: int, count: int, radius: float, seconds: fl
 def time_contact_stage(sim, device: str, seconds: float) -> float:
     """Milliseconds per lattice step of the contact work alone: the pair search and, for each sub-step, the
     repulsion + lubrication (captured as a graph on CUDA, eager elsewhere). With the one-block particle kernel
-    the contacts run inside it: the stage is then the pair search plus that kernel with contacts, less the same
-    kernel without them (on copies of the state, so the scene is left as it was)."""
+    the contacts run inside it: the stage is then the pair search (divided by the steps between rebuilds) plus
+    that kernel with contacts, less the same kernel without them (on copies of the state, so the scene is left as
+    it was)."""
     spheres = sim.spheres
     particles = spheres.particles
     contacts, n = particles.contacts, particles.substeps
@@ -241,13 +242,13 @@ def time_contact_stage(sim, device: str, seconds: float) -> float:
     options = dict(dt=1.0, substeps=n, baumgarte=particles.baumgarte, projection=particles.projection)
 
     def with_contacts():
-        contacts.update(state[0])
         dev.advance_step(*args, contacts=contacts, **options)
 
     def without_contacts():
         dev.advance_step(*args, **options)
 
-    return time_stage(with_contacts, device, seconds) - time_stage(without_contacts, device, seconds)
+    search = time_stage(lambda: contacts.update(state[0]), device, seconds) / particles.rebuild_every
+    return search + time_stage(with_contacts, device, seconds) - time_stage(without_contacts, device, seconds)
 
 
 def time_stage(stage, device: str, seconds: float) -> float:
