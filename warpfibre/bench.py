@@ -321,12 +321,13 @@ def bench_fibres(device: str, size: int, counts: list[int], spheres: int = 6, ra
             label = f"{solver} solve{' + contacts' if contacts else ''}"
             if contacts:
                 ms = time_contact_stage(sim, device, seconds)
-                row.update({"contact_stage_ms": ms, "contact_percent_of_lbm": 100 * ms / (bare_step * 1e3)})
+                row.update({"contact_stage_ms": ms, "contact_percent_of_lbm": 100 * ms / (bare_step * 1e3),
+                            "pair_list_every": sim.derived.contacts.rebuild_every})
             rows.append(row)
             say(f"  {count:>4} fibres, {label:>24} ({'captured' if sim.capture else 'eager'}): step "
                 f"{per_step * 1e3:.4f} ms, +{row['added_percent_of_lbm']:.1f} % over the bare LBM step"
-                + (f"; contact stage {row['contact_stage_ms']:.4f} ms = {row['contact_percent_of_lbm']:.1f} %"
-                   if contacts else ""))
+                + (f"; contact stage {row['contact_stage_ms']:.4f} ms = {row['contact_percent_of_lbm']:.1f} % "
+                   f"(pair list every {row['pair_list_every']} steps)" if contacts else ""))
             if solver == "device" and count == counts[-1]:
                 profile = kernel_profile(sim.step, device)
                 row["kernels"] = [list(r) for r in profile]
