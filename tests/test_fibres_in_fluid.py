@@ -47,6 +47,19 @@ def test_host_and_device_fibre_solvers_agree_in_fluid(device):
     assert np.abs(states[0]["velocity"] - states[1]["velocity"]).max() < 1e-8
 
 
+def test_block_and_per_fibre_kernels_agree_in_fluid(device):
+    """fibres.kernel: the one-block particle kernel (loads and velocity record inside its launch) and the
+    thread-per-fibre kernel (their own launches) give the same coupled run to round-off."""
+    states = {}
+    for kernel in ("block", "per-fibre"):
+        sim = Simulation(fibre_scene("device", fibres={"kernel": kernel}), device)
+        assert sim.spheres.particles.in_one_block == (kernel == "block")
+        sim.advance(40)
+        states[kernel] = sim.spheres.state()
+    assert np.abs(states["block"]["position"] - states["per-fibre"]["position"]).max() < 1e-9
+    assert np.abs(states["block"]["velocity"] - states["per-fibre"]["velocity"]).max() < 1e-11
+
+
 def test_fibre_gravity_gets_the_counter_force():
     d = derive(fibre_scene("host", spheres={"gravity": [0.0, 0.0, -1e-6], "velocity": [0, 0, 0],
                                             "angular_velocity": [0, 0, 0]}))

@@ -223,6 +223,9 @@ class Fibres:
     solver: str = key("auto", "where the joint solve runs: device (a Warp kernel, inside the captured step), host "
                       "(NumPy, the reference; one copy each way per step) or auto (device on a GPU, host on the CPU)",
                       choices=("auto", "device", "host"))
+    kernel: str = key("auto", "device solver kernel: block (one thread block runs the whole particle step, contacts "
+                      "included), per-fibre (a thread per fibre, a launch per sub-step with contacts) or auto (block "
+                      "up to 2048 spheres)", choices=("auto", "block", "per-fibre"))
 
 
 @dataclass(frozen=True)

@@ -220,6 +220,7 @@ class Simulation:
                 "baumgarte": first.baumgarte,
                 "projection": first.projection,
                 "solver": solver,
+                "single_block": {"auto": None, "block": True, "per-fibre": False}[first.kernel],
             }
         self.spheres = SphereSystem(
             scene.spheres or Spheres(),
