@@ -240,6 +240,18 @@ def two_sphere_scene(contacts: dict | None, gap: float = 0.3, **spheres):
     return data
 
 
+def drive_together(sim, chunks: int, steps: int):
+    """Send the two spheres of two_sphere_scene at each other (0.015 each) and advance chunks x steps; return the
+    smallest surface gap seen at the chunk ends and the final positions."""
+    sim.spheres.velocity.assign(np.array([[0.015, 0.0, 0.0], [-0.015, 0.0, 0.0]]))
+    smallest = np.inf
+    for _ in range(chunks):
+        sim.advance(steps)
+        x = sim.spheres.state()["position"]
+        smallest = min(smallest, np.linalg.norm(x[1] - x[0]) - 6.0)
+    return smallest, x
+
+
 def test_scene_with_contacts_keeps_spheres_apart_in_fluid(device):
     """Two free spheres driven into each other in fluid: without [contacts] they overlap, with it they do not;
     the scene without [contacts] builds no contact code."""
@@ -249,12 +261,7 @@ def test_scene_with_contacts_keeps_spheres_apart_in_fluid(device):
     for contacts in (None, {"max_approach_speed": 0.03}):
         data = two_sphere_scene(contacts, density_ratio=50.0)  # heavy: the fluid barely slows them
         sim = Simulation(scene_from_dict(data, "test"), device)
-        sim.spheres.velocity.assign(np.array([[0.015, 0.0, 0.0], [-0.015, 0.0, 0.0]]))
-        smallest = np.inf
-        for _ in range(12):
-            sim.advance(5)
-            x = sim.spheres.state()["position"]
-            smallest = min(smallest, np.linalg.norm(x[1] - x[0]) - 6.0)
+        smallest, _ = drive_together(sim, 12, 5)
         if contacts is None:  # the health check stops a run whose spheres overlap (issue #9)
             with pytest.raises(UnstableRunError, match="overlap by .* add a \\[contacts\\] section"):
                 sim.check_health(sim.diagnostics())
@@ -295,12 +302,7 @@ def test_pair_list_every_few_steps_gives_the_same_collision(device, tmp_path):
         update = particles.contacts.update
         particles.contacts.update = lambda position, update=update: rebuilds.append(sim.fluid.host_step) or update(
             position)
-        sim.spheres.velocity.assign(np.array([[0.015, 0.0, 0.0], [-0.015, 0.0, 0.0]]))
-        smallest = np.inf
-        for _ in range(12):
-            sim.advance(10)
-            x = sim.spheres.state()["position"]
-            smallest = min(smallest, np.linalg.norm(x[1] - x[0]) - 6.0)
+        smallest, x = drive_together(sim, 12, 10)
         runs[every] = x, rebuilds, sim, smallest
     (x_k, rebuilds_k, sim_k, smallest), (x_1, rebuilds_1, _, _) = runs[None], runs[1]
     assert sim_k.derived.contacts.rebuild_every == 8 and sim_k.graph_steps % 8 == 0
