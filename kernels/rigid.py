@@ -61,17 +61,19 @@ def step_loads(
     use_internal: int,
     dt: wp.float64,
 ):
-    """Hydrodynamic load of sphere s this step, its marker coupling moments (m_c, s_c, J_c) and this step's internal
-    momenta (which the caller keeps as the previous ones when use_internal = 1).
+    """Hydrodynamic load of sphere s this step and its marker coupling moments (m_c, s_c, J_c).
 
-    The IB reaction plus, with use_internal = 1, the rate of change of the fluid momentum inside the sphere.
+    The IB reaction plus, with use_internal = 1, the rate of change of the fluid momentum inside the sphere; this
+    step's internal momenta then become the previous ones (the caller's thread is the only one that reads them).
     """
     force, torque, coupling_mass, coupling_moment, coupling_inertia = sphere_loads(s, sums)
-    linear, angular = internal_momentum(s, sums)
     if use_internal == 1:
+        linear, angular = internal_momentum(s, sums)
         force += (linear - internal_linear_previous[s]) / dt
         torque += (angular - internal_angular_previous[s]) / dt
-    return force, torque, coupling_mass, coupling_moment, coupling_inertia, linear, angular
+        internal_linear_previous[s] = linear
+        internal_angular_previous[s] = angular
+    return force, torque, coupling_mass, coupling_moment, coupling_inertia
 
 
 @wp.kernel(enable_backward=False)
@@ -106,7 +108,7 @@ def update_spheres(
     Launch dim: S.
     """
     s = wp.tid()
-    force, torque, coupling_mass, coupling_moment, coupling_inertia, linear, angular = step_loads(
+    force, torque, coupling_mass, coupling_moment, coupling_inertia = step_loads(
         s, sums, internal_linear_previous, internal_angular_previous, use_internal, dt)
     zero = wp.vec3d(wp.float64(0.0))
     du = zero
@@ -144,9 +146,6 @@ def update_spheres(
         hydro_torque[s] = rotational_inertia[s] * dw / dt
     else:
         hydro_torque[s] = torque
-    if use_internal == 1:
-        internal_linear_previous[s] = linear
-        internal_angular_previous[s] = angular
     position[s] = position[s] + dt * v
     orientation[s] = rotate_quaternion(orientation[s], w, dt)
 
@@ -189,11 +188,8 @@ def sphere_load_and_mass(s: int, c: SphereCoupling, velocity: wp.array(dtype=wp.
     generalised mass [[(M + m_c) 1, -[s_c]x], [[s_c]x, I 1 + J_c]] of the implicit IB update; keeps this step's
     internal momenta as the previous ones and the velocities the particle sub-steps start from (in
     velocity_change, angular_velocity_change: sphere_velocity_record takes the difference)."""
-    force, torque, coupling_mass, coupling_moment, coupling_inertia, linear, angular = step_loads(
+    force, torque, coupling_mass, coupling_moment, coupling_inertia = step_loads(
         s, c.sums, c.internal_linear_previous, c.internal_angular_previous, c.use_internal, c.dt)
-    if c.use_internal == 1:
-        c.internal_linear_previous[s] = linear
-        c.internal_angular_previous[s] = angular
     c.load_force[s] = force + c.external_force[s]
     c.load_torque[s] = torque
     c.effective_mass[s] = c.translational_mass[s] + coupling_mass

@@ -226,14 +226,13 @@ def time_contact_stage(sim, device: str, seconds: float) -> float:
     spheres = sim.spheres
     particles = spheres.particles
     contacts, n = particles.contacts, particles.substeps
-    fused = particles.device_fibres is not None and particles.device_fibres.single_block
 
     def contact_launches():
         contacts.update(spheres.position)
         for _ in range(n):
             contacts.compute(spheres.position, spheres.velocity, spheres.load_force, spheres.effective_mass, 1.0 / n)
 
-    if not fused:
+    if not particles.in_one_block:
         return time_stage(contact_launches, device, seconds)
     dev = particles.device_fibres
     state = [wp.clone(a) for a in (spheres.position, spheres.velocity, spheres.angular_velocity, spheres.orientation)]

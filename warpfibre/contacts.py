@@ -31,9 +31,8 @@ The pair list is rebuilt every rebuild_every lattice steps (derive.pair_list_int
 sub-step: it lists pairs with gaps below the force range plus a skin (contacts.skin). Within K steps a gap
 shrinks by at most |U_1 - U_2| K dt <= 2 max|U| K (lattice speeds are ~0.01-0.05; K is chosen so that this stays
 below the skin, 1 lattice spacing by default, at the scene's largest expected speed), so no pair can enter the
-force range unlisted;
-the host checks this with the measured speeds, and the buffer's overflow flag, at every diagnostics step
-(Simulation.check_health).
+force range unlisted; the host checks this with the measured speeds, and the buffer's overflow flag, at every
+diagnostics step (Simulation.check_health).
 """
 
 from __future__ import annotations
@@ -185,7 +184,6 @@ class ContactForces:
         c.cutoff, c.saturation_gap = p.cutoff, p.saturation_gap
         c.repulsion, c.partners_lubricated, c.force = self.repulsion, self.partners_lubricated, self.contact_force
         self._kernel_set = c
-        return c
         return c
 
     def check(self, position) -> bool:

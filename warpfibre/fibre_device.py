@@ -41,7 +41,6 @@ class DeviceFibres:
     def __init__(self, fibres: FibreSet, sphere_count: int, device: str, single_block: bool | None = None):
         self.fibres, self.device = fibres, device
         self.single_block = sphere_count <= BLOCK_SPHERES if single_block is None else bool(single_block)
-        self.sphere_count = int(sphere_count)
         joints = np.maximum(fibres.length - 1, 0)
         self.joint_count = int(joints.sum())
         offsets = np.concatenate([[0], np.cumsum(joints)[:-1]]).astype(np.int32)
@@ -92,7 +91,8 @@ class DeviceFibres:
             self.block_threads = 1  # Warp's CPU blocks are one thread wide
         else:
             self.block_threads = int(min(BLOCK_THREADS, 32 * -(-max(sphere_count, 1) // 32)))
-        self._unused = None
+        # structs the block kernel takes but, in the variant launched, never reads
+        self._unused = (kpb.ContactSet(), rigid.SphereCoupling())
 
     def advance(
         self,
@@ -179,8 +179,6 @@ class DeviceFibres:
         contact_force ends holding the last sub-step's contact forces. coupling: kernels.rigid.SphereCoupling (None:
         the loads and masses are given): the loads and masses are first computed from the IB sums into its arrays,
         which the load and mass arguments must be, and the velocity changes are recorded at the end."""
-        if self._unused is None:  # structs the kernel takes but, in the variant launched, never reads
-            self._unused = (kpb.ContactSet(), rigid.SphereCoupling())
         contact_set = self._unused[0] if contacts is None else contacts.kernel_set()
         wp.launch(
             kpb.particle_block_kernel(contacts is not None, coupling is not None, self.ball, self.weld),
@@ -188,9 +186,8 @@ class DeviceFibres:
             block_dim=self.block_threads,
             device=self.device,
             inputs=[self.topology, contact_set, coupling or self._unused[1], load_force, load_torque, mass, inertia,
-                    moment, int(substeps),
-                    float(dt), float(baumgarte), int(projection), position, velocity, angular_velocity, orientation,
-                    self.w, self.scratch, self.joint_force],
+                    moment, int(substeps), float(dt), float(baumgarte), int(projection), position, velocity,
+                    angular_velocity, orientation, self.w, self.scratch, self.joint_force],
         )
 
     def step_result(self) -> StepResult:
