@@ -195,6 +195,40 @@ def contact_launch(spheres: int, device) -> dict:
     return {"dim": (spheres, lanes), "block_dim": lanes, "device": device}
 
 
+# --- adaptive sub-steps -------------------------------------------------------------------------------------------
+# The repulsion needs dt_s <= t_c / 20 (derive.contact_substeps), the rest of the particle step far fewer sub-steps
+# (the lubrication is linearly implicit, stable at any dt_s). So a lattice step runs the repulsion's count only when
+# a listed pair is within ContactParameters.engage_gap (h_r plus the most a gap can close in one step) at its start;
+# every other step takes the fibres' own count. The count lives in a one-element device array (the schedule), so
+# the choice is made on the device inside the captured step.
+
+
+@wp.func
+def pair_engaged(i: int, partner_start: wp.array(dtype=wp.int32), degree: wp.array(dtype=wp.int32),
+                 partner: wp.array(dtype=wp.int32), position: wp.array(dtype=wp.vec3d),
+                 radius: wp.array(dtype=wp.float64), box: wp.vec3d, wall_axis: int, engage_gap: wp.float64):
+    """1 if any partner of sphere i is closer than engage_gap (surface gap), else 0."""
+    start = partner_start[i]
+    found = int(0)
+    for k in range(degree[i]):
+        n, h = pair_geometry(i, partner[start + k], position, radius, box, wall_axis)
+        if h < engage_gap:
+            found = 1
+    return found
+
+
+@wp.kernel(enable_backward=False)
+def plan_substeps(partner_start: wp.array(dtype=wp.int32), degree: wp.array(dtype=wp.int32),
+                  partner: wp.array(dtype=wp.int32), position: wp.array(dtype=wp.vec3d),
+                  radius: wp.array(dtype=wp.float64), box: wp.vec3d, wall_axis: int, engage_gap: wp.float64,
+                  engaged_substeps: int, schedule: wp.array(dtype=wp.int32)):
+    """schedule[0] (filled with the quiet count beforehand) becomes engaged_substeps if any listed pair is closer
+    than engage_gap. Launch dim: S."""
+    i = wp.tid()
+    if pair_engaged(i, partner_start, degree, partner, position, radius, box, wall_axis, engage_gap) == 1:
+        wp.atomic_max(schedule, 0, engaged_substeps)
+
+
 @wp.kernel(enable_backward=False)
 def contact_forces_per_sphere(partner_start: wp.array(dtype=wp.int32), degree: wp.array(dtype=wp.int32),
                               partner: wp.array(dtype=wp.int32), position: wp.array(dtype=wp.vec3d),
@@ -202,9 +236,13 @@ def contact_forces_per_sphere(partner_start: wp.array(dtype=wp.int32), degree: w
                               repulsion_range: wp.float64, stiffness: wp.float64, lubrication: int,
                               velocity: wp.array(dtype=wp.vec3d), load_force: wp.array(dtype=wp.vec3d),
                               mass: wp.array(dtype=wp.float64), viscosity: wp.float64, cutoff: wp.float64,
-                              saturation_gap: wp.float64, dt: wp.float64, contact_force: wp.array(dtype=wp.vec3d)):
+                              saturation_gap: wp.float64, step_dt: wp.float64, schedule: wp.array(dtype=wp.int32),
+                              sub_index: int, contact_force: wp.array(dtype=wp.vec3d)):
     """Repulsion plus linearly implicit lubrication on each sphere from its partners (written, not accumulated; the
     module docstring gives the forces). stiffness 0: no repulsion; lubrication: 0 or 1.
+
+    For sub-step sub_index of a step of length step_dt cut into schedule[0] sub-steps (dt_s = step_dt /
+    schedule[0]); nothing happens when sub_index >= schedule[0] (a quiet step of the adaptive sub-steps).
 
     A block of lanes per sphere: lane l takes the partners l, l + lanes, ... (a tile reduction adds the sphere's
     repulsion and its lubrication-partner count), then the same partners' lubrication, each lane walking its
@@ -213,6 +251,9 @@ def contact_forces_per_sphere(partner_start: wp.array(dtype=wp.int32), degree: w
     spheres on an H100). Launch: contact_launch(S, device).
     """
     i, lane = wp.tid()
+    if sub_index >= schedule[0]:  # the same for every lane of the launch
+        return
+    dt = step_dt / wp.float64(schedule[0])
     lub_cutoff = wp.where(lubrication != 0, cutoff, wp.float64(-1.0))
     start = partner_start[i]
     partners = degree[i]

@@ -468,6 +468,8 @@ def advance_fibres_kernel(contacts: bool, ball: bool = True, weld: bool = True):
         projection: int,
         average_over: int,
         reset: int,
+        schedule: wp.array(dtype=wp.int32),
+        sub_index: int,
         position: wp.array(dtype=wp.vec3d),
         velocity: wp.array(dtype=wp.vec3d),
         angular_velocity: wp.array(dtype=wp.vec3d),
@@ -485,16 +487,29 @@ def advance_fibres_kernel(contacts: bool, ball: bool = True, weld: bool = True):
         both give the average over the lattice step. contact_force (S,): added to load_force in the contacts
         variant, not read otherwise. w (S,) and scratch (J,): solver scratch. Within a sub-step velocity and
         angular_velocity first hold the unconstrained prediction. Launch dim: F.
+
+        The contacts variant runs one sub-step per launch, sub-step sub_index of the lattice step dt cut into
+        schedule[0] sub-steps (kernels.contact.plan_substeps; substeps and average_over are then not read, and
+        nothing happens when sub_index >= schedule[0]). schedule is not read otherwise.
         """
         f = wp.tid()
+        # (the casts take fresh variables: Warp 1.19 mistypes a cast of a variable reassigned in a branch)
+        steps = substeps
+        dts = dt / wp.float64(substeps)
+        force_scale = wp.float64(1.0) / (dts * wp.float64(average_over))
+        if wp.static(contacts):
+            planned = schedule[0]
+            if sub_index >= planned:
+                return
+            steps = 1
+            dts = dt / wp.float64(planned)
+            force_scale = wp.float64(1.0) / (dts * wp.float64(planned))
         s0 = start[f]
         n = length[f]
         joints = n - 1
         j0 = joint_offset[f]
         welded = joint_type[f] == STIFF
         bending = joint_type[f] == BENDING
-        dts = dt / wp.float64(substeps)
-        force_scale = wp.float64(1.0) / (dts * wp.float64(average_over))
         for m in range(n):
             lin, mix, rot = inverse_mass_blocks(mass[s0 + m], inertia[s0 + m], moment[s0 + m])
             w.lin[s0 + m] = lin
@@ -505,7 +520,7 @@ def advance_fibres_kernel(contacts: bool, ball: bool = True, weld: bool = True):
                 joint_force[j0 + k] = vec6d()
         gamma = bending_stiffness[f]
         rod = rod_length[f]
-        for _sub in range(substeps):
+        for _sub in range(steps):
             # bending torques (joint k: gamma e1 x e2 on sphere k, its opposite on k+1) and the prediction
             bend_prev = wp.vec3d()
             for m in range(n):

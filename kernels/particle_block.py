@@ -31,7 +31,7 @@ from typing import Any
 
 import warp as wp
 
-from .contact import lubrication_pair, pair_geometry, repulsion_and_count
+from .contact import lubrication_pair, pair_engaged, pair_geometry, repulsion_and_count
 from .fibres import (
     BENDING,
     STIFF,
@@ -99,7 +99,8 @@ class ContactSet:
     box, wall_axis: the periodic box and the wall normal (-1: none). repulsion_range h_r, stiffness k_r (0: no
     repulsion); lubrication (0/1), viscosity mu, cutoff h_c, saturation_gap. Scratch per sphere: repulsion (the
     sub-step's soft-sphere force), partners_lubricated (its lubrication-partner count); force: the sub-step's
-    total contact force (kept for diagnostics).
+    total contact force (kept for diagnostics). engage_gap and schedule (1,): the adaptive sub-steps
+    (kernels.contact.plan_substeps); schedule[0] ends holding the count the step ran.
     """
 
     partner_start: wp.array(dtype=wp.int32)
@@ -117,6 +118,8 @@ class ContactSet:
     repulsion: wp.array(dtype=wp.vec3d)
     partners_lubricated: wp.array(dtype=wp.int32)
     force: wp.array(dtype=wp.vec3d)
+    engage_gap: wp.float64
+    schedule: wp.array(dtype=wp.int32)
 
 
 @wp.func
@@ -395,6 +398,7 @@ def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = Tr
         inertia: wp.array(dtype=wp.mat33d),
         moment: wp.array(dtype=wp.vec3d),
         substeps: int,
+        quiet_substeps: int,
         dt: wp.float64,
         beta: wp.float64,
         projection: int,
@@ -411,7 +415,9 @@ def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = Tr
 
         Arguments as kernels.fibres.advance_fibres (loads held over the step; mass, inertia, moment: the effective
         generalised mass; beta: Baumgarte; projection: 0/1). joint_force (J,): lambda / dt averaged over the
-        sub-steps. contact: not read without contacts. coupled: load_force, load_torque, mass, inertia and moment are
+        sub-steps. quiet_substeps < substeps (contacts only): the adaptive sub-steps, `substeps` only if a listed
+        pair is within contact.engage_gap at the start (kernels.contact.plan_substeps), else quiet_substeps.
+        contact: not read without contacts. coupled: load_force, load_torque, mass, inertia and moment are
         coupling's arrays, filled here first (kernels.rigid.sphere_load_and_mass), and the velocity changes are
         recorded at the end (sphere_velocity_record); coupling is not read otherwise. Launch: dim = block_dim = the
         block's threads (one block).
@@ -421,12 +427,30 @@ def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = Tr
         spheres = position.shape[0]
         fibres = topo.start.shape[0]
         joints = topo.joints
-        dts = dt / wp.float64(substeps)
-        force_scale = wp.float64(1.0) / (dts * wp.float64(substeps))
         if wp.static(coupled):
             for s in range(lane, spheres, threads):
                 sphere_load_and_mass(s, coupling, velocity, angular_velocity)
             block_sync()
+        # (the casts take fresh variables: Warp 1.19 mistypes a cast of a variable reassigned in a branch)
+        steps = substeps
+        dts = dt / wp.float64(substeps)
+        force_scale = wp.float64(1.0) / (dts * wp.float64(substeps))
+        if wp.static(contacts):
+            if quiet_substeps < substeps:  # adaptive: the repulsion's count only with a pair near enough
+                if lane == 0:
+                    contact.schedule[0] = quiet_substeps
+                block_sync()
+                for s in range(lane, spheres, threads):
+                    if pair_engaged(s, contact.partner_start, contact.degree, contact.partner, position,
+                                    contact.radius, contact.box, contact.wall_axis, contact.engage_gap) == 1:
+                        wp.atomic_max(contact.schedule, 0, substeps)
+                block_sync()
+                planned = contact.schedule[0]
+                steps = planned
+                dts = dt / wp.float64(planned)
+                force_scale = wp.float64(1.0) / (dts * wp.float64(planned))
+            elif lane == 0:
+                contact.schedule[0] = substeps
         for s in range(lane, spheres, threads):
             lin, mix, rot = inverse_mass_blocks(mass[s], inertia[s], moment[s])
             w.lin[s] = lin
@@ -435,7 +459,7 @@ def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = Tr
         for j in range(lane, joints, threads):
             joint_force[j] = vec6d()
         block_sync()
-        for _sub in range(substeps):
+        for _sub in range(steps):
             if wp.static(contacts):
                 for s in range(lane, spheres, threads):
                     contact_repulsion(s, contact, position)

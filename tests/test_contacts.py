@@ -212,6 +212,57 @@ def test_device_and_host_paths_agree(device, single_block):
     assert np.abs(dev_joints.joint_force[fibres.active] - host_joints.joint_force[fibres.active]).max() < 1e-10
 
 
+def test_adaptive_substeps_follow_the_engage_gap_of_the_study_scene():
+    """The study's scene: the repulsion needs 15 sub-steps (v_max = 0.02), the fibres alone 1; a step takes the 15
+    only when a pair is within h_r + skin / K of contact (K = 4 at v = 0.1); adaptive_substeps = false runs 15
+    always, the fibres with them."""
+    from warpfibre.scene import load_scene, scenario_path
+
+    scene = load_scene(scenario_path("fibre_turbulence"), ["initial.kind=random"])
+    d = derive(scene)
+    c = d.contacts
+    assert (d.substeps, d.quiet_substeps, c.rebuild_every) == (15, 1, 4) and c.adaptive
+    assert c.engage_gap == pytest.approx(3e-3 * scene.spheres.radius + 1.0 / 4)
+    assert d.numbers["quiet_substeps"] == 1 and [f.substeps for f in d.fibres] == [1]
+    fixed = derive(load_scene(scenario_path("fibre_turbulence"), ["initial.kind=random",
+                                                                  "contacts.adaptive_substeps=false"]))
+    assert (fixed.substeps, fixed.quiet_substeps, [f.substeps for f in fixed.fibres]) == (15, 15, [15])
+
+
+@pytest.mark.parametrize("solver, single_block", [("device", True), ("device", False), ("host", None)],
+                         ids=["one-block", "per-sub-step", "host"])
+def test_adaptive_substeps_resolve_a_collision_as_the_fixed_count_does(device, solver, single_block):
+    """Head-on at v_n = v_max = 0.02 from a gap of 0.6, repulsion only (15 sub-steps, quiet steps 1, engage gap
+    h_r + 1/8): the steps far from contact run 1 sub-step, those near it 15, and the collision comes out as with 15
+    sub-steps throughout (restitution 1 to 3e-3; the state to round-off, since the quiet steps are free flight)."""
+    from dataclasses import replace
+
+    p = replace(params(v_max=0.02, lubrication=False), rebuild_every=8)
+    n, speed = p.substeps, 0.02
+    x = np.array([[20.0, 20.0, 20.0], [20.0 + 2 * A + 0.6, 20.0, 20.0]])
+    v = np.array([[0.5 * speed, 0.0, 0.0], [-0.5 * speed, 0.0, 0.0]])
+    runs = {}
+    for quiet in (1, n):
+        update, arrays = granular_update(x, np.full(2, A), np.full(2, MASS), (64.0, 40.0, 40.0), p, device, n,
+                                         solver=solver, velocity=v, single_block=single_block, quiet_substeps=quiet)
+        planned, gaps = [], []
+        for _ in range(60):
+            position = arrays["position"].numpy()
+            gaps.append(position[1, 0] - position[0, 0] - 2 * A)
+            advance(update, arrays)
+            if solver == "device":
+                planned.append(int(update.contacts.schedule.numpy()[0]))
+        runs[quiet] = arrays["velocity"].numpy(), arrays["position"].numpy(), planned, np.array(gaps)
+    (v_adaptive, x_adaptive, planned, gaps), (v_fixed, x_fixed, _, _) = runs[1], runs[n]
+    restitution = (v_adaptive[1, 0] - v_adaptive[0, 0]) / speed
+    assert abs(restitution - 1.0) < 3e-3
+    assert np.abs(v_adaptive - v_fixed).max() < 1e-12 and np.abs(x_adaptive - x_fixed).max() < 1e-10
+    if solver == "device":
+        near = gaps < p.engage_gap
+        assert near.any() and (~near).sum() > 20  # both kinds of step were taken
+        assert np.array_equal(np.array(planned), np.where(near, n, 1))
+
+
 def test_listed_pairs_in_the_skin_feel_nothing_until_they_come_into_range(device):
     """A pair listed only through the skin (h_c < h < h_c + skin) gets no force; the forces use the current
     positions every sub-step, so once it moves into range within the same list it does."""

@@ -68,7 +68,7 @@ def structure_key(scene: Scene, derived, substeps: bool = True) -> str:
     data["has_sections"] = sections
     data["wall_axis"] = derived.fluid.wall_axis
     if substeps:
-        data["substeps"] = derived.substeps
+        data["substeps"] = [derived.quiet_substeps, derived.substeps]
     for table in data.get("fibres", []):
         table.pop("substeps", None)  # the derived count above is what runs
     data["contacts"] = dataclasses.asdict(derived.contacts) if derived.contacts is not None else None
@@ -107,7 +107,7 @@ def harmonise_substeps(scenes: list[Scene]) -> list[Scene]:
     docstring); scenes without fibres are returned as they are."""
     from .derive import derive
 
-    counts = [derive(s).substeps for s in scenes if s.fibres]
+    counts = [derive(s).quiet_substeps for s in scenes if s.fibres]  # the fibres' own (the contacts' agree)
     if not counts or len(set(counts)) == 1:
         return list(scenes)
     most = max(counts)

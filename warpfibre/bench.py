@@ -221,33 +221,36 @@ def time_contact_stage(sim, device: str, seconds: float) -> float:
     """Milliseconds per lattice step of the contact work alone: the pair search and, for each sub-step, the
     repulsion + lubrication (captured as a graph on CUDA, eager elsewhere). With the one-block particle kernel
     the contacts run inside it: the stage is then the pair search (divided by the steps between rebuilds) plus
-    that kernel with contacts, less the same kernel without them (on copies of the state, so the scene is left as
-    it was)."""
+    that kernel with contacts, less the same kernel without them at the sub-step count the step ran (the adaptive
+    sub-steps may run fewer than the most; on copies of the state, so the scene is left as it was). Returns
+    (milliseconds, the sub-steps the timed step ran)."""
     spheres = sim.spheres
     particles = spheres.particles
-    contacts, n = particles.contacts, particles.substeps
+    contacts, n, quiet = particles.contacts, particles.substeps, particles.quiet_substeps
 
     def contact_launches():
         contacts.update(spheres.position)
-        for _ in range(n):
-            contacts.compute(spheres.position, spheres.velocity, spheres.load_force, spheres.effective_mass, 1.0 / n)
+        contacts.plan(spheres.position, quiet, n)
+        for k in range(n):
+            contacts.compute(spheres.position, spheres.velocity, spheres.load_force, spheres.effective_mass, 1.0,
+                             sub_index=k)
 
     if not particles.in_one_block:
-        return time_stage(contact_launches, device, seconds)
+        ms = time_stage(contact_launches, device, seconds)
+        return ms, int(contacts.schedule.numpy()[0])
     dev = particles.device_fibres
     state = [wp.clone(a) for a in (spheres.position, spheres.velocity, spheres.angular_velocity, spheres.orientation)]
     args = (spheres.load_force, spheres.load_torque, spheres.effective_mass, spheres.effective_inertia,
             spheres.effective_moment, *state)
-    options = dict(dt=1.0, substeps=n, baumgarte=particles.baumgarte, projection=particles.projection)
+    options = dict(dt=1.0, baumgarte=particles.baumgarte, projection=particles.projection)
 
     def with_contacts():
-        dev.advance_step(*args, contacts=contacts, **options)
-
-    def without_contacts():
-        dev.advance_step(*args, **options)
+        dev.advance_step(*args, contacts=contacts, substeps=n, quiet_substeps=quiet, **options)
 
     search = time_stage(lambda: contacts.update(state[0]), device, seconds) / particles.rebuild_every
-    return search + time_stage(with_contacts, device, seconds) - time_stage(without_contacts, device, seconds)
+    full = time_stage(with_contacts, device, seconds)
+    ran = int(contacts.schedule.numpy()[0])
+    return search + full - time_stage(lambda: dev.advance_step(*args, substeps=ran, **options), device, seconds), ran
 
 
 def time_stage(stage, device: str, seconds: float) -> float:
@@ -316,17 +319,19 @@ def bench_fibres(device: str, size: int, counts: list[int], spheres: int = 6, ra
             row = {"fibres": count, "spheres_per_fibre": spheres, "solver": solver, "contacts": contacts,
                    "captured": sim.capture, "step_ms": per_step * 1e3, "added_ms": (per_step - bare_step) * 1e3,
                    "added_percent_of_lbm": 100 * (per_step - bare_step) / bare_step,
-                   "substeps": sim.derived.fibres[0].substeps}
+                   "substeps": sim.derived.substeps}
             label = f"{solver} solve{' + contacts' if contacts else ''}"
             if contacts:
-                ms = time_contact_stage(sim, device, seconds)
+                ms, ran = time_contact_stage(sim, device, seconds)
                 row.update({"contact_stage_ms": ms, "contact_percent_of_lbm": 100 * ms / (bare_step * 1e3),
-                            "pair_list_every": sim.derived.contacts.rebuild_every})
+                            "pair_list_every": sim.derived.contacts.rebuild_every, "substeps_ran": ran,
+                            "quiet_substeps": sim.derived.quiet_substeps})
             rows.append(row)
             say(f"  {count:>4} fibres, {label:>24} ({'captured' if sim.capture else 'eager'}): step "
                 f"{per_step * 1e3:.4f} ms, +{row['added_percent_of_lbm']:.1f} % over the bare LBM step"
                 + (f"; contact stage {row['contact_stage_ms']:.4f} ms = {row['contact_percent_of_lbm']:.1f} % "
-                   f"(pair list every {row['pair_list_every']} steps)" if contacts else ""))
+                   f"(pair list every {row['pair_list_every']} steps; {row['substeps_ran']} of "
+                   f"{row['substeps']} sub-steps ran)" if contacts else ""))
             if solver == "device" and count == counts[-1]:
                 profile = kernel_profile(sim.step, device)
                 row["kernels"] = [list(r) for r in profile]
@@ -378,7 +383,7 @@ def bench_turbulence(device: str, size: int, seconds: float = 1.0, every: int = 
 
 def study_scene_data(size: int, radius: float, stiffness_star: float) -> dict:
     """The study's scene (scenarios/fibre_turbulence.toml: forced turbulence, one six-sphere fibre with contacts) in
-    a size^3 box with spheres of `radius`, started from a random field."""
+    a size^3 box with spheres of `radius`, started from a random field; stiffness_star = inf: the welded fibre."""
     import json
 
     from .scene import load_scene, scenario_path
@@ -391,23 +396,34 @@ def study_scene_data(size: int, radius: float, stiffness_star: float) -> dict:
     data["initial"] = {"kind": "random", "wavenumber": 3}
     data["spheres"]["radius"] = radius
     data["turbulence"]["length"] = radius
-    data["fibres"][0].update({"stiffness_star": stiffness_star, "positions": [[c, c, c]]})
+    fibre = data["fibres"][0]
+    fibre["positions"] = [[c, c, c]]
+    if math.isinf(stiffness_star):
+        fibre["joints"] = "stiff"
+        fibre.pop("stiffness_star", None)
+        fibre.pop("bending_stiffness", None)
+    else:
+        fibre.update({"joints": "bending", "stiffness_star": stiffness_star})
     data["output"]["render"] = False
     return data
 
 
 def bench_batch(device: str, size: int, count: int = 4, radius: float = 6.0, seconds: float = 1.0,
                 say=print) -> dict:
-    """Aggregate speed of `count` scenes of the study (one fibre each, differing in bending stiffness) run as one
-    batch, against the same scenes run one after the other, as MLUPS and as a share of the copy-bandwidth roofline
-    (164 bytes per node: populations and the force field)."""
+    """Aggregate speed of `count` scenes of the study (one fibre each: the study's cases in order, gamma* = 0, 1.78,
+    14.2, 56.8 and the welded fibre, then more bending stiffnesses) run as one batch, against the same scenes run one
+    after the other, as MLUPS and as a share of the copy-bandwidth roofline (164 bytes per node: populations and the
+    force field). Also the cost of one health-check pass (Simulation.all_diagnostics), per step at the study's
+    interval."""
     from .scene import scene_from_dict
     from .simulation import Simulation
 
     nodes = size ** 3
     bandwidth = copy_bandwidth(device, Q * nodes * 4)
     roofline = bandwidth / (BYTES_PER_NODE + FORCE_FIELD_BYTES_PER_NODE) / 1e6  # MLUPS
-    stiffness = [0.0, 1.78, 14.2, 56.8, 100.0, 200.0, 400.0, 800.0][:count] + [1.0] * max(0, count - 8)
+    from .study import CASES
+
+    stiffness = ([g for _, _, g in CASES] + [100.0, 200.0, 400.0])[:count] + [1.0] * max(0, count - 8)
     scenes = [scene_from_dict(study_scene_data(size, radius, g), f"bench-{g}") for g in stiffness]
     from .batch import harmonise_substeps
 
@@ -434,6 +450,11 @@ def bench_batch(device: str, size: int, count: int = 4, radius: float = 6.0, sec
     batch = Simulation(scenes, device)
     batched = per_step(batch)
     profile = kernel_profile(batch.step, device)
+    batch.all_diagnostics()
+    start = time.perf_counter()
+    for _ in range(5):
+        batch.all_diagnostics()
+    diagnostics_ms = (time.perf_counter() - start) / 5 * 1e3
     sequential = sum(solo)
     rows = {"one_after_the_other": {"ms_per_step_of_all": sequential * 1e3, "mlups": count * nodes / sequential / 1e6},
             "batched": {"ms_per_step_of_all": batched * 1e3, "mlups": count * nodes / batched / 1e6}}
@@ -447,8 +468,11 @@ def bench_batch(device: str, size: int, count: int = 4, radius: float = 6.0, sec
         say(f"  {name.replace('_', ' '):>22}: {row['ms_per_step_of_all']:.4f} ms per step of all {count}, "
             f"{row['mlups']:.0f} MLUPS = {row['percent_of_roofline']:.1f} % of the roofline")
     say(f"  batched / one after the other: {sequential / batched:.2f} x")
+    say(f"  health-check pass (all scenes' totals): {diagnostics_ms:.3f} ms, {diagnostics_ms / 100:.4f} ms per step "
+        "at the study's interval of 100 steps")
     say_profile(profile, say)
     return {"benchmark": "batch", "device": device, "device_name": wp.get_device(device).name, "size": size,
             "scenes": count, "radius": radius, "copy_bandwidth_gbs": bandwidth / 1e9, "roofline_mlups": roofline,
             "solo_ms": [t * 1e3 for t in solo], **rows, "speedup": sequential / batched,
+            "diagnostics_ms": diagnostics_ms, "stiffness_star": stiffness,
             "kernels": [list(r) for r in profile]}

@@ -151,21 +151,48 @@ class ContactForces:
         # scratch of the one-block particle kernel: each sphere's repulsion and lubrication-partner count
         self.repulsion = wp.zeros(count, dtype=wp.vec3d, device=device)
         self.partners_lubricated = wp.zeros(count, dtype=wp.int32, device=device)
+        # the sub-steps of the current lattice step (adaptive sub-steps, kernels.contact.plan_substeps)
+        self.schedule = wp.full(1, params.substeps, dtype=wp.int32, device=device)
+        self._one = wp.full(1, 1, dtype=wp.int32, device=device)
         self._kernel_set = None
 
     def update(self, position) -> None:
         """Rebuild the pair list (every ContactParameters.rebuild_every lattice steps)."""
         self.pairs.update(position)
 
-    def compute(self, position, velocity, load_force, mass, dt: float) -> None:
-        """contact_force for the coming sub-step of length dt from (S,) vec3d positions, velocities and loads and
-        (S,) float64 translational masses: one launch, a block of lanes per sphere over its partners (capturable)."""
+    def plan(self, position, quiet_substeps: int, substeps: int) -> None:
+        """schedule[0] = the sub-steps of the coming lattice step: `substeps` if a listed pair is within
+        params.engage_gap of (S,) vec3d positions, else quiet_substeps (launches only, capturable)."""
+        self.schedule.fill_(quiet_substeps)
+        if quiet_substeps < substeps:
+            lst = self.pairs
+            wp.launch(kc.plan_substeps, dim=lst.count, device=self.device,
+                      inputs=[lst.partner_start, lst.degree, lst.partner, position, lst.radius,
+                              wp.vec3d(*lst.box.tolist()), lst.wall_axis, self.params.engage_gap, int(substeps),
+                              self.schedule])
+
+    def compute(self, position, velocity, load_force, mass, dt: float, sub_index: int | None = None) -> None:
+        """contact_force for the coming sub-step from (S,) vec3d positions, velocities and loads and (S,) float64
+        translational masses: one launch, a block of lanes per sphere over its partners (capturable).
+
+        sub_index None: a sub-step of length dt. Else sub-step sub_index of the lattice step dt cut into schedule[0]
+        sub-steps (plan), nothing when sub_index >= schedule[0]."""
         p, lst = self.params, self.pairs
+        schedule = self._one if sub_index is None else self.schedule
         wp.launch(kc.contact_forces_per_sphere, **kc.contact_launch(lst.count, self.device),
                   inputs=[lst.partner_start, lst.degree, lst.partner, position, lst.radius,
                           wp.vec3d(*lst.box.tolist()), lst.wall_axis, p.repulsion_range,
                           p.stiffness if p.repulsion else 0.0, int(p.lubrication), velocity, load_force, mass,
-                          p.viscosity, p.cutoff, p.saturation_gap, float(dt), self.contact_force])
+                          p.viscosity, p.cutoff, p.saturation_gap, float(dt), schedule, int(sub_index or 0),
+                          self.contact_force])
+
+    def engaged(self, position: np.ndarray) -> bool:
+        """Host twin of plan: whether a listed pair is within params.engage_gap of the (S, 3) positions."""
+        pairs = self.pairs.pair_array()
+        if not len(pairs):
+            return False
+        _, h = pair_gaps(position, self.pairs.radius.numpy(), pairs, self.pairs.box, self.pairs.wall_axis)
+        return bool(np.any(h < self.params.engage_gap))
 
     def kernel_set(self):
         """The pair lists, parameters and per-sphere scratch as the one-block particle kernel reads them
@@ -183,6 +210,7 @@ class ContactForces:
         c.lubrication, c.viscosity = int(p.lubrication), p.viscosity
         c.cutoff, c.saturation_gap = p.cutoff, p.saturation_gap
         c.repulsion, c.partners_lubricated, c.force = self.repulsion, self.partners_lubricated, self.contact_force
+        c.engage_gap, c.schedule = p.engage_gap, self.schedule
         self._kernel_set = c
         return c
 

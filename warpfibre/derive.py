@@ -110,8 +110,17 @@ class Derived:
 
     @property
     def substeps(self) -> int:
-        """Particle sub-steps per lattice step: the largest the fibres and the contacts need."""
+        """Particle sub-steps per lattice step: the largest the fibres and the contacts need (with adaptive contact
+        sub-steps, the count of the steps in which a pair is engaged)."""
         return max([1] + [f.substeps for f in self.fibres] + ([self.contacts.substeps] if self.contacts else []))
+
+    @property
+    def quiet_substeps(self) -> int:
+        """Particle sub-steps of a lattice step in which no pair can reach the repulsion range: the fibres' own
+        count with adaptive contact sub-steps (ContactParameters.adaptive), else the same as substeps."""
+        if self.contacts is not None and not self.contacts.adaptive:
+            return self.substeps
+        return max([1] + [f.substeps for f in self.fibres])
 
     def to_dict(self) -> dict:
         out = {"fluid": asdict(self.fluid), "numbers": dict(self.numbers), "warnings": list(self.warnings),
@@ -158,6 +167,8 @@ class ContactParameters:
         contact_time: t_c = pi sqrt(m* / k_r) (lattice steps); substeps: sub-steps per step with dt_s <= t_c / 20.
         skin: extra gap of the pair list.
         rebuild_every: lattice steps between pair-list rebuilds (pair_list_interval).
+        adaptive: the `substeps` run only in lattice steps where a listed pair's gap is below engage_gap (any other
+            step takes Derived.quiet_substeps).
     """
 
     lubrication: bool
@@ -173,6 +184,14 @@ class ContactParameters:
     substeps: int
     skin: float
     rebuild_every: int = 1
+    adaptive: bool = False
+
+    @property
+    def engage_gap(self) -> float:
+        """Gap below which a pair engages the repulsion's sub-steps for the coming lattice step: h_r plus the most a
+        gap can shrink in one step, skin / rebuild_every (the health check keeps 2 max|U| rebuild_every below the
+        skin, Simulation._check_contacts), so a pair above it cannot reach the repulsion before the step ends."""
+        return self.repulsion_range + self.skin / self.rebuild_every
 
     @property
     def search_range(self) -> float:
@@ -259,7 +278,8 @@ def derive_contacts(scene: Scene, nu: float, expected_speed: float, numbers: dic
     if 2.0 * expected_speed >= spec.skin:
         raise SceneError(src, "contacts.skin", spec.skin, f"must exceed twice the largest expected speed "
                          f"({2.0 * expected_speed:.3g}): a gap may shrink by that much in one step")
-    p = replace(p, rebuild_every=pair_list_interval(spec.skin, expected_speed))
+    p = replace(p, rebuild_every=pair_list_interval(spec.skin, expected_speed),
+                adaptive=bool(spec.adaptive_substeps and spec.repulsion))
     numbers.update({"contact_stiffness": p.stiffness, "contact_time": p.contact_time,
                     "contact_substeps": p.substeps, "contact_max_approach_speed": v_max,
                     "contact_rebuild_every": p.rebuild_every,
@@ -406,8 +426,11 @@ def derive(scene: Scene) -> Derived:
     if scene.contacts is not None:
         contacts = derive_contacts(scene, nu, expected, numbers, warnings)
         numbers["substeps"] = max(int(numbers.get("substeps", 1)), contacts.substeps)
-        # the fibres and the contacts share the particle sub-steps: the larger count serves both
-        fibre_parameters = tuple(replace(p, substeps=numbers["substeps"]) for p in fibre_parameters)
+        if contacts.adaptive:  # the fibres keep their own count for the steps without an engaged pair
+            numbers["quiet_substeps"] = max([1] + [p.substeps for p in fibre_parameters])
+            numbers["contact_engage_gap"] = contacts.engage_gap
+        else:  # the fibres and the contacts share the particle sub-steps: the larger count serves both
+            fibre_parameters = tuple(replace(p, substeps=numbers["substeps"]) for p in fibre_parameters)
 
     fluid = FluidParameters(tau=tau, viscosity=nu, omega_plus=omega_plus, omega_minus=omega_minus,
                             collision=collision, magic=(1.0 / omega_plus - 0.5) * (1.0 / omega_minus - 0.5),

@@ -91,8 +91,9 @@ class DeviceFibres:
             self.block_threads = 1  # Warp's CPU blocks are one thread wide
         else:
             self.block_threads = int(min(BLOCK_THREADS, 32 * -(-max(sphere_count, 1) // 32)))
-        # structs the block kernel takes but, in the variant launched, never reads
+        # structs (and the schedule) the kernels take but, in the variant launched, never read
         self._unused = (kpb.ContactSet(), rigid.SphereCoupling())
+        self._schedule_unused = zeros(1, wp.int32)
 
     def advance(
         self,
@@ -112,14 +113,21 @@ class DeviceFibres:
         contact_force=None,
         average_over: int | None = None,
         reset: bool = True,
+        schedule=None,
+        sub_index: int = 0,
     ) -> None:
         """One launch: every fibre's sub-steps (device arrays of all spheres, updated in place); moment: (S,) vec3d
         first moment s of the generalised mass (zeros for plain rigid bodies).
 
         contact_force: (S,) vec3d added to load_force (None: the kernel without contacts). average_over: the
         sub-steps the joint forces are averaged over (default: substeps); reset: zero the joint forces first.
+        With contacts the launch is one sub-step: sub-step sub_index of the lattice step dt cut into schedule[0]
+        (a (1,) int32 device array, warpfibre.contacts.ContactForces.plan) sub-steps; substeps and average_over are
+        then not used.
         """
         with_contacts = contact_force is not None
+        if with_contacts and schedule is None:
+            raise ValueError("the contacts variant takes its sub-step count from a schedule array")
         wp.launch(
             kf.advance_fibres_kernel(with_contacts, self.ball, self.weld),
             dim=self.fibres.count,
@@ -146,6 +154,8 @@ class DeviceFibres:
                 int(projection),
                 int(average_over or substeps),
                 int(reset),
+                schedule if with_contacts else self._schedule_unused,
+                int(sub_index),
                 position,
                 velocity,
                 angular_velocity,
@@ -173,10 +183,13 @@ class DeviceFibres:
         projection: bool = True,
         contacts=None,
         coupling=None,
+        quiet_substeps: int | None = None,
     ) -> None:
         """One launch of one block: the whole lattice step's particle sub-steps (kernels.particle_block), arguments
         as advance. contacts: warpfibre.contacts.ContactForces whose pair list is current (None: no contacts); its
-        contact_force ends holding the last sub-step's contact forces. coupling: kernels.rigid.SphereCoupling (None:
+        contact_force ends holding the last sub-step's contact forces, its schedule the sub-steps the step ran.
+        quiet_substeps (contacts only; None: substeps): fewer sub-steps for a step without an engaged pair (the
+        adaptive sub-steps, kernels.contact). coupling: kernels.rigid.SphereCoupling (None:
         the loads and masses are given): the loads and masses are first computed from the IB sums into its arrays,
         which the load and mass arguments must be, and the velocity changes are recorded at the end."""
         contact_set = self._unused[0] if contacts is None else contacts.kernel_set()
@@ -186,7 +199,8 @@ class DeviceFibres:
             block_dim=self.block_threads,
             device=self.device,
             inputs=[self.topology, contact_set, coupling or self._unused[1], load_force, load_torque, mass, inertia,
-                    moment, int(substeps), float(dt), float(baumgarte), int(projection), position, velocity,
+                    moment, int(substeps), int(quiet_substeps or substeps), float(dt), float(baumgarte),
+                    int(projection), position, velocity,
                     angular_velocity, orientation, self.w, self.scratch, self.joint_force],
         )
 

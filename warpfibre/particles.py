@@ -30,6 +30,8 @@ class ParticleUpdate:
         radius: (S,) sphere radii.
         device: Warp device of the state arrays.
         substeps, baumgarte, projection: the fibre solver options (warpfibre.fibres.advance_chains).
+        quiet_substeps: with contacts, the sub-steps of a lattice step in which no listed pair is within the
+            contacts' engage_gap (the adaptive sub-steps, kernels.contact); None: always `substeps`.
         solver: 'device' (kernels.fibres, capturable) or 'host' (NumPy, one copy each way per step).
         contacts: contact parameters, or None for no contacts.
         box: (3,) periodic box lengths; wall_axis: axis normal to walls or -1 (contacts only).
@@ -40,10 +42,12 @@ class ParticleUpdate:
     def __init__(self, fibres: FibreSet, radius: np.ndarray, device: str, substeps: int = 1, baumgarte: float = 0.2,
                  projection: bool = True, solver: str = "host", contacts: ContactParameters | None = None,
                  box=None, wall_axis: int = -1, scene_index: np.ndarray | None = None,
-                 single_block: bool | None = None):
+                 single_block: bool | None = None, quiet_substeps: int | None = None):
         self.fibres, self.device = fibres, device
         self.radius = np.asarray(radius, float)
         self.substeps, self.baumgarte, self.projection = int(substeps), float(baumgarte), bool(projection)
+        self.quiet_substeps = min(int(quiet_substeps or substeps), self.substeps) if contacts is not None else (
+            self.substeps)
         self.device_fibres = None
         if solver == "device":
             from .fibre_device import DeviceFibres
@@ -65,7 +69,8 @@ class ParticleUpdate:
 
     def advance(self, load_force, load_torque, mass, inertia, moment, position, velocity, angular_velocity,
                 orientation, dt: float = 1.0, step: int | None = None, coupling=None) -> None:
-        """Advance the state by dt in self.substeps sub-steps, in place.
+        """Advance the state by dt in self.substeps sub-steps (self.quiet_substeps when no contact pair is engaged),
+        in place.
 
         step: the lattice step's index; the contact pair list is rebuilt when it is a multiple of rebuild_every, on
         the first call and after mark_stale() (None: every call). coupling: kernels.rigid.SphereCoupling, only when
@@ -79,7 +84,7 @@ class ParticleUpdate:
         """
         if coupling is not None and not self.in_one_block:
             raise ValueError("the IB coupling runs inside the particle kernel only in one block (in_one_block)")
-        n = self.substeps
+        n, quiet = self.substeps, self.quiet_substeps
         if self.contacts is not None and (self._list_stale or step is None or step % self.rebuild_every == 0):
             self.contacts.update(position)
             self._list_stale = False
@@ -89,18 +94,23 @@ class ParticleUpdate:
             state = (position, velocity, angular_velocity, orientation)
             if dev.single_block:
                 dev.advance_step(load_force, load_torque, mass, inertia, moment, *state, dt=dt, substeps=n,
-                                 contacts=self.contacts, coupling=coupling, **options)
+                                 contacts=self.contacts, coupling=coupling, quiet_substeps=quiet, **options)
                 return
             if self.contacts is None:
                 dev.advance(load_force, load_torque, mass, inertia, moment, *state, dt=dt, substeps=n, **options)
                 return
+            # launches for the most sub-steps; those past the planned count do nothing
+            self.contacts.plan(position, quiet, n)
             for k in range(n):
-                self.contacts.compute(position, velocity, load_force, mass, dt / n)
-                dev.advance(load_force, load_torque, mass, inertia, moment, *state, dt=dt / n, substeps=1,
-                            contact_force=self.contacts.contact_force, average_over=n, reset=k == 0, **options)
+                self.contacts.compute(position, velocity, load_force, mass, dt, sub_index=k)
+                dev.advance(load_force, load_torque, mass, inertia, moment, *state, dt=dt, substeps=1,
+                            contact_force=self.contacts.contact_force, reset=k == 0,
+                            schedule=self.contacts.schedule, sub_index=k, **options)
             return
         state = ChainState(position=position.numpy(), velocity=velocity.numpy(),
                            angular_velocity=angular_velocity.numpy(), orientation=orientation.numpy())
+        if self.contacts is not None and quiet < n and not self.contacts.engaged(state.position):
+            n = quiet
         force, mass_h = load_force.numpy(), mass.numpy()
         contact = None
         if self.contacts is not None:
@@ -135,9 +145,10 @@ class ParticleUpdate:
 
 def granular_update(position: np.ndarray, radius: np.ndarray, mass: np.ndarray, box, contacts: ContactParameters,
                     device: str, substeps: int, solver: str = "device", velocity: np.ndarray | None = None,
-                    fibres: FibreSet | None = None, single_block: bool | None = None):
+                    fibres: FibreSet | None = None, single_block: bool | None = None,
+                    quiet_substeps: int | None = None):
     """A ParticleUpdate and its device state for spheres without fluid (tests, validate contacts): every sphere a
-    fibre of one unless `fibres` is given; inertia (2/5) M a^2, no IB moment.
+    fibre of one unless `fibres` is given; inertia (2/5) M a^2, no IB moment; quiet_substeps as ParticleUpdate's.
 
     Returns:
         (update, arrays) with arrays a dict of the state and load arrays advance() takes, by argument name.
@@ -149,7 +160,7 @@ def granular_update(position: np.ndarray, radius: np.ndarray, mass: np.ndarray, 
         fibres = build_fibres([(p[None, :], np.empty((0, 3))) for p in position], ["flexible"] * count,
                               [0.0] * count, [1.0] * count)
     update = ParticleUpdate(fibres, radius, device, substeps=substeps, solver=solver, contacts=contacts, box=box,
-                            single_block=single_block)
+                            single_block=single_block, quiet_substeps=quiet_substeps)
 
     def vec(values):
         return wp.array(np.asarray(values, float), dtype=wp.vec3d, device=device)

@@ -245,6 +245,8 @@ class Contacts:
                                   "m* (v_max / (h_r / 2))^2", gt=0.0)
     skin: float = key(1.0, "extra gap of the pair list, rebuilt every few steps (lattice spacings); must exceed "
                       "twice the largest sphere speed", gt=0.0, le=10.0)
+    adaptive_substeps: bool = key(True, "run the repulsion's sub-steps only in lattice steps where some pair can "
+                                  "come within the repulsion range; the other steps take the fibres' own count")
 
 
 @dataclass(frozen=True)

@@ -217,6 +217,7 @@ class Simulation:
                 solver = "device" if wp.get_device(self.device).is_cuda else "host"
             options = {
                 "substeps": self.derived.substeps,  # the largest count the fibres and the contacts need
+                "quiet_substeps": self.derived.quiet_substeps,  # steps without an engaged contact pair
                 "baumgarte": first.baumgarte,
                 "projection": first.projection,
                 "solver": solver,
