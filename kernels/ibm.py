@@ -326,7 +326,7 @@ def make_stencil_clear(kernel: str):
 
 
 @functools.cache
-def marker_iteration_kernel(kernel: str = "roma", wall_axis: int = -1):
+def marker_iteration_kernel(kernel: str = "roma", wall_axis: int = -1, first_iteration: bool = True):
     """One multi-direct iteration at the markers, interpolation, forcing and spreading in one launch:
     u = u0 + f_IB/(2 rho) at X_l, dF_l = 2 rho_l (U_d - U_l), F_l += dF_l, and dF_l spread.
 
@@ -345,9 +345,14 @@ def marker_iteration_kernel(kernel: str = "roma", wall_axis: int = -1):
       so nothing else touches the force field in this launch);
     - the block of each sphere's first marker zeroes that sphere's sums (kernels.ibm.sphere_sums adds into them).
 
+    first_iteration compiles the variant of the first iteration (the gather, the placing, the clearing, the sums'
+    zeroing) or of the later ones (moments from stencil_moments, the force so far from read_field): two kernels, so
+    neither carries the other's registers and branches.
+
     Kernel arguments:
         first: 1 on the first iteration of a step: start F_l at zero, gather the moments, read no field (no IB force
-            yet). place: with first, place the markers, X_l = x_p + R_L n_l (0: keep the given ones, for tests).
+            yet); must match first_iteration. place: with first, place the markers, X_l = x_p + R_L n_l (0: keep
+            the given ones, for tests).
             clear_old: see above (first iteration only).
         populations: (Q, B*nx, ny, nz) current post-collision buffer; body_force, wall_lower, wall_upper: (B,) vec3.
         marker_position: (M,) vec3 unwrapped (written when first); marker_sphere: (M,) int32.
@@ -412,7 +417,7 @@ def marker_iteration_kernel(kernel: str = "roma", wall_axis: int = -1):
         b = sphere_scene[s]
         base = b * nx
         p = marker_position[m]  # the last step's (or, with place = 0, the given) position
-        if first == 1:
+        if wp.static(first_iteration):
             if clear_old == 1:
                 clear_stencil(p, lane, wp.block_dim(), base, nx, ny, nz, clear_field)
             if place == 1:
@@ -428,7 +433,7 @@ def marker_iteration_kernel(kernel: str = "roma", wall_axis: int = -1):
         while n < wp.static(points):
             node, x, w = stencil_node(start, wrapped, wx, wy, wz, n, nx, ny, nz)
             moments = wp.vec4()
-            if first == 1:
+            if wp.static(first_iteration):
                 g = gather(populations, b, x[0], x[1], x[2], nx, ny, nz, wall_lower[b], wall_upper[b])
                 drho, u0 = node_moments(g, body_force[b])
                 moments = wp.vec4(u0[0], u0[1], u0[2], 1.0 + drho)
@@ -438,7 +443,7 @@ def marker_iteration_kernel(kernel: str = "roma", wall_axis: int = -1):
             if w > 0.0:
                 r = moments[3]
                 v = wp.vec3(moments[0], moments[1], moments[2])
-                if first == 0:
+                if wp.static(not first_iteration):
                     v = v + read_field[base + x[0], x[1], x[2]] / (2.0 * r)
                 v = w * v
                 partial += wp.vec4(v[0], v[1], v[2], w * r)
@@ -450,7 +455,7 @@ def marker_iteration_kernel(kernel: str = "roma", wall_axis: int = -1):
         ud = wp.vec3(float(desired[0]), float(desired[1]), float(desired[2]))
         accumulated = wp.vec3()
         previous = wp.vec3()
-        if first == 0:
+        if wp.static(not first_iteration):
             accumulated = marker_force[m]
             previous = marker_increment[m]
         volume = marker_volume[m]

@@ -142,7 +142,8 @@ class SphereSystem:
                                   device=device)
         # pre-IB (u0, rho) at each marker's stencil nodes, gathered by the first iteration of a step
         self.stencil_moments = wp.zeros((m_count, ibm.stencil_width(spec.delta) ** 3), dtype=wp.vec4, device=device)
-        self._iteration = ibm.marker_iteration_kernel(spec.delta, fluid.wall_axis)
+        self._iterations = {first: ibm.marker_iteration_kernel(spec.delta, fluid.wall_axis, bool(first))
+                            for first in (1, 0)}
         self._sums = ibm.sphere_sums_kernel(fluid.wall_axis)
         self._clear = ibm.clear_stencils_kernel(spec.delta)
         self._correction = ibm.marker_correction_kernel(spec.delta)
@@ -201,7 +202,7 @@ class SphereSystem:
         force; clear_old zeroes the force field over the markers' last stencils."""
         f = self.fluid
         wp.launch(
-            self._iteration,
+            self._iterations[first],
             **self._stencil_launch,
             inputs=[
                 first,
