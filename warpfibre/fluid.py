@@ -11,6 +11,7 @@ Per-scene run-time numbers are (B,) arrays, so changing them never recompiles a 
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 
@@ -251,12 +252,20 @@ class Fluid:
         """Project the sound waves out of the given scenes (None: every scene; turbulence.remove_acoustic_part, host
         FFT, a few seconds at 128^3): the velocity's longitudinal part, and the density back to its incompressible
         value. Scenes left out keep their populations exactly."""
+        from concurrent.futures import ThreadPoolExecutor
+
         from .turbulence import remove_acoustic_part
 
         density, velocity = (np.array(a) for a in self.fields())  # copies: on the CPU .numpy() shares memory
-        for b in range(self.batch) if scenes is None else scenes:
+        chosen = list(range(self.batch) if scenes is None else scenes)
+
+        def project(b: int) -> None:
             rows = self.scene_rows(b)
             velocity[rows], density[rows] = remove_acoustic_part(velocity[rows], density[rows])
+
+        # the scenes' FFTs in threads (NumPy's FFT releases the GIL): a batch's projections take about one scene's
+        with ThreadPoolExecutor(max_workers=max(1, min(len(chosen), os.cpu_count() or 1))) as pool:
+            list(pool.map(project, chosen))
         self._shift_equilibrium(density, velocity)  # fields() left the current moments on the device
 
     def forcing(self) -> np.ndarray:

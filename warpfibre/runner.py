@@ -358,6 +358,7 @@ def run_scenes(jobs: list[tuple[Scene, Derived, Path]], device: str, quiet: bool
         say(f"  {len(runs)} scenes as one batch: {len(runs)} x {runs[0].scene.node_count} nodes")
     t0 = time.perf_counter()
     active, setup_seconds, run_seconds = list(runs), 0.0, 0.0
+    budget = dict.fromkeys(TIME_BUDGET, 0.0)  # where the run's wall time goes (seconds), over all batches
     while active:
         sim = Simulation([r.scene for r in active], device, [r.derived for r in active])
         for b, r in enumerate(active):
@@ -368,8 +369,10 @@ def run_scenes(jobs: list[tuple[Scene, Derived, Path]], device: str, quiet: bool
         if not setup_seconds:
             setup_seconds = time.perf_counter() - t0
         t_run = time.perf_counter()
-        failed = _advance_batch(sim, active, not (progress if progress is not None else not quiet))
+        failed = _advance_batch(sim, active, not (progress if progress is not None else not quiet), budget)
         run_seconds += time.perf_counter() - t_run
+        budget["acoustic projections"] += sim.projection_seconds
+        budget["stepping"] -= sim.projection_seconds  # the projections run inside advance
         for r in active:
             if r in failed:
                 continue
@@ -384,7 +387,7 @@ def run_scenes(jobs: list[tuple[Scene, Derived, Path]], device: str, quiet: bool
                     write_snapshot(r.snapshots, r.view, r.attributes)
         for r in active:
             if r.status != "running":
-                r.summary = _finish_scene(r, setup_seconds, run_seconds, len(active), say)
+                r.summary = _finish_scene(r, setup_seconds, run_seconds, len(active), say, budget)
             r.view = None  # the views hold the batch's device arrays: let them go before the next batch is built
         active = [r for r in active if r.status == "running"]
         del sim
@@ -392,13 +395,22 @@ def run_scenes(jobs: list[tuple[Scene, Derived, Path]], device: str, quiet: bool
     return [r.summary for r in runs]
 
 
-def _advance_batch(sim, runs: list[SceneRun], quiet: bool) -> list[SceneRun]:
+#: The parts of a run's wall time after its set-up (summary "time_budget_seconds"): the steps on the device (the
+#: host waits for them at each diagnostics step), the health checks with the time series they record, the
+#: turbulence statistics, the host-side acoustic projections (turbulence scenes), checkpoints and snapshots.
+TIME_BUDGET = ("stepping", "diagnostics", "statistics", "acoustic projections", "checkpoints", "snapshots")
+
+
+def _advance_batch(sim, runs: list[SceneRun], quiet: bool, budget: dict[str, float]) -> list[SceneRun]:
     """Advance a batch to the end of its run, recording every scene's time series; returns the scenes whose health
-    check failed (their status set to unstable), which stops the batch at that step."""
+    check failed (their status set to unstable), which stops the batch at that step. Adds the seconds of each part
+    to budget (TIME_BUDGET; the acoustic projections are inside stepping, the caller moves them out)."""
     from .checkpoint import write_checkpoint
+    from .fluid import wp
     from .simulation import UnstableRunError
     from .turbulence_series import turbulence_row
 
+    sync = wp.synchronize_device
     scene = sim.scene
     steps, every, cfg = scene.run.steps, scene.run.diagnostics_every, scene.output
     turbulence = sim.derived.fluid.turbulence
@@ -421,11 +433,15 @@ def _advance_batch(sim, runs: list[SceneRun], quiet: bool) -> list[SceneRun]:
         for cadence in (cfg.snapshot_every, cfg.checkpoint_every, stats_every):
             if cadence:
                 chunk = min(chunk, cadence - sim.step_index % cadence)
+        clock = time.perf_counter()
         sim.advance(chunk)
+        sync(sim.device)  # so that the device's time counts as stepping
+        clock = _count(budget, "stepping", clock)
         if stats_every and (sim.step_index % stats_every == 0 or sim.step_index == steps):
             sums = sim.fluid.turbulence_sums()
             for r in runs:
                 r.turbulence_rows.append(turbulence_row(r.view, r.turbulence_rows[-1], sums=sums))
+            clock = _count(budget, "statistics", clock)
         if sim.step_index % every == 0 or sim.step_index == steps:
             diagnostics = sim.all_diagnostics()
             for r, d in zip(runs, diagnostics, strict=True):
@@ -436,20 +452,40 @@ def _advance_batch(sim, runs: list[SceneRun], quiet: bool) -> list[SceneRun]:
             if progress:
                 worst = max(d.max_speed for d in diagnostics)
                 progress.update(sim.step_index - first_step, f"max |u| = {worst:.3g}")
+            clock = _count(budget, "diagnostics", clock)
         if cfg.checkpoint_every and sim.step_index % cfg.checkpoint_every == 0 and sim.step_index < steps:
             failed = check(sim.all_diagnostics())  # only a healthy state becomes the checkpoint
             if failed:
                 return failed
             for r in runs:
                 write_checkpoint(r.view, r.run_dir.path)
+            clock = _count(budget, "checkpoints", clock)
         if cfg.snapshot_every and runs[0].snapshots.due(sim.step_index) and sim.step_index < steps:
             for r in runs:
                 write_snapshot(r.snapshots, r.view, r.attributes)
+            _count(budget, "snapshots", clock)
     return []
 
 
-def _finish_scene(r: SceneRun, setup_seconds: float, run_seconds: float, batch: int, say) -> dict:
-    """Write a scene's results (time series, final snapshot, figures, run.json) and print its summary lines."""
+def _count(budget: dict[str, float], part: str, since: float) -> float:
+    """Add the seconds since `since` to budget[part]; returns now."""
+    now = time.perf_counter()
+    budget[part] += now - since
+    return now
+
+
+def describe_time_budget(budget: dict[str, float]) -> str:
+    """One line of where a run's wall time went (TIME_BUDGET parts that took any)."""
+    total = sum(budget.values())
+    parts = [f"{name} {seconds:.1f} s ({100 * seconds / total:.0f} %)" for name, seconds in budget.items()
+             if seconds >= 0.05]
+    return "time: " + (", ".join(parts) if parts else "none")
+
+
+def _finish_scene(r: SceneRun, setup_seconds: float, run_seconds: float, batch: int, say,
+                  budget: dict[str, float] | None = None) -> dict:
+    """Write a scene's results (time series, final snapshot, figures, run.json) and print its summary lines
+    (budget: the run's time budget so far, TIME_BUDGET)."""
     from .checkpoint import write_checkpoint
 
     sim, scene, derived, run_dir, out_cfg = r.view, r.scene, r.derived, r.run_dir, r.scene.output
@@ -481,6 +517,7 @@ def _finish_scene(r: SceneRun, setup_seconds: float, run_seconds: float, batch: 
         "mlups": scene.node_count * done / run_seconds / 1e6 if run_seconds > 0 else 0.0,
         "mass_drift": float(rows[-1]["mass"]) / float(rows[0]["mass"]) - 1.0,
         "final": rows[-1],
+        "time_budget_seconds": dict(budget or {}),
     }
     if turbulence_summary:
         summary["turbulence"] = turbulence_summary
@@ -512,6 +549,8 @@ def _finish_scene(r: SceneRun, setup_seconds: float, run_seconds: float, batch: 
         )
     if message:
         say(f"  {message}")
+    if budget and batch == 1:  # a batch says it once (warpfibre.sweep)
+        say(f"  {describe_time_budget(budget)}")
     if out_cfg.render:
         from .render import render, rendering_works
 

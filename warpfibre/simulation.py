@@ -179,6 +179,7 @@ class Simulation:
         if particles:
             self._build_particles()
         self.step_index = 0
+        self.projection_seconds = 0.0  # host time in acoustic projections (advance), for the run's time budget
         # the host-side fibre solve copies to and from the host every step: no graph capture then
         host_sync = self.fibres is not None and self.spheres.device_fibres is None
         self.capture = (wp.get_device(device).is_cuda and not host_sync) if capture is None else capture
@@ -275,7 +276,9 @@ class Simulation:
             steps -= chunk
             due = [b for b, n in enumerate(intervals) if n and self.step_index % n == 0]
             if due:
+                start = time.perf_counter()
                 self.fluid.remove_acoustic_part(due)
+                self.projection_seconds += time.perf_counter() - start
 
     @property
     def projection_intervals(self) -> list[int]:

@@ -173,7 +173,7 @@ def run_sweep(points: list[SweepPoint], device: str, out: Path, resume: bool = F
     """Run the points into out/<name>/, batched (see batches); write out/sweep.csv and out/sweep.json (rows in the
     order of the points). progress: a progress line per batch (every 10 s off a terminal)."""
     from .output import write_csv, write_json
-    from .runner import run_scenes
+    from .runner import describe_time_budget, run_scenes
 
     out.mkdir(parents=True, exist_ok=True)
     rows: dict[str, dict] = {}
@@ -200,7 +200,7 @@ def run_sweep(points: list[SweepPoint], device: str, out: Path, resume: bool = F
             say(f"  {p.name}: {summary['status']} at step {summary['steps']}"
                 + (f" ({summary['message']})" if summary.get("message") else ""))
             rows[p.name] = summary_row(p, summary, seconds)
-        say(f"  batch done in {seconds:.1f} s")
+        say(f"  batch done in {seconds:.1f} s; {describe_time_budget(summaries[0]['time_budget_seconds'])}")
         write_csv(out / "sweep.csv", [rows[n] for n in order if n in rows])  # a stopped sweep keeps its table
     table = [rows[n] for n in order]
     write_csv(out / "sweep.csv", table)

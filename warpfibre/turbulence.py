@@ -408,11 +408,12 @@ def remove_acoustic_part(velocity: np.ndarray, density: np.ndarray) -> tuple[np.
     u_hat = [np.fft.rfftn(u[..., i], axes=axes) for i in range(3)]
     along = sum(kk[i] * u_hat[i] for i in range(3)) / k2
     projected = np.stack([np.fft.irfftn(u_hat[i] - kk[i] * along, s=shape, axes=axes) for i in range(3)], axis=-1)
-    # incompressible pressure: -k^2 p_hat = k_i k_j (u_i u_j)_hat
+    # incompressible pressure: -k^2 p_hat = k_i k_j (u_i u_j)_hat, the symmetric sum over its six distinct terms
     source = np.zeros_like(u_hat[0])
     for i in range(3):
-        for j in range(3):
-            source += kk[i] * kk[j] * np.fft.rfftn(projected[..., i] * projected[..., j], axes=axes)
+        for j in range(i, 3):
+            weight = 1.0 if i == j else 2.0
+            source += (weight * kk[i] * kk[j]) * np.fft.rfftn(projected[..., i] * projected[..., j], axes=axes)
     p_hat = -source / k2
     p_hat[0, 0, 0] = 0.0
     pressure = np.fft.irfftn(p_hat, s=shape, axes=axes)
