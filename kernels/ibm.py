@@ -9,8 +9,9 @@ check against NumPy, while a step uses the marker-block kernels below.
 One step's IB launches (SphereSystem.couple): one marker_iteration per multi-direct iteration (interpolation,
 forcing and spreading fused; the first also gathers the markers' stencil moments and clears the last step's
 force), sphere_sums (loads, coupling moments, internal momentum), then the per-sphere update with its implicit
-marker correction (kernels.rigid, marker_correction_kernel): 3 + iterations launches for an even number of
-iterations, all capturable.
+marker correction in one launch (kernels.rigid.update_and_correct_kernel; in fibre scenes the particle step, then
+marker_correction_kernel): 2 + iterations launches for free spheres and an even number of iterations, all
+capturable.
 """
 
 import functools
@@ -493,7 +494,7 @@ def marker_correction_kernel(kernel: str = "roma"):
     Launch: stencil_launch(kernel, M, device); every lane computes dF_l, lane 0 adds it to F_l and each lane spreads
     its stencil nodes (one atomic per lane: the atomics of a marker go out together).
     """
-    spread = make_stencil_spread(kernel)
+    correct = make_marker_correction(kernel)
 
     @wp.kernel(enable_backward=False, module="unique")
     def marker_correction(
@@ -514,16 +515,34 @@ def marker_correction_kernel(kernel: str = "roma"):
     ):
         m, lane = wp.tid()
         s = marker_sphere[m]
+        correct(m, lane, s, velocity_change[s], angular_velocity_change[s], marker_position, marker_direction,
+                marker_radius, marker_density, marker_volume, sphere_scene, nx, ny, nz, marker_force, force_field)
+
+    return marker_correction
+
+
+@functools.cache
+def make_marker_correction(kernel: str = "roma"):
+    """correct(m, lane, s, dU, dOmega, ...): marker m's correction dF_l = 2 rho_l (dU + dOmega x r_l), r_l = R_L n_l,
+    added to F_l by lane 0 and spread over the lane's stencil nodes (marker_correction_kernel's arguments)."""
+    spread = make_stencil_spread(kernel)
+
+    @wp.func
+    def correct(m: int, lane: int, s: int, velocity_change: wp.vec3d, angular_velocity_change: wp.vec3d,
+                marker_position: wp.array(dtype=wp.vec3), marker_direction: wp.array(dtype=wp.vec3),
+                marker_radius: wp.array(dtype=wp.float32), marker_density: wp.array(dtype=wp.float32),
+                marker_volume: wp.array(dtype=wp.float32), sphere_scene: wp.array(dtype=wp.int32), nx: int, ny: int,
+                nz: int, marker_force: wp.array(dtype=wp.vec3), force_field: wp.array3d(dtype=wp.vec3)):
         r = marker_radius[s] * marker_direction[m]
         arm = wp.vec3d(wp.float64(r[0]), wp.float64(r[1]), wp.float64(r[2]))
-        d = velocity_change[s] + wp.cross(angular_velocity_change[s], arm)
+        d = velocity_change + wp.cross(angular_velocity_change, arm)
         increment = 2.0 * marker_density[m] * wp.vec3(float(d[0]), float(d[1]), float(d[2]))
         if lane == 0:
             marker_force[m] = marker_force[m] + increment
         spread(marker_position[m], increment * marker_volume[m], lane, wp.block_dim(), sphere_scene[s] * nx, nx, ny,
                nz, force_field)
 
-    return marker_correction
+    return correct
 
 
 @functools.cache
@@ -614,7 +633,9 @@ def sphere_sums_kernel(wall_axis: int = -1):
     (B*nx, ny, nz) vec3 (this step's IB force, complete); aux_field (same, or empty); sphere_position (S,) vec3d;
     sphere_radius (S,) float64; sphere_scene (S,) int32; half_width, width: the box (box_half_width, box_width);
     nx, ny, nz; use_internal; marker_position (M,) vec3, marker_force (M,) vec3, marker_volume, marker_density (M,)
-    float32, marker_offset (S + 1,) int32; sums (S * SPHERE_SUMS,) float64.
+    float32, marker_offset (S + 1,) int32; sums (S * SPHERE_SUMS,) float64; internal_linear_previous,
+    internal_angular_previous (S,) vec3d, copied into internal_linear_start, internal_angular_start (S,) vec3d (the
+    update of free spheres reads the copies, kernels.rigid.update_and_correct_kernel).
     Launch: sums_launch(S, width, markers per sphere, device).
     """
     from .lattice import node_moments
@@ -645,10 +666,17 @@ def sphere_sums_kernel(wall_axis: int = -1):
         marker_density: wp.array(dtype=wp.float32),
         marker_offset: wp.array(dtype=wp.int32),
         sums: wp.array(dtype=wp.float64),
+        internal_linear_previous: wp.array(dtype=wp.vec3d),
+        internal_angular_previous: wp.array(dtype=wp.vec3d),
+        internal_linear_start: wp.array(dtype=wp.vec3d),
+        internal_angular_start: wp.array(dtype=wp.vec3d),
     ):
         s, block, lane = wp.tid()
         item = block * wp.block_dim() + lane
         centre = sphere_position[s]
+        if item == 0:  # last step's internal momenta, for the update (kernels.rigid.FreeSpheres)
+            internal_linear_start[s] = internal_linear_previous[s]
+            internal_angular_start[s] = internal_angular_previous[s]
         acc = vec25d()
         m = marker_offset[s] + item
         if m < marker_offset[s + 1]:

@@ -16,14 +16,17 @@ particle's (small, light spheres; rotation first, since I = 2/5 M a^2 while the 
 the implicit form is not. Positions and orientations then advance with the new velocities
 (semi-implicit Euler); q (body to world) by the exact rotation of angle |Omega| dt, renormalised.
 
-The update runs one thread per sphere and writes the velocity changes; kernels.ibm.marker_correction_kernel then
-spreads the matching marker increments, one block per marker (its lever arm R_L n_l does not depend on the sphere's
-position, so the update may move the sphere first).
+Free spheres (no fibres) update and correct in one launch (update_and_correct_kernel): the block of each marker
+computes its sphere's velocity change and spreads the matching marker increment (its lever arm R_L n_l does not
+depend on the sphere's position, so the update may move the sphere first). In fibre scenes the particle sub-steps
+update the spheres (kernels.particle_block) and kernels.ibm.marker_correction_kernel spreads the increments.
 """
+
+import functools
 
 import warp as wp
 
-from .ibm import internal_momentum, sphere_loads
+from .ibm import internal_momentum, make_marker_correction, sphere_loads
 
 #: Motion modes per degree-of-freedom set (translation, rotation).
 FREE = 0
@@ -76,48 +79,70 @@ def step_loads(
     return force, torque, coupling_mass, coupling_moment, coupling_inertia
 
 
-@wp.kernel(enable_backward=False)
-def update_spheres(
-    sums: wp.array(dtype=wp.float64),
-    internal_linear_previous: wp.array(dtype=wp.vec3d),
-    internal_angular_previous: wp.array(dtype=wp.vec3d),
-    use_internal: int,
-    external_force: wp.array(dtype=wp.vec3d),
-    translational_mass: wp.array(dtype=wp.float64),
-    rotational_inertia: wp.array(dtype=wp.float64),
-    translation_mode: wp.array(dtype=wp.int32),
-    rotation_mode: wp.array(dtype=wp.int32),
-    dt: wp.float64,
-    position: wp.array(dtype=wp.vec3d),
-    orientation: wp.array(dtype=wp.quatd),
-    velocity: wp.array(dtype=wp.vec3d),
-    angular_velocity: wp.array(dtype=wp.vec3d),
-    velocity_change: wp.array(dtype=wp.vec3d),
-    angular_velocity_change: wp.array(dtype=wp.vec3d),
-    hydro_force: wp.array(dtype=wp.vec3d),
-    hydro_torque: wp.array(dtype=wp.vec3d),
-):
-    """New velocities and the move of free, fixed or prescribed spheres from this step's sums (implicit in the IB
-    reaction, see the module docstring).
+@wp.struct
+class FreeSpheres:
+    """What the update of spheres outside fibres reads and writes, per sphere (S,) (warpfibre.spheres builds it).
+
+    sums: kernels.ibm.sphere_sums (S x SPHERE_SUMS float64); internal_linear_start / internal_angular_start: last
+    step's internal fluid momenta as sphere_sums copied them before this update (read only, so that every block of
+    the fused update_and_correct launch reads the same); internal_linear_previous / internal_angular_previous: where
+    this step's become the previous ones; use_internal: 0/1; dt: the lattice step; external_force; translational_mass,
+    rotational_inertia (scalar); translation_mode, rotation_mode (FREE, FIXED, PRESCRIBED). Updated: position,
+    orientation, velocity, angular_velocity; written: velocity_change, angular_velocity_change, hydro_force,
+    hydro_torque (the load felt, implicit part included).
+    """
+
+    sums: wp.array(dtype=wp.float64)
+    internal_linear_start: wp.array(dtype=wp.vec3d)
+    internal_angular_start: wp.array(dtype=wp.vec3d)
+    internal_linear_previous: wp.array(dtype=wp.vec3d)
+    internal_angular_previous: wp.array(dtype=wp.vec3d)
+    use_internal: int
+    dt: wp.float64
+    external_force: wp.array(dtype=wp.vec3d)
+    translational_mass: wp.array(dtype=wp.float64)
+    rotational_inertia: wp.array(dtype=wp.float64)
+    translation_mode: wp.array(dtype=wp.int32)
+    rotation_mode: wp.array(dtype=wp.int32)
+    position: wp.array(dtype=wp.vec3d)
+    orientation: wp.array(dtype=wp.quatd)
+    velocity: wp.array(dtype=wp.vec3d)
+    angular_velocity: wp.array(dtype=wp.vec3d)
+    velocity_change: wp.array(dtype=wp.vec3d)
+    angular_velocity_change: wp.array(dtype=wp.vec3d)
+    hydro_force: wp.array(dtype=wp.vec3d)
+    hydro_torque: wp.array(dtype=wp.vec3d)
+
+
+@wp.func
+def free_sphere_update(s: int, u: FreeSpheres, write: bool):
+    """The velocity changes (dU, dOmega) of free, fixed or prescribed sphere s from this step's sums (implicit in the
+    IB reaction, see the module docstring); with write, also the step itself.
 
     With use_internal = 1 (METHOD.md §2.6 (b)) the hydrodynamic load is the IB reaction plus the rate of change of
     the fluid momentum inside the sphere, with the true masses; with 0 (rigid-body approximation (a)) that term is
-    left out and the masses must be the effective (rho_p - rho_f) V and (1 - rho_f/rho_p) I. Records the velocity
-    changes (for kernels.ibm.marker_correction_kernel) and the step's hydrodynamic load, its implicit part included,
-    keeps this step's internal momenta as the previous ones, then x += dt U, q <- exp(dt Omega / 2) (x) q.
-    Launch dim: S.
-    """
-    s = wp.tid()
-    force, torque, coupling_mass, coupling_moment, coupling_inertia = step_loads(
-        s, sums, internal_linear_previous, internal_angular_previous, use_internal, dt)
+    left out and the masses must be the effective (rho_p - rho_f) V and (1 - rho_f/rho_p) I. write: record the
+    velocity changes (for the marker correction) and the step's hydrodynamic load, its implicit part included, keep
+    this step's internal momenta as the previous ones, then U += dU, Omega += dOmega, x += dt U,
+    q <- exp(dt Omega / 2) (x) q. Reads nothing that it writes, so any number of threads may compute (dU, dOmega)
+    while one writes."""
+    dt = u.dt
+    force, torque, coupling_mass, coupling_moment, coupling_inertia = sphere_loads(s, u.sums)
+    if u.use_internal == 1:
+        linear, angular = internal_momentum(s, u.sums)
+        force += (linear - u.internal_linear_start[s]) / dt
+        torque += (angular - u.internal_angular_start[s]) / dt
+        if write:
+            u.internal_linear_previous[s] = linear
+            u.internal_angular_previous[s] = angular
     zero = wp.vec3d(wp.float64(0.0))
     du = zero
     dw = zero
-    mass = translational_mass[s] + coupling_mass
-    inertia = rotational_inertia[s] * wp.identity(n=3, dtype=wp.float64) + coupling_inertia
-    free_t = translation_mode[s] == FREE
-    free_r = rotation_mode[s] == FREE
-    load = dt * (force + external_force[s])
+    mass = u.translational_mass[s] + coupling_mass
+    inertia = u.rotational_inertia[s] * wp.identity(n=3, dtype=wp.float64) + coupling_inertia
+    free_t = u.translation_mode[s] == FREE
+    free_r = u.rotation_mode[s] == FREE
+    load = dt * (force + u.external_force[s])
     spin = dt * torque
     if free_t and free_r:
         sk = skew(coupling_moment)
@@ -127,27 +152,76 @@ def update_spheres(
         du = load / mass
     elif free_r:
         dw = wp.inverse(inertia) * spin
-    v = velocity[s] + du
-    w = angular_velocity[s] + dw
-    if translation_mode[s] == FIXED:
-        v = zero
-    if rotation_mode[s] == FIXED:
-        w = zero
-    velocity[s] = v
-    angular_velocity[s] = w
-    velocity_change[s] = du
-    angular_velocity_change[s] = dw
-    # the hydrodynamic load the sphere felt, its implicit part included
-    if free_t:
-        hydro_force[s] = du * translational_mass[s] / dt - external_force[s]
-    else:
-        hydro_force[s] = force
-    if free_r:
-        hydro_torque[s] = rotational_inertia[s] * dw / dt
-    else:
-        hydro_torque[s] = torque
-    position[s] = position[s] + dt * v
-    orientation[s] = rotate_quaternion(orientation[s], w, dt)
+    if write:
+        v = u.velocity[s] + du
+        w = u.angular_velocity[s] + dw
+        if u.translation_mode[s] == FIXED:
+            v = zero
+        if u.rotation_mode[s] == FIXED:
+            w = zero
+        u.velocity[s] = v
+        u.angular_velocity[s] = w
+        u.velocity_change[s] = du
+        u.angular_velocity_change[s] = dw
+        # the hydrodynamic load the sphere felt, its implicit part included
+        if free_t:
+            u.hydro_force[s] = du * u.translational_mass[s] / dt - u.external_force[s]
+        else:
+            u.hydro_force[s] = force
+        if free_r:
+            u.hydro_torque[s] = u.rotational_inertia[s] * dw / dt
+        else:
+            u.hydro_torque[s] = torque
+        u.position[s] = u.position[s] + dt * v
+        u.orientation[s] = rotate_quaternion(u.orientation[s], w, dt)
+    return du, dw
+
+
+@wp.kernel(enable_backward=False)
+def update_spheres(u: FreeSpheres):
+    """free_sphere_update of every sphere, a thread each (the reference of update_and_correct_kernel's fused
+    launch). Launch dim: S."""
+    free_sphere_update(wp.tid(), u, True)
+
+
+@functools.cache
+def update_and_correct_kernel(kernel: str = "roma"):
+    """The update of free spheres and the implicit marker correction in one launch: the block of each marker (lanes
+    over its stencil, stencil_launch) computes its sphere's (dU, dOmega) with free_sphere_update (every block of a
+    sphere the same, from the same sums), the block of the sphere's first marker also writes the step, and every
+    block spreads its marker's correction 2 rho_l (dU + dOmega x r_l) dV_l (kernels.ibm.make_marker_correction).
+    One launch where update_spheres and kernels.ibm.marker_correction_kernel were two: the update's float64 chain
+    runs in every block instead of waiting out a launch of its own.
+
+    Arguments: u (FreeSpheres); marker_offset (S + 1,) int32 and the correction's arguments of
+    kernels.ibm.marker_correction_kernel. Launch: kernels.ibm.stencil_launch(kernel, M, device).
+    """
+    correct = make_marker_correction(kernel)
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def update_and_correct(
+        u: FreeSpheres,
+        marker_offset: wp.array(dtype=wp.int32),
+        marker_position: wp.array(dtype=wp.vec3),
+        marker_sphere: wp.array(dtype=wp.int32),
+        marker_direction: wp.array(dtype=wp.vec3),
+        marker_radius: wp.array(dtype=wp.float32),
+        marker_density: wp.array(dtype=wp.float32),
+        marker_volume: wp.array(dtype=wp.float32),
+        sphere_scene: wp.array(dtype=wp.int32),
+        nx: int,
+        ny: int,
+        nz: int,
+        marker_force: wp.array(dtype=wp.vec3),
+        force_field: wp.array3d(dtype=wp.vec3),
+    ):
+        m, lane = wp.tid()
+        s = marker_sphere[m]
+        du, dw = free_sphere_update(s, u, lane == 0 and m == marker_offset[s])
+        correct(m, lane, s, du, dw, marker_position, marker_direction, marker_radius, marker_density, marker_volume,
+                sphere_scene, nx, ny, nz, marker_force, force_field)
+
+    return update_and_correct
 
 
 @wp.struct

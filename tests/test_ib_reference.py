@@ -144,3 +144,47 @@ def test_internal_momentum_matches_numpy(device):
     assert np.allclose(angular[0], expected_l, rtol=1e-4, atol=1e-9)
     assert expected[0] > 0.9 * 0.01 * 4 / 3 * np.pi * 27  # the sphere volume of fluid moving at 0.01
     assert ibm.box_width(sp.properties.marker_radius) == sp.width
+
+
+@pytest.mark.parametrize("internal", ["integrate", "rigid"])
+def test_fused_update_and_correction_equal_the_two_launches(device, internal):
+    """kernels.rigid.update_and_correct_kernel (every marker block computes its sphere's update, the first one writes
+    it, all spread the correction) gives bit for bit what the thread-per-sphere update followed by the correction
+    launch gives: positions, velocities, orientations, loads, internal momenta, marker forces and the force field."""
+    from warpfibre.kernels import rigid
+
+    scene = scene_from_dict({"domain": {"shape": [24, 20, 20]}, "fluid": {"tau": 0.8},
+                             "initial": {"kind": "taylor_green", "amplitude": 0.01},
+                             "spheres": {"radius": 3.0, "positions": [[7.3, 9.8, 9.6], [16.1, 10.4, 10.2]],
+                                         "density_ratio": 1.5, "internal_fluid": internal,
+                                         "velocity": [0.004, -0.002, 0.001], "angular_velocity": [0.0, 0.001, 0.0005],
+                                         "gravity": [0.0, 0.0, -1e-6]}})
+    sim = Simulation(scene, device)
+    sim.advance(3)
+    sp = sim.spheres
+    if sp.spec.iterations % 2:
+        sp.release()
+    for k in range(sp.spec.iterations):
+        sp._force_iteration(k)
+    sp._sum_loads()
+    names = ("position", "velocity", "angular_velocity", "orientation", "hydro_force", "hydro_torque",
+             "velocity_change", "angular_velocity_change", "internal_linear_previous", "internal_angular_previous",
+             "marker_force")
+    start = {n: wp.clone(getattr(sp, n)) for n in names}
+    field = wp.clone(sim.fluid.force_field)
+
+    def outcome():
+        return {n: getattr(sp, n).numpy().copy() for n in names} | {"force_field": sim.fluid.force_field.numpy().copy()}
+
+    sp._update_and_correct_free()
+    fused = outcome()
+    for n in names:
+        wp.copy(getattr(sp, n), start[n])
+    wp.copy(sim.fluid.force_field, field)
+    wp.launch(rigid.update_spheres, dim=sp.count, device=device, inputs=[sp.free])
+    sp._correct()
+    separate = outcome()
+    moved = np.abs(fused["position"] - start["position"].numpy()).max()
+    assert moved > 1e-4 and np.abs(fused["velocity_change"]).max() > 0.0  # the step did something
+    for key, value in fused.items():
+        assert np.array_equal(value, separate[key]), key

@@ -7,10 +7,10 @@ State on the device (S spheres, M markers; float64 for the particle dynamics, ME
 One call of `couple()` per step, before the fluid step, does (all launches, graph-capturable):
     N_s x (interpolate, force increment, spread: kernels.ibm.marker_iteration; the first also places the markers,
     gathers their stencil moments and clears the last step's force) -> per-sphere sums of the loads, the coupling
-    moments and the internal fluid momentum (kernels.ibm.sphere_sums) -> rigid-body update and move
-    (kernels.rigid.update_spheres; with fibres: loads, the particle sub-steps, kernels.rigid.record_velocity_changes)
-    -> implicit marker correction (kernels.ibm.marker_correction): 3 + N_s launches for free spheres (one more for
-    an odd N_s).
+    moments and the internal fluid momentum (kernels.ibm.sphere_sums) -> the rigid-body update and move with the
+    implicit marker correction in one launch (kernels.rigid.update_and_correct_kernel); with fibres the particle
+    step (kernels.particle_block) and then the correction (kernels.ibm.marker_correction_kernel): 2 + N_s launches
+    for free spheres (one more for an odd N_s).
 The force field keeps the IB force of the last step until the next step clears it; `release()` clears it at once
 (Fluid.settle_forces calls it before the fluid's fields are read between steps).
 """
@@ -122,6 +122,9 @@ class SphereSystem:
         self.angular_velocity_change = wp.zeros(s_count, dtype=wp.vec3d, device=device)
         self.internal_linear_previous = wp.zeros(s_count, dtype=wp.vec3d, device=device)
         self.internal_angular_previous = wp.zeros(s_count, dtype=wp.vec3d, device=device)
+        # last step's, copied by sphere_sums for the fused update of free spheres (kernels.rigid.FreeSpheres)
+        self.internal_linear_start = wp.zeros(s_count, dtype=wp.vec3d, device=device)
+        self.internal_angular_start = wp.zeros(s_count, dtype=wp.vec3d, device=device)
         self.use_internal = 1 if spec.internal_fluid == "integrate" else 0
         if self.use_internal:
             mass, inertia = p.mass, p.inertia
@@ -179,6 +182,20 @@ class SphereSystem:
             c.hydro_force, c.hydro_torque = self.hydro_force, self.hydro_torque
         elif contacts is not None:
             raise ValueError("contacts act through the particle sub-steps: give the spheres a fibre structure")
+        else:
+            u = self.free = rigid.FreeSpheres()
+            u.sums, u.use_internal, u.dt = self.sums, int(self.use_internal), 1.0
+            u.internal_linear_start, u.internal_angular_start = self.internal_linear_start, self.internal_angular_start
+            u.internal_linear_previous, u.internal_angular_previous = (self.internal_linear_previous,
+                                                                       self.internal_angular_previous)
+            u.external_force, u.translational_mass = self.external_force, self.translational_mass
+            u.rotational_inertia = self.rotational_inertia
+            u.translation_mode, u.rotation_mode = self.translation_mode, self.rotation_mode
+            u.position, u.orientation, u.velocity, u.angular_velocity = (self.position, self.orientation,
+                                                                         self.velocity, self.angular_velocity)
+            u.velocity_change, u.angular_velocity_change = self.velocity_change, self.angular_velocity_change
+            u.hydro_force, u.hydro_torque = self.hydro_force, self.hydro_torque
+            self._update_and_correct = rigid.update_and_correct_kernel(spec.delta)
         if self.use_internal:  # start the internal-momentum history from the initial state (no IB force yet)
             self._sum_loads()  # the sums start at zero
             linear, angular = self.internal_momentum()
@@ -241,7 +258,8 @@ class SphereSystem:
                   inputs=[f.populations, f._body_force, f._wall_lower, f._wall_upper, f.force_field, self.aux_field,
                           self.position, self.sphere_radius, self.sphere_scene, self.half_width, self.width, *f.shape,
                           self.use_internal, self.marker_position, self.marker_force, self.marker_volume,
-                          self.marker_density, self.marker_offset, self.sums])
+                          self.marker_density, self.marker_offset, self.sums, self.internal_linear_previous,
+                          self.internal_angular_previous, self.internal_linear_start, self.internal_angular_start])
 
     def internal_momentum(self) -> tuple[np.ndarray, np.ndarray]:
         """(S, 3) fluid momentum and angular momentum inside each sphere from the last sums (host copies)."""
@@ -261,32 +279,16 @@ class SphereSystem:
         if self.fibres is not None:
             self._advance_fibres()
             return
-        wp.launch(
-            rigid.update_spheres,
-            dim=self.count,
-            device=self.device,
-            inputs=[
-                self.sums,
-                self.internal_linear_previous,
-                self.internal_angular_previous,
-                self.use_internal,
-                self.external_force,
-                self.translational_mass,
-                self.rotational_inertia,
-                self.translation_mode,
-                self.rotation_mode,
-                1.0,
-                self.position,
-                self.orientation,
-                self.velocity,
-                self.angular_velocity,
-                self.velocity_change,
-                self.angular_velocity_change,
-                self.hydro_force,
-                self.hydro_torque,
-            ],
-        )
-        self._correct()
+        self._update_and_correct_free()
+
+    def _update_and_correct_free(self) -> None:
+        """Free spheres: the rigid-body update, the move and the implicit marker correction, one launch
+        (kernels.rigid.update_and_correct_kernel)."""
+        f = self.fluid
+        wp.launch(self._update_and_correct, **self._stencil_launch,
+                  inputs=[self.free, self.marker_offset, self.marker_position, self.marker_sphere,
+                          self.marker_direction, self.marker_radius, self.marker_density, self.marker_volume,
+                          self.sphere_scene, *f.shape, self.marker_force, f.force_field])
 
     def _correct(self) -> None:
         """Marker increments that make the fluid follow the implicit part of the particle update (momentum balance),
