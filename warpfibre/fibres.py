@@ -31,18 +31,26 @@ JOINT_TYPES = ("flexible", "bending", "stiff")
 # --- small vector helpers (batched over leading axes) ------------------------------------------------------------
 
 
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b for (..., 3) vectors (broadcast), the same arithmetic as np.cross without its axis handling, which
+    dominates on the few-sphere arrays of a step (a diagnostics round of five scenes: 5.6 of 7.2 ms)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+
+
 def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     """R(q) v for quaternions (..., 4) (x, y, z, w) and vectors (..., 3)."""
     u, w = q[..., :3], q[..., 3:4]
-    t = 2.0 * np.cross(u, v)
-    return v + w * t + np.cross(u, t)
+    t = 2.0 * cross(u, v)
+    return v + w * t + cross(u, t)
 
 
 def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """a (x) b for (..., 4) quaternions (x, y, z, w)."""
     av, aw = a[..., :3], a[..., 3:4]
     bv, bw = b[..., :3], b[..., 3:4]
-    return np.concatenate([aw * bv + bw * av + np.cross(av, bv), aw * bw - (av * bv).sum(-1, keepdims=True)], -1)
+    return np.concatenate([aw * bv + bw * av + cross(av, bv), aw * bw - (av * bv).sum(-1, keepdims=True)], -1)
 
 
 def quat_conjugate(q: np.ndarray) -> np.ndarray:
@@ -142,7 +150,7 @@ def straight_chain(centre: np.ndarray, direction: np.ndarray, count: int, rod: f
     direction = np.asarray(direction, float) / np.linalg.norm(direction)
     if bend_axis is None:
         trial = np.array([0.0, 0.0, 1.0]) if abs(direction[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
-        bend_axis = np.cross(direction, trial)
+        bend_axis = cross(direction, trial)
     bend_axis = np.asarray(bend_axis, float) / np.linalg.norm(bend_axis)
     points, joints = [np.zeros(3)], []
     heading = direction.copy()
@@ -157,7 +165,7 @@ def straight_chain(centre: np.ndarray, direction: np.ndarray, count: int, rod: f
 
 def rotate_about(v: np.ndarray, axis: np.ndarray, angle: float) -> np.ndarray:
     """Rodrigues rotation of v about the unit axis."""
-    return v * np.cos(angle) + np.cross(axis, v) * np.sin(angle) + axis * np.dot(axis, v) * (1 - np.cos(angle))
+    return v * np.cos(angle) + cross(axis, v) * np.sin(angle) + axis * np.dot(axis, v) * (1 - np.cos(angle))
 
 
 def build_fibres(chains: list[tuple[np.ndarray, np.ndarray]], joint_types: list[str], stiffness: list[float],
@@ -306,7 +314,7 @@ def bending_torques(fibres: FibreSet, q: np.ndarray, sphere_count: int) -> tuple
     j = fibres.rod_length[f][:, None]
     e1, e2 = bp[k0] / j, -bm[k0 + 1] / j
     gamma = fibres.bending_stiffness[f][:, None]
-    t = gamma * np.cross(e1, e2)
+    t = gamma * cross(e1, e2)
     np.add.at(torque, k0, t)
     np.add.at(torque, k0 + 1, -t)
     np.add.at(energy, f, gamma[:, 0] * (1.0 - (e1 * e2).sum(-1)))
@@ -431,7 +439,7 @@ def joint_table(fibres: FibreSet, q: np.ndarray, result: StepResult | None) -> d
         k0 = fibres.joint_sphere[bending]
         j = fibres.rod_length[np.nonzero(bending)[0]][:, None]
         gamma = fibres.bending_stiffness[np.nonzero(bending)[0]][:, None]
-        torque[bending] = gamma * np.cross(bp[k0] / j, -bm[k0 + 1] / j)
+        torque[bending] = gamma * cross(bp[k0] / j, -bm[k0 + 1] / j)
     active = fibres.active
     return {"psi": psi, "force": np.where(active[..., None], force, np.nan),
             "torque": np.where(active[..., None], torque, np.nan),
