@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The measurements behind docs/PERFORMANCE.md and docs/VALIDATION.md, in one go on a GPU machine.
 # Usage (Warp and this package on PYTHONPATH, results under $OUT):  bash docs/measure-gpu.sh [what ...]
-# what: bench (lbm, spheres, fibres, turbulence, batch), fibrekernel (the fibre kernel alone), sphere, doublet,
+# what: bench (lbm, spheres, fibres, turbulence, batch of 4 and of the study's 5), fibrekernel (the fibre kernel
+# alone), ibkernels (each IB launch and the marker-kernel probes, docs/time_ib_kernels.py), sphere, doublet,
 # contacts, turbulence, stability (validate), study (the stiffness study, docs/STUDY.md); default: all.
 # Run it from outside the repository root (the source tree's warpfibre/ has no kernels/ inside: the wheel does),
 # e.g. cd /root && bash $REPO/docs/measure-gpu.sh. The IB tile kernels have a GPU test: carry a pytest wheel and run
@@ -10,7 +11,7 @@ set -u
 out=${OUT:-runs/gpu}
 mkdir -p "$out"
 py() { python3 -m warpfibre "$@"; }
-what=${*:-bench fibrekernel sphere doublet contacts turbulence stability study}
+what=${*:-bench fibrekernel ibkernels sphere doublet contacts turbulence stability study}
 here=$(cd "$(dirname "$0")" && pwd)
 nvidia-smi --query-gpu=name,memory.total,clocks.max.memory --format=csv > "$out/gpu.txt" 2>&1
 for w in $what; do
@@ -20,9 +21,12 @@ for w in $what; do
         py bench spheres --sizes 128 --count 6 --radius 6 --out "$out"
         py bench fibres --sizes 128 --count 1,10,100 --radius 6 --out "$out"
         py bench turbulence --sizes 128 --out "$out"
-        py bench batch --sizes 128 --count 4 --out "$out"; } 2>&1 | tee "$out/bench.txt" ;;
+        py bench batch --sizes 128 --count 4 --out "$out"
+        py bench batch --sizes 128 --count 5 --out "$out/batch5"; } 2>&1 | tee "$out/bench.txt" ;;
     fibrekernel)
       python3 "$here/time_fibre_kernel.py" cuda:0 2>&1 | tee "$out/fibre-kernel.txt" ;;
+    ibkernels)
+      python3 "$here/time_ib_kernels.py" cuda:0 2>&1 | tee "$out/ib-kernels.txt" ;;
     study)
       py study --out "$out/study" 2>&1 | tee "$out/study.txt" ;;
     sphere|doublet|turbulence|contacts|stability)
