@@ -481,6 +481,27 @@ def marker_iteration_kernel(kernel: str = "roma", wall_axis: int = -1, first_ite
     return marker_iteration
 
 
+@wp.struct
+class MarkerSet:
+    """The markers as the correction launches read them (warpfibre.spheres builds it): per marker (M,) position
+    vec3 (where it was placed this step), sphere int32, direction n_l vec3, density rho_l and volume dV_l float32,
+    force F_l vec3 (the correction is added); per sphere (S,) radius R_L float32, scene int32, offset (S + 1,)
+    int32 (the markers of sphere s are offset[s] .. offset[s + 1] - 1); nx, ny, nz: the nodes of one scene."""
+
+    position: wp.array(dtype=wp.vec3)
+    sphere: wp.array(dtype=wp.int32)
+    direction: wp.array(dtype=wp.vec3)
+    density: wp.array(dtype=wp.float32)
+    volume: wp.array(dtype=wp.float32)
+    force: wp.array(dtype=wp.vec3)
+    radius: wp.array(dtype=wp.float32)
+    scene: wp.array(dtype=wp.int32)
+    offset: wp.array(dtype=wp.int32)
+    nx: int
+    ny: int
+    nz: int
+
+
 @functools.cache
 def marker_correction_kernel(kernel: str = "roma"):
     """Marker forces that carry the fluid along with the particle's velocity change of this step,
@@ -488,59 +509,39 @@ def marker_correction_kernel(kernel: str = "roma"):
     spread at once (kernels.rigid explains why). The arm does not depend on the sphere's centre, so the particle
     update may have moved the sphere already.
 
-    Arguments: marker_position (M,) vec3, marker_sphere (M,) int32, marker_direction (M,) vec3, marker_radius (S,)
-    float32, marker_density, marker_volume (M,) float32, sphere_scene (S,) int32, velocity_change,
-    angular_velocity_change (S,) vec3d, nx, ny, nz, marker_force (M,) vec3, force_field (B*nx, ny, nz) vec3.
-    Launch: stencil_launch(kernel, M, device); every lane computes dF_l, lane 0 adds it to F_l and each lane spreads
-    its stencil nodes (one atomic per lane: the atomics of a marker go out together).
+    Arguments: markers (MarkerSet), velocity_change, angular_velocity_change (S,) vec3d, force_field (B*nx, ny, nz)
+    vec3. Launch: stencil_launch(kernel, M, device); every lane computes dF_l, lane 0 adds it to F_l and each lane
+    spreads its stencil nodes (one atomic per lane: the atomics of a marker go out together).
     """
     correct = make_marker_correction(kernel)
 
     @wp.kernel(enable_backward=False, module="unique")
-    def marker_correction(
-        marker_position: wp.array(dtype=wp.vec3),
-        marker_sphere: wp.array(dtype=wp.int32),
-        marker_direction: wp.array(dtype=wp.vec3),
-        marker_radius: wp.array(dtype=wp.float32),
-        marker_density: wp.array(dtype=wp.float32),
-        marker_volume: wp.array(dtype=wp.float32),
-        sphere_scene: wp.array(dtype=wp.int32),
-        velocity_change: wp.array(dtype=wp.vec3d),
-        angular_velocity_change: wp.array(dtype=wp.vec3d),
-        nx: int,
-        ny: int,
-        nz: int,
-        marker_force: wp.array(dtype=wp.vec3),
-        force_field: wp.array3d(dtype=wp.vec3),
-    ):
+    def marker_correction(markers: MarkerSet, velocity_change: wp.array(dtype=wp.vec3d),
+                          angular_velocity_change: wp.array(dtype=wp.vec3d), force_field: wp.array3d(dtype=wp.vec3)):
         m, lane = wp.tid()
-        s = marker_sphere[m]
-        correct(m, lane, s, velocity_change[s], angular_velocity_change[s], marker_position, marker_direction,
-                marker_radius, marker_density, marker_volume, sphere_scene, nx, ny, nz, marker_force, force_field)
+        s = markers.sphere[m]
+        correct(m, lane, s, velocity_change[s], angular_velocity_change[s], markers, force_field)
 
     return marker_correction
 
 
 @functools.cache
 def make_marker_correction(kernel: str = "roma"):
-    """correct(m, lane, s, dU, dOmega, ...): marker m's correction dF_l = 2 rho_l (dU + dOmega x r_l), r_l = R_L n_l,
-    added to F_l by lane 0 and spread over the lane's stencil nodes (marker_correction_kernel's arguments)."""
+    """correct(m, lane, s, dU, dOmega, markers, force_field): marker m's correction dF_l = 2 rho_l (dU + dOmega x
+    r_l), r_l = R_L n_l, added to F_l by lane 0 and spread over the lane's stencil nodes (marker_correction_kernel)."""
     spread = make_stencil_spread(kernel)
 
     @wp.func
     def correct(m: int, lane: int, s: int, velocity_change: wp.vec3d, angular_velocity_change: wp.vec3d,
-                marker_position: wp.array(dtype=wp.vec3), marker_direction: wp.array(dtype=wp.vec3),
-                marker_radius: wp.array(dtype=wp.float32), marker_density: wp.array(dtype=wp.float32),
-                marker_volume: wp.array(dtype=wp.float32), sphere_scene: wp.array(dtype=wp.int32), nx: int, ny: int,
-                nz: int, marker_force: wp.array(dtype=wp.vec3), force_field: wp.array3d(dtype=wp.vec3)):
-        r = marker_radius[s] * marker_direction[m]
+                markers: MarkerSet, force_field: wp.array3d(dtype=wp.vec3)):
+        r = markers.radius[s] * markers.direction[m]
         arm = wp.vec3d(wp.float64(r[0]), wp.float64(r[1]), wp.float64(r[2]))
         d = velocity_change + wp.cross(angular_velocity_change, arm)
-        increment = 2.0 * marker_density[m] * wp.vec3(float(d[0]), float(d[1]), float(d[2]))
+        increment = 2.0 * markers.density[m] * wp.vec3(float(d[0]), float(d[1]), float(d[2]))
         if lane == 0:
-            marker_force[m] = marker_force[m] + increment
-        spread(marker_position[m], increment * marker_volume[m], lane, wp.block_dim(), sphere_scene[s] * nx, nx, ny,
-               nz, force_field)
+            markers.force[m] = markers.force[m] + increment
+        spread(markers.position[m], increment * markers.volume[m], lane, wp.block_dim(),
+               markers.scene[s] * markers.nx, markers.nx, markers.ny, markers.nz, force_field)
 
     return correct
 

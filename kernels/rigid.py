@@ -26,7 +26,7 @@ import functools
 
 import warp as wp
 
-from .ibm import internal_momentum, make_marker_correction, sphere_loads
+from .ibm import MarkerSet, internal_momentum, make_marker_correction, sphere_loads
 
 #: Motion modes per degree-of-freedom set (translation, rotation).
 FREE = 0
@@ -193,33 +193,17 @@ def update_and_correct_kernel(kernel: str = "roma"):
     One launch where update_spheres and kernels.ibm.marker_correction_kernel were two: the update's float64 chain
     runs in every block instead of waiting out a launch of its own.
 
-    Arguments: u (FreeSpheres); marker_offset (S + 1,) int32 and the correction's arguments of
-    kernels.ibm.marker_correction_kernel. Launch: kernels.ibm.stencil_launch(kernel, M, device).
+    Arguments: u (FreeSpheres), markers (kernels.ibm.MarkerSet), force_field (B*nx, ny, nz) vec3. Launch:
+    kernels.ibm.stencil_launch(kernel, M, device).
     """
     correct = make_marker_correction(kernel)
 
     @wp.kernel(enable_backward=False, module="unique")
-    def update_and_correct(
-        u: FreeSpheres,
-        marker_offset: wp.array(dtype=wp.int32),
-        marker_position: wp.array(dtype=wp.vec3),
-        marker_sphere: wp.array(dtype=wp.int32),
-        marker_direction: wp.array(dtype=wp.vec3),
-        marker_radius: wp.array(dtype=wp.float32),
-        marker_density: wp.array(dtype=wp.float32),
-        marker_volume: wp.array(dtype=wp.float32),
-        sphere_scene: wp.array(dtype=wp.int32),
-        nx: int,
-        ny: int,
-        nz: int,
-        marker_force: wp.array(dtype=wp.vec3),
-        force_field: wp.array3d(dtype=wp.vec3),
-    ):
+    def update_and_correct(u: FreeSpheres, markers: MarkerSet, force_field: wp.array3d(dtype=wp.vec3)):
         m, lane = wp.tid()
-        s = marker_sphere[m]
-        du, dw = free_sphere_update(s, u, lane == 0 and m == marker_offset[s])
-        correct(m, lane, s, du, dw, marker_position, marker_direction, marker_radius, marker_density, marker_volume,
-                sphere_scene, nx, ny, nz, marker_force, force_field)
+        s = markers.sphere[m]
+        du, dw = free_sphere_update(s, u, lane == 0 and m == markers.offset[s])
+        correct(m, lane, s, du, dw, markers, force_field)
 
     return update_and_correct
 

@@ -9,7 +9,7 @@ import pytest
 from warpfibre.checkpoint import load_checkpoint, write_checkpoint
 from warpfibre.derive import derive
 from warpfibre.kernels import forcing as kf
-from warpfibre.runner import run_scene
+from warpfibre.runner import TIME_BUDGET, run_scene
 from warpfibre.scene import SceneError, scene_from_dict
 from warpfibre.simulation import Simulation
 from warpfibre.turbulence import random_solenoidal_field
@@ -145,6 +145,11 @@ def test_run_writes_statistics_and_resumes_to_the_bit(device, tmp_path):
                          turbulence={"statistics_every": 10}, output={"checkpoint_every": 30})
     whole = run_scene(scene, derive(scene), device, tmp_path / "whole", quiet=True)
     assert whole["status"] == "finished"
+    # where the run's time went: every part of the budget, the ones this run has non-zero, adding up to the run
+    budget = whole["time_budget_seconds"]
+    assert tuple(budget) == TIME_BUDGET and min(budget.values()) >= 0.0
+    assert all(budget[k] > 0.0 for k in ("stepping", "diagnostics", "statistics", "checkpoints"))
+    assert 0.7 * whole["run_seconds"] <= sum(budget.values()) <= whole["run_seconds"]
     rows = list(csv.DictReader(open(tmp_path / "whole" / "turbulence.csv")))
     assert [int(r["step"]) for r in rows] == list(range(0, 61, 10))
     assert (tmp_path / "whole" / "spectrum.csv").exists()
@@ -155,6 +160,29 @@ def test_run_writes_statistics_and_resumes_to_the_bit(device, tmp_path):
     assert [r["step"] for r in again] == [r["step"] for r in rows]
     assert again[-1]["kinetic_energy"] == rows[-1]["kinetic_energy"]
     assert again[-1]["eps_budget"] == rows[-1]["eps_budget"]
+
+
+def test_batch_projection_in_threads_equals_each_scene_projected_alone(device):
+    """Fluid.remove_acoustic_part of scenes 0 and 2 of a batch of three (their FFTs in threads): each projected
+    scene holds the fields of remove_acoustic_part on its own fields (to the float32 of the lattice), scene 1 keeps
+    its populations exactly."""
+    from warpfibre.turbulence import remove_acoustic_part
+
+    scenes = [forced_scene(n=12, run={"seed": seed}) for seed in (1, 2, 3)]
+    sim = Simulation(scenes, device)
+    sim.advance(2)
+    fluid = sim.fluid
+    density, velocity = (np.array(a, dtype=np.float64) for a in fluid.fields())
+    populations = fluid.populations.numpy().copy()
+    fluid.remove_acoustic_part([0, 2])
+    after_density, after_velocity = (np.array(a, dtype=np.float64) for a in fluid.fields())
+    for b in (0, 2):
+        rows = fluid.scene_rows(b)
+        u, rho = remove_acoustic_part(velocity[rows], density[rows])
+        assert np.abs(after_velocity[rows] - u).max() < 1e-6 * np.abs(u).max()
+        assert np.abs(after_density[rows] - rho).max() < 1e-6
+        assert np.abs(after_velocity[rows] - velocity[rows]).max() > 1e-6  # the projection changed it
+    assert np.array_equal(fluid.populations.numpy()[:, fluid.scene_rows(1)], populations[:, fluid.scene_rows(1)])
 
 
 def test_spin_up_is_reused(device, tmp_path):

@@ -118,6 +118,11 @@ class SphereSystem:
         self.sums = wp.zeros(s_count * ibm.SPHERE_SUMS, dtype=wp.float64, device=device)
         self.marker_increment = wp.zeros(m_count, dtype=wp.vec3, device=device)
         self.marker_density = wp.zeros(m_count, dtype=wp.float32, device=device)
+        mk = self.markers = ibm.MarkerSet()  # what the correction launches read
+        mk.position, mk.sphere, mk.direction = self.marker_position, self.marker_sphere, self.marker_direction
+        mk.density, mk.volume, mk.force = self.marker_density, self.marker_volume, self.marker_force
+        mk.radius, mk.scene, mk.offset = self.marker_radius, self.sphere_scene, self.marker_offset
+        mk.nx, mk.ny, mk.nz = fluid.shape[:3]
         self.velocity_change = wp.zeros(s_count, dtype=wp.vec3d, device=device)
         self.angular_velocity_change = wp.zeros(s_count, dtype=wp.vec3d, device=device)
         self.internal_linear_previous = wp.zeros(s_count, dtype=wp.vec3d, device=device)
@@ -285,19 +290,14 @@ class SphereSystem:
         """Free spheres: the rigid-body update, the move and the implicit marker correction, one launch
         (kernels.rigid.update_and_correct_kernel)."""
         f = self.fluid
-        wp.launch(self._update_and_correct, **self._stencil_launch,
-                  inputs=[self.free, self.marker_offset, self.marker_position, self.marker_sphere,
-                          self.marker_direction, self.marker_radius, self.marker_density, self.marker_volume,
-                          self.sphere_scene, *f.shape, self.marker_force, f.force_field])
+        wp.launch(self._update_and_correct, **self._stencil_launch, inputs=[self.free, self.markers, f.force_field])
 
     def _correct(self) -> None:
         """Marker increments that make the fluid follow the implicit part of the particle update (momentum balance),
         from velocity_change / angular_velocity_change (kernels.ibm.marker_correction_kernel)."""
         f = self.fluid
         wp.launch(self._correction, **self._stencil_launch,
-                  inputs=[self.marker_position, self.marker_sphere, self.marker_direction, self.marker_radius,
-                          self.marker_density, self.marker_volume, self.sphere_scene, self.velocity_change,
-                          self.angular_velocity_change, *f.shape, self.marker_force, f.force_field])
+                  inputs=[self.markers, self.velocity_change, self.angular_velocity_change, f.force_field])
 
     def _advance_fibres(self) -> None:
         """Particle sub-steps with the fibre joints (every sphere belongs to a fibre, free spheres to fibres of one)
