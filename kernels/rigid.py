@@ -80,21 +80,15 @@ def step_loads(
 
 
 @wp.struct
-class FreeSpheres:
-    """What the update of spheres outside fibres reads and writes, per sphere (S,) (warpfibre.spheres builds it).
-
-    sums: kernels.ibm.sphere_sums (S x SPHERE_SUMS float64); internal_linear_start / internal_angular_start: last
-    step's internal fluid momenta as sphere_sums copied them before this update (read only, so that every block of
-    the fused update_and_correct launch reads the same); internal_linear_previous / internal_angular_previous: where
-    this step's become the previous ones; use_internal: 0/1; dt: the lattice step; external_force; translational_mass,
-    rotational_inertia (scalar); translation_mode, rotation_mode (FREE, FIXED, PRESCRIBED). Updated: position,
-    orientation, velocity, angular_velocity; written: velocity_change, angular_velocity_change, hydro_force,
-    hydro_torque (the load felt, implicit part included).
-    """
+class SphereLoads:
+    """What both sphere updates (free spheres, FreeSpheres; fibre spheres, SphereCoupling) read and write, per sphere
+    (S,) (warpfibre.spheres builds it once): sums, kernels.ibm.sphere_sums (S x SPHERE_SUMS float64);
+    internal_linear_previous / internal_angular_previous: last step's internal fluid momenta, then this step's;
+    use_internal: 0/1; dt: the lattice step; external_force; translational_mass, rotational_inertia (scalar). Written:
+    velocity_change, angular_velocity_change (for the marker correction), hydro_force, hydro_torque (the load felt,
+    implicit part included)."""
 
     sums: wp.array(dtype=wp.float64)
-    internal_linear_start: wp.array(dtype=wp.vec3d)
-    internal_angular_start: wp.array(dtype=wp.vec3d)
     internal_linear_previous: wp.array(dtype=wp.vec3d)
     internal_angular_previous: wp.array(dtype=wp.vec3d)
     use_internal: int
@@ -102,16 +96,31 @@ class FreeSpheres:
     external_force: wp.array(dtype=wp.vec3d)
     translational_mass: wp.array(dtype=wp.float64)
     rotational_inertia: wp.array(dtype=wp.float64)
+    velocity_change: wp.array(dtype=wp.vec3d)
+    angular_velocity_change: wp.array(dtype=wp.vec3d)
+    hydro_force: wp.array(dtype=wp.vec3d)
+    hydro_torque: wp.array(dtype=wp.vec3d)
+
+
+@wp.struct
+class FreeSpheres:
+    """What the update of spheres outside fibres reads and writes (warpfibre.spheres builds it).
+
+    loads: SphereLoads. internal_linear_start / internal_angular_start (S,): last step's internal fluid momenta as
+    sphere_sums copied them before this update (read only, so that every block of the fused update_and_correct
+    launch reads the same; the update writes this step's into loads.internal_*_previous); translation_mode,
+    rotation_mode (S,) (FREE, FIXED, PRESCRIBED). Updated: position, orientation, velocity, angular_velocity (S,).
+    """
+
+    loads: SphereLoads
+    internal_linear_start: wp.array(dtype=wp.vec3d)
+    internal_angular_start: wp.array(dtype=wp.vec3d)
     translation_mode: wp.array(dtype=wp.int32)
     rotation_mode: wp.array(dtype=wp.int32)
     position: wp.array(dtype=wp.vec3d)
     orientation: wp.array(dtype=wp.quatd)
     velocity: wp.array(dtype=wp.vec3d)
     angular_velocity: wp.array(dtype=wp.vec3d)
-    velocity_change: wp.array(dtype=wp.vec3d)
-    angular_velocity_change: wp.array(dtype=wp.vec3d)
-    hydro_force: wp.array(dtype=wp.vec3d)
-    hydro_torque: wp.array(dtype=wp.vec3d)
 
 
 @wp.func
@@ -126,23 +135,24 @@ def free_sphere_update(s: int, u: FreeSpheres, write: bool):
     this step's internal momenta as the previous ones, then U += dU, Omega += dOmega, x += dt U,
     q <- exp(dt Omega / 2) (x) q. Reads nothing that it writes, so any number of threads may compute (dU, dOmega)
     while one writes."""
-    dt = u.dt
-    force, torque, coupling_mass, coupling_moment, coupling_inertia = sphere_loads(s, u.sums)
-    if u.use_internal == 1:
-        linear, angular = internal_momentum(s, u.sums)
+    ld = u.loads
+    dt = ld.dt
+    force, torque, coupling_mass, coupling_moment, coupling_inertia = sphere_loads(s, ld.sums)
+    if ld.use_internal == 1:
+        linear, angular = internal_momentum(s, ld.sums)
         force += (linear - u.internal_linear_start[s]) / dt
         torque += (angular - u.internal_angular_start[s]) / dt
         if write:
-            u.internal_linear_previous[s] = linear
-            u.internal_angular_previous[s] = angular
+            ld.internal_linear_previous[s] = linear
+            ld.internal_angular_previous[s] = angular
     zero = wp.vec3d(wp.float64(0.0))
     du = zero
     dw = zero
-    mass = u.translational_mass[s] + coupling_mass
-    inertia = u.rotational_inertia[s] * wp.identity(n=3, dtype=wp.float64) + coupling_inertia
+    mass = ld.translational_mass[s] + coupling_mass
+    inertia = ld.rotational_inertia[s] * wp.identity(n=3, dtype=wp.float64) + coupling_inertia
     free_t = u.translation_mode[s] == FREE
     free_r = u.rotation_mode[s] == FREE
-    load = dt * (force + u.external_force[s])
+    load = dt * (force + ld.external_force[s])
     spin = dt * torque
     if free_t and free_r:
         sk = skew(coupling_moment)
@@ -161,17 +171,17 @@ def free_sphere_update(s: int, u: FreeSpheres, write: bool):
             w = zero
         u.velocity[s] = v
         u.angular_velocity[s] = w
-        u.velocity_change[s] = du
-        u.angular_velocity_change[s] = dw
+        ld.velocity_change[s] = du
+        ld.angular_velocity_change[s] = dw
         # the hydrodynamic load the sphere felt, its implicit part included
         if free_t:
-            u.hydro_force[s] = du * u.translational_mass[s] / dt - u.external_force[s]
+            ld.hydro_force[s] = du * ld.translational_mass[s] / dt - ld.external_force[s]
         else:
-            u.hydro_force[s] = force
+            ld.hydro_force[s] = force
         if free_r:
-            u.hydro_torque[s] = u.rotational_inertia[s] * dw / dt
+            ld.hydro_torque[s] = ld.rotational_inertia[s] * dw / dt
         else:
-            u.hydro_torque[s] = torque
+            ld.hydro_torque[s] = torque
         u.position[s] = u.position[s] + dt * v
         u.orientation[s] = rotate_quaternion(u.orientation[s], w, dt)
     return du, dw
@@ -210,33 +220,20 @@ def update_and_correct_kernel(kernel: str = "roma"):
 
 @wp.struct
 class SphereCoupling:
-    """What the fibre path's loads and velocity record read and write, per sphere (S,) (warpfibre.spheres builds
-    it; kernels.particle_block reads it when the loads and the record run inside its launch).
+    """What the fibre path's loads and velocity record read and write (warpfibre.spheres builds it;
+    kernels.particle_block reads it when the loads and the record run inside its launch).
 
-    sums: kernels.ibm.sphere_sums (S x SPHERE_SUMS float64); internal_linear_previous / internal_angular_previous:
-    last step's internal fluid momenta; use_internal: 0/1; dt: the lattice step; external_force; translational_mass,
-    rotational_inertia (scalar). Written: load_force, load_torque (the loads held over the step), effective_mass,
-    effective_inertia, effective_moment (the implicit generalised mass), velocity_change / angular_velocity_change
-    (the old velocities, then new - old), hydro_force, hydro_torque (the load felt, implicit part included).
+    loads: SphereLoads (its velocity_change / angular_velocity_change hold the old velocities, then new - old).
+    Written, per sphere (S,): load_force, load_torque (the loads held over the step), effective_mass,
+    effective_inertia, effective_moment (the implicit generalised mass).
     """
 
-    sums: wp.array(dtype=wp.float64)
-    internal_linear_previous: wp.array(dtype=wp.vec3d)
-    internal_angular_previous: wp.array(dtype=wp.vec3d)
-    use_internal: int
-    dt: wp.float64
-    external_force: wp.array(dtype=wp.vec3d)
-    translational_mass: wp.array(dtype=wp.float64)
-    rotational_inertia: wp.array(dtype=wp.float64)
+    loads: SphereLoads
     load_force: wp.array(dtype=wp.vec3d)
     load_torque: wp.array(dtype=wp.vec3d)
     effective_mass: wp.array(dtype=wp.float64)
     effective_inertia: wp.array(dtype=wp.mat33d)
     effective_moment: wp.array(dtype=wp.vec3d)
-    velocity_change: wp.array(dtype=wp.vec3d)
-    angular_velocity_change: wp.array(dtype=wp.vec3d)
-    hydro_force: wp.array(dtype=wp.vec3d)
-    hydro_torque: wp.array(dtype=wp.vec3d)
 
 
 @wp.func
@@ -246,15 +243,16 @@ def sphere_load_and_mass(s: int, c: SphereCoupling, velocity: wp.array(dtype=wp.
     generalised mass [[(M + m_c) 1, -[s_c]x], [[s_c]x, I 1 + J_c]] of the implicit IB update; keeps this step's
     internal momenta as the previous ones and the velocities the particle sub-steps start from (in
     velocity_change, angular_velocity_change: sphere_velocity_record takes the difference)."""
+    ld = c.loads
     force, torque, coupling_mass, coupling_moment, coupling_inertia = step_loads(
-        s, c.sums, c.internal_linear_previous, c.internal_angular_previous, c.use_internal, c.dt)
-    c.load_force[s] = force + c.external_force[s]
+        s, ld.sums, ld.internal_linear_previous, ld.internal_angular_previous, ld.use_internal, ld.dt)
+    c.load_force[s] = force + ld.external_force[s]
     c.load_torque[s] = torque
-    c.effective_mass[s] = c.translational_mass[s] + coupling_mass
-    c.effective_inertia[s] = c.rotational_inertia[s] * wp.identity(n=3, dtype=wp.float64) + coupling_inertia
+    c.effective_mass[s] = ld.translational_mass[s] + coupling_mass
+    c.effective_inertia[s] = ld.rotational_inertia[s] * wp.identity(n=3, dtype=wp.float64) + coupling_inertia
     c.effective_moment[s] = coupling_moment
-    c.velocity_change[s] = velocity[s]
-    c.angular_velocity_change[s] = angular_velocity[s]
+    ld.velocity_change[s] = velocity[s]
+    ld.angular_velocity_change[s] = angular_velocity[s]
 
 
 @wp.func
@@ -264,15 +262,16 @@ def sphere_velocity_record(s: int, c: SphereCoupling, velocity: wp.array(dtype=w
     kernels.ibm.marker_correction_kernel); the recorded hydrodynamic load is the explicit one plus its implicit
     part, the reaction of the marker increments 2 rho_l dV_l (dU + dOmega x r_l): F^E - m_c dU + s_c x dOmega and
     T^E - s_c x dU - J_c dOmega."""
-    du = velocity[s] - c.velocity_change[s]
-    dw = angular_velocity[s] - c.angular_velocity_change[s]
-    c.velocity_change[s] = du
-    c.angular_velocity_change[s] = dw
-    coupling_inertia = c.effective_inertia[s] - c.rotational_inertia[s] * wp.identity(n=3, dtype=wp.float64)
+    ld = c.loads
+    du = velocity[s] - ld.velocity_change[s]
+    dw = angular_velocity[s] - ld.angular_velocity_change[s]
+    ld.velocity_change[s] = du
+    ld.angular_velocity_change[s] = dw
+    coupling_inertia = c.effective_inertia[s] - ld.rotational_inertia[s] * wp.identity(n=3, dtype=wp.float64)
     moment = c.effective_moment[s]
-    c.hydro_force[s] = c.load_force[s] - c.external_force[s] - (
-        c.effective_mass[s] - c.translational_mass[s]) * du + wp.cross(moment, dw)
-    c.hydro_torque[s] = c.load_torque[s] - wp.cross(moment, du) - coupling_inertia * dw
+    ld.hydro_force[s] = c.load_force[s] - ld.external_force[s] - (
+        c.effective_mass[s] - ld.translational_mass[s]) * du + wp.cross(moment, dw)
+    ld.hydro_torque[s] = c.load_torque[s] - wp.cross(moment, du) - coupling_inertia * dw
 
 
 @wp.kernel(enable_backward=False)

@@ -159,6 +159,14 @@ class SphereSystem:
         # of lanes over each sphere's box and markers
         self._stencil_launch = ibm.stencil_launch(spec.delta, m_count, device)
         self._sums_launch = ibm.sums_launch(s_count, w, p.marker_count, device)
+        ld = self.loads = rigid.SphereLoads()  # what both sphere updates read and write (kernels.rigid)
+        ld.sums, ld.use_internal, ld.dt = self.sums, int(self.use_internal), 1.0
+        ld.internal_linear_previous, ld.internal_angular_previous = (self.internal_linear_previous,
+                                                                     self.internal_angular_previous)
+        ld.external_force, ld.translational_mass = self.external_force, self.translational_mass
+        ld.rotational_inertia = self.rotational_inertia
+        ld.velocity_change, ld.angular_velocity_change = self.velocity_change, self.angular_velocity_change
+        ld.hydro_force, ld.hydro_torque = self.hydro_force, self.hydro_torque
         self.fibres = fibres
         self.fibre_options = {"substeps": 1, "baumgarte": 0.2, "projection": True, **(fibre_options or {})}
         self.particles = None
@@ -175,31 +183,19 @@ class SphereSystem:
             self.effective_inertia = wp.zeros(s_count, dtype=wp.mat33d, device=device)
             self.effective_moment = wp.zeros(s_count, dtype=wp.vec3d, device=device)
             c = self.coupling = rigid.SphereCoupling()
-            c.sums, c.use_internal, c.dt = self.sums, int(self.use_internal), 1.0
-            c.internal_linear_previous, c.internal_angular_previous = (self.internal_linear_previous,
-                                                                       self.internal_angular_previous)
-            c.external_force, c.translational_mass = self.external_force, self.translational_mass
-            c.rotational_inertia = self.rotational_inertia
+            c.loads = self.loads
             c.load_force, c.load_torque = self.load_force, self.load_torque
             c.effective_mass, c.effective_inertia = self.effective_mass, self.effective_inertia
             c.effective_moment = self.effective_moment
-            c.velocity_change, c.angular_velocity_change = self.velocity_change, self.angular_velocity_change
-            c.hydro_force, c.hydro_torque = self.hydro_force, self.hydro_torque
         elif contacts is not None:
             raise ValueError("contacts act through the particle sub-steps: give the spheres a fibre structure")
         else:
             u = self.free = rigid.FreeSpheres()
-            u.sums, u.use_internal, u.dt = self.sums, int(self.use_internal), 1.0
+            u.loads = self.loads
             u.internal_linear_start, u.internal_angular_start = self.internal_linear_start, self.internal_angular_start
-            u.internal_linear_previous, u.internal_angular_previous = (self.internal_linear_previous,
-                                                                       self.internal_angular_previous)
-            u.external_force, u.translational_mass = self.external_force, self.translational_mass
-            u.rotational_inertia = self.rotational_inertia
             u.translation_mode, u.rotation_mode = self.translation_mode, self.rotation_mode
             u.position, u.orientation, u.velocity, u.angular_velocity = (self.position, self.orientation,
                                                                          self.velocity, self.angular_velocity)
-            u.velocity_change, u.angular_velocity_change = self.velocity_change, self.angular_velocity_change
-            u.hydro_force, u.hydro_torque = self.hydro_force, self.hydro_torque
             self._update_and_correct = rigid.update_and_correct_kernel(spec.delta)
         if self.use_internal:  # start the internal-momentum history from the initial state (no IB force yet)
             self._sum_loads()  # the sums start at zero
