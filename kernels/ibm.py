@@ -351,9 +351,8 @@ def marker_iteration_kernel(kernel: str = "roma", wall_axis: int = -1, first_ite
     neither carries the other's registers and branches.
 
     Kernel arguments:
-        first: 1 on the first iteration of a step: start F_l at zero, gather the moments, read no field (no IB force
-            yet); must match first_iteration. place: with first, place the markers, X_l = x_p + R_L n_l (0: keep
-            the given ones, for tests).
+        place: first iteration only, place the markers, X_l = x_p + R_L n_l (0: keep the given ones, for tests).
+            The first iteration starts F_l at zero, gathers the moments and reads no field (no IB force yet).
             clear_old: see above (first iteration only).
         populations: (Q, B*nx, ny, nz) current post-collision buffer; body_force, wall_lower, wall_upper: (B,) vec3.
         marker_position: (M,) vec3 unwrapped (written when first); marker_sphere: (M,) int32.
@@ -383,7 +382,6 @@ def marker_iteration_kernel(kernel: str = "roma", wall_axis: int = -1, first_ite
 
     @wp.kernel(enable_backward=False, module="unique")
     def marker_iteration(
-        first: int,
         place: int,
         clear_old: int,
         populations: wp.array4d(dtype=wp.float32),

@@ -413,8 +413,8 @@ def bench_batch(device: str, size: int, count: int = 4, radius: float = 6.0, sec
     """Aggregate speed of `count` scenes of the study (one fibre each: the study's cases in order, gamma* = 0, 1.78,
     14.2, 56.8 and the welded fibre, then more bending stiffnesses) run as one batch, against the same scenes run one
     after the other, as MLUPS and as a share of the copy-bandwidth roofline (164 bytes per node: populations and the
-    force field). Also the cost of one health-check pass (Simulation.all_diagnostics), per step at the study's
-    interval."""
+    force field). Also the cost of one health-check pass (Simulation.all_diagnostics), per step at the scene's
+    run.diagnostics_every."""
     from .scene import scene_from_dict
     from .simulation import Simulation
 
@@ -468,8 +468,9 @@ def bench_batch(device: str, size: int, count: int = 4, radius: float = 6.0, sec
         say(f"  {name.replace('_', ' '):>22}: {row['ms_per_step_of_all']:.4f} ms per step of all {count}, "
             f"{row['mlups']:.0f} MLUPS = {row['percent_of_roofline']:.1f} % of the roofline")
     say(f"  batched / one after the other: {sequential / batched:.2f} x")
-    say(f"  health-check pass (all scenes' totals): {diagnostics_ms:.3f} ms, {diagnostics_ms / 100:.4f} ms per step "
-        "at the study's interval of 100 steps")
+    every = batch.scene.run.diagnostics_every
+    say(f"  health-check pass (all scenes' totals): {diagnostics_ms:.3f} ms, {diagnostics_ms / every:.4f} ms per "
+        f"step at the scene's interval of {every} steps")
     say_profile(profile, say)
     return {"benchmark": "batch", "device": device, "device_name": wp.get_device(device).name, "size": size,
             "scenes": count, "radius": radius, "copy_bandwidth_gbs": bandwidth / 1e9, "roofline_mlups": roofline,

@@ -186,14 +186,6 @@ class ContactForces:
                           p.viscosity, p.cutoff, p.saturation_gap, float(dt), schedule, int(sub_index or 0),
                           self.contact_force])
 
-    def engaged(self, position: np.ndarray) -> bool:
-        """Host twin of plan: whether a listed pair is within params.engage_gap of the (S, 3) positions."""
-        pairs = self.pairs.pair_array()
-        if not len(pairs):
-            return False
-        _, h = pair_gaps(position, self.pairs.radius.numpy(), pairs, self.pairs.box, self.pairs.wall_axis)
-        return bool(np.any(h < self.params.engage_gap))
-
     def kernel_set(self):
         """The pair lists, parameters and per-sphere scratch as the one-block particle kernel reads them
         (kernels.particle_block.ContactSet; its force array is contact_force); made again once check() grew the

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .contacts import ContactForces, contact_forces
+from .contacts import ContactForces, contact_forces, pair_gaps
 from .derive import ContactParameters
 from .fibres import ChainState, FibreSet, StepResult, advance_chains
 from .fluid import wp
@@ -109,12 +109,13 @@ class ParticleUpdate:
             return
         state = ChainState(position=position.numpy(), velocity=velocity.numpy(),
                            angular_velocity=angular_velocity.numpy(), orientation=orientation.numpy())
-        if self.contacts is not None and quiet < n and not self.contacts.engaged(state.position):
-            n = quiet
         force, mass_h = load_force.numpy(), mass.numpy()
         contact = None
         if self.contacts is not None:
             pairs, params = self.contacts.pairs.pair_array(), self.contacts.params
+            if quiet < n:  # the adaptive sub-steps, as kernels.contact.plan_substeps decides on the device
+                _, gaps = pair_gaps(state.position, self.radius, pairs, self.box, self.wall_axis)
+                n = n if np.any(gaps < params.engage_gap) else quiet
 
             def contact(s: ChainState, dts: float) -> np.ndarray:
                 return contact_forces(s.position, s.velocity, force, mass_h, self.radius, pairs, params, self.box,

@@ -223,7 +223,6 @@ class SphereSystem:
             self._iterations[first],
             **self._stencil_launch,
             inputs=[
-                first,
                 int(place),
                 int(clear_old),
                 f.populations,
