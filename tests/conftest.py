@@ -19,3 +19,9 @@ ROOT = Path(__file__).resolve().parents[1]
 @pytest.fixture
 def device():
     return DEVICE
+
+
+def roundoff(device: str, cpu: float, cuda: float) -> float:
+    """The tolerance of a comparison that is bitwise-reproducible on the CPU but not on a GPU, where the order of
+    float32 atomic adds (spreading, sums) changes from run to run: `cpu` there, `cuda` on a GPU."""
+    return cpu if device == "cpu" else cuda

@@ -5,6 +5,7 @@ against analytic laws, the device path against the NumPy reference, and [contact
 import numpy as np
 import pytest
 
+from conftest import roundoff
 from warpfibre import validate
 from warpfibre.contacts import ContactList
 from warpfibre.derive import contact_parameters, derive
@@ -357,9 +358,10 @@ def test_pair_list_every_few_steps_gives_the_same_collision(device, tmp_path):
         runs[every] = x, rebuilds, sim, smallest
     (x_k, rebuilds_k, sim_k, smallest), (x_1, rebuilds_1, _, _) = runs[None], runs[1]
     assert sim_k.derived.contacts.rebuild_every == 8 and sim_k.graph_steps % 8 == 0
-    assert rebuilds_k == list(range(0, 120, 8)) and rebuilds_1 == list(range(120))
+    if device == "cpu":  # on a GPU the steps replay as a captured graph, which the Python hook does not see
+        assert rebuilds_k == list(range(0, 120, 8)) and rebuilds_1 == list(range(120))
     assert 0.0 < smallest < 0.5  # the pair entered the list at a rebuild, then the lubrication range
-    assert np.abs(x_k - x_1).max() < 1e-12
+    assert np.abs(x_k - x_1).max() < roundoff(device, 1e-12, 1e-6)
     sim_k.advance(3)
     write_checkpoint(sim_k, tmp_path)
     fresh = Simulation(scene_from_dict(data, "test"), device)
@@ -368,15 +370,16 @@ def test_pair_list_every_few_steps_gives_the_same_collision(device, tmp_path):
     update = fresh.spheres.particles.contacts.update
     fresh.spheres.particles.contacts.update = lambda position: seen.append(fresh.fluid.host_step) or update(position)
     fresh.advance(6)
-    assert seen == [123, 128]
+    if device == "cpu":
+        assert seen == [123, 128]
 
 
-def test_fibre_scene_without_contacts_has_none():
+def test_fibre_scene_without_contacts_has_none(device):
     from warpfibre.simulation import Simulation
 
     data = {"domain": {"shape": [40, 24, 24]}, "spheres": {"radius": 3.0},
             "fibres": {"count": 1, "spheres": 3, "positions": [[20.0, 12.0, 12.0]]}}
-    sim = Simulation(scene_from_dict(data, "test"), "cpu")
+    sim = Simulation(scene_from_dict(data, "test"), device)
     assert sim.spheres.particles.contacts is None and sim.derived.contacts is None
 
 

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from conftest import roundoff
 from warpfibre.derive import derive
 from warpfibre.fibres import joint_gaps
 from warpfibre.scene import SceneError, scene_from_dict
@@ -56,8 +57,9 @@ def test_block_and_per_fibre_kernels_agree_in_fluid(device):
         assert sim.spheres.particles.in_one_block == (kernel == "block")
         sim.advance(40)
         states[kernel] = sim.spheres.state()
-    assert np.abs(states["block"]["position"] - states["per-fibre"]["position"]).max() < 1e-9
-    assert np.abs(states["block"]["velocity"] - states["per-fibre"]["velocity"]).max() < 1e-11
+    # on a GPU the float32 atomic spreading differs in order between the runs (the host/device test's tolerances)
+    assert np.abs(states["block"]["position"] - states["per-fibre"]["position"]).max() < roundoff(device, 1e-9, 1e-6)
+    assert np.abs(states["block"]["velocity"] - states["per-fibre"]["velocity"]).max() < roundoff(device, 1e-11, 1e-8)
 
 
 def test_fibre_gravity_gets_the_counter_force():

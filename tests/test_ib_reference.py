@@ -149,8 +149,9 @@ def test_internal_momentum_matches_numpy(device):
 @pytest.mark.parametrize("internal", ["integrate", "rigid"])
 def test_fused_update_and_correction_equal_the_two_launches(device, internal):
     """kernels.rigid.update_and_correct_kernel (every marker block computes its sphere's update, the first one writes
-    it, all spread the correction) gives bit for bit what the thread-per-sphere update followed by the correction
-    launch gives: positions, velocities, orientations, loads, internal momenta, marker forces and the force field."""
+    it, all spread the correction) gives what the thread-per-sphere update followed by the correction launch gives,
+    bit for bit on the CPU and to float32 round-off on a GPU: positions, velocities, orientations, loads, internal
+    momenta, marker forces and the force field."""
     from warpfibre.kernels import rigid
 
     scene = scene_from_dict({"domain": {"shape": [24, 20, 20]}, "fluid": {"tau": 0.8},
@@ -187,4 +188,7 @@ def test_fused_update_and_correction_equal_the_two_launches(device, internal):
     moved = np.abs(fused["position"] - start["position"].numpy()).max()
     assert moved > 1e-4 and np.abs(fused["velocity_change"]).max() > 0.0  # the step did something
     for key, value in fused.items():
-        assert np.array_equal(value, separate[key]), key
+        if device == "cpu":
+            assert np.array_equal(value, separate[key]), key
+        else:  # float32 atomic adds into the force field land in a different order on every GPU launch
+            assert np.allclose(value, separate[key], rtol=1e-5, atol=1e-6 * np.abs(separate[key]).max()), key
