@@ -16,6 +16,7 @@ only a turbulence scene computes the linear force and its block reductions (kern
 """
 
 import functools
+from typing import Any
 
 import warp as wp
 
@@ -30,6 +31,7 @@ from .lattice import (
     node_moments,
     populations_vector,
 )
+from .near import NearSet, brick_node, is_near
 
 NO_WALLS = -1
 
@@ -120,9 +122,14 @@ def make_node_force(has_force_field: bool):
 
 @functools.cache
 def stream_collide_kernel(wall_axis: int, has_force_field: bool, linear_forcing: bool = False,
-                          reduce_sums: bool = True):
+                          reduce_sums: bool = True, region: str = "all"):
     """The fused stream-collide kernel for one scene structure (reduce_sums: with linear forcing, also sum this
     step's drho, rho u and rho |u|^2 for the forcing update; the steps between updates run the kernel without).
+
+    region: "all" every node; "far" every node outside the near bricks of `near` (kernels.near), reading no force
+    field (the IB force is zero there); "near" the listed bricks of `near`, launch dim (capacity, BRICK_NODES) with
+    block_dim BRICK_NODES on a GPU, so that a block is one brick of one scene for the forcing sums. A node's update
+    is the same code in every region; the step counter counts in "all" and "near".
 
     Kernel arguments:
         src, dst: populations (Q, B*nx, ny, nz) float32, deviations from the weights; read / written.
@@ -137,10 +144,33 @@ def stream_collide_kernel(wall_axis: int, has_force_field: bool, linear_forcing:
             nx*ny*nz).
         step_counter: (1,) int32, incremented once per launch (the device-side step count).
         nx, ny, nz: nodes of one scene.
-    Launch dim: (B, nx, ny, nz).
+        near: kernels.near.NearSet, read in the "far" and "near" regions only.
+    Launch dim: (B, nx, ny, nz); "near": (capacity, BRICK_NODES).
     """
+    if region not in ("all", "far", "near"):
+        raise ValueError(f"region = {region!r}: must be 'all', 'far' or 'near'")
     gather = make_gather(wall_axis)
-    node_force = make_node_force(has_force_field)
+    node_force = make_node_force(has_force_field and region != "far")
+
+    @wp.func
+    def node_state(src: wp.array4d(dtype=wp.float32), force_field: wp.array3d(dtype=wp.vec3),
+                   body_force: wp.array(dtype=wp.vec3), wall_lower: wp.array(dtype=wp.vec3),
+                   wall_upper: wp.array(dtype=wp.vec3), forcing_state: wp.array2d(dtype=wp.float64), b: int, x: int,
+                   y: int, z: int, nx: int, ny: int, nz: int):
+        """The streamed populations of node (x, y, z) of scene b, drho, the shifted velocity and the total force."""
+        g = gather(src, b, x, y, z, nx, ny, nz, wall_lower[b], wall_upper[b])
+        force = node_force(force_field, body_force[b], b * nx + x, y, z)
+        drho, u = node_moments(g, force)
+        if wp.static(linear_forcing):
+            u, force = add_linear_force(drho, u, force, forcing_state, b)
+        return g, drho, u, force
+
+    @wp.func
+    def collide_and_store(g: Any, drho: float, u: wp.vec3, force: wp.vec3, omega_plus: float, omega_minus: float,
+                          dst: wp.array4d(dtype=wp.float32), xg: int, y: int, z: int):
+        out = collide_trt(g, drho, u, force, omega_plus, omega_minus)
+        for i in range(Q):
+            dst[i, xg, y, z] = out[i]
 
     @wp.kernel(enable_backward=False, module="unique")
     def stream_collide(src: wp.array4d(dtype=wp.float32), dst: wp.array4d(dtype=wp.float32),
@@ -148,21 +178,36 @@ def stream_collide_kernel(wall_axis: int, has_force_field: bool, linear_forcing:
                        omega_minus: wp.array(dtype=wp.float32), body_force: wp.array(dtype=wp.vec3),
                        wall_lower: wp.array(dtype=wp.vec3), wall_upper: wp.array(dtype=wp.vec3),
                        forcing_state: wp.array2d(dtype=wp.float64), step_sums: wp.array(dtype=wp.float64),
-                       step_counter: wp.array(dtype=wp.int32), nx: int, ny: int, nz: int):
-        b, x, y, z = wp.tid()
-        xg = b * nx + x
-        g = gather(src, b, x, y, z, nx, ny, nz, wall_lower[b], wall_upper[b])
-        force = node_force(force_field, body_force[b], xg, y, z)
-        drho, u = node_moments(g, force)
-        if wp.static(linear_forcing):
-            u, force = add_linear_force(drho, u, force, forcing_state, b)
-            if wp.static(reduce_sums):
+                       step_counter: wp.array(dtype=wp.int32), nx: int, ny: int, nz: int, near: NearSet):
+        if wp.static(region == "all"):
+            b, x, y, z = wp.tid()
+            g, drho, u, force = node_state(src, force_field, body_force, wall_lower, wall_upper, forcing_state, b,
+                                           x, y, z, nx, ny, nz)
+            if wp.static(linear_forcing and reduce_sums):  # before the stores: cheaper (kernels.forcing)
                 reduce_step_sums(drho, u, step_sums, b)
-        out = collide_trt(g, drho, u, force, omega_plus[b], omega_minus[b])
-        for i in range(Q):
-            dst[i, xg, y, z] = out[i]
-        if b == 0 and x == 0 and y == 0 and z == 0:
-            step_counter[0] = step_counter[0] + 1
+            collide_and_store(g, drho, u, force, omega_plus[b], omega_minus[b], dst, b * nx + x, y, z)
+            if b == 0 and x == 0 and y == 0 and z == 0:
+                step_counter[0] = step_counter[0] + 1
+        else:
+            if wp.static(region == "far"):
+                b, x, y, z = wp.tid()
+                active = not is_near(b, x, y, z, near)
+            else:
+                slot, lane = wp.tid()
+                b, x, y, z, active = brick_node(slot, lane, near, nx, ny, nz)
+                if slot == 0 and lane == 0:
+                    step_counter[0] = step_counter[0] + 1
+            # a node outside this region adds zeros to the block's forcing sums (every thread of a block reduces)
+            drho = float(0.0)
+            u = wp.vec3()
+            if active:
+                g, drho_node, u_node, force = node_state(src, force_field, body_force, wall_lower, wall_upper,
+                                                         forcing_state, b, x, y, z, nx, ny, nz)
+                drho = drho_node
+                u = u_node
+                collide_and_store(g, drho_node, u_node, force, omega_plus[b], omega_minus[b], dst, b * nx + x, y, z)
+            if wp.static(linear_forcing and reduce_sums):
+                reduce_step_sums(drho, u, step_sums, b)
 
     return stream_collide
 

@@ -177,16 +177,12 @@ def bench_spheres(device: str, size: int, count: int, radius: float, seconds: fl
     bare = Fluid(sim.fluid.parameters, (size,) * 3, device, force_field=True)
     bare.initialise()
     bare_step, _ = time_fluid_steps(bare, device, seconds, captured=is_cuda)
-    sim.advance(4)
-    wp.synchronize_device(device)
     steps = max(4, int(seconds / max(bare_step, 1e-6)))
-    steps += steps % 2
-    best = np.inf
-    for _ in range(2):
-        start = time.perf_counter()
-        sim.advance(steps)
-        wp.synchronize_device(device)
-        best = min(best, (time.perf_counter() - start) / steps)
+    best = best_step_time(sim, device, steps)
+    serial = None
+    if sim.near is not None:  # the same scene with the IB work before the whole fluid step, for comparison
+        serial = best_step_time(Simulation(scene_from_dict(data, "bench"), device, capture=is_cuda, overlap=False),
+                                device, steps)
     spheres = sim.spheres
     stages = {}
 
@@ -205,16 +201,48 @@ def bench_spheres(device: str, size: int, count: int, radius: float, seconds: fl
     profile = kernel_profile(sim.step, device)
     say(f"{size}^3, {count} spheres of a = {radius:g} ({spheres.marker_total} markers) on {device}:")
     say(f"  bare LBM step (force field) {bare_step * 1e3:.4f} ms, full step {best * 1e3:.4f} ms "
-        f"({'captured' if is_cuda else 'eager'}): immersed boundary {ib * 1e3:.4f} ms = "
+        f"({'captured' if is_cuda else 'eager'}{overlap_label(sim)}): immersed boundary {ib * 1e3:.4f} ms = "
         f"{100 * ib / bare_step:.1f} % of the LBM step")
+    if serial is not None:
+        say(f"  without the overlap: full step {serial * 1e3:.4f} ms, immersed boundary "
+            f"{(serial - bare_step) * 1e3:.4f} ms = {100 * (serial - bare_step) / bare_step:.1f} %")
     for name, ms in stages.items():
         say(f"  {name:<24} {ms:.4f} ms")
     say_profile(profile, say)
     return {"benchmark": "spheres", "device": device, "device_name": wp.get_device(device).name, "size": size,
             "sphere_count": count, "radius": radius, "markers": spheres.marker_total, "captured": is_cuda,
             "bare_lbm_ms": bare_step * 1e3, "step_ms": best * 1e3, "ib_ms": ib * 1e3,
-            "ib_percent_of_lbm": 100 * ib / bare_step, "eager_stages_ms": stages,
+            "ib_percent_of_lbm": 100 * ib / bare_step, "eager_stages_ms": stages, **overlap_numbers(sim),
+            "serial_step_ms": None if serial is None else serial * 1e3,
             "kernels": [list(r) for r in profile]}
+
+
+def best_step_time(sim, device: str, steps: int) -> float:
+    """Seconds per step of sim.advance, the better of two runs of `steps` (even) after four warm-up steps."""
+    sim.advance(4)
+    wp.synchronize_device(device)
+    steps += steps % 2
+    best = np.inf
+    for _ in range(2):
+        start = time.perf_counter()
+        sim.advance(steps)
+        wp.synchronize_device(device)
+        best = min(best, (time.perf_counter() - start) / steps)
+    return best
+
+
+def overlap_label(sim) -> str:
+    """', IB beside the far fluid nodes (N % near)' when the step is split (warpfibre.near), else ''."""
+    if sim.near is None:
+        return ""
+    return f", IB beside the far fluid nodes ({100 * sim.near.near_nodes_share():.1f} % near)"
+
+
+def overlap_numbers(sim) -> dict:
+    """The split step's numbers for a benchmark's JSON."""
+    if sim.near is None:
+        return {"overlap": False}
+    return {"overlap": True, "near_share": sim.near.near_nodes_share(), "far_blocks": sim.near.far_blocks}
 
 
 def time_contact_stage(sim, device: str, seconds: float) -> float:
@@ -291,7 +319,8 @@ def bench_fibres(device: str, size: int, counts: list[int], spheres: int = 6, ra
     say(f"{size}^3 on {device}: bare LBM step (force field) {bare_step * 1e3:.4f} ms")
     rows = []
     for count in counts:
-        for solver, contacts in (("device", False), ("host", False), ("device", True)):
+        for solver, contacts, overlap in (("device", False, None), ("device", False, False), ("host", False, None),
+                                          ("device", True, None)):
             # parallel straight fibres along x on a square grid across y-z: any count that fits, deterministic
             side = math.ceil(math.sqrt(count))
             pitch = size / side
@@ -304,10 +333,13 @@ def bench_fibres(device: str, size: int, counts: list[int], spheres: int = 6, ra
             if contacts:
                 data["contacts"] = {}
             try:
-                sim = Simulation(scene_from_dict(data, "bench"), device)
+                sim = Simulation(scene_from_dict(data, "bench"), device, overlap=overlap)
             except SceneError as error:
                 say(f"  {count} fibres: {error}")
                 break
+            if overlap is False and rows and rows[-1]["fibres"] == count and not rows[-1]["overlap"]:
+                del sim  # the automatic choice did not split this step either: nothing to compare
+                continue
             sim.advance(4)
             wp.synchronize_device(device)
             steps = max(4, int(seconds / max(bare_step * 3, 1e-6)))
@@ -319,15 +351,16 @@ def bench_fibres(device: str, size: int, counts: list[int], spheres: int = 6, ra
             row = {"fibres": count, "spheres_per_fibre": spheres, "solver": solver, "contacts": contacts,
                    "captured": sim.capture, "step_ms": per_step * 1e3, "added_ms": (per_step - bare_step) * 1e3,
                    "added_percent_of_lbm": 100 * (per_step - bare_step) / bare_step,
-                   "substeps": sim.derived.substeps}
-            label = f"{solver} solve{' + contacts' if contacts else ''}"
+                   "substeps": sim.derived.substeps, **overlap_numbers(sim)}
+            label = f"{solver} solve{' + contacts' if contacts else ''}{', serial' if overlap is False else ''}"
             if contacts:
                 ms, ran = time_contact_stage(sim, device, seconds)
                 row.update({"contact_stage_ms": ms, "contact_percent_of_lbm": 100 * ms / (bare_step * 1e3),
                             "pair_list_every": sim.derived.contacts.rebuild_every, "substeps_ran": ran,
                             "quiet_substeps": sim.derived.quiet_substeps})
             rows.append(row)
-            say(f"  {count:>4} fibres, {label:>24} ({'captured' if sim.capture else 'eager'}): step "
+            mode = f"{'captured' if sim.capture else 'eager'}{overlap_label(sim)}"
+            say(f"  {count:>4} fibres, {label:>24} ({mode}): step "
                 f"{per_step * 1e3:.4f} ms, +{row['added_percent_of_lbm']:.1f} % over the bare LBM step"
                 + (f"; contact stage {row['contact_stage_ms']:.4f} ms = {row['contact_percent_of_lbm']:.1f} % "
                    f"(pair list every {row['pair_list_every']} steps; {row['substeps_ran']} of "
@@ -449,6 +482,9 @@ def bench_batch(device: str, size: int, count: int = 4, radius: float = 6.0, sec
         del sim
     batch = Simulation(scenes, device)
     batched = per_step(batch)
+    serial = None
+    if batch.near is not None:  # the batch with the IB work before the whole fluid step, for comparison
+        serial = per_step(Simulation(scenes, device, overlap=False))
     profile = kernel_profile(batch.step, device)
     batch.all_diagnostics()
     start = time.perf_counter()
@@ -458,11 +494,13 @@ def bench_batch(device: str, size: int, count: int = 4, radius: float = 6.0, sec
     sequential = sum(solo)
     rows = {"one_after_the_other": {"ms_per_step_of_all": sequential * 1e3, "mlups": count * nodes / sequential / 1e6},
             "batched": {"ms_per_step_of_all": batched * 1e3, "mlups": count * nodes / batched / 1e6}}
+    if serial is not None:
+        rows["batched_without_overlap"] = {"ms_per_step_of_all": serial * 1e3, "mlups": count * nodes / serial / 1e6}
     for row in rows.values():
         row["percent_of_roofline"] = 100 * row["mlups"] / roofline
     say(f"device {device} ({wp.get_device(device).name}): copy bandwidth {bandwidth / 1e9:.1f} GB/s, roofline "
         f"{roofline:.0f} MLUPS (164 B per node); {count} scenes of {size}^3 with one fibre of six spheres, a = "
-        f"{radius:g}, contacts, forced turbulence ({'captured' if batch.capture else 'eager'}), "
+        f"{radius:g}, contacts, forced turbulence ({'captured' if batch.capture else 'eager'}{overlap_label(batch)}), "
         f"{batch.derived.substeps} particle sub-steps")
     for name, row in rows.items():
         say(f"  {name.replace('_', ' '):>22}: {row['ms_per_step_of_all']:.4f} ms per step of all {count}, "
@@ -475,5 +513,5 @@ def bench_batch(device: str, size: int, count: int = 4, radius: float = 6.0, sec
     return {"benchmark": "batch", "device": device, "device_name": wp.get_device(device).name, "size": size,
             "scenes": count, "radius": radius, "copy_bandwidth_gbs": bandwidth / 1e9, "roofline_mlups": roofline,
             "solo_ms": [t * 1e3 for t in solo], **rows, "speedup": sequential / batched,
-            "diagnostics_ms": diagnostics_ms, "stiffness_star": stiffness,
+            "diagnostics_ms": diagnostics_ms, "stiffness_star": stiffness, **overlap_numbers(batch),
             "kernels": [list(r) for r in profile]}

@@ -23,6 +23,7 @@ wp = init_warp()
 from .kernels import forcing as kf  # noqa: E402
 from .kernels import lbm  # noqa: E402
 from .kernels.lattice import Q  # noqa: E402
+from .kernels.near import BRICK_NODES, NearSet  # noqa: E402
 
 
 class Fluid:
@@ -93,6 +94,7 @@ class Fluid:
         self._stream_collide = lbm.stream_collide_kernel(self.wall_axis, force_field, self.linear_forcing)
         self._stream_collide_plain = (lbm.stream_collide_kernel(self.wall_axis, force_field, True, reduce_sums=False)
                                       if self.linear_forcing and self.update_every > 1 else self._stream_collide)
+        self._no_near = NearSet()  # the "all" launches read no near set
         self._moments = lbm.moments_kernel(self.wall_axis, force_field)
         self._init = lbm.equilibrium_init_kernel(force_field)
         self.launch_dim = (self.batch, nx, ny, nz)
@@ -182,16 +184,35 @@ class Fluid:
         """Whether the next step reduces the forcing sums and updates the forcing state (last step of a cycle)."""
         return self.linear_forcing and (self.host_step + 1) % self.update_every == 0
 
-    def step(self) -> None:
+    def step(self, near: NearSet | None = None, capacity: int = 0, join=None, far_blocks: int = 0) -> None:
         """One fused stream-collide with the current force field; swaps the buffers (graph-capturable). In a
-        turbulence scene, one step in update_every also sums k and the mean and updates the forcing state."""
+        turbulence scene, one step in update_every also sums k and the mean and updates the forcing state.
+
+        near (warpfibre.near.NearRegion): split the step into the far launch (every node outside near's bricks, no
+        force field; far_blocks > 0 caps its CUDA blocks, so that kernels of another stream find room beside it),
+        then join() (the caller's stream join), then the near launch over near's listed bricks (capacity: the
+        list's length)."""
         src, dst = self._buffers
         update = self.updates_forcing
-        kernel = self._stream_collide if update or not self.linear_forcing else self._stream_collide_plain
-        wp.launch(kernel, dim=self.launch_dim, device=self.device, block_dim=self.block_dim,
-                  inputs=[src, dst, self.force_field, self._omega_plus, self._omega_minus, self._body_force,
-                          self._wall_lower, self._wall_upper, self.forcing_state, self._step_sums,
-                          self.step_counter, *self.shape])
+        reduce = update or not self.linear_forcing
+        inputs = [src, dst, self.force_field, self._omega_plus, self._omega_minus, self._body_force,
+                  self._wall_lower, self._wall_upper, self.forcing_state, self._step_sums, self.step_counter,
+                  *self.shape]
+        if near is None:
+            kernel = self._stream_collide if reduce else self._stream_collide_plain
+            wp.launch(kernel, dim=self.launch_dim, device=self.device, block_dim=self.block_dim,
+                      inputs=[*inputs, self._no_near])
+        else:
+            far, near_kernel = (lbm.stream_collide_kernel(self.wall_axis, self.has_force_field, self.linear_forcing,
+                                                          reduce_sums=reduce, region=region)
+                                for region in ("far", "near"))
+            wp.launch(far, dim=self.launch_dim, device=self.device, block_dim=self.block_dim,
+                      inputs=[*inputs, near], max_blocks=far_blocks)
+            if join is not None:
+                join()
+            lanes = BRICK_NODES if wp.get_device(self.device).is_cuda else 1
+            wp.launch(near_kernel, dim=(capacity, BRICK_NODES), device=self.device, block_dim=lanes,
+                      inputs=[*inputs, near])
         self._buffers.reverse()
         self.host_step += 1
         if update:

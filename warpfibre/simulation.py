@@ -135,6 +135,8 @@ class Simulation:
         device: Warp device alias ('cpu', 'cuda:0').
         derived: the scenes' derived parameters (one, or a list matching the scenes; computed if None).
         capture: replay steps from a CUDA graph (None: on CUDA devices).
+        overlap: run each step's IB work beside the far part of its fluid step (warpfibre.near; None: on a GPU with
+            the device-side particle update, when the spheres' bricks hold at most near.AUTO_MAX_SHARE of the nodes).
 
     Attributes:
         scenes, deriveds: the scenes of the batch and their derived parameters; scene, derived: the first ones.
@@ -144,7 +146,7 @@ class Simulation:
     """
 
     def __init__(self, scene: Scene | Sequence[Scene], device: str, derived: Derived | Sequence[Derived] | None = None,
-                 capture: bool | None = None):
+                 capture: bool | None = None, overlap: bool | None = None):
         from .batch import check_batchable
 
         self.scenes = [scene] if isinstance(scene, Scene) else list(scene)
@@ -183,6 +185,15 @@ class Simulation:
         # the host-side fibre solve copies to and from the host every step: no graph capture then
         host_sync = self.fibres is not None and self.spheres.device_fibres is None
         self.capture = (wp.get_device(device).is_cuda and not host_sync) if capture is None else capture
+        #: warpfibre.near.NearRegion when the IB work overlaps the far fluid launch, else None
+        self.near = None
+        if self.spheres is not None and self.spheres.count and overlap is not False:
+            from .near import AUTO_MAX_SHARE, NearRegion
+
+            if overlap or (wp.get_device(device).is_cuda and not host_sync):
+                region = NearRegion(self.fluid, self.spheres)
+                if overlap or region.capacity_share <= AUTO_MAX_SHARE:
+                    self.near = region
         self._graphs: dict[int, object] = {}
         self._warm = False
         self._views: dict[int, SceneView] = {}
@@ -256,11 +267,16 @@ class Simulation:
         self._particle_state = None
         if self.spheres is not None and self.spheres.particles is not None:
             self.spheres.particles.mark_stale()
+        if self.near is not None:
+            self.near.stale = True
 
     # -- the step ------------------------------------------------------------------------------------------------
     def step(self) -> None:
         """One time step, in the order of METHOD.md §3.3 (only the parts this scene has)."""
         self._particle_state = None  # (graph replays change step_index, which retires the copy too)
+        if self.near is not None:  # the same order, the IB work beside the far fluid nodes
+            self.near.step(self.spheres.couple)
+            return
         if self.spheres is not None:
             self.spheres.couple()  # IB forcing into the force field, hydrodynamic loads, rigid-body update
         self.fluid.step()  # fused collide-stream with the total Guo force (the next couple() clears its IB part)

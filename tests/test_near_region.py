@@ -1,0 +1,107 @@
+"""The split step (warpfibre.near, kernels.near): the IB work beside the far part of the fluid step gives the same
+run as the single stream-collide launch, and the near bricks are the bricks of the sphere boxes."""
+
+import numpy as np
+import pytest
+
+from conftest import ROOT, roundoff
+from warpfibre.batch import harmonise_substeps
+from warpfibre.kernels.near import BRICK_X, BRICK_Y, BRICK_Z
+from warpfibre.scene import load_scene, scene_from_dict
+from warpfibre.simulation import Simulation
+
+
+def free_spheres():
+    """Two free spheres whose boxes wrap around the periodic ends (x for one, y for the other), moving fast."""
+    return [scene_from_dict({"domain": {"shape": [24, 20, 20]}, "fluid": {"tau": 0.8},
+                             "initial": {"kind": "taylor_green", "amplitude": 0.01},
+                             "spheres": {"radius": 3.0, "positions": [[1.2, 9.8, 9.6], [14.1, 18.7, 10.2]],
+                                         "density_ratio": 1.5, "velocity": [0.02, -0.01, 0.004],
+                                         "angular_velocity": [0.0, 0.001, 0.0005]}}, "test")], 30
+
+
+def fibre_in_shear():
+    """The quickstart's fibre, bent, with bending joints and contacts, between moving walls."""
+    overrides = ["fibres.joints=bending", "contacts.skin=0.5", "fibres.bend_angle=30", "fibres.stiffness_star=1.0"]
+    return [load_scene(ROOT / "scenarios" / "quickstart.toml", overrides)], 20
+
+
+def fibres_in_turbulence():
+    """A batch of two forced-turbulence scenes with a bending doublet each (the forcing sums reduce in both parts)."""
+    scenes = []
+    for b, stiffness in enumerate((50.0, 400.0)):
+        scenes.append(scene_from_dict({
+            "domain": {"shape": [24, 24, 24]}, "initial": {"kind": "random", "wavenumber": 2},
+            "turbulence": {"rms_velocity": 0.02, "radius_over_eta": 2.0, "reynolds_rms": 6.0, "length": 2.0},
+            "spheres": {"radius": 3.0},
+            "fibres": {"count": 1, "spheres": 2, "joints": "bending", "bending_stiffness": stiffness,
+                       "positions": [[11.5, 11.5, 22.0]], "directions": [[1.0, 0.3, 0.0]], "solver": "device"},
+            "run": {"seed": b + 1}}, "test"))
+    return harmonise_substeps(scenes), 24
+
+
+CASES = {"free spheres": free_spheres, "fibre in shear": fibre_in_shear, "fibres in turbulence": fibres_in_turbulence}
+
+
+def final_state(sim: Simulation) -> dict:
+    sim.fluid.settle_forces()
+    state = {"populations": sim.fluid.populations.numpy(), **sim.spheres.state()}
+    state = {key: value.copy() for key, value in state.items()}  # (CPU arrays share the device memory)
+    if sim.fluid.linear_forcing:
+        state["forcing"] = sim.fluid.forcing_state.numpy().copy()
+    return state
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_split_step_equals_the_single_launch(device, case):
+    """The same scene advanced with and without the split step ends in the same state. Bit for bit on the CPU, where
+    the only difference could be a node in the wrong part (a far node that has an IB force, a near node left out);
+    with linear forcing the two parts add the forcing sums in another order (float64 round-off). On a GPU the
+    float32 atomic adds of the IB land in another order anyway."""
+    scenes, steps = CASES[case]()
+    runs = {}
+    for overlap in (False, True):
+        sim = Simulation(scenes, device, overlap=overlap)
+        assert (sim.near is not None) == overlap
+        start = sim.spheres.state()["position"].copy()
+        sim.advance(steps)
+        runs[overlap] = final_state(sim)
+        if overlap:
+            assert 0 < sim.near.near_nodes_share() < 0.6  # a real split: both parts hold nodes
+            assert sim.fluid.steps_done() == steps  # the near launch counts the step
+    exact = device == "cpu" and not sim.fluid.linear_forcing
+    for key, value in runs[False].items():
+        if exact:
+            assert np.array_equal(runs[True][key], value), key
+        else:
+            scale = max(float(np.abs(value).max()), 1e-30)
+            assert np.abs(runs[True][key] - value).max() <= roundoff(device, 1e-12, 1e-6) * scale, key
+    assert np.abs(runs[True]["position"] - start).max() > 0.02  # the spheres moved (their boxes with them)
+
+
+def test_near_bricks_are_the_bricks_of_the_sphere_boxes(device):
+    """The listed bricks are exactly those that meet a sphere box (periodic wrap included), each listed once, and
+    exactly they carry the list's generation."""
+    scenes, _ = free_spheres()
+    sim = Simulation(scenes, device, overlap=True)
+    near, sp = sim.near, sim.spheres
+    for _ in range(2):  # a second generation over the first one's flags
+        near.mark(near.sets[0])
+    s = near.sets[0]
+    listed = s.bricks.numpy()[:s.count.numpy()[0]]
+    assert len(set(listed.tolist())) == len(listed)
+    shape = np.array(sim.fluid.shape)
+    brick = np.array([BRICK_X, BRICK_Y, BRICK_Z])
+    nb = -(-shape // brick)
+    expected = set()
+    for centre in sp.position.numpy():
+        origin = np.floor(centre).astype(int) - sp.half_width
+        axes = [np.unique(((origin[a] + np.arange(sp.width)) % shape[a]) // brick[a]) for a in range(3)]
+        for bx in axes[0]:
+            for by in axes[1]:
+                for bz in axes[2]:
+                    expected.add(int((bx * nb[1] + by) * nb[2] + bz))
+    assert set(listed.tolist()) == expected
+    flags = s.flags.numpy()
+    assert set(np.flatnonzero(flags == s.generation.numpy()[0]).tolist()) == expected
+    assert s.generation.numpy()[0] == 2 and len(expected) <= near.capacity

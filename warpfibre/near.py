@@ -1,0 +1,111 @@
+"""The IB work of a step overlapped with the far part of its fluid step (kernels.near).
+
+A step of a scene with spheres is, in order (METHOD.md §3.3): the IB coupling (multi-direct forcing, loads, the
+particle update and the implicit marker correction), then the fused stream-collide that reads the IB force. Only the
+nodes near the spheres depend on this step's IB work: the force is zero elsewhere, and the next step's IB kernels read
+populations that this step's fluid launches (both of them) wrote. So a NearRegion splits the fluid step:
+
+    IB stream:    [wait: last step done] couple() -> list the bricks of the next step (other parity)
+    main stream:  far part (nodes outside this step's bricks)  [wait: IB stream]  near part (the bricks)
+
+The far part, almost the whole domain, runs while the latency-bound IB kernels run beside it; the step costs the far
+launch, the near launch and what of the IB chain does not fit under the far launch. Each step reads the list its
+predecessor made (two NearSets, chosen by the fluid's buffer phase, so that a captured graph keyed by that phase
+always finds its own); a list made outside a step (stale: at the start, after a checkpoint load or a write of the
+sphere state) is made before the next step. On the CPU the same split runs in order on one stream: the tests compare
+it with the single launch.
+
+The far launch is capped at far_blocks CUDA blocks (a grid-stride loop): with all its blocks resident at once, the
+IB kernels that become ready during it find free slots instead of queueing behind the rest of its grid.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .runtime import init_warp
+
+wp = init_warp()
+
+from .kernels.near import BRICK_X, BRICK_Y, BRICK_Z, NearSet, begin_near_set, mark_near_bricks  # noqa: E402
+
+#: far-launch blocks per streaming multiprocessor (a tuning knob: docs/PERFORMANCE.md)
+FAR_BLOCKS_PER_SM = 2
+#: Simulation(overlap=None) splits the step only if the longest brick list holds at most this share of the nodes
+AUTO_MAX_SHARE = 0.5
+
+
+class NearRegion:
+    """Two NearSets over the fluid's bricks, the IB stream, and the split step.
+
+    Args:
+        fluid: warpfibre.fluid.Fluid (with a force field).
+        spheres: warpfibre.spheres.SphereSystem whose boxes make the near bricks.
+        far_blocks: cap of the far launch's CUDA blocks (None: FAR_BLOCKS_PER_SM per multiprocessor; 0: none).
+    """
+
+    def __init__(self, fluid, spheres, far_blocks: int | None = None):
+        self.fluid, self.spheres, self.device = fluid, spheres, fluid.device
+        nx, ny, nz = fluid.shape
+        bricks = tuple(-(-n // b) for n, b in zip((nx, ny, nz), (BRICK_X, BRICK_Y, BRICK_Z), strict=True))
+        total = fluid.batch * int(np.prod(bricks))
+        width = spheres.width
+        # a sphere box of `width` nodes meets at most width // brick + 2 bricks per axis (wrapped or not)
+        per_box = np.prod([min(n, width // b + 2) for n, b in zip(bricks, (BRICK_X, BRICK_Y, BRICK_Z), strict=True)])
+        #: the longest list: every brick of every box, or every brick of the batch
+        self.capacity = int(min(total, spheres.count * per_box))
+        #: the share of the batch's nodes the longest list can hold
+        self.capacity_share = self.capacity / total
+        self.sets = []
+        for _ in range(2):
+            near = NearSet()
+            near.flags = wp.zeros(total, dtype=wp.int32, device=self.device)
+            near.generation = wp.zeros(1, dtype=wp.int32, device=self.device)
+            near.bricks = wp.zeros(self.capacity, dtype=wp.int32, device=self.device)
+            near.count = wp.zeros(1, dtype=wp.int32, device=self.device)
+            near.nbx, near.nby, near.nbz = bricks
+            self.sets.append(near)
+        dev = wp.get_device(self.device)
+        self.stream = wp.Stream(dev) if dev.is_cuda else None
+        if far_blocks is None:
+            far_blocks = FAR_BLOCKS_PER_SM * dev.sm_count if dev.is_cuda else 0
+        self.far_blocks = int(far_blocks)
+        #: the current phase's list was not made by the last step (made before the next one)
+        self.stale = True
+
+    def mark(self, near: NearSet) -> None:
+        """List the bricks of every sphere box at the spheres' current positions into `near` (two launches)."""
+        sp = self.spheres
+        wp.launch(begin_near_set, dim=1, device=self.device, inputs=[near])
+        wp.launch(mark_near_bricks, dim=(sp.count, sp.width, sp.width, sp.width), device=self.device,
+                  inputs=[sp.position, sp.sphere_scene, sp.half_width, *self.fluid.shape, near])
+
+    def near_count(self) -> int:
+        """Bricks in the current phase's list (a host copy; for reports and tests)."""
+        return int(self.sets[self.fluid.phase].count.numpy()[0])
+
+    def step(self, couple) -> None:
+        """One step: couple() (the IB work, on the IB stream on a GPU) beside the far fluid part, then the near
+        part (graph-capturable)."""
+        fluid = self.fluid
+        current, following = self.sets[fluid.phase], self.sets[1 - fluid.phase]
+        if self.stale:
+            self.mark(current)
+            self.stale = False
+        if self.stream is None:  # the CPU: one stream, in order
+            couple()
+            self.mark(following)
+            fluid.step(near=current, capacity=self.capacity)
+            return
+        main = wp.get_stream(self.device)
+        with wp.ScopedStream(self.stream, sync_enter=True):  # the IB stream waits for the last step's launches
+            couple()
+            self.mark(following)
+        fluid.step(near=current, capacity=self.capacity, join=lambda: main.wait_stream(self.stream),
+                   far_blocks=self.far_blocks)
+
+    def near_nodes_share(self) -> float:
+        """The share of the batch's nodes in the current list's bricks (a host copy)."""
+        nodes = self.near_count() * BRICK_X * BRICK_Y * BRICK_Z
+        return nodes / self.fluid.node_count
+
