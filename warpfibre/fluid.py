@@ -184,12 +184,14 @@ class Fluid:
         """Whether the next step reduces the forcing sums and updates the forcing state (last step of a cycle)."""
         return self.linear_forcing and (self.host_step + 1) % self.update_every == 0
 
-    def step(self, near: NearSet | None = None, capacity: int = 0, join=None, far_blocks: int = 0) -> None:
+    def step(self, near: NearSet | None = None, capacity: int = 0, join=None, far_blocks: int = 0,
+             far_block_dim: int = 256) -> None:
         """One fused stream-collide with the current force field; swaps the buffers (graph-capturable). In a
         turbulence scene, one step in update_every also sums k and the mean and updates the forcing state.
 
         near (warpfibre.near.NearRegion): split the step into the far launch (every node outside near's bricks, no
-        force field; far_blocks > 0 caps its CUDA blocks, so that kernels of another stream find room beside it),
+        force field; far_blocks > 0 caps its CUDA blocks of far_block_dim threads, so that kernels of another
+        stream find room beside it),
         then join() (the caller's stream join), then the near launch over near's listed bricks (capacity: the
         list's length)."""
         src, dst = self._buffers
@@ -206,8 +208,9 @@ class Fluid:
             far, near_kernel = (lbm.stream_collide_kernel(self.wall_axis, self.has_force_field, self.linear_forcing,
                                                           reduce_sums=reduce, region=region)
                                 for region in ("far", "near"))
-            wp.launch(far, dim=self.launch_dim, device=self.device, block_dim=self.block_dim,
-                      inputs=[*inputs, near], max_blocks=far_blocks)
+            far_dim = math.gcd(far_block_dim, int(np.prod(self.shape))) if self.linear_forcing else far_block_dim
+            wp.launch(far, dim=self.launch_dim, device=self.device, block_dim=far_dim, inputs=[*inputs, near],
+                      max_blocks=far_blocks)
             if join is not None:
                 join()
             lanes = BRICK_NODES if wp.get_device(self.device).is_cuda else 1

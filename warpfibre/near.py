@@ -16,7 +16,9 @@ sphere state) is made before the next step. On the CPU the same split runs in or
 it with the single launch.
 
 The far launch is capped at far_blocks CUDA blocks (a grid-stride loop): with all its blocks resident at once, the
-IB kernels that become ready during it find free slots instead of queueing behind the rest of its grid.
+IB kernels that become ready during it find free slots instead of queueing behind the rest of its grid. The gain is
+bounded: the IB kernels are latency-bound, and beside a launch that saturates the memory system their loads wait
+longer, so the IB chain stretches (docs/PERFORMANCE.md).
 """
 
 from __future__ import annotations
@@ -29,8 +31,11 @@ wp = init_warp()
 
 from .kernels.near import BRICK_X, BRICK_Y, BRICK_Z, NearSet, begin_near_set, mark_near_bricks  # noqa: E402
 
-#: far-launch blocks per streaming multiprocessor (a tuning knob: docs/PERFORMANCE.md)
-FAR_BLOCKS_PER_SM = 2
+#: the far launch's shape: blocks of FAR_BLOCK_THREADS threads, FAR_BLOCKS_PER_SM per streaming multiprocessor
+#: (measured on an H100, docs/PERFORMANCE.md: 768 threads per SM leave the IB kernels room and the far launch most of
+#: the bandwidth; 256 x 2 or the uncapped grid made the split step slower than the serial one, 128 x 6 faster)
+FAR_BLOCK_THREADS = 128
+FAR_BLOCKS_PER_SM = 6
 #: Simulation(overlap=None) splits the step only if the longest brick list holds at most this share of the nodes
 AUTO_MAX_SHARE = 0.5
 
@@ -102,7 +107,7 @@ class NearRegion:
             couple()
             self.mark(following)
         fluid.step(near=current, capacity=self.capacity, join=lambda: main.wait_stream(self.stream),
-                   far_blocks=self.far_blocks)
+                   far_blocks=self.far_blocks, far_block_dim=FAR_BLOCK_THREADS)
 
     def near_nodes_share(self) -> float:
         """The share of the batch's nodes in the current list's bricks (a host copy)."""
