@@ -2,7 +2,8 @@
 # The measurements behind docs/PERFORMANCE.md and docs/VALIDATION.md, in one go on a GPU machine.
 # Usage (Warp and this package on PYTHONPATH, results under $OUT):  bash docs/measure-gpu.sh [what ...]
 # what: bench (lbm, spheres, fibres, turbulence, batch of 4 and of the study's 5), fibrekernel (the fibre kernel
-# alone), ibkernels (each IB launch and the marker-kernel probes, docs/time_ib_kernels.py), sphere, doublet,
+# alone), ibkernels (each IB launch and the marker-kernel probes, docs/time_ib_kernels.py), split (the split step's
+# far-launch shapes against the serial step, free spheres and one fibre, docs/time_split_step.py), sphere, doublet,
 # contacts, turbulence, stability (validate), study (the stiffness study, docs/STUDY.md); default: all.
 # Run it from outside the repository root (the source tree's warpfibre/ has no kernels/ inside: the wheel does),
 # e.g. cd /root && bash $REPO/docs/measure-gpu.sh. The IB tile kernels have a GPU test: carry a pytest wheel and run
@@ -11,7 +12,7 @@ set -u
 out=${OUT:-runs/gpu}
 mkdir -p "$out"
 py() { python3 -m warpfibre "$@"; }
-what=${*:-bench fibrekernel ibkernels sphere doublet contacts turbulence stability study}
+what=${*:-bench fibrekernel ibkernels split sphere doublet contacts turbulence stability study}
 here=$(cd "$(dirname "$0")" && pwd)
 nvidia-smi --query-gpu=name,memory.total,clocks.max.memory --format=csv > "$out/gpu.txt" 2>&1
 for w in $what; do
@@ -27,6 +28,9 @@ for w in $what; do
       python3 "$here/time_fibre_kernel.py" cuda:0 2>&1 | tee "$out/fibre-kernel.txt" ;;
     ibkernels)
       python3 "$here/time_ib_kernels.py" cuda:0 2>&1 | tee "$out/ib-kernels.txt" ;;
+    split)
+      { python3 "$here/time_split_step.py" cuda:0
+        python3 "$here/time_split_step.py" cuda:0 128 fibres; } 2>&1 | tee "$out/split-step.txt" ;;
     study)
       py study --out "$out/study" 2>&1 | tee "$out/study.txt" ;;
     sphere|doublet|turbulence|contacts|stability)
