@@ -93,4 +93,6 @@ def mark_near_bricks(sphere_position: wp.array(dtype=wp.vec3d), sphere_scene: wp
         g = brick_of(sphere_scene[s], x, y, z, near)
         stamp = near.generation[0]
         if wp.atomic_exch(near.flags, g, stamp) != stamp:
-            near.bricks[wp.atomic_add(near.count, 0, 1)] = g
+            slot = wp.atomic_add(near.count, 0, 1)
+            if slot < near.bricks.shape[0]:  # (NearRegion.capacity bounds the count; never write past it)
+                near.bricks[slot] = g

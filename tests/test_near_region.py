@@ -106,3 +106,17 @@ def test_near_bricks_are_the_bricks_of_the_sphere_boxes(device):
     flags = s.flags.numpy()
     assert set(np.flatnonzero(flags == s.generation.numpy()[0]).tolist()) == expected
     assert s.generation.numpy()[0] == 2 and len(expected) <= near.capacity
+
+
+def test_most_bricks_met_bounds_every_run():
+    """near.most_bricks_met bounds the bricks a wrapped run of box nodes meets, for every start (it sizes the list),
+    and is reached for some start (a bound one too small would overflow the list)."""
+    from warpfibre.near import most_bricks_met
+
+    for brick in (BRICK_X, BRICK_Z):
+        for width in range(9, 24):
+            for nodes in range(width, 44):
+                met = [len({((start + i) % nodes) // brick for i in range(width)}) for start in range(nodes)]
+                assert max(met) <= most_bricks_met(width, brick, nodes), (brick, width, nodes)
+    # the wrapped run the third brick is for: nodes 7 .. 16, 0 of 17 meet bricks 1, 2, 3, 4 (one node) and 0
+    assert len({((7 + i) % 17) // 4 for i in range(11)}) == most_bricks_met(11, 4, 17) == 5

@@ -40,6 +40,13 @@ FAR_BLOCKS_PER_SM = 6
 AUTO_MAX_SHARE = 0.5
 
 
+def most_bricks_met(width: int, brick: int, nodes: int) -> int:
+    """The most bricks of `brick` nodes that a periodic run of `width` nodes meets on an axis of `nodes` nodes:
+    (width - 1) // brick + 2 for a run that does not wrap, one more where it wraps past a partial last brick, and
+    never more than the axis holds (tests/test_near_region.py checks it against every start)."""
+    return min(-(-nodes // brick), (width - 1) // brick + 3)
+
+
 class NearRegion:
     """Two NearSets over the fluid's bricks, the IB stream, and the split step.
 
@@ -55,8 +62,8 @@ class NearRegion:
         bricks = tuple(-(-n // b) for n, b in zip((nx, ny, nz), (BRICK_X, BRICK_Y, BRICK_Z), strict=True))
         total = fluid.batch * int(np.prod(bricks))
         width = spheres.width
-        # a sphere box of `width` nodes meets at most width // brick + 2 bricks per axis (wrapped or not)
-        per_box = np.prod([min(n, width // b + 2) for n, b in zip(bricks, (BRICK_X, BRICK_Y, BRICK_Z), strict=True)])
+        per_box = np.prod([most_bricks_met(width, b, n) for n, b in zip(fluid.shape, (BRICK_X, BRICK_Y, BRICK_Z),
+                                                                         strict=True)])
         #: the longest list: every brick of every box, or every brick of the batch
         self.capacity = int(min(total, spheres.count * per_box))
         #: the share of the batch's nodes the longest list can hold
