@@ -12,12 +12,13 @@ from warpfibre.simulation import Simulation
 
 
 def free_spheres():
-    """Two free spheres whose boxes wrap around the periodic ends (x for one, y for the other), moving fast."""
-    return [scene_from_dict({"domain": {"shape": [24, 20, 20]}, "fluid": {"tau": 0.8},
+    """Two heavy free spheres whose boxes wrap around the periodic ends (x for one, y for the other), moving fast
+    enough to cross several bricks in the run (a list one step stale would miss nodes with IB force)."""
+    return [scene_from_dict({"domain": {"shape": [32, 24, 24]}, "fluid": {"tau": 0.8},
                              "initial": {"kind": "taylor_green", "amplitude": 0.01},
-                             "spheres": {"radius": 3.0, "positions": [[1.2, 9.8, 9.6], [14.1, 18.7, 10.2]],
-                                         "density_ratio": 1.5, "velocity": [0.02, -0.01, 0.004],
-                                         "angular_velocity": [0.0, 0.001, 0.0005]}}, "test")], 30
+                             "spheres": {"radius": 3.0, "positions": [[1.2, 11.8, 9.6], [18.1, 22.7, 12.2]],
+                                         "density_ratio": 10.0, "velocity": [0.06, -0.04, 0.02],
+                                         "angular_velocity": [0.0, 0.001, 0.0005]}}, "test")], 80
 
 
 def fibre_in_shear():
@@ -67,7 +68,7 @@ def test_split_step_equals_the_single_launch(device, case):
         sim.advance(steps)
         runs[overlap] = final_state(sim)
         if overlap:
-            assert 0 < sim.near.near_nodes_share() < 0.6  # a real split: both parts hold nodes
+            assert 0 < sim.near.near_nodes_share() < 0.8  # a real split: both parts hold nodes
             assert sim.fluid.steps_done() == steps  # the near launch counts the step
     exact = device == "cpu" and not sim.fluid.linear_forcing
     for key, value in runs[False].items():
@@ -120,3 +121,19 @@ def test_most_bricks_met_bounds_every_run():
                 assert max(met) <= most_bricks_met(width, brick, nodes), (brick, width, nodes)
     # the wrapped run the third brick is for: nodes 7 .. 16, 0 of 17 meet bricks 1, 2, 3, 4 (one node) and 0
     assert len({((7 + i) % 17) // 4 for i in range(11)}) == most_bricks_met(11, 4, 17) == 5
+
+
+def test_split_step_replayed_from_a_graph_equals_the_eager_run():
+    """Captured (Warp's CPU graphs here, CUDA graphs on a GPU): a graph bakes the brick lists its steps read, chosen
+    by the buffer phase; replays mixed with eager steps (odd chunks) give the eager single-launch run bit for bit, so
+    no step reads a list its predecessor did not make. (On the CPU, so that the comparison is exact.)"""
+    scenes, _ = free_spheres()
+    eager = Simulation(scenes, "cpu", overlap=False)
+    captured = Simulation(scenes, "cpu", overlap=True, capture=True)
+    for sim in (eager, captured):
+        for chunk in (3, 30, 5, 42):  # eager lead-in steps, replays, eager remainders
+            sim.advance(chunk)
+    assert captured._graphs
+    a, b = final_state(eager), final_state(captured)
+    for key, value in a.items():
+        assert np.array_equal(b[key], value), key
