@@ -137,3 +137,13 @@ def test_split_step_replayed_from_a_graph_equals_the_eager_run():
     a, b = final_state(eager), final_state(captured)
     for key, value in a.items():
         assert np.array_equal(b[key], value), key
+
+
+def test_the_automatic_choice_splits_only_free_spheres_on_a_gpu():
+    """Simulation(overlap=None): serial on the CPU (the split only adds launches there) and for fibre scenes (not
+    measured on a GPU yet); overlap=True forces the split anywhere."""
+    scenes, _ = free_spheres()
+    assert Simulation(scenes, "cpu").near is None
+    assert Simulation(scenes, "cpu", overlap=True).near is not None
+    fibre, _ = fibre_in_shear()
+    assert Simulation(fibre, "cpu").near is None and Simulation(fibre, "cpu", overlap=True).near is not None

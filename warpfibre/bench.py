@@ -179,10 +179,10 @@ def bench_spheres(device: str, size: int, count: int, radius: float, seconds: fl
     bare_step, _ = time_fluid_steps(bare, device, seconds, captured=is_cuda)
     steps = max(4, int(seconds / max(bare_step, 1e-6)))
     best = best_step_time(sim, device, steps)
-    serial = None
-    if sim.near is not None:  # the same scene with the IB work before the whole fluid step, for comparison
-        serial = best_step_time(Simulation(scene_from_dict(data, "bench"), device, capture=is_cuda, overlap=False),
-                                device, steps)
+    other = None  # on a GPU the same scene with the other choice of split (warpfibre.near), for comparison
+    if is_cuda:
+        other = best_step_time(Simulation(scene_from_dict(data, "bench"), device, capture=is_cuda,
+                                          overlap=sim.near is None), device, steps)
     spheres = sim.spheres
     stages = {}
 
@@ -203,9 +203,9 @@ def bench_spheres(device: str, size: int, count: int, radius: float, seconds: fl
     say(f"  bare LBM step (force field) {bare_step * 1e3:.4f} ms, full step {best * 1e3:.4f} ms "
         f"({'captured' if is_cuda else 'eager'}{overlap_label(sim)}): immersed boundary {ib * 1e3:.4f} ms = "
         f"{100 * ib / bare_step:.1f} % of the LBM step")
-    if serial is not None:
-        say(f"  without the overlap: full step {serial * 1e3:.4f} ms, immersed boundary "
-            f"{(serial - bare_step) * 1e3:.4f} ms = {100 * (serial - bare_step) / bare_step:.1f} %")
+    if other is not None:
+        say(f"  {'split' if sim.near is None else 'serial'} step instead: full step {other * 1e3:.4f} ms, immersed "
+            f"boundary {(other - bare_step) * 1e3:.4f} ms = {100 * (other - bare_step) / bare_step:.1f} %")
     for name, ms in stages.items():
         say(f"  {name:<24} {ms:.4f} ms")
     say_profile(profile, say)
@@ -213,7 +213,7 @@ def bench_spheres(device: str, size: int, count: int, radius: float, seconds: fl
             "sphere_count": count, "radius": radius, "markers": spheres.marker_total, "captured": is_cuda,
             "bare_lbm_ms": bare_step * 1e3, "step_ms": best * 1e3, "ib_ms": ib * 1e3,
             "ib_percent_of_lbm": 100 * ib / bare_step, "eager_stages_ms": stages, **overlap_numbers(sim),
-            "serial_step_ms": None if serial is None else serial * 1e3,
+            ("split_step_ms" if sim.near is None else "serial_step_ms"): None if other is None else other * 1e3,
             "kernels": [list(r) for r in profile]}
 
 
@@ -309,6 +309,7 @@ def bench_fibres(device: str, size: int, counts: list[int], spheres: int = 6, ra
     joint solve on the device (captured on CUDA) and on the host (NumPy, eager: one copy each way per step),
     and with [contacts] on the device: its whole step, and the contact stage alone (pair search every few steps,
     repulsion + lubrication every sub-step; captured on CUDA) against the bare LBM step (target <= 5 %)."""
+    from .near import AUTO_MAX_SHARE
     from .scene import SceneError, scene_from_dict
     from .simulation import Simulation
 
@@ -319,8 +320,14 @@ def bench_fibres(device: str, size: int, counts: list[int], spheres: int = 6, ra
     say(f"{size}^3 on {device}: bare LBM step (force field) {bare_step * 1e3:.4f} ms")
     rows = []
     for count in counts:
-        for solver, contacts, overlap in (("device", False, None), ("device", False, False), ("host", False, None),
+        # the device solve with the automatic choice of split step (warpfibre.near), then on a GPU with the other
+        # choice, for comparison
+        for solver, contacts, overlap in (("device", False, None), ("device", False, "other"), ("host", False, None),
                                           ("device", True, None)):
+            if overlap == "other":
+                if not is_cuda:
+                    continue
+                overlap = not rows[-1]["overlap"]
             # parallel straight fibres along x on a square grid across y-z: any count that fits, deterministic
             side = math.ceil(math.sqrt(count))
             pitch = size / side
@@ -337,8 +344,8 @@ def bench_fibres(device: str, size: int, counts: list[int], spheres: int = 6, ra
             except SceneError as error:
                 say(f"  {count} fibres: {error}")
                 break
-            if overlap is False and rows and rows[-1]["fibres"] == count and not rows[-1]["overlap"]:
-                del sim  # the automatic choice did not split this step either: nothing to compare
+            if overlap and sim.near.capacity_share > AUTO_MAX_SHARE:
+                del sim  # the bricks would cover most of the box: nothing to split
                 continue
             sim.advance(4)
             wp.synchronize_device(device)
@@ -353,6 +360,7 @@ def bench_fibres(device: str, size: int, counts: list[int], spheres: int = 6, ra
                    "added_percent_of_lbm": 100 * (per_step - bare_step) / bare_step,
                    "substeps": sim.derived.substeps, **overlap_numbers(sim)}
             label = f"{solver} solve{' + contacts' if contacts else ''}{', serial' if overlap is False else ''}"
+            label += ", split" if overlap is True else ""
             if contacts:
                 ms, ran = time_contact_stage(sim, device, seconds)
                 row.update({"contact_stage_ms": ms, "contact_percent_of_lbm": 100 * ms / (bare_step * 1e3),
@@ -482,9 +490,9 @@ def bench_batch(device: str, size: int, count: int = 4, radius: float = 6.0, sec
         del sim
     batch = Simulation(scenes, device)
     batched = per_step(batch)
-    serial = None
-    if batch.near is not None:  # the batch with the IB work before the whole fluid step, for comparison
-        serial = per_step(Simulation(scenes, device, overlap=False))
+    other = None  # on a GPU the batch with the other choice of split step (warpfibre.near), for comparison
+    if batch.capture:
+        other = per_step(Simulation(scenes, device, overlap=batch.near is None))
     profile = kernel_profile(batch.step, device)
     batch.all_diagnostics()
     start = time.perf_counter()
@@ -494,8 +502,9 @@ def bench_batch(device: str, size: int, count: int = 4, radius: float = 6.0, sec
     sequential = sum(solo)
     rows = {"one_after_the_other": {"ms_per_step_of_all": sequential * 1e3, "mlups": count * nodes / sequential / 1e6},
             "batched": {"ms_per_step_of_all": batched * 1e3, "mlups": count * nodes / batched / 1e6}}
-    if serial is not None:
-        rows["batched_without_overlap"] = {"ms_per_step_of_all": serial * 1e3, "mlups": count * nodes / serial / 1e6}
+    if other is not None:
+        rows["batched_split" if batch.near is None else "batched_serial"] = {
+            "ms_per_step_of_all": other * 1e3, "mlups": count * nodes / other / 1e6}
     for row in rows.values():
         row["percent_of_roofline"] = 100 * row["mlups"] / roofline
     say(f"device {device} ({wp.get_device(device).name}): copy bandwidth {bandwidth / 1e9:.1f} GB/s, roofline "

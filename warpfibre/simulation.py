@@ -135,8 +135,9 @@ class Simulation:
         device: Warp device alias ('cpu', 'cuda:0').
         derived: the scenes' derived parameters (one, or a list matching the scenes; computed if None).
         capture: replay steps from a CUDA graph (None: on CUDA devices).
-        overlap: run each step's IB work beside the far part of its fluid step (warpfibre.near; None: on a GPU with
-            the device-side particle update, when the spheres' bricks hold at most near.AUTO_MAX_SHARE of the nodes).
+        overlap: run each step's IB work beside the far part of its fluid step (warpfibre.near; None: on a GPU for
+            free spheres, when their bricks hold at most near.AUTO_MAX_SHARE of the nodes; measured faster there.
+            Scenes with fibres or contacts stay serial until the split is measured for them, docs/PERFORMANCE.md).
 
     Attributes:
         scenes, deriveds: the scenes of the batch and their derived parameters; scene, derived: the first ones.
@@ -190,7 +191,7 @@ class Simulation:
         if self.spheres is not None and self.spheres.count and overlap is not False:
             from .near import AUTO_MAX_SHARE, NearRegion
 
-            if overlap or (wp.get_device(device).is_cuda and not host_sync):
+            if overlap or (wp.get_device(device).is_cuda and self.fibres is None):
                 region = NearRegion(self.fluid, self.spheres)
                 if overlap or region.capacity_share <= AUTO_MAX_SHARE:
                     self.near = region
