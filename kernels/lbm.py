@@ -194,9 +194,11 @@ def stream_collide_kernel(wall_axis: int, has_force_field: bool, linear_forcing:
                 active = not is_near(b, x, y, z, near)
             else:
                 slot, lane = wp.tid()
-                b, x, y, z, active = brick_node(slot, lane, near, nx, ny, nz)
                 if slot == 0 and lane == 0:
                     step_counter[0] = step_counter[0] + 1
+                if slot >= near.count[0]:  # past the list: the whole block (one slot) leaves, reduction and all
+                    return
+                b, x, y, z, active = brick_node(slot, lane, near, nx, ny, nz)
             # a node outside this region adds zeros to the block's forcing sums (every thread of a block reduces)
             drho = float(0.0)
             u = wp.vec3()

@@ -82,8 +82,8 @@ def test_split_step_equals_the_single_launch(device, case):
 
 
 def test_near_bricks_are_the_bricks_of_the_sphere_boxes(device):
-    """The listed bricks are exactly those that meet a sphere box (periodic wrap included), each listed once, and
-    exactly they carry the list's generation."""
+    """The listed bricks are exactly those that meet a sphere box grown by a node (periodic wrap included), each
+    listed once, and exactly they carry the list's generation."""
     scenes, _ = free_spheres()
     sim = Simulation(scenes, device, overlap=True)
     near, sp = sim.near, sim.spheres
@@ -96,9 +96,10 @@ def test_near_bricks_are_the_bricks_of_the_sphere_boxes(device):
     brick = np.array([BRICK_X, BRICK_Y, BRICK_Z])
     nb = -(-shape // brick)
     expected = set()
+    assert (near.half_width, near.width) == (sp.half_width + 1, sp.width + 2)  # the boxes and a node of slack
     for centre in sp.position.numpy():
-        origin = np.floor(centre).astype(int) - sp.half_width
-        axes = [np.unique(((origin[a] + np.arange(sp.width)) % shape[a]) // brick[a]) for a in range(3)]
+        origin = np.floor(centre).astype(int) - near.half_width
+        axes = [np.unique(((origin[a] + np.arange(near.width)) % shape[a]) // brick[a]) for a in range(3)]
         for bx in axes[0]:
             for by in axes[1]:
                 for bz in axes[2]:
@@ -147,3 +148,41 @@ def test_the_automatic_choice_splits_only_free_spheres_on_a_gpu():
     assert Simulation(scenes, "cpu", overlap=True).near is not None
     fibre, _ = fibre_in_shear()
     assert Simulation(fibre, "cpu").near is None and Simulation(fibre, "cpu", overlap=True).near is not None
+
+
+def test_every_node_with_ib_force_lies_in_a_listed_brick():
+    """Directly: after every split step, every node where that step's IB force is non-zero lies in a brick of the
+    list the step read (the other phase's list now), for the fast spheres and for the bent fibre in shear."""
+    for scenes, steps in (free_spheres(), fibre_in_shear()):
+        sim = Simulation(scenes, "cpu", overlap=True)
+        for _ in range(steps):
+            sim.advance(1)
+            read = sim.near.listed(sim.near.sets[1 - sim.fluid.phase])  # the buffers swapped after the last step
+            s = sim.near.sets[0]
+            nx, ny, nz = sim.fluid.shape
+            force = np.abs(sim.fluid.force_field.numpy()).sum(axis=-1)
+            xg, y, z = np.nonzero(force)
+            assert len(xg) > 100
+            b, x = np.divmod(xg, nx)
+            brick = ((b * s.nbx + x // BRICK_X) * s.nby + y // BRICK_Y) * s.nbz + z // BRICK_Z
+            assert read[brick].all()
+
+
+def test_a_stale_list_is_made_before_a_graph_replay():
+    """Sphere positions written between steps (as a checkpoint load writes them) make the list stale; the next
+    advance makes it before it replays a captured graph, whose first step would read it: the captured split run
+    equals the eager serial run bit for bit after the spheres jump by more than two bricks."""
+    scenes, _ = free_spheres()
+    runs = {}
+    for overlap in (False, True):
+        sim = Simulation(scenes, "cpu", overlap=overlap, capture=overlap)
+        sim.advance(4)  # eager warm-up, then a capture and a replay
+        x = sim.spheres.state()["position"].copy()
+        x[:, 0] += 9.0
+        sim.spheres.position.assign(x)
+        sim.invalidate_particle_state()
+        sim.advance(2)  # step 4: a whole cycle, straight to a replay
+        runs[overlap] = final_state(sim)
+    assert not sim.near.stale and sim._graphs
+    for key, value in runs[False].items():
+        assert np.array_equal(runs[True][key], value), key

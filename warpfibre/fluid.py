@@ -209,8 +209,10 @@ class Fluid:
                                                           reduce_sums=reduce, region=region)
                                 for region in ("far", "near"))
             far_dim = math.gcd(far_block_dim, int(np.prod(self.shape))) if self.linear_forcing else far_block_dim
+            # far_blocks counts blocks of far_block_dim threads: smaller blocks (a scene size with few factors of 2)
+            # get proportionally more, so that the far launch keeps its threads
             wp.launch(far, dim=self.launch_dim, device=self.device, block_dim=far_dim, inputs=[*inputs, near],
-                      max_blocks=far_blocks)
+                      max_blocks=far_blocks * (far_block_dim // far_dim))
             if join is not None:
                 join()
             lanes = BRICK_NODES if wp.get_device(self.device).is_cuda else 1

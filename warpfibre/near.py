@@ -61,9 +61,12 @@ class NearRegion:
         nx, ny, nz = fluid.shape
         bricks = tuple(-(-n // b) for n, b in zip((nx, ny, nz), (BRICK_X, BRICK_Y, BRICK_Z), strict=True))
         total = fluid.batch * int(np.prod(bricks))
-        width = spheres.width
-        per_box = np.prod([most_bricks_met(width, b, n) for n, b in zip(fluid.shape, (BRICK_X, BRICK_Y, BRICK_Z),
-                                                                         strict=True)])
+        # the sphere boxes (kernels.ibm.box_half_width) plus a node of slack on every side: the box holds the marker
+        # stencils only just (a float32 marker against the float64 centre's floor), and a node the list missed would
+        # lose its IB force, where the serial step would only sum it less exactly
+        self.half_width, self.width = spheres.half_width + 1, spheres.width + 2
+        per_box = np.prod([most_bricks_met(self.width, b, n)
+                           for n, b in zip(fluid.shape, (BRICK_X, BRICK_Y, BRICK_Z), strict=True)])
         #: the longest list: every brick of every box, or every brick of the batch
         self.capacity = int(min(total, spheres.count * per_box))
         #: the share of the batch's nodes the longest list can hold
@@ -71,7 +74,8 @@ class NearRegion:
         self.sets = []
         for _ in range(2):
             near = NearSet()
-            near.flags = wp.zeros(total, dtype=wp.int32, device=self.device)
+            # -1: no generation (a list never made lists nothing and marks nothing near)
+            near.flags = wp.full(total, -1, dtype=wp.int32, device=self.device)
             near.generation = wp.zeros(1, dtype=wp.int32, device=self.device)
             near.bricks = wp.zeros(self.capacity, dtype=wp.int32, device=self.device)
             near.count = wp.zeros(1, dtype=wp.int32, device=self.device)
@@ -89,8 +93,15 @@ class NearRegion:
         """List the bricks of every sphere box at the spheres' current positions into `near` (two launches)."""
         sp = self.spheres
         wp.launch(begin_near_set, dim=1, device=self.device, inputs=[near])
-        wp.launch(mark_near_bricks, dim=(sp.count, sp.width, sp.width, sp.width), device=self.device,
-                  inputs=[sp.position, sp.sphere_scene, sp.half_width, *self.fluid.shape, near])
+        wp.launch(mark_near_bricks, dim=(sp.count, self.width, self.width, self.width), device=self.device,
+                  inputs=[sp.position, sp.sphere_scene, self.half_width, *self.fluid.shape, near])
+
+    def refresh(self) -> None:
+        """Make the current phase's list now if it is stale (eagerly, before steps or a graph replay: a replayed
+        graph's steps read the list the step before them made)."""
+        if self.stale:
+            self.mark(self.sets[self.fluid.phase])
+            self.stale = False
 
     def near_count(self) -> int:
         """Bricks in the current phase's list (a host copy; for reports and tests)."""
@@ -101,9 +112,7 @@ class NearRegion:
         part (graph-capturable)."""
         fluid = self.fluid
         current, following = self.sets[fluid.phase], self.sets[1 - fluid.phase]
-        if self.stale:
-            self.mark(current)
-            self.stale = False
+        self.refresh()
         if self.stream is None:  # the CPU: one stream, in order
             couple()
             self.mark(following)
@@ -115,6 +124,10 @@ class NearRegion:
             self.mark(following)
         fluid.step(near=current, capacity=self.capacity, join=lambda: main.wait_stream(self.stream),
                    far_blocks=self.far_blocks, far_block_dim=FAR_BLOCK_THREADS)
+
+    def listed(self, near: NearSet) -> np.ndarray:
+        """(B * nbx * nby * nbz,) bool: the bricks `near` lists now (host copies; for tests)."""
+        return near.flags.numpy() == near.generation.numpy()[0]
 
     def near_nodes_share(self) -> float:
         """The share of the batch's nodes in the current list's bricks (a host copy)."""

@@ -321,6 +321,8 @@ class Simulation:
             return
         fluid = self.fluid
         fluid.host_step = self.step_index  # which steps reduce follows the step index (checkpoints, replays)
+        if self.near is not None:
+            self.near.refresh()  # a list made stale between steps, before a graph replay could read it
         if not self.capture:
             for _ in range(steps):
                 self.step()
