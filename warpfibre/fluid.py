@@ -34,7 +34,8 @@ class Fluid:
         shape: (nx, ny, nz) nodes of one scene.
         device: Warp device alias.
         force_field: allocate and read a per-node force field (immersed boundaries, tests).
-        block_dim: CUDA threads per block of the stream-collide launch (a tuning knob for the benchmark).
+        block_dim: CUDA threads per block of the stream-collide launch (a tuning knob for the benchmark; the split
+            step's far launch takes warpfibre.near.FAR_BLOCK_THREADS instead).
     """
 
     def __init__(self, parameters: list[FluidParameters] | FluidParameters, shape: tuple[int, int, int], device: str,
