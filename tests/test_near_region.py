@@ -140,9 +140,10 @@ def test_split_step_replayed_from_a_graph_equals_the_eager_run():
         assert np.array_equal(b[key], value), key
 
 
-def test_the_automatic_choice_splits_only_free_spheres_on_a_gpu():
-    """Simulation(overlap=None): serial on the CPU (the split only adds launches there) and for fibre scenes (not
-    measured on a GPU yet); overlap=True forces the split anywhere."""
+def test_the_automatic_choice_is_serial_on_the_cpu_and_overlap_true_forces_the_split():
+    """Simulation(overlap=None) is serial on the CPU (the split only adds launches there), for free spheres and for a
+    fibre scene alike; overlap=True forces the split. (The GPU side of the choice, free spheres only, is
+    Simulation.__init__'s rule and is not testable here.)"""
     scenes, _ = free_spheres()
     assert Simulation(scenes, "cpu").near is None
     assert Simulation(scenes, "cpu", overlap=True).near is not None

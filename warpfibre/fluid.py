@@ -96,6 +96,8 @@ class Fluid:
         self._stream_collide_plain = (lbm.stream_collide_kernel(self.wall_axis, force_field, True, reduce_sums=False)
                                       if self.linear_forcing and self.update_every > 1 else self._stream_collide)
         self._no_near = NearSet()  # the "all" launches read no near set
+        self._split_kernels: dict[bool, tuple] = {}  # the split step's (far, near) kernels by reduce_sums, when used
+        self._lanes = BRICK_NODES if wp.get_device(device).is_cuda else 1  # the near launch's block (CPU: 1 wide)
         self._moments = lbm.moments_kernel(self.wall_axis, force_field)
         self._init = lbm.equilibrium_init_kernel(force_field)
         self.launch_dim = (self.batch, nx, ny, nz)
@@ -192,9 +194,8 @@ class Fluid:
 
         near (warpfibre.near.NearRegion): split the step into the far launch (every node outside near's bricks, no
         force field; far_blocks > 0 caps its CUDA blocks of far_block_dim threads, so that kernels of another
-        stream find room beside it),
-        then join() (the caller's stream join), then the near launch over near's listed bricks (capacity: the
-        list's length)."""
+        stream find room beside it), then join() (the caller's stream join), then the near launch over near's listed
+        bricks (capacity: the list's length)."""
         src, dst = self._buffers
         update = self.updates_forcing
         reduce = update or not self.linear_forcing
@@ -206,9 +207,11 @@ class Fluid:
             wp.launch(kernel, dim=self.launch_dim, device=self.device, block_dim=self.block_dim,
                       inputs=[*inputs, self._no_near])
         else:
-            far, near_kernel = (lbm.stream_collide_kernel(self.wall_axis, self.has_force_field, self.linear_forcing,
-                                                          reduce_sums=reduce, region=region)
-                                for region in ("far", "near"))
+            if reduce not in self._split_kernels:
+                self._split_kernels[reduce] = tuple(
+                    lbm.stream_collide_kernel(self.wall_axis, self.has_force_field, self.linear_forcing,
+                                              reduce_sums=reduce, region=region) for region in ("far", "near"))
+            far, near_kernel = self._split_kernels[reduce]
             far_dim = math.gcd(far_block_dim, int(np.prod(self.shape))) if self.linear_forcing else far_block_dim
             # far_blocks counts blocks of far_block_dim threads: smaller blocks (a scene size with few factors of 2)
             # get proportionally more, so that the far launch keeps its threads
@@ -216,8 +219,7 @@ class Fluid:
                       max_blocks=far_blocks * (far_block_dim // far_dim))
             if join is not None:
                 join()
-            lanes = BRICK_NODES if wp.get_device(self.device).is_cuda else 1
-            wp.launch(near_kernel, dim=(capacity, BRICK_NODES), device=self.device, block_dim=lanes,
+            wp.launch(near_kernel, dim=(capacity, BRICK_NODES), device=self.device, block_dim=self._lanes,
                       inputs=[*inputs, near])
         self._buffers.reverse()
         self.host_step += 1
