@@ -81,6 +81,25 @@ def test_split_step_equals_the_single_launch(device, case):
     assert np.abs(runs[True]["position"] - start).max() > 0.02  # the spheres moved (their boxes with them)
 
 
+def test_a_far_launch_of_two_blocks_sums_the_forcing_over_many_grid_stride_passes(device):
+    """With the far launch capped at two CUDA blocks, each thread walks the far nodes in many grid-stride passes and
+    its block adds its share of the linear-forcing sums in tile reductions pass after pass: the forced batch ends as
+    the single launch does (GPU only: the CPU runs the far part without blocks)."""
+    if not device.startswith("cuda"):
+        pytest.skip("the far launch's block cap exists only on a GPU")
+    scenes, steps = fibres_in_turbulence()
+    runs = {}
+    for overlap in (False, True):
+        sim = Simulation(scenes, device, overlap=overlap)
+        if overlap:
+            sim.near.far_blocks = 2
+        sim.advance(steps)
+        runs[overlap] = final_state(sim)
+    for key, value in runs[False].items():
+        scale = max(float(np.abs(value).max()), 1e-30)
+        assert np.abs(runs[True][key] - value).max() <= 2e-5 * scale, key
+
+
 def test_near_bricks_are_the_bricks_of_the_sphere_boxes(device):
     """The listed bricks are exactly those that meet a sphere box grown by a node (periodic wrap included), each
     listed once, and exactly they carry the list's generation."""
@@ -142,8 +161,9 @@ def test_split_step_replayed_from_a_graph_equals_the_eager_run():
 
 def test_the_automatic_choice_is_serial_on_the_cpu_and_overlap_true_forces_the_split():
     """Simulation(overlap=None) is serial on the CPU (the split only adds launches there), for free spheres and for a
-    fibre scene alike; overlap=True forces the split. (The GPU side of the choice, free spheres only, is
-    Simulation.__init__'s rule and is not testable here.)"""
+    fibre scene alike; overlap=True forces the split. (The GPU side of the choice, split unless the bricks cover more
+    than near.AUTO_MAX_SHARE of the nodes or the joint solve is on the host, is Simulation.__init__'s rule and is not
+    testable here.)"""
     scenes, _ = free_spheres()
     assert Simulation(scenes, "cpu").near is None
     assert Simulation(scenes, "cpu", overlap=True).near is not None

@@ -135,10 +135,9 @@ class Simulation:
         device: Warp device alias ('cpu', 'cuda:0').
         derived: the scenes' derived parameters (one, or a list matching the scenes; computed if None).
         capture: replay steps from a CUDA graph (None: on CUDA devices).
-        overlap: run each step's IB work beside the far part of its fluid step (warpfibre.near; None: on a GPU for
-            free spheres without forced turbulence, when their bricks hold at most near.AUTO_MAX_SHARE of the nodes;
-            measured faster there. Other scenes stay serial until the split is measured for them,
-            docs/PERFORMANCE.md).
+        overlap: run each step's IB work beside the far part of its fluid step (warpfibre.near; None: on a GPU,
+            when the bricks hold at most near.AUTO_MAX_SHARE of the nodes and the particle step stays on the device;
+            measured faster there for free spheres, one fibre and the study's batch, docs/PERFORMANCE.md).
 
     Attributes:
         scenes, deriveds: the scenes of the batch and their derived parameters; scene, derived: the first ones.
@@ -192,9 +191,8 @@ class Simulation:
         if self.spheres is not None and self.spheres.count and overlap is not False:
             from .near import AUTO_MAX_SHARE, NearRegion
 
-            # (forced turbulence: the far launch's forcing sums in a capped grid-stride launch have run on a GPU only
-            # in test grids of one pass, so it splits only on request)
-            if overlap or (wp.get_device(device).is_cuda and self.fibres is None and not self.fluid.linear_forcing):
+            # (the host joint solve copies to the host and back inside the IB work: that stays on one stream)
+            if overlap or (wp.get_device(device).is_cuda and not host_sync):
                 region = NearRegion(self.fluid, self.spheres)
                 if overlap or region.capacity_share <= AUTO_MAX_SHARE:
                     self.near = region
