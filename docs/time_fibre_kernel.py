@@ -1,6 +1,6 @@
 """Time the fibre kernels alone (6-sphere fibres, 3 sub-steps, projection on), without fluid: the one-block
 particle kernel (DeviceFibres.advance_step, the default up to fibre_device.BLOCK_SPHERES spheres) with its sub-steps
-in its on-chip pool ("staged", where the set fits) and in global memory ("one-block"), and the
+in its on-chip pool ("staged", the default where the set fits) and in global memory ("one-block"), and the
 thread-per-fibre kernel (DeviceFibres.advance).
 
 Usage: python3 docs/time_fibre_kernel.py [device]   (default cpu; e.g. cuda:0)
@@ -21,7 +21,6 @@ wp = init_warp()
 
 import warpfibre.fibre_device as fd  # noqa: E402
 from warpfibre.fibres import build_fibres, straight_chain  # noqa: E402
-from warpfibre.kernels import particle_block as kpb  # noqa: E402
 
 _launch = wp.launch
 _recorded = []
@@ -59,8 +58,8 @@ def main(device: str) -> None:
     cuda = wp.get_device(device).is_cuda
     for joint_type, count, kernel in [(t, c, k) for t in ("bending", "flexible", "stiff") for c in (1, 100)
                                       for k in ("staged", "one-block", "per-fibre")]:
-        dev, args = setup(count, 6, joint_type, device, staged=kernel == "staged")
-        if kernel == "staged" and kpb.staged_bytes(6 * count, 5 * count, False, dev.ball, dev.weld) > kpb.POOL_BYTES:
+        dev, args = setup(count, 6, joint_type, device, staged={"staged": None, "one-block": False}.get(kernel))
+        if kernel == "staged" and not dev.stages(False):
             continue  # (the set does not fit the pool)
         _recorded.clear()
         (dev.advance if kernel == "per-fibre" else dev.advance_step)(*args, substeps=3)

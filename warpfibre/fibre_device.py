@@ -26,9 +26,6 @@ from .kernels import rigid
 BLOCK_SPHERES = 2048
 #: Threads of that block on a GPU (at most; fewer for small sets): the float64 solver needs ~200 registers.
 BLOCK_THREADS = 256
-#: Whether that block stages its sub-steps in its on-chip pool by default where the set fits, by device kind. On
-#: the CPU it changes no number (the tests run it there); on a GPU it is off until measured (docs/PERFORMANCE.md).
-STAGED_BY_DEFAULT = {"cpu": True, "cuda": False}
 
 
 class DeviceFibres:
@@ -40,8 +37,7 @@ class DeviceFibres:
         device: Warp device.
         single_block: run the particle step as one block (advance_step); None: when sphere_count <= BLOCK_SPHERES.
         staged: run that block's sub-steps on copies in its on-chip pool (kernels.particle_block, staged); None:
-            when the set fits the pool (a few dozen spheres: kernels.particle_block.staged_bytes <= POOL_BYTES) and
-            STAGED_BY_DEFAULT says so for the device.
+            when the set fits the pool (a few dozen spheres: kernels.particle_block.staged_bytes <= POOL_BYTES).
     """
 
     def __init__(self, fibres: FibreSet, sphere_count: int, device: str, single_block: bool | None = None,
@@ -220,9 +216,7 @@ class DeviceFibres:
             raise ValueError(f"staged = True: {self.sphere_count} spheres and {self.joint_count} joints need "
                              f"{kpb.staged_bytes(self.sphere_count, self.joint_count, contacts, self.ball, self.weld)}"
                              f" bytes of the particle block's pool, which holds {kpb.POOL_BYTES}")
-        if self.staged is None:
-            return fits and STAGED_BY_DEFAULT["cuda" if wp.get_device(self.device).is_cuda else "cpu"]
-        return bool(self.staged)
+        return fits if self.staged is None else bool(self.staged)
 
     def step_result(self) -> StepResult:
         """The last step's joint forces and torques as (F, K, 3) arrays like the host solver's (one read-back)."""
