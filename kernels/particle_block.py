@@ -85,7 +85,7 @@ def block_pool() -> wp.uint64: ...
 
 def staged_bytes(spheres: int, joints: int, contacts: bool, ball: bool, weld: bool) -> int:
     """Bytes of the pool that particle_block_kernel(staged=True) lays out for a set of `spheres` spheres and `joints`
-    joints (the regions the kernel lays out, in its order): per sphere position, velocity, angular velocity, load force
+    joints (the same order as the kernel's carve calls): per sphere position, velocity, angular velocity, load force
     and torque (vec3d), orientation (quatd), mass (float64), the inverse-mass blocks (3 mat33d), with contacts the
     repulsion and contact force (vec3d) and the lubrication-partner count (int32, padded to 8 bytes); per joint the
     joint force (vec6d) and the two rods (vec3d), ball joints their pivot and coupling blocks (mat33d) and right-hand
@@ -97,43 +97,12 @@ def staged_bytes(spheres: int, joints: int, contacts: bool, ball: bool, weld: bo
     return spheres * per_sphere + joints * per_joint + lubricated
 
 
-# Regions of the pool, one per array: (the array of `count` items at `at`, the next region's start). Every item is a
-# whole number of float64s, so the regions stay 8-byte aligned; the int32 region rounds up to 8 bytes.
-
-
 @wp.func
-def vec3d_region(at: wp.uint64, count: int):
-    return wp.array(ptr=at, shape=(count,), dtype=wp.vec3d), at + wp.uint64(24 * count)
-
-
-@wp.func
-def quatd_region(at: wp.uint64, count: int):
-    return wp.array(ptr=at, shape=(count,), dtype=wp.quatd), at + wp.uint64(32 * count)
-
-
-@wp.func
-def float64_region(at: wp.uint64, count: int):
-    return wp.array(ptr=at, shape=(count,), dtype=wp.float64), at + wp.uint64(8 * count)
-
-
-@wp.func
-def mat33d_region(at: wp.uint64, count: int):
-    return wp.array(ptr=at, shape=(count,), dtype=wp.mat33d), at + wp.uint64(72 * count)
-
-
-@wp.func
-def vec6d_region(at: wp.uint64, count: int):
-    return wp.array(ptr=at, shape=(count,), dtype=vec6d), at + wp.uint64(48 * count)
-
-
-@wp.func
-def mat66d_region(at: wp.uint64, count: int):
-    return wp.array(ptr=at, shape=(count,), dtype=mat66d), at + wp.uint64(288 * count)
-
-
-@wp.func
-def int32_region(at: wp.uint64, count: int):
-    return wp.array(ptr=at, shape=(count,), dtype=wp.int32), at + wp.uint64(8 * ((4 * count + 7) / 8))
+def carve(at: wp.uint64, count: int, item_bytes: int):
+    """The next region of the pool: (its start, the start after its count items of item_bytes, 8-byte aligned)."""
+    size = count * item_bytes
+    size = ((size + 7) / 8) * 8
+    return at, at + wp.uint64(size)
 
 
 @wp.struct
@@ -520,57 +489,65 @@ def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = Tr
         scratch = scratch_global
         joint_force = joint_force_global
         if wp.static(staged):
-            # the pool's regions in staged_bytes' order (a struct field takes a region through a variable: Warp
-            # assigns a tuple only to plain names); the scratch needs no copy (each sub-step writes it before it
+            # carve the pool in staged_bytes' order; the scratch needs no copy (each sub-step writes it before it
             # reads it), nor the joint forces (zeroed below)
             stored = max(joints, 1)
-            position, at = vec3d_region(block_pool(), spheres)
-            velocity, at = vec3d_region(at, spheres)
-            angular_velocity, at = vec3d_region(at, spheres)
-            load_force, at = vec3d_region(at, spheres)
-            load_torque, at = vec3d_region(at, spheres)
-            orientation, at = quatd_region(at, spheres)
-            mass, at = float64_region(at, spheres)
+            at = block_pool()
+            at, after = carve(at, spheres, 24)
+            position = wp.array(ptr=at, shape=(spheres,), dtype=wp.vec3d)
+            at, after = carve(after, spheres, 24)
+            velocity = wp.array(ptr=at, shape=(spheres,), dtype=wp.vec3d)
+            at, after = carve(after, spheres, 24)
+            angular_velocity = wp.array(ptr=at, shape=(spheres,), dtype=wp.vec3d)
+            at, after = carve(after, spheres, 24)
+            load_force = wp.array(ptr=at, shape=(spheres,), dtype=wp.vec3d)
+            at, after = carve(after, spheres, 24)
+            load_torque = wp.array(ptr=at, shape=(spheres,), dtype=wp.vec3d)
+            at, after = carve(after, spheres, 32)
+            orientation = wp.array(ptr=at, shape=(spheres,), dtype=wp.quatd)
+            at, after = carve(after, spheres, 8)
+            mass = wp.array(ptr=at, shape=(spheres,), dtype=wp.float64)
             w = InverseMass()
-            w_lin, at = mat33d_region(at, spheres)
-            w.lin = w_lin
-            w_mix, at = mat33d_region(at, spheres)
-            w.mix = w_mix
-            w_rot, at = mat33d_region(at, spheres)
-            w.rot = w_rot
-            joint_force, at = vec6d_region(at, stored)
+            at, after = carve(after, spheres, 72)
+            w.lin = wp.array(ptr=at, shape=(spheres,), dtype=wp.mat33d)
+            at, after = carve(after, spheres, 72)
+            w.mix = wp.array(ptr=at, shape=(spheres,), dtype=wp.mat33d)
+            at, after = carve(after, spheres, 72)
+            w.rot = wp.array(ptr=at, shape=(spheres,), dtype=wp.mat33d)
+            at, after = carve(after, stored, 48)
+            joint_force = wp.array(ptr=at, shape=(stored,), dtype=vec6d)
             scratch = JointScratch()
-            scratch_rod_plus, at = vec3d_region(at, stored)
-            scratch.rod_plus = scratch_rod_plus
-            scratch_rod_minus, at = vec3d_region(at, stored)
-            scratch.rod_minus = scratch_rod_minus
-            scratch.ball_pivot = scratch_global.ball_pivot  # (a kind not compiled keeps its unread global array)
+            at, after = carve(after, stored, 24)
+            scratch.rod_plus = wp.array(ptr=at, shape=(stored,), dtype=wp.vec3d)
+            at, after = carve(after, stored, 24)
+            scratch.rod_minus = wp.array(ptr=at, shape=(stored,), dtype=wp.vec3d)
+            scratch.ball_pivot = scratch_global.ball_pivot
             scratch.ball_upper = scratch_global.ball_upper
             scratch.ball_rhs = scratch_global.ball_rhs
             scratch.weld_pivot = scratch_global.weld_pivot
             scratch.weld_upper = scratch_global.weld_upper
             scratch.weld_rhs = scratch_global.weld_rhs
             if wp.static(ball):
-                scratch_ball_pivot, at = mat33d_region(at, stored)
-                scratch.ball_pivot = scratch_ball_pivot
-                scratch_ball_upper, at = mat33d_region(at, stored)
-                scratch.ball_upper = scratch_ball_upper
-                scratch_ball_rhs, at = vec3d_region(at, stored)
-                scratch.ball_rhs = scratch_ball_rhs
+                at, after = carve(after, stored, 72)
+                scratch.ball_pivot = wp.array(ptr=at, shape=(stored,), dtype=wp.mat33d)
+                at, after = carve(after, stored, 72)
+                scratch.ball_upper = wp.array(ptr=at, shape=(stored,), dtype=wp.mat33d)
+                at, after = carve(after, stored, 24)
+                scratch.ball_rhs = wp.array(ptr=at, shape=(stored,), dtype=wp.vec3d)
             if wp.static(weld):
-                scratch_weld_pivot, at = mat66d_region(at, stored)
-                scratch.weld_pivot = scratch_weld_pivot
-                scratch_weld_upper, at = mat66d_region(at, stored)
-                scratch.weld_upper = scratch_weld_upper
-                scratch_weld_rhs, at = vec6d_region(at, stored)
-                scratch.weld_rhs = scratch_weld_rhs
+                at, after = carve(after, stored, 288)
+                scratch.weld_pivot = wp.array(ptr=at, shape=(stored,), dtype=mat66d)
+                at, after = carve(after, stored, 288)
+                scratch.weld_upper = wp.array(ptr=at, shape=(stored,), dtype=mat66d)
+                at, after = carve(after, stored, 48)
+                scratch.weld_rhs = wp.array(ptr=at, shape=(stored,), dtype=vec6d)
             if wp.static(contacts):
-                contact_repulsion, at = vec3d_region(at, spheres)
-                contact.repulsion = contact_repulsion
-                contact_force, at = vec3d_region(at, spheres)
-                contact.force = contact_force
-                contact_partners_lubricated, at = int32_region(at, spheres)
-                contact.partners_lubricated = contact_partners_lubricated
+                at, after = carve(after, spheres, 24)
+                contact.repulsion = wp.array(ptr=at, shape=(spheres,), dtype=wp.vec3d)
+                at, after = carve(after, spheres, 24)
+                contact.force = wp.array(ptr=at, shape=(spheres,), dtype=wp.vec3d)
+                at, after = carve(after, spheres, 4)
+                contact.partners_lubricated = wp.array(ptr=at, shape=(spheres,), dtype=wp.int32)
             for s in range(lane, spheres, threads):
                 position[s] = position_global[s]
                 velocity[s] = velocity_global[s]
