@@ -1,6 +1,5 @@
 """Time the fibre kernels alone (6-sphere fibres, 3 sub-steps, projection on), without fluid: the one-block
-particle kernel (DeviceFibres.advance_step, the default up to fibre_device.BLOCK_SPHERES spheres) with its sub-steps
-in its on-chip pool ("staged", the default where the set fits) and in global memory ("one-block"), and the
+particle kernel (DeviceFibres.advance_step, the default up to fibre_device.BLOCK_SPHERES spheres) and the
 thread-per-fibre kernel (DeviceFibres.advance).
 
 Usage: python3 docs/time_fibre_kernel.py [device]   (default cpu; e.g. cuda:0)
@@ -35,7 +34,7 @@ def _recording_launch(*args, **kwargs):
 fd.wp.launch = _recording_launch
 
 
-def setup(count: int, spheres: int, joint_type: str, device: str, staged: bool | None = None):
+def setup(count: int, spheres: int, joint_type: str, device: str):
     rng = np.random.default_rng(1)
     chains = [straight_chain(rng.uniform(0, 50, 3), rng.normal(size=3), spheres, 7.2, bend_angle=0.2)
               for _ in range(count)]
@@ -51,18 +50,16 @@ def setup(count: int, spheres: int, joint_type: str, device: str, staged: bool |
             vec(rng.normal(0, 50.0, (s, 3))), vec(np.concatenate([c for c, _ in chains])),
             vec(rng.normal(0, 1e-3, (s, 3))), vec(rng.normal(0, 1e-4, (s, 3))),
             wp.array(np.tile([0.0, 0, 0, 1], (s, 1)), dtype=wp.quatd, device=device)]
-    return fd.DeviceFibres(fibres, s, device, staged=staged), args
+    return fd.DeviceFibres(fibres, s, device), args
 
 
 def main(device: str) -> None:
     cuda = wp.get_device(device).is_cuda
     for joint_type, count, kernel in [(t, c, k) for t in ("bending", "flexible", "stiff") for c in (1, 100)
-                                      for k in ("staged", "one-block", "per-fibre")]:
-        dev, args = setup(count, 6, joint_type, device, staged={"staged": None, "one-block": False}.get(kernel))
-        if kernel == "staged" and not dev.stages(False):
-            continue  # (the set does not fit the pool)
+                                      for k in ("one-block", "per-fibre")]:
+        dev, args = setup(count, 6, joint_type, device)
         _recorded.clear()
-        (dev.advance if kernel == "per-fibre" else dev.advance_step)(*args, substeps=3)
+        (dev.advance_step if kernel == "one-block" else dev.advance)(*args, substeps=3)
         cmd = _recorded[0]
         wp.synchronize_device(device)
         per_replay, replays = 1, (2000 if count == 1 else 100)

@@ -67,44 +67,6 @@ def block_sync():
     ...
 
 
-#: Bytes of the block's on-chip pool (CUDA shared memory; a static buffer on the CPU, where a launch is one thread):
-#: under the 48 KiB a block may declare statically.
-POOL_BYTES = 45056
-
-
-@wp.func_native("""
-#if defined(__CUDA_ARCH__)
-    __shared__ __align__(16) double particle_block_pool[5632];
-#else
-    static double particle_block_pool[5632];
-#endif
-    return (uint64_t)(&particle_block_pool[0]);
-""")
-def block_pool() -> wp.uint64: ...
-
-
-def staged_bytes(spheres: int, joints: int, contacts: bool, ball: bool, weld: bool) -> int:
-    """Bytes of the pool that particle_block_kernel(staged=True) lays out for a set of `spheres` spheres and `joints`
-    joints (the same order as the kernel's carve calls): per sphere position, velocity, angular velocity, load force
-    and torque (vec3d), orientation (quatd), mass (float64), the inverse-mass blocks (3 mat33d), with contacts the
-    repulsion and contact force (vec3d) and the lubrication-partner count (int32, padded to 8 bytes); per joint the
-    joint force (vec6d) and the two rods (vec3d), ball joints their pivot and coupling blocks (mat33d) and right-hand
-    side (vec3d), welds theirs (mat66d, vec6d)."""
-    joints = max(joints, 1)
-    per_sphere = 5 * 24 + 32 + 8 + 3 * 72 + (2 * 24 if contacts else 0)
-    per_joint = 48 + 2 * 24 + (2 * 72 + 24 if ball else 0) + (2 * 288 + 48 if weld else 0)
-    lubricated = 8 * -(-4 * spheres // 8) if contacts else 0
-    return spheres * per_sphere + joints * per_joint + lubricated
-
-
-@wp.func
-def carve(at: wp.uint64, count: int, item_bytes: int):
-    """The next region of the pool: (its start, the start after its count items of item_bytes, 8-byte aligned)."""
-    size = count * item_bytes
-    size = ((size + 7) / 8) * 8
-    return at, at + wp.uint64(size)
-
-
 @wp.struct
 class FibreTopology:
     """The fibre structure as the block kernel reads it (warpfibre.fibre_device builds it).
@@ -419,27 +381,20 @@ def contact_total(s: int, c: ContactSet, position: wp.array(dtype=wp.vec3d), vel
 
 
 @functools.cache
-def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = True, weld: bool = True,
-                          staged: bool = False):
+def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = True, weld: bool = True):
     """The one-block particle step. contacts: compute and add the contact forces every sub-step. coupled: first the
     loads and masses from the IB sums, at the end the velocity record (kernels.rigid.SphereCoupling). ball / weld:
     compile the ball-joint (flexible, bending; also joint-less spheres) / weld (stiff) solvers; a fibre of a kind
-    not compiled is left unsolved, so pass both for a mixed set (warpfibre.fibre_device picks).
-
-    staged: the sub-steps run on copies of the sphere state, the loads, the solver and contact scratch and the
-    joint forces in the block's on-chip pool (block_pool; staged_bytes(...) <= POOL_BYTES), copied in once after the
-    loads and out once before the record. Every phase reads what other threads stored in the last one; from global
-    memory each such read is an L2 round trip after the barrier, from shared memory a few tens of cycles. The same
-    arithmetic in the same order, so the result is the unstaged one bit for bit (tests/test_fibre_device.py)."""
+    not compiled is left unsolved, so pass both for a mixed set (warpfibre.fibre_device picks)."""
 
     @wp.kernel(enable_backward=False, module="unique")
     def particle_block(
         topo: FibreTopology,
-        contact_global: ContactSet,
+        contact: ContactSet,
         coupling: SphereCoupling,
-        load_force_global: wp.array(dtype=wp.vec3d),
-        load_torque_global: wp.array(dtype=wp.vec3d),
-        mass_global: wp.array(dtype=wp.float64),
+        load_force: wp.array(dtype=wp.vec3d),
+        load_torque: wp.array(dtype=wp.vec3d),
+        mass: wp.array(dtype=wp.float64),
         inertia: wp.array(dtype=wp.mat33d),
         moment: wp.array(dtype=wp.vec3d),
         substeps: int,
@@ -447,13 +402,13 @@ def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = Tr
         dt: wp.float64,
         beta: wp.float64,
         projection: int,
-        position_global: wp.array(dtype=wp.vec3d),
-        velocity_global: wp.array(dtype=wp.vec3d),
-        angular_velocity_global: wp.array(dtype=wp.vec3d),
-        orientation_global: wp.array(dtype=wp.quatd),
-        w_global: InverseMass,
-        scratch_global: JointScratch,
-        joint_force_global: wp.array(dtype=vec6d),
+        position: wp.array(dtype=wp.vec3d),
+        velocity: wp.array(dtype=wp.vec3d),
+        angular_velocity: wp.array(dtype=wp.vec3d),
+        orientation: wp.array(dtype=wp.quatd),
+        w: InverseMass,
+        scratch: JointScratch,
+        joint_force: wp.array(dtype=vec6d),
     ):
         """Advance every sphere by dt in `substeps` symplectic-Euler sub-steps with the joints enforced and (contacts)
         the contact forces: warpfibre.fibres.advance_chains with its contacts callback, as one launch.
@@ -465,97 +420,16 @@ def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = Tr
         contact: not read without contacts. coupled: load_force, load_torque, mass, inertia and moment are
         coupling's arrays, filled here first (kernels.rigid.sphere_load_and_mass), and the velocity changes are
         recorded at the end (sphere_velocity_record); coupling is not read otherwise. Launch: dim = block_dim = the
-        block's threads (one block). The *_global arguments are the arrays in global memory; the sub-steps work on
-        them, or (staged) on copies in the block's pool.
+        block's threads (one block).
         """
         lane = wp.tid()
         threads = wp.block_dim()
-        spheres = position_global.shape[0]
+        spheres = position.shape[0]
         fibres = topo.start.shape[0]
         joints = topo.joints
         if wp.static(coupled):
             for s in range(lane, spheres, threads):
-                sphere_load_and_mass(s, coupling, velocity_global, angular_velocity_global)
-            block_sync()
-        contact = contact_global
-        load_force = load_force_global
-        load_torque = load_torque_global
-        mass = mass_global
-        position = position_global
-        velocity = velocity_global
-        angular_velocity = angular_velocity_global
-        orientation = orientation_global
-        w = w_global
-        scratch = scratch_global
-        joint_force = joint_force_global
-        if wp.static(staged):
-            # carve the pool in staged_bytes' order; the scratch needs no copy (each sub-step writes it before it
-            # reads it), nor the joint forces (zeroed below)
-            stored = max(joints, 1)
-            at = block_pool()
-            at, after = carve(at, spheres, 24)
-            position = wp.array(ptr=at, shape=(spheres,), dtype=wp.vec3d)
-            at, after = carve(after, spheres, 24)
-            velocity = wp.array(ptr=at, shape=(spheres,), dtype=wp.vec3d)
-            at, after = carve(after, spheres, 24)
-            angular_velocity = wp.array(ptr=at, shape=(spheres,), dtype=wp.vec3d)
-            at, after = carve(after, spheres, 24)
-            load_force = wp.array(ptr=at, shape=(spheres,), dtype=wp.vec3d)
-            at, after = carve(after, spheres, 24)
-            load_torque = wp.array(ptr=at, shape=(spheres,), dtype=wp.vec3d)
-            at, after = carve(after, spheres, 32)
-            orientation = wp.array(ptr=at, shape=(spheres,), dtype=wp.quatd)
-            at, after = carve(after, spheres, 8)
-            mass = wp.array(ptr=at, shape=(spheres,), dtype=wp.float64)
-            w = InverseMass()
-            at, after = carve(after, spheres, 72)
-            w.lin = wp.array(ptr=at, shape=(spheres,), dtype=wp.mat33d)
-            at, after = carve(after, spheres, 72)
-            w.mix = wp.array(ptr=at, shape=(spheres,), dtype=wp.mat33d)
-            at, after = carve(after, spheres, 72)
-            w.rot = wp.array(ptr=at, shape=(spheres,), dtype=wp.mat33d)
-            at, after = carve(after, stored, 48)
-            joint_force = wp.array(ptr=at, shape=(stored,), dtype=vec6d)
-            scratch = JointScratch()
-            at, after = carve(after, stored, 24)
-            scratch.rod_plus = wp.array(ptr=at, shape=(stored,), dtype=wp.vec3d)
-            at, after = carve(after, stored, 24)
-            scratch.rod_minus = wp.array(ptr=at, shape=(stored,), dtype=wp.vec3d)
-            scratch.ball_pivot = scratch_global.ball_pivot
-            scratch.ball_upper = scratch_global.ball_upper
-            scratch.ball_rhs = scratch_global.ball_rhs
-            scratch.weld_pivot = scratch_global.weld_pivot
-            scratch.weld_upper = scratch_global.weld_upper
-            scratch.weld_rhs = scratch_global.weld_rhs
-            if wp.static(ball):
-                at, after = carve(after, stored, 72)
-                scratch.ball_pivot = wp.array(ptr=at, shape=(stored,), dtype=wp.mat33d)
-                at, after = carve(after, stored, 72)
-                scratch.ball_upper = wp.array(ptr=at, shape=(stored,), dtype=wp.mat33d)
-                at, after = carve(after, stored, 24)
-                scratch.ball_rhs = wp.array(ptr=at, shape=(stored,), dtype=wp.vec3d)
-            if wp.static(weld):
-                at, after = carve(after, stored, 288)
-                scratch.weld_pivot = wp.array(ptr=at, shape=(stored,), dtype=mat66d)
-                at, after = carve(after, stored, 288)
-                scratch.weld_upper = wp.array(ptr=at, shape=(stored,), dtype=mat66d)
-                at, after = carve(after, stored, 48)
-                scratch.weld_rhs = wp.array(ptr=at, shape=(stored,), dtype=vec6d)
-            if wp.static(contacts):
-                at, after = carve(after, spheres, 24)
-                contact.repulsion = wp.array(ptr=at, shape=(spheres,), dtype=wp.vec3d)
-                at, after = carve(after, spheres, 24)
-                contact.force = wp.array(ptr=at, shape=(spheres,), dtype=wp.vec3d)
-                at, after = carve(after, spheres, 4)
-                contact.partners_lubricated = wp.array(ptr=at, shape=(spheres,), dtype=wp.int32)
-            for s in range(lane, spheres, threads):
-                position[s] = position_global[s]
-                velocity[s] = velocity_global[s]
-                angular_velocity[s] = angular_velocity_global[s]
-                load_force[s] = load_force_global[s]
-                load_torque[s] = load_torque_global[s]
-                orientation[s] = orientation_global[s]
-                mass[s] = mass_global[s]
+                sphere_load_and_mass(s, coupling, velocity, angular_velocity)
             block_sync()
         # (the casts take fresh variables: Warp 1.19 mistypes a cast of a variable reassigned in a branch)
         steps = substeps
@@ -661,19 +535,8 @@ def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = Tr
                         elif wp.static(ball):
                             joint_force[j] = joint_force[j] + to6(scratch.ball_rhs[j], wp.vec3d()) * force_scale
                 block_sync()
-        if wp.static(staged):
-            for s in range(lane, spheres, threads):
-                position_global[s] = position[s]
-                velocity_global[s] = velocity[s]
-                angular_velocity_global[s] = angular_velocity[s]
-                orientation_global[s] = orientation[s]
-                if wp.static(contacts):
-                    contact_global.force[s] = contact.force[s]
-            for j in range(lane, joints, threads):
-                joint_force_global[j] = joint_force[j]
-            block_sync()
         if wp.static(coupled):
             for s in range(lane, spheres, threads):
-                sphere_velocity_record(s, coupling, velocity_global, angular_velocity_global)
+                sphere_velocity_record(s, coupling, velocity, angular_velocity)
 
     return particle_block
