@@ -1,5 +1,6 @@
 """Time the fibre kernels alone (6-sphere fibres, 3 sub-steps, projection on), without fluid: the one-block
-particle kernel (DeviceFibres.advance_step, the default up to fibre_device.BLOCK_SPHERES spheres) and the
+particle kernel (DeviceFibres.advance_step, the default up to fibre_device.BLOCK_SPHERES spheres) with its sub-steps
+in its on-chip pool ("staged", where the set fits) and in global memory ("one-block"), and the
 thread-per-fibre kernel (DeviceFibres.advance).
 
 Usage: python3 docs/time_fibre_kernel.py [device]   (default cpu; e.g. cuda:0)
@@ -20,6 +21,7 @@ wp = init_warp()
 
 import warpfibre.fibre_device as fd  # noqa: E402
 from warpfibre.fibres import build_fibres, straight_chain  # noqa: E402
+from warpfibre.kernels import particle_block as kpb  # noqa: E402
 
 _launch = wp.launch
 _recorded = []
@@ -34,7 +36,7 @@ def _recording_launch(*args, **kwargs):
 fd.wp.launch = _recording_launch
 
 
-def setup(count: int, spheres: int, joint_type: str, device: str):
+def setup(count: int, spheres: int, joint_type: str, device: str, staged: bool | None = None):
     rng = np.random.default_rng(1)
     chains = [straight_chain(rng.uniform(0, 50, 3), rng.normal(size=3), spheres, 7.2, bend_angle=0.2)
               for _ in range(count)]
@@ -50,16 +52,18 @@ def setup(count: int, spheres: int, joint_type: str, device: str):
             vec(rng.normal(0, 50.0, (s, 3))), vec(np.concatenate([c for c, _ in chains])),
             vec(rng.normal(0, 1e-3, (s, 3))), vec(rng.normal(0, 1e-4, (s, 3))),
             wp.array(np.tile([0.0, 0, 0, 1], (s, 1)), dtype=wp.quatd, device=device)]
-    return fd.DeviceFibres(fibres, s, device), args
+    return fd.DeviceFibres(fibres, s, device, staged=staged), args
 
 
 def main(device: str) -> None:
     cuda = wp.get_device(device).is_cuda
     for joint_type, count, kernel in [(t, c, k) for t in ("bending", "flexible", "stiff") for c in (1, 100)
-                                      for k in ("one-block", "per-fibre")]:
-        dev, args = setup(count, 6, joint_type, device)
+                                      for k in ("staged", "one-block", "per-fibre")]:
+        dev, args = setup(count, 6, joint_type, device, staged=kernel == "staged")
+        if kernel == "staged" and kpb.staged_bytes(6 * count, 5 * count, False, dev.ball, dev.weld) > kpb.POOL_BYTES:
+            continue  # (the set does not fit the pool)
         _recorded.clear()
-        (dev.advance_step if kernel == "one-block" else dev.advance)(*args, substeps=3)
+        (dev.advance if kernel == "per-fibre" else dev.advance_step)(*args, substeps=3)
         cmd = _recorded[0]
         wp.synchronize_device(device)
         per_replay, replays = 1, (2000 if count == 1 else 100)

@@ -67,6 +67,75 @@ def block_sync():
     ...
 
 
+#: Bytes of the block's on-chip pool (CUDA shared memory; a static buffer on the CPU, where a launch is one thread):
+#: under the 48 KiB a block may declare statically.
+POOL_BYTES = 45056
+
+
+@wp.func_native("""
+#if defined(__CUDA_ARCH__)
+    __shared__ __align__(16) double particle_block_pool[5632];
+#else
+    static double particle_block_pool[5632];
+#endif
+    return (uint64_t)(&particle_block_pool[0]);
+""")
+def block_pool() -> wp.uint64: ...
+
+
+def staged_bytes(spheres: int, joints: int, contacts: bool, ball: bool, weld: bool) -> int:
+    """Bytes of the pool that particle_block_kernel(staged=True) lays out for a set of `spheres` spheres and `joints`
+    joints (the regions the kernel lays out, in its order): per sphere position, velocity, angular velocity, load force
+    and torque (vec3d), orientation (quatd), mass (float64), the inverse-mass blocks (3 mat33d), with contacts the
+    repulsion and contact force (vec3d) and the lubrication-partner count (int32, padded to 8 bytes); per joint the
+    joint force (vec6d) and the two rods (vec3d), ball joints their pivot and coupling blocks (mat33d) and right-hand
+    side (vec3d), welds theirs (mat66d, vec6d)."""
+    joints = max(joints, 1)
+    per_sphere = 5 * 24 + 32 + 8 + 3 * 72 + (2 * 24 if contacts else 0)
+    per_joint = 48 + 2 * 24 + (2 * 72 + 24 if ball else 0) + (2 * 288 + 48 if weld else 0)
+    lubricated = 8 * -(-4 * spheres // 8) if contacts else 0
+    return spheres * per_sphere + joints * per_joint + lubricated
+
+
+# Regions of the pool, one per array: (the array of `count` items at `at`, the next region's start). Every item is a
+# whole number of float64s, so the regions stay 8-byte aligned; the int32 region rounds up to 8 bytes.
+
+
+@wp.func
+def vec3d_region(at: wp.uint64, count: int):
+    return wp.array(ptr=at, shape=(count,), dtype=wp.vec3d), at + wp.uint64(24 * count)
+
+
+@wp.func
+def quatd_region(at: wp.uint64, count: int):
+    return wp.array(ptr=at, shape=(count,), dtype=wp.quatd), at + wp.uint64(32 * count)
+
+
+@wp.func
+def float64_region(at: wp.uint64, count: int):
+    return wp.array(ptr=at, shape=(count,), dtype=wp.float64), at + wp.uint64(8 * count)
+
+
+@wp.func
+def mat33d_region(at: wp.uint64, count: int):
+    return wp.array(ptr=at, shape=(count,), dtype=wp.mat33d), at + wp.uint64(72 * count)
+
+
+@wp.func
+def vec6d_region(at: wp.uint64, count: int):
+    return wp.array(ptr=at, shape=(count,), dtype=vec6d), at + wp.uint64(48 * count)
+
+
+@wp.func
+def mat66d_region(at: wp.uint64, count: int):
+    return wp.array(ptr=at, shape=(count,), dtype=mat66d), at + wp.uint64(288 * count)
+
+
+@wp.func
+def int32_region(at: wp.uint64, count: int):
+    return wp.array(ptr=at, shape=(count,), dtype=wp.int32), at + wp.uint64(8 * ((4 * count + 7) / 8))
+
+
 @wp.struct
 class FibreTopology:
     """The fibre structure as the block kernel reads it (warpfibre.fibre_device builds it).
@@ -381,20 +450,27 @@ def contact_total(s: int, c: ContactSet, position: wp.array(dtype=wp.vec3d), vel
 
 
 @functools.cache
-def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = True, weld: bool = True):
+def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = True, weld: bool = True,
+                          staged: bool = False):
     """The one-block particle step. contacts: compute and add the contact forces every sub-step. coupled: first the
     loads and masses from the IB sums, at the end the velocity record (kernels.rigid.SphereCoupling). ball / weld:
     compile the ball-joint (flexible, bending; also joint-less spheres) / weld (stiff) solvers; a fibre of a kind
-    not compiled is left unsolved, so pass both for a mixed set (warpfibre.fibre_device picks)."""
+    not compiled is left unsolved, so pass both for a mixed set (warpfibre.fibre_device picks).
+
+    staged: the sub-steps run on copies of the sphere state, the loads, the solver and contact scratch and the
+    joint forces in the block's on-chip pool (block_pool; staged_bytes(...) <= POOL_BYTES), copied in once after the
+    loads and out once before the record. Every phase reads what other threads stored in the last one; from global
+    memory each such read is an L2 round trip after the barrier, from shared memory a few tens of cycles. The same
+    arithmetic in the same order, so the result is the unstaged one bit for bit (tests/test_fibre_device.py)."""
 
     @wp.kernel(enable_backward=False, module="unique")
     def particle_block(
         topo: FibreTopology,
-        contact: ContactSet,
+        contact_global: ContactSet,
         coupling: SphereCoupling,
-        load_force: wp.array(dtype=wp.vec3d),
-        load_torque: wp.array(dtype=wp.vec3d),
-        mass: wp.array(dtype=wp.float64),
+        load_force_global: wp.array(dtype=wp.vec3d),
+        load_torque_global: wp.array(dtype=wp.vec3d),
+        mass_global: wp.array(dtype=wp.float64),
         inertia: wp.array(dtype=wp.mat33d),
         moment: wp.array(dtype=wp.vec3d),
         substeps: int,
@@ -402,13 +478,13 @@ def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = Tr
         dt: wp.float64,
         beta: wp.float64,
         projection: int,
-        position: wp.array(dtype=wp.vec3d),
-        velocity: wp.array(dtype=wp.vec3d),
-        angular_velocity: wp.array(dtype=wp.vec3d),
-        orientation: wp.array(dtype=wp.quatd),
-        w: InverseMass,
-        scratch: JointScratch,
-        joint_force: wp.array(dtype=vec6d),
+        position_global: wp.array(dtype=wp.vec3d),
+        velocity_global: wp.array(dtype=wp.vec3d),
+        angular_velocity_global: wp.array(dtype=wp.vec3d),
+        orientation_global: wp.array(dtype=wp.quatd),
+        w_global: InverseMass,
+        scratch_global: JointScratch,
+        joint_force_global: wp.array(dtype=vec6d),
     ):
         """Advance every sphere by dt in `substeps` symplectic-Euler sub-steps with the joints enforced and (contacts)
         the contact forces: warpfibre.fibres.advance_chains with its contacts callback, as one launch.
@@ -420,16 +496,89 @@ def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = Tr
         contact: not read without contacts. coupled: load_force, load_torque, mass, inertia and moment are
         coupling's arrays, filled here first (kernels.rigid.sphere_load_and_mass), and the velocity changes are
         recorded at the end (sphere_velocity_record); coupling is not read otherwise. Launch: dim = block_dim = the
-        block's threads (one block).
+        block's threads (one block). The *_global arguments are the arrays in global memory; the sub-steps work on
+        them, or (staged) on copies in the block's pool.
         """
         lane = wp.tid()
         threads = wp.block_dim()
-        spheres = position.shape[0]
+        spheres = position_global.shape[0]
         fibres = topo.start.shape[0]
         joints = topo.joints
         if wp.static(coupled):
             for s in range(lane, spheres, threads):
-                sphere_load_and_mass(s, coupling, velocity, angular_velocity)
+                sphere_load_and_mass(s, coupling, velocity_global, angular_velocity_global)
+            block_sync()
+        contact = contact_global
+        load_force = load_force_global
+        load_torque = load_torque_global
+        mass = mass_global
+        position = position_global
+        velocity = velocity_global
+        angular_velocity = angular_velocity_global
+        orientation = orientation_global
+        w = w_global
+        scratch = scratch_global
+        joint_force = joint_force_global
+        if wp.static(staged):
+            # the pool's regions in staged_bytes' order (a struct field takes a region through a pool_* variable:
+            # Warp assigns a tuple only to plain names); the scratch needs no copy (each sub-step writes it before it
+            # reads it), nor the joint forces (zeroed below)
+            stored = max(joints, 1)
+            position, at = vec3d_region(block_pool(), spheres)
+            velocity, at = vec3d_region(at, spheres)
+            angular_velocity, at = vec3d_region(at, spheres)
+            load_force, at = vec3d_region(at, spheres)
+            load_torque, at = vec3d_region(at, spheres)
+            orientation, at = quatd_region(at, spheres)
+            mass, at = float64_region(at, spheres)
+            w = InverseMass()
+            pool_lin, at = mat33d_region(at, spheres)
+            w.lin = pool_lin
+            pool_mix, at = mat33d_region(at, spheres)
+            w.mix = pool_mix
+            pool_rot, at = mat33d_region(at, spheres)
+            w.rot = pool_rot
+            joint_force, at = vec6d_region(at, stored)
+            scratch = JointScratch()
+            pool_rod_plus, at = vec3d_region(at, stored)
+            scratch.rod_plus = pool_rod_plus
+            pool_rod_minus, at = vec3d_region(at, stored)
+            scratch.rod_minus = pool_rod_minus
+            scratch.ball_pivot = scratch_global.ball_pivot  # (a kind not compiled keeps its unread global array)
+            scratch.ball_upper = scratch_global.ball_upper
+            scratch.ball_rhs = scratch_global.ball_rhs
+            scratch.weld_pivot = scratch_global.weld_pivot
+            scratch.weld_upper = scratch_global.weld_upper
+            scratch.weld_rhs = scratch_global.weld_rhs
+            if wp.static(ball):
+                pool_ball_pivot, at = mat33d_region(at, stored)
+                scratch.ball_pivot = pool_ball_pivot
+                pool_ball_upper, at = mat33d_region(at, stored)
+                scratch.ball_upper = pool_ball_upper
+                pool_ball_rhs, at = vec3d_region(at, stored)
+                scratch.ball_rhs = pool_ball_rhs
+            if wp.static(weld):
+                pool_weld_pivot, at = mat66d_region(at, stored)
+                scratch.weld_pivot = pool_weld_pivot
+                pool_weld_upper, at = mat66d_region(at, stored)
+                scratch.weld_upper = pool_weld_upper
+                pool_weld_rhs, at = vec6d_region(at, stored)
+                scratch.weld_rhs = pool_weld_rhs
+            if wp.static(contacts):
+                pool_repulsion, at = vec3d_region(at, spheres)
+                contact.repulsion = pool_repulsion
+                pool_force, at = vec3d_region(at, spheres)
+                contact.force = pool_force
+                pool_partners_lubricated, at = int32_region(at, spheres)
+                contact.partners_lubricated = pool_partners_lubricated
+            for s in range(lane, spheres, threads):
+                position[s] = position_global[s]
+                velocity[s] = velocity_global[s]
+                angular_velocity[s] = angular_velocity_global[s]
+                load_force[s] = load_force_global[s]
+                load_torque[s] = load_torque_global[s]
+                orientation[s] = orientation_global[s]
+                mass[s] = mass_global[s]
             block_sync()
         # (the casts take fresh variables: Warp 1.19 mistypes a cast of a variable reassigned in a branch)
         steps = substeps
@@ -535,8 +684,19 @@ def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = Tr
                         elif wp.static(ball):
                             joint_force[j] = joint_force[j] + to6(scratch.ball_rhs[j], wp.vec3d()) * force_scale
                 block_sync()
+        if wp.static(staged):
+            for s in range(lane, spheres, threads):
+                position_global[s] = position[s]
+                velocity_global[s] = velocity[s]
+                angular_velocity_global[s] = angular_velocity[s]
+                orientation_global[s] = orientation[s]
+                if wp.static(contacts):
+                    contact_global.force[s] = contact.force[s]
+            for j in range(lane, joints, threads):
+                joint_force_global[j] = joint_force[j]
+            block_sync()
         if wp.static(coupled):
             for s in range(lane, spheres, threads):
-                sphere_velocity_record(s, coupling, velocity, angular_velocity)
+                sphere_velocity_record(s, coupling, velocity_global, angular_velocity_global)
 
     return particle_block

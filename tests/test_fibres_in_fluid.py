@@ -62,6 +62,29 @@ def test_block_and_per_fibre_kernels_agree_in_fluid(device):
     assert np.abs(states["block"]["velocity"] - states["per-fibre"]["velocity"]).max() < roundoff(device, 1e-11, 1e-8)
 
 
+def test_staged_and_global_memory_block_kernels_give_the_same_coupled_run(device):
+    """fibres.kernel = staged (the one-block kernel's sub-steps on copies in its on-chip pool, the loads copied in
+    after the IB sums and the velocities out before the record) against block (the same kernel in global memory):
+    the same coupled run, bit for bit on the CPU, with contacts (the pool holds their scratch too) and without."""
+    for contacts in (False, True):
+        extra = {"contacts": {"skin": 0.5}} if contacts else {}
+        compare_block_kernels(device, contacts, **extra)
+
+
+def compare_block_kernels(device, with_contacts, **extra):
+    """fibre_scene's run with fibres.kernel = staged and = block: the same end state (see the test above)."""
+    states = {}
+    for kernel in ("staged", "block"):
+        sim = Simulation(fibre_scene("device", fibres={"kernel": kernel}, **extra), device)
+        assert sim.spheres.particles.device_fibres.stages(with_contacts) == (kernel == "staged")
+        assert (sim.spheres.particles.contacts is not None) == with_contacts
+        sim.advance(20)
+        states[kernel] = {key: value.copy() for key, value in sim.spheres.state().items()}
+    for key, value in states["block"].items():
+        scale = max(float(np.abs(value).max()), 1.0)
+        assert np.abs(states["staged"][key] - value).max() <= roundoff(device, 0.0, 1e-6) * scale, key
+
+
 def test_fibre_gravity_gets_the_counter_force():
     d = derive(fibre_scene("host", spheres={"gravity": [0.0, 0.0, -1e-6], "velocity": [0, 0, 0],
                                             "angular_velocity": [0, 0, 0]}))

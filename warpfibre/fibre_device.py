@@ -26,6 +26,9 @@ from .kernels import rigid
 BLOCK_SPHERES = 2048
 #: Threads of that block on a GPU (at most; fewer for small sets): the float64 solver needs ~200 registers.
 BLOCK_THREADS = 256
+#: Whether that block stages its sub-steps in its on-chip pool by default where the set fits, by device kind. On
+#: the CPU it changes no number (the tests run it there); on a GPU it is off until measured (docs/PERFORMANCE.md).
+STAGED_BY_DEFAULT = {"cpu": True, "cuda": False}
 
 
 class DeviceFibres:
@@ -36,10 +39,15 @@ class DeviceFibres:
         sphere_count: all spheres of the simulation (fibre spheres first).
         device: Warp device.
         single_block: run the particle step as one block (advance_step); None: when sphere_count <= BLOCK_SPHERES.
+        staged: run that block's sub-steps on copies in its on-chip pool (kernels.particle_block, staged); None:
+            when the set fits the pool (a few dozen spheres: kernels.particle_block.staged_bytes <= POOL_BYTES) and
+            STAGED_BY_DEFAULT says so for the device.
     """
 
-    def __init__(self, fibres: FibreSet, sphere_count: int, device: str, single_block: bool | None = None):
+    def __init__(self, fibres: FibreSet, sphere_count: int, device: str, single_block: bool | None = None,
+                 staged: bool | None = None):
         self.fibres, self.device = fibres, device
+        self.sphere_count, self.staged = int(sphere_count), staged
         self.single_block = sphere_count <= BLOCK_SPHERES if single_block is None else bool(single_block)
         joints = np.maximum(fibres.length - 1, 0)
         self.joint_count = int(joints.sum())
@@ -194,7 +202,8 @@ class DeviceFibres:
         which the load and mass arguments must be, and the velocity changes are recorded at the end."""
         contact_set = self._unused[0] if contacts is None else contacts.kernel_set()
         wp.launch(
-            kpb.particle_block_kernel(contacts is not None, coupling is not None, self.ball, self.weld),
+            kpb.particle_block_kernel(contacts is not None, coupling is not None, self.ball, self.weld,
+                                      self.stages(contacts is not None)),
             dim=self.block_threads,
             block_dim=self.block_threads,
             device=self.device,
@@ -203,6 +212,17 @@ class DeviceFibres:
                     int(projection), position, velocity,
                     angular_velocity, orientation, self.w, self.scratch, self.joint_force],
         )
+
+    def stages(self, contacts: bool) -> bool:
+        """Whether advance_step runs its sub-steps in the block's on-chip pool (the `staged` choice)."""
+        fits = kpb.staged_bytes(self.sphere_count, self.joint_count, contacts, self.ball, self.weld) <= kpb.POOL_BYTES
+        if self.staged and not fits:
+            raise ValueError(f"staged = True: {self.sphere_count} spheres and {self.joint_count} joints need "
+                             f"{kpb.staged_bytes(self.sphere_count, self.joint_count, contacts, self.ball, self.weld)}"
+                             f" bytes of the particle block's pool, which holds {kpb.POOL_BYTES}")
+        if self.staged is None:
+            return fits and STAGED_BY_DEFAULT["cuda" if wp.get_device(self.device).is_cuda else "cpu"]
+        return bool(self.staged)
 
     def step_result(self) -> StepResult:
         """The last step's joint forces and torques as (F, K, 3) arrays like the host solver's (one read-back)."""

@@ -37,12 +37,13 @@ class ParticleUpdate:
         box: (3,) periodic box lengths; wall_axis: axis normal to walls or -1 (contacts only).
         scene_index: (S,) scene of each sphere in a batch (contacts pair spheres of one scene only).
         single_block: device solver in one block (None: fibre_device decides by the sphere count).
+        staged: that block on copies in its on-chip pool (None: fibre_device decides by the set's size and device).
     """
 
     def __init__(self, fibres: FibreSet, radius: np.ndarray, device: str, substeps: int = 1, baumgarte: float = 0.2,
                  projection: bool = True, solver: str = "host", contacts: ContactParameters | None = None,
                  box=None, wall_axis: int = -1, scene_index: np.ndarray | None = None,
-                 single_block: bool | None = None, quiet_substeps: int | None = None):
+                 single_block: bool | None = None, quiet_substeps: int | None = None, staged: bool | None = None):
         self.fibres, self.device = fibres, device
         self.radius = np.asarray(radius, float)
         self.substeps, self.baumgarte, self.projection = int(substeps), float(baumgarte), bool(projection)
@@ -52,7 +53,7 @@ class ParticleUpdate:
         if solver == "device":
             from .fibre_device import DeviceFibres
 
-            self.device_fibres = DeviceFibres(fibres, len(self.radius), device, single_block)
+            self.device_fibres = DeviceFibres(fibres, len(self.radius), device, single_block, staged)
         self.contacts = None
         if contacts is not None:
             self.box, self.wall_axis = np.asarray(box, float), int(wall_axis)

@@ -224,8 +224,10 @@ class Fibres:
                       "(NumPy, the reference; one copy each way per step) or auto (device on a GPU, host on the CPU)",
                       choices=("auto", "device", "host"))
     kernel: str = key("auto", "device solver kernel: block (one thread block runs the whole particle step, contacts "
-                      "included), per-fibre (a thread per fibre, a launch per sub-step with contacts) or auto (block "
-                      "up to 2048 spheres)", choices=("auto", "block", "per-fibre"))
+                      "included), staged (the same block on copies in its on-chip pool: a few dozen spheres at most), "
+                      "per-fibre (a thread per fibre, a launch per sub-step with contacts) or auto (staged where the "
+                      "set fits and the device stages by default, else block up to 2048 spheres)",
+                      choices=("auto", "staged", "block", "per-fibre"))
 
 
 @dataclass(frozen=True)

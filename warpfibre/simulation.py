@@ -235,7 +235,8 @@ class Simulation:
                 "baumgarte": first.baumgarte,
                 "projection": first.projection,
                 "solver": solver,
-                "single_block": {"auto": None, "block": True, "per-fibre": False}[first.kernel],
+                "single_block": {"auto": None, "staged": True, "block": True, "per-fibre": False}[first.kernel],
+                "staged": {"auto": None, "staged": True, "block": False, "per-fibre": False}[first.kernel],
             }
         self.spheres = SphereSystem(
             scene.spheres or Spheres(),
