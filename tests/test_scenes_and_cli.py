@@ -180,6 +180,24 @@ def test_bench_spheres_and_fibres_write_json(tmp_path, device):
     assert {c["solver"] for c in fibres["cases"]} == {"device", "host"}
 
 
+def test_the_benches_time_the_staged_particle_block_only_where_it_is_not_already_running():
+    """bench.stages_on_request: a fibre set run by the global-memory block kernel that would fit the staged
+    kernel's pool (the benches then add a staged row); not for a set already staged, nor one run thread per fibre."""
+    from warpfibre.bench import stages_on_request
+    from warpfibre.scene import scene_from_dict
+    from warpfibre.simulation import Simulation
+
+    def fibre_run(kernel):
+        return Simulation(scene_from_dict({
+            "domain": {"shape": [36, 24, 24]}, "spheres": {"radius": 3.0},
+            "fibres": {"count": 1, "spheres": 3, "joints": "flexible", "positions": [[17.5, 11.5, 11.5]],
+                       "directions": [[1.0, 0.0, 0.0]], "solver": "device", "kernel": kernel}}), "cpu")
+
+    assert stages_on_request(fibre_run("block"))
+    assert not stages_on_request(fibre_run("staged")) and not stages_on_request(fibre_run("auto"))  # (CPU: staged)
+    assert not stages_on_request(fibre_run("per-fibre"))
+
+
 def test_bench_batch_runs_the_study_scene_without_its_spin_up(tmp_path, device):
     """The study scene starts from a spin-up checkpoint; the batch bench starts it from a random field instead."""
     assert main(["bench", "batch", "--sizes", "48", "--count", "2", "--radius", "3", "--device", device,

@@ -321,13 +321,16 @@ def bench_fibres(device: str, size: int, counts: list[int], spheres: int = 6, ra
     rows = []
     for count in counts:
         # the device solve with the automatic choice of split step (warpfibre.near), then on a GPU with the other
-        # choice, for comparison
-        for solver, contacts, overlap in (("device", False, None), ("device", False, "other"), ("host", False, None),
-                                          ("device", True, None)):
+        # choice and with the staged particle block (fibres.kernel = staged, where the set fits), for comparison
+        for solver, contacts, overlap, kernel in (("device", False, None, "auto"), ("device", False, "other", "auto"),
+                                                  ("device", False, None, "staged"), ("host", False, None, "auto"),
+                                                  ("device", True, None, "auto"), ("device", True, None, "staged")):
             if overlap == "other":
                 if not is_cuda:
                     continue
                 overlap = not rows[-1]["overlap"]
+            if kernel == "staged" and not (is_cuda and rows and rows[-1].get("stages_on_request")):
+                continue  # (staged is the default on the CPU, and a set too large for the pool cannot be)
             # parallel straight fibres along x on a square grid across y-z: any count that fits, deterministic
             side = math.ceil(math.sqrt(count))
             pitch = size / side
@@ -336,7 +339,8 @@ def bench_fibres(device: str, size: int, counts: list[int], spheres: int = 6, ra
             data = {"domain": {"shape": [size] * 3}, "fluid": {"tau": 0.52},
                     "spheres": {"radius": radius, "velocity": [0.005, 0.0, 0.0]},
                     "fibres": {"count": count, "spheres": spheres, "joints": "bending", "bending_stiffness": 100.0,
-                               "positions": centres, "directions": [[1.0, 0.0, 0.0]], "solver": solver}}
+                               "positions": centres, "directions": [[1.0, 0.0, 0.0]], "solver": solver,
+                               "kernel": kernel}}
             if contacts:
                 data["contacts"] = {}
             try:
@@ -358,9 +362,10 @@ def bench_fibres(device: str, size: int, counts: list[int], spheres: int = 6, ra
             row = {"fibres": count, "spheres_per_fibre": spheres, "solver": solver, "contacts": contacts,
                    "captured": sim.capture, "step_ms": per_step * 1e3, "added_ms": (per_step - bare_step) * 1e3,
                    "added_percent_of_lbm": 100 * (per_step - bare_step) / bare_step,
-                   "substeps": sim.derived.substeps, **overlap_numbers(sim)}
+                   "substeps": sim.derived.substeps, "kernel": kernel, "stages_on_request": stages_on_request(sim),
+                   **overlap_numbers(sim)}
             label = f"{solver} solve{' + contacts' if contacts else ''}{', serial' if overlap is False else ''}"
-            label += ", split" if overlap is True else ""
+            label += (", split" if overlap is True else "") + (", staged" if kernel == "staged" else "")
             if contacts:
                 ms, ran = time_contact_stage(sim, device, seconds)
                 row.update({"contact_stage_ms": ms, "contact_percent_of_lbm": 100 * ms / (bare_step * 1e3),
@@ -422,6 +427,19 @@ def bench_turbulence(device: str, size: int, seconds: float = 1.0, every: int = 
             "statistics_ms": statistics * 1e3, "statistics_every": every, "statistics_percent": statistics_percent}
 
 
+def stages_on_request(sim) -> bool:
+    """Whether sim's particle step runs the one-block kernel in global memory although its set would fit the
+    staged kernel's pool (fibres.kernel = staged would change it: the benches then time that too)."""
+    from .kernels.particle_block import POOL_BYTES
+
+    particles = sim.spheres.particles if sim.spheres is not None else None
+    dev = particles.device_fibres if particles is not None else None
+    if dev is None or not dev.single_block:
+        return False
+    contacts = particles.contacts is not None
+    return not dev.stages(contacts) and dev.pool_bytes(contacts) <= POOL_BYTES
+
+
 def study_scene_data(size: int, radius: float, stiffness_star: float) -> dict:
     """The study's scene (scenarios/fibre_turbulence.toml: forced turbulence, one six-sphere fibre with contacts) in
     a size^3 box with spheres of `radius`, started from a random field; stiffness_star = inf: the welded fibre."""
@@ -454,8 +472,9 @@ def bench_batch(device: str, size: int, count: int = 4, radius: float = 6.0, sec
     """Aggregate speed of `count` scenes of the study (one fibre each: the study's cases in order, gamma* = 0, 1.78,
     14.2, 56.8 and the welded fibre, then more bending stiffnesses) run as one batch, against the same scenes run one
     after the other, as MLUPS and as a share of the copy-bandwidth roofline (164 bytes per node: populations and the
-    force field). Also the cost of one health-check pass (Simulation.all_diagnostics), per step at the scene's
-    run.diagnostics_every."""
+    force field). On a GPU also the batch with the other choice of split step (warpfibre.near) and with the staged
+    particle block (fibres.kernel = staged, where the set fits its pool). Also the cost of one health-check pass
+    (Simulation.all_diagnostics), per step at the scene's run.diagnostics_every."""
     from .scene import scene_from_dict
     from .simulation import Simulation
 
@@ -465,10 +484,16 @@ def bench_batch(device: str, size: int, count: int = 4, radius: float = 6.0, sec
     from .study import CASES
 
     stiffness = ([g for _, _, g in CASES] + [100.0, 200.0, 400.0])[:count] + [1.0] * max(0, count - 8)
-    scenes = [scene_from_dict(study_scene_data(size, radius, g), f"bench-{g}") for g in stiffness]
     from .batch import harmonise_substeps
 
-    scenes = harmonise_substeps(scenes)
+    def study_scenes(kernel: str = "auto"):
+        datas = [study_scene_data(size, radius, g) for g in stiffness]
+        for data in datas:
+            data["fibres"][0]["kernel"] = kernel
+        return harmonise_substeps([scene_from_dict(data, f"bench-{g}") for data, g in zip(datas, stiffness,
+                                                                                          strict=True)])
+
+    scenes = study_scenes()
 
     def per_step(sim) -> float:
         sim.advance(2 * sim.graph_steps)  # compile, warm up and capture before the timing
@@ -493,6 +518,9 @@ def bench_batch(device: str, size: int, count: int = 4, radius: float = 6.0, sec
     other = None  # on a GPU the batch with the other choice of split step (warpfibre.near), for comparison
     if batch.capture:
         other = per_step(Simulation(scenes, device, overlap=batch.near is None))
+    staged = None  # on a GPU the batch with the staged particle block (fibres.kernel = staged), where the set fits
+    if batch.capture and stages_on_request(batch):
+        staged = per_step(Simulation(study_scenes("staged"), device))
     profile = kernel_profile(batch.step, device)
     batch.all_diagnostics()
     start = time.perf_counter()
@@ -505,6 +533,8 @@ def bench_batch(device: str, size: int, count: int = 4, radius: float = 6.0, sec
     if other is not None:
         rows["batched_split" if batch.near is None else "batched_serial"] = {
             "ms_per_step_of_all": other * 1e3, "mlups": count * nodes / other / 1e6}
+    if staged is not None:
+        rows["batched_staged"] = {"ms_per_step_of_all": staged * 1e3, "mlups": count * nodes / staged / 1e6}
     for row in rows.values():
         row["percent_of_roofline"] = 100 * row["mlups"] / roofline
     say(f"device {device} ({wp.get_device(device).name}): copy bandwidth {bandwidth / 1e9:.1f} GB/s, roofline "

@@ -213,13 +213,17 @@ class DeviceFibres:
                     angular_velocity, orientation, self.w, self.scratch, self.joint_force],
         )
 
+    def pool_bytes(self, contacts: bool) -> int:
+        """Bytes the staged kernel's pool needs for this set (kernels.particle_block.staged_bytes)."""
+        return kpb.staged_bytes(self.sphere_count, self.joint_count, contacts, self.ball, self.weld)
+
     def stages(self, contacts: bool) -> bool:
         """Whether advance_step runs its sub-steps in the block's on-chip pool (the `staged` choice)."""
-        fits = kpb.staged_bytes(self.sphere_count, self.joint_count, contacts, self.ball, self.weld) <= kpb.POOL_BYTES
+        fits = self.pool_bytes(contacts) <= kpb.POOL_BYTES
         if self.staged and not fits:
             raise ValueError(f"staged = True: {self.sphere_count} spheres and {self.joint_count} joints need "
-                             f"{kpb.staged_bytes(self.sphere_count, self.joint_count, contacts, self.ball, self.weld)}"
-                             f" bytes of the particle block's pool, which holds {kpb.POOL_BYTES}")
+                             f"{self.pool_bytes(contacts)} bytes of the particle block's pool, which holds "
+                             f"{kpb.POOL_BYTES}")
         if self.staged is None:
             return fits and STAGED_BY_DEFAULT["cuda" if wp.get_device(self.device).is_cuda else "cpu"]
         return bool(self.staged)
