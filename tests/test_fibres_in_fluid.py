@@ -85,6 +85,18 @@ def compare_block_kernels(device, with_contacts, **extra):
         assert np.abs(states["staged"][key] - value).max() <= roundoff(device, 0.0, 1e-6) * scale, key
 
 
+def test_a_staged_kernel_too_large_for_its_pool_is_refused_before_the_run():
+    """fibres.kernel = staged for more spheres than the particle block's pool holds: a SceneError naming the key
+    and the bytes, at construction (the default, auto, runs such a set in global memory)."""
+    data = {"domain": {"shape": [96, 96, 48]}, "spheres": {"radius": 3.0},
+            "fibres": {"count": 16, "spheres": 6, "joints": "flexible", "arrangement": "random",
+                       "solver": "device", "kernel": "staged"}, "run": {"seed": 2}}
+    with pytest.raises(SceneError, match=r"fibres.kernel = 'staged' is refused: .*pool holds 45056 bytes"):
+        Simulation(scene_from_dict(data), "cpu")
+    data["fibres"]["kernel"] = "auto"
+    assert not Simulation(scene_from_dict(data), "cpu").spheres.particles.device_fibres.stages(False)
+
+
 def test_fibre_gravity_gets_the_counter_force():
     d = derive(fibre_scene("host", spheres={"gravity": [0.0, 0.0, -1e-6], "velocity": [0, 0, 0],
                                             "angular_velocity": [0, 0, 0]}))
