@@ -21,7 +21,6 @@ wp = init_warp()
 
 import warpfibre.fibre_device as fd  # noqa: E402
 from warpfibre.fibres import build_fibres, straight_chain  # noqa: E402
-from warpfibre.kernels import particle_block as kpb  # noqa: E402
 
 _launch = wp.launch
 _recorded = []
@@ -60,7 +59,7 @@ def main(device: str) -> None:
     for joint_type, count, kernel in [(t, c, k) for t in ("bending", "flexible", "stiff") for c in (1, 100)
                                       for k in ("staged", "one-block", "per-fibre")]:
         dev, args = setup(count, 6, joint_type, device, staged=kernel == "staged")
-        if kernel == "staged" and kpb.staged_bytes(6 * count, 5 * count, False, dev.ball, dev.weld) > kpb.POOL_BYTES:
+        if kernel == "staged" and not dev.fits_pool(False):
             continue  # (the set does not fit the pool)
         _recorded.clear()
         (dev.advance if kernel == "per-fibre" else dev.advance_step)(*args, substeps=3)

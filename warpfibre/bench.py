@@ -430,14 +430,12 @@ def bench_turbulence(device: str, size: int, seconds: float = 1.0, every: int = 
 def stages_on_request(sim) -> bool:
     """Whether sim's particle step runs the one-block kernel in global memory although its set would fit the
     staged kernel's pool (fibres.kernel = staged would change it: the benches then time that too)."""
-    from .kernels.particle_block import POOL_BYTES
-
     particles = sim.spheres.particles if sim.spheres is not None else None
     dev = particles.device_fibres if particles is not None else None
     if dev is None or not dev.single_block:
         return False
     contacts = particles.contacts is not None
-    return not dev.stages(contacts) and dev.pool_bytes(contacts) <= POOL_BYTES
+    return not dev.stages(contacts) and dev.fits_pool(contacts)
 
 
 def study_scene_data(size: int, radius: float, stiffness_star: float) -> dict:

@@ -48,6 +48,7 @@ class DeviceFibres:
                  staged: bool | None = None):
         self.fibres, self.device = fibres, device
         self.sphere_count, self.staged = int(sphere_count), staged
+        self._stages: dict[bool, bool] = {}  # stages(contacts), decided once per contacts flag
         self.single_block = sphere_count <= BLOCK_SPHERES if single_block is None else bool(single_block)
         joints = np.maximum(fibres.length - 1, 0)
         self.joint_count = int(joints.sum())
@@ -217,16 +218,25 @@ class DeviceFibres:
         """Bytes the staged kernel's pool needs for this set (kernels.particle_block.staged_bytes)."""
         return kpb.staged_bytes(self.sphere_count, self.joint_count, contacts, self.ball, self.weld)
 
+    def fits_pool(self, contacts: bool) -> bool:
+        """Whether this set fits the staged kernel's pool (kernels.particle_block.POOL_BYTES)."""
+        return self.pool_bytes(contacts) <= kpb.POOL_BYTES
+
     def stages(self, contacts: bool) -> bool:
-        """Whether advance_step runs its sub-steps in the block's on-chip pool (the `staged` choice)."""
-        fits = self.pool_bytes(contacts) <= kpb.POOL_BYTES
-        if self.staged and not fits:
-            raise ValueError(f"staged = True: {self.sphere_count} spheres and {self.joint_count} joints need "
-                             f"{self.pool_bytes(contacts)} bytes of the particle block's pool, which holds "
-                             f"{kpb.POOL_BYTES}")
-        if self.staged is None:
-            return fits and STAGED_BY_DEFAULT["cuda" if wp.get_device(self.device).is_cuda else "cpu"]
-        return bool(self.staged)
+        """Whether advance_step runs its sub-steps in the block's on-chip pool (the `staged` choice; decided on the
+        first call for each contacts flag, not every step)."""
+        if contacts not in self._stages:
+            fits = self.fits_pool(contacts)
+            if self.staged and not fits:
+                raise ValueError(f"staged = True: {self.sphere_count} spheres and {self.joint_count} joints need "
+                                 f"{self.pool_bytes(contacts)} bytes of the particle block's pool, which holds "
+                                 f"{kpb.POOL_BYTES}")
+            if self.staged is None:
+                kind = "cuda" if wp.get_device(self.device).is_cuda else "cpu"
+                self._stages[contacts] = fits and STAGED_BY_DEFAULT[kind]
+            else:
+                self._stages[contacts] = bool(self.staged)
+        return self._stages[contacts]
 
     def step_result(self) -> StepResult:
         """The last step's joint forces and torques as (F, K, 3) arrays like the host solver's (one read-back)."""

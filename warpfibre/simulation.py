@@ -247,16 +247,15 @@ class Simulation:
             fibre_options=options,
             contacts=contacts,
         )
-        particles = self.spheres.particles
-        if options is not None and options["staged"] and particles.device_fibres is not None:
+        dev = self.spheres.particles.device_fibres if self.spheres.particles is not None else None
+        if options is not None and options["staged"] and dev is not None and not dev.fits_pool(contacts is not None):
             from .kernels.particle_block import POOL_BYTES
             from .scene import SceneError
 
-            need = particles.device_fibres.pool_bytes(contacts is not None)
-            if need > POOL_BYTES:
-                raise SceneError(scene.source, "fibres.kernel", "staged", f"the particle block's on-chip pool holds "
-                                 f"{POOL_BYTES} bytes and these {len(self.fibres.length)} fibres "
-                                 f"({int(self.fibres.length.sum())} spheres) need {need}: use 'block' or 'auto'")
+            raise SceneError(scene.source, "fibres.kernel", "staged", f"the particle block's on-chip pool holds "
+                             f"{POOL_BYTES} bytes and these {len(self.fibres.length)} fibres "
+                             f"({int(self.fibres.length.sum())} spheres) need {dev.pool_bytes(contacts is not None)}: "
+                             "use 'block' or 'auto'")
 
     def view(self, index: int = 0) -> SceneView:
         """Scene `index` of the batch, as a solo run of it would be seen (built once per scene)."""
