@@ -4,7 +4,9 @@
 # what: bench (lbm, spheres, fibres, turbulence, batch of 4 and of the study's 5), fibrekernel (the fibre kernel
 # alone), ibkernels (each IB launch and the marker-kernel probes, docs/time_ib_kernels.py), split (the split step's
 # far-launch shapes against the serial step, free spheres and one fibre, docs/time_split_step.py), sphere, doublet,
-# contacts, turbulence, stability (validate), study (the stiffness study, docs/STUDY.md); default: all.
+# contacts, turbulence, stability (validate), study (the stiffness study, docs/STUDY.md), sharing (how the far launch
+# and the IB chain divide a multiprocessor, docs/probe_sm_sharing.py), phases (the particle block's cycles per phase,
+# docs/time_particle_phases.py); default: all.
 # Run it from outside the repository root (the source tree's warpfibre/ has no kernels/ inside: the wheel does),
 # e.g. cd /root && bash $REPO/docs/measure-gpu.sh. The IB tile kernels have a GPU test: carry a pytest wheel and run
 # WARPFIBRE_TEST_DEVICE=cuda:0 python3 -m pytest -q tests/test_ib_reference.py first.
@@ -12,7 +14,7 @@ set -u
 out=${OUT:-runs/gpu}
 mkdir -p "$out"
 py() { python3 -m warpfibre "$@"; }
-what=${*:-bench fibrekernel ibkernels split sphere doublet contacts turbulence stability study}
+what=${*:-bench fibrekernel ibkernels split sharing phases sphere doublet contacts turbulence stability study}
 here=$(cd "$(dirname "$0")" && pwd)
 nvidia-smi --query-gpu=name,memory.total,clocks.max.memory --format=csv > "$out/gpu.txt" 2>&1
 for w in $what; do
@@ -31,6 +33,15 @@ for w in $what; do
     split)
       { python3 "$here/time_split_step.py" cuda:0
         python3 "$here/time_split_step.py" cuda:0 128 fibres; } 2>&1 | tee "$out/split-step.txt" ;;
+    sharing)
+      { python3 "$here/probe_sm_sharing.py" regs
+        for shape in "0 6" "48 6" "48 8" "40 8"; do python3 "$here/probe_sm_sharing.py" maxreg $shape; done
+        python3 "$here/probe_sm_sharing.py" carve
+        python3 "$here/probe_sm_sharing.py" carve staged; } 2>&1 | tee "$out/sm-sharing.txt" ;;
+    phases)
+      { nvidia-smi --query-gpu=clocks.sm,clocks.max.sm --format=csv
+        python3 "$here/time_particle_phases.py" block
+        python3 "$here/time_particle_phases.py" staged; } 2>&1 | tee "$out/particle-phases.txt" ;;
     study)
       py study --out "$out/study" 2>&1 | tee "$out/study.txt" ;;
     sphere|doublet|turbulence|contacts|stability)
