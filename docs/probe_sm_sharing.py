@@ -9,9 +9,10 @@ ends. This script tells them apart on a GPU:
 
     python3 docs/probe_sm_sharing.py regs              registers, local and shared memory, and blocks per SM alone, of
                                                        every kernel the two scenes load
-    python3 docs/probe_sm_sharing.py maxreg N [K]      captured step times with the far kernel capped at N registers
-                                                       per thread (kernels.lbm.FAR_MAX_REGISTERS; 0: no cap) and K
-                                                       far blocks per SM (warpfibre.near.FAR_BLOCKS_PER_SM)
+    python3 docs/probe_sm_sharing.py maxreg N [K [M]]  captured step times with the far kernel capped at N registers
+                                                       per thread (kernels.lbm.FAR_MAX_REGISTERS; 0: no cap), K far
+                                                       blocks per SM (warpfibre.near.FAR_BLOCKS_PER_SM) and the
+                                                       marker-block kernels capped at M (kernels.ibm.IB_MAX_REGISTERS)
     python3 docs/probe_sm_sharing.py carve [staged]    captured step times with shared-memory carveout preferences
                                                        (none, the far kernel 100 %, every kernel 100 %, every kernel
                                                        0 %; the batch with fibres.kernel = staged with "staged")
@@ -132,12 +133,15 @@ def step_ms(sim: Simulation) -> float:
 def main() -> None:
     mode = sys.argv[1] if len(sys.argv) > 1 else "regs"
     if mode == "maxreg":
+        import warpfibre.kernels.ibm as ibm
         import warpfibre.kernels.lbm as lbm
         import warpfibre.near as near
 
-        lbm.FAR_MAX_REGISTERS = int(sys.argv[2]) or None  # before any far kernel is built
+        lbm.FAR_MAX_REGISTERS = int(sys.argv[2]) or None  # before any kernel is built
         if len(sys.argv) > 3:
             near.FAR_BLOCKS_PER_SM = int(sys.argv[3])
+        if len(sys.argv) > 4:
+            ibm.IB_MAX_REGISTERS = int(sys.argv[4]) or None
     with wp.ScopedDevice(DEVICE):
         sims = {"batch of 4": batch_of_four(sys.argv[2] if mode == "carve" and len(sys.argv) > 2 else "auto"),
                 "6 spheres": six_spheres()}
@@ -156,13 +160,15 @@ def main() -> None:
                       f"{attribute(handle, LOCAL_SIZE_BYTES):5d} B, shared {attribute(handle, SHARED_SIZE_BYTES):6d} "
                       f"+ {dynamic} B; {alone.value} blocks per SM alone")
         elif mode == "maxreg":
+            import warpfibre.kernels.ibm as ibm
             import warpfibre.near as near
 
             used = sorted({attribute(h, NUM_REGS) for name, _, h, _ in kernels if "region=far" in name})
+            marker = sorted({attribute(h, NUM_REGS) for name, _, h, _ in kernels if "marker_iteration" in name})
             times = {k: step_ms(s) for k, s in sims.items()}
             print(f"far kernel capped at {sys.argv[2]} registers ({used} used), {near.FAR_BLOCKS_PER_SM} x "
-                  f"{near.FAR_BLOCK_THREADS} per SM: " + ", ".join(f"{k} {t:.4f} ms" for k, t in times.items()),
-                  flush=True)
+                  f"{near.FAR_BLOCK_THREADS} per SM, marker kernels capped at {ibm.IB_MAX_REGISTERS} ({marker} used): "
+                  + ", ".join(f"{k} {t:.4f} ms" for k, t in times.items()), flush=True)
         else:
             far = [h for name, _, h, _ in kernels if "region=far" in name]
             every = [h for _, _, h, _ in kernels]

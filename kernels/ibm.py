@@ -19,6 +19,17 @@ import math
 
 import warp as wp
 
+#: CUDA registers per thread of the marker-block kernels (None: the compiler's choice, 96-144 for sm_90). They run
+#: beside the split step's far launch (warpfibre.near), whose resident blocks hold most of each multiprocessor's
+#: register file: a marker block of fewer registers finds room more often, at the price of spilling (a probe knob,
+#: docs/probe_sm_sharing.py).
+IB_MAX_REGISTERS: int | None = None
+
+
+def register_cap() -> dict:
+    """The wp.kernel keywords of the marker-block kernels' register cap (IB_MAX_REGISTERS), read when one is built."""
+    return {"cuda_max_registers": IB_MAX_REGISTERS} if IB_MAX_REGISTERS else {}
+
 
 @wp.func
 def delta_roma(r: float):
@@ -380,7 +391,7 @@ def marker_iteration_kernel(kernel: str = "roma", wall_axis: int = -1, first_ite
     clear_stencil = make_stencil_clear(kernel)
     points = stencil_width(kernel) ** 3
 
-    @wp.kernel(enable_backward=False, module="unique")
+    @wp.kernel(enable_backward=False, module="unique", **register_cap())
     def marker_iteration(
         place: int,
         clear_old: int,
@@ -513,7 +524,7 @@ def marker_correction_kernel(kernel: str = "roma"):
     """
     correct = make_marker_correction(kernel)
 
-    @wp.kernel(enable_backward=False, module="unique")
+    @wp.kernel(enable_backward=False, module="unique", **register_cap())
     def marker_correction(markers: MarkerSet, velocity_change: wp.array(dtype=wp.vec3d),
                           angular_velocity_change: wp.array(dtype=wp.vec3d), force_field: wp.array3d(dtype=wp.vec3)):
         m, lane = wp.tid()
@@ -642,7 +653,7 @@ def sphere_sums_kernel(wall_axis: int = -1):
 
     gather = make_gather(wall_axis)
 
-    @wp.kernel(enable_backward=False, module="unique")
+    @wp.kernel(enable_backward=False, module="unique", **register_cap())
     def sphere_sums(
         populations: wp.array4d(dtype=wp.float32),
         body_force: wp.array(dtype=wp.vec3),

@@ -26,7 +26,7 @@ import functools
 
 import warp as wp
 
-from .ibm import MarkerSet, internal_momentum, make_marker_correction, sphere_loads
+from .ibm import MarkerSet, internal_momentum, make_marker_correction, register_cap, sphere_loads
 
 #: Motion modes per degree-of-freedom set (translation, rotation).
 FREE = 0
@@ -208,7 +208,7 @@ def update_and_correct_kernel(kernel: str = "roma"):
     """
     correct = make_marker_correction(kernel)
 
-    @wp.kernel(enable_backward=False, module="unique")
+    @wp.kernel(enable_backward=False, module="unique", **register_cap())
     def update_and_correct(u: FreeSpheres, markers: MarkerSet, force_field: wp.array3d(dtype=wp.vec3)):
         m, lane = wp.tid()
         s = markers.sphere[m]
