@@ -35,7 +35,9 @@ for w in $what; do
         python3 "$here/time_split_step.py" cuda:0 128 fibres; } 2>&1 | tee "$out/split-step.txt" ;;
     sharing)
       { python3 "$here/probe_sm_sharing.py" regs
-        for shape in "0 6" "48 6" "48 8" "40 8"; do python3 "$here/probe_sm_sharing.py" maxreg $shape; done
+        for shape in "0 6" "48 6" "40 6" "48 8" "0 6 80" "48 6 80"; do
+          python3 "$here/probe_sm_sharing.py" maxreg $shape
+        done
         python3 "$here/probe_sm_sharing.py" carve
         python3 "$here/probe_sm_sharing.py" carve staged; } 2>&1 | tee "$out/sm-sharing.txt" ;;
     phases)

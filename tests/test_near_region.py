@@ -207,3 +207,38 @@ def test_a_stale_list_is_made_before_a_graph_replay():
     assert not sim.near.stale and sim._graphs
     for key, value in runs[False].items():
         assert np.array_equal(runs[True][key], value), key
+
+
+def test_the_register_caps_reach_only_the_kernels_they_name(monkeypatch, tmp_path):
+    """kernels.lbm.FAR_MAX_REGISTERS caps the far kernel alone (the near and single launches keep the compiler's
+    choice), and the cap is in its compiled code: NVRTC's PTX for sm_90 carries .maxnreg (no GPU needed; skipped
+    where this Warp build cannot compile CUDA). kernels.ibm.IB_MAX_REGISTERS caps the marker-block kernels."""
+    import warp as wp
+
+    import warpfibre.kernels.ibm as ibm
+    import warpfibre.kernels.lbm as lbm
+    import warpfibre.kernels.rigid as rigid
+
+    factories = (lbm.stream_collide_kernel, ibm.marker_iteration_kernel, ibm.sphere_sums_kernel,
+                 ibm.marker_correction_kernel, rigid.update_and_correct_kernel)
+    for factory in factories:
+        factory.cache_clear()  # (kernels built with the caps must not stay cached for other tests)
+    monkeypatch.setattr(lbm, "FAR_MAX_REGISTERS", 48)
+    monkeypatch.setattr(ibm, "IB_MAX_REGISTERS", 80)
+    try:
+        kernels = {region: lbm.stream_collide_kernel(-1, True, False, True, region)
+                   for region in ("all", "far", "near")}
+        assert kernels["far"].options.get("cuda_max_registers") == 48
+        assert "cuda_max_registers" not in kernels["near"].options
+        assert "cuda_max_registers" not in kernels["all"].options
+        for kernel in (ibm.marker_iteration_kernel("roma", -1, True), ibm.sphere_sums_kernel(-1),
+                       ibm.marker_correction_kernel("roma"), rigid.update_and_correct_kernel("roma")):
+            assert kernel.options.get("cuda_max_registers") == 80, kernel.key
+        try:
+            paths = wp.compile_aot_module(kernels["far"].module, arch=90, module_dir=tmp_path, use_ptx=True)
+        except Exception as error:  # noqa: BLE001 (a Warp build without NVRTC)
+            pytest.skip(f"no CUDA compiler in this Warp build: {error}")
+        assert ".maxnreg 48" in paths[0].read_text()
+    finally:
+        for factory in factories:
+            factory.cache_clear()
