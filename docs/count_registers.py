@@ -12,9 +12,7 @@ blocks per SM bound a multiprocessor).
 Usage: python3 docs/count_registers.py [size]   (default 96: the scenes' kernels do not depend on the size)
 """
 
-import gc
 import glob
-import inspect
 import math
 import os
 import re
@@ -28,11 +26,13 @@ wp = init_warp()
 
 import warpfibre.kernels.ibm as ibm  # noqa: E402
 import warpfibre.near as near  # noqa: E402
-from warpfibre.batch import harmonise_substeps  # noqa: E402
-from warpfibre.bench import study_scene_data  # noqa: E402
+from warpfibre.bench import free_spheres_data, study_batch_scenes  # noqa: E402
 from warpfibre.kernels.near import BRICK_NODES  # noqa: E402
 from warpfibre.scene import scene_from_dict  # noqa: E402
 from warpfibre.simulation import Simulation  # noqa: E402
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from probe_sm_sharing import built_kernels, kernel_variant  # noqa: E402
 
 REGISTERS_PER_SM = 65536
 ALLOCATION = 256  # registers are allocated per warp in units of 256
@@ -95,31 +95,15 @@ def per_block(registers: int, block: int) -> int:
 def main() -> None:
     size = int(sys.argv[1]) if len(sys.argv) > 1 else 96
     ptxas = find_ptxas()
-    datas = [study_scene_data(size, 6.0, g) for g in (0.0, 1.78, 14.2, 56.8)]
-    for data in datas:
-        data["fibres"][0]["solver"] = "device"
-    batch = Simulation(harmonise_substeps([scene_from_dict(d, f"b{i}") for i, d in enumerate(datas)]), "cpu",
+    batch = Simulation(study_batch_scenes(size, 6.0, [0.0, 1.78, 14.2, 56.8], solver="device"), "cpu",
                        overlap=True)
-    spheres = Simulation(scene_from_dict({"domain": {"shape": [size] * 3}, "fluid": {"tau": 0.52},
-                                          "spheres": {"radius": 6.0, "arrangement": "random", "count": 6}}, "s"),
-                         "cpu", overlap=True)
+    spheres = Simulation(scene_from_dict(free_spheres_data(size), "probe"), "cpu", overlap=True)
     for sim in (batch, spheres):
         sim.advance(sim.graph_steps + 1)  # builds every kernel a step uses (the forcing update's variant too)
-    rows, seen = [], set()
+    rows = []
     with tempfile.TemporaryDirectory() as workdir:
-        for kernel in gc.get_objects():
-            if not isinstance(kernel, wp.Kernel) or id(kernel) in seen or not kernel.module.execs:
-                continue
-            if not any(kernel.key in str(getattr(e, "kernel_names", {}).get(kernel, kernel.key)) for e in
-                       kernel.module.execs.values() if e is not None):
-                continue
-            seen.add(id(kernel))
-            try:
-                free = inspect.getclosurevars(kernel.func).nonlocals
-            except (TypeError, ValueError):
-                free = {}
-            variant = {k: free[k] for k in ("region", "linear_forcing", "reduce_sums", "first_iteration", "staged")
-                       if k in free}
+        for kernel in built_kernels():
+            variant = kernel_variant(kernel)
             block = launch_block(kernel.key, variant)
             rows.append((kernel.key.split("__locals__")[-1], variant, block, *compiled(kernel, block, ptxas, workdir)))
     far = [r for r in rows if r[1].get("region") == "far"]

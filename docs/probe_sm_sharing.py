@@ -30,8 +30,7 @@ import os
 import sys
 import time
 
-from warpfibre.batch import harmonise_substeps
-from warpfibre.bench import study_scene_data
+from warpfibre.bench import free_spheres_data, study_batch_scenes
 from warpfibre.runtime import init_warp
 from warpfibre.scene import scene_from_dict
 from warpfibre.simulation import Simulation
@@ -65,7 +64,7 @@ def driver():
     return cuda
 
 
-CUDA = driver()
+CUDA = None  # the driver, loaded by main() (docs/count_registers.py imports this module without one)
 
 
 def attribute(handle, which: int) -> int:
@@ -74,16 +73,33 @@ def attribute(handle, which: int) -> int:
     return value.value
 
 
+def built_kernels() -> list:
+    """Every Warp kernel of this process whose module has been loaded on some device (a scan of the live objects)."""
+    found, seen = [], set()
+    for kernel in gc.get_objects():
+        if isinstance(kernel, wp.Kernel) and id(kernel) not in seen and kernel.module.execs:
+            seen.add(id(kernel))
+            found.append(kernel)
+    return found
+
+
+def kernel_variant(kernel) -> dict:
+    """The factory's choices that tell the variants of one kernel name apart (its closure's region, staged, ...)."""
+    try:
+        free = inspect.getclosurevars(kernel.func).nonlocals
+    except (TypeError, ValueError):
+        return {}
+    keys = ("region", "linear_forcing", "reduce_sums", "first_iteration", "staged", "contacts", "coupled")
+    return {k: free[k] for k in keys if k in free}
+
+
 def loaded_kernels() -> list[tuple[str, int, int, int]]:
     """(name with the factory's variant, block size, CUfunction handle, dynamic shared bytes) of every kernel loaded
     on DEVICE. Uses Warp's module internals (ModuleExec): a probe, not the package."""
     context = wp.get_device(DEVICE).context
-    found, seen = [], set()
-    for kernel in gc.get_objects():
-        if not isinstance(kernel, wp.Kernel) or id(kernel) in seen:
-            continue
-        seen.add(id(kernel))
-        for (ctx, block), module_exec in list(getattr(kernel.module, "execs", {}).items()):
+    found = []
+    for kernel in built_kernels():
+        for (ctx, block), module_exec in list(kernel.module.execs.items()):
             if ctx != context or module_exec is None:
                 continue
             try:
@@ -91,28 +107,18 @@ def loaded_kernels() -> list[tuple[str, int, int, int]]:
                 dynamic = module_exec.get_kernel_hooks(kernel).forward_smem_bytes
             except Exception:  # noqa: BLE001 (a kernel of another device's module)
                 continue
-            if not handle:
-                continue
-            try:  # the factory's choices tell the variants of one kernel name apart
-                free = inspect.getclosurevars(kernel.func).nonlocals
-                variant = ",".join(f"{k}={free[k]}" for k in ("region", "staged", "contacts", "coupled") if k in free)
-            except Exception:  # noqa: BLE001
-                variant = ""
-            found.append((f"{kernel.key} {variant}".strip(), block, handle, dynamic))
+            if handle:
+                variant = ",".join(f"{k}={v}" for k, v in kernel_variant(kernel).items())
+                found.append((f"{kernel.key} {variant}".strip(), block, handle, dynamic))
     return found
 
 
 def batch_of_four(kernel: str = "auto") -> Simulation:
-    datas = [study_scene_data(SIZE, 6.0, g) for g in (0.0, 1.78, 14.2, 56.8)]
-    for data in datas:
-        data["fibres"][0]["kernel"] = kernel
-    return Simulation(harmonise_substeps([scene_from_dict(d, f"probe-{i}") for i, d in enumerate(datas)]), DEVICE)
+    return Simulation(study_batch_scenes(SIZE, 6.0, [0.0, 1.78, 14.2, 56.8], kernel=kernel), DEVICE)
 
 
 def six_spheres() -> Simulation:
-    data = {"domain": {"shape": [SIZE] * 3}, "fluid": {"tau": 0.52},
-            "spheres": {"radius": 6.0, "arrangement": "random", "count": 6, "velocity": [0.01, 0.0, 0.0]}}
-    return Simulation(scene_from_dict(data, "probe"), DEVICE)
+    return Simulation(scene_from_dict(free_spheres_data(SIZE), "probe"), DEVICE)
 
 
 def step_ms(sim: Simulation) -> float:
@@ -131,6 +137,8 @@ def step_ms(sim: Simulation) -> float:
 
 
 def main() -> None:
+    global CUDA
+    CUDA = driver()
     mode = sys.argv[1] if len(sys.argv) > 1 else "regs"
     if mode == "maxreg":
         import warpfibre.kernels.ibm as ibm

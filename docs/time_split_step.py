@@ -12,7 +12,7 @@ spheres instead of the free spheres).
 import sys
 
 import warpfibre.near as near
-from warpfibre.bench import best_step_time
+from warpfibre.bench import best_step_time, free_spheres_data
 from warpfibre.runtime import init_warp
 from warpfibre.scene import scene_from_dict
 from warpfibre.simulation import Simulation
@@ -25,8 +25,7 @@ SHAPES = ((256, 2), (256, 3), (128, 4), (128, 5), (128, 6), (128, 8), (64, 10), 
 def main() -> None:
     device = sys.argv[1] if len(sys.argv) > 1 else "cuda:0"
     size = int(sys.argv[2]) if len(sys.argv) > 2 else 128
-    data = {"domain": {"shape": [size] * 3}, "fluid": {"tau": 0.52},
-            "spheres": {"radius": 6.0, "arrangement": "random", "count": 6, "velocity": [0.01, 0.0, 0.0]}}
+    data = free_spheres_data(size)
     if "fibres" in sys.argv:
         data["spheres"] = {"radius": 6.0, "velocity": [0.005, 0.0, 0.0]}
         data["fibres"] = {"count": 1, "spheres": 6, "joints": "bending", "bending_stiffness": 100.0,

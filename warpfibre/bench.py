@@ -161,6 +161,13 @@ def bench_lbm(device: str, sizes: list[int], seconds: float = 1.0, say=print) ->
             "copy_bandwidth_bytes_per_s": bandwidth, "cases": cases, "block_dim_tuning": tuning}
 
 
+def free_spheres_data(size: int, count: int = 6, radius: float = 6.0) -> dict:
+    """`bench spheres`' scene as scene data: `count` free spheres of `radius` placed at random in a periodic size^3
+    box, moving at 0.01 along x (also the scene of docs/time_split_step.py and docs/probe_sm_sharing.py)."""
+    return {"domain": {"shape": [size] * 3}, "fluid": {"tau": 0.52},
+            "spheres": {"radius": radius, "arrangement": "random", "count": count, "velocity": [0.01, 0.0, 0.0]}}
+
+
 def bench_spheres(device: str, size: int, count: int, radius: float, seconds: float = 1.0, say=print) -> dict:
     """Step time of a periodic box with `count` free spheres against the bare LBM step of the same box.
 
@@ -171,8 +178,7 @@ def bench_spheres(device: str, size: int, count: int, radius: float, seconds: fl
     from .simulation import Simulation
 
     is_cuda = wp.get_device(device).is_cuda
-    data = {"domain": {"shape": [size] * 3}, "fluid": {"tau": 0.52},
-            "spheres": {"radius": radius, "arrangement": "random", "count": count, "velocity": [0.01, 0.0, 0.0]}}
+    data = free_spheres_data(size, count, radius)
     sim = Simulation(scene_from_dict(data, "bench"), device, capture=is_cuda)
     bare = Fluid(sim.fluid.parameters, (size,) * 3, device, force_field=True)
     bare.initialise()
@@ -465,6 +471,18 @@ def study_scene_data(size: int, radius: float, stiffness_star: float) -> dict:
     return data
 
 
+def study_batch_scenes(size: int, radius: float, stiffness: list[float], **fibre) -> list:
+    """The study's scene (study_scene_data) at each gamma* of `stiffness`, with the fibre keys `fibre` set (e.g.
+    kernel = "staged"), their particle sub-steps harmonised so that they run as one batch (`bench batch`' scenes)."""
+    from .batch import harmonise_substeps
+    from .scene import scene_from_dict
+
+    datas = [study_scene_data(size, radius, g) for g in stiffness]
+    for data in datas:
+        data["fibres"][0].update(fibre)
+    return harmonise_substeps([scene_from_dict(data, f"bench-{g}") for data, g in zip(datas, stiffness, strict=True)])
+
+
 def bench_batch(device: str, size: int, count: int = 4, radius: float = 6.0, seconds: float = 1.0,
                 say=print) -> dict:
     """Aggregate speed of `count` scenes of the study (one fibre each: the study's cases in order, gamma* = 0, 1.78,
@@ -473,7 +491,6 @@ def bench_batch(device: str, size: int, count: int = 4, radius: float = 6.0, sec
     force field). On a GPU also the batch with the other choice of split step (warpfibre.near) and with the staged
     particle block (fibres.kernel = staged, where the set fits its pool). Also the cost of one health-check pass
     (Simulation.all_diagnostics), per step at the scene's run.diagnostics_every."""
-    from .scene import scene_from_dict
     from .simulation import Simulation
 
     nodes = size ** 3
@@ -482,16 +499,7 @@ def bench_batch(device: str, size: int, count: int = 4, radius: float = 6.0, sec
     from .study import CASES
 
     stiffness = ([g for _, _, g in CASES] + [100.0, 200.0, 400.0])[:count] + [1.0] * max(0, count - 8)
-    from .batch import harmonise_substeps
-
-    def study_scenes(kernel: str = "auto"):
-        datas = [study_scene_data(size, radius, g) for g in stiffness]
-        for data in datas:
-            data["fibres"][0]["kernel"] = kernel
-        return harmonise_substeps([scene_from_dict(data, f"bench-{g}") for data, g in zip(datas, stiffness,
-                                                                                          strict=True)])
-
-    scenes = study_scenes()
+    scenes = study_batch_scenes(size, radius, stiffness)
 
     def per_step(sim) -> float:
         sim.advance(2 * sim.graph_steps)  # compile, warm up and capture before the timing
@@ -518,7 +526,7 @@ def bench_batch(device: str, size: int, count: int = 4, radius: float = 6.0, sec
         other = per_step(Simulation(scenes, device, overlap=batch.near is None))
     staged = None  # on a GPU the batch with the staged particle block (fibres.kernel = staged), where the set fits
     if batch.capture and stages_on_request(batch):
-        staged = per_step(Simulation(study_scenes("staged"), device))
+        staged = per_step(Simulation(study_batch_scenes(size, radius, stiffness, kernel="staged"), device))
     profile = kernel_profile(batch.step, device)
     batch.all_diagnostics()
     start = time.perf_counter()
