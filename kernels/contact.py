@@ -39,7 +39,9 @@ def minimum_image(d: wp.vec3d, box: wp.vec3d, wall_axis: int):
     """The periodic image of a difference vector closest to zero (no wrap along wall_axis; -1: fully periodic)."""
     out = d
     for k in range(3):
-        if k != wall_axis:
+        # the division (a float64 divide: a few dozen dependent instructions on a GPU) only for a component at
+        # least half a box long; below that the rounded ratio is 0
+        if k != wall_axis and wp.float64(2.0) * wp.abs(d[k]) >= box[k]:
             out[k] = d[k] - box[k] * wp.round(d[k] / box[k])
     return out
 
@@ -110,7 +112,7 @@ def pair_geometry(i: int, j: int, position: wp.array(dtype=wp.vec3d), radius: wp
     """Unit vector n from sphere i to j (minimum image) and the surface gap h = |x_j - x_i| - a_i - a_j."""
     d = minimum_image(position[j] - position[i], box, wall_axis)
     distance = wp.length(d)
-    return d / distance, distance - radius[i] - radius[j]
+    return d * (wp.float64(1.0) / distance), distance - radius[i] - radius[j]
 
 
 # --- per-sphere partner lists and the fused contact force ---------------------------------------------------------
@@ -175,13 +177,25 @@ def lubrication_pair(i: int, j: int, n: wp.vec3d, h: wp.float64, ui: wp.vec3d, c
                      cutoff: wp.float64, saturation_gap: wp.float64, dt: wp.float64):
     """The linearly implicit lubrication force on sphere i from partner j at gap h < h_c along n (i to j): ui is
     i's predicted velocity, count_i / count_j the two spheres' lubrication-partner counts (each sphere's mass is
-    split over them), repulsion_j j's repulsion (it enters j's predicted velocity)."""
+    split over them), repulsion_j j's repulsion (it enters j's predicted velocity).
+
+    With a* = a_i a_j / (a_i + a_j), zeta = 6 pi mu a*^2 (1/h_e - 1/h_c) and the split mass m_s = 1 / (c_i/m_i +
+    c_j/m_j), the factor zeta / (1 + zeta dt / m_s) is written over one common denominator: num / (den + num dt c)
+    with num = 6 pi mu (a_i a_j)^2 (h_c - h_e), den = (a_i + a_j)^2 h_e h_c and c = c_i/m_i + c_j/m_j, and that
+    times m_i m_j: num m_i m_j / (den m_i m_j + num dt (c_i m_j + c_j m_i)).
+    Two float64 divisions per pair (this one and j's predicted velocity) instead of eleven: on a GPU each is a
+    chain of a few dozen dependent instructions, and in the one-block particle kernel few warps hide them."""
     he = wp.max(h, saturation_gap)
-    reduced_radius = radius[i] * radius[j] / (radius[i] + radius[j])
-    zeta = SIX_PI * viscosity * reduced_radius * reduced_radius * (wp.float64(1.0) / he - wp.float64(1.0) / cutoff)
-    split_mass = wp.float64(1.0) / (wp.float64(count_i) / mass[i] + wp.float64(count_j) / mass[j])
-    uj = velocity[j] + dt * (load_force[j] + repulsion_j) / mass[j]
-    return -zeta / (wp.float64(1.0) + zeta * dt / split_mass) * wp.dot(ui - uj, n) * n
+    ri = radius[i]
+    rj = radius[j]
+    mi = mass[i]
+    mj = mass[j]
+    masses = mi * mj
+    num = SIX_PI * viscosity * (ri * rj) * (ri * rj) * (cutoff - he)
+    den = (ri + rj) * (ri + rj) * he * cutoff
+    shares = wp.float64(count_i) * mj + wp.float64(count_j) * mi
+    uj = velocity[j] + (dt / mj) * (load_force[j] + repulsion_j)
+    return -(num * masses) / (den * masses + num * dt * shares) * wp.dot(ui - uj, n) * n
 
 
 #: Lanes per sphere of contact_forces_per_sphere on a GPU (one warp; a sphere has a dozen partners at most).
@@ -265,7 +279,7 @@ def contact_forces_per_sphere(partner_start: wp.array(dtype=wp.int32), degree: w
     count_i = int(sums[3] + wp.float64(0.5))
     lub = wp.vec3d()
     if lubrication != 0 and count_i > 0:
-        ui = velocity[i] + dt * (load_force[i] + repulsion_i) / mass[i]
+        ui = velocity[i] + (dt / mass[i]) * (load_force[i] + repulsion_i)
         k = lane
         while k < partners:
             j = partner[start + k]

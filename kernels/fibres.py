@@ -518,8 +518,8 @@ def advance_fibres_kernel(contacts: bool, ball: bool = True, weld: bool = True):
         if reset == 1:
             for k in range(joints):
                 joint_force[j0 + k] = vec6d()
-        gamma = bending_stiffness[f]
         rod = rod_length[f]
+        bending_scale = bending_stiffness[f] / (rod * rod)
         for _sub in range(steps):
             # bending torques (joint k: gamma e1 x e2 on sphere k, its opposite on k+1) and the prediction
             bend_prev = wp.vec3d()
@@ -528,9 +528,9 @@ def advance_fibres_kernel(contacts: bool, ball: bool = True, weld: bool = True):
                 bend = wp.vec3d()
                 bend_next = wp.vec3d()
                 if bending and m + 1 < n:
-                    e1 = wp.quat_rotate(orientation[a], b_plus0[a]) / rod
-                    e2 = -wp.quat_rotate(orientation[a + 1], b_minus0[a + 1]) / rod
-                    bend_next = gamma * wp.cross(e1, e2)
+                    # gamma e1 x e2 with e = rod / j: one division (bending_scale), not six
+                    bend_next = bending_scale * wp.cross(wp.quat_rotate(orientation[a], b_plus0[a]),
+                                                         -wp.quat_rotate(orientation[a + 1], b_minus0[a + 1]))
                     bend = bend_next
                 if bending and m > 0:
                     bend = bend - bend_prev

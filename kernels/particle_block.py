@@ -194,12 +194,13 @@ class ContactSet:
 @wp.func
 def bending_torque(topo: FibreTopology, f: int, k: int, orientation: wp.array(dtype=wp.quatd)):
     """gamma e1 x e2 of joint k of fibre f (on its first sphere; its opposite acts on the second), e1, e2 the unit
-    rods of the joint's two spheres (the paper's Eq. 1 with e = j / |j|)."""
+    rods of the joint's two spheres (the paper's Eq. 1 with e = j / |j|), as (gamma / j^2) j1 x j2: one float64
+    division, not six."""
     a = topo.start[f] + k
     rod = topo.rod_length[f]
-    e1 = wp.quat_rotate(orientation[a], topo.b_plus0[a]) / rod
-    e2 = -wp.quat_rotate(orientation[a + 1], topo.b_minus0[a + 1]) / rod
-    return topo.bending_stiffness[f] * wp.cross(e1, e2)
+    j1 = wp.quat_rotate(orientation[a], topo.b_plus0[a])
+    j2 = -wp.quat_rotate(orientation[a + 1], topo.b_minus0[a + 1])
+    return (topo.bending_stiffness[f] / (rod * rod)) * wp.cross(j1, j2)
 
 
 @wp.func
@@ -437,7 +438,7 @@ def contact_total(s: int, c: ContactSet, position: wp.array(dtype=wp.vec3d), vel
     count_i = c.partners_lubricated[s]
     lub = wp.vec3d()
     if c.lubrication != 0 and count_i > 0:
-        ui = velocity[s] + dt * (load_force[s] + repulsion_i) / mass[s]
+        ui = velocity[s] + (dt / mass[s]) * (load_force[s] + repulsion_i)
         start = c.partner_start[s]
         for k in range(c.degree[s]):
             j = c.partner[start + k]

@@ -41,10 +41,9 @@ def rotate_quaternion(q: wp.quatd, omega: wp.vec3d, dt: wp.float64):
     result = q
     if rate > wp.float64(0.0):
         half = wp.float64(0.5) * rate * dt
-        axis = omega / rate
-        sh = wp.sin(half)
-        dq = wp.quatd(axis[0] * sh, axis[1] * sh, axis[2] * sh, wp.cos(half))
-        result = wp.normalize(dq * q)
+        along = omega * (wp.sin(half) / rate)  # (one float64 division where omega / rate and normalize took seven)
+        turned = wp.quatd(along[0], along[1], along[2], wp.cos(half)) * q
+        result = turned * (wp.float64(1.0) / wp.length(turned))
     return result
 
 
