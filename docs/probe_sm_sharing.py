@@ -13,6 +13,10 @@ ends. This script tells them apart on a GPU:
                                                        per thread (kernels.lbm.FAR_MAX_REGISTERS; 0: no cap), K far
                                                        blocks per SM (warpfibre.near.FAR_BLOCKS_PER_SM) and the
                                                        marker-block kernels capped at M (kernels.ibm.IB_MAX_REGISTERS)
+    python3 docs/probe_sm_sharing.py priority          captured step times with the far launch capped (6 blocks per
+                                                       SM) or uncapped, and the IB stream at the default or the high
+                                                       priority (near.IB_STREAM_PRIORITY; the graphs instantiated with
+                                                       the per-node priorities, warpfibre.graphs)
     python3 docs/probe_sm_sharing.py carve [staged]    captured step times with shared-memory carveout preferences
                                                        (none, the far kernel 100 %, every kernel 100 %, every kernel
                                                        0 %; the batch with fibres.kernel = staged with "staged")
@@ -177,6 +181,19 @@ def main() -> None:
             print(f"far kernel capped at {sys.argv[2]} registers ({used} used), {near.FAR_BLOCKS_PER_SM} x "
                   f"{near.FAR_BLOCK_THREADS} per SM, marker kernels capped at {ibm.IB_MAX_REGISTERS} ({marker} used): "
                   + ", ".join(f"{k} {t:.4f} ms" for k, t in times.items()), flush=True)
+        elif mode == "priority":
+            import warpfibre.near as near
+
+            for far_per_sm, priority in ((near.FAR_BLOCKS_PER_SM, 0), (0, 0), (0, -1), (near.FAR_BLOCKS_PER_SM, -1),
+                                         (16, -1), (near.FAR_BLOCKS_PER_SM, 0)):
+                for sim in sims.values():
+                    if sim.near is not None:
+                        sim.near.far_blocks = far_per_sm * device.sm_count if device.is_cuda else 0
+                        sim.near.stream = wp.Stream(device, priority=priority) if device.is_cuda else None
+                times = {k: step_ms(s) for k, s in sims.items()}
+                shape = f"{far_per_sm} x {near.FAR_BLOCK_THREADS} per SM" if far_per_sm else "uncapped"
+                print(f"far launch {shape:16s}, IB stream priority {priority:2d}: "
+                      + ", ".join(f"{k} {t:.4f} ms" for k, t in times.items()), flush=True)
         else:
             far = [h for name, _, h, _ in kernels if "region=far" in name]
             every = [h for _, _, h, _ in kernels]

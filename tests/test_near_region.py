@@ -100,6 +100,32 @@ def test_a_far_launch_of_two_blocks_sums_the_forcing_over_many_grid_stride_passe
         assert np.abs(runs[True][key] - value).max() <= 2e-5 * scale, key
 
 
+def test_a_high_priority_ib_stream_beside_an_uncapped_far_grid_gives_the_same_run(device, monkeypatch):
+    """With the IB stream at high priority (near.IB_STREAM_PRIORITY = -1) and the far launch uncapped, the captured
+    split step ends as the serial one does, and its graphs are instantiated with the per-node priorities (GPU only:
+    the CPU has no streams)."""
+    if not device.startswith("cuda"):
+        pytest.skip("stream priorities exist only on a GPU")
+    import warpfibre.near as near
+    from warpfibre.graphs import USE_NODE_PRIORITY, executable_flags
+
+    monkeypatch.setattr(near, "IB_STREAM_PRIORITY", -1)
+    monkeypatch.setattr(near, "FAR_BLOCKS_PER_SM", 0)
+    scenes, steps = free_spheres()
+    runs = {}
+    for overlap in (False, True):
+        sim = Simulation(scenes, device, overlap=overlap)
+        sim.advance(steps)
+        runs[overlap] = final_state(sim)
+        if overlap:
+            assert sim.near.prioritised and sim.near.far_blocks == 0 and sim._graphs
+            for graph in sim._graphs.values():
+                assert executable_flags(graph) & USE_NODE_PRIORITY
+    for key, value in runs[False].items():
+        scale = max(float(np.abs(value).max()), 1e-30)
+        assert np.abs(runs[True][key] - value).max() <= 2e-5 * scale, key
+
+
 def test_near_bricks_are_the_bricks_of_the_sphere_boxes(device):
     """The listed bricks are exactly those that meet a sphere box grown by a node (periodic wrap included), each
     listed once, and exactly they carry the list's generation."""

@@ -36,6 +36,11 @@ from .kernels.near import BRICK_X, BRICK_Y, BRICK_Z, NearSet, begin_near_set, ma
 #: the bandwidth; 256 x 2 or the uncapped grid made the split step slower than the serial one, 128 x 6 faster)
 FAR_BLOCK_THREADS = 128
 FAR_BLOCKS_PER_SM = 6
+#: priority of the IB stream: 0 (the default stream's) or -1 (high: the block scheduler gives the IB kernels every
+#: slot a far block frees before the far launch's own pending blocks; warpfibre.graphs keeps it in captured graphs).
+#: Pairs with FAR_BLOCKS_PER_SM = 0 (an uncapped far grid, whose blocks retire all through the launch): resident
+#: grid-stride far blocks free nothing until the launch ends
+IB_STREAM_PRIORITY = 0
 #: Simulation(overlap=None) splits the step only if the longest brick list holds at most this share of the nodes
 AUTO_MAX_SHARE = 0.5
 
@@ -82,12 +87,17 @@ class NearRegion:
             near.nbx, near.nby, near.nbz = bricks
             self.sets.append(near)
         dev = wp.get_device(self.device)
-        self.stream = wp.Stream(dev) if dev.is_cuda else None
+        self.stream = wp.Stream(dev, priority=IB_STREAM_PRIORITY) if dev.is_cuda else None
         if far_blocks is None:
             far_blocks = FAR_BLOCKS_PER_SM * dev.sm_count if dev.is_cuda else 0
         self.far_blocks = int(far_blocks)
         #: the current phase's list was not made by the last step (made before the next one)
         self.stale = True
+
+    @property
+    def prioritised(self) -> bool:
+        """The IB stream has a high priority (graphs of the split step are then instantiated to keep it)."""
+        return self.stream is not None and self.stream.priority < 0
 
     def mark(self, near: NearSet) -> None:
         """List the bricks of every sphere box at the spheres' current positions into `near` (two launches)."""

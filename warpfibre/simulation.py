@@ -19,6 +19,7 @@ import numpy as np
 
 from .derive import Derived, derive
 from .fluid import Fluid, wp
+from .graphs import instantiate_with_node_priority
 from .scene import Scene
 
 
@@ -361,6 +362,8 @@ class Simulation:
                 with wp.ScopedCapture(device=self.device) as capture:
                     for _ in range(cycle):
                         self.step()
+                if self.near is not None and self.near.prioritised:
+                    instantiate_with_node_priority(capture.graph)  # the IB kernels keep their stream's priority
                 self._graphs[key] = capture.graph
                 fluid.host_step = start  # the captured steps have not run yet
             for _ in range(cycles):
