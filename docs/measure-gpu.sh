@@ -38,6 +38,7 @@ for w in $what; do
         for shape in "0 6" "48 6" "40 6" "48 8" "0 6 80" "48 6 80"; do
           python3 "$here/probe_sm_sharing.py" maxreg $shape
         done
+        python3 "$here/probe_sm_sharing.py" priority
         python3 "$here/probe_sm_sharing.py" carve
         python3 "$here/probe_sm_sharing.py" carve staged; } 2>&1 | tee "$out/sm-sharing.txt" ;;
     phases)
