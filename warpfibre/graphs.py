@@ -23,7 +23,7 @@ _driver = None
 
 
 def _cuda_driver():
-    """libcuda with the three entry points used here (loaded once; the machine has it when Warp runs on CUDA)."""
+    """libcuda with the context and instantiation entry points (loaded once; there whenever Warp runs on CUDA)."""
     global _driver
     if _driver is None:
         cuda = ctypes.CDLL("libcuda.so.1")
@@ -31,7 +31,6 @@ def _cuda_driver():
         cuda.cuCtxPopCurrent_v2.argtypes = [ctypes.POINTER(ctypes.c_void_p)]
         cuda.cuGraphInstantiateWithFlags.argtypes = [ctypes.POINTER(ctypes.c_void_p), ctypes.c_void_p,
                                                      ctypes.c_ulonglong]
-        cuda.cuGraphExecGetFlags.argtypes = [ctypes.c_void_p, ctypes.POINTER(ctypes.c_ulonglong)]
         _driver = cuda
     return _driver
 
@@ -59,8 +58,10 @@ def instantiate_with_node_priority(graph) -> None:
 
 def executable_flags(graph) -> int:
     """The instantiation flags of a Warp graph's executable graph (cuGraphExecGetFlags; for tests and probes)."""
+    get_flags = _cuda_driver().cuGraphExecGetFlags  # (CUDA 12.0 drivers and later; looked up only here)
+    get_flags.argtypes = [ctypes.c_void_p, ctypes.POINTER(ctypes.c_ulonglong)]
     flags = ctypes.c_ulonglong(0)
-    code = _cuda_driver().cuGraphExecGetFlags(graph.graph_exec, ctypes.byref(flags))
+    code = get_flags(graph.graph_exec, ctypes.byref(flags))
     if code != 0:
         raise RuntimeError(f"executable_flags: cuGraphExecGetFlags returned CUresult {code}")
     return flags.value
