@@ -184,6 +184,7 @@ def main() -> None:
         elif mode == "priority":
             import warpfibre.near as near
 
+            # (the default shape last again: a control for drift between the first row and the others)
             for far_per_sm, priority in ((near.FAR_BLOCKS_PER_SM, 0), (0, 0), (0, -1), (near.FAR_BLOCKS_PER_SM, -1),
                                          (16, -1), (near.FAR_BLOCKS_PER_SM, 0)):
                 for sim in sims.values():

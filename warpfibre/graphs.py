@@ -13,26 +13,22 @@ own.
 from __future__ import annotations
 
 import ctypes
+import functools
 
 #: CUgraphInstantiate_flags (cuda.h): free unfreed graph allocations on relaunch (Warp's own flag), use the per-node
 #: priorities
 AUTO_FREE_ON_LAUNCH = 1
 USE_NODE_PRIORITY = 8
 
-_driver = None
-
-
+@functools.cache
 def _cuda_driver():
     """libcuda with the context and instantiation entry points (loaded once; there whenever Warp runs on CUDA)."""
-    global _driver
-    if _driver is None:
-        cuda = ctypes.CDLL("libcuda.so.1")
-        cuda.cuCtxPushCurrent_v2.argtypes = [ctypes.c_void_p]
-        cuda.cuCtxPopCurrent_v2.argtypes = [ctypes.POINTER(ctypes.c_void_p)]
-        cuda.cuGraphInstantiateWithFlags.argtypes = [ctypes.POINTER(ctypes.c_void_p), ctypes.c_void_p,
-                                                     ctypes.c_ulonglong]
-        _driver = cuda
-    return _driver
+    cuda = ctypes.CDLL("libcuda.so.1")
+    cuda.cuCtxPushCurrent_v2.argtypes = [ctypes.c_void_p]
+    cuda.cuCtxPopCurrent_v2.argtypes = [ctypes.POINTER(ctypes.c_void_p)]
+    cuda.cuGraphInstantiateWithFlags.argtypes = [ctypes.POINTER(ctypes.c_void_p), ctypes.c_void_p,
+                                                 ctypes.c_ulonglong]
+    return cuda
 
 
 def instantiate_with_node_priority(graph) -> None:
