@@ -149,6 +149,30 @@ def fill_partners(pairs: wp.array(dtype=wp.vec2i), pair_count: wp.array(dtype=wp
 
 
 @wp.func
+def partner_scan(i: int, first: int, stride: int, partner_start: wp.array(dtype=wp.int32),
+                 degree: wp.array(dtype=wp.int32), partner: wp.array(dtype=wp.int32),
+                 position: wp.array(dtype=wp.vec3d), radius: wp.array(dtype=wp.float64), box: wp.vec3d,
+                 wall_axis: int, repulsion_range: wp.float64, stiffness: wp.float64,
+                 lubrication_cutoff: wp.float64, engage_gap: wp.float64):
+    """repulsion_and_count, and 1 if one of those partners is closer than engage_gap (the adaptive sub-steps'
+    test, pair_engaged; negative: never), from one pass over the partners."""
+    force = wp.vec3d()
+    count = int(0)
+    engaged = int(0)
+    k = first
+    while k < degree[i]:
+        n, h = pair_geometry(i, partner[partner_start[i] + k], position, radius, box, wall_axis)
+        if h < repulsion_range:
+            force = force - stiffness * (repulsion_range - h) * n
+        if h < lubrication_cutoff:
+            count += 1
+        if h < engage_gap:
+            engaged = 1
+        k += stride
+    return force, count, engaged
+
+
+@wp.func
 def repulsion_and_count(i: int, first: int, stride: int, partner_start: wp.array(dtype=wp.int32),
                         degree: wp.array(dtype=wp.int32), partner: wp.array(dtype=wp.int32),
                         position: wp.array(dtype=wp.vec3d), radius: wp.array(dtype=wp.float64), box: wp.vec3d,
@@ -157,16 +181,8 @@ def repulsion_and_count(i: int, first: int, stride: int, partner_start: wp.array
     """Sphere i's soft-sphere repulsion from its partners first, first + stride, ... of its list, and how many of
     them are within the lubrication cut-off (lubrication partners): all of them with (0, 1), a lane's share with
     (lane, wp.block_dim())."""
-    force = wp.vec3d()
-    count = int(0)
-    k = first
-    while k < degree[i]:
-        n, h = pair_geometry(i, partner[partner_start[i] + k], position, radius, box, wall_axis)
-        if h < repulsion_range:
-            force = force - stiffness * (repulsion_range - h) * n
-        if h < lubrication_cutoff:
-            count += 1
-        k += stride
+    force, count, engaged = partner_scan(i, first, stride, partner_start, degree, partner, position, radius, box,
+                                         wall_axis, repulsion_range, stiffness, lubrication_cutoff, wp.float64(-1.0))
     return force, count
 
 
@@ -251,12 +267,19 @@ def contact_forces_per_sphere(partner_start: wp.array(dtype=wp.int32), degree: w
                               velocity: wp.array(dtype=wp.vec3d), load_force: wp.array(dtype=wp.vec3d),
                               mass: wp.array(dtype=wp.float64), viscosity: wp.float64, cutoff: wp.float64,
                               saturation_gap: wp.float64, step_dt: wp.float64, schedule: wp.array(dtype=wp.int32),
-                              sub_index: int, contact_force: wp.array(dtype=wp.vec3d)):
+                              sub_index: int, held_substeps: int, engage_gap: wp.float64,
+                              engaged: wp.array(dtype=wp.int32), contact_force: wp.array(dtype=wp.vec3d)):
     """Repulsion plus linearly implicit lubrication on each sphere from its partners (written, not accumulated; the
     module docstring gives the forces). stiffness 0: no repulsion; lubrication: 0 or 1.
 
-    For sub-step sub_index of a step of length step_dt cut into schedule[0] sub-steps (dt_s = step_dt /
-    schedule[0]); nothing happens when sub_index >= schedule[0] (a quiet step of the adaptive sub-steps).
+    Three uses, the same for every lane of a launch:
+    * sub-step sub_index of a step of length step_dt cut into schedule[0] sub-steps (dt_s = step_dt / schedule[0]);
+      nothing happens when sub_index >= schedule[0] (a quiet step of the adaptive sub-steps);
+    * the same with held_substeps > 0 (contacts.quiet_forces = hold): a quiet step (schedule[0] == held_substeps)
+      computes the force at sub-step 0 for the whole step (dt = step_dt) and keeps it over the others;
+    * engage_gap >= 0, before the one-block particle kernel: engaged[0] = 1 if some pair is closer than
+      engage_gap (the block reads it for its sub-step count and clears it), and with held_substeps > 0 the force
+      for the whole step as above (the block keeps it if the step is quiet).
 
     A block of lanes per sphere: lane l takes the partners l, l + lanes, ... (a tile reduction adds the sphere's
     repulsion and its lubrication-partner count), then the same partners' lubrication, each lane walking its
@@ -265,14 +288,24 @@ def contact_forces_per_sphere(partner_start: wp.array(dtype=wp.int32), degree: w
     spheres on an H100). Launch: contact_launch(S, device).
     """
     i, lane = wp.tid()
-    if sub_index >= schedule[0]:  # the same for every lane of the launch
-        return
-    dt = step_dt / wp.float64(schedule[0])
+    planned = schedule[0]
+    dt = step_dt / wp.float64(planned)
+    compute = sub_index < planned
+    if engage_gap >= wp.float64(0.0):
+        dt = step_dt
+        compute = held_substeps > 0
+    elif held_substeps > 0 and planned == held_substeps:
+        dt = step_dt
+        compute = sub_index == 0
     lub_cutoff = wp.where(lubrication != 0, cutoff, wp.float64(-1.0))
     start = partner_start[i]
     partners = degree[i]
-    f, c = repulsion_and_count(i, lane, wp.block_dim(), partner_start, degree, partner, position, radius, box,
-                               wall_axis, repulsion_range, stiffness, lub_cutoff)
+    f, c, near = partner_scan(i, lane, wp.block_dim(), partner_start, degree, partner, position, radius, box,
+                              wall_axis, repulsion_range, stiffness, lub_cutoff, engage_gap)
+    if near != 0:
+        engaged[0] = 1
+    if not compute:  # (uniform over the launch, so no lane leaves a tile reduction waiting)
+        return
     own = wp.vec4d(f[0], f[1], f[2], wp.float64(c))  # this lane's share of (repulsion, lubrication-partner count)
     sums = wp.tile_sum(wp.tile(own, preserve_type=True))[0]
     repulsion_i = wp.vec3d(sums[0], sums[1], sums[2])

@@ -169,7 +169,8 @@ class ContactSet:
     repulsion); lubrication (0/1), viscosity mu, cutoff h_c, saturation_gap. Scratch per sphere: repulsion (the
     sub-step's soft-sphere force), partners_lubricated (its lubrication-partner count); force: the sub-step's
     total contact force (kept for diagnostics). engage_gap and schedule (1,): the adaptive sub-steps
-    (kernels.contact.plan_substeps); schedule[0] ends holding the count the step ran.
+    (kernels.contact.plan_substeps); schedule[0] ends holding the count the step ran. engaged (1,): the held
+    variant's plan (set by kernels.contact.contact_forces_per_sphere before the block, cleared by it).
     """
 
     partner_start: wp.array(dtype=wp.int32)
@@ -189,6 +190,7 @@ class ContactSet:
     force: wp.array(dtype=wp.vec3d)
     engage_gap: wp.float64
     schedule: wp.array(dtype=wp.int32)
+    engaged: wp.array(dtype=wp.int32)
 
 
 @wp.func
@@ -452,7 +454,7 @@ def contact_total(s: int, c: ContactSet, position: wp.array(dtype=wp.vec3d), vel
 
 @functools.cache
 def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = True, weld: bool = True,
-                          staged: bool = False):
+                          staged: bool = False, held: bool = False):
     """The one-block particle step. contacts: compute and add the contact forces every sub-step. coupled: first the
     loads and masses from the IB sums, at the end the velocity record (kernels.rigid.SphereCoupling). ball / weld:
     compile the ball-joint (flexible, bending; also joint-less spheres) / weld (stiff) solvers; a fibre of a kind
@@ -462,7 +464,13 @@ def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = Tr
     joint forces in the block's on-chip pool (block_pool; staged_bytes(...) <= POOL_BYTES), copied in once after the
     loads and out once before the record. Every phase reads what other threads stored in the last one; from global
     memory each such read is an L2 round trip after the barrier, from shared memory a few tens of cycles. The same
-    arithmetic in the same order, so the result is the unstaged one bit for bit (tests/test_fibre_device.py)."""
+    arithmetic in the same order, so the result is the unstaged one bit for bit (tests/test_fibre_device.py).
+
+    held (contacts with the adaptive sub-steps, contacts.quiet_forces = hold): a wide launch before the block
+    (warpfibre.contacts.ContactForces.plan_for_block) has planned the step and computed the contact force for the
+    whole of it; the block reads the plan and, in a quiet step, holds that force over its sub-steps instead of
+    running its two contact phases per sub-step. With coupled, the loads and masses come from a launch before that
+    one too (kernels.rigid.sphere_loads_and_masses: the wide launch needs them), so the block only records."""
 
     @wp.kernel(enable_backward=False, module="unique")
     def particle_block(
@@ -505,7 +513,7 @@ def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = Tr
         spheres = position_global.shape[0]
         fibres = topo.start.shape[0]
         joints = topo.joints
-        if wp.static(coupled):
+        if wp.static(coupled and not held):
             for s in range(lane, spheres, threads):
                 sphere_load_and_mass(s, coupling, velocity_global, angular_velocity_global)
             block_sync()
@@ -580,12 +588,25 @@ def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = Tr
                 load_torque[s] = load_torque_global[s]
                 orientation[s] = orientation_global[s]
                 mass[s] = mass_global[s]
+                if wp.static(contacts and held):
+                    contact.force[s] = contact_global.force[s]
             block_sync()
         # (the casts take fresh variables: Warp 1.19 mistypes a cast of a variable reassigned in a branch)
         steps = substeps
         dts = dt / wp.float64(substeps)
         force_scale = wp.float64(1.0) / (dts * wp.float64(substeps))
-        if wp.static(contacts):
+        quiet = False  # a held quiet step: the contact force computed before the block, kept over the sub-steps
+        if wp.static(contacts and held):
+            planned = wp.where(contact.engaged[0] != 0, substeps, quiet_substeps)
+            quiet = planned < substeps
+            steps = planned
+            dts = dt / wp.float64(planned)
+            force_scale = wp.float64(1.0) / (dts * wp.float64(planned))
+            block_sync()  # every thread has read the plan before it is cleared for the next step
+            if lane == 0:
+                contact.schedule[0] = planned
+                contact.engaged[0] = 0
+        elif wp.static(contacts):
             if quiet_substeps < substeps:  # adaptive: the repulsion's count only with a pair near enough
                 if lane == 0:
                     contact.schedule[0] = quiet_substeps
@@ -611,12 +632,13 @@ def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = Tr
         block_sync()
         for _sub in range(steps):
             if wp.static(contacts):
-                for s in range(lane, spheres, threads):
-                    contact_repulsion(s, contact, position)
-                block_sync()
-                for s in range(lane, spheres, threads):
-                    contact_total(s, contact, position, velocity, load_force, mass, dts)
-                block_sync()
+                if not quiet:  # (a held quiet step keeps the force computed before the block)
+                    for s in range(lane, spheres, threads):
+                        contact_repulsion(s, contact, position)
+                    block_sync()
+                    for s in range(lane, spheres, threads):
+                        contact_total(s, contact, position, velocity, load_force, mass, dts)
+                    block_sync()
             # the prediction: loads, contact force and bending torques (joint k: gamma e1 x e2 on sphere k, its
             # opposite on k+1)
             for s in range(lane, spheres, threads):

@@ -117,12 +117,13 @@ def test_approach_speeds_match_the_pair_law_without_overlap(device):
         assert result.passed and result.value > 0.0, result.note
 
 
-def squeeze(device, force, h0, substeps, steps, p, mass=MASS, speed=0.0, observe=None):
-    """Two spheres pushed together by +-force (or approaching at +-speed/2), no fluid: gaps over time."""
+def squeeze(device, force, h0, substeps, steps, p, mass=MASS, speed=0.0, quiet=None):
+    """Two spheres pushed together by +-force (or approaching at +-speed/2), no fluid: gaps over time (quiet: the
+    sub-steps of a step without an engaged pair, ParticleUpdate's quiet_substeps)."""
     x = np.array([[20.0, 20.0, 20.0], [20.0 + 2 * A + h0, 20.0, 20.0]])
     v = np.array([[0.5 * speed, 0.0, 0.0], [-0.5 * speed, 0.0, 0.0]])
     update, arrays = granular_update(x, np.full(2, A), np.full(2, mass), (64.0, 40.0, 40.0), p, device, substeps,
-                                     velocity=v)
+                                     velocity=v, quiet_substeps=quiet)
     arrays["load_force"].assign(np.array([[force, 0.0, 0.0], [-force, 0.0, 0.0]]))
     gaps, speeds = [], []
     for _ in range(steps):
@@ -211,6 +212,67 @@ def test_device_and_host_paths_agree(device, single_block):
     assert np.abs(dev["velocity"] - host["velocity"]).max() < 1e-13
     assert np.abs(dev["orientation"] - host["orientation"]).max() < 1e-12
     assert np.abs(dev_joints.joint_force[fibres.active] - host_joints.joint_force[fibres.active]).max() < 1e-10
+
+
+@pytest.mark.parametrize("solver, single_block, staged", [("device", True, True), ("device", True, False),
+                                                         ("device", False, None)],
+                         ids=["staged-block", "global-block", "per-sub-step"])
+def test_held_quiet_contact_forces_agree_with_the_host_reference(device, solver, single_block, staged):
+    """contacts.quiet_forces = hold (ContactParameters.hold_quiet): a step with no pair within the engage gap
+    computes its contact forces once for the whole step and holds them over its 3 sub-steps; an engaged step runs
+    15 with the forces every sub-step. Fibres, free spheres, one pair receding out of the engage gap and one
+    approaching into it (engaged, quiet, engaged steps): the device paths (the one-block kernel after its wide
+    planning launch, staged or in global memory; the per-sub-step launches) follow the NumPy reference to
+    round-off, and the hold changes the run (it is a different integration of the quiet steps)."""
+    from dataclasses import replace
+
+    fibres, x, v, rng = mixed_system()
+    x[7] = x[5] + [0.0, 0.0, -2 * A - 0.1]  # free sphere 7 below the second fibre's end, receding
+    v[7] = [0.0, 0.0, -0.05]
+    v[6] = [0.0, 0.0, -0.03]  # free sphere 6 approaches the first fibre's head from a gap of 0.2
+    held = replace(params(v_max=0.02), rebuild_every=8, adaptive=True, hold_quiet=True)
+    radius, mass = np.full(len(x), A), np.full(len(x), MASS)
+    loads = rng.normal(0.0, 0.02, (8, len(x), 3))
+    runs = {}
+    for label, run_solver, p in (("device", solver, held), ("host", "host", held),
+                                 ("per sub-step", solver, replace(held, hold_quiet=False))):
+        update, arrays = granular_update(x, radius, mass, (60.0, 60.0, 60.0), p, device, p.substeps,
+                                         solver=run_solver, velocity=v, fibres=fibres, single_block=single_block,
+                                         quiet_substeps=3, staged=staged if run_solver == "device" else None)
+        planned = []
+        for load in loads:
+            arrays["load_force"].assign(load)
+            advance(update, arrays)
+            if run_solver == "device":
+                planned.append(int(update.contacts.schedule.numpy()[0]))
+        runs[label] = {k: arrays[k].numpy() for k in ("position", "velocity", "orientation")}, planned
+        if label == "device":
+            assert update.hold_quiet and update.device_fibres.single_block == single_block
+            if single_block:
+                assert update.device_fibres.stages(True) == staged
+    (dev, planned), (host, _), (per_substep, _) = runs["device"], runs["host"], runs["per sub-step"]
+    assert planned[:4] == [15, 3, 3, 15]  # engaged, then quiet once sphere 7 left, engaged once sphere 6 came
+    assert np.abs(dev["position"] - host["position"]).max() < 1e-10
+    assert np.abs(dev["velocity"] - host["velocity"]).max() < 1e-13
+    assert np.abs(dev["orientation"] - host["orientation"]).max() < 1e-12
+    assert np.abs(per_substep["velocity"] - host["velocity"]).max() > 1e-6
+
+
+def test_held_quiet_lubrication_follows_the_inertial_law():
+    """contacts.quiet_forces = hold, lubrication alone, a = 6, rho_p = 3, nu = 0.0048, approach at 1e-3 (the
+    inertial test below): in the quiet steps (h above the engage gap h_r + 1/8, 3 sub-steps) the speed follows
+    v(h) = V - (6 pi mu a*^2 / m*) [ln(h_c/h) - 1 + h/h_c] to 1 % (measured 0.04 % and 0.22 % at h = 0.5 and 0.2;
+    the force at the step's start, held, is first order in the step like a quiet step of one sub-step)."""
+    from dataclasses import replace
+
+    p = replace(params(repulsion=False, viscosity=0.0048), adaptive=True, hold_quiet=True, rebuild_every=8)
+    speed = 1e-3
+    gaps, speeds = squeeze("cpu", 0.0, 0.99, 8, 1000, p, speed=speed, quiet=3)
+    rate = 6 * np.pi * p.viscosity * (A / 2) ** 2 / p.reduced_mass
+    for h in (0.5, 0.2):
+        assert h > p.engage_gap
+        law = speed - rate * (np.log(p.cutoff / h) - 1 + h / p.cutoff)
+        assert np.interp(-h, -gaps, speeds) == pytest.approx(law, rel=0.01), h
 
 
 def test_adaptive_substeps_follow_the_engage_gap_of_the_study_scene():
@@ -390,6 +452,7 @@ def test_fibre_scene_without_contacts_has_none(device):
     (lambda d: d["contacts"].update(skin=0.01) or d["spheres"].update(velocity=[0.01, 0.0, 0.0]), "contacts.skin"),
     (lambda d: d["contacts"].update(cutoff=-1.0), "contacts.cutoff"),
     (lambda d: d["spheres"].update(translation="fixed"), "spheres.translation"),
+    (lambda d: d["contacts"].update(quiet_forces="hold", adaptive_substeps=False), "contacts.quiet_forces"),
 ])
 def test_bad_contact_input_is_refused_naming_the_key(change, key):
     data = two_sphere_scene({})

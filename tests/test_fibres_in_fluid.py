@@ -85,6 +85,33 @@ def compare_block_kernels(device, with_contacts, **extra):
         assert np.abs(states["staged"][key] - value).max() <= roundoff(device, 0.0, 1e-6) * scale, key
 
 
+def test_held_quiet_contact_forces_in_fluid_agree_between_the_block_and_the_host(device):
+    """contacts.quiet_forces = hold in fluid: two soft bending fibres 0.5 apart (lubricated; quiet steps of 4
+    sub-steps, engaged 15). The one-block kernel's held variant (the loads, then the wide planning and contact
+    launch, then the block that only records) gives the host reference's run to 1e-9 (1e-6 on a GPU, the float32
+    feedback of the host/device test above), staged or not; the hold moves the spheres differently from forces
+    every sub-step, by a little."""
+    fibres = {"bending_stiffness": 5.0, "count": 2, "positions": [[17.5, 8.5, 11.5], [17.5, 15.0, 11.5]],
+              "directions": [[1.0, 0.0, 0.0]]}
+    states = {}
+    for solver, kernel, quiet in (("host", "auto", "hold"), ("device", "block", "hold"), ("device", "staged", "hold"),
+                                  ("device", "block", "substep")):
+        sim = Simulation(fibre_scene(solver, fibres={**fibres, "kernel": kernel}, contacts={"quiet_forces": quiet}),
+                         device)
+        assert (sim.derived.quiet_substeps, sim.derived.substeps) == (4, 15)
+        assert sim.spheres.particles.hold_quiet == (quiet == "hold")
+        sim.advance(30)
+        states[solver, kernel, quiet] = sim.spheres.state()
+        if solver == "device":
+            assert np.abs(sim.spheres.particles.contacts.contact_force.numpy()).max() > 1e-5  # lubrication acts
+    host = states["host", "auto", "hold"]
+    for key in (("device", "block", "hold"), ("device", "staged", "hold")):
+        assert np.abs(states[key]["position"] - host["position"]).max() < roundoff(device, 1e-9, 1e-6), key
+        assert np.abs(states[key]["velocity"] - host["velocity"]).max() < roundoff(device, 1e-10, 1e-8), key
+    difference = np.abs(states["device", "block", "substep"]["position"] - host["position"]).max()
+    assert 1e-7 < difference < 1e-4
+
+
 def test_a_staged_kernel_too_large_for_its_pool_is_refused_before_the_run():
     """fibres.kernel = staged for more spheres than the particle block's pool holds: a SceneError naming the key
     and the bytes, at construction (the default, auto, runs such a set in global memory)."""

@@ -178,6 +178,9 @@ def test_bench_spheres_and_fibres_write_json(tmp_path, device):
                  "--seconds", "0.05", "--out", str(tmp_path)]) == 0
     fibres = json.loads((tmp_path / "bench-fibres.json").read_text())
     assert {c["solver"] for c in fibres["cases"]} == {"device", "host"}
+    contact_rows = [c for c in fibres["cases"] if c["contacts"]]
+    assert {c["quiet_forces"] for c in contact_rows} == {"substep", "hold"}
+    assert all("contact_stage_ms" in c and c["substeps_ran"] >= c["quiet_substeps"] for c in contact_rows)
 
 
 def test_the_benches_time_the_staged_particle_block_only_where_it_is_not_already_running():

@@ -261,13 +261,14 @@ def time_contact_stage(sim, device: str, seconds: float) -> float:
     spheres = sim.spheres
     particles = spheres.particles
     contacts, n, quiet = particles.contacts, particles.substeps, particles.quiet_substeps
+    held = quiet if particles.hold_quiet else 0
 
     def contact_launches():
         contacts.update(spheres.position)
         contacts.plan(spheres.position, quiet, n)
         for k in range(n):
             contacts.compute(spheres.position, spheres.velocity, spheres.load_force, spheres.effective_mass, 1.0,
-                             sub_index=k)
+                             sub_index=k, held_substeps=held)
 
     if not particles.in_one_block:
         ms = time_stage(contact_launches, device, seconds)
@@ -279,7 +280,8 @@ def time_contact_stage(sim, device: str, seconds: float) -> float:
     options = dict(dt=1.0, baumgarte=particles.baumgarte, projection=particles.projection)
 
     def with_contacts():
-        dev.advance_step(*args, contacts=contacts, substeps=n, quiet_substeps=quiet, **options)
+        dev.advance_step(*args, contacts=contacts, substeps=n, quiet_substeps=quiet, hold_quiet=particles.hold_quiet,
+                         **options)
 
     search = time_stage(lambda: contacts.update(state[0]), device, seconds) / particles.rebuild_every
     full = time_stage(with_contacts, device, seconds)
@@ -314,7 +316,8 @@ def bench_fibres(device: str, size: int, counts: list[int], spheres: int = 6, ra
     """Whole-step time (IB + joints + fluid) for fibres of `spheres` spheres against the bare LBM step, with the
     joint solve on the device (captured on CUDA) and on the host (NumPy, eager: one copy each way per step),
     and with [contacts] on the device: its whole step, and the contact stage alone (pair search every few steps,
-    repulsion + lubrication every sub-step; captured on CUDA) against the bare LBM step (target <= 5 %)."""
+    repulsion + lubrication every sub-step; captured on CUDA) against the bare LBM step (target <= 5 %), also with
+    contacts.quiet_forces = hold (a quiet step's forces in one wide launch before the particle block)."""
     from .near import AUTO_MAX_SHARE
     from .scene import SceneError, scene_from_dict
     from .simulation import Simulation
@@ -328,9 +331,12 @@ def bench_fibres(device: str, size: int, counts: list[int], spheres: int = 6, ra
     for count in counts:
         # the device solve with the automatic choice of split step (warpfibre.near), then on a GPU with the other
         # choice and with the staged particle block (fibres.kernel = staged, where the set fits), for comparison
+        # contacts: False, or the contacts.quiet_forces of the row ("substep", or "hold": the wide launch)
         for solver, contacts, overlap, kernel in (("device", False, None, "auto"), ("device", False, "other", "auto"),
                                                   ("device", False, None, "staged"), ("host", False, None, "auto"),
-                                                  ("device", True, None, "auto"), ("device", True, None, "staged")):
+                                                  ("device", "substep", None, "auto"),
+                                                  ("device", "substep", None, "staged"),
+                                                  ("device", "hold", None, "auto")):
             if overlap == "other":
                 if not is_cuda:
                     continue
@@ -348,7 +354,7 @@ def bench_fibres(device: str, size: int, counts: list[int], spheres: int = 6, ra
                                "positions": centres, "directions": [[1.0, 0.0, 0.0]], "solver": solver,
                                "kernel": kernel}}
             if contacts:
-                data["contacts"] = {}
+                data["contacts"] = {"quiet_forces": contacts}
             try:
                 sim = Simulation(scene_from_dict(data, "bench"), device, overlap=overlap)
             except SceneError as error:
@@ -365,12 +371,14 @@ def bench_fibres(device: str, size: int, counts: list[int], spheres: int = 6, ra
             sim.advance(steps)
             wp.synchronize_device(device)
             per_step = (time.perf_counter() - start) / steps
-            row = {"fibres": count, "spheres_per_fibre": spheres, "solver": solver, "contacts": contacts,
+            row = {"fibres": count, "spheres_per_fibre": spheres, "solver": solver, "contacts": bool(contacts),
+                   "quiet_forces": contacts or None,
                    "captured": sim.capture, "step_ms": per_step * 1e3, "added_ms": (per_step - bare_step) * 1e3,
                    "added_percent_of_lbm": 100 * (per_step - bare_step) / bare_step,
                    "substeps": sim.derived.substeps, "kernel": kernel, "stages_on_request": stages_on_request(sim),
                    **overlap_numbers(sim)}
-            label = f"{solver} solve{' + contacts' if contacts else ''}{', serial' if overlap is False else ''}"
+            label = f"{solver} solve{' + contacts' if contacts else ''}{', held' if contacts == 'hold' else ''}"
+            label += ", serial" if overlap is False else ""
             label += (", split" if overlap is True else "") + (", staged" if kernel == "staged" else "")
             if contacts:
                 ms, ran = time_contact_stage(sim, device, seconds)

@@ -153,6 +153,8 @@ class ContactForces:
         self.partners_lubricated = wp.zeros(count, dtype=wp.int32, device=device)
         # the sub-steps of the current lattice step (adaptive sub-steps, kernels.contact.plan_substeps)
         self.schedule = wp.full(1, params.substeps, dtype=wp.int32, device=device)
+        # set by plan_for_block when a pair is engaged, read and cleared by the one-block particle kernel
+        self.engaged = wp.zeros(1, dtype=wp.int32, device=device)
         self._one = wp.full(1, 1, dtype=wp.int32, device=device)
         self._kernel_set = None
 
@@ -171,20 +173,33 @@ class ContactForces:
                               wp.vec3d(*lst.box.tolist()), lst.wall_axis, self.params.engage_gap, int(substeps),
                               self.schedule])
 
-    def compute(self, position, velocity, load_force, mass, dt: float, sub_index: int | None = None) -> None:
+    def compute(self, position, velocity, load_force, mass, dt: float, sub_index: int | None = None,
+                held_substeps: int = 0) -> None:
         """contact_force for the coming sub-step from (S,) vec3d positions, velocities and loads and (S,) float64
         translational masses: one launch, a block of lanes per sphere over its partners (capturable).
 
         sub_index None: a sub-step of length dt. Else sub-step sub_index of the lattice step dt cut into schedule[0]
-        sub-steps (plan), nothing when sub_index >= schedule[0]."""
+        sub-steps (plan), nothing when sub_index >= schedule[0]; held_substeps > 0 (params.hold_quiet: the quiet
+        count): in a quiet step (schedule[0] == held_substeps) sub-step 0 computes the force for the whole step dt
+        and the others keep it."""
+        self._launch(position, velocity, load_force, mass, dt, self._one if sub_index is None else self.schedule,
+                     int(sub_index or 0), held_substeps, -1.0)
+
+    def plan_for_block(self, position, velocity, load_force, mass, dt: float) -> None:
+        """Before the one-block particle kernel's held variant (params.hold_quiet): engaged[0] = 1 if a listed pair
+        is within params.engage_gap (the kernel then runs the most sub-steps, else the quiet count, and clears it),
+        and contact_force for the whole step dt (the kernel holds it in a quiet step). One launch, wide over the
+        device, for what the block would do in two phases of its few warps every sub-step."""
+        self._launch(position, velocity, load_force, mass, dt, self._one, 0, 1, self.params.engage_gap)
+
+    def _launch(self, position, velocity, load_force, mass, dt, schedule, sub_index, held_substeps, engage_gap):
         p, lst = self.params, self.pairs
-        schedule = self._one if sub_index is None else self.schedule
         wp.launch(kc.contact_forces_per_sphere, **kc.contact_launch(lst.count, self.device),
                   inputs=[lst.partner_start, lst.degree, lst.partner, position, lst.radius,
                           wp.vec3d(*lst.box.tolist()), lst.wall_axis, p.repulsion_range,
                           p.stiffness if p.repulsion else 0.0, int(p.lubrication), velocity, load_force, mass,
-                          p.viscosity, p.cutoff, p.saturation_gap, float(dt), schedule, int(sub_index or 0),
-                          self.contact_force])
+                          p.viscosity, p.cutoff, p.saturation_gap, float(dt), schedule, int(sub_index),
+                          int(held_substeps), float(engage_gap), self.engaged, self.contact_force])
 
     def kernel_set(self):
         """The pair lists, parameters and per-sphere scratch as the one-block particle kernel reads them
@@ -202,7 +217,7 @@ class ContactForces:
         c.lubrication, c.viscosity = int(p.lubrication), p.viscosity
         c.cutoff, c.saturation_gap = p.cutoff, p.saturation_gap
         c.repulsion, c.partners_lubricated, c.force = self.repulsion, self.partners_lubricated, self.contact_force
-        c.engage_gap, c.schedule = p.engage_gap, self.schedule
+        c.engage_gap, c.schedule, c.engaged = p.engage_gap, self.schedule, self.engaged
         self._kernel_set = c
         return c
 

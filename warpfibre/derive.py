@@ -169,6 +169,9 @@ class ContactParameters:
         rebuild_every: lattice steps between pair-list rebuilds (pair_list_interval).
         adaptive: the `substeps` run only in lattice steps where a listed pair's gap is below engage_gap (any other
             step takes Derived.quiet_substeps).
+        hold_quiet: with adaptive, a step without an engaged pair computes its contact forces once, for the whole
+            lattice step (the lubrication linearly implicit over dt, the repulsion zero there), and holds them over
+            its sub-steps (warpfibre.contacts).
     """
 
     lubrication: bool
@@ -185,6 +188,7 @@ class ContactParameters:
     skin: float
     rebuild_every: int = 1
     adaptive: bool = False
+    hold_quiet: bool = False
 
     @property
     def engage_gap(self) -> float:
@@ -280,6 +284,10 @@ def derive_contacts(scene: Scene, nu: float, expected_speed: float, numbers: dic
                          f"({2.0 * expected_speed:.3g}): a gap may shrink by that much in one step")
     p = replace(p, rebuild_every=pair_list_interval(spec.skin, expected_speed),
                 adaptive=bool(spec.adaptive_substeps and spec.repulsion))
+    if spec.quiet_forces == "hold" and not p.adaptive:
+        raise SceneError(src, "contacts.quiet_forces", spec.quiet_forces, "needs contacts.adaptive_substeps = true and "
+                         "contacts.repulsion = true: without the adaptive sub-steps no lattice step is quiet")
+    p = replace(p, hold_quiet=spec.quiet_forces == "hold")
     numbers.update({"contact_stiffness": p.stiffness, "contact_time": p.contact_time,
                     "contact_substeps": p.substeps, "contact_max_approach_speed": v_max,
                     "contact_rebuild_every": p.rebuild_every,

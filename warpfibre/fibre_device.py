@@ -193,6 +193,7 @@ class DeviceFibres:
         contacts=None,
         coupling=None,
         quiet_substeps: int | None = None,
+        hold_quiet: bool = False,
     ) -> None:
         """One launch of one block: the whole lattice step's particle sub-steps (kernels.particle_block), arguments
         as advance. contacts: warpfibre.contacts.ContactForces whose pair list is current (None: no contacts); its
@@ -200,11 +201,22 @@ class DeviceFibres:
         quiet_substeps (contacts only; None: substeps): fewer sub-steps for a step without an engaged pair (the
         adaptive sub-steps, kernels.contact). coupling: kernels.rigid.SphereCoupling (None:
         the loads and masses are given): the loads and masses are first computed from the IB sums into its arrays,
-        which the load and mass arguments must be, and the velocity changes are recorded at the end."""
+        which the load and mass arguments must be, and the velocity changes are recorded at the end.
+
+        hold_quiet (contacts with quiet_substeps < substeps; contacts.quiet_forces = hold): before the block, one
+        wide launch plans the step and computes the contact force for the whole of it, which a quiet step holds
+        over its sub-steps (kernels.particle_block); with coupling the loads and masses are a launch before that
+        (the contact force needs them)."""
+        held = contacts is not None and hold_quiet and quiet_substeps is not None and quiet_substeps < substeps
         contact_set = self._unused[0] if contacts is None else contacts.kernel_set()
+        if held:
+            if coupling is not None:
+                wp.launch(rigid.sphere_loads_and_masses, dim=self.sphere_count, device=self.device,
+                          inputs=[coupling, velocity, angular_velocity])
+            contacts.plan_for_block(position, velocity, load_force, mass, dt)
         wp.launch(
             kpb.particle_block_kernel(contacts is not None, coupling is not None, self.ball, self.weld,
-                                      self.stages(contacts is not None)),
+                                      self.stages(contacts is not None), held),
             dim=self.block_threads,
             block_dim=self.block_threads,
             device=self.device,

@@ -60,6 +60,8 @@ class ParticleUpdate:
             self.contacts = ContactForces(contacts, self.radius, self.box, self.wall_axis, device,
                                           scene_index=scene_index)
         self.rebuild_every = contacts.rebuild_every if contacts is not None else 1
+        # contacts.quiet_forces = hold: a quiet step's contact force once for the whole step (warpfibre.contacts)
+        self.hold_quiet = contacts is not None and contacts.hold_quiet and self.quiet_substeps < self.substeps
         self._list_stale = True
         self.last_step: StepResult | None = None
 
@@ -95,7 +97,8 @@ class ParticleUpdate:
             state = (position, velocity, angular_velocity, orientation)
             if dev.single_block:
                 dev.advance_step(load_force, load_torque, mass, inertia, moment, *state, dt=dt, substeps=n,
-                                 contacts=self.contacts, coupling=coupling, quiet_substeps=quiet, **options)
+                                 contacts=self.contacts, coupling=coupling, quiet_substeps=quiet,
+                                 hold_quiet=self.hold_quiet, **options)
                 return
             if self.contacts is None:
                 dev.advance(load_force, load_torque, mass, inertia, moment, *state, dt=dt, substeps=n, **options)
@@ -103,7 +106,8 @@ class ParticleUpdate:
             # launches for the most sub-steps; those past the planned count do nothing
             self.contacts.plan(position, quiet, n)
             for k in range(n):
-                self.contacts.compute(position, velocity, load_force, mass, dt, sub_index=k)
+                self.contacts.compute(position, velocity, load_force, mass, dt, sub_index=k,
+                                      held_substeps=quiet if self.hold_quiet else 0)
                 dev.advance(load_force, load_torque, mass, inertia, moment, *state, dt=dt, substeps=1,
                             contact_force=self.contacts.contact_force, reset=k == 0,
                             schedule=self.contacts.schedule, sub_index=k, **options)
@@ -121,6 +125,10 @@ class ParticleUpdate:
             def contact(s: ChainState, dts: float) -> np.ndarray:
                 return contact_forces(s.position, s.velocity, force, mass_h, self.radius, pairs, params, self.box,
                                       self.wall_axis, dts)
+
+            if self.hold_quiet and n == quiet:  # a quiet step: the force for the whole step, held over it
+                held = contact(state, dt)
+                contact = lambda s, dts: held  # noqa: E731
 
         self.last_step = advance_chains(self.fibres, state, force, load_torque.numpy(), mass_h, inertia.numpy(),
                                         dt=dt, substeps=n, baumgarte=self.baumgarte, projection=self.projection,
@@ -148,9 +156,10 @@ class ParticleUpdate:
 def granular_update(position: np.ndarray, radius: np.ndarray, mass: np.ndarray, box, contacts: ContactParameters,
                     device: str, substeps: int, solver: str = "device", velocity: np.ndarray | None = None,
                     fibres: FibreSet | None = None, single_block: bool | None = None,
-                    quiet_substeps: int | None = None):
+                    quiet_substeps: int | None = None, staged: bool | None = None):
     """A ParticleUpdate and its device state for spheres without fluid (tests, validate contacts): every sphere a
-    fibre of one unless `fibres` is given; inertia (2/5) M a^2, no IB moment; quiet_substeps as ParticleUpdate's.
+    fibre of one unless `fibres` is given; inertia (2/5) M a^2, no IB moment; quiet_substeps and staged as
+    ParticleUpdate's.
 
     Returns:
         (update, arrays) with arrays a dict of the state and load arrays advance() takes, by argument name.
@@ -162,7 +171,7 @@ def granular_update(position: np.ndarray, radius: np.ndarray, mass: np.ndarray, 
         fibres = build_fibres([(p[None, :], np.empty((0, 3))) for p in position], ["flexible"] * count,
                               [0.0] * count, [1.0] * count)
     update = ParticleUpdate(fibres, radius, device, substeps=substeps, solver=solver, contacts=contacts, box=box,
-                            single_block=single_block, quiet_substeps=quiet_substeps)
+                            single_block=single_block, quiet_substeps=quiet_substeps, staged=staged)
 
     def vec(values):
         return wp.array(np.asarray(values, float), dtype=wp.vec3d, device=device)

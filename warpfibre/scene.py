@@ -249,6 +249,10 @@ class Contacts:
                       "twice the largest sphere speed", gt=0.0, le=10.0)
     adaptive_substeps: bool = key(True, "run the repulsion's sub-steps only in lattice steps where some pair can "
                                   "come within the repulsion range; the other steps take the fibres' own count")
+    quiet_forces: str = key("substep", "contact forces in a lattice step where no pair can reach the repulsion "
+                            "range (with adaptive_substeps): substep (computed every sub-step) or hold (computed once "
+                            "for the whole step, the lubrication implicit over it, and held over the sub-steps)",
+                            choices=("substep", "hold"))
 
 
 @dataclass(frozen=True)

@@ -323,10 +323,11 @@ def _contact_params(**keys):
 
 
 def pair_run(device: str, params, mass: float, gap: float, speed: float, steps: int, substeps: int,
-             force: float = 0.0, every_substep: bool = False) -> dict:
+             force: float = 0.0, every_substep: bool = False, quiet_substeps: int | None = None) -> dict:
     """Two spheres of radius 6 on the x axis, gap apart, approaching at relative speed `speed` and pushed together
     by +-force, without fluid. Returns times, gaps, approach speeds (at every step, or every sub-step) and the
-    final velocities."""
+    final velocities. quiet_substeps: the adaptive sub-steps' count for a step without an engaged pair (steps
+    only)."""
     from .particles import granular_update
 
     a = CONTACT_RADIUS
@@ -334,7 +335,7 @@ def pair_run(device: str, params, mass: float, gap: float, speed: float, steps: 
     v = np.array([[0.5 * speed, 0.0, 0.0], [-0.5 * speed, 0.0, 0.0]])
     calls, per_call = (steps * substeps, 1) if every_substep else (steps, substeps)
     update, arrays = granular_update(x, np.full(2, a), np.full(2, mass), (64.0, 40.0, 40.0), params, device,
-                                     per_call, velocity=v)
+                                     per_call, velocity=v, quiet_substeps=quiet_substeps)
     arrays["load_force"].assign(np.array([[force, 0.0, 0.0], [-force, 0.0, 0.0]]))
     dt = 1.0 / substeps if every_substep else 1.0
     args = [arrays[k] for k in ("load_force", "load_torque", "mass", "inertia", "moment", "position", "velocity",
@@ -434,6 +435,25 @@ def squeeze_film_time(device: str, tolerance: float = 0.01, gap: float = 0.01) -
                       f"F = {force}, h0 = {h0}, nu = 1/6, 4 sub-steps")
 
 
+def held_approach(device: str, speed: float, steps: int, tolerance: float = 0.01) -> CaseResult:
+    """contact_approach's slow pair with contacts.quiet_forces = hold: lubrication + repulsion with the adaptive
+    sub-steps (3 in a quiet step, the forces computed once for it and held; the repulsion's count below the engage
+    gap), observed every lattice step; its smallest gap against the same pair ODE."""
+    from dataclasses import replace
+
+    params, mass = _contact_params(viscosity=0.0048, v_max=0.05)
+    params = replace(params, adaptive=True, hold_quiet=True, rebuild_every=8)
+    start = time.perf_counter()
+    run = pair_run(device, params, mass, 0.3, speed, steps, params.substeps, quiet_substeps=3)
+    seconds = time.perf_counter() - start
+    smallest = float(run["gap"].min())
+    reference = pair_ode_smallest_gap(params, mass, 0.3, speed, float(run["time"][-1]))
+    error = smallest / reference - 1.0 if smallest > 0.0 else math.inf
+    return CaseResult(f"approach at {speed:g}, held quiet forces", CONTACT_RADIUS, smallest, reference, error,
+                      tolerance, steps, 0, seconds, device, f"quiet steps 3 sub-steps with the forces held, engaged "
+                      f"{params.substeps} (gap < {params.engage_gap:.3g}); the steps column counts lattice steps")
+
+
 def pair_ode_smallest_gap(params, mass: float, gap: float, speed: float, duration: float) -> float:
     """Smallest gap over [0, duration] of the pair law m* dw/dt = -zeta(h) w - k_r (h_r - h)_+, dh/dt = -w
     (w: approach speed), integrated by RK4 with steps small against every time scale: the reference of
@@ -488,7 +508,8 @@ def contacts_suite(device: str, quick: bool) -> list:
     """Granular contact cases without fluid: head-on restitution, cloud energy, squeeze-film law, approach speeds
     1e-4 .. 0.05 (quick: shorter slow approaches). The steps column counts particle sub-steps. Tolerances:
     restitution 3e-3 at the derived dt_s = t_c / 22.6 (O(dt_s^2): measured 0.8e-3 .. 1.7e-3 depending on the
-    phase of entry), 3e-4 at 32 sub-steps, energy 1e-3, squeeze law 1 %, smallest gaps 1 % (measured < 0.1 %)."""
+    phase of entry), 3e-4 at 32 sub-steps, energy 1e-3, squeeze law 1 %, smallest gaps 1 % (measured < 0.1 %), also
+    with the quiet steps' forces held (contacts.quiet_forces = hold)."""
     slow = 600 if quick else 1500
     return [(head_on_collision, {}),
             (head_on_collision, dict(substeps=32, tolerance=3e-4)),
@@ -497,7 +518,8 @@ def contacts_suite(device: str, quick: bool) -> list:
             (contact_approach, dict(speed=1e-4, steps=slow)),
             (contact_approach, dict(speed=1e-3, steps=slow)),
             (contact_approach, dict(speed=1e-2, steps=60)),
-            (contact_approach, dict(speed=5e-2, steps=20))]
+            (contact_approach, dict(speed=5e-2, steps=20)),
+            (held_approach, dict(speed=1e-3, steps=slow))]
 
 
 SUITES["contacts"] = contacts_suite
