@@ -436,6 +436,13 @@ def solve_weld_chain(
 # --- the kernel -------------------------------------------------------------------------------------------------
 
 
+@wp.func
+def project_now(projection: int, substep: int, substeps: int):
+    """1 if sub-step `substep` (0-based) of a lattice step of `substeps` ends with the position projection, else 0:
+    projection 1 after every sub-step, 2 after the last only, 0 never (warpfibre.fibres.projects_after)."""
+    return wp.where(projection == 1 or (projection == 2 and substep == substeps - 1), 1, 0)
+
+
 @functools.cache
 def advance_fibres_kernel(contacts: bool, ball: bool = True, weld: bool = True):
     """The fibre sub-step kernel.
@@ -481,7 +488,8 @@ def advance_fibres_kernel(contacts: bool, ball: bool = True, weld: bool = True):
         """Advance the spheres of each fibre by dt in `substeps` symplectic-Euler sub-steps with the joints enforced.
 
         Same algorithm and arguments as warpfibre.fibres.advance_chains (loads held over the step, effective masses,
-        Baumgarte beta, optional projection). joint_force (J,) receives lambda / (dt_s average_over) for each
+        Baumgarte beta, projection: 0 none, 1 every sub-step, 2 after the lattice step's last one (project_now)).
+        joint_force (J,) receives lambda / (dt_s average_over) for each
         sub-step, after being zeroed when reset = 1: one launch of all sub-steps (average_over = substeps) or one
         launch per sub-step (substeps = 1, average_over = the sub-steps of the lattice step, reset on the first)
         both give the average over the lattice step. contact_force (S,): added to load_force in the contacts
@@ -497,6 +505,8 @@ def advance_fibres_kernel(contacts: bool, ball: bool = True, weld: bool = True):
         steps = substeps
         dts = dt / wp.float64(substeps)
         force_scale = wp.float64(1.0) / (dts * wp.float64(average_over))
+        first_sub = int(0)  # the launch's first sub-step and the lattice step's count (the projection's last one)
+        step_subs = substeps
         if wp.static(contacts):
             planned = schedule[0]
             if sub_index >= planned:
@@ -504,6 +514,8 @@ def advance_fibres_kernel(contacts: bool, ball: bool = True, weld: bool = True):
             steps = 1
             dts = dt / wp.float64(planned)
             force_scale = wp.float64(1.0) / (dts * wp.float64(planned))
+            first_sub = sub_index
+            step_subs = planned
         s0 = start[f]
         n = length[f]
         joints = n - 1
@@ -520,7 +532,7 @@ def advance_fibres_kernel(contacts: bool, ball: bool = True, weld: bool = True):
                 joint_force[j0 + k] = vec6d()
         rod = rod_length[f]
         bending_scale = bending_stiffness[f] / (rod * rod)
-        for _sub in range(steps):
+        for sub in range(steps):
             # bending torques (joint k: gamma e1 x e2 on sphere k, its opposite on k+1) and the prediction
             bend_prev = wp.vec3d()
             for m in range(n):
@@ -546,7 +558,7 @@ def advance_fibres_kernel(contacts: bool, ball: bool = True, weld: bool = True):
                     finish_sphere(s0 + m, wp.vec3d(), wp.vec3d(), 0, dts, w, position, velocity, angular_velocity,
                                   orientation)
                 continue
-            for rhs_kind in range(1 + projection):
+            for rhs_kind in range(1 + project_now(projection, first_sub + sub, step_subs)):
                 if wp.static(weld):
                     if welded:
                         solve_weld_chain(s0, joints, j0, rhs_kind, dts, beta, force_scale, b_plus0, b_minus0, rel0, w,

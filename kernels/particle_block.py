@@ -44,6 +44,7 @@ from .fibres import (
     inverse_mass_blocks,
     mat66d,
     orientation_error,
+    project_now,
     spd_inverse3,
     spd_inverse6,
     tail,
@@ -499,9 +500,10 @@ def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = Tr
         the contact forces: warpfibre.fibres.advance_chains with its contacts callback, as one launch.
 
         Arguments as kernels.fibres.advance_fibres (loads held over the step; mass, inertia, moment: the effective
-        generalised mass; beta: Baumgarte; projection: 0/1). joint_force (J,): lambda / dt averaged over the
-        sub-steps. quiet_substeps < substeps (contacts only): the adaptive sub-steps, `substeps` only if a listed
-        pair is within contact.engage_gap at the start (kernels.contact.plan_substeps), else quiet_substeps.
+        generalised mass; beta: Baumgarte; projection: 0 none, 1 every sub-step, 2 after the last,
+        kernels.fibres.project_now). joint_force (J,): lambda / dt averaged over the sub-steps. quiet_substeps <
+        substeps (contacts only): the adaptive sub-steps, `substeps` only if a listed pair is within
+        contact.engage_gap at the start (kernels.contact.plan_substeps), else quiet_substeps.
         contact: not read without contacts. coupled: load_force, load_torque, mass, inertia and moment are
         coupling's arrays, filled here first (kernels.rigid.sphere_load_and_mass), and the velocity changes are
         recorded at the end (sphere_velocity_record); coupling is not read otherwise. Launch: dim = block_dim = the
@@ -630,7 +632,7 @@ def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = Tr
         for j in range(lane, joints, threads):
             joint_force[j] = vec6d()
         block_sync()
-        for _sub in range(steps):
+        for sub in range(steps):
             if wp.static(contacts):
                 if not quiet:  # (a held quiet step keeps the force computed before the block)
                     for s in range(lane, spheres, threads):
@@ -659,7 +661,7 @@ def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = Tr
                 velocity[s] = velocity[s] + dts * du
                 angular_velocity[s] = angular_velocity[s] + dts * dom
             block_sync()
-            for rhs_kind in range(1 + projection):
+            for rhs_kind in range(1 + project_now(projection, sub, steps)):
                 for j in range(lane, joints, threads):
                     if topo.joint_type[topo.joint_fibre[j]] == STIFF:
                         if wp.static(weld):

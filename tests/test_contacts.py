@@ -181,11 +181,13 @@ def mixed_system():
     return fibres, x, v, rng
 
 
+@pytest.mark.parametrize("projection", [1, 2], ids=["projected-every-substep", "projected-after-step"])
 @pytest.mark.parametrize("single_block", [True, False], ids=["one-block", "per-sub-step"])
-def test_device_and_host_paths_agree(device, single_block):
+def test_device_and_host_paths_agree(device, single_block, projection):
     """Fibres and free spheres with lubrication and repulsion and random loads: the device path (one block for the
     whole step, or one contact and one fibre launch per sub-step) and the NumPy path (advance_chains with
-    contact_forces) agree to round-off."""
+    contact_forces) agree to round-off, with the position projection after every sub-step or after the step's last
+    (fibres.project_after = step: the per-sub-step launches know their index in the step)."""
     fibres, x, v, rng = mixed_system()
     p = params(v_max=0.02)
     radius, mass = np.full(len(x), A), np.full(len(x), MASS)
@@ -193,7 +195,7 @@ def test_device_and_host_paths_agree(device, single_block):
     loads = rng.normal(0.0, 0.02, (6, len(x), 3))
     for solver in ("device", "host"):
         update, arrays = granular_update(x, radius, mass, (60.0, 60.0, 60.0), p, device, p.substeps, solver=solver,
-                                         velocity=v, fibres=fibres, single_block=single_block)
+                                         velocity=v, fibres=fibres, single_block=single_block, projection=projection)
         first = None
         for load in loads:
             arrays["load_force"].assign(load)

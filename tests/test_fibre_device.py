@@ -4,16 +4,25 @@ import numpy as np
 import pytest
 
 from warpfibre.fibre_device import DeviceFibres
-from warpfibre.fibres import ChainState, advance_chains, build_fibres, straight_chain
+from warpfibre.fibres import (
+    JOINT_TYPES,
+    PROJECT_AFTER_STEP,
+    ChainState,
+    advance_chains,
+    build_fibres,
+    joint_gaps,
+    orientation_errors,
+    straight_chain,
+)
 from warpfibre.runtime import init_warp
 
 wp = init_warp()
 
 
-def advance_and_compare(fibres, dev, host, mass, inertia, moment, rng, device, substeps):
+def advance_and_compare(fibres, dev, host, mass, inertia, moment, rng, device, substeps, projection=1):
     """Five steps of random loads through the NumPy reference (host, in place) and the device solver (its one-block
     or its thread-per-fibre kernel, as dev.single_block says); assert the states and joint forces agree to
-    round-off; return both step results (reference, device)."""
+    round-off; return both step results (reference, device). projection: the mode (warpfibre.fibres)."""
     s = len(mass)
     arrays = {name: wp.array(getattr(host, name).copy(), dtype=dtype, device=device) for name, dtype in
               (("position", wp.vec3d), ("velocity", wp.vec3d), ("angular_velocity", wp.vec3d),
@@ -22,11 +31,12 @@ def advance_and_compare(fibres, dev, host, mass, inertia, moment, rng, device, s
                     wp.array(moment, dtype=wp.vec3d, device=device)]
     for _ in range(5):
         force, torque = rng.normal(0, 1e-2, (s, 3)), rng.normal(0, 1e-1, (s, 3))
-        result = advance_chains(fibres, host, force, torque, mass, inertia, substeps=substeps, moment=moment)
+        result = advance_chains(fibres, host, force, torque, mass, inertia, substeps=substeps, moment=moment,
+                                projection=projection)
         launch = dev.advance_step if dev.single_block else dev.advance
         launch(wp.array(force, dtype=wp.vec3d, device=device), wp.array(torque, dtype=wp.vec3d, device=device),
                *coefficients, arrays["position"], arrays["velocity"], arrays["angular_velocity"],
-               arrays["orientation"], substeps=substeps)
+               arrays["orientation"], substeps=substeps, projection=projection)
     assert np.abs(arrays["position"].numpy() - host.position).max() < 1e-10
     assert np.abs(arrays["velocity"].numpy() - host.velocity).max() < 1e-13
     assert np.abs(arrays["angular_velocity"].numpy() - host.angular_velocity).max() < 1e-13
@@ -81,6 +91,30 @@ def test_mixed_joint_kinds_and_free_spheres_match_numpy(device, kernel):
     result, device_result = advance_and_compare(fibres, dev, host, mass, inertia, moment, rng, device, substeps=2)
     active = fibres.active
     assert np.abs(device_result.joint_torque[active] - result.joint_torque[active]).max() < 1e-9
+
+
+@pytest.mark.parametrize("kernel", list(KERNELS))
+def test_projection_after_the_step_only_matches_numpy_and_closes_the_joints(device, kernel):
+    """fibres.project_after = step (PROJECT_AFTER_STEP): the position projection only after a lattice step's last
+    of 3 sub-steps, welded, bending and flexible fibres and a free sphere: every device kernel follows the
+    reference to round-off, and the joints are closed at the step's end as with the projection every sub-step."""
+    rng = np.random.default_rng(12)
+    types, lengths = ["stiff", "bending", "flexible", "flexible"], (3, 4, 1, 6)
+    chains = [straight_chain(rng.uniform(0, 50, 3), rng.normal(size=3), n, 7.2, bend_angle=0.2) for n in lengths]
+    fibres = build_fibres(chains, types, [150.0] * 4, [7.2] * 4)
+    s = int(fibres.length.sum())
+    mass = rng.uniform(2000, 3000, s)
+    inertia = np.array([np.eye(3) * rng.uniform(3e4, 4e4) for _ in range(s)])
+    moment = rng.normal(0, 50.0, (s, 3))
+    host = ChainState(position=np.concatenate([c for c, _ in chains]), velocity=rng.normal(0, 1e-3, (s, 3)),
+                      angular_velocity=rng.normal(0, 1e-4, (s, 3)), orientation=np.tile([0.0, 0, 0, 1], (s, 1)))
+    single_block, staged = KERNELS[kernel]
+    dev = DeviceFibres(fibres, s, device, single_block=single_block, staged=staged)
+    advance_and_compare(fibres, dev, host, mass, inertia, moment, rng, device, substeps=3,
+                        projection=PROJECT_AFTER_STEP)
+    assert np.abs(joint_gaps(fibres, host.position, host.orientation)).max() < 1e-10
+    welded = fibres.joint_type == JOINT_TYPES.index("stiff")
+    assert np.abs(orientation_errors(fibres, host.orientation)[welded]).max() < 1e-10
 
 
 def test_staged_kernel_equals_the_global_memory_kernel_bit_for_bit_and_refuses_a_set_too_large(device):

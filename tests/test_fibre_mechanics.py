@@ -4,6 +4,8 @@ import numpy as np
 import pytest
 
 from warpfibre.fibres import (
+    PROJECT_AFTER_STEP,
+    PROJECT_EVERY_SUBSTEP,
     ChainState,
     advance_chains,
     build_fibres,
@@ -46,10 +48,15 @@ def test_axial_pull_of_a_doublet():
     assert state.velocity == pytest.approx(np.tile([1e-3 / (2 * MASS), 0, 0], (2, 1)), rel=1e-10)
 
 
-def test_free_chain_under_random_forces_keeps_joints_and_conserves_momenta():
+@pytest.mark.parametrize("projection, substeps", [(PROJECT_EVERY_SUBSTEP, 1), (PROJECT_AFTER_STEP, 3)],
+                         ids=["every-substep", "after-step"])
+def test_free_chain_under_random_forces_keeps_joints_and_conserves_momenta(projection, substeps):
     """Six-sphere flexible chain, random forces and torques summing to zero: joints stay closed (|g| < 1e-8 a)
-    and total linear and angular momentum stay what the loads give (zero net load: constant). The position
-    projection moves spheres by the (tiny) joint drift, which changes the angular momentum at the 1e-8 level."""
+    and total linear and angular momentum stay what the loads give (zero net load: constant), with the position
+    projection after every sub-step, or with 3 sub-steps only after the lattice step's last (fibres.project_after).
+    The projection moves spheres by the (tiny) joint drift, which changes the angular momentum at the 1e-8 level.
+    (With sub-steps the spheres move within the step, so the loads' torque about the origin, zeroed at the step's
+    start, is not zero throughout: the angular momentum is checked at one sub-step.)"""
     rng = np.random.default_rng(0)
     fibres, state, mass, inertia = make([straight_chain([0, 0, 0], [1, 0.3, 0.1], 6, 1.2 * A)])
     p0, l0 = momenta(state, mass, inertia)
@@ -59,13 +66,13 @@ def test_free_chain_under_random_forces_keeps_joints_and_conserves_momenta():
         torque = rng.normal(0, 1e-1, (6, 3))
         torque -= torque.mean(0)
         torque -= np.cross(state.position, force).sum(0) / 6  # zero net torque about the origin
-        advance_chains(fibres, state, force, torque, mass, inertia)
+        advance_chains(fibres, state, force, torque, mass, inertia, substeps=substeps, projection=projection)
     p1, l1 = momenta(state, mass, inertia)
     assert np.abs(joint_gaps(fibres, state.position, state.orientation)).max() < 1e-8 * A
     assert np.abs(p1 - p0).max() < 1e-12
     scale = np.abs(np.cross(state.position, mass[:, None] * state.velocity)).sum() + np.abs(
         INERTIA * state.angular_velocity).sum()
-    assert np.abs(l1 - l0).max() < 1e-7 * scale
+    assert substeps > 1 or np.abs(l1 - l0).max() < 1e-7 * scale
     assert np.nanmax(joint_angles(fibres, state.orientation)) > 0.05  # it did bend
 
 

@@ -20,11 +20,14 @@ def fibre_scene(solver, joints="bending", **extra):
     return scene_from_dict(data)
 
 
+@pytest.mark.parametrize("project_after", ["substep", "step"])
 @pytest.mark.parametrize("solver", ["host", "device"])
-def test_fluid_plus_fibre_momentum_is_conserved(device, solver):
-    """A moving, spinning bending fibre in a periodic box: fluid + particle momentum conserved to float32 round-off,
-    joints closed."""
-    sim = Simulation(fibre_scene(solver), device)
+def test_fluid_plus_fibre_momentum_is_conserved(device, solver, project_after):
+    """A moving, spinning bending fibre in a periodic box (21 sub-steps): fluid + particle momentum conserved to
+    float32 round-off, joints closed, with the position projection after every sub-step or only after the last of
+    each lattice step (fibres.project_after)."""
+    sim = Simulation(fibre_scene(solver, fibres={"project_after": project_after}), device)
+    assert sim.spheres.particles.projection == {"substep": 1, "step": 2}[project_after]
 
     def total():
         return np.array(sim.diagnostics().momentum) + sim.spheres.momentum()

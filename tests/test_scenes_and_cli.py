@@ -181,6 +181,7 @@ def test_bench_spheres_and_fibres_write_json(tmp_path, device):
     contact_rows = [c for c in fibres["cases"] if c["contacts"]]
     assert {c["quiet_forces"] for c in contact_rows} == {"substep", "hold"}
     assert all("contact_stage_ms" in c and c["substeps_ran"] >= c["quiet_substeps"] for c in contact_rows)
+    assert {c["project_after"] for c in fibres["cases"] if c["solver"] == "device"} == {"substep", "step"}
 
 
 def test_the_benches_time_the_staged_particle_block_only_where_it_is_not_already_running():

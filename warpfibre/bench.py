@@ -331,12 +331,13 @@ def bench_fibres(device: str, size: int, counts: list[int], spheres: int = 6, ra
     for count in counts:
         # the device solve with the automatic choice of split step (warpfibre.near), then on a GPU with the other
         # choice and with the staged particle block (fibres.kernel = staged, where the set fits), for comparison
-        # contacts: False, or the contacts.quiet_forces of the row ("substep", or "hold": the wide launch)
-        for solver, contacts, overlap, kernel in (("device", False, None, "auto"), ("device", False, "other", "auto"),
-                                                  ("device", False, None, "staged"), ("host", False, None, "auto"),
-                                                  ("device", "substep", None, "auto"),
-                                                  ("device", "substep", None, "staged"),
-                                                  ("device", "hold", None, "auto")):
+        # contacts: False, or the contacts.quiet_forces of the row ("substep", or "hold": the wide launch);
+        # project_after: fibres.project_after ("step": the joint projection only after the last sub-step)
+        for solver, contacts, overlap, kernel, project_after in (
+                ("device", False, None, "auto", "substep"), ("device", False, "other", "auto", "substep"),
+                ("device", False, None, "staged", "substep"), ("host", False, None, "auto", "substep"),
+                ("device", False, None, "auto", "step"), ("device", "substep", None, "auto", "substep"),
+                ("device", "substep", None, "staged", "substep"), ("device", "hold", None, "auto", "substep")):
             if overlap == "other":
                 if not is_cuda:
                     continue
@@ -352,7 +353,7 @@ def bench_fibres(device: str, size: int, counts: list[int], spheres: int = 6, ra
                     "spheres": {"radius": radius, "velocity": [0.005, 0.0, 0.0]},
                     "fibres": {"count": count, "spheres": spheres, "joints": "bending", "bending_stiffness": 100.0,
                                "positions": centres, "directions": [[1.0, 0.0, 0.0]], "solver": solver,
-                               "kernel": kernel}}
+                               "kernel": kernel, "project_after": project_after}}
             if contacts:
                 data["contacts"] = {"quiet_forces": contacts}
             try:
@@ -372,13 +373,14 @@ def bench_fibres(device: str, size: int, counts: list[int], spheres: int = 6, ra
             wp.synchronize_device(device)
             per_step = (time.perf_counter() - start) / steps
             row = {"fibres": count, "spheres_per_fibre": spheres, "solver": solver, "contacts": bool(contacts),
-                   "quiet_forces": contacts or None,
+                   "quiet_forces": contacts or None, "project_after": project_after,
                    "captured": sim.capture, "step_ms": per_step * 1e3, "added_ms": (per_step - bare_step) * 1e3,
                    "added_percent_of_lbm": 100 * (per_step - bare_step) / bare_step,
                    "substeps": sim.derived.substeps, "kernel": kernel, "stages_on_request": stages_on_request(sim),
                    **overlap_numbers(sim)}
             label = f"{solver} solve{' + contacts' if contacts else ''}{', held' if contacts == 'hold' else ''}"
-            label += ", serial" if overlap is False else ""
+            label += (", serial" if overlap is False else "") + (", projected after step" if project_after == "step"
+                                                                  else "")
             label += (", split" if overlap is True else "") + (", staged" if kernel == "staged" else "")
             if contacts:
                 ms, ran = time_contact_stage(sim, device, seconds)

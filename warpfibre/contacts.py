@@ -27,6 +27,14 @@ loads and the repulsion (everything but the joint impulses). Why this form:
 * Repulsion is evaluated at the sub-step's start positions and integrated with the symplectic Euler
   sub-steps: energy is conserved to O(dt_s^2) without drift (dry restitution 1), given dt_s <= t_c / 20.
 
+With the adaptive sub-steps a lattice step runs the repulsion's many sub-steps only when a listed pair is within
+the engage gap at its start; the other, quiet, steps take the fibres' own count, and in them the repulsion is zero
+throughout. contacts.quiet_forces = hold (ContactParameters.hold_quiet) computes a quiet step's forces once, at its
+start, with dt_s = dt (the lubrication implicit over the whole step: the same bound holds for any dt_s) and holds
+them over its sub-steps: first order in dt like a quiet step of one sub-step (for which it is the same
+arithmetic), and on a GPU one wide launch over the device instead of two phases of the one-block particle kernel
+per sub-step (plan_for_block).
+
 The pair list is rebuilt every rebuild_every lattice steps (derive.pair_list_interval: 1 to 8), not per
 sub-step: it lists pairs with gaps below the force range plus a skin (contacts.skin). Within K steps a gap
 shrinks by at most |U_1 - U_2| K dt <= 2 max|U| K (lattice speeds are ~0.01-0.05; K is chosen so that this stays

@@ -421,10 +421,10 @@ def derive(scene: Scene) -> Derived:
         expected = max(speeds)
         numbers["mach"] = math.sqrt(3.0) * expected
     if scene.fibres:
-        if len({(f.solver, f.kernel, f.baumgarte, f.projection) for f in scene.fibres}) > 1:
+        if len({(f.solver, f.kernel, f.baumgarte, f.projection, f.project_after) for f in scene.fibres}) > 1:
             raise SceneError(scene.source, "fibres.solver", [f.solver for f in scene.fibres],
-                             "must agree across the [[fibres]] tables, with fibres.kernel, fibres.baumgarte and "
-                             "fibres.projection")
+                             "must agree across the [[fibres]] tables, with fibres.kernel, fibres.baumgarte, "
+                             "fibres.projection and fibres.project_after")
         fibre_parameters = tuple(derive_fibres(scene, spec, i, nu, shear_rate, numbers, warnings)
                                  for i, spec in enumerate(scene.fibres))
         substeps = max(p.substeps for p in fibre_parameters)

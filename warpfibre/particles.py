@@ -29,7 +29,8 @@ class ParticleUpdate:
         fibres: the fibre structure.
         radius: (S,) sphere radii.
         device: Warp device of the state arrays.
-        substeps, baumgarte, projection: the fibre solver options (warpfibre.fibres.advance_chains).
+        substeps, baumgarte, projection: the fibre solver options (warpfibre.fibres.advance_chains; projection
+            a mode, fibres.projection_mode, or a bool).
         quiet_substeps: with contacts, the sub-steps of a lattice step in which no listed pair is within the
             contacts' engage_gap (the adaptive sub-steps, kernels.contact); None: always `substeps`.
         solver: 'device' (kernels.fibres, capturable) or 'host' (NumPy, one copy each way per step).
@@ -41,12 +42,12 @@ class ParticleUpdate:
     """
 
     def __init__(self, fibres: FibreSet, radius: np.ndarray, device: str, substeps: int = 1, baumgarte: float = 0.2,
-                 projection: bool = True, solver: str = "host", contacts: ContactParameters | None = None,
+                 projection: int = 1, solver: str = "host", contacts: ContactParameters | None = None,
                  box=None, wall_axis: int = -1, scene_index: np.ndarray | None = None,
                  single_block: bool | None = None, quiet_substeps: int | None = None, staged: bool | None = None):
         self.fibres, self.device = fibres, device
         self.radius = np.asarray(radius, float)
-        self.substeps, self.baumgarte, self.projection = int(substeps), float(baumgarte), bool(projection)
+        self.substeps, self.baumgarte, self.projection = int(substeps), float(baumgarte), int(projection)
         self.quiet_substeps = min(int(quiet_substeps or substeps), self.substeps) if contacts is not None else (
             self.substeps)
         self.device_fibres = None
@@ -156,10 +157,10 @@ class ParticleUpdate:
 def granular_update(position: np.ndarray, radius: np.ndarray, mass: np.ndarray, box, contacts: ContactParameters,
                     device: str, substeps: int, solver: str = "device", velocity: np.ndarray | None = None,
                     fibres: FibreSet | None = None, single_block: bool | None = None,
-                    quiet_substeps: int | None = None, staged: bool | None = None):
+                    quiet_substeps: int | None = None, staged: bool | None = None, projection: int = 1):
     """A ParticleUpdate and its device state for spheres without fluid (tests, validate contacts): every sphere a
-    fibre of one unless `fibres` is given; inertia (2/5) M a^2, no IB moment; quiet_substeps and staged as
-    ParticleUpdate's.
+    fibre of one unless `fibres` is given; inertia (2/5) M a^2, no IB moment; quiet_substeps, staged and projection
+    as ParticleUpdate's.
 
     Returns:
         (update, arrays) with arrays a dict of the state and load arrays advance() takes, by argument name.
@@ -171,7 +172,8 @@ def granular_update(position: np.ndarray, radius: np.ndarray, mass: np.ndarray, 
         fibres = build_fibres([(p[None, :], np.empty((0, 3))) for p in position], ["flexible"] * count,
                               [0.0] * count, [1.0] * count)
     update = ParticleUpdate(fibres, radius, device, substeps=substeps, solver=solver, contacts=contacts, box=box,
-                            single_block=single_block, quiet_substeps=quiet_substeps, staged=staged)
+                            single_block=single_block, quiet_substeps=quiet_substeps, staged=staged,
+                            projection=projection)
 
     def vec(values):
         return wp.array(np.asarray(values, float), dtype=wp.vec3d, device=device)

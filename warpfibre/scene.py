@@ -219,7 +219,10 @@ class Fibres:
                            "run.seed)", choices=("positions", "random"))
     substeps: int = key(0, "particle sub-steps per lattice step; 0: chosen from the bending stiffness", ge=0, le=4096)
     baumgarte: float = key(0.2, "drift-control factor beta of the velocity constraint", ge=0.0, le=1.0)
-    projection: bool = key(True, "project positions back onto the joints after every sub-step")
+    projection: bool = key(True, "project positions back onto the joints (post-stabilisation; see project_after)")
+    project_after: str = key("substep", "when the projection runs: after every sub-step, or only after a lattice "
+                             "step's last sub-step (the velocity-level drift term holds the joints in between)",
+                             choices=("substep", "step"))
     solver: str = key("auto", "where the joint solve runs: device (a Warp kernel, inside the captured step), host "
                       "(NumPy, the reference; one copy each way per step) or auto (device on a GPU, host on the CPU)",
                       choices=("auto", "device", "host"))

@@ -203,7 +203,7 @@ class Simulation:
         self._particle_state = None  # (step, sphere state, fibre step result): particle_state()'s copy
 
     def _build_particles(self) -> None:
-        from .fibres import build_fibres
+        from .fibres import build_fibres, projection_mode
         from .scene import Fibres, Spheres
         from .spheres import SphereSystem
 
@@ -234,7 +234,7 @@ class Simulation:
                 "substeps": self.derived.substeps,  # the largest count the fibres and the contacts need
                 "quiet_substeps": self.derived.quiet_substeps,  # steps without an engaged contact pair
                 "baumgarte": first.baumgarte,
-                "projection": first.projection,
+                "projection": projection_mode(first.projection, first.project_after),
                 "solver": solver,
                 "single_block": {"auto": None, "staged": True, "block": True, "per-fibre": False}[first.kernel],
                 "staged": {"auto": None, "staged": True, "block": False, "per-fibre": False}[first.kernel],
