@@ -1,15 +1,15 @@
 """Sphere contacts on the device (METHOD.md §5): near-pair search, soft-sphere repulsion, implicit lubrication.
 
-Pair search: a cell list with periodic images and a fixed-capacity pair buffer. Cells are at least one
-search range wide, so every pair within range lies in neighbouring cells (27 of them, wrapped periodically
-along every axis; along a wall axis the minimum image does not wrap, so no pair is found across the walls).
-Pairs are written with a device-side counter; when the buffer is full the counter keeps counting, so the
-host sees how many were needed and grows the buffer (overflow flag).
+Pair search: a cell list with periodic images and fixed-capacity partner slots. Cells are at least one search
+range wide, so every pair within range lies in neighbouring cells (27 of them, wrapped periodically along every
+axis; along a wall axis the minimum image does not wrap, so no pair is found across the walls). Each sphere finds its
+own partners (find_partners; a pair is found from both ends) into its own slots of a CSR list with a fixed stride
+(partner_start[i] = i slots): no pair buffer, no counts to scan, nothing to zero, 6 graph nodes with the cell list
+where the pair buffer and its CSR took 13. A sphere with more partners than slots raises a device-side maximum, so
+the host sees how many were needed and grows the slots (the overflow flag).
 
-Once per lattice step, after the pair search, each sphere's partners go into a CSR list (count_partners, a scan,
-fill_partners; launch dim: the buffer capacity, threads past the count return, so the launches are the same every
-step and capturable). Per particle sub-step one launch, a thread per sphere (contact_forces_per_sphere), sums over
-its partners
+Per particle sub-step one launch, a warp per sphere (contact_forces_per_sphere), sums over its
+partners
     repulsion     F_1 = -k_r (h_r - h) n for h < h_r
     lubrication   F_1 = -zeta / (1 + zeta dt_s / m_s) v*_n n for h < h_c (linearly implicit)
 with n the unit vector from sphere 1 to 2, h the surface gap, v*_n = (U*_1 - U*_2).n the predicted approach
@@ -68,17 +68,21 @@ def fill_cells(sphere_cell: wp.array(dtype=wp.int32), cell_start: wp.array(dtype
 
 
 @wp.kernel(enable_backward=False)
-def find_pairs(position: wp.array(dtype=wp.vec3d), radius: wp.array(dtype=wp.float64),
-               sphere_cell: wp.array(dtype=wp.int32), cell_start: wp.array(dtype=wp.int32),
-               cell_count: wp.array(dtype=wp.int32), cell_members: wp.array(dtype=wp.int32), cells: wp.vec3i,
-               box: wp.vec3d, wall_axis: int, gap_range: wp.float64, sphere_scene: wp.array(dtype=wp.int32),
-               pairs: wp.array(dtype=wp.vec2i), pair_count: wp.array(dtype=wp.int32)):
-    """Every pair (i < j) of one scene whose surface gap |x_j - x_i| - a_i - a_j (minimum image) is below gap_range.
+def find_partners(position: wp.array(dtype=wp.vec3d), radius: wp.array(dtype=wp.float64),
+                  sphere_cell: wp.array(dtype=wp.int32), cell_start: wp.array(dtype=wp.int32),
+                  cell_count: wp.array(dtype=wp.int32), cell_members: wp.array(dtype=wp.int32), cells: wp.vec3i,
+                  box: wp.vec3d, wall_axis: int, gap_range: wp.float64, sphere_scene: wp.array(dtype=wp.int32),
+                  slots: int, degree: wp.array(dtype=wp.int32), partner: wp.array(dtype=wp.int32),
+                  most: wp.array(dtype=wp.int32)):
+    """Each sphere's partners: every sphere j != i of its scene whose surface gap |x_j - x_i| - a_i - a_j (minimum
+    image) is below gap_range, into i's `slots` slots of partner (partner[i slots + k], k < degree[i]).
 
     sphere_scene: (S,) scene of each sphere in a batch. The scenes share one box of coordinates and so one cell
-    list; spheres of different scenes sit in the same cells but never pair.
-    pairs: (capacity,) output; pair_count[0]: the number of pairs found (may exceed capacity: overflow).
-    Launch: S (one thread per sphere i, looking at partners j > i in the 27 surrounding cells).
+    list; spheres of different scenes sit in the same cells but never pair. A pair is found from both of its
+    spheres, so each thread writes only its own slots and count: no atomics, no scan, nothing to zero. A sphere
+    with more partners than slots keeps the first `slots` and raises most[0] to its count (atomic max; most[0] only
+    grows, and the host grows the slots when it exceeds them: the overflow flag).
+    Launch: S (one thread per sphere, over the 27 surrounding cells).
     """
     i = wp.tid()
     c = sphere_cell[i]
@@ -89,6 +93,8 @@ def find_pairs(position: wp.array(dtype=wp.vec3d), radius: wp.array(dtype=wp.flo
     nx = wp.min(cells[0], 3)
     ny = wp.min(cells[1], 3)
     nz = wp.min(cells[2], 3)
+    found = int(0)
+    first = i * slots
     for a in range(nx):
         for b in range(ny):
             for e in range(nz):
@@ -98,12 +104,15 @@ def find_pairs(position: wp.array(dtype=wp.vec3d), radius: wp.array(dtype=wp.flo
                 other = (ox * cells[1] + oy) * cells[2] + oz
                 for k in range(cell_start[other], cell_start[other] + cell_count[other]):
                     j = cell_members[k]
-                    if j > i and sphere_scene[j] == sphere_scene[i]:
+                    if j != i and sphere_scene[j] == sphere_scene[i]:
                         d = minimum_image(position[j] - position[i], box, wall_axis)
                         if wp.length(d) - radius[i] - radius[j] < gap_range:
-                            slot = wp.atomic_add(pair_count, 0, 1)
-                            if slot < pairs.shape[0]:
-                                pairs[slot] = wp.vec2i(i, j)
+                            if found < slots:
+                                partner[first + found] = j
+                            found += 1
+    degree[i] = wp.min(found, slots)
+    if found > slots:
+        wp.atomic_max(most, 0, found)
 
 
 @wp.func
@@ -115,37 +124,11 @@ def pair_geometry(i: int, j: int, position: wp.array(dtype=wp.vec3d), radius: wp
     return d * (wp.float64(1.0) / distance), distance - radius[i] - radius[j]
 
 
-# --- per-sphere partner lists and the fused contact force ---------------------------------------------------------
+# --- the contact force per sphere -------------------------------------------------------------------------------
 # One launch per particle sub-step (it replaced two zeroings, a pair-parallel repulsion launch, a copy and a
 # pair-parallel lubrication launch): each sphere's block walks its own partner list, so it needs no atomics and no
 # zeroed accumulators. The lubrication of a pair needs the partner's repulsion and partner count too; the lane
 # recomputes them from the partner's list (a dozen partners at most) rather than waiting for another launch.
-
-
-@wp.kernel(enable_backward=False)
-def count_partners(pairs: wp.array(dtype=wp.vec2i), pair_count: wp.array(dtype=wp.int32),
-                   degree: wp.array(dtype=wp.int32)):
-    """Listed pairs per sphere into degree (S,) (zeroed before). Launch dim: the pair capacity."""
-    p = wp.tid()
-    if p >= wp.min(pair_count[0], pairs.shape[0]):
-        return
-    wp.atomic_add(degree, pairs[p][0], 1)
-    wp.atomic_add(degree, pairs[p][1], 1)
-
-
-@wp.kernel(enable_backward=False)
-def fill_partners(pairs: wp.array(dtype=wp.vec2i), pair_count: wp.array(dtype=wp.int32),
-                  partner_start: wp.array(dtype=wp.int32), partner_fill: wp.array(dtype=wp.int32),
-                  partner: wp.array(dtype=wp.int32)):
-    """Each pair's two spheres into each other's partner list (partner_start: exclusive scan of the degrees;
-    partner_fill zeroed before; partner: (2 P,)). Launch dim: the pair capacity."""
-    p = wp.tid()
-    if p >= wp.min(pair_count[0], pairs.shape[0]):
-        return
-    i = pairs[p][0]
-    j = pairs[p][1]
-    partner[partner_start[i] + wp.atomic_add(partner_fill, i, 1)] = j
-    partner[partner_start[j] + wp.atomic_add(partner_fill, j, 1)] = i
 
 
 @wp.func

@@ -39,13 +39,16 @@ def test_pairs_match_brute_force_with_periodic_wrap(device, count, box, seed):
     box = np.array(box)
     position = rng.uniform(-0.5, 1.5, (count, 3)) * box  # positions outside the box too: unwrapped fibres
     radius = rng.uniform(1.0, 3.0, count)
-    contacts = ContactList(radius, box, gap_range=1.0, device=device, capacity=8)
+    contacts = ContactList(radius, box, gap_range=1.0, device=device, slots=2)
     p = wp.array(position, dtype=wp.vec3d, device=device)
     contacts.update(p)
     grew = contacts.check_overflow(p)
     expected = brute_force(position, radius, box, 1.0)
-    assert len(expected) > 8 and grew and contacts.grown == 1  # the small buffer overflowed and was grown
+    most = np.bincount(expected.ravel(), minlength=count).max()
+    assert most > 2 and grew and contacts.grown == 1  # two slots per sphere overflowed and were grown
+    assert int(contacts.most.numpy()[0]) == most and contacts.slots >= most
     assert np.array_equal(contacts.pair_array(), expected)
+    assert np.array_equal(contacts.degree.numpy(), np.bincount(expected.ravel(), minlength=count))
     assert not contacts.check_overflow(p)
 
 

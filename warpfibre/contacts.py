@@ -53,18 +53,21 @@ from .kernels import contact as kc
 
 
 class ContactList:
-    """Pairs (i < j) of spheres closer than a surface gap, found on the device.
+    """Each sphere's partners: the spheres closer than a surface gap, found on the device.
 
     Args:
         radius: (S,) sphere radii.
         box: (3,) periodic box lengths (lattice units).
         gap_range: surface gap below which a pair is listed (the force range plus a skin).
-        device: Warp device; capacity: initial pair-buffer size (grown on overflow).
+        device: Warp device; slots: partner slots per sphere at first (grown on overflow).
         wall_axis: axis normal to walls (no periodic image along it), -1 when fully periodic.
         scene_index: (S,) scene of each sphere in a batch (None: one scene); only pairs within a scene are listed.
+    Attributes:
+        partner_start, degree (S,), partner (S slots,): the CSR partner list the force kernels walk (partner_start[i]
+        = i slots, fixed); most (1,): the most partners a sphere has had (kernels.contact.find_partners).
     """
 
-    def __init__(self, radius: np.ndarray, box, gap_range: float, device: str, capacity: int = 1024,
+    def __init__(self, radius: np.ndarray, box, gap_range: float, device: str, slots: int = 16,
                  wall_axis: int = -1, scene_index: np.ndarray | None = None):
         self.device, self.gap_range, self.wall_axis = device, float(gap_range), int(wall_axis)
         self.box = np.asarray(box, float)
@@ -81,60 +84,63 @@ class ContactList:
         self.cell_start = wp.zeros(n_cells, dtype=wp.int32, device=device)
         self.cell_fill = wp.zeros(n_cells, dtype=wp.int32, device=device)
         self.cell_members = wp.zeros(self.count, dtype=wp.int32, device=device)
-        self.pair_count = wp.zeros(1, dtype=wp.int32, device=device)
-        self.pairs = wp.zeros(capacity, dtype=wp.vec2i, device=device)
-        # each sphere's partners (CSR: partner_start, degree -> partner), for the per-sphere force kernel
         self.degree = wp.zeros(self.count, dtype=wp.int32, device=device)
-        self.partner_start = wp.zeros(self.count, dtype=wp.int32, device=device)
-        self.partner_fill = wp.zeros(self.count, dtype=wp.int32, device=device)
-        self.partner = wp.zeros(2 * capacity, dtype=wp.int32, device=device)
+        self.most = wp.zeros(1, dtype=wp.int32, device=device)
+        self._allocate(int(slots))
         self.grown = 0
 
+    def _allocate(self, slots: int) -> None:
+        self.slots = slots
+        self.partner_start = wp.array(np.arange(self.count, dtype=np.int32) * slots, dtype=wp.int32,
+                                      device=self.device)
+        self.partner = wp.zeros(max(self.count * slots, 1), dtype=wp.int32, device=self.device)
+
     def update(self, position) -> None:
-        """Rebuild the cells and the pair list from (S,) vec3d positions (launches only, capturable)."""
+        """Rebuild the cells and the partner lists from (S,) vec3d positions (launches only, capturable)."""
         dev, cells, size = self.device, wp.vec3i(*self.cells.tolist()), wp.vec3d(*self.cell_size.tolist())
         self.cell_count.zero_()
         self.cell_fill.zero_()
-        self.pair_count.zero_()
         wp.launch(kc.count_cells, dim=self.count, device=dev,
                   inputs=[position, size, cells, self.sphere_cell, self.cell_count])
         wp.utils.array_scan(self.cell_count, self.cell_start, inclusive=False)
         wp.launch(kc.fill_cells, dim=self.count, device=dev,
                   inputs=[self.sphere_cell, self.cell_start, self.cell_fill, self.cell_members])
-        wp.launch(kc.find_pairs, dim=self.count, device=dev,
+        wp.launch(kc.find_partners, dim=self.count, device=dev,
                   inputs=[position, self.radius, self.sphere_cell, self.cell_start, self.cell_count,
                           self.cell_members, cells, wp.vec3d(*self.box.tolist()), self.wall_axis, self.gap_range,
-                          self.sphere_scene, self.pairs, self.pair_count])
-        self.degree.zero_()
-        self.partner_fill.zero_()
-        capacity = self.pairs.shape[0]
-        wp.launch(kc.count_partners, dim=capacity, device=dev, inputs=[self.pairs, self.pair_count, self.degree])
-        wp.utils.array_scan(self.degree, self.partner_start, inclusive=False)
-        wp.launch(kc.fill_partners, dim=capacity, device=dev,
-                  inputs=[self.pairs, self.pair_count, self.partner_start, self.partner_fill, self.partner])
+                          self.sphere_scene, self.slots, self.degree, self.partner, self.most])
 
     def check_overflow(self, position) -> bool:
-        """Host check (every K steps): if the buffer overflowed, grow it to fit with room and search again."""
-        needed = int(self.pair_count.numpy()[0])
-        if needed <= self.pairs.shape[0]:
+        """Host check (every K steps): if a sphere had more partners than slots, grow them with room and search
+        again (True: the arrays changed)."""
+        needed = int(self.most.numpy()[0])
+        if needed <= self.slots:
             return False
-        self.pairs = wp.zeros(int(needed * 1.5) + 16, dtype=wp.vec2i, device=self.device)
-        self.partner = wp.zeros(2 * self.pairs.shape[0], dtype=wp.int32, device=self.device)
+        self._allocate(needed + max(4, needed // 2))
         self.grown += 1
         self.update(position)
         return True
 
     def pair_array(self) -> np.ndarray:
-        """The listed pairs (P, 2), sorted, on the host."""
-        n = min(int(self.pair_count.numpy()[0]), self.pairs.shape[0])
-        pairs = self.pairs.numpy()[:n]
-        return pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))] if n else pairs.reshape(0, 2)
+        """The listed pairs (P, 2) with i < j, sorted, on the host."""
+        degree = self.degree.numpy()
+        partner = self.partner.numpy()[: self.count * self.slots].reshape(self.count, self.slots)
+        listed = np.arange(self.slots)[None, :] < degree[:, None]
+        i = np.broadcast_to(np.arange(self.count)[:, None], listed.shape)[listed]
+        j = partner[listed]
+        i, j = i[j > i], j[j > i]
+        order = np.lexsort((j, i))
+        return np.stack([i[order], j[order]], axis=1).astype(int).reshape(-1, 2)
 
 
-def default_capacity(sphere_count: int) -> int:
-    """Pair-buffer size that equal spheres within a gap of a fraction of their radius cannot fill: about 12
-    touching neighbours each (kissing number), so ~6 pairs per sphere; overflow then means a wrong layout."""
-    return max(1024, 8 * sphere_count)
+def default_slots(radius: np.ndarray, gap_range: float) -> int:
+    """Partner slots per sphere that equal spheres cannot fill: the spheres of radius a whose centres lie within
+    2a + gap_range of one sphere's centre, packed at a random close packing (volume fraction 0.64) in that shell,
+    at least 16 (about 12 touching neighbours, the kissing number); an overflow grows them."""
+    a = float(np.min(radius))
+    reach = 2.0 * float(np.max(radius)) + gap_range
+    shell = 4.0 / 3.0 * np.pi * ((reach + a) ** 3 - a ** 3)
+    return max(16, int(np.ceil(0.64 * shell / (4.0 / 3.0 * np.pi * a ** 3) / 8.0)) * 8)
 
 
 class ContactForces:
@@ -150,11 +156,12 @@ class ContactForces:
     """
 
     def __init__(self, params: ContactParameters, radius: np.ndarray, box, wall_axis: int, device: str,
-                 capacity: int | None = None, scene_index: np.ndarray | None = None):
+                 slots: int | None = None, scene_index: np.ndarray | None = None):
         self.params, self.device = params, device
         count = len(radius)
-        self.pairs = ContactList(radius, box, params.search_range, device, capacity or default_capacity(count),
-                                 wall_axis, scene_index)
+        self.pairs = ContactList(radius, box, params.search_range, device,
+                                 slots or default_slots(np.asarray(radius, float), params.search_range), wall_axis,
+                                 scene_index)
         self.contact_force = wp.zeros(count, dtype=wp.vec3d, device=device)
         # scratch of the one-block particle kernel: each sphere's repulsion and lubrication-partner count
         self.repulsion = wp.zeros(count, dtype=wp.vec3d, device=device)
@@ -230,7 +237,7 @@ class ContactForces:
         return c
 
     def check(self, position) -> bool:
-        """Host check every K steps: grow the pair buffer if it overflowed (True: arrays changed, recapture)."""
+        """Host check every K steps: grow the partner slots if they overflowed (True: arrays changed, recapture)."""
         return self.pairs.check_overflow(position)
 
 
