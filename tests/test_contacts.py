@@ -280,6 +280,31 @@ def test_held_quiet_lubrication_follows_the_inertial_law():
         assert np.interp(-h, -gaps, speeds) == pytest.approx(law, rel=0.01), h
 
 
+def test_held_lubrication_never_adds_energy_to_a_stiff_cloud(device):
+    """The held forces' unconditional stability (warpfibre.contacts): 27 light spheres (M = 1) on a periodic cubic
+    lattice 0.3 apart, random velocities, lubrication alone at nu = 1/6, contacts.quiet_forces = hold: zeta dt / m*
+    is ~10^2 at the start (an explicit force over the step would blow up), yet the kinetic energy falls at every
+    step, through quiet steps (3 sub-steps, forces held) and engaged ones (8, forces every sub-step)."""
+    from dataclasses import replace
+
+    pitch = 2 * A + 0.3
+    g = np.arange(3) * pitch + pitch / 2
+    x = np.array([[a, b, c] for a in g for b in g for c in g])
+    v = np.random.default_rng(3).normal(0.0, 0.01, x.shape)
+    p = replace(params(repulsion=False), adaptive=True, hold_quiet=True, rebuild_every=8)
+    zeta = 6 * np.pi * p.viscosity * (A / 2) ** 2 * (1 / 0.3 - 1 / p.cutoff)
+    assert zeta * 1.0 / 0.5 > 50  # m* = 1/2
+    update, arrays = granular_update(x, np.full(27, A), np.ones(27), (3 * pitch,) * 3, p, device, 8, velocity=v,
+                                     quiet_substeps=3)
+    energy, planned = [0.5 * (v ** 2).sum()], []
+    for _ in range(60):
+        advance(update, arrays)
+        energy.append(0.5 * (arrays["velocity"].numpy() ** 2).sum())
+        planned.append(int(update.contacts.schedule.numpy()[0]))
+    assert np.all(np.diff(energy) < 0.0) and energy[-1] < 0.5 * energy[0]
+    assert {3, 8} <= set(planned)
+
+
 def test_adaptive_substeps_follow_the_engage_gap_of_the_study_scene():
     """The study's scene: the repulsion needs 15 sub-steps (v_max = 0.02), the fibres alone 1; a step takes the 15
     only when a pair is within h_r + skin / K of contact (K = 4 at v = 0.1); adaptive_substeps = false runs 15
