@@ -386,20 +386,60 @@ def folding_fibre(device: str, steps: int = 600) -> StabilityResult:
                    "bound: the case passes at or below it)")
 
 
-def dense_suspension(device: str, count: int = 50, box: int = 40, steps: int = 60) -> StabilityResult:
+def dense_suspension(device: str, count: int = 50, box: int = 40, steps: int = 60,
+                     held: bool = False) -> StabilityResult:
     """count fibres of 2 spheres (a = 3, contacts on) at random in a periodic box, moving at 0.003 along x: fluid +
-    particle momentum conserved (1e-4 relative) and every health check passed."""
+    particle momentum conserved (1e-4 relative) and every health check passed. held: contacts.quiet_forces = hold
+    with the device joint solve (the one-block kernel's held variant, coupled to the fluid)."""
+    contacts = {"quiet_forces": "hold"} if held else {}
+    fibres = {"count": count, "spheres": 2, "arrangement": "random", **({"solver": "device"} if held else {})}
     data = {"scene": {"name": "stability dense suspension"}, "domain": {"shape": [box] * 3}, "fluid": {"tau": 0.8},
-            "spheres": {"radius": 3.0, "velocity": [0.003, 0.0, 0.0]},
-            "fibres": {"count": count, "spheres": 2, "arrangement": "random"}, "contacts": {}}
+            "spheres": {"radius": 3.0, "velocity": [0.003, 0.0, 0.0]}, "fibres": fibres, "contacts": contacts}
 
     def total(sim):
         return float(sim.diagnostics().momentum[0] + sim.spheres.momentum()[0])
 
     run = _Run(data, device, steps, every=20, probe=total)
     value = run.samples[-1] / run.samples[0] if run.outcome == "finished" else math.nan
-    return _result(f"dense suspension, {count} fibres in {box}^3", 3.0, run, box ** 3, device, "stable", value, 1.0,
-                   value - 1.0, 1e-4, f"momentum ratio {value:.7g}, {2 * count} spheres")
+    return _result(f"dense suspension, {count} fibres in {box}^3{', held quiet forces' if held else ''}", 3.0, run,
+                   box ** 3, device, "stable", value, 1.0, value - 1.0, 1e-4,
+                   f"momentum ratio {value:.7g}, {2 * count} spheres")
+
+
+def stiff_lubricated_cloud(device: str, steps: int = 60) -> StabilityResult:
+    """27 light spheres (M = 1, zeta dt / m* ~ 10^2) 0.3 apart on a periodic lattice, random velocities, lubrication
+    alone with contacts.quiet_forces = hold (no fluid): the implicit lubrication, held over the quiet steps, must never
+    add kinetic energy (the largest step-to-step energy ratio at most 1)."""
+    from dataclasses import replace
+
+    from .particles import granular_update
+    from .validate import CONTACT_RADIUS, _contact_params
+
+    a = CONTACT_RADIUS
+    pitch = 2 * a + 0.3
+    g = np.arange(3) * pitch + pitch / 2
+    x = np.array([[i, j, k] for i in g for j in g for k in g])
+    v = np.random.default_rng(3).normal(0.0, 0.01, x.shape)
+    params, _ = _contact_params(repulsion=False)
+    params = replace(params, adaptive=True, hold_quiet=True, rebuild_every=8)
+    start = time.perf_counter()
+    update, arrays = granular_update(x, np.full(27, a), np.ones(27), (3 * pitch,) * 3, params, device, 8,
+                                     velocity=v, quiet_substeps=3)
+    energy = [0.5 * float((v ** 2).sum())]
+    state = [arrays[k] for k in ("load_force", "load_torque", "mass", "inertia", "moment", "position", "velocity",
+                                 "angular_velocity", "orientation")]
+    for _ in range(steps):
+        update.advance(*state)
+        energy.append(0.5 * float((arrays["velocity"].numpy() ** 2).sum()))
+    seconds = time.perf_counter() - start
+    ratio = max(e1 / e0 for e0, e1 in zip(energy[:-1], energy[1:], strict=True))
+    finite = math.isfinite(ratio)
+    return StabilityResult(case="stiff lubricated cloud, held quiet forces, largest energy ratio per step", radius=a,
+                           value=ratio, reference=1.0, error=max(0.0, ratio - 1.0) if finite else math.nan,
+                           tolerance=1e-12, steps=steps, nodes=0, wall_seconds=seconds, device=device,
+                           note=f"[expected stable, finished] energy {energy[0]:.3g} -> {energy[-1]:.3g} over "
+                           f"{steps} steps (a bound: the case passes at or below 1)", expected="stable",
+                           outcome="finished" if finite else "nan", message="" if finite else "non-finite energy")
 
 
 def stability_suite(device: str, quick: bool) -> list:
@@ -421,4 +461,6 @@ def stability_suite(device: str, quick: bool) -> list:
     cases += [(collision_case, dict(speed=v, quick=quick)) for v in (1e-4, 1e-3, 1e-2, 5e-2)]
     cases += [(collision_too_fast, {}), (folding_fibre, {})]
     cases += [(dense_suspension, dict(box=48, steps=40) if quick else dict(box=64, steps=400))]
+    cases += [(dense_suspension, dict(box=48, steps=40, held=True) if quick else dict(box=64, steps=400, held=True))]
+    cases += [(stiff_lubricated_cloud, {})]
     return cases
