@@ -2,11 +2,12 @@
 
 Pair search: a cell list with periodic images and fixed-capacity partner slots. Cells are at least one search
 range wide, so every pair within range lies in neighbouring cells (27 of them, wrapped periodically along every
-axis; along a wall axis the minimum image does not wrap, so no pair is found across the walls). Each sphere finds its
-own partners (find_partners; a pair is found from both ends) into its own slots of a CSR list with a fixed stride
-(partner_start[i] = i slots): no pair buffer, no counts to scan, nothing to zero, 6 graph nodes with the cell list
-where the pair buffer and its CSR took 13. A sphere with more partners than slots raises a device-side maximum, so
-the host sees how many were needed and grows the slots (the overflow flag).
+axis; along a wall axis the minimum image does not wrap, so no pair is found across the walls), and each cell holds
+its spheres in fixed slots (bin_spheres). Each sphere finds its own partners (find_partners; a pair is found from
+both ends) into its own slots of a CSR list with a fixed stride (partner_start[i] = i slots). No pair buffer, no
+counts to scan: 3 graph nodes (a zeroing of the cell counts and two launches) where the pair buffer, its cell list
+and its CSR took 13. A cell or a sphere with more members than slots raises a device-side maximum, so the host sees
+how many were needed and grows the slots (the overflow flag).
 
 Per particle sub-step one launch, a warp per sphere (contact_forces_per_sphere), sums over its
 partners
@@ -47,29 +48,27 @@ def minimum_image(d: wp.vec3d, box: wp.vec3d, wall_axis: int):
 
 
 @wp.kernel(enable_backward=False)
-def count_cells(position: wp.array(dtype=wp.vec3d), cell_size: wp.vec3d, cells: wp.vec3i,
-                sphere_cell: wp.array(dtype=wp.int32), cell_count: wp.array(dtype=wp.int32)):
-    """Cell index of each sphere and the number of spheres per cell (zero cell_count first). Launch: S."""
+def bin_spheres(position: wp.array(dtype=wp.vec3d), cell_size: wp.vec3d, cells: wp.vec3i, cell_slots: int,
+                sphere_cell: wp.array(dtype=wp.int32), cell_count: wp.array(dtype=wp.int32),
+                cell_members: wp.array(dtype=wp.int32), most_in_cell: wp.array(dtype=wp.int32)):
+    """Each sphere into a slot of its cell: sphere_cell[s] its cell c, cell_members[c cell_slots + k] for k <
+    cell_count[c] (zeroed first). A cell with more spheres than slots keeps the first and raises most_in_cell[0] to
+    its count (atomic max; only grows), for the host to grow the slots. Fixed slots need no scan of the counts.
+    Launch: S."""
     s = wp.tid()
     c = cell_of(position[s], cell_size, cells)
     index = (c[0] * cells[1] + c[1]) * cells[2] + c[2]
     sphere_cell[s] = index
-    wp.atomic_add(cell_count, index, 1)
-
-
-@wp.kernel(enable_backward=False)
-def fill_cells(sphere_cell: wp.array(dtype=wp.int32), cell_start: wp.array(dtype=wp.int32),
-               cell_fill: wp.array(dtype=wp.int32), cell_members: wp.array(dtype=wp.int32)):
-    """Sphere indices grouped by cell (cell_start: exclusive prefix sum of the counts; zero cell_fill). Launch: S."""
-    s = wp.tid()
-    c = sphere_cell[s]
-    slot = wp.atomic_add(cell_fill, c, 1)
-    cell_members[cell_start[c] + slot] = s
+    slot = wp.atomic_add(cell_count, index, 1)
+    if slot < cell_slots:
+        cell_members[index * cell_slots + slot] = s
+    else:
+        wp.atomic_max(most_in_cell, 0, slot + 1)
 
 
 @wp.kernel(enable_backward=False)
 def find_partners(position: wp.array(dtype=wp.vec3d), radius: wp.array(dtype=wp.float64),
-                  sphere_cell: wp.array(dtype=wp.int32), cell_start: wp.array(dtype=wp.int32),
+                  sphere_cell: wp.array(dtype=wp.int32), cell_slots: int,
                   cell_count: wp.array(dtype=wp.int32), cell_members: wp.array(dtype=wp.int32), cells: wp.vec3i,
                   box: wp.vec3d, wall_axis: int, gap_range: wp.float64, sphere_scene: wp.array(dtype=wp.int32),
                   slots: int, degree: wp.array(dtype=wp.int32), partner: wp.array(dtype=wp.int32),
@@ -81,7 +80,7 @@ def find_partners(position: wp.array(dtype=wp.vec3d), radius: wp.array(dtype=wp.
     list; spheres of different scenes sit in the same cells but never pair. A pair is found from both of its
     spheres, so each thread writes only its own slots and count: no atomics, no scan, nothing to zero. A sphere
     with more partners than slots keeps the first `slots` and raises most[0] to its count (atomic max; most[0] only
-    grows, and the host grows the slots when it exceeds them: the overflow flag).
+    grows, and the host grows the slots when it exceeds them: the overflow flag). The cells: bin_spheres.
     Launch: S (one thread per sphere, over the 27 surrounding cells).
     """
     i = wp.tid()
@@ -102,8 +101,8 @@ def find_partners(position: wp.array(dtype=wp.vec3d), radius: wp.array(dtype=wp.
                 oy = (cy + b - 1 + cells[1]) % cells[1]
                 oz = (cz + e - 1 + cells[2]) % cells[2]
                 other = (ox * cells[1] + oy) * cells[2] + oz
-                for k in range(cell_start[other], cell_start[other] + cell_count[other]):
-                    j = cell_members[k]
+                for k in range(wp.min(cell_count[other], cell_slots)):
+                    j = cell_members[other * cell_slots + k]
                     if j != i and sphere_scene[j] == sphere_scene[i]:
                         d = minimum_image(position[j] - position[i], box, wall_axis)
                         if wp.length(d) - radius[i] - radius[j] < gap_range:

@@ -39,14 +39,17 @@ def test_pairs_match_brute_force_with_periodic_wrap(device, count, box, seed):
     box = np.array(box)
     position = rng.uniform(-0.5, 1.5, (count, 3)) * box  # positions outside the box too: unwrapped fibres
     radius = rng.uniform(1.0, 3.0, count)
-    contacts = ContactList(radius, box, gap_range=1.0, device=device, slots=2)
+    contacts = ContactList(radius, box, gap_range=1.0, device=device, slots=2, cell_slots=1)
     p = wp.array(position, dtype=wp.vec3d, device=device)
     contacts.update(p)
     grew = contacts.check_overflow(p)
     expected = brute_force(position, radius, box, 1.0)
     most = np.bincount(expected.ravel(), minlength=count).max()
-    assert most > 2 and grew and contacts.grown == 1  # two slots per sphere overflowed and were grown
+    in_cell = np.bincount(contacts.sphere_cell.numpy()).max()
+    # two partner slots per sphere and one sphere slot per cell overflowed, and both were grown at once
+    assert most > 2 and in_cell > 1 and grew and contacts.grown == 1
     assert int(contacts.most.numpy()[0]) == most and contacts.slots >= most
+    assert int(contacts.most_in_cell.numpy()[0]) == in_cell and contacts.cell_slots >= in_cell
     assert np.array_equal(contacts.pair_array(), expected)
     assert np.array_equal(contacts.degree.numpy(), np.bincount(expected.ravel(), minlength=count))
     assert not contacts.check_overflow(p)

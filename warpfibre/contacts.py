@@ -59,16 +59,18 @@ class ContactList:
         radius: (S,) sphere radii.
         box: (3,) periodic box lengths (lattice units).
         gap_range: surface gap below which a pair is listed (the force range plus a skin).
-        device: Warp device; slots: partner slots per sphere at first (grown on overflow).
+        device: Warp device; slots: partner slots per sphere at first (grown on overflow); cell_slots: sphere slots
+            per cell at first (None: default_cell_slots; grown on overflow).
         wall_axis: axis normal to walls (no periodic image along it), -1 when fully periodic.
         scene_index: (S,) scene of each sphere in a batch (None: one scene); only pairs within a scene are listed.
     Attributes:
         partner_start, degree (S,), partner (S slots,): the CSR partner list the force kernels walk (partner_start[i]
-        = i slots, fixed); most (1,): the most partners a sphere has had (kernels.contact.find_partners).
+        = i slots, fixed); most, most_in_cell (1,): the most partners a sphere, spheres a cell, has had beyond its
+        slots (kernels.contact.find_partners, bin_spheres).
     """
 
     def __init__(self, radius: np.ndarray, box, gap_range: float, device: str, slots: int = 16,
-                 wall_axis: int = -1, scene_index: np.ndarray | None = None):
+                 wall_axis: int = -1, scene_index: np.ndarray | None = None, cell_slots: int | None = None):
         self.device, self.gap_range, self.wall_axis = device, float(gap_range), int(wall_axis)
         self.box = np.asarray(box, float)
         self.count = len(radius)
@@ -81,45 +83,45 @@ class ContactList:
         self.sphere_scene = wp.array(scenes, dtype=wp.int32, device=device)
         self.sphere_cell = wp.zeros(self.count, dtype=wp.int32, device=device)
         self.cell_count = wp.zeros(n_cells, dtype=wp.int32, device=device)
-        self.cell_start = wp.zeros(n_cells, dtype=wp.int32, device=device)
-        self.cell_fill = wp.zeros(n_cells, dtype=wp.int32, device=device)
-        self.cell_members = wp.zeros(self.count, dtype=wp.int32, device=device)
         self.degree = wp.zeros(self.count, dtype=wp.int32, device=device)
-        self.most = wp.zeros(1, dtype=wp.int32, device=device)
-        self._allocate(int(slots))
+        self.most = wp.zeros(1, dtype=wp.int32, device=device)  # the most partners of a sphere
+        self.most_in_cell = wp.zeros(1, dtype=wp.int32, device=device)  # the most spheres in a cell
+        self._allocate(int(slots), cell_slots or default_cell_slots(self.cell_size, float(np.min(radius)),
+                                                                    self.count, len(np.unique(scenes))))
         self.grown = 0
 
-    def _allocate(self, slots: int) -> None:
-        self.slots = slots
+    def _allocate(self, slots: int, cell_slots: int) -> None:
+        self.slots, self.cell_slots = slots, cell_slots
         self.partner_start = wp.array(np.arange(self.count, dtype=np.int32) * slots, dtype=wp.int32,
                                       device=self.device)
         self.partner = wp.zeros(max(self.count * slots, 1), dtype=wp.int32, device=self.device)
+        self.cell_members = wp.zeros(self.cell_count.shape[0] * cell_slots, dtype=wp.int32, device=self.device)
 
     def update(self, position) -> None:
         """Rebuild the cells and the partner lists from (S,) vec3d positions (launches only, capturable)."""
         dev, cells, size = self.device, wp.vec3i(*self.cells.tolist()), wp.vec3d(*self.cell_size.tolist())
         self.cell_count.zero_()
-        self.cell_fill.zero_()
-        wp.launch(kc.count_cells, dim=self.count, device=dev,
-                  inputs=[position, size, cells, self.sphere_cell, self.cell_count])
-        wp.utils.array_scan(self.cell_count, self.cell_start, inclusive=False)
-        wp.launch(kc.fill_cells, dim=self.count, device=dev,
-                  inputs=[self.sphere_cell, self.cell_start, self.cell_fill, self.cell_members])
+        wp.launch(kc.bin_spheres, dim=self.count, device=dev,
+                  inputs=[position, size, cells, self.cell_slots, self.sphere_cell, self.cell_count,
+                          self.cell_members, self.most_in_cell])
         wp.launch(kc.find_partners, dim=self.count, device=dev,
-                  inputs=[position, self.radius, self.sphere_cell, self.cell_start, self.cell_count,
+                  inputs=[position, self.radius, self.sphere_cell, self.cell_slots, self.cell_count,
                           self.cell_members, cells, wp.vec3d(*self.box.tolist()), self.wall_axis, self.gap_range,
                           self.sphere_scene, self.slots, self.degree, self.partner, self.most])
 
     def check_overflow(self, position) -> bool:
-        """Host check (every K steps): if a sphere had more partners than slots, grow them with room and search
-        again (True: the arrays changed)."""
-        needed = int(self.most.numpy()[0])
-        if needed <= self.slots:
-            return False
-        self._allocate(needed + max(4, needed // 2))
-        self.grown += 1
-        self.update(position)
-        return True
+        """Host check (every K steps): if a cell had more spheres or a sphere more partners than slots, grow them
+        with room and search again (True: the arrays changed)."""
+        grew = False
+        while True:  # a cell that overflowed hid some partners, so a search with more slots may need more still
+            in_cell, partners = int(self.most_in_cell.numpy()[0]), int(self.most.numpy()[0])
+            if in_cell <= self.cell_slots and partners <= self.slots:
+                self.grown += int(grew)
+                return grew
+            self._allocate(max(self.slots, partners + max(4, partners // 2)),
+                           max(self.cell_slots, in_cell + max(2, in_cell // 2)))
+            self.update(position)
+            grew = True
 
     def pair_array(self) -> np.ndarray:
         """The listed pairs (P, 2) with i < j, sorted, on the host."""
@@ -131,6 +133,15 @@ class ContactList:
         i, j = i[j > i], j[j > i]
         order = np.lexsort((j, i))
         return np.stack([i[order], j[order]], axis=1).astype(int).reshape(-1, 2)
+
+
+def default_cell_slots(cell_size: np.ndarray, radius: float, count: int, scenes: int = 1) -> int:
+    """Sphere slots per cell that spheres of radius `radius` cannot fill without overlapping: the centres of one
+    scene, at least 2a apart, fit at most once in each cube of side 2a / sqrt(3), so at most prod(floor(cell /
+    side) + 1) times in a cell; the scenes of a batch share the cells (their spheres may sit on each other); never
+    more than the spheres there are."""
+    side = 2.0 * radius / np.sqrt(3.0)
+    return int(min(count, scenes * np.prod(np.floor(np.asarray(cell_size) / side) + 1)))
 
 
 def default_slots(radius: np.ndarray, gap_range: float) -> int:
