@@ -149,8 +149,8 @@ class ParticleUpdate:
         return self.last_step
 
     def check(self, position) -> bool:
-        """Host check every K steps: grow the contact pair buffer on overflow (True: arrays changed, so a captured
-        graph must be captured again)."""
+        """Host check every K steps: grow the contact slots (cells, partners) on overflow (True: arrays changed, so a
+        captured graph must be captured again)."""
         return self.contacts is not None and self.contacts.check(position)
 
 

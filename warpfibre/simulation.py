@@ -578,8 +578,9 @@ class SceneView:
         )
 
     def _check_contacts(self, d: Diagnostics, state: dict) -> None:
-        """Every K steps: grow the pair buffer if it overflowed (then capture the step again: the graph holds the
-        old buffer), and make sure no sphere moves far enough in a step to outrun the pair list's skin."""
+        """Every K steps: grow the contact slots (cells, partners) if they overflowed (then capture the step again:
+        the graph holds the old arrays), and make sure no sphere moves far enough in a step to outrun the pair list's
+        skin."""
         sim = self.sim
         if sim.spheres.particles.check(sim.spheres.position):
             sim._graphs.clear()
