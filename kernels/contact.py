@@ -131,24 +131,41 @@ def pair_geometry(i: int, j: int, position: wp.array(dtype=wp.vec3d), radius: wp
 
 
 @wp.func
+def gap_below(squared: wp.float64, reach: wp.float64, gap: wp.float64):
+    """Whether a pair at squared centre distance `squared` with radii summing to `reach` has a surface gap below
+    `gap` (|d| - reach < gap, any sign of gap), without the square root."""
+    limit = reach + gap
+    return limit > wp.float64(0.0) and squared < limit * limit
+
+
+@wp.func
 def partner_scan(i: int, first: int, stride: int, partner_start: wp.array(dtype=wp.int32),
                  degree: wp.array(dtype=wp.int32), partner: wp.array(dtype=wp.int32),
                  position: wp.array(dtype=wp.vec3d), radius: wp.array(dtype=wp.float64), box: wp.vec3d,
                  wall_axis: int, repulsion_range: wp.float64, stiffness: wp.float64,
                  lubrication_cutoff: wp.float64, engage_gap: wp.float64):
     """repulsion_and_count, and 1 if one of those partners is closer than engage_gap (the adaptive sub-steps'
-    test, pair_engaged; negative: never), from one pass over the partners."""
+    test, pair_engaged; negative: never), from one pass over the partners.
+
+    The range tests compare squared distances (gap_below), so the square root and the reciprocal of a pair's
+    distance are taken only for a pair within the repulsion range: in a quiet step none is, and this walk runs once
+    per partner of every lubricated partner in contact_forces_per_sphere."""
     force = wp.vec3d()
     count = int(0)
     engaged = int(0)
     k = first
     while k < degree[i]:
-        n, h = pair_geometry(i, partner[partner_start[i] + k], position, radius, box, wall_axis)
-        if h < repulsion_range:
-            force = force - stiffness * (repulsion_range - h) * n
-        if h < lubrication_cutoff:
+        j = partner[partner_start[i] + k]
+        d = minimum_image(position[j] - position[i], box, wall_axis)
+        squared = wp.dot(d, d)
+        reach = radius[i] + radius[j]
+        if gap_below(squared, reach, repulsion_range):
+            distance = wp.sqrt(squared)
+            h = distance - radius[i] - radius[j]
+            force = force - stiffness * (repulsion_range - h) * (d * (wp.float64(1.0) / distance))
+        if gap_below(squared, reach, lubrication_cutoff):
             count += 1
-        if h < engage_gap:
+        if gap_below(squared, reach, engage_gap):
             engaged = 1
         k += stride
     return force, count, engaged
