@@ -145,7 +145,7 @@ def partner_scan(i: int, first: int, stride: int, partner_start: wp.array(dtype=
                  wall_axis: int, repulsion_range: wp.float64, stiffness: wp.float64,
                  lubrication_cutoff: wp.float64, engage_gap: wp.float64):
     """repulsion_and_count, and 1 if one of those partners is closer than engage_gap (the adaptive sub-steps'
-    test, pair_engaged; negative: never), from one pass over the partners.
+    test, pair_engaged; a negative engage_gap: never), from one pass over the partners.
 
     The range tests compare squared distances (gap_below), so the square root and the reciprocal of a pair's
     distance are taken only for a pair within the repulsion range: in a quiet step none is, and this walk runs once
@@ -165,7 +165,7 @@ def partner_scan(i: int, first: int, stride: int, partner_start: wp.array(dtype=
             force = force - stiffness * (repulsion_range - h) * (d * (wp.float64(1.0) / distance))
         if gap_below(squared, reach, lubrication_cutoff):
             count += 1
-        if gap_below(squared, reach, engage_gap):
+        if engage_gap >= wp.float64(0.0) and gap_below(squared, reach, engage_gap):
             engaged = 1
         k += stride
     return force, count, engaged

@@ -491,7 +491,8 @@ def advance_fibres_kernel(contacts: bool, ball: bool = True, weld: bool = True):
         Baumgarte beta, projection: 0 none, 1 every sub-step, 2 after the lattice step's last one (project_now)).
         joint_force (J,) receives lambda / (dt_s average_over) for each
         sub-step, after being zeroed when reset = 1: one launch of all sub-steps (average_over = substeps) or one
-        launch per sub-step (substeps = 1, average_over = the sub-steps of the lattice step, reset on the first)
+        launch per sub-step (substeps = 1, average_over = the sub-steps of the lattice step, reset on the first;
+        not with projection 2, whose last sub-step such a launch cannot tell)
         both give the average over the lattice step. contact_force (S,): added to load_force in the contacts
         variant, not read otherwise. w (S,) and scratch (J,): solver scratch. Within a sub-step velocity and
         angular_velocity first hold the unconstrained prediction. Launch dim: F.

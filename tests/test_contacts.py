@@ -495,6 +495,20 @@ def test_bad_contact_input_is_refused_naming_the_key(change, key):
     assert error.value.key == key
 
 
+def test_a_hold_that_changes_nothing_is_warned():
+    """contacts.quiet_forces = hold where the fibres need as many sub-steps as the contacts (stiff bending at a = 3):
+    no step is quiet, and derive says so."""
+    data = two_sphere_scene({"quiet_forces": "hold"})
+    data["spheres"] = {"radius": 3.0}  # the fibre's spheres only
+    data["fibres"] = {"count": 1, "spheres": 3, "joints": "bending", "bending_stiffness": 200.0,
+                      "positions": [[16.0, 12.0, 12.0]]}
+    d = derive(scene_from_dict(data, "test"))
+    assert d.quiet_substeps == d.substeps and d.contacts.hold_quiet
+    assert any("quiet_forces = 'hold' changes nothing" in w for w in d.warnings)
+    data["fibres"]["bending_stiffness"] = 5.0
+    assert not any("quiet_forces" in w for w in derive(scene_from_dict(data, "test")).warnings)
+
+
 def test_contact_stiffness_does_not_depend_on_how_turbulence_starts(tmp_path):
     """The repulsion is sized by the largest expected speed, the turbulence's included: a random start and a
     spin-up's checkpoint give the same contact parameters (they once differed, 0.1 against 0.01)."""

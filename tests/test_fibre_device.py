@@ -115,6 +115,11 @@ def test_projection_after_the_step_only_matches_numpy_and_closes_the_joints(devi
     assert np.abs(joint_gaps(fibres, host.position, host.orientation)).max() < 1e-10
     welded = fibres.joint_type == JOINT_TYPES.index("stiff")
     assert np.abs(orientation_errors(fibres, host.orientation)[welded]).max() < 1e-10
+    if not single_block:  # one launch per sub-step without contacts cannot tell the step's last sub-step
+        arrays = [wp.zeros(s, dtype=t, device=device) for t in (wp.vec3d, wp.vec3d, wp.float64, wp.mat33d, wp.vec3d,
+                                                                wp.vec3d, wp.vec3d, wp.vec3d, wp.quatd)]
+        with pytest.raises(ValueError, match="projection after the step"):
+            dev.advance(*arrays, substeps=1, average_over=3, projection=PROJECT_AFTER_STEP)
 
 
 def test_staged_kernel_equals_the_global_memory_kernel_bit_for_bit_and_refuses_a_set_too_large(device):

@@ -91,6 +91,10 @@ class ContactList:
         self.grown = 0
 
     def _allocate(self, slots: int, cell_slots: int) -> None:
+        for name, items in (("partner", self.count * slots), ("cell", self.cell_count.shape[0] * cell_slots)):
+            if items >= 2 ** 31:  # the kernels index the slots with int32
+                raise ValueError(f"the contact {name} slots would need {items} entries, past int32 indexing: "
+                                 f"fewer spheres per batch, or a smaller contacts.skin")
         self.slots, self.cell_slots = slots, cell_slots
         self.partner_start = wp.array(np.arange(self.count, dtype=np.int32) * slots, dtype=wp.int32,
                                       device=self.device)

@@ -437,6 +437,10 @@ def derive(scene: Scene) -> Derived:
         if contacts.adaptive:  # the fibres keep their own count for the steps without an engaged pair
             numbers["quiet_substeps"] = max([1] + [p.substeps for p in fibre_parameters])
             numbers["contact_engage_gap"] = contacts.engage_gap
+            if contacts.hold_quiet and numbers["quiet_substeps"] >= numbers["substeps"]:
+                warnings.append(f"contacts.quiet_forces = 'hold' changes nothing here: the fibres need "
+                                f"{numbers['quiet_substeps']} sub-steps, as many as the contacts' "
+                                f"{numbers['substeps']}, so no step is quiet")
         else:  # the fibres and the contacts share the particle sub-steps: the larger count serves both
             fibre_parameters = tuple(replace(p, substeps=numbers["substeps"]) for p in fibre_parameters)
 

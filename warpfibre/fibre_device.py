@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .fibres import JOINT_TYPES, FibreSet, StepResult
+from .fibres import JOINT_TYPES, PROJECT_AFTER_STEP, FibreSet, StepResult
 from .fluid import wp
 from .kernels import fibres as kf
 from .kernels import particle_block as kpb
@@ -137,6 +137,10 @@ class DeviceFibres:
         with_contacts = contact_force is not None
         if with_contacts and schedule is None:
             raise ValueError("the contacts variant takes its sub-step count from a schedule array")
+        if int(projection) == PROJECT_AFTER_STEP and not with_contacts and (average_over or substeps) != substeps:
+            raise ValueError("projection after the step's last sub-step: without contacts the launch must hold the "
+                             "whole step (average_over = substeps); one launch per sub-step knows its place in the "
+                             "step only through the contacts variant's schedule")
         wp.launch(
             kf.advance_fibres_kernel(with_contacts, self.ball, self.weld),
             dim=self.fibres.count,
