@@ -10,7 +10,7 @@ from warpfibre import validate
 from warpfibre.contacts import ContactList
 from warpfibre.derive import contact_parameters, derive
 from warpfibre.fibres import build_fibres, straight_chain
-from warpfibre.particles import granular_update
+from warpfibre.particles import ADVANCE_ARGUMENTS, granular_update
 from warpfibre.runtime import init_warp
 from warpfibre.scene import Contacts, SceneError, scene_from_dict
 
@@ -18,8 +18,6 @@ wp = init_warp()
 
 A, RHO = 6.0, 3.0
 MASS = RHO * 4 / 3 * np.pi * A ** 3
-STATE = ("load_force", "load_torque", "mass", "inertia", "moment", "position", "velocity", "angular_velocity",
-         "orientation")
 
 
 def brute_force(position, radius, box, gap_range):
@@ -90,7 +88,7 @@ def test_stiffness_and_substeps_follow_the_method_table(v_max, stiffness, contac
 
 
 def advance(update, arrays, dt=1.0):
-    update.advance(*[arrays[k] for k in STATE], dt=dt)
+    update.advance(*[arrays[k] for k in ADVANCE_ARGUMENTS], dt=dt)
 
 
 @pytest.mark.parametrize("substeps, tolerance", [(None, 3e-3), (32, 3e-4)])
@@ -284,26 +282,19 @@ def test_held_quiet_lubrication_follows_the_inertial_law():
 
 
 def test_held_lubrication_never_adds_energy_to_a_stiff_cloud(device):
-    """The held forces' unconditional stability (warpfibre.contacts): 27 light spheres (M = 1) on a periodic cubic
-    lattice 0.3 apart, random velocities, lubrication alone at nu = 1/6, contacts.quiet_forces = hold: zeta dt / m*
-    is ~10^2 at the start (an explicit force over the step would blow up), yet the kinetic energy falls at every
-    step, through quiet steps (3 sub-steps, forces held) and engaged ones (8, forces every sub-step)."""
-    from dataclasses import replace
+    """The held forces' unconditional stability (warpfibre.contacts; validate_stability.stiff_lubricated_cloud): 27
+    light spheres (M = 1) on a periodic cubic lattice 0.3 apart, random velocities, lubrication alone at nu = 1/6,
+    contacts.quiet_forces = hold: zeta dt / m* is ~10^2 at the start (an explicit force over the step would blow up),
+    yet the kinetic energy falls at every step, through quiet steps (3 sub-steps, forces held) and engaged ones (8,
+    forces every sub-step)."""
+    from warpfibre.validate_stability import stiff_lubricated_cloud
 
-    pitch = 2 * A + 0.3
-    g = np.arange(3) * pitch + pitch / 2
-    x = np.array([[a, b, c] for a in g for b in g for c in g])
-    v = np.random.default_rng(3).normal(0.0, 0.01, x.shape)
-    p = replace(params(repulsion=False), adaptive=True, hold_quiet=True, rebuild_every=8)
+    p = params(repulsion=False)
     zeta = 6 * np.pi * p.viscosity * (A / 2) ** 2 * (1 / 0.3 - 1 / p.cutoff)
     assert zeta * 1.0 / 0.5 > 50  # m* = 1/2
-    update, arrays = granular_update(x, np.full(27, A), np.ones(27), (3 * pitch,) * 3, p, device, 8, velocity=v,
-                                     quiet_substeps=3)
-    energy, planned = [0.5 * (v ** 2).sum()], []
-    for _ in range(60):
-        advance(update, arrays)
-        energy.append(0.5 * (arrays["velocity"].numpy() ** 2).sum())
-        planned.append(int(update.contacts.schedule.numpy()[0]))
+    result = stiff_lubricated_cloud(device)
+    energy, planned = result.samples["energy"], result.samples["substeps_ran"]
+    assert result.passed and len(energy) == 61
     assert np.all(np.diff(energy) < 0.0) and energy[-1] < 0.5 * energy[0]
     assert {3, 8} <= set(planned)
 

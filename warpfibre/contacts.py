@@ -84,8 +84,9 @@ class ContactList:
         self.sphere_cell = wp.zeros(self.count, dtype=wp.int32, device=device)
         self.cell_count = wp.zeros(n_cells, dtype=wp.int32, device=device)
         self.degree = wp.zeros(self.count, dtype=wp.int32, device=device)
-        self.most = wp.zeros(1, dtype=wp.int32, device=device)  # the most partners of a sphere
-        self.most_in_cell = wp.zeros(1, dtype=wp.int32, device=device)  # the most spheres in a cell
+        # overflow: the most partners of a sphere, spheres in a cell, raised only past the slots
+        self.most = wp.zeros(1, dtype=wp.int32, device=device)
+        self.most_in_cell = wp.zeros(1, dtype=wp.int32, device=device)
         self._allocate(int(slots), cell_slots or default_cell_slots(self.cell_size, float(np.min(radius)),
                                                                     self.count, len(np.unique(scenes))))
         self.grown = 0

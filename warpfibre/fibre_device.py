@@ -207,11 +207,11 @@ class DeviceFibres:
         the loads and masses are given): the loads and masses are first computed from the IB sums into its arrays,
         which the load and mass arguments must be, and the velocity changes are recorded at the end.
 
-        hold_quiet (contacts with quiet_substeps < substeps; contacts.quiet_forces = hold): before the block, one
-        wide launch plans the step and computes the contact force for the whole of it, which a quiet step holds
-        over its sub-steps (kernels.particle_block); with coupling the loads and masses are a launch before that
-        (the contact force needs them)."""
-        held = contacts is not None and hold_quiet and quiet_substeps is not None and quiet_substeps < substeps
+        hold_quiet (contacts only; ParticleUpdate.hold_quiet, which also asks quiet_substeps < substeps): before the
+        block, one wide launch plans the step and computes the contact force for the whole of it, which a quiet step
+        holds over its sub-steps (kernels.particle_block); with coupling the loads and masses are a launch before
+        that (the contact force needs them)."""
+        held = contacts is not None and hold_quiet
         contact_set = self._unused[0] if contacts is None else contacts.kernel_set()
         if held:
             if coupling is not None:

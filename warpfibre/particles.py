@@ -21,6 +21,10 @@ from .derive import ContactParameters
 from .fibres import ChainState, FibreSet, StepResult, advance_chains
 from .fluid import wp
 
+#: The state and load arrays of ParticleUpdate.advance in its argument order (granular_update's dict keys).
+ADVANCE_ARGUMENTS = ("load_force", "load_torque", "mass", "inertia", "moment", "position", "velocity",
+                     "angular_velocity", "orientation")
+
 
 class ParticleUpdate:
     """Advances all spheres (every sphere in a fibre; free spheres are fibres of one) by one lattice step.
@@ -163,7 +167,8 @@ def granular_update(position: np.ndarray, radius: np.ndarray, mass: np.ndarray, 
     as ParticleUpdate's.
 
     Returns:
-        (update, arrays) with arrays a dict of the state and load arrays advance() takes, by argument name.
+        (update, arrays) with arrays a dict of the state and load arrays advance() takes, by argument name
+        (ADVANCE_ARGUMENTS).
     """
     from .fibres import build_fibres
 

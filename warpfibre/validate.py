@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
@@ -328,7 +328,7 @@ def pair_run(device: str, params, mass: float, gap: float, speed: float, steps: 
     by +-force, without fluid. Returns times, gaps, approach speeds (at every step, or every sub-step) and the
     final velocities. quiet_substeps: the adaptive sub-steps' count for a step without an engaged pair (steps
     only)."""
-    from .particles import granular_update
+    from .particles import ADVANCE_ARGUMENTS, granular_update
 
     a = CONTACT_RADIUS
     x = np.array([[20.0, 20.0, 20.0], [20.0 + 2 * a + gap, 20.0, 20.0]])
@@ -338,8 +338,7 @@ def pair_run(device: str, params, mass: float, gap: float, speed: float, steps: 
                                      per_call, velocity=v, quiet_substeps=quiet_substeps)
     arrays["load_force"].assign(np.array([[force, 0.0, 0.0], [-force, 0.0, 0.0]]))
     dt = 1.0 / substeps if every_substep else 1.0
-    args = [arrays[k] for k in ("load_force", "load_torque", "mass", "inertia", "moment", "position", "velocity",
-                                "angular_velocity", "orientation")]
+    args = [arrays[k] for k in ADVANCE_ARGUMENTS]
     gaps, speeds = np.empty(calls), np.empty(calls)
     for k in range(calls):
         update.advance(*args, dt=dt)
@@ -375,7 +374,7 @@ def cloud_collisions(device: str, steps: int = 2800, tolerance: float = 1e-3, so
     energy ratio farthest from 1. Contacts are softer than the default (h_r = 0.025 a, v_max = 0.03: t_c = 7.9)
     so that many collisions fit in a CPU run; dt_s = t_c / 60. An overlap fails the case."""
     from .contacts import contact_forces, pair_gaps
-    from .particles import granular_update
+    from .particles import ADVANCE_ARGUMENTS, granular_update
 
     params, mass1 = _contact_params(lubrication=False, repulsion_range=0.025, v_max=0.03)
     rng = np.random.default_rng(3)
@@ -387,8 +386,7 @@ def cloud_collisions(device: str, steps: int = 2800, tolerance: float = 1e-3, so
     mass, radius = np.full(count, mass1), np.full(count, CONTACT_RADIUS)
     dts, substeps = params.contact_time / 60, 10
     update, arrays = granular_update(x, radius, mass, (box,) * 3, params, device, substeps, solver=solver, velocity=v)
-    args = [arrays[k] for k in ("load_force", "load_torque", "mass", "inertia", "moment", "position", "velocity",
-                                "angular_velocity", "orientation")]
+    args = [arrays[k] for k in ADVANCE_ARGUMENTS]
     pairs = np.array([(i, j) for i in range(count) for j in range(i + 1, count)])
 
     def energy():
@@ -435,25 +433,6 @@ def squeeze_film_time(device: str, tolerance: float = 0.01, gap: float = 0.01) -
                       f"F = {force}, h0 = {h0}, nu = 1/6, 4 sub-steps")
 
 
-def held_approach(device: str, speed: float, steps: int, tolerance: float = 0.01) -> CaseResult:
-    """contact_approach's slow pair with contacts.quiet_forces = hold: lubrication + repulsion with the adaptive
-    sub-steps (3 in a quiet step, the forces computed once for it and held; the repulsion's count below the engage
-    gap), observed every lattice step; its smallest gap against the same pair ODE."""
-    from dataclasses import replace
-
-    params, mass = _contact_params(viscosity=0.0048, v_max=0.05)
-    params = replace(params, adaptive=True, hold_quiet=True, rebuild_every=8)
-    start = time.perf_counter()
-    run = pair_run(device, params, mass, 0.3, speed, steps, params.substeps, quiet_substeps=3)
-    seconds = time.perf_counter() - start
-    smallest = float(run["gap"].min())
-    reference = pair_ode_smallest_gap(params, mass, 0.3, speed, float(run["time"][-1]))
-    error = smallest / reference - 1.0 if smallest > 0.0 else math.inf
-    return CaseResult(f"approach at {speed:g}, held quiet forces", CONTACT_RADIUS, smallest, reference, error,
-                      tolerance, steps, 0, seconds, device, f"quiet steps 3 sub-steps with the forces held, engaged "
-                      f"{params.substeps} (gap < {params.engage_gap:.3g}); the steps column counts lattice steps")
-
-
 def pair_ode_smallest_gap(params, mass: float, gap: float, speed: float, duration: float) -> float:
     """Smallest gap over [0, duration] of the pair law m* dw/dt = -zeta(h) w - k_r (h_r - h)_+, dh/dt = -w
     (w: approach speed), integrated by RK4 with steps small against every time scale: the reference of
@@ -487,17 +466,28 @@ def pair_ode_smallest_gap(params, mass: float, gap: float, speed: float, duratio
     return smallest
 
 
-def contact_approach(device: str, speed: float, steps: int, tolerance: float = 0.01) -> CaseResult:
+def contact_approach(device: str, speed: float, steps: int, tolerance: float = 0.01, held: bool = False) -> CaseResult:
     """Lubrication + repulsion, nu = 0.0048 (the paper's), k_r for v_max = 0.05: a pair approaching from h0 = 0.3 at
     `speed` (no load) is stopped by lubrication (slow) or by the repulsion (fast); its smallest gap, observed
-    every sub-step, against the pair ODE integrated accurately. An overlap fails the case."""
+    every sub-step, against the pair ODE integrated accurately. An overlap fails the case.
+
+    held: with the adaptive sub-steps and contacts.quiet_forces = hold (3 sub-steps in a quiet step, the forces
+    computed once for it and held; the repulsion's count below the engage gap), observed every lattice step."""
     params, mass = _contact_params(viscosity=0.0048, v_max=0.05)
+    if held:
+        params = replace(params, adaptive=True, hold_quiet=True, rebuild_every=8)
     start = time.perf_counter()
-    run = pair_run(device, params, mass, 0.3, speed, steps, params.substeps, every_substep=True)
+    run = pair_run(device, params, mass, 0.3, speed, steps, params.substeps, every_substep=not held,
+                   quiet_substeps=3 if held else None)
     seconds = time.perf_counter() - start
     smallest = float(run["gap"].min())
     reference = pair_ode_smallest_gap(params, mass, 0.3, speed, float(run["time"][-1]))
     error = smallest / reference - 1.0 if smallest > 0.0 else math.inf
+    if held:
+        return CaseResult(f"approach at {speed:g}, held quiet forces", CONTACT_RADIUS, smallest, reference, error,
+                          tolerance, steps, 0, seconds, device, f"quiet steps 3 sub-steps with the forces held, "
+                          f"engaged {params.substeps} (gap < {params.engage_gap:.3g}); the steps column counts "
+                          "lattice steps")
     stopped = "lubrication" if reference > params.repulsion_range else "repulsion"
     return CaseResult(f"approach at {speed:g}, smallest gap", CONTACT_RADIUS, smallest, reference, error, tolerance,
                       steps * params.substeps, 0, seconds, device, f"stopped by {stopped}; k_r = "
@@ -519,7 +509,7 @@ def contacts_suite(device: str, quick: bool) -> list:
             (contact_approach, dict(speed=1e-3, steps=slow)),
             (contact_approach, dict(speed=1e-2, steps=60)),
             (contact_approach, dict(speed=5e-2, steps=20)),
-            (held_approach, dict(speed=1e-3, steps=slow))]
+            (contact_approach, dict(speed=1e-3, steps=slow, held=True))]
 
 
 SUITES["contacts"] = contacts_suite

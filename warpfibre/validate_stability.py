@@ -409,10 +409,11 @@ def dense_suspension(device: str, count: int = 50, box: int = 40, steps: int = 6
 def stiff_lubricated_cloud(device: str, steps: int = 60) -> StabilityResult:
     """27 light spheres (M = 1, zeta dt / m* ~ 10^2) 0.3 apart on a periodic lattice, random velocities, lubrication
     alone with contacts.quiet_forces = hold (no fluid): the implicit lubrication, held over the quiet steps, must never
-    add kinetic energy (the largest step-to-step energy ratio at most 1)."""
+    add kinetic energy (the largest step-to-step energy ratio at most 1). samples: the kinetic energy after each step
+    (the start first) and the sub-steps each step ran (quiet 3, engaged 8)."""
     from dataclasses import replace
 
-    from .particles import granular_update
+    from .particles import ADVANCE_ARGUMENTS, granular_update
     from .validate import CONTACT_RADIUS, _contact_params
 
     a = CONTACT_RADIUS
@@ -425,12 +426,12 @@ def stiff_lubricated_cloud(device: str, steps: int = 60) -> StabilityResult:
     start = time.perf_counter()
     update, arrays = granular_update(x, np.full(27, a), np.ones(27), (3 * pitch,) * 3, params, device, 8,
                                      velocity=v, quiet_substeps=3)
-    energy = [0.5 * float((v ** 2).sum())]
-    state = [arrays[k] for k in ("load_force", "load_torque", "mass", "inertia", "moment", "position", "velocity",
-                                 "angular_velocity", "orientation")]
+    energy, planned = [0.5 * float((v ** 2).sum())], []
+    state = [arrays[k] for k in ADVANCE_ARGUMENTS]
     for _ in range(steps):
         update.advance(*state)
         energy.append(0.5 * float((arrays["velocity"].numpy() ** 2).sum()))
+        planned.append(int(update.contacts.schedule.numpy()[0]))
     seconds = time.perf_counter() - start
     ratio = max(e1 / e0 for e0, e1 in zip(energy[:-1], energy[1:], strict=True))
     finite = math.isfinite(ratio)
@@ -439,7 +440,8 @@ def stiff_lubricated_cloud(device: str, steps: int = 60) -> StabilityResult:
                            tolerance=1e-12, steps=steps, nodes=0, wall_seconds=seconds, device=device,
                            note=f"[expected stable, finished] energy {energy[0]:.3g} -> {energy[-1]:.3g} over "
                            f"{steps} steps (a bound: the case passes at or below 1)", expected="stable",
-                           outcome="finished" if finite else "nan", message="" if finite else "non-finite energy")
+                           outcome="finished" if finite else "nan", message="" if finite else "non-finite energy",
+                           samples={"energy": energy, "substeps_ran": planned})
 
 
 def stability_suite(device: str, quick: bool) -> list:
