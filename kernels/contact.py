@@ -228,8 +228,9 @@ def contact_launch(spheres: int, device) -> dict:
 # The repulsion needs dt_s <= t_c / 20 (derive.contact_substeps), the rest of the particle step far fewer sub-steps
 # (the lubrication is linearly implicit, stable at any dt_s). So a lattice step runs the repulsion's count only when
 # a listed pair is within ContactParameters.engage_gap (h_r plus the most a gap can close in one step) at its start;
-# every other step takes the fibres' own count. The count lives in a one-element device array (the schedule), so
-# the choice is made on the device inside the captured step.
+# every other step takes the fibres' own count. The count lives in a device array with one entry per scene of a batch
+# (the schedule), so the choice is made on the device inside the captured step, and each scene of a batch runs the
+# count it would run alone (the scenes share no pair).
 
 
 @wp.func
@@ -250,12 +251,12 @@ def pair_engaged(i: int, partner_start: wp.array(dtype=wp.int32), degree: wp.arr
 def plan_substeps(partner_start: wp.array(dtype=wp.int32), degree: wp.array(dtype=wp.int32),
                   partner: wp.array(dtype=wp.int32), position: wp.array(dtype=wp.vec3d),
                   radius: wp.array(dtype=wp.float64), box: wp.vec3d, wall_axis: int, engage_gap: wp.float64,
-                  engaged_substeps: int, schedule: wp.array(dtype=wp.int32)):
-    """schedule[0] (filled with the quiet count beforehand) becomes engaged_substeps if any listed pair is closer
-    than engage_gap. Launch dim: S."""
+                  engaged_substeps: int, sphere_scene: wp.array(dtype=wp.int32), schedule: wp.array(dtype=wp.int32)):
+    """schedule[b] (B,) (filled with the quiet count beforehand) becomes engaged_substeps if a listed pair of
+    scene b is closer than engage_gap; sphere_scene (S,): each sphere's scene. Launch dim: S."""
     i = wp.tid()
     if pair_engaged(i, partner_start, degree, partner, position, radius, box, wall_axis, engage_gap) == 1:
-        wp.atomic_max(schedule, 0, engaged_substeps)
+        wp.atomic_max(schedule, sphere_scene[i], engaged_substeps)
 
 
 @wp.kernel(enable_backward=False)
@@ -265,20 +266,22 @@ def contact_forces_per_sphere(partner_start: wp.array(dtype=wp.int32), degree: w
                               repulsion_range: wp.float64, stiffness: wp.float64, lubrication: int,
                               velocity: wp.array(dtype=wp.vec3d), load_force: wp.array(dtype=wp.vec3d),
                               mass: wp.array(dtype=wp.float64), viscosity: wp.float64, cutoff: wp.float64,
-                              saturation_gap: wp.float64, step_dt: wp.float64, schedule: wp.array(dtype=wp.int32),
-                              sub_index: int, held_substeps: int, engage_gap: wp.float64,
-                              engaged: wp.array(dtype=wp.int32), contact_force: wp.array(dtype=wp.vec3d)):
+                              saturation_gap: wp.float64, step_dt: wp.float64, sphere_scene: wp.array(dtype=wp.int32),
+                              schedule: wp.array(dtype=wp.int32), sub_index: int, held_substeps: int,
+                              engage_gap: wp.float64, engaged: wp.array(dtype=wp.int32),
+                              contact_force: wp.array(dtype=wp.vec3d)):
     """Repulsion plus linearly implicit lubrication on each sphere from its partners (written, not accumulated; the
     module docstring gives the forces). stiffness 0: no repulsion; lubrication: 0 or 1.
 
-    Three uses, the same for every lane of a launch:
-    * sub-step sub_index of a step of length step_dt cut into schedule[0] sub-steps (dt_s = step_dt / schedule[0]);
-      nothing happens when sub_index >= schedule[0] (a quiet step of the adaptive sub-steps);
-    * the same with held_substeps > 0 (contacts.quiet_forces = hold): a quiet step (schedule[0] == held_substeps)
+    Three uses, the same for every lane of a launch; b = sphere_scene[i], the sphere's scene in a batch (B,
+    the length of schedule and engaged):
+    * sub-step sub_index of a step of length step_dt cut into schedule[b] sub-steps (dt_s = step_dt / schedule[b]);
+      nothing happens when sub_index >= schedule[b] (a quiet step of the adaptive sub-steps);
+    * the same with held_substeps > 0 (contacts.quiet_forces = hold): a quiet step (schedule[b] == held_substeps)
       computes the force at sub-step 0 for the whole step (dt = step_dt) and keeps it over the others;
-    * engage_gap >= 0, before the one-block particle kernel: engaged[0] = 1 if some pair is closer than
-      engage_gap (the block reads it for its sub-step count and clears it), and with held_substeps > 0 the force
-      for the whole step as above (the block keeps it if the step is quiet).
+    * engage_gap >= 0, before the one-block particle kernel: engaged[b] = 1 if some pair of scene b is closer
+      than engage_gap (the block reads it for the scene's sub-step count and clears it), and with held_substeps >
+      0 the force for the whole step as above (the block keeps it if the scene's step is quiet).
 
     A block of lanes per sphere: lane l takes the partners l, l + lanes, ... (a tile reduction adds the sphere's
     repulsion and its lubrication-partner count), then the same partners' lubrication, each lane walking its
@@ -287,7 +290,8 @@ def contact_forces_per_sphere(partner_start: wp.array(dtype=wp.int32), degree: w
     spheres on an H100). Launch: contact_launch(S, device).
     """
     i, lane = wp.tid()
-    planned = schedule[0]
+    scene = sphere_scene[i]
+    planned = schedule[scene]
     dt = step_dt / wp.float64(planned)
     compute = sub_index < planned
     if engage_gap >= wp.float64(0.0):
@@ -302,8 +306,8 @@ def contact_forces_per_sphere(partner_start: wp.array(dtype=wp.int32), degree: w
     f, c, near = partner_scan(i, lane, wp.block_dim(), partner_start, degree, partner, position, radius, box,
                               wall_axis, repulsion_range, stiffness, lub_cutoff, engage_gap)
     if near != 0:
-        engaged[0] = 1
-    if not compute:  # (uniform over the launch, so no lane leaves a tile reduction waiting)
+        engaged[scene] = 1
+    if not compute:  # (uniform over the sphere's block, so no lane leaves a tile reduction waiting)
         return
     own = wp.vec4d(f[0], f[1], f[2], wp.float64(c))  # this lane's share of (repulsion, lubrication-partner count)
     sums = wp.tile_sum(wp.tile(own, preserve_type=True))[0]

@@ -476,6 +476,7 @@ def advance_fibres_kernel(contacts: bool, ball: bool = True, weld: bool = True):
         average_over: int,
         reset: int,
         schedule: wp.array(dtype=wp.int32),
+        sphere_scene: wp.array(dtype=wp.int32),
         sub_index: int,
         position: wp.array(dtype=wp.vec3d),
         velocity: wp.array(dtype=wp.vec3d),
@@ -498,8 +499,9 @@ def advance_fibres_kernel(contacts: bool, ball: bool = True, weld: bool = True):
         angular_velocity first hold the unconstrained prediction. Launch dim: F.
 
         The contacts variant runs one sub-step per launch, sub-step sub_index of the lattice step dt cut into
-        schedule[0] sub-steps (kernels.contact.plan_substeps; substeps and average_over are then not read, and
-        nothing happens when sub_index >= schedule[0]). schedule is not read otherwise.
+        schedule[b] sub-steps, b = sphere_scene[start[f]] the fibre's scene in a batch (kernels.contact.plan_substeps;
+        substeps and average_over are then not read, and nothing happens when sub_index >= schedule[b]). schedule
+        and sphere_scene are not read otherwise.
         """
         f = wp.tid()
         # (the casts take fresh variables: Warp 1.19 mistypes a cast of a variable reassigned in a branch)
@@ -509,7 +511,7 @@ def advance_fibres_kernel(contacts: bool, ball: bool = True, weld: bool = True):
         first_sub = int(0)  # the launch's first sub-step and the lattice step's count (the projection's last one)
         step_subs = substeps
         if wp.static(contacts):
-            planned = schedule[0]
+            planned = schedule[sphere_scene[start[f]]]
             if sub_index >= planned:
                 return
             steps = 1

@@ -169,9 +169,10 @@ class ContactSet:
     box, wall_axis: the periodic box and the wall normal (-1: none). repulsion_range h_r, stiffness k_r (0: no
     repulsion); lubrication (0/1), viscosity mu, cutoff h_c, saturation_gap. Scratch per sphere: repulsion (the
     sub-step's soft-sphere force), partners_lubricated (its lubrication-partner count); force: the sub-step's
-    total contact force (kept for diagnostics). engage_gap and schedule (1,): the adaptive sub-steps
-    (kernels.contact.plan_substeps); schedule[0] ends holding the count the step ran. engaged (1,): the held
-    variant's plan (set by kernels.contact.contact_forces_per_sphere before the block, cleared by it).
+    total contact force (kept for diagnostics). engage_gap and schedule (B,): the adaptive sub-steps
+    (kernels.contact.plan_substeps), per scene of a batch; schedule[b] ends holding the count scene b's step ran.
+    engaged (B,): the held variant's plan (set by kernels.contact.contact_forces_per_sphere before the block,
+    cleared by it). scene (S,): each sphere's scene; scenes: B (1 for one scene).
     """
 
     partner_start: wp.array(dtype=wp.int32)
@@ -192,6 +193,20 @@ class ContactSet:
     engage_gap: wp.float64
     schedule: wp.array(dtype=wp.int32)
     engaged: wp.array(dtype=wp.int32)
+    scene: wp.array(dtype=wp.int32)
+    scenes: int
+
+
+@wp.func
+def scene_live(c: ContactSet, s: int, sub: int, rhs_kind: int, projection: int):
+    """Sub-steps of a batch whose scenes run their own counts (particle_block_kernel's per_scene): the count of
+    sphere s's scene (c.schedule[c.scene[s]]) and 1 if its sub-step `sub` runs (sub below that count) with the solve
+    of kind rhs_kind (0 velocity level; 1 the projection, if that scene projects after this sub-step), else 0."""
+    steps = c.schedule[c.scene[s]]
+    live = int(0)
+    if sub < steps and (rhs_kind == 0 or project_now(projection, sub, steps) == 1):
+        live = 1
+    return steps, live
 
 
 @wp.func
@@ -455,7 +470,7 @@ def contact_total(s: int, c: ContactSet, position: wp.array(dtype=wp.vec3d), vel
 
 @functools.cache
 def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = True, weld: bool = True,
-                          staged: bool = False, held: bool = False):
+                          staged: bool = False, held: bool = False, per_scene: bool = False):
     """The one-block particle step. contacts: compute and add the contact forces every sub-step. coupled: first the
     loads and masses from the IB sums, at the end the velocity record (kernels.rigid.SphereCoupling). ball / weld:
     compile the ball-joint (flexible, bending; also joint-less spheres) / weld (stiff) solvers; a fibre of a kind
@@ -471,7 +486,12 @@ def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = Tr
     (warpfibre.contacts.ContactForces.plan_for_block) has planned the step and computed the contact force for the
     whole of it; the block reads the plan and, in a quiet step, holds that force over its sub-steps instead of
     running its two contact phases per sub-step. With coupled, the loads and masses come from a launch before that
-    one too (kernels.rigid.sphere_loads_and_masses: the wide launch needs them), so the block only records."""
+    one too (kernels.rigid.sphere_loads_and_masses: the wide launch needs them), so the block only records.
+
+    per_scene (contacts with the adaptive sub-steps, a batch of several scenes): each scene plans its own count
+    (contact.schedule[b]) and runs it, so a scene of a batch takes the sub-steps it takes alone; the block loops the
+    most of them, and every item (sphere, joint, fibre) of a scene past its count, or of a held quiet scene in the
+    contact phases, sits out (scene_live). Without it one count serves every sphere."""
 
     @wp.kernel(enable_backward=False, module="unique")
     def particle_block(
@@ -598,7 +618,30 @@ def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = Tr
         dts = dt / wp.float64(substeps)
         force_scale = wp.float64(1.0) / (dts * wp.float64(substeps))
         quiet = False  # a held quiet step: the contact force computed before the block, kept over the sub-steps
-        if wp.static(contacts and held):
+        if wp.static(contacts and per_scene):
+            # every scene its own count (the NumPy reference plans per scene too); the loop runs the most of them
+            # (dts and force_scale then serve no item: each takes its scene's)
+            if wp.static(held):
+                for b in range(lane, contact.scenes, threads):
+                    contact.schedule[b] = wp.where(contact.engaged[b] != 0, substeps, quiet_substeps)
+                    contact.engaged[b] = 0
+            else:
+                for b in range(lane, contact.scenes, threads):
+                    contact.schedule[b] = wp.min(quiet_substeps, substeps)
+                block_sync()
+                if quiet_substeps < substeps:
+                    for s in range(lane, spheres, threads):
+                        if pair_engaged(s, contact.partner_start, contact.degree, contact.partner, position,
+                                        contact.radius, contact.box, contact.wall_axis, contact.engage_gap) == 1:
+                            wp.atomic_max(contact.schedule, contact.scene[s], substeps)
+            block_sync()
+            most = int(0)
+            for b in range(contact.scenes):
+                most = wp.max(most, contact.schedule[b])
+            steps = most
+            if wp.static(held):
+                quiet = most < substeps  # every scene quiet: no contact phase at all
+        elif wp.static(contacts and held):
             planned = wp.where(contact.engaged[0] != 0, substeps, quiet_substeps)
             quiet = planned < substeps
             steps = planned
@@ -636,10 +679,20 @@ def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = Tr
             if wp.static(contacts):
                 if not quiet:  # (a held quiet step keeps the force computed before the block)
                     for s in range(lane, spheres, threads):
+                        if wp.static(per_scene):
+                            n_s, live = scene_live(contact, s, sub, 0, projection)
+                            if live == 0 or (wp.static(held) and n_s < substeps):
+                                continue
                         contact_repulsion(s, contact, position)
                     block_sync()
                     for s in range(lane, spheres, threads):
-                        contact_total(s, contact, position, velocity, load_force, mass, dts)
+                        dts_s = dts
+                        if wp.static(per_scene):
+                            n_s, live = scene_live(contact, s, sub, 0, projection)
+                            if live == 0 or (wp.static(held) and n_s < substeps):
+                                continue
+                            dts_s = dt / wp.float64(n_s)
+                        contact_total(s, contact, position, velocity, load_force, mass, dts_s)
                     block_sync()
             # the prediction: loads, contact force and bending torques (joint k: gamma e1 x e2 on sphere k, its
             # opposite on k+1)
@@ -647,6 +700,12 @@ def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = Tr
                 f = topo.sphere_fibre[s]
                 if f < 0:
                     continue
+                dts_s = dts
+                if wp.static(per_scene):
+                    n_s, live = scene_live(contact, s, sub, 0, projection)
+                    if live == 0:
+                        continue
+                    dts_s = dt / wp.float64(n_s)
                 m = s - topo.start[f]
                 bend = wp.vec3d()
                 if topo.joint_type[f] == BENDING:
@@ -658,23 +717,39 @@ def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = Tr
                 if wp.static(contacts):
                     force += contact.force[s]
                 du, dom = apply_inverse_mass(w, s, force, load_torque[s] + bend)
-                velocity[s] = velocity[s] + dts * du
-                angular_velocity[s] = angular_velocity[s] + dts * dom
+                velocity[s] = velocity[s] + dts_s * du
+                angular_velocity[s] = angular_velocity[s] + dts_s * dom
             block_sync()
-            for rhs_kind in range(1 + project_now(projection, sub, steps)):
+            projects = project_now(projection, sub, steps)
+            if wp.static(per_scene):  # a second solve if any scene projects after this sub-step
+                projects = int(0)
+                for b in range(contact.scenes):
+                    if sub < contact.schedule[b] and project_now(projection, sub, contact.schedule[b]) == 1:
+                        projects = 1
+            for rhs_kind in range(1 + projects):
                 for j in range(lane, joints, threads):
+                    dts_j = dts
+                    if wp.static(per_scene):
+                        n_j, live = scene_live(contact, topo.start[topo.joint_fibre[j]], sub, rhs_kind, projection)
+                        if live == 0:
+                            continue
+                        dts_j = dt / wp.float64(n_j)
                     if topo.joint_type[topo.joint_fibre[j]] == STIFF:
                         if wp.static(weld):
-                            assemble_weld_joint(j, rhs_kind, dts, beta, topo, w, scratch, position, velocity,
+                            assemble_weld_joint(j, rhs_kind, dts_j, beta, topo, w, scratch, position, velocity,
                                                 angular_velocity, orientation)
                     elif wp.static(ball):
-                        assemble_ball_joint(j, rhs_kind, dts, beta, topo, w, scratch, position, velocity,
+                        assemble_ball_joint(j, rhs_kind, dts_j, beta, topo, w, scratch, position, velocity,
                                             angular_velocity, orientation)
                 block_sync()
                 for f in range(lane, fibres, threads):
                     n = topo.length[f]
                     if n < 2:
                         continue
+                    if wp.static(per_scene):
+                        n_f, live = scene_live(contact, topo.start[f], sub, rhs_kind, projection)
+                        if live == 0:
+                            continue
                     if topo.joint_type[f] == STIFF:
                         if wp.static(weld):
                             eliminate_chain(topo.joint_offset[f], n - 1, scratch.weld_pivot, scratch.weld_upper,
@@ -687,11 +762,17 @@ def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = Tr
                     f = topo.sphere_fibre[s]
                     if f < 0:
                         continue
+                    dts_s = dts
+                    if wp.static(per_scene):
+                        n_s, live = scene_live(contact, s, sub, rhs_kind, projection)
+                        if live == 0:
+                            continue
+                        dts_s = dt / wp.float64(n_s)
                     n = topo.length[f]
                     if n == 1:  # joint-less spheres move at the velocity level only
                         if rhs_kind == 0:
-                            finish_sphere(s, wp.vec3d(), wp.vec3d(), 0, dts, w, position, velocity, angular_velocity,
-                                          orientation)
+                            finish_sphere(s, wp.vec3d(), wp.vec3d(), 0, dts_s, w, position, velocity,
+                                          angular_velocity, orientation)
                         continue
                     p_lin = wp.vec3d()
                     p_ang = wp.vec3d()
@@ -700,14 +781,22 @@ def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = Tr
                             p_lin, p_ang = weld_impulse(s, f, topo, scratch)
                     elif wp.static(ball):
                         p_lin, p_ang = ball_impulse(s, f, topo, scratch)
-                    finish_sphere(s, p_lin, p_ang, rhs_kind, dts, w, position, velocity, angular_velocity, orientation)
+                    finish_sphere(s, p_lin, p_ang, rhs_kind, dts_s, w, position, velocity, angular_velocity,
+                                  orientation)
                 if rhs_kind == 0:
                     for j in range(lane, joints, threads):
+                        scale_j = force_scale
+                        if wp.static(per_scene):
+                            n_j, live = scene_live(contact, topo.start[topo.joint_fibre[j]], sub, 0, projection)
+                            if live == 0:
+                                continue
+                            dts_j = dt / wp.float64(n_j)
+                            scale_j = wp.float64(1.0) / (dts_j * wp.float64(n_j))
                         if topo.joint_type[topo.joint_fibre[j]] == STIFF:
                             if wp.static(weld):
-                                joint_force[j] = joint_force[j] + scratch.weld_rhs[j] * force_scale
+                                joint_force[j] = joint_force[j] + scratch.weld_rhs[j] * scale_j
                         elif wp.static(ball):
-                            joint_force[j] = joint_force[j] + to6(scratch.ball_rhs[j], wp.vec3d()) * force_scale
+                            joint_force[j] = joint_force[j] + to6(scratch.ball_rhs[j], wp.vec3d()) * scale_j
                 block_sync()
         if wp.static(staged):
             for s in range(lane, spheres, threads):

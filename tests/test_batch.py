@@ -8,6 +8,7 @@ import pytest
 
 from conftest import ROOT
 from warpfibre.batch import check_batchable, group, harmonise_substeps, structure_key
+from warpfibre.contacts import pair_gaps
 from warpfibre.derive import derive
 from warpfibre.runner import run_scene, run_scenes
 from warpfibre.scene import load_scene, scene_from_dict
@@ -66,6 +67,39 @@ def test_scene_in_batch_matches_scene_alone(device, kind):
     # the two scenes really differ, so the comparison above can fail
     key = "position" if kind == "fibres" else "populations"
     assert np.max(np.abs(alone[0][key] - alone[1][key])) > 1e-4
+
+
+@pytest.mark.parametrize("options", [[], ["fibres.solver=device", "fibres.kernel=staged"],
+                                     ["fibres.solver=device", "fibres.kernel=block", "contacts.quiet_forces=hold"],
+                                     ["fibres.solver=device", "fibres.kernel=per-fibre"]],
+                         ids=["host", "staged", "block-held", "per-fibre"])
+def test_scenes_of_a_batch_take_their_own_contact_substeps(device, options):
+    """With the adaptive contact sub-steps every scene of a batch plans its own count: a fibre bent to within the
+    engage gap of touching (its steps run the repulsion's 36 sub-steps) beside a straight one (1 sub-step) ends as
+    each ends alone, to round-off, on every solver path. (One count for the whole batch, the old behaviour, moved
+    the straight fibre by 1e-4 of its position and its hydrodynamic torque by 8 % in six steps.)"""
+    def scene(bend):
+        return load_scene(QUICKSTART, FIBRE[:2] + [f"fibres.bend_angle={bend}", "fibres.stiffness_star=1.0"] + options)
+
+    scenes = harmonise_substeps([scene(130.0), scene(0.0)])
+    alone, counts = [], []
+    for s in scenes:
+        sim = Simulation(s, device)
+        particles = sim.spheres.particles
+        particles.contacts.update(sim.spheres.position)  # (the first advance lists the pairs again)
+        _, gaps = pair_gaps(sim.spheres.position.numpy(), particles.radius, particles.contacts.pairs.pair_array(),
+                            particles.box, particles.wall_axis)
+        counts.append(particles.substeps if np.any(gaps < particles.contacts.params.engage_gap)
+                      else particles.quiet_substeps)
+        sim.advance(6)
+        alone.append(final_state(sim, 0))
+    assert counts[0] > counts[1] == 1  # the two scenes' first steps run different counts
+    batch = Simulation(scenes, device)
+    batch.advance(6)
+    if batch.spheres.particles.device_fibres is not None:  # the device's per-scene schedule
+        assert list(batch.spheres.particles.contacts.schedule.numpy()) == counts
+    for b in range(2):
+        assert_same(alone[b], final_state(batch, b))
 
 
 def test_batched_run_writes_each_scene_as_alone(device, tmp_path):

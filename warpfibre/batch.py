@@ -17,7 +17,9 @@ The particle sub-step count is structural too (the fibre kernel runs one count f
 from the bending stiffness, so a stiffness sweep would split into one group per scene. harmonise_substeps gives
 every scene of a group the group's largest count instead (more sub-steps only cost time; they change the result
 by the sub-step error, and the scene then records the count it ran with, so a solo run of the recorded scene
-reproduces it to round-off).
+reproduces it to round-off). The adaptive contact sub-steps are not structural: each lattice step, every scene
+plans its own count from its own pairs (kernels.contact.plan_substeps, one schedule entry per scene), so a scene
+whose fibre touches itself does not drag its batch partners through the repulsion's sub-steps.
 """
 
 from __future__ import annotations

@@ -169,6 +169,8 @@ class ContactForces:
     Attributes:
         contact_force: (S,) vec3d, the last sub-step's repulsion + lubrication on each sphere.
         repulsion, partners_lubricated: (S,) scratch of the one-block particle kernel (kernel_set).
+        scenes: B, the scenes of a batch (1 for one scene); schedule (B,): the sub-steps each scene's lattice step
+        runs (plan); engaged (B,): the held variant's plan (plan_for_block).
     """
 
     def __init__(self, params: ContactParameters, radius: np.ndarray, box, wall_axis: int, device: str,
@@ -182,11 +184,13 @@ class ContactForces:
         # scratch of the one-block particle kernel: each sphere's repulsion and lubrication-partner count
         self.repulsion = wp.zeros(count, dtype=wp.vec3d, device=device)
         self.partners_lubricated = wp.zeros(count, dtype=wp.int32, device=device)
-        # the sub-steps of the current lattice step (adaptive sub-steps, kernels.contact.plan_substeps)
-        self.schedule = wp.full(1, params.substeps, dtype=wp.int32, device=device)
-        # set by plan_for_block when a pair is engaged, read and cleared by the one-block particle kernel
-        self.engaged = wp.zeros(1, dtype=wp.int32, device=device)
-        self._one = wp.full(1, 1, dtype=wp.int32, device=device)
+        # per scene of a batch: the sub-steps of the current lattice step (adaptive sub-steps,
+        # kernels.contact.plan_substeps), so each scene runs the count it runs alone
+        self.scenes = 1 if scene_index is None or count == 0 else int(np.max(scene_index)) + 1
+        self.schedule = wp.full(self.scenes, params.substeps, dtype=wp.int32, device=device)
+        # set by plan_for_block when a pair of the scene is engaged, read and cleared by the one-block particle kernel
+        self.engaged = wp.zeros(self.scenes, dtype=wp.int32, device=device)
+        self._one = wp.full(self.scenes, 1, dtype=wp.int32, device=device)
         self._kernel_set = None
 
     def update(self, position) -> None:
@@ -194,31 +198,32 @@ class ContactForces:
         self.pairs.update(position)
 
     def plan(self, position, quiet_substeps: int, substeps: int) -> None:
-        """schedule[0] = the sub-steps of the coming lattice step: `substeps` if a listed pair is within
-        params.engage_gap of (S,) vec3d positions, else quiet_substeps (launches only, capturable)."""
+        """schedule[b] = the sub-steps of scene b's coming lattice step: `substeps` if a listed pair of the scene is
+        within params.engage_gap of (S,) vec3d positions, else quiet_substeps (launches only, capturable)."""
         self.schedule.fill_(quiet_substeps)
         if quiet_substeps < substeps:
             lst = self.pairs
             wp.launch(kc.plan_substeps, dim=lst.count, device=self.device,
                       inputs=[lst.partner_start, lst.degree, lst.partner, position, lst.radius,
                               wp.vec3d(*lst.box.tolist()), lst.wall_axis, self.params.engage_gap, int(substeps),
-                              self.schedule])
+                              lst.sphere_scene, self.schedule])
 
     def compute(self, position, velocity, load_force, mass, dt: float, sub_index: int | None = None,
                 held_substeps: int = 0) -> None:
         """contact_force for the coming sub-step from (S,) vec3d positions, velocities and loads and (S,) float64
         translational masses: one launch, a block of lanes per sphere over its partners (capturable).
 
-        sub_index None: a sub-step of length dt. Else sub-step sub_index of the lattice step dt cut into schedule[0]
-        sub-steps (plan), nothing when sub_index >= schedule[0]; held_substeps > 0 (params.hold_quiet: the quiet
-        count): in a quiet step (schedule[0] == held_substeps) sub-step 0 computes the force for the whole step dt
-        and the others keep it."""
+        sub_index None: a sub-step of length dt. Else sub-step sub_index of the lattice step dt cut into schedule[b]
+        sub-steps (plan; b the sphere's scene), nothing when sub_index >= schedule[b]; held_substeps > 0
+        (params.hold_quiet: the quiet count): in a quiet step (schedule[b] == held_substeps) sub-step 0 computes the
+        force for the whole step dt and the others keep it."""
         self._launch(position, velocity, load_force, mass, dt, self._one if sub_index is None else self.schedule,
                      int(sub_index or 0), held_substeps, -1.0)
 
     def plan_for_block(self, position, velocity, load_force, mass, dt: float) -> None:
-        """Before the one-block particle kernel's held variant (params.hold_quiet): engaged[0] = 1 if a listed pair
-        is within params.engage_gap (the kernel then runs the most sub-steps, else the quiet count, and clears it),
+        """Before the one-block particle kernel's held variant (params.hold_quiet): engaged[b] = 1 if a listed pair
+        of scene b is within params.engage_gap (the kernel then runs the scene's most sub-steps, else the quiet
+        count, and clears it),
         and contact_force for the whole step dt (the kernel holds it in a quiet step). One launch, wide over the
         device, for what the block would do in two phases of its few warps every sub-step."""
         self._launch(position, velocity, load_force, mass, dt, self._one, 0, 1, self.params.engage_gap)
@@ -229,7 +234,8 @@ class ContactForces:
                   inputs=[lst.partner_start, lst.degree, lst.partner, position, lst.radius,
                           wp.vec3d(*lst.box.tolist()), lst.wall_axis, p.repulsion_range,
                           p.stiffness if p.repulsion else 0.0, int(p.lubrication), velocity, load_force, mass,
-                          p.viscosity, p.cutoff, p.saturation_gap, float(dt), schedule, int(sub_index),
+                          p.viscosity, p.cutoff, p.saturation_gap, float(dt), lst.sphere_scene, schedule,
+                          int(sub_index),
                           int(held_substeps), float(engage_gap), self.engaged, self.contact_force])
 
     def kernel_set(self):
@@ -249,6 +255,7 @@ class ContactForces:
         c.cutoff, c.saturation_gap = p.cutoff, p.saturation_gap
         c.repulsion, c.partners_lubricated, c.force = self.repulsion, self.partners_lubricated, self.contact_force
         c.engage_gap, c.schedule, c.engaged = p.engage_gap, self.schedule, self.engaged
+        c.scene, c.scenes = lst.sphere_scene, self.scenes
         self._kernel_set = c
         return c
 

@@ -124,19 +124,20 @@ class DeviceFibres:
         reset: bool = True,
         schedule=None,
         sub_index: int = 0,
+        sphere_scene=None,
     ) -> None:
         """One launch: every fibre's sub-steps (device arrays of all spheres, updated in place); moment: (S,) vec3d
         first moment s of the generalised mass (zeros for plain rigid bodies).
 
         contact_force: (S,) vec3d added to load_force (None: the kernel without contacts). average_over: the
         sub-steps the joint forces are averaged over (default: substeps); reset: zero the joint forces first.
-        With contacts the launch is one sub-step: sub-step sub_index of the lattice step dt cut into schedule[0]
-        (a (1,) int32 device array, warpfibre.contacts.ContactForces.plan) sub-steps; substeps and average_over are
-        then not used.
+        With contacts the launch is one sub-step: sub-step sub_index of the lattice step dt cut into schedule[b]
+        sub-steps (a (B,) int32 device array, warpfibre.contacts.ContactForces.plan; b = sphere_scene[s], the scene
+        of a fibre's first sphere s, a (S,) int32 device array); substeps and average_over are then not used.
         """
         with_contacts = contact_force is not None
-        if with_contacts and schedule is None:
-            raise ValueError("the contacts variant takes its sub-step count from a schedule array")
+        if with_contacts and (schedule is None or sphere_scene is None):
+            raise ValueError("the contacts variant takes its sub-step count from a schedule array, per scene")
         if int(projection) == PROJECT_AFTER_STEP and not with_contacts and (average_over or substeps) != substeps:
             raise ValueError("projection after the step's last sub-step: without contacts the launch must hold the "
                              "whole step (average_over = substeps); one launch per sub-step knows its place in the "
@@ -168,6 +169,7 @@ class DeviceFibres:
                 int(average_over or substeps),
                 int(reset),
                 schedule if with_contacts else self._schedule_unused,
+                sphere_scene if with_contacts else self._schedule_unused,
                 int(sub_index),
                 position,
                 velocity,
@@ -201,7 +203,8 @@ class DeviceFibres:
     ) -> None:
         """One launch of one block: the whole lattice step's particle sub-steps (kernels.particle_block), arguments
         as advance. contacts: warpfibre.contacts.ContactForces whose pair list is current (None: no contacts); its
-        contact_force ends holding the last sub-step's contact forces, its schedule the sub-steps the step ran.
+        contact_force ends holding the last sub-step's contact forces, its schedule the sub-steps each scene's step
+        ran (a batch's scenes plan their own counts, as each does alone).
         quiet_substeps (contacts only; None: substeps): fewer sub-steps for a step without an engaged pair (the
         adaptive sub-steps, kernels.contact). coupling: kernels.rigid.SphereCoupling (None:
         the loads and masses are given): the loads and masses are first computed from the IB sums into its arrays,
@@ -212,6 +215,9 @@ class DeviceFibres:
         holds over its sub-steps (kernels.particle_block); with coupling the loads and masses are a launch before
         that (the contact force needs them)."""
         held = contacts is not None and hold_quiet
+        quiet = int(quiet_substeps or substeps)
+        # a batch's scenes plan their own sub-step counts (only the adaptive sub-steps make them differ)
+        per_scene = contacts is not None and contacts.scenes > 1 and quiet < int(substeps)
         contact_set = self._unused[0] if contacts is None else contacts.kernel_set()
         if held:
             if coupling is not None:
@@ -220,12 +226,12 @@ class DeviceFibres:
             contacts.plan_for_block(position, velocity, load_force, mass, dt)
         wp.launch(
             kpb.particle_block_kernel(contacts is not None, coupling is not None, self.ball, self.weld,
-                                      self.stages(contacts is not None), held),
+                                      self.stages(contacts is not None), held, per_scene),
             dim=self.block_threads,
             block_dim=self.block_threads,
             device=self.device,
             inputs=[self.topology, contact_set, coupling or self._unused[1], load_force, load_torque, mass, inertia,
-                    moment, int(substeps), int(quiet_substeps or substeps), float(dt), float(baumgarte),
+                    moment, int(substeps), quiet, float(dt), float(baumgarte),
                     int(projection), position, velocity,
                     angular_velocity, orientation, self.w, self.scratch, self.joint_force],
         )

@@ -18,7 +18,7 @@ import numpy as np
 
 from .contacts import ContactForces, contact_forces, pair_gaps
 from .derive import ContactParameters
-from .fibres import ChainState, FibreSet, StepResult, advance_chains
+from .fibres import ChainState, FibreSet, StepResult, advance_chains, fibre_subset
 from .fluid import wp
 
 #: The state and load arrays of ParticleUpdate.advance in its argument order (granular_update's dict keys).
@@ -51,6 +51,7 @@ class ParticleUpdate:
                  single_block: bool | None = None, quiet_substeps: int | None = None, staged: bool | None = None):
         self.fibres, self.device = fibres, device
         self.radius = np.asarray(radius, float)
+        self.sphere_scene = np.zeros(len(self.radius), int) if scene_index is None else np.asarray(scene_index, int)
         self.substeps, self.baumgarte, self.projection = int(substeps), float(baumgarte), int(projection)
         self.quiet_substeps = min(int(quiet_substeps or substeps), self.substeps) if contacts is not None else (
             self.substeps)
@@ -77,8 +78,8 @@ class ParticleUpdate:
 
     def advance(self, load_force, load_torque, mass, inertia, moment, position, velocity, angular_velocity,
                 orientation, dt: float = 1.0, step: int | None = None, coupling=None) -> None:
-        """Advance the state by dt in self.substeps sub-steps (self.quiet_substeps when no contact pair is engaged),
-        in place.
+        """Advance the state by dt in self.substeps sub-steps (self.quiet_substeps when no contact pair is engaged;
+        in a batch, each scene by its own pairs), in place.
 
         step: the lattice step's index; the contact pair list is rebuilt when it is a multiple of rebuild_every, on
         the first call and after mark_stale() (None: every call). coupling: kernels.rigid.SphereCoupling, only when
@@ -115,32 +116,78 @@ class ParticleUpdate:
                                       held_substeps=quiet if self.hold_quiet else 0)
                 dev.advance(load_force, load_torque, mass, inertia, moment, *state, dt=dt, substeps=1,
                             contact_force=self.contacts.contact_force, reset=k == 0,
-                            schedule=self.contacts.schedule, sub_index=k, **options)
+                            schedule=self.contacts.schedule, sub_index=k,
+                            sphere_scene=self.contacts.pairs.sphere_scene, **options)
             return
         state = ChainState(position=position.numpy(), velocity=velocity.numpy(),
                            angular_velocity=angular_velocity.numpy(), orientation=orientation.numpy())
-        force, mass_h = load_force.numpy(), mass.numpy()
-        contact = None
-        if self.contacts is not None:
-            pairs, params = self.contacts.pairs.pair_array(), self.contacts.params
-            if quiet < n:  # the adaptive sub-steps, as kernels.contact.plan_substeps decides on the device
+        loads = {"force": load_force.numpy(), "torque": load_torque.numpy(), "mass": mass.numpy(),
+                 "inertia": inertia.numpy(), "moment": moment.numpy()}
+        if self.contacts is None:
+            self.last_step = self._host_step(self.fibres, slice(None), n, None, state, loads, dt)
+        else:
+            pairs = self.contacts.pairs.pair_array()
+            counts = np.full(self.contacts.scenes, n)
+            if quiet < n:  # the adaptive sub-steps per scene, as kernels.contact.plan_substeps decides on the device
                 _, gaps = pair_gaps(state.position, self.radius, pairs, self.box, self.wall_axis)
-                n = n if np.any(gaps < params.engage_gap) else quiet
-
-            def contact(s: ChainState, dts: float) -> np.ndarray:
-                return contact_forces(s.position, s.velocity, force, mass_h, self.radius, pairs, params, self.box,
-                                      self.wall_axis, dts)
-
-            if self.hold_quiet and n == quiet:  # a quiet step: the force for the whole step, held over it
-                held = contact(state, dt)
-                contact = lambda s, dts: held  # noqa: E731
-
-        self.last_step = advance_chains(self.fibres, state, force, load_torque.numpy(), mass_h, inertia.numpy(),
-                                        dt=dt, substeps=n, baumgarte=self.baumgarte, projection=self.projection,
-                                        moment=moment.numpy(), contacts=contact)
+                engaged = np.zeros(len(counts), bool)
+                engaged[self.sphere_scene[pairs[gaps < self.contacts.params.engage_gap, 0]]] = True
+                counts = np.where(engaged, n, quiet)
+            if np.all(counts == counts[0]):
+                self.last_step = self._host_step(self.fibres, slice(None), int(counts[0]), pairs, state, loads, dt)
+            else:  # a batch whose scenes run different counts: each scene on its own, as alone
+                self.last_step = self._host_scenes(counts, pairs, state, loads, dt)
         for array, values in ((position, state.position), (velocity, state.velocity),
                               (angular_velocity, state.angular_velocity), (orientation, state.orientation)):
             array.assign(values)
+
+    def _host_step(self, fibres: FibreSet, spheres: slice, n: int, pairs: np.ndarray | None, state: ChainState,
+                   loads: dict, dt: float) -> StepResult:
+        """The NumPy step of `fibres`, whose spheres are state's `spheres` (updated in place), in n sub-steps; pairs
+        (P, 2): their contact pairs, numbered within `spheres` (None: no contacts)."""
+        part = ChainState(*(np.array(getattr(state, k)[spheres]) for k in
+                            ("position", "velocity", "angular_velocity", "orientation")))
+        force, mass = loads["force"][spheres], loads["mass"][spheres]
+        contact = None
+        if pairs is not None:
+            radius, params = self.radius[spheres], self.contacts.params
+
+            def contact(s: ChainState, dts: float) -> np.ndarray:
+                return contact_forces(s.position, s.velocity, force, mass, radius, pairs, params, self.box,
+                                      self.wall_axis, dts)
+
+            if self.hold_quiet and n == self.quiet_substeps:  # a quiet step: the force for the whole step, held
+                held = contact(part, dt)
+                contact = lambda s, dts: held  # noqa: E731
+
+        result = advance_chains(fibres, part, force, loads["torque"][spheres], mass, loads["inertia"][spheres], dt=dt,
+                                substeps=n, baumgarte=self.baumgarte, projection=self.projection,
+                                moment=loads["moment"][spheres], contacts=contact)
+        for k in ("position", "velocity", "angular_velocity", "orientation"):
+            getattr(state, k)[spheres] = getattr(part, k)
+        return result
+
+    def _host_scenes(self, counts: np.ndarray, pairs: np.ndarray, state: ChainState, loads: dict,
+                     dt: float) -> StepResult:
+        """_host_step for each scene b of a batch in counts[b] sub-steps (its spheres and fibres are contiguous), the
+        joint forces gathered into one StepResult of all fibres."""
+        fibre_scene = self.sphere_scene[self.fibres.start]
+        fibre_edges = np.searchsorted(fibre_scene, np.arange(len(counts) + 1))
+        sphere_edges = np.searchsorted(self.sphere_scene, np.arange(len(counts) + 1))
+        shape = (self.fibres.count, self.fibres.max_joints, 3)
+        out = StepResult(joint_force=np.zeros(shape), joint_torque=np.zeros(shape),
+                         bending_energy=np.zeros(self.fibres.count))
+        pair_scene = self.sphere_scene[pairs[:, 0]]
+        for b, n in enumerate(counts):
+            f0, f1, s0, s1 = fibre_edges[b], fibre_edges[b + 1], sphere_edges[b], sphere_edges[b + 1]
+            if f1 == f0:
+                continue
+            part = self._host_step(fibre_subset(self.fibres, f0, f1), slice(s0, s1), int(n),
+                                   pairs[pair_scene == b] - s0, state, loads, dt)
+            k = part.joint_force.shape[1]
+            out.joint_force[f0:f1, :k], out.joint_torque[f0:f1, :k] = part.joint_force, part.joint_torque
+            out.bending_energy[f0:f1] = part.bending_energy
+        return out
 
     def mark_stale(self) -> None:
         """The positions were written outside a step: rebuild the contact pair list at the next advance."""
