@@ -437,6 +437,16 @@ def solve_weld_chain(
 
 
 @wp.func
+def joint_bending_torque(scale: wp.float64, a: int, orientation: wp.array(dtype=wp.quatd),
+                         b_plus0: wp.array(dtype=wp.vec3d), b_minus0: wp.array(dtype=wp.vec3d)):
+    """The bending torque gamma e1 x e2 of the joint between spheres a and a + 1 on sphere a (its opposite acts on
+    a + 1), e1, e2 their unit rods to the joint (the paper's Eq. 1), as scale j1 x j2 with scale = gamma / j^2: one
+    float64 division per fibre, not six per joint."""
+    return scale * wp.cross(wp.quat_rotate(orientation[a], b_plus0[a]), -wp.quat_rotate(orientation[a + 1],
+                                                                                        b_minus0[a + 1]))
+
+
+@wp.func
 def project_now(projection: int, substep: int, substeps: int):
     """1 if sub-step `substep` (0-based) of a lattice step of `substeps` ends with the position projection, else 0:
     projection 1 after every sub-step, 2 after the last only, 0 never (warpfibre.fibres.projects_after)."""
@@ -543,9 +553,7 @@ def advance_fibres_kernel(contacts: bool, ball: bool = True, weld: bool = True):
                 bend = wp.vec3d()
                 bend_next = wp.vec3d()
                 if bending and m + 1 < n:
-                    # gamma e1 x e2 with e = rod / j: one division (bending_scale), not six
-                    bend_next = bending_scale * wp.cross(wp.quat_rotate(orientation[a], b_plus0[a]),
-                                                         -wp.quat_rotate(orientation[a + 1], b_minus0[a + 1]))
+                    bend_next = joint_bending_torque(bending_scale, a, orientation, b_plus0, b_minus0)
                     bend = bend_next
                 if bending and m > 0:
                     bend = bend - bend_prev

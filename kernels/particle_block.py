@@ -42,6 +42,7 @@ from .fibres import (
     finish_sphere,
     head,
     inverse_mass_blocks,
+    joint_bending_torque,
     mat66d,
     orientation_error,
     project_now,
@@ -211,14 +212,10 @@ def scene_live(c: ContactSet, s: int, sub: int, rhs_kind: int, projection: int):
 
 @wp.func
 def bending_torque(topo: FibreTopology, f: int, k: int, orientation: wp.array(dtype=wp.quatd)):
-    """gamma e1 x e2 of joint k of fibre f (on its first sphere; its opposite acts on the second), e1, e2 the unit
-    rods of the joint's two spheres (the paper's Eq. 1 with e = j / |j|), as (gamma / j^2) j1 x j2: one float64
-    division, not six."""
-    a = topo.start[f] + k
+    """The bending torque of joint k of fibre f on its first sphere (kernels.fibres.joint_bending_torque)."""
     rod = topo.rod_length[f]
-    j1 = wp.quat_rotate(orientation[a], topo.b_plus0[a])
-    j2 = -wp.quat_rotate(orientation[a + 1], topo.b_minus0[a + 1])
-    return (topo.bending_stiffness[f] / (rod * rod)) * wp.cross(j1, j2)
+    return joint_bending_torque(topo.bending_stiffness[f] / (rod * rod), topo.start[f] + k, orientation, topo.b_plus0,
+                                topo.b_minus0)
 
 
 @wp.func
