@@ -66,6 +66,14 @@ def bin_spheres(position: wp.array(dtype=wp.vec3d), cell_size: wp.vec3d, cells: 
         wp.atomic_max(most_in_cell, 0, slot + 1)
 
 
+@wp.func
+def gap_below(squared: wp.float64, reach: wp.float64, gap: wp.float64):
+    """Whether a pair at squared centre distance `squared` with radii summing to `reach` has a surface gap below
+    `gap` (|d| - reach < gap, any sign of gap), without the square root."""
+    limit = reach + gap
+    return limit > wp.float64(0.0) and squared < limit * limit
+
+
 @wp.kernel(enable_backward=False)
 def find_partners(position: wp.array(dtype=wp.vec3d), radius: wp.array(dtype=wp.float64),
                   sphere_cell: wp.array(dtype=wp.int32), cell_slots: int,
@@ -105,7 +113,7 @@ def find_partners(position: wp.array(dtype=wp.vec3d), radius: wp.array(dtype=wp.
                     j = cell_members[other * cell_slots + k]
                     if j != i and sphere_scene[j] == sphere_scene[i]:
                         d = minimum_image(position[j] - position[i], box, wall_axis)
-                        if wp.length(d) - radius[i] - radius[j] < gap_range:
+                        if gap_below(wp.dot(d, d), radius[i] + radius[j], gap_range):
                             if found < slots:
                                 partner[first + found] = j
                             found += 1
@@ -128,14 +136,6 @@ def pair_geometry(i: int, j: int, position: wp.array(dtype=wp.vec3d), radius: wp
 # pair-parallel lubrication launch): each sphere's block walks its own partner list, so it needs no atomics and no
 # zeroed accumulators. The lubrication of a pair needs the partner's repulsion and partner count too; the lane
 # recomputes them from the partner's list (a dozen partners at most) rather than waiting for another launch.
-
-
-@wp.func
-def gap_below(squared: wp.float64, reach: wp.float64, gap: wp.float64):
-    """Whether a pair at squared centre distance `squared` with radii summing to `reach` has a surface gap below
-    `gap` (|d| - reach < gap, any sign of gap), without the square root."""
-    limit = reach + gap
-    return limit > wp.float64(0.0) and squared < limit * limit
 
 
 @wp.func
@@ -237,12 +237,14 @@ def contact_launch(spheres: int, device) -> dict:
 def pair_engaged(i: int, partner_start: wp.array(dtype=wp.int32), degree: wp.array(dtype=wp.int32),
                  partner: wp.array(dtype=wp.int32), position: wp.array(dtype=wp.vec3d),
                  radius: wp.array(dtype=wp.float64), box: wp.vec3d, wall_axis: int, engage_gap: wp.float64):
-    """1 if any partner of sphere i is closer than engage_gap (surface gap), else 0."""
+    """1 if any partner of sphere i is closer than engage_gap (surface gap), else 0: the squared-distance test of
+    partner_scan (gap_below), so the held plan and this one agree, with no square root per partner."""
     start = partner_start[i]
     found = int(0)
     for k in range(degree[i]):
-        n, h = pair_geometry(i, partner[start + k], position, radius, box, wall_axis)
-        if h < engage_gap:
+        j = partner[start + k]
+        d = minimum_image(position[j] - position[i], box, wall_axis)
+        if gap_below(wp.dot(d, d), radius[i] + radius[j], engage_gap):
             found = 1
     return found
 
