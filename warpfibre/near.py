@@ -5,8 +5,8 @@ particle update and the implicit marker correction), then the fused stream-colli
 nodes near the spheres depend on this step's IB work: the force is zero elsewhere, and the next step's IB kernels read
 populations that this step's fluid launches (both of them) wrote. So a NearRegion splits the fluid step:
 
-    IB stream:    [wait: last step done] couple() -> list the bricks of the next step (other parity)
-    main stream:  far part (nodes outside this step's bricks)  [wait: IB stream]  near part (the bricks)
+    IB stream:    [wait: last step done] couple() [event: coupled] -> list the bricks of the next step (other parity)
+    main stream:  far part (nodes outside this step's bricks)  [wait: coupled]  near part (the bricks)  [wait: IB]
 
 The far part, almost the whole domain, runs while the latency-bound IB kernels run beside it; the step costs the far
 launch, the near launch and what of the IB chain does not fit under the far launch. Each step reads the list its
@@ -88,6 +88,8 @@ class NearRegion:
             self.sets.append(near)
         dev = wp.get_device(self.device)
         self.stream = wp.Stream(dev, priority=IB_STREAM_PRIORITY) if dev.is_cuda else None
+        # recorded on the IB stream when the coupling is done: the near launch waits for it
+        self._coupled = wp.Event(dev) if dev.is_cuda else None
         if far_blocks is None:
             far_blocks = FAR_BLOCKS_PER_SM * dev.sm_count if dev.is_cuda else 0
         self.far_blocks = int(far_blocks)
@@ -131,9 +133,13 @@ class NearRegion:
         main = wp.get_stream(self.device)
         with wp.ScopedStream(self.stream, sync_enter=True):  # the IB stream waits for the last step's launches
             couple()
+            self.stream.record_event(self._coupled)
+            # the next step's list (it reads the moved spheres and writes the other set) runs beside the near launch,
+            # which waits for the coupling only: two launches fewer on the chain that the step waits for
             self.mark(following)
-        fluid.step(near=current, capacity=self.capacity, join=lambda: main.wait_stream(self.stream),
+        fluid.step(near=current, capacity=self.capacity, join=lambda: main.wait_event(self._coupled),
                    far_blocks=self.far_blocks, far_block_dim=FAR_BLOCK_THREADS)
+        main.wait_stream(self.stream)  # the list is joined before the step ends (a captured fork must rejoin)
 
     def listed(self, near: NearSet) -> np.ndarray:
         """(B * nbx * nby * nbz,) bool: the bricks `near` lists now (host copies; for tests)."""
