@@ -49,15 +49,17 @@ def minimum_image(d: wp.vec3d, box: wp.vec3d, wall_axis: int):
 
 @wp.kernel(enable_backward=False)
 def bin_spheres(position: wp.array(dtype=wp.vec3d), cell_size: wp.vec3d, cells: wp.vec3i, cell_slots: int,
-                sphere_cell: wp.array(dtype=wp.int32), cell_count: wp.array(dtype=wp.int32),
-                cell_members: wp.array(dtype=wp.int32), most_in_cell: wp.array(dtype=wp.int32)):
+                sphere_scene: wp.array(dtype=wp.int32), sphere_cell: wp.array(dtype=wp.int32),
+                cell_count: wp.array(dtype=wp.int32), cell_members: wp.array(dtype=wp.int32),
+                most_in_cell: wp.array(dtype=wp.int32)):
     """Each sphere into a slot of its cell: sphere_cell[s] its cell c, cell_members[c cell_slots + k] for k <
-    cell_count[c] (zeroed first). A cell with more spheres than slots keeps the first and raises most_in_cell[0] to
-    its count (atomic max; only grows), for the host to grow the slots. Fixed slots need no scan of the counts.
-    Launch: S."""
+    cell_count[c] (zeroed first). Every scene of a batch has its own cells (c counts from scene b's first,
+    b * cells[0] cells[1] cells[2]), so a search never meets another scene's spheres. A cell with more spheres
+    than slots keeps the first and raises most_in_cell[0] to its count (atomic max; only grows), for the host to
+    grow the slots. Fixed slots need no scan of the counts. Launch: S."""
     s = wp.tid()
     c = cell_of(position[s], cell_size, cells)
-    index = (c[0] * cells[1] + c[1]) * cells[2] + c[2]
+    index = ((sphere_scene[s] * cells[0] + c[0]) * cells[1] + c[1]) * cells[2] + c[2]
     sphere_cell[s] = index
     slot = wp.atomic_add(cell_count, index, 1)
     if slot < cell_slots:
@@ -84,8 +86,8 @@ def find_partners(position: wp.array(dtype=wp.vec3d), radius: wp.array(dtype=wp.
     """Each sphere's partners: every sphere j != i of its scene whose surface gap |x_j - x_i| - a_i - a_j (minimum
     image) is below gap_range, into i's `slots` slots of partner (partner[i slots + k], k < degree[i]).
 
-    sphere_scene: (S,) scene of each sphere in a batch. The scenes share one box of coordinates and so one cell
-    list; spheres of different scenes sit in the same cells but never pair. A pair is found from both of its
+    sphere_scene: (S,) scene of each sphere in a batch: each scene has its own cells (bin_spheres), so spheres of
+    different scenes, which share one box of coordinates, never meet. A pair is found from both of its
     spheres, so each thread writes only its own slots and count: no atomics, no scan, nothing to zero. A sphere
     with more partners than slots keeps the first `slots` and raises most[0] to its count (atomic max; most[0] only
     grows, and the host grows the slots when it exceeds them: the overflow flag). The cells: bin_spheres.
@@ -95,7 +97,8 @@ def find_partners(position: wp.array(dtype=wp.vec3d), radius: wp.array(dtype=wp.
     c = sphere_cell[i]
     cz = c % cells[2]
     cy = (c / cells[2]) % cells[1]
-    cx = c / (cells[1] * cells[2])
+    cx = (c / (cells[1] * cells[2])) % cells[0]
+    scene_first = sphere_scene[i] * cells[0]  # the scene's first x layer of cells
     # with fewer than three cells along an axis the 27 offsets would visit a cell twice
     nx = wp.min(cells[0], 3)
     ny = wp.min(cells[1], 3)
@@ -108,10 +111,10 @@ def find_partners(position: wp.array(dtype=wp.vec3d), radius: wp.array(dtype=wp.
                 ox = (cx + a - 1 + cells[0]) % cells[0]
                 oy = (cy + b - 1 + cells[1]) % cells[1]
                 oz = (cz + e - 1 + cells[2]) % cells[2]
-                other = (ox * cells[1] + oy) * cells[2] + oz
+                other = ((scene_first + ox) * cells[1] + oy) * cells[2] + oz
                 for k in range(wp.min(cell_count[other], cell_slots)):
                     j = cell_members[other * cell_slots + k]
-                    if j != i and sphere_scene[j] == sphere_scene[i]:
+                    if j != i:
                         d = minimum_image(position[j] - position[i], box, wall_axis)
                         if gap_below(wp.dot(d, d), radius[i] + radius[j], gap_range):
                             if found < slots:

@@ -53,6 +53,25 @@ def test_pairs_match_brute_force_with_periodic_wrap(device, count, box, seed):
     assert not contacts.check_overflow(p)
 
 
+def test_the_scenes_of_a_batch_pair_only_among_themselves(device):
+    """Three scenes' clouds in one box of coordinates (a batch): each scene has its own cells, so the pairs are the
+    brute-force pairs of each scene alone, though the clouds overlap each other everywhere."""
+    rng = np.random.default_rng(3)
+    box, count, scenes = np.array([30.0, 24.0, 27.0]), 120, 3
+    position = rng.uniform(0.0, 1.0, (count, 3)) * box
+    radius = rng.uniform(1.0, 2.0, count)
+    scene = np.repeat(np.arange(scenes), count // scenes)
+    contacts = ContactList(radius, box, gap_range=1.0, device=device, scene_index=scene)
+    p = wp.array(position, dtype=wp.vec3d, device=device)
+    contacts.update(p)
+    contacts.check_overflow(p)
+    expected = brute_force(position, radius, box, 1.0)
+    across = scene[expected[:, 0]] != scene[expected[:, 1]]
+    assert across.sum() > 20  # the clouds overlap: one cell list would list these pairs
+    assert np.array_equal(contacts.pair_array(), expected[~across])
+    assert contacts.sphere_cell.numpy().max() >= 2 * int(np.prod(contacts.cells))  # the third scene's own cells
+
+
 def test_no_pairs_when_far_apart(device):
     position = np.array([[2.0, 2.0, 2.0], [12.0, 12.0, 12.0]])
     contacts = ContactList(np.array([1.0, 1.0]), (24.0, 24.0, 24.0), gap_range=1.0, device=device)

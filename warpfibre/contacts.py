@@ -77,10 +77,11 @@ class ContactList:
         reach = 2.0 * float(np.max(radius)) + self.gap_range
         self.cells = np.maximum(np.floor(self.box / reach).astype(int), 1)
         self.cell_size = self.box / self.cells
-        n_cells = int(np.prod(self.cells))
         self.radius = wp.array(np.asarray(radius, float), dtype=wp.float64, device=device)
         scenes = np.zeros(self.count, np.int32) if scene_index is None else np.asarray(scene_index, np.int32)
         self.sphere_scene = wp.array(scenes, dtype=wp.int32, device=device)
+        # every scene of a batch its own cells (kernels.contact.bin_spheres)
+        n_cells = (int(scenes.max()) + 1 if self.count else 1) * int(np.prod(self.cells))
         self.sphere_cell = wp.zeros(self.count, dtype=wp.int32, device=device)
         self.cell_count = wp.zeros(n_cells, dtype=wp.int32, device=device)
         self.degree = wp.zeros(self.count, dtype=wp.int32, device=device)
@@ -88,7 +89,7 @@ class ContactList:
         self.most = wp.zeros(1, dtype=wp.int32, device=device)
         self.most_in_cell = wp.zeros(1, dtype=wp.int32, device=device)
         self._allocate(int(slots), cell_slots or default_cell_slots(self.cell_size, float(np.min(radius)),
-                                                                    self.count, len(np.unique(scenes))))
+                                                                    self.count))
         self.grown = 0
 
     def _allocate(self, slots: int, cell_slots: int) -> None:
@@ -107,8 +108,8 @@ class ContactList:
         dev, cells, size = self.device, wp.vec3i(*self.cells.tolist()), wp.vec3d(*self.cell_size.tolist())
         self.cell_count.zero_()
         wp.launch(kc.bin_spheres, dim=self.count, device=dev,
-                  inputs=[position, size, cells, self.cell_slots, self.sphere_cell, self.cell_count,
-                          self.cell_members, self.most_in_cell])
+                  inputs=[position, size, cells, self.cell_slots, self.sphere_scene, self.sphere_cell,
+                          self.cell_count, self.cell_members, self.most_in_cell])
         wp.launch(kc.find_partners, dim=self.count, device=dev,
                   inputs=[position, self.radius, self.sphere_cell, self.cell_slots, self.cell_count,
                           self.cell_members, cells, wp.vec3d(*self.box.tolist()), self.wall_axis, self.gap_range,
@@ -140,13 +141,12 @@ class ContactList:
         return np.stack([i[order], j[order]], axis=1).astype(int).reshape(-1, 2)
 
 
-def default_cell_slots(cell_size: np.ndarray, radius: float, count: int, scenes: int = 1) -> int:
-    """Sphere slots per cell that spheres of radius `radius` cannot fill without overlapping: the centres of one
-    scene, at least 2a apart, fit at most once in each cube of side 2a / sqrt(3), so at most prod(floor(cell /
-    side) + 1) times in a cell; the scenes of a batch share the cells (their spheres may sit on each other); never
-    more than the spheres there are."""
+def default_cell_slots(cell_size: np.ndarray, radius: float, count: int) -> int:
+    """Sphere slots per cell that spheres of radius `radius` cannot fill without overlapping: the centres, at
+    least 2a apart, fit at most once in each cube of side 2a / sqrt(3), so at most prod(floor(cell / side) + 1)
+    times in a cell (each scene of a batch has its own cells); never more than the spheres there are."""
     side = 2.0 * radius / np.sqrt(3.0)
-    return int(min(count, scenes * np.prod(np.floor(np.asarray(cell_size) / side) + 1)))
+    return int(min(count, np.prod(np.floor(np.asarray(cell_size) / side) + 1)))
 
 
 def default_slots(radius: np.ndarray, gap_range: float) -> int:
