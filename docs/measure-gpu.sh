@@ -6,7 +6,9 @@
 # far-launch shapes against the serial step, free spheres and one fibre, docs/time_split_step.py), sphere, doublet,
 # contacts, turbulence, stability (validate), study (the stiffness study, docs/STUDY.md), sharing (how the far launch
 # and the IB chain divide a multiprocessor, docs/probe_sm_sharing.py), phases (the particle block's cycles per phase,
-# docs/time_particle_phases.py); default: all.
+# docs/time_particle_phases.py), next (what the sessions without a GPU built and left unmeasured, most decisive
+# first: the priority probe, bench fibres 100 and 1, bench batch 4 with and without the priority switches, bench
+# spheres with them, and the CUDA tests of those changes; about 15 minutes); default: all but next.
 # Run it from outside the repository root (the source tree's warpfibre/ has no kernels/ inside: the wheel does),
 # e.g. cd /root && bash $REPO/docs/measure-gpu.sh. The IB tile kernels have a GPU test: carry a pytest wheel and run
 # WARPFIBRE_TEST_DEVICE=cuda:0 python3 -m pytest -q tests/test_ib_reference.py first.
@@ -47,6 +49,21 @@ for w in $what; do
         python3 "$here/time_particle_phases.py" staged; } 2>&1 | tee "$out/particle-phases.txt" ;;
     study)
       py study --out "$out/study" 2>&1 | tee "$out/study.txt" ;;
+    next)
+      prio() {  # the CLI with the IB stream at high priority and the far grid uncapped (warpfibre.near)
+        python3 -c 'import sys, warpfibre.near as n; n.IB_STREAM_PRIORITY = -1; n.FAR_BLOCKS_PER_SM = 0
+from warpfibre.cli import main; sys.exit(main(sys.argv[1:]))' "$@"; }
+      { python3 "$here/probe_sm_sharing.py" priority
+        py bench fibres --sizes 128 --count 100 --radius 6 --out "$out/next-fibres100"
+        py bench fibres --sizes 128 --count 1 --radius 6 --out "$out/next-fibres1"
+        py bench batch --sizes 128 --count 4 --out "$out/next-batch4"
+        prio bench batch --sizes 128 --count 4 --out "$out/next-batch4-priority"
+        prio bench spheres --sizes 128 --count 6 --radius 6 --out "$out/next-spheres-priority"
+        python3 "$here/time_particle_phases.py" block
+        WARPFIBRE_TEST_DEVICE=cuda:0 python3 -m pytest -q -p no:cacheprovider "$here/../tests/test_batch.py" \
+          "$here/../tests/test_near_region.py" "$here/../tests/test_contacts.py" "$here/../tests/test_fibre_device.py" \
+          "$here/../tests/test_fibres_in_fluid.py" -k "own_contact or priority or held or split or two_blocks or \
+          projection or batch_pair or brute"; } 2>&1 | tee "$out/next.txt" ;;
     sphere|doublet|turbulence|contacts|stability)
       py validate "$w" --out "$out" 2>&1 | tee "$out/validate-$w.txt" ;;
   esac
