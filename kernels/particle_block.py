@@ -199,15 +199,16 @@ class ContactSet:
 
 
 @wp.func
-def scene_live(c: ContactSet, s: int, sub: int, rhs_kind: int, projection: int):
-    """Sub-steps of a batch whose scenes run their own counts (particle_block_kernel's per_scene): the count of
-    sphere s's scene (c.schedule[c.scene[s]]) and 1 if its sub-step `sub` runs (sub below that count) with the solve
-    of kind rhs_kind (0 velocity level; 1 the projection, if that scene projects after this sub-step), else 0."""
+def scene_live(c: ContactSet, s: int, sub: int, rhs_kind: int, projection: int, dt: wp.float64):
+    """Sub-steps of a batch whose scenes run their own counts (particle_block_kernel's per_scene): the count n of
+    sphere s's scene (c.schedule[c.scene[s]]), 1 if its sub-step `sub` runs (sub below n) with the solve of kind
+    rhs_kind (0 velocity level; 1 the projection, if that scene projects after this sub-step) else 0, and the
+    scene's sub-step dt / n."""
     steps = c.schedule[c.scene[s]]
     live = int(0)
     if sub < steps and (rhs_kind == 0 or project_now(projection, sub, steps) == 1):
         live = 1
-    return steps, live
+    return steps, live, dt / wp.float64(steps)
 
 
 @wp.func
@@ -677,7 +678,7 @@ def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = Tr
                 if not quiet:  # (a held quiet step keeps the force computed before the block)
                     for s in range(lane, spheres, threads):
                         if wp.static(per_scene):
-                            n_s, live = scene_live(contact, s, sub, 0, projection)
+                            n_s, live, dts_s = scene_live(contact, s, sub, 0, projection, dt)
                             if live == 0 or (wp.static(held) and n_s < substeps):
                                 continue
                         contact_repulsion(s, contact, position)
@@ -685,10 +686,9 @@ def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = Tr
                     for s in range(lane, spheres, threads):
                         dts_s = dts
                         if wp.static(per_scene):
-                            n_s, live = scene_live(contact, s, sub, 0, projection)
+                            n_s, live, dts_s = scene_live(contact, s, sub, 0, projection, dt)
                             if live == 0 or (wp.static(held) and n_s < substeps):
                                 continue
-                            dts_s = dt / wp.float64(n_s)
                         contact_total(s, contact, position, velocity, load_force, mass, dts_s)
                     block_sync()
             # the prediction: loads, contact force and bending torques (joint k: gamma e1 x e2 on sphere k, its
@@ -699,10 +699,9 @@ def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = Tr
                     continue
                 dts_s = dts
                 if wp.static(per_scene):
-                    n_s, live = scene_live(contact, s, sub, 0, projection)
+                    n_s, live, dts_s = scene_live(contact, s, sub, 0, projection, dt)
                     if live == 0:
                         continue
-                    dts_s = dt / wp.float64(n_s)
                 m = s - topo.start[f]
                 bend = wp.vec3d()
                 if topo.joint_type[f] == BENDING:
@@ -727,10 +726,10 @@ def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = Tr
                 for j in range(lane, joints, threads):
                     dts_j = dts
                     if wp.static(per_scene):
-                        n_j, live = scene_live(contact, topo.start[topo.joint_fibre[j]], sub, rhs_kind, projection)
+                        n_j, live, dts_j = scene_live(contact, topo.start[topo.joint_fibre[j]], sub, rhs_kind,
+                                                      projection, dt)
                         if live == 0:
                             continue
-                        dts_j = dt / wp.float64(n_j)
                     if topo.joint_type[topo.joint_fibre[j]] == STIFF:
                         if wp.static(weld):
                             assemble_weld_joint(j, rhs_kind, dts_j, beta, topo, w, scratch, position, velocity,
@@ -744,7 +743,7 @@ def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = Tr
                     if n < 2:
                         continue
                     if wp.static(per_scene):
-                        n_f, live = scene_live(contact, topo.start[f], sub, rhs_kind, projection)
+                        n_f, live, dts_f = scene_live(contact, topo.start[f], sub, rhs_kind, projection, dt)
                         if live == 0:
                             continue
                     if topo.joint_type[f] == STIFF:
@@ -761,10 +760,9 @@ def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = Tr
                         continue
                     dts_s = dts
                     if wp.static(per_scene):
-                        n_s, live = scene_live(contact, s, sub, rhs_kind, projection)
+                        n_s, live, dts_s = scene_live(contact, s, sub, rhs_kind, projection, dt)
                         if live == 0:
                             continue
-                        dts_s = dt / wp.float64(n_s)
                     n = topo.length[f]
                     if n == 1:  # joint-less spheres move at the velocity level only
                         if rhs_kind == 0:
@@ -784,10 +782,10 @@ def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = Tr
                     for j in range(lane, joints, threads):
                         scale_j = force_scale
                         if wp.static(per_scene):
-                            n_j, live = scene_live(contact, topo.start[topo.joint_fibre[j]], sub, 0, projection)
+                            n_j, live, dts_j = scene_live(contact, topo.start[topo.joint_fibre[j]], sub, 0, projection,
+                                                          dt)
                             if live == 0:
                                 continue
-                            dts_j = dt / wp.float64(n_j)
                             scale_j = wp.float64(1.0) / (dts_j * wp.float64(n_j))
                         if topo.joint_type[topo.joint_fibre[j]] == STIFF:
                             if wp.static(weld):

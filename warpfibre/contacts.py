@@ -64,6 +64,7 @@ class ContactList:
         wall_axis: axis normal to walls (no periodic image along it), -1 when fully periodic.
         scene_index: (S,) scene of each sphere in a batch (None: one scene); only pairs within a scene are listed.
     Attributes:
+        scene_index (S,) (host), sphere_scene (S,) (device): each sphere's scene; scenes: B, their count.
         partner_start, degree (S,), partner (S slots,): the CSR partner list the force kernels walk (partner_start[i]
         = i slots, fixed); most, most_in_cell (1,): the most partners a sphere, spheres a cell, has had beyond its
         slots (kernels.contact.find_partners, bin_spheres).
@@ -78,10 +79,11 @@ class ContactList:
         self.cells = np.maximum(np.floor(self.box / reach).astype(int), 1)
         self.cell_size = self.box / self.cells
         self.radius = wp.array(np.asarray(radius, float), dtype=wp.float64, device=device)
-        scenes = np.zeros(self.count, np.int32) if scene_index is None else np.asarray(scene_index, np.int32)
-        self.sphere_scene = wp.array(scenes, dtype=wp.int32, device=device)
+        self.scene_index = np.zeros(self.count, np.int32) if scene_index is None else np.asarray(scene_index, np.int32)
+        self.scenes = int(self.scene_index.max()) + 1 if self.count else 1
+        self.sphere_scene = wp.array(self.scene_index, dtype=wp.int32, device=device)
         # every scene of a batch its own cells (kernels.contact.bin_spheres)
-        n_cells = (int(scenes.max()) + 1 if self.count else 1) * int(np.prod(self.cells))
+        n_cells = self.scenes * int(np.prod(self.cells))
         self.sphere_cell = wp.zeros(self.count, dtype=wp.int32, device=device)
         self.cell_count = wp.zeros(n_cells, dtype=wp.int32, device=device)
         self.degree = wp.zeros(self.count, dtype=wp.int32, device=device)
@@ -186,7 +188,7 @@ class ContactForces:
         self.partners_lubricated = wp.zeros(count, dtype=wp.int32, device=device)
         # per scene of a batch: the sub-steps of the current lattice step (adaptive sub-steps,
         # kernels.contact.plan_substeps), so each scene runs the count it runs alone
-        self.scenes = 1 if scene_index is None or count == 0 else int(np.max(scene_index)) + 1
+        self.scenes = self.pairs.scenes
         self.schedule = wp.full(self.scenes, params.substeps, dtype=wp.int32, device=device)
         # set by plan_for_block when a pair of the scene is engaged, read and cleared by the one-block particle kernel
         self.engaged = wp.zeros(self.scenes, dtype=wp.int32, device=device)

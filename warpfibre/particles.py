@@ -51,7 +51,6 @@ class ParticleUpdate:
                  single_block: bool | None = None, quiet_substeps: int | None = None, staged: bool | None = None):
         self.fibres, self.device = fibres, device
         self.radius = np.asarray(radius, float)
-        self.sphere_scene = np.zeros(len(self.radius), int) if scene_index is None else np.asarray(scene_index, int)
         self.substeps, self.baumgarte, self.projection = int(substeps), float(baumgarte), int(projection)
         self.quiet_substeps = min(int(quiet_substeps or substeps), self.substeps) if contacts is not None else (
             self.substeps)
@@ -131,7 +130,7 @@ class ParticleUpdate:
             if quiet < n:  # the adaptive sub-steps per scene, as kernels.contact.plan_substeps decides on the device
                 _, gaps = pair_gaps(state.position, self.radius, pairs, self.box, self.wall_axis)
                 engaged = np.zeros(len(counts), bool)
-                engaged[self.sphere_scene[pairs[gaps < self.contacts.params.engage_gap, 0]]] = True
+                engaged[self.contacts.pairs.scene_index[pairs[gaps < self.contacts.params.engage_gap, 0]]] = True
                 counts = np.where(engaged, n, quiet)
             if np.all(counts == counts[0]):
                 self.last_step = self._host_step(self.fibres, slice(None), int(counts[0]), pairs, state, loads, dt)
@@ -145,8 +144,8 @@ class ParticleUpdate:
                    loads: dict, dt: float) -> StepResult:
         """The NumPy step of `fibres`, whose spheres are state's `spheres` (updated in place), in n sub-steps; pairs
         (P, 2): their contact pairs, numbered within `spheres` (None: no contacts)."""
-        part = ChainState(*(np.array(getattr(state, k)[spheres]) for k in
-                            ("position", "velocity", "angular_velocity", "orientation")))
+        part = ChainState(*(getattr(state, k)[spheres] for k in ("position", "velocity", "angular_velocity",
+                                                                 "orientation")))
         force, mass = loads["force"][spheres], loads["mass"][spheres]
         contact = None
         if pairs is not None:
@@ -171,13 +170,13 @@ class ParticleUpdate:
                      dt: float) -> StepResult:
         """_host_step for each scene b of a batch in counts[b] sub-steps (its spheres and fibres are contiguous), the
         joint forces gathered into one StepResult of all fibres."""
-        fibre_scene = self.sphere_scene[self.fibres.start]
-        fibre_edges = np.searchsorted(fibre_scene, np.arange(len(counts) + 1))
-        sphere_edges = np.searchsorted(self.sphere_scene, np.arange(len(counts) + 1))
+        sphere_scene = self.contacts.pairs.scene_index
+        fibre_edges = np.searchsorted(sphere_scene[self.fibres.start], np.arange(len(counts) + 1))
+        sphere_edges = np.searchsorted(sphere_scene, np.arange(len(counts) + 1))
         shape = (self.fibres.count, self.fibres.max_joints, 3)
         out = StepResult(joint_force=np.zeros(shape), joint_torque=np.zeros(shape),
                          bending_energy=np.zeros(self.fibres.count))
-        pair_scene = self.sphere_scene[pairs[:, 0]]
+        pair_scene = sphere_scene[pairs[:, 0]]
         for b, n in enumerate(counts):
             f0, f1, s0, s1 = fibre_edges[b], fibre_edges[b + 1], sphere_edges[b], sphere_edges[b + 1]
             if f1 == f0:
