@@ -58,7 +58,7 @@ def launch_block(name: str, variant: dict) -> int:
         return ibm.SUM_LANES
     if "particle_block" in name:
         return 32  # fibre_device: 32 threads per 32 spheres (the batch's 24)
-    if "contact_forces_per_sphere" in name:
+    if "contact_forces" in name:
         return 32
     return 256
 

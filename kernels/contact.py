@@ -9,7 +9,7 @@ counts to scan: 3 graph nodes (a zeroing of the cell counts and two launches) wh
 and its CSR took 13. A cell or a sphere with more members than slots raises a device-side maximum, so the host sees
 how many were needed and grows the slots (the overflow flag).
 
-Per particle sub-step one launch, a warp per sphere (contact_forces_per_sphere), sums over its
+Per particle sub-step one launch, a warp per sphere (contact_forces_kernel), sums over its
 partners
     repulsion     F_1 = -k_r (h_r - h) n for h < h_r
     lubrication   F_1 = -zeta / (1 + zeta dt_s / m_s) v*_n n for h < h_c (linearly implicit)
@@ -19,9 +19,12 @@ lubrication partners (warpfibre.contacts explains why that update is uncondition
 pair compute its force with n and -n, so the pair's forces cancel exactly; no atomics, nothing to zero.
 """
 
+import functools
 import math
 
 import warp as wp
+
+from .rigid import SphereCoupling, coupled_load_and_mass, sphere_load_and_mass
 
 SIX_PI = wp.constant(wp.float64(6.0 * math.pi))
 
@@ -152,7 +155,7 @@ def partner_scan(i: int, first: int, stride: int, partner_start: wp.array(dtype=
 
     The range tests compare squared distances (gap_below), so the square root and the reciprocal of a pair's
     distance are taken only for a pair within the repulsion range: in a quiet step none is, and this walk runs once
-    per partner of every lubricated partner in contact_forces_per_sphere."""
+    per partner of every lubricated partner in the contact launch (contact_forces_kernel)."""
     force = wp.vec3d()
     count = int(0)
     engaged = int(0)
@@ -190,12 +193,13 @@ def repulsion_and_count(i: int, first: int, stride: int, partner_start: wp.array
 
 @wp.func
 def lubrication_pair(i: int, j: int, n: wp.vec3d, h: wp.float64, ui: wp.vec3d, count_i: int, count_j: int,
-                     repulsion_j: wp.vec3d, velocity: wp.array(dtype=wp.vec3d), load_force: wp.array(dtype=wp.vec3d),
-                     mass: wp.array(dtype=wp.float64), radius: wp.array(dtype=wp.float64), viscosity: wp.float64,
-                     cutoff: wp.float64, saturation_gap: wp.float64, dt: wp.float64):
+                     repulsion_j: wp.vec3d, velocity_j: wp.vec3d, load_j: wp.vec3d, mi: wp.float64, mj: wp.float64,
+                     radius: wp.array(dtype=wp.float64), viscosity: wp.float64, cutoff: wp.float64,
+                     saturation_gap: wp.float64, dt: wp.float64):
     """The linearly implicit lubrication force on sphere i from partner j at gap h < h_c along n (i to j): ui is
     i's predicted velocity, count_i / count_j the two spheres' lubrication-partner counts (each sphere's mass is
-    split over them), repulsion_j j's repulsion (it enters j's predicted velocity).
+    split over them), repulsion_j j's repulsion; velocity_j, load_j and mi, mj: j's velocity and load, the two
+    translational masses (j's predicted velocity is velocity_j + dt (load_j + repulsion_j) / mj).
 
     With a* = a_i a_j / (a_i + a_j), zeta = 6 pi mu a*^2 (1/h_e - 1/h_c) and the split mass m_s = 1 / (c_i/m_i +
     c_j/m_j), the factor zeta / (1 + zeta dt / m_s) is written over one common denominator: num / (den + num dt c)
@@ -206,23 +210,21 @@ def lubrication_pair(i: int, j: int, n: wp.vec3d, h: wp.float64, ui: wp.vec3d, c
     he = wp.max(h, saturation_gap)
     ri = radius[i]
     rj = radius[j]
-    mi = mass[i]
-    mj = mass[j]
     masses = mi * mj
     num = SIX_PI * viscosity * (ri * rj) * (ri * rj) * (cutoff - he)
     den = (ri + rj) * (ri + rj) * he * cutoff
     shares = wp.float64(count_i) * mj + wp.float64(count_j) * mi
-    uj = velocity[j] + (dt / mj) * (load_force[j] + repulsion_j)
+    uj = velocity_j + (dt / mj) * (load_j + repulsion_j)
     return -(num * masses) / (den * masses + num * dt * shares) * wp.dot(ui - uj, n) * n
 
 
-#: Lanes per sphere of contact_forces_per_sphere on a GPU (one warp; a sphere has a dozen partners at most).
+#: Lanes per sphere of the contact launch (contact_forces_kernel) on a GPU: one warp (a dozen partners at most).
 CONTACT_LANES = 32
 
 
 def contact_launch(spheres: int, device) -> dict:
-    """wp.launch keywords of contact_forces_per_sphere: dim (S, lanes), block_dim = lanes; lanes = CONTACT_LANES on a
-    GPU, 1 on the CPU (blocks of width 1)."""
+    """wp.launch keywords of the contact launch (contact_forces_kernel): dim (S, lanes), block_dim = lanes; lanes =
+    CONTACT_LANES on a GPU, 1 on the CPU (blocks of width 1)."""
     lanes = 1 if wp.get_device(device).is_cpu else CONTACT_LANES
     return {"dim": (spheres, lanes), "block_dim": lanes, "device": device}
 
@@ -264,19 +266,22 @@ def plan_substeps(partner_start: wp.array(dtype=wp.int32), degree: wp.array(dtyp
         wp.atomic_max(schedule, sphere_scene[i], engaged_substeps)
 
 
-@wp.kernel(enable_backward=False)
-def contact_forces_per_sphere(partner_start: wp.array(dtype=wp.int32), degree: wp.array(dtype=wp.int32),
-                              partner: wp.array(dtype=wp.int32), position: wp.array(dtype=wp.vec3d),
-                              radius: wp.array(dtype=wp.float64), box: wp.vec3d, wall_axis: int,
-                              repulsion_range: wp.float64, stiffness: wp.float64, lubrication: int,
-                              velocity: wp.array(dtype=wp.vec3d), load_force: wp.array(dtype=wp.vec3d),
-                              mass: wp.array(dtype=wp.float64), viscosity: wp.float64, cutoff: wp.float64,
-                              saturation_gap: wp.float64, step_dt: wp.float64, sphere_scene: wp.array(dtype=wp.int32),
-                              schedule: wp.array(dtype=wp.int32), sub_index: int, held_substeps: int,
-                              engage_gap: wp.float64, engaged: wp.array(dtype=wp.int32),
-                              contact_force: wp.array(dtype=wp.vec3d)):
-    """Repulsion plus linearly implicit lubrication on each sphere from its partners (written, not accumulated; the
-    module docstring gives the forces). stiffness 0: no repulsion; lubrication: 0 or 1.
+@functools.cache
+def contact_forces_kernel(coupled: bool = False):
+    """The contact launch: repulsion plus linearly implicit lubrication on each sphere from its partners (written,
+    not accumulated; the module docstring gives the forces).
+
+    coupled (the one-block particle kernel's held variant in fluid): the loads and masses are not given but made
+    here from the IB sums (kernels.rigid.SphereCoupling): lane 0 of each sphere writes its own into the coupling's
+    arrays (sphere_load_and_mass, for the block), and every lane takes the ones it needs, its sphere's and its
+    partners', from coupled_load_and_mass, which writes nothing. One launch where the held variant took two (the
+    loads, then this), with results equal to the bit: the same arithmetic on the same sums.
+
+    Kernel arguments: partner_start, degree (S,), partner (CSR list); position (S,) vec3d; radius (S,) float64; box;
+    wall_axis; repulsion_range; stiffness (0: no repulsion); lubrication (0 or 1); velocity (S,) vec3d; load_force
+    (S,) vec3d and mass (S,) float64 (not read when coupled); viscosity, cutoff, saturation_gap; step_dt;
+    sphere_scene (S,); schedule (B,); sub_index; held_substeps; engage_gap; engaged (B,); coupling (SphereCoupling,
+    read only when coupled); angular_velocity (S,) vec3d (recorded when coupled); contact_force (S,) vec3d, written.
 
     Three uses, the same for every lane of a launch; b = sphere_scene[i], the sphere's scene in a batch (B,
     the length of schedule and engaged):
@@ -294,43 +299,70 @@ def contact_forces_per_sphere(partner_start: wp.array(dtype=wp.int32), degree: w
     the other and, for each, the partner's list: a chain of ~10^2 dependent loads (29 us per sub-step for 600
     spheres on an H100). Launch: contact_launch(S, device).
     """
-    i, lane = wp.tid()
-    scene = sphere_scene[i]
-    planned = schedule[scene]
-    dt = step_dt / wp.float64(planned)
-    compute = sub_index < planned
-    if engage_gap >= wp.float64(0.0):
-        dt = step_dt
-        compute = held_substeps > 0
-    elif held_substeps > 0 and planned == held_substeps:
-        dt = step_dt
-        compute = sub_index == 0
-    lub_cutoff = wp.where(lubrication != 0, cutoff, wp.float64(-1.0))
-    start = partner_start[i]
-    partners = degree[i]
-    f, c, near = partner_scan(i, lane, wp.block_dim(), partner_start, degree, partner, position, radius, box,
-                              wall_axis, repulsion_range, stiffness, lub_cutoff, engage_gap)
-    if near != 0:
-        engaged[scene] = 1
-    if not compute:  # (uniform over the sphere's block, so no lane leaves a tile reduction waiting)
-        return
-    own = wp.vec4d(f[0], f[1], f[2], wp.float64(c))  # this lane's share of (repulsion, lubrication-partner count)
-    sums = wp.tile_sum(wp.tile(own, preserve_type=True))[0]
-    repulsion_i = wp.vec3d(sums[0], sums[1], sums[2])
-    count_i = int(sums[3] + wp.float64(0.5))
-    lub = wp.vec3d()
-    if lubrication != 0 and count_i > 0:
-        ui = velocity[i] + (dt / mass[i]) * (load_force[i] + repulsion_i)
-        k = lane
-        while k < partners:
-            j = partner[start + k]
-            n, h = pair_geometry(i, j, position, radius, box, wall_axis)
-            if h < cutoff:
-                repulsion_j, count_j = repulsion_and_count(j, 0, 1, partner_start, degree, partner, position, radius,
-                                                           box, wall_axis, repulsion_range, stiffness, lub_cutoff)
-                lub = lub + lubrication_pair(i, j, n, h, ui, count_i, count_j, repulsion_j, velocity, load_force, mass,
-                                             radius, viscosity, cutoff, saturation_gap, dt)
-            k += wp.block_dim()
-    total = wp.tile_sum(wp.tile(lub, preserve_type=True))[0]
-    if lane == 0:
-        contact_force[i] = repulsion_i + total
+
+    @wp.func
+    def load_and_mass(s: int, load_force: wp.array(dtype=wp.vec3d), mass: wp.array(dtype=wp.float64),
+                      coupling: SphereCoupling):
+        if wp.static(coupled):
+            return coupled_load_and_mass(s, coupling)
+        return load_force[s], mass[s]
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def contact_forces(partner_start: wp.array(dtype=wp.int32), degree: wp.array(dtype=wp.int32),
+                       partner: wp.array(dtype=wp.int32), position: wp.array(dtype=wp.vec3d),
+                       radius: wp.array(dtype=wp.float64), box: wp.vec3d, wall_axis: int,
+                       repulsion_range: wp.float64, stiffness: wp.float64, lubrication: int,
+                       velocity: wp.array(dtype=wp.vec3d), load_force: wp.array(dtype=wp.vec3d),
+                       mass: wp.array(dtype=wp.float64), viscosity: wp.float64, cutoff: wp.float64,
+                       saturation_gap: wp.float64, step_dt: wp.float64, sphere_scene: wp.array(dtype=wp.int32),
+                       schedule: wp.array(dtype=wp.int32), sub_index: int, held_substeps: int,
+                       engage_gap: wp.float64, engaged: wp.array(dtype=wp.int32), coupling: SphereCoupling,
+                       angular_velocity: wp.array(dtype=wp.vec3d), contact_force: wp.array(dtype=wp.vec3d)):
+        i, lane = wp.tid()
+        if wp.static(coupled):
+            if lane == 0:  # the sphere's own loads and masses, for the block after this launch
+                sphere_load_and_mass(i, coupling, velocity, angular_velocity)
+        scene = sphere_scene[i]
+        planned = schedule[scene]
+        dt = step_dt / wp.float64(planned)
+        compute = sub_index < planned
+        if engage_gap >= wp.float64(0.0):
+            dt = step_dt
+            compute = held_substeps > 0
+        elif held_substeps > 0 and planned == held_substeps:
+            dt = step_dt
+            compute = sub_index == 0
+        lub_cutoff = wp.where(lubrication != 0, cutoff, wp.float64(-1.0))
+        start = partner_start[i]
+        partners = degree[i]
+        f, c, near = partner_scan(i, lane, wp.block_dim(), partner_start, degree, partner, position, radius, box,
+                                  wall_axis, repulsion_range, stiffness, lub_cutoff, engage_gap)
+        if near != 0:
+            engaged[scene] = 1
+        if not compute:  # (uniform over the sphere's block, so no lane leaves a tile reduction waiting)
+            return
+        own = wp.vec4d(f[0], f[1], f[2], wp.float64(c))  # this lane's share of (repulsion, lubrication-partner count)
+        sums = wp.tile_sum(wp.tile(own, preserve_type=True))[0]
+        repulsion_i = wp.vec3d(sums[0], sums[1], sums[2])
+        count_i = int(sums[3] + wp.float64(0.5))
+        lub = wp.vec3d()
+        if lubrication != 0 and count_i > 0:
+            load_i, mass_i = load_and_mass(i, load_force, mass, coupling)
+            ui = velocity[i] + (dt / mass_i) * (load_i + repulsion_i)
+            k = lane
+            while k < partners:
+                j = partner[start + k]
+                n, h = pair_geometry(i, j, position, radius, box, wall_axis)
+                if h < cutoff:
+                    repulsion_j, count_j = repulsion_and_count(j, 0, 1, partner_start, degree, partner, position,
+                                                               radius, box, wall_axis, repulsion_range, stiffness,
+                                                               lub_cutoff)
+                    load_j, mass_j = load_and_mass(j, load_force, mass, coupling)
+                    lub = lub + lubrication_pair(i, j, n, h, ui, count_i, count_j, repulsion_j, velocity[j], load_j,
+                                                 mass_i, mass_j, radius, viscosity, cutoff, saturation_gap, dt)
+                k += wp.block_dim()
+        total = wp.tile_sum(wp.tile(lub, preserve_type=True))[0]
+        if lane == 0:
+            contact_force[i] = repulsion_i + total
+
+    return contact_forces

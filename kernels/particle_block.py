@@ -172,8 +172,8 @@ class ContactSet:
     sub-step's soft-sphere force), partners_lubricated (its lubrication-partner count); force: the sub-step's
     total contact force (kept for diagnostics). engage_gap and schedule (B,): the adaptive sub-steps
     (kernels.contact.plan_substeps), per scene of a batch; schedule[b] ends holding the count scene b's step ran.
-    engaged (B,): the held variant's plan (set by kernels.contact.contact_forces_per_sphere before the block,
-    cleared by it). scene (S,): each sphere's scene; scenes: B (1 for one scene).
+    engaged (B,): the held variant's plan (set by the contact launch before the block,
+    kernels.contact.contact_forces_kernel; cleared by it). scene (S,): each sphere's scene; scenes: B (1 for one scene).
     """
 
     partner_start: wp.array(dtype=wp.int32)
@@ -461,8 +461,8 @@ def contact_total(s: int, c: ContactSet, position: wp.array(dtype=wp.vec3d), vel
             n, h = pair_geometry(s, j, position, c.radius, c.box, c.wall_axis)
             if h < c.cutoff:
                 lub = lub + lubrication_pair(s, j, n, h, ui, count_i, c.partners_lubricated[j], c.repulsion[j],
-                                             velocity, load_force, mass, c.radius, c.viscosity, c.cutoff,
-                                             c.saturation_gap, dt)
+                                             velocity[j], load_force[j], mass[s], mass[j], c.radius, c.viscosity,
+                                             c.cutoff, c.saturation_gap, dt)
     c.force[s] = repulsion_i + lub
 
 
@@ -483,8 +483,8 @@ def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = Tr
     held (contacts with the adaptive sub-steps, contacts.quiet_forces = hold): a wide launch before the block
     (warpfibre.contacts.ContactForces.plan_for_block) has planned the step and computed the contact force for the
     whole of it; the block reads the plan and, in a quiet step, holds that force over its sub-steps instead of
-    running its two contact phases per sub-step. With coupled, the loads and masses come from a launch before that
-    one too (kernels.rigid.sphere_loads_and_masses: the wide launch needs them), so the block only records.
+    running its two contact phases per sub-step. With coupled, that launch also makes the loads and masses (it needs
+    them; kernels.contact.contact_forces_kernel(coupled=True)), so the block only records.
 
     per_scene (contacts with the adaptive sub-steps, a batch of several scenes): each scene plans its own count
     (contact.schedule[b]) and runs it, so a scene of a batch takes the sub-steps it takes alone; the block loops the

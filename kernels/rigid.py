@@ -223,11 +223,15 @@ class SphereCoupling:
     kernels.particle_block reads it when the loads and the record run inside its launch).
 
     loads: SphereLoads (its velocity_change / angular_velocity_change hold the old velocities, then new - old).
+    internal_linear_start / internal_angular_start (S,): last step's internal fluid momenta as sphere_sums copied
+    them (read only: coupled_load_and_mass reads any sphere's while sphere_load_and_mass writes its own previous).
     Written, per sphere (S,): load_force, load_torque (the loads held over the step), effective_mass,
     effective_inertia, effective_moment (the implicit generalised mass).
     """
 
     loads: SphereLoads
+    internal_linear_start: wp.array(dtype=wp.vec3d)
+    internal_angular_start: wp.array(dtype=wp.vec3d)
     load_force: wp.array(dtype=wp.vec3d)
     load_torque: wp.array(dtype=wp.vec3d)
     effective_mass: wp.array(dtype=wp.float64)
@@ -252,6 +256,21 @@ def sphere_load_and_mass(s: int, c: SphereCoupling, velocity: wp.array(dtype=wp.
     c.effective_moment[s] = coupling_moment
     ld.velocity_change[s] = velocity[s]
     ld.angular_velocity_change[s] = angular_velocity[s]
+
+
+@wp.func
+def coupled_load_and_mass(s: int, c: SphereCoupling):
+    """Sphere s's total load force (hydrodynamic + external) and effective translational mass M + m_c, the values
+    sphere_load_and_mass writes into c.load_force[s] and c.effective_mass[s], computed without writing anything: the
+    internal momentum's rate reads the step's start copies, which no thread of the step writes. So a launch in which
+    each sphere's thread writes its own loads (sphere_load_and_mass) can also take any other sphere's (the contact
+    launch, kernels.contact.contact_forces_kernel, needs its partners')."""
+    ld = c.loads
+    force, torque, coupling_mass, coupling_moment, coupling_inertia = sphere_loads(s, ld.sums)
+    if ld.use_internal == 1:
+        linear, angular = internal_momentum(s, ld.sums)
+        force += (linear - c.internal_linear_start[s]) / ld.dt
+    return force + ld.external_force[s], ld.translational_mass[s] + coupling_mass
 
 
 @wp.func

@@ -90,10 +90,10 @@ def compare_block_kernels(device, with_contacts, **extra):
 
 def test_held_quiet_contact_forces_in_fluid_agree_between_the_block_and_the_host(device):
     """contacts.quiet_forces = hold in fluid: two soft bending fibres 0.5 apart (lubricated; quiet steps of 4
-    sub-steps, engaged 15). The one-block kernel's held variant (the loads, then the wide planning and contact
-    launch, then the block that only records) gives the host reference's run to 1e-9 (1e-6 on a GPU, the float32
-    feedback of the host/device test above), staged or not; the hold moves the spheres differently from forces
-    every sub-step, by a little."""
+    sub-steps, engaged 15). The one-block kernel's held variant (the wide launch that makes the loads, plans the
+    step and computes the contact force, then the block that only records) gives the host reference's run to 1e-9
+    (1e-6 on a GPU, the float32 feedback of the host/device test above), staged or not; the hold moves the spheres
+    differently from forces every sub-step, by a little."""
     fibres = {"bending_stiffness": 5.0, "count": 2, "positions": [[17.5, 8.5, 11.5], [17.5, 15.0, 11.5]],
               "directions": [[1.0, 0.0, 0.0]]}
     states = {}

@@ -256,7 +256,9 @@ def time_contact_stage(sim, device: str, seconds: float) -> float:
     repulsion + lubrication (captured as a graph on CUDA, eager elsewhere). With the one-block particle kernel
     the contacts run inside it: the stage is then the pair search (divided by the steps between rebuilds) plus
     that kernel with contacts, less the same kernel without them at the sub-step count the step ran (the adaptive
-    sub-steps may run fewer than the most; on copies of the state, so the scene is left as it was). Returns
+    sub-steps may run fewer than the most; on copies of the state, so the scene is left as it was), both coupled to
+    the IB sums as the scene's step is (with contacts.quiet_forces = hold the contact launch makes the loads, so
+    the stage counts what that adds to the launch and takes from the block). Returns
     (milliseconds, the sub-steps the timed step ran)."""
     spheres = sim.spheres
     particles = spheres.particles
@@ -277,7 +279,9 @@ def time_contact_stage(sim, device: str, seconds: float) -> float:
     state = [wp.clone(a) for a in (spheres.position, spheres.velocity, spheres.angular_velocity, spheres.orientation)]
     args = (spheres.load_force, spheres.load_torque, spheres.effective_mass, spheres.effective_inertia,
             spheres.effective_moment, *state)
-    options = dict(dt=1.0, baumgarte=particles.baumgarte, projection=particles.projection)
+    # coupled as in the scene's step (SphereSystem._advance_fibres): the loads from the IB sums, made by the block
+    # itself, or, held, by the contact launch before it; both are idempotent on the last step's sums
+    options = dict(dt=1.0, baumgarte=particles.baumgarte, projection=particles.projection, coupling=spheres.coupling)
 
     def with_contacts():
         dev.advance_step(*args, contacts=contacts, substeps=n, quiet_substeps=quiet, hold_quiet=particles.hold_quiet,

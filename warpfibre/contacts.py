@@ -50,6 +50,7 @@ import numpy as np
 from .derive import ContactParameters
 from .fluid import wp
 from .kernels import contact as kc
+from .kernels.rigid import SphereCoupling
 
 
 class ContactList:
@@ -193,6 +194,7 @@ class ContactForces:
         # set by plan_for_block when a pair of the scene is engaged, read and cleared by the one-block particle kernel
         self.engaged = wp.zeros(self.scenes, dtype=wp.int32, device=device)
         self._one = wp.full(self.scenes, 1, dtype=wp.int32, device=device)
+        self._no_coupling = SphereCoupling()  # what the launch without fluid takes for the coupling it never reads
         self._kernel_set = None
 
     def update(self, position) -> None:
@@ -222,23 +224,33 @@ class ContactForces:
         self._launch(position, velocity, load_force, mass, dt, self._one if sub_index is None else self.schedule,
                      int(sub_index or 0), held_substeps, -1.0)
 
-    def plan_for_block(self, position, velocity, load_force, mass, dt: float) -> None:
+    def plan_for_block(self, position, velocity, load_force, mass, dt: float, coupling=None,
+                       angular_velocity=None) -> None:
         """Before the one-block particle kernel's held variant (params.hold_quiet): engaged[b] = 1 if a listed pair
         of scene b is within params.engage_gap (the kernel then runs the scene's most sub-steps, else the quiet
         count, and clears it),
         and contact_force for the whole step dt (the kernel holds it in a quiet step). One launch, wide over the
-        device, for what the block would do in two phases of its few warps every sub-step."""
-        self._launch(position, velocity, load_force, mass, dt, self._one, 0, 1, self.params.engage_gap)
+        device, for what the block would do in two phases of its few warps every sub-step.
 
-    def _launch(self, position, velocity, load_force, mass, dt, schedule, sub_index, held_substeps, engage_gap):
+        coupling: kernels.rigid.SphereCoupling (fluid scenes; load_force and mass must be its arrays): the launch
+        first makes each sphere's loads and masses from the IB sums into them, and records the velocities the
+        sub-steps start from (angular_velocity: (S,) vec3d), as kernels.rigid.sphere_loads_and_masses would in a
+        launch of its own."""
+        self._launch(position, velocity, load_force, mass, dt, self._one, 0, 1, self.params.engage_gap, coupling,
+                     angular_velocity)
+
+    def _launch(self, position, velocity, load_force, mass, dt, schedule, sub_index, held_substeps, engage_gap,
+                coupling=None, angular_velocity=None):
         p, lst = self.params, self.pairs
-        wp.launch(kc.contact_forces_per_sphere, **kc.contact_launch(lst.count, self.device),
+        kernel = kc.contact_forces_kernel(coupling is not None)
+        wp.launch(kernel, **kc.contact_launch(lst.count, self.device),
                   inputs=[lst.partner_start, lst.degree, lst.partner, position, lst.radius,
                           wp.vec3d(*lst.box.tolist()), lst.wall_axis, p.repulsion_range,
                           p.stiffness if p.repulsion else 0.0, int(p.lubrication), velocity, load_force, mass,
                           p.viscosity, p.cutoff, p.saturation_gap, float(dt), lst.sphere_scene, schedule,
                           int(sub_index),
-                          int(held_substeps), float(engage_gap), self.engaged, self.contact_force])
+                          int(held_substeps), float(engage_gap), self.engaged, coupling or self._no_coupling,
+                          velocity if angular_velocity is None else angular_velocity, self.contact_force])
 
     def kernel_set(self):
         """The pair lists, parameters and per-sphere scratch as the one-block particle kernel reads them

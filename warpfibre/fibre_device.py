@@ -212,18 +212,15 @@ class DeviceFibres:
 
         hold_quiet (contacts only; ParticleUpdate.hold_quiet, which also asks quiet_substeps < substeps): before the
         block, one wide launch plans the step and computes the contact force for the whole of it, which a quiet step
-        holds over its sub-steps (kernels.particle_block); with coupling the loads and masses are a launch before
-        that (the contact force needs them)."""
+        holds over its sub-steps (kernels.particle_block); with coupling that launch also makes the loads and
+        masses (the contact force needs them)."""
         held = contacts is not None and hold_quiet
         quiet = int(quiet_substeps or substeps)
         # a batch's scenes plan their own sub-step counts (only the adaptive sub-steps make them differ)
         per_scene = contacts is not None and contacts.scenes > 1 and quiet < int(substeps)
         contact_set = self._unused[0] if contacts is None else contacts.kernel_set()
         if held:
-            if coupling is not None:
-                wp.launch(rigid.sphere_loads_and_masses, dim=self.sphere_count, device=self.device,
-                          inputs=[coupling, velocity, angular_velocity])
-            contacts.plan_for_block(position, velocity, load_force, mass, dt)
+            contacts.plan_for_block(position, velocity, load_force, mass, dt, coupling, angular_velocity)
         wp.launch(
             kpb.particle_block_kernel(contacts is not None, coupling is not None, self.ball, self.weld,
                                       self.stages(contacts is not None), held, per_scene),
