@@ -24,6 +24,7 @@ import math
 
 import warp as wp
 
+from .blocks import block_lanes
 from .rigid import SphereCoupling, coupled_load_and_mass, sphere_load_and_mass
 
 SIX_PI = wp.constant(wp.float64(6.0 * math.pi))
@@ -224,8 +225,8 @@ CONTACT_LANES = 32
 
 def contact_launch(spheres: int, device) -> dict:
     """wp.launch keywords of the contact launch (contact_forces_kernel): dim (S, lanes), block_dim = lanes; lanes =
-    CONTACT_LANES on a GPU, 1 on the CPU (blocks of width 1)."""
-    lanes = 1 if wp.get_device(device).is_cpu else CONTACT_LANES
+    CONTACT_LANES on a GPU, 1 on the CPU (blocks of width 1; kernels.blocks)."""
+    lanes = block_lanes(device, CONTACT_LANES)
     return {"dim": (spheres, lanes), "block_dim": lanes, "device": device}
 
 

@@ -19,6 +19,8 @@ import math
 
 import warp as wp
 
+from .blocks import block_lanes
+
 #: CUDA registers per thread of the marker-block kernels (None: the compiler's choice, 96-144 for sm_90). They run
 #: beside the split step's far launch (warpfibre.near), whose resident blocks hold most of each multiprocessor's
 #: register file: a marker block of fewer registers finds room more often, at the price of spilling (a probe knob,
@@ -222,10 +224,8 @@ def stencil_width(kernel: str) -> int:
 
 def stencil_lanes(kernel: str, device) -> int:
     """Threads (one block) per marker of the stencil kernels: one per stencil node, rounded up to a warp, on a
-    GPU (32 for Roma's 27 nodes, 64 for Peskin's); 1 on the CPU, whose blocks have width 1."""
-    if wp.get_device(device).is_cpu:
-        return 1
-    return 32 if kernel == "roma" else 64
+    GPU (32 for Roma's 27 nodes, 64 for Peskin's); 1 on the CPU, whose blocks have width 1 (kernels.blocks)."""
+    return block_lanes(device, 32 if kernel == "roma" else 64)
 
 
 def stencil_launch(kernel: str, markers: int, device) -> dict:
@@ -590,8 +590,9 @@ SUM_LANES = 128
 
 def sums_launch(spheres: int, width: int, markers_per_sphere: int, device) -> dict:
     """wp.launch keywords of sphere_sums: dim (S, blocks, lanes), block_dim = lanes, the blocks of a sphere covering
-    max(width^3 box nodes, its markers); lanes = SUM_LANES on a GPU, 1 on the CPU (blocks of width 1)."""
-    lanes = 1 if wp.get_device(device).is_cpu else SUM_LANES
+    max(width^3 box nodes, its markers); lanes = SUM_LANES on a GPU, 1 on the CPU (blocks of width 1;
+    kernels.blocks)."""
+    lanes = block_lanes(device, SUM_LANES)
     items = max(width ** 3, markers_per_sphere)
     return {"dim": (spheres, -(-items // lanes), lanes), "block_dim": lanes, "device": device}
 

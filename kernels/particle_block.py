@@ -58,14 +58,17 @@ from .rigid import SphereCoupling, skew, sphere_load_and_mass, sphere_velocity_r
 _BARRIER = """
 #if defined(__CUDA_ARCH__)
     __syncthreads();
+#else
+    WP_TILE_SYNC();
 #endif
 """
 
 
 @wp.func_native(_BARRIER)
 def block_sync():
-    """Barrier of the block's threads; their global stores before it are visible to all of them after it. A no-op
-    on the CPU, where a block is one thread."""
+    """Barrier of the block's threads; their global stores before it are visible to all of them after it. On the CPU
+    a no-op where a block is one thread, and with Warp's CPU blocks (kernels.blocks) the fibers' barrier that its
+    tile operations use."""
     ...
 
 

@@ -6,6 +6,7 @@ import pytest
 
 from conftest import ROOT, roundoff
 from warpfibre.batch import harmonise_substeps
+from warpfibre.kernels.blocks import cpu_runs_gpu_blocks
 from warpfibre.kernels.near import BRICK_X, BRICK_Y, BRICK_Z
 from warpfibre.scene import load_scene, scene_from_dict
 from warpfibre.simulation import Simulation
@@ -76,8 +77,10 @@ def test_split_step_equals_the_single_launch(device, case):
             assert np.array_equal(runs[True][key], value), key
         else:
             scale = max(float(np.abs(value).max()), 1e-30)
-            # (on a GPU the forced flow is chaotic: float32 round-off grows over the steps to ~1e-6 of the loads)
-            assert np.abs(runs[True][key] - value).max() <= roundoff(device, 1e-12, 2e-5) * scale, key
+            # (on a GPU the forced flow is chaotic: float32 round-off grows over the steps to ~1e-6 of the loads;
+            # with Warp's CPU blocks the two parts reduce the forcing sums in blocks of other shapes too)
+            cpu = 2e-6 if cpu_runs_gpu_blocks() else 1e-12
+            assert np.abs(runs[True][key] - value).max() <= roundoff(device, cpu, 2e-5) * scale, key
     assert np.abs(runs[True]["position"] - start).max() > 0.02  # the spheres moved (their boxes with them)
 
 

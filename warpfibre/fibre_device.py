@@ -21,6 +21,7 @@ from .fluid import wp
 from .kernels import fibres as kf
 from .kernels import particle_block as kpb
 from .kernels import rigid
+from .kernels.blocks import block_lanes
 
 #: Spheres up to which one thread block runs the whole particle step (kernels.particle_block).
 BLOCK_SPHERES = 2048
@@ -96,10 +97,8 @@ class DeviceFibres:
             joint_fibre[offsets[f] : offsets[f] + max(int(n) - 1, 0)] = f
         t.sphere_fibre, t.joint_fibre = arr(sphere_fibre, wp.int32), arr(joint_fibre, wp.int32)
         t.joints = self.joint_count
-        if wp.get_device(device).is_cpu:
-            self.block_threads = 1  # Warp's CPU blocks are one thread wide
-        else:
-            self.block_threads = int(min(BLOCK_THREADS, 32 * -(-max(sphere_count, 1) // 32)))
+        # (Warp's CPU blocks are one thread wide unless its CPU blocks are on: kernels.blocks)
+        self.block_threads = block_lanes(device, min(BLOCK_THREADS, 32 * -(-max(sphere_count, 1) // 32)))
         # structs (and the schedule) the kernels take but, in the variant launched, never read
         self._unused = (kpb.ContactSet(), rigid.SphereCoupling())
         self._schedule_unused = zeros(1, wp.int32)

@@ -22,6 +22,7 @@ wp = init_warp()
 
 from .kernels import forcing as kf  # noqa: E402
 from .kernels import lbm  # noqa: E402
+from .kernels.blocks import block_lanes  # noqa: E402
 from .kernels.lattice import Q  # noqa: E402
 from .kernels.near import BRICK_NODES, NearSet  # noqa: E402
 
@@ -97,7 +98,7 @@ class Fluid:
                                       if self.linear_forcing and self.update_every > 1 else self._stream_collide)
         self._no_near = NearSet()  # the "all" launches read no near set
         self._split_kernels: dict[bool, tuple] = {}  # the split step's (far, near) kernels by reduce_sums, when used
-        self._lanes = BRICK_NODES if wp.get_device(device).is_cuda else 1  # the near launch's block (CPU: 1 wide)
+        self._lanes = block_lanes(device, BRICK_NODES)  # the near launch's block (CPU: 1 wide, kernels.blocks)
         self._moments = lbm.moments_kernel(self.wall_axis, force_field)
         self._init = lbm.equilibrium_init_kernel(force_field)
         self.launch_dim = (self.batch, nx, ny, nz)
