@@ -65,11 +65,11 @@ def sphere_scene_state(lanes: bool) -> dict:
 
 def test_immersed_boundary_lanes_give_the_one_lane_run(gpu_lanes):
     """Free spheres in fluid, with the marker stencils and the sphere sums in GPU-wide blocks and with one lane: the
-    same run to float32 round-off (the lanes add the interpolation and the sums in another order)."""
+    same run to round-off (the lanes add the float64 sums in another order: 1e-15 of the torque seen)."""
     wide, narrow = sphere_scene_state(True), sphere_scene_state(False)
     for key, value in narrow.items():
         scale = max(float(np.abs(value).max()), 1e-30)
-        assert np.abs(wide[key] - value).max() <= 1e-5 * scale, key
+        assert np.abs(wide[key] - value).max() <= 1e-9 * scale, key
     assert np.abs(narrow["hydro_force"]).max() > 1e-6  # the spheres feel the fluid
 
 
