@@ -17,6 +17,7 @@ import test_contacts
 import test_fibre_device
 import test_fibres_in_fluid
 import test_near_region
+import test_spheres
 
 from warpfibre.fluid import wp
 from warpfibre.kernels import blocks, contact, ibm
@@ -148,3 +149,14 @@ def test_a_block_of_300_spheres_in_gpu_lanes_follows_the_host(gpu_lanes):
     assert np.abs(runs["device"]["position"] - runs["host"]["position"]).max() < 1e-10
     assert np.abs(runs["device"]["velocity"] - runs["host"]["velocity"]).max() < 1e-12
     assert np.abs(runs["device"]["orientation"] - runs["host"]["orientation"]).max() < 1e-12
+
+
+def test_peskin_stencils_in_gpu_lanes_couple(gpu_lanes):
+    """test_spheres' Peskin-kernel check (64 lanes a marker), in GPU lanes."""
+    test_spheres.test_peskin_kernel_couples_too("cpu")
+
+
+@pytest.mark.parametrize("kind", ["fibres", "turbulence"])
+def test_batch_in_gpu_lanes_matches_the_scenes_alone(gpu_lanes, kind):
+    """test_batch's batch-against-solo check (the forcing sums reduce in blocks of a brick), in GPU lanes."""
+    test_batch.test_scene_in_batch_matches_scene_alone("cpu", kind)
