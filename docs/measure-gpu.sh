@@ -7,8 +7,9 @@
 # contacts, turbulence, stability (validate), study (the stiffness study, docs/STUDY.md), sharing (how the far launch
 # and the IB chain divide a multiprocessor, docs/probe_sm_sharing.py), phases (the particle block's cycles per phase,
 # docs/time_particle_phases.py), next (what the sessions without a GPU built and left unmeasured, most decisive
-# first: the priority probe, bench fibres 100 and 1, bench batch 4 with and without the priority switches, bench
-# spheres with them, and the CUDA tests of those changes; about 15 minutes); default: all but next.
+# first: the priority probe, bench fibres 100 and 1, bench batch 4, spheres and fibres 1 with and without the
+# priority switches, and the CUDA tests of those changes; about 17 minutes; the lane and barrier code of these
+# kernels also runs on the CPU, tests/test_gpu_lanes_on_cpu.py); default: all but next.
 # Run it from outside the repository root (the source tree's warpfibre/ has no kernels/ inside: the wheel does),
 # e.g. cd /root && bash $REPO/docs/measure-gpu.sh. The IB tile kernels have a GPU test: carry a pytest wheel and run
 # WARPFIBRE_TEST_DEVICE=cuda:0 python3 -m pytest -q tests/test_ib_reference.py first.
@@ -58,7 +59,9 @@ from warpfibre.cli import main; sys.exit(main(sys.argv[1:]))' "$@"; }
         py bench fibres --sizes 128 --count 1 --radius 6 --out "$out/next-fibres1"
         py bench batch --sizes 128 --count 4 --out "$out/next-batch4"
         prio bench batch --sizes 128 --count 4 --out "$out/next-batch4-priority"
+        py bench spheres --sizes 128 --count 6 --radius 6 --out "$out/next-spheres"
         prio bench spheres --sizes 128 --count 6 --radius 6 --out "$out/next-spheres-priority"
+        prio bench fibres --sizes 128 --count 1 --radius 6 --out "$out/next-fibres1-priority"
         python3 "$here/time_particle_phases.py" block
         WARPFIBRE_TEST_DEVICE=cuda:0 python3 -m pytest -q -p no:cacheprovider "$here/../tests/test_batch.py" \
           "$here/../tests/test_near_region.py" "$here/../tests/test_contacts.py" "$here/../tests/test_fibre_device.py" \
