@@ -5,6 +5,10 @@ particle step). Warp's CPU blocks are one thread wide, so on the CPU the same ke
 lane-striding and reduction code meets only its trivial case. Warp's experimental CPU blocks
 (wp.config.enable_cpu_blocks, Warp >= 1.18) run a block's threads as cooperative fibers; with them on, the CPU takes
 the GPU's widths too, so the tests can check that code on the CPU (tests/test_gpu_lanes_on_cpu.py).
+
+The widths are taken when a simulation's parts are built (the marker and sums launches, the near launch, the
+particle block) and Warp reads the option at every launch: set it before building and leave it until done, since
+a launch of (M, 32) items in blocks of 1 would run every lane's share as a block of its own.
 """
 
 import warp as wp

@@ -225,7 +225,7 @@ CONTACT_LANES = 32
 
 def contact_launch(spheres: int, device) -> dict:
     """wp.launch keywords of the contact launch (contact_forces_kernel): dim (S, lanes), block_dim = lanes; lanes =
-    CONTACT_LANES on a GPU, 1 on the CPU (blocks of width 1; kernels.blocks)."""
+    CONTACT_LANES on a GPU, 1 on the CPU (blocks of width 1, unless its CPU blocks are on: kernels.blocks)."""
     lanes = block_lanes(device, CONTACT_LANES)
     return {"dim": (spheres, lanes), "block_dim": lanes, "device": device}
 

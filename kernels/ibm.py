@@ -213,7 +213,8 @@ def box_origin_of(p: wp.vec3d, half_width: int):
 # one thread walking the stencil serially (one thread per marker is a few warps per GPU: pure memory latency).
 # Interpolation sums are a block tile reduction. The lane stride is wp.block_dim(), so a block always covers the
 # whole stencil: on a GPU lanes = block_dim = 32 (Roma: 27 nodes, one warp) or 64 (Peskin: 64 nodes); Warp's CPU
-# device runs blocks of width 1, where the launch is (M, 1) and the single lane walks the stencil as before.
+# device runs blocks of width 1, where the launch is (M, 1) and the single lane walks the stencil as before (unless
+# its CPU blocks are on, kernels.blocks: then the CPU takes the GPU's widths).
 # Launch: dim=(M, lanes), block_dim=lanes (stencil_launch).
 
 
@@ -224,7 +225,8 @@ def stencil_width(kernel: str) -> int:
 
 def stencil_lanes(kernel: str, device) -> int:
     """Threads (one block) per marker of the stencil kernels: one per stencil node, rounded up to a warp, on a
-    GPU (32 for Roma's 27 nodes, 64 for Peskin's); 1 on the CPU, whose blocks have width 1 (kernels.blocks)."""
+    GPU (32 for Roma's 27 nodes, 64 for Peskin's); 1 on the CPU, whose blocks have width 1 unless its CPU blocks are on
+    (kernels.blocks)."""
     return block_lanes(device, 32 if kernel == "roma" else 64)
 
 
@@ -590,8 +592,8 @@ SUM_LANES = 128
 
 def sums_launch(spheres: int, width: int, markers_per_sphere: int, device) -> dict:
     """wp.launch keywords of sphere_sums: dim (S, blocks, lanes), block_dim = lanes, the blocks of a sphere covering
-    max(width^3 box nodes, its markers); lanes = SUM_LANES on a GPU, 1 on the CPU (blocks of width 1;
-    kernels.blocks)."""
+    max(width^3 box nodes, its markers); lanes = SUM_LANES on a GPU, 1 on the CPU (blocks of width 1, unless its CPU
+    blocks are on: kernels.blocks)."""
     lanes = block_lanes(device, SUM_LANES)
     items = max(width ** 3, markers_per_sphere)
     return {"dim": (spheres, -(-items // lanes), lanes), "block_dim": lanes, "device": device}

@@ -7,7 +7,8 @@ were two launches each (the contact forces need every sphere's sub-step start, t
 force). Here the block's threads share the work of each phase and meet at a barrier (block_sync) between
 phases, so a lattice step is one launch and each phase costs the latency of its longest item:
 
-    first (fluid scenes): the loads and masses from the IB sums (sphere; kernels.rigid.sphere_load_and_mass)
+    first (fluid scenes): the loads and masses from the IB sums (sphere; kernels.rigid.sphere_load_and_mass;
+                   in the held variant the contact launch before the block makes them)
     once:          inverse generalised masses (sphere); joint forces zeroed
     per sub-step:  contacts: repulsion and lubrication-partner count (sphere) | lubrication (sphere)
                    prediction: loads, contact force, bending torques (sphere)
@@ -20,7 +21,8 @@ kernels.fibres. The heavy products of a joint's blocks (three ball_block or weld
 over the joints; only the Schur updates and pivot inversions stay serial per fibre, software-pipelined. A block
 holds at most a few hundred threads; they stride over the items, so any count works, and warpfibre.fibre_device
 falls back to the many-block kernels for large sets, where one block would serialise too much. On the CPU the
-block is one thread that runs every phase over all items in order; the barriers are then no-ops.
+block is one thread that runs every phase over all items in order and the barriers are no-ops, unless Warp's CPU
+blocks are on (kernels.blocks): then its threads are fibers and the barriers theirs.
 
 Global memory written by a block's threads is visible to all of them after __syncthreads, so the phases pass
 their results through the solver scratch (kernels.fibres.JointScratch) and the state arrays. Float64 throughout.
@@ -72,7 +74,7 @@ def block_sync():
     ...
 
 
-#: Bytes of the block's on-chip pool (CUDA shared memory; a static buffer on the CPU, where a launch is one thread):
+#: Bytes of the block's on-chip pool (CUDA shared memory; a static buffer on the CPU, which runs one block at a time):
 #: under the 48 KiB a block may declare statically.
 POOL_BYTES = 45056
 

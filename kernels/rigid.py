@@ -223,15 +223,14 @@ class SphereCoupling:
     kernels.particle_block reads it when the loads and the record run inside its launch).
 
     loads: SphereLoads (its velocity_change / angular_velocity_change hold the old velocities, then new - old).
-    internal_linear_start / internal_angular_start (S,): last step's internal fluid momenta as sphere_sums copied
-    them (read only: coupled_load_and_mass reads any sphere's while sphere_load_and_mass writes its own previous).
+    internal_linear_start (S,): last step's internal fluid momentum as sphere_sums copied it (read only:
+    coupled_load_and_mass reads any sphere's while sphere_load_and_mass writes its own previous).
     Written, per sphere (S,): load_force, load_torque (the loads held over the step), effective_mass,
     effective_inertia, effective_moment (the implicit generalised mass).
     """
 
     loads: SphereLoads
     internal_linear_start: wp.array(dtype=wp.vec3d)
-    internal_angular_start: wp.array(dtype=wp.vec3d)
     load_force: wp.array(dtype=wp.vec3d)
     load_torque: wp.array(dtype=wp.vec3d)
     effective_mass: wp.array(dtype=wp.float64)

@@ -7,7 +7,9 @@ Each test runs a test of another module, whose reference it already compares wit
 the single fluid launch), in this layout; one compares the layout with the one-lane run directly, and one runs the
 particle kernel with more spheres than threads. What they catch that no one-lane test does: a barrier taken out of
 the particle kernel (the 300-sphere test), a lane stride of 1 in the contact launch (the contact tests), the
-particle kernel's barrier compiled as a no-op on the CPU (NaN in the fluid test).
+particle kernel's barrier compiled as a no-op on the CPU (NaN in the fluid test). What they cannot catch: the fibers
+of a block take turns only at barriers and tile operations, in lane order, and the blocks run one after another, so
+a race within a phase (a lane reading what another writes before the next barrier) or between blocks goes unseen.
 """
 
 import numpy as np

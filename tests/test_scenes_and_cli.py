@@ -184,6 +184,30 @@ def test_bench_spheres_and_fibres_write_json(tmp_path, device):
     assert {c["project_after"] for c in fibres["cases"] if c["solver"] == "device"} == {"substep", "step"}
 
 
+@pytest.mark.parametrize("quiet_forces", ["substep", "hold"])
+def test_timing_the_contact_stage_leaves_the_scene_as_it_was(device, quiet_forces):
+    """bench.time_contact_stage runs the coupled particle paths (the block that makes the loads, or the contact
+    launch that makes them) on copies: every sphere array, the recorded hydrodynamic loads and the internal momenta
+    included, is as it was, so the rows after it time the same scene."""
+    from test_fibres_in_fluid import fibre_scene
+
+    from warpfibre.bench import time_contact_stage
+    from warpfibre.simulation import Simulation
+
+    fibres = {"bending_stiffness": 5.0, "count": 2, "positions": [[17.5, 8.5, 11.5], [17.5, 15.0, 11.5]],
+              "directions": [[1.0, 0.0, 0.0]], "kernel": "block"}
+    sim = Simulation(fibre_scene("device", fibres=fibres, contacts={"quiet_forces": quiet_forces}), device)
+    sim.advance(3)
+    sp = sim.spheres
+    names = ("position", "velocity", "angular_velocity", "orientation", "hydro_force", "hydro_torque",
+             "load_force", "effective_mass", "internal_linear_previous", "velocity_change")
+    before = {name: getattr(sp, name).numpy().copy() for name in names}
+    ms, ran = time_contact_stage(sim, device, 0.01)
+    assert ms > 0 and ran >= 1
+    for name in names:
+        assert np.array_equal(getattr(sp, name).numpy(), before[name]), name
+
+
 def test_the_benches_time_the_staged_particle_block_only_where_it_is_not_already_running():
     """bench.stages_on_request: a fibre set run by the global-memory block kernel that would fit the staged
     kernel's pool (the benches then add a staged row); not for a set already staged, nor one run thread per fibre."""

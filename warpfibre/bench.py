@@ -256,9 +256,10 @@ def time_contact_stage(sim, device: str, seconds: float) -> float:
     repulsion + lubrication (captured as a graph on CUDA, eager elsewhere). With the one-block particle kernel
     the contacts run inside it: the stage is then the pair search (divided by the steps between rebuilds) plus
     that kernel with contacts, less the same kernel without them at the sub-step count the step ran (the adaptive
-    sub-steps may run fewer than the most; on copies of the state, so the scene is left as it was), both coupled to
-    the IB sums as the scene's step is (with contacts.quiet_forces = hold the contact launch makes the loads, so
-    the stage counts what that adds to the launch and takes from the block). Returns
+    sub-steps may run fewer than the most), both coupled to the IB sums as the scene's step is (with
+    contacts.quiet_forces = hold the contact launch makes the loads, so the stage counts what that adds to the
+    launch and takes from the block); on copies of the state and of what the coupling writes (coupling_on_copies),
+    so the scene is left as it was. Returns
     (milliseconds, the sub-steps the timed step ran)."""
     spheres = sim.spheres
     particles = spheres.particles
@@ -277,11 +278,12 @@ def time_contact_stage(sim, device: str, seconds: float) -> float:
         return ms, int(contacts.schedule.numpy()[0])
     dev = particles.device_fibres
     state = [wp.clone(a) for a in (spheres.position, spheres.velocity, spheres.angular_velocity, spheres.orientation)]
-    args = (spheres.load_force, spheres.load_torque, spheres.effective_mass, spheres.effective_inertia,
-            spheres.effective_moment, *state)
     # coupled as in the scene's step (SphereSystem._advance_fibres): the loads from the IB sums, made by the block
-    # itself, or, held, by the contact launch before it; both are idempotent on the last step's sums
-    options = dict(dt=1.0, baumgarte=particles.baumgarte, projection=particles.projection, coupling=spheres.coupling)
+    # itself or, held, by the contact launch before it; into copies, so the scene keeps its own
+    coupling = coupling_on_copies(spheres)
+    args = (coupling.load_force, coupling.load_torque, coupling.effective_mass, coupling.effective_inertia,
+            coupling.effective_moment, *state)
+    options = dict(dt=1.0, baumgarte=particles.baumgarte, projection=particles.projection, coupling=coupling)
 
     def with_contacts():
         dev.advance_step(*args, contacts=contacts, substeps=n, quiet_substeps=quiet, hold_quiet=particles.hold_quiet,
@@ -291,6 +293,28 @@ def time_contact_stage(sim, device: str, seconds: float) -> float:
     full = time_stage(with_contacts, device, seconds)
     ran = int(contacts.schedule.numpy()[0])
     return search + full - time_stage(lambda: dev.advance_step(*args, substeps=ran, **options), device, seconds), ran
+
+
+def coupling_on_copies(spheres):
+    """The scene's kernels.rigid.SphereCoupling with everything the coupled particle paths write on copies: the loads,
+    the effective masses, the velocity record, the recorded hydrodynamic loads and the internal momenta's previous
+    ones (these from the last step's start, so the first call loads what the step loaded; later calls see a zero
+    internal-momentum rate, which the timing does not depend on). Reads the same sums and masses."""
+    from .kernels import rigid
+
+    scene_loads, scene = spheres.coupling.loads, spheres.coupling
+    loads = rigid.SphereLoads()
+    for name in ("sums", "use_internal", "dt", "external_force", "translational_mass", "rotational_inertia"):
+        setattr(loads, name, getattr(scene_loads, name))
+    for name in ("velocity_change", "angular_velocity_change", "hydro_force", "hydro_torque"):
+        setattr(loads, name, wp.clone(getattr(scene_loads, name)))
+    loads.internal_linear_previous = wp.clone(spheres.internal_linear_start)
+    loads.internal_angular_previous = wp.clone(spheres.internal_angular_start)
+    coupling = rigid.SphereCoupling()
+    coupling.loads, coupling.internal_linear_start = loads, scene.internal_linear_start
+    for name in ("load_force", "load_torque", "effective_mass", "effective_inertia", "effective_moment"):
+        setattr(coupling, name, wp.clone(getattr(scene, name)))
+    return coupling
 
 
 def time_stage(stage, device: str, seconds: float) -> float:

@@ -242,6 +242,8 @@ class ContactForces:
     def _launch(self, position, velocity, load_force, mass, dt, schedule, sub_index, held_substeps, engage_gap,
                 coupling=None, angular_velocity=None):
         p, lst = self.params, self.pairs
+        if coupling is not None and angular_velocity is None:
+            raise ValueError("the coupled contact launch records the angular velocities: give angular_velocity")
         kernel = kc.contact_forces_kernel(coupling is not None)
         wp.launch(kernel, **kc.contact_launch(lst.count, self.device),
                   inputs=[lst.partner_start, lst.degree, lst.partner, position, lst.radius,

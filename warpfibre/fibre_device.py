@@ -97,7 +97,7 @@ class DeviceFibres:
             joint_fibre[offsets[f] : offsets[f] + max(int(n) - 1, 0)] = f
         t.sphere_fibre, t.joint_fibre = arr(sphere_fibre, wp.int32), arr(joint_fibre, wp.int32)
         t.joints = self.joint_count
-        # (Warp's CPU blocks are one thread wide unless its CPU blocks are on: kernels.blocks)
+        # (one thread on the CPU, unless Warp's experimental CPU blocks are on: kernels.blocks)
         self.block_threads = block_lanes(device, min(BLOCK_THREADS, 32 * -(-max(sphere_count, 1) // 32)))
         # structs (and the schedule) the kernels take but, in the variant launched, never read
         self._unused = (kpb.ContactSet(), rigid.SphereCoupling())

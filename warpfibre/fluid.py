@@ -98,7 +98,7 @@ class Fluid:
                                       if self.linear_forcing and self.update_every > 1 else self._stream_collide)
         self._no_near = NearSet()  # the "all" launches read no near set
         self._split_kernels: dict[bool, tuple] = {}  # the split step's (far, near) kernels by reduce_sums, when used
-        self._lanes = block_lanes(device, BRICK_NODES)  # the near launch's block (CPU: 1 wide, kernels.blocks)
+        self._lanes = block_lanes(device, BRICK_NODES)  # the near launch's block (CPU: 1 wide unless kernels.blocks)
         self._moments = lbm.moments_kernel(self.wall_axis, force_field)
         self._init = lbm.equilibrium_init_kernel(force_field)
         self.launch_dim = (self.batch, nx, ny, nz)

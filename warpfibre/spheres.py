@@ -184,7 +184,7 @@ class SphereSystem:
             self.effective_moment = wp.zeros(s_count, dtype=wp.vec3d, device=device)
             c = self.coupling = rigid.SphereCoupling()
             c.loads = self.loads
-            c.internal_linear_start, c.internal_angular_start = self.internal_linear_start, self.internal_angular_start
+            c.internal_linear_start = self.internal_linear_start
             c.load_force, c.load_torque = self.load_force, self.load_torque
             c.effective_mass, c.effective_inertia = self.effective_mass, self.effective_inertia
             c.effective_moment = self.effective_moment
