@@ -57,6 +57,7 @@ from warpfibre.cli import main; sys.exit(main(sys.argv[1:]))' "$@"; }
       { python3 "$here/probe_sm_sharing.py" priority
         py bench fibres --sizes 128 --count 100 --radius 6 --out "$out/next-fibres100"
         py bench fibres --sizes 128 --count 1 --radius 6 --out "$out/next-fibres1"
+        py bench fibres --sizes 128 --count 1 --radius 6 --bending-stiffness 7.4 --out "$out/next-fibres1-study"
         py bench batch --sizes 128 --count 4 --out "$out/next-batch4"
         prio bench batch --sizes 128 --count 4 --out "$out/next-batch4-priority"
         py bench spheres --sizes 128 --count 6 --radius 6 --out "$out/next-spheres"

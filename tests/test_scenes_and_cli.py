@@ -175,13 +175,19 @@ def test_bench_spheres_and_fibres_write_json(tmp_path, device):
     spheres = json.loads((tmp_path / "bench-spheres.json").read_text())
     assert spheres["markers"] > 0 and spheres["step_ms"] > 0 and "ib_percent_of_lbm" in spheres
     assert main(["bench", "fibres", "--sizes", "48", "--count", "1", "--radius", "3", "--device", device,
-                 "--seconds", "0.05", "--out", str(tmp_path)]) == 0
+                 "--seconds", "0.05", "--bending-stiffness", "60", "--out", str(tmp_path)]) == 0
     fibres = json.loads((tmp_path / "bench-fibres.json").read_text())
+    assert fibres["bending_stiffness"] == 60.0
     assert {c["solver"] for c in fibres["cases"]} == {"device", "host"}
     contact_rows = [c for c in fibres["cases"] if c["contacts"]]
     assert {c["quiet_forces"] for c in contact_rows} == {"substep", "hold"}
     assert all("contact_stage_ms" in c and c["substeps_ran"] >= c["quiet_substeps"] for c in contact_rows)
     assert {c["project_after"] for c in fibres["cases"] if c["solver"] == "device"} == {"substep", "step"}
+
+
+def test_bench_fibres_refuses_a_negative_bending_stiffness(capsys):
+    assert main(["bench", "fibres", "--device", "cpu", "--bending-stiffness", "-1"]) == EXIT_BAD_INPUT
+    assert "--bending-stiffness -1.0 is refused: must be a finite number >= 0" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("quiet_forces", ["substep", "hold"])

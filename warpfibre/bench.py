@@ -340,12 +340,16 @@ def time_stage(stage, device: str, seconds: float) -> float:
 
 
 def bench_fibres(device: str, size: int, counts: list[int], spheres: int = 6, radius: float = 6.0,
-                 seconds: float = 1.0, say=print) -> dict:
+                 seconds: float = 1.0, say=print, bending_stiffness: float = 100.0) -> dict:
     """Whole-step time (IB + joints + fluid) for fibres of `spheres` spheres against the bare LBM step, with the
     joint solve on the device (captured on CUDA) and on the host (NumPy, eager: one copy each way per step),
     and with [contacts] on the device: its whole step, and the contact stage alone (pair search every few steps,
     repulsion + lubrication every sub-step; captured on CUDA) against the bare LBM step (target <= 5 %), also with
-    contacts.quiet_forces = hold (a quiet step's forces in one wide launch before the particle block)."""
+    contacts.quiet_forces = hold (a quiet step's forces in one wide launch before the particle block).
+
+    bending_stiffness: gamma of the fibres' bending joints (lattice units). The default, 100, is what every figure in
+    docs/PERFORMANCE.md ran with: 3 particle sub-steps at a = 6 and tau = 0.52. The study's stiffest bending fibre
+    (gamma* = 56.8 at its viscosity and u_rms) has gamma = 7.4, which takes 1 sub-step."""
     from .near import AUTO_MAX_SHARE
     from .scene import SceneError, scene_from_dict
     from .simulation import Simulation
@@ -354,7 +358,8 @@ def bench_fibres(device: str, size: int, counts: list[int], spheres: int = 6, ra
     bare = Fluid(fluid_parameters("trt", tau=0.52), (size,) * 3, device, force_field=True)
     bare.initialise()
     bare_step, _ = time_fluid_steps(bare, device, seconds, captured=is_cuda)
-    say(f"{size}^3 on {device}: bare LBM step (force field) {bare_step * 1e3:.4f} ms")
+    say(f"{size}^3 on {device}: bare LBM step (force field) {bare_step * 1e3:.4f} ms; fibres of {spheres} spheres, "
+        f"a = {radius:g}, bending stiffness {bending_stiffness:g}")
     rows = []
     for count in counts:
         # the device solve with the automatic choice of split step (warpfibre.near), then on a GPU with the other
@@ -379,7 +384,8 @@ def bench_fibres(device: str, size: int, counts: list[int], spheres: int = 6, ra
                        for j in range(side)][:count]
             data = {"domain": {"shape": [size] * 3}, "fluid": {"tau": 0.52},
                     "spheres": {"radius": radius, "velocity": [0.005, 0.0, 0.0]},
-                    "fibres": {"count": count, "spheres": spheres, "joints": "bending", "bending_stiffness": 100.0,
+                    "fibres": {"count": count, "spheres": spheres, "joints": "bending",
+                               "bending_stiffness": float(bending_stiffness),
                                "positions": centres, "directions": [[1.0, 0.0, 0.0]], "solver": solver,
                                "kernel": kernel, "project_after": project_after}}
             if contacts:
@@ -428,7 +434,7 @@ def bench_fibres(device: str, size: int, counts: list[int], spheres: int = 6, ra
                 say_profile(profile, say)
             del sim
     return {"benchmark": "fibres", "device": device, "device_name": wp.get_device(device).name, "size": size,
-            "bare_lbm_ms": bare_step * 1e3, "cases": rows}
+            "bare_lbm_ms": bare_step * 1e3, "bending_stiffness": float(bending_stiffness), "cases": rows}
 
 
 def bench_turbulence(device: str, size: int, seconds: float = 1.0, every: int = 100, say=print) -> dict:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -91,6 +92,9 @@ def _parser() -> argparse.ArgumentParser:
         help="spheres (bench spheres, default 6) or fibre counts (bench fibres, default 1,10,100)",
     )
     bench.add_argument("--radius", type=float, default=6.0, help="sphere radius (bench spheres)")
+    bench.add_argument("--bending-stiffness", type=float, default=100.0,
+                       help="bending stiffness gamma of the fibres (bench fibres, lattice units; default 100: 3 "
+                            "sub-steps at a = 6; the study's stiffest bending fibre is 7.4: 1 sub-step)")
     bench.add_argument("--out", default="runs/bench", help="folder for the JSON result")
 
     render = sub.add_parser("render", help="pictures of a snapshot or of a run's latest snapshot (PyVista, off-screen)")
@@ -251,7 +255,10 @@ def cmd_bench(args) -> int:
         except SceneError as error:
             return _fail(str(error))
     else:
-        result = bench_fibres(device, sizes[0], counts, radius=args.radius, seconds=args.seconds)
+        if not (args.bending_stiffness >= 0.0 and math.isfinite(args.bending_stiffness)):
+            return _fail(f"--bending-stiffness {args.bending_stiffness!r} is refused: must be a finite number >= 0")
+        result = bench_fibres(device, sizes[0], counts, radius=args.radius, seconds=args.seconds,
+                              bending_stiffness=args.bending_stiffness)
     result["date"] = time.strftime("%Y-%m-%d %H:%M:%S")
     from .runtime import versions
 
