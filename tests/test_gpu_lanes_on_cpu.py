@@ -50,7 +50,7 @@ def test_the_launches_take_their_gpu_widths(gpu_lanes):
 
 
 def sphere_scene_state(lanes: bool) -> dict:
-    """Six free spheres (a = 3, random, seeded) and a bent fibre's worth of IB work in 32^3, 12 steps."""
+    """Six free spheres (a = 3, random, seeded), moving and spinning in 32^3, after 12 steps: their state."""
     from warpfibre.scene import scene_from_dict
 
     wp.config.enable_cpu_blocks = lanes
