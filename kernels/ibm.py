@@ -648,7 +648,7 @@ def sphere_sums_kernel(wall_axis: int = -1):
     nx, ny, nz; use_internal; marker_position (M,) vec3, marker_force (M,) vec3, marker_volume, marker_density (M,)
     float32, marker_offset (S + 1,) int32; sums (S * SPHERE_SUMS,) float64; internal_linear_previous,
     internal_angular_previous (S,) vec3d, copied into internal_linear_start, internal_angular_start (S,) vec3d (the
-    update of free spheres reads the copies, kernels.rigid.update_and_correct_kernel).
+    loads of the step read the copies, kernels.rigid.step_loads, while each sphere's update writes its previous).
     Launch: sums_launch(S, width, markers per sphere, device).
     """
     from .lattice import node_moments

@@ -58,24 +58,26 @@ def skew(v: wp.vec3d):
 def step_loads(
     s: int,
     sums: wp.array(dtype=wp.float64),
-    internal_linear_previous: wp.array(dtype=wp.vec3d),
-    internal_angular_previous: wp.array(dtype=wp.vec3d),
+    internal_linear_start: wp.array(dtype=wp.vec3d),
+    internal_angular_start: wp.array(dtype=wp.vec3d),
     use_internal: int,
     dt: wp.float64,
 ):
-    """Hydrodynamic load of sphere s this step and its marker coupling moments (m_c, s_c, J_c).
+    """Hydrodynamic load of sphere s this step, its marker coupling moments (m_c, s_c, J_c) and this step's internal
+    fluid momenta (linear, angular; zero without use_internal): (F, T, m_c, s_c, J_c, linear, angular).
 
-    The IB reaction plus, with use_internal = 1, the rate of change of the fluid momentum inside the sphere; this
-    step's internal momenta then become the previous ones (the caller's thread is the only one that reads them).
+    The IB reaction plus, with use_internal = 1, the rate of change of the fluid momentum inside the sphere against
+    last step's, read from the copies sphere_sums makes at the step's start (internal_*_start). Writes nothing, so
+    any thread may take any sphere's loads while each sphere's own thread keeps its momenta as the previous ones.
     """
     force, torque, coupling_mass, coupling_moment, coupling_inertia = sphere_loads(s, sums)
+    linear = wp.vec3d()
+    angular = wp.vec3d()
     if use_internal == 1:
         linear, angular = internal_momentum(s, sums)
-        force += (linear - internal_linear_previous[s]) / dt
-        torque += (angular - internal_angular_previous[s]) / dt
-        internal_linear_previous[s] = linear
-        internal_angular_previous[s] = angular
-    return force, torque, coupling_mass, coupling_moment, coupling_inertia
+        force += (linear - internal_linear_start[s]) / dt
+        torque += (angular - internal_angular_start[s]) / dt
+    return force, torque, coupling_mass, coupling_moment, coupling_inertia, linear, angular
 
 
 @wp.struct
@@ -136,14 +138,11 @@ def free_sphere_update(s: int, u: FreeSpheres, write: bool):
     while one writes."""
     ld = u.loads
     dt = ld.dt
-    force, torque, coupling_mass, coupling_moment, coupling_inertia = sphere_loads(s, ld.sums)
-    if ld.use_internal == 1:
-        linear, angular = internal_momentum(s, ld.sums)
-        force += (linear - u.internal_linear_start[s]) / dt
-        torque += (angular - u.internal_angular_start[s]) / dt
-        if write:
-            ld.internal_linear_previous[s] = linear
-            ld.internal_angular_previous[s] = angular
+    force, torque, coupling_mass, coupling_moment, coupling_inertia, linear, angular = step_loads(
+        s, ld.sums, u.internal_linear_start, u.internal_angular_start, ld.use_internal, dt)
+    if ld.use_internal == 1 and write:
+        ld.internal_linear_previous[s] = linear
+        ld.internal_angular_previous[s] = angular
     zero = wp.vec3d(wp.float64(0.0))
     du = zero
     dw = zero
@@ -223,14 +222,15 @@ class SphereCoupling:
     kernels.particle_block reads it when the loads and the record run inside its launch).
 
     loads: SphereLoads (its velocity_change / angular_velocity_change hold the old velocities, then new - old).
-    internal_linear_start (S,): last step's internal fluid momentum as sphere_sums copied it (read only:
-    coupled_load_and_mass reads any sphere's while sphere_load_and_mass writes its own previous).
+    internal_linear_start / internal_angular_start (S,): last step's internal fluid momenta as sphere_sums copied
+    them (read only: step_loads reads any sphere's while sphere_load_and_mass writes its own previous).
     Written, per sphere (S,): load_force, load_torque (the loads held over the step), effective_mass,
     effective_inertia, effective_moment (the implicit generalised mass).
     """
 
     loads: SphereLoads
     internal_linear_start: wp.array(dtype=wp.vec3d)
+    internal_angular_start: wp.array(dtype=wp.vec3d)
     load_force: wp.array(dtype=wp.vec3d)
     load_torque: wp.array(dtype=wp.vec3d)
     effective_mass: wp.array(dtype=wp.float64)
@@ -246,8 +246,11 @@ def sphere_load_and_mass(s: int, c: SphereCoupling, velocity: wp.array(dtype=wp.
     internal momenta as the previous ones and the velocities the particle sub-steps start from (in
     velocity_change, angular_velocity_change: sphere_velocity_record takes the difference)."""
     ld = c.loads
-    force, torque, coupling_mass, coupling_moment, coupling_inertia = step_loads(
-        s, ld.sums, ld.internal_linear_previous, ld.internal_angular_previous, ld.use_internal, ld.dt)
+    force, torque, coupling_mass, coupling_moment, coupling_inertia, linear, angular = step_loads(
+        s, ld.sums, c.internal_linear_start, c.internal_angular_start, ld.use_internal, ld.dt)
+    if ld.use_internal == 1:
+        ld.internal_linear_previous[s] = linear
+        ld.internal_angular_previous[s] = angular
     c.load_force[s] = force + ld.external_force[s]
     c.load_torque[s] = torque
     c.effective_mass[s] = ld.translational_mass[s] + coupling_mass
@@ -260,15 +263,13 @@ def sphere_load_and_mass(s: int, c: SphereCoupling, velocity: wp.array(dtype=wp.
 @wp.func
 def coupled_load_and_mass(s: int, c: SphereCoupling):
     """Sphere s's total load force (hydrodynamic + external) and effective translational mass M + m_c, the values
-    sphere_load_and_mass writes into c.load_force[s] and c.effective_mass[s], computed without writing anything: the
-    internal momentum's rate reads the step's start copies, which no thread of the step writes. So a launch in which
-    each sphere's thread writes its own loads (sphere_load_and_mass) can also take any other sphere's (the contact
-    launch, kernels.contact.contact_forces_kernel, needs its partners')."""
+    sphere_load_and_mass writes into c.load_force[s] and c.effective_mass[s], computed without writing anything
+    (step_loads reads the step's start copies, which no thread of the step writes). So a launch in which each
+    sphere's thread writes its own loads (sphere_load_and_mass) can also take any other sphere's (the contact launch,
+    kernels.contact.contact_forces_kernel, needs its partners')."""
     ld = c.loads
-    force, torque, coupling_mass, coupling_moment, coupling_inertia = sphere_loads(s, ld.sums)
-    if ld.use_internal == 1:
-        linear, angular = internal_momentum(s, ld.sums)
-        force += (linear - c.internal_linear_start[s]) / ld.dt
+    force, torque, coupling_mass, coupling_moment, coupling_inertia, linear, angular = step_loads(
+        s, ld.sums, c.internal_linear_start, c.internal_angular_start, ld.use_internal, ld.dt)
     return force + ld.external_force[s], ld.translational_mass[s] + coupling_mass
 
 

@@ -298,20 +298,20 @@ def time_contact_stage(sim, device: str, seconds: float) -> float:
 def coupling_on_copies(spheres):
     """The scene's kernels.rigid.SphereCoupling with everything the coupled particle paths write on copies: the loads,
     the effective masses, the velocity record, the recorded hydrodynamic loads and the internal momenta's previous
-    ones (these from the last step's start, so the first call loads what the step loaded; later calls see a zero
-    internal-momentum rate, which the timing does not depend on). Reads the same sums and masses."""
+    ones. Reads the same sums, start copies and masses, so every call loads what the scene's step loaded."""
     from .kernels import rigid
 
     scene_loads, scene = spheres.coupling.loads, spheres.coupling
     loads = rigid.SphereLoads()
     for name in ("sums", "use_internal", "dt", "external_force", "translational_mass", "rotational_inertia"):
         setattr(loads, name, getattr(scene_loads, name))
-    for name in ("velocity_change", "angular_velocity_change", "hydro_force", "hydro_torque"):
+    for name in ("velocity_change", "angular_velocity_change", "hydro_force", "hydro_torque",
+                 "internal_linear_previous", "internal_angular_previous"):
         setattr(loads, name, wp.clone(getattr(scene_loads, name)))
-    loads.internal_linear_previous = wp.clone(spheres.internal_linear_start)
-    loads.internal_angular_previous = wp.clone(spheres.internal_angular_start)
     coupling = rigid.SphereCoupling()
-    coupling.loads, coupling.internal_linear_start = loads, scene.internal_linear_start
+    coupling.loads = loads
+    coupling.internal_linear_start, coupling.internal_angular_start = (scene.internal_linear_start,
+                                                                       scene.internal_angular_start)
     for name in ("load_force", "load_torque", "effective_mass", "effective_inertia", "effective_moment"):
         setattr(coupling, name, wp.clone(getattr(scene, name)))
     return coupling

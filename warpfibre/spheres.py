@@ -127,7 +127,7 @@ class SphereSystem:
         self.angular_velocity_change = wp.zeros(s_count, dtype=wp.vec3d, device=device)
         self.internal_linear_previous = wp.zeros(s_count, dtype=wp.vec3d, device=device)
         self.internal_angular_previous = wp.zeros(s_count, dtype=wp.vec3d, device=device)
-        # last step's, copied by sphere_sums for the fused update of free spheres (kernels.rigid.FreeSpheres)
+        # last step's, copied by sphere_sums for the loads of the step (kernels.rigid.step_loads reads them)
         self.internal_linear_start = wp.zeros(s_count, dtype=wp.vec3d, device=device)
         self.internal_angular_start = wp.zeros(s_count, dtype=wp.vec3d, device=device)
         self.use_internal = 1 if spec.internal_fluid == "integrate" else 0
@@ -184,7 +184,7 @@ class SphereSystem:
             self.effective_moment = wp.zeros(s_count, dtype=wp.vec3d, device=device)
             c = self.coupling = rigid.SphereCoupling()
             c.loads = self.loads
-            c.internal_linear_start = self.internal_linear_start
+            c.internal_linear_start, c.internal_angular_start = self.internal_linear_start, self.internal_angular_start
             c.load_force, c.load_torque = self.load_force, self.load_torque
             c.effective_mass, c.effective_inertia = self.effective_mass, self.effective_inertia
             c.effective_moment = self.effective_moment
