@@ -93,7 +93,7 @@ def kernel_variant(kernel) -> dict:
         free = inspect.getclosurevars(kernel.func).nonlocals
     except (TypeError, ValueError):
         return {}
-    keys = ("region", "linear_forcing", "reduce_sums", "first_iteration", "staged", "contacts", "coupled")
+    keys = ("region", "linear_forcing", "reduce_sums", "first_iteration", "fused_sums", "staged", "contacts", "coupled")
     return {k: free[k] for k in keys if k in free}
 
 

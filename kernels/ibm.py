@@ -8,10 +8,11 @@ check against NumPy, while a step uses the marker-block kernels below.
 
 One step's IB launches (SphereSystem.couple): one marker_iteration per multi-direct iteration (interpolation,
 forcing and spreading fused; the first also gathers the markers' stencil moments and clears the last step's
-force), sphere_sums (loads, coupling moments, internal momentum), then the per-sphere update with its implicit
-marker correction in one launch (kernels.rigid.update_and_correct_kernel; in fibre scenes the particle step, then
-marker_correction_kernel): 2 + iterations launches for free spheres and an even number of iterations, all
-capturable.
+force), then the per-sphere update with its implicit marker correction in one launch
+(kernels.rigid.update_and_correct_kernel; in fibre scenes the particle step, then marker_correction_kernel). With
+two or more iterations the iterations also make the per-sphere sums (loads, coupling moments, internal momentum;
+fused_sums below): `iterations + 1` launches for free spheres, all capturable. A single iteration leaves them to
+their own launch, sphere_sums, which is also the reference the fused sums are tested against.
 """
 
 import functools
@@ -26,6 +27,10 @@ from .blocks import block_lanes
 #: register file: a marker block of fewer registers finds room more often, at the price of spilling (a probe knob,
 #: docs/probe_sm_sharing.py).
 IB_MAX_REGISTERS: int | None = None
+#: With two or more multi-direct iterations the iterations make the per-sphere sums themselves (StepSums), so that no
+#: launch of its own (sphere_sums) waits for the last one; False keeps that launch (to time one against the other on a
+#: GPU). Read when a SphereSystem is built.
+FUSED_SUMS = True
 
 
 def register_cap() -> dict:
@@ -340,7 +345,8 @@ def make_stencil_clear(kernel: str):
 
 
 @functools.cache
-def marker_iteration_kernel(kernel: str = "roma", wall_axis: int = -1, first_iteration: bool = True):
+def marker_iteration_kernel(kernel: str = "roma", wall_axis: int = -1, first_iteration: bool = True,
+                            fused_sums: bool = False):
     """One multi-direct iteration at the markers, interpolation, forcing and spreading in one launch:
     u = u0 + f_IB/(2 rho) at X_l, dF_l = 2 rho_l (U_d - U_l), F_l += dF_l, and dF_l spread.
 
@@ -357,11 +363,15 @@ def marker_iteration_kernel(kernel: str = "roma", wall_axis: int = -1, first_ite
     - with clear_old = 1 it zeroes clear_field over the marker's stencil of the last step, where the last step's
       IB force lies (the fluid step has spent it; the first iteration of an even K writes the auxiliary field,
       so nothing else touches the force field in this launch);
-    - the block of each sphere's first marker zeroes that sphere's sums (kernels.ibm.sphere_sums adds into them).
+    - the block of each sphere's first marker zeroes that sphere's sums (kernels.ibm.sphere_sums or the last
+      iteration add into them) and copies its last internal momenta into the start copies (StepSums).
 
     first_iteration compiles the variant of the first iteration (the gather, the placing, the clearing, the sums'
     zeroing) or of the later ones (moments from stencil_moments, the force so far from read_field): two kernels, so
     neither carries the other's registers and branches.
+
+    fused_sums (K >= 2: the first and the last iteration) makes the per-sphere sums of sphere_sums inside the
+    iterations, so that no launch of its own waits for the last one (StepSums says how, and where the result lies).
 
     Kernel arguments:
         place: first iteration only, place the markers, X_l = x_p + R_L n_l (0: keep the given ones, for tests).
@@ -376,14 +386,15 @@ def marker_iteration_kernel(kernel: str = "roma", wall_axis: int = -1, first_ite
         read_field: (B*nx, ny, nz) vec3, the IB force of all iterations before this one (unused when first).
         write_field: (B*nx, ny, nz) vec3, receives dF_l of the last iteration and of this one, times dV_l.
         clear_field: the force field (zeroed over the old stencils when clear_old).
-        sums: (S * SPHERE_SUMS,) float64, zeroed when first.
+        step: StepSums (its sums zeroed when first; made when fused_sums).
         sphere_scene: (S,) int32; nx, ny, nz: nodes of one scene.
         marker_force: (M,) vec3 accumulated marker force density F_l.
         marker_increment: (M,) vec3 this iteration's dF_l (the next iteration spreads it again).
         marker_density: (M,) float32 interpolated density rho_l (for the implicit particle update).
     Launch: stencil_launch(kernel, M, device), dim (M, lanes) with block_dim = lanes: the lanes of marker m's block
     each take stencil nodes, a tile reduction adds (rho u, rho) over the block (every lane holds the sum, on the
-    CPU's width-1 blocks too), every lane spreads its nodes and lane 0 writes the marker's outputs.
+    CPU's width-1 blocks too), every lane spreads its nodes and lane 0 writes the marker's outputs. The first
+    iteration with fused_sums launches step.box_blocks blocks per sphere more (sums_stencil_launch).
     """
     from .lattice import node_moments
     from .lbm import make_gather
@@ -392,6 +403,10 @@ def marker_iteration_kernel(kernel: str = "roma", wall_axis: int = -1, first_ite
     stencil_start, stencil_node = _make_stencil(kernel)
     clear_stencil = make_stencil_clear(kernel)
     points = stencil_width(kernel) ** 3
+    box_momentum = make_box_momentum(wall_axis)
+    # the first iteration of fused sums weighs each stencil node by the sphere's solid fraction there (a_l, b_l)
+    weigh_inside = first_iteration and fused_sums
+    partial_type = wp.types.vector(length=8 if weigh_inside else 4, dtype=wp.float32)
 
     @wp.kernel(enable_backward=False, module="unique", **register_cap())
     def marker_iteration(
@@ -414,7 +429,7 @@ def marker_iteration_kernel(kernel: str = "roma", wall_axis: int = -1, first_ite
         read_field: wp.array3d(dtype=wp.vec3),
         write_field: wp.array3d(dtype=wp.vec3),
         clear_field: wp.array3d(dtype=wp.vec3),
-        sums: wp.array(dtype=wp.float64),
+        step: StepSums,
         sphere_scene: wp.array(dtype=wp.int32),
         nx: int,
         ny: int,
@@ -424,23 +439,28 @@ def marker_iteration_kernel(kernel: str = "roma", wall_axis: int = -1, first_ite
         marker_density: wp.array(dtype=wp.float32),
     ):
         m, lane = wp.tid()
+        if wp.static(weigh_inside):
+            if m >= step.markers:  # a block of a sphere box (uniform over the block: the whole block leaves)
+                box_momentum(m - step.markers, lane, populations, body_force, wall_lower, wall_upper,
+                             sphere_position, sphere_scene, nx, ny, nz, step)
+                return
         s = marker_sphere[m]
         c = sphere_position[s]
         b = sphere_scene[s]
         base = b * nx
         p = marker_position[m]  # the last step's (or, with place = 0, the given) position
+        weigh = False
         if wp.static(first_iteration):
             if clear_old == 1:
                 clear_stencil(p, lane, wp.block_dim(), base, nx, ny, nz, clear_field)
             if place == 1:
                 p = wp.vec3(float(c[0]), float(c[1]), float(c[2])) + marker_radius[s] * marker_direction[m]
             if m == marker_offset[s]:
-                n = lane
-                while n < SPHERE_SUMS:
-                    sums[s * SPHERE_SUMS + n] = wp.float64(0.0)
-                    n += wp.block_dim()
+                begin_sphere_sums(s, lane, step)
+            if wp.static(weigh_inside):
+                weigh = step.use_internal == 1
         start, wrapped, wx, wy, wz = stencil_start(p, nx, ny, nz)
-        partial = wp.vec4(0.0)  # (sum w u, sum w rho) of this lane's nodes
+        partial = partial_type()  # (sum w u, sum w rho[, sum w alpha, sum w alpha (x - c)]) of this lane's nodes
         n = lane
         while n < wp.static(points):
             node, x, w = stencil_node(start, wrapped, wx, wy, wz, n, nx, ny, nz)
@@ -458,7 +478,20 @@ def marker_iteration_kernel(kernel: str = "roma", wall_axis: int = -1, first_ite
                 if wp.static(not first_iteration):
                     v = v + read_field[base + x[0], x[1], x[2]] / (2.0 * r)
                 v = w * v
-                partial += wp.vec4(v[0], v[1], v[2], w * r)
+                partial[0] += v[0]
+                partial[1] += v[1]
+                partial[2] += v[2]
+                partial[3] += w * r
+                if wp.static(weigh_inside):
+                    if weigh:
+                        cell = wp.vec3d(wp.float64(node[0]), wp.float64(node[1]), wp.float64(node[2]))
+                        alpha = float(solid_fraction(cell, c, step.sphere_radius[s]))
+                        if alpha > 0.0:
+                            arm_node = cell - c
+                            partial[4] += w * alpha
+                            partial[5] += w * alpha * float(arm_node[0])
+                            partial[6] += w * alpha * float(arm_node[1])
+                            partial[7] += w * alpha * float(arm_node[2])
             n += wp.block_dim()
         # the rigid-body velocity at the marker, F_l and dF_l so far are loaded before the reduction (off its
         # critical path; lane 0 overwrites them after it)
@@ -475,12 +508,15 @@ def marker_iteration_kernel(kernel: str = "roma", wall_axis: int = -1, first_ite
         u = wp.vec3(total[0], total[1], total[2])
         rho = total[3]
         increment = 2.0 * rho * (ud - u)
+        force = accumulated + increment
         if lane == 0:
             if place == 1:
                 marker_position[m] = p
-            marker_force[m] = accumulated + increment
+            marker_force[m] = force
             marker_increment[m] = increment
             marker_density[m] = rho
+            if weigh:
+                step.marker_inside[m] = wp.vec4(total[4], total[5], total[6], total[7])
         f = (previous + increment) * volume
         n = lane
         while n < wp.static(points):
@@ -488,6 +524,8 @@ def marker_iteration_kernel(kernel: str = "roma", wall_axis: int = -1, first_ite
             if w > 0.0:
                 wp.atomic_add(write_field, base + x[0], x[1], x[2], w * f)
             n += wp.block_dim()
+        if wp.static(fused_sums and not first_iteration):  # the last iteration: F_l is final
+            add_marker_sums(m, lane, s, m == marker_offset[s], force * volume, arm, rho, volume, step)
 
     return marker_iteration
 
@@ -497,7 +535,9 @@ class MarkerSet:
     """The markers as the correction launches read them (warpfibre.spheres builds it): per marker (M,) position
     vec3 (where it was placed this step), sphere int32, direction n_l vec3, density rho_l and volume dV_l float32,
     force F_l vec3 (the correction is added); per sphere (S,) radius R_L float32, scene int32, offset (S + 1,)
-    int32 (the markers of sphere s are offset[s] .. offset[s + 1] - 1); nx, ny, nz: the nodes of one scene."""
+    int32 (the markers of sphere s are offset[s] .. offset[s + 1] - 1); nx, ny, nz: the nodes of one scene; aux
+    (B*nx, ny, nz) vec3, the iterations' auxiliary field (empty with one iteration), which the correction zeroes
+    over the markers' stencils (the iterations are done with it, and the next step's first one adds into it)."""
 
     position: wp.array(dtype=wp.vec3)
     sphere: wp.array(dtype=wp.int32)
@@ -511,6 +551,7 @@ class MarkerSet:
     nx: int
     ny: int
     nz: int
+    aux: wp.array3d(dtype=wp.vec3)
 
 
 @functools.cache
@@ -539,8 +580,10 @@ def marker_correction_kernel(kernel: str = "roma"):
 @functools.cache
 def make_marker_correction(kernel: str = "roma"):
     """correct(m, lane, s, dU, dOmega, markers, force_field): marker m's correction dF_l = 2 rho_l (dU + dOmega x
-    r_l), r_l = R_L n_l, added to F_l by lane 0 and spread over the lane's stencil nodes (marker_correction_kernel)."""
+    r_l), r_l = R_L n_l, added to F_l by lane 0 and spread over the lane's stencil nodes (marker_correction_kernel);
+    the lane's nodes of markers.aux are zeroed."""
     spread = make_stencil_spread(kernel)
+    clear_stencil = make_stencil_clear(kernel)
 
     @wp.func
     def correct(m: int, lane: int, s: int, velocity_change: wp.vec3d, angular_velocity_change: wp.vec3d,
@@ -551,8 +594,12 @@ def make_marker_correction(kernel: str = "roma"):
         increment = 2.0 * markers.density[m] * wp.vec3(float(d[0]), float(d[1]), float(d[2]))
         if lane == 0:
             markers.force[m] = markers.force[m] + increment
-        spread(markers.position[m], increment * markers.volume[m], lane, wp.block_dim(),
-               markers.scene[s] * markers.nx, markers.nx, markers.ny, markers.nz, force_field)
+        base = markers.scene[s] * markers.nx
+        spread(markers.position[m], increment * markers.volume[m], lane, wp.block_dim(), base, markers.nx,
+               markers.ny, markers.nz, force_field)
+        if markers.aux.shape[0] > 0:
+            clear_stencil(markers.position[m], lane, wp.block_dim(), base, markers.nx, markers.ny, markers.nz,
+                          markers.aux)
 
     return correct
 
@@ -576,8 +623,9 @@ def clear_stencils_kernel(kernel: str = "roma"):
 
 
 # ---------------------------------------------------------------------------------------------------------------
-# Per-sphere sums: the IB reaction, the marker coupling moments and the fluid momentum inside each sphere, in one
-# launch after the last forcing iteration. SPHERE_SUMS float64 values per sphere:
+# Per-sphere sums: the IB reaction, the marker coupling moments and the fluid momentum inside each sphere, made by
+# the last forcing iteration (with two or more, StepSums) or by a launch of their own after it (sphere_sums).
+# SPHERE_SUMS float64 values per sphere:
 #   0-2 F = -sum F_l dV_l, 3-5 T = -sum r_l x F_l dV_l, 6 m_c, 7-9 s_c, 10-18 J_c (row-major),
 #   19-21 internal linear momentum sum alpha rho u, 22-24 internal angular momentum sum alpha r x rho u.
 
@@ -630,25 +678,203 @@ def solid_fraction(cell: wp.vec3d, centre: wp.vec3d, radius: wp.float64):
     return fraction
 
 
+#: Values of a sphere box's fluid momentum (linear, angular) that the first iteration of fused sums adds up.
+BOX_MOMENTUM = 6
+vec6d = wp.types.vector(length=BOX_MOMENTUM, dtype=wp.float64)
+
+
+@wp.struct
+class StepSums:
+    """A step's per-sphere sums and what the marker iterations need to make them (warpfibre.spheres builds it).
+
+    sums: (S * SPHERE_SUMS,) float64, zeroed by the first iteration (the block of each sphere's first marker), which
+    also copies internal_linear_previous / internal_angular_previous (S,) vec3d, last step's internal momenta, into
+    internal_linear_start / internal_angular_start: the loads of the step read the copies (kernels.rigid.step_loads)
+    while each sphere's update writes its previous.
+
+    With fused_sums (two or more iterations; no launch of its own waits for the last iteration):
+    - the first iteration sums each sphere's box from the streamed populations, alpha rho u0 and alpha r x rho u0
+      (box_blocks blocks of box_chunk nodes per sphere after the `markers` marker blocks), into box_momentum
+      (S * BOX_MOMENTUM,) float64; and weighs each marker's stencil by the sphere's solid fraction alpha at its
+      nodes, a_l = sum_x alpha delta and b_l = sum_x alpha delta (x - x_p), into marker_inside (M,) vec4 (a_l, b_l);
+    - the last iteration, where F_l is final, adds each marker's share (its reaction, torque and coupling moments,
+      and the IB part of the internal momentum, (1/2) F_l dV_l a_l and (1/2) b_l x F_l dV_l); the block of each
+      sphere's first marker adds box_momentum and zeroes it for the next step.
+    The internal momentum is then sum_x alpha rho u0 + (1/2) sum_l F_l dV_l a_l. That is sphere_sums' sum_x alpha
+    (rho u0 + f_IB / 2) wherever the IB force in a sphere's cells is its own markers' (no other sphere's stencils
+    reach them: surfaces more than about two spacings apart); nearer, it leaves out the other sphere's force. The
+    momentum bookkeeping holds either way (the particle update takes the change of what the sums count).
+
+    sphere_radius (S,) float64, the geometric radius alpha uses; use_internal 0/1 (0: no internal momentum, no
+    box blocks); half_width, width: the sphere box (box_half_width, box_width).
+    """
+
+    sums: wp.array(dtype=wp.float64)
+    internal_linear_previous: wp.array(dtype=wp.vec3d)
+    internal_angular_previous: wp.array(dtype=wp.vec3d)
+    internal_linear_start: wp.array(dtype=wp.vec3d)
+    internal_angular_start: wp.array(dtype=wp.vec3d)
+    box_momentum: wp.array(dtype=wp.float64)
+    marker_inside: wp.array(dtype=wp.vec4)
+    sphere_radius: wp.array(dtype=wp.float64)
+    use_internal: int
+    markers: int
+    box_blocks: int
+    box_chunk: int
+    half_width: int
+    width: int
+
+
+def box_layout(width: int, lanes: int) -> tuple[int, int]:
+    """(box_chunk, box_blocks) of the first fused iteration's box blocks: blocks of max(lanes, 32) nodes (a node per
+    lane on a GPU; the CPU's single lane walks 32), enough of them per sphere to cover its width^3 box."""
+    chunk = max(lanes, 32)
+    return chunk, -(-width ** 3 // chunk)
+
+
+def iteration_launch(kernel: str, markers: int, extra_blocks: int, device) -> dict:
+    """wp.launch keywords of a marker iteration with extra_blocks blocks after the M marker blocks (the first fused
+    iteration's box blocks: S * box_blocks; else 0)."""
+    launch = stencil_launch(kernel, markers, device)
+    launch["dim"] = (markers + extra_blocks, launch["block_dim"])
+    return launch
+
+
+@wp.func
+def begin_sphere_sums(s: int, lane: int, step: StepSums):
+    """Zero sphere s's sums and copy its last internal momenta into the start copies (its first marker's block)."""
+    n = lane
+    while n < SPHERE_SUMS:
+        step.sums[s * SPHERE_SUMS + n] = wp.float64(0.0)
+        n += wp.block_dim()
+    if lane == 0:
+        step.internal_linear_start[s] = step.internal_linear_previous[s]
+        step.internal_angular_start[s] = step.internal_angular_previous[s]
+
+
+def make_box_momentum(wall_axis: int):
+    """box_momentum(q, lane, ...): box block q (sphere q / box_blocks) of the first fused iteration adds alpha rho u0
+    and alpha (x - x_p) x rho u0 over its nodes into step.box_momentum (a tile reduction, then a value per lane)."""
+    from .lattice import node_moments
+    from .lbm import make_gather
+
+    gather = make_gather(wall_axis)
+
+    @wp.func
+    def box_momentum(q: int, lane: int, populations: wp.array4d(dtype=wp.float32), body_force: wp.array(dtype=wp.vec3),
+                     wall_lower: wp.array(dtype=wp.vec3), wall_upper: wp.array(dtype=wp.vec3),
+                     sphere_position: wp.array(dtype=wp.vec3d), sphere_scene: wp.array(dtype=wp.int32), nx: int,
+                     ny: int, nz: int, step: StepSums):
+        s = q / step.box_blocks
+        first = (q % step.box_blocks) * step.box_chunk
+        centre = sphere_position[s]
+        b = sphere_scene[s]
+        o = box_origin_of(centre, step.half_width)
+        width = step.width
+        acc = vec6d()
+        n = lane
+        while n < step.box_chunk:
+            item = first + n
+            if item < width * width * width:
+                i = item / (width * width)
+                j = (item / width) % width
+                k = item % width
+                cell = wp.vec3d(wp.float64(o[0] + i), wp.float64(o[1] + j), wp.float64(o[2] + k))
+                alpha = solid_fraction(cell, centre, step.sphere_radius[s])
+                if alpha > wp.float64(0.0):
+                    x = wrap_index(o[0] + i, nx)
+                    y = wrap_index(o[1] + j, ny)
+                    z = wrap_index(o[2] + k, nz)
+                    g = gather(populations, b, x, y, z, nx, ny, nz, wall_lower[b], wall_upper[b])
+                    drho, u0 = node_moments(g, body_force[b])
+                    mom = (1.0 + drho) * u0
+                    linear = alpha * wp.vec3d(wp.float64(mom[0]), wp.float64(mom[1]), wp.float64(mom[2]))
+                    angular = wp.cross(cell - centre, linear)
+                    acc += vec6d(linear[0], linear[1], linear[2], angular[0], angular[1], angular[2])
+            n += wp.block_dim()
+        total = wp.tile_sum(wp.tile(acc, preserve_type=True))[0]
+        n = lane
+        while n < BOX_MOMENTUM:
+            wp.atomic_add(step.box_momentum, s * BOX_MOMENTUM + n, total[n])
+            n += wp.block_dim()
+
+    return box_momentum
+
+
+@wp.func
+def component(v: wp.vec3d, i: int):
+    """v[i] for a run-time i, by selects."""
+    return wp.where(i == 0, v[0], wp.where(i == 1, v[1], v[2]))
+
+
+@wp.func
+def marker_sum(n: int, f: wp.vec3d, arm: wp.vec3d, weight: wp.float64, inside: wp.vec4):
+    """Value n (0 .. SPHERE_SUMS - 1) of a marker's share of its sphere's sums: the reaction -F_l dV_l (f = F_l dV_l),
+    its torque, the coupling moments weight, weight r_l and weight (|r_l|^2 1 - r_l r_l^T) (weight = 2 rho_l dV_l,
+    arm = r_l), and (1/2) a_l f, (1/2) b_l x f (inside = (a_l, b_l): StepSums)."""
+    value = wp.float64(0.0)
+    if n < 3:
+        value = -component(f, n)
+    elif n < 6:
+        value = -component(wp.cross(arm, f), n - 3)
+    elif n == 6:
+        value = weight
+    elif n < 10:
+        value = weight * component(arm, n - 7)
+    elif n < INTERNAL_LINEAR:
+        i = (n - 10) / 3
+        j = (n - 10) % 3
+        diagonal = wp.where(i == j, wp.dot(arm, arm), wp.float64(0.0))
+        value = weight * (diagonal - component(arm, i) * component(arm, j))
+    elif n < INTERNAL_ANGULAR:
+        value = wp.float64(0.5) * wp.float64(inside[0]) * component(f, n - INTERNAL_LINEAR)
+    else:
+        b = wp.vec3d(wp.float64(inside[1]), wp.float64(inside[2]), wp.float64(inside[3]))
+        value = wp.float64(0.5) * component(wp.cross(b, f), n - INTERNAL_ANGULAR)
+    return value
+
+
+@wp.func
+def add_marker_sums(m: int, lane: int, s: int, first_of_sphere: bool, force_volume: wp.vec3, arm: wp.vec3d,
+                    rho: float, volume: float, step: StepSums):
+    """The last fused iteration: marker m's share of sphere s's sums, a value per lane (one atomic instruction for
+    the marker), and from the block of the sphere's first marker its box momentum (StepSums)."""
+    f = wp.vec3d(wp.float64(force_volume[0]), wp.float64(force_volume[1]), wp.float64(force_volume[2]))
+    weight = wp.float64(2.0) * wp.float64(rho) * wp.float64(volume)
+    inside = wp.vec4()
+    values = INTERNAL_LINEAR
+    if step.use_internal == 1:
+        inside = step.marker_inside[m]
+        values = SPHERE_SUMS
+    n = lane
+    while n < values:
+        wp.atomic_add(step.sums, s * SPHERE_SUMS + n, marker_sum(n, f, arm, weight, inside))
+        n += wp.block_dim()
+    if first_of_sphere and step.use_internal == 1:
+        n = lane
+        while n < BOX_MOMENTUM:
+            wp.atomic_add(step.sums, s * SPHERE_SUMS + INTERNAL_LINEAR + n, step.box_momentum[s * BOX_MOMENTUM + n])
+            step.box_momentum[s * BOX_MOMENTUM + n] = wp.float64(0.0)
+            n += wp.block_dim()
+
+
 @functools.cache
 def sphere_sums_kernel(wall_axis: int = -1):
-    """The SPHERE_SUMS values of each sphere, in float64 (added to sums, which the first marker_iteration zeroed).
+    """The SPHERE_SUMS values of each sphere, in float64, in a launch of their own after the last iteration (a single
+    iteration, and the reference of the fused sums: StepSums); added to sums, which the first marker_iteration zeroed.
 
     Thread `item` of sphere s adds marker marker_offset[s] + item (its reaction -F_l dV_l, its torque and its share
     of the coupling moments m_c = sum 2 rho_l dV_l, s_c = sum 2 rho_l dV_l r_l, J_c = sum 2 rho_l dV_l
     (|r_l|^2 1 - r_l r_l^T) of the implicit particle update, kernels.rigid) and, with use_internal = 1, node `item`
     of the sphere's box: alpha rho u and alpha r x rho u with the IB-corrected u = u0 + f_IB/(2 rho) from the
-    streamed populations (METHOD.md §2.6 (b)). It also zeroes aux_field over the box (the iterations are done with
-    it). Each block adds its lanes (a tile reduction) with one atomic per value: per-thread atomics onto one
-    sphere's numbers serialise on a GPU.
+    streamed populations (METHOD.md §2.6 (b)). Each block adds its lanes (a tile reduction) with one atomic per
+    value: per-thread atomics onto one sphere's numbers serialise on a GPU.
 
     Kernel arguments: populations (Q, B*nx, ny, nz); body_force, wall_lower, wall_upper (B,) vec3; force_field
-    (B*nx, ny, nz) vec3 (this step's IB force, complete); aux_field (same, or empty); sphere_position (S,) vec3d;
-    sphere_radius (S,) float64; sphere_scene (S,) int32; half_width, width: the box (box_half_width, box_width);
-    nx, ny, nz; use_internal; marker_position (M,) vec3, marker_force (M,) vec3, marker_volume, marker_density (M,)
-    float32, marker_offset (S + 1,) int32; sums (S * SPHERE_SUMS,) float64; internal_linear_previous,
-    internal_angular_previous (S,) vec3d, copied into internal_linear_start, internal_angular_start (S,) vec3d (the
-    loads of the step read the copies, kernels.rigid.step_loads, while each sphere's update writes its previous).
+    (B*nx, ny, nz) vec3 (this step's IB force, complete); sphere_position (S,) vec3d; sphere_radius (S,) float64;
+    sphere_scene (S,) int32; half_width, width: the box (box_half_width, box_width); nx, ny, nz; use_internal;
+    marker_position (M,) vec3, marker_force (M,) vec3, marker_volume, marker_density (M,) float32, marker_offset
+    (S + 1,) int32; sums (S * SPHERE_SUMS,) float64.
     Launch: sums_launch(S, width, markers per sphere, device).
     """
     from .lattice import node_moments
@@ -663,7 +889,6 @@ def sphere_sums_kernel(wall_axis: int = -1):
         wall_lower: wp.array(dtype=wp.vec3),
         wall_upper: wp.array(dtype=wp.vec3),
         force_field: wp.array3d(dtype=wp.vec3),
-        aux_field: wp.array3d(dtype=wp.vec3),
         sphere_position: wp.array(dtype=wp.vec3d),
         sphere_radius: wp.array(dtype=wp.float64),
         sphere_scene: wp.array(dtype=wp.int32),
@@ -679,17 +904,10 @@ def sphere_sums_kernel(wall_axis: int = -1):
         marker_density: wp.array(dtype=wp.float32),
         marker_offset: wp.array(dtype=wp.int32),
         sums: wp.array(dtype=wp.float64),
-        internal_linear_previous: wp.array(dtype=wp.vec3d),
-        internal_angular_previous: wp.array(dtype=wp.vec3d),
-        internal_linear_start: wp.array(dtype=wp.vec3d),
-        internal_angular_start: wp.array(dtype=wp.vec3d),
     ):
         s, block, lane = wp.tid()
         item = block * wp.block_dim() + lane
         centre = sphere_position[s]
-        if item == 0:  # last step's internal momenta, for the update (kernels.rigid.FreeSpheres)
-            internal_linear_start[s] = internal_linear_previous[s]
-            internal_angular_start[s] = internal_angular_previous[s]
         acc = vec25d()
         m = marker_offset[s] + item
         if m < marker_offset[s + 1]:
@@ -707,30 +925,27 @@ def sphere_sums_kernel(wall_axis: int = -1):
                 for j in range(3):
                     acc[10 + 3 * i + j] = inertia[i, j]
             acc[6] = weight
-        if item < width * width * width:
+        if use_internal == 1 and item < width * width * width:
             b = sphere_scene[s]
             o = box_origin_of(centre, half_width)
             i = item / (width * width)
             j = (item / width) % width
             k = item % width
-            x = wrap_index(o[0] + i, nx)
-            y = wrap_index(o[1] + j, ny)
-            z = wrap_index(o[2] + k, nz)
-            if aux_field.shape[0] > 0:
-                aux_field[b * nx + x, y, z] = wp.vec3(0.0)
-            if use_internal == 1:
-                cell = wp.vec3d(wp.float64(o[0] + i), wp.float64(o[1] + j), wp.float64(o[2] + k))
-                alpha = solid_fraction(cell, centre, sphere_radius[s])
-                if alpha > wp.float64(0.0):
-                    g = gather(populations, b, x, y, z, nx, ny, nz, wall_lower[b], wall_upper[b])
-                    drho, u0 = node_moments(g, body_force[b])
-                    ib = force_field[b * nx + x, y, z]
-                    mom = (1.0 + drho) * u0 + 0.5 * ib
-                    linear = alpha * wp.vec3d(wp.float64(mom[0]), wp.float64(mom[1]), wp.float64(mom[2]))
-                    angular = wp.cross(cell - centre, linear)
-                    for a in range(3):
-                        acc[INTERNAL_LINEAR + a] = linear[a]
-                        acc[INTERNAL_ANGULAR + a] = angular[a]
+            cell = wp.vec3d(wp.float64(o[0] + i), wp.float64(o[1] + j), wp.float64(o[2] + k))
+            alpha = solid_fraction(cell, centre, sphere_radius[s])
+            if alpha > wp.float64(0.0):
+                x = wrap_index(o[0] + i, nx)
+                y = wrap_index(o[1] + j, ny)
+                z = wrap_index(o[2] + k, nz)
+                g = gather(populations, b, x, y, z, nx, ny, nz, wall_lower[b], wall_upper[b])
+                drho, u0 = node_moments(g, body_force[b])
+                ib = force_field[b * nx + x, y, z]
+                mom = (1.0 + drho) * u0 + 0.5 * ib
+                linear = alpha * wp.vec3d(wp.float64(mom[0]), wp.float64(mom[1]), wp.float64(mom[2]))
+                angular = wp.cross(cell - centre, linear)
+                for a in range(3):
+                    acc[INTERNAL_LINEAR + a] = linear[a]
+                    acc[INTERNAL_ANGULAR + a] = angular[a]
         total = wp.tile_sum(wp.tile(acc), axis=1)
         wp.tile_atomic_add(sums, total, s * SPHERE_SUMS)
 

@@ -8,7 +8,7 @@ computed for the new one, each marker would have pushed the fluid by a further 2
     (M + m_c) dU - [s_c]x dOmega            = dt F
     [s_c]x dU    + (I 1 + J_c) dOmega       = dt T
 
-with the marker coupling moments m_c, s_c, J_c (kernels.ibm.sphere_sums, read back with sphere_loads); the
+with the marker coupling moments m_c, s_c, J_c (kernels.ibm.StepSums, read back with sphere_loads); the
 fluid then receives the matching marker increments 2 rho_l (dU + dOmega x r_l) dV_l
 (kernels.ibm.marker_correction_kernel), so momentum stays balanced.
 Explicit coupling is unstable once the fluid shell the markers drive has an inertia comparable to the
@@ -67,8 +67,9 @@ def step_loads(
     fluid momenta (linear, angular; zero without use_internal): (F, T, m_c, s_c, J_c, linear, angular).
 
     The IB reaction plus, with use_internal = 1, the rate of change of the fluid momentum inside the sphere against
-    last step's, read from the copies sphere_sums makes at the step's start (internal_*_start). Writes nothing, so
-    any thread may take any sphere's loads while each sphere's own thread keeps its momenta as the previous ones.
+    last step's, read from the copies the first iteration makes at the step's start (internal_*_start). Writes
+    nothing, so any thread may take any sphere's loads while each sphere's own thread keeps its momenta as the
+    previous ones.
     """
     force, torque, coupling_mass, coupling_moment, coupling_inertia = sphere_loads(s, sums)
     linear = wp.vec3d()
@@ -83,7 +84,7 @@ def step_loads(
 @wp.struct
 class SphereLoads:
     """What both sphere updates (free spheres, FreeSpheres; fibre spheres, SphereCoupling) read and write, per sphere
-    (S,) (warpfibre.spheres builds it once): sums, kernels.ibm.sphere_sums (S x SPHERE_SUMS float64);
+    (S,) (warpfibre.spheres builds it once): sums, kernels.ibm.StepSums (S x SPHERE_SUMS float64);
     internal_linear_previous / internal_angular_previous: last step's internal fluid momenta, then this step's;
     use_internal: 0/1; dt: the lattice step; external_force; translational_mass, rotational_inertia (scalar). Written:
     velocity_change, angular_velocity_change (for the marker correction), hydro_force, hydro_torque (the load felt,
@@ -108,7 +109,7 @@ class FreeSpheres:
     """What the update of spheres outside fibres reads and writes (warpfibre.spheres builds it).
 
     loads: SphereLoads. internal_linear_start / internal_angular_start (S,): last step's internal fluid momenta as
-    sphere_sums copied them before this update (read only, so that every block of the fused update_and_correct
+    the first iteration copied them before this update (read only, so that every block of the fused update_and_correct
     launch reads the same; the update writes this step's into loads.internal_*_previous); translation_mode,
     rotation_mode (S,) (FREE, FIXED, PRESCRIBED). Updated: position, orientation, velocity, angular_velocity (S,).
     """
@@ -222,8 +223,8 @@ class SphereCoupling:
     kernels.particle_block reads it when the loads and the record run inside its launch).
 
     loads: SphereLoads (its velocity_change / angular_velocity_change hold the old velocities, then new - old).
-    internal_linear_start / internal_angular_start (S,): last step's internal fluid momenta as sphere_sums copied
-    them (read only: step_loads reads any sphere's while sphere_load_and_mass writes its own previous).
+    internal_linear_start / internal_angular_start (S,): last step's internal fluid momenta as the first iteration
+    copied them (read only: step_loads reads any sphere's while sphere_load_and_mass writes its own previous).
     Written, per sphere (S,): load_force, load_torque (the loads held over the step), effective_mass,
     effective_inertia, effective_moment (the implicit generalised mass).
     """

@@ -146,6 +146,90 @@ def test_internal_momentum_matches_numpy(device):
     assert ibm.box_width(sp.properties.marker_radius) == sp.width
 
 
+def two_spheres(device, gap: float, internal: str = "integrate", iterations: int = 2) -> Simulation:
+    """Two moving spheres of a = 3 with `gap` lattice spacings between their surfaces, after three steps."""
+    scene = scene_from_dict({"domain": {"shape": [24, 20, 20]}, "fluid": {"tau": 0.8},
+                             "initial": {"kind": "taylor_green", "amplitude": 0.01},
+                             "spheres": {"radius": 3.0, "positions": [[8.3, 9.8, 9.6], [14.3 + gap, 10.4, 10.2]],
+                                         "density_ratio": 1.5, "internal_fluid": internal, "iterations": iterations,
+                                         "velocity": [0.004, -0.002, 0.001], "angular_velocity": [0.0, 0.001, 0.0005]}})
+    sim = Simulation(scene, device)
+    sim.advance(3)
+    return sim
+
+
+def sums_both_ways(sim: Simulation) -> tuple[np.ndarray, np.ndarray]:
+    """(S, SPHERE_SUMS) sums of one step's iterations as the iterations make them, and as sphere_sums makes them
+    afterwards over the same final force field and marker forces."""
+    sp = sim.spheres
+    assert sp.fused_sums
+    if sp.spec.iterations % 2:
+        sp.release()
+    sp._force_and_sums()
+    fused = sp.sums.numpy().reshape(sp.count, ibm.SPHERE_SUMS).copy()
+    assert not np.any(sp.step_sums.box_momentum.numpy())  # handed on and zeroed for the next step
+    sp.sums.zero_()
+    sp._sum_loads()
+    return fused, sp.sums.numpy().reshape(sp.count, ibm.SPHERE_SUMS).copy()
+
+
+@pytest.mark.parametrize("internal, iterations", [("integrate", 2), ("integrate", 3), ("rigid", 2)])
+def test_the_iterations_make_the_sums_of_the_sums_launch(device, internal, iterations):
+    """With two or more iterations the first and the last make the per-sphere sums (kernels.ibm.StepSums). For
+    spheres whose stencils do not reach each other's cells (3 spacings apart) they are sphere_sums' over the step's
+    final force: the reaction, torque and coupling moments to float64 round-off, the internal momenta to float32's
+    (the fused sums take the IB force inside a sphere from its markers, (1/2) a_l F_l dV_l, not from the field)."""
+    fused, launch = sums_both_ways(two_spheres(device, 3.0, internal, iterations))
+    lin, ang = ibm.INTERNAL_LINEAR, ibm.INTERNAL_ANGULAR
+    groups = {"force": slice(0, 3), "torque": slice(3, 6), "m_c": slice(6, 7), "s_c": slice(7, 10),
+              "J_c": slice(10, lin), "internal linear": slice(lin, ang), "internal angular": slice(ang, None)}
+    for name, part in groups.items():
+        scale = np.abs(launch[:, part]).max()
+        if name.startswith("internal"):
+            if internal == "rigid":
+                assert not np.any(fused[:, part]) and not np.any(launch[:, part]), name
+                continue
+            assert scale > 1e-3, name  # a moving sphere's fluid
+            tolerance = 1e-6 * scale  # the IB part, (1/2) sum a_l F_l dV_l, is ~10 % of it
+        else:
+            tolerance = 1e-12 * scale + (0.0 if device == "cpu" else 1e-13)
+        assert np.abs(fused[:, part] - launch[:, part]).max() <= tolerance, name
+
+
+def test_fused_internal_momentum_near_contact_is_the_markers_own_force(device):
+    """Half a spacing apart, each sphere's stencils reach the other's cells. The fused internal momentum is then
+    sum_x alpha rho u0 + (1/2) sum_l F_l dV_l a_l over the sphere's own markers, with a_l = sum_x alpha delta and
+    b_l = sum_x alpha delta (x - x_p) for the angular part (kernels.ibm.StepSums), here against float64 NumPy; and
+    differs visibly from sphere_sums' field sum, which also counts the other sphere's force inside."""
+    sim = two_spheres(device, 0.5)
+    sp = sim.spheres
+    shape = sim.fluid.shape
+    pre = stream(sim.fluid.populations.numpy().astype(np.float64) + np.array(WEIGHTS)[:, None, None, None])
+    momentum = np.einsum("qa,qxyz->xyza", C, pre)  # rho u0 (no body force)
+    fused, launch = sums_both_ways(sim)
+    markers = sp.marker_position.numpy().astype(np.float64)
+    weights = numpy_weights(markers, shape, roma_np)
+    volume_force = sp.marker_force.numpy().astype(np.float64) * sp.marker_volume.numpy()[:, None]
+    owner = sp.marker_sphere.numpy()
+    sub = np.arange(4) * 0.25 - 0.375
+    offsets = np.stack(np.meshgrid(sub, sub, sub, indexing="ij"), -1).reshape(-1, 3)
+    x = np.stack(np.meshgrid(*[np.arange(n) for n in shape], indexing="ij"), -1).astype(float)
+    lin, ang = ibm.INTERNAL_LINEAR, ibm.INTERNAL_ANGULAR
+    for s, centre in enumerate(sp.position.numpy()):
+        arm = x - centre  # (no periodic image is near: the spheres sit inside the box)
+        alpha = (np.linalg.norm(arm[..., None, :] + offsets, axis=-1) < 3.0).mean(-1)
+        mine = owner == s
+        a = np.einsum("mxyz,xyz->m", weights[mine], alpha)
+        b = np.einsum("mxyz,xyza->ma", weights[mine], alpha[..., None] * arm)
+        linear = (alpha[..., None] * momentum).reshape(-1, 3).sum(0) + 0.5 * (a[:, None] * volume_force[mine]).sum(0)
+        angular = ((alpha[..., None] * np.cross(arm, momentum)).reshape(-1, 3).sum(0)
+                   + 0.5 * np.cross(b, volume_force[mine]).sum(0))
+        assert np.abs(fused[s, lin:ang] - linear).max() < 1e-6 * np.abs(linear).max(), s  # 1e-8 seen on the CPU
+        assert np.abs(fused[s, ang:] - angular).max() < 1e-6 * np.abs(angular).max(), s
+        # the other sphere's force inside this one, which the field sum adds: 1e-4 of it here
+        assert np.abs(launch[s, lin:ang] - linear).max() > 1e-5 * np.abs(linear).max(), s
+
+
 @pytest.mark.parametrize("internal", ["integrate", "rigid"])
 def test_fused_update_and_correction_equal_the_two_launches(device, internal):
     """kernels.rigid.update_and_correct_kernel (every marker block computes its sphere's update, the first one writes
@@ -165,9 +249,7 @@ def test_fused_update_and_correction_equal_the_two_launches(device, internal):
     sp = sim.spheres
     if sp.spec.iterations % 2:
         sp.release()
-    for k in range(sp.spec.iterations):
-        sp._force_iteration(k)
-    sp._sum_loads()
+    sp._force_and_sums()
     names = ("position", "velocity", "angular_velocity", "orientation", "hydro_force", "hydro_torque",
              "velocity_change", "angular_velocity_change", "internal_linear_previous", "internal_angular_previous",
              "marker_force")

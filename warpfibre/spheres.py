@@ -6,11 +6,12 @@ State on the device (S spheres, M markers; float64 for the particle dynamics, ME
     marker_direction (M,) vec3 unit vectors; marker_sphere (M,) int32; markers of sphere s are contiguous
 One call of `couple()` per step, before the fluid step, does (all launches, graph-capturable):
     N_s x (interpolate, force increment, spread: kernels.ibm.marker_iteration; the first also places the markers,
-    gathers their stencil moments and clears the last step's force) -> per-sphere sums of the loads, the coupling
-    moments and the internal fluid momentum (kernels.ibm.sphere_sums) -> the rigid-body update and move with the
-    implicit marker correction in one launch (kernels.rigid.update_and_correct_kernel); with fibres the particle
-    step (kernels.particle_block) and then the correction (kernels.ibm.marker_correction_kernel): 2 + N_s launches
-    for free spheres (one more for an odd N_s).
+    gathers their stencil moments and clears the last step's force; with N_s >= 2 the first and the last also make
+    the per-sphere sums of the loads, the coupling moments and the internal fluid momentum, kernels.ibm.StepSums,
+    which a single iteration leaves to kernels.ibm.sphere_sums) -> the rigid-body update and move with the implicit
+    marker correction in one launch (kernels.rigid.update_and_correct_kernel); with fibres the particle step
+    (kernels.particle_block) and then the correction (kernels.ibm.marker_correction_kernel): 1 + N_s launches for
+    free spheres (3 for N_s = 1: the sums, and the clearing before the single iteration).
 The force field keeps the IB force of the last step until the next step clears it; `release()` clears it at once
 (Fluid.settle_forces calls it before the fluid's fields are read between steps).
 """
@@ -127,7 +128,7 @@ class SphereSystem:
         self.angular_velocity_change = wp.zeros(s_count, dtype=wp.vec3d, device=device)
         self.internal_linear_previous = wp.zeros(s_count, dtype=wp.vec3d, device=device)
         self.internal_angular_previous = wp.zeros(s_count, dtype=wp.vec3d, device=device)
-        # last step's, copied by sphere_sums for the loads of the step (kernels.rigid.step_loads reads them)
+        # last step's, copied by the first iteration for the loads of the step (kernels.rigid.step_loads reads them)
         self.internal_linear_start = wp.zeros(s_count, dtype=wp.vec3d, device=device)
         self.internal_angular_start = wp.zeros(s_count, dtype=wp.vec3d, device=device)
         self.use_internal = 1 if spec.internal_fluid == "integrate" else 0
@@ -148,10 +149,11 @@ class SphereSystem:
         # multi-direct iterations alternate between the force field and this one (kernels.ibm.marker_iteration)
         self.aux_field = wp.zeros(fluid.force_field.shape if spec.iterations > 1 else (0, 0, 0), dtype=wp.vec3,
                                   device=device)
+        mk.aux = self.aux_field  # the correction zeroes it over the stencils
         # pre-IB (u0, rho) at each marker's stencil nodes, gathered by the first iteration of a step
         self.stencil_moments = wp.zeros((m_count, ibm.stencil_width(spec.delta) ** 3), dtype=wp.vec4, device=device)
-        self._iterations = {first: ibm.marker_iteration_kernel(spec.delta, fluid.wall_axis, bool(first))
-                            for first in (1, 0)}
+        #: the iterations make the per-sphere sums (kernels.ibm.StepSums), or sphere_sums does after them
+        self.fused_sums = bool(ibm.FUSED_SUMS) and spec.iterations >= 2
         self._sums = ibm.sphere_sums_kernel(fluid.wall_axis)
         self._clear = ibm.clear_stencils_kernel(spec.delta)
         self._correction = ibm.marker_correction_kernel(spec.delta)
@@ -159,6 +161,25 @@ class SphereSystem:
         # of lanes over each sphere's box and markers
         self._stencil_launch = ibm.stencil_launch(spec.delta, m_count, device)
         self._sums_launch = ibm.sums_launch(s_count, w, p.marker_count, device)
+        st = self.step_sums = ibm.StepSums()
+        st.sums, st.sphere_radius, st.markers = self.sums, self.sphere_radius, m_count
+        st.internal_linear_previous, st.internal_angular_previous = (self.internal_linear_previous,
+                                                                     self.internal_angular_previous)
+        st.internal_linear_start, st.internal_angular_start = self.internal_linear_start, self.internal_angular_start
+        st.half_width, st.width = self.half_width, self.width
+        st.use_internal = int(self.use_internal and self.fused_sums)
+        st.box_chunk, st.box_blocks = ibm.box_layout(w, self._stencil_launch["block_dim"])
+        if not st.use_internal:
+            st.box_blocks = 0
+        st.box_momentum = wp.zeros(s_count * ibm.BOX_MOMENTUM if st.use_internal else 0, dtype=wp.float64,
+                                   device=device)
+        st.marker_inside = wp.zeros(m_count if st.use_internal else 0, dtype=wp.vec4, device=device)
+        # by (first iteration, makes sums): the first of fused sums also launches the box blocks
+        self._iterations = {(first, fused): ibm.marker_iteration_kernel(spec.delta, fluid.wall_axis, first, fused)
+                            for first in (True, False) for fused in {False, self.fused_sums}}
+        self._iteration_launch = {
+            first: ibm.iteration_launch(spec.delta, m_count, s_count * st.box_blocks if first else 0, device)
+            for first in (True, False)}
         ld = self.loads = rigid.SphereLoads()  # what both sphere updates read and write (kernels.rigid)
         ld.sums, ld.use_internal, ld.dt = self.sums, int(self.use_internal), 1.0
         ld.internal_linear_previous, ld.internal_angular_previous = (self.internal_linear_previous,
@@ -208,21 +229,26 @@ class SphereSystem:
     # -- one step ------------------------------------------------------------------------------------------------
     def _force_iteration(self, k: int) -> None:
         """Multi-direct iteration k (0 .. iterations - 1) of this step: the last one writes the force field the fluid
-        step reads, the ones before alternate with the auxiliary field (kernels.ibm.marker_iteration_kernel)."""
+        step reads, the ones before alternate with the auxiliary field (kernels.ibm.marker_iteration_kernel); with
+        fused sums the first and the last make the per-sphere sums too."""
         force, aux = self.fluid.force_field, self.aux_field
-        write = force if (self.spec.iterations - 1 - k) % 2 == 0 else aux
+        last = self.spec.iterations - 1
+        write = force if (last - k) % 2 == 0 else aux
         first = int(k == 0)
         # the first of an even number of iterations writes the auxiliary field: it can clear the force field too
-        self._iterate(first, aux if write is force else force, write, clear_old=first and write is aux)
+        self._iterate(first, aux if write is force else force, write, clear_old=first and write is aux,
+                      sums=self.fused_sums and k in (0, last))
 
-    def _iterate(self, first: int, read, write, clear_old: bool = False, place: bool = True) -> None:
+    def _iterate(self, first: int, read, write, clear_old: bool = False, place: bool = True,
+                 sums: bool = False) -> None:
         """One marker_iteration launch: interpolate with the force in `read`, spread into `write`; first = 1 places
         the markers (unless place is False), gathers their stencil moments, restarts F_l and the sums and reads no
-        force; clear_old zeroes the force field over the markers' last stencils."""
+        force; clear_old zeroes the force field over the markers' last stencils; sums: the first or last iteration
+        of fused sums (kernels.ibm.StepSums)."""
         f = self.fluid
         wp.launch(
-            self._iterations[first],
-            **self._stencil_launch,
+            self._iterations[bool(first), sums],
+            **(self._iteration_launch[bool(first)] if sums else self._stencil_launch),
             inputs=[
                 int(place),
                 int(clear_old),
@@ -243,7 +269,7 @@ class SphereSystem:
                 read,
                 write,
                 f.force_field,
-                self.sums,
+                self.step_sums,
                 self.sphere_scene,
                 *f.shape,
                 self.marker_force,
@@ -256,11 +282,10 @@ class SphereSystem:
         """This step's per-sphere sums (kernels.ibm.sphere_sums) into self.sums, which the first iteration zeroed."""
         f = self.fluid
         wp.launch(self._sums, **self._sums_launch,
-                  inputs=[f.populations, f._body_force, f._wall_lower, f._wall_upper, f.force_field, self.aux_field,
-                          self.position, self.sphere_radius, self.sphere_scene, self.half_width, self.width, *f.shape,
+                  inputs=[f.populations, f._body_force, f._wall_lower, f._wall_upper, f.force_field, self.position,
+                          self.sphere_radius, self.sphere_scene, self.half_width, self.width, *f.shape,
                           self.use_internal, self.marker_position, self.marker_force, self.marker_volume,
-                          self.marker_density, self.marker_offset, self.sums, self.internal_linear_previous,
-                          self.internal_angular_previous, self.internal_linear_start, self.internal_angular_start])
+                          self.marker_density, self.marker_offset, self.sums])
 
     def internal_momentum(self) -> tuple[np.ndarray, np.ndarray]:
         """(S, 3) fluid momentum and angular momentum inside each sphere from the last sums (host copies)."""
@@ -268,15 +293,20 @@ class SphereSystem:
         lin, ang = ibm.INTERNAL_LINEAR, ibm.INTERNAL_ANGULAR
         return sums[:, lin:lin + 3].copy(), sums[:, ang:ang + 3].copy()
 
+    def _force_and_sums(self) -> None:
+        """This step's multi-direct iterations and per-sphere sums (made by the iterations, or by sphere_sums)."""
+        for k in range(self.spec.iterations):
+            self._force_iteration(k)
+        if not self.fused_sums:
+            self._sum_loads()
+
     def couple(self) -> None:
         """IB forcing into the fluid's force field, the hydrodynamic loads, and the rigid-body update."""
         if self.count == 0:
             return
         if self.spec.iterations % 2:  # the first iteration writes the force field: clear it beforehand
             self.release()
-        for k in range(self.spec.iterations):
-            self._force_iteration(k)
-        self._sum_loads()
+        self._force_and_sums()
         if self.fibres is not None:
             self._advance_fibres()
             return
