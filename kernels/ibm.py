@@ -802,60 +802,38 @@ def make_box_momentum(wall_axis: int):
 
 
 @wp.func
-def component(v: wp.vec3d, i: int):
-    """v[i] for a run-time i, by selects."""
-    return wp.where(i == 0, v[0], wp.where(i == 1, v[1], v[2]))
-
-
-@wp.func
-def marker_sum(n: int, f: wp.vec3d, arm: wp.vec3d, weight: wp.float64, inside: wp.vec4):
-    """Value n (0 .. SPHERE_SUMS - 1) of a marker's share of its sphere's sums: the reaction -F_l dV_l (f = F_l dV_l),
-    its torque, the coupling moments weight, weight r_l and weight (|r_l|^2 1 - r_l r_l^T) (weight = 2 rho_l dV_l,
-    arm = r_l), and (1/2) a_l f, (1/2) b_l x f (inside = (a_l, b_l): StepSums)."""
-    value = wp.float64(0.0)
-    if n < 3:
-        value = -component(f, n)
-    elif n < 6:
-        value = -component(wp.cross(arm, f), n - 3)
-    elif n == 6:
-        value = weight
-    elif n < 10:
-        value = weight * component(arm, n - 7)
-    elif n < INTERNAL_LINEAR:
-        i = (n - 10) / 3
-        j = (n - 10) % 3
-        diagonal = wp.where(i == j, wp.dot(arm, arm), wp.float64(0.0))
-        value = weight * (diagonal - component(arm, i) * component(arm, j))
-    elif n < INTERNAL_ANGULAR:
-        value = wp.float64(0.5) * wp.float64(inside[0]) * component(f, n - INTERNAL_LINEAR)
-    else:
-        b = wp.vec3d(wp.float64(inside[1]), wp.float64(inside[2]), wp.float64(inside[3]))
-        value = wp.float64(0.5) * component(wp.cross(b, f), n - INTERNAL_ANGULAR)
-    return value
-
-
-@wp.func
 def add_marker_sums(m: int, lane: int, s: int, first_of_sphere: bool, force_volume: wp.vec3, arm: wp.vec3d,
                     rho: float, volume: float, step: StepSums):
-    """The last fused iteration: marker m's share of sphere s's sums, a value per lane (one atomic instruction for
-    the marker), and from the block of the sphere's first marker its box momentum (StepSums)."""
-    f = wp.vec3d(wp.float64(force_volume[0]), wp.float64(force_volume[1]), wp.float64(force_volume[2]))
-    weight = wp.float64(2.0) * wp.float64(rho) * wp.float64(volume)
-    inside = wp.vec4()
-    values = INTERNAL_LINEAR
-    if step.use_internal == 1:
-        inside = step.marker_inside[m]
-        values = SPHERE_SUMS
-    n = lane
-    while n < values:
-        wp.atomic_add(step.sums, s * SPHERE_SUMS + n, marker_sum(n, f, arm, weight, inside))
-        n += wp.block_dim()
-    if first_of_sphere and step.use_internal == 1:
-        n = lane
-        while n < BOX_MOMENTUM:
-            wp.atomic_add(step.sums, s * SPHERE_SUMS + INTERNAL_LINEAR + n, step.box_momentum[s * BOX_MOMENTUM + n])
-            step.box_momentum[s * BOX_MOMENTUM + n] = wp.float64(0.0)
-            n += wp.block_dim()
+    """The last fused iteration: marker m's share of sphere s's sums (lane 0): the reaction -F_l dV_l, its torque,
+    the coupling moments w, w r_l and w (|r_l|^2 1 - r_l r_l^T) with w = 2 rho_l dV_l and the arm r_l, and the IB
+    part of the internal momentum, (1/2) a_l F_l dV_l and (1/2) b_l x F_l dV_l (StepSums); from the block of the
+    sphere's first marker also its box momentum. Atomics whose result is unused: the lane issues them back to back."""
+    if lane == 0:
+        f = wp.vec3d(wp.float64(force_volume[0]), wp.float64(force_volume[1]), wp.float64(force_volume[2]))
+        weight = wp.float64(2.0) * wp.float64(rho) * wp.float64(volume)
+        torque = wp.cross(arm, f)
+        square = wp.dot(arm, arm)
+        o = s * SPHERE_SUMS
+        for i in range(3):
+            wp.atomic_add(step.sums, o + i, -f[i])
+            wp.atomic_add(step.sums, o + 3 + i, -torque[i])
+            wp.atomic_add(step.sums, o + 7 + i, weight * arm[i])
+            for j in range(3):
+                diagonal = square if i == j else wp.float64(0.0)
+                wp.atomic_add(step.sums, o + 10 + 3 * i + j, weight * (diagonal - arm[i] * arm[j]))
+        wp.atomic_add(step.sums, o + 6, weight)
+        if step.use_internal == 1:
+            inside = step.marker_inside[m]
+            b = wp.vec3d(wp.float64(inside[1]), wp.float64(inside[2]), wp.float64(inside[3]))
+            linear = wp.float64(0.5) * wp.float64(inside[0]) * f
+            angular = wp.float64(0.5) * wp.cross(b, f)
+            for i in range(3):
+                wp.atomic_add(step.sums, o + INTERNAL_LINEAR + i, linear[i])
+                wp.atomic_add(step.sums, o + INTERNAL_ANGULAR + i, angular[i])
+            if first_of_sphere:
+                for i in range(BOX_MOMENTUM):
+                    wp.atomic_add(step.sums, o + INTERNAL_LINEAR + i, step.box_momentum[s * BOX_MOMENTUM + i])
+                    step.box_momentum[s * BOX_MOMENTUM + i] = wp.float64(0.0)
 
 
 @functools.cache
