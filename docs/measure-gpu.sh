@@ -9,7 +9,9 @@
 # docs/time_particle_phases.py), next (what the sessions without a GPU built and left unmeasured, most decisive
 # first: the priority probe, bench fibres 100 and 1, bench batch 4, spheres and fibres 1 with and without the
 # priority switches, and the CUDA tests of those changes; about 17 minutes; the lane and barrier code of these
-# kernels also runs on the CPU, tests/test_gpu_lanes_on_cpu.py); default: all but next.
+# kernels also runs on the CPU, tests/test_gpu_lanes_on_cpu.py), fused (the fourteenth session's sums made by the
+# iterations against the sphere_sums launch: bench spheres, fibres 1 at the study's stiffness and batch 4 both ways,
+# and the CUDA tests of tests/test_ib_reference.py; about 9 minutes); default: all but next and fused.
 # Run it from outside the repository root (the source tree's warpfibre/ has no kernels/ inside: the wheel does),
 # e.g. cd /root && bash $REPO/docs/measure-gpu.sh. The IB tile kernels have a GPU test: carry a pytest wheel and run
 # WARPFIBRE_TEST_DEVICE=cuda:0 python3 -m pytest -q tests/test_ib_reference.py first.
@@ -68,6 +70,19 @@ from warpfibre.cli import main; sys.exit(main(sys.argv[1:]))' "$@"; }
           "$here/../tests/test_near_region.py" "$here/../tests/test_contacts.py" "$here/../tests/test_fibre_device.py" \
           "$here/../tests/test_fibres_in_fluid.py" -k "own_contact or priority or held or split or two_blocks or \
           projection or batch_pair or brute"; } 2>&1 | tee "$out/next.txt" ;;
+    fused)
+      sums_launch() {  # the CLI with the per-sphere sums in a launch of their own (kernels.ibm.FUSED_SUMS)
+        python3 -c 'import sys, warpfibre.kernels.ibm as i; i.FUSED_SUMS = False
+from warpfibre.cli import main; sys.exit(main(sys.argv[1:]))' "$@"; }
+      { py bench spheres --sizes 128 --count 6 --radius 6 --out "$out/fused-spheres"
+        sums_launch bench spheres --sizes 128 --count 6 --radius 6 --out "$out/sums-launch-spheres"
+        py bench fibres --sizes 128 --count 1 --radius 6 --bending-stiffness 7.4 --out "$out/fused-fibres1"
+        sums_launch bench fibres --sizes 128 --count 1 --radius 6 --bending-stiffness 7.4 \
+          --out "$out/sums-launch-fibres1"
+        py bench batch --sizes 128 --count 4 --out "$out/fused-batch4"
+        sums_launch bench batch --sizes 128 --count 4 --out "$out/sums-launch-batch4"
+        WARPFIBRE_TEST_DEVICE=cuda:0 python3 -m pytest -q -p no:cacheprovider "$here/../tests/test_ib_reference.py"
+      } 2>&1 | tee "$out/fused.txt" ;;
     sphere|doublet|turbulence|contacts|stability)
       py validate "$w" --out "$out" 2>&1 | tee "$out/validate-$w.txt" ;;
   esac
