@@ -11,8 +11,9 @@ forcing and spreading fused; the first also gathers the markers' stencil moments
 force), then the per-sphere update with its implicit marker correction in one launch
 (kernels.rigid.update_and_correct_kernel; in fibre scenes the particle step, then marker_correction_kernel). With
 two or more iterations the iterations also make the per-sphere sums (loads, coupling moments, internal momentum;
-fused_sums below): `iterations + 1` launches for free spheres, all capturable. A single iteration leaves them to
-their own launch, sphere_sums, which is also the reference the fused sums are tested against.
+fused_sums below): `iterations + 1` launches for free spheres and an even number of iterations (one more, a
+clearing, for an odd number), all capturable. A single iteration leaves the sums to their own launch, sphere_sums,
+which is also the reference the fused sums are tested against.
 """
 
 import functools
@@ -183,7 +184,8 @@ def spread_kernel(kernel: str = "roma"):
 # Sphere boxes (METHOD.md §2.6).
 #
 # Each sphere owns a cubic box of `width` nodes around it that holds every node its markers' stencils
-# touch and every node inside it: sphere_sums walks it for the fluid momentum inside the sphere.
+# touch and every node inside it: sphere_sums (or the first fused iteration's box blocks) walks it for the fluid
+# momentum inside the sphere.
 
 
 def box_half_width(marker_radius: float) -> int:
@@ -394,7 +396,7 @@ def marker_iteration_kernel(kernel: str = "roma", wall_axis: int = -1, first_ite
     Launch: stencil_launch(kernel, M, device), dim (M, lanes) with block_dim = lanes: the lanes of marker m's block
     each take stencil nodes, a tile reduction adds (rho u, rho) over the block (every lane holds the sum, on the
     CPU's width-1 blocks too), every lane spreads its nodes and lane 0 writes the marker's outputs. The first
-    iteration with fused_sums launches step.box_blocks blocks per sphere more (sums_stencil_launch).
+    iteration with fused_sums launches step.box_blocks blocks per sphere more (iteration_launch).
     """
     from .lattice import node_moments
     from .lbm import make_gather
@@ -563,7 +565,8 @@ def marker_correction_kernel(kernel: str = "roma"):
 
     Arguments: markers (MarkerSet), velocity_change, angular_velocity_change (S,) vec3d, force_field (B*nx, ny, nz)
     vec3. Launch: stencil_launch(kernel, M, device); every lane computes dF_l, lane 0 adds it to F_l and each lane
-    spreads its stencil nodes (one atomic per lane: the atomics of a marker go out together).
+    spreads its stencil nodes (one atomic per lane: the atomics of a marker go out together) and zeroes them in
+    markers.aux.
     """
     correct = make_marker_correction(kernel)
 
@@ -627,7 +630,8 @@ def clear_stencils_kernel(kernel: str = "roma"):
 # the last forcing iteration (with two or more, StepSums) or by a launch of their own after it (sphere_sums).
 # SPHERE_SUMS float64 values per sphere:
 #   0-2 F = -sum F_l dV_l, 3-5 T = -sum r_l x F_l dV_l, 6 m_c, 7-9 s_c, 10-18 J_c (row-major),
-#   19-21 internal linear momentum sum alpha rho u, 22-24 internal angular momentum sum alpha r x rho u.
+#   19-21 internal linear momentum sum alpha rho u, 22-24 internal angular momentum sum alpha r x rho u
+#   (rho u = rho u0 + f_IB / 2; the fused sums take f_IB inside a sphere from its own markers: StepSums).
 
 SPHERE_SUMS = 25
 #: Where the internal linear and angular momentum start in a sphere's sums.
@@ -703,10 +707,17 @@ class StepSums:
     The internal momentum is then sum_x alpha rho u0 + (1/2) sum_l F_l dV_l a_l. That is sphere_sums' sum_x alpha
     (rho u0 + f_IB / 2) wherever the IB force in a sphere's cells is its own markers' (no other sphere's stencils
     reach them: surfaces more than about two spacings apart); nearer, it leaves out the other sphere's force. The
-    momentum bookkeeping holds either way (the particle update takes the change of what the sums count).
+    momentum bookkeeping holds either way (the particle update takes the change of what the sums count), and the
+    loads differ only by the change of that other force from one step to the next: what this step leaves out of
+    the half force in the sphere, the next step's populations carry. The neighbours of a fibre at small a are such
+    a case (j/a = 1.2 at a = 4: 1.6 spacings apart); there the loads differ from the field sum's by 1e-6 to 1e-4.
+    A checkpoint written with the other definition (FUSED_SUMS) gives one step's load a kick of that size.
+    box_momentum is handed from the first iteration to the last of the same step: a first fused iteration without
+    its last one leaves it non-zero for the next step.
 
-    sphere_radius (S,) float64, the geometric radius alpha uses; use_internal 0/1 (0: no internal momentum, no
-    box blocks); half_width, width: the sphere box (box_half_width, box_width).
+    sphere_radius (S,) float64, the geometric radius alpha uses; use_internal 0/1 (1: integrated internal fluid
+    and fused sums; 0: no internal momentum here, no box blocks); half_width, width: the sphere box (box_half_width,
+    box_width).
     """
 
     sums: wp.array(dtype=wp.float64)
@@ -793,10 +804,11 @@ def make_box_momentum(wall_axis: int):
                     acc += vec6d(linear[0], linear[1], linear[2], angular[0], angular[1], angular[2])
             n += wp.block_dim()
         total = wp.tile_sum(wp.tile(acc, preserve_type=True))[0]
-        n = lane
-        while n < BOX_MOMENTUM:
-            wp.atomic_add(step.box_momentum, s * BOX_MOMENTUM + n, total[n])
-            n += wp.block_dim()
+        if wp.length_sq(total) > wp.float64(0.0):  # (most of a box lies outside its sphere: no atomics there)
+            n = lane
+            while n < BOX_MOMENTUM:
+                wp.atomic_add(step.box_momentum, s * BOX_MOMENTUM + n, total[n])
+                n += wp.block_dim()
 
     return box_momentum
 
@@ -932,7 +944,7 @@ def sphere_sums_kernel(wall_axis: int = -1):
 
 @wp.func
 def sphere_loads(s: int, sums: wp.array(dtype=wp.float64)):
-    """The IB reaction of sphere s and its coupling moments from sphere_sums: (F, T, m_c, s_c, J_c)."""
+    """The IB reaction of sphere s and its coupling moments from its sums (StepSums): (F, T, m_c, s_c, J_c)."""
     o = s * SPHERE_SUMS
     force = wp.vec3d(sums[o], sums[o + 1], sums[o + 2])
     torque = wp.vec3d(sums[o + 3], sums[o + 4], sums[o + 5])
@@ -944,7 +956,7 @@ def sphere_loads(s: int, sums: wp.array(dtype=wp.float64)):
 
 @wp.func
 def internal_momentum(s: int, sums: wp.array(dtype=wp.float64)):
-    """The fluid momentum and angular momentum inside sphere s this step, from sphere_sums."""
+    """The fluid momentum and angular momentum inside sphere s this step, from its sums (StepSums)."""
     o = s * SPHERE_SUMS
     lin = o + INTERNAL_LINEAR
     ang = o + INTERNAL_ANGULAR

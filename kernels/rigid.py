@@ -198,7 +198,8 @@ def update_and_correct_kernel(kernel: str = "roma"):
     """The update of free spheres and the implicit marker correction in one launch: the block of each marker (lanes
     over its stencil, stencil_launch) computes its sphere's (dU, dOmega) with free_sphere_update (every block of a
     sphere the same, from the same sums), the block of the sphere's first marker also writes the step, and every
-    block spreads its marker's correction 2 rho_l (dU + dOmega x r_l) dV_l (kernels.ibm.make_marker_correction).
+    block spreads its marker's correction 2 rho_l (dU + dOmega x r_l) dV_l (kernels.ibm.make_marker_correction) and
+    zeroes the iterations' auxiliary field over its stencil.
     One launch where update_spheres and kernels.ibm.marker_correction_kernel were two: the update's float64 chain
     runs in every block instead of waiting out a launch of its own.
 

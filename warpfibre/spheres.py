@@ -10,8 +10,9 @@ One call of `couple()` per step, before the fluid step, does (all launches, grap
     the per-sphere sums of the loads, the coupling moments and the internal fluid momentum, kernels.ibm.StepSums,
     which a single iteration leaves to kernels.ibm.sphere_sums) -> the rigid-body update and move with the implicit
     marker correction in one launch (kernels.rigid.update_and_correct_kernel); with fibres the particle step
-    (kernels.particle_block) and then the correction (kernels.ibm.marker_correction_kernel): 1 + N_s launches for
-    free spheres (3 for N_s = 1: the sums, and the clearing before the single iteration).
+    (kernels.particle_block) and then the correction (kernels.ibm.marker_correction_kernel): N_s + 1 launches for
+    free spheres and an even N_s, N_s + 2 for an odd one (the clearing before the first iteration), and 4 for
+    N_s = 1 (the clearing, the iteration, sphere_sums, the update).
 The force field keeps the IB force of the last step until the next step clears it; `release()` clears it at once
 (Fluid.settle_forces calls it before the fluid's fields are read between steps).
 """
@@ -242,9 +243,9 @@ class SphereSystem:
     def _iterate(self, first: int, read, write, clear_old: bool = False, place: bool = True,
                  sums: bool = False) -> None:
         """One marker_iteration launch: interpolate with the force in `read`, spread into `write`; first = 1 places
-        the markers (unless place is False), gathers their stencil moments, restarts F_l and the sums and reads no
-        force; clear_old zeroes the force field over the markers' last stencils; sums: the first or last iteration
-        of fused sums (kernels.ibm.StepSums)."""
+        the markers (unless place is False), gathers their stencil moments, restarts F_l and the sums, copies the
+        internal momenta's start values and reads no force; clear_old zeroes the force field over the markers' last
+        stencils; sums: the first or last iteration of fused sums (kernels.ibm.StepSums)."""
         f = self.fluid
         wp.launch(
             self._iterations[bool(first), sums],
