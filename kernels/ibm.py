@@ -444,7 +444,7 @@ def marker_iteration_kernel(kernel: str = "roma", wall_axis: int = -1, first_ite
         if wp.static(weigh_inside):
             if m >= step.markers:  # a block of a sphere box (uniform over the block: the whole block leaves)
                 box_momentum(m - step.markers, lane, populations, body_force, wall_lower, wall_upper,
-                             sphere_position, sphere_scene, nx, ny, nz, step)
+                             sphere_position, sphere_scene, clear_field, nx, ny, nz, step)
                 return
         s = marker_sphere[m]
         c = sphere_position[s]
@@ -763,45 +763,68 @@ def begin_sphere_sums(s: int, lane: int, step: StepSums):
         step.internal_angular_start[s] = step.internal_angular_previous[s]
 
 
-def make_box_momentum(wall_axis: int):
-    """box_momentum(q, lane, ...): box block q (sphere q / box_blocks) of the first fused iteration adds alpha rho u0
-    and alpha (x - x_p) x rho u0 over its nodes into step.box_momentum (a tile reduction, then a value per lane)."""
+def make_box_node_momentum(wall_axis: int):
+    """box_node_momentum(item, centre, radius, b, o, width, populations, body_force, wall_lower, wall_upper, field,
+    with_field, nx, ny, nz) -> (linear, angular): alpha rho u and alpha (x - x_p) x rho u at node `item` of a sphere
+    box (first node o, width^3 nodes, k fastest), zero outside the sphere (alpha: solid_fraction); rho u = rho u0
+    from the streamed populations, plus field / 2 at the node with with_field = 1 (sphere_sums' IB force; the fused
+    sums' box blocks take rho u0 only)."""
     from .lattice import node_moments
     from .lbm import make_gather
 
     gather = make_gather(wall_axis)
 
     @wp.func
+    def box_node_momentum(item: int, centre: wp.vec3d, radius: wp.float64, b: int, o: wp.vec3i, width: int,
+                          populations: wp.array4d(dtype=wp.float32), body_force: wp.array(dtype=wp.vec3),
+                          wall_lower: wp.array(dtype=wp.vec3), wall_upper: wp.array(dtype=wp.vec3),
+                          field: wp.array3d(dtype=wp.vec3), with_field: int, nx: int, ny: int, nz: int):
+        i = item / (width * width)
+        j = (item / width) % width
+        k = item % width
+        cell = wp.vec3d(wp.float64(o[0] + i), wp.float64(o[1] + j), wp.float64(o[2] + k))
+        alpha = solid_fraction(cell, centre, radius)
+        linear = wp.vec3d()
+        angular = wp.vec3d()
+        if alpha > wp.float64(0.0):
+            x = wrap_index(o[0] + i, nx)
+            y = wrap_index(o[1] + j, ny)
+            z = wrap_index(o[2] + k, nz)
+            g = gather(populations, b, x, y, z, nx, ny, nz, wall_lower[b], wall_upper[b])
+            drho, u0 = node_moments(g, body_force[b])
+            mom = (1.0 + drho) * u0
+            if with_field == 1:
+                mom = mom + 0.5 * field[b * nx + x, y, z]
+            linear = alpha * wp.vec3d(wp.float64(mom[0]), wp.float64(mom[1]), wp.float64(mom[2]))
+            angular = wp.cross(cell - centre, linear)
+        return linear, angular
+
+    return box_node_momentum
+
+
+def make_box_momentum(wall_axis: int):
+    """box_momentum(q, lane, ...): box block q (sphere q / box_blocks) of the first fused iteration adds alpha rho u0
+    and alpha (x - x_p) x rho u0 over its nodes into step.box_momentum (a tile reduction, then a value per lane)."""
+    box_node_momentum = make_box_node_momentum(wall_axis)
+
+    @wp.func
     def box_momentum(q: int, lane: int, populations: wp.array4d(dtype=wp.float32), body_force: wp.array(dtype=wp.vec3),
                      wall_lower: wp.array(dtype=wp.vec3), wall_upper: wp.array(dtype=wp.vec3),
-                     sphere_position: wp.array(dtype=wp.vec3d), sphere_scene: wp.array(dtype=wp.int32), nx: int,
-                     ny: int, nz: int, step: StepSums):
+                     sphere_position: wp.array(dtype=wp.vec3d), sphere_scene: wp.array(dtype=wp.int32),
+                     force_field: wp.array3d(dtype=wp.vec3), nx: int, ny: int, nz: int, step: StepSums):
         s = q / step.box_blocks
         first = (q % step.box_blocks) * step.box_chunk
         centre = sphere_position[s]
-        b = sphere_scene[s]
         o = box_origin_of(centre, step.half_width)
-        width = step.width
         acc = vec6d()
         n = lane
         while n < step.box_chunk:
             item = first + n
-            if item < width * width * width:
-                i = item / (width * width)
-                j = (item / width) % width
-                k = item % width
-                cell = wp.vec3d(wp.float64(o[0] + i), wp.float64(o[1] + j), wp.float64(o[2] + k))
-                alpha = solid_fraction(cell, centre, step.sphere_radius[s])
-                if alpha > wp.float64(0.0):
-                    x = wrap_index(o[0] + i, nx)
-                    y = wrap_index(o[1] + j, ny)
-                    z = wrap_index(o[2] + k, nz)
-                    g = gather(populations, b, x, y, z, nx, ny, nz, wall_lower[b], wall_upper[b])
-                    drho, u0 = node_moments(g, body_force[b])
-                    mom = (1.0 + drho) * u0
-                    linear = alpha * wp.vec3d(wp.float64(mom[0]), wp.float64(mom[1]), wp.float64(mom[2]))
-                    angular = wp.cross(cell - centre, linear)
-                    acc += vec6d(linear[0], linear[1], linear[2], angular[0], angular[1], angular[2])
+            if item < step.width * step.width * step.width:
+                linear, angular = box_node_momentum(item, centre, step.sphere_radius[s], sphere_scene[s], o,
+                                                    step.width, populations, body_force, wall_lower, wall_upper,
+                                                    force_field, 0, nx, ny, nz)  # the IB part: from the markers
+                acc += vec6d(linear[0], linear[1], linear[2], angular[0], angular[1], angular[2])
             n += wp.block_dim()
         total = wp.tile_sum(wp.tile(acc, preserve_type=True))[0]
         if wp.length_sq(total) > wp.float64(0.0):  # (most of a box lies outside its sphere: no atomics there)
@@ -867,10 +890,7 @@ def sphere_sums_kernel(wall_axis: int = -1):
     (S + 1,) int32; sums (S * SPHERE_SUMS,) float64.
     Launch: sums_launch(S, width, markers per sphere, device).
     """
-    from .lattice import node_moments
-    from .lbm import make_gather
-
-    gather = make_gather(wall_axis)
+    box_node_momentum = make_box_node_momentum(wall_axis)
 
     @wp.kernel(enable_backward=False, module="unique", **register_cap())
     def sphere_sums(
@@ -916,26 +936,12 @@ def sphere_sums_kernel(wall_axis: int = -1):
                     acc[10 + 3 * i + j] = inertia[i, j]
             acc[6] = weight
         if use_internal == 1 and item < width * width * width:
-            b = sphere_scene[s]
-            o = box_origin_of(centre, half_width)
-            i = item / (width * width)
-            j = (item / width) % width
-            k = item % width
-            cell = wp.vec3d(wp.float64(o[0] + i), wp.float64(o[1] + j), wp.float64(o[2] + k))
-            alpha = solid_fraction(cell, centre, sphere_radius[s])
-            if alpha > wp.float64(0.0):
-                x = wrap_index(o[0] + i, nx)
-                y = wrap_index(o[1] + j, ny)
-                z = wrap_index(o[2] + k, nz)
-                g = gather(populations, b, x, y, z, nx, ny, nz, wall_lower[b], wall_upper[b])
-                drho, u0 = node_moments(g, body_force[b])
-                ib = force_field[b * nx + x, y, z]
-                mom = (1.0 + drho) * u0 + 0.5 * ib
-                linear = alpha * wp.vec3d(wp.float64(mom[0]), wp.float64(mom[1]), wp.float64(mom[2]))
-                angular = wp.cross(cell - centre, linear)
-                for a in range(3):
-                    acc[INTERNAL_LINEAR + a] = linear[a]
-                    acc[INTERNAL_ANGULAR + a] = angular[a]
+            linear, angular = box_node_momentum(item, centre, sphere_radius[s], sphere_scene[s],
+                                                box_origin_of(centre, half_width), width, populations, body_force,
+                                                wall_lower, wall_upper, force_field, 1, nx, ny, nz)
+            for a in range(3):
+                acc[INTERNAL_LINEAR + a] = linear[a]
+                acc[INTERNAL_ANGULAR + a] = angular[a]
         total = wp.tile_sum(wp.tile(acc), axis=1)
         wp.tile_atomic_add(sums, total, s * SPHERE_SUMS)
 
