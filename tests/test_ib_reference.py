@@ -163,8 +163,6 @@ def sums_both_ways(sim: Simulation) -> tuple[np.ndarray, np.ndarray]:
     afterwards over the same final force field and marker forces."""
     sp = sim.spheres
     assert sp.fused_sums
-    if sp.spec.iterations % 2:
-        sp.release()
     sp._force_and_sums()
     fused = sp.sums.numpy().reshape(sp.count, ibm.SPHERE_SUMS).copy()
     assert not np.any(sp.step_sums.box_momentum.numpy())  # handed on and zeroed for the next step
@@ -262,8 +260,6 @@ def test_fused_update_and_correction_equal_the_two_launches(device, internal):
     sim = Simulation(scene, device)
     sim.advance(3)
     sp = sim.spheres
-    if sp.spec.iterations % 2:
-        sp.release()
     sp._force_and_sums()
     names = ("position", "velocity", "angular_velocity", "orientation", "hydro_force", "hydro_torque",
              "velocity_change", "angular_velocity_change", "internal_linear_previous", "internal_angular_previous",

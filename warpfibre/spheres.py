@@ -169,18 +169,16 @@ class SphereSystem:
         st.internal_linear_start, st.internal_angular_start = self.internal_linear_start, self.internal_angular_start
         st.half_width, st.width = self.half_width, self.width
         st.use_internal = int(self.use_internal and self.fused_sums)
-        st.box_chunk, st.box_blocks = ibm.box_layout(w, self._stencil_launch["block_dim"])
-        if not st.use_internal:
-            st.box_blocks = 0
+        st.box_chunk, box_blocks = ibm.box_layout(w, self._stencil_launch["block_dim"])
+        st.box_blocks = box_blocks if st.use_internal else 0
         st.box_momentum = wp.zeros(s_count * ibm.BOX_MOMENTUM if st.use_internal else 0, dtype=wp.float64,
                                    device=device)
         st.marker_inside = wp.zeros(m_count if st.use_internal else 0, dtype=wp.vec4, device=device)
         # by (first iteration, makes sums): the first of fused sums also launches the box blocks
         self._iterations = {(first, fused): ibm.marker_iteration_kernel(spec.delta, fluid.wall_axis, first, fused)
                             for first in (True, False) for fused in {False, self.fused_sums}}
-        self._iteration_launch = {
-            first: ibm.iteration_launch(spec.delta, m_count, s_count * st.box_blocks if first else 0, device)
-            for first in (True, False)}
+        # the first iteration of fused sums launches the box blocks after the marker blocks
+        self._first_fused_launch = ibm.iteration_launch(spec.delta, m_count, s_count * st.box_blocks, device)
         ld = self.loads = rigid.SphereLoads()  # what both sphere updates read and write (kernels.rigid)
         ld.sums, ld.use_internal, ld.dt = self.sums, int(self.use_internal), 1.0
         ld.internal_linear_previous, ld.internal_angular_previous = (self.internal_linear_previous,
@@ -249,7 +247,7 @@ class SphereSystem:
         f = self.fluid
         wp.launch(
             self._iterations[bool(first), sums],
-            **(self._iteration_launch[bool(first)] if sums else self._stencil_launch),
+            **(self._first_fused_launch if sums and first else self._stencil_launch),
             inputs=[
                 int(place),
                 int(clear_old),
@@ -296,6 +294,8 @@ class SphereSystem:
 
     def _force_and_sums(self) -> None:
         """This step's multi-direct iterations and per-sphere sums (made by the iterations, or by sphere_sums)."""
+        if self.spec.iterations % 2:  # the first iteration writes the force field: clear it beforehand
+            self.release()
         for k in range(self.spec.iterations):
             self._force_iteration(k)
         if not self.fused_sums:
@@ -305,8 +305,6 @@ class SphereSystem:
         """IB forcing into the fluid's force field, the hydrodynamic loads, and the rigid-body update."""
         if self.count == 0:
             return
-        if self.spec.iterations % 2:  # the first iteration writes the force field: clear it beforehand
-            self.release()
         self._force_and_sums()
         if self.fibres is not None:
             self._advance_fibres()
