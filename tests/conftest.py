@@ -25,3 +25,18 @@ def roundoff(device: str, cpu: float, cuda: float) -> float:
     """The tolerance of a comparison that is bitwise-reproducible on the CPU but not on a GPU, where the order of
     float32 atomic adds (spreading, sums) changes from run to run: `cpu` there, `cuda` on a GPU."""
     return cpu if device == "cpu" else cuda
+
+
+def fake_checkpoint(path, shape=(8, 8, 8), step=100, scene=None):
+    """An HDF5 file laid out as a checkpoint (format, step, scene, populations of one scene's lattice, left unwritten):
+    enough for the checks that read them before a run (warpfibre.checkpoint.stored_lattice, stored_step)."""
+    import json
+
+    import h5py
+
+    with h5py.File(path, "w") as h5:
+        h5.attrs["format"] = 1
+        h5.attrs["step"] = step
+        h5.attrs["scene"] = json.dumps(scene or {"run": {"steps": step}})
+        h5.create_dataset("fluid/populations", shape=(19, *shape), dtype="f4")
+    return path

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from conftest import ROOT
-from warpfibre import checkpoint
+from warpfibre import checkpoint, output
 from warpfibre.cli import main
 
 
@@ -67,7 +67,7 @@ def test_a_write_killed_part_way_leaves_the_last_checkpoint(tmp_path, device, mo
     def killed(*args):
         raise KeyboardInterrupt("killed during the rename")
 
-    monkeypatch.setattr(checkpoint.os, "replace", killed)
+    monkeypatch.setattr(output.os, "replace", killed)  # the rename of every result file (warpfibre.output)
     with pytest.raises(KeyboardInterrupt):
         main(["run", "--resume", str(out), "--device", device, "--steps", "30", "--quiet"])
     monkeypatch.undo()

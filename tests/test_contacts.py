@@ -5,7 +5,7 @@ against analytic laws, the device path against the NumPy reference, and [contact
 import numpy as np
 import pytest
 
-from conftest import roundoff
+from conftest import fake_checkpoint, roundoff
 from warpfibre import validate
 from warpfibre.contacts import ContactList
 from warpfibre.derive import contact_parameters, derive
@@ -522,7 +522,7 @@ def test_a_hold_that_changes_nothing_is_warned():
 def test_contact_stiffness_does_not_depend_on_how_turbulence_starts(tmp_path):
     """The repulsion is sized by the largest expected speed, the turbulence's included: a random start and a
     spin-up's checkpoint give the same contact parameters (they once differed, 0.1 against 0.01)."""
-    (tmp_path / "checkpoint.h5").write_bytes(b"")  # only its existence is checked before the run
+    fake_checkpoint(tmp_path / "checkpoint.h5", shape=(48, 48, 48))  # its lattice is checked before the run
     base = {"domain": {"shape": [48, 48, 48]}, "turbulence": {"rms_velocity": 0.02, "radius_over_eta": 4.0,
                                                               "reynolds_rms": 12.0, "length": 3.0},
             "spheres": {"radius": 3.0}, "fibres": {"count": 1, "spheres": 2, "positions": [[23.5, 23.5, 23.5]]},

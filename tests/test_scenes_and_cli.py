@@ -62,12 +62,31 @@ def test_quickstart_fibre_reports_joints(tmp_path, device, capsys):
     code = main(["run", str(ROOT / "scenarios/quickstart.toml"), "--device", device, "--out", str(tmp_path),
                  "--set", "run.steps=200"])
     out = capsys.readouterr().out
-    assert code == 0 and "fibre 0: mean joint angle" in out
+    assert code == 0 and "fibre 0 at step 200: psi-bar" in out
     fibres = np.genfromtxt(tmp_path / "fibres.csv", delimiter=",", names=True)
     joints = np.genfromtxt(tmp_path / "joints.csv", delimiter=",", names=True)
     assert len(fibres) == 3 and len(joints) == 6  # steps 0, 100, 200; two joints each
     assert np.all(np.isfinite(joints["force_magnitude"])) and joints["force_magnitude"][-1] > 0
     assert fibres["psi_max_deg"][0] == pytest.approx(2 * np.degrees(np.arccos(1 / 1.2)))
+    # run.json carries the fibre results: the last row, and the mean over the three diagnostics steps
+    (entry,) = json.loads((tmp_path / "run.json").read_text())["summary"]["fibres"]
+    assert entry["step"] == 200 and entry["psi_mean_deg"] == pytest.approx(fibres["psi_mean_deg"][-1], rel=1e-8)
+    assert entry["joint_force_mean_time_mean"] == pytest.approx(fibres["joint_force_mean"].mean(), rel=1e-8)
+
+
+def test_fibre_summary_takes_each_fibre_at_the_last_step():
+    """Rows of two fibres over two diagnostics steps (fibre_tables' order: step by step, fibre by fibre): each fibre
+    gets its own last values and time means (the printed line once showed the last row, fibre 1, as fibre 0)."""
+    from warpfibre.runner import fibre_summary
+
+    def row(step, fibre, psi):
+        return {"step": step, "fibre": fibre, "psi_mean_deg": psi, "psi_largest_deg": 2 * psi, "psi_max_deg": 67.1,
+                "joint_force_mean": 10 * psi, "joint_torque_mean": 0.0}
+
+    rows = [row(0, 0, 1.0), row(0, 1, 5.0), row(100, 0, 3.0), row(100, 1, 7.0)]
+    first, second = fibre_summary(rows)
+    assert (first["fibre"], first["step"], first["psi_mean_deg"], first["psi_mean_deg_time_mean"]) == (0, 100, 3.0, 2.0)
+    assert (second["fibre"], second["psi_mean_deg"], second["joint_force_mean_time_mean"]) == (1, 7.0, 60.0)
 
 
 BAD = [
@@ -83,7 +102,7 @@ BAD = [
     ({"domain": {"walls": "z"}, "shear": {"rate": 0.02}}, "shear.rate", "Mach"),
     ({"domain": {"walls": "z"}, "fluid": {"tau": 0.6, "body_force": [1e-3, 0, 0]}}, "fluid.body_force", "Mach"),
     ({"fluid": {"tau": 0.8, "viscosity": 0.1}}, "fluid.viscosity", "only one of"),
-    ({"shear": {"rate": 1e-4}}, "shear", "needs walls"),
+    ({"shear": {"rate": 1e-4}}, "domain.walls", "a shear needs walls"),
     ({"domain": {"walls": "z"}, "walls": {"upper_velocity": [0, 0, 0.01]}}, "walls.upper_velocity", "tangential"),
     ({"run": {"steps": True}}, "run.steps", "an integer"),
 ]
@@ -113,7 +132,7 @@ def test_override_unknown_key_and_bad_form(tmp_path, capsys):
     assert main(["run", str(ROOT / "scenarios/quickstart.toml"), "--set", "tau"]) == EXIT_BAD_INPUT
     assert "section.key=value" in capsys.readouterr().err
     assert main(["run", str(tmp_path / "missing.toml")]) == EXIT_BAD_INPUT
-    assert "an existing TOML file" in capsys.readouterr().err
+    assert "must be a TOML scene file (no such file); the shipped scenes are" in capsys.readouterr().err
 
 
 def test_overrides_apply_with_toml_values():

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from conftest import ROOT
-from warpfibre import snapshots
+from warpfibre import output
 from warpfibre.snapshots import SnapshotSeries, list_snapshots, read_snapshot, snapshot_name
 
 SHAPE = (6, 5, 4)  # nx, ny, nz: non-cubic, so any swapped pair of axes shows
@@ -252,7 +252,7 @@ def test_write_failing_at_the_rename_leaves_no_file(tmp_path, monkeypatch):
         raise OSError("disk gone")
 
     with monkeypatch.context() as patch:
-        patch.setattr(snapshots.os, "replace", refuse)
+        patch.setattr(output.os, "replace", refuse)
         with pytest.raises(OSError, match="disk gone"):
             series.write(20, 2.0, *fields(20), particles=particles(0))
     assert_failed_write_left_nothing(tmp_path, [0, 10])
@@ -285,10 +285,10 @@ def test_killed_process_leaves_only_a_temporary_file(tmp_path):
         import numpy as np
         sys.path.insert(0, {str(ROOT / "tests")!r})
         from test_snapshots import fields
-        from warpfibre import snapshots
+        from warpfibre import output, snapshots
         series = snapshots.SnapshotSeries({str(tmp_path)!r}, every=1)
         series.write(0, 0.0, *fields(0))
-        snapshots.os.replace = lambda source, target: os.kill(os.getpid(), signal.SIGKILL)
+        output.os.replace = lambda source, target: os.kill(os.getpid(), signal.SIGKILL)
         series.write(1, 1.0, *fields(1))
     """)
     done = subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True, timeout=60)

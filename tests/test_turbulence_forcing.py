@@ -149,7 +149,7 @@ def test_run_writes_statistics_and_resumes_to_the_bit(device, tmp_path):
     budget = whole["time_budget_seconds"]
     assert tuple(budget) == TIME_BUDGET and min(budget.values()) >= 0.0
     assert all(budget[k] > 0.0 for k in ("stepping", "diagnostics", "statistics", "checkpoints"))
-    assert 0.7 * whole["run_seconds"] <= sum(budget.values()) <= whole["run_seconds"]
+    assert 0.7 * whole["run_seconds"] <= sum(budget.values()) <= whole["run_seconds"] + whole["finish_seconds"]
     rows = list(csv.DictReader(open(tmp_path / "whole" / "turbulence.csv")))
     assert [int(r["step"]) for r in rows] == list(range(0, 61, 10))
     assert (tmp_path / "whole" / "spectrum.csv").exists()
@@ -196,9 +196,9 @@ def test_spin_up_is_reused(device, tmp_path):
     assert np.array_equal(other.fluid.populations.numpy(), sim.fluid.populations.numpy())
     state = other.fluid.forcing()[0]
     assert state[kf.GAIN] == sim.fluid.forcing()[0, kf.GAIN] and state[kf.INJECTED] == 0.0
-    wrong = scene_from_dict({**reused.to_dict(), "domain": {"shape": [16, 16, 8]}})
-    with pytest.raises(ValueError, match="do not fit"):
-        Simulation(wrong, device)
+    with pytest.raises(SceneError, match=r"a checkpoint of this scene's lattice \[16, 16, 8\] .* it holds \[16, 16, "
+                       r"16\]"):  # refused with the scene, before anything runs
+        scene_from_dict({**reused.to_dict(), "domain": {"shape": [16, 16, 8]}})
 
 
 def test_paper_targets_give_the_papers_lattice_numbers():

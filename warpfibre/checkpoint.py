@@ -15,11 +15,11 @@ agree to float32 round-off, not to the bit.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
+
+from .output import write_h5_atomically
 
 FORMAT = 1
 NAME = "checkpoint.h5"
@@ -31,43 +31,72 @@ def write_checkpoint(sim, folder: str | Path) -> Path:
     """Write the state of a one-scene Simulation, or of one scene of a batch (Simulation.view(b)), to
     folder/checkpoint.h5 (atomically: temporary name, then rename). A scene's checkpoint is the same whether it ran
     alone or in a batch, so either can resume it."""
-    import h5py
-
     from .simulation import as_view
 
     view = as_view(sim)
-    folder = Path(folder)
-    path = folder / NAME
-    fd, tmp = tempfile.mkstemp(prefix=f".{NAME}.", suffix=".tmp", dir=folder)
-    os.close(fd)
-    try:
-        with h5py.File(tmp, "w") as h5:
-            b, f = view.index, view.fluid
-            h5.attrs["step"] = view.step_index
-            h5.attrs["format"] = FORMAT
-            h5.attrs["scene"] = json.dumps(view.scene.to_dict())
-            fluid = h5.create_group("fluid")
-            fluid.create_dataset("populations", data=f.populations[:, f.scene_rows(b)].numpy())
-            fluid.create_dataset("step_counter", data=f.step_counter.numpy())
-            if f.linear_forcing:
-                fluid.create_dataset("forcing_state", data=f.forcing_state.numpy()[b : b + 1])
-            if view.spheres is not None:
-                group = h5.create_group("spheres")
-                for name in SPHERE_ARRAYS:
-                    group.create_dataset(name, data=getattr(view.spheres, name)[view.spheres_slice].numpy())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    path = Path(folder) / NAME
+
+    def fill(h5) -> None:
+        b, f = view.index, view.fluid
+        h5.attrs["step"] = view.step_index
+        h5.attrs["format"] = FORMAT
+        h5.attrs["scene"] = json.dumps(view.scene.to_dict())
+        fluid = h5.create_group("fluid")
+        fluid.create_dataset("populations", data=f.populations[:, f.scene_rows(b)].numpy())
+        fluid.create_dataset("step_counter", data=f.step_counter.numpy())
+        if f.linear_forcing:
+            fluid.create_dataset("forcing_state", data=f.forcing_state.numpy()[b : b + 1])
+        if view.spheres is not None:
+            group = h5.create_group("spheres")
+            for name in SPHERE_ARRAYS:
+                group.create_dataset(name, data=getattr(view.spheres, name)[view.spheres_slice].numpy())
+
+    write_h5_atomically(path, fill)
     return path
 
 
-def read_scene_data(folder: str | Path) -> dict:
-    """The resolved scene stored in a checkpoint, as raw scene data."""
+class CheckpointError(ValueError):
+    """A file that is not a readable warpfibre checkpoint (the message says what is wrong with it)."""
+
+
+def _open_checkpoint(path: Path):
+    """h5py.File(path) of a warpfibre checkpoint, or CheckpointError saying why it is not one."""
     import h5py
 
-    with h5py.File(Path(folder) / NAME, "r") as h5:
-        return json.loads(h5.attrs["scene"])
+    try:
+        h5 = h5py.File(path, "r")
+    except OSError:
+        raise CheckpointError(f"{path} is not an HDF5 file, or cannot be read") from None
+    if "format" not in h5.attrs or "scene" not in h5.attrs or "fluid/populations" not in h5:
+        h5.close()
+        raise CheckpointError(f"{path} is an HDF5 file but not a warpfibre checkpoint (no scene and populations)")
+    if int(h5.attrs["format"]) != FORMAT:
+        found = h5.attrs["format"]
+        h5.close()
+        raise CheckpointError(f"{path} has checkpoint format {found}; this version reads format {FORMAT}")
+    return h5
+
+
+def read_scene_data(folder: str | Path) -> dict:
+    """The resolved scene stored in a checkpoint, as raw scene data (CheckpointError if it is not one)."""
+    path = Path(folder) / NAME
+    with _open_checkpoint(path) as h5:
+        try:
+            return json.loads(h5.attrs["scene"])
+        except (TypeError, ValueError):
+            raise CheckpointError(f"{path}: its stored scene is not valid JSON") from None
+
+
+def stored_step(folder: str | Path) -> int:
+    """The step a run folder's checkpoint was written at (CheckpointError if it is not one)."""
+    with _open_checkpoint(Path(folder) / NAME) as h5:
+        return int(h5.attrs["step"])
+
+
+def stored_lattice(path: str | Path) -> tuple[int, int, int]:
+    """(nx, ny, nz) of the populations a checkpoint file holds (CheckpointError if it is not one)."""
+    with _open_checkpoint(Path(path)) as h5:
+        return tuple(int(n) for n in h5["fluid/populations"].shape[1:])
 
 
 def load_checkpoint(sim, folder: str | Path) -> int:

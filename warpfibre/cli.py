@@ -89,7 +89,8 @@ def _parser() -> argparse.ArgumentParser:
     bench.add_argument(
         "--count",
         default=None,
-        help="spheres (bench spheres, default 6) or fibre counts (bench fibres, default 1,10,100)",
+        help="spheres (bench spheres, default 6), fibre counts (bench fibres, default 1,10,100) or scenes "
+        "(bench batch, default 4)",
     )
     bench.add_argument("--radius", type=float, default=6.0, help="sphere radius (bench spheres)")
     bench.add_argument("--bending-stiffness", type=float, default=100.0,
@@ -99,7 +100,8 @@ def _parser() -> argparse.ArgumentParser:
 
     render = sub.add_parser("render", help="pictures of a snapshot or of a run's latest snapshot (PyVista, off-screen)")
     render.add_argument("path", help="a snapshot_*.h5 file or a run folder")
-    render.add_argument("--out", default=None, help="PNG file or folder (default: RUN/render/)")
+    render.add_argument("--out", default=None, help="a folder (default: RUN/render/), or NAME.png for "
+                        "NAME-section.png, NAME-fibres.png and NAME-series.png")
 
     validate = sub.add_parser("validate", help="physics cases against analytical and published values")
     validate.add_argument("suite", choices=["sphere", "doublet", "contacts", "turbulence", "stability"],
@@ -132,22 +134,15 @@ def cmd_run(args) -> int:
     from .derive import derive
     from .scene import load_scene
 
-    overrides = list(args.overrides) + ([f"run.steps={args.steps}"] if args.steps is not None else [])
     if (args.scene is None) == (args.resume is None):
         return _fail("give a scene file, or --resume DIR to continue a run (not both)")
     try:
         if args.resume:
-            from .checkpoint import NAME, read_scene_data
-            from .scene import apply_overrides, scene_from_dict
-
-            if not (Path(args.resume) / NAME).exists():
-                return _fail(f"--resume {args.resume!r} is refused: it holds no {NAME} (a run folder of warpfibre run)")
-            scene = scene_from_dict(
-                apply_overrides(read_scene_data(args.resume), overrides),
-                f"{args.resume}/{NAME}" + (" with --set " + " ".join(overrides) if overrides else ""),
-            )
+            scene = _resumed_scene(args)
+            if isinstance(scene, int):
+                return scene
         else:
-            scene = load_scene(args.scene, overrides)
+            scene = load_scene(args.scene, list(args.overrides), steps=args.steps)
         derived = derive(scene)
     except SceneError as error:
         return _fail(str(error))
@@ -159,6 +154,31 @@ def cmd_run(args) -> int:
     out = Path(args.resume) if args.resume else (Path(args.out) if args.out else Path("runs") / scene.scene.name)
     summary = run_scene(scene, derived, device, out, quiet=args.quiet, resume=bool(args.resume))
     return EXIT_UNSTABLE if summary["status"] == "unstable" else 0
+
+
+def _resumed_scene(args):
+    """The scene stored in --resume DIR's checkpoint with run.steps from --steps, or the exit status after the
+    message when the folder, --set or --steps is refused."""
+    from .checkpoint import NAME, CheckpointError, read_scene_data, stored_step
+    from .scene import apply_overrides, scene_from_dict
+
+    folder = Path(args.resume)
+    if not (folder / NAME).is_file():
+        return _fail(f"--resume {args.resume!r} is refused: it holds no {NAME} (a run folder of warpfibre run)")
+    if args.overrides:
+        return _fail(f"--set {' '.join(args.overrides)} is refused with --resume: a resumed run continues the scene "
+                     f"stored in its checkpoint, and only --steps may change (for a changed scene, start a new run "
+                     f"from it: --set initial.kind=checkpoint --set initial.file={args.resume})")
+    try:
+        data, step = read_scene_data(folder), stored_step(folder)
+    except CheckpointError as error:
+        return _fail(f"--resume {args.resume!r} is refused: {error}")
+    steps = args.steps if args.steps is not None else int(data.get("run", {}).get("steps", 0))
+    if steps <= step:
+        given = f"--steps {args.steps}" if args.steps is not None else f"run.steps = {steps} (the stored scene's)"
+        return _fail(f"{given} is refused: the run in {args.resume} is at step {step} already; give --steps N with N "
+                     f"> {step} steps in total")
+    return scene_from_dict(apply_overrides(data, [f"run.steps={steps}"]), f"{folder / NAME} (--steps {steps})")
 
 
 def cmd_sweep(args) -> int:
@@ -237,9 +257,16 @@ def cmd_bench(args) -> int:
     if any(n < 4 for n in sizes):
         return _fail(f"--sizes {args.sizes!r} is refused: each size must be >= 4")
     try:
-        counts = [int(c) for c in (args.count or ("6" if args.what == "spheres" else "1,10,100")).split(",")]
+        counts = [int(c) for c in (args.count or {"spheres": "6", "batch": "4"}.get(args.what, "1,10,100")).split(",")]
     except ValueError:
-        return _fail(f"--count {args.count!r} is refused: must be an integer or comma-separated integers")
+        counts = []
+    if not counts or min(counts) < 1:
+        return _fail(f"--count {args.count!r} is refused: must be a positive integer or comma-separated positive "
+                     "integers")
+    if not (args.seconds > 0.0 and math.isfinite(args.seconds)):
+        return _fail(f"--seconds {args.seconds!r} is refused: must be a positive number of seconds per case")
+    if not (args.radius > 0.0 and math.isfinite(args.radius)):
+        return _fail(f"--radius {args.radius!r} is refused: must be a positive sphere radius (lattice spacings)")
     if args.what == "lbm":
         result = bench_lbm(device, sizes, seconds=args.seconds)
     elif args.what == "spheres":
@@ -251,7 +278,7 @@ def cmd_bench(args) -> int:
         result = bench_turbulence(device, sizes[0], seconds=args.seconds)
     elif args.what == "batch":
         try:
-            result = bench_batch(device, sizes[0], int(args.count or 4), args.radius, seconds=args.seconds)
+            result = bench_batch(device, sizes[0], counts[0], args.radius, seconds=args.seconds)
         except SceneError as error:
             return _fail(str(error))
     else:

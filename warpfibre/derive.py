@@ -572,9 +572,14 @@ def derive_fibres(scene: Scene, spec, index: int, nu: float, shear_rate: float |
         warnings.append(f"gamma = {gamma:.4g} needs {substeps} particle sub-steps per lattice step; for a fibre this "
                         "stiff use fibres.joints = 'stiff'")
     span = 2.0 * rod * (spec.spheres - 1) + 2.0 * radius
-    if span > 0.5 * min(scene.domain.shape):
-        warnings.append(f"a fibre spans {span:.1f} lattice spacings, more than half the box: it interacts with its "
-                        "periodic images (METHOD.md §8)")
+    periodic = [(axis, n) for axis, n in zip(AXES, scene.domain.shape, strict=True) if axis != scene.domain.walls
+                and n > 1]  # no images across walls
+    if periodic:
+        axis, n = min(periodic, key=lambda item: item[1])
+        if span > 0.5 * n:
+            warnings.append(f"a fibre spans {span:.1f} lattice spacings, more than half the periodic box along {axis} "
+                            f"({n} nodes): it feels its periodic images, as one fibre of a row of fibres {n} apart "
+                            f"would (METHOD.md §8); enlarge domain.shape along {axis} for an isolated fibre")
     psi_max = 2.0 * math.acos(min(radius / rod, 1.0))
     tag = "" if len(scene.fibres) == 1 else f"[{index}]"
     numbers.update({f"fibre_count{tag}": spec.count, f"spheres_per_fibre{tag}": spec.spheres,

@@ -56,23 +56,30 @@ def check_sphere_layout(scene: Scene, centres: np.ndarray, bonded: set | None = 
     box = np.array(scene.domain.shape, dtype=float)
     warnings = []
     wall = "xyz".index(scene.domain.walls) if scene.domain.walls != "none" else -1
+    origins = sphere_origins(scene)
+    if len(origins) != len(centres):  # centres not from this scene's keys: name the spheres themselves
+        origins = [(f"spheres.positions[{s}]", c.tolist()) for s, c in enumerate(centres)]
+
+    def refuse(s: int, allowed: str):
+        key, value = origins[s]
+        derived = "" if value == centres[s].tolist() else f"it puts a sphere at {np.round(centres[s], 3).tolist()}, "
+        raise SceneError(src, key, value, derived + allowed)
+
     for s, c in enumerate(centres):
         # periodic axes take any position (the kernels wrap it); across walls the sphere must be inside
         if not np.all(np.isfinite(c)) or (wall >= 0 and not -0.5 <= c[wall] <= box[wall] - 0.5):
-            raise SceneError(src, f"spheres.positions[{s}]", c.tolist(),
-                             f"must be finite and lie between the walls, -0.5 .. {box[wall] - 0.5 if wall >= 0 else 0}"
-                             f" along {scene.domain.walls}")
+            refuse(s, f"must be finite and lie between the walls, -0.5 .. {box[wall] - 0.5 if wall >= 0 else 0} "
+                   f"along {scene.domain.walls}")
         if wall >= 0 and min(c[wall] + 0.5, box[wall] - 0.5 - c[wall]) < spec.radius + 2.0:
-            raise SceneError(src, f"spheres.positions[{s}]", c.tolist(),
-                             f"must keep the sphere surface at least 2 lattice spacings (the delta kernel support) "
-                             f"from the walls normal to {scene.domain.walls}")
+            refuse(s, f"must keep the surface of a sphere of radius {spec.radius:g} (spheres.radius) at least 2 "
+                   f"lattice spacings (the delta kernel support) from the walls normal to {scene.domain.walls}")
     if np.min(box) < 2 * spec.radius + 4:
         raise SceneError(src, "spheres.radius", spec.radius, f"must leave room in the box {box.tolist()}: the box "
                          "needs at least 2a + 4 nodes per axis")
     for i, j, gap in close_pairs(centres, spec.radius, box, wall, below=2.0):
         if gap < 0:
-            raise SceneError(src, f"spheres.positions[{j}]", np.asarray(centres[j]).tolist(),
-                             f"must not overlap sphere {i} (gap {gap:.3g})")
+            refuse(j, f"must not overlap sphere {i} (placed by {origins[i][0]}; gap {gap:.3g}, radius "
+                   f"{spec.radius:g})")
         if (i, j) not in bonded:
             warnings.append(f"spheres {i} and {j} start {gap:.2f} lattice spacings apart: their immersed-boundary "
                             "stencils overlap (force noise, METHOD.md §2.7)")
@@ -145,6 +152,27 @@ def all_sphere_centres(scene: Scene) -> tuple[np.ndarray, list[tuple[np.ndarray,
         else np.empty((0, 3))
     fibre_centres = np.concatenate([c for c, _ in chains]) if chains else np.empty((0, 3))
     return np.concatenate([fibre_centres, free]), chains
+
+
+def sphere_origins(scene: Scene) -> list[tuple[str, object]]:
+    """For every sphere of all_sphere_centres (in its order): the scene key that placed it and that key's value, so
+    that a refused layout names what the user gave (a fibre's centre, not the sphere centre derived from it)."""
+    origins: list[tuple[str, object]] = []
+    for index, spec in enumerate(scene.fibres or ()):
+        name = "fibres" if len(scene.fibres) == 1 else f"fibres[{index}]"
+        for f in range(spec.count):
+            if spec.arrangement == "positions" and f < len(spec.positions):
+                origin = (f"{name}.positions[{f}]", list(spec.positions[f]))
+            else:
+                origin = (f"{name}.arrangement (fibre {f})", spec.arrangement)
+            origins += [origin] * spec.spheres
+    if scene.spheres is not None:
+        spec = scene.spheres
+        if spec.arrangement == "positions":
+            origins += [(f"spheres.positions[{s}]", list(p)) for s, p in enumerate(spec.positions)]
+        else:
+            origins += [(f"spheres.arrangement (sphere {s})", spec.arrangement) for s in range(spec.count)]
+    return origins
 
 
 def _pair_distances(centres: np.ndarray, box, wall_axis: int, chunk: int = 512):

@@ -16,6 +16,7 @@ import io
 import json
 import os
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -34,18 +35,52 @@ def pyplot():
     return plt
 
 
+def _file_mode() -> int:
+    """The mode a plain open() would give a new file under this process's umask (os.umask can only be read by
+    setting it, so it is set back at once)."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
+def _temporary_beside(path: Path) -> str:
+    """A new empty file beside path, under a temporary name, with the mode a plain open() would give it (mkstemp
+    makes 0600: the renamed results would be readable by their owner only)."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    os.chmod(tmp, _file_mode())
+    return tmp
+
+
 def atomic_write_bytes(path: Path, data: bytes) -> None:
     """Write data to path through a temporary file in the same folder and an atomic rename."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    tmp = _temporary_beside(path)
     try:
-        with os.fdopen(fd, "wb") as handle:
+        with open(tmp, "wb") as handle:
             handle.write(data)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def write_h5_atomically(path: Path, fill: Callable[[Any], Any]) -> Any:
+    """Run fill(h5) on a new HDF5 file under a temporary name beside path, then rename it to path; returns fill's
+    result."""
+    import h5py
+
+    path = Path(path)
+    tmp = _temporary_beside(path)
+    try:
+        with h5py.File(tmp, "w") as h5:
+            result = fill(h5)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return result
 
 
 def _jsonable(value: Any) -> Any:
@@ -83,6 +118,32 @@ class RunDirectory:
         self.path.mkdir(parents=True, exist_ok=True)
         for stale in self.path.glob(".*.tmp"):  # left by a run killed mid-write
             stale.unlink(missing_ok=True)
+
+    #: what a run writes into its folder (warpfibre.runner, warpfibre.snapshots, warpfibre.render)
+    RESULTS = ("run.json", "checkpoint.h5", "timeseries.csv", "spheres.csv", "fibres.csv", "joints.csv",
+               "turbulence.csv", "turbulence.png", "spectrum.csv", "spectrum.png", "profile.csv", "profile.png",
+               "snapshots/snapshot_*.h5", "snapshots/series.xdmf", "render/*.png")
+
+    def holds_run(self) -> bool:
+        """Whether the folder holds an earlier run's record (a run.json with its scene)."""
+        try:
+            return "scene" in json.loads(self.file("run.json").read_text())
+        except (OSError, ValueError):
+            return False
+
+    def clear_results(self) -> int:
+        """Remove an earlier run's results (RESULTS) before a new run writes here, so that its time series,
+        snapshots and XDMF index do not mix with the new run's; nothing else in the folder is touched, and nothing at
+        all unless holds_run(). Returns the number of files removed."""
+        if not self.holds_run():
+            return 0
+        removed = 0
+        for pattern in self.RESULTS:
+            for path in self.path.glob(pattern):
+                if path.is_file():
+                    path.unlink()
+                    removed += 1
+        return removed
 
     def file(self, name: str) -> Path:
         return self.path / name

@@ -45,6 +45,17 @@ def rendering_works(timeout: float = 60.0) -> tuple[bool, str]:
     return False, f"off-screen rendering failed: {tail}"
 
 
+def _pyvista():
+    """pyvista, with VTK's own log on stderr limited to errors: without a display VTK warns "bad X server
+    connection" on every off-screen window it opens, and then renders off-screen all the same."""
+    from vtkmodules.vtkCommonCore import vtkLogger
+
+    vtkLogger.SetStderrVerbosity(vtkLogger.VERBOSITY_ERROR)
+    import pyvista
+
+    return pyvista
+
+
 def _latest_snapshot(path: Path) -> Path:
     path = Path(path)
     if path.is_file():
@@ -69,7 +80,7 @@ def _outline(plotter, pv, shape) -> None:
 
 def render_fibres(snapshot: dict, out: Path, window: tuple[int, int] = (1200, 600)) -> Path:
     """Side views of the spheres (along y, left; along z, right), parallel projection, domain outlined."""
-    import pyvista as pv
+    pv = _pyvista()
 
     centres, radii = _spheres(snapshot)
     shape = snapshot["grid_shape"]
@@ -92,7 +103,7 @@ def render_fibres(snapshot: dict, out: Path, window: tuple[int, int] = (1200, 60
 
 def render_section(snapshot: dict, out: Path, window: tuple[int, int] = (1000, 700)) -> Path:
     """Velocity magnitude in the x-z plane through the particles' mean y, in-plane vectors, the cut spheres."""
-    import pyvista as pv
+    pv = _pyvista()
 
     if "velocity" not in snapshot:
         raise ValueError("a cross-section needs a full or subsampled snapshot (output.snapshot_fields)")
@@ -165,15 +176,20 @@ def render(path: str | Path, out: str | Path | None = None, kinds: tuple[str, ..
         stem, folder = base.stem, base.parent
     else:
         stem, folder = snapshot_path.stem, base
+    try:
+        snapshot = read_snapshot(snapshot_path)
+    except (OSError, KeyError, ValueError):
+        raise ValueError(f"{snapshot_path} is not a warpfibre snapshot (a snapshot_*.h5 file of a run's snapshots/ "
+                         "folder, or give the run folder)") from None
     folder.mkdir(parents=True, exist_ok=True)
-    snapshot = read_snapshot(snapshot_path)
     written = []
     if "section" in kinds and "velocity" in snapshot:
         written.append(render_section(snapshot, folder / f"{stem}-section.png"))
     if "fibres" in kinds and len(_spheres(snapshot)[0]):
         written.append(render_fibres(snapshot, folder / f"{stem}-fibres.png"))
     if "series" in kinds:
-        series = plot_series(run, folder / "psi-series.png")
+        series = plot_series(run, folder / (f"{stem}-series.png" if base.suffix.lower() == ".png" else
+                                             "psi-series.png"))
         if series:
             written.append(series)
     for p in written:

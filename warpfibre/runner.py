@@ -262,6 +262,8 @@ class SceneRun:
     def __init__(self, scene: Scene, derived: Derived, out: Path, device: str, resume: bool):
         self.scene, self.derived, self.resume = scene, derived, resume
         self.run_dir = RunDirectory(out)
+        #: files of an earlier run in this folder that a fresh run removed
+        self.replaced = 0 if resume else self.run_dir.clear_results()
         self.record = {"scene": scene.to_dict(), "source": scene.source, "derived": derived.to_dict(),
                        "versions": versions(), "device": device_description(device)}
         write_json(self.run_dir.file("run.json"), self.record)
@@ -366,6 +368,9 @@ def run_scenes(jobs: list[tuple[Scene, Derived, Path]], device: str, quiet: bool
             r.start(sim.view(b))
             if first and r.resumed_from is not None:
                 say(f"  {r.scene.scene.name}: resuming from the checkpoint at step {r.resumed_from}")
+            if first and r.replaced:
+                say(f"  {r.scene.scene.name}: replacing the earlier run in {r.run_dir.path}/ ({r.replaced} files "
+                    "removed; --resume continues a run instead)")
         if not setup_seconds:
             setup_seconds = time.perf_counter() - t0
         t_run = time.perf_counter()
@@ -467,6 +472,22 @@ def _advance_batch(sim, runs: list[SceneRun], quiet: bool, budget: dict[str, flo
     return []
 
 
+def fibre_summary(fibre_rows: list[dict]) -> list[dict]:
+    """Per fibre: its values at the last diagnostics step and their means over every diagnostics step of the run
+    (fibre_tables' rows; a resumed run's rows include those before the resume)."""
+    names = ("psi_mean_deg", "psi_largest_deg", "joint_force_mean", "joint_torque_mean")
+    last = max(int(row["step"]) for row in fibre_rows)
+    out = []
+    for f in sorted({int(row["fibre"]) for row in fibre_rows}):
+        rows = [row for row in fibre_rows if int(row["fibre"]) == f]
+        final = next(row for row in reversed(rows) if int(row["step"]) == last)
+        entry = {"fibre": f, "step": last, "psi_max_deg": float(final["psi_max_deg"]), "samples": len(rows)}
+        entry.update({name: float(final[name]) for name in names})
+        entry.update({f"{name}_time_mean": float(np.mean([float(row[name]) for row in rows])) for name in names})
+        out.append(entry)
+    return out
+
+
 def _count(budget: dict[str, float], part: str, since: float) -> float:
     """Add the seconds since `since` to budget[part]; returns now."""
     now = time.perf_counter()
@@ -490,8 +511,11 @@ def _finish_scene(r: SceneRun, setup_seconds: float, run_seconds: float, batch: 
 
     sim, scene, derived, run_dir, out_cfg = r.view, r.scene, r.derived, r.run_dir, r.scene.output
     status, message = r.status, r.message
+    budget = dict(budget or {})  # this scene's copy, with its final checkpoint and snapshot
+    since = finish_start = time.perf_counter()
     if status == "finished":
         write_checkpoint(sim, run_dir.path)
+        since = _count(budget, "checkpoints", since) if "checkpoints" in budget else since
     elif run_dir.file("checkpoint.h5").exists():
         message += f" (the last good checkpoint is kept: warpfibre run --resume {run_dir.path})"
     rows, sphere_rows, fibre_rows, turbulence_rows = r.rows, r.sphere_rows, r.fibre_rows, r.turbulence_rows
@@ -501,7 +525,11 @@ def _finish_scene(r: SceneRun, setup_seconds: float, run_seconds: float, batch: 
     if fibre_rows:
         write_csv(run_dir.file("fibres.csv"), fibre_rows)
         write_csv(run_dir.file("joints.csv"), r.joint_rows)
+    since = time.perf_counter()
     density, velocity = write_snapshot(r.snapshots, sim, r.attributes)
+    if "snapshots" in budget:
+        _count(budget, "snapshots", since)
+    finish_seconds = time.perf_counter() - finish_start
     turbulence = derived.fluid.turbulence
     turbulence_summary = _finish_turbulence(sim, turbulence_rows, velocity, run_dir, scene) if turbulence else None
     done = sim.step_index - r.first_step
@@ -511,16 +539,20 @@ def _finish_scene(r: SceneRun, setup_seconds: float, run_seconds: float, batch: 
         "steps": sim.step_index,
         "setup_seconds": setup_seconds,
         "run_seconds": run_seconds,
+        # the final checkpoint and snapshot, after run_seconds (time_budget_seconds counts them)
+        "finish_seconds": finish_seconds,
         "resumed_from": r.resumed_from,
         "batch": batch,
         # a batch's wall time is shared: each scene's rate is its share of the batch's
         "mlups": scene.node_count * done / run_seconds / 1e6 if run_seconds > 0 else 0.0,
         "mass_drift": float(rows[-1]["mass"]) / float(rows[0]["mass"]) - 1.0,
         "final": rows[-1],
-        "time_budget_seconds": dict(budget or {}),
+        "time_budget_seconds": budget,
     }
     if turbulence_summary:
         summary["turbulence"] = turbulence_summary
+    if fibre_rows:
+        summary["fibres"] = fibre_summary(fibre_rows)
     profile = wall_profile(scene, derived, velocity, float(sim.step_index), with_exact=sim.spheres is None)
     if profile:
         write_csv(run_dir.file("profile.csv"), profile)
@@ -569,13 +601,13 @@ def _finish_scene(r: SceneRun, setup_seconds: float, run_seconds: float, batch: 
             f"{last['radius_over_eta']:.3g}, Re_lambda = {last['reynolds_lambda']:.3g}, isotropy "
             f"{last['isotropy']:.3f}; turbulence.csv" + (", spectrum.csv/png" if "spectrum" in turbulence_summary
                                                          else ""))
-    if fibre_rows:
-        last = fibre_rows[-1]
-        say(
-            f"  fibre 0: mean joint angle {float(last['psi_mean_deg']):.2f} deg (psi_max "
-            f"{float(last['psi_max_deg']):.1f}), mean joint force {float(last['joint_force_mean']):.4g}, mean joint "
-            f"torque {float(last['joint_torque_mean']):.4g}"
-        )
+    shown = 3  # fibre lines printed; run.json and fibres.csv hold every fibre
+    for entry in summary.get("fibres", [])[:shown]:
+        say(f"  fibre {entry['fibre']} at step {entry['step']}: psi-bar {entry['psi_mean_deg']:.2f} deg (psi_max "
+            f"{entry['psi_max_deg']:.1f}; mean over the run {entry['psi_mean_deg_time_mean']:.2f}), F_j "
+            f"{entry['joint_force_mean']:.4g}, T_j {entry['joint_torque_mean']:.4g}")
+    if len(summary.get("fibres", [])) > shown:
+        say(f"  ... and {len(summary['fibres']) - shown} more fibres (run.json, fibres.csv)")
     say(
         f"  results in {run_dir.path}/: run.json, checkpoint.h5, timeseries.csv"
         + (", spheres.csv" if sphere_rows else "")

@@ -32,9 +32,9 @@ MACH_WARN_SPEED = 0.1
 class SceneError(ValueError):
     """Bad scene input: one message naming the file, the key, the value and what is allowed."""
 
-    def __init__(self, source: str, key: str, value: Any, allowed: str):
+    def __init__(self, source: str, key: str, value: Any, allowed: str, message: str | None = None):
         self.source, self.key, self.value, self.allowed = source, key, value, allowed
-        super().__init__(f"{source}: {key} = {_show(value)} is refused: {allowed}")
+        super().__init__(message or f"{source}: {key} = {_show(value)} is refused: {allowed}")
 
 
 def _show(value: Any) -> str:
@@ -447,7 +447,8 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     """Split ``section.key=value`` into its path and TOML value (bare words become strings)."""
     path, sep, raw = text.partition("=")
     if not sep or not path.strip():
-        raise SceneError("--set", text, text, "the form section.key=value, e.g. fluid.tau=0.8")
+        raise SceneError("--set", text, text, "", message=f"--set {text!r} is refused: must have the form "
+                         "section.key=value, e.g. --set fluid.tau=0.8")
     try:
         value = tomllib.loads(f"v = {raw.strip()}")["v"]
     except tomllib.TOMLDecodeError:
@@ -494,44 +495,70 @@ def scene_from_dict(data: dict, source: str = "<dict>") -> Scene:
     return scene
 
 
-def scenario_path(name: str) -> Path:
-    """A scene file shipped with the package (scenarios/NAME.toml): installed as warpfibre/scenarios, or beside the
-    package in a source checkout."""
+def _scenario_folder() -> Path | None:
+    """The folder of the scenes shipped with the package: installed as warpfibre/scenarios, or beside the package in
+    a source checkout (None if neither exists)."""
     here = Path(__file__).resolve().parent
     for folder in (here / "scenarios", here.parent / "scenarios"):
-        if (folder / f"{name}.toml").is_file():
-            return folder / f"{name}.toml"
-    raise FileNotFoundError(f"no scenarios/{name}.toml beside the package {here}")
+        if folder.is_dir():
+            return folder
+    return None
 
 
-def load_scene(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> Scene:
-    """Read, override and validate a TOML scene file."""
+def scenario_path(name: str) -> Path:
+    """A scene file shipped with the package (scenarios/NAME.toml)."""
+    folder = _scenario_folder()
+    if folder is None or not (folder / f"{name}.toml").is_file():
+        raise FileNotFoundError(f"no scenarios/{name}.toml beside the package {Path(__file__).resolve().parent}")
+    return folder / f"{name}.toml"
+
+
+def load_scene(path: str | Path, overrides: list[str] | tuple[str, ...] = (), steps: int | None = None,
+               varied: list[str] | tuple[str, ...] = ()) -> Scene:
+    """Read, override and validate a TOML scene file. A bare name with no such file (e.g. "quickstart") is a scene
+    shipped with the package (scenario_path). steps: run.steps instead of the file's (the command line's --steps);
+    varied: overrides of a sweep's point (section.key=value, applied after `overrides`, named --vary in messages)."""
     path = Path(path)
+    if not path.exists() and path.parent == Path(".") and path.suffix in ("", ".toml"):
+        try:
+            path = scenario_path(path.stem)
+        except FileNotFoundError:
+            pass
+    shipped = ", ".join(sorted(p.stem for p in _scenario_folder().glob("*.toml"))) if _scenario_folder() else ""
+    if not path.is_file():
+        what = "a folder" if path.is_dir() else "no such file"
+        raise SceneError(str(path), "scene", str(path), f"must be a TOML scene file ({what}); the shipped scenes "
+                         f"are {shipped}")
     try:
         with open(path, "rb") as handle:
             data = tomllib.load(handle)
-    except FileNotFoundError:
-        raise SceneError(str(path), "scene", str(path), "an existing TOML file") from None
-    except tomllib.TOMLDecodeError as error:
-        raise SceneError(str(path), "scene", str(path), f"valid TOML ({error})") from None
+    except OSError as error:
+        raise SceneError(str(path), "scene", str(path), f"must be a readable TOML file ({error.strerror})") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as error:
+        raise SceneError(str(path), "scene", str(path), f"must be valid TOML ({error})") from None
     source = str(path) + (" with --set " + " ".join(overrides) if overrides else "")
+    source += " with --vary " + " ".join(varied) if varied else ""
+    overrides = [*overrides, *varied]
+    if steps is not None:
+        overrides.append(f"run.steps={steps}")
+        source += f" (--steps {steps})"
     return scene_from_dict(apply_overrides(data, overrides), source)
 
 
 def _check_consistency(scene: Scene) -> None:
     """Rules between keys (range rules per key are in the declarations)."""
     src = scene.source
+    name = scene.scene.name
+    if not name.strip() or name != name.strip() or name in (".", "..") or any(c in name for c in "/\\\0"):
+        raise SceneError(src, "scene.name", name, "a plain folder name (not empty, no '/' or '\\', not '.' or "
+                         "'..'): the run's default output folder is runs/<scene.name>")
     if scene.initial.kind == "checkpoint":
-        source = Path(scene.initial.file) if scene.initial.file else None
-        if source is None or not ((source / "checkpoint.h5").is_file() if source.is_dir() else source.is_file()):
-            raise SceneError(src, "initial.file", scene.initial.file, "must name a checkpoint.h5, or a run folder "
-                             "holding one, when initial.kind = 'checkpoint' (e.g. run scenarios/turbulence.toml --out "
-                             "runs/turbulence first)")
-    fluid = scene.fluid
-    given = [name for name, v in (("fluid.tau", fluid.tau), ("fluid.viscosity", fluid.viscosity),
-                                  ("flow.reynolds", scene.flow)) if v is not None]
+        _check_start_checkpoint(scene)
+    given = _viscosity_keys(scene)
     if len(given) > 1:
-        raise SceneError(src, given[1], "given", f"give only one of {', '.join(given)}: each fixes the viscosity")
+        (other, other_value), (name, value) = given[:2]
+        raise SceneError(src, name, value, f"give only one of {', '.join(n for n, _ in given)}: each fixes the "
+                         f"viscosity, and {other} = {_show(other_value)} is given too")
     axes = "xyz"
     if scene.domain.walls != "none":
         axis = axes.index(scene.domain.walls)
@@ -543,18 +570,21 @@ def _check_consistency(scene: Scene) -> None:
                 raise SceneError(src, f"walls.{name}", list(getattr(scene.walls, name)),
                                  f"a tangential velocity: its {scene.domain.walls} component must be 0")
     elif scene.walls != Walls():
-        raise SceneError(src, "walls", "given", "wall velocities only with domain.walls = 'x', 'y' or 'z'")
+        name, value = _wall_velocity_given(scene.walls)
+        raise SceneError(src, name, value, "wall velocities only with domain.walls = 'x', 'y' or 'z' (domain.walls "
+                         "= 'none')")
     if scene.shear is not None:
         shear = scene.shear
         if scene.domain.walls == "none":
-            raise SceneError(src, "shear", "given", "a shear needs walls: set domain.walls to 'x', 'y' or 'z'")
+            raise SceneError(src, "domain.walls", "none", "'x', 'y' or 'z' with [shear]: a shear needs walls")
         if shear.flow_axis == scene.domain.walls:
             raise SceneError(src, "shear.flow_axis", shear.flow_axis,
                              f"a direction tangential to the walls (not {scene.domain.walls!r})")
         if (shear.rate is None) == (shear.reynolds is None):
             raise SceneError(src, "shear.rate", shear.rate, "give exactly one of shear.rate and shear.reynolds")
         if scene.walls != Walls():
-            raise SceneError(src, "walls", "given", "either [shear] or explicit [walls] velocities, not both")
+            name, value = _wall_velocity_given(scene.walls)
+            raise SceneError(src, name, value, "either [shear] or explicit [walls] velocities, not both")
     if scene.turbulence is not None:
         _check_turbulence(scene)
     initial = scene.initial
@@ -580,7 +610,8 @@ def _check_turbulence(scene: Scene) -> None:
         raise SceneError(src, "domain.walls", scene.domain.walls, "'none' with [turbulence] (homogeneous turbulence "
                          "needs a fully periodic box)")
     if scene.shear is not None:
-        raise SceneError(src, "shear", "given", "either [shear] or [turbulence], not both")
+        raise SceneError(src, "shear", "[shear]", "", message=f"{src}: [shear] and [turbulence] are refused "
+                         "together: give one of them")
     pair = (t.radius_over_eta is not None, t.reynolds_rms is not None)
     if pair[0] != pair[1]:
         missing = "turbulence.reynolds_rms" if pair[0] else "turbulence.radius_over_eta"
@@ -589,15 +620,50 @@ def _check_turbulence(scene: Scene) -> None:
         raise SceneError(src, "turbulence.dissipation", t.dissipation, "give either turbulence.dissipation or "
                          "radius_over_eta with reynolds_rms, not both")
     if not pair[0] and t.dissipation is None:
-        raise SceneError(src, "turbulence", "given", "targets: radius_over_eta with reynolds_rms, or dissipation")
+        raise SceneError(src, "turbulence.dissipation", None, "a target for [turbulence]: give radius_over_eta "
+                         "with reynolds_rms, or dissipation")
     if pair[0]:
-        given = [n for n, v in (("fluid.tau", scene.fluid.tau), ("fluid.viscosity", scene.fluid.viscosity),
-                                ("flow", scene.flow)) if v is not None]
+        given = _viscosity_keys(scene)
         if given:
-            raise SceneError(src, given[0], "given", "leave the viscosity to [turbulence]: radius_over_eta and "
-                             "reynolds_rms fix it")
+            raise SceneError(src, given[0][0], given[0][1], "leave the viscosity to [turbulence]: radius_over_eta "
+                             "and reynolds_rms fix it")
     # peak speeds reach about 5 u' per component (METHOD.md §6.3)
     check_speed(src, "turbulence.rms_velocity", t.rms_velocity, 5.0 * t.rms_velocity)
+
+
+def _check_start_checkpoint(scene: Scene) -> None:
+    """initial.kind = 'checkpoint': initial.file must be a warpfibre checkpoint (or a run folder holding one) whose
+    lattice is the scene's, checked before anything runs or is written."""
+    src, given = scene.source, scene.initial.file
+    source = Path(given) if given else None
+    if source is None or not ((source / "checkpoint.h5").is_file() if source.is_dir() else source.is_file()):
+        raise SceneError(src, "initial.file", given, "must name a checkpoint.h5, or a run folder holding one, when "
+                         "initial.kind = 'checkpoint' (e.g. run scenarios/turbulence.toml --out runs/turbulence "
+                         "first)")
+    from .checkpoint import NAME, CheckpointError, stored_lattice
+
+    try:
+        lattice = stored_lattice(source / NAME if source.is_dir() else source)
+    except CheckpointError as error:
+        raise SceneError(src, "initial.file", given, f"must be a warpfibre checkpoint ({error})") from None
+    if lattice != tuple(scene.domain.shape):
+        raise SceneError(src, "initial.file", given, f"a checkpoint of this scene's lattice {list(scene.domain.shape)}"
+                         f" (domain.shape): it holds {list(lattice)}")
+
+
+def _viscosity_keys(scene: Scene) -> list[tuple[str, Any]]:
+    """The keys that fix the viscosity which the scene gives, with their values."""
+    candidates = (("fluid.tau", scene.fluid.tau), ("fluid.viscosity", scene.fluid.viscosity),
+                  ("flow.reynolds", scene.flow.reynolds if scene.flow is not None else None))
+    return [(name, value) for name, value in candidates if value is not None]
+
+
+def _wall_velocity_given(walls: Walls) -> tuple[str, list]:
+    """The first wall velocity that differs from the default (key, value)."""
+    for name in ("lower_velocity", "upper_velocity"):
+        if getattr(walls, name) != getattr(Walls(), name):
+            return f"walls.{name}", list(getattr(walls, name))
+    return "walls", "given"
 
 
 def check_speed(source: str, name: str, value: Any, speed: float) -> None:

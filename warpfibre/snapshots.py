@@ -23,11 +23,9 @@ renamed with os.replace, so a write stopped at any moment never leaves a half fi
 from __future__ import annotations
 
 import json
-import os
 import re
-import tempfile
 import xml.etree.ElementTree as ET
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -35,7 +33,7 @@ from typing import Any
 import h5py
 import numpy as np
 
-from .output import _jsonable, atomic_write_bytes
+from .output import _jsonable, atomic_write_bytes, write_h5_atomically
 
 FIELD_MODES = ("full", "slices", "subsample")
 INDEX_NAME = "series.xdmf"
@@ -196,20 +194,6 @@ def _encoded_attributes(attributes: Mapping[str, Any] | None) -> dict[str, str]:
         except (TypeError, ValueError) as error:
             raise ValueError(f"attributes[{key!r}]: not JSON-able ({error})") from None
     return encoded
-
-
-def _write_h5_atomically(path: Path, fill: Callable[[h5py.File], Any]) -> Any:
-    """Run fill on a new HDF5 file under a temporary name beside path, then rename it to path; returns fill's result."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        with h5py.File(tmp, "w") as h5:
-            result = fill(h5)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return result
 
 
 # --- the XDMF index --------------------------------------------------------------------------------------------
@@ -426,7 +410,7 @@ class SnapshotSeries:
                 _store_particles(h5, particles, self.position_key)
             return _describe(h5, path.name, self.position_key)
 
-        self._snapshots[int(step)] = _write_h5_atomically(path, fill)
+        self._snapshots[int(step)] = write_h5_atomically(path, fill)
         atomic_write_bytes(self.index_path, xdmf_index(list(self._snapshots.values()), self.position_key))
         return path
 

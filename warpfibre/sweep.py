@@ -81,7 +81,7 @@ def plan(scene_path: str | Path, vary: list[str], overrides: tuple[str, ...] = (
     points = []
     for combination in itertools.product(*[values for _, values in axes]):
         varied = tuple(f"{k}={v}" for k, v in zip(keys, combination, strict=True))
-        scene = load_scene(scene_path, list(overrides) + list(varied))
+        scene = load_scene(scene_path, list(overrides), varied=varied)
         points.append(SweepPoint(varied, point_name(varied), scene, derive(scene)))
     return points
 
@@ -125,6 +125,10 @@ def summary_row(point: SweepPoint, summary: dict, seconds: float) -> dict:
                 "batch": summary.get("batch", 1), "wall_seconds": seconds, "mlups": summary.get("mlups", 0.0),
                 "kinetic_energy": final.get("kinetic_energy", ""), "max_speed": final.get("max_speed", ""),
                 "mass_drift": summary.get("mass_drift", "")})
+    fibres = summary.get("fibres") or []
+    for name in ("psi_mean_deg", "joint_force_mean", "joint_torque_mean"):  # over the run, averaged over fibres
+        values = [entry[f"{name}_time_mean"] for entry in fibres]
+        row[f"{name}_time_mean"] = sum(values) / len(values) if values else ""
     return row
 
 
