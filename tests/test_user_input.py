@@ -152,3 +152,16 @@ def test_the_image_warning_names_the_periodic_axis():
     warnings = derive(load_scene(QUICKSTART)).warnings
     (image,) = [w for w in warnings if "periodic images" in w]
     assert "along y (24 nodes)" in image  # z is bounded by walls: no images there
+
+
+def test_unset_lets_another_key_take_the_place_of_one_the_file_gives(capsys):
+    scene = load_scene(QUICKSTART, ["fluid.viscosity=0.05"], unset=["fluid.tau"])
+    assert scene.fluid.tau is None and derive(scene).fluid.tau == pytest.approx(0.65)  # tau = 3 nu + 1/2
+    refused(capsys, ["run", QUICKSTART, "--unset", "fluid.viscosity"], "--unset 'fluid.viscosity' is refused: must "
+            "be a key or section the scene gives", "fluid.tau")
+    refused(capsys, ["run", QUICKSTART, "--unset", "fluid.tau", "--set", "fluid.tau=0.4"], "with --unset fluid.tau "
+            "with --set fluid.tau=0.4: fluid.tau = 0.4 is refused")
+    from warpfibre.sweep import plan
+
+    points = plan(QUICKSTART, ["fluid.viscosity=0.05,0.1"], unset=("fluid.tau",))
+    assert [p.derived.fluid.tau for p in points] == pytest.approx([0.65, 0.8])

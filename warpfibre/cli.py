@@ -46,6 +46,9 @@ def _parser() -> argparse.ArgumentParser:
         metavar="KEY=VALUE",
         help="override a scene key, e.g. --set fluid.tau=0.8 --set domain.shape=[32,32,32]",
     )
+    run.add_argument("--unset", action="append", default=[], metavar="KEY",
+                     help="drop a key (or section) the scene file gives, so another can take its place, e.g. "
+                          "--unset fluid.tau --set fluid.viscosity=0.05")
     run.add_argument("--quiet", action="store_true", help="print nothing but errors")
 
     sweep = sub.add_parser("sweep", help="run every combination of varied scene keys, each in its own folder")
@@ -54,6 +57,9 @@ def _parser() -> argparse.ArgumentParser:
                        help="a key and its values (TOML), e.g. fibres.stiffness_star=0,1.78,14.2; repeat for more")
     sweep.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                        help="an override for every scene of the sweep")
+    sweep.add_argument("--unset", action="append", default=[], metavar="KEY",
+                       help="drop a key (or section) the scene file gives, e.g. --unset fluid.tau to vary "
+                            "fluid.viscosity")
     sweep.add_argument("--device", default=None, help="cpu or cuda:0 (default: cuda:0 where there is one, else cpu)")
     sweep.add_argument("--out", default=None, help="output folder (default: runs/<scene name>-sweep)")
     sweep.add_argument("--resume", action="store_true", help="keep finished scenes, continue stopped ones")
@@ -142,7 +148,7 @@ def cmd_run(args) -> int:
             if isinstance(scene, int):
                 return scene
         else:
-            scene = load_scene(args.scene, list(args.overrides), steps=args.steps)
+            scene = load_scene(args.scene, list(args.overrides), steps=args.steps, unset=args.unset)
         derived = derive(scene)
     except SceneError as error:
         return _fail(str(error))
@@ -165,8 +171,9 @@ def _resumed_scene(args):
     folder = Path(args.resume)
     if not (folder / NAME).is_file():
         return _fail(f"--resume {args.resume!r} is refused: it holds no {NAME} (a run folder of warpfibre run)")
-    if args.overrides:
-        return _fail(f"--set {' '.join(args.overrides)} is refused with --resume: a resumed run continues the scene "
+    if args.overrides or args.unset:
+        given = " ".join([*(f"--set {o}" for o in args.overrides), *(f"--unset {u}" for u in args.unset)])
+        return _fail(f"{given} is refused with --resume: a resumed run continues the scene "
                      f"stored in its checkpoint, and only --steps may change (for a changed scene, start a new run "
                      f"from it: --set initial.kind=checkpoint --set initial.file={args.resume})")
     try:
@@ -187,7 +194,7 @@ def cmd_sweep(args) -> int:
     if not args.vary:
         return _fail("give at least one --vary KEY=V1,V2,... (e.g. --vary fluid.tau=0.6,0.8)")
     try:
-        points = plan(args.scene, args.vary, tuple(args.overrides))
+        points = plan(args.scene, args.vary, tuple(args.overrides), tuple(args.unset))
     except SceneError as error:
         return _fail(str(error))
     device, failed = _device(args.device)

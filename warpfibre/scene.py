@@ -476,6 +476,33 @@ def apply_overrides(data: dict, overrides: list[str] | tuple[str, ...]) -> dict:
     return data
 
 
+def remove_keys(data: dict, keys: list[str] | tuple[str, ...], source: str = "--unset") -> dict:
+    """Return a copy of raw scene data without the given ``section.key`` keys (``--unset``: so that a key can take
+    the place of one the file gives, e.g. fluid.viscosity for fluid.tau) or ``section`` tables. A key the data does
+    not give is refused."""
+    data = {k: (dict(v) if isinstance(v, dict) else list(v) if isinstance(v, list) else v) for k, v in data.items()}
+    for text in keys:
+        path = text.strip().split(".")
+        section = path[0]
+        if len(path) > 2 or section not in data or (len(path) == 2 and not _gives(data[section], path[1])):
+            given = [f"{name}.{k}" for name, table in data.items() if isinstance(table, dict) for k in table]
+            raise SceneError(source, text, text, "", message=f"--unset {text!r} is refused: must be a key or "
+                             f"section the scene gives ({', '.join(given) or 'none'})")
+        if len(path) == 1:
+            del data[section]
+        elif isinstance(data[section], list):
+            data[section] = [{k: v for k, v in table.items() if k != path[1]} for table in data[section]]
+        else:
+            data[section] = {k: v for k, v in data[section].items() if k != path[1]}
+    return data
+
+
+def _gives(table, name: str) -> bool:
+    """Whether a raw section (a table, or the list of a repeatable one) gives the key."""
+    tables = table if isinstance(table, list) else [table]
+    return any(isinstance(t, dict) and name in t for t in tables)
+
+
 def scene_from_dict(data: dict, source: str = "<dict>") -> Scene:
     """Validate raw scene data (as read from TOML) into a Scene; raise SceneError on the first problem."""
     sections = {}
@@ -514,10 +541,11 @@ def scenario_path(name: str) -> Path:
 
 
 def load_scene(path: str | Path, overrides: list[str] | tuple[str, ...] = (), steps: int | None = None,
-               varied: list[str] | tuple[str, ...] = ()) -> Scene:
+               varied: list[str] | tuple[str, ...] = (), unset: list[str] | tuple[str, ...] = ()) -> Scene:
     """Read, override and validate a TOML scene file. A bare name with no such file (e.g. "quickstart") is a scene
     shipped with the package (scenario_path). steps: run.steps instead of the file's (the command line's --steps);
-    varied: overrides of a sweep's point (section.key=value, applied after `overrides`, named --vary in messages)."""
+    varied: overrides of a sweep's point (section.key=value, applied after `overrides`, named --vary in messages);
+    unset: keys or sections of the file to drop before the overrides (remove_keys)."""
     path = Path(path)
     if not path.exists() and path.parent == Path(".") and path.suffix in ("", ".toml"):
         try:
@@ -536,8 +564,10 @@ def load_scene(path: str | Path, overrides: list[str] | tuple[str, ...] = (), st
         raise SceneError(str(path), "scene", str(path), f"must be a readable TOML file ({error.strerror})") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as error:
         raise SceneError(str(path), "scene", str(path), f"must be valid TOML ({error})") from None
-    source = str(path) + (" with --set " + " ".join(overrides) if overrides else "")
+    source = str(path) + (" with --unset " + " ".join(unset) if unset else "")
+    source += " with --set " + " ".join(overrides) if overrides else ""
     source += " with --vary " + " ".join(varied) if varied else ""
+    data = remove_keys(data, unset) if unset else data
     overrides = [*overrides, *varied]
     if steps is not None:
         overrides.append(f"run.steps={steps}")

@@ -70,8 +70,10 @@ def point_name(overrides: tuple[str, ...]) -> str:
     return "_".join(parts) or "base"
 
 
-def plan(scene_path: str | Path, vary: list[str], overrides: tuple[str, ...] = ()) -> list[SweepPoint]:
-    """Every combination of the varied values, validated and derived (SceneError on the first bad one)."""
+def plan(scene_path: str | Path, vary: list[str], overrides: tuple[str, ...] = (),
+         unset: tuple[str, ...] = ()) -> list[SweepPoint]:
+    """Every combination of the varied values, validated and derived (SceneError on the first bad one); unset: keys
+    of the scene file dropped first (warpfibre.scene.remove_keys)."""
     from .derive import derive
 
     axes = [parse_vary(v) for v in vary]
@@ -81,7 +83,7 @@ def plan(scene_path: str | Path, vary: list[str], overrides: tuple[str, ...] = (
     points = []
     for combination in itertools.product(*[values for _, values in axes]):
         varied = tuple(f"{k}={v}" for k, v in zip(keys, combination, strict=True))
-        scene = load_scene(scene_path, list(overrides), varied=varied)
+        scene = load_scene(scene_path, list(overrides), varied=varied, unset=unset)
         points.append(SweepPoint(varied, point_name(varied), scene, derive(scene)))
     return points
 
