@@ -165,3 +165,75 @@ def test_unset_lets_another_key_take_the_place_of_one_the_file_gives(capsys):
 
     points = plan(QUICKSTART, ["fluid.viscosity=0.05,0.1"], unset=("fluid.tau",))
     assert [p.derived.fluid.tau for p in points] == pytest.approx([0.65, 0.8])
+
+
+def test_a_run_may_not_start_from_the_checkpoint_of_its_own_output_folder(tmp_path, capsys):
+    """The new run would replace the run it starts from (a review found the start checkpoint deleted)."""
+    folder = tmp_path / "spinup"
+    folder.mkdir()
+    fake_checkpoint(folder / "checkpoint.h5", shape=(48, 24, 32))
+    base = ["run", QUICKSTART, "--set", "initial.kind=checkpoint", "--set", f"initial.file={folder}"]
+    refused(capsys, [*base, "--out", str(folder)], "a checkpoint outside the output folder", "give --out another")
+    assert (folder / "checkpoint.h5").exists()
+
+
+def test_a_failed_set_up_leaves_the_earlier_run_as_it_was(tmp_path, monkeypatch):
+    """The earlier run's results go only once the new simulation is built (here its build fails)."""
+    from warpfibre import simulation
+    from warpfibre.runner import run_scene
+
+    (tmp_path / "run.json").write_text(json.dumps({"scene": {}}))
+    (tmp_path / "timeseries.csv").write_text("step\n0\n")
+
+    def no_memory(*args, **kwargs):
+        raise MemoryError("out of device memory")
+
+    monkeypatch.setattr(simulation, "Simulation", no_memory)  # the runner imports it when it runs
+    scene = load_scene(QUICKSTART, ["run.steps=10"])
+    with pytest.raises(MemoryError):
+        run_scene(scene, derive(scene), "cpu", tmp_path, quiet=True)
+    assert json.loads((tmp_path / "run.json").read_text()) == {"scene": {}}
+    assert (tmp_path / "timeseries.csv").read_text() == "step\n0\n"
+
+
+def test_resume_takes_run_and_output_keys_and_ignores_the_start_checkpoint(tmp_path, capsys):
+    """--set of [run] and [output] keys is allowed with --resume; the stored scene's start checkpoint (a spin-up
+    folder, here gone) is not read again."""
+    from warpfibre.cli import _resumed_scene
+
+    run = tmp_path / "run"
+    run.mkdir()
+    stored = {"domain": {"shape": [8, 8, 8]}, "initial": {"kind": "checkpoint", "file": str(tmp_path / "gone")},
+              "run": {"steps": 300}}
+    fake_checkpoint(run / "checkpoint.h5", step=300, scene=stored)
+
+    class Args:
+        resume, steps, unset = str(run), None, []
+        overrides = ["run.steps=500", "output.checkpoint_every=100"]
+
+    scene = _resumed_scene(Args)
+    assert scene.run.steps == 500 and scene.output.checkpoint_every == 100
+    assert "run.steps = 500)" in scene.source and "stored scene" not in scene.source
+    refused(capsys, ["run", "--resume", str(run), "--steps", "400", "--set", "domain.shape=[8,8,16]"],
+            "--set domain.shape=[8,8,16] is refused with --resume", "only [run] and [output] keys", "--out NEWDIR")
+
+
+def test_a_bare_name_prefers_a_file_here_and_sees_past_a_folder_of_that_name(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "quickstart").mkdir()  # e.g. run from inside runs/
+    assert load_scene("quickstart").source.endswith("scenarios/quickstart.toml")
+    (tmp_path / "quickstart.toml").write_text('[scene]\nname = "mine"\n')
+    assert load_scene("quickstart").scene.name == "mine"
+
+
+def test_vary_errors_are_labelled_vary():
+    from warpfibre.sweep import plan
+
+    with pytest.raises(SceneError, match=r"^--vary: flui = 0.6 is refused: unknown section"):
+        plan(QUICKSTART, ["flui.tau=0.6,0.7"])
+
+
+def test_unset_lists_the_keys_of_repeated_tables(tmp_path, capsys):
+    scene = tmp_path / "two.toml"
+    scene.write_text('[domain]\nshape = [32, 32, 32]\n[[fibres]]\ncount = 1\n[[fibres]]\ncount = 1\n')
+    refused(capsys, ["run", str(scene), "--unset", "fibres.spheres"], "domain.shape, fibres.count")

@@ -155,11 +155,20 @@ def cmd_run(args) -> int:
     device, failed = _device(args.device)
     if failed is not None:
         return failed
-    from .runner import run_scene
+    from .runner import check_output_folder, run_scene
 
     out = Path(args.resume) if args.resume else (Path(args.out) if args.out else Path("runs") / scene.scene.name)
+    if not args.resume:
+        try:
+            check_output_folder(scene, out)
+        except SceneError as error:
+            return _fail(str(error))
     summary = run_scene(scene, derived, device, out, quiet=args.quiet, resume=bool(args.resume))
     return EXIT_UNSTABLE if summary["status"] == "unstable" else 0
+
+
+#: scene sections that --set may change on --resume: how long the run goes and what it writes, not its state
+RESUME_SECTIONS = ("run", "output")
 
 
 def _resumed_scene(args):
@@ -171,21 +180,27 @@ def _resumed_scene(args):
     folder = Path(args.resume)
     if not (folder / NAME).is_file():
         return _fail(f"--resume {args.resume!r} is refused: it holds no {NAME} (a run folder of warpfibre run)")
-    if args.overrides or args.unset:
-        given = " ".join([*(f"--set {o}" for o in args.overrides), *(f"--unset {u}" for u in args.unset)])
-        return _fail(f"{given} is refused with --resume: a resumed run continues the scene "
-                     f"stored in its checkpoint, and only --steps may change (for a changed scene, start a new run "
-                     f"from it: --set initial.kind=checkpoint --set initial.file={args.resume})")
+    state_keys = [o for o in args.overrides if o.partition(".")[0].strip() not in RESUME_SECTIONS]
+    if state_keys or args.unset:
+        given = " ".join([*(f"--set {o}" for o in state_keys), *(f"--unset {u}" for u in args.unset)])
+        return _fail(f"{given} is refused with --resume: a resumed run continues the scene stored in its checkpoint; "
+                     f"only [{'] and ['.join(RESUME_SECTIONS)}] keys may change (for a changed scene, start a new run "
+                     f"from its fluid: --set initial.kind=checkpoint --set initial.file={args.resume} --out NEWDIR; "
+                     "the particles then start from the scene)")
     try:
         data, step = read_scene_data(folder), stored_step(folder)
     except CheckpointError as error:
         return _fail(f"--resume {args.resume!r} is refused: {error}")
+    data = apply_overrides(data, args.overrides)
     steps = args.steps if args.steps is not None else int(data.get("run", {}).get("steps", 0))
+    given = f"--steps {args.steps}" if args.steps is not None else f"run.steps = {steps}" + (
+        "" if any(o.strip().startswith("run.steps") for o in args.overrides) else " (the stored scene's)")
     if steps <= step:
-        given = f"--steps {args.steps}" if args.steps is not None else f"run.steps = {steps} (the stored scene's)"
         return _fail(f"{given} is refused: the run in {args.resume} is at step {step} already; give --steps N with N "
                      f"> {step} steps in total")
-    return scene_from_dict(apply_overrides(data, [f"run.steps={steps}"]), f"{folder / NAME} (--steps {steps})")
+    source = f"{folder / NAME}" + (" with --set " + " ".join(args.overrides) if args.overrides else "") + f" ({given})"
+    # resumed=True: the start checkpoint (initial.file) was read at step 0; the run's own checkpoint replaces it
+    return scene_from_dict(apply_overrides(data, [f"run.steps={steps}"]), source, resumed=True)
 
 
 def cmd_sweep(args) -> int:

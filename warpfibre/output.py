@@ -15,7 +15,7 @@ import csv
 import io
 import json
 import os
-import tempfile
+import secrets
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -35,21 +35,18 @@ def pyplot():
     return plt
 
 
-def _file_mode() -> int:
-    """The mode a plain open() would give a new file under this process's umask (os.umask can only be read by
-    setting it, so it is set back at once)."""
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return 0o666 & ~mask
-
-
 def _temporary_beside(path: Path) -> str:
-    """A new empty file beside path, under a temporary name, with the mode a plain open() would give it (mkstemp
-    makes 0600: the renamed results would be readable by their owner only)."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    os.chmod(tmp, _file_mode())
-    return tmp
+    """A new empty file beside path under a temporary name (.NAME.<random>.tmp), created as a plain open() would
+    create it: the process's umask and the folder's default ACL apply (tempfile.mkstemp makes 0600, and the renamed
+    results would be readable by their owner only)."""
+    for _ in range(100):
+        tmp = path.parent / f".{path.name}.{secrets.token_hex(6)}.tmp"
+        try:
+            os.close(os.open(tmp, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666))
+        except FileExistsError:
+            continue
+        return str(tmp)
+    raise FileExistsError(f"no free temporary name beside {path}")
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:

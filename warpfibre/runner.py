@@ -14,7 +14,7 @@ from . import analytic
 from .derive import AXES, Derived
 from .output import RunDirectory, pyplot, write_csv, write_json
 from .runtime import device_description, versions
-from .scene import Scene
+from .scene import Scene, SceneError
 from .snapshots import SnapshotSeries
 
 
@@ -229,7 +229,7 @@ def plot_profile(rows: list[dict], path: Path, title: str) -> bool:
     return True
 
 
-def _read_rows(path: Path) -> list[dict]:
+def read_rows(path: Path) -> list[dict]:
     """Rows of an earlier run's CSV (kept as text), or none."""
     import csv
 
@@ -256,21 +256,29 @@ def _finish_turbulence(sim, rows: list[dict], velocity: np.ndarray, run_dir: Run
     return out
 
 
+def check_output_folder(scene: Scene, out: Path) -> None:
+    """Refuse a fresh run into the folder whose checkpoint it starts from (initial.kind = 'checkpoint'): the new run
+    would replace the very run it starts from (warpfibre.output.RunDirectory.clear_results)."""
+    if scene.initial.kind != "checkpoint" or not scene.initial.file:
+        return
+    source = Path(scene.initial.file).resolve()
+    folder = Path(out).resolve()
+    if source == folder or source.parent == folder:
+        raise SceneError(scene.source, "initial.file", scene.initial.file, f"a checkpoint outside the output folder "
+                         f"{out}: a new run there replaces the run it starts from; give --out another folder")
+
+
 class SceneRun:
     """One scene of a run (solo, or one of a batch): its folder, its time series so far and how it ended."""
 
     def __init__(self, scene: Scene, derived: Derived, out: Path, device: str, resume: bool):
         self.scene, self.derived, self.resume = scene, derived, resume
         self.run_dir = RunDirectory(out)
-        #: files of an earlier run in this folder that a fresh run removed
-        self.replaced = 0 if resume else self.run_dir.clear_results()
+        #: files of an earlier run in this folder that a fresh run removed (at its first start: see start)
+        self.replaced = 0
         self.record = {"scene": scene.to_dict(), "source": scene.source, "derived": derived.to_dict(),
                        "versions": versions(), "device": device_description(device)}
-        write_json(self.run_dir.file("run.json"), self.record)
-        cfg = scene.output
-        self.snapshots = SnapshotSeries(self.run_dir.file("snapshots"),
-                                        every=cfg.snapshot_every or max(scene.run.steps, 1),
-                                        fields=cfg.snapshot_fields, subsample=cfg.subsample)
+        self.snapshots: SnapshotSeries | None = None  # opened at the first start
         self.attributes = {"scene": scene.to_dict(), "derived": derived.to_dict(), "versions": self.record["versions"]}
         self.rows: list[dict] = []
         self.sphere_rows: list[dict] = []
@@ -296,13 +304,13 @@ class SceneRun:
         self.first_step = view.step_index
         if self.resume:
             self.resumed_from = view.step_index
-            read = [_read_rows(self.run_dir.file(n)) for n in ("timeseries.csv", "spheres.csv", "fibres.csv",
+            read = [read_rows(self.run_dir.file(n)) for n in ("timeseries.csv", "spheres.csv", "fibres.csv",
                                                                "joints.csv")]
             # rows past the checkpoint were written by the run that stopped: they are replaced
             self.rows, self.sphere_rows, self.fibre_rows, self.joint_rows = (
                 [r for r in table if int(r["step"]) <= view.step_index] for table in read)
             self.turbulence_rows = [{k: float(v) for k, v in r.items()}
-                                    for r in _read_rows(self.run_dir.file("turbulence.csv"))
+                                    for r in read_rows(self.run_dir.file("turbulence.csv"))
                                     if int(float(r["step"])) <= view.step_index]
         else:
             if view.step_index != 0:
@@ -311,6 +319,16 @@ class SceneRun:
             self.rows = [view.diagnostics().as_row()]
             self.sphere_rows = sphere_table(view)
             self.fibre_rows, self.joint_rows = fibre_tables(view)
+        # Only now, with the simulation built and its initial fields loaded, does the folder change: an earlier run's
+        # results are removed (so that the two never mix) and this run's record and snapshot series begin. A set-up
+        # that fails (memory, a batch refused) leaves the earlier run as it was.
+        if not self.resume:
+            self.replaced = self.run_dir.clear_results()
+        write_json(self.run_dir.file("run.json"), self.record)
+        cfg = self.scene.output
+        self.snapshots = SnapshotSeries(self.run_dir.file("snapshots"),
+                                        every=cfg.snapshot_every or max(self.scene.run.steps, 1),
+                                        fields=cfg.snapshot_fields, subsample=cfg.subsample)
         if view.derived.fluid.turbulence is not None:
             from .turbulence_series import turbulence_row
 
@@ -362,7 +380,8 @@ def run_scenes(jobs: list[tuple[Scene, Derived, Path]], device: str, quiet: bool
     active, setup_seconds, run_seconds = list(runs), 0.0, 0.0
     budget = dict.fromkeys(TIME_BUDGET, 0.0)  # where the run's wall time goes (seconds), over all batches
     while active:
-        sim = Simulation([r.scene for r in active], device, [r.derived for r in active])
+        sim = Simulation([r.scene for r in active], device, [r.derived for r in active],
+                         resumed=[r.resume for r in active])
         for b, r in enumerate(active):
             first = not r.started
             r.start(sim.view(b))
@@ -517,7 +536,9 @@ def _finish_scene(r: SceneRun, setup_seconds: float, run_seconds: float, batch: 
         write_checkpoint(sim, run_dir.path)
         since = _count(budget, "checkpoints", since) if "checkpoints" in budget else since
     elif run_dir.file("checkpoint.h5").exists():
-        message += f" (the last good checkpoint is kept: warpfibre run --resume {run_dir.path})"
+        message += (f" (the last good checkpoint is kept: warpfibre run --resume {run_dir.path} continues it as it "
+                    f"was; a changed scene starts a new run from its fluid: --set initial.kind=checkpoint --set "
+                    f"initial.file={run_dir.path} --out NEWDIR)")
     rows, sphere_rows, fibre_rows, turbulence_rows = r.rows, r.sphere_rows, r.fibre_rows, r.turbulence_rows
     write_csv(run_dir.file("timeseries.csv"), rows)
     if sphere_rows:

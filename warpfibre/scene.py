@@ -456,22 +456,23 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     return path.strip().split("."), value
 
 
-def apply_overrides(data: dict, overrides: list[str] | tuple[str, ...]) -> dict:
-    """Return a copy of raw scene data with ``section.key=value`` overrides applied."""
+def apply_overrides(data: dict, overrides: list[str] | tuple[str, ...], label: str = "--set") -> dict:
+    """Return a copy of raw scene data with ``section.key=value`` overrides applied (label: the option that gave
+    them, for messages)."""
     data = {k: dict(v) if isinstance(v, dict) else v for k, v in data.items()}
     for text in overrides:
         path, value = parse_override(text)
         if len(path) != 2:
-            raise SceneError("--set", ".".join(path), value, "a key of the form section.key, e.g. fluid.tau")
+            raise SceneError(label, ".".join(path), value, "a key of the form section.key, e.g. fluid.tau")
         section, name = path
         if section not in SECTIONS:
-            raise SceneError("--set", section, value, f"unknown section; sections are {', '.join(SECTIONS)}")
+            raise SceneError(label, section, value, f"unknown section; sections are {', '.join(SECTIONS)}")
         data.setdefault(section, {})
         if section in REPEATABLE and isinstance(data[section], list):
             data[section] = [{**table, name: value} for table in data[section]]
             continue
         if not isinstance(data[section], dict):
-            raise SceneError("--set", section, data[section], f"a table [{section}]")
+            raise SceneError(label, section, data[section], f"a table [{section}]")
         data[section][name] = value
     return data
 
@@ -485,7 +486,9 @@ def remove_keys(data: dict, keys: list[str] | tuple[str, ...], source: str = "--
         path = text.strip().split(".")
         section = path[0]
         if len(path) > 2 or section not in data or (len(path) == 2 and not _gives(data[section], path[1])):
-            given = [f"{name}.{k}" for name, table in data.items() if isinstance(table, dict) for k in table]
+            given = sorted({f"{name}.{k}" for name, table in data.items()
+                            for t in (table if isinstance(table, list) else [table]) if isinstance(t, dict)
+                            for k in t})
             raise SceneError(source, text, text, "", message=f"--unset {text!r} is refused: must be a key or "
                              f"section the scene gives ({', '.join(given) or 'none'})")
         if len(path) == 1:
@@ -503,8 +506,9 @@ def _gives(table, name: str) -> bool:
     return any(isinstance(t, dict) and name in t for t in tables)
 
 
-def scene_from_dict(data: dict, source: str = "<dict>") -> Scene:
-    """Validate raw scene data (as read from TOML) into a Scene; raise SceneError on the first problem."""
+def scene_from_dict(data: dict, source: str = "<dict>", resumed: bool = False) -> Scene:
+    """Validate raw scene data (as read from TOML) into a Scene; raise SceneError on the first problem. resumed: the
+    scene of a run continued from its own checkpoint, whose start checkpoint (initial.file) is not read again."""
     sections = {}
     for name, table in data.items():
         if name not in SECTIONS:
@@ -518,7 +522,7 @@ def scene_from_dict(data: dict, source: str = "<dict>") -> Scene:
         else:
             sections[name] = _read_section(SECTIONS[name], table, name, source)
     scene = Scene(**sections, source=source)
-    _check_consistency(scene)
+    _check_consistency(scene, resumed)
     return scene
 
 
@@ -547,13 +551,15 @@ def load_scene(path: str | Path, overrides: list[str] | tuple[str, ...] = (), st
     varied: overrides of a sweep's point (section.key=value, applied after `overrides`, named --vary in messages);
     unset: keys or sections of the file to drop before the overrides (remove_keys)."""
     path = Path(path)
-    if not path.exists() and path.parent == Path(".") and path.suffix in ("", ".toml"):
+    if (not path.exists() or path.is_dir()) and path.parent == Path(".") and path.suffix in ("", ".toml"):
+        # a bare name: NAME.toml here, else the shipped scene NAME
+        local = Path(f"{path.stem}.toml")
         try:
-            path = scenario_path(path.stem)
+            path = local if local.is_file() else scenario_path(path.stem)
         except FileNotFoundError:
             pass
     shipped = ", ".join(sorted(p.stem for p in _scenario_folder().glob("*.toml"))) if _scenario_folder() else ""
-    if not path.is_file():
+    if not path.exists() or path.is_dir():  # anything else that open() reads will do (a pipe: <(...))
         what = "a folder" if path.is_dir() else "no such file"
         raise SceneError(str(path), "scene", str(path), f"must be a TOML scene file ({what}); the shipped scenes "
                          f"are {shipped}")
@@ -568,21 +574,21 @@ def load_scene(path: str | Path, overrides: list[str] | tuple[str, ...] = (), st
     source += " with --set " + " ".join(overrides) if overrides else ""
     source += " with --vary " + " ".join(varied) if varied else ""
     data = remove_keys(data, unset) if unset else data
-    overrides = [*overrides, *varied]
+    data = apply_overrides(apply_overrides(data, overrides), varied, "--vary")
     if steps is not None:
-        overrides.append(f"run.steps={steps}")
+        data = apply_overrides(data, [f"run.steps={steps}"], "--steps")
         source += f" (--steps {steps})"
-    return scene_from_dict(apply_overrides(data, overrides), source)
+    return scene_from_dict(data, source)
 
 
-def _check_consistency(scene: Scene) -> None:
+def _check_consistency(scene: Scene, resumed: bool = False) -> None:
     """Rules between keys (range rules per key are in the declarations)."""
     src = scene.source
     name = scene.scene.name
     if not name.strip() or name != name.strip() or name in (".", "..") or any(c in name for c in "/\\\0"):
         raise SceneError(src, "scene.name", name, "a plain folder name (not empty, no '/' or '\\', not '.' or "
                          "'..'): the run's default output folder is runs/<scene.name>")
-    if scene.initial.kind == "checkpoint":
+    if scene.initial.kind == "checkpoint" and not resumed:
         _check_start_checkpoint(scene)
     given = _viscosity_keys(scene)
     if len(given) > 1:

@@ -139,6 +139,8 @@ class Simulation:
         overlap: run each step's IB work beside the far part of its fluid step (warpfibre.near; None: on a GPU,
             when the bricks hold at most near.AUTO_MAX_SHARE of the nodes and the particle step stays on the device;
             measured faster there for free spheres, one fibre and the study's batch, docs/PERFORMANCE.md).
+        resumed: per scene, whether the caller continues it from its own checkpoint at once
+            (warpfibre.checkpoint.load_checkpoint): its fluid is not read from initial.file first.
 
     Attributes:
         scenes, deriveds: the scenes of the batch and their derived parameters; scene, derived: the first ones.
@@ -148,7 +150,7 @@ class Simulation:
     """
 
     def __init__(self, scene: Scene | Sequence[Scene], device: str, derived: Derived | Sequence[Derived] | None = None,
-                 capture: bool | None = None, overlap: bool | None = None):
+                 capture: bool | None = None, overlap: bool | None = None, resumed: Sequence[bool] | None = None):
         from .batch import check_batchable
 
         self.scenes = [scene] if isinstance(scene, Scene) else list(scene)
@@ -168,8 +170,9 @@ class Simulation:
         self.fluid.initialise(
             np.concatenate([initial_velocity(s, d) for s, d in zip(self.scenes, self.deriveds, strict=True)]),
             np.concatenate([initial_density(s) for s in self.scenes]))
+        resumed = list(resumed) if resumed is not None else [False] * self.batch
         for b, s in enumerate(self.scenes):
-            if s.initial.kind == "checkpoint":
+            if s.initial.kind == "checkpoint" and not resumed[b]:
                 from .checkpoint import load_fluid
 
                 load_fluid(self.fluid, s.initial.file, scene_index=b)

@@ -97,6 +97,19 @@ def finished(folder: Path, steps: int | None = None) -> bool:
     return summary.get("status") == "finished" and (steps is None or summary.get("steps") == steps)
 
 
+def kept_summary(folder: Path) -> dict:
+    """The summary of a finished run kept by --resume, with its fibre results made from fibres.csv where the run
+    was written before run.json held them."""
+    from .runner import fibre_summary, read_rows
+
+    summary = json.loads((folder / "run.json").read_text())["summary"]
+    if "fibres" not in summary and (folder / "fibres.csv").exists():
+        rows = read_rows(folder / "fibres.csv")
+        if rows:
+            summary["fibres"] = fibre_summary(rows)
+    return summary
+
+
 def check_resumable(point: SweepPoint, folder: Path) -> None:
     """Refuse --resume for a folder that holds a run of a different scene (other sizes, durations or options):
     keeping or continuing it would mix two sweeps' results."""
@@ -190,8 +203,7 @@ def run_sweep(points: list[SweepPoint], device: str, out: Path, resume: bool = F
     for point in points:
         if resume and finished(out / point.name):
             say(f"{point.name}: finished before, kept")
-            rows[point.name] = summary_row(point, json.loads((out / point.name / "run.json").read_text())["summary"],
-                                           0.0)
+            rows[point.name] = summary_row(point, kept_summary(out / point.name), 0.0)
     plan_ = batches(points, device, batch, out, resume, skip=set(rows))
     for k, chunk in enumerate(plan_):
         names = ", ".join(p.name for p in chunk)
