@@ -196,7 +196,7 @@ def test_the_iterations_make_the_sums_of_the_sums_launch(device, internal, itera
 
 def test_a_run_with_the_sums_launch_ends_as_with_the_fused_sums(device, monkeypatch):
     """kernels.ibm.FUSED_SUMS = False (two iterations, then the sphere_sums launch; the correction zeroes the
-    auxiliary field either way) steps spheres three spacings apart as the fused sums do: after eight steps the
+    auxiliary field either way) steps spheres three spacings apart as the fused sums do: after five steps the
     velocities and loads agree to the float32 round-off of the internal momentum (1e-7 of the loads seen)."""
     states = []
     for fused in (True, False):

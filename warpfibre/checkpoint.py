@@ -77,20 +77,15 @@ def _open_checkpoint(path: Path):
     return h5
 
 
-def read_scene_data(folder: str | Path) -> dict:
-    """The resolved scene stored in a checkpoint, as raw scene data (CheckpointError if it is not one)."""
+def read_scene_data(folder: str | Path) -> tuple[dict, int]:
+    """The resolved scene stored in a run folder's checkpoint, as raw scene data, and the step it was written at
+    (CheckpointError if it is not one)."""
     path = Path(folder) / NAME
     with _open_checkpoint(path) as h5:
         try:
-            return json.loads(h5.attrs["scene"])
+            return json.loads(h5.attrs["scene"]), int(h5.attrs["step"])
         except (TypeError, ValueError):
             raise CheckpointError(f"{path}: its stored scene is not valid JSON") from None
-
-
-def stored_step(folder: str | Path) -> int:
-    """The step a run folder's checkpoint was written at (CheckpointError if it is not one)."""
-    with _open_checkpoint(Path(folder) / NAME) as h5:
-        return int(h5.attrs["step"])
 
 
 def stored_lattice(path: str | Path) -> tuple[int, int, int]:

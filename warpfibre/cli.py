@@ -155,15 +155,13 @@ def cmd_run(args) -> int:
     device, failed = _device(args.device)
     if failed is not None:
         return failed
-    from .runner import check_output_folder, run_scene
+    from .runner import run_scene
 
     out = Path(args.resume) if args.resume else (Path(args.out) if args.out else Path("runs") / scene.scene.name)
-    if not args.resume:
-        try:
-            check_output_folder(scene, out)
-        except SceneError as error:
-            return _fail(str(error))
-    summary = run_scene(scene, derived, device, out, quiet=args.quiet, resume=bool(args.resume))
+    try:  # refused before the run takes its folder (runner.check_output_folder)
+        summary = run_scene(scene, derived, device, out, quiet=args.quiet, resume=bool(args.resume))
+    except SceneError as error:
+        return _fail(str(error))
     return EXIT_UNSTABLE if summary["status"] == "unstable" else 0
 
 
@@ -174,7 +172,7 @@ RESUME_SECTIONS = ("run", "output")
 def _resumed_scene(args):
     """The scene stored in --resume DIR's checkpoint with run.steps from --steps, or the exit status after the
     message when the folder, --set or --steps is refused."""
-    from .checkpoint import NAME, CheckpointError, read_scene_data, stored_step
+    from .checkpoint import NAME, CheckpointError, read_scene_data
     from .scene import apply_overrides, scene_from_dict
 
     folder = Path(args.resume)
@@ -188,7 +186,7 @@ def _resumed_scene(args):
                      f"from its fluid: --set initial.kind=checkpoint --set initial.file={args.resume} --out NEWDIR; "
                      "the particles then start from the scene)")
     try:
-        data, step = read_scene_data(folder), stored_step(folder)
+        data, step = read_scene_data(folder)
     except CheckpointError as error:
         return _fail(f"--resume {args.resume!r} is refused: {error}")
     data = apply_overrides(data, args.overrides)

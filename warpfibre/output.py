@@ -17,6 +17,7 @@ import json
 import os
 import secrets
 from collections.abc import Callable
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -49,18 +50,24 @@ def _temporary_beside(path: Path) -> str:
     raise FileExistsError(f"no free temporary name beside {path}")
 
 
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write data to path through a temporary file in the same folder and an atomic rename."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+@contextmanager
+def _replacing(path: Path):
+    """Yield a temporary file's name beside path; renamed to path when the block ends, removed if it raises."""
     tmp = _temporary_beside(path)
     try:
-        with open(tmp, "wb") as handle:
-            handle.write(data)
+        yield tmp
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write data to path through a temporary file in the same folder and an atomic rename."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with _replacing(path) as tmp, open(tmp, "wb") as handle:
+        handle.write(data)
 
 
 def write_h5_atomically(path: Path, fill: Callable[[Any], Any]) -> Any:
@@ -68,16 +75,8 @@ def write_h5_atomically(path: Path, fill: Callable[[Any], Any]) -> Any:
     result."""
     import h5py
 
-    path = Path(path)
-    tmp = _temporary_beside(path)
-    try:
-        with h5py.File(tmp, "w") as h5:
-            result = fill(h5)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return result
+    with _replacing(Path(path)) as tmp, h5py.File(tmp, "w") as h5:
+        return fill(h5)
 
 
 def _jsonable(value: Any) -> Any:

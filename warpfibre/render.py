@@ -172,7 +172,8 @@ def render(path: str | Path, out: str | Path | None = None, kinds: tuple[str, ..
     snapshot_path = _latest_snapshot(path)
     run = path if path.is_dir() else snapshot_path.parent.parent
     base = Path(out) if out else run / "render"
-    if base.suffix.lower() == ".png":
+    named = base.suffix.lower() == ".png"  # --out NAME.png: NAME-section.png, ...
+    if named:
         stem, folder = base.stem, base.parent
     else:
         stem, folder = snapshot_path.stem, base
@@ -188,8 +189,7 @@ def render(path: str | Path, out: str | Path | None = None, kinds: tuple[str, ..
     if "fibres" in kinds and len(_spheres(snapshot)[0]):
         written.append(render_fibres(snapshot, folder / f"{stem}-fibres.png"))
     if "series" in kinds:
-        series = plot_series(run, folder / (f"{stem}-series.png" if base.suffix.lower() == ".png" else
-                                             "psi-series.png"))
+        series = plot_series(run, folder / (f"{stem}-series.png" if named else "psi-series.png"))
         if series:
             written.append(series)
     for p in written:

@@ -273,6 +273,8 @@ class SceneRun:
 
     def __init__(self, scene: Scene, derived: Derived, out: Path, device: str, resume: bool):
         self.scene, self.derived, self.resume = scene, derived, resume
+        if not resume:
+            check_output_folder(scene, out)
         self.run_dir = RunDirectory(out)
         #: files of an earlier run in this folder that a fresh run removed (at its first start: see start)
         self.replaced = 0
@@ -523,18 +525,18 @@ def describe_time_budget(budget: dict[str, float]) -> str:
 
 
 def _finish_scene(r: SceneRun, setup_seconds: float, run_seconds: float, batch: int, say,
-                  budget: dict[str, float] | None = None) -> dict:
+                  budget: dict[str, float]) -> dict:
     """Write a scene's results (time series, final snapshot, figures, run.json) and print its summary lines
     (budget: the run's time budget so far, TIME_BUDGET)."""
     from .checkpoint import write_checkpoint
 
     sim, scene, derived, run_dir, out_cfg = r.view, r.scene, r.derived, r.run_dir, r.scene.output
     status, message = r.status, r.message
-    budget = dict(budget or {})  # this scene's copy, with its final checkpoint and snapshot
-    since = finish_start = time.perf_counter()
+    budget = dict(budget)  # this scene's copy, with its final checkpoint and snapshot
+    finish_start = time.perf_counter()
     if status == "finished":
         write_checkpoint(sim, run_dir.path)
-        since = _count(budget, "checkpoints", since) if "checkpoints" in budget else since
+        _count(budget, "checkpoints", finish_start)
     elif run_dir.file("checkpoint.h5").exists():
         message += (f" (the last good checkpoint is kept: warpfibre run --resume {run_dir.path} continues it as it "
                     f"was; a changed scene starts a new run from its fluid: --set initial.kind=checkpoint --set "
@@ -548,8 +550,7 @@ def _finish_scene(r: SceneRun, setup_seconds: float, run_seconds: float, batch: 
         write_csv(run_dir.file("joints.csv"), r.joint_rows)
     since = time.perf_counter()
     density, velocity = write_snapshot(r.snapshots, sim, r.attributes)
-    if "snapshots" in budget:
-        _count(budget, "snapshots", since)
+    _count(budget, "snapshots", since)
     finish_seconds = time.perf_counter() - finish_start
     turbulence = derived.fluid.turbulence
     turbulence_summary = _finish_turbulence(sim, turbulence_rows, velocity, run_dir, scene) if turbulence else None
@@ -602,7 +603,7 @@ def _finish_scene(r: SceneRun, setup_seconds: float, run_seconds: float, batch: 
         )
     if message:
         say(f"  {message}")
-    if budget and batch == 1:  # a batch says it once (warpfibre.sweep)
+    if batch == 1:  # a batch says it once (warpfibre.sweep)
         say(f"  {describe_time_budget(budget)}")
     if out_cfg.render:
         from .render import render, rendering_works

@@ -558,9 +558,10 @@ def load_scene(path: str | Path, overrides: list[str] | tuple[str, ...] = (), st
             path = local if local.is_file() else scenario_path(path.stem)
         except FileNotFoundError:
             pass
-    shipped = ", ".join(sorted(p.stem for p in _scenario_folder().glob("*.toml"))) if _scenario_folder() else ""
     if not path.exists() or path.is_dir():  # anything else that open() reads will do (a pipe: <(...))
         what = "a folder" if path.is_dir() else "no such file"
+        folder = _scenario_folder()
+        shipped = ", ".join(sorted(p.stem for p in folder.glob("*.toml"))) if folder else "none found"
         raise SceneError(str(path), "scene", str(path), f"must be a TOML scene file ({what}); the shipped scenes "
                          f"are {shipped}")
     try:
