@@ -9,7 +9,7 @@ counts to scan: 3 graph nodes (a zeroing of the cell counts and two launches) wh
 and its CSR took 13. A cell or a sphere with more members than slots raises a device-side maximum, so the host sees
 how many were needed and grows the slots (the overflow flag).
 
-Per particle sub-step one launch, a warp per sphere (contact_forces_kernel), sums over its
+Per particle sub-step (inside the one-block particle kernel, kernels.particle_block) each sphere sums over its
 partners
     repulsion     F_1 = -k_r (h_r - h) n for h < h_r
     lubrication   F_1 = -zeta / (1 + zeta dt_s / m_s) v*_n n for h < h_c (linearly implicit)
@@ -19,13 +19,9 @@ lubrication partners (warpfibre.contacts explains why that update is uncondition
 pair compute its force with n and -n, so the pair's forces cancel exactly; no atomics, nothing to zero.
 """
 
-import functools
 import math
 
 import warp as wp
-
-from .blocks import block_lanes
-from .rigid import SphereCoupling, coupled_load_and_mass, sphere_load_and_mass
 
 SIX_PI = wp.constant(wp.float64(6.0 * math.pi))
 
@@ -139,27 +135,25 @@ def pair_geometry(i: int, j: int, position: wp.array(dtype=wp.vec3d), radius: wp
 
 
 # --- the contact force per sphere -------------------------------------------------------------------------------
-# One launch per particle sub-step (it replaced two zeroings, a pair-parallel repulsion launch, a copy and a
-# pair-parallel lubrication launch): each sphere's block walks its own partner list, so it needs no atomics and no
-# zeroed accumulators. The lubrication of a pair needs the partner's repulsion and partner count too; the lane
-# recomputes them from the partner's list (a dozen partners at most) rather than waiting for another launch.
+# Each sphere walks its own partner list (kernels.particle_block's two contact phases per sub-step: the repulsion and
+# lubrication-partner count, then the lubrication), so no atomics and no zeroed accumulators.
 
 
 @wp.func
-def partner_scan(i: int, first: int, stride: int, partner_start: wp.array(dtype=wp.int32),
-                 degree: wp.array(dtype=wp.int32), partner: wp.array(dtype=wp.int32),
-                 position: wp.array(dtype=wp.vec3d), radius: wp.array(dtype=wp.float64), box: wp.vec3d,
-                 wall_axis: int, repulsion_range: wp.float64, stiffness: wp.float64,
-                 lubrication_cutoff: wp.float64, engage_gap: wp.float64):
-    """repulsion_and_count, and 1 if one of those partners is closer than engage_gap (the adaptive sub-steps'
-    test, pair_engaged; a negative engage_gap: never), from one pass over the partners.
+def repulsion_and_count(i: int, first: int, stride: int, partner_start: wp.array(dtype=wp.int32),
+                        degree: wp.array(dtype=wp.int32), partner: wp.array(dtype=wp.int32),
+                        position: wp.array(dtype=wp.vec3d), radius: wp.array(dtype=wp.float64), box: wp.vec3d,
+                        wall_axis: int, repulsion_range: wp.float64, stiffness: wp.float64,
+                        lubrication_cutoff: wp.float64):
+    """Sphere i's soft-sphere repulsion from its partners first, first + stride, ... of its list, and how many of
+    them are within the lubrication cut-off (lubrication partners): all of them with (0, 1), a lane's share with
+    (lane, wp.block_dim()).
 
     The range tests compare squared distances (gap_below), so the square root and the reciprocal of a pair's
     distance are taken only for a pair within the repulsion range: in a quiet step none is, and this walk runs once
-    per partner of every lubricated partner in the contact launch (contact_forces_kernel)."""
+    per partner of every lubricated partner."""
     force = wp.vec3d()
     count = int(0)
-    engaged = int(0)
     k = first
     while k < degree[i]:
         j = partner[partner_start[i] + k]
@@ -172,23 +166,7 @@ def partner_scan(i: int, first: int, stride: int, partner_start: wp.array(dtype=
             force = force - stiffness * (repulsion_range - h) * (d * (wp.float64(1.0) / distance))
         if gap_below(squared, reach, lubrication_cutoff):
             count += 1
-        if engage_gap >= wp.float64(0.0) and gap_below(squared, reach, engage_gap):
-            engaged = 1
         k += stride
-    return force, count, engaged
-
-
-@wp.func
-def repulsion_and_count(i: int, first: int, stride: int, partner_start: wp.array(dtype=wp.int32),
-                        degree: wp.array(dtype=wp.int32), partner: wp.array(dtype=wp.int32),
-                        position: wp.array(dtype=wp.vec3d), radius: wp.array(dtype=wp.float64), box: wp.vec3d,
-                        wall_axis: int, repulsion_range: wp.float64, stiffness: wp.float64,
-                        lubrication_cutoff: wp.float64):
-    """Sphere i's soft-sphere repulsion from its partners first, first + stride, ... of its list, and how many of
-    them are within the lubrication cut-off (lubrication partners): all of them with (0, 1), a lane's share with
-    (lane, wp.block_dim())."""
-    force, count, engaged = partner_scan(i, first, stride, partner_start, degree, partner, position, radius, box,
-                                         wall_axis, repulsion_range, stiffness, lubrication_cutoff, wp.float64(-1.0))
     return force, count
 
 
@@ -219,17 +197,6 @@ def lubrication_pair(i: int, j: int, n: wp.vec3d, h: wp.float64, ui: wp.vec3d, c
     return -(num * masses) / (den * masses + num * dt * shares) * wp.dot(ui - uj, n) * n
 
 
-#: Lanes per sphere of the contact launch (contact_forces_kernel) on a GPU: one warp (a dozen partners at most).
-CONTACT_LANES = 32
-
-
-def contact_launch(spheres: int, device) -> dict:
-    """wp.launch keywords of the contact launch (contact_forces_kernel): dim (S, lanes), block_dim = lanes; lanes =
-    CONTACT_LANES on a GPU, 1 on the CPU (blocks of width 1, unless its CPU blocks are on: kernels.blocks)."""
-    lanes = block_lanes(device, CONTACT_LANES)
-    return {"dim": (spheres, lanes), "block_dim": lanes, "device": device}
-
-
 # --- adaptive sub-steps -------------------------------------------------------------------------------------------
 # The repulsion needs dt_s <= t_c / 20 (derive.contact_substeps), the rest of the particle step far fewer sub-steps
 # (the lubrication is linearly implicit, stable at any dt_s). So a lattice step runs the repulsion's count only when
@@ -243,8 +210,8 @@ def contact_launch(spheres: int, device) -> dict:
 def pair_engaged(i: int, partner_start: wp.array(dtype=wp.int32), degree: wp.array(dtype=wp.int32),
                  partner: wp.array(dtype=wp.int32), position: wp.array(dtype=wp.vec3d),
                  radius: wp.array(dtype=wp.float64), box: wp.vec3d, wall_axis: int, engage_gap: wp.float64):
-    """1 if any partner of sphere i is closer than engage_gap (surface gap), else 0: the squared-distance test of
-    partner_scan (gap_below), so the held plan and this one agree, with no square root per partner."""
+    """1 if any partner of sphere i is closer than engage_gap (surface gap), else 0: a squared-distance test
+    (gap_below), no square root per partner."""
     start = partner_start[i]
     found = int(0)
     for k in range(degree[i]):
@@ -253,117 +220,3 @@ def pair_engaged(i: int, partner_start: wp.array(dtype=wp.int32), degree: wp.arr
         if gap_below(wp.dot(d, d), radius[i] + radius[j], engage_gap):
             found = 1
     return found
-
-
-@wp.kernel(enable_backward=False)
-def plan_substeps(partner_start: wp.array(dtype=wp.int32), degree: wp.array(dtype=wp.int32),
-                  partner: wp.array(dtype=wp.int32), position: wp.array(dtype=wp.vec3d),
-                  radius: wp.array(dtype=wp.float64), box: wp.vec3d, wall_axis: int, engage_gap: wp.float64,
-                  engaged_substeps: int, sphere_scene: wp.array(dtype=wp.int32), schedule: wp.array(dtype=wp.int32)):
-    """schedule[b] (B,) (filled with the quiet count beforehand) becomes engaged_substeps if a listed pair of
-    scene b is closer than engage_gap; sphere_scene (S,): each sphere's scene. Launch dim: S."""
-    i = wp.tid()
-    if pair_engaged(i, partner_start, degree, partner, position, radius, box, wall_axis, engage_gap) == 1:
-        wp.atomic_max(schedule, sphere_scene[i], engaged_substeps)
-
-
-@functools.cache
-def contact_forces_kernel(coupled: bool = False):
-    """The contact launch: repulsion plus linearly implicit lubrication on each sphere from its partners (written,
-    not accumulated; the module docstring gives the forces).
-
-    coupled (the one-block particle kernel's held variant in fluid): the loads and masses are not given but made
-    here from the IB sums (kernels.rigid.SphereCoupling): lane 0 of each sphere writes its own into the coupling's
-    arrays (sphere_load_and_mass, for the block), and every lane takes the ones it needs, its sphere's and its
-    partners', from coupled_load_and_mass, which writes nothing. One launch where the held variant took two (the
-    loads, then this), with results equal to the bit: the same arithmetic on the same sums.
-
-    Kernel arguments: partner_start, degree (S,), partner (CSR list); position (S,) vec3d; radius (S,) float64; box;
-    wall_axis; repulsion_range; stiffness (0: no repulsion); lubrication (0 or 1); velocity (S,) vec3d; load_force
-    (S,) vec3d and mass (S,) float64 (not read when coupled); viscosity, cutoff, saturation_gap; step_dt;
-    sphere_scene (S,); schedule (B,); sub_index; held_substeps; engage_gap; engaged (B,); coupling (SphereCoupling,
-    read only when coupled); angular_velocity (S,) vec3d (recorded when coupled); contact_force (S,) vec3d, written.
-
-    Three uses, the same for every lane of a launch; b = sphere_scene[i], the sphere's scene in a batch (B,
-    the length of schedule and engaged):
-    * sub-step sub_index of a step of length step_dt cut into schedule[b] sub-steps (dt_s = step_dt / schedule[b]);
-      nothing happens when sub_index >= schedule[b] (a quiet step of the adaptive sub-steps);
-    * the same with held_substeps > 0 (contacts.quiet_forces = hold): a quiet step (schedule[b] == held_substeps)
-      computes the force at sub-step 0 for the whole step (dt = step_dt) and keeps it over the others;
-    * engage_gap >= 0, before the one-block particle kernel: engaged[b] = 1 if some pair of scene b is closer
-      than engage_gap (the block reads it for the scene's sub-step count and clears it), and with held_substeps >
-      0 the force for the whole step as above (the block keeps it if the scene's step is quiet).
-
-    A block of lanes per sphere: lane l takes the partners l, l + lanes, ... (a tile reduction adds the sphere's
-    repulsion and its lubrication-partner count), then the same partners' lubrication, each lane walking its
-    partner's own list for the partner's repulsion and count. One thread per sphere walked its partners one after
-    the other and, for each, the partner's list: a chain of ~10^2 dependent loads (29 us per sub-step for 600
-    spheres on an H100). Launch: contact_launch(S, device).
-    """
-
-    @wp.func
-    def load_and_mass(s: int, load_force: wp.array(dtype=wp.vec3d), mass: wp.array(dtype=wp.float64),
-                      coupling: SphereCoupling):
-        if wp.static(coupled):
-            return coupled_load_and_mass(s, coupling)
-        return load_force[s], mass[s]
-
-    @wp.kernel(enable_backward=False, module="unique")
-    def contact_forces(partner_start: wp.array(dtype=wp.int32), degree: wp.array(dtype=wp.int32),
-                       partner: wp.array(dtype=wp.int32), position: wp.array(dtype=wp.vec3d),
-                       radius: wp.array(dtype=wp.float64), box: wp.vec3d, wall_axis: int,
-                       repulsion_range: wp.float64, stiffness: wp.float64, lubrication: int,
-                       velocity: wp.array(dtype=wp.vec3d), load_force: wp.array(dtype=wp.vec3d),
-                       mass: wp.array(dtype=wp.float64), viscosity: wp.float64, cutoff: wp.float64,
-                       saturation_gap: wp.float64, step_dt: wp.float64, sphere_scene: wp.array(dtype=wp.int32),
-                       schedule: wp.array(dtype=wp.int32), sub_index: int, held_substeps: int,
-                       engage_gap: wp.float64, engaged: wp.array(dtype=wp.int32), coupling: SphereCoupling,
-                       angular_velocity: wp.array(dtype=wp.vec3d), contact_force: wp.array(dtype=wp.vec3d)):
-        i, lane = wp.tid()
-        if wp.static(coupled):
-            if lane == 0:  # the sphere's own loads and masses, for the block after this launch
-                sphere_load_and_mass(i, coupling, velocity, angular_velocity)
-        scene = sphere_scene[i]
-        planned = schedule[scene]
-        dt = step_dt / wp.float64(planned)
-        compute = sub_index < planned
-        if engage_gap >= wp.float64(0.0):
-            dt = step_dt
-            compute = held_substeps > 0
-        elif held_substeps > 0 and planned == held_substeps:
-            dt = step_dt
-            compute = sub_index == 0
-        lub_cutoff = wp.where(lubrication != 0, cutoff, wp.float64(-1.0))
-        start = partner_start[i]
-        partners = degree[i]
-        f, c, near = partner_scan(i, lane, wp.block_dim(), partner_start, degree, partner, position, radius, box,
-                                  wall_axis, repulsion_range, stiffness, lub_cutoff, engage_gap)
-        if near != 0:
-            engaged[scene] = 1
-        if not compute:  # (uniform over the sphere's block, so no lane leaves a tile reduction waiting)
-            return
-        own = wp.vec4d(f[0], f[1], f[2], wp.float64(c))  # this lane's share of (repulsion, lubrication-partner count)
-        sums = wp.tile_sum(wp.tile(own, preserve_type=True))[0]
-        repulsion_i = wp.vec3d(sums[0], sums[1], sums[2])
-        count_i = int(sums[3] + wp.float64(0.5))
-        lub = wp.vec3d()
-        if lubrication != 0 and count_i > 0:
-            load_i, mass_i = load_and_mass(i, load_force, mass, coupling)
-            ui = velocity[i] + (dt / mass_i) * (load_i + repulsion_i)
-            k = lane
-            while k < partners:
-                j = partner[start + k]
-                n, h = pair_geometry(i, j, position, radius, box, wall_axis)
-                if h < cutoff:
-                    repulsion_j, count_j = repulsion_and_count(j, 0, 1, partner_start, degree, partner, position,
-                                                               radius, box, wall_axis, repulsion_range, stiffness,
-                                                               lub_cutoff)
-                    load_j, mass_j = load_and_mass(j, load_force, mass, coupling)
-                    lub = lub + lubrication_pair(i, j, n, h, ui, count_i, count_j, repulsion_j, velocity[j], load_j,
-                                                 mass_i, mass_j, radius, viscosity, cutoff, saturation_gap, dt)
-                k += wp.block_dim()
-        total = wp.tile_sum(wp.tile(lub, preserve_type=True))[0]
-        if lane == 0:
-            contact_force[i] = repulsion_i + total
-
-    return contact_forces

@@ -9,11 +9,10 @@ check against NumPy, while a step uses the marker-block kernels below.
 One step's IB launches (SphereSystem.couple): one marker_iteration per multi-direct iteration (interpolation,
 forcing and spreading fused; the first also gathers the markers' stencil moments and clears the last step's
 force), then the per-sphere update with its implicit marker correction in one launch
-(kernels.rigid.update_and_correct_kernel; in fibre scenes the particle step, then marker_correction_kernel). With
-two or more iterations the iterations also make the per-sphere sums (loads, coupling moments, internal momentum;
-fused_sums below): `iterations + 1` launches for free spheres and an even number of iterations (one more, a
-clearing, for an odd number), all capturable. A single iteration leaves the sums to their own launch, sphere_sums,
-which is also the reference the fused sums are tested against.
+(kernels.rigid.update_and_correct_kernel; in fibre scenes the particle step, then marker_correction_kernel), with the
+per-sphere sums (loads, coupling moments, internal momentum) in a launch of their own, sphere_sums, after the last
+iteration: `iterations + 2` launches for free spheres and an even number of iterations (one more, a clearing, for an
+odd number), all capturable.
 """
 
 import functools
@@ -22,21 +21,6 @@ import math
 import warp as wp
 
 from .blocks import block_lanes
-
-#: CUDA registers per thread of the marker-block kernels (None: the compiler's choice, 96-144 for sm_90). They run
-#: beside the split step's far launch (warpfibre.near), whose resident blocks hold most of each multiprocessor's
-#: register file: a marker block of fewer registers finds room more often, at the price of spilling (a probe knob,
-#: docs/probe_sm_sharing.py).
-IB_MAX_REGISTERS: int | None = None
-#: With two or more multi-direct iterations the iterations make the per-sphere sums themselves (StepSums), so that no
-#: launch of its own (sphere_sums) waits for the last one; False keeps that launch (to time one against the other on a
-#: GPU). Read when a SphereSystem is built.
-FUSED_SUMS = True
-
-
-def register_cap() -> dict:
-    """The wp.kernel keywords of the marker-block kernels' register cap (IB_MAX_REGISTERS), read when one is built."""
-    return {"cuda_max_registers": IB_MAX_REGISTERS} if IB_MAX_REGISTERS else {}
 
 
 @wp.func
@@ -184,7 +168,7 @@ def spread_kernel(kernel: str = "roma"):
 # Sphere boxes (METHOD.md §2.6).
 #
 # Each sphere owns a cubic box of `width` nodes around it that holds every node its markers' stencils
-# touch and every node inside it: sphere_sums (or the first fused iteration's box blocks) walks it for the fluid
+# touch and every node inside it: sphere_sums walks it for the fluid
 # momentum inside the sphere.
 
 
@@ -347,8 +331,7 @@ def make_stencil_clear(kernel: str):
 
 
 @functools.cache
-def marker_iteration_kernel(kernel: str = "roma", wall_axis: int = -1, first_iteration: bool = True,
-                            fused_sums: bool = False):
+def marker_iteration_kernel(kernel: str = "roma", wall_axis: int = -1, first_iteration: bool = True):
     """One multi-direct iteration at the markers, interpolation, forcing and spreading in one launch:
     u = u0 + f_IB/(2 rho) at X_l, dF_l = 2 rho_l (U_d - U_l), F_l += dF_l, and dF_l spread.
 
@@ -365,15 +348,12 @@ def marker_iteration_kernel(kernel: str = "roma", wall_axis: int = -1, first_ite
     - with clear_old = 1 it zeroes clear_field over the marker's stencil of the last step, where the last step's
       IB force lies (the fluid step has spent it; the first iteration of an even K writes the auxiliary field,
       so nothing else touches the force field in this launch);
-    - the block of each sphere's first marker zeroes that sphere's sums (kernels.ibm.sphere_sums or the last
-      iteration add into them) and copies its last internal momenta into the start copies (StepSums).
+    - the block of each sphere's first marker zeroes that sphere's sums (sphere_sums adds into them after the last
+      iteration) and copies its last internal momenta into the start copies (StepSums).
 
     first_iteration compiles the variant of the first iteration (the gather, the placing, the clearing, the sums'
     zeroing) or of the later ones (moments from stencil_moments, the force so far from read_field): two kernels, so
     neither carries the other's registers and branches.
-
-    fused_sums (K >= 2: the first and the last iteration) makes the per-sphere sums of sphere_sums inside the
-    iterations, so that no launch of its own waits for the last one (StepSums says how, and where the result lies).
 
     Kernel arguments:
         place: first iteration only, place the markers, X_l = x_p + R_L n_l (0: keep the given ones, for tests).
@@ -388,15 +368,14 @@ def marker_iteration_kernel(kernel: str = "roma", wall_axis: int = -1, first_ite
         read_field: (B*nx, ny, nz) vec3, the IB force of all iterations before this one (unused when first).
         write_field: (B*nx, ny, nz) vec3, receives dF_l of the last iteration and of this one, times dV_l.
         clear_field: the force field (zeroed over the old stencils when clear_old).
-        step: StepSums (its sums zeroed when first; made when fused_sums).
+        step: StepSums (its sums zeroed when first).
         sphere_scene: (S,) int32; nx, ny, nz: nodes of one scene.
         marker_force: (M,) vec3 accumulated marker force density F_l.
         marker_increment: (M,) vec3 this iteration's dF_l (the next iteration spreads it again).
         marker_density: (M,) float32 interpolated density rho_l (for the implicit particle update).
     Launch: stencil_launch(kernel, M, device), dim (M, lanes) with block_dim = lanes: the lanes of marker m's block
     each take stencil nodes, a tile reduction adds (rho u, rho) over the block (every lane holds the sum, on the
-    CPU's width-1 blocks too), every lane spreads its nodes and lane 0 writes the marker's outputs. The first
-    iteration with fused_sums launches step.box_blocks blocks per sphere more (iteration_launch).
+    CPU's width-1 blocks too), every lane spreads its nodes and lane 0 writes the marker's outputs.
     """
     from .lattice import node_moments
     from .lbm import make_gather
@@ -405,12 +384,8 @@ def marker_iteration_kernel(kernel: str = "roma", wall_axis: int = -1, first_ite
     stencil_start, stencil_node = _make_stencil(kernel)
     clear_stencil = make_stencil_clear(kernel)
     points = stencil_width(kernel) ** 3
-    box_momentum = make_box_momentum(wall_axis)
-    # the first iteration of fused sums weighs each stencil node by the sphere's solid fraction there (a_l, b_l)
-    weigh_inside = first_iteration and fused_sums
-    partial_type = wp.types.vector(length=8 if weigh_inside else 4, dtype=wp.float32)
 
-    @wp.kernel(enable_backward=False, module="unique", **register_cap())
+    @wp.kernel(enable_backward=False, module="unique")
     def marker_iteration(
         place: int,
         clear_old: int,
@@ -441,17 +416,11 @@ def marker_iteration_kernel(kernel: str = "roma", wall_axis: int = -1, first_ite
         marker_density: wp.array(dtype=wp.float32),
     ):
         m, lane = wp.tid()
-        if wp.static(weigh_inside):
-            if m >= step.markers:  # a block of a sphere box (uniform over the block: the whole block leaves)
-                box_momentum(m - step.markers, lane, populations, body_force, wall_lower, wall_upper,
-                             sphere_position, sphere_scene, clear_field, nx, ny, nz, step)
-                return
         s = marker_sphere[m]
         c = sphere_position[s]
         b = sphere_scene[s]
         base = b * nx
         p = marker_position[m]  # the last step's (or, with place = 0, the given) position
-        weigh = False
         if wp.static(first_iteration):
             if clear_old == 1:
                 clear_stencil(p, lane, wp.block_dim(), base, nx, ny, nz, clear_field)
@@ -459,10 +428,8 @@ def marker_iteration_kernel(kernel: str = "roma", wall_axis: int = -1, first_ite
                 p = wp.vec3(float(c[0]), float(c[1]), float(c[2])) + marker_radius[s] * marker_direction[m]
             if m == marker_offset[s]:
                 begin_sphere_sums(s, lane, step)
-            if wp.static(weigh_inside):
-                weigh = step.use_internal == 1
         start, wrapped, wx, wy, wz = stencil_start(p, nx, ny, nz)
-        partial = partial_type()  # (sum w u, sum w rho[, sum w alpha, sum w alpha (x - c)]) of this lane's nodes
+        partial = wp.vec4()  # (sum w u, sum w rho) of this lane's nodes
         n = lane
         while n < wp.static(points):
             node, x, w = stencil_node(start, wrapped, wx, wy, wz, n, nx, ny, nz)
@@ -484,16 +451,6 @@ def marker_iteration_kernel(kernel: str = "roma", wall_axis: int = -1, first_ite
                 partial[1] += v[1]
                 partial[2] += v[2]
                 partial[3] += w * r
-                if wp.static(weigh_inside):
-                    if weigh:
-                        cell = wp.vec3d(wp.float64(node[0]), wp.float64(node[1]), wp.float64(node[2]))
-                        alpha = float(solid_fraction(cell, c, step.sphere_radius[s]))
-                        if alpha > 0.0:
-                            arm_node = cell - c
-                            partial[4] += w * alpha
-                            partial[5] += w * alpha * float(arm_node[0])
-                            partial[6] += w * alpha * float(arm_node[1])
-                            partial[7] += w * alpha * float(arm_node[2])
             n += wp.block_dim()
         # the rigid-body velocity at the marker, F_l and dF_l so far are loaded before the reduction (off its
         # critical path; lane 0 overwrites them after it)
@@ -517,8 +474,6 @@ def marker_iteration_kernel(kernel: str = "roma", wall_axis: int = -1, first_ite
             marker_force[m] = force
             marker_increment[m] = increment
             marker_density[m] = rho
-            if weigh:
-                step.marker_inside[m] = wp.vec4(total[4], total[5], total[6], total[7])
         f = (previous + increment) * volume
         n = lane
         while n < wp.static(points):
@@ -526,8 +481,6 @@ def marker_iteration_kernel(kernel: str = "roma", wall_axis: int = -1, first_ite
             if w > 0.0:
                 wp.atomic_add(write_field, base + x[0], x[1], x[2], w * f)
             n += wp.block_dim()
-        if wp.static(fused_sums and not first_iteration):  # the last iteration: F_l is final
-            add_marker_sums(m, lane, s, m == marker_offset[s], force * volume, arm, rho, volume, step)
 
     return marker_iteration
 
@@ -570,7 +523,7 @@ def marker_correction_kernel(kernel: str = "roma"):
     """
     correct = make_marker_correction(kernel)
 
-    @wp.kernel(enable_backward=False, module="unique", **register_cap())
+    @wp.kernel(enable_backward=False, module="unique")
     def marker_correction(markers: MarkerSet, velocity_change: wp.array(dtype=wp.vec3d),
                           angular_velocity_change: wp.array(dtype=wp.vec3d), force_field: wp.array3d(dtype=wp.vec3)):
         m, lane = wp.tid()
@@ -627,11 +580,11 @@ def clear_stencils_kernel(kernel: str = "roma"):
 
 # ---------------------------------------------------------------------------------------------------------------
 # Per-sphere sums: the IB reaction, the marker coupling moments and the fluid momentum inside each sphere, made by
-# the last forcing iteration (with two or more, StepSums) or by a launch of their own after it (sphere_sums).
+# a launch of their own after the last forcing iteration (sphere_sums).
 # SPHERE_SUMS float64 values per sphere:
 #   0-2 F = -sum F_l dV_l, 3-5 T = -sum r_l x F_l dV_l, 6 m_c, 7-9 s_c, 10-18 J_c (row-major),
 #   19-21 internal linear momentum sum alpha rho u, 22-24 internal angular momentum sum alpha r x rho u
-#   (rho u = rho u0 + f_IB / 2; the fused sums take f_IB inside a sphere from its own markers: StepSums).
+#   (rho u = rho u0 + f_IB / 2).
 
 SPHERE_SUMS = 25
 #: Where the internal linear and angular momentum start in a sphere's sums.
@@ -682,42 +635,14 @@ def solid_fraction(cell: wp.vec3d, centre: wp.vec3d, radius: wp.float64):
     return fraction
 
 
-#: Values of a sphere box's fluid momentum (linear, angular) that the first iteration of fused sums adds up.
-BOX_MOMENTUM = 6
-vec6d = wp.types.vector(length=BOX_MOMENTUM, dtype=wp.float64)
-
-
 @wp.struct
 class StepSums:
-    """A step's per-sphere sums and what the marker iterations need to make them (warpfibre.spheres builds it).
+    """What the first marker iteration of a step restarts (warpfibre.spheres builds it).
 
-    sums: (S * SPHERE_SUMS,) float64, zeroed by the first iteration (the block of each sphere's first marker), which
-    also copies internal_linear_previous / internal_angular_previous (S,) vec3d, last step's internal momenta, into
-    internal_linear_start / internal_angular_start: the loads of the step read the copies (kernels.rigid.step_loads)
-    while each sphere's update writes its previous.
-
-    With fused_sums (two or more iterations; no launch of its own waits for the last iteration):
-    - the first iteration sums each sphere's box from the streamed populations, alpha rho u0 and alpha r x rho u0
-      (box_blocks blocks of box_chunk nodes per sphere after the `markers` marker blocks), into box_momentum
-      (S * BOX_MOMENTUM,) float64; and weighs each marker's stencil by the sphere's solid fraction alpha at its
-      nodes, a_l = sum_x alpha delta and b_l = sum_x alpha delta (x - x_p), into marker_inside (M,) vec4 (a_l, b_l);
-    - the last iteration, where F_l is final, adds each marker's share (its reaction, torque and coupling moments,
-      and the IB part of the internal momentum, (1/2) F_l dV_l a_l and (1/2) b_l x F_l dV_l); the block of each
-      sphere's first marker adds box_momentum and zeroes it for the next step.
-    The internal momentum is then sum_x alpha rho u0 + (1/2) sum_l F_l dV_l a_l. That is sphere_sums' sum_x alpha
-    (rho u0 + f_IB / 2) wherever the IB force in a sphere's cells is its own markers' (no other sphere's stencils
-    reach them: surfaces more than about two spacings apart); nearer, it leaves out the other sphere's force. The
-    momentum bookkeeping holds either way (the particle update takes the change of what the sums count), and the
-    loads differ only by the change of that other force from one step to the next: what this step leaves out of
-    the half force in the sphere, the next step's populations carry. The neighbours of a fibre at small a are such
-    a case (j/a = 1.2 at a = 4: 1.6 spacings apart); there the loads differ from the field sum's by 1e-6 to 1e-4.
-    A checkpoint written with the other definition (FUSED_SUMS) gives one step's load a kick of that size.
-    box_momentum is handed from the first iteration to the last of the same step: a first fused iteration without
-    its last one leaves it non-zero for the next step.
-
-    sphere_radius (S,) float64, the geometric radius alpha uses; use_internal 0/1 (1: integrated internal fluid
-    and fused sums; 0: no internal momentum here, no box blocks); half_width, width: the sphere box (box_half_width,
-    box_width).
+    sums: (S * SPHERE_SUMS,) float64, zeroed by the first iteration (the block of each sphere's first marker) for
+    sphere_sums to add into; internal_linear_previous / internal_angular_previous (S,) vec3d, last step's internal
+    momenta, which it copies into internal_linear_start / internal_angular_start: the loads of the step read the
+    copies (kernels.rigid.step_loads) while each sphere's update writes its previous.
     """
 
     sums: wp.array(dtype=wp.float64)
@@ -725,30 +650,6 @@ class StepSums:
     internal_angular_previous: wp.array(dtype=wp.vec3d)
     internal_linear_start: wp.array(dtype=wp.vec3d)
     internal_angular_start: wp.array(dtype=wp.vec3d)
-    box_momentum: wp.array(dtype=wp.float64)
-    marker_inside: wp.array(dtype=wp.vec4)
-    sphere_radius: wp.array(dtype=wp.float64)
-    use_internal: int
-    markers: int
-    box_blocks: int
-    box_chunk: int
-    half_width: int
-    width: int
-
-
-def box_layout(width: int, lanes: int) -> tuple[int, int]:
-    """(box_chunk, box_blocks) of the first fused iteration's box blocks: blocks of max(lanes, 32) nodes (a node per
-    lane on a GPU; the CPU's single lane walks 32), enough of them per sphere to cover its width^3 box."""
-    chunk = max(lanes, 32)
-    return chunk, -(-width ** 3 // chunk)
-
-
-def iteration_launch(kernel: str, markers: int, extra_blocks: int, device) -> dict:
-    """wp.launch keywords of a marker iteration with extra_blocks blocks after the M marker blocks (the first fused
-    iteration's box blocks: S * box_blocks; else 0)."""
-    launch = stencil_launch(kernel, markers, device)
-    launch["dim"] = (markers + extra_blocks, launch["block_dim"])
-    return launch
 
 
 @wp.func
@@ -765,10 +666,9 @@ def begin_sphere_sums(s: int, lane: int, step: StepSums):
 
 def make_box_node_momentum(wall_axis: int):
     """box_node_momentum(item, centre, radius, b, o, width, populations, body_force, wall_lower, wall_upper, field,
-    with_field, nx, ny, nz) -> (linear, angular): alpha rho u and alpha (x - x_p) x rho u at node `item` of a sphere
-    box (first node o, width^3 nodes, k fastest), zero outside the sphere (alpha: solid_fraction); rho u = rho u0
-    from the streamed populations, plus field / 2 at the node with with_field = 1 (sphere_sums' IB force; the fused
-    sums' box blocks take rho u0 only)."""
+    nx, ny, nz) -> (linear, angular): alpha rho u and alpha (x - x_p) x rho u at node `item` of a sphere box (first
+    node o, width^3 nodes, k fastest), zero outside the sphere (alpha: solid_fraction); rho u = rho u0 from the
+    streamed populations plus field / 2, the IB force at the node."""
     from .lattice import node_moments
     from .lbm import make_gather
 
@@ -778,7 +678,7 @@ def make_box_node_momentum(wall_axis: int):
     def box_node_momentum(item: int, centre: wp.vec3d, radius: wp.float64, b: int, o: wp.vec3i, width: int,
                           populations: wp.array4d(dtype=wp.float32), body_force: wp.array(dtype=wp.vec3),
                           wall_lower: wp.array(dtype=wp.vec3), wall_upper: wp.array(dtype=wp.vec3),
-                          field: wp.array3d(dtype=wp.vec3), with_field: int, nx: int, ny: int, nz: int):
+                          field: wp.array3d(dtype=wp.vec3), nx: int, ny: int, nz: int):
         i = item / (width * width)
         j = (item / width) % width
         k = item % width
@@ -792,9 +692,7 @@ def make_box_node_momentum(wall_axis: int):
             z = wrap_index(o[2] + k, nz)
             g = gather(populations, b, x, y, z, nx, ny, nz, wall_lower[b], wall_upper[b])
             drho, u0 = node_moments(g, body_force[b])
-            mom = (1.0 + drho) * u0
-            if with_field == 1:
-                mom = mom + 0.5 * field[b * nx + x, y, z]
+            mom = (1.0 + drho) * u0 + 0.5 * field[b * nx + x, y, z]
             linear = alpha * wp.vec3d(wp.float64(mom[0]), wp.float64(mom[1]), wp.float64(mom[2]))
             angular = wp.cross(cell - centre, linear)
         return linear, angular
@@ -802,79 +700,10 @@ def make_box_node_momentum(wall_axis: int):
     return box_node_momentum
 
 
-def make_box_momentum(wall_axis: int):
-    """box_momentum(q, lane, ...): box block q (sphere q / box_blocks) of the first fused iteration adds alpha rho u0
-    and alpha (x - x_p) x rho u0 over its nodes into step.box_momentum (a tile reduction, then a value per lane)."""
-    box_node_momentum = make_box_node_momentum(wall_axis)
-
-    @wp.func
-    def box_momentum(q: int, lane: int, populations: wp.array4d(dtype=wp.float32), body_force: wp.array(dtype=wp.vec3),
-                     wall_lower: wp.array(dtype=wp.vec3), wall_upper: wp.array(dtype=wp.vec3),
-                     sphere_position: wp.array(dtype=wp.vec3d), sphere_scene: wp.array(dtype=wp.int32),
-                     force_field: wp.array3d(dtype=wp.vec3), nx: int, ny: int, nz: int, step: StepSums):
-        s = q / step.box_blocks
-        first = (q % step.box_blocks) * step.box_chunk
-        centre = sphere_position[s]
-        o = box_origin_of(centre, step.half_width)
-        acc = vec6d()
-        n = lane
-        while n < step.box_chunk:
-            item = first + n
-            if item < step.width * step.width * step.width:
-                linear, angular = box_node_momentum(item, centre, step.sphere_radius[s], sphere_scene[s], o,
-                                                    step.width, populations, body_force, wall_lower, wall_upper,
-                                                    force_field, 0, nx, ny, nz)  # the IB part: from the markers
-                acc += vec6d(linear[0], linear[1], linear[2], angular[0], angular[1], angular[2])
-            n += wp.block_dim()
-        total = wp.tile_sum(wp.tile(acc, preserve_type=True))[0]
-        if wp.length_sq(total) > wp.float64(0.0):  # (most of a box lies outside its sphere: no atomics there)
-            n = lane
-            while n < BOX_MOMENTUM:
-                wp.atomic_add(step.box_momentum, s * BOX_MOMENTUM + n, total[n])
-                n += wp.block_dim()
-
-    return box_momentum
-
-
-@wp.func
-def add_marker_sums(m: int, lane: int, s: int, first_of_sphere: bool, force_volume: wp.vec3, arm: wp.vec3d,
-                    rho: float, volume: float, step: StepSums):
-    """The last fused iteration: marker m's share of sphere s's sums (lane 0): the reaction -F_l dV_l, its torque,
-    the coupling moments w, w r_l and w (|r_l|^2 1 - r_l r_l^T) with w = 2 rho_l dV_l and the arm r_l, and the IB
-    part of the internal momentum, (1/2) a_l F_l dV_l and (1/2) b_l x F_l dV_l (StepSums); from the block of the
-    sphere's first marker also its box momentum. Atomics whose result is unused: the lane issues them back to back."""
-    if lane == 0:
-        f = wp.vec3d(wp.float64(force_volume[0]), wp.float64(force_volume[1]), wp.float64(force_volume[2]))
-        weight = wp.float64(2.0) * wp.float64(rho) * wp.float64(volume)
-        torque = wp.cross(arm, f)
-        square = wp.dot(arm, arm)
-        o = s * SPHERE_SUMS
-        for i in range(3):
-            wp.atomic_add(step.sums, o + i, -f[i])
-            wp.atomic_add(step.sums, o + 3 + i, -torque[i])
-            wp.atomic_add(step.sums, o + 7 + i, weight * arm[i])
-            for j in range(3):
-                diagonal = square if i == j else wp.float64(0.0)
-                wp.atomic_add(step.sums, o + 10 + 3 * i + j, weight * (diagonal - arm[i] * arm[j]))
-        wp.atomic_add(step.sums, o + 6, weight)
-        if step.use_internal == 1:
-            inside = step.marker_inside[m]
-            b = wp.vec3d(wp.float64(inside[1]), wp.float64(inside[2]), wp.float64(inside[3]))
-            linear = wp.float64(0.5) * wp.float64(inside[0]) * f
-            angular = wp.float64(0.5) * wp.cross(b, f)
-            for i in range(3):
-                wp.atomic_add(step.sums, o + INTERNAL_LINEAR + i, linear[i])
-                wp.atomic_add(step.sums, o + INTERNAL_ANGULAR + i, angular[i])
-            if first_of_sphere:
-                for i in range(BOX_MOMENTUM):
-                    wp.atomic_add(step.sums, o + INTERNAL_LINEAR + i, step.box_momentum[s * BOX_MOMENTUM + i])
-                    step.box_momentum[s * BOX_MOMENTUM + i] = wp.float64(0.0)
-
-
 @functools.cache
 def sphere_sums_kernel(wall_axis: int = -1):
-    """The SPHERE_SUMS values of each sphere, in float64, in a launch of their own after the last iteration (a single
-    iteration, and the reference of the fused sums: StepSums); added to sums, which the first marker_iteration zeroed.
+    """The SPHERE_SUMS values of each sphere, in float64, in a launch of their own after the last iteration; added to
+    sums, which the first marker_iteration zeroed.
 
     Thread `item` of sphere s adds marker marker_offset[s] + item (its reaction -F_l dV_l, its torque and its share
     of the coupling moments m_c = sum 2 rho_l dV_l, s_c = sum 2 rho_l dV_l r_l, J_c = sum 2 rho_l dV_l
@@ -892,7 +721,7 @@ def sphere_sums_kernel(wall_axis: int = -1):
     """
     box_node_momentum = make_box_node_momentum(wall_axis)
 
-    @wp.kernel(enable_backward=False, module="unique", **register_cap())
+    @wp.kernel(enable_backward=False, module="unique")
     def sphere_sums(
         populations: wp.array4d(dtype=wp.float32),
         body_force: wp.array(dtype=wp.vec3),
@@ -938,7 +767,7 @@ def sphere_sums_kernel(wall_axis: int = -1):
         if use_internal == 1 and item < width * width * width:
             linear, angular = box_node_momentum(item, centre, sphere_radius[s], sphere_scene[s],
                                                 box_origin_of(centre, half_width), width, populations, body_force,
-                                                wall_lower, wall_upper, force_field, 1, nx, ny, nz)
+                                                wall_lower, wall_upper, force_field, nx, ny, nz)
             for a in range(3):
                 acc[INTERNAL_LINEAR + a] = linear[a]
                 acc[INTERNAL_ANGULAR + a] = angular[a]

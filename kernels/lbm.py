@@ -34,9 +34,6 @@ from .lattice import (
 from .near import NearSet, brick_node, is_near
 
 NO_WALLS = -1
-#: CUDA registers per thread of the split step's far kernel (None: the compiler's choice). The far launch shares every
-#: multiprocessor with the IB kernels beside it (warpfibre.near); its register file is what the two divide.
-FAR_MAX_REGISTERS: int | None = None
 
 
 @wp.func
@@ -175,9 +172,7 @@ def stream_collide_kernel(wall_axis: int, has_force_field: bool, linear_forcing:
         for i in range(Q):
             dst[i, xg, y, z] = out[i]
 
-    registers = {"cuda_max_registers": FAR_MAX_REGISTERS} if region == "far" and FAR_MAX_REGISTERS else {}
-
-    @wp.kernel(enable_backward=False, module="unique", **registers)
+    @wp.kernel(enable_backward=False, module="unique")
     def stream_collide(src: wp.array4d(dtype=wp.float32), dst: wp.array4d(dtype=wp.float32),
                        force_field: wp.array3d(dtype=wp.vec3), omega_plus: wp.array(dtype=wp.float32),
                        omega_minus: wp.array(dtype=wp.float32), body_force: wp.array(dtype=wp.vec3),

@@ -7,8 +7,7 @@ were two launches each (the contact forces need every sphere's sub-step start, t
 force). Here the block's threads share the work of each phase and meet at a barrier (block_sync) between
 phases, so a lattice step is one launch and each phase costs the latency of its longest item:
 
-    first (fluid scenes): the loads and masses from the IB sums (sphere; kernels.rigid.sphere_load_and_mass;
-                   in the held variant the contact launch before the block makes them)
+    first (fluid scenes): the loads and masses from the IB sums (sphere; kernels.rigid.sphere_load_and_mass)
     once:          inverse generalised masses (sphere); joint forces zeroed
     per sub-step:  contacts: repulsion and lubrication-partner count (sphere) | lubrication (sphere)
                    prediction: loads, contact force, bending torques (sphere)
@@ -19,9 +18,9 @@ phases, so a lattice step is one launch and each phase costs the latency of its 
 Ball joints (flexible, bending) have 3x3 blocks, welds (stiff) 6x6 blocks with the orientation rows, as in
 kernels.fibres. The heavy products of a joint's blocks (three ball_block or weld_block calls) run in parallel
 over the joints; only the Schur updates and pivot inversions stay serial per fibre, software-pipelined. A block
-holds at most a few hundred threads; they stride over the items, so any count works, and warpfibre.fibre_device
-falls back to the many-block kernels for large sets, where one block would serialise too much. On the CPU the
-block is one thread that runs every phase over all items in order and the barriers are no-ops, unless Warp's CPU
+holds at most a few hundred threads; they stride over the items, so any count works (large sets serialise on
+one multiprocessor: the price of a single launch, measured to win up to 100 fibres, docs/PERFORMANCE.md). On the CPU
+the block is one thread that runs every phase over all items in order and the barriers are no-ops, unless Warp's CPU
 blocks are on (kernels.blocks): then its threads are fibers and the barriers theirs.
 
 Global memory written by a block's threads is visible to all of them after __syncthreads, so the phases pass
@@ -47,7 +46,6 @@ from .fibres import (
     joint_bending_torque,
     mat66d,
     orientation_error,
-    project_now,
     spd_inverse3,
     spd_inverse6,
     tail,
@@ -72,75 +70,6 @@ def block_sync():
     a no-op where a block is one thread, and with Warp's CPU blocks (kernels.blocks) the fibers' barrier that its
     tile operations use."""
     ...
-
-
-#: Bytes of the block's on-chip pool (CUDA shared memory; a static buffer on the CPU, which runs one block at a time):
-#: under the 48 KiB a block may declare statically.
-POOL_BYTES = 45056
-
-
-@wp.func_native("""
-#if defined(__CUDA_ARCH__)
-    __shared__ __align__(16) double particle_block_pool[5632];
-#else
-    static double particle_block_pool[5632];
-#endif
-    return (uint64_t)(&particle_block_pool[0]);
-""")
-def block_pool() -> wp.uint64: ...
-
-
-def staged_bytes(spheres: int, joints: int, contacts: bool, ball: bool, weld: bool) -> int:
-    """Bytes of the pool that particle_block_kernel(staged=True) lays out for a set of `spheres` spheres and `joints`
-    joints (the regions the kernel lays out, in its order): per sphere position, velocity, angular velocity, load force
-    and torque (vec3d), orientation (quatd), mass (float64), the inverse-mass blocks (3 mat33d), with contacts the
-    repulsion and contact force (vec3d) and the lubrication-partner count (int32, padded to 8 bytes); per joint the
-    joint force (vec6d) and the two rods (vec3d), ball joints their pivot and coupling blocks (mat33d) and right-hand
-    side (vec3d), welds theirs (mat66d, vec6d)."""
-    joints = max(joints, 1)
-    per_sphere = 5 * 24 + 32 + 8 + 3 * 72 + (2 * 24 if contacts else 0)
-    per_joint = 48 + 2 * 24 + (2 * 72 + 24 if ball else 0) + (2 * 288 + 48 if weld else 0)
-    lubricated = 8 * -(-4 * spheres // 8) if contacts else 0
-    return spheres * per_sphere + joints * per_joint + lubricated
-
-
-# Regions of the pool, one per array: (the array of `count` items at `at`, the next region's start). Every item is a
-# whole number of float64s, so the regions stay 8-byte aligned; the int32 region rounds up to 8 bytes.
-
-
-@wp.func
-def vec3d_region(at: wp.uint64, count: int):
-    return wp.array(ptr=at, shape=(count,), dtype=wp.vec3d), at + wp.uint64(24 * count)
-
-
-@wp.func
-def quatd_region(at: wp.uint64, count: int):
-    return wp.array(ptr=at, shape=(count,), dtype=wp.quatd), at + wp.uint64(32 * count)
-
-
-@wp.func
-def float64_region(at: wp.uint64, count: int):
-    return wp.array(ptr=at, shape=(count,), dtype=wp.float64), at + wp.uint64(8 * count)
-
-
-@wp.func
-def mat33d_region(at: wp.uint64, count: int):
-    return wp.array(ptr=at, shape=(count,), dtype=wp.mat33d), at + wp.uint64(72 * count)
-
-
-@wp.func
-def vec6d_region(at: wp.uint64, count: int):
-    return wp.array(ptr=at, shape=(count,), dtype=vec6d), at + wp.uint64(48 * count)
-
-
-@wp.func
-def mat66d_region(at: wp.uint64, count: int):
-    return wp.array(ptr=at, shape=(count,), dtype=mat66d), at + wp.uint64(288 * count)
-
-
-@wp.func
-def int32_region(at: wp.uint64, count: int):
-    return wp.array(ptr=at, shape=(count,), dtype=wp.int32), at + wp.uint64(8 * ((4 * count + 7) / 8))
 
 
 @wp.struct
@@ -175,10 +104,9 @@ class ContactSet:
     box, wall_axis: the periodic box and the wall normal (-1: none). repulsion_range h_r, stiffness k_r (0: no
     repulsion); lubrication (0/1), viscosity mu, cutoff h_c, saturation_gap. Scratch per sphere: repulsion (the
     sub-step's soft-sphere force), partners_lubricated (its lubrication-partner count); force: the sub-step's
-    total contact force (kept for diagnostics). engage_gap and schedule (B,): the adaptive sub-steps
-    (kernels.contact.plan_substeps), per scene of a batch; schedule[b] ends holding the count scene b's step ran.
-    engaged (B,): the held variant's plan (set by the contact launch before the block,
-    kernels.contact.contact_forces_kernel; cleared by it). scene (S,): each sphere's scene; scenes: B (1 for one scene).
+    total contact force (kept for diagnostics). engage_gap and schedule (B,): the adaptive sub-steps, per scene of a
+    batch; schedule[b] ends holding the count scene b's step ran. scene (S,): each sphere's scene; scenes: B (1 for
+    one scene).
     """
 
     partner_start: wp.array(dtype=wp.int32)
@@ -198,22 +126,17 @@ class ContactSet:
     force: wp.array(dtype=wp.vec3d)
     engage_gap: wp.float64
     schedule: wp.array(dtype=wp.int32)
-    engaged: wp.array(dtype=wp.int32)
     scene: wp.array(dtype=wp.int32)
     scenes: int
 
 
 @wp.func
-def scene_live(c: ContactSet, s: int, sub: int, rhs_kind: int, projection: int, dt: wp.float64):
+def scene_live(c: ContactSet, s: int, sub: int, dt: wp.float64):
     """Sub-steps of a batch whose scenes run their own counts (particle_block_kernel's per_scene): the count n of
-    sphere s's scene (c.schedule[c.scene[s]]), 1 if its sub-step `sub` runs (sub below n) with the solve of kind
-    rhs_kind (0 velocity level; 1 the projection, if that scene projects after this sub-step) else 0, and the
-    scene's sub-step dt / n."""
+    sphere s's scene (c.schedule[c.scene[s]]), 1 if its sub-step `sub` runs (sub below n) else 0, and the scene's
+    sub-step dt / n."""
     steps = c.schedule[c.scene[s]]
-    live = int(0)
-    if sub < steps and (rhs_kind == 0 or project_now(projection, sub, steps) == 1):
-        live = 1
-    return steps, live, dt / wp.float64(steps)
+    return steps, wp.where(sub < steps, 1, 0), dt / wp.float64(steps)
 
 
 @wp.func
@@ -473,37 +396,25 @@ def contact_total(s: int, c: ContactSet, position: wp.array(dtype=wp.vec3d), vel
 
 @functools.cache
 def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = True, weld: bool = True,
-                          staged: bool = False, held: bool = False, per_scene: bool = False):
+                          per_scene: bool = False):
     """The one-block particle step. contacts: compute and add the contact forces every sub-step. coupled: first the
     loads and masses from the IB sums, at the end the velocity record (kernels.rigid.SphereCoupling). ball / weld:
     compile the ball-joint (flexible, bending; also joint-less spheres) / weld (stiff) solvers; a fibre of a kind
     not compiled is left unsolved, so pass both for a mixed set (warpfibre.fibre_device picks).
 
-    staged: the sub-steps run on copies of the sphere state, the loads, the solver and contact scratch and the
-    joint forces in the block's on-chip pool (block_pool; staged_bytes(...) <= POOL_BYTES), copied in once after the
-    loads and out once before the record. Every phase reads what other threads stored in the last one; from global
-    memory each such read is an L2 round trip after the barrier, from shared memory a few tens of cycles. The same
-    arithmetic in the same order, so the result is the unstaged one bit for bit (tests/test_fibre_device.py).
-
-    held (contacts with the adaptive sub-steps, contacts.quiet_forces = hold): a wide launch before the block
-    (warpfibre.contacts.ContactForces.plan_for_block) has planned the step and computed the contact force for the
-    whole of it; the block reads the plan and, in a quiet step, holds that force over its sub-steps instead of
-    running its two contact phases per sub-step. With coupled, that launch also makes the loads and masses (it needs
-    them; kernels.contact.contact_forces_kernel(coupled=True)), so the block only records.
-
     per_scene (contacts with the adaptive sub-steps, a batch of several scenes): each scene plans its own count
     (contact.schedule[b]) and runs it, so a scene of a batch takes the sub-steps it takes alone; the block loops the
-    most of them, and every item (sphere, joint, fibre) of a scene past its count, or of a held quiet scene in the
-    contact phases, sits out (scene_live). Without it one count serves every sphere."""
+    most of them, and every item (sphere, joint, fibre) of a scene past its count sits out (scene_live). Without it
+    one count serves every sphere."""
 
     @wp.kernel(enable_backward=False, module="unique")
     def particle_block(
         topo: FibreTopology,
-        contact_global: ContactSet,
+        contact: ContactSet,
         coupling: SphereCoupling,
-        load_force_global: wp.array(dtype=wp.vec3d),
-        load_torque_global: wp.array(dtype=wp.vec3d),
-        mass_global: wp.array(dtype=wp.float64),
+        load_force: wp.array(dtype=wp.vec3d),
+        load_torque: wp.array(dtype=wp.vec3d),
+        mass: wp.array(dtype=wp.float64),
         inertia: wp.array(dtype=wp.mat33d),
         moment: wp.array(dtype=wp.vec3d),
         substeps: int,
@@ -511,149 +422,55 @@ def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = Tr
         dt: wp.float64,
         beta: wp.float64,
         projection: int,
-        position_global: wp.array(dtype=wp.vec3d),
-        velocity_global: wp.array(dtype=wp.vec3d),
-        angular_velocity_global: wp.array(dtype=wp.vec3d),
-        orientation_global: wp.array(dtype=wp.quatd),
-        w_global: InverseMass,
-        scratch_global: JointScratch,
-        joint_force_global: wp.array(dtype=vec6d),
+        position: wp.array(dtype=wp.vec3d),
+        velocity: wp.array(dtype=wp.vec3d),
+        angular_velocity: wp.array(dtype=wp.vec3d),
+        orientation: wp.array(dtype=wp.quatd),
+        w: InverseMass,
+        scratch: JointScratch,
+        joint_force: wp.array(dtype=vec6d),
     ):
         """Advance every sphere by dt in `substeps` symplectic-Euler sub-steps with the joints enforced and (contacts)
         the contact forces: warpfibre.fibres.advance_chains with its contacts callback, as one launch.
 
-        Arguments as kernels.fibres.advance_fibres (loads held over the step; mass, inertia, moment: the effective
-        generalised mass; beta: Baumgarte; projection: 0 none, 1 every sub-step, 2 after the last,
-        kernels.fibres.project_now). joint_force (J,): lambda / dt averaged over the sub-steps. quiet_substeps <
-        substeps (contacts only): the adaptive sub-steps, `substeps` only if a listed pair is within
-        contact.engage_gap at the start (kernels.contact.plan_substeps), else quiet_substeps.
-        contact: not read without contacts. coupled: load_force, load_torque, mass, inertia and moment are
-        coupling's arrays, filled here first (kernels.rigid.sphere_load_and_mass), and the velocity changes are
+        Loads (S,) held over the step; mass, inertia, moment (S,): the effective generalised mass (kernels.rigid);
+        beta: Baumgarte; projection: 1 to project the positions back onto the joints after every sub-step, 0 not.
+        joint_force (J,): lambda / dt averaged over the sub-steps. quiet_substeps < substeps (contacts only): the
+        adaptive sub-steps, `substeps` only if a listed pair is within contact.engage_gap at the start, else
+        quiet_substeps. contact: not read without contacts. coupled: load_force, load_torque, mass, inertia and moment
+        are coupling's arrays, filled here first (kernels.rigid.sphere_load_and_mass), and the velocity changes are
         recorded at the end (sphere_velocity_record); coupling is not read otherwise. Launch: dim = block_dim = the
-        block's threads (one block). The *_global arguments are the arrays in global memory; the sub-steps work on
-        them, or (staged) on copies in the block's pool.
+        block's threads (one block).
         """
         lane = wp.tid()
         threads = wp.block_dim()
-        spheres = position_global.shape[0]
+        spheres = position.shape[0]
         fibres = topo.start.shape[0]
         joints = topo.joints
-        if wp.static(coupled and not held):
+        if wp.static(coupled):
             for s in range(lane, spheres, threads):
-                sphere_load_and_mass(s, coupling, velocity_global, angular_velocity_global)
-            block_sync()
-        contact = contact_global
-        load_force = load_force_global
-        load_torque = load_torque_global
-        mass = mass_global
-        position = position_global
-        velocity = velocity_global
-        angular_velocity = angular_velocity_global
-        orientation = orientation_global
-        w = w_global
-        scratch = scratch_global
-        joint_force = joint_force_global
-        if wp.static(staged):
-            # the pool's regions in staged_bytes' order (a struct field takes a region through a pool_* variable:
-            # Warp assigns a tuple only to plain names); the scratch needs no copy (each sub-step writes it before it
-            # reads it), nor the joint forces (zeroed below)
-            stored = max(joints, 1)
-            position, at = vec3d_region(block_pool(), spheres)
-            velocity, at = vec3d_region(at, spheres)
-            angular_velocity, at = vec3d_region(at, spheres)
-            load_force, at = vec3d_region(at, spheres)
-            load_torque, at = vec3d_region(at, spheres)
-            orientation, at = quatd_region(at, spheres)
-            mass, at = float64_region(at, spheres)
-            w = InverseMass()
-            pool_lin, at = mat33d_region(at, spheres)
-            w.lin = pool_lin
-            pool_mix, at = mat33d_region(at, spheres)
-            w.mix = pool_mix
-            pool_rot, at = mat33d_region(at, spheres)
-            w.rot = pool_rot
-            joint_force, at = vec6d_region(at, stored)
-            scratch = JointScratch()
-            pool_rod_plus, at = vec3d_region(at, stored)
-            scratch.rod_plus = pool_rod_plus
-            pool_rod_minus, at = vec3d_region(at, stored)
-            scratch.rod_minus = pool_rod_minus
-            scratch.ball_pivot = scratch_global.ball_pivot  # (a kind not compiled keeps its unread global array)
-            scratch.ball_upper = scratch_global.ball_upper
-            scratch.ball_rhs = scratch_global.ball_rhs
-            scratch.weld_pivot = scratch_global.weld_pivot
-            scratch.weld_upper = scratch_global.weld_upper
-            scratch.weld_rhs = scratch_global.weld_rhs
-            if wp.static(ball):
-                pool_ball_pivot, at = mat33d_region(at, stored)
-                scratch.ball_pivot = pool_ball_pivot
-                pool_ball_upper, at = mat33d_region(at, stored)
-                scratch.ball_upper = pool_ball_upper
-                pool_ball_rhs, at = vec3d_region(at, stored)
-                scratch.ball_rhs = pool_ball_rhs
-            if wp.static(weld):
-                pool_weld_pivot, at = mat66d_region(at, stored)
-                scratch.weld_pivot = pool_weld_pivot
-                pool_weld_upper, at = mat66d_region(at, stored)
-                scratch.weld_upper = pool_weld_upper
-                pool_weld_rhs, at = vec6d_region(at, stored)
-                scratch.weld_rhs = pool_weld_rhs
-            if wp.static(contacts):
-                pool_repulsion, at = vec3d_region(at, spheres)
-                contact.repulsion = pool_repulsion
-                pool_force, at = vec3d_region(at, spheres)
-                contact.force = pool_force
-                pool_partners_lubricated, at = int32_region(at, spheres)
-                contact.partners_lubricated = pool_partners_lubricated
-            for s in range(lane, spheres, threads):
-                position[s] = position_global[s]
-                velocity[s] = velocity_global[s]
-                angular_velocity[s] = angular_velocity_global[s]
-                load_force[s] = load_force_global[s]
-                load_torque[s] = load_torque_global[s]
-                orientation[s] = orientation_global[s]
-                mass[s] = mass_global[s]
-                if wp.static(contacts and held):
-                    contact.force[s] = contact_global.force[s]
+                sphere_load_and_mass(s, coupling, velocity, angular_velocity)
             block_sync()
         # (the casts take fresh variables: Warp 1.19 mistypes a cast of a variable reassigned in a branch)
         steps = substeps
         dts = dt / wp.float64(substeps)
         force_scale = wp.float64(1.0) / (dts * wp.float64(substeps))
-        quiet = False  # a held quiet step: the contact force computed before the block, kept over the sub-steps
         if wp.static(contacts and per_scene):
             # every scene its own count (the NumPy reference plans per scene too); the loop runs the most of them
             # (dts and force_scale then serve no item: each takes its scene's)
-            if wp.static(held):
-                for b in range(lane, contact.scenes, threads):
-                    contact.schedule[b] = wp.where(contact.engaged[b] != 0, substeps, quiet_substeps)
-                    contact.engaged[b] = 0
-            else:
-                for b in range(lane, contact.scenes, threads):
-                    contact.schedule[b] = wp.min(quiet_substeps, substeps)
-                block_sync()
-                if quiet_substeps < substeps:
-                    for s in range(lane, spheres, threads):
-                        if pair_engaged(s, contact.partner_start, contact.degree, contact.partner, position,
-                                        contact.radius, contact.box, contact.wall_axis, contact.engage_gap) == 1:
-                            wp.atomic_max(contact.schedule, contact.scene[s], substeps)
+            for b in range(lane, contact.scenes, threads):
+                contact.schedule[b] = wp.min(quiet_substeps, substeps)
+            block_sync()
+            if quiet_substeps < substeps:
+                for s in range(lane, spheres, threads):
+                    if pair_engaged(s, contact.partner_start, contact.degree, contact.partner, position,
+                                    contact.radius, contact.box, contact.wall_axis, contact.engage_gap) == 1:
+                        wp.atomic_max(contact.schedule, contact.scene[s], substeps)
             block_sync()
             most = int(0)
             for b in range(contact.scenes):
                 most = wp.max(most, contact.schedule[b])
             steps = most
-            if wp.static(held):
-                quiet = most < substeps  # every scene quiet: no contact phase at all
-        elif wp.static(contacts and held):
-            planned = wp.where(contact.engaged[0] != 0, substeps, quiet_substeps)
-            quiet = planned < substeps
-            steps = planned
-            dts = dt / wp.float64(planned)
-            force_scale = wp.float64(1.0) / (dts * wp.float64(planned))
-            block_sync()  # every thread has read the plan before it is cleared for the next step
-            if lane == 0:
-                contact.schedule[0] = planned
-                contact.engaged[0] = 0
         elif wp.static(contacts):
             if quiet_substeps < substeps:  # adaptive: the repulsion's count only with a pair near enough
                 if lane == 0:
@@ -680,22 +497,21 @@ def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = Tr
         block_sync()
         for sub in range(steps):
             if wp.static(contacts):
-                if not quiet:  # (a held quiet step keeps the force computed before the block)
-                    for s in range(lane, spheres, threads):
-                        if wp.static(per_scene):
-                            n_s, live, dts_s = scene_live(contact, s, sub, 0, projection, dt)
-                            if live == 0 or (wp.static(held) and n_s < substeps):
-                                continue
-                        contact_repulsion(s, contact, position)
-                    block_sync()
-                    for s in range(lane, spheres, threads):
-                        dts_s = dts
-                        if wp.static(per_scene):
-                            n_s, live, dts_s = scene_live(contact, s, sub, 0, projection, dt)
-                            if live == 0 or (wp.static(held) and n_s < substeps):
-                                continue
-                        contact_total(s, contact, position, velocity, load_force, mass, dts_s)
-                    block_sync()
+                for s in range(lane, spheres, threads):
+                    if wp.static(per_scene):
+                        n_s, live, dts_s = scene_live(contact, s, sub, dt)
+                        if live == 0:
+                            continue
+                    contact_repulsion(s, contact, position)
+                block_sync()
+                for s in range(lane, spheres, threads):
+                    dts_s = dts
+                    if wp.static(per_scene):
+                        n_s, live, dts_s = scene_live(contact, s, sub, dt)
+                        if live == 0:
+                            continue
+                    contact_total(s, contact, position, velocity, load_force, mass, dts_s)
+                block_sync()
             # the prediction: loads, contact force and bending torques (joint k: gamma e1 x e2 on sphere k, its
             # opposite on k+1)
             for s in range(lane, spheres, threads):
@@ -704,7 +520,7 @@ def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = Tr
                     continue
                 dts_s = dts
                 if wp.static(per_scene):
-                    n_s, live, dts_s = scene_live(contact, s, sub, 0, projection, dt)
+                    n_s, live, dts_s = scene_live(contact, s, sub, dt)
                     if live == 0:
                         continue
                 m = s - topo.start[f]
@@ -721,18 +537,11 @@ def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = Tr
                 velocity[s] = velocity[s] + dts_s * du
                 angular_velocity[s] = angular_velocity[s] + dts_s * dom
             block_sync()
-            projects = project_now(projection, sub, steps)
-            if wp.static(per_scene):  # a second solve if any scene projects after this sub-step
-                projects = int(0)
-                for b in range(contact.scenes):
-                    if sub < contact.schedule[b] and project_now(projection, sub, contact.schedule[b]) == 1:
-                        projects = 1
-            for rhs_kind in range(1 + projects):
+            for rhs_kind in range(1 + projection):
                 for j in range(lane, joints, threads):
                     dts_j = dts
                     if wp.static(per_scene):
-                        n_j, live, dts_j = scene_live(contact, topo.start[topo.joint_fibre[j]], sub, rhs_kind,
-                                                      projection, dt)
+                        n_j, live, dts_j = scene_live(contact, topo.start[topo.joint_fibre[j]], sub, dt)
                         if live == 0:
                             continue
                     if topo.joint_type[topo.joint_fibre[j]] == STIFF:
@@ -748,7 +557,7 @@ def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = Tr
                     if n < 2:
                         continue
                     if wp.static(per_scene):
-                        n_f, live, dts_f = scene_live(contact, topo.start[f], sub, rhs_kind, projection, dt)
+                        n_f, live, dts_f = scene_live(contact, topo.start[f], sub, dt)
                         if live == 0:
                             continue
                     if topo.joint_type[f] == STIFF:
@@ -765,7 +574,7 @@ def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = Tr
                         continue
                     dts_s = dts
                     if wp.static(per_scene):
-                        n_s, live, dts_s = scene_live(contact, s, sub, rhs_kind, projection, dt)
+                        n_s, live, dts_s = scene_live(contact, s, sub, dt)
                         if live == 0:
                             continue
                     n = topo.length[f]
@@ -787,8 +596,7 @@ def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = Tr
                     for j in range(lane, joints, threads):
                         scale_j = force_scale
                         if wp.static(per_scene):
-                            n_j, live, dts_j = scene_live(contact, topo.start[topo.joint_fibre[j]], sub, 0, projection,
-                                                          dt)
+                            n_j, live, dts_j = scene_live(contact, topo.start[topo.joint_fibre[j]], sub, dt)
                             if live == 0:
                                 continue
                             scale_j = wp.float64(1.0) / (dts_j * wp.float64(n_j))
@@ -798,19 +606,8 @@ def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = Tr
                         elif wp.static(ball):
                             joint_force[j] = joint_force[j] + to6(scratch.ball_rhs[j], wp.vec3d()) * scale_j
                 block_sync()
-        if wp.static(staged):
-            for s in range(lane, spheres, threads):
-                position_global[s] = position[s]
-                velocity_global[s] = velocity[s]
-                angular_velocity_global[s] = angular_velocity[s]
-                orientation_global[s] = orientation[s]
-                if wp.static(contacts):
-                    contact_global.force[s] = contact.force[s]
-            for j in range(lane, joints, threads):
-                joint_force_global[j] = joint_force[j]
-            block_sync()
         if wp.static(coupled):
             for s in range(lane, spheres, threads):
-                sphere_velocity_record(s, coupling, velocity_global, angular_velocity_global)
+                sphere_velocity_record(s, coupling, velocity, angular_velocity)
 
     return particle_block

@@ -26,7 +26,7 @@ import functools
 
 import warp as wp
 
-from .ibm import MarkerSet, internal_momentum, make_marker_correction, register_cap, sphere_loads
+from .ibm import MarkerSet, internal_momentum, make_marker_correction, sphere_loads
 
 #: Motion modes per degree-of-freedom set (translation, rotation).
 FREE = 0
@@ -208,7 +208,7 @@ def update_and_correct_kernel(kernel: str = "roma"):
     """
     correct = make_marker_correction(kernel)
 
-    @wp.kernel(enable_backward=False, module="unique", **register_cap())
+    @wp.kernel(enable_backward=False, module="unique")
     def update_and_correct(u: FreeSpheres, markers: MarkerSet, force_field: wp.array3d(dtype=wp.vec3)):
         m, lane = wp.tid()
         s = markers.sphere[m]
@@ -260,19 +260,6 @@ def sphere_load_and_mass(s: int, c: SphereCoupling, velocity: wp.array(dtype=wp.
     c.effective_moment[s] = coupling_moment
     ld.velocity_change[s] = velocity[s]
     ld.angular_velocity_change[s] = angular_velocity[s]
-
-
-@wp.func
-def coupled_load_and_mass(s: int, c: SphereCoupling):
-    """Sphere s's total load force (hydrodynamic + external) and effective translational mass M + m_c, the values
-    sphere_load_and_mass writes into c.load_force[s] and c.effective_mass[s], computed without writing anything
-    (step_loads reads the step's start copies, which no thread of the step writes). So a launch in which each
-    sphere's thread writes its own loads (sphere_load_and_mass) can also take any other sphere's (the contact launch,
-    kernels.contact.contact_forces_kernel, needs its partners')."""
-    ld = c.loads
-    force, torque, coupling_mass, coupling_moment, coupling_inertia, linear, angular = step_loads(
-        s, ld.sums, c.internal_linear_start, c.internal_angular_start, ld.use_internal, ld.dt)
-    return force + ld.external_force[s], ld.translational_mass[s] + coupling_mass
 
 
 @wp.func

@@ -10,6 +10,7 @@ from conftest import ROOT
 from warpfibre.batch import check_batchable, group, harmonise_substeps, structure_key
 from warpfibre.contacts import pair_gaps
 from warpfibre.derive import derive
+from warpfibre.execution import Execution
 from warpfibre.runner import run_scene, run_scenes
 from warpfibre.scene import load_scene, scene_from_dict
 from warpfibre.simulation import Simulation
@@ -69,22 +70,21 @@ def test_scene_in_batch_matches_scene_alone(device, kind):
     assert np.max(np.abs(alone[0][key] - alone[1][key])) > 1e-4
 
 
-@pytest.mark.parametrize("options", [[], ["fibres.solver=device", "fibres.kernel=staged"],
-                                     ["fibres.solver=device", "fibres.kernel=block", "contacts.quiet_forces=hold"],
-                                     ["fibres.solver=device", "fibres.kernel=per-fibre"]],
-                         ids=["host", "staged", "block-held", "per-fibre"])
-def test_scenes_of_a_batch_take_their_own_contact_substeps(device, options):
+@pytest.mark.parametrize("joint_solve", ["host", "device"])
+def test_scenes_of_a_batch_take_their_own_contact_substeps(device, joint_solve):
     """With the adaptive contact sub-steps every scene of a batch plans its own count: a fibre bent to within the
     engage gap of touching (its steps run the repulsion's 36 sub-steps) beside a straight one (1 sub-step) ends as
-    each ends alone, to round-off, on every solver path. (One count for the whole batch, the old behaviour, moved
+    each ends alone, to round-off, with either joint solve. (One count for the whole batch, the old behaviour, moved
     the straight fibre by 1e-4 of its position and its hydrodynamic torque by 8 % in six steps.)"""
     def scene(bend):
-        return load_scene(QUICKSTART, FIBRE[:2] + [f"fibres.bend_angle={bend}", "fibres.stiffness_star=1.0"] + options)
+        return load_scene(QUICKSTART, FIBRE[:2] + [f"fibres.bend_angle={bend}", "fibres.stiffness_star=1.0"])
+
+    execution = Execution(device, joint_solve=joint_solve)
 
     scenes = harmonise_substeps([scene(130.0), scene(0.0)])
     alone, counts = [], []
     for s in scenes:
-        sim = Simulation(s, device)
+        sim = Simulation(s, execution)
         particles = sim.spheres.particles
         particles.contacts.update(sim.spheres.position)  # (the first advance lists the pairs again)
         _, gaps = pair_gaps(sim.spheres.position.numpy(), particles.radius, particles.contacts.pairs.pair_array(),
@@ -94,7 +94,7 @@ def test_scenes_of_a_batch_take_their_own_contact_substeps(device, options):
         sim.advance(6)
         alone.append(final_state(sim, 0))
     assert counts[0] > counts[1] == 1  # the two scenes' first steps run different counts
-    batch = Simulation(scenes, device)
+    batch = Simulation(scenes, execution)
     batch.advance(6)
     if batch.spheres.particles.device_fibres is not None:  # the device's per-scene schedule
         assert list(batch.spheres.particles.contacts.schedule.numpy()) == counts

@@ -204,13 +204,11 @@ def mixed_system():
     return fibres, x, v, rng
 
 
-@pytest.mark.parametrize("projection", [1, 2], ids=["projected-every-substep", "projected-after-step"])
-@pytest.mark.parametrize("single_block", [True, False], ids=["one-block", "per-sub-step"])
-def test_device_and_host_paths_agree(device, single_block, projection):
+@pytest.mark.parametrize("projection", [True, False], ids=["projected", "not-projected"])
+def test_device_and_host_paths_agree(device, projection):
     """Fibres and free spheres with lubrication and repulsion and random loads: the device path (one block for the
-    whole step, or one contact and one fibre launch per sub-step) and the NumPy path (advance_chains with
-    contact_forces) agree to round-off, with the position projection after every sub-step or after the step's last
-    (fibres.project_after = step: the per-sub-step launches know their index in the step)."""
+    whole step) and the NumPy path (advance_chains with contact_forces) agree to round-off, with and without the
+    position projection after every sub-step."""
     fibres, x, v, rng = mixed_system()
     p = params(v_max=0.02)
     radius, mass = np.full(len(x), A), np.full(len(x), MASS)
@@ -218,18 +216,12 @@ def test_device_and_host_paths_agree(device, single_block, projection):
     loads = rng.normal(0.0, 0.02, (6, len(x), 3))
     for solver in ("device", "host"):
         update, arrays = granular_update(x, radius, mass, (60.0, 60.0, 60.0), p, device, p.substeps, solver=solver,
-                                         velocity=v, fibres=fibres, single_block=single_block, projection=projection)
-        first = None
-        for load in loads:
+                                         velocity=v, fibres=fibres, projection=projection)
+        for k, load in enumerate(loads):
             arrays["load_force"].assign(load)
-            if first is None and solver == "device":
-                assert update.device_fibres.single_block == single_block
-                update.contacts.update(arrays["position"])
-                update.contacts.compute(arrays["position"], arrays["velocity"], arrays["load_force"], arrays["mass"],
-                                        1.0 / p.substeps)
-                first = update.contacts.contact_force.numpy()
-                assert np.abs(first).max() > 1e-3  # lubrication acts between the fibres and on the free spheres
             advance(update, arrays)
+            if k == 0 and solver == "device":  # the last sub-step's contact forces
+                assert np.abs(update.contacts.contact_force.numpy()).max() > 1e-3  # lubrication acts
         runs[solver] = ({k: arrays[k].numpy() for k in ("position", "velocity", "orientation")},
                         update.step_result())
     (dev, dev_joints), (host, host_joints) = runs["device"], runs["host"]
@@ -239,77 +231,48 @@ def test_device_and_host_paths_agree(device, single_block, projection):
     assert np.abs(dev_joints.joint_force[fibres.active] - host_joints.joint_force[fibres.active]).max() < 1e-10
 
 
-@pytest.mark.parametrize("solver, single_block, staged", [("device", True, True), ("device", True, False),
-                                                         ("device", False, None)],
-                         ids=["staged-block", "global-block", "per-sub-step"])
-def test_held_quiet_contact_forces_agree_with_the_host_reference(device, solver, single_block, staged):
-    """contacts.quiet_forces = hold (ContactParameters.hold_quiet): a step with no pair within the engage gap
-    computes its contact forces once for the whole step and holds them over its 3 sub-steps; an engaged step runs
-    15 with the forces every sub-step. Fibres, free spheres, one pair receding out of the engage gap and one
-    approaching into it (engaged, quiet, engaged steps): the device paths (the one-block kernel after its wide
-    planning launch, staged or in global memory; the per-sub-step launches) follow the NumPy reference to
-    round-off, and the hold changes the run (it is a different integration of the quiet steps)."""
+def test_adaptive_substeps_per_step_agree_with_the_host_reference(device):
+    """The adaptive sub-steps: a step with a pair within the engage gap runs the repulsion's 15 sub-steps, any other
+    3. Fibres, free spheres, one pair receding out of the engage gap and one approaching into it (engaged, quiet,
+    engaged steps): the device's one-block kernel plans the same counts as the NumPy reference and follows it to
+    round-off."""
     from dataclasses import replace
 
     fibres, x, v, rng = mixed_system()
     x[7] = x[5] + [0.0, 0.0, -2 * A - 0.1]  # free sphere 7 below the second fibre's end, receding
     v[7] = [0.0, 0.0, -0.05]
     v[6] = [0.0, 0.0, -0.03]  # free sphere 6 approaches the first fibre's head from a gap of 0.2
-    held = replace(params(v_max=0.02), rebuild_every=8, adaptive=True, hold_quiet=True)
+    p = replace(params(v_max=0.02), rebuild_every=8, adaptive=True)
     radius, mass = np.full(len(x), A), np.full(len(x), MASS)
     loads = rng.normal(0.0, 0.02, (8, len(x), 3))
     runs = {}
-    for label, run_solver, p in (("device", solver, held), ("host", "host", held),
-                                 ("per sub-step", solver, replace(held, hold_quiet=False))):
+    for solver in ("device", "host"):
         update, arrays = granular_update(x, radius, mass, (60.0, 60.0, 60.0), p, device, p.substeps,
-                                         solver=run_solver, velocity=v, fibres=fibres, single_block=single_block,
-                                         quiet_substeps=3, staged=staged if run_solver == "device" else None)
+                                         solver=solver, velocity=v, fibres=fibres, quiet_substeps=3)
         planned = []
         for load in loads:
             arrays["load_force"].assign(load)
             advance(update, arrays)
-            if run_solver == "device":
+            if solver == "device":
                 planned.append(int(update.contacts.schedule.numpy()[0]))
-        runs[label] = {k: arrays[k].numpy() for k in ("position", "velocity", "orientation")}, planned
-        if label == "device":
-            assert update.hold_quiet and update.device_fibres.single_block == single_block
-            if single_block:
-                assert update.device_fibres.stages(True) == staged
-    (dev, planned), (host, _), (per_substep, _) = runs["device"], runs["host"], runs["per sub-step"]
+        runs[solver] = {k: arrays[k].numpy() for k in ("position", "velocity", "orientation")}, planned
+    (dev, planned), (host, _) = runs["device"], runs["host"]
     assert planned[:4] == [15, 3, 3, 15]  # engaged, then quiet once sphere 7 left, engaged once sphere 6 came
     assert np.abs(dev["position"] - host["position"]).max() < 1e-10
     assert np.abs(dev["velocity"] - host["velocity"]).max() < 1e-13
     assert np.abs(dev["orientation"] - host["orientation"]).max() < 1e-12
-    assert np.abs(per_substep["velocity"] - host["velocity"]).max() > 1e-6
 
 
-def test_held_quiet_lubrication_follows_the_inertial_law():
-    """contacts.quiet_forces = hold, lubrication alone, a = 6, rho_p = 3, nu = 0.0048, approach at 1e-3 (the
-    inertial test below): in the quiet steps (h above the engage gap h_r + 1/8, 3 sub-steps) the speed follows
-    v(h) = V - (6 pi mu a*^2 / m*) [ln(h_c/h) - 1 + h/h_c] to 1 % (measured 0.04 % and 0.22 % at h = 0.5 and 0.2;
-    the force at the step's start, held, is first order in the step like a quiet step of one sub-step)."""
-    from dataclasses import replace
-
-    p = replace(params(repulsion=False, viscosity=0.0048), adaptive=True, hold_quiet=True, rebuild_every=8)
-    speed = 1e-3
-    gaps, speeds = squeeze("cpu", 0.0, 0.99, 8, 1000, p, speed=speed, quiet=3)
-    rate = 6 * np.pi * p.viscosity * (A / 2) ** 2 / p.reduced_mass
-    for h in (0.5, 0.2):
-        assert h > p.engage_gap
-        law = speed - rate * (np.log(p.cutoff / h) - 1 + h / p.cutoff)
-        assert np.interp(-h, -gaps, speeds) == pytest.approx(law, rel=0.01), h
-
-
-def test_held_lubrication_never_adds_energy_to_a_stiff_cloud(device):
-    """The held forces' unconditional stability (warpfibre.contacts; validate_stability.stiff_lubricated_cloud): 27
-    light spheres (M = 1) on a periodic cubic lattice 0.3 apart, random velocities, lubrication alone at nu = 1/6,
-    contacts.quiet_forces = hold: zeta dt / m* is ~10^2 at the start (an explicit force over the step would blow up),
-    yet the kinetic energy falls at every step, through quiet steps (3 sub-steps, forces held) and engaged ones (8,
-    forces every sub-step)."""
+def test_lubrication_never_adds_energy_to_a_stiff_cloud(device):
+    """The implicit lubrication's unconditional stability (warpfibre.contacts; validate_stability.
+    stiff_lubricated_cloud): 27 light spheres (M = 1) on a periodic cubic lattice 0.2 apart, random velocities,
+    lubrication alone at nu = 1/6 with the adaptive sub-steps: zeta dt / m* is ~10^2 at the start (an explicit force
+    would blow up), yet the kinetic energy falls at every step, through quiet steps (3 sub-steps) and engaged ones
+    (8)."""
     from warpfibre.validate_stability import stiff_lubricated_cloud
 
     p = params(repulsion=False)
-    zeta = 6 * np.pi * p.viscosity * (A / 2) ** 2 * (1 / 0.3 - 1 / p.cutoff)
+    zeta = 6 * np.pi * p.viscosity * (A / 2) ** 2 * (1 / 0.2 - 1 / p.cutoff)
     assert zeta * 1.0 / 0.5 > 50  # m* = 1/2
     result = stiff_lubricated_cloud(device)
     energy, planned = result.samples["energy"], result.samples["substeps_ran"]
@@ -335,9 +298,8 @@ def test_adaptive_substeps_follow_the_engage_gap_of_the_study_scene():
     assert (fixed.substeps, fixed.quiet_substeps, [f.substeps for f in fixed.fibres]) == (15, 15, [15])
 
 
-@pytest.mark.parametrize("solver, single_block", [("device", True), ("device", False), ("host", None)],
-                         ids=["one-block", "per-sub-step", "host"])
-def test_adaptive_substeps_resolve_a_collision_as_the_fixed_count_does(device, solver, single_block):
+@pytest.mark.parametrize("solver", ["device", "host"])
+def test_adaptive_substeps_resolve_a_collision_as_the_fixed_count_does(device, solver):
     """Head-on at v_n = v_max = 0.02 from a gap of 0.6, repulsion only (15 sub-steps, quiet steps 1, engage gap
     h_r + 1/8): the steps far from contact run 1 sub-step, those near it 15, and the collision comes out as with 15
     sub-steps throughout (restitution 1 to 3e-3; the state to round-off, since the quiet steps are free flight)."""
@@ -350,7 +312,7 @@ def test_adaptive_substeps_resolve_a_collision_as_the_fixed_count_does(device, s
     runs = {}
     for quiet in (1, n):
         update, arrays = granular_update(x, np.full(2, A), np.full(2, MASS), (64.0, 40.0, 40.0), p, device, n,
-                                         solver=solver, velocity=v, single_block=single_block, quiet_substeps=quiet)
+                                         solver=solver, velocity=v, quiet_substeps=quiet)
         planned, gaps = [], []
         for _ in range(60):
             position = arrays["position"].numpy()
@@ -371,18 +333,20 @@ def test_adaptive_substeps_resolve_a_collision_as_the_fixed_count_does(device, s
 
 def test_listed_pairs_in_the_skin_feel_nothing_until_they_come_into_range(device):
     """A pair listed only through the skin (h_c < h < h_c + skin) gets no force; the forces use the current
-    positions every sub-step, so once it moves into range within the same list it does."""
-    p = params()
+    positions every sub-step, so once it moves into range within the same list (no rebuild: step 1 of 8) it does."""
+    from dataclasses import replace
+
+    p = replace(params(), rebuild_every=8)
     x = np.array([[20.0, 20.0, 20.0], [20.0 + 2 * A + p.cutoff + 0.3, 20.0, 20.0]])
     update, arrays = granular_update(x, np.full(2, A), np.full(2, MASS), (64.0, 40.0, 40.0), p, device, 1,
-                                     velocity=np.array([[0.001, 0.0, 0.0], [-0.001, 0.0, 0.0]]))
+                                     velocity=np.array([[1e-6, 0.0, 0.0], [-1e-6, 0.0, 0.0]]))
+    state = [arrays[k] for k in ADVANCE_ARGUMENTS]
     forces = update.contacts
-    forces.update(arrays["position"])
+    update.advance(*state, dt=1e-3, step=0)  # builds the list: the contact force of its one sub-step lands in it
     assert forces.pairs.pair_array().tolist() == [[0, 1]]
-    forces.compute(arrays["position"], arrays["velocity"], arrays["load_force"], arrays["mass"], 1.0)
     assert np.all(forces.contact_force.numpy() == 0.0)
     arrays["position"].assign(x + [[0.2, 0, 0], [-0.2, 0, 0]])  # now h = h_c - 0.1, same list
-    forces.compute(arrays["position"], arrays["velocity"], arrays["load_force"], arrays["mass"], 1.0)
+    update.advance(*state, dt=1e-3, step=1)
     f = forces.contact_force.numpy()
     assert f[0, 0] < 0.0 and f[1, 0] == pytest.approx(-f[0, 0], rel=1e-12)
 
@@ -495,7 +459,7 @@ def test_fibre_scene_without_contacts_has_none(device):
     (lambda d: d["contacts"].update(skin=0.01) or d["spheres"].update(velocity=[0.01, 0.0, 0.0]), "contacts.skin"),
     (lambda d: d["contacts"].update(cutoff=-1.0), "contacts.cutoff"),
     (lambda d: d["spheres"].update(translation="fixed"), "spheres.translation"),
-    (lambda d: d["contacts"].update(quiet_forces="hold", adaptive_substeps=False), "contacts.quiet_forces"),
+    (lambda d: d["contacts"].update(quiet_forces="hold"), "contacts.quiet_forces"),
 ])
 def test_bad_contact_input_is_refused_naming_the_key(change, key):
     data = two_sphere_scene({})
@@ -503,20 +467,6 @@ def test_bad_contact_input_is_refused_naming_the_key(change, key):
     with pytest.raises(SceneError) as error:
         derive(scene_from_dict(data, "test"))
     assert error.value.key == key
-
-
-def test_a_hold_that_changes_nothing_is_warned():
-    """contacts.quiet_forces = hold where the fibres need as many sub-steps as the contacts (stiff bending at a = 3):
-    no step is quiet, and derive says so."""
-    data = two_sphere_scene({"quiet_forces": "hold"})
-    data["spheres"] = {"radius": 3.0}  # the fibre's spheres only
-    data["fibres"] = {"count": 1, "spheres": 3, "joints": "bending", "bending_stiffness": 200.0,
-                      "positions": [[16.0, 12.0, 12.0]]}
-    d = derive(scene_from_dict(data, "test"))
-    assert d.quiet_substeps == d.substeps and d.contacts.hold_quiet
-    assert any("quiet_forces = 'hold' changes nothing" in w for w in d.warnings)
-    data["fibres"]["bending_stiffness"] = 5.0
-    assert not any("quiet_forces" in w for w in derive(scene_from_dict(data, "test")).warnings)
 
 
 def test_contact_stiffness_does_not_depend_on_how_turbulence_starts(tmp_path):

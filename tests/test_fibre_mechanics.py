@@ -4,8 +4,6 @@ import numpy as np
 import pytest
 
 from warpfibre.fibres import (
-    PROJECT_AFTER_STEP,
-    PROJECT_EVERY_SUBSTEP,
     ChainState,
     advance_chains,
     build_fibres,
@@ -48,12 +46,11 @@ def test_axial_pull_of_a_doublet():
     assert state.velocity == pytest.approx(np.tile([1e-3 / (2 * MASS), 0, 0], (2, 1)), rel=1e-10)
 
 
-@pytest.mark.parametrize("projection, substeps", [(PROJECT_EVERY_SUBSTEP, 1), (PROJECT_AFTER_STEP, 3)],
-                         ids=["every-substep", "after-step"])
-def test_free_chain_under_random_forces_keeps_joints_and_conserves_momenta(projection, substeps):
+@pytest.mark.parametrize("substeps", [1, 3])
+def test_free_chain_under_random_forces_keeps_joints_and_conserves_momenta(substeps):
     """Six-sphere flexible chain, random forces and torques summing to zero: joints stay closed (|g| < 1e-8 a)
     and total linear and angular momentum stay what the loads give (zero net load: constant), with the position
-    projection after every sub-step, or with 3 sub-steps only after the lattice step's last (fibres.project_after).
+    projection after every sub-step, one or three of them per lattice step.
     The projection moves spheres by the (tiny) joint drift, which changes the angular momentum at the 1e-8 level.
     (With sub-steps the spheres move within the step, so the loads' torque about the origin, zeroed at the step's
     start, is not zero throughout: the angular momentum is checked at one sub-step.)"""
@@ -66,7 +63,7 @@ def test_free_chain_under_random_forces_keeps_joints_and_conserves_momenta(proje
         torque = rng.normal(0, 1e-1, (6, 3))
         torque -= torque.mean(0)
         torque -= np.cross(state.position, force).sum(0) / 6  # zero net torque about the origin
-        advance_chains(fibres, state, force, torque, mass, inertia, substeps=substeps, projection=projection)
+        advance_chains(fibres, state, force, torque, mass, inertia, substeps=substeps)
     p1, l1 = momenta(state, mass, inertia)
     assert np.abs(joint_gaps(fibres, state.position, state.orientation)).max() < 1e-8 * A
     assert np.abs(p1 - p0).max() < 1e-12

@@ -5,29 +5,27 @@ import pytest
 
 from conftest import roundoff
 from warpfibre.derive import derive
+from warpfibre.execution import Execution
 from warpfibre.fibres import joint_gaps
 from warpfibre.scene import SceneError, scene_from_dict
 from warpfibre.simulation import Simulation
 
 
-def fibre_scene(solver, joints="bending", **extra):
+def fibre_scene(joints="bending", **extra):
     data = {"domain": {"shape": [36, 24, 24]}, "fluid": {"tau": 0.8},
             "spheres": {"radius": 3.0, "velocity": [0.004, 0.001, 0.0], "angular_velocity": [0.0, 0.0, 5e-4]},
             "fibres": {"count": 1, "spheres": 3, "joints": joints, "bending_stiffness": 200.0,
-                       "positions": [[17.5, 11.5, 11.5]], "directions": [[1.0, 0.2, 0.1]], "solver": solver}}
+                       "positions": [[17.5, 11.5, 11.5]], "directions": [[1.0, 0.2, 0.1]]}}
     for section, values in extra.items():
         data.setdefault(section, {}).update(values)
     return scene_from_dict(data)
 
 
-@pytest.mark.parametrize("project_after", ["substep", "step"])
 @pytest.mark.parametrize("solver", ["host", "device"])
-def test_fluid_plus_fibre_momentum_is_conserved(device, solver, project_after):
+def test_fluid_plus_fibre_momentum_is_conserved(device, solver):
     """A moving, spinning bending fibre in a periodic box (21 sub-steps): fluid + particle momentum conserved to
-    float32 round-off, joints closed, with the position projection after every sub-step or only after the last of
-    each lattice step (fibres.project_after)."""
-    sim = Simulation(fibre_scene(solver, fibres={"project_after": project_after}), device)
-    assert sim.spheres.particles.projection == {"substep": 1, "step": 2}[project_after]
+    float32 round-off, joints closed."""
+    sim = Simulation(fibre_scene(), Execution(device, joint_solve=solver))
 
     def total():
         return np.array(sim.diagnostics().momentum) + sim.spheres.momentum()
@@ -44,91 +42,33 @@ def test_host_and_device_fibre_solvers_agree_in_fluid(device):
     (float32 fluid feedback amplifies round-off; without fluid they agree to 1e-10, tests/test_fibre_device.py)."""
     states = []
     for solver in ("host", "device"):
-        sim = Simulation(fibre_scene(solver), device)
+        sim = Simulation(fibre_scene(), Execution(device, joint_solve=solver))
         sim.advance(100)
         states.append(sim.spheres.state())
     assert np.abs(states[0]["position"] - states[1]["position"]).max() < 1e-6
     assert np.abs(states[0]["velocity"] - states[1]["velocity"]).max() < 1e-8
 
 
-def test_block_and_per_fibre_kernels_agree_in_fluid(device):
-    """fibres.kernel: the one-block particle kernel (loads and velocity record inside its launch) and the
-    thread-per-fibre kernel (their own launches) give the same coupled run to round-off."""
-    states = {}
-    for kernel in ("block", "per-fibre"):
-        sim = Simulation(fibre_scene("device", fibres={"kernel": kernel}), device)
-        assert sim.spheres.particles.in_one_block == (kernel == "block")
-        sim.advance(40)
-        states[kernel] = sim.spheres.state()
-    # on a GPU the float32 atomic spreading differs in order between the runs (the host/device test's tolerances)
-    assert np.abs(states["block"]["position"] - states["per-fibre"]["position"]).max() < roundoff(device, 1e-9, 1e-6)
-    assert np.abs(states["block"]["velocity"] - states["per-fibre"]["velocity"]).max() < roundoff(device, 1e-11, 1e-8)
-
-
-def test_staged_and_global_memory_block_kernels_give_the_same_coupled_run(device):
-    """fibres.kernel = staged (the one-block kernel's sub-steps on copies in its on-chip pool, the loads copied in
-    after the IB sums and the velocities out before the record) against block (the same kernel in global memory):
-    the same coupled run, bit for bit on the CPU, with contacts (the pool holds their scratch too) and without."""
-    for contacts in (False, True):
-        extra = {"contacts": {"skin": 0.5}} if contacts else {}
-        compare_block_kernels(device, contacts, **extra)
-
-
-def compare_block_kernels(device, with_contacts, **extra):
-    """fibre_scene's run with fibres.kernel = staged and = block: the same end state (see the test above)."""
-    states = {}
-    for kernel in ("staged", "block"):
-        sim = Simulation(fibre_scene("device", fibres={"kernel": kernel}, **extra), device)
-        assert sim.spheres.particles.device_fibres.stages(with_contacts) == (kernel == "staged")
-        assert (sim.spheres.particles.contacts is not None) == with_contacts
-        sim.advance(20)
-        states[kernel] = {key: value.copy() for key, value in sim.spheres.state().items()}
-    for key, value in states["block"].items():
-        scale = max(float(np.abs(value).max()), 1.0)
-        assert np.abs(states["staged"][key] - value).max() <= roundoff(device, 0.0, 1e-6) * scale, key
-
-
-def test_held_quiet_contact_forces_in_fluid_agree_between_the_block_and_the_host(device):
-    """contacts.quiet_forces = hold in fluid: two soft bending fibres 0.5 apart (lubricated; quiet steps of 4
-    sub-steps, engaged 15). The one-block kernel's held variant (the wide launch that makes the loads, plans the
-    step and computes the contact force, then the block that only records) gives the host reference's run to 1e-9
-    (1e-6 on a GPU, the float32 feedback of the host/device test above), staged or not; the hold moves the spheres
-    differently from forces every sub-step, by a little."""
+def test_contacts_in_fluid_agree_between_the_device_block_and_the_host(device):
+    """Contacts in fluid: two soft bending fibres 0.5 apart (lubricated; quiet steps of 4 sub-steps, engaged 15). The
+    one-block kernel (the loads from the IB sums, the contact phases and the record inside its launch) gives the host
+    reference's run to 1e-9 (1e-6 on a GPU, the float32 feedback of the host/device test above)."""
     fibres = {"bending_stiffness": 5.0, "count": 2, "positions": [[17.5, 8.5, 11.5], [17.5, 15.0, 11.5]],
               "directions": [[1.0, 0.0, 0.0]]}
     states = {}
-    for solver, kernel, quiet in (("host", "auto", "hold"), ("device", "block", "hold"), ("device", "staged", "hold"),
-                                  ("device", "block", "substep")):
-        sim = Simulation(fibre_scene(solver, fibres={**fibres, "kernel": kernel}, contacts={"quiet_forces": quiet}),
-                         device)
+    for solver in ("host", "device"):
+        sim = Simulation(fibre_scene(fibres=fibres, contacts={}), Execution(device, joint_solve=solver))
         assert (sim.derived.quiet_substeps, sim.derived.substeps) == (4, 15)
-        assert sim.spheres.particles.hold_quiet == (quiet == "hold")
         sim.advance(30)
-        states[solver, kernel, quiet] = sim.spheres.state()
+        states[solver] = sim.spheres.state()
         if solver == "device":
             assert np.abs(sim.spheres.particles.contacts.contact_force.numpy()).max() > 1e-5  # lubrication acts
-    host = states["host", "auto", "hold"]
-    for key in (("device", "block", "hold"), ("device", "staged", "hold")):
-        assert np.abs(states[key]["position"] - host["position"]).max() < roundoff(device, 1e-9, 1e-6), key
-        assert np.abs(states[key]["velocity"] - host["velocity"]).max() < roundoff(device, 1e-10, 1e-8), key
-    difference = np.abs(states["device", "block", "substep"]["position"] - host["position"]).max()
-    assert 1e-7 < difference < 1e-4
-
-
-def test_a_staged_kernel_too_large_for_its_pool_is_refused_before_the_run():
-    """fibres.kernel = staged for more spheres than the particle block's pool holds: a SceneError naming the key
-    and the bytes, at construction (the default, auto, runs such a set in global memory)."""
-    data = {"domain": {"shape": [96, 96, 48]}, "spheres": {"radius": 3.0},
-            "fibres": {"count": 16, "spheres": 6, "joints": "flexible", "arrangement": "random",
-                       "solver": "device", "kernel": "staged"}, "run": {"seed": 2}}
-    with pytest.raises(SceneError, match=r"fibres.kernel = 'staged' is refused: .*pool holds 45056 bytes"):
-        Simulation(scene_from_dict(data), "cpu")
-    data["fibres"]["kernel"] = "auto"
-    assert not Simulation(scene_from_dict(data), "cpu").spheres.particles.device_fibres.stages(False)
+    assert np.abs(states["device"]["position"] - states["host"]["position"]).max() < roundoff(device, 1e-9, 1e-6)
+    assert np.abs(states["device"]["velocity"] - states["host"]["velocity"]).max() < roundoff(device, 1e-10, 1e-8)
 
 
 def test_fibre_gravity_gets_the_counter_force():
-    d = derive(fibre_scene("host", spheres={"gravity": [0.0, 0.0, -1e-6], "velocity": [0, 0, 0],
+    d = derive(fibre_scene(spheres={"gravity": [0.0, 0.0, -1e-6], "velocity": [0, 0, 0],
                                             "angular_velocity": [0, 0, 0]}))
     weight = 3 * (3.0 - 1.0) * 4 / 3 * np.pi * 27 * 1e-6
     assert d.fluid.body_force[2] == pytest.approx(weight / (36 * 24 * 24))
@@ -156,7 +96,7 @@ def test_bad_fibre_input_is_refused(fibres, key, text):
 
 def test_fixed_spheres_with_fibres_are_refused():
     with pytest.raises(SceneError, match="must be 'free' in a scene with fibres"):
-        derive(fibre_scene("host", spheres={"translation": "fixed"}))
+        derive(fibre_scene(spheres={"translation": "fixed"}))
 
 
 def test_fibres_of_different_kinds_in_one_scene(device, tmp_path):

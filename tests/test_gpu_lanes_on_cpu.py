@@ -1,13 +1,13 @@
 """The GPU's thread-block layouts, run on the CPU (kernels.blocks): Warp's experimental CPU blocks run a block's
-threads as cooperative fibers, so the cooperative launches (marker stencils 32 wide, sphere sums 128, the contact
-launch a warp per sphere, the near launch a block per brick, the one-block particle kernel 32-256 threads) take
+threads as cooperative fibers, so the cooperative launches (marker stencils 32 wide, sphere sums 128, the near
+launch a block per brick, the one-block particle kernel 32-256 threads) take
 their GPU widths here, and the lane-striding loops, tile reductions and barriers meet more than their one-lane case.
 
 Each test runs a test of another module, whose reference it already compares with (the NumPy path, a sphere alone,
 the single fluid launch), in this layout; one compares the layout with the one-lane run directly, and one runs the
 particle kernel with more spheres than threads. What they catch that no one-lane test does: a barrier taken out of
-the particle kernel (the 300-sphere test), a lane stride of 1 in the contact launch (the contact tests), the
-particle kernel's barrier compiled as a no-op on the CPU (NaN in the fluid test). What they cannot catch: the fibers
+the particle kernel (the 300-sphere test), the particle kernel's barrier compiled as a no-op on the CPU (NaN in the
+fluid test). What they cannot catch: the fibers
 of a block take turns only at barriers and tile operations, in lane order, and the blocks run one after another, so
 a race within a phase (a lane reading what another writes before the next barrier) or between blocks goes unseen.
 """
@@ -22,7 +22,7 @@ import test_near_region
 import test_spheres
 
 from warpfibre.fluid import wp
-from warpfibre.kernels import blocks, contact, ibm
+from warpfibre.kernels import blocks, ibm
 from warpfibre.simulation import Simulation
 
 
@@ -44,9 +44,8 @@ def test_the_launches_take_their_gpu_widths(gpu_lanes):
     assert blocks.cpu_runs_gpu_blocks()
     assert ibm.stencil_lanes("roma", "cpu") == 32 and ibm.stencil_lanes("peskin", "cpu") == 64
     assert ibm.sums_launch(3, 8, 100, "cpu")["block_dim"] == ibm.SUM_LANES
-    assert contact.contact_launch(5, "cpu")["block_dim"] == contact.CONTACT_LANES
     wp.config.enable_cpu_blocks = False
-    assert contact.contact_launch(5, "cpu")["block_dim"] == 1 == ibm.stencil_lanes("roma", "cpu")
+    assert ibm.sums_launch(3, 8, 100, "cpu")["block_dim"] == 1 == ibm.stencil_lanes("roma", "cpu")
 
 
 def sphere_scene_state(lanes: bool) -> dict:
@@ -76,37 +75,29 @@ def test_immersed_boundary_lanes_give_the_one_lane_run(gpu_lanes):
     assert np.abs(narrow["hydro_force"]).max() > 1e-6  # the spheres feel the fluid
 
 
-@pytest.mark.parametrize("single_block", [True, False], ids=["one-block", "per-sub-step"])
-def test_contact_paths_in_gpu_lanes_follow_the_host(gpu_lanes, single_block):
+def test_contact_paths_in_gpu_lanes_follow_the_host(gpu_lanes):
     """test_contacts' device-against-NumPy check of fibres and free spheres with contacts, in GPU lanes."""
-    test_contacts.test_device_and_host_paths_agree("cpu", single_block, 1)
+    test_contacts.test_device_and_host_paths_agree("cpu", True)
 
 
-@pytest.mark.parametrize("single_block, staged", [(True, True), (True, False), (False, None)],
-                         ids=["staged-block", "global-block", "per-sub-step"])
-def test_held_contacts_in_gpu_lanes_follow_the_host(gpu_lanes, single_block, staged):
-    """test_contacts' held quiet steps against the NumPy reference, in GPU lanes."""
-    test_contacts.test_held_quiet_contact_forces_agree_with_the_host_reference("cpu", "device", single_block, staged)
+def test_adaptive_contacts_in_gpu_lanes_follow_the_host(gpu_lanes):
+    """test_contacts' adaptive sub-steps (engaged, quiet, engaged steps) against the NumPy reference, in GPU lanes."""
+    test_contacts.test_adaptive_substeps_per_step_agree_with_the_host_reference("cpu")
 
 
-def test_held_contacts_in_fluid_in_gpu_lanes_follow_the_host(gpu_lanes):
-    """The coupled held variant (the contact launch makes the loads) in fluid against the host, in GPU lanes."""
-    test_fibres_in_fluid.test_held_quiet_contact_forces_in_fluid_agree_between_the_block_and_the_host("cpu")
+def test_contacts_in_fluid_in_gpu_lanes_follow_the_host(gpu_lanes):
+    """The coupled particle block with contacts in fluid against the host, in GPU lanes."""
+    test_fibres_in_fluid.test_contacts_in_fluid_agree_between_the_device_block_and_the_host("cpu")
 
 
-@pytest.mark.parametrize("kernel", list(test_fibre_device.KERNELS))
-def test_fibre_kernels_in_gpu_lanes_match_numpy(gpu_lanes, kernel):
-    """Mixed joint kinds and free spheres, the device kernels in GPU lanes against NumPy."""
-    test_fibre_device.test_mixed_joint_kinds_and_free_spheres_match_numpy("cpu", kernel)
+def test_fibre_kernel_in_gpu_lanes_matches_numpy(gpu_lanes):
+    """Mixed joint kinds and free spheres, the device kernel in GPU lanes against NumPy."""
+    test_fibre_device.test_mixed_joint_kinds_and_free_spheres_match_numpy("cpu")
 
 
-@pytest.mark.parametrize("options", [["fibres.solver=device", "fibres.kernel=staged"],
-                                     ["fibres.solver=device", "fibres.kernel=block", "contacts.quiet_forces=hold"],
-                                     ["fibres.solver=device", "fibres.kernel=per-fibre"]],
-                         ids=["staged", "block-held", "per-fibre"])
-def test_batch_scenes_in_gpu_lanes_take_their_own_substeps(gpu_lanes, options):
+def test_batch_scenes_in_gpu_lanes_take_their_own_substeps(gpu_lanes):
     """A batch's scenes with their own contact sub-steps (the block's per-scene variant), in GPU lanes."""
-    test_batch.test_scenes_of_a_batch_take_their_own_contact_substeps("cpu", options)
+    test_batch.test_scenes_of_a_batch_take_their_own_contact_substeps("cpu", "device")
 
 
 @pytest.mark.parametrize("case", list(test_near_region.CASES))
@@ -139,7 +130,7 @@ def test_a_block_of_300_spheres_in_gpu_lanes_follows_the_host(gpu_lanes):
     runs = {}
     for solver in ("device", "host"):
         update, arrays = granular_update(x, radius, mass, (100.0, 80.0, 150.0), p, "cpu", p.substeps, solver=solver,
-                                         velocity=v, fibres=fibres, single_block=True, staged=False)
+                                         velocity=v, fibres=fibres)
         for load in loads:
             arrays["load_force"].assign(load)
             advance(update, arrays)

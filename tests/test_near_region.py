@@ -6,10 +6,17 @@ import pytest
 
 from conftest import ROOT, roundoff
 from warpfibre.batch import harmonise_substeps
+from warpfibre.execution import Execution
 from warpfibre.kernels.blocks import cpu_runs_gpu_blocks
 from warpfibre.kernels.near import BRICK_X, BRICK_Y, BRICK_Z
 from warpfibre.scene import load_scene, scene_from_dict
 from warpfibre.simulation import Simulation
+
+
+def on(device: str, split: bool, capture: bool | None = None) -> Execution:
+    """The execution with the split schedule (warpfibre.near) or the serial one, the joint solve on the device (the
+    Warp kernel, on the CPU too)."""
+    return Execution(device, joint_solve="device", schedule="split" if split else "serial", capture=capture)
 
 
 def free_spheres():
@@ -37,7 +44,7 @@ def fibres_in_turbulence():
             "turbulence": {"rms_velocity": 0.02, "radius_over_eta": 2.0, "reynolds_rms": 6.0, "length": 2.0},
             "spheres": {"radius": 3.0},
             "fibres": {"count": 1, "spheres": 2, "joints": "bending", "bending_stiffness": stiffness,
-                       "positions": [[11.5, 11.5, 22.0]], "directions": [[1.0, 0.3, 0.0]], "solver": "device"},
+                       "positions": [[11.5, 11.5, 22.0]], "directions": [[1.0, 0.3, 0.0]]},
             "run": {"seed": b + 1}}, "test"))
     return harmonise_substeps(scenes), 24
 
@@ -63,7 +70,7 @@ def test_split_step_equals_the_single_launch(device, case):
     scenes, steps = CASES[case]()
     runs = {}
     for overlap in (False, True):
-        sim = Simulation(scenes, device, overlap=overlap)
+        sim = Simulation(scenes, on(device, overlap))
         assert (sim.near is not None) == overlap
         start = sim.spheres.state()["position"].copy()
         sim.advance(steps)
@@ -93,7 +100,7 @@ def test_a_far_launch_of_two_blocks_sums_the_forcing_over_many_grid_stride_passe
     scenes, steps = fibres_in_turbulence()
     runs = {}
     for overlap in (False, True):
-        sim = Simulation(scenes, device, overlap=overlap)
+        sim = Simulation(scenes, on(device, overlap))
         if overlap:
             sim.near.far_blocks = 2
         sim.advance(steps)
@@ -103,37 +110,11 @@ def test_a_far_launch_of_two_blocks_sums_the_forcing_over_many_grid_stride_passe
         assert np.abs(runs[True][key] - value).max() <= 2e-5 * scale, key
 
 
-def test_a_high_priority_ib_stream_beside_an_uncapped_far_grid_gives_the_same_run(device, monkeypatch):
-    """With the IB stream at high priority (near.IB_STREAM_PRIORITY = -1) and the far launch uncapped, the captured
-    split step ends as the serial one does, and its graphs are instantiated with the per-node priorities (GPU only:
-    the CPU has no streams)."""
-    if not device.startswith("cuda"):
-        pytest.skip("stream priorities exist only on a GPU")
-    import warpfibre.near as near
-    from warpfibre.graphs import USE_NODE_PRIORITY, executable_flags
-
-    monkeypatch.setattr(near, "IB_STREAM_PRIORITY", -1)
-    monkeypatch.setattr(near, "FAR_BLOCKS_PER_SM", 0)
-    scenes, steps = free_spheres()
-    runs = {}
-    for overlap in (False, True):
-        sim = Simulation(scenes, device, overlap=overlap)
-        sim.advance(steps)
-        runs[overlap] = final_state(sim)
-        if overlap:
-            assert sim.near.prioritised and sim.near.far_blocks == 0 and sim._graphs
-            for graph in sim._graphs.values():
-                assert executable_flags(graph) & USE_NODE_PRIORITY
-    for key, value in runs[False].items():
-        scale = max(float(np.abs(value).max()), 1e-30)
-        assert np.abs(runs[True][key] - value).max() <= 2e-5 * scale, key
-
-
 def test_near_bricks_are_the_bricks_of_the_sphere_boxes(device):
     """The listed bricks are exactly those that meet a sphere box grown by a node (periodic wrap included), each
     listed once, and exactly they carry the list's generation."""
     scenes, _ = free_spheres()
-    sim = Simulation(scenes, device, overlap=True)
+    sim = Simulation(scenes, on(device, True))
     near, sp = sim.near, sim.spheres
     for _ in range(2):  # a second generation over the first one's flags
         near.mark(near.sets[0])
@@ -177,8 +158,8 @@ def test_split_step_replayed_from_a_graph_equals_the_eager_run():
     by the buffer phase; replays mixed with eager steps (odd chunks) give the eager single-launch run bit for bit, so
     no step reads a list its predecessor did not make. (On the CPU, so that the comparison is exact.)"""
     scenes, _ = free_spheres()
-    eager = Simulation(scenes, "cpu", overlap=False)
-    captured = Simulation(scenes, "cpu", overlap=True, capture=True)
+    eager = Simulation(scenes, on("cpu", False))
+    captured = Simulation(scenes, on("cpu", True, capture=True))
     for sim in (eager, captured):
         for chunk in (3, 30, 5, 42):  # eager lead-in steps, replays, eager remainders
             sim.advance(chunk)
@@ -188,23 +169,23 @@ def test_split_step_replayed_from_a_graph_equals_the_eager_run():
         assert np.array_equal(b[key], value), key
 
 
-def test_the_automatic_choice_is_serial_on_the_cpu_and_overlap_true_forces_the_split():
-    """Simulation(overlap=None) is serial on the CPU (the split only adds launches there), for free spheres and for a
-    fibre scene alike; overlap=True forces the split. (The GPU side of the choice, split unless the bricks cover more
+def test_the_automatic_schedule_is_serial_on_the_cpu_and_split_forces_the_split():
+    """The automatic schedule is serial on the CPU (the split only adds launches there), for free spheres and for a
+    fibre scene alike; schedule = split forces the split. (The GPU side, split unless the bricks cover more
     than near.AUTO_MAX_SHARE of the nodes or the joint solve is on the host, is Simulation.__init__'s rule and is not
     testable here.)"""
     scenes, _ = free_spheres()
     assert Simulation(scenes, "cpu").near is None
-    assert Simulation(scenes, "cpu", overlap=True).near is not None
+    assert Simulation(scenes, on("cpu", True)).near is not None
     fibre, _ = fibre_in_shear()
-    assert Simulation(fibre, "cpu").near is None and Simulation(fibre, "cpu", overlap=True).near is not None
+    assert Simulation(fibre, "cpu").near is None and Simulation(fibre, on("cpu", True)).near is not None
 
 
 def test_every_node_with_ib_force_lies_in_a_listed_brick():
     """Directly: after every split step, every node where that step's IB force is non-zero lies in a brick of the
     list the step read (the other phase's list now), for the fast spheres and for the bent fibre in shear."""
     for scenes, steps in (free_spheres(), fibre_in_shear()):
-        sim = Simulation(scenes, "cpu", overlap=True)
+        sim = Simulation(scenes, on("cpu", True))
         for _ in range(steps):
             sim.advance(1)
             read = sim.near.listed(sim.near.sets[1 - sim.fluid.phase])  # the buffers swapped after the last step
@@ -225,7 +206,7 @@ def test_a_stale_list_is_made_before_a_graph_replay():
     scenes, _ = free_spheres()
     runs = {}
     for overlap in (False, True):
-        sim = Simulation(scenes, "cpu", overlap=overlap, capture=overlap)
+        sim = Simulation(scenes, on("cpu", overlap, capture=overlap))
         sim.advance(4)  # eager warm-up, then a capture and a replay
         x = sim.spheres.state()["position"].copy()
         x[:, 0] += 9.0
@@ -236,38 +217,3 @@ def test_a_stale_list_is_made_before_a_graph_replay():
     assert not sim.near.stale and sim._graphs
     for key, value in runs[False].items():
         assert np.array_equal(runs[True][key], value), key
-
-
-def test_the_register_caps_reach_only_the_kernels_they_name(monkeypatch, tmp_path):
-    """kernels.lbm.FAR_MAX_REGISTERS caps the far kernel alone (the near and single launches keep the compiler's
-    choice), and the cap is in its compiled code: NVRTC's PTX for sm_90 carries .maxnreg (no GPU needed; skipped
-    where this Warp build cannot compile CUDA). kernels.ibm.IB_MAX_REGISTERS caps the marker-block kernels."""
-    import warp as wp
-
-    import warpfibre.kernels.ibm as ibm
-    import warpfibre.kernels.lbm as lbm
-    import warpfibre.kernels.rigid as rigid
-
-    factories = (lbm.stream_collide_kernel, ibm.marker_iteration_kernel, ibm.sphere_sums_kernel,
-                 ibm.marker_correction_kernel, rigid.update_and_correct_kernel)
-    for factory in factories:
-        factory.cache_clear()  # (kernels built with the caps must not stay cached for other tests)
-    monkeypatch.setattr(lbm, "FAR_MAX_REGISTERS", 48)
-    monkeypatch.setattr(ibm, "IB_MAX_REGISTERS", 80)
-    try:
-        kernels = {region: lbm.stream_collide_kernel(-1, True, False, True, region)
-                   for region in ("all", "far", "near")}
-        assert kernels["far"].options.get("cuda_max_registers") == 48
-        assert "cuda_max_registers" not in kernels["near"].options
-        assert "cuda_max_registers" not in kernels["all"].options
-        for kernel in (ibm.marker_iteration_kernel("roma", -1, True), ibm.sphere_sums_kernel(-1),
-                       ibm.marker_correction_kernel("roma"), rigid.update_and_correct_kernel("roma")):
-            assert kernel.options.get("cuda_max_registers") == 80, kernel.key
-        try:
-            paths = wp.compile_aot_module(kernels["far"].module, arch=90, module_dir=tmp_path, use_ptx=True)
-        except Exception as error:  # noqa: BLE001 (a Warp build without NVRTC)
-            pytest.skip(f"no CUDA compiler in this Warp build: {error}")
-        assert ".maxnreg 48" in paths[0].read_text()
-    finally:
-        for factory in factories:
-            factory.cache_clear()

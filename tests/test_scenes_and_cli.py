@@ -197,11 +197,10 @@ def test_bench_spheres_and_fibres_write_json(tmp_path, device):
                  "--seconds", "0.05", "--bending-stiffness", "60", "--out", str(tmp_path)]) == 0
     fibres = json.loads((tmp_path / "bench-fibres.json").read_text())
     assert fibres["bending_stiffness"] == 60.0
-    assert {c["solver"] for c in fibres["cases"]} == {"device", "host"}
+    assert {c["joint_solve"] for c in fibres["cases"]} == {"device", "host"}
     contact_rows = [c for c in fibres["cases"] if c["contacts"]]
-    assert {c["quiet_forces"] for c in contact_rows} == {"substep", "hold"}
+    assert len(contact_rows) == 1
     assert all("contact_stage_ms" in c and c["substeps_ran"] >= c["quiet_substeps"] for c in contact_rows)
-    assert {c["project_after"] for c in fibres["cases"] if c["solver"] == "device"} == {"substep", "step"}
 
 
 def test_bench_fibres_refuses_a_negative_bending_stiffness(capsys):
@@ -209,46 +208,28 @@ def test_bench_fibres_refuses_a_negative_bending_stiffness(capsys):
     assert "--bending-stiffness -1.0 is refused: must be a finite number >= 0" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("quiet_forces", ["substep", "hold"])
-def test_timing_the_contact_stage_leaves_the_scene_as_it_was(device, quiet_forces):
-    """bench.time_contact_stage runs the coupled particle paths (the block that makes the loads, or the contact
-    launch that makes them) on copies: every sphere array, the recorded hydrodynamic loads and the internal momenta
-    included, is as it was, so the rows after it time the same scene."""
+def test_timing_the_contact_stage_leaves_the_scene_as_it_was(device):
+    """bench.time_contact_stage runs the coupled particle block (which makes the loads from the IB sums) on copies:
+    every sphere array, the recorded hydrodynamic loads and the internal momenta included, is as it was, so the rows
+    after it time the same scene. (What the timing measures is the bench's business, not this test's.)"""
     from test_fibres_in_fluid import fibre_scene
 
     from warpfibre.bench import time_contact_stage
+    from warpfibre.execution import Execution
     from warpfibre.simulation import Simulation
 
     fibres = {"bending_stiffness": 5.0, "count": 2, "positions": [[17.5, 8.5, 11.5], [17.5, 15.0, 11.5]],
-              "directions": [[1.0, 0.0, 0.0]], "kernel": "block"}
-    sim = Simulation(fibre_scene("device", fibres=fibres, contacts={"quiet_forces": quiet_forces}), device)
+              "directions": [[1.0, 0.0, 0.0]]}
+    sim = Simulation(fibre_scene(fibres=fibres, contacts={}), Execution(device, joint_solve="device"))
     sim.advance(3)
     sp = sim.spheres
     names = ("position", "velocity", "angular_velocity", "orientation", "hydro_force", "hydro_torque",
              "load_force", "effective_mass", "internal_linear_previous", "velocity_change")
     before = {name: getattr(sp, name).numpy().copy() for name in names}
-    ms, ran = time_contact_stage(sim, device, 0.01)
-    assert ms > 0 and ran >= 1
+    _, ran = time_contact_stage(sim, device, 0.01)
+    assert ran >= 1
     for name in names:
         assert np.array_equal(getattr(sp, name).numpy(), before[name]), name
-
-
-def test_the_benches_time_the_staged_particle_block_only_where_it_is_not_already_running():
-    """bench.stages_on_request: a fibre set run by the global-memory block kernel that would fit the staged
-    kernel's pool (the benches then add a staged row); not for a set already staged, nor one run thread per fibre."""
-    from warpfibre.bench import stages_on_request
-    from warpfibre.scene import scene_from_dict
-    from warpfibre.simulation import Simulation
-
-    def fibre_run(kernel):
-        return Simulation(scene_from_dict({
-            "domain": {"shape": [36, 24, 24]}, "spheres": {"radius": 3.0},
-            "fibres": {"count": 1, "spheres": 3, "joints": "flexible", "positions": [[17.5, 11.5, 11.5]],
-                       "directions": [[1.0, 0.0, 0.0]], "solver": "device", "kernel": kernel}}), "cpu")
-
-    assert stages_on_request(fibre_run("block"))
-    assert not stages_on_request(fibre_run("staged")) and not stages_on_request(fibre_run("auto"))  # (CPU: staged)
-    assert not stages_on_request(fibre_run("per-fibre"))
 
 
 def test_bench_batch_runs_the_study_scene_without_its_spin_up(tmp_path, device):

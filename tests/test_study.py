@@ -10,7 +10,7 @@ import numpy as np
 from warpfibre.study import CASES, StudySize, batch_mean, run_study, unwrap_chain
 
 TOY = StudySize(shape=24, radius=3.0, spheres=2, reynolds_rms=8.0, radius_over_eta=4.0, spinup=0.5, sample=1.0,
-                release=0.25, solver="device")
+                release=0.25, joint_solve="device")
 
 
 def test_study_pipeline_at_toy_size(device, tmp_path):

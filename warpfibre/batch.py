@@ -10,15 +10,15 @@ per-fibre arrays:
                   targets and controller, the initial fields (kind, seed, amplitude, checkpoint file), sphere and
                   fibre positions and directions, joint type, bending stiffness, rod ratio, run.seed, the name
     structure     everything else: the lattice, the walls, the [spheres] section, each fibre table's count, sphere
-                  count and solver options, the contact parameters, run length and output cadences (each
-                  turbulence scene projects its sound waves out at its own interval)
+                  count and solver options (substeps, baumgarte, projection), the contact parameters, run length
+                  and output cadences (each turbulence scene projects its sound waves out at its own interval)
 
 The particle sub-step count is structural too (the fibre kernel runs one count for all fibres), but it follows
 from the bending stiffness, so a stiffness sweep would split into one group per scene. harmonise_substeps gives
 every scene of a group the group's largest count instead (more sub-steps only cost time; they change the result
 by the sub-step error, and the scene then records the count it ran with, so a solo run of the recorded scene
 reproduces it to round-off). The adaptive contact sub-steps are not structural: each lattice step, every scene
-plans its own count from its own pairs (kernels.contact.plan_substeps, one schedule entry per scene), so a scene
+plans its own count from its own pairs (inside kernels.particle_block, one schedule entry per scene), so a scene
 whose fibre touches itself does not drag its batch partners through the repulsion's sub-steps.
 """
 

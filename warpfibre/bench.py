@@ -14,6 +14,7 @@ import time
 import numpy as np
 
 from .derive import FluidParameters, relaxation_rates
+from .execution import Execution
 from .fluid import Fluid, wp
 from .kernels.lattice import BYTES_PER_NODE, FORCE_FIELD_BYTES_PER_NODE, Q
 
@@ -179,7 +180,7 @@ def bench_spheres(device: str, size: int, count: int, radius: float, seconds: fl
 
     is_cuda = wp.get_device(device).is_cuda
     data = free_spheres_data(size, count, radius)
-    sim = Simulation(scene_from_dict(data, "bench"), device, capture=is_cuda)
+    sim = Simulation(scene_from_dict(data, "bench"), Execution(device, capture=is_cuda))
     bare = Fluid(sim.fluid.parameters, (size,) * 3, device, force_field=True)
     bare.initialise()
     bare_step, _ = time_fluid_steps(bare, device, seconds, captured=is_cuda)
@@ -187,8 +188,8 @@ def bench_spheres(device: str, size: int, count: int, radius: float, seconds: fl
     best = best_step_time(sim, device, steps)
     other = None  # on a GPU the same scene with the other choice of split (warpfibre.near), for comparison
     if is_cuda:
-        other = best_step_time(Simulation(scene_from_dict(data, "bench"), device, capture=is_cuda,
-                                          overlap=sim.near is None), device, steps)
+        other = best_step_time(Simulation(scene_from_dict(data, "bench"), Execution(
+            device, schedule=other_schedule(sim), capture=is_cuda)), device, steps)
     spheres = sim.spheres
     stages = {}
 
@@ -237,6 +238,11 @@ def best_step_time(sim, device: str, steps: int) -> float:
     return best
 
 
+def other_schedule(sim) -> str:
+    """The schedule sim does not run ('split' for a serial one, 'serial' for a split one): the comparison row."""
+    return "split" if sim.near is None else "serial"
+
+
 def overlap_label(sim) -> str:
     """', IB beside the far fluid nodes (N % near)' when the step is split (warpfibre.near), else ''."""
     if sim.near is None:
@@ -251,43 +257,25 @@ def overlap_numbers(sim) -> dict:
     return {"overlap": True, "near_share": sim.near.near_nodes_share(), "far_blocks": sim.near.far_blocks}
 
 
-def time_contact_stage(sim, device: str, seconds: float) -> float:
-    """Milliseconds per lattice step of the contact work alone: the pair search and, for each sub-step, the
-    repulsion + lubrication (captured as a graph on CUDA, eager elsewhere). With the one-block particle kernel
-    the contacts run inside it: the stage is then the pair search (divided by the steps between rebuilds) plus
-    that kernel with contacts, less the same kernel without them at the sub-step count the step ran (the adaptive
-    sub-steps may run fewer than the most), both coupled to the IB sums as the scene's step is (with
-    contacts.quiet_forces = hold the contact launch makes the loads, so the stage counts what that adds to the
-    launch and takes from the block); on copies of the state and of what the coupling writes (coupling_on_copies),
-    so the scene is left as it was. Returns
-    (milliseconds, the sub-steps the timed step ran)."""
+def time_contact_stage(sim, device: str, seconds: float) -> tuple[float, int]:
+    """Milliseconds per lattice step of the contact work alone: the pair search (divided by the steps between
+    rebuilds) plus the one-block particle kernel with contacts, less the same kernel without them at the sub-step
+    count the step ran (the adaptive sub-steps may run fewer than the most), both coupled to the IB sums as the
+    scene's step is; on copies of the state and of what the coupling writes (coupling_on_copies), so the scene is
+    left as it was (captured as a graph on CUDA, eager elsewhere). Returns (milliseconds, the sub-steps the timed step
+    ran)."""
     spheres = sim.spheres
     particles = spheres.particles
     contacts, n, quiet = particles.contacts, particles.substeps, particles.quiet_substeps
-    held = quiet if particles.hold_quiet else 0
-
-    def contact_launches():
-        contacts.update(spheres.position)
-        contacts.plan(spheres.position, quiet, n)
-        for k in range(n):
-            contacts.compute(spheres.position, spheres.velocity, spheres.load_force, spheres.effective_mass, 1.0,
-                             sub_index=k, held_substeps=held)
-
-    if not particles.in_one_block:
-        ms = time_stage(contact_launches, device, seconds)
-        return ms, int(contacts.schedule.numpy()[0])
     dev = particles.device_fibres
     state = [wp.clone(a) for a in (spheres.position, spheres.velocity, spheres.angular_velocity, spheres.orientation)]
-    # coupled as in the scene's step (SphereSystem._advance_fibres): the loads from the IB sums, made by the block
-    # itself or, held, by the contact launch before it; into copies, so the scene keeps its own
     coupling = coupling_on_copies(spheres)
     args = (coupling.load_force, coupling.load_torque, coupling.effective_mass, coupling.effective_inertia,
             coupling.effective_moment, *state)
     options = dict(dt=1.0, baumgarte=particles.baumgarte, projection=particles.projection, coupling=coupling)
 
     def with_contacts():
-        dev.advance_step(*args, contacts=contacts, substeps=n, quiet_substeps=quiet, hold_quiet=particles.hold_quiet,
-                         **options)
+        dev.advance_step(*args, contacts=contacts, substeps=n, quiet_substeps=quiet, **options)
 
     search = time_stage(lambda: contacts.update(state[0]), device, seconds) / particles.rebuild_every
     full = time_stage(with_contacts, device, seconds)
@@ -342,10 +330,9 @@ def time_stage(stage, device: str, seconds: float) -> float:
 def bench_fibres(device: str, size: int, counts: list[int], spheres: int = 6, radius: float = 6.0,
                  seconds: float = 1.0, say=print, bending_stiffness: float = 100.0) -> dict:
     """Whole-step time (IB + joints + fluid) for fibres of `spheres` spheres against the bare LBM step, with the
-    joint solve on the device (captured on CUDA) and on the host (NumPy, eager: one copy each way per step),
-    and with [contacts] on the device: its whole step, and the contact stage alone (pair search every few steps,
-    repulsion + lubrication every sub-step; captured on CUDA) against the bare LBM step (target <= 5 %), also with
-    contacts.quiet_forces = hold (a quiet step's forces in one wide launch before the particle block).
+    joint solve on the device (captured on CUDA; on a GPU also with the other schedule, warpfibre.near) and on the
+    host (NumPy, eager: one copy each way per step), and with [contacts] on the device: its whole step, and the
+    contact stage alone (time_contact_stage) against the bare LBM step (target <= 5 %).
 
     bending_stiffness: gamma of the fibres' bending joints (lattice units). The default, 100, is what every figure in
     docs/PERFORMANCE.md ran with: 3 particle sub-steps at a = 6 and tau = 0.52. The study's stiffest bending fibre
@@ -362,21 +349,13 @@ def bench_fibres(device: str, size: int, counts: list[int], spheres: int = 6, ra
         f"a = {radius:g}, bending stiffness {bending_stiffness:g}")
     rows = []
     for count in counts:
-        # the device solve with the automatic choice of split step (warpfibre.near), then on a GPU with the other
-        # choice and with the staged particle block (fibres.kernel = staged, where the set fits), for comparison
-        # contacts: False, or the contacts.quiet_forces of the row ("substep", or "hold": the wide launch);
-        # project_after: fibres.project_after ("step": the joint projection only after the last sub-step)
-        for solver, contacts, overlap, kernel, project_after in (
-                ("device", False, None, "auto", "substep"), ("device", False, "other", "auto", "substep"),
-                ("device", False, None, "staged", "substep"), ("host", False, None, "auto", "substep"),
-                ("device", False, None, "auto", "step"), ("device", "substep", None, "auto", "substep"),
-                ("device", "substep", None, "staged", "substep"), ("device", "hold", None, "auto", "substep")):
-            if overlap == "other":
+        # (joint solve, contacts, schedule): the automatic schedule, then on a GPU the other one for comparison
+        for joint_solve, contacts, schedule in (("device", False, "auto"), ("device", False, "other"),
+                                                ("host", False, "auto"), ("device", True, "auto")):
+            if schedule == "other":
                 if not is_cuda:
                     continue
-                overlap = not rows[-1]["overlap"]
-            if kernel == "staged" and not (is_cuda and rows and rows[-1].get("stages_on_request")):
-                continue  # (staged is the default on the CPU, and a set too large for the pool cannot be)
+                schedule = "split" if not rows[-1]["overlap"] else "serial"
             # parallel straight fibres along x on a square grid across y-z: any count that fits, deterministic
             side = math.ceil(math.sqrt(count))
             pitch = size / side
@@ -386,16 +365,15 @@ def bench_fibres(device: str, size: int, counts: list[int], spheres: int = 6, ra
                     "spheres": {"radius": radius, "velocity": [0.005, 0.0, 0.0]},
                     "fibres": {"count": count, "spheres": spheres, "joints": "bending",
                                "bending_stiffness": float(bending_stiffness),
-                               "positions": centres, "directions": [[1.0, 0.0, 0.0]], "solver": solver,
-                               "kernel": kernel, "project_after": project_after}}
+                               "positions": centres, "directions": [[1.0, 0.0, 0.0]]}}
             if contacts:
-                data["contacts"] = {"quiet_forces": contacts}
+                data["contacts"] = {}
             try:
-                sim = Simulation(scene_from_dict(data, "bench"), device, overlap=overlap)
+                sim = Simulation(scene_from_dict(data, "bench"), Execution(device, joint_solve, schedule))
             except SceneError as error:
                 say(f"  {count} fibres: {error}")
                 break
-            if overlap and sim.near.capacity_share > AUTO_MAX_SHARE:
+            if schedule == "split" and sim.near.capacity_share > AUTO_MAX_SHARE:
                 del sim  # the bricks would cover most of the box: nothing to split
                 continue
             sim.advance(4)
@@ -406,16 +384,12 @@ def bench_fibres(device: str, size: int, counts: list[int], spheres: int = 6, ra
             sim.advance(steps)
             wp.synchronize_device(device)
             per_step = (time.perf_counter() - start) / steps
-            row = {"fibres": count, "spheres_per_fibre": spheres, "solver": solver, "contacts": bool(contacts),
-                   "quiet_forces": contacts or None, "project_after": project_after,
+            row = {"fibres": count, "spheres_per_fibre": spheres, "joint_solve": joint_solve, "contacts": contacts,
                    "captured": sim.capture, "step_ms": per_step * 1e3, "added_ms": (per_step - bare_step) * 1e3,
                    "added_percent_of_lbm": 100 * (per_step - bare_step) / bare_step,
-                   "substeps": sim.derived.substeps, "kernel": kernel, "stages_on_request": stages_on_request(sim),
-                   **overlap_numbers(sim)}
-            label = f"{solver} solve{' + contacts' if contacts else ''}{', held' if contacts == 'hold' else ''}"
-            label += (", serial" if overlap is False else "") + (", projected after step" if project_after == "step"
-                                                                  else "")
-            label += (", split" if overlap is True else "") + (", staged" if kernel == "staged" else "")
+                   "substeps": sim.derived.substeps, **overlap_numbers(sim)}
+            label = f"{joint_solve} solve{' + contacts' if contacts else ''}"
+            label += ", serial" if schedule == "serial" else (", split" if schedule == "split" else "")
             if contacts:
                 ms, ran = time_contact_stage(sim, device, seconds)
                 row.update({"contact_stage_ms": ms, "contact_percent_of_lbm": 100 * ms / (bare_step * 1e3),
@@ -428,7 +402,7 @@ def bench_fibres(device: str, size: int, counts: list[int], spheres: int = 6, ra
                 + (f"; contact stage {row['contact_stage_ms']:.4f} ms = {row['contact_percent_of_lbm']:.1f} % "
                    f"(pair list every {row['pair_list_every']} steps; {row['substeps_ran']} of "
                    f"{row['substeps']} sub-steps ran)" if contacts else ""))
-            if solver == "device" and count == counts[-1]:
+            if joint_solve == "device" and count == counts[-1]:
                 profile = kernel_profile(sim.step, device)
                 row["kernels"] = [list(r) for r in profile]
                 say_profile(profile, say)
@@ -477,17 +451,6 @@ def bench_turbulence(device: str, size: int, seconds: float = 1.0, every: int = 
             "statistics_ms": statistics * 1e3, "statistics_every": every, "statistics_percent": statistics_percent}
 
 
-def stages_on_request(sim) -> bool:
-    """Whether sim's particle step runs the one-block kernel in global memory although its set would fit the
-    staged kernel's pool (fibres.kernel = staged would change it: the benches then time that too)."""
-    particles = sim.spheres.particles if sim.spheres is not None else None
-    dev = particles.device_fibres if particles is not None else None
-    if dev is None or not dev.single_block:
-        return False
-    contacts = particles.contacts is not None
-    return not dev.stages(contacts) and dev.fits_pool(contacts)
-
-
 def study_scene_data(size: int, radius: float, stiffness_star: float) -> dict:
     """The study's scene (scenarios/fibre_turbulence.toml: forced turbulence, one six-sphere fibre with contacts) in
     a size^3 box with spheres of `radius`, started from a random field; stiffness_star = inf: the welded fibre."""
@@ -516,8 +479,8 @@ def study_scene_data(size: int, radius: float, stiffness_star: float) -> dict:
 
 
 def study_batch_scenes(size: int, radius: float, stiffness: list[float], **fibre) -> list:
-    """The study's scene (study_scene_data) at each gamma* of `stiffness`, with the fibre keys `fibre` set (e.g.
-    kernel = "staged"), their particle sub-steps harmonised so that they run as one batch (`bench batch`' scenes)."""
+    """The study's scene (study_scene_data) at each gamma* of `stiffness`, with the fibre keys `fibre` set, their
+    particle sub-steps harmonised so that they run as one batch (`bench batch`' scenes)."""
     from .batch import harmonise_substeps
     from .scene import scene_from_dict
 
@@ -532,9 +495,8 @@ def bench_batch(device: str, size: int, count: int = 4, radius: float = 6.0, sec
     """Aggregate speed of `count` scenes of the study (one fibre each: the study's cases in order, gamma* = 0, 1.78,
     14.2, 56.8 and the welded fibre, then more bending stiffnesses) run as one batch, against the same scenes run one
     after the other, as MLUPS and as a share of the copy-bandwidth roofline (164 bytes per node: populations and the
-    force field). On a GPU also the batch with the other choice of split step (warpfibre.near) and with the staged
-    particle block (fibres.kernel = staged, where the set fits its pool). Also the cost of one health-check pass
-    (Simulation.all_diagnostics), per step at the scene's run.diagnostics_every."""
+    force field). On a GPU also the batch with the other schedule (warpfibre.near). Also the cost of one health-check
+    pass (Simulation.all_diagnostics), per step at the scene's run.diagnostics_every."""
     from .simulation import Simulation
 
     nodes = size ** 3
@@ -565,12 +527,9 @@ def bench_batch(device: str, size: int, count: int = 4, radius: float = 6.0, sec
         del sim
     batch = Simulation(scenes, device)
     batched = per_step(batch)
-    other = None  # on a GPU the batch with the other choice of split step (warpfibre.near), for comparison
+    other = None  # on a GPU the batch with the other schedule (warpfibre.near), for comparison
     if batch.capture:
-        other = per_step(Simulation(scenes, device, overlap=batch.near is None))
-    staged = None  # on a GPU the batch with the staged particle block (fibres.kernel = staged), where the set fits
-    if batch.capture and stages_on_request(batch):
-        staged = per_step(Simulation(study_batch_scenes(size, radius, stiffness, kernel="staged"), device))
+        other = per_step(Simulation(scenes, Execution(device, schedule=other_schedule(batch))))
     profile = kernel_profile(batch.step, device)
     batch.all_diagnostics()
     start = time.perf_counter()
@@ -583,8 +542,6 @@ def bench_batch(device: str, size: int, count: int = 4, radius: float = 6.0, sec
     if other is not None:
         rows["batched_split" if batch.near is None else "batched_serial"] = {
             "ms_per_step_of_all": other * 1e3, "mlups": count * nodes / other / 1e6}
-    if staged is not None:
-        rows["batched_staged"] = {"ms_per_step_of_all": staged * 1e3, "mlups": count * nodes / staged / 1e6}
     for row in rows.values():
         row["percent_of_roofline"] = 100 * row["mlups"] / roofline
     say(f"device {device} ({wp.get_device(device).name}): copy bandwidth {bandwidth / 1e9:.1f} GB/s, roofline "

@@ -35,7 +35,7 @@ def _parser() -> argparse.ArgumentParser:
         metavar="DIR",
         help="continue the run in DIR from its checkpoint, to --steps N steps in total",
     )
-    run.add_argument("--device", default=None, help="cpu or cuda:0 (default: cuda:0 where there is one, else cpu)")
+    _add_execution(run)
     run.add_argument("--steps", type=int, default=None, help="override run.steps")
     run.add_argument("--out", default=None, help="output folder (default: runs/<scene name>)")
     run.add_argument(
@@ -60,7 +60,7 @@ def _parser() -> argparse.ArgumentParser:
     sweep.add_argument("--unset", action="append", default=[], metavar="KEY",
                        help="drop a key (or section) the scene file gives, e.g. --unset fluid.tau to vary "
                             "fluid.viscosity")
-    sweep.add_argument("--device", default=None, help="cpu or cuda:0 (default: cuda:0 where there is one, else cpu)")
+    _add_execution(sweep)
     sweep.add_argument("--out", default=None, help="output folder (default: runs/<scene name>-sweep)")
     sweep.add_argument("--resume", action="store_true", help="keep finished scenes, continue stopped ones")
     sweep.add_argument("--batch", type=int, default=None, metavar="B",
@@ -70,7 +70,7 @@ def _parser() -> argparse.ArgumentParser:
     study = sub.add_parser("study", help="the paper's fibre-in-turbulence stiffness study (spin-up, batched sweep, "
                            "figures)")
     study.add_argument("--quick", action="store_true", help="a reduced version for the CPU (40^3, a = 3), minutes")
-    study.add_argument("--device", default=None, help="cpu or cuda:0 (default: cuda:0 where there is one, else cpu)")
+    _add_execution(study)
     study.add_argument("--out", default=None, help="output folder (default: runs/study or runs/study-quick)")
     study.add_argument("--batch", type=int, default=None, metavar="B", help="scenes per batch (default: all five)")
     study.add_argument("--resume", action="store_true", help="keep finished cases, continue stopped ones")
@@ -121,6 +121,30 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _add_execution(command) -> None:
+    """The options of warpfibre.execution.Execution: how a run executes, never what it computes."""
+    from .execution import JOINT_SOLVES, SCHEDULES
+
+    command.add_argument("--device", default=None, help="cpu or cuda:0 (default: cuda:0 where there is one, else cpu)")
+    command.add_argument("--joint-solve", default="auto", choices=JOINT_SOLVES,
+                         help="where the fibre joint solve runs: device (a Warp kernel inside the captured step), "
+                              "host (the NumPy reference; one copy each way per step) or auto (device on a GPU, "
+                              "host on the CPU)")
+    command.add_argument("--schedule", default="auto", choices=SCHEDULES,
+                         help="serial (one stream), split (the IB work beside the far fluid nodes, warpfibre.near) or "
+                              "auto (split on a GPU where the spheres' bricks hold at most half the nodes)")
+
+
+def _execution(args):
+    """(the warpfibre.execution.Execution of the options, None), or (None, the exit status after the message)."""
+    from .execution import Execution
+
+    device, failed = _device(args.device)
+    if failed is not None:
+        return None, failed
+    return Execution(device=device, joint_solve=args.joint_solve, schedule=args.schedule), None
+
+
 def _device(name: str | None) -> tuple[str | None, int | None]:
     """(the Warp device for --device, None), or (None, the exit status after the message) when it is refused."""
     from .runtime import resolve_device
@@ -152,14 +176,14 @@ def cmd_run(args) -> int:
         derived = derive(scene)
     except SceneError as error:
         return _fail(str(error))
-    device, failed = _device(args.device)
+    execution, failed = _execution(args)
     if failed is not None:
         return failed
     from .runner import run_scene
 
     out = Path(args.resume) if args.resume else (Path(args.out) if args.out else Path("runs") / scene.scene.name)
     try:  # refused before the run takes its folder (runner.check_output_folder)
-        summary = run_scene(scene, derived, device, out, quiet=args.quiet, resume=bool(args.resume))
+        summary = run_scene(scene, derived, execution, out, quiet=args.quiet, resume=bool(args.resume))
     except SceneError as error:
         return _fail(str(error))
     return EXIT_UNSTABLE if summary["status"] == "unstable" else 0
@@ -210,15 +234,15 @@ def cmd_sweep(args) -> int:
         points = plan(args.scene, args.vary, tuple(args.overrides), tuple(args.unset))
     except SceneError as error:
         return _fail(str(error))
-    device, failed = _device(args.device)
+    execution, failed = _execution(args)
     if failed is not None:
         return failed
     out = Path(args.out) if args.out else Path("runs") / f"{points[0].scene.scene.name}-sweep"
     how = "one after the other" if args.batch == 1 else (f"in batches of up to {args.batch}" if args.batch else
                                                            "batched as the device memory allows")
-    print(f"sweep of {len(points)} scenes on {device} into {out}/ ({how})")
+    print(f"sweep of {len(points)} scenes on {execution.device} into {out}/ ({how})")
     try:
-        rows = run_sweep(points, device, out, resume=args.resume, batch=args.batch)
+        rows = run_sweep(points, execution, out, resume=args.resume, batch=args.batch)
     except SceneError as error:
         return _fail(str(error))
     unstable = [r["folder"] for r in rows if r["status"] != "finished"]
@@ -232,7 +256,7 @@ def cmd_study(args) -> int:
 
     from .study import FULL, QUICK, run_study
 
-    device, failed = _device(args.device)
+    execution, failed = _execution(args)
     if failed is not None:
         return failed
     size = QUICK if args.quick else FULL
@@ -246,7 +270,7 @@ def cmd_study(args) -> int:
         return _fail(f"--sample = {size.sample:g}: must exceed the {size.release:g} T_L of release transient")
     out = Path(args.out) if args.out else Path("runs") / ("study-quick" if args.quick else "study")
     try:
-        results = run_study(size, device, out, batch=args.batch, resume=args.resume)
+        results = run_study(size, execution, out, batch=args.batch, resume=args.resume)
     except (SceneError, RuntimeError) as error:
         return _fail(str(error))
     unstable = [r["folder"] for r in results["sweep"] if r["status"] != "finished"]

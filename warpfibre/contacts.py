@@ -29,11 +29,7 @@ loads and the repulsion (everything but the joint impulses). Why this form:
 
 With the adaptive sub-steps a lattice step runs the repulsion's many sub-steps only when a listed pair is within
 the engage gap at its start; the other, quiet, steps take the fibres' own count, and in them the repulsion is zero
-throughout. contacts.quiet_forces = hold (ContactParameters.hold_quiet) computes a quiet step's forces once, at its
-start, with dt_s = dt (the lubrication implicit over the whole step: the same bound holds for any dt_s) and holds
-them over its sub-steps: first order in dt like a quiet step of one sub-step (for which it is the same
-arithmetic), and on a GPU one wide launch over the device instead of two phases of the one-block particle kernel
-per sub-step (plan_for_block).
+throughout.
 
 The pair list is rebuilt every rebuild_every lattice steps (derive.pair_list_interval: 1 to 8), not per
 sub-step: it lists pairs with gaps below the force range plus a skin (contacts.skin). Within K steps a gap
@@ -50,7 +46,6 @@ import numpy as np
 from .derive import ContactParameters
 from .fluid import wp
 from .kernels import contact as kc
-from .kernels.rigid import SphereCoupling
 
 
 class ContactList:
@@ -163,7 +158,8 @@ def default_slots(radius: np.ndarray, gap_range: float) -> int:
 
 
 class ContactForces:
-    """Contact forces on the device: the pair list (rebuilt every few lattice steps) and the per-sub-step forces.
+    """Contact forces on the device: the pair list (rebuilt every few lattice steps) and what the one-block particle
+    kernel computes the per-sub-step forces into.
 
     Args:
         params: the scene's derived contact parameters.
@@ -173,7 +169,7 @@ class ContactForces:
         contact_force: (S,) vec3d, the last sub-step's repulsion + lubrication on each sphere.
         repulsion, partners_lubricated: (S,) scratch of the one-block particle kernel (kernel_set).
         scenes: B, the scenes of a batch (1 for one scene); schedule (B,): the sub-steps each scene's lattice step
-        runs (plan); engaged (B,): the held variant's plan (plan_for_block).
+        ran (the adaptive sub-steps, planned inside the particle kernel).
     """
 
     def __init__(self, params: ContactParameters, radius: np.ndarray, box, wall_axis: int, device: str,
@@ -187,72 +183,15 @@ class ContactForces:
         # scratch of the one-block particle kernel: each sphere's repulsion and lubrication-partner count
         self.repulsion = wp.zeros(count, dtype=wp.vec3d, device=device)
         self.partners_lubricated = wp.zeros(count, dtype=wp.int32, device=device)
-        # per scene of a batch: the sub-steps of the current lattice step (adaptive sub-steps,
-        # kernels.contact.plan_substeps), so each scene runs the count it runs alone
+        # per scene of a batch: the sub-steps of the current lattice step (adaptive sub-steps), so each scene runs the
+        # count it runs alone
         self.scenes = self.pairs.scenes
         self.schedule = wp.full(self.scenes, params.substeps, dtype=wp.int32, device=device)
-        # set by plan_for_block when a pair of the scene is engaged, read and cleared by the one-block particle kernel
-        self.engaged = wp.zeros(self.scenes, dtype=wp.int32, device=device)
-        self._one = wp.full(self.scenes, 1, dtype=wp.int32, device=device)
-        self._no_coupling = SphereCoupling()  # what the launch without fluid takes for the coupling it never reads
         self._kernel_set = None
 
     def update(self, position) -> None:
         """Rebuild the pair list (every ContactParameters.rebuild_every lattice steps)."""
         self.pairs.update(position)
-
-    def plan(self, position, quiet_substeps: int, substeps: int) -> None:
-        """schedule[b] = the sub-steps of scene b's coming lattice step: `substeps` if a listed pair of the scene is
-        within params.engage_gap of (S,) vec3d positions, else quiet_substeps (launches only, capturable)."""
-        self.schedule.fill_(quiet_substeps)
-        if quiet_substeps < substeps:
-            lst = self.pairs
-            wp.launch(kc.plan_substeps, dim=lst.count, device=self.device,
-                      inputs=[lst.partner_start, lst.degree, lst.partner, position, lst.radius,
-                              wp.vec3d(*lst.box.tolist()), lst.wall_axis, self.params.engage_gap, int(substeps),
-                              lst.sphere_scene, self.schedule])
-
-    def compute(self, position, velocity, load_force, mass, dt: float, sub_index: int | None = None,
-                held_substeps: int = 0) -> None:
-        """contact_force for the coming sub-step from (S,) vec3d positions, velocities and loads and (S,) float64
-        translational masses: one launch, a block of lanes per sphere over its partners (capturable).
-
-        sub_index None: a sub-step of length dt. Else sub-step sub_index of the lattice step dt cut into schedule[b]
-        sub-steps (plan; b the sphere's scene), nothing when sub_index >= schedule[b]; held_substeps > 0
-        (params.hold_quiet: the quiet count): in a quiet step (schedule[b] == held_substeps) sub-step 0 computes the
-        force for the whole step dt and the others keep it."""
-        self._launch(position, velocity, load_force, mass, dt, self._one if sub_index is None else self.schedule,
-                     int(sub_index or 0), held_substeps, -1.0)
-
-    def plan_for_block(self, position, velocity, load_force, mass, dt: float, coupling=None,
-                       angular_velocity=None) -> None:
-        """Before the one-block particle kernel's held variant (params.hold_quiet): engaged[b] = 1 if a listed pair
-        of scene b is within params.engage_gap (the kernel then runs the scene's most sub-steps, else the quiet
-        count, and clears it),
-        and contact_force for the whole step dt (the kernel holds it in a quiet step). One launch, wide over the
-        device, for what the block would do in two phases of its few warps every sub-step.
-
-        coupling: kernels.rigid.SphereCoupling (fluid scenes; load_force and mass must be its arrays): the launch
-        first makes each sphere's loads and masses from the IB sums into them, and records the velocities the
-        sub-steps start from (angular_velocity: (S,) vec3d), as kernels.rigid.sphere_loads_and_masses would in a
-        launch of its own."""
-        self._launch(position, velocity, load_force, mass, dt, self._one, 0, 1, self.params.engage_gap, coupling,
-                     angular_velocity)
-
-    def _launch(self, position, velocity, load_force, mass, dt, schedule, sub_index, held_substeps, engage_gap,
-                coupling=None, angular_velocity=None):
-        p, lst = self.params, self.pairs
-        if coupling is not None and angular_velocity is None:
-            raise ValueError("the coupled contact launch records the angular velocities: give angular_velocity")
-        kernel = kc.contact_forces_kernel(coupling is not None)
-        wp.launch(kernel, **kc.contact_launch(lst.count, self.device),
-                  inputs=[lst.partner_start, lst.degree, lst.partner, position, lst.radius,
-                          wp.vec3d(*lst.box.tolist()), lst.wall_axis, p.repulsion_range,
-                          p.stiffness if p.repulsion else 0.0, int(p.lubrication), velocity, load_force, mass,
-                          p.viscosity, p.cutoff, p.saturation_gap, float(dt), lst.sphere_scene, schedule,
-                          int(sub_index),
-                          int(held_substeps), float(engage_gap), self.engaged, coupling or self._no_coupling,
-                          velocity if angular_velocity is None else angular_velocity, self.contact_force])
 
     def kernel_set(self):
         """The pair lists, parameters and per-sphere scratch as the one-block particle kernel reads them
@@ -270,7 +209,7 @@ class ContactForces:
         c.lubrication, c.viscosity = int(p.lubrication), p.viscosity
         c.cutoff, c.saturation_gap = p.cutoff, p.saturation_gap
         c.repulsion, c.partners_lubricated, c.force = self.repulsion, self.partners_lubricated, self.contact_force
-        c.engage_gap, c.schedule, c.engaged = p.engage_gap, self.schedule, self.engaged
+        c.engage_gap, c.schedule = p.engage_gap, self.schedule
         c.scene, c.scenes = lst.sphere_scene, self.scenes
         self._kernel_set = c
         return c
@@ -302,8 +241,8 @@ def pair_gaps(position: np.ndarray, radius: np.ndarray, pairs: np.ndarray, box, 
 def contact_forces(position: np.ndarray, velocity: np.ndarray, load_force: np.ndarray, mass: np.ndarray,
                    radius: np.ndarray, pairs: np.ndarray, params: ContactParameters, box, wall_axis: int,
                    dt: float) -> np.ndarray:
-    """Repulsion + lubrication on every sphere, (S, 3), for a sub-step of length dt: the reference of
-    ContactForces.compute (module docstring). position, velocity, load_force: (S, 3); mass, radius: (S,);
+    """Repulsion + lubrication on every sphere, (S, 3), for a sub-step of length dt: the reference of the particle
+    kernel's contact phases (module docstring). position, velocity, load_force: (S, 3); mass, radius: (S,);
     pairs: (P, 2) candidate pairs (i, j)."""
     force = np.zeros_like(position)
     if len(pairs) == 0:

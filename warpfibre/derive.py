@@ -169,9 +169,6 @@ class ContactParameters:
         rebuild_every: lattice steps between pair-list rebuilds (pair_list_interval).
         adaptive: the `substeps` run only in lattice steps where a listed pair's gap is below engage_gap (any other
             step takes Derived.quiet_substeps).
-        hold_quiet: with adaptive, a step without an engaged pair computes its contact forces once, for the whole
-            lattice step (the lubrication linearly implicit over dt, the repulsion zero there), and holds them over
-            its sub-steps (warpfibre.contacts).
     """
 
     lubrication: bool
@@ -188,7 +185,6 @@ class ContactParameters:
     skin: float
     rebuild_every: int = 1
     adaptive: bool = False
-    hold_quiet: bool = False
 
     @property
     def engage_gap(self) -> float:
@@ -284,10 +280,6 @@ def derive_contacts(scene: Scene, nu: float, expected_speed: float, numbers: dic
                          f"({2.0 * expected_speed:.3g}): a gap may shrink by that much in one step")
     p = replace(p, rebuild_every=pair_list_interval(spec.skin, expected_speed),
                 adaptive=bool(spec.adaptive_substeps and spec.repulsion))
-    if spec.quiet_forces == "hold" and not p.adaptive:
-        raise SceneError(src, "contacts.quiet_forces", spec.quiet_forces, "needs contacts.adaptive_substeps = true and "
-                         "contacts.repulsion = true: without the adaptive sub-steps no lattice step is quiet")
-    p = replace(p, hold_quiet=spec.quiet_forces == "hold")
     numbers.update({"contact_stiffness": p.stiffness, "contact_time": p.contact_time,
                     "contact_substeps": p.substeps, "contact_max_approach_speed": v_max,
                     "contact_rebuild_every": p.rebuild_every,
@@ -421,10 +413,9 @@ def derive(scene: Scene) -> Derived:
         expected = max(speeds)
         numbers["mach"] = math.sqrt(3.0) * expected
     if scene.fibres:
-        if len({(f.solver, f.kernel, f.baumgarte, f.projection, f.project_after) for f in scene.fibres}) > 1:
-            raise SceneError(scene.source, "fibres.solver", [f.solver for f in scene.fibres],
-                             "must agree across the [[fibres]] tables, with fibres.kernel, fibres.baumgarte, "
-                             "fibres.projection and fibres.project_after")
+        if len({(f.baumgarte, f.projection) for f in scene.fibres}) > 1:
+            raise SceneError(scene.source, "fibres.baumgarte", [f.baumgarte for f in scene.fibres],
+                             "must agree across the [[fibres]] tables, with fibres.projection")
         fibre_parameters = tuple(derive_fibres(scene, spec, i, nu, shear_rate, numbers, warnings)
                                  for i, spec in enumerate(scene.fibres))
         substeps = max(p.substeps for p in fibre_parameters)
@@ -437,10 +428,6 @@ def derive(scene: Scene) -> Derived:
         if contacts.adaptive:  # the fibres keep their own count for the steps without an engaged pair
             numbers["quiet_substeps"] = max([1] + [p.substeps for p in fibre_parameters])
             numbers["contact_engage_gap"] = contacts.engage_gap
-            if contacts.hold_quiet and numbers["quiet_substeps"] >= numbers["substeps"]:
-                warnings.append(f"contacts.quiet_forces = 'hold' changes nothing here: the fibres need "
-                                f"{numbers['quiet_substeps']} sub-steps, as many as the contacts' "
-                                f"{numbers['substeps']}, so no step is quiet")
         else:  # the fibres and the contacts share the particle sub-steps: the larger count serves both
             fibre_parameters = tuple(replace(p, substeps=numbers["substeps"]) for p in fibre_parameters)
 

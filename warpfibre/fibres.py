@@ -361,27 +361,9 @@ def inverse_mass_matrices(mass: np.ndarray, inertia: np.ndarray, moment: np.ndar
     return np.linalg.inv(full)
 
 
-#: The position projection's modes as the solvers take them (an int; True and False are 1 and 0): never, after every
-#: sub-step, after the lattice step's last sub-step only (fibres.projection, fibres.project_after).
-PROJECT_NEVER, PROJECT_EVERY_SUBSTEP, PROJECT_AFTER_STEP = 0, 1, 2
-
-
-def projection_mode(projection: bool, project_after: str = "substep") -> int:
-    """The solvers' projection mode of the scene keys fibres.projection and fibres.project_after."""
-    if not projection:
-        return PROJECT_NEVER
-    return {"substep": PROJECT_EVERY_SUBSTEP, "step": PROJECT_AFTER_STEP}[project_after]
-
-
-def projects_after(projection: int, substep: int, substeps: int) -> bool:
-    """Whether sub-step `substep` (0-based) of `substeps` ends with the position projection in mode `projection`."""
-    return int(projection) == PROJECT_EVERY_SUBSTEP or (int(projection) == PROJECT_AFTER_STEP
-                                                         and substep == substeps - 1)
-
-
 def advance_chains(fibres: FibreSet, state: ChainState, force: np.ndarray, torque: np.ndarray, mass: np.ndarray,
                    inertia: np.ndarray, dt: float = 1.0, substeps: int = 1, baumgarte: float = 0.2,
-                   projection: int = PROJECT_EVERY_SUBSTEP, moment: np.ndarray | None = None,
+                   projection: bool = True, moment: np.ndarray | None = None,
                    contacts: Callable[[ChainState, float], np.ndarray] | None = None) -> StepResult:
     """Advance every sphere by dt in `substeps` symplectic-Euler sub-steps with the fibre joints enforced.
 
@@ -389,8 +371,7 @@ def advance_chains(fibres: FibreSet, state: ChainState, force: np.ndarray, torqu
         force, torque: (S, 3) loads held fixed over the step (hydrodynamic + external).
         mass: (S,) translational (effective) masses; inertia: (S, 3, 3) (effective) world inertia tensors.
         baumgarte: beta of the velocity-level drift term -beta g / dt_s.
-        projection: project the positions back onto the joints (one Newton pass) after every position update
-            (PROJECT_EVERY_SUBSTEP or True), after the last sub-step's only (PROJECT_AFTER_STEP), or never (0).
+        projection: project the positions back onto the joints (one Newton pass) after every position update.
         moment: (S, 3) first moments coupling translation and rotation in the generalised mass (the implicit
             immersed-boundary update, kernels.rigid); None for plain rigid bodies.
         contacts: contacts(state, dt_s) -> (S, 3) contact forces (warpfibre.contacts.contact_forces), evaluated at
@@ -403,7 +384,7 @@ def advance_chains(fibres: FibreSet, state: ChainState, force: np.ndarray, torqu
     w = inverse_mass_matrices(mass, inertia, moment)
     force_sum = np.zeros((fibres.count, fibres.max_joints, 6))
     energy = np.zeros(fibres.count)
-    for sub in range(substeps):
+    for _ in range(substeps):
         bend, energy = bending_torques(fibres, state.orientation, s_count)
         total = force if contacts is None else force + contacts(state, dts)
         load = np.concatenate([total, torque + bend], axis=1)
@@ -422,7 +403,7 @@ def advance_chains(fibres: FibreSet, state: ChainState, force: np.ndarray, torqu
         state.velocity, state.angular_velocity = v[:, :3].copy(), v[:, 3:].copy()
         state.position = state.position + dts * state.velocity
         state.orientation = quat_integrate(state.orientation, state.angular_velocity, dts)
-        if projects_after(projection, sub, substeps) and fibres.max_joints:
+        if projection and fibres.max_joints:
             project_positions(fibres, state, w)
         force_sum += lam / dts
     mean = force_sum / substeps

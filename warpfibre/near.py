@@ -5,8 +5,8 @@ particle update and the implicit marker correction), then the fused stream-colli
 nodes near the spheres depend on this step's IB work: the force is zero elsewhere, and the next step's IB kernels read
 populations that this step's fluid launches (both of them) wrote. So a NearRegion splits the fluid step:
 
-    IB stream:    [wait: last step done] couple() [event: coupled] -> list the bricks of the next step (other parity)
-    main stream:  far part (nodes outside this step's bricks)  [wait: coupled]  near part (the bricks)  [wait: IB]
+    IB stream:    [wait: last step done] couple() -> list the bricks of the next step (other parity)
+    main stream:  far part (nodes outside this step's bricks)  [wait: IB]  near part (the bricks)
 
 The far part, almost the whole domain, runs while the latency-bound IB kernels run beside it; the step costs the far
 launch, the near launch and what of the IB chain does not fit under the far launch. Each step reads the list its
@@ -36,12 +36,7 @@ from .kernels.near import BRICK_X, BRICK_Y, BRICK_Z, NearSet, begin_near_set, ma
 #: the bandwidth; 256 x 2 or the uncapped grid made the split step slower than the serial one, 128 x 6 faster)
 FAR_BLOCK_THREADS = 128
 FAR_BLOCKS_PER_SM = 6
-#: priority of the IB stream: 0 (the default stream's) or -1 (high: the block scheduler gives the IB kernels every
-#: slot a far block frees before the far launch's own pending blocks; warpfibre.graphs keeps it in captured graphs).
-#: Pairs with FAR_BLOCKS_PER_SM = 0 (an uncapped far grid, whose blocks retire all through the launch): resident
-#: grid-stride far blocks free nothing until the launch ends
-IB_STREAM_PRIORITY = 0
-#: Simulation(overlap=None) splits the step only if the longest brick list holds at most this share of the nodes
+#: Execution.schedule = "auto" splits the step only if the longest brick list holds at most this share of the nodes
 AUTO_MAX_SHARE = 0.5
 
 
@@ -87,19 +82,12 @@ class NearRegion:
             near.nbx, near.nby, near.nbz = bricks
             self.sets.append(near)
         dev = wp.get_device(self.device)
-        self.stream = wp.Stream(dev, priority=IB_STREAM_PRIORITY) if dev.is_cuda else None
-        # recorded on the IB stream when the coupling is done: the near launch waits for it
-        self._coupled = wp.Event(dev) if dev.is_cuda else None
+        self.stream = wp.Stream(dev) if dev.is_cuda else None
         if far_blocks is None:
             far_blocks = FAR_BLOCKS_PER_SM * dev.sm_count if dev.is_cuda else 0
         self.far_blocks = int(far_blocks)
         #: the current phase's list was not made by the last step (made before the next one)
         self.stale = True
-
-    @property
-    def prioritised(self) -> bool:
-        """The IB stream has a high priority (graphs of the split step are then instantiated to keep it)."""
-        return self.stream is not None and self.stream.priority < 0
 
     def mark(self, near: NearSet) -> None:
         """List the bricks of every sphere box at the spheres' current positions into `near` (two launches)."""
@@ -133,13 +121,9 @@ class NearRegion:
         main = wp.get_stream(self.device)
         with wp.ScopedStream(self.stream, sync_enter=True):  # the IB stream waits for the last step's launches
             couple()
-            self.stream.record_event(self._coupled)
-            # the next step's list (it reads the moved spheres and writes the other set) runs beside the near launch,
-            # which waits for the coupling only: two launches fewer on the chain that the step waits for
-            self.mark(following)
-        fluid.step(near=current, capacity=self.capacity, join=lambda: main.wait_event(self._coupled),
+            self.mark(following)  # the next step's list (it reads the moved spheres and writes the other set)
+        fluid.step(near=current, capacity=self.capacity, join=lambda: main.wait_stream(self.stream),
                    far_blocks=self.far_blocks, far_block_dim=FAR_BLOCK_THREADS)
-        main.wait_stream(self.stream)  # the list is joined before the step ends (a captured fork must rejoin)
 
     def listed(self, near: NearSet) -> np.ndarray:
         """(B * nbx * nby * nbz,) bool: the bricks `near` lists now (host copies; for tests)."""

@@ -3,13 +3,10 @@
 SphereSystem calls it with the hydrodynamic loads of the step; tests and `warpfibre validate contacts` call it
 directly, without fluid (granular runs: the loads are whatever the caller gives).
 
-On the device, up to fibre_device.BLOCK_SPHERES spheres, the whole step is one launch of one thread block
-(kernels.particle_block): its threads share each phase of every sub-step, contacts included, and meet at
-barriers between them. Larger sets run the one-thread-per-fibre kernel over the whole device: without contacts
-one launch of all sub-steps; with contacts, which act between spheres of different fibres and so cannot live in
-that kernel's sub-step loop, the host launches the sub-steps itself, each (1) the contact forces over the pair
-list, (2) the fibre kernel for one sub-step with the contact force added to the load. Everything stays launches
-(capturable); the pair list is rebuilt every few lattice steps (warpfibre.contacts says why that is safe).
+On the device the whole step is one launch of one thread block (kernels.particle_block): its threads share each
+phase of every sub-step, contacts included, and meet at barriers between them; it stays inside the captured step.
+On the host (the NumPy reference, warpfibre.fibres.advance_chains) the state is copied to the host and back. The
+pair list is rebuilt on the device every few lattice steps (warpfibre.contacts says why that is safe).
 """
 
 from __future__ import annotations
@@ -33,47 +30,37 @@ class ParticleUpdate:
         fibres: the fibre structure.
         radius: (S,) sphere radii.
         device: Warp device of the state arrays.
-        substeps, baumgarte, projection: the fibre solver options (warpfibre.fibres.advance_chains; projection
-            a mode, fibres.projection_mode, or a bool).
+        substeps, baumgarte, projection: the fibre solver options (warpfibre.fibres.advance_chains).
         quiet_substeps: with contacts, the sub-steps of a lattice step in which no listed pair is within the
             contacts' engage_gap (the adaptive sub-steps, kernels.contact); None: always `substeps`.
-        solver: 'device' (kernels.fibres, capturable) or 'host' (NumPy, one copy each way per step).
+        solver: 'device' (kernels.particle_block, capturable) or 'host' (NumPy, one copy each way per step).
         contacts: contact parameters, or None for no contacts.
         box: (3,) periodic box lengths; wall_axis: axis normal to walls or -1 (contacts only).
         scene_index: (S,) scene of each sphere in a batch (contacts pair spheres of one scene only).
-        single_block: device solver in one block (None: fibre_device decides by the sphere count).
-        staged: that block on copies in its on-chip pool (None: fibre_device decides by the set's size and device).
     """
 
     def __init__(self, fibres: FibreSet, radius: np.ndarray, device: str, substeps: int = 1, baumgarte: float = 0.2,
-                 projection: int = 1, solver: str = "host", contacts: ContactParameters | None = None,
+                 projection: bool = True, solver: str = "host", contacts: ContactParameters | None = None,
                  box=None, wall_axis: int = -1, scene_index: np.ndarray | None = None,
-                 single_block: bool | None = None, quiet_substeps: int | None = None, staged: bool | None = None):
+                 quiet_substeps: int | None = None):
         self.fibres, self.device = fibres, device
         self.radius = np.asarray(radius, float)
-        self.substeps, self.baumgarte, self.projection = int(substeps), float(baumgarte), int(projection)
+        self.substeps, self.baumgarte, self.projection = int(substeps), float(baumgarte), bool(projection)
         self.quiet_substeps = min(int(quiet_substeps or substeps), self.substeps) if contacts is not None else (
             self.substeps)
         self.device_fibres = None
         if solver == "device":
             from .fibre_device import DeviceFibres
 
-            self.device_fibres = DeviceFibres(fibres, len(self.radius), device, single_block, staged)
+            self.device_fibres = DeviceFibres(fibres, len(self.radius), device)
         self.contacts = None
         if contacts is not None:
             self.box, self.wall_axis = np.asarray(box, float), int(wall_axis)
             self.contacts = ContactForces(contacts, self.radius, self.box, self.wall_axis, device,
                                           scene_index=scene_index)
         self.rebuild_every = contacts.rebuild_every if contacts is not None else 1
-        # contacts.quiet_forces = hold: a quiet step's contact force once for the whole step (warpfibre.contacts)
-        self.hold_quiet = contacts is not None and contacts.hold_quiet and self.quiet_substeps < self.substeps
         self._list_stale = True
         self.last_step: StepResult | None = None
-
-    @property
-    def in_one_block(self) -> bool:
-        """The device's one-block particle kernel runs the step (advance may then take the IB coupling)."""
-        return self.device_fibres is not None and self.device_fibres.single_block
 
     def advance(self, load_force, load_torque, mass, inertia, moment, position, velocity, angular_velocity,
                 orientation, dt: float = 1.0, step: int | None = None, coupling=None) -> None:
@@ -81,42 +68,26 @@ class ParticleUpdate:
         in a batch, each scene by its own pairs), in place.
 
         step: the lattice step's index; the contact pair list is rebuilt when it is a multiple of rebuild_every, on
-        the first call and after mark_stale() (None: every call). coupling: kernels.rigid.SphereCoupling, only when
-        in_one_block: the kernel first computes the loads and masses from the IB sums into its arrays (which the
-        load and mass arguments must be) and records the velocity changes at the end.
+        the first call and after mark_stale() (None: every call). coupling: kernels.rigid.SphereCoupling, device solver
+        only: the kernel first computes the loads and masses from the IB sums into its arrays (which the load and
+        mass arguments must be) and records the velocity changes at the end.
 
         Args:
             load_force, load_torque: (S,) vec3d loads held over the step (hydrodynamic + external).
             mass: (S,) float64 translational masses; inertia: (S,) mat33d; moment: (S,) vec3d (kernels.rigid).
             position, velocity, angular_velocity: (S,) vec3d; orientation: (S,) quatd (updated in place).
         """
-        if coupling is not None and not self.in_one_block:
-            raise ValueError("the IB coupling runs inside the particle kernel only in one block (in_one_block)")
+        if coupling is not None and self.device_fibres is None:
+            raise ValueError("the IB coupling runs inside the particle kernel: the device solver only")
         n, quiet = self.substeps, self.quiet_substeps
         if self.contacts is not None and (self._list_stale or step is None or step % self.rebuild_every == 0):
             self.contacts.update(position)
             self._list_stale = False
         if self.device_fibres is not None:
-            dev = self.device_fibres
-            options = dict(baumgarte=self.baumgarte, projection=self.projection)
-            state = (position, velocity, angular_velocity, orientation)
-            if dev.single_block:
-                dev.advance_step(load_force, load_torque, mass, inertia, moment, *state, dt=dt, substeps=n,
-                                 contacts=self.contacts, coupling=coupling, quiet_substeps=quiet,
-                                 hold_quiet=self.hold_quiet, **options)
-                return
-            if self.contacts is None:
-                dev.advance(load_force, load_torque, mass, inertia, moment, *state, dt=dt, substeps=n, **options)
-                return
-            # launches for the most sub-steps; those past the planned count do nothing
-            self.contacts.plan(position, quiet, n)
-            for k in range(n):
-                self.contacts.compute(position, velocity, load_force, mass, dt, sub_index=k,
-                                      held_substeps=quiet if self.hold_quiet else 0)
-                dev.advance(load_force, load_torque, mass, inertia, moment, *state, dt=dt, substeps=1,
-                            contact_force=self.contacts.contact_force, reset=k == 0,
-                            schedule=self.contacts.schedule, sub_index=k,
-                            sphere_scene=self.contacts.pairs.sphere_scene, **options)
+            self.device_fibres.advance_step(load_force, load_torque, mass, inertia, moment, position, velocity,
+                                            angular_velocity, orientation, dt=dt, substeps=n, baumgarte=self.baumgarte,
+                                            projection=self.projection, contacts=self.contacts, coupling=coupling,
+                                            quiet_substeps=quiet)
             return
         state = ChainState(position=position.numpy(), velocity=velocity.numpy(),
                            angular_velocity=angular_velocity.numpy(), orientation=orientation.numpy())
@@ -154,10 +125,6 @@ class ParticleUpdate:
             def contact(s: ChainState, dts: float) -> np.ndarray:
                 return contact_forces(s.position, s.velocity, force, mass, radius, pairs, params, self.box,
                                       self.wall_axis, dts)
-
-            if self.hold_quiet and n == self.quiet_substeps:  # a quiet step: the force for the whole step, held
-                held = contact(part, dt)
-                contact = lambda s, dts: held  # noqa: E731
 
         result = advance_chains(fibres, part, force, loads["torque"][spheres], mass, loads["inertia"][spheres], dt=dt,
                                 substeps=n, baumgarte=self.baumgarte, projection=self.projection,
@@ -206,11 +173,10 @@ class ParticleUpdate:
 
 def granular_update(position: np.ndarray, radius: np.ndarray, mass: np.ndarray, box, contacts: ContactParameters,
                     device: str, substeps: int, solver: str = "device", velocity: np.ndarray | None = None,
-                    fibres: FibreSet | None = None, single_block: bool | None = None,
-                    quiet_substeps: int | None = None, staged: bool | None = None, projection: int = 1):
+                    fibres: FibreSet | None = None, quiet_substeps: int | None = None, projection: bool = True):
     """A ParticleUpdate and its device state for spheres without fluid (tests, validate contacts): every sphere a
-    fibre of one unless `fibres` is given; inertia (2/5) M a^2, no IB moment; quiet_substeps, staged and projection
-    as ParticleUpdate's.
+    fibre of one unless `fibres` is given; inertia (2/5) M a^2, no IB moment; quiet_substeps and projection as
+    ParticleUpdate's.
 
     Returns:
         (update, arrays) with arrays a dict of the state and load arrays advance() takes, by argument name
@@ -223,8 +189,7 @@ def granular_update(position: np.ndarray, radius: np.ndarray, mass: np.ndarray, 
         fibres = build_fibres([(p[None, :], np.empty((0, 3))) for p in position], ["flexible"] * count,
                               [0.0] * count, [1.0] * count)
     update = ParticleUpdate(fibres, radius, device, substeps=substeps, solver=solver, contacts=contacts, box=box,
-                            single_block=single_block, quiet_substeps=quiet_substeps, staged=staged,
-                            projection=projection)
+                            quiet_substeps=quiet_substeps, projection=projection)
 
     def vec(values):
         return wp.array(np.asarray(values, float), dtype=wp.vec3d, device=device)

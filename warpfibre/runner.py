@@ -12,6 +12,7 @@ import numpy as np
 
 from . import analytic
 from .derive import AXES, Derived
+from .execution import Execution, as_execution
 from .output import RunDirectory, pyplot, write_csv, write_json
 from .runtime import device_description, versions
 from .scene import Scene, SceneError
@@ -347,18 +348,19 @@ class SceneRun:
 
 
 def run_scene(
-    scene: Scene, derived: Derived, device: str, out: Path, quiet: bool = False, resume: bool = False
+    scene: Scene, derived: Derived, execution: Execution | str, out: Path, quiet: bool = False, resume: bool = False
 ) -> dict:
-    """Run a validated scene and write its results under out. Returns the summary.
+    """Run a validated scene and write its results under out (execution: warpfibre.execution.Execution, or a device
+    alias). Returns the summary.
 
     resume: continue from out/checkpoint.h5 up to scene.run.steps in total, appending to the time series.
     Checkpoints are written every output.checkpoint_every steps after a health check passed, and at the end of a
     healthy run, so a run that goes unstable keeps its last good one.
     """
-    return run_scenes([(scene, derived, Path(out))], device, quiet=quiet, resume=[resume])[0]
+    return run_scenes([(scene, derived, Path(out))], execution, quiet=quiet, resume=[resume])[0]
 
 
-def run_scenes(jobs: list[tuple[Scene, Derived, Path]], device: str, quiet: bool = False,
+def run_scenes(jobs: list[tuple[Scene, Derived, Path]], execution: Execution | str, quiet: bool = False,
                resume: list[bool] | None = None, progress: bool | None = None) -> list[dict]:
     """Run scenes of one structure together as one batched simulation (warpfibre.batch), each writing its own
     results under its folder exactly as a solo run would; returns their summaries in order.
@@ -370,6 +372,8 @@ def run_scenes(jobs: list[tuple[Scene, Derived, Path]], device: str, quiet: bool
     """
     from .simulation import Simulation
 
+    execution = as_execution(execution)
+    device = execution.device
     say = (lambda *a: None) if quiet else print
     resume = resume or [False] * len(jobs)
     runs = [SceneRun(scene, derived, Path(out), device, again)
@@ -382,7 +386,7 @@ def run_scenes(jobs: list[tuple[Scene, Derived, Path]], device: str, quiet: bool
     active, setup_seconds, run_seconds = list(runs), 0.0, 0.0
     budget = dict.fromkeys(TIME_BUDGET, 0.0)  # where the run's wall time goes (seconds), over all batches
     while active:
-        sim = Simulation([r.scene for r in active], device, [r.derived for r in active],
+        sim = Simulation([r.scene for r in active], execution, [r.derived for r in active],
                          resumed=[r.resume for r in active])
         for b, r in enumerate(active):
             first = not r.started

@@ -219,18 +219,8 @@ class Fibres:
                            "run.seed)", choices=("positions", "random"))
     substeps: int = key(0, "particle sub-steps per lattice step; 0: chosen from the bending stiffness", ge=0, le=4096)
     baumgarte: float = key(0.2, "drift-control factor beta of the velocity constraint", ge=0.0, le=1.0)
-    projection: bool = key(True, "project positions back onto the joints (post-stabilisation; see project_after)")
-    project_after: str = key("substep", "when the projection runs: after every sub-step, or only after a lattice "
-                             "step's last sub-step (the velocity-level drift term holds the joints in between)",
-                             choices=("substep", "step"))
-    solver: str = key("auto", "where the joint solve runs: device (a Warp kernel, inside the captured step), host "
-                      "(NumPy, the reference; one copy each way per step) or auto (device on a GPU, host on the CPU)",
-                      choices=("auto", "device", "host"))
-    kernel: str = key("auto", "device solver kernel: block (one thread block runs the whole particle step, contacts "
-                      "included), staged (the same block on copies in its on-chip pool: a few dozen spheres at most), "
-                      "per-fibre (a thread per fibre, a launch per sub-step with contacts) or auto (staged where the "
-                      "set fits and the device stages by default, else block up to 2048 spheres)",
-                      choices=("auto", "staged", "block", "per-fibre"))
+    projection: bool = key(True, "project positions back onto the joints after every particle sub-step "
+                           "(post-stabilisation)")
 
 
 @dataclass(frozen=True)
@@ -252,10 +242,6 @@ class Contacts:
                       "twice the largest sphere speed", gt=0.0, le=10.0)
     adaptive_substeps: bool = key(True, "run the repulsion's sub-steps only in lattice steps where some pair can "
                                   "come within the repulsion range; the other steps take the fibres' own count")
-    quiet_forces: str = key("substep", "contact forces in a lattice step where no pair can reach the repulsion "
-                            "range (with adaptive_substeps): substep (computed every sub-step) or hold (computed once "
-                            "for the whole step, the lubrication implicit over it, and held over the sub-steps)",
-                            choices=("substep", "hold"))
 
 
 @dataclass(frozen=True)
@@ -407,6 +393,18 @@ def _check_bounds(value: float, meta: dict) -> bool:
     return all(test(meta[name]) for name, test in tests.items() if meta[name] is not None)
 
 
+#: Keys scenes once gave that are not physics: how a run executes is warpfibre.core.execution.Execution, given on
+#: the command line or in Python, never in a scene file. A scene that still gives one is refused, saying where it went.
+RETIRED_KEYS = {
+    ("fibres", "solver"): "where the joint solve runs is an execution choice, not a scene key: give --joint-solve "
+                          "device|host on the command line (Execution(joint_solve=...) in Python) and remove the key",
+    ("fibres", "kernel"): "the device particle step has one kernel now (kernels.particle_block): remove the key",
+    ("fibres", "project_after"): "the joint projection runs after every particle sub-step (fibres.projection turns it "
+                                 "off): remove the key",
+    ("contacts", "quiet_forces"): "the contact forces are computed in every particle sub-step: remove the key",
+}
+
+
 def _read_section(cls: type, table: Any, section: str, source: str):
     if not isinstance(table, dict):
         raise SceneError(source, section, table, f"a table [{section}]")
@@ -415,6 +413,9 @@ def _read_section(cls: type, table: Any, section: str, source: str):
     values = {}
     for name, raw in table.items():
         where = f"{section}.{name}"
+        retired = RETIRED_KEYS.get((section.split("[")[0], name))
+        if retired:
+            raise SceneError(source, where, raw, retired)
         if name not in fields:
             raise SceneError(source, where, raw, f"unknown key; [{section}] takes {', '.join(fields)}")
         meta, annotation = fields[name].metadata, hints[name]

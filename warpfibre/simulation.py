@@ -18,8 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .derive import Derived, derive
+from .execution import Execution, as_execution
 from .fluid import Fluid, wp
-from .graphs import instantiate_with_node_priority
 from .scene import Scene
 
 
@@ -133,12 +133,9 @@ class Simulation:
 
     Args:
         scene: a validated scene, or a list of them to run side by side as one batch.
-        device: Warp device alias ('cpu', 'cuda:0').
+        execution: how to run it (warpfibre.execution.Execution), or a Warp device alias ('cpu', 'cuda:0') with
+            every other choice automatic.
         derived: the scenes' derived parameters (one, or a list matching the scenes; computed if None).
-        capture: replay steps from a CUDA graph (None: on CUDA devices).
-        overlap: run each step's IB work beside the far part of its fluid step (warpfibre.near; None: on a GPU,
-            when the bricks hold at most near.AUTO_MAX_SHARE of the nodes and the particle step stays on the device;
-            measured faster there for free spheres, one fibre and the study's batch, docs/PERFORMANCE.md).
         resumed: per scene, whether the caller continues it from its own checkpoint at once
             (warpfibre.checkpoint.load_checkpoint): its fluid is not read from initial.file first.
 
@@ -149,8 +146,8 @@ class Simulation:
         fibre_scene, sphere_scene: (F,), (S,) the scene of each fibre and sphere.
     """
 
-    def __init__(self, scene: Scene | Sequence[Scene], device: str, derived: Derived | Sequence[Derived] | None = None,
-                 capture: bool | None = None, overlap: bool | None = None, resumed: Sequence[bool] | None = None):
+    def __init__(self, scene: Scene | Sequence[Scene], execution: Execution | str = "cpu",
+                 derived: Derived | Sequence[Derived] | None = None, resumed: Sequence[bool] | None = None):
         from .batch import check_batchable
 
         self.scenes = [scene] if isinstance(scene, Scene) else list(scene)
@@ -164,7 +161,8 @@ class Simulation:
             check_batchable(self.scenes, self.deriveds)
         self.scene, self.derived = self.scenes[0], self.deriveds[0]
         self.batch = len(self.scenes)
-        self.device = device
+        self.execution = as_execution(execution)
+        self.device = device = self.execution.device
         particles = scene_has_particles(self.scene)
         self.fluid = Fluid([d.fluid for d in self.deriveds], self.scene.domain.shape, device, force_field=particles)
         self.fluid.initialise(
@@ -189,16 +187,18 @@ class Simulation:
         self.projection_seconds = 0.0  # host time in acoustic projections (advance), for the run's time budget
         # the host-side fibre solve copies to and from the host every step: no graph capture then
         host_sync = self.fibres is not None and self.spheres.device_fibres is None
+        capture = self.execution.capture
         self.capture = (wp.get_device(device).is_cuda and not host_sync) if capture is None else capture
         #: warpfibre.near.NearRegion when the IB work overlaps the far fluid launch, else None
         self.near = None
-        if self.spheres is not None and self.spheres.count and overlap is not False:
+        schedule = self.execution.schedule
+        if self.spheres is not None and self.spheres.count and schedule != "serial":
             from .near import AUTO_MAX_SHARE, NearRegion
 
             # (the host joint solve copies to the host and back inside the IB work: that stays on one stream)
-            if overlap or (wp.get_device(device).is_cuda and not host_sync):
+            if schedule == "split" or (wp.get_device(device).is_cuda and not host_sync):
                 region = NearRegion(self.fluid, self.spheres)
-                if overlap or region.capacity_share <= AUTO_MAX_SHARE:
+                if schedule == "split" or region.capacity_share <= AUTO_MAX_SHARE:
                     self.near = region
         self._graphs: dict[int, object] = {}
         self._warm = False
@@ -206,7 +206,7 @@ class Simulation:
         self._particle_state = None  # (step, sphere state, fibre step result): particle_state()'s copy
 
     def _build_particles(self) -> None:
-        from .fibres import build_fibres, projection_mode
+        from .fibres import build_fibres
         from .scene import Fibres, Spheres
         from .spheres import SphereSystem
 
@@ -230,17 +230,12 @@ class Simulation:
             self.fibre_scene = np.array(scenes, np.int32)
             self.fibres = build_fibres(chains, joints, stiffness, rods)
             first = scene.fibres[0] if scene.fibres else Fibres()
-            solver = first.solver
-            if solver == "auto":
-                solver = "device" if wp.get_device(self.device).is_cuda else "host"
             options = {
                 "substeps": self.derived.substeps,  # the largest count the fibres and the contacts need
                 "quiet_substeps": self.derived.quiet_substeps,  # steps without an engaged contact pair
                 "baumgarte": first.baumgarte,
-                "projection": projection_mode(first.projection, first.project_after),
-                "solver": solver,
-                "single_block": {"auto": None, "staged": True, "block": True, "per-fibre": False}[first.kernel],
-                "staged": {"auto": None, "staged": True, "block": False, "per-fibre": False}[first.kernel],
+                "projection": first.projection,
+                "solver": self.execution.resolved_joint_solve(wp.get_device(self.device).is_cuda),
             }
         self.spheres = SphereSystem(
             scene.spheres or Spheres(),
@@ -251,15 +246,6 @@ class Simulation:
             fibre_options=options,
             contacts=contacts,
         )
-        dev = self.spheres.particles.device_fibres if self.spheres.particles is not None else None
-        if options is not None and options["staged"] and dev is not None and not dev.fits_pool(contacts is not None):
-            from .kernels.particle_block import POOL_BYTES
-            from .scene import SceneError
-
-            raise SceneError(scene.source, "fibres.kernel", "staged", f"the particle block's on-chip pool holds "
-                             f"{POOL_BYTES} bytes and these {len(self.fibres.length)} fibres "
-                             f"({int(self.fibres.length.sum())} spheres) need {dev.pool_bytes(contacts is not None)}: "
-                             "use 'block' or 'auto'")
 
     def view(self, index: int = 0) -> SceneView:
         """Scene `index` of the batch, as a solo run of it would be seen (built once per scene)."""
@@ -365,8 +351,6 @@ class Simulation:
                 with wp.ScopedCapture(device=self.device) as capture:
                     for _ in range(cycle):
                         self.step()
-                if self.near is not None and self.near.prioritised:
-                    instantiate_with_node_priority(capture.graph)  # the IB kernels keep their stream's priority
                 self._graphs[key] = capture.graph
                 fluid.host_step = start  # the captured steps have not run yet
             for _ in range(cycles):

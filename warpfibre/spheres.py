@@ -6,13 +6,11 @@ State on the device (S spheres, M markers; float64 for the particle dynamics, ME
     marker_direction (M,) vec3 unit vectors; marker_sphere (M,) int32; markers of sphere s are contiguous
 One call of `couple()` per step, before the fluid step, does (all launches, graph-capturable):
     N_s x (interpolate, force increment, spread: kernels.ibm.marker_iteration; the first also places the markers,
-    gathers their stencil moments and clears the last step's force; with N_s >= 2 the first and the last also make
-    the per-sphere sums of the loads, the coupling moments and the internal fluid momentum, kernels.ibm.StepSums,
-    which a single iteration leaves to kernels.ibm.sphere_sums) -> the rigid-body update and move with the implicit
-    marker correction in one launch (kernels.rigid.update_and_correct_kernel); with fibres the particle step
-    (kernels.particle_block) and then the correction (kernels.ibm.marker_correction_kernel): N_s + 1 launches for
-    free spheres and an even N_s, N_s + 2 for an odd one (the clearing before the first iteration), and 4 for
-    N_s = 1 (the clearing, the iteration, sphere_sums, the update).
+    gathers their stencil moments and clears the last step's force) -> the per-sphere sums of the loads, the
+    coupling moments and the internal fluid momentum (kernels.ibm.sphere_sums) -> the rigid-body update and move
+    with the implicit marker correction in one launch (kernels.rigid.update_and_correct_kernel); with fibres the
+    particle step (kernels.particle_block) and then the correction (kernels.ibm.marker_correction_kernel): N_s + 2
+    launches for free spheres and an even N_s, N_s + 3 for an odd one (the clearing before the first iteration).
 The force field keeps the IB force of the last step until the next step clears it; `release()` clears it at once
 (Fluid.settle_forces calls it before the fluid's fields are read between steps).
 """
@@ -73,8 +71,8 @@ class SphereSystem:
         scene_index: (S,) scene of each sphere in a batch (zeros for one scene).
         fibres: the fibre structure when spheres form fibres (every sphere in one; free spheres are fibres of a
             single sphere); the particle update then runs through the fibre solver.
-        fibre_options: substeps, baumgarte, projection, and solver: 'device' (kernels.fibres, capturable) or
-            'host' (warpfibre.fibres, NumPy, one copy each way per step).
+        fibre_options: substeps, quiet_substeps, baumgarte, projection, and solver: 'device'
+            (kernels.particle_block, capturable) or 'host' (warpfibre.fibres, NumPy, one copy each way per step).
         contacts: lubrication and repulsion between all spheres (warpfibre.contacts); needs `fibres`.
     """
 
@@ -153,8 +151,6 @@ class SphereSystem:
         mk.aux = self.aux_field  # the correction zeroes it over the stencils
         # pre-IB (u0, rho) at each marker's stencil nodes, gathered by the first iteration of a step
         self.stencil_moments = wp.zeros((m_count, ibm.stencil_width(spec.delta) ** 3), dtype=wp.vec4, device=device)
-        #: the iterations make the per-sphere sums (kernels.ibm.StepSums), or sphere_sums does after them
-        self.fused_sums = bool(ibm.FUSED_SUMS) and spec.iterations >= 2
         self._sums = ibm.sphere_sums_kernel(fluid.wall_axis)
         self._clear = ibm.clear_stencils_kernel(spec.delta)
         self._correction = ibm.marker_correction_kernel(spec.delta)
@@ -163,22 +159,13 @@ class SphereSystem:
         self._stencil_launch = ibm.stencil_launch(spec.delta, m_count, device)
         self._sums_launch = ibm.sums_launch(s_count, w, p.marker_count, device)
         st = self.step_sums = ibm.StepSums()
-        st.sums, st.sphere_radius, st.markers = self.sums, self.sphere_radius, m_count
+        st.sums = self.sums
         st.internal_linear_previous, st.internal_angular_previous = (self.internal_linear_previous,
                                                                      self.internal_angular_previous)
         st.internal_linear_start, st.internal_angular_start = self.internal_linear_start, self.internal_angular_start
-        st.half_width, st.width = self.half_width, self.width
-        st.use_internal = int(self.use_internal and self.fused_sums)
-        st.box_chunk, box_blocks = ibm.box_layout(w, self._stencil_launch["block_dim"])
-        st.box_blocks = box_blocks if st.use_internal else 0
-        st.box_momentum = wp.zeros(s_count * ibm.BOX_MOMENTUM if st.use_internal else 0, dtype=wp.float64,
-                                   device=device)
-        st.marker_inside = wp.zeros(m_count if st.use_internal else 0, dtype=wp.vec4, device=device)
-        # by (first iteration, makes sums): the first of fused sums also launches the box blocks
-        self._iterations = {(first, fused): ibm.marker_iteration_kernel(spec.delta, fluid.wall_axis, first, fused)
-                            for first in (True, False) for fused in {False, self.fused_sums}}
-        # the first iteration of fused sums launches the box blocks after the marker blocks
-        self._first_fused_launch = ibm.iteration_launch(spec.delta, m_count, s_count * st.box_blocks, device)
+        # by first iteration: two kernels, so neither carries the other's registers (kernels.ibm)
+        self._iterations = {first: ibm.marker_iteration_kernel(spec.delta, fluid.wall_axis, first)
+                            for first in (True, False)}
         ld = self.loads = rigid.SphereLoads()  # what both sphere updates read and write (kernels.rigid)
         ld.sums, ld.use_internal, ld.dt = self.sums, int(self.use_internal), 1.0
         ld.internal_linear_previous, ld.internal_angular_previous = (self.internal_linear_previous,
@@ -228,26 +215,23 @@ class SphereSystem:
     # -- one step ------------------------------------------------------------------------------------------------
     def _force_iteration(self, k: int) -> None:
         """Multi-direct iteration k (0 .. iterations - 1) of this step: the last one writes the force field the fluid
-        step reads, the ones before alternate with the auxiliary field (kernels.ibm.marker_iteration_kernel); with
-        fused sums the first and the last make the per-sphere sums too."""
+        step reads, the ones before alternate with the auxiliary field (kernels.ibm.marker_iteration_kernel)."""
         force, aux = self.fluid.force_field, self.aux_field
         last = self.spec.iterations - 1
         write = force if (last - k) % 2 == 0 else aux
         first = int(k == 0)
         # the first of an even number of iterations writes the auxiliary field: it can clear the force field too
-        self._iterate(first, aux if write is force else force, write, clear_old=first and write is aux,
-                      sums=self.fused_sums and k in (0, last))
+        self._iterate(first, aux if write is force else force, write, clear_old=first and write is aux)
 
-    def _iterate(self, first: int, read, write, clear_old: bool = False, place: bool = True,
-                 sums: bool = False) -> None:
+    def _iterate(self, first: int, read, write, clear_old: bool = False, place: bool = True) -> None:
         """One marker_iteration launch: interpolate with the force in `read`, spread into `write`; first = 1 places
         the markers (unless place is False), gathers their stencil moments, restarts F_l and the sums, copies the
         internal momenta's start values and reads no force; clear_old zeroes the force field over the markers' last
-        stencils; sums: the first or last iteration of fused sums (kernels.ibm.StepSums)."""
+        stencils."""
         f = self.fluid
         wp.launch(
-            self._iterations[bool(first), sums],
-            **(self._first_fused_launch if sums and first else self._stencil_launch),
+            self._iterations[bool(first)],
+            **self._stencil_launch,
             inputs=[
                 int(place),
                 int(clear_old),
@@ -293,13 +277,12 @@ class SphereSystem:
         return sums[:, lin:lin + 3].copy(), sums[:, ang:ang + 3].copy()
 
     def _force_and_sums(self) -> None:
-        """This step's multi-direct iterations and per-sphere sums (made by the iterations, or by sphere_sums)."""
+        """This step's multi-direct iterations and per-sphere sums (kernels.ibm.sphere_sums)."""
         if self.spec.iterations % 2:  # the first iteration writes the force field: clear it beforehand
             self.release()
         for k in range(self.spec.iterations):
             self._force_iteration(k)
-        if not self.fused_sums:
-            self._sum_loads()
+        self._sum_loads()
 
     def couple(self) -> None:
         """IB forcing into the fluid's force field, the hydrodynamic loads, and the rigid-body update."""
@@ -327,11 +310,12 @@ class SphereSystem:
     def _advance_fibres(self) -> None:
         """Particle sub-steps with the fibre joints (every sphere belongs to a fibre, free spheres to fibres of one)
         and the contacts, on the device or the host (warpfibre.particles), then the implicit IB correction. The loads
-        and the velocity record (kernels.rigid) run as their own launches, or inside the one-block particle kernel."""
+        and the velocity record (kernels.rigid) run inside the one-block particle kernel, or as launches of their own
+        around the host solve."""
         state = (self.position, self.velocity, self.angular_velocity, self.orientation)
         coefficients = (self.load_force, self.load_torque, self.effective_mass, self.effective_inertia,
                         self.effective_moment)
-        if self.particles.in_one_block:
+        if self.particles.device_fibres is not None:
             self.particles.advance(*coefficients, *state, step=self.fluid.host_step, coupling=self.coupling)
         else:
             launch = dict(dim=self.count, device=self.device, inputs=[self.coupling, self.velocity,

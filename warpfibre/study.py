@@ -22,10 +22,12 @@ import csv
 import json
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
+
+from .execution import Execution, as_execution
 
 #: The cases: folder name, overrides, gamma* (inf: welded).
 CASES = (
@@ -49,12 +51,14 @@ class StudySize:
     spinup: float = 10.0
     sample: float = 40.0
     release: float = 4.0
-    solver: str = "auto"
+    #: the joint solve when the execution leaves it to the study ('auto'): the quick study takes the Warp kernel on
+    #: the CPU too, ten times faster there than the NumPy reference (docs/PERFORMANCE.md)
+    joint_solve: str = "auto"
 
     def overrides(self) -> list[str]:
         c = (self.shape - 1) / 2.0
         n = self.shape
-        return [f"fibres.solver={self.solver}", f"domain.shape=[{n},{n},{n}]", f"spheres.radius={self.radius}",
+        return [f"domain.shape=[{n},{n},{n}]", f"spheres.radius={self.radius}",
                 f"turbulence.length={self.radius}", f"turbulence.reynolds_rms={self.reynolds_rms}",
                 f"turbulence.radius_over_eta={self.radius_over_eta}", f"fibres.spheres={self.spheres}",
                 f"fibres.positions=[[{c},{c},{c}]]", "output.render=false", "output.snapshot_fields=full"]
@@ -66,7 +70,7 @@ FULL = StudySize()
 #: linear forcing settles), 6 T_L of spin-up and 14 T_L per case, the joint solve in the Warp kernel (on the CPU it
 #: is ten times faster than the NumPy reference path, docs/PERFORMANCE.md).
 QUICK = StudySize(shape=40, radius=3.0, spheres=4, reynolds_rms=12.0, radius_over_eta=5.0, spinup=6.0, sample=14.0,
-                  release=3.0, solver="device")
+                  release=3.0, joint_solve="device")
 
 
 def study_scene(size: StudySize, extra: list[str] | tuple[str, ...] = ()):
@@ -90,15 +94,20 @@ def spinup_scene(size: StudySize, steps: int):
     return scene_from_dict(data, "warpfibre study (spin-up)")
 
 
-def run_study(size: StudySize, device: str, out: Path, batch: int | None = None, resume: bool = False,
+def run_study(size: StudySize, execution: Execution | str, out: Path, batch: int | None = None, resume: bool = False,
               say=print) -> dict:
     """Spin-up, batched sweep and analysis (module docstring); returns the study's summary (also OUT/study.json).
+    execution: warpfibre.execution.Execution or a device alias (its joint_solve 'auto' takes size.joint_solve).
     resume: keep the cases that finished before and continue stopped ones from their checkpoints (a finished spin-up
     of the same length is always kept)."""
     from .derive import derive
     from .runner import run_scene
     from .sweep import SweepPoint, finished, run_sweep
 
+    execution = as_execution(execution)
+    if execution.joint_solve == "auto":
+        execution = replace(execution, joint_solve=size.joint_solve)
+    device = execution.device
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     base = study_scene(size, ["initial.kind=random"])
@@ -112,7 +121,7 @@ def run_study(size: StudySize, device: str, out: Path, batch: int | None = None,
         say(f"  spin-up: kept from {spin_dir}")
     else:
         resume = False  # a new spin-up: cases run from an earlier one must not be kept
-        summary = run_scene(spin, derive(spin), device, spin_dir, quiet=True)
+        summary = run_scene(spin, derive(spin), execution, spin_dir, quiet=True)
         if summary["status"] != "finished":
             raise RuntimeError(f"the spin-up did not finish: {summary['message']}")
         say(f"  spin-up: {summary['steps']} steps in {summary['run_seconds']:.1f} s")
@@ -124,7 +133,7 @@ def run_study(size: StudySize, device: str, out: Path, batch: int | None = None,
         scene = study_scene(size, extra)
         points.append(SweepPoint(tuple(extra[:len(overrides)]), name, scene, derive(scene)))
     t1 = time.perf_counter()
-    rows = run_sweep(points, device, out / "sweep", resume=resume, batch=batch, say=lambda m: say("  " + m))
+    rows = run_sweep(points, execution, out / "sweep", resume=resume, batch=batch, say=lambda m: say("  " + m))
     sweep_seconds = time.perf_counter() - t1
     results = analyse(out, points, turnover, size)
     results.update({"device": device, "size": size.__dict__, "eddy_turnover_time": turnover,

@@ -22,6 +22,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from .execution import Execution, as_execution
 from .scene import Scene, SceneError, load_scene, parse_override
 
 
@@ -187,12 +188,16 @@ def batches(points: list[SweepPoint], device: str, batch: int | None = None, out
     return out_batches
 
 
-def run_sweep(points: list[SweepPoint], device: str, out: Path, resume: bool = False, batch: int | None = None,
-              say=print, progress: bool = True) -> list[dict]:
-    """Run the points into out/<name>/, batched (see batches); write out/sweep.csv and out/sweep.json (rows in the
-    order of the points). progress: a progress line per batch (every 10 s off a terminal)."""
+def run_sweep(points: list[SweepPoint], execution: Execution | str, out: Path, resume: bool = False,
+              batch: int | None = None, say=print, progress: bool = True) -> list[dict]:
+    """Run the points into out/<name>/, batched (see batches), with warpfibre.execution.Execution `execution` (or a
+    device alias); write out/sweep.csv and out/sweep.json (rows in the order of the points). progress: a progress
+    line per batch (every 10 s off a terminal)."""
     from .output import write_csv, write_json
     from .runner import describe_time_budget, run_scenes
+
+    execution = as_execution(execution)
+    device = execution.device
 
     out.mkdir(parents=True, exist_ok=True)
     rows: dict[str, dict] = {}
@@ -211,7 +216,7 @@ def run_sweep(points: list[SweepPoint], device: str, out: Path, resume: bool = F
         say(f"[batch {k + 1}/{len(plan_)}] {len(chunk)} scene{'s' if len(chunk) > 1 else ''}: {names}"
             + (" (continuing from their checkpoints)" if any(again) else ""))
         start = time.perf_counter()
-        summaries = run_scenes([(p.scene, p.derived, out / p.name) for p in chunk], device, quiet=True,
+        summaries = run_scenes([(p.scene, p.derived, out / p.name) for p in chunk], execution, quiet=True,
                                resume=again, progress=progress)
         seconds = time.perf_counter() - start
         for p, summary in zip(chunk, summaries, strict=True):

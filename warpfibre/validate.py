@@ -466,28 +466,28 @@ def pair_ode_smallest_gap(params, mass: float, gap: float, speed: float, duratio
     return smallest
 
 
-def contact_approach(device: str, speed: float, steps: int, tolerance: float = 0.01, held: bool = False) -> CaseResult:
+def contact_approach(device: str, speed: float, steps: int, tolerance: float = 0.01,
+                     adaptive: bool = False) -> CaseResult:
     """Lubrication + repulsion, nu = 0.0048 (the paper's), k_r for v_max = 0.05: a pair approaching from h0 = 0.3 at
     `speed` (no load) is stopped by lubrication (slow) or by the repulsion (fast); its smallest gap, observed
     every sub-step, against the pair ODE integrated accurately. An overlap fails the case.
 
-    held: with the adaptive sub-steps and contacts.quiet_forces = hold (3 sub-steps in a quiet step, the forces
-    computed once for it and held; the repulsion's count below the engage gap), observed every lattice step."""
+    adaptive: with the adaptive sub-steps (3 sub-steps in a quiet step, the repulsion's count once the gap is below
+    the engage gap), observed every lattice step."""
     params, mass = _contact_params(viscosity=0.0048, v_max=0.05)
-    if held:
-        params = replace(params, adaptive=True, hold_quiet=True, rebuild_every=8)
+    if adaptive:
+        params = replace(params, adaptive=True, rebuild_every=8)
     start = time.perf_counter()
-    run = pair_run(device, params, mass, 0.3, speed, steps, params.substeps, every_substep=not held,
-                   quiet_substeps=3 if held else None)
+    run = pair_run(device, params, mass, 0.3, speed, steps, params.substeps, every_substep=not adaptive,
+                   quiet_substeps=3 if adaptive else None)
     seconds = time.perf_counter() - start
     smallest = float(run["gap"].min())
     reference = pair_ode_smallest_gap(params, mass, 0.3, speed, float(run["time"][-1]))
     error = smallest / reference - 1.0 if smallest > 0.0 else math.inf
-    if held:
-        return CaseResult(f"approach at {speed:g}, held quiet forces", CONTACT_RADIUS, smallest, reference, error,
-                          tolerance, steps, 0, seconds, device, f"quiet steps 3 sub-steps with the forces held, "
-                          f"engaged {params.substeps} (gap < {params.engage_gap:.3g}); the steps column counts "
-                          "lattice steps")
+    if adaptive:
+        return CaseResult(f"approach at {speed:g}, adaptive sub-steps", CONTACT_RADIUS, smallest, reference, error,
+                          tolerance, steps, 0, seconds, device, f"quiet steps 3 sub-steps, engaged "
+                          f"{params.substeps} (gap < {params.engage_gap:.3g}); the steps column counts lattice steps")
     stopped = "lubrication" if reference > params.repulsion_range else "repulsion"
     return CaseResult(f"approach at {speed:g}, smallest gap", CONTACT_RADIUS, smallest, reference, error, tolerance,
                       steps * params.substeps, 0, seconds, device, f"stopped by {stopped}; k_r = "
@@ -499,7 +499,7 @@ def contacts_suite(device: str, quick: bool) -> list:
     1e-4 .. 0.05 (quick: shorter slow approaches). The steps column counts particle sub-steps. Tolerances:
     restitution 3e-3 at the derived dt_s = t_c / 22.6 (O(dt_s^2): measured 0.8e-3 .. 1.7e-3 depending on the
     phase of entry), 3e-4 at 32 sub-steps, energy 1e-3, squeeze law 1 %, smallest gaps 1 % (measured < 0.1 %), also
-    with the quiet steps' forces held (contacts.quiet_forces = hold)."""
+    with the adaptive sub-steps."""
     slow = 600 if quick else 1500
     return [(head_on_collision, {}),
             (head_on_collision, dict(substeps=32, tolerance=3e-4)),
@@ -509,7 +509,7 @@ def contacts_suite(device: str, quick: bool) -> list:
             (contact_approach, dict(speed=1e-3, steps=slow)),
             (contact_approach, dict(speed=1e-2, steps=60)),
             (contact_approach, dict(speed=5e-2, steps=20)),
-            (contact_approach, dict(speed=1e-3, steps=slow, held=True))]
+            (contact_approach, dict(speed=1e-3, steps=slow, adaptive=True))]
 
 
 SUITES["contacts"] = contacts_suite

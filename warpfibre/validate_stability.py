@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .execution import Execution
 from .scene import SceneError, scene_from_dict
 from .validate import CaseResult, hasimoto_drag_factor
 
@@ -49,7 +50,8 @@ class StabilityResult(CaseResult):
 class _Run:
     """One attempt at a scene: refused, stopped by the health check, or finished (sim kept for measuring)."""
 
-    def __init__(self, data: dict, device: str, steps: int, every: int = 20, setup=None, probe=None):
+    def __init__(self, data: dict, device, steps: int, every: int = 20, setup=None, probe=None):
+        """device: a device alias or a warpfibre.execution.Execution."""
         from .derive import derive
         from .simulation import Simulation, UnstableRunError
 
@@ -387,42 +389,41 @@ def folding_fibre(device: str, steps: int = 600) -> StabilityResult:
 
 
 def dense_suspension(device: str, count: int = 50, box: int = 40, steps: int = 60,
-                     held: bool = False) -> StabilityResult:
+                     joint_solve: str = "auto") -> StabilityResult:
     """count fibres of 2 spheres (a = 3, contacts on) at random in a periodic box, moving at 0.003 along x: fluid +
-    particle momentum conserved (1e-4 relative) and every health check passed. held: contacts.quiet_forces = hold
-    with the device joint solve (the one-block kernel's held variant, coupled to the fluid)."""
-    contacts = {"quiet_forces": "hold"} if held else {}
-    fibres = {"count": count, "spheres": 2, "arrangement": "random", **({"solver": "device"} if held else {})}
+    particle momentum conserved (1e-4 relative) and every health check passed. joint_solve: the Execution's
+    ('device': the one-block particle kernel coupled to the fluid, on the CPU too)."""
+    fibres = {"count": count, "spheres": 2, "arrangement": "random"}
     data = {"scene": {"name": "stability dense suspension"}, "domain": {"shape": [box] * 3}, "fluid": {"tau": 0.8},
-            "spheres": {"radius": 3.0, "velocity": [0.003, 0.0, 0.0]}, "fibres": fibres, "contacts": contacts}
+            "spheres": {"radius": 3.0, "velocity": [0.003, 0.0, 0.0]}, "fibres": fibres, "contacts": {}}
 
     def total(sim):
         return float(sim.diagnostics().momentum[0] + sim.spheres.momentum()[0])
 
-    run = _Run(data, device, steps, every=20, probe=total)
+    run = _Run(data, Execution(device=device, joint_solve=joint_solve), steps, every=20, probe=total)
     value = run.samples[-1] / run.samples[0] if run.outcome == "finished" else math.nan
-    return _result(f"dense suspension, {count} fibres in {box}^3{', held quiet forces' if held else ''}", 3.0, run,
-                   box ** 3, device, "stable", value, 1.0, value - 1.0, 1e-4,
-                   f"momentum ratio {value:.7g}, {2 * count} spheres")
+    solve = f", {joint_solve} joint solve" if joint_solve != "auto" else ""
+    return _result(f"dense suspension, {count} fibres in {box}^3{solve}", 3.0, run, box ** 3, device, "stable",
+                   value, 1.0, value - 1.0, 1e-4, f"momentum ratio {value:.7g}, {2 * count} spheres")
 
 
 def stiff_lubricated_cloud(device: str, steps: int = 60) -> StabilityResult:
-    """27 light spheres (M = 1, zeta dt / m* ~ 10^2) 0.3 apart on a periodic lattice, random velocities, lubrication
-    alone with contacts.quiet_forces = hold (no fluid): the implicit lubrication, held over the quiet steps, must never
-    add kinetic energy (the largest step-to-step energy ratio at most 1). samples: the kinetic energy after each step
-    (the start first) and the sub-steps each step ran (quiet 3, engaged 8)."""
+    """27 light spheres (M = 1, zeta dt / m* ~ 10^2) 0.2 apart on a periodic lattice, random velocities, lubrication
+    alone with the adaptive sub-steps (no fluid): the implicit lubrication must never add kinetic energy (the largest
+    step-to-step energy ratio at most 1). samples: the kinetic energy after each step (the start first) and the
+    sub-steps each step ran (quiet 3, engaged 8)."""
     from dataclasses import replace
 
     from .particles import ADVANCE_ARGUMENTS, granular_update
     from .validate import CONTACT_RADIUS, _contact_params
 
     a = CONTACT_RADIUS
-    pitch = 2 * a + 0.3
+    pitch = 2 * a + 0.2  # close enough that some steps engage the repulsion's count (8) and others are quiet (3)
     g = np.arange(3) * pitch + pitch / 2
     x = np.array([[i, j, k] for i in g for j in g for k in g])
     v = np.random.default_rng(3).normal(0.0, 0.01, x.shape)
     params, _ = _contact_params(repulsion=False)
-    params = replace(params, adaptive=True, hold_quiet=True, rebuild_every=8)
+    params = replace(params, adaptive=True, rebuild_every=8)
     start = time.perf_counter()
     update, arrays = granular_update(x, np.full(27, a), np.ones(27), (3 * pitch,) * 3, params, device, 8,
                                      velocity=v, quiet_substeps=3)
@@ -435,7 +436,7 @@ def stiff_lubricated_cloud(device: str, steps: int = 60) -> StabilityResult:
     seconds = time.perf_counter() - start
     ratio = max(e1 / e0 for e0, e1 in zip(energy[:-1], energy[1:], strict=True))
     finite = math.isfinite(ratio)
-    return StabilityResult(case="stiff lubricated cloud, held quiet forces, largest energy ratio per step", radius=a,
+    return StabilityResult(case="stiff lubricated cloud, largest energy ratio per step", radius=a,
                            value=ratio, reference=1.0, error=max(0.0, ratio - 1.0) if finite else math.nan,
                            tolerance=1e-12, steps=steps, nodes=0, wall_seconds=seconds, device=device,
                            note=f"[expected stable, finished] energy {energy[0]:.3g} -> {energy[-1]:.3g} over "
@@ -462,7 +463,7 @@ def stability_suite(device: str, quick: bool) -> list:
     cases += [(runaway_flow, {})]
     cases += [(collision_case, dict(speed=v, quick=quick)) for v in (1e-4, 1e-3, 1e-2, 5e-2)]
     cases += [(collision_too_fast, {}), (folding_fibre, {})]
-    cases += [(dense_suspension, dict(box=48, steps=40) if quick else dict(box=64, steps=400))]
-    cases += [(dense_suspension, dict(box=48, steps=40, held=True) if quick else dict(box=64, steps=400, held=True))]
+    cases += [(dense_suspension, dict(box=48, steps=40, joint_solve=solve) if quick
+               else dict(box=64, steps=400, joint_solve=solve)) for solve in ("host", "device")]
     cases += [(stiff_lubricated_cloud, {})]
     return cases
