@@ -9,10 +9,11 @@ import sys
 
 import numpy as np
 
-from warpfibre.bench import time_stage
-from warpfibre.fibre_device import DeviceFibres
-from warpfibre.fibres import build_fibres, straight_chain
-from warpfibre.fluid import wp
+from warpfibre.apps.bench import time_stage
+from warpfibre.core.fibre_device import DeviceFibres
+from warpfibre.core.fibres import build_fibres
+from warpfibre.core.fluid import wp
+from warpfibre.setup.layout import straight_chain
 
 
 def fibre_set(count: int, spheres: int, joint_type: str, device: str):

@@ -16,11 +16,12 @@ odd number), all capturable.
 """
 
 import functools
-import math
 
 import warp as wp
 
 from .blocks import block_lanes
+from .grid import box_origin_of, make_gather, wrap_index
+from .lattice import node_moments
 
 
 @wp.func
@@ -58,13 +59,6 @@ def evaluate_deltas(r: wp.array(dtype=float), roma: wp.array(dtype=float), peski
 
 def _delta_for(kernel: str):
     return delta_roma if kernel == "roma" else delta_peskin
-
-
-@wp.func
-def wrap_index(i: int, n: int):
-    """Periodic node index for any integer i."""
-    r = i % n
-    return wp.where(r < 0, r + n, r)
 
 
 def _make_spread(kernel: str):
@@ -162,36 +156,6 @@ def spread_kernel(kernel: str = "roma"):
         spread_at(marker_position[m], marker_force[m] * marker_volume[m], marker_scene[m] * nx, nx, ny, nz, force_field)
 
     return spread
-
-
-# ---------------------------------------------------------------------------------------------------------------
-# Sphere boxes (METHOD.md §2.6).
-#
-# Each sphere owns a cubic box of `width` nodes around it that holds every node its markers' stencils
-# touch and every node inside it: sphere_sums walks it for the fluid
-# momentum inside the sphere.
-
-
-def box_half_width(marker_radius: float) -> int:
-    """Nodes from a sphere box's first node to floor(centre): ceil(R_L) + 2.
-
-    The markers' stencils reach from floor(c - R_L) - 1 >= floor(c) - ceil(R_L) - 1 to at most
-    floor(c) + ceil(R_L) + 2, and the cells inside the sphere (radius a <= R_L + 1) lie within that too.
-    """
-    return int(math.ceil(marker_radius)) + 2
-
-
-def box_width(marker_radius: float) -> int:
-    """Nodes per side of a sphere box: 2 ceil(R_L) + 5."""
-    return 2 * int(math.ceil(marker_radius)) + 5
-
-
-@wp.func
-def box_origin_of(p: wp.vec3d, half_width: int):
-    """First node of a sphere's box, unwrapped (may be negative or past the box end)."""
-    return wp.vec3i(
-        int(wp.floor(p[0])) - half_width, int(wp.floor(p[1])) - half_width, int(wp.floor(p[2])) - half_width
-    )
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -377,8 +341,6 @@ def marker_iteration_kernel(kernel: str = "roma", wall_axis: int = -1, first_ite
     each take stencil nodes, a tile reduction adds (rho u, rho) over the block (every lane holds the sum, on the
     CPU's width-1 blocks too), every lane spreads its nodes and lane 0 writes the marker's outputs.
     """
-    from .lattice import node_moments
-    from .lbm import make_gather
 
     gather = make_gather(wall_axis)
     stencil_start, stencil_node = _make_stencil(kernel)
@@ -669,8 +631,6 @@ def make_box_node_momentum(wall_axis: int):
     nx, ny, nz) -> (linear, angular): alpha rho u and alpha (x - x_p) x rho u at node `item` of a sphere box (first
     node o, width^3 nodes, k fastest), zero outside the sphere (alpha: solid_fraction); rho u = rho u0 from the
     streamed populations plus field / 2, the IB force at the node."""
-    from .lattice import node_moments
-    from .lbm import make_gather
 
     gather = make_gather(wall_axis)
 

@@ -6,9 +6,8 @@ knows its scene without an integer division; per-scene run-time numbers (relaxat
 force, wall velocities) are arrays indexed by scene, so a sweep over them never recompiles.
 
 Each buffer holds post-collision populations. A step pulls f_i(x) from x - c_i of the source buffer
-(streaming), collides, and writes the destination buffer at x. Along a wall axis a source outside
-[0, n) lies beyond a half-way wall: the population is bounced back from the node itself, with the
-moving-wall term 6 w_i rho_w c_i . u_w (rho_w = 1), METHOD.md §1 and Krüger et al. §5.3.
+(streaming, with the half-way walls: kernels.grid.make_gather), collides, and writes the destination buffer at
+x.
 
 Kernels are built by cached factories keyed by the scene's structure (wall axis, force field, linear
 forcing), so a fully periodic scene compiles no wall code, a scene without a force field never reads one, and
@@ -21,92 +20,9 @@ from typing import Any
 import warp as wp
 
 from .forcing import STATISTICS_SUMS, add_linear_force, reduce_step_sums, vec8d
-from .lattice import (
-    OPPOSITE,
-    VELOCITIES,
-    WEIGHTS,
-    Q,
-    collide_trt,
-    equilibrium_deviation,
-    node_moments,
-    populations_vector,
-)
+from .grid import make_gather
+from .lattice import VELOCITIES, WEIGHTS, Q, collide_trt, equilibrium_deviation, node_moments
 from .near import NearSet, brick_node, is_near
-
-NO_WALLS = -1
-
-
-@wp.func
-def wrap_below(s: int, n: int):
-    """Periodic index for s >= -1."""
-    return wp.where(s < 0, s + n, s)
-
-
-@wp.func
-def wrap_above(s: int, n: int):
-    """Periodic index for s <= n."""
-    return wp.where(s >= n, s - n, s)
-
-
-def make_gather(wall_axis: int):
-    """Return a wp.func that pulls the 19 pre-collision populations of one node (streaming + walls)."""
-
-    @wp.func
-    def gather(src: wp.array4d(dtype=wp.float32), b: int, x: int, y: int, z: int, nx: int, ny: int, nz: int,
-               wall_lower: wp.vec3, wall_upper: wp.vec3):
-        g = populations_vector()
-        xg = b * nx + x
-        for i in range(Q):
-            cx = wp.static(VELOCITIES[i][0])
-            cy = wp.static(VELOCITIES[i][1])
-            cz = wp.static(VELOCITIES[i][2])
-            sx = x - cx
-            sy = y - cy
-            sz = z - cz
-            # Which side, if any, this direction's source can cross along the wall axis:
-            # +1 the lower wall (source below 0), -1 the upper wall (source at n), 0 neither.
-            cw = wp.static(0 if wall_axis == NO_WALLS else VELOCITIES[i][max(wall_axis, 0)])
-            crossed = False
-            if wp.static(cw == 1):
-                if wp.static(wall_axis == 0):
-                    crossed = sx < 0
-                elif wp.static(wall_axis == 1):
-                    crossed = sy < 0
-                else:
-                    crossed = sz < 0
-            if wp.static(cw == -1):
-                if wp.static(wall_axis == 0):
-                    crossed = sx >= nx
-                elif wp.static(wall_axis == 1):
-                    crossed = sy >= ny
-                else:
-                    crossed = sz >= nz
-            if wp.static(cx == 1):
-                sx = wrap_below(sx, nx)
-            if wp.static(cx == -1):
-                sx = wrap_above(sx, nx)
-            if wp.static(cy == 1):
-                sy = wrap_below(sy, ny)
-            if wp.static(cy == -1):
-                sy = wrap_above(sy, ny)
-            if wp.static(cz == 1):
-                sz = wrap_below(sz, nz)
-            if wp.static(cz == -1):
-                sz = wrap_above(sz, nz)
-            if wp.static(cw != 0):
-                if crossed:
-                    c = wp.vec3(float(cx), float(cy), float(cz))
-                    uw = wall_lower
-                    if wp.static(cw == -1):
-                        uw = wall_upper
-                    g[i] = src[wp.static(OPPOSITE[i]), xg, y, z] + float(wp.static(6.0 * WEIGHTS[i])) * wp.dot(c, uw)
-                else:
-                    g[i] = src[i, b * nx + sx, sy, sz]
-            else:
-                g[i] = src[i, b * nx + sx, sy, sz]
-        return g
-
-    return gather
 
 
 def make_node_force(has_force_field: bool):

@@ -16,7 +16,7 @@ generation up and empties the list, mark_near_bricks lists the bricks of every s
 
 import warp as wp
 
-from .ibm import box_origin_of, wrap_index
+from .grid import box_origin_of, wrap_index
 
 BRICK_X = 4
 BRICK_Y = 4
@@ -80,7 +80,7 @@ def begin_near_set(near: NearSet):
 @wp.kernel(enable_backward=False)
 def mark_near_bricks(sphere_position: wp.array(dtype=wp.vec3d), sphere_scene: wp.array(dtype=wp.int32),
                      half_width: int, nx: int, ny: int, nz: int, near: NearSet):
-    """List every brick that meets a sphere's box (kernels.ibm.box_origin_of, `width` = dim nodes per axis: the
+    """List every brick that meets a sphere's box (kernels.grid.box_origin_of, `width` = dim nodes per axis: the
     markers' stencils and the cells inside the sphere), each once. Launch dim (S, width, width, width): the thread
     of a box node lists its brick if the node is the first of the box or of its brick along every axis, so that one
     thread per brick and box tries, and the generation stamp (atomic exchange) keeps bricks shared by boxes single."""

@@ -29,7 +29,7 @@ def roundoff(device: str, cpu: float, cuda: float) -> float:
 
 def fake_checkpoint(path, shape=(8, 8, 8), step=100, scene=None):
     """An HDF5 file laid out as a checkpoint (format, step, scene, populations of one scene's lattice, left unwritten):
-    enough for the checks that read them before a run (warpfibre.checkpoint.stored_lattice, read_scene_data)."""
+    enough for the checks that read them before a run (warpfibre.io.checkpoint.stored_lattice, read_scene_data)."""
     import json
 
     import h5py

@@ -1,4 +1,4 @@
-"""Batched simulation (warpfibre.batch, Simulation of several scenes): a scene inside a batch gives what it gives
+"""Batched simulation (warpfibre.setup.batch, Simulation of several scenes): a scene inside a batch gives what it gives
 alone, results per scene, an unstable scene stops alone, and scenes of different structure are refused."""
 
 import csv
@@ -7,14 +7,14 @@ import numpy as np
 import pytest
 
 from conftest import ROOT
-from warpfibre.batch import check_batchable, group, harmonise_substeps, structure_key
-from warpfibre.contacts import pair_gaps
-from warpfibre.derive import derive
-from warpfibre.execution import Execution
-from warpfibre.runner import run_scene, run_scenes
-from warpfibre.scene import load_scene, scene_from_dict
-from warpfibre.simulation import Simulation
-from warpfibre.sweep import batches, plan
+from warpfibre.apps.runner import run_scene, run_scenes
+from warpfibre.apps.sweep import batches, plan
+from warpfibre.core.contacts import pair_gaps
+from warpfibre.core.execution import Execution
+from warpfibre.core.simulation import Simulation
+from warpfibre.setup.batch import check_batchable, group, harmonise_substeps, structure_key
+from warpfibre.setup.derive import derive
+from warpfibre.setup.scene import load_scene, scene_from_dict
 
 QUICKSTART = ROOT / "scenarios" / "quickstart.toml"
 # a bent three-sphere fibre with bending joints and contacts in shear: every particle stage of a step runs

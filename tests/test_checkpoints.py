@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from conftest import ROOT
-from warpfibre import checkpoint, output
-from warpfibre.cli import main
+from warpfibre.apps.cli import main
+from warpfibre.io import checkpoint, output
 
 
 def write_scene(tmp_path, steps):
@@ -67,7 +67,7 @@ def test_a_write_killed_part_way_leaves_the_last_checkpoint(tmp_path, device, mo
     def killed(*args):
         raise KeyboardInterrupt("killed during the rename")
 
-    monkeypatch.setattr(output.os, "replace", killed)  # the rename of every result file (warpfibre.output)
+    monkeypatch.setattr(output.os, "replace", killed)  # the rename of every result file (warpfibre.io.output)
     with pytest.raises(KeyboardInterrupt):
         main(["run", "--resume", str(out), "--device", device, "--steps", "30", "--quiet"])
     monkeypatch.undo()

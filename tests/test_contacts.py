@@ -6,13 +6,14 @@ import numpy as np
 import pytest
 
 from conftest import fake_checkpoint, roundoff
-from warpfibre import validate
-from warpfibre.contacts import ContactList
-from warpfibre.derive import contact_parameters, derive
-from warpfibre.fibres import build_fibres, straight_chain
-from warpfibre.particles import ADVANCE_ARGUMENTS, granular_update
+from warpfibre.apps import validate_contacts as validate
+from warpfibre.core.contacts import ContactList
+from warpfibre.core.fibres import build_fibres
+from warpfibre.core.particles import ADVANCE_ARGUMENTS, granular_update
 from warpfibre.runtime import init_warp
-from warpfibre.scene import Contacts, SceneError, scene_from_dict
+from warpfibre.setup.derive import contact_parameters, derive
+from warpfibre.setup.layout import straight_chain
+from warpfibre.setup.scene import Contacts, SceneError, scene_from_dict
 
 wp = init_warp()
 
@@ -264,12 +265,12 @@ def test_adaptive_substeps_per_step_agree_with_the_host_reference(device):
 
 
 def test_lubrication_never_adds_energy_to_a_stiff_cloud(device):
-    """The implicit lubrication's unconditional stability (warpfibre.contacts; validate_stability.
+    """The implicit lubrication's unconditional stability (warpfibre.core.contacts; validate_stability.
     stiff_lubricated_cloud): 27 light spheres (M = 1) on a periodic cubic lattice 0.2 apart, random velocities,
     lubrication alone at nu = 1/6 with the adaptive sub-steps: zeta dt / m* is ~10^2 at the start (an explicit force
     would blow up), yet the kinetic energy falls at every step, through quiet steps (3 sub-steps) and engaged ones
     (8)."""
-    from warpfibre.validate_stability import stiff_lubricated_cloud
+    from warpfibre.apps.validate_stability import stiff_lubricated_cloud
 
     p = params(repulsion=False)
     zeta = 6 * np.pi * p.viscosity * (A / 2) ** 2 * (1 / 0.2 - 1 / p.cutoff)
@@ -285,7 +286,7 @@ def test_adaptive_substeps_follow_the_engage_gap_of_the_study_scene():
     """The study's scene: the repulsion needs 15 sub-steps (v_max = 0.02), the fibres alone 1; a step takes the 15
     only when a pair is within h_r + skin / K of contact (K = 4 at v = 0.1); adaptive_substeps = false runs 15
     always, the fibres with them."""
-    from warpfibre.scene import load_scene, scenario_path
+    from warpfibre.setup.scene import load_scene, scenario_path
 
     scene = load_scene(scenario_path("fibre_turbulence"), ["initial.kind=random"])
     d = derive(scene)
@@ -376,7 +377,7 @@ def drive_together(sim, chunks: int, steps: int):
 def test_scene_with_contacts_keeps_spheres_apart_in_fluid(device):
     """Two free spheres driven into each other in fluid: without [contacts] they overlap, with it they do not;
     the scene without [contacts] builds no contact code."""
-    from warpfibre.simulation import Simulation, UnstableRunError
+    from warpfibre.core.simulation import Simulation, UnstableRunError
 
     gaps = {}
     for contacts in (None, {"max_approach_speed": 0.03}):
@@ -399,7 +400,7 @@ def test_scene_with_contacts_keeps_spheres_apart_in_fluid(device):
 @pytest.mark.parametrize("skin, speed, interval", [(1.0, 0.1, 4), (1.0, 0.02, 8), (0.5, 0.1, 2), (0.5, 0.2, 1),
                                                    (0.25, 0.01, 8)])
 def test_pair_list_interval_keeps_the_shrink_of_a_gap_within_the_skin(skin, speed, interval):
-    from warpfibre.derive import pair_list_interval
+    from warpfibre.setup.derive import pair_list_interval
 
     k = pair_list_interval(skin, speed)
     assert k == interval and 2 * speed * k < skin and (k == 8 or 2 * speed * 2 * k >= skin)
@@ -409,8 +410,8 @@ def test_pair_list_every_few_steps_gives_the_same_collision(device, tmp_path):
     """Two spheres colliding in fluid, first out of the pair list's range, with the list rebuilt every K = 8 steps
     (the derived interval) and every step: the same trajectory to round-off, with one rebuild per K steps; a
     checkpoint loaded mid-interval rebuilds the list at its first step."""
-    from warpfibre.checkpoint import load_checkpoint, write_checkpoint
-    from warpfibre.simulation import Simulation
+    from warpfibre.core.simulation import Simulation
+    from warpfibre.io.checkpoint import load_checkpoint, write_checkpoint
 
     data = two_sphere_scene({"max_approach_speed": 0.03}, gap=3.0, density_ratio=50.0)
     runs = {}
@@ -432,9 +433,9 @@ def test_pair_list_every_few_steps_gives_the_same_collision(device, tmp_path):
     assert 0.0 < smallest < 0.5  # the pair entered the list at a rebuild, then the lubrication range
     assert np.abs(x_k - x_1).max() < roundoff(device, 1e-12, 1e-6)
     sim_k.advance(3)
-    write_checkpoint(sim_k, tmp_path)
+    write_checkpoint(sim_k.view(0), tmp_path)
     fresh = Simulation(scene_from_dict(data, "test"), device)
-    load_checkpoint(fresh, tmp_path)
+    load_checkpoint(fresh.view(0), tmp_path)
     seen = []
     update = fresh.spheres.particles.contacts.update
     fresh.spheres.particles.contacts.update = lambda position: seen.append(fresh.fluid.host_step) or update(position)
@@ -444,7 +445,7 @@ def test_pair_list_every_few_steps_gives_the_same_collision(device, tmp_path):
 
 
 def test_fibre_scene_without_contacts_has_none(device):
-    from warpfibre.simulation import Simulation
+    from warpfibre.core.simulation import Simulation
 
     data = {"domain": {"shape": [40, 24, 24]}, "spheres": {"radius": 3.0},
             "fibres": {"count": 1, "spheres": 3, "positions": [[20.0, 12.0, 12.0]]}}

@@ -1,16 +1,17 @@
-"""The device fibre solver (kernels.particle_block) against the NumPy reference (warpfibre.fibres), to round-off."""
+"""The device fibre solver (kernels.particle_block) against the NumPy reference (warpfibre.core.fibres), to
+round-off."""
 
 import numpy as np
 import pytest
 
-from warpfibre.fibre_device import DeviceFibres
-from warpfibre.fibres import (
+from warpfibre.core.fibre_device import DeviceFibres
+from warpfibre.core.fibres import (
     ChainState,
     advance_chains,
     build_fibres,
-    straight_chain,
 )
 from warpfibre.runtime import init_warp
+from warpfibre.setup.layout import straight_chain
 
 wp = init_warp()
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from warpfibre.fibres import (
+from warpfibre.core.fibres import (
     ChainState,
     advance_chains,
     build_fibres,
@@ -11,8 +11,8 @@ from warpfibre.fibres import (
     joint_gaps,
     orientation_errors,
     quat_rotate,
-    straight_chain,
 )
+from warpfibre.setup.layout import straight_chain
 
 A, RHO = 6.0, 3.0
 MASS = RHO * 4 / 3 * np.pi * A ** 3

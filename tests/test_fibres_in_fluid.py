@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 
 from conftest import roundoff
-from warpfibre.derive import derive
-from warpfibre.execution import Execution
-from warpfibre.fibres import joint_gaps
-from warpfibre.scene import SceneError, scene_from_dict
-from warpfibre.simulation import Simulation
+from warpfibre.core.execution import Execution
+from warpfibre.core.fibres import joint_gaps
+from warpfibre.core.simulation import Simulation
+from warpfibre.setup.derive import derive
+from warpfibre.setup.scene import SceneError, scene_from_dict
 
 
 def fibre_scene(joints="bending", **extra):
@@ -102,7 +102,7 @@ def test_fixed_spheres_with_fibres_are_refused():
 def test_fibres_of_different_kinds_in_one_scene(device, tmp_path):
     """[[fibres]] tables: a stiff doublet and a bending three-sphere fibre side by side, each with its own joints,
     stiffness and psi_max; overrides reach every table; errors name the table."""
-    from warpfibre.scene import load_scene
+    from warpfibre.setup.scene import load_scene
 
     path = tmp_path / "two.toml"
     path.write_text("""

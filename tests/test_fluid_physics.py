@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from warpfibre import analytic
-from warpfibre.scene import scene_from_dict
-from warpfibre.simulation import Simulation
+from warpfibre.core.simulation import Simulation
+from warpfibre.setup import analytic
+from warpfibre.setup.scene import scene_from_dict
 
 
 def taylor_green_viscosity(device, n, tau, collision, amplitude=1e-3):

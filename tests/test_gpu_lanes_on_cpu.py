@@ -21,9 +21,9 @@ import test_fibres_in_fluid
 import test_near_region
 import test_spheres
 
-from warpfibre.fluid import wp
+from warpfibre.core.fluid import wp
+from warpfibre.core.simulation import Simulation
 from warpfibre.kernels import blocks, ibm
-from warpfibre.simulation import Simulation
 
 
 @pytest.fixture
@@ -50,7 +50,7 @@ def test_the_launches_take_their_gpu_widths(gpu_lanes):
 
 def sphere_scene_state(lanes: bool) -> dict:
     """Six free spheres (a = 3, random, seeded), moving and spinning in 32^3, after 12 steps: their state."""
-    from warpfibre.scene import scene_from_dict
+    from warpfibre.setup.scene import scene_from_dict
 
     wp.config.enable_cpu_blocks = lanes
     scene = scene_from_dict({"domain": {"shape": [32] * 3}, "fluid": {"tau": 0.8},
@@ -112,8 +112,9 @@ def test_a_block_of_300_spheres_in_gpu_lanes_follows_the_host(gpu_lanes):
     the joints and fibres stride over the block, follows the NumPy reference to round-off for 4 lattice steps."""
     from test_contacts import MASS, A, advance, params
 
-    from warpfibre.fibres import build_fibres, straight_chain
-    from warpfibre.particles import granular_update
+    from warpfibre.core.fibres import build_fibres
+    from warpfibre.core.particles import granular_update
+    from warpfibre.setup.layout import straight_chain
 
     rng = np.random.default_rng(11)
     chains = []

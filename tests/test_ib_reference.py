@@ -7,11 +7,11 @@ import pytest
 from test_markers_and_deltas import numpy_weights, peskin_np, roma_np
 
 from reference import C, stream
-from warpfibre.kernels import ibm
+from warpfibre.core.simulation import Simulation
+from warpfibre.kernels import grid
 from warpfibre.kernels.lattice import WEIGHTS
 from warpfibre.runtime import init_warp
-from warpfibre.scene import scene_from_dict
-from warpfibre.simulation import Simulation
+from warpfibre.setup.scene import scene_from_dict
 
 wp = init_warp()
 
@@ -143,7 +143,7 @@ def test_internal_momentum_matches_numpy(device):
     assert np.allclose(linear[0], expected, rtol=1e-5, atol=1e-10)
     assert np.allclose(angular[0], expected_l, rtol=1e-4, atol=1e-9)
     assert expected[0] > 0.9 * 0.01 * 4 / 3 * np.pi * 27  # the sphere volume of fluid moving at 0.01
-    assert ibm.box_width(sp.properties.marker_radius) == sp.width
+    assert grid.box_width(sp.properties.marker_radius) == sp.width
 
 
 @pytest.mark.parametrize("internal", ["integrate", "rigid"])

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from reference import W, collide, stream
-from warpfibre.scene import scene_from_dict
-from warpfibre.simulation import Simulation
+from warpfibre.core.simulation import Simulation
+from warpfibre.setup.scene import scene_from_dict
 
 
 @pytest.mark.parametrize("collision", ["trt", "bgk"])

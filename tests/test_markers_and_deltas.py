@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from warpfibre.markers import default_marker_count, fibonacci_directions, marker_volume
 from warpfibre.runtime import init_warp
+from warpfibre.setup.markers import default_marker_count, fibonacci_directions, marker_volume
 
 wp = init_warp()
 from warpfibre.kernels.ibm import evaluate_deltas  # noqa: E402

@@ -1,20 +1,20 @@
-"""The split step (warpfibre.near, kernels.near): the IB work beside the far part of the fluid step gives the same
+"""The split step (warpfibre.core.near, kernels.near): the IB work beside the far part of the fluid step gives the same
 run as the single stream-collide launch, and the near bricks are the bricks of the sphere boxes."""
 
 import numpy as np
 import pytest
 
 from conftest import ROOT, roundoff
-from warpfibre.batch import harmonise_substeps
-from warpfibre.execution import Execution
+from warpfibre.core.execution import Execution
+from warpfibre.core.simulation import Simulation
 from warpfibre.kernels.blocks import cpu_runs_gpu_blocks
 from warpfibre.kernels.near import BRICK_X, BRICK_Y, BRICK_Z
-from warpfibre.scene import load_scene, scene_from_dict
-from warpfibre.simulation import Simulation
+from warpfibre.setup.batch import harmonise_substeps
+from warpfibre.setup.scene import load_scene, scene_from_dict
 
 
 def on(device: str, split: bool, capture: bool | None = None) -> Execution:
-    """The execution with the split schedule (warpfibre.near) or the serial one, the joint solve on the device (the
+    """The execution with the split schedule (warpfibre.core.near) or the serial one, the joint solve on the device (the
     Warp kernel, on the CPU too)."""
     return Execution(device, joint_solve="device", schedule="split" if split else "serial", capture=capture)
 
@@ -142,7 +142,7 @@ def test_near_bricks_are_the_bricks_of_the_sphere_boxes(device):
 def test_most_bricks_met_bounds_every_run():
     """near.most_bricks_met bounds the bricks a wrapped run of box nodes meets, for every start (it sizes the list),
     and is reached for some start (a bound one too small would overflow the list)."""
-    from warpfibre.near import most_bricks_met
+    from warpfibre.core.near import most_bricks_met
 
     for brick in (BRICK_X, BRICK_Z):
         for width in range(9, 24):

@@ -8,8 +8,8 @@ import matplotlib.image as mpimg
 import numpy as np
 import pytest
 
-from warpfibre.render import SPHERE_COLOUR, rendering_works
-from warpfibre.snapshots import SnapshotSeries
+from warpfibre.io.render import SPHERE_COLOUR, rendering_works
+from warpfibre.io.snapshots import SnapshotSeries
 
 
 def snapshot_with_sphere(folder, centre, shape=(40, 20, 30), radius=3.0):

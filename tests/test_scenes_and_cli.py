@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from conftest import ROOT
-from warpfibre.cli import EXIT_BAD_INPUT, main
-from warpfibre.derive import derive
-from warpfibre.scene import SceneError, load_scene, scene_from_dict
+from warpfibre.apps.cli import EXIT_BAD_INPUT, main
+from warpfibre.setup.derive import derive
+from warpfibre.setup.scene import SceneError, load_scene, scene_from_dict
 
 SCENARIOS = sorted((ROOT / "scenarios").glob("*.toml"))
 
@@ -77,7 +77,7 @@ def test_quickstart_fibre_reports_joints(tmp_path, device, capsys):
 def test_fibre_summary_takes_each_fibre_at_the_last_step():
     """Rows of two fibres over two diagnostics steps (fibre_tables' order: step by step, fibre by fibre): each fibre
     gets its own last values and time means (the printed line once showed the last row, fibre 1, as fibre 0)."""
-    from warpfibre.runner import fibre_summary
+    from warpfibre.apps.runner import fibre_summary
 
     def row(step, fibre, psi):
         return {"step": step, "fibre": fibre, "psi_mean_deg": psi, "psi_largest_deg": 2 * psi, "psi_max_deg": 67.1,
@@ -214,9 +214,9 @@ def test_timing_the_contact_stage_leaves_the_scene_as_it_was(device):
     after it time the same scene. (What the timing measures is the bench's business, not this test's.)"""
     from test_fibres_in_fluid import fibre_scene
 
-    from warpfibre.bench import time_contact_stage
-    from warpfibre.execution import Execution
-    from warpfibre.simulation import Simulation
+    from warpfibre.apps.bench import time_contact_stage
+    from warpfibre.core.execution import Execution
+    from warpfibre.core.simulation import Simulation
 
     fibres = {"bending_stiffness": 5.0, "count": 2, "positions": [[17.5, 8.5, 11.5], [17.5, 15.0, 11.5]],
               "directions": [[1.0, 0.0, 0.0]]}
@@ -241,7 +241,7 @@ def test_bench_batch_runs_the_study_scene_without_its_spin_up(tmp_path, device):
 
 
 def test_snapshot_of_a_fibre_run_holds_joints_scene_and_versions(tmp_path, device):
-    from warpfibre.snapshots import list_snapshots, read_snapshot
+    from warpfibre.io.snapshots import list_snapshots, read_snapshot
 
     assert main(["run", str(ROOT / "scenarios/quickstart.toml"), "--device", device, "--out", str(tmp_path),
                  "--set", "run.steps=20", "--set", "output.render=false", "--quiet"]) == 0

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 from conftest import ROOT
-from warpfibre import output
-from warpfibre.snapshots import SnapshotSeries, list_snapshots, read_snapshot, snapshot_name
+from warpfibre.io import output
+from warpfibre.io.snapshots import SnapshotSeries, list_snapshots, read_snapshot, snapshot_name
 
 SHAPE = (6, 5, 4)  # nx, ny, nz: non-cubic, so any swapped pair of axes shows
 SHAPE_ZYX = SHAPE[::-1]
@@ -285,7 +285,7 @@ def test_killed_process_leaves_only_a_temporary_file(tmp_path):
         import numpy as np
         sys.path.insert(0, {str(ROOT / "tests")!r})
         from test_snapshots import fields
-        from warpfibre import output, snapshots
+        from warpfibre.io import output, snapshots
         series = snapshots.SnapshotSeries({str(tmp_path)!r}, every=1)
         series.write(0, 0.0, *fields(0))
         output.os.replace = lambda source, target: os.kill(os.getpid(), signal.SIGKILL)

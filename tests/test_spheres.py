@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from warpfibre.derive import derive
-from warpfibre.scene import SceneError, scene_from_dict
-from warpfibre.simulation import Simulation
-from warpfibre.validate import fixed_sphere_drag, sphere_in_shear, spinning_sphere
+from warpfibre.apps.validate_spheres import fixed_sphere_drag, sphere_in_shear, spinning_sphere
+from warpfibre.core.simulation import Simulation
+from warpfibre.setup.derive import derive
+from warpfibre.setup.scene import SceneError, scene_from_dict
 
 
 def test_spinning_sphere_torque(device):
@@ -109,7 +109,7 @@ def test_settling_sphere_reaches_the_stokes_hasimoto_velocity(device):
 
     The fully periodic box carries the counter-force that keeps the mixture's momentum zero (derive.counter_force).
     """
-    from warpfibre.validate import hasimoto_drag_factor
+    from warpfibre.setup.analytic import hasimoto_drag_factor
 
     a, box, tau, ratio, g = 4.0, 32, 1.0, 3.0, 2e-6
     scene = scene_from_dict({"domain": {"shape": [box] * 3}, "fluid": {"tau": tau},
@@ -162,7 +162,7 @@ def test_close_pairs_match_brute_force_with_periodic_images_and_walls():
     periodic image counts (two spheres near opposite walls are far apart)."""
     import itertools
 
-    from warpfibre.layout import close_pairs
+    from warpfibre.setup.layout import close_pairs
 
     rng = np.random.default_rng(3)
     box = np.array([30.0, 30.0, 30.0])

@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from warpfibre.derive import derive
-from warpfibre.fibres import JOINT_TYPES, quat_from_rotation_vector, quat_multiply
-from warpfibre.scene import SceneError, scene_from_dict
-from warpfibre.simulation import Simulation, UnstableRunError
+from warpfibre.core.fibres import JOINT_TYPES, quat_from_rotation_vector, quat_multiply
+from warpfibre.core.simulation import Simulation, UnstableRunError
+from warpfibre.setup.derive import derive
+from warpfibre.setup.scene import SceneError, scene_from_dict
 
 
 def sphere_data(positions, **extra):
@@ -67,7 +67,7 @@ def test_sphere_overlap_is_caught(device, contacts, advice):
 
 
 def test_smallest_gap_uses_the_minimum_image_but_not_across_walls():
-    from warpfibre.layout import smallest_gaps
+    from warpfibre.setup.layout import smallest_gaps
 
     x = np.array([[0.5, 5.0, 5.0], [19.0, 5.0, 5.0], [10.0, 5.0, 5.0]])
     pair, gap = smallest_gaps(x, 0.5, np.array([20.0, 10.0, 10.0]))
@@ -77,7 +77,7 @@ def test_smallest_gap_uses_the_minimum_image_but_not_across_walls():
 
 
 def test_unstable_run_message_names_the_scene(tmp_path, capsys):
-    from warpfibre.cli import main
+    from warpfibre.apps.cli import main
 
     code = main(["run", "--out", str(tmp_path), "--quiet", *_scene_file(tmp_path)])
     assert code == 3
@@ -136,7 +136,7 @@ def test_known_limits_are_warned():
 # --- stability-map cases at small size ----------------------------------------------------------------------------
 
 def test_stability_cases_report_stable_and_caught_outcomes(device):
-    from warpfibre.validate_stability import decaying_turbulence, runaway_flow, shear_wave
+    from warpfibre.apps.validate_stability import decaying_turbulence, runaway_flow, shear_wave
 
     stable = shear_wave(0.05, device, n=16, steps=200)
     assert stable.outcome == "finished" and stable.passed and abs(stable.error) < 0.01

@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 
-from warpfibre.study import CASES, StudySize, batch_mean, run_study, unwrap_chain
+from warpfibre.apps.study import CASES, StudySize, batch_mean, run_study, unwrap_chain
 
 TOY = StudySize(shape=24, radius=3.0, spheres=2, reynolds_rms=8.0, radius_over_eta=4.0, spinup=0.5, sample=1.0,
                 release=0.25, joint_solve="device")

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from conftest import ROOT
-from warpfibre.cli import main
-from warpfibre.scene import SceneError
-from warpfibre.sweep import parse_vary, plan, split_values
+from warpfibre.apps.cli import main
+from warpfibre.apps.sweep import parse_vary, plan, split_values
+from warpfibre.setup.scene import SceneError
 
 SCENE = ROOT / "scenarios" / "taylor_green.toml"
 SMALL = ["--set", "domain.shape=[16,16,1]", "--set", "run.steps=40", "--set", "run.diagnostics_every=20",
@@ -65,7 +65,7 @@ def test_plan_names_each_combination():
 
 def test_resume_refuses_a_folder_of_another_scene(tmp_path):
     """--resume into a folder run with other values stops before anything runs, naming the keys."""
-    from warpfibre.sweep import run_sweep
+    from warpfibre.apps.sweep import run_sweep
 
     scene = SCENE
     short = plan(scene, ["fluid.tau=0.8"], ("domain.shape=[8,8,1]", "run.steps=20", "output.render=false"))

@@ -6,13 +6,14 @@ import csv
 import numpy as np
 import pytest
 
-from warpfibre.checkpoint import load_checkpoint, write_checkpoint
-from warpfibre.derive import derive
+from warpfibre.apps.runner import TIME_BUDGET, run_scene
+from warpfibre.core.simulation import Simulation
+from warpfibre.core.turbulence import random_solenoidal_field
+from warpfibre.apps.runner import start_simulation
+from warpfibre.io.checkpoint import check_start_file, load_checkpoint, write_checkpoint
 from warpfibre.kernels import forcing as kf
-from warpfibre.runner import TIME_BUDGET, run_scene
-from warpfibre.scene import SceneError, scene_from_dict
-from warpfibre.simulation import Simulation
-from warpfibre.turbulence import random_solenoidal_field
+from warpfibre.setup.derive import derive
+from warpfibre.setup.scene import SceneError, scene_from_dict
 
 
 def forced_scene(n=32, scheme="rm", hold="dissipation", nu=0.01, eps=3e-6, u=0.02, kp=2, **more):
@@ -166,7 +167,7 @@ def test_batch_projection_in_threads_equals_each_scene_projected_alone(device):
     """Fluid.remove_acoustic_part of scenes 0 and 2 of a batch of three (their FFTs in threads): each projected
     scene holds the fields of remove_acoustic_part on its own fields (to the float32 of the lattice), scene 1 keeps
     its populations exactly."""
-    from warpfibre.turbulence import remove_acoustic_part
+    from warpfibre.core.turbulence import remove_acoustic_part
 
     scenes = [forced_scene(n=12, run={"seed": seed}) for seed in (1, 2, 3)]
     sim = Simulation(scenes, device)
@@ -190,15 +191,17 @@ def test_spin_up_is_reused(device, tmp_path):
     scene = forced_scene(n=16, scheme="cb", hold="energy")
     sim = Simulation(scene, device)
     sim.advance(30)
-    write_checkpoint(sim, tmp_path)
+    write_checkpoint(sim.view(0), tmp_path)
     reused = scene_from_dict({**scene.to_dict(), "initial": {"kind": "checkpoint", "file": str(tmp_path)}})
-    other = Simulation(reused, device)
+    with pytest.raises(RuntimeError, match="not loaded yet"):  # the core reads no files: it waits for the fluid
+        Simulation(reused, device).advance(1)
+    other = start_simulation(reused, device)
     assert np.array_equal(other.fluid.populations.numpy(), sim.fluid.populations.numpy())
     state = other.fluid.forcing()[0]
     assert state[kf.GAIN] == sim.fluid.forcing()[0, kf.GAIN] and state[kf.INJECTED] == 0.0
     with pytest.raises(SceneError, match=r"a checkpoint of this scene's lattice \[16, 16, 8\] .* it holds \[16, 16, "
-                       r"16\]"):  # refused with the scene, before anything runs
-        scene_from_dict({**reused.to_dict(), "domain": {"shape": [16, 16, 8]}})
+                       r"16\]"):  # refused where a run starts, before anything runs
+        check_start_file(scene_from_dict({**reused.to_dict(), "domain": {"shape": [16, 16, 8]}}))
 
 
 def test_paper_targets_give_the_papers_lattice_numbers():
@@ -235,7 +238,7 @@ def test_bad_turbulence_scenes_are_refused(change, key):
 def test_acoustic_projection_removes_sound_and_keeps_the_vortical_flow():
     """remove_acoustic_part: a longitudinal wave on a solenoidal field goes, the solenoidal field stays to round-off,
     and the density becomes its mean plus 3 p of the incompressible pressure (here checked for mass only)."""
-    from warpfibre.turbulence import remove_acoustic_part
+    from warpfibre.core.turbulence import remove_acoustic_part
 
     n = 16
     u = random_solenoidal_field(n, 0.02, 2, seed=1)
@@ -270,7 +273,7 @@ def test_fluid_fields_can_be_replaced_in_place(device):
 def test_projection_takes_a_sound_wave_out_of_a_forced_box(device):
     """A sound wave planted in a forced box (which linear forcing would keep feeding) is gone after the first
     acoustic projection, down to the lattice's own small compressibility; without projections it stays."""
-    from warpfibre.turbulence import remove_acoustic_part
+    from warpfibre.core.turbulence import remove_acoustic_part
 
     fractions = []
     for every in (1.0, 0.0):
@@ -291,7 +294,7 @@ def test_projection_takes_a_sound_wave_out_of_a_forced_box(device):
 def test_validate_turbulence_case_reports_its_targets(tmp_path, device):
     """The validate case at 16^3, 2 + 8 T_L: three results against their targets with the run's samples, and the two
     figures; u' is held by the controller, so Re_rms is near its target even in so small a box."""
-    from warpfibre.validate_turbulence import forced_turbulence, plot_turbulence
+    from warpfibre.apps.validate_turbulence import forced_turbulence, plot_turbulence
 
     results = forced_turbulence(16, 12.8, 29.0, 0.025, device, spin_up=2.0, average=8.0)
     assert [r.reference for r in results] == [12.8, 29.0, 1.0]
@@ -308,9 +311,9 @@ def test_checkpoint_mid_cycle_restores_the_injected_energy(device, tmp_path):
     scene = forced_scene(n=16, scheme="cb", hold="energy")
     sim = Simulation(scene, device)
     sim.advance(27)
-    write_checkpoint(sim, tmp_path)
+    write_checkpoint(sim.view(0), tmp_path)
     other = Simulation(scene, device)
-    load_checkpoint(other, tmp_path)
+    load_checkpoint(other.view(0), tmp_path)
     assert other.fluid.forcing()[0, kf.INJECTED] == sim.fluid.forcing()[0, kf.INJECTED] > 0.0
     sim.advance(13)
     other.advance(13)

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from warpfibre import turbulence
+from warpfibre.core import turbulence
 
 #: a / eta_K, Re_rms and a of the paper (METHOD.md §0, §6.3).
 RADIUS_OVER_ETA, REYNOLDS_RMS, RADIUS = 8.1, 25.0, 6.0
@@ -302,7 +302,7 @@ def test_spin_up_length_does_not_grow_with_the_run(turnovers):
     """A transient of a few T_L into a stationary signal whose two-T_L averages scatter by ~5 % (as k does at
     Re_lambda ~ 40): the MSER spin-up is the transient's length however long the run, and a signal that drifts to the
     end is not stationary (NaN)."""
-    from warpfibre.validate_turbulence import spin_up_length
+    from warpfibre.apps.validate_turbulence import spin_up_length
 
     turnover, every = 100, 10
     steps = np.arange(0, turnovers * turnover, every)

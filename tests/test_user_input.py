@@ -9,9 +9,9 @@ import h5py
 import pytest
 
 from conftest import ROOT, fake_checkpoint
-from warpfibre.cli import EXIT_BAD_INPUT, main
-from warpfibre.derive import derive
-from warpfibre.scene import SceneError, load_scene
+from warpfibre.apps.cli import EXIT_BAD_INPUT, main
+from warpfibre.setup.derive import derive
+from warpfibre.setup.scene import SceneError, load_scene
 
 QUICKSTART = str(ROOT / "scenarios/quickstart.toml")
 
@@ -53,7 +53,7 @@ def test_conflicting_keys_show_their_values(capsys):
 
 def test_steps_and_vary_are_named_as_given(tmp_path, capsys):
     refused(capsys, ["run", QUICKSTART, "--steps", "0", "--set", "fluid.tau=0.4"], "(--steps 0)")
-    from warpfibre.sweep import plan
+    from warpfibre.apps.sweep import plan
 
     with pytest.raises(SceneError, match=r"with --vary fluid\.tua=1: fluid\.tua = 1 is refused: unknown key"):
         plan(QUICKSTART, ["fluid.tua=1,2"])
@@ -106,7 +106,7 @@ def test_bench_refuses_counts_times_and_radii_that_mean_nothing(argv, fragment, 
 
 
 def test_rendering_a_file_that_is_no_snapshot_says_so(tmp_path):
-    from warpfibre.render import render
+    from warpfibre.io.render import render
 
     with pytest.raises(ValueError, match="is not a warpfibre snapshot"):
         render(QUICKSTART, tmp_path / "pictures")
@@ -114,7 +114,7 @@ def test_rendering_a_file_that_is_no_snapshot_says_so(tmp_path):
 
 
 def test_result_files_take_the_umask_mode(tmp_path):
-    from warpfibre.output import write_h5_atomically, write_json
+    from warpfibre.io.output import write_h5_atomically, write_json
 
     mask = os.umask(0o022)
     try:
@@ -127,7 +127,7 @@ def test_result_files_take_the_umask_mode(tmp_path):
 
 
 def test_a_new_run_clears_an_earlier_runs_results_only(tmp_path):
-    from warpfibre.output import RunDirectory
+    from warpfibre.io.output import RunDirectory
 
     (tmp_path / "snapshots").mkdir()
     for name in ("timeseries.csv", "fibres.csv", "snapshots/snapshot_000005.h5", "snapshots/series.xdmf", "notes.txt"):
@@ -161,7 +161,7 @@ def test_unset_lets_another_key_take_the_place_of_one_the_file_gives(capsys):
             "be a key or section the scene gives", "fluid.tau")
     refused(capsys, ["run", QUICKSTART, "--unset", "fluid.tau", "--set", "fluid.tau=0.4"], "with --unset fluid.tau "
             "with --set fluid.tau=0.4: fluid.tau = 0.4 is refused")
-    from warpfibre.sweep import plan
+    from warpfibre.apps.sweep import plan
 
     points = plan(QUICKSTART, ["fluid.viscosity=0.05,0.1"], unset=("fluid.tau",))
     assert [p.derived.fluid.tau for p in points] == pytest.approx([0.65, 0.8])
@@ -179,8 +179,8 @@ def test_a_run_may_not_start_from_the_checkpoint_of_its_own_output_folder(tmp_pa
 
 def test_a_failed_set_up_leaves_the_earlier_run_as_it_was(tmp_path, monkeypatch):
     """The earlier run's results go only once the new simulation is built (here its build fails)."""
-    from warpfibre import simulation
-    from warpfibre.runner import run_scene
+    from warpfibre.apps.runner import run_scene
+    from warpfibre.core import simulation
 
     (tmp_path / "run.json").write_text(json.dumps({"scene": {}}))
     (tmp_path / "timeseries.csv").write_text("step\n0\n")
@@ -199,7 +199,7 @@ def test_a_failed_set_up_leaves_the_earlier_run_as_it_was(tmp_path, monkeypatch)
 def test_resume_takes_run_and_output_keys_and_ignores_the_start_checkpoint(tmp_path, capsys):
     """--set of [run] and [output] keys is allowed with --resume; the stored scene's start checkpoint (a spin-up
     folder, here gone) is not read again."""
-    from warpfibre.cli import _resumed_scene
+    from warpfibre.apps.cli import _resumed_scene
 
     run = tmp_path / "run"
     run.mkdir()
@@ -227,7 +227,7 @@ def test_a_bare_name_prefers_a_file_here_and_sees_past_a_folder_of_that_name(tmp
 
 
 def test_vary_errors_are_labelled_vary():
-    from warpfibre.sweep import plan
+    from warpfibre.apps.sweep import plan
 
     with pytest.raises(SceneError, match=r"^--vary: flui = 0.6 is refused: unknown section"):
         plan(QUICKSTART, ["flui.tau=0.6,0.7"])

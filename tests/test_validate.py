@@ -5,21 +5,22 @@ import json
 import numpy as np
 import pytest
 
-from warpfibre import validate
-from warpfibre.cli import main
+from warpfibre.apps import validate, validate_spheres
+from warpfibre.apps.cli import main
+from warpfibre.setup import analytic
 
 
 def test_doublet_fit_recovers_c():
     theta = np.linspace(np.radians(95), np.radians(265), 40)
     rate = 3e-4
     omega = 0.5 * rate * (1 + 0.724 * np.cos(2 * theta))
-    assert validate.fit_doublet_coefficient(theta, omega, rate) == pytest.approx(0.724, abs=1e-12)
+    assert validate_spheres.fit_doublet_coefficient(theta, omega, rate) == pytest.approx(0.724, abs=1e-12)
 
 
 def test_hasimoto_radius_inverts_the_drag_law():
     a, box, nu, u = 5.0, 40, 0.1, 1e-3
-    force = 6 * np.pi * nu * a * u * validate.hasimoto_drag_factor(4 / 3 * np.pi * a ** 3 / box ** 3)
-    assert validate.drag_hydrodynamic_radius(force, u, nu, box) == pytest.approx(a, rel=1e-10)
+    force = 6 * np.pi * nu * a * u * analytic.hasimoto_drag_factor(4 / 3 * np.pi * a ** 3 / box ** 3)
+    assert analytic.drag_hydrodynamic_radius(force, u, nu, box) == pytest.approx(a, rel=1e-10)
 
 
 def _case(value, tolerance):

@@ -62,3 +62,15 @@ def device_description(device: str) -> dict[str, str]:
         info["memory_gib"] = f"{d.total_memory / 2**30:.1f}"
         info["arch"] = f"sm_{d.arch}"
     return info
+
+
+def free_memory(device: str) -> int:
+    """Free memory of the device in bytes (the host's available memory for the CPU)."""
+    wp = init_warp()
+    d = wp.get_device(device)
+    if d.is_cuda:
+        return int(d.free_memory)
+    try:
+        return int(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+    except (ValueError, OSError):
+        return 8 << 30

@@ -15,16 +15,17 @@ import os
 
 import numpy as np
 
-from .derive import FluidParameters
-from .runtime import init_warp
+from ..runtime import init_warp
+from ..setup.derive import FluidParameters
 
 wp = init_warp()
 
-from .kernels import forcing as kf  # noqa: E402
-from .kernels import lbm  # noqa: E402
-from .kernels.blocks import block_lanes  # noqa: E402
-from .kernels.lattice import Q  # noqa: E402
-from .kernels.near import BRICK_NODES, NearSet  # noqa: E402
+from ..kernels import forcing as kf  # noqa: E402
+from ..kernels import lbm  # noqa: E402
+from ..kernels.blocks import block_lanes  # noqa: E402
+from ..kernels.grid import NO_WALLS  # noqa: E402
+from ..kernels.lattice import Q  # noqa: E402
+from ..kernels.near import BRICK_NODES, NearSet  # noqa: E402
 
 
 class Fluid:
@@ -250,7 +251,7 @@ class Fluid:
                           self._omega_plus, self.forcing_state, *self.shape, self._statistics_sums, self.velocity])
         nodes = float(np.prod(self.shape))
         gradient = np.full(self.batch, np.nan)
-        if self.wall_axis == lbm.NO_WALLS and min(self.shape) >= 5:
+        if self.wall_axis == NO_WALLS and min(self.shape) >= 5:
             self._gradient_sums.zero_()
             wp.launch(kf.strain_square_sums, dim=self.launch_dim, device=self.device, block_dim=self._reduce_block,
                       inputs=[self.velocity, *self.shape, self._gradient_sums])
@@ -271,7 +272,7 @@ class Fluid:
 
     def _shift_equilibrium(self, density: np.ndarray, velocity: np.ndarray) -> None:
         """replace_fields once self.density / self.velocity hold the current moments."""
-        if self.wall_axis != lbm.NO_WALLS:
+        if self.wall_axis != NO_WALLS:
             raise ValueError("replace_fields needs a fully periodic lattice")
         new_density = wp.array(np.asarray(density, np.float32), dtype=wp.float32, device=self.device)
         new_velocity = wp.array(np.asarray(velocity, np.float32), dtype=wp.vec3, device=self.device)

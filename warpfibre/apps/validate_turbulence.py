@@ -19,8 +19,8 @@ import time
 
 import numpy as np
 
-from .scene import scene_from_dict
-from .validate import CaseResult
+from ..setup.scene import scene_from_dict
+from .validation import CaseResult
 
 
 def _scene(shape: int, radius_over_eta: float, reynolds_rms: float, rms_velocity: float, length: float,
@@ -68,9 +68,9 @@ def forced_turbulence(shape: int, radius_over_eta: float, reynolds_rms: float, r
     spin_up, average: lengths in large-eddy times T_L of the targets; every: steps between statistics rows
     (0: about T_L / 10). The results carry the time series and the final spectrum as samples (for figures).
     """
-    from .simulation import Simulation
-    from .turbulence import energy_spectrum
-    from .turbulence_series import stationary_averages, turbulence_row
+    from ..core.simulation import Simulation
+    from ..core.turbulence import energy_spectrum
+    from ..io.turbulence_series import stationary_averages, turbulence_row
 
     start = time.perf_counter()
     # this loop takes the statistics rows itself, so the scene's statistics_every does not matter here
@@ -142,7 +142,7 @@ def plot_turbulence(results: list[CaseResult], folder) -> list[str]:
     """turbulence-series.png (k and eps against t / T_L) and turbulence-spectrum.png from a case's samples."""
     from pathlib import Path
 
-    from .turbulence_series import plot_series, plot_spectrum
+    from ..io.turbulence_series import plot_series, plot_spectrum
 
     s = next((r.samples for r in results if r.samples), None)
     if s is None:

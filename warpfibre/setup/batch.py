@@ -122,23 +122,10 @@ def scene_bytes(scene: Scene) -> int:
     return scene.node_count * BYTES_PER_NODE
 
 
-def free_memory(device: str) -> int:
-    """Free memory of the device in bytes (the host's available memory for the CPU)."""
-    from .fluid import wp
-
-    d = wp.get_device(device)
-    if d.is_cuda:
-        return int(d.free_memory)
-    import os
-
-    try:
-        return int(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
-    except (ValueError, OSError):
-        return 8 << 30
-
-
 def batch_size(scene: Scene, device: str, limit: int | None = None) -> int:
     """How many scenes like this one fit on the device at once (at least 1), capped at limit."""
+    from ..runtime import free_memory
+
     fit = max(1, math.floor(MEMORY_FRACTION * free_memory(device) / scene_bytes(scene)))
     return min(fit, limit) if limit else fit
 

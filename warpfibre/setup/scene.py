@@ -507,9 +507,9 @@ def _gives(table, name: str) -> bool:
     return any(isinstance(t, dict) and name in t for t in tables)
 
 
-def scene_from_dict(data: dict, source: str = "<dict>", resumed: bool = False) -> Scene:
-    """Validate raw scene data (as read from TOML) into a Scene; raise SceneError on the first problem. resumed: the
-    scene of a run continued from its own checkpoint, whose start checkpoint (initial.file) is not read again."""
+def scene_from_dict(data: dict, source: str = "<dict>") -> Scene:
+    """Validate raw scene data (as read from TOML) into a Scene; raise SceneError on the first problem. (Files the
+    scene names, initial.file, are checked where a run starts: warpfibre.io.checkpoint.check_start_file.)"""
     sections = {}
     for name, table in data.items():
         if name not in SECTIONS:
@@ -523,15 +523,15 @@ def scene_from_dict(data: dict, source: str = "<dict>", resumed: bool = False) -
         else:
             sections[name] = _read_section(SECTIONS[name], table, name, source)
     scene = Scene(**sections, source=source)
-    _check_consistency(scene, resumed)
+    _check_consistency(scene)
     return scene
 
 
 def _scenario_folder() -> Path | None:
     """The folder of the scenes shipped with the package: installed as warpfibre/scenarios, or beside the package in
     a source checkout (None if neither exists)."""
-    here = Path(__file__).resolve().parent
-    for folder in (here / "scenarios", here.parent / "scenarios"):
+    package = Path(__file__).resolve().parents[1]  # warpfibre/ (this module is warpfibre/setup/scene.py)
+    for folder in (package / "scenarios", package.parent / "scenarios"):
         if folder.is_dir():
             return folder
     return None
@@ -541,7 +541,7 @@ def scenario_path(name: str) -> Path:
     """A scene file shipped with the package (scenarios/NAME.toml)."""
     folder = _scenario_folder()
     if folder is None or not (folder / f"{name}.toml").is_file():
-        raise FileNotFoundError(f"no scenarios/{name}.toml beside the package {Path(__file__).resolve().parent}")
+        raise FileNotFoundError(f"no scenarios/{name}.toml beside the package {Path(__file__).resolve().parents[1]}")
     return folder / f"{name}.toml"
 
 
@@ -583,15 +583,13 @@ def load_scene(path: str | Path, overrides: list[str] | tuple[str, ...] = (), st
     return scene_from_dict(data, source)
 
 
-def _check_consistency(scene: Scene, resumed: bool = False) -> None:
+def _check_consistency(scene: Scene) -> None:
     """Rules between keys (range rules per key are in the declarations)."""
     src = scene.source
     name = scene.scene.name
     if not name.strip() or name != name.strip() or name in (".", "..") or any(c in name for c in "/\\\0"):
         raise SceneError(src, "scene.name", name, "a plain folder name (not empty, no '/' or '\\', not '.' or "
                          "'..'): the run's default output folder is runs/<scene.name>")
-    if scene.initial.kind == "checkpoint" and not resumed:
-        _check_start_checkpoint(scene)
     given = _viscosity_keys(scene)
     if len(given) > 1:
         (other, other_value), (name, value) = given[:2]
@@ -667,26 +665,6 @@ def _check_turbulence(scene: Scene) -> None:
                              "and reynolds_rms fix it")
     # peak speeds reach about 5 u' per component (METHOD.md §6.3)
     check_speed(src, "turbulence.rms_velocity", t.rms_velocity, 5.0 * t.rms_velocity)
-
-
-def _check_start_checkpoint(scene: Scene) -> None:
-    """initial.kind = 'checkpoint': initial.file must be a warpfibre checkpoint (or a run folder holding one) whose
-    lattice is the scene's, checked before anything runs or is written."""
-    src, given = scene.source, scene.initial.file
-    source = Path(given) if given else None
-    if source is None or not ((source / "checkpoint.h5").is_file() if source.is_dir() else source.is_file()):
-        raise SceneError(src, "initial.file", given, "must name a checkpoint.h5, or a run folder holding one, when "
-                         "initial.kind = 'checkpoint' (e.g. run scenarios/turbulence.toml --out runs/turbulence "
-                         "first)")
-    from .checkpoint import NAME, CheckpointError, stored_lattice
-
-    try:
-        lattice = stored_lattice(source / NAME if source.is_dir() else source)
-    except CheckpointError as error:
-        raise SceneError(src, "initial.file", given, f"must be a warpfibre checkpoint ({error})") from None
-    if lattice != tuple(scene.domain.shape):
-        raise SceneError(src, "initial.file", given, f"a checkpoint of this scene's lattice {list(scene.domain.shape)}"
-                         f" (domain.shape): it holds {list(lattice)}")
 
 
 def _viscosity_keys(scene: Scene) -> list[tuple[str, Any]]:

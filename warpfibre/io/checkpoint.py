@@ -6,6 +6,9 @@ Contents of checkpoint.h5:
                 (1, 9) float64 in turbulence scenes (controller gain, injected energy, ...)
     /spheres    position, velocity, angular_velocity, orientation, internal momenta of the last step, the last
                 hydrodynamic loads (float64), when the scene has spheres or fibres
+Every function takes a scene view (warpfibre.core.simulation.SceneView: Simulation.view(b), scene b of a batch as
+a solo run of it would be seen), never the simulation itself.
+
 The fibre structure (rods in the body frames) is rebuilt from the scene, which is deterministic. A resumed run
 continues bit for bit on the CPU device: its kernels run serially, the spreading atomics included. On a GPU the
 atomic additions of the immersed-boundary spreading and of the reductions come in a varying order, so results
@@ -19,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..setup.scene import Scene, SceneError
 from .output import write_h5_atomically
 
 FORMAT = 1
@@ -27,13 +31,9 @@ SPHERE_ARRAYS = ("position", "velocity", "angular_velocity", "orientation", "int
                  "internal_angular_previous", "hydro_force", "hydro_torque")
 
 
-def write_checkpoint(sim, folder: str | Path) -> Path:
-    """Write the state of a one-scene Simulation, or of one scene of a batch (Simulation.view(b)), to
-    folder/checkpoint.h5 (atomically: temporary name, then rename). A scene's checkpoint is the same whether it ran
-    alone or in a batch, so either can resume it."""
-    from .simulation import as_view
-
-    view = as_view(sim)
+def write_checkpoint(view, folder: str | Path) -> Path:
+    """Write the state of a scene (view: Simulation.view(b)) to folder/checkpoint.h5 (atomically: temporary name, then
+    rename). A scene's checkpoint is the same whether it ran alone or in a batch, so either can resume it."""
     path = Path(folder) / NAME
 
     def fill(h5) -> None:
@@ -94,15 +94,11 @@ def stored_lattice(path: str | Path) -> tuple[int, int, int]:
         return tuple(int(n) for n in h5["fluid/populations"].shape[1:])
 
 
-def load_checkpoint(sim, folder: str | Path) -> int:
-    """Put a checkpoint's state into a one-scene Simulation, or into one scene of a batch (Simulation.view(b)),
-    built from the same scene; returns the step it continues from (the scenes of a batch must all resume from the
-    same step)."""
+def load_checkpoint(view, folder: str | Path) -> int:
+    """Put a checkpoint's state into a scene (view: Simulation.view(b)) built from the same scene; returns the step it
+    continues from (the scenes of a batch must all resume from the same step)."""
     import h5py
 
-    from .simulation import as_view
-
-    view = as_view(sim)
     b, f = view.index, view.fluid
     with h5py.File(Path(folder) / NAME, "r") as h5:
         if int(h5.attrs["format"]) != FORMAT:
@@ -131,32 +127,53 @@ def load_checkpoint(sim, folder: str | Path) -> int:
     return step
 
 
-def load_fluid(fluid, source: str | Path, scene_index: int = 0) -> None:
-    """Start a Fluid from the populations of another run's checkpoint (a spin-up reused; initial.kind = checkpoint).
+def start_file(scene: Scene) -> Path:
+    """The checkpoint.h5 an initial.kind = 'checkpoint' scene starts from (initial.file, or the run folder holding
+    it)."""
+    source = Path(scene.initial.file)
+    return source / NAME if source.is_dir() else source
 
-    source: the checkpoint.h5 or the run folder that holds it; scene_index: the scene of a batch it starts (the
-    checkpoint holds one scene). The lattice must match; the forcing state (mean,
-    gain) comes along when both are turbulence runs, so the controller continues where the spin-up left it; the
-    injected-energy total and the step count start again from zero.
+
+def check_start_file(scene: Scene) -> None:
+    """initial.kind = 'checkpoint': initial.file must be a warpfibre checkpoint (or a run folder holding one) of the
+    scene's lattice. Raises SceneError naming initial.file; called where a run starts, before anything is written."""
+    if scene.initial.kind != "checkpoint":
+        return
+    src, given = scene.source, scene.initial.file
+    path = start_file(scene)
+    if not given or not path.is_file():
+        raise SceneError(src, "initial.file", given, "must name a checkpoint.h5, or a run folder holding one, when "
+                         "initial.kind = 'checkpoint' (e.g. run scenarios/turbulence.toml --out runs/turbulence "
+                         "first)")
+    try:
+        lattice = stored_lattice(path)
+    except CheckpointError as error:
+        raise SceneError(src, "initial.file", given, f"must be a warpfibre checkpoint ({error})") from None
+    if lattice != tuple(scene.domain.shape):
+        raise SceneError(src, "initial.file", given, f"a checkpoint of this scene's lattice {list(scene.domain.shape)}"
+                         f" (domain.shape): it holds {list(lattice)}")
+
+
+def load_start_fluid(view) -> None:
+    """Start scene view.index (an initial.kind = 'checkpoint' scene) from the populations of another run's checkpoint
+    (a spin-up reused).
+
+    The lattice must match; the forcing state (mean, gain) comes along when both are turbulence runs, so the
+    controller continues where the spin-up left it; the injected-energy total and the step count start again from
+    zero.
     """
     import h5py
 
-    path = Path(source)
-    path = path / NAME if path.is_dir() else path
-    if not path.is_file():
-        raise FileNotFoundError(f"initial.file = {str(source)!r}: no checkpoint at {path}")
-    with h5py.File(path, "r") as h5:
-        populations = h5["fluid/populations"][...]
-        target = fluid.populations[:, fluid.scene_rows(scene_index)]
-        if populations.shape != tuple(target.shape):
-            raise ValueError(f"initial.file = {str(source)!r}: its populations {populations.shape} do not fit this "
-                             f"scene's lattice {tuple(target.shape)}")
-        target.assign(populations)
+    check_start_file(view.scene)
+    fluid, b = view.fluid, view.index
+    with h5py.File(start_file(view.scene), "r") as h5:
+        fluid.populations[:, fluid.scene_rows(b)].assign(h5["fluid/populations"][...])
         if fluid.linear_forcing and "fluid/forcing_state" in h5:
-            from .kernels import forcing as kf
+            from ..kernels import forcing as kf
 
             state = np.array(fluid.forcing_state.numpy())
-            state[scene_index] = h5["fluid/forcing_state"][0]
-            state[scene_index, kf.INJECTED] = 0.0
-            state[scene_index, kf.STEPS] = 0.0
+            state[b] = h5["fluid/forcing_state"][0]
+            state[b, kf.INJECTED] = 0.0
+            state[b, kf.STEPS] = 0.0
             fluid.forcing_state.assign(state)
+    view.sim.start_loaded(b)

@@ -25,11 +25,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from .runtime import init_warp
+from ..runtime import init_warp
 
 wp = init_warp()
 
-from .kernels.near import BRICK_X, BRICK_Y, BRICK_Z, NearSet, begin_near_set, mark_near_bricks  # noqa: E402
+from ..kernels.near import BRICK_X, BRICK_Y, BRICK_Z, NearSet, begin_near_set, mark_near_bricks  # noqa: E402
 
 #: the far launch's shape: blocks of FAR_BLOCK_THREADS threads, FAR_BLOCKS_PER_SM per streaming multiprocessor
 #: (measured on an H100, docs/PERFORMANCE.md: 768 threads per SM leave the IB kernels room and the far launch most of

@@ -9,12 +9,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..kernels import fibres as kf
+from ..kernels import particle_block as kpb
+from ..kernels import rigid
+from ..kernels.blocks import block_lanes
 from .fibres import JOINT_TYPES, FibreSet, StepResult
 from .fluid import wp
-from .kernels import fibres as kf
-from .kernels import particle_block as kpb
-from .kernels import rigid
-from .kernels.blocks import block_lanes
 
 #: Threads of the particle block on a GPU (at most; fewer for small sets): the float64 solver needs ~200 registers.
 BLOCK_THREADS = 256

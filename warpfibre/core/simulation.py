@@ -17,10 +17,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .derive import Derived, derive
+from ..setup.derive import Derived, derive
+from ..setup.scene import Scene
 from .execution import Execution, as_execution
 from .fluid import Fluid, wp
-from .scene import Scene
 
 
 class UnstableRunError(RuntimeError):
@@ -89,7 +89,7 @@ def initial_velocity(scene: Scene, derived: Derived) -> np.ndarray:
         ky = 2 * np.pi * init.wavenumber / ny
         u[..., 0] = (init.amplitude * np.sin(ky * y))[..., None]
     elif init.kind == "random":
-        from .derive import initial_rms
+        from ..setup.derive import initial_rms
         from .turbulence import random_solenoidal_field
 
         u[...] = random_solenoidal_field((nx, ny, nz), initial_rms(scene), init.wavenumber, seed=scene.run.seed)
@@ -117,7 +117,7 @@ def scene_has_particles(scene: Scene) -> bool:
 def scene_chains(scene: Scene, derived: Derived) -> tuple[list, list[int]]:
     """The fibre chains of a scene (centres (N, 3), joints (N-1, 3)), free spheres appended as fibres of one, and
     per chain the index of its [[fibres]] table (-1 for a free sphere)."""
-    from .layout import fibre_chains
+    from ..setup.layout import fibre_chains
 
     chains = fibre_chains(scene) if scene.fibres else []
     groups = [i for i, spec in enumerate(scene.fibres) for _ in range(spec.count)]
@@ -137,7 +137,8 @@ class Simulation:
             every other choice automatic.
         derived: the scenes' derived parameters (one, or a list matching the scenes; computed if None).
         resumed: per scene, whether the caller continues it from its own checkpoint at once
-            (warpfibre.checkpoint.load_checkpoint): its fluid is not read from initial.file first.
+            (warpfibre.io.checkpoint.load_checkpoint); the others of initial.kind = 'checkpoint' wait for their start
+            fluid (awaiting_start; warpfibre.apps.runner.start_simulation builds and fills them).
 
     Attributes:
         scenes, deriveds: the scenes of the batch and their derived parameters; scene, derived: the first ones.
@@ -148,7 +149,7 @@ class Simulation:
 
     def __init__(self, scene: Scene | Sequence[Scene], execution: Execution | str = "cpu",
                  derived: Derived | Sequence[Derived] | None = None, resumed: Sequence[bool] | None = None):
-        from .batch import check_batchable
+        from ..setup.batch import check_batchable
 
         self.scenes = [scene] if isinstance(scene, Scene) else list(scene)
         if derived is None:
@@ -169,11 +170,10 @@ class Simulation:
             np.concatenate([initial_velocity(s, d) for s, d in zip(self.scenes, self.deriveds, strict=True)]),
             np.concatenate([initial_density(s) for s in self.scenes]))
         resumed = list(resumed) if resumed is not None else [False] * self.batch
-        for b, s in enumerate(self.scenes):
-            if s.initial.kind == "checkpoint" and not resumed[b]:
-                from .checkpoint import load_fluid
-
-                load_fluid(self.fluid, s.initial.file, scene_index=b)
+        #: scenes whose fluid starts from another run's checkpoint (initial.kind = 'checkpoint'): the core reads no
+        #: files, so warpfibre.io.checkpoint.load_start_fluid must fill them before the first step
+        self.awaiting_start = [b for b, s in enumerate(self.scenes)
+                               if s.initial.kind == "checkpoint" and not resumed[b]]
         self.spheres = None
         self.fibres = None
         counts = [len(d.sphere_centres) for d in self.deriveds]
@@ -206,8 +206,8 @@ class Simulation:
         self._particle_state = None  # (step, sphere state, fibre step result): particle_state()'s copy
 
     def _build_particles(self) -> None:
+        from ..setup.scene import Fibres, Spheres
         from .fibres import build_fibres
-        from .scene import Fibres, Spheres
         from .spheres import SphereSystem
 
         scene = self.scene
@@ -246,6 +246,11 @@ class Simulation:
             fibre_options=options,
             contacts=contacts,
         )
+
+    def start_loaded(self, index: int) -> None:
+        """Scene `index` has its start fluid (warpfibre.io.checkpoint.load_start_fluid)."""
+        if index in self.awaiting_start:
+            self.awaiting_start.remove(index)
 
     def view(self, index: int = 0) -> SceneView:
         """Scene `index` of the batch, as a solo run of it would be seen (built once per scene)."""
@@ -320,6 +325,11 @@ class Simulation:
         """
         if steps <= 0:
             return
+        if self.awaiting_start:
+            names = ", ".join(repr(self.scenes[b].scene.name) for b in self.awaiting_start)
+            raise RuntimeError(f"scene {names} starts from another run's checkpoint (initial.kind = 'checkpoint'), "
+                               "not loaded yet: build it with warpfibre.apps.runner.start_simulation, or call "
+                               "warpfibre.io.checkpoint.load_start_fluid(sim.view(b)) first")
         fluid = self.fluid
         fluid.host_step = self.step_index  # which steps reduce follows the step index (checkpoints, replays)
         if self.near is not None:
@@ -545,7 +555,7 @@ class SceneView:
 
     def _check_overlap(self, d: Diagnostics, state: dict) -> None:
         """No two spheres may overlap: with [contacts] the repulsion failed to stop a pair; without, add them."""
-        from .layout import smallest_gaps
+        from ..setup.layout import smallest_gaps
 
         box = np.array(self.scene.domain.shape, float)
         pair, gap = smallest_gaps(state["position"], self.sphere_radius, box, self.derived.fluid.wall_axis)

@@ -20,9 +20,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .execution import Execution
-from .scene import SceneError, scene_from_dict
-from .validate import CaseResult, hasimoto_drag_factor
+from ..core.execution import Execution
+from ..setup.analytic import hasimoto_drag_factor
+from ..setup.scene import SceneError, scene_from_dict
+from .validation import CaseResult
 
 
 @dataclass
@@ -52,8 +53,8 @@ class _Run:
 
     def __init__(self, data: dict, device, steps: int, every: int = 20, setup=None, probe=None):
         """device: a device alias or a warpfibre.execution.Execution."""
-        from .derive import derive
-        from .simulation import Simulation, UnstableRunError
+        from ..core.simulation import Simulation, UnstableRunError
+        from ..setup.derive import derive
 
         self.sim, self.outcome, self.message, self.warnings, self.samples = None, "finished", "", (), []
         start = time.perf_counter()
@@ -114,7 +115,7 @@ def _doublet_data(gamma_star: float | None, box: int, bend: float, substeps: int
 
 
 def _angle(sim) -> float:
-    from .fibres import joint_angles
+    from ..core.fibres import joint_angles
 
     return float(np.degrees(np.nanmax(joint_angles(sim.fibres, sim.spheres.state()["orientation"]))))
 
@@ -341,7 +342,7 @@ def runaway_flow(device: str) -> StabilityResult:
 def collision_case(speed: float, device: str, quick: bool) -> StabilityResult:
     """Head-on approach (lubrication + repulsion, a = 6, no fluid) at `speed`: the smallest gap against the pair ODE
     (validate contacts' case); an overlap fails it."""
-    from .validate import contact_approach
+    from .validate_contacts import contact_approach
 
     steps = {1e-4: 600 if quick else 1500, 1e-3: 600 if quick else 1500, 1e-2: 60, 5e-2: 20}[speed]
     r = contact_approach(device, speed, steps)
@@ -414,8 +415,8 @@ def stiff_lubricated_cloud(device: str, steps: int = 60) -> StabilityResult:
     sub-steps each step ran (quiet 3, engaged 8)."""
     from dataclasses import replace
 
-    from .particles import ADVANCE_ARGUMENTS, granular_update
-    from .validate import CONTACT_RADIUS, _contact_params
+    from ..core.particles import ADVANCE_ARGUMENTS, granular_update
+    from .validate_contacts import CONTACT_RADIUS, _contact_params
 
     a = CONTACT_RADIUS
     pitch = 2 * a + 0.2  # close enough that some steps engage the repulsion's count (8) and others are quiet (3)

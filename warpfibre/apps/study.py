@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .execution import Execution, as_execution
+from ..core.execution import Execution, as_execution
 
 #: The cases: folder name, overrides, gamma* (inf: welded).
 CASES = (
@@ -75,14 +75,14 @@ QUICK = StudySize(shape=40, radius=3.0, spheres=4, reynolds_rms=12.0, radius_ove
 
 def study_scene(size: StudySize, extra: list[str] | tuple[str, ...] = ()):
     """The study's scene at this size (scenarios/fibre_turbulence.toml with the size's overrides)."""
-    from .scene import load_scene, scenario_path
+    from ..setup.scene import load_scene, scenario_path
 
     return load_scene(scenario_path("fibre_turbulence"), size.overrides() + list(extra))
 
 
 def spinup_scene(size: StudySize, steps: int):
     """The turbulence alone: the study scene without spheres, fibres and contacts, from a random field."""
-    from .scene import scene_from_dict
+    from ..setup.scene import scene_from_dict
 
     data = json.loads(json.dumps(study_scene(size, ["initial.kind=random"]).to_dict()))
     for section in ("spheres", "fibres", "contacts"):
@@ -100,7 +100,7 @@ def run_study(size: StudySize, execution: Execution | str, out: Path, batch: int
     execution: warpfibre.execution.Execution or a device alias (its joint_solve 'auto' takes size.joint_solve).
     resume: keep the cases that finished before and continue stopped ones from their checkpoints (a finished spin-up
     of the same length is always kept)."""
-    from .derive import derive
+    from ..setup.derive import derive
     from .runner import run_scene
     from .sweep import SweepPoint, finished, run_sweep
 
@@ -141,7 +141,7 @@ def run_study(size: StudySize, execution: Execution | str, out: Path, batch: int
                     "wall_seconds": time.perf_counter() - t0, "sweep": rows})
     figures = plot_study(out, results, points, turnover)
     results["figures"] = figures
-    from .output import write_csv, write_json
+    from ..io.output import write_csv, write_json
 
     write_json(out / "study.json", results)
     write_csv(out / "study.csv", [{k: v for k, v in c.items() if not isinstance(v, list)} for c in results["cases"]])
@@ -232,7 +232,7 @@ def say_table(results: dict, say) -> None:
 
 def plot_study(out: Path, results: dict, points: list, turnover: float) -> list[str]:
     """Figures 3-6 of the paper from this run (matplotlib; none without it). Returns the files written."""
-    from .output import pyplot
+    from ..io.output import pyplot
 
     plt = pyplot()
     if plt is None:
@@ -320,7 +320,7 @@ def unwrap_chain(positions: np.ndarray, box: np.ndarray) -> np.ndarray:
 
 def plot_cross_section(folder: Path, point, plt):
     """Velocity vectors (every fourth) in the x-z plane through the middle sphere, with the spheres it cuts."""
-    from .snapshots import list_snapshots, read_snapshot
+    from ..io.snapshots import list_snapshots, read_snapshot
 
     snapshots = list_snapshots(folder / "snapshots")
     if not snapshots:

@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..setup.derive import ContactParameters
 from .contacts import ContactForces, contact_forces, pair_gaps
-from .derive import ContactParameters
 from .fibres import ChainState, FibreSet, StepResult, advance_chains, fibre_subset
 from .fluid import wp
 

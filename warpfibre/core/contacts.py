@@ -43,9 +43,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .derive import ContactParameters
+from ..kernels import contact as kc
+from ..setup.derive import ContactParameters
 from .fluid import wp
-from .kernels import contact as kc
 
 
 class ContactList:
@@ -197,7 +197,7 @@ class ContactForces:
         """The pair lists, parameters and per-sphere scratch as the one-block particle kernel reads them
         (kernels.particle_block.ContactSet; its force array is contact_force); made again once check() grew the
         buffer, since it holds the arrays of its making."""
-        from .kernels import particle_block as kpb
+        from ..kernels import particle_block as kpb
 
         if self._kernel_set is not None and self._kernel_set.partner is self.pairs.partner:
             return self._kernel_set

@@ -13,7 +13,7 @@ import sys
 import time
 from pathlib import Path
 
-from .scene import SceneError
+from ..setup.scene import SceneError
 
 EXIT_BAD_INPUT = 2
 EXIT_UNSTABLE = 3
@@ -123,7 +123,7 @@ def _parser() -> argparse.ArgumentParser:
 
 def _add_execution(command) -> None:
     """The options of warpfibre.execution.Execution: how a run executes, never what it computes."""
-    from .execution import JOINT_SOLVES, SCHEDULES
+    from ..core.execution import JOINT_SOLVES, SCHEDULES
 
     command.add_argument("--device", default=None, help="cpu or cuda:0 (default: cuda:0 where there is one, else cpu)")
     command.add_argument("--joint-solve", default="auto", choices=JOINT_SOLVES,
@@ -137,7 +137,7 @@ def _add_execution(command) -> None:
 
 def _execution(args):
     """(the warpfibre.execution.Execution of the options, None), or (None, the exit status after the message)."""
-    from .execution import Execution
+    from ..core.execution import Execution
 
     device, failed = _device(args.device)
     if failed is not None:
@@ -147,7 +147,7 @@ def _execution(args):
 
 def _device(name: str | None) -> tuple[str | None, int | None]:
     """(the Warp device for --device, None), or (None, the exit status after the message) when it is refused."""
-    from .runtime import resolve_device
+    from ..runtime import resolve_device
 
     try:
         return resolve_device(name), None
@@ -161,8 +161,8 @@ def _fail(message: str, code: int = EXIT_BAD_INPUT) -> int:
 
 
 def cmd_run(args) -> int:
-    from .derive import derive
-    from .scene import load_scene
+    from ..setup.derive import derive
+    from ..setup.scene import load_scene
 
     if (args.scene is None) == (args.resume is None):
         return _fail("give a scene file, or --resume DIR to continue a run (not both)")
@@ -196,8 +196,8 @@ RESUME_SECTIONS = ("run", "output")
 def _resumed_scene(args):
     """The scene stored in --resume DIR's checkpoint with run.steps from --steps, or the exit status after the
     message when the folder, --set or --steps is refused."""
-    from .checkpoint import NAME, CheckpointError, read_scene_data
-    from .scene import apply_overrides, scene_from_dict
+    from ..io.checkpoint import NAME, CheckpointError, read_scene_data
+    from ..setup.scene import apply_overrides, scene_from_dict
 
     folder = Path(args.resume)
     if not (folder / NAME).is_file():
@@ -221,8 +221,8 @@ def _resumed_scene(args):
         return _fail(f"{given} is refused: the run in {args.resume} is at step {step} already; give --steps N with N "
                      f"> {step} steps in total")
     source = f"{folder / NAME}" + (" with --set " + " ".join(args.overrides) if args.overrides else "") + f" ({given})"
-    # resumed=True: the start checkpoint (initial.file) was read at step 0; the run's own checkpoint replaces it
-    return scene_from_dict(apply_overrides(data, [f"run.steps={steps}"]), source, resumed=True)
+    # (the start checkpoint, initial.file, was read at step 0; the run's own checkpoint replaces it: not checked again)
+    return scene_from_dict(apply_overrides(data, [f"run.steps={steps}"]), source)
 
 
 def cmd_sweep(args) -> int:
@@ -278,7 +278,7 @@ def cmd_study(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from .runtime import resolve_device
+    from ..runtime import resolve_device
 
     try:
         device = resolve_device(args.device)
@@ -289,8 +289,8 @@ def cmd_bench(args) -> int:
             if "device" in str(error)
             else f"--sizes {args.sizes!r} is refused: must be comma-separated integers, e.g. 128,256"
         )
+    from ..io.output import write_json
     from .bench import bench_batch, bench_fibres, bench_lbm, bench_spheres, bench_turbulence
-    from .output import write_json
 
     if sizes is None:
         sizes = (
@@ -331,7 +331,7 @@ def cmd_bench(args) -> int:
         result = bench_fibres(device, sizes[0], counts, radius=args.radius, seconds=args.seconds,
                               bending_stiffness=args.bending_stiffness)
     result["date"] = time.strftime("%Y-%m-%d %H:%M:%S")
-    from .runtime import versions
+    from ..runtime import versions
 
     result["versions"] = versions()
     path = Path(args.out) / f"bench-{args.what}.json"
@@ -344,8 +344,8 @@ def cmd_validate(args) -> int:
     device, failed = _device(args.device)
     if failed is not None:
         return failed
-    from .output import write_json
-    from .runtime import device_description, versions
+    from ..io.output import write_json
+    from ..runtime import device_description, versions
     from .validate import run_suite
 
     start = time.perf_counter()
@@ -365,7 +365,7 @@ def cmd_validate(args) -> int:
         },
     )
     if args.suite == "doublet":
-        from .validate import plot_doublet_samples
+        from .validate_spheres import plot_doublet_samples
 
         figure = path.with_suffix(".png")
         if plot_doublet_samples(results, figure):
@@ -383,7 +383,7 @@ def cmd_validate(args) -> int:
 
 
 def cmd_render(args) -> int:
-    from .render import render, rendering_works
+    from ..io.render import render, rendering_works
 
     ok, reason = rendering_works()
     if not ok:
@@ -397,11 +397,11 @@ def cmd_render(args) -> int:
 
 def cmd_info(args) -> int:
     if args.keys:
-        from .scene import describe_keys
+        from ..setup.scene import describe_keys
 
         print(describe_keys())
         return 0
-    from .runtime import init_warp, versions
+    from ..runtime import init_warp, versions
 
     wp = init_warp()
     print(

@@ -13,10 +13,10 @@ import time
 
 import numpy as np
 
-from .derive import FluidParameters, relaxation_rates
-from .execution import Execution
-from .fluid import Fluid, wp
-from .kernels.lattice import BYTES_PER_NODE, FORCE_FIELD_BYTES_PER_NODE, Q
+from ..core.execution import Execution
+from ..core.fluid import Fluid, wp
+from ..kernels.lattice import BYTES_PER_NODE, FORCE_FIELD_BYTES_PER_NODE, Q
+from ..setup.derive import FluidParameters, relaxation_rates
 
 
 def copy_bandwidth(device: str, nbytes: int, repeats: int = 20) -> float:
@@ -175,8 +175,8 @@ def bench_spheres(device: str, size: int, count: int, radius: float, seconds: fl
     The immersed-boundary stage is the difference of the two captured (CUDA) or eager (CPU) step times;
     the per-kernel breakdown comes from timing each launch group eagerly with a device sync.
     """
-    from .scene import scene_from_dict
-    from .simulation import Simulation
+    from ..core.simulation import Simulation
+    from ..setup.scene import scene_from_dict
 
     is_cuda = wp.get_device(device).is_cuda
     data = free_spheres_data(size, count, radius)
@@ -287,7 +287,7 @@ def coupling_on_copies(spheres):
     """The scene's kernels.rigid.SphereCoupling with everything the coupled particle paths write on copies: the loads,
     the effective masses, the velocity record, the recorded hydrodynamic loads and the internal momenta's previous
     ones. Reads the same sums, start copies and masses, so every call loads what the scene's step loaded."""
-    from .kernels import rigid
+    from ..kernels import rigid
 
     scene_loads, scene = spheres.coupling.loads, spheres.coupling
     loads = rigid.SphereLoads()
@@ -337,9 +337,9 @@ def bench_fibres(device: str, size: int, counts: list[int], spheres: int = 6, ra
     bending_stiffness: gamma of the fibres' bending joints (lattice units). The default, 100, is what every figure in
     docs/PERFORMANCE.md ran with: 3 particle sub-steps at a = 6 and tau = 0.52. The study's stiffest bending fibre
     (gamma* = 56.8 at its viscosity and u_rms) has gamma = 7.4, which takes 1 sub-step."""
-    from .near import AUTO_MAX_SHARE
-    from .scene import SceneError, scene_from_dict
-    from .simulation import Simulation
+    from ..core.near import AUTO_MAX_SHARE
+    from ..core.simulation import Simulation
+    from ..setup.scene import SceneError, scene_from_dict
 
     is_cuda = wp.get_device(device).is_cuda
     bare = Fluid(fluid_parameters("trt", tau=0.52), (size,) * 3, device, force_field=True)
@@ -415,8 +415,8 @@ def bench_turbulence(device: str, size: int, seconds: float = 1.0, every: int = 
     """Cost of linear forcing in the fused kernel (with its block reductions and the per-scene update, one step in
     turbulence.update_every) and of the statistics pass, against the bare LBM step of the same periodic box
     (captured on CUDA; per-kernel times per step, averaged over a forcing cycle)."""
-    from .scene import scene_from_dict
-    from .simulation import Simulation
+    from ..core.simulation import Simulation
+    from ..setup.scene import scene_from_dict
 
     is_cuda = wp.get_device(device).is_cuda
     data = {"domain": {"shape": [size] * 3}, "initial": {"kind": "random", "wavenumber": 3},
@@ -456,7 +456,7 @@ def study_scene_data(size: int, radius: float, stiffness_star: float) -> dict:
     a size^3 box with spheres of `radius`, started from a random field; stiffness_star = inf: the welded fibre."""
     import json
 
-    from .scene import load_scene, scenario_path
+    from ..setup.scene import load_scene, scenario_path
 
     # started from a random field: the scenario's checkpoint of the spin-up need not exist here
     scene = load_scene(scenario_path("fibre_turbulence"), ["initial.kind=random"])
@@ -481,8 +481,8 @@ def study_scene_data(size: int, radius: float, stiffness_star: float) -> dict:
 def study_batch_scenes(size: int, radius: float, stiffness: list[float], **fibre) -> list:
     """The study's scene (study_scene_data) at each gamma* of `stiffness`, with the fibre keys `fibre` set, their
     particle sub-steps harmonised so that they run as one batch (`bench batch`' scenes)."""
-    from .batch import harmonise_substeps
-    from .scene import scene_from_dict
+    from ..setup.batch import harmonise_substeps
+    from ..setup.scene import scene_from_dict
 
     datas = [study_scene_data(size, radius, g) for g in stiffness]
     for data in datas:
@@ -497,7 +497,7 @@ def bench_batch(device: str, size: int, count: int = 4, radius: float = 6.0, sec
     after the other, as MLUPS and as a share of the copy-bandwidth roofline (164 bytes per node: populations and the
     force field). On a GPU also the batch with the other schedule (warpfibre.near). Also the cost of one health-check
     pass (Simulation.all_diagnostics), per step at the scene's run.diagnostics_every."""
-    from .simulation import Simulation
+    from ..core.simulation import Simulation
 
     nodes = size ** 3
     bandwidth = copy_bandwidth(device, Q * nodes * 4)

@@ -95,10 +95,37 @@ def fibre_chains(scene: Scene) -> list[tuple[np.ndarray, np.ndarray]]:
     return chains
 
 
+def straight_chain(centre: np.ndarray, direction: np.ndarray, count: int, rod: float, bend_angle: float = 0.0,
+                   bend_axis: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """A chain of spheres joined by rods of length `rod`: straight along `direction`, or with every joint bent by
+    bend_angle radians about bend_axis (a circular arc), centred on `centre`.
+
+    Returns:
+        (centres (count, 3), joints (count - 1, 3)); every joint is at distance rod from both of its spheres.
+    """
+    direction = np.asarray(direction, float) / np.linalg.norm(direction)
+    if bend_axis is None:
+        trial = np.array([0.0, 0.0, 1.0]) if abs(direction[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+        bend_axis = np.cross(direction, trial)
+    bend_axis = np.asarray(bend_axis, float) / np.linalg.norm(bend_axis)
+    points, joints = [np.zeros(3)], []
+    heading = direction.copy()
+    for _ in range(count - 1):
+        joints.append(points[-1] + rod * heading)
+        heading = rotate_about(heading, bend_axis, bend_angle)
+        points.append(joints[-1] + rod * heading)
+    points = np.array(points)
+    shift = np.asarray(centre, float) - points.mean(axis=0)
+    return points + shift, np.array(joints).reshape(-1, 3) + shift
+
+
+def rotate_about(v: np.ndarray, axis: np.ndarray, angle: float) -> np.ndarray:
+    """Rodrigues rotation of v about the unit axis."""
+    return v * np.cos(angle) + np.cross(axis, v) * np.sin(angle) + axis * np.dot(axis, v) * (1 - np.cos(angle))
+
+
 def _table_chains(scene: Scene, spec, name: str, placed: np.ndarray | None) -> list[tuple[np.ndarray, np.ndarray]]:
     """The chains of one fibre table; random ones avoid the spheres already placed."""
-    from .fibres import straight_chain
-
     src = scene.source
     radius = scene.spheres.radius if scene.spheres is not None else 6.0
     rod = spec.rod_ratio * radius

@@ -22,8 +22,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from .execution import Execution, as_execution
-from .scene import Scene, SceneError, load_scene, parse_override
+from ..core.execution import Execution, as_execution
+from ..setup.scene import Scene, SceneError, load_scene, parse_override
 
 
 @dataclass(frozen=True)
@@ -74,8 +74,10 @@ def point_name(overrides: tuple[str, ...]) -> str:
 def plan(scene_path: str | Path, vary: list[str], overrides: tuple[str, ...] = (),
          unset: tuple[str, ...] = ()) -> list[SweepPoint]:
     """Every combination of the varied values, validated and derived (SceneError on the first bad one); unset: keys
-    of the scene file dropped first (warpfibre.scene.remove_keys)."""
-    from .derive import derive
+    of the scene file dropped first (warpfibre.setup.scene.remove_keys); a start checkpoint (initial.file) is checked
+    too."""
+    from ..io.checkpoint import check_start_file
+    from ..setup.derive import derive
 
     axes = [parse_vary(v) for v in vary]
     keys = [k for k, _ in axes]
@@ -85,6 +87,7 @@ def plan(scene_path: str | Path, vary: list[str], overrides: tuple[str, ...] = (
     for combination in itertools.product(*[values for _, values in axes]):
         varied = tuple(f"{k}={v}" for k, v in zip(keys, combination, strict=True))
         scene = load_scene(scene_path, list(overrides), varied=varied, unset=unset)
+        check_start_file(scene)
         points.append(SweepPoint(varied, point_name(varied), scene, derive(scene)))
     return points
 
@@ -157,8 +160,8 @@ def batches(points: list[SweepPoint], device: str, batch: int | None = None, out
     that continue from the same checkpoint step."""
     import dataclasses
 
-    from .batch import batch_size, group, harmonise_substeps
-    from .derive import derive
+    from ..setup.batch import batch_size, group, harmonise_substeps
+    from ..setup.derive import derive
 
     def start_step(point: SweepPoint) -> int:
         path = out / point.name / "checkpoint.h5" if out is not None else None
@@ -193,7 +196,7 @@ def run_sweep(points: list[SweepPoint], execution: Execution | str, out: Path, r
     """Run the points into out/<name>/, batched (see batches), with warpfibre.execution.Execution `execution` (or a
     device alias); write out/sweep.csv and out/sweep.json (rows in the order of the points). progress: a progress
     line per batch (every 10 s off a terminal)."""
-    from .output import write_csv, write_json
+    from ..io.output import write_csv, write_json
     from .runner import describe_time_budget, run_scenes
 
     execution = as_execution(execution)

@@ -22,15 +22,15 @@ from pathlib import Path
 
 import numpy as np
 
-from .derive import turbulence_length
-from .kernels import forcing as kf
+from ..kernels import forcing as kf
+from ..setup.derive import turbulence_length
 
 
 def turbulence_row(sim, previous: dict | None = None, sums: dict | None = None) -> dict:
     """The statistics of a scene now (lattice units): sim a one-scene Simulation or a SceneView of a batch;
     previous: the row before (for eps_budget); sums: Fluid.turbulence_sums() of this step, when the caller has it
     (one pass serves every scene of a batch)."""
-    from .simulation import as_view
+    from ..core.simulation import as_view
 
     sim = as_view(sim)
     scene_index = sim.index
@@ -124,8 +124,8 @@ def write_spectrum(velocity: np.ndarray, nu: float, folder: Path, title: str) ->
 
     Returns {"csv": path, "figure": path or None, "energy": sum E, "eps_spectrum": 2 nu sum k^2 E}.
     """
+    from ..core.turbulence import dissipation_from_spectrum, energy_spectrum
     from .output import write_csv
-    from .turbulence import dissipation_from_spectrum, energy_spectrum
 
     n = velocity.shape[0]
     u = velocity - velocity.reshape(-1, 3).mean(axis=0)
@@ -147,8 +147,8 @@ def plot_spectrum(kappa: np.ndarray, spectrum: np.ndarray, n: int, nu: float, pa
 
     E(k) per unit wavenumber is the shell energy over the shell width 2 pi / L.
     """
+    from ..core.turbulence import dissipation_from_spectrum
     from .output import pyplot
-    from .turbulence import dissipation_from_spectrum
 
     plt = pyplot()
     if plt is None:

@@ -10,13 +10,13 @@ from pathlib import Path
 
 import numpy as np
 
-from . import analytic
-from .derive import AXES, Derived
-from .execution import Execution, as_execution
-from .output import RunDirectory, pyplot, write_csv, write_json
-from .runtime import device_description, versions
-from .scene import Scene, SceneError
-from .snapshots import SnapshotSeries
+from ..core.execution import Execution, as_execution
+from ..io.output import RunDirectory, pyplot, write_csv, write_json
+from ..io.snapshots import SnapshotSeries
+from ..runtime import device_description, versions
+from ..setup import analytic
+from ..setup.derive import AXES, Derived
+from ..setup.scene import Scene, SceneError
 
 
 class Progress:
@@ -145,7 +145,7 @@ def fibre_tables(sim) -> tuple[list[dict], list[dict]]:
     the current step."""
     if sim.fibres is None:
         return [], []
-    from .fibres import joint_table
+    from ..core.fibres import joint_table
 
     table = joint_table(sim.fibres, sim.sphere_state()["orientation"], sim.fibre_step())
     fibre_rows, joint_rows = [], []
@@ -193,7 +193,7 @@ def write_snapshot(series, sim, attributes: dict):
             "hydro_torque": state["hydro_torque"],
         }
         if sim.fibres is not None and sim.fibres.max_joints:
-            from .fibres import joint_table
+            from ..core.fibres import joint_table
 
             table = joint_table(sim.fibres, state["orientation"], sim.fibre_step())
             active = sim.fibres.active
@@ -242,7 +242,7 @@ def read_rows(path: Path) -> list[dict]:
 
 def _finish_turbulence(sim, rows: list[dict], velocity: np.ndarray, run_dir: RunDirectory, scene: Scene) -> dict:
     """turbulence.csv, its figure, and the spectrum of the final state (cubic boxes)."""
-    from .turbulence_series import plot_series, write_spectrum
+    from ..io.turbulence_series import plot_series, write_spectrum
 
     t = sim.derived.fluid.turbulence
     write_csv(run_dir.file("turbulence.csv"), rows)
@@ -296,7 +296,7 @@ class SceneRun:
 
     def start(self, view) -> None:
         """Attach to the scene's view of a (new) simulation; on the first attach, resume or open the time series."""
-        from .checkpoint import load_checkpoint
+        from ..io.checkpoint import load_checkpoint
 
         self.view = view
         if self.resume:
@@ -333,7 +333,7 @@ class SceneRun:
                                         every=cfg.snapshot_every or max(self.scene.run.steps, 1),
                                         fields=cfg.snapshot_fields, subsample=cfg.subsample)
         if view.derived.fluid.turbulence is not None:
-            from .turbulence_series import turbulence_row
+            from ..io.turbulence_series import turbulence_row
 
             if not self.turbulence_rows or self.turbulence_rows[-1]["step"] < view.step_index:
                 self.turbulence_rows.append(turbulence_row(view, self.turbulence_rows[-1] if self.turbulence_rows
@@ -345,6 +345,19 @@ class SceneRun:
         more_fibres, more_joints = fibre_tables(self.view)
         self.fibre_rows += more_fibres
         self.joint_rows += more_joints
+
+
+def start_simulation(scenes, execution: Execution | str = "cpu", derived=None, resumed=None):
+    """A Simulation of the scenes (one, or a batch; warpfibre.core.simulation.Simulation's arguments) whose
+    initial.kind = 'checkpoint' scenes start from their initial.file's fluid (warpfibre.io.checkpoint); resumed: per
+    scene, continued at once from its own checkpoint by the caller, so its start file is not read."""
+    from ..core.simulation import Simulation
+    from ..io.checkpoint import load_start_fluid
+
+    sim = Simulation(scenes, execution, derived, resumed=resumed)
+    for b in list(sim.awaiting_start):
+        load_start_fluid(sim.view(b))
+    return sim
 
 
 def run_scene(
@@ -370,12 +383,15 @@ def run_scenes(jobs: list[tuple[Scene, Derived, Path]], execution: Execution | s
     that goes unstable stops with its message and keeps its last good checkpoint; the others write a checkpoint of
     their (healthy) state and go on as a smaller batch.
     """
-    from .simulation import Simulation
+    from ..io.checkpoint import check_start_file
 
     execution = as_execution(execution)
     device = execution.device
     say = (lambda *a: None) if quiet else print
     resume = resume or [False] * len(jobs)
+    for (scene, _, _), again in zip(jobs, resume, strict=True):
+        if not again:  # (a resumed scene's start file was read at its step 0)
+            check_start_file(scene)
     runs = [SceneRun(scene, derived, Path(out), device, again)
             for (scene, derived, out), again in zip(jobs, resume, strict=True)]
     for r in runs:
@@ -386,8 +402,8 @@ def run_scenes(jobs: list[tuple[Scene, Derived, Path]], execution: Execution | s
     active, setup_seconds, run_seconds = list(runs), 0.0, 0.0
     budget = dict.fromkeys(TIME_BUDGET, 0.0)  # where the run's wall time goes (seconds), over all batches
     while active:
-        sim = Simulation([r.scene for r in active], execution, [r.derived for r in active],
-                         resumed=[r.resume for r in active])
+        sim = start_simulation([r.scene for r in active], execution, [r.derived for r in active],
+                               resumed=[r.resume for r in active])
         for b, r in enumerate(active):
             first = not r.started
             r.start(sim.view(b))
@@ -409,7 +425,7 @@ def run_scenes(jobs: list[tuple[Scene, Derived, Path]], execution: Execution | s
             if sim.step_index >= r.scene.run.steps:
                 r.status = "finished"
             else:  # a smaller batch continues from here: keep this healthy state, and what a solo run writes here
-                from .checkpoint import write_checkpoint
+                from ..io.checkpoint import write_checkpoint
 
                 write_checkpoint(r.view, r.run_dir.path)
                 r.resume = True
@@ -435,10 +451,10 @@ def _advance_batch(sim, runs: list[SceneRun], quiet: bool, budget: dict[str, flo
     """Advance a batch to the end of its run, recording every scene's time series; returns the scenes whose health
     check failed (their status set to unstable), which stops the batch at that step. Adds the seconds of each part
     to budget (TIME_BUDGET; the acoustic projections are inside stepping, the caller moves them out)."""
-    from .checkpoint import write_checkpoint
-    from .fluid import wp
-    from .simulation import UnstableRunError
-    from .turbulence_series import turbulence_row
+    from ..core.fluid import wp
+    from ..core.simulation import UnstableRunError
+    from ..io.checkpoint import write_checkpoint
+    from ..io.turbulence_series import turbulence_row
 
     sync = wp.synchronize_device
     scene = sim.scene
@@ -532,7 +548,7 @@ def _finish_scene(r: SceneRun, setup_seconds: float, run_seconds: float, batch: 
                   budget: dict[str, float]) -> dict:
     """Write a scene's results (time series, final snapshot, figures, run.json) and print its summary lines
     (budget: the run's time budget so far, TIME_BUDGET)."""
-    from .checkpoint import write_checkpoint
+    from ..io.checkpoint import write_checkpoint
 
     sim, scene, derived, run_dir, out_cfg = r.view, r.scene, r.derived, r.run_dir, r.scene.output
     status, message = r.status, r.message
@@ -610,7 +626,7 @@ def _finish_scene(r: SceneRun, setup_seconds: float, run_seconds: float, batch: 
     if batch == 1:  # a batch says it once (warpfibre.sweep)
         say(f"  {describe_time_budget(budget)}")
     if out_cfg.render:
-        from .render import render, rendering_works
+        from ..io.render import render, rendering_works
 
         ok, reason = rendering_works()
         if ok:

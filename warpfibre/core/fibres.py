@@ -139,38 +139,9 @@ def fibre_subset(fibres: FibreSet, first: int, stop: int) -> FibreSet:
                     relative_orientation0=fibres.relative_orientation0[s0:s1])
 
 
-def straight_chain(centre: np.ndarray, direction: np.ndarray, count: int, rod: float, bend_angle: float = 0.0,
-                   bend_axis: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """A chain of spheres joined by rods of length `rod`: straight along `direction`, or with every joint bent by
-    bend_angle radians about bend_axis (a circular arc), centred on `centre`.
-
-    Returns:
-        (centres (count, 3), joints (count - 1, 3)); every joint is at distance rod from both of its spheres.
-    """
-    direction = np.asarray(direction, float) / np.linalg.norm(direction)
-    if bend_axis is None:
-        trial = np.array([0.0, 0.0, 1.0]) if abs(direction[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
-        bend_axis = cross(direction, trial)
-    bend_axis = np.asarray(bend_axis, float) / np.linalg.norm(bend_axis)
-    points, joints = [np.zeros(3)], []
-    heading = direction.copy()
-    for _ in range(count - 1):
-        joints.append(points[-1] + rod * heading)
-        heading = rotate_about(heading, bend_axis, bend_angle)
-        points.append(joints[-1] + rod * heading)
-    points = np.array(points)
-    shift = np.asarray(centre, float) - points.mean(axis=0)
-    return points + shift, np.array(joints).reshape(-1, 3) + shift
-
-
-def rotate_about(v: np.ndarray, axis: np.ndarray, angle: float) -> np.ndarray:
-    """Rodrigues rotation of v about the unit axis."""
-    return v * np.cos(angle) + cross(axis, v) * np.sin(angle) + axis * np.dot(axis, v) * (1 - np.cos(angle))
-
-
 def build_fibres(chains: list[tuple[np.ndarray, np.ndarray]], joint_types: list[str], stiffness: list[float],
                  rod: list[float], orientations: np.ndarray | None = None, offset: int = 0) -> FibreSet:
-    """Fibre structure from chains of sphere centres and joint positions (straight_chain).
+    """Fibre structure from chains of sphere centres and joint positions (setup.layout.straight_chain).
 
     The rods are stored in the body frame of the given orientations (identity if None), so the joints close
     exactly at set-up. offset: index of the first fibre sphere among all spheres of the simulation.

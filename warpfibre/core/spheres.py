@@ -22,13 +22,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .derive import ContactParameters
+from ..kernels import grid, ibm, rigid
+from ..setup.derive import ContactParameters
+from ..setup.markers import default_marker_count, fibonacci_directions, marker_volume
+from ..setup.scene import Spheres
 from .fibres import FibreSet
 from .fluid import Fluid, wp
-from .kernels import ibm, rigid
-from .markers import default_marker_count, fibonacci_directions, marker_volume
 from .particles import ParticleUpdate
-from .scene import Spheres
 
 MODES = {"free": rigid.FREE, "fixed": rigid.FIXED, "prescribed": rigid.PRESCRIBED}
 
@@ -142,8 +142,8 @@ class SphereSystem:
         self.translation_mode = array(np.full(s_count, MODES[spec.translation], np.int32), wp.int32)
         self.rotation_mode = array(np.full(s_count, MODES[spec.rotation], np.int32), wp.int32)
 
-        self.half_width = ibm.box_half_width(p.marker_radius)
-        self.width = ibm.box_width(p.marker_radius)
+        self.half_width = grid.box_half_width(p.marker_radius)
+        self.width = grid.box_width(p.marker_radius)
         w = self.width
         # multi-direct iterations alternate between the force field and this one (kernels.ibm.marker_iteration)
         self.aux_field = wp.zeros(fluid.force_field.shape if spec.iterations > 1 else (0, 0, 0), dtype=wp.vec3,

@@ -1,0 +1,33 @@
+"""`warpfibre validate`: physics cases against analytical or published values, with the error against the run time.
+
+Each case is a function returning a CaseResult (value, reference, error, tolerance, steps, wall time). Tests call
+the same functions at small sizes; `warpfibre validate NAME [--quick]` runs the table of a suite, prints it, writes
+it as JSON, and exits non-zero when a case misses its stated tolerance. The suites live in validate_spheres,
+validate_contacts, validate_turbulence and validate_stability; SUITES lists them by name.
+"""
+
+from __future__ import annotations
+
+from .validate_contacts import contacts_suite
+from .validate_spheres import doublet_suite, sphere_suite
+from .validate_stability import stability_suite
+from .validate_turbulence import turbulence_suite
+from .validation import CaseResult
+
+SUITES = {"sphere": sphere_suite, "doublet": doublet_suite, "contacts": contacts_suite,
+          "turbulence": turbulence_suite, "stability": stability_suite}
+
+
+def run_suite(name: str, device: str, quick: bool, say=print) -> list[CaseResult]:
+    """Run a validation suite case by case, printing each row as it finishes."""
+    results = []
+    say(f"{'case':<46} {'a':>4} {'value':>10} {'reference':>10} {'error':>8} {'tol':>6} {'steps':>7} "
+        f"{'nodes':>9} {'wall s':>8}  ok")
+    for case, kwargs in SUITES[name](device, quick):
+        out = case(device=device, **kwargs)
+        for r in out if isinstance(out, list) else [out]:  # a case may report several values of one run
+            results.append(r)
+            say(f"{r.case:<46} {r.radius:>4g} {r.value:>10.5g} {r.reference:>10.5g} {100 * r.error:>7.2f}% "
+                f"{100 * r.tolerance:>5.2g}% {r.steps:>7} {r.nodes:>9} {r.wall_seconds:>8.1f}  "
+                f"{'yes' if r.passed else 'NO'}" + (f"\n    {r.note}" if r.note else ""))
+    return results

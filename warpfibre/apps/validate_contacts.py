@@ -1,0 +1,215 @@
+"""Validation cases of the sphere contacts without fluid (METHOD.md §5), through warpfibre.core.particles: head-on
+restitution, a dense cloud's energy, the squeeze-film law, and approaches against the pair ODE."""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import replace
+
+import numpy as np
+
+from .validation import CaseResult
+
+#: a = 6, rho_p = 3: the paper's spheres.
+CONTACT_RADIUS, CONTACT_DENSITY = 6.0, 3.0
+
+
+def _contact_params(**keys):
+    """Contact parameters for the paper's spheres; viscosity (default 1/6) and v_max (default 0.01) as keys."""
+    from ..setup.derive import contact_parameters
+    from ..setup.scene import Contacts
+
+    viscosity, v_max = keys.pop("viscosity", 1.0 / 6.0), keys.pop("v_max", 0.01)
+    mass = CONTACT_DENSITY * 4.0 / 3.0 * math.pi * CONTACT_RADIUS ** 3
+    return contact_parameters(Contacts(**keys), CONTACT_RADIUS, mass, viscosity, v_max), mass
+
+
+def pair_run(device: str, params, mass: float, gap: float, speed: float, steps: int, substeps: int,
+             force: float = 0.0, every_substep: bool = False, quiet_substeps: int | None = None) -> dict:
+    """Two spheres of radius 6 on the x axis, gap apart, approaching at relative speed `speed` and pushed together
+    by +-force, without fluid. Returns times, gaps, approach speeds (at every step, or every sub-step) and the
+    final velocities. quiet_substeps: the adaptive sub-steps' count for a step without an engaged pair (steps
+    only)."""
+    from ..core.particles import ADVANCE_ARGUMENTS, granular_update
+
+    a = CONTACT_RADIUS
+    x = np.array([[20.0, 20.0, 20.0], [20.0 + 2 * a + gap, 20.0, 20.0]])
+    v = np.array([[0.5 * speed, 0.0, 0.0], [-0.5 * speed, 0.0, 0.0]])
+    calls, per_call = (steps * substeps, 1) if every_substep else (steps, substeps)
+    update, arrays = granular_update(x, np.full(2, a), np.full(2, mass), (64.0, 40.0, 40.0), params, device,
+                                     per_call, velocity=v, quiet_substeps=quiet_substeps)
+    arrays["load_force"].assign(np.array([[force, 0.0, 0.0], [-force, 0.0, 0.0]]))
+    dt = 1.0 / substeps if every_substep else 1.0
+    args = [arrays[k] for k in ADVANCE_ARGUMENTS]
+    gaps, speeds = np.empty(calls), np.empty(calls)
+    for k in range(calls):
+        update.advance(*args, dt=dt)
+        x, u = arrays["position"].numpy(), arrays["velocity"].numpy()
+        gaps[k], speeds[k] = x[1, 0] - x[0, 0] - 2 * a, u[0, 0] - u[1, 0]
+    return {"time": dt * np.arange(1, calls + 1), "gap": gaps, "speed": speeds, "velocity": arrays["velocity"].numpy()}
+
+
+def head_on_collision(device: str, substeps: int | None = None, tolerance: float = 3e-3) -> CaseResult:
+    """Repulsion alone, head-on at v_n = v_max = 0.01: restitution 1 (symplectic sub-steps, no dashpot) and the
+    smallest gap h_r - v_n sqrt(m*/k_r) = h_r / 2 (METHOD.md §5.3), observed every sub-step. An overlap fails."""
+    params, mass = _contact_params(lubrication=False)
+    substeps = substeps or params.substeps
+    start = time.perf_counter()
+    run = pair_run(device, params, mass, 0.05, 0.01, 16, substeps, every_substep=True)
+    seconds = time.perf_counter() - start
+    restitution = (run["velocity"][1, 0] - run["velocity"][0, 0]) / 0.01  # separation over approach speed
+    smallest = float(run["gap"].min())
+    predicted = params.repulsion_range - 0.01 * math.sqrt(params.reduced_mass / params.stiffness)
+    error = restitution - 1.0 if smallest > 0.0 else math.inf
+    result = CaseResult("head-on collision, restitution", CONTACT_RADIUS, restitution, 1.0, error, tolerance,
+                        16 * substeps, 0, seconds, device, f"{substeps} sub-steps (t_c / dt_s = "
+                        f"{params.contact_time * substeps:.3g}), smallest gap {smallest:.4g} (spring law "
+                        f"{predicted:.4g})")
+    result.samples = {"smallest_gap": smallest, "predicted_gap": predicted, "repulsion_range": params.repulsion_range,
+                      "momentum": float(mass * run["velocity"][:, 0].sum())}
+    return result
+
+
+def cloud_collisions(device: str, steps: int = 2800, tolerance: float = 1e-3, solver: str = "device") -> CaseResult:
+    """27 spheres at volume fraction 0.33 in a periodic box with random velocities, repulsion only: the energy
+    (kinetic at the positions' time, v + dt_s F / 2M, plus the spring potential) over 100+ collisions. Value: the
+    energy ratio farthest from 1. Contacts are softer than the default (h_r = 0.025 a, v_max = 0.03: t_c = 7.9)
+    so that many collisions fit in a CPU run; dt_s = t_c / 60. An overlap fails the case."""
+    from ..core.contacts import contact_forces, pair_gaps
+    from ..core.particles import ADVANCE_ARGUMENTS, granular_update
+
+    params, mass1 = _contact_params(lubrication=False, repulsion_range=0.025, v_max=0.03)
+    rng = np.random.default_rng(3)
+    count, box = 27, 42.0
+    grid = (np.arange(3) + 0.5) * box / 3
+    x = np.array(np.meshgrid(grid, grid, grid)).reshape(3, -1).T + rng.uniform(-0.4, 0.4, (count, 3))
+    v = rng.normal(0.0, 0.004, (count, 3))
+    v -= v.mean(axis=0)
+    mass, radius = np.full(count, mass1), np.full(count, CONTACT_RADIUS)
+    dts, substeps = params.contact_time / 60, 10
+    update, arrays = granular_update(x, radius, mass, (box,) * 3, params, device, substeps, solver=solver, velocity=v)
+    args = [arrays[k] for k in ADVANCE_ARGUMENTS]
+    pairs = np.array([(i, j) for i in range(count) for j in range(i + 1, count)])
+
+    def energy():
+        x, u = arrays["position"].numpy(), arrays["velocity"].numpy()
+        f = contact_forces(x, u, np.zeros_like(x), mass, radius, pairs, params, np.full(3, box), -1, dts)
+        _, h = pair_gaps(x, radius, pairs, np.full(3, box))
+        potential = 0.5 * params.stiffness * (np.clip(params.repulsion_range - h, 0.0, None) ** 2).sum()
+        return 0.5 * (mass[:, None] * (u + 0.5 * dts * f / mass[:, None]) ** 2).sum() + potential, h
+
+    start = time.perf_counter()
+    e0, h = energy()
+    touching, collisions, smallest, worst = h < params.repulsion_range, 0, math.inf, 1.0
+    for _ in range(steps):
+        update.advance(*args, dt=substeps * dts)
+        e, h = energy()
+        now = h < params.repulsion_range
+        collisions += int((now & ~touching).sum())
+        touching = now
+        smallest = min(smallest, float(h.min()))
+        worst = e / e0 if abs(e / e0 - 1.0) > abs(worst - 1.0) else worst
+    seconds = time.perf_counter() - start
+    drift = float(np.abs((mass[:, None] * (arrays["velocity"].numpy() - v)).sum(axis=0)).max())
+    result = CaseResult("dense cloud, energy over collisions", CONTACT_RADIUS, worst, 1.0,
+                        worst - 1.0 if smallest > 0.0 else math.inf, tolerance, steps * substeps, 0, seconds, device,
+                        f"{count} spheres, {collisions} collisions, smallest gap {smallest:.3g} (h_r = "
+                        f"{params.repulsion_range:.3g}), momentum drift {drift:.2g}")
+    result.samples = {"collisions": collisions, "smallest_gap": smallest, "momentum_drift": drift}
+    return result
+
+
+def squeeze_film_time(device: str, tolerance: float = 0.01, gap: float = 0.01) -> CaseResult:
+    """Lubrication alone, a light pair (M = 1: inertia negligible, zeta dt_s / m* up to 1e4) pushed together by
+    F = 0.2 from h0 = 0.9: the time to reach `gap` against t(h) = (6 pi mu a*^2 / F) [ln(h0/h) - (h0 - h)/h_c]."""
+    params, _ = _contact_params(repulsion=False)
+    force, h0 = 0.2, 0.9
+    prefactor = 6 * math.pi * params.viscosity * (CONTACT_RADIUS / 2) ** 2
+    law = prefactor / force * (math.log(h0 / gap) - (h0 - gap) / params.cutoff)
+    start = time.perf_counter()
+    run = pair_run(device, params, 1.0, h0, 0.0, int(law) + 20, 4, force=force)
+    seconds = time.perf_counter() - start
+    value = float(np.interp(-gap, -run["gap"], run["time"]))
+    return CaseResult(f"squeeze film under F, t(h = {gap:g})", CONTACT_RADIUS, value, law, value / law - 1.0,
+                      tolerance, 4 * len(run["time"]), 0, seconds, device,
+                      f"F = {force}, h0 = {h0}, nu = 1/6, 4 sub-steps")
+
+
+def pair_ode_smallest_gap(params, mass: float, gap: float, speed: float, duration: float) -> float:
+    """Smallest gap over [0, duration] of the pair law m* dw/dt = -zeta(h) w - k_r (h_r - h)_+, dh/dt = -w
+    (w: approach speed), integrated by RK4 with steps small against every time scale: the reference of
+    contact_approach."""
+    m, a_star = 0.5 * mass, CONTACT_RADIUS / 2
+
+    def rate(h, w):
+        force = 0.0
+        if params.lubrication and h < params.cutoff:
+            he = max(h, params.saturation_gap)
+            force -= 6 * math.pi * params.viscosity * a_star ** 2 * (1 / he - 1 / params.cutoff) * w
+        if params.repulsion and h < params.repulsion_range:
+            force -= params.stiffness * (params.repulsion_range - h)
+        return -w, force / m
+
+    omega = math.sqrt(params.stiffness / m)
+    h, w, t, smallest = gap, speed, 0.0, gap
+    while t < duration:
+        zeta = 6 * math.pi * params.viscosity * a_star ** 2 / max(h, params.saturation_gap)
+        dt = min(0.05, 0.01 * m / zeta, duration - t)
+        if h < 2 * params.repulsion_range:
+            dt = min(dt, 0.005 / omega)
+        k1 = rate(h, w)
+        k2 = rate(h + 0.5 * dt * k1[0], w + 0.5 * dt * k1[1])
+        k3 = rate(h + 0.5 * dt * k2[0], w + 0.5 * dt * k2[1])
+        k4 = rate(h + dt * k3[0], w + dt * k3[1])
+        h += dt / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
+        w += dt / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
+        t += dt
+        smallest = min(smallest, h)
+    return smallest
+
+
+def contact_approach(device: str, speed: float, steps: int, tolerance: float = 0.01,
+                     adaptive: bool = False) -> CaseResult:
+    """Lubrication + repulsion, nu = 0.0048 (the paper's), k_r for v_max = 0.05: a pair approaching from h0 = 0.3 at
+    `speed` (no load) is stopped by lubrication (slow) or by the repulsion (fast); its smallest gap, observed
+    every sub-step, against the pair ODE integrated accurately. An overlap fails the case.
+
+    adaptive: with the adaptive sub-steps (3 sub-steps in a quiet step, the repulsion's count once the gap is below
+    the engage gap), observed every lattice step."""
+    params, mass = _contact_params(viscosity=0.0048, v_max=0.05)
+    if adaptive:
+        params = replace(params, adaptive=True, rebuild_every=8)
+    start = time.perf_counter()
+    run = pair_run(device, params, mass, 0.3, speed, steps, params.substeps, every_substep=not adaptive,
+                   quiet_substeps=3 if adaptive else None)
+    seconds = time.perf_counter() - start
+    smallest = float(run["gap"].min())
+    reference = pair_ode_smallest_gap(params, mass, 0.3, speed, float(run["time"][-1]))
+    error = smallest / reference - 1.0 if smallest > 0.0 else math.inf
+    if adaptive:
+        return CaseResult(f"approach at {speed:g}, adaptive sub-steps", CONTACT_RADIUS, smallest, reference, error,
+                          tolerance, steps, 0, seconds, device, f"quiet steps 3 sub-steps, engaged "
+                          f"{params.substeps} (gap < {params.engage_gap:.3g}); the steps column counts lattice steps")
+    stopped = "lubrication" if reference > params.repulsion_range else "repulsion"
+    return CaseResult(f"approach at {speed:g}, smallest gap", CONTACT_RADIUS, smallest, reference, error, tolerance,
+                      steps * params.substeps, 0, seconds, device, f"stopped by {stopped}; k_r = "
+                      f"{params.stiffness:.3g}, {params.substeps} sub-steps, h_r = {params.repulsion_range:.3g}")
+
+
+def contacts_suite(device: str, quick: bool) -> list:
+    """Granular contact cases without fluid: head-on restitution, cloud energy, squeeze-film law, approach speeds
+    1e-4 .. 0.05 (quick: shorter slow approaches). The steps column counts particle sub-steps. Tolerances:
+    restitution 3e-3 at the derived dt_s = t_c / 22.6 (O(dt_s^2): measured 0.8e-3 .. 1.7e-3 depending on the
+    phase of entry), 3e-4 at 32 sub-steps, energy 1e-3, squeeze law 1 %, smallest gaps 1 % (measured < 0.1 %), also
+    with the adaptive sub-steps."""
+    slow = 600 if quick else 1500
+    return [(head_on_collision, {}),
+            (head_on_collision, dict(substeps=32, tolerance=3e-4)),
+            (cloud_collisions, dict(steps=2800 if quick else 8000)),
+            (squeeze_film_time, {}),
+            (contact_approach, dict(speed=1e-4, steps=slow)),
+            (contact_approach, dict(speed=1e-3, steps=slow)),
+            (contact_approach, dict(speed=1e-2, steps=60)),
+            (contact_approach, dict(speed=5e-2, steps=20)),
+            (contact_approach, dict(speed=1e-3, steps=slow, adaptive=True))]

@@ -1,0 +1,224 @@
+"""Validation cases of spheres and doublets in fluid: the torque on a spinning sphere, the drag against Hasimoto,
+the rotation in shear, and Arp & Mason's rigid doublet in shear (the paper's Table 1, Figure 2)."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from ..setup.analytic import drag_hydrodynamic_radius, hasimoto_drag_factor
+from ..setup.scene import scene_from_dict
+from .validation import CaseResult
+
+
+def _sphere_scene(radius: float, box: tuple[int, int, int], tau: float, spheres: dict, **sections) -> dict:
+    centre = [n / 2 - 0.5 for n in box]
+    data = {"domain": {"shape": list(box)}, "fluid": {"tau": tau},
+            "spheres": {"radius": radius, "positions": [centre], **spheres}}
+    data.update(sections)
+    return data
+
+
+def _run(data: dict, device: str, steps: int):
+    from ..core.simulation import Simulation
+
+    start = time.perf_counter()
+    sim = Simulation(scene_from_dict(data, "validate"), device)
+    sim.advance(steps)
+    return sim, time.perf_counter() - start
+
+
+def spinning_sphere(radius: float, box: int, device: str, tau: float = 1.0, steps: int | None = None,
+                    tolerance: float = 0.02, retraction: float | None = None) -> CaseResult:
+    """Torque on a sphere held spinning in quiescent fluid, T = -8 pi mu a^3 Omega (METHOD.md §7.4).
+
+    Reported value: the torque radius a_h = (|T| / (8 pi mu Omega))^(1/3) against a.
+    """
+    omega, nu = 1e-3 * 6.0 / radius, (tau - 0.5) / 3.0
+    steps = steps or int(10 * radius ** 2 / nu)
+    extra = {} if retraction is None else {"retraction": retraction}
+    sim, seconds = _run(_sphere_scene(radius, (box,) * 3, tau, {"translation": "fixed", "rotation": "prescribed",
+                                                                "angular_velocity": [0.0, 0.0, omega], **extra}),
+                        device, steps)
+    torque = sim.spheres.state()["hydro_torque"][0]
+    a_h = (abs(torque[2]) / (8.0 * math.pi * nu * omega)) ** (1.0 / 3.0)
+    return CaseResult("spinning sphere torque radius", radius, a_h, radius, a_h / radius - 1.0, tolerance, steps,
+                      box ** 3, seconds, device, f"T_z = {torque[2]:.5g}, box {box}^3, tau {tau}")
+
+
+def fixed_sphere_drag(radius: float, box: int, device: str, tau: float = 1.0, steps: int | None = None,
+                      tolerance: float = 0.02, retraction: float | None = None,
+                      reynolds: float = 0.1) -> CaseResult:
+    """Drag on a fixed sphere in a periodic box under a body force, against Hasimoto's dilute array (METHOD.md §7.2).
+
+    The body force is chosen for the particle Reynolds number 2 a U_s / nu = reynolds (Stokes conditions; a fixed
+    force would put a = 8 at Re = 2.7 and tau = 0.7 at Re = 8.6, where inertia adds drag). The fluid starts at the
+    superficial velocity Hasimoto predicts for a_h = a, so only the local flow has to develop (~L^2 / (4 pi^2 nu));
+    the drag is read against the superficial velocity of the same step, which holds quasi-statically while U_s
+    still adjusts. Reported value: the drag radius a_h against a.
+    """
+    nu = (tau - 0.5) / 3.0
+    phi = 4.0 / 3.0 * math.pi * radius ** 3 / box ** 3
+    guess = reynolds * nu / (2.0 * radius)
+    force = guess * 6.0 * math.pi * nu * radius * hasimoto_drag_factor(phi) / box ** 3
+    steps = steps or int(0.15 * box ** 2 / nu)  # six e-folds of the slowest box mode
+    extra = {} if retraction is None else {"retraction": retraction}
+    centre = [n / 2 - 0.5 + d for n, d in zip((box,) * 3, (0.13, 0.27, 0.0), strict=True)]  # off the node grid
+    data = _sphere_scene(radius, (box,) * 3, tau, {"translation": "fixed", "rotation": "fixed", **extra},
+                         initial={"kind": "uniform", "velocity": [guess, 0.0, 0.0]})
+    data["fluid"]["body_force"] = [force, 0.0, 0.0]
+    data["spheres"]["positions"] = [centre]
+    sim, seconds = _run(data, device, steps)
+    drag = sim.spheres.state()["hydro_force"][0][0]
+    d = sim.diagnostics()
+    superficial = d.momentum[0] / d.mass
+    a_h = drag_hydrodynamic_radius(drag, superficial, nu, box)
+    return CaseResult("fixed sphere drag radius (Hasimoto)", radius, a_h, radius, a_h / radius - 1.0, tolerance, steps,
+                      box ** 3, seconds, device,
+                      f"F = {drag:.5g}, U_s = {superficial:.5g}, Re = {2 * radius * superficial / nu:.3g}, "
+                      f"box {box}^3, tau {tau}")
+
+
+def sphere_in_shear(radius: float, box: int, height: int, device: str, steps: int | None = None,
+                    tolerance: float = 0.01) -> CaseResult:
+    """A torque-free sphere on the mid-plane of simple shear spins at Omega = shear rate / 2 (METHOD.md §7.4)."""
+    rate, tau = 2e-4, 1.0
+    nu = (tau - 0.5) / 3.0
+    steps = steps or int(1.2 * height ** 2 / nu)  # twelve e-folds of the slowest channel mode
+    data = _sphere_scene(radius, (box, box, height), tau, {"translation": "fixed", "rotation": "free"},
+                         shear={"rate": rate})
+    data["domain"]["walls"] = "z"
+    sim, seconds = _run(data, device, steps)
+    omega = sim.spheres.state()["angular_velocity"][0][1]
+    value = omega / (0.5 * rate)
+    return CaseResult("torque-free sphere in shear, Omega / (rate/2)", radius, value, 1.0, value - 1.0, tolerance,
+                      steps, box * box * height, seconds, device, f"box {box}x{box}x{height}, Re = "
+                      f"{rate * radius ** 2 / nu:.3g}")
+
+
+def sphere_suite(device: str, quick: bool) -> list:
+    """The [spheres] validation table: (case function, arguments) for a = 3, 4, 6, 8 (quick: 3 and 4, small boxes).
+
+    Tolerances: 2 % on the drag and torque radii at a >= 6 (the calibration target), 4 % below; 1 % on the
+    rotation in shear. --quick runs on the CPU in minutes with looser stated tolerances (5 %, 5 %, 2 %).
+    """
+    if quick:
+        return [(spinning_sphere, dict(radius=3.0, box=24, steps=400, tolerance=0.05)),
+                (spinning_sphere, dict(radius=4.0, box=32, steps=500, tolerance=0.05)),
+                (fixed_sphere_drag, dict(radius=3.0, box=24, steps=500, tolerance=0.05)),
+                (fixed_sphere_drag, dict(radius=4.0, box=32, steps=800, tolerance=0.05)),
+                (sphere_in_shear, dict(radius=3.0, box=24, height=32, steps=2100, tolerance=0.02))]
+    cases = []
+    for a, box in ((3.0, 32), (4.0, 40), (6.0, 64), (8.0, 80)):
+        tol = 0.02 if a >= 6 else 0.04
+        cases.append((spinning_sphere, dict(radius=a, box=box, tolerance=tol)))
+        cases.append((fixed_sphere_drag, dict(radius=a, box=box, tolerance=tol)))
+    cases.append((fixed_sphere_drag, dict(radius=6.0, box=64, tau=0.7, tolerance=0.02)))
+    for a, box, height in ((3.0, 32, 48), (4.0, 40, 64), (6.0, 64, 96)):
+        cases.append((sphere_in_shear, dict(radius=a, box=box, height=height, tolerance=0.01)))
+    return cases
+
+
+#: Arp & Mason (1977) C of a rigid sphere doublet in simple shear, by rod ratio j/a (METHOD.md §7.1; paper Table 1).
+ARP_MASON = {1.2: 0.654, 1.5: 0.724, 2.0: 0.805}
+
+
+def fit_doublet_coefficient(theta: np.ndarray, omega: np.ndarray, rate: float) -> float:
+    """Least-squares C of Omega_y = (rate/2)(1 + C cos 2 theta), theta from the velocity-gradient axis."""
+    c2 = np.cos(2.0 * theta)
+    return float(np.sum((2.0 * omega / rate - 1.0) * c2) / np.sum(c2 * c2))
+
+
+def doublet_in_shear(rod_ratio: float, radius: float, device: str, tolerance: float = 0.01,
+                     box: tuple[int, int, int] | None = None, tau: float = 1.0, reynolds: float = 0.05,
+                     samples: int = 60, tight: bool = False) -> CaseResult:
+    """A rigid (welded) sphere doublet on the mid-plane of simple shear rotates at
+    Omega_y = (rate/2)(1 + C cos 2 theta); C is fitted over one flip (theta from 95 to 265 degrees) and compared
+    with Arp & Mason (paper Table 1).
+
+    The fluid starts from the steady Couette profile, the doublet's axis in the x-z plane at 95 degrees from z.
+    The walls stand 15 a + L/2 from the doublet's centre (L its length), the periodic width across the shear plane is
+    14 a + 4: closer walls slow the flip and raise C (measured on an H200 at a = 4, j/a = 1.5: +4.6 % with the walls at
+    3 a + L/2, +1.3 % at 15 a + L/2, +1.1 % with the width doubled as well). tight: the walls at 3 a + L/2 and a width
+    of 6 a + 8 (the CPU quick version, with its looser tolerance).
+    Returns the CaseResult with the samples (theta, 2 Omega_y / rate) behind the fit.
+    """
+    from ..core.simulation import Simulation
+
+    length = 2.0 * rod_ratio * radius + 2.0 * radius
+    if box is None:
+        box = ((int(2 * length + 8 * radius), int(6 * radius + 8), int(6 * radius + length)) if tight else
+               (int(2 * length + 8 * radius), int(14 * radius + 4), int(30 * radius + length)))
+    angle = np.radians(95.0)
+    data = {"domain": {"shape": list(box), "walls": "z"}, "fluid": {"tau": tau},
+            "shear": {"reynolds": reynolds, "length": radius}, "initial": {"kind": "couette"},
+            "spheres": {"radius": radius},
+            "fibres": {"count": 1, "spheres": 2, "joints": "stiff", "rod_ratio": rod_ratio,
+                       "positions": [[n / 2 - 0.5 for n in box]], "directions": [[np.sin(angle), 0.0, np.cos(angle)]]}}
+    start = time.perf_counter()
+    sim = Simulation(scene_from_dict(data, "validate doublet"), device)
+    rate = sim.derived.fluid.shear_rate
+    c_ref = ARP_MASON[rod_ratio]
+    flip = 2.0 * np.pi / np.sqrt(1.0 - c_ref ** 2) / rate  # time for theta to advance by pi
+    chunk = max(1, int(flip * (170.0 / 180.0) / samples))
+    thetas, omegas = [], []
+    while True:
+        sim.advance(chunk)
+        state = sim.spheres.state()
+        axis = state["position"][1] - state["position"][0]
+        theta = np.arctan2(axis[0], axis[2]) % (2 * np.pi)  # from +z toward +x
+        thetas.append(theta)
+        omegas.append(state["angular_velocity"][:2, 1].mean())
+        if theta > np.radians(265.0) or sim.step_index > 3 * flip:
+            break
+    seconds = time.perf_counter() - start
+    c = fit_doublet_coefficient(np.array(thetas), np.array(omegas), rate)
+    result = CaseResult(f"doublet in shear, C (j/a = {rod_ratio})", radius, c, c_ref, c / c_ref - 1.0, tolerance,
+                        sim.step_index, int(np.prod(box)), seconds, device,
+                        f"box {box[0]}x{box[1]}x{box[2]}, Re = {reynolds}, tau {tau}, {len(thetas)} samples")
+    result.samples = {"theta": [float(t) for t in thetas], "omega_over_half_rate": [2.0 * w / rate for w in omegas]}
+    return result
+
+
+def doublet_suite(device: str, quick: bool) -> list:
+    """The paper's Table 1 (Arp & Mason C for j/a = 1.2, 1.5, 2.0): a = 6 and 8 at 1 % on the GPU, with a = 3, 4 for
+    the error against the run time; --quick: a = 3 (three nodes per radius) in a tight box on the CPU at a looser 8 %
+    (measured: +5 % at j/a = 1.2, +3 % at 2.0, mostly the walls' confinement)."""
+    if quick:
+        return [(doublet_in_shear, dict(rod_ratio=r, radius=3.0, tolerance=0.08, tau=1.5, tight=True))
+                for r in ARP_MASON]
+    cases = []
+    for a in (3.0, 4.0, 6.0, 8.0):
+        for r in ARP_MASON:
+            cases.append((doublet_in_shear, dict(rod_ratio=r, radius=a, tolerance=0.01 if a >= 6 else 0.05)))
+    return cases
+
+
+def plot_doublet_samples(results: list[CaseResult], path) -> bool:
+    """The paper's Figure 2: 2 Omega_y / rate against theta for each case, with its fit and Arp & Mason's curve."""
+    from ..io.output import pyplot
+
+    plt = pyplot()
+    if plt is None:
+        return False
+    fig, ax = plt.subplots(figsize=(6, 4))
+    theta = np.linspace(np.radians(90), np.radians(270), 200)
+    for i, r in enumerate(results):
+        if not r.samples:
+            continue
+        colour = f"C{i}"
+        t = np.array(r.samples["theta"])
+        ax.plot(np.degrees(t), r.samples["omega_over_half_rate"], "o", ms=3, color=colour,
+                label=f"a = {r.radius:g}, {r.case.split('(')[1].rstrip(')')}: C = {r.value:.3f}")
+        ax.plot(np.degrees(theta), 1 + r.value * np.cos(2 * theta), "-", color=colour, lw=1)
+        ax.plot(np.degrees(theta), 1 + r.reference * np.cos(2 * theta), ":", color=colour, lw=1)
+    ax.set_xlabel("theta (degrees from the velocity-gradient axis)")
+    ax.set_ylabel("Omega_y / (shear rate / 2)")
+    ax.set_title("rigid doublet in shear: fit (solid), Arp & Mason (dotted)")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+    return True
