@@ -38,7 +38,7 @@ def final_state(sim: Simulation, b: int) -> dict:
     if sim.spheres is not None:
         state.update({k: v.copy() for k, v in view.sphere_state().items()})
     if sim.fluid.linear_forcing:
-        state["forcing"] = np.array(sim.fluid.forcing()[b])
+        state["forcing"] = np.array(sim.forcing()[b])
     return state
 
 

@@ -422,7 +422,7 @@ def test_pair_list_every_few_steps_gives_the_same_collision(device, tmp_path):
             particles.rebuild_every = every
         rebuilds = []
         update = particles.contacts.update
-        particles.contacts.update = lambda position, update=update: rebuilds.append(sim.fluid.host_step) or update(
+        particles.contacts.update = lambda position, update=update: rebuilds.append(sim.step_index) or update(
             position)
         smallest, x = drive_together(sim, 12, 10)
         runs[every] = x, rebuilds, sim, smallest
@@ -438,7 +438,7 @@ def test_pair_list_every_few_steps_gives_the_same_collision(device, tmp_path):
     load_checkpoint(fresh.view(0), tmp_path)
     seen = []
     update = fresh.spheres.particles.contacts.update
-    fresh.spheres.particles.contacts.update = lambda position: seen.append(fresh.fluid.host_step) or update(position)
+    fresh.spheres.particles.contacts.update = lambda position: seen.append(fresh.step_index) or update(position)
     fresh.advance(6)
     if device == "cpu":
         assert seen == [123, 128]

@@ -34,10 +34,10 @@ def test_first_forcing_iteration_and_spreading_match_numpy(device):
     centre = sp.position.numpy()[0]
     velocity, omega = sp.velocity.numpy()[0], sp.angular_velocity.numpy()[0]
 
-    # run exactly the first forcing iteration, interpolation and spreading, as couple() does
-    sp.release()  # clears the force of the last step over its markers' stencils, as couple() does for one iteration
+    # run exactly the first forcing iteration, interpolation and spreading, as force_and_sums() does
+    sp.release()  # clears the last step's force over its markers' stencils, as force_and_sums() does for one iteration
     assert not np.any(sim.fluid.force_field.numpy())
-    sp._force_iteration(0)  # iterations = 1: the marker_iteration launch of couple(), into the force field
+    sp._force_iteration(0)  # iterations = 1: the marker_iteration launch of force_and_sums(), into the force field
 
     markers = sp.marker_position.numpy().astype(np.float64)
     expected_markers = centre + sp.properties.marker_radius * sp.marker_direction.numpy().astype(np.float64)
@@ -112,7 +112,7 @@ def test_stencil_lanes_match_numpy_for_both_deltas(device, delta, phi):
     sp.angular_velocity_change.assign(dw[None])
     before = sp.marker_force.numpy().astype(np.float64)
     sim.fluid.force_field.zero_()
-    sp._correct()
+    sp.correct()
     arm = sp.properties.marker_radius * sp.marker_direction.numpy().astype(np.float64)
     correction = 2 * sp.marker_density.numpy()[:, None] * (dv + np.cross(dw, arm))
     assert np.abs(sp.marker_force.numpy() - before - correction).max() < 1e-5 * np.abs(correction).max()
@@ -163,7 +163,7 @@ def test_fused_update_and_correction_equal_the_two_launches(device, internal):
     sim = Simulation(scene, device)
     sim.advance(3)
     sp = sim.spheres
-    sp._force_and_sums()
+    sp.force_and_sums()
     names = ("position", "velocity", "angular_velocity", "orientation", "hydro_force", "hydro_torque",
              "velocity_change", "angular_velocity_change", "internal_linear_previous", "internal_angular_previous",
              "marker_force")
@@ -173,13 +173,13 @@ def test_fused_update_and_correction_equal_the_two_launches(device, internal):
     def outcome():
         return {n: getattr(sp, n).numpy().copy() for n in names} | {"force_field": sim.fluid.force_field.numpy().copy()}
 
-    sp._update_and_correct_free()
+    sp.update_free()
     fused = outcome()
     for n in names:
         wp.copy(getattr(sp, n), start[n])
     wp.copy(sim.fluid.force_field, field)
     wp.launch(rigid.update_spheres, dim=sp.count, device=device, inputs=[sp.free])
-    sp._correct()
+    sp.correct()
     separate = outcome()
     moved = np.abs(fused["position"] - start["position"].numpy()).max()
     assert moved > 1e-4 and np.abs(fused["velocity_change"]).max() > 0.0  # the step did something

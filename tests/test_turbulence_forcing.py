@@ -6,10 +6,9 @@ import csv
 import numpy as np
 import pytest
 
-from warpfibre.apps.runner import TIME_BUDGET, run_scene
+from warpfibre.apps.runner import TIME_BUDGET, run_scene, start_simulation
 from warpfibre.core.simulation import Simulation
 from warpfibre.core.turbulence import random_solenoidal_field
-from warpfibre.apps.runner import start_simulation
 from warpfibre.io.checkpoint import check_start_file, load_checkpoint, write_checkpoint
 from warpfibre.kernels import forcing as kf
 from warpfibre.setup.derive import derive
@@ -58,20 +57,20 @@ def test_injected_energy_is_2_A_k_summed(device):
     for _ in range(20):
         total += 2.0 * coefficient * energy(sim)
         sim.advance(1)
-    assert sim.fluid.forcing()[0, kf.INJECTED] == pytest.approx(total, rel=1e-3)
+    assert sim.forcing()[0, kf.INJECTED] == pytest.approx(total, rel=1e-3)
     sparse = Simulation(forced_scene(scheme="rm", turbulence={"update_every": 8}), device)
     sparse.advance(40)  # the random start's fastest decay is over by then
-    start, total = sparse.fluid.forcing()[0, kf.INJECTED], 0.0
+    start, total = sparse.forcing()[0, kf.INJECTED], 0.0
     for _ in range(64):
         total += 2.0 * coefficient * energy(sparse)
         sparse.advance(1)
-    assert sparse.fluid.forcing()[0, kf.INJECTED] - start == pytest.approx(total, rel=1e-4)
+    assert sparse.forcing()[0, kf.INJECTED] - start == pytest.approx(total, rel=1e-4)
     cb = Simulation(forced_scene(scheme="cb", hold="dissipation", eps=3e-6), device)
     cb.advance(100)  # past the start-up transient
     powers = []
     for _ in range(5):
         cb.advance(7)
-        powers.append(cb.fluid.forcing()[0, kf.POWER])
+        powers.append(cb.forcing()[0, kf.POWER])
     assert np.allclose(powers, 3e-6, rtol=0.02)  # A_eff divides by k smoothed over 16 steps, k decays meanwhile
 
 
@@ -86,7 +85,7 @@ def test_mean_velocity_is_left_alone(device, scheme):
     sim.advance(200)
     sums = sim.fluid.turbulence_sums()
     assert np.allclose(sums["mean_velocity"][0], mean, rtol=0, atol=1e-7)
-    assert np.allclose(sim.fluid.forcing()[0, kf.MEAN_X:kf.MEAN_Z + 1], mean, rtol=0, atol=1e-7)
+    assert np.allclose(sim.forcing()[0, kf.MEAN_X:kf.MEAN_Z + 1], mean, rtol=0, atol=1e-7)
 
 
 def test_energy_budget_closes(device):
@@ -104,7 +103,7 @@ def test_energy_budget_closes(device):
         sums = sim.fluid.turbulence_sums()
         ks.append(0.5 * sums["component_variance"][0].sum())
         eps.append(2.0 * nu * sums["strain_square_gradient"][0])
-        injected.append(sim.fluid.forcing()[0, kf.INJECTED])
+        injected.append(sim.forcing()[0, kf.INJECTED])
         sim.advance(every)
     dissipated = np.trapezoid(eps, dx=every)
     closure = (ks[-1] - ks[0]) - (injected[-1] - injected[0] - dissipated)
@@ -197,8 +196,8 @@ def test_spin_up_is_reused(device, tmp_path):
         Simulation(reused, device).advance(1)
     other = start_simulation(reused, device)
     assert np.array_equal(other.fluid.populations.numpy(), sim.fluid.populations.numpy())
-    state = other.fluid.forcing()[0]
-    assert state[kf.GAIN] == sim.fluid.forcing()[0, kf.GAIN] and state[kf.INJECTED] == 0.0
+    state = other.forcing()[0]
+    assert state[kf.GAIN] == sim.forcing()[0, kf.GAIN] and state[kf.INJECTED] == 0.0
     with pytest.raises(SceneError, match=r"a checkpoint of this scene's lattice \[16, 16, 8\] .* it holds \[16, 16, "
                        r"16\]"):  # refused where a run starts, before anything runs
         check_start_file(scene_from_dict({**reused.to_dict(), "domain": {"shape": [16, 16, 8]}}))
@@ -314,8 +313,8 @@ def test_checkpoint_mid_cycle_restores_the_injected_energy(device, tmp_path):
     write_checkpoint(sim.view(0), tmp_path)
     other = Simulation(scene, device)
     load_checkpoint(other.view(0), tmp_path)
-    assert other.fluid.forcing()[0, kf.INJECTED] == sim.fluid.forcing()[0, kf.INJECTED] > 0.0
+    assert other.forcing()[0, kf.INJECTED] == sim.forcing()[0, kf.INJECTED] > 0.0
     sim.advance(13)
     other.advance(13)
     assert np.array_equal(other.fluid.populations.numpy(), sim.fluid.populations.numpy())
-    assert np.array_equal(other.fluid.forcing(), sim.fluid.forcing())
+    assert np.array_equal(other.forcing(), sim.forcing())

@@ -78,27 +78,28 @@ def fluid_parameters(collision: str, tau: float = 0.8, magic: float = 3.0 / 16.0
 
 
 def time_fluid_steps(fluid: Fluid, device: str, seconds: float, captured: bool) -> tuple[float, int]:
-    """Seconds per step of fluid.step(), eager or replayed from a CUDA graph of one cycle: lcm(2, update_every)
-    steps from a cycle boundary, so a forced fluid's graph holds its reducing step and its update in their share."""
+    """Seconds per step of Fluid.step, eager or replayed from a CUDA graph of one cycle: lcm(2, update_every) steps
+    from a cycle boundary (a step's launches depend on its index modulo the cycle only), so a forced fluid's graph
+    holds its reducing step and its update in their share."""
     cycle = math.lcm(2, fluid.update_every)
-    for _ in range(cycle + (-fluid.host_step) % cycle):  # warm: every kernel variant runs once, then align
-        fluid.step()
+
+    def steps():
+        for k in range(cycle):
+            fluid.step(k)
+
+    steps()  # warm: every kernel variant runs once
     wp.synchronize_device(device)
     graph = None
     if captured:
-        start_step = fluid.host_step
         with wp.ScopedCapture(device=device) as capture:
-            for _ in range(cycle):
-                fluid.step()
+            steps()
         graph = capture.graph
-        fluid.host_step = start_step  # the captured steps run at each replay; every replay is one whole cycle
 
     def one_cycle():
         if graph is not None:
             wp.capture_launch(graph)
         else:
-            for _ in range(cycle):
-                fluid.step()
+            steps()
 
     start = time.perf_counter()
     one_cycle()
@@ -202,8 +203,8 @@ def bench_spheres(device: str, size: int, count: int, radius: float, seconds: fl
         stages[name] = (time.perf_counter() - start) / repeats * 1e3
 
     sim.fluid.settle_forces()  # the bare fluid steps must not re-apply the last step's IB force
-    stage("lbm (eager)", sim.fluid.step)
-    stage("ib coupling (eager)", spheres.couple)
+    stage("lbm (eager)", lambda: sim.fluid.step(0))
+    stage("ib coupling (eager)", lambda: [s.run(sim.step_index) for s in sim.plan.stages])
     ib = best - bare_step
     profile = kernel_profile(sim.step, device)
     say(f"{size}^3, {count} spheres of a = {radius:g} ({spheres.marker_total} markers) on {device}:")
@@ -442,8 +443,8 @@ def bench_turbulence(device: str, size: int, seconds: float = 1.0, every: int = 
     cycle = math.lcm(2, sim.fluid.update_every)
 
     def forced_cycle():
-        for _ in range(cycle):
-            sim.fluid.step()
+        for k in range(cycle):
+            sim.fluid.step(k)
 
     say_profile([(name, count / cycle, ms / cycle) for name, count, ms in kernel_profile(forced_cycle, device)], say)
     return {"benchmark": "turbulence", "device": device, "device_name": wp.get_device(device).name, "size": size,

@@ -56,9 +56,6 @@ class Fluid:
             raise ValueError("all scenes of a batch must share turbulence.update_every")
         #: steps per forcing update (kernels.forcing): the fused kernel reduces on the last step of each cycle only
         self.update_every = intervals.pop() if intervals else 1
-        #: steps taken since initialise(), host-side; which steps reduce follows from it (Simulation keeps it equal
-        #: to its step index across graph replays and checkpoint loads)
-        self.host_step = 0
         self.shape = tuple(int(n) for n in shape)
         self.batch = len(self.parameters)
         self.device = device
@@ -154,7 +151,6 @@ class Fluid:
                   inputs=[self.density, self.velocity, self.force_field, self._body_force, self.shape[0],
                           self._buffers[0]])
         self.step_counter.zero_()
-        self.host_step = 0
         if self.linear_forcing:
             self._start_forcing(rho, u)
 
@@ -184,22 +180,23 @@ class Fluid:
             state[b, kf.POWER] = 2.0 * coefficient * energy  # what Fluid.forcing() adds up until the first update
         self.forcing_state.assign(state)
 
-    @property
-    def updates_forcing(self) -> bool:
-        """Whether the next step reduces the forcing sums and updates the forcing state (last step of a cycle)."""
-        return self.linear_forcing and (self.host_step + 1) % self.update_every == 0
+    def updates_forcing(self, step: int) -> bool:
+        """Whether lattice step `step` (0-based) reduces the forcing sums and updates the forcing state: the last step
+        of each cycle of update_every steps."""
+        return self.linear_forcing and (step + 1) % self.update_every == 0
 
-    def step(self, near: NearSet | None = None, capacity: int = 0, join=None, far_blocks: int = 0,
+    def step(self, step: int, near: NearSet | None = None, capacity: int = 0, join=None, far_blocks: int = 0,
              far_block_dim: int = 256) -> None:
-        """One fused stream-collide with the current force field; swaps the buffers (graph-capturable). In a
-        turbulence scene, one step in update_every also sums k and the mean and updates the forcing state.
+        """Lattice step `step` (0-based): one fused stream-collide with the current force field; swaps the buffers
+        (graph-capturable). In a turbulence scene, one step in update_every also sums k and the mean and updates the
+        forcing state: which one follows from `step` alone, so recording the launches of a step changes no counter.
 
         near (warpfibre.near.NearRegion): split the step into the far launch (every node outside near's bricks, no
         force field; far_blocks > 0 caps its CUDA blocks of far_block_dim threads, so that kernels of another
         stream find room beside it), then join() (the caller's stream join), then the near launch over near's listed
         bricks (capacity: the list's length)."""
         src, dst = self._buffers
-        update = self.updates_forcing
+        update = self.updates_forcing(step)
         reduce = update or not self.linear_forcing
         inputs = [src, dst, self.force_field, self._omega_plus, self._omega_minus, self._body_force,
                   self._wall_lower, self._wall_upper, self.forcing_state, self._step_sums, self.step_counter,
@@ -224,7 +221,6 @@ class Fluid:
             wp.launch(near_kernel, dim=(capacity, BRICK_NODES), device=self.device, block_dim=self._lanes,
                       inputs=[*inputs, near])
         self._buffers.reverse()
-        self.host_step += 1
         if update:
             wp.launch(kf.update_forcing, dim=self.batch, device=self.device,
                       inputs=[self._step_sums, self._forcing_parameters, self.forcing_state,
@@ -299,12 +295,13 @@ class Fluid:
             list(pool.map(project, chosen))
         self._shift_equilibrium(density, velocity)  # fields() left the current moments on the device
 
-    def forcing(self) -> np.ndarray:
-        """Host copy of the per-scene forcing state (B, kernels.forcing.FORCING_STATE) as of now: the injected energy
-        of the steps since the last update (at most update_every - 1) added at the last updated power."""
+    def forcing(self, steps_done: int) -> np.ndarray:
+        """Host copy of the per-scene forcing state (B, kernels.forcing.FORCING_STATE) after `steps_done` steps: the
+        injected energy of the steps since the last update (at most update_every - 1) added at the last updated
+        power."""
         state = np.array(self.forcing_state.numpy())
         if self.linear_forcing:
-            pending = np.maximum(self.host_step - state[:, kf.STEPS], 0.0)
+            pending = np.maximum(steps_done - state[:, kf.STEPS], 0.0)
             state[:, kf.INJECTED] += state[:, kf.POWER] * pending
             state[:, kf.STEPS] += pending
         return state

@@ -1,12 +1,12 @@
-"""The IB work of a step overlapped with the far part of its fluid step (kernels.near).
+"""The near region of the split schedule (warpfibre.core.plan): the bricks of nodes near the spheres (kernels.near).
 
 A step of a scene with spheres is, in order (METHOD.md §3.3): the IB coupling (multi-direct forcing, loads, the
 particle update and the implicit marker correction), then the fused stream-collide that reads the IB force. Only the
 nodes near the spheres depend on this step's IB work: the force is zero elsewhere, and the next step's IB kernels read
-populations that this step's fluid launches (both of them) wrote. So a NearRegion splits the fluid step:
+populations that this step's fluid launches (both of them) wrote. So the split schedule splits the fluid step:
 
-    IB stream:    [wait: last step done] couple() -> list the bricks of the next step (other parity)
-    main stream:  far part (nodes outside this step's bricks)  [wait: IB]  near part (the bricks)
+    IB stream:    [wait: last step done] the stages before the fluid -> list the bricks of the next step (other parity)
+    main stream:  far part (nodes outside this step's bricks)  [wait: IB stream]  near part (the bricks)
 
 The far part, almost the whole domain, runs while the latency-bound IB kernels run beside it; the step costs the far
 launch, the near launch and what of the IB chain does not fit under the far launch. Each step reads the list its
@@ -16,9 +16,8 @@ sphere state) is made before the next step. On the CPU the same split runs in or
 it with the single launch.
 
 The far launch is capped at far_blocks CUDA blocks (a grid-stride loop): with all its blocks resident at once, the
-IB kernels that become ready during it find free slots instead of queueing behind the rest of its grid. The gain is
-bounded: the IB kernels are latency-bound, and beside a launch that saturates the memory system their loads wait
-longer, so the IB chain stretches (docs/PERFORMANCE.md).
+IB kernels that become ready during it find free slots instead of queueing behind the rest of its grid (measured
+on an H100, docs/PERFORMANCE.md).
 """
 
 from __future__ import annotations
@@ -106,24 +105,6 @@ class NearRegion:
     def near_count(self) -> int:
         """Bricks in the current phase's list (a host copy; for reports and tests)."""
         return int(self.sets[self.fluid.phase].count.numpy()[0])
-
-    def step(self, couple) -> None:
-        """One step: couple() (the IB work, on the IB stream on a GPU) beside the far fluid part, then the near
-        part (graph-capturable)."""
-        fluid = self.fluid
-        current, following = self.sets[fluid.phase], self.sets[1 - fluid.phase]
-        self.refresh()
-        if self.stream is None:  # the CPU: one stream, in order
-            couple()
-            self.mark(following)
-            fluid.step(near=current, capacity=self.capacity)
-            return
-        main = wp.get_stream(self.device)
-        with wp.ScopedStream(self.stream, sync_enter=True):  # the IB stream waits for the last step's launches
-            couple()
-            self.mark(following)  # the next step's list (it reads the moved spheres and writes the other set)
-        fluid.step(near=current, capacity=self.capacity, join=lambda: main.wait_stream(self.stream),
-                   far_blocks=self.far_blocks, far_block_dim=FAR_BLOCK_THREADS)
 
     def listed(self, near: NearSet) -> np.ndarray:
         """(B * nbx * nby * nbz,) bool: the bricks `near` lists now (host copies; for tests)."""

@@ -67,8 +67,9 @@ class ParticleUpdate:
         """Advance the state by dt in self.substeps sub-steps (self.quiet_substeps when no contact pair is engaged;
         in a batch, each scene by its own pairs), in place.
 
-        step: the lattice step's index; the contact pair list is rebuilt when it is a multiple of rebuild_every, on
-        the first call and after mark_stale() (None: every call). coupling: kernels.rigid.SphereCoupling, device solver
+        step: the lattice step's index; the contact pair list is rebuilt when it is a multiple of rebuild_every
+        (None: every call) or stale (mark_stale; in a Simulation, refresh made it already where `step` is not a
+        rebuild step). coupling: kernels.rigid.SphereCoupling, device solver
         only: the kernel first computes the loads and masses from the IB sums into its arrays (which the load and
         mass arguments must be) and records the velocity changes at the end.
 
@@ -80,7 +81,7 @@ class ParticleUpdate:
         if coupling is not None and self.device_fibres is None:
             raise ValueError("the IB coupling runs inside the particle kernel: the device solver only")
         n, quiet = self.substeps, self.quiet_substeps
-        if self.contacts is not None and (self._list_stale or step is None or step % self.rebuild_every == 0):
+        if self.contacts is not None and (step is None or self._list_stale or step % self.rebuild_every == 0):
             self.contacts.update(position)
             self._list_stale = False
         if self.device_fibres is not None:
@@ -156,8 +157,17 @@ class ParticleUpdate:
         return out
 
     def mark_stale(self) -> None:
-        """The positions were written outside a step: rebuild the contact pair list at the next advance."""
+        """The positions were written outside a step: the contact pair list must be rebuilt before the next one."""
         self._list_stale = True
+
+    def refresh(self, position, next_step: int) -> None:
+        """Rebuild the pair list now if it is stale (at the start, after mark_stale) and lattice step `next_step`
+        would not rebuild it anyway. Outside a recorded step: warpfibre.core.simulation.Simulation.advance calls it
+        before it records or replays steps, so that a captured graph never bakes in a rebuild that only one step
+        needed."""
+        if self.contacts is not None and self._list_stale and next_step % self.rebuild_every != 0:
+            self.contacts.update(position)
+            self._list_stale = False
 
     def step_result(self) -> StepResult | None:
         """Joint forces and torques of the last step (host solver: kept; device solver: read back)."""

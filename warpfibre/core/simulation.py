@@ -1,11 +1,13 @@
-"""Simulation: owns the state of a run, the order of one step, and diagnostics.
+"""Simulation: a scene (or a batch) on a device, advanced by its step plan, and what it looks like.
 
-One step (METHOD.md §3.3; DESIGN.md principle 3), written once here and read top to bottom:
-    1. immersed-boundary forcing and particle sub-steps   (spheres and fibres, when the scene has them)
-    2. fused collide-stream with the total Guo force
-On a CUDA device, steps are replayed from a captured graph of a cycle of steps (two, as the two population buffers
-swap each step, or a multiple of the forcing's update interval in turbulence scenes): no host sync, allocation or
-branching inside. On the CPU the same launches run eagerly.
+The step is written once, as the stages of a warpfibre.core.plan.StepPlan built in Simulation._stages (METHOD.md
+§3.3; DESIGN.md principle 3), in the order
+    1. immersed boundary: multi-direct forcing and the per-sphere sums       (when the scene has spheres)
+    2. particle sub-steps and the implicit marker correction, or the free spheres' update
+    3. fused collide-stream with the total Guo force
+in the serial schedule or the split one (the IB work beside the far fluid nodes), as the Execution says. On a CUDA
+device steps replay from a captured graph of the plan's period: no host sync, allocation or branching inside. On the
+CPU the same launches run eagerly.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from ..setup.derive import Derived, derive
 from ..setup.scene import Scene
 from .execution import Execution, as_execution
 from .fluid import Fluid, wp
+from .plan import Stage, StepPlan, plan_period, stage
 
 
 class UnstableRunError(RuntimeError):
@@ -183,24 +186,18 @@ class Simulation:
         self.fibre_scene = np.zeros(0, np.int32)
         if particles:
             self._build_particles()
-        self.step_index = 0
+        self.step_index = 0  # the steps done (the only step counter: recording a step changes none)
+        rebuild = self.derived.contacts.rebuild_every if self.derived.contacts is not None else 1
         self.projection_seconds = 0.0  # host time in acoustic projections (advance), for the run's time budget
         # the host-side fibre solve copies to and from the host every step: no graph capture then
         host_sync = self.fibres is not None and self.spheres.device_fibres is None
         capture = self.execution.capture
         self.capture = (wp.get_device(device).is_cuda and not host_sync) if capture is None else capture
-        #: warpfibre.near.NearRegion when the IB work overlaps the far fluid launch, else None
-        self.near = None
-        schedule = self.execution.schedule
-        if self.spheres is not None and self.spheres.count and schedule != "serial":
-            from .near import AUTO_MAX_SHARE, NearRegion
-
-            # (the host joint solve copies to the host and back inside the IB work: that stays on one stream)
-            if schedule == "split" or (wp.get_device(device).is_cuda and not host_sync):
-                region = NearRegion(self.fluid, self.spheres)
-                if schedule == "split" or region.capacity_share <= AUTO_MAX_SHARE:
-                    self.near = region
-        self._graphs: dict[int, object] = {}
+        #: warpfibre.core.near.NearRegion of the split schedule, else None (serial)
+        self.near = self._near_region(host_sync)
+        #: the step, written once (warpfibre.core.plan)
+        self.plan = StepPlan(self._stages(), self.fluid, self.near, plan_period(self.fluid.update_every, rebuild))
+        self._graphs: dict[int, object] = {}  # by buffer phase: a captured graph of plan.period steps
         self._warm = False
         self._views: dict[int, SceneView] = {}
         self._particle_state = None  # (step, sphere state, fibre step result): particle_state()'s copy
@@ -278,15 +275,35 @@ class Simulation:
             self.near.stale = True
 
     # -- the step ------------------------------------------------------------------------------------------------
-    def step(self) -> None:
-        """One time step, in the order of METHOD.md §3.3 (only the parts this scene has)."""
-        self._particle_state = None  # (graph replays change step_index, which retires the copy too)
-        if self.near is not None:  # the same order, the IB work beside the far fluid nodes
-            self.near.step(self.spheres.couple)
-            return
-        if self.spheres is not None:
-            self.spheres.couple()  # IB forcing into the force field, hydrodynamic loads, rigid-body update
-        self.fluid.step()  # fused collide-stream with the total Guo force (the next couple() clears its IB part)
+    def _stages(self) -> list[Stage]:
+        """The stages before the fluid, in the order of METHOD.md §3.3 (only those the scene has; the table of
+        warpfibre.core.plan)."""
+        sp = self.spheres
+        if sp is None or not sp.count:
+            return []
+        stages = [stage("immersed boundary: multi-direct forcing and the per-sphere sums", sp.force_and_sums,
+                        ("populations", "spheres"), ("force field", "sphere sums"))]
+        if sp.particles is None:
+            return stages + [stage("free spheres: rigid-body update and marker correction", sp.update_free,
+                                   ("sphere sums", "spheres"), ("spheres", "force field"))]
+        return stages + [stage("particle sub-steps: contacts, bending, joint solve, integration",
+                               sp.advance_particles, ("sphere sums", "spheres", "pairs"),
+                               ("spheres", "joint forces", "pairs")),
+                         stage("implicit marker correction", sp.correct, ("spheres",), ("force field",))]
+
+    def _near_region(self, host_sync: bool):
+        """The split schedule's NearRegion, or None for the serial one (Execution.schedule; 'auto' splits on a GPU,
+        where it was measured to win, when the bricks hold at most near.AUTO_MAX_SHARE of the nodes and no host joint
+        solve copies to the host and back inside the IB work)."""
+        schedule = self.execution.schedule
+        if self.spheres is None or not self.spheres.count or schedule == "serial":
+            return None
+        from .near import AUTO_MAX_SHARE, NearRegion
+
+        if schedule == "auto" and (not wp.get_device(self.device).is_cuda or host_sync):
+            return None
+        region = NearRegion(self.fluid, self.spheres)
+        return region if schedule == "split" or region.capacity_share <= AUTO_MAX_SHARE else None
 
     def advance(self, steps: int) -> None:
         """Advance by a number of steps, projecting sound waves out of each turbulence scene every
@@ -314,14 +331,14 @@ class Simulation:
         return self.projection_intervals[0]
 
     def _advance_steps(self, steps: int) -> None:
-        """Advance by a number of steps (graph replay on CUDA, eager elsewhere).
+        """Advance by a number of steps: record the plan's steps eagerly, or replay a captured graph of one period.
 
-        A captured graph holds the buffer pointers of its capture and the launches of its steps: a cycle of
-        `graph_steps` steps (even, so the two population buffers come back; a multiple of the forcing's update
-        interval, so the steps that reduce and update sit where they would run eagerly), starting at a step index
-        that is a multiple of the cycle. Steps up to the next such index run eagerly, then whole cycles replay, then
-        the rest runs eagerly; there is one graph per buffer phase, captured the first time it is needed. Chunks
-        (diagnostics, statistics, snapshot cadences) that are multiples of graph_steps therefore replay whole.
+        A captured graph holds the buffer pointers of its capture and the launches of plan.period steps (even, so the
+        two population buffers come back; a multiple of the forcing's update and the pair list's rebuild intervals,
+        so every step-dependent launch sits where it would run eagerly), recorded from a step index that is a
+        multiple of the period. Steps up to the next such index run eagerly, then whole periods replay, then the
+        rest runs eagerly; one graph per buffer phase, captured the first time it is needed. Chunks (diagnostics,
+        statistics, snapshot cadences) that are multiples of the period therefore replay whole.
         """
         if steps <= 0:
             return
@@ -330,53 +347,53 @@ class Simulation:
             raise RuntimeError(f"scene {names} starts from another run's checkpoint (initial.kind = 'checkpoint'), "
                                "not loaded yet: build it with warpfibre.apps.runner.start_simulation, or call "
                                "warpfibre.io.checkpoint.load_start_fluid(sim.view(b)) first")
-        fluid = self.fluid
-        fluid.host_step = self.step_index  # which steps reduce follows the step index (checkpoints, replays)
-        if self.near is not None:
-            self.near.refresh()  # a list made stale between steps, before a graph replay could read it
-        if not self.capture:
-            for _ in range(steps):
-                self.step()
-            self.step_index += steps
-            return
-        cycle = self.graph_steps
-        if not self._warm:
-            # the first steps run eagerly, so every kernel is compiled and loaded before a capture
-            warm = min(steps, cycle)
-            for _ in range(warm):
-                self.step()
-            self.step_index += warm
-            steps -= warm
+        self._particle_state = None
+        self._refresh()
+        period = self.plan.period
+        eager = steps if not self.capture else min(steps, (-self.step_index) % period)
+        if self.capture and not self._warm:  # every kernel compiled and loaded before a capture
+            eager = min(steps, eager + period)
             self._warm = True
-        lead = min(steps, (-self.step_index) % cycle)
-        for _ in range(lead):
-            self.step()
-        self.step_index += lead
-        steps -= lead
-        cycles, rest = divmod(steps, cycle)
+        self._record(eager)
+        cycles, rest = divmod(steps - eager, period)
         if cycles:
-            key = fluid.phase
+            key = self.fluid.phase
             if key not in self._graphs:
-                start = fluid.host_step
                 with wp.ScopedCapture(device=self.device) as capture:
-                    for _ in range(cycle):
-                        self.step()
+                    for k in range(period):
+                        self.plan.record(self.step_index + k)
                 self._graphs[key] = capture.graph
-                fluid.host_step = start  # the captured steps have not run yet
             for _ in range(cycles):
                 wp.capture_launch(self._graphs[key])
-            fluid.host_step += cycles * cycle
-            self.step_index += cycles * cycle
-        for _ in range(rest):
-            self.step()
-        self.step_index += rest
+            self.step_index += cycles * period
+        self._record(rest)
+
+    def _record(self, steps: int) -> None:
+        """Record (and so run) the next `steps` steps of the plan eagerly."""
+        for _ in range(steps):
+            self.plan.record(self.step_index)
+            self.step_index += 1
+
+    def _refresh(self) -> None:
+        """Remake what a write between steps made stale (the contact pair list, the near bricks) before any step is
+        recorded or replayed: a graph's steps read what the step before them made."""
+        if self.spheres is not None and self.spheres.particles is not None:
+            self.spheres.particles.refresh(self.spheres.position, self.step_index)
+        if self.near is not None:
+            self.near.refresh()
 
     @property
     def graph_steps(self) -> int:
-        """Steps per captured graph: the least common multiple of 2 (the buffer swap), the forcing's update
-        interval and the contact pair list's rebuild interval."""
-        rebuild = self.derived.contacts.rebuild_every if self.derived.contacts is not None else 1
-        return math.lcm(2, self.fluid.update_every, rebuild)
+        """Steps per captured graph (StepPlan.period)."""
+        return self.plan.period
+
+    def step(self) -> None:
+        """One lattice step (advance(1)): the plan's stages, recorded eagerly."""
+        self.advance(1)
+
+    def forcing(self) -> np.ndarray:
+        """The per-scene linear-forcing state (B, kernels.forcing.FORCING_STATE) as of now (Fluid.forcing)."""
+        return self.fluid.forcing(self.step_index)
 
     # -- looking at it -------------------------------------------------------------------------------------------
     def diagnostics(self, index: int = 0) -> Diagnostics:

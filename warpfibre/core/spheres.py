@@ -4,13 +4,17 @@ State on the device (S spheres, M markers; float64 for the particle dynamics, ME
     position, velocity, angular_velocity (S,) vec3d; orientation (S,) quatd (body to world)
     hydro_force, hydro_torque (S,) vec3d: the hydrodynamic load of the last step
     marker_direction (M,) vec3 unit vectors; marker_sphere (M,) int32; markers of sphere s are contiguous
-One call of `couple()` per step, before the fluid step, does (all launches, graph-capturable):
-    N_s x (interpolate, force increment, spread: kernels.ibm.marker_iteration; the first also places the markers,
-    gathers their stencil moments and clears the last step's force) -> the per-sphere sums of the loads, the
-    coupling moments and the internal fluid momentum (kernels.ibm.sphere_sums) -> the rigid-body update and move
-    with the implicit marker correction in one launch (kernels.rigid.update_and_correct_kernel); with fibres the
-    particle step (kernels.particle_block) and then the correction (kernels.ibm.marker_correction_kernel): N_s + 2
-    launches for free spheres and an even N_s, N_s + 3 for an odd one (the clearing before the first iteration).
+Each step, before the fluid step, runs these stages (warpfibre.core.plan; all launches, graph-capturable):
+    force_and_sums      N_s x (interpolate, force increment, spread: kernels.ibm.marker_iteration; the first also
+                        places the markers, gathers their stencil moments and clears the last step's force), then the
+                        per-sphere sums of the loads, the coupling moments and the internal fluid momentum
+                        (kernels.ibm.sphere_sums)
+    update_free         free spheres: the rigid-body update and move with the implicit marker correction in one
+                        launch (kernels.rigid.update_and_correct_kernel)
+    advance_particles   with fibres (free spheres are fibres of one): the particle sub-steps (kernels.particle_block,
+                        or the NumPy reference between the loads and the velocity record), then
+    correct             the implicit marker correction (kernels.ibm.marker_correction_kernel)
+N_s + 2 launches for free spheres and an even N_s, N_s + 3 for an odd one (the clearing before the first iteration).
 The force field keeps the IB force of the last step until the next step clears it; `release()` clears it at once
 (Fluid.settle_forces calls it before the fluid's fields are read between steps).
 """
@@ -276,54 +280,43 @@ class SphereSystem:
         lin, ang = ibm.INTERNAL_LINEAR, ibm.INTERNAL_ANGULAR
         return sums[:, lin:lin + 3].copy(), sums[:, ang:ang + 3].copy()
 
-    def _force_and_sums(self) -> None:
-        """This step's multi-direct iterations and per-sphere sums (kernels.ibm.sphere_sums)."""
+    # -- the stages of a step (warpfibre.core.plan): `step` is the lattice step they record ----------------------
+    def force_and_sums(self, step: int = 0) -> None:
+        """This step's multi-direct iterations into the force field and the per-sphere sums (kernels.ibm)."""
         if self.spec.iterations % 2:  # the first iteration writes the force field: clear it beforehand
             self.release()
         for k in range(self.spec.iterations):
             self._force_iteration(k)
         self._sum_loads()
 
-    def couple(self) -> None:
-        """IB forcing into the fluid's force field, the hydrodynamic loads, and the rigid-body update."""
-        if self.count == 0:
-            return
-        self._force_and_sums()
-        if self.fibres is not None:
-            self._advance_fibres()
-            return
-        self._update_and_correct_free()
-
-    def _update_and_correct_free(self) -> None:
+    def update_free(self, step: int = 0) -> None:
         """Free spheres: the rigid-body update, the move and the implicit marker correction, one launch
         (kernels.rigid.update_and_correct_kernel)."""
         f = self.fluid
         wp.launch(self._update_and_correct, **self._stencil_launch, inputs=[self.free, self.markers, f.force_field])
 
-    def _correct(self) -> None:
+    def advance_particles(self, step: int) -> None:
+        """Particle sub-steps with the fibre joints (every sphere belongs to a fibre, free spheres to fibres of one)
+        and the contacts, on the device or the host (warpfibre.core.particles; the pair list is rebuilt when `step`
+        is a multiple of its interval). The loads and the velocity record (kernels.rigid) run inside the one-block
+        particle kernel, or as launches of their own around the host solve."""
+        state = (self.position, self.velocity, self.angular_velocity, self.orientation)
+        coefficients = (self.load_force, self.load_torque, self.effective_mass, self.effective_inertia,
+                        self.effective_moment)
+        if self.particles.device_fibres is not None:
+            self.particles.advance(*coefficients, *state, step=step, coupling=self.coupling)
+            return
+        launch = dict(dim=self.count, device=self.device, inputs=[self.coupling, self.velocity, self.angular_velocity])
+        wp.launch(rigid.sphere_loads_and_masses, **launch)
+        self.particles.advance(*coefficients, *state, step=step)
+        wp.launch(rigid.record_velocity_changes, **launch)
+
+    def correct(self, step: int = 0) -> None:
         """Marker increments that make the fluid follow the implicit part of the particle update (momentum balance),
         from velocity_change / angular_velocity_change (kernels.ibm.marker_correction_kernel)."""
         f = self.fluid
         wp.launch(self._correction, **self._stencil_launch,
                   inputs=[self.markers, self.velocity_change, self.angular_velocity_change, f.force_field])
-
-    def _advance_fibres(self) -> None:
-        """Particle sub-steps with the fibre joints (every sphere belongs to a fibre, free spheres to fibres of one)
-        and the contacts, on the device or the host (warpfibre.particles), then the implicit IB correction. The loads
-        and the velocity record (kernels.rigid) run inside the one-block particle kernel, or as launches of their own
-        around the host solve."""
-        state = (self.position, self.velocity, self.angular_velocity, self.orientation)
-        coefficients = (self.load_force, self.load_torque, self.effective_mass, self.effective_inertia,
-                        self.effective_moment)
-        if self.particles.device_fibres is not None:
-            self.particles.advance(*coefficients, *state, step=self.fluid.host_step, coupling=self.coupling)
-        else:
-            launch = dict(dim=self.count, device=self.device, inputs=[self.coupling, self.velocity,
-                                                                      self.angular_velocity])
-            wp.launch(rigid.sphere_loads_and_masses, **launch)
-            self.particles.advance(*coefficients, *state, step=self.fluid.host_step)
-            wp.launch(rigid.record_velocity_changes, **launch)
-        self._correct()
 
     @property
     def device_fibres(self):

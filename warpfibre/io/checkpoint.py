@@ -121,9 +121,8 @@ def load_checkpoint(view, folder: str | Path) -> int:
         if view.spheres is not None:
             for name in SPHERE_ARRAYS:
                 getattr(view.spheres, name)[view.spheres_slice].assign(np.asarray(h5[f"spheres/{name}"][...]))
-        view.sim.step_index = step
+        view.sim.step_index = step  # (which steps reduce the forcing sums follows from it)
         view.sim.invalidate_particle_state()
-        f.host_step = step  # which steps reduce the forcing sums, and what Fluid.forcing() adds since the last update
     return step
 
 

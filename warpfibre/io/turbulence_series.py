@@ -55,7 +55,7 @@ def turbulence_row(sim, previous: dict | None = None, sums: dict | None = None) 
         "injected_power": math.nan,
     }
     if fluid.linear_forcing:
-        state = fluid.forcing()[scene_index]
+        state = fluid.forcing(sim.step_index)[scene_index]
         row.update({"forcing_coefficient": float(state[kf.A_EFF]), "controller_gain": float(state[kf.GAIN]),
                     "injected_energy": float(state[kf.INJECTED])})
         if previous is not None and row["step"] > previous["step"]:
