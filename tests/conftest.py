@@ -21,6 +21,12 @@ def device():
     return DEVICE
 
 
+#: A test of the CPU device itself (bitwise comparisons, Warp's CPU graphs, the CPU's automatic choices): it runs in
+#: the CPU suite, and is left out where the tests run on a GPU (WARPFIBRE_TEST_DEVICE), whose Warp may lack the CPU
+#: compiler.
+cpu_only = pytest.mark.skipif(DEVICE != "cpu", reason="a test of the CPU device; the suite runs on " + DEVICE)
+
+
 def roundoff(device: str, cpu: float, cuda: float) -> float:
     """The tolerance of a comparison that is bitwise-reproducible on the CPU but not on a GPU, where the order of
     float32 atomic adds (spreading, sums) changes from run to run: `cpu` there, `cuda` on a GPU."""

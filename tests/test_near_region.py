@@ -4,7 +4,7 @@ run as the single stream-collide launch, and the near bricks are the bricks of t
 import numpy as np
 import pytest
 
-from conftest import ROOT, roundoff
+from conftest import ROOT, cpu_only, roundoff
 from warpfibre.core.execution import Execution
 from warpfibre.core.simulation import Simulation
 from warpfibre.kernels.blocks import cpu_runs_gpu_blocks
@@ -153,6 +153,7 @@ def test_most_bricks_met_bounds_every_run():
     assert len({((7 + i) % 17) // 4 for i in range(11)}) == most_bricks_met(11, 4, 17) == 5
 
 
+@cpu_only
 def test_split_step_replayed_from_a_graph_equals_the_eager_run():
     """Captured (Warp's CPU graphs here, CUDA graphs on a GPU): a graph bakes the brick lists its steps read, chosen
     by the buffer phase; replays mixed with eager steps (odd chunks) give the eager single-launch run bit for bit, so
@@ -169,6 +170,7 @@ def test_split_step_replayed_from_a_graph_equals_the_eager_run():
         assert np.array_equal(b[key], value), key
 
 
+@cpu_only
 def test_the_automatic_schedule_is_serial_on_the_cpu_and_split_forces_the_split():
     """The automatic schedule is serial on the CPU (the split only adds launches there), for free spheres and for a
     fibre scene alike; schedule = split forces the split. (The GPU side, split unless the bricks cover more
@@ -181,6 +183,7 @@ def test_the_automatic_schedule_is_serial_on_the_cpu_and_split_forces_the_split(
     assert Simulation(fibre, "cpu").near is None and Simulation(fibre, on("cpu", True)).near is not None
 
 
+@cpu_only
 def test_every_node_with_ib_force_lies_in_a_listed_brick():
     """Directly: after every split step, every node where that step's IB force is non-zero lies in a brick of the
     list the step read (the other phase's list now), for the fast spheres and for the bent fibre in shear."""
@@ -199,6 +202,7 @@ def test_every_node_with_ib_force_lies_in_a_listed_brick():
             assert read[brick].all()
 
 
+@cpu_only
 def test_a_stale_list_is_made_before_a_graph_replay():
     """Sphere positions written between steps (as a checkpoint load writes them) make the list stale; the next
     advance makes it before it replays a captured graph, whose first step would read it: the captured split run

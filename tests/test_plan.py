@@ -5,6 +5,7 @@ capture: any chunking of the same steps, replayed from graphs or recorded eagerl
 import numpy as np
 import pytest
 
+from conftest import roundoff
 from warpfibre.core.execution import Execution
 from warpfibre.core.plan import StepPlan, plan_period, stage
 from warpfibre.core.simulation import Simulation
@@ -23,15 +24,15 @@ def fibre_turbulence(n: int = 24) -> dict:
             "contacts": {}, "run": {"seed": 3}}
 
 
-def test_the_stages_come_in_the_order_of_the_method():
+def test_the_stages_come_in_the_order_of_the_method(device):
     """Plain fluid: the collide-stream alone; free spheres: the IB, then their update; fibres: the IB, the particle
     sub-steps, the correction; the fluid stage last, reading the force field the others wrote."""
-    fluid = Simulation(scene_from_dict({"domain": {"shape": [8, 8, 8]}}), "cpu").plan
-    assert fluid.stages == () and fluid.period == 2 and fluid.schedule == "serial"
+    fluid = Simulation(scene_from_dict({"domain": {"shape": [8, 8, 8]}}), device).plan
+    assert fluid.stages == () and fluid.period == 2
     spheres = Simulation(scene_from_dict({"domain": {"shape": [24, 24, 24]},
-                                          "spheres": {"radius": 3.0, "positions": [[11.5, 11.5, 11.5]]}}), "cpu").plan
+                                          "spheres": {"radius": 3.0, "positions": [[11.5, 11.5, 11.5]]}}), device).plan
     assert [s.name.split(":")[0] for s in spheres.stages] == ["immersed boundary", "free spheres"]
-    fibres = Simulation(scene_from_dict(fibre_turbulence()), "cpu").plan
+    fibres = Simulation(scene_from_dict(fibre_turbulence()), device).plan
     assert [s.name.split(":")[0] for s in fibres.stages] == ["immersed boundary", "particle sub-steps",
                                                              "implicit marker correction"]
     assert "force field" in fibres.fluid_stage.reads
@@ -40,11 +41,11 @@ def test_the_stages_come_in_the_order_of_the_method():
     assert len(fibres.describe()) == 1 + len(fibres.stages) + 1
 
 
-def test_the_split_schedule_refuses_a_stage_that_writes_what_the_far_part_reads():
+def test_the_split_schedule_refuses_a_stage_that_writes_what_the_far_part_reads(device):
     """The far part of the fluid runs beside the stages before it: a stage writing the populations would race it."""
     sim = Simulation(scene_from_dict({"domain": {"shape": [24, 24, 24]},
                                       "spheres": {"radius": 3.0, "positions": [[11.5, 11.5, 11.5]]}}),
-                     Execution("cpu", schedule="split"))
+                     Execution(device, schedule="split"))
     assert sim.plan.schedule == "split"
     bad = stage("a boundary condition on the populations", lambda step: None, ("populations",), ("populations",))
     with pytest.raises(ValueError, match="a boundary condition on the populations writes what it reads"):
@@ -61,12 +62,13 @@ def state(sim: Simulation) -> dict:
 
 
 @pytest.mark.parametrize("schedule", ["serial", "split"])
-def test_any_chunking_of_the_steps_gives_the_same_run(schedule):
+def test_any_chunking_of_the_steps_gives_the_same_run(device, schedule):
     """32 steps of the forced fibre scene (forcing updates at steps 7, 15, ...; pair-list rebuilds every 4): advanced
     at once, and in chunks that start and end off the plan's period (eager steps, then graph replays, then eager
-    steps again, with Warp's CPU graphs), and with a checkpoint-like write of the spheres between chunks: the same
-    state to the bit. Every step-dependent choice follows the step index, so no replay can shift one."""
-    execution = Execution("cpu", joint_solve="device", schedule=schedule, capture=True)
+    steps again, with Warp's CPU graphs on the CPU), and with a checkpoint-like write of the spheres between chunks:
+    the same state, to the bit on the CPU (on a GPU the float32 atomics add in another order: to round-off). Every
+    step-dependent choice follows the step index, so no replay can shift one."""
+    execution = Execution(device, joint_solve="device", schedule=schedule, capture=True)
     once = Simulation(scene_from_dict(fibre_turbulence()), execution)
     once.advance(32)
     chunked = Simulation(scene_from_dict(fibre_turbulence()), execution)
@@ -78,6 +80,7 @@ def test_any_chunking_of_the_steps_gives_the_same_run(schedule):
     assert chunked.step_index == once.step_index == 32 and chunked._graphs
     a, b = state(once), state(chunked)
     for key, value in a.items():
-        assert np.array_equal(b[key], value), key
+        scale = max(float(np.abs(value).max()), 1e-30)
+        assert np.abs(b[key] - value).max() <= roundoff(device, 0.0, 1e-4) * scale, key
     assert a["forcing"][0, kf.INJECTED] > 0.0  # the forcing did work
     assert int(chunked.fluid.steps_done()) == 32  # the device's own count of the steps that ran
