@@ -179,14 +179,14 @@ def cmd_run(args) -> int:
     execution, failed = _execution(args)
     if failed is not None:
         return failed
-    from .runner import run_scene
+    from .runner import exit_status, run_scene
 
     out = Path(args.resume) if args.resume else (Path(args.out) if args.out else Path("runs") / scene.scene.name)
     try:  # refused before the run takes its folder (runner.check_output_folder)
         summary = run_scene(scene, derived, execution, out, quiet=args.quiet, resume=bool(args.resume))
     except SceneError as error:
         return _fail(str(error))
-    return EXIT_UNSTABLE if summary["status"] == "unstable" else 0
+    return exit_status([summary])
 
 
 #: scene sections that --set may change on --resume: how long the run goes and what it writes, not its state
@@ -246,9 +246,11 @@ def cmd_sweep(args) -> int:
     except SceneError as error:
         return _fail(str(error))
     unstable = [r["folder"] for r in rows if r["status"] != "finished"]
-    print(f"{len(rows) - len(unstable)} of {len(rows)} scenes finished; table: {out}/sweep.csv"
+    print(f"{len(rows) - len(unstable)} of {len(points)} scenes finished; table: {out}/sweep.csv"
           + (f"; not finished: {', '.join(unstable)}" if unstable else ""))
-    return EXIT_UNSTABLE if unstable else 0
+    from .runner import exit_status
+
+    return exit_status(rows)
 
 
 def cmd_study(args) -> int:
@@ -273,8 +275,9 @@ def cmd_study(args) -> int:
         results = run_study(size, execution, out, batch=args.batch, resume=args.resume)
     except (SceneError, RuntimeError) as error:
         return _fail(str(error))
-    unstable = [r["folder"] for r in results["sweep"] if r["status"] != "finished"]
-    return EXIT_UNSTABLE if unstable else 0
+    from .runner import exit_status
+
+    return exit_status(results["sweep"])
 
 
 def cmd_bench(args) -> int:

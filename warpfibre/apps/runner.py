@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import gc
 import math
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -12,11 +14,50 @@ import numpy as np
 
 from ..core.execution import Execution, as_execution
 from ..io.output import RunDirectory, pyplot, write_csv, write_json
+from ..io.series import SeriesFile
 from ..io.snapshots import SnapshotSeries
 from ..runtime import device_description, versions
 from ..setup import analytic
 from ..setup.derive import AXES, Derived
 from ..setup.scene import Scene, SceneError
+
+
+class StopSignals:
+    """SIGINT (Ctrl-C) and SIGTERM ask a run to stop: it finishes the steps it is recording, writes a checkpoint and
+    its time series, and ends with status 'interrupted' (warpfibre run then exits 130 or 143 and prints the --resume
+    command). A second signal stops at once. Only the main thread can take signals; elsewhere this does nothing.
+
+    Attributes:
+        received: the first signal's number, or None.
+    """
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self, say=print):
+        self.say, self.received, self._previous = say, None, {}
+
+    def __enter__(self) -> StopSignals:
+        if threading.current_thread() is threading.main_thread():
+            for number in self.SIGNALS:
+                self._previous[number] = signal.signal(number, self._handle)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for number, handler in self._previous.items():
+            signal.signal(number, handler)
+        self._previous.clear()
+
+    def _handle(self, number, frame) -> None:
+        self.received = number
+        # the next one acts at once: Ctrl-C raises KeyboardInterrupt, SIGTERM ends the process
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        print(f"\nwarpfibre: {signal.Signals(number).name}: stopping after the steps under way, with a checkpoint "
+              "and the time series (again to stop at once)", file=sys.stderr, flush=True)
+
+    @property
+    def name(self) -> str:
+        return signal.Signals(self.received).name if self.received else ""
 
 
 class Progress:
@@ -241,11 +282,10 @@ def read_rows(path: Path) -> list[dict]:
 
 
 def _finish_turbulence(sim, rows: list[dict], velocity: np.ndarray, run_dir: RunDirectory, scene: Scene) -> dict:
-    """turbulence.csv, its figure, and the spectrum of the final state (cubic boxes)."""
+    """The figure of turbulence.csv (written as it was made), and the spectrum of the final state (cubic boxes)."""
     from ..io.turbulence_series import plot_series, write_spectrum
 
     t = sim.derived.fluid.turbulence
-    write_csv(run_dir.file("turbulence.csv"), rows)
     out = {"rows": len(rows)}
     targets = {"energy": t.target_energy, "dissipation": t.dissipation, "eddy_turnover_time": t.eddy_turnover_time}
     if plot_series(rows, run_dir.file("turbulence.png"), targets, scene.scene.name):
@@ -269,8 +309,13 @@ def check_output_folder(scene: Scene, out: Path) -> None:
                          f"{out}: a new run there replaces the run it starts from; give --out another folder")
 
 
+#: The time series of a run folder, written as they are made (warpfibre.io.series).
+SERIES = ("timeseries.csv", "spheres.csv", "fibres.csv", "joints.csv", "turbulence.csv")
+
+
 class SceneRun:
-    """One scene of a run (solo, or one of a batch): its folder, its time series so far and how it ended."""
+    """One scene of a run (solo, or one of a batch): its folder, its time series (written as they are made) and how
+    it ended."""
 
     def __init__(self, scene: Scene, derived: Derived, out: Path, device: str, resume: bool):
         self.scene, self.derived, self.resume = scene, derived, resume
@@ -283,19 +328,37 @@ class SceneRun:
                        "versions": versions(), "device": device_description(device)}
         self.snapshots: SnapshotSeries | None = None  # opened at the first start
         self.attributes = {"scene": scene.to_dict(), "derived": derived.to_dict(), "versions": self.record["versions"]}
-        self.rows: list[dict] = []
-        self.sphere_rows: list[dict] = []
-        self.fibre_rows: list[dict] = []
-        self.joint_rows: list[dict] = []
-        self.turbulence_rows: list[dict] = []
+        self.series = {name: SeriesFile(self.run_dir.file(name)) for name in SERIES}
         self.status, self.message = "running", ""
         self.first_step = 0
         self.resumed_from = None  # the checkpoint step a resumed run continued from
+        self.dropped = 0  # rows after the checkpoint that a resumed run removed from its series
+        self.signal = None  # the signal that stopped it (status 'interrupted')
         self.started = False  # the time series hold the first rows
         self.view = None
 
+    @property
+    def rows(self) -> list[dict]:
+        return self.series["timeseries.csv"].rows
+
+    @property
+    def sphere_rows(self) -> list[dict]:
+        return self.series["spheres.csv"].rows
+
+    @property
+    def fibre_rows(self) -> list[dict]:
+        return self.series["fibres.csv"].rows
+
+    @property
+    def joint_rows(self) -> list[dict]:
+        return self.series["joints.csv"].rows
+
+    @property
+    def turbulence_rows(self) -> list[dict]:
+        return self.series["turbulence.csv"].rows
+
     def start(self, view) -> None:
-        """Attach to the scene's view of a (new) simulation; on the first attach, resume or open the time series."""
+        """Attach to the scene's view of a (new) simulation; on the first attach, resume or begin the time series."""
         from ..io.checkpoint import load_checkpoint
 
         self.view = view
@@ -307,44 +370,43 @@ class SceneRun:
         self.first_step = view.step_index
         if self.resume:
             self.resumed_from = view.step_index
-            read = [read_rows(self.run_dir.file(n)) for n in ("timeseries.csv", "spheres.csv", "fibres.csv",
-                                                               "joints.csv")]
-            # rows past the checkpoint were written by the run that stopped: they are replaced
-            self.rows, self.sphere_rows, self.fibre_rows, self.joint_rows = (
-                [r for r in table if int(r["step"]) <= view.step_index] for table in read)
-            self.turbulence_rows = [{k: float(v) for k, v in r.items()}
-                                    for r in read_rows(self.run_dir.file("turbulence.csv"))
-                                    if int(float(r["step"])) <= view.step_index]
-        else:
-            if view.step_index != 0:
-                raise ValueError(f"{self.scene.scene.name}: a fresh scene cannot join a batch that resumes at step "
-                                 f"{view.step_index}: the scenes of a batch continue from one step")
-            self.rows = [view.diagnostics().as_row()]
-            self.sphere_rows = sphere_table(view)
-            self.fibre_rows, self.joint_rows = fibre_tables(view)
+            for series in self.series.values():  # rows past the checkpoint came from a state it no longer holds
+                series.resume(view.step_index)
+            self.dropped = sum(series.dropped for series in self.series.values())
+            turbulence = self.series["turbulence.csv"]
+            turbulence.rows[:] = [{k: float(v) for k, v in r.items()} for r in turbulence.rows]
+        elif view.step_index != 0:
+            raise ValueError(f"{self.scene.scene.name}: a fresh scene cannot join a batch that resumes at step "
+                             f"{view.step_index}: the scenes of a batch continue from one step")
         # Only now, with the simulation built and its initial fields loaded, does the folder change: an earlier run's
-        # results are removed (so that the two never mix) and this run's record and snapshot series begin. A set-up
-        # that fails (memory, a batch refused) leaves the earlier run as it was.
+        # results are removed (so that the two never mix) and this run's record, series and snapshots begin. A
+        # set-up that fails (memory, a batch refused) leaves the earlier run as it was.
         if not self.resume:
             self.replaced = self.run_dir.clear_results()
+            for series in self.series.values():
+                series.start()
+            self.record_diagnostics(view.diagnostics())
         write_json(self.run_dir.file("run.json"), self.record)
         cfg = self.scene.output
         self.snapshots = SnapshotSeries(self.run_dir.file("snapshots"),
                                         every=cfg.snapshot_every or max(self.scene.run.steps, 1),
                                         fields=cfg.snapshot_fields, subsample=cfg.subsample)
-        if view.derived.fluid.turbulence is not None:
+        if view.derived.fluid.turbulence is not None and not self.turbulence_rows:
             from ..io.turbulence_series import turbulence_row
 
-            if not self.turbulence_rows or self.turbulence_rows[-1]["step"] < view.step_index:
-                self.turbulence_rows.append(turbulence_row(view, self.turbulence_rows[-1] if self.turbulence_rows
-                                                           else None))
+            self.series["turbulence.csv"].append([turbulence_row(view)])
 
     def record_diagnostics(self, d) -> None:
-        self.rows.append(d.as_row())
-        self.sphere_rows += sphere_table(self.view)
+        """Append this step's rows to the time series (flushed: a kill loses no row of an earlier step)."""
+        self.series["timeseries.csv"].append([d.as_row()])
+        self.series["spheres.csv"].append(sphere_table(self.view))
         more_fibres, more_joints = fibre_tables(self.view)
-        self.fibre_rows += more_fibres
-        self.joint_rows += more_joints
+        self.series["fibres.csv"].append(more_fibres)
+        self.series["joints.csv"].append(more_joints)
+
+    def close(self) -> None:
+        for series in self.series.values():
+            series.close()
 
 
 def start_simulation(scenes, execution: Execution | str = "cpu", derived=None, resumed=None):
@@ -399,8 +461,17 @@ def run_scenes(jobs: list[tuple[Scene, Derived, Path]], execution: Execution | s
     if len(runs) > 1:
         say(f"  {len(runs)} scenes as one batch: {len(runs)} x {runs[0].scene.node_count} nodes")
     t0 = time.perf_counter()
-    active, setup_seconds, run_seconds = list(runs), 0.0, 0.0
     budget = dict.fromkeys(TIME_BUDGET, 0.0)  # where the run's wall time goes (seconds), over all batches
+    with StopSignals() as stop:
+        _run_batches(list(runs), execution, say, quiet, progress, budget, stop, t0)
+    return [r.summary for r in runs]
+
+
+def _run_batches(active: list[SceneRun], execution: Execution, say, quiet: bool, progress, budget: dict, stop,
+                 t0: float) -> None:
+    """run_scenes' batches: the active scenes as one simulation until each has finished, gone unstable or been
+    stopped; the healthy ones of a batch that loses a scene continue as a smaller batch."""
+    setup_seconds, run_seconds = 0.0, 0.0
     while active:
         sim = start_simulation([r.scene for r in active], execution, [r.derived for r in active],
                                resumed=[r.resume for r in active])
@@ -408,19 +479,21 @@ def run_scenes(jobs: list[tuple[Scene, Derived, Path]], execution: Execution | s
             first = not r.started
             r.start(sim.view(b))
             if first and r.resumed_from is not None:
-                say(f"  {r.scene.scene.name}: resuming from the checkpoint at step {r.resumed_from}")
+                dropped = (f"; {r.dropped} rows written after it by the run that stopped were dropped from its time "
+                           "series" if r.dropped else "")
+                say(f"  {r.scene.scene.name}: resuming from the checkpoint at step {r.resumed_from}{dropped}")
             if first and r.replaced:
                 say(f"  {r.scene.scene.name}: replacing the earlier run in {r.run_dir.path}/ ({r.replaced} files "
                     "removed; --resume continues a run instead)")
         if not setup_seconds:
             setup_seconds = time.perf_counter() - t0
         t_run = time.perf_counter()
-        failed = _advance_batch(sim, active, not (progress if progress is not None else not quiet), budget)
+        failed = _advance_batch(sim, active, not (progress if progress is not None else not quiet), budget, stop)
         run_seconds += time.perf_counter() - t_run
         budget["acoustic projections"] += sim.projection_seconds
         budget["stepping"] -= sim.projection_seconds  # the projections run inside advance
         for r in active:
-            if r in failed:
+            if r in failed or r.status == "interrupted":
                 continue
             if sim.step_index >= r.scene.run.steps:
                 r.status = "finished"
@@ -438,7 +511,6 @@ def run_scenes(jobs: list[tuple[Scene, Derived, Path]], execution: Execution | s
         active = [r for r in active if r.status == "running"]
         del sim
         gc.collect()
-    return [r.summary for r in runs]
 
 
 #: The parts of a run's wall time after its set-up (summary "time_budget_seconds"): the steps on the device (the
@@ -447,10 +519,13 @@ def run_scenes(jobs: list[tuple[Scene, Derived, Path]], execution: Execution | s
 TIME_BUDGET = ("stepping", "diagnostics", "statistics", "acoustic projections", "checkpoints", "snapshots")
 
 
-def _advance_batch(sim, runs: list[SceneRun], quiet: bool, budget: dict[str, float]) -> list[SceneRun]:
+def _advance_batch(sim, runs: list[SceneRun], quiet: bool, budget: dict[str, float],
+                   stop: StopSignals | None = None) -> list[SceneRun]:
     """Advance a batch to the end of its run, recording every scene's time series; returns the scenes whose health
-    check failed (their status set to unstable), which stops the batch at that step. Adds the seconds of each part
-    to budget (TIME_BUDGET; the acoustic projections are inside stepping, the caller moves them out)."""
+    check failed (their status set to unstable), which stops the batch at that step. A stop signal (stop.received)
+    ends it after the chunk under way: every healthy scene writes its checkpoint and is 'interrupted'. Adds the
+    seconds of each part to budget (TIME_BUDGET; the acoustic projections are inside stepping, the caller moves them
+    out)."""
     from ..core.fluid import wp
     from ..core.simulation import UnstableRunError
     from ..io.checkpoint import write_checkpoint
@@ -486,7 +561,7 @@ def _advance_batch(sim, runs: list[SceneRun], quiet: bool, budget: dict[str, flo
         if stats_every and (sim.step_index % stats_every == 0 or sim.step_index == steps):
             sums = sim.fluid.turbulence_sums()
             for r in runs:
-                r.turbulence_rows.append(turbulence_row(r.view, r.turbulence_rows[-1], sums=sums))
+                r.series["turbulence.csv"].append([turbulence_row(r.view, r.turbulence_rows[-1], sums=sums)])
             clock = _count(budget, "statistics", clock)
         if sim.step_index % every == 0 or sim.step_index == steps:
             diagnostics = sim.all_diagnostics()
@@ -509,7 +584,18 @@ def _advance_batch(sim, runs: list[SceneRun], quiet: bool, budget: dict[str, flo
         if cfg.snapshot_every and runs[0].snapshots.due(sim.step_index) and sim.step_index < steps:
             for r in runs:
                 write_snapshot(r.snapshots, r.view, r.attributes)
-            _count(budget, "snapshots", clock)
+            clock = _count(budget, "snapshots", clock)
+        if stop is not None and stop.received and sim.step_index < steps:
+            failed = check(sim.all_diagnostics())  # only a healthy state becomes the checkpoint
+            for r in runs:
+                if r in failed:
+                    continue
+                write_checkpoint(r.view, r.run_dir.path)
+                r.status, r.signal = "interrupted", stop.received
+                r.message = (f"stopped by {stop.name} at step {sim.step_index}: warpfibre run --resume "
+                             f"{r.run_dir.path} --steps {r.scene.run.steps} continues it")
+            _count(budget, "checkpoints", clock)
+            return failed
     return []
 
 
@@ -561,13 +647,8 @@ def _finish_scene(r: SceneRun, setup_seconds: float, run_seconds: float, batch: 
         message += (f" (the last good checkpoint is kept: warpfibre run --resume {run_dir.path} continues it as it "
                     f"was; a changed scene starts a new run from its fluid: --set initial.kind=checkpoint --set "
                     f"initial.file={run_dir.path} --out NEWDIR)")
-    rows, sphere_rows, fibre_rows, turbulence_rows = r.rows, r.sphere_rows, r.fibre_rows, r.turbulence_rows
-    write_csv(run_dir.file("timeseries.csv"), rows)
-    if sphere_rows:
-        write_csv(run_dir.file("spheres.csv"), sphere_rows)
-    if fibre_rows:
-        write_csv(run_dir.file("fibres.csv"), fibre_rows)
-        write_csv(run_dir.file("joints.csv"), r.joint_rows)
+    r.close()  # the time series are on disk already: every row was flushed as it was made
+    rows, fibre_rows, turbulence_rows = r.rows, r.fibre_rows, r.turbulence_rows
     since = time.perf_counter()
     density, velocity = write_snapshot(r.snapshots, sim, r.attributes)
     _count(budget, "snapshots", since)
@@ -584,10 +665,11 @@ def _finish_scene(r: SceneRun, setup_seconds: float, run_seconds: float, batch: 
         # the final checkpoint and snapshot, after run_seconds (time_budget_seconds counts them)
         "finish_seconds": finish_seconds,
         "resumed_from": r.resumed_from,
+        "signal": int(r.signal) if r.signal else None,
         "batch": batch,
         # a batch's wall time is shared: each scene's rate is its share of the batch's
         "mlups": scene.node_count * done / run_seconds / 1e6 if run_seconds > 0 else 0.0,
-        "mass_drift": float(rows[-1]["mass"]) / float(rows[0]["mass"]) - 1.0,
+        "mass_drift": mass_drift(rows),
         "final": rows[-1],
         "time_budget_seconds": budget,
     }
@@ -611,11 +693,15 @@ def _finish_scene(r: SceneRun, setup_seconds: float, run_seconds: float, batch: 
     write_json(run_dir.file("run.json"), record)
 
     name = f"{scene.scene.name}: " if batch > 1 else ""
-    say(
-        f"{name}{status}: {done} steps to step {sim.step_index} in {run_seconds:.1f} s ({summary['mlups']:.2f} MLUPS, "
-        f"set-up {setup_seconds:.1f} s); mass drift {summary['mass_drift']:.2e}, max |u| = "
-        f"{float(rows[-1]['max_speed']):.4g}"
-    )
+    if status == "unstable":
+        last_good = [row for row in rows if math.isfinite(float(row["mass"]))]
+        say(f"{name}unstable at step {sim.step_index}, after {done} steps in {run_seconds:.1f} s; the last healthy "
+            f"diagnostics were at step {int(float(last_good[-1]['step'])) if last_good else r.first_step} "
+            f"(mass drift {summary['mass_drift']:.2e} up to there)")
+    else:
+        say(f"{name}{status}: {done} steps to step {sim.step_index} in {run_seconds:.1f} s ({summary['mlups']:.2f} "
+            f"MLUPS, set-up {setup_seconds:.1f} s); mass drift {summary['mass_drift']:.2e}, max |u| = "
+            f"{float(rows[-1]['max_speed']):.4g}")
     if "profile_error" in summary:
         say(
             f"  profile across the walls against the exact solution: max error {summary['profile_error']:.2e} "
@@ -625,7 +711,7 @@ def _finish_scene(r: SceneRun, setup_seconds: float, run_seconds: float, batch: 
         say(f"  {message}")
     if batch == 1:  # a batch says it once (warpfibre.sweep)
         say(f"  {describe_time_budget(budget)}")
-    if out_cfg.render:
+    if out_cfg.render and status != "interrupted":  # (a stop asked for is not kept waiting for pictures)
         from ..io.render import render, rendering_works
 
         ok, reason = rendering_works()
@@ -650,12 +736,25 @@ def _finish_scene(r: SceneRun, setup_seconds: float, run_seconds: float, batch: 
             f"{entry['joint_force_mean']:.4g}, T_j {entry['joint_torque_mean']:.4g}")
     if len(summary.get("fibres", [])) > shown:
         say(f"  ... and {len(summary['fibres']) - shown} more fibres (run.json, fibres.csv)")
-    say(
-        f"  results in {run_dir.path}/: run.json, checkpoint.h5, timeseries.csv"
-        + (", spheres.csv" if sphere_rows else "")
-        + (", fibres.csv, joints.csv" if fibre_rows else "")
-        + ", snapshots/ (HDF5 + series.xdmf for ParaView)"
-        + (", profile.csv" if profile else "")
-        + (", profile.png" if "profile_figure" in summary else "")
-    )
+    written = [name for name in ("run.json", "checkpoint.h5", *SERIES, "profile.csv", "profile.png", "turbulence.png",
+                                 "spectrum.csv", "spectrum.png") if run_dir.file(name).is_file()]
+    if (run_dir.file("snapshots") / "series.xdmf").is_file():
+        written.append("snapshots/ (HDF5 + series.xdmf for ParaView)")
+    say(f"  results in {run_dir.path}/: " + ", ".join(written))
     return summary
+
+
+def exit_status(summaries: list[dict]) -> int:
+    """The command's exit status for these scenes: 128 + the signal for a run stopped by one (130 for SIGINT, 143 for
+    SIGTERM), 3 when one went unstable, else 0."""
+    signals = [s["signal"] for s in summaries if s.get("status") == "interrupted" and s.get("signal")]
+    if signals:
+        return 128 + int(signals[0])
+    return 3 if any(s.get("status") == "unstable" for s in summaries) else 0
+
+
+def mass_drift(rows: list[dict]) -> float:
+    """The relative change of the fluid mass from the first row of the time series to its last finite one (a run
+    that went unstable writes nan once nodes are non-finite)."""
+    masses = [float(row["mass"]) for row in rows if math.isfinite(float(row["mass"]))]
+    return masses[-1] / masses[0] - 1.0 if masses else math.nan

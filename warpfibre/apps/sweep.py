@@ -143,7 +143,7 @@ def summary_row(point: SweepPoint, summary: dict, seconds: float) -> dict:
     row.update({"folder": point.name, "status": summary.get("status", ""), "steps": summary.get("steps", 0),
                 "batch": summary.get("batch", 1), "wall_seconds": seconds, "mlups": summary.get("mlups", 0.0),
                 "kinetic_energy": final.get("kinetic_energy", ""), "max_speed": final.get("max_speed", ""),
-                "mass_drift": summary.get("mass_drift", "")})
+                "mass_drift": summary.get("mass_drift", ""), "signal": summary.get("signal") or ""})
     fibres = summary.get("fibres") or []
     for name in ("psi_mean_deg", "joint_force_mean", "joint_torque_mean"):  # over the run, averaged over fibres
         values = [entry[f"{name}_time_mean"] for entry in fibres]
@@ -228,7 +228,11 @@ def run_sweep(points: list[SweepPoint], execution: Execution | str, out: Path, r
             rows[p.name] = summary_row(p, summary, seconds)
         say(f"  batch done in {seconds:.1f} s; {describe_time_budget(summaries[0]['time_budget_seconds'])}")
         write_csv(out / "sweep.csv", [rows[n] for n in order if n in rows])  # a stopped sweep keeps its table
-    table = [rows[n] for n in order]
+        if any(summary["status"] == "interrupted" for summary in summaries):
+            say(f"sweep stopped: {len(rows)} of {len(points)} scenes ran; warpfibre sweep ... --resume with the same "
+                "--vary and --out continues it")
+            break
+    table = [rows[n] for n in order if n in rows]
     write_csv(out / "sweep.csv", table)
     write_json(out / "sweep.json", {"device": device, "scenes": table})
     return table

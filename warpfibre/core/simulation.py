@@ -53,15 +53,18 @@ class Diagnostics:
     density_max: float = math.nan
 
     def as_row(self) -> dict:
+        """The time series' row. Once a node is non-finite the totals over the finite ones are no totals: nan."""
+        bad = math.nan if self.nonfinite_nodes else 1.0
         return {
             "step": self.step,
-            "mass": self.mass,
-            "momentum_x": self.momentum[0],
-            "momentum_y": self.momentum[1],
-            "momentum_z": self.momentum[2],
-            "kinetic_energy": self.kinetic_energy,
-            "max_speed": self.max_speed,
-            "mach": math.sqrt(3.0) * self.max_speed,
+            "mass": self.mass * bad,
+            "momentum_x": self.momentum[0] * bad,
+            "momentum_y": self.momentum[1] * bad,
+            "momentum_z": self.momentum[2] * bad,
+            "kinetic_energy": self.kinetic_energy * bad,
+            "max_speed": self.max_speed * bad,
+            "mach": math.sqrt(3.0) * self.max_speed * bad,
+            "nonfinite_nodes": self.nonfinite_nodes,
         }
 
 

@@ -95,15 +95,24 @@ def write_json(path: Path, data: dict) -> None:
     atomic_write_bytes(path, (json.dumps(_jsonable(data), indent=2) + "\n").encode())
 
 
-def write_csv(path: Path, rows: list[dict]) -> None:
-    """Rows of equal keys as CSV with a header line."""
+def csv_value(value):
+    """A CSV cell: floats to 10 significant digits (nan and inf as such), the rest as they are."""
+    return f"{value:.10g}" if isinstance(value, float) else value
+
+
+def csv_text(fields: list[str], rows: list[dict]) -> str:
+    """Rows as CSV text with a header line of `fields`."""
     buffer = io.StringIO()
-    if rows:
-        writer = csv.DictWriter(buffer, fieldnames=list(rows[0]), lineterminator="\n")
-        writer.writeheader()
-        for row in rows:
-            writer.writerow({k: (f"{v:.10g}" if isinstance(v, float) else v) for k, v in row.items()})
-    atomic_write_bytes(path, buffer.getvalue().encode())
+    writer = csv.DictWriter(buffer, fieldnames=fields, lineterminator="\n")
+    writer.writeheader()
+    for row in rows:
+        writer.writerow({k: csv_value(v) for k, v in row.items()})
+    return buffer.getvalue()
+
+
+def write_csv(path: Path, rows: list[dict]) -> None:
+    """Rows of equal keys as CSV with a header line (atomically)."""
+    atomic_write_bytes(path, csv_text(list(rows[0]), rows).encode() if rows else b"")
 
 
 class RunDirectory:
