@@ -193,12 +193,15 @@ def write_snapshot(series, sim, attributes: dict):
             "hydro_torque": state["hydro_torque"],
         }
         if sim.fibres is not None and sim.fibres.max_joints:
-            from ..core.fibres import joint_table
+            from ..core.fibres import joint_table, world_rods
 
             table = joint_table(sim.fibres, state["orientation"], sim.fibre_step())
             active = sim.fibres.active
             particles["fibre_start"] = sim.fibres.start
             particles["fibre_length"] = sim.fibres.length
+            # (S, 3) world-frame rods centre -> joint, zero where a sphere has no such joint: the bend psi lives in
+            # them, not in the centres (ball joints let the rods bend while the centres stay in line)
+            particles["rod_plus"], particles["rod_minus"] = world_rods(sim.fibres, state["orientation"])
             particles["joint_angle"] = table["psi"][active]  # (joints,) radians, fibre by fibre
             particles["joint_force"] = table["force"][active]  # (joints, 3) on the first sphere of each joint
             particles["joint_torque"] = table["torque"][active]
