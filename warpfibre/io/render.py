@@ -2,8 +2,15 @@
 
     section   a cross-section of the velocity magnitude with in-plane vectors and the spheres it cuts (the paper's
               Figure 3), in the x-z plane through the particles' mean y
-    fibres    side views of the spheres and fibres, along y and along z (Figure 4)
+    fibres    side views of the spheres and fibres, along y and along z (Figure 4): every sphere's rods, from its
+              centre to its joints in its current orientation, and the joints, drawn through semi-transparent
+              spheres, so that a bend at a ball joint shows even where the centres stay in line
     series    the fibre-averaged joint angle psi-bar(t) with psi_max marked, from fibres.csv (Figure 5)
+
+What the fibre views read from a snapshot's particles (warpfibre.apps.runner.write_snapshot): positions (N, 3) and
+radius (N,); for fibres rod_plus and rod_minus (N, 3), the world-frame rods from each centre to its joint, zero
+where there is none, fibre_start and fibre_length (F,), and joint_angle (J,) psi in radians. Snapshots written
+before the rods were stored draw the spheres alone and say so in the picture.
 
 VTK crashes (rather than raising) on a machine without any OpenGL library, so `rendering_works()` probes it in
 a subprocess first; `warpfibre run` and `warpfibre render` say so plainly when it fails.
@@ -21,6 +28,9 @@ from .snapshots import list_snapshots, read_snapshot
 
 SPHERE_COLOUR = (0.85, 0.2, 0.15)
 OUTLINE_COLOUR = (0.0, 0.0, 0.0)
+ROD_COLOUR = (0.1, 0.3, 0.95)  # blue: apart from the red spheres and the black outline, for eye and pixel tests
+JOINT_COLOUR = (1.0, 0.7, 0.0)  # amber
+FIBRE_SPHERE_OPACITY = 0.3  # low enough that the rods inside the spheres show through
 
 _PROBE = """
 import pyvista as pv
@@ -78,20 +88,83 @@ def _outline(plotter, pv, shape) -> None:
     plotter.add_mesh(box.outline(), color=OUTLINE_COLOUR, line_width=2)
 
 
+def fibre_geometry(snapshot: dict) -> dict[str, np.ndarray] | None:
+    """The rods and joints of a snapshot's fibres, in lattice units; None where the snapshot holds no rods
+    (no fibres, or written before rod_plus and rod_minus were stored).
+
+    Returns:
+        rods (M, 2, 3): each rod from its sphere's centre to its end, one row per non-zero rod_plus or rod_minus;
+        joints (J, 3): each joint at the midpoint of the two rod ends that meet there (they coincide up to the
+        joint's position error), fibre by fibre, as joint_angle lists them;
+        fibre_sphere (N,): True for the spheres that have a rod.
+    """
+    particles = snapshot.get("particles") or {}
+    if "rod_plus" not in particles or "rod_minus" not in particles or "positions" not in particles:
+        return None
+    x = np.asarray(particles["positions"], float)
+    plus, minus = np.asarray(particles["rod_plus"], float), np.asarray(particles["rod_minus"], float)
+    has_plus, has_minus = np.linalg.norm(plus, axis=1) > 0, np.linalg.norm(minus, axis=1) > 0
+    rods = np.concatenate([np.stack([x[has_plus], x[has_plus] + plus[has_plus]], axis=1),
+                           np.stack([x[has_minus], x[has_minus] + minus[has_minus]], axis=1)])
+    if "fibre_start" in particles and "fibre_length" in particles:
+        # the first sphere of every joint: start .. start + length - 2 of each fibre
+        first = np.concatenate([np.zeros(0, int)] + [np.arange(s, s + n - 1, dtype=int) for s, n in
+                                zip(particles["fibre_start"], particles["fibre_length"], strict=True)])
+        joints = 0.5 * (x[first] + plus[first] + x[first + 1] + minus[first + 1])
+    else:  # rods without the fibre table: mark every rod end
+        joints = rods[:, 1]
+    return {"rods": rods, "joints": joints, "fibre_sphere": has_plus | has_minus}
+
+
+def _fibre_notes(snapshot: dict, geometry: dict | None) -> tuple[str, str]:
+    """The lines under the two views: what the colours are (left), the joint angles the snapshot records (right)."""
+    particles = snapshot.get("particles") or {}
+    if geometry is None:
+        if "fibre_start" in particles:
+            return "spheres only: this snapshot holds no rods (an older one)", ""
+        return "", ""
+    psi = np.degrees(np.asarray(particles.get("joint_angle", []), float))
+    psi = psi[np.isfinite(psi)]
+    angles = f"joint angle psi: mean {psi.mean():.1f} deg, largest {psi.max():.1f} deg" if len(psi) else ""
+    return "blue: rods, from each centre to its joints; amber: joints", angles
+
+
 def render_fibres(snapshot: dict, out: Path, window: tuple[int, int] = (1200, 600)) -> Path:
-    """Side views of the spheres (along y, left; along z, right), parallel projection, domain outlined."""
+    """Side views of the spheres and fibres (along y, left; along z, right), parallel projection, domain outlined.
+
+    Fibres are drawn with their rods (lines from every sphere's centre to its joints) and joints (dots) inside
+    semi-transparent spheres: the bend psi is the angle between neighbouring rods, which the spheres alone hide.
+    Spheres without rods (free spheres, or a snapshot without rods) stay opaque.
+    """
     pv = _pyvista()
 
     centres, radii = _spheres(snapshot)
+    geometry = fibre_geometry(snapshot)
+    see_through = geometry["fibre_sphere"] if geometry is not None else np.zeros(len(centres), bool)
+    notes = _fibre_notes(snapshot, geometry)
     shape = snapshot["grid_shape"]
     plotter = pv.Plotter(off_screen=True, shape=(1, 2), window_size=window)
     for column, (view, title) in enumerate((("xz", "side view along y"), ("xy", "top view along z"))):
         plotter.subplot(0, column)
         _outline(plotter, pv, shape)
-        for c, r in zip(centres, radii, strict=True):
+        if geometry is not None and len(geometry["rods"]):
+            rods = geometry["rods"]
+            lines = np.column_stack([np.full(len(rods), 2), 2 * np.arange(len(rods)), 2 * np.arange(len(rods)) + 1])
+            # unlit lines of a fixed pixel width: one flat colour at any zoom
+            plotter.add_mesh(pv.PolyData(rods.reshape(-1, 3), lines=lines.ravel()), color=ROD_COLOUR,
+                             line_width=4, lighting=False)
+        if geometry is not None and len(geometry["joints"]):
+            dot = pv.Sphere(radius=0.2 * float(np.median(radii)), theta_resolution=16, phi_resolution=16)
+            dots = pv.PolyData(geometry["joints"]).glyph(geom=dot, scale=False, orient=False)
+            plotter.add_mesh(dots, color=JOINT_COLOUR, lighting=False)
+        for c, r, clear in zip(centres, radii, see_through, strict=True):
             plotter.add_mesh(pv.Sphere(radius=r, center=c, theta_resolution=32, phi_resolution=32),
-                             color=SPHERE_COLOUR, smooth_shading=True)
+                             color=SPHERE_COLOUR, smooth_shading=True,
+                             opacity=FIBRE_SPHERE_OPACITY if clear else 1.0)
         plotter.add_text(f"{title}, step {snapshot['step']}", font_size=10, color="black")
+        if notes[column]:
+            # at a pixel position: a corner annotation ("lower_left") would shrink a long line to fit
+            plotter.add_text(notes[column], position=(6, 6), font_size=9, color="black")
         plotter.camera_position = view
         plotter.enable_parallel_projection()
         plotter.reset_camera()
