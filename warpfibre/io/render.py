@@ -1,7 +1,7 @@
-"""Pictures of a run: PyVista (off-screen) for snapshots, matplotlib for time series.
+"""Pictures of a run: PyVista (off-screen) for the 3D fibre views, matplotlib for the section and the time series.
 
     section   a cross-section of the velocity magnitude with in-plane vectors and the spheres it cuts (the paper's
-              Figure 3), in the x-z plane through the particles' mean y
+              Figure 3), in the x-z plane through the particles' mean y; axes, vectors and colour bar in lattice units
     fibres    side views of the spheres and fibres, along y and along z (Figure 4): every sphere's rods, from its
               centre to its joints in its current orientation, and the joints, drawn through semi-transparent
               spheres, so that a bend at a ball joint shows even where the centres stay in line
@@ -174,41 +174,87 @@ def render_fibres(snapshot: dict, out: Path, window: tuple[int, int] = (1200, 60
     return out
 
 
-def render_section(snapshot: dict, out: Path, window: tuple[int, int] = (1000, 700)) -> Path:
-    """Velocity magnitude in the x-z plane through the particles' mean y, in-plane vectors, the cut spheres."""
-    pv = _pyvista()
+def _plane(snapshot: dict, y: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The velocity (nx', nz', 3) in the x-z plane at height y, linear between the two nearest node planes, and the
+    node coordinates x (nx',) and z (nz',), lattice units."""
+    velocity = np.asarray(snapshot["velocity"], float)
+    origin = np.asarray(snapshot.get("origin", (0.0, 0.0, 0.0)), float)
+    spacing = np.asarray(snapshot.get("spacing", (1.0, 1.0, 1.0)), float)
+    ny = velocity.shape[1]
+    node = float(np.clip((y - origin[1]) / spacing[1], 0.0, ny - 1))
+    below = min(int(np.floor(node)), ny - 1)
+    above = min(below + 1, ny - 1)
+    weight = node - below
+    plane = (1.0 - weight) * velocity[:, below] + weight * velocity[:, above]
+    x = origin[0] + spacing[0] * np.arange(velocity.shape[0])
+    z = origin[2] + spacing[2] * np.arange(velocity.shape[2])
+    return plane, x, z
 
+
+def render_section(snapshot: dict, out: Path, arrows_across: int = 16, arrow_fraction: float = 0.06) -> Path:
+    """The velocity in the x-z plane through the particles' mean y (matplotlib): the speed |u| in colour, the
+    in-plane velocity (u_x, u_z) as arrows, the circles where the plane cuts the spheres; lattice units throughout.
+
+    Args:
+        arrows_across: about this many arrows along the longer side of the plane.
+        arrow_fraction: the longest arrow (the largest in-plane speed among the nodes drawn) is this fraction of
+            the plane's longer side long, the others in proportion; the picture states the scale.
+    """
+    from matplotlib.patches import Circle
+    from mpl_toolkits.axes_grid1 import make_axes_locatable
+
+    from .output import pyplot
+
+    plt = pyplot()
+    if plt is None:
+        raise RuntimeError("a cross-section needs matplotlib")
     if "velocity" not in snapshot:
         raise ValueError("a cross-section needs a full or subsampled snapshot (output.snapshot_fields)")
-    velocity = snapshot["velocity"]
-    nx, ny, nz = velocity.shape[:3]
-    spacing = tuple(snapshot.get("spacing", (1.0, 1.0, 1.0)))
     centres, radii = _spheres(snapshot)
-    y = float(centres[:, 1].mean()) if len(centres) else (ny - 1) * spacing[1] / 2
-    grid = pv.ImageData(dimensions=(nx, ny, nz), spacing=spacing, origin=tuple(snapshot.get("origin", (0, 0, 0))))
-    grid.point_data["velocity"] = velocity.reshape(-1, 3, order="F")
-    grid.point_data["|u|"] = np.linalg.norm(velocity, axis=-1).ravel(order="F")
-    section = grid.slice(normal="y", origin=(0.0, y, 0.0))
-    plotter = pv.Plotter(off_screen=True, window_size=window)
-    plotter.add_mesh(section, scalars="|u|", cmap="viridis", scalar_bar_args={"title": "|u| (lattice units)"})
-    points = section.points[:: max(1, section.n_points // 600)]
-    vectors = section.point_data["velocity"][:: max(1, section.n_points // 600)].copy()
-    vectors[:, 1] = 0.0  # in-plane components
-    scale = 0.03 * max(nx, nz) / max(float(np.abs(vectors).max()), 1e-30)
-    plotter.add_arrows(points + np.array([0.0, -0.5, 0.0]), vectors, mag=scale, color="white")
+    shape = snapshot["grid_shape"]
+    y = float(centres[:, 1].mean()) if len(centres) else (shape[1] - 1) / 2
+    plane, x, z = _plane(snapshot, y)
+    speed = np.linalg.norm(plane, axis=-1)
+    dx, dz = (x[1] - x[0] if len(x) > 1 else 1.0), (z[1] - z[0] if len(z) > 1 else 1.0)
+    extent = (x[0] - dx / 2, x[-1] + dx / 2, z[0] - dz / 2, z[-1] + dz / 2)
+    side = max(extent[1] - extent[0], extent[3] - extent[2])
+
+    fig, ax = plt.subplots(figsize=(9.0, 5.8))
+    image = ax.imshow(speed.T, origin="lower", extent=extent, cmap="viridis", interpolation="nearest")
+    # a colour bar as tall as the (equal-aspect) plane
+    bar = make_axes_locatable(ax).append_axes("right", size="3%", pad=0.15)
+    fig.colorbar(image, cax=bar, label="speed |u| (lattice units: spacings per time step)")
     for c, r in zip(centres, radii, strict=True):
         cut = r * r - (c[1] - y) ** 2
         if cut > 0:  # the circle where the plane cuts the sphere
-            disc = pv.Disc(center=(c[0], y - 1.0, c[2]), inner=0.0, outer=float(np.sqrt(cut)), normal=(0, 1, 0),
-                           c_res=48)
-            plotter.add_mesh(disc, color=SPHERE_COLOUR)
-    plotter.add_text(f"velocity in the x-z plane y = {y:.1f}, step {snapshot['step']}", font_size=10, color="black")
-    plotter.camera_position = "xz"
-    plotter.enable_parallel_projection()
-    plotter.set_background("white")
-    plotter.reset_camera()
-    plotter.screenshot(str(out))
-    plotter.close()
+            ax.add_patch(Circle((c[0], c[2]), float(np.sqrt(cut)), facecolor=SPHERE_COLOUR, edgecolor="black",
+                                linewidth=0.6, zorder=2))
+    # arrows on every stride-th node, offset by half a stride so that none sits on the box's edge
+    stride = max(1, round(max(len(x), len(z)) / arrows_across))
+    pick_x, pick_z = slice(stride // 2, None, stride), slice(stride // 2, None, stride)
+    ux, uz = plane[pick_x, pick_z, 0], plane[pick_x, pick_z, 2]
+    largest = float(np.hypot(ux, uz).max()) if ux.size else 0.0
+    if largest > 0:
+        length = arrow_fraction * side  # lattice units
+        grid_x, grid_z = np.meshgrid(x[pick_x], z[pick_z], indexing="ij")
+        arrows = ax.quiver(grid_x, grid_z, ux, uz, angles="xy", scale_units="xy", scale=largest / length,
+                           color="white", edgecolor="black", linewidth=0.4, width=0.003, zorder=3)
+        ax.quiverkey(arrows, 0.93, -0.1, largest, f"{largest:.3g} (the largest)", labelpos="W", coordinates="axes",
+                     fontproperties={"size": 8})
+        scale_note = (f"arrows: in-plane velocity (u_x, u_z), the largest ({largest:.3g}) drawn {length:.3g} "
+                      "lattice units long")
+    else:
+        scale_note = "no in-plane flow in this plane (no arrows)"
+    ax.set_xlim(extent[0], extent[1])
+    ax.set_ylim(extent[2], extent[3])
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (lattice units)")
+    ax.set_ylabel("z (lattice units)")
+    ax.set_title(f"velocity in the x-z plane y = {y:.1f}, step {snapshot['step']}\n{scale_note}", fontsize=9,
+                 loc="left")
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
     return out
 
 
