@@ -6,6 +6,7 @@ import math
 import subprocess
 import sys
 import textwrap
+import warnings
 
 import h5py
 import matplotlib.image as mpimg
@@ -13,7 +14,7 @@ import numpy as np
 import pytest
 
 from conftest import DEVICE, ROOT
-from warpfibre.io.render import JOINT_COLOUR, ROD_COLOUR, SPHERE_COLOUR, rendering_works
+from warpfibre.io.render import JOINT_COLOUR, ROD_COLOUR, SPHERE_COLOUR, plot_series, rendering_works
 from warpfibre.io.snapshots import SnapshotSeries, list_snapshots, read_snapshot
 from warpfibre.setup.layout import straight_chain
 
@@ -205,3 +206,16 @@ def test_a_snapshot_without_rods_draws_the_spheres_alone(fibre_pictures):
     red, _ = sphere_pixels(png, half=0)
     assert red.sum() > 1000  # the spheres, opaque
 
+
+# --- matplotlib figures: no legend of nothing ----------------------------------------------------------------------
+
+
+def test_figures_without_labelled_lines_warn_nothing(tmp_path):
+    from warpfibre.apps.runner import plot_profile
+
+    rows = [{"distance_from_lower_wall": s, "u_x": 0.0, "u_y": 0.0, "u_z": 0.0} for s in (0.5, 1.5)]
+    (tmp_path / "fibres.csv").write_text("step,fibre,psi_mean_deg,psi_largest_deg,psi_max_deg\n0,0,1,1,60\n")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # "No artists with labels found to put in legend" among them
+        assert plot_profile(rows, tmp_path / "profile.png", "a fluid at rest")
+        assert plot_series(tmp_path, tmp_path / "series.png")

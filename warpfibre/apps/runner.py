@@ -226,7 +226,8 @@ def plot_profile(rows: list[dict], path: Path, title: str) -> bool:
     ax.set_xlabel("velocity (lattice units)")
     ax.set_ylabel("distance from the lower wall (lattice units)")
     ax.set_title(title)
-    ax.legend(fontsize=8)
+    if ax.get_legend_handles_labels()[0]:  # none where the fluid is at rest: matplotlib warns of an empty legend
+        ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

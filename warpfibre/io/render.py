@@ -277,7 +277,8 @@ def plot_series(run: Path, out: Path) -> Path | None:
     ax.axhline(float(data["psi_max_deg"][0]), color="k", ls="--", lw=1, label="psi_max")
     ax.set_xlabel("time step")
     ax.set_ylabel("psi-bar (degrees)")
-    ax.legend(fontsize=8)
+    if ax.get_legend_handles_labels()[0]:  # matplotlib warns on stderr about a legend of nothing
+        ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(out, dpi=120)
     plt.close(fig)
