@@ -160,6 +160,19 @@ def _fail(message: str, code: int = EXIT_BAD_INPUT) -> int:
     return code
 
 
+def _folder_refused(option: str, path: str | Path, default: bool = False) -> int | None:
+    """The exit status after the message when the folder a command writes into cannot be made or written
+    (warpfibre.output.folder_problem), else None; checked before anything is made there. default: the folder is the
+    command's default, not given."""
+    from ..io.output import folder_problem
+
+    problem = folder_problem(path)
+    if problem is None:
+        return None
+    given = f"the output folder {str(path)!r} (the default; give --out)" if default else f"{option} {str(path)!r}"
+    return _fail(f"{given} is refused: must be a folder that can be made and written: {problem}")
+
+
 def cmd_run(args) -> int:
     from ..setup.derive import derive
     from ..setup.scene import load_scene
@@ -176,12 +189,15 @@ def cmd_run(args) -> int:
         derived = derive(scene)
     except SceneError as error:
         return _fail(str(error))
+    out = Path(args.resume) if args.resume else (Path(args.out) if args.out else Path("runs") / scene.scene.name)
+    refused = _folder_refused("--resume" if args.resume else "--out", out, default=not (args.resume or args.out))
+    if refused is not None:
+        return refused
     execution, failed = _execution(args)
     if failed is not None:
         return failed
     from .runner import run_scene
 
-    out = Path(args.resume) if args.resume else (Path(args.out) if args.out else Path("runs") / scene.scene.name)
     try:  # refused before the run takes its folder (runner.check_output_folder)
         summary = run_scene(scene, derived, execution, out, quiet=args.quiet, resume=bool(args.resume))
     except SceneError as error:
@@ -238,6 +254,9 @@ def cmd_sweep(args) -> int:
     if failed is not None:
         return failed
     out = Path(args.out) if args.out else Path("runs") / f"{points[0].scene.scene.name}-sweep"
+    refused = _folder_refused("--out", out, default=not args.out)
+    if refused is not None:
+        return refused
     how = "one after the other" if args.batch == 1 else (f"in batches of up to {args.batch}" if args.batch else
                                                            "batched as the device memory allows")
     print(f"sweep of {len(points)} scenes on {execution.device} into {out}/ ({how})")
@@ -269,6 +288,9 @@ def cmd_study(args) -> int:
     if size.sample <= size.release:
         return _fail(f"--sample = {size.sample:g}: must exceed the {size.release:g} T_L of release transient")
     out = Path(args.out) if args.out else Path("runs") / ("study-quick" if args.quick else "study")
+    refused = _folder_refused("--out", out, default=not args.out)
+    if refused is not None:
+        return refused
     try:
         results = run_study(size, execution, out, batch=args.batch, resume=args.resume)
     except (SceneError, RuntimeError) as error:
@@ -300,6 +322,9 @@ def cmd_bench(args) -> int:
         )
     if any(n < 4 for n in sizes):
         return _fail(f"--sizes {args.sizes!r} is refused: each size must be >= 4")
+    refused = _folder_refused("--out", args.out)
+    if refused is not None:
+        return refused
     try:
         counts = [int(c) for c in (args.count or {"spheres": "6", "batch": "4"}.get(args.what, "1,10,100")).split(",")]
     except ValueError:
@@ -344,6 +369,9 @@ def cmd_validate(args) -> int:
     device, failed = _device(args.device)
     if failed is not None:
         return failed
+    refused = _folder_refused("--out", args.out)
+    if refused is not None:
+        return refused
     from ..io.output import write_json
     from ..runtime import device_description, versions
     from .validate import run_suite
@@ -385,6 +413,12 @@ def cmd_validate(args) -> int:
 def cmd_render(args) -> int:
     from ..io.render import render, rendering_works
 
+    path = Path(args.path)
+    run = path if path.is_dir() else path.parent.parent  # (a snapshot's run folder, as warpfibre.render takes it)
+    out = Path(args.out) if args.out else run / "render"
+    refused = _folder_refused("--out", out.parent if out.suffix.lower() == ".png" else out, default=not args.out)
+    if refused is not None:
+        return refused
     ok, reason = rendering_works()
     if not ok:
         return _fail(f"cannot render here: {reason}", 1)

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core.execution import Execution, as_execution
-from ..io.output import RunDirectory, pyplot, write_csv, write_json
+from ..io.output import RunDirectory, folder_problem, pyplot, write_csv, write_json
 from ..io.snapshots import SnapshotSeries
 from ..runtime import device_description, versions
 from ..setup import analytic
@@ -258,8 +258,14 @@ def _finish_turbulence(sim, rows: list[dict], velocity: np.ndarray, run_dir: Run
 
 
 def check_output_folder(scene: Scene, out: Path) -> None:
-    """Refuse a fresh run into the folder whose checkpoint it starts from (initial.kind = 'checkpoint'): the new run
-    would replace the very run it starts from (warpfibre.output.RunDirectory.clear_results)."""
+    """Refuse, before anything is made or written, a fresh run into a folder it cannot make or write
+    (warpfibre.output.folder_problem: a file, a path under a file, a read-only place), and a run into the folder whose
+    checkpoint it starts from (initial.kind = 'checkpoint'): the new run would replace the very run it starts from
+    (warpfibre.output.RunDirectory.clear_results)."""
+    problem = folder_problem(out)
+    if problem:
+        raise SceneError(scene.source, "output folder", str(out), f"must be a folder that can be made and written: "
+                         f"{problem}")
     if scene.initial.kind != "checkpoint" or not scene.initial.file:
         return
     source = Path(scene.initial.file).resolve()

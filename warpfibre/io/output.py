@@ -16,6 +16,7 @@ import io
 import json
 import os
 import secrets
+import tempfile
 from collections.abc import Callable
 from contextlib import contextmanager
 from pathlib import Path
@@ -104,6 +105,32 @@ def write_csv(path: Path, rows: list[dict]) -> None:
         for row in rows:
             writer.writerow({k: (f"{v:.10g}" if isinstance(v, float) else v) for k, v in row.items()})
     atomic_write_bytes(path, buffer.getvalue().encode())
+
+
+def folder_problem(path: str | Path) -> str | None:
+    """Why a run could not make the folder `path` and write into it, or None where it can.
+
+    Checked before a run makes or writes anything: the path must be a folder or not exist yet, the nearest existing
+    path above it must be a folder (not a file), and a file must be creatable there. The last is a real probe, an
+    empty file created and removed at once, because the permission bits alone do not tell: root writes through
+    chmod 0555, while a read-only mount or a pseudo file system such as /sys or /proc refuses even root.
+    """
+    path = Path(path)
+    if os.path.lexists(path) and not path.is_dir():
+        return "it is a file, not a folder"
+    existing = path
+    while not os.path.lexists(existing) and existing != existing.parent:  # lexists: False on any error too
+        existing = existing.parent
+    if existing != path and not existing.is_dir():
+        what = "a link to nothing" if existing.is_symlink() and not existing.exists() else "a file, not a folder"
+        return f"{existing} is {what}"
+    try:
+        handle, probe = tempfile.mkstemp(prefix=".warpfibre-probe-", dir=existing)
+    except OSError as error:
+        return f"{existing} cannot be written ({error.strerror or error})"
+    os.close(handle)
+    os.unlink(probe)
+    return None
 
 
 class RunDirectory:

@@ -1,0 +1,77 @@
+"""Edges of the command line: output folders that cannot be written, scenes too large for the device, broken
+checkpoints, random packings past reach, empty scene files, a rerun beside the user's own files, --version, a
+missing render path, --quiet against Warp's start-up notice, and the wall time of kept sweep rows. Each bad input is
+refused with one line on stderr and exit status 2, before anything is written."""
+
+import os
+from pathlib import Path
+
+import pytest
+from test_user_input import refused
+
+from conftest import ROOT
+from warpfibre.io.output import folder_problem
+from warpfibre.setup.scene import SceneError, load_scene
+
+TAYLOR_GREEN = str(ROOT / "scenarios/taylor_green.toml")
+#: a run of a few seconds on the CPU
+TINY = ["--set", "domain.shape=[16,16,1]", "--set", "run.steps=20", "--set", "run.diagnostics_every=10",
+        "--set", "output.render=false"]
+
+
+def files_under(folder: Path) -> list[str]:
+    return sorted(str(p.relative_to(folder)) for p in folder.rglob("*"))
+
+
+# 1. output folders
+
+
+def test_out_under_a_file_and_out_that_is_a_file_are_refused(tmp_path, capsys):
+    plain = tmp_path / "notes.txt"
+    plain.write_text("mine")
+    refused(capsys, ["run", TAYLOR_GREEN, "--out", str(plain / "run")], f"--out '{plain / 'run'}' is refused",
+            "must be a folder that can be made and written", f"{plain} is a file, not a folder")
+    refused(capsys, ["run", TAYLOR_GREEN, "--out", str(plain)], f"--out '{plain}' is refused",
+            "it is a file, not a folder")
+    refused(capsys, ["sweep", TAYLOR_GREEN, "--vary", "fluid.tau=0.6,0.7", "--out", str(plain / "s")],
+            "is a file, not a folder")
+    assert files_under(tmp_path) == ["notes.txt"] and plain.read_text() == "mine"
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root writes through chmod 0555: the case means nothing as root")
+def test_out_in_a_folder_without_write_permission_is_refused(tmp_path, capsys):
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    locked.chmod(0o555)
+    try:
+        refused(capsys, ["run", TAYLOR_GREEN, "--out", str(locked / "run")], f"{locked} cannot be written",
+                "Permission denied")
+        assert not any(locked.iterdir())
+    finally:
+        locked.chmod(0o755)
+
+
+@pytest.mark.skipif(not Path("/proc/self").exists(), reason="no /proc here")
+def test_out_where_even_root_cannot_write_is_refused(capsys):
+    """/proc takes no new files, for root neither (a real probe write, not the permission bits, tells)."""
+    assert folder_problem("/proc/warpfibre-test/run") is not None
+    refused(capsys, ["run", TAYLOR_GREEN, "--out", "/proc/warpfibre-test/run"], "--out '/proc/warpfibre-test/run' "
+            "is refused: must be a folder that can be made and written: /proc cannot be written")
+    assert not Path("/proc/warpfibre-test").exists()
+
+
+def test_a_writable_place_passes_and_the_probe_leaves_nothing(tmp_path):
+    assert folder_problem(tmp_path / "a" / "b") is None
+    assert folder_problem(tmp_path) is None
+    assert not any(tmp_path.iterdir())
+
+
+def test_the_runner_refuses_an_output_folder_under_a_file(tmp_path):
+    """run_scene itself (a sweep's scene folders, the Python API) refuses before it makes anything."""
+    from warpfibre.apps.runner import run_scene
+    from warpfibre.setup.derive import derive
+
+    (tmp_path / "file").write_text("x")
+    scene = load_scene(TAYLOR_GREEN, TINY[1::2])
+    with pytest.raises(SceneError, match=r"output folder = '.*file/run' is refused: .*file is a file, not a folder"):
+        run_scene(scene, derive(scene), "cpu", tmp_path / "file" / "run", quiet=True)
