@@ -3,6 +3,7 @@ checkpoints, random packings past reach, empty scene files, a rerun beside the u
 missing render path, --quiet against Warp's start-up notice, and the wall time of kept sweep rows. Each bad input is
 refused with one line on stderr and exit status 2, before anything is written."""
 
+import json
 import os
 from pathlib import Path
 
@@ -11,7 +12,7 @@ from test_user_input import refused
 
 from conftest import ROOT
 from warpfibre.io.output import folder_problem
-from warpfibre.setup.scene import SceneError, load_scene
+from warpfibre.setup.scene import SceneError, load_scene, scene_from_dict
 
 TAYLOR_GREEN = str(ROOT / "scenarios/taylor_green.toml")
 #: a run of a few seconds on the CPU
@@ -75,3 +76,42 @@ def test_the_runner_refuses_an_output_folder_under_a_file(tmp_path):
     scene = load_scene(TAYLOR_GREEN, TINY[1::2])
     with pytest.raises(SceneError, match=r"output folder = '.*file/run' is refused: .*file is a file, not a folder"):
         run_scene(scene, derive(scene), "cpu", tmp_path / "file" / "run", quiet=True)
+
+
+# 2. memory
+
+
+def test_a_domain_too_large_for_the_device_is_refused_before_anything_is_made(tmp_path, capsys):
+    out = tmp_path / "big"
+    err = refused(capsys, ["run", TAYLOR_GREEN, "--set", "domain.shape=[4000,4000,4000]", "--out", str(out)],
+                  "domain.shape = [4000, 4000, 4000] is refused: must fit the device memory", "free on cpu",
+                  "nodes fit, e.g. [")
+    assert "TiB" in err and not out.exists()
+    refused(capsys, ["sweep", TAYLOR_GREEN, "--vary", "domain.shape=[16,16,1],[4000,4000,4000]", "--out", str(out)],
+            "--vary domain.shape=[4000,4000,4000]: domain.shape = [4000, 4000, 4000] is refused")
+    assert not out.exists()
+
+
+def test_the_memory_refusal_names_a_lattice_that_fits():
+    from warpfibre.setup.batch import check_memory, scene_bytes
+
+    scene = load_scene(TAYLOR_GREEN, ["domain.shape=[64,64,64]"])
+    free = scene_bytes(scene)  # 80 % of it is allowed: the scene does not fit
+    with pytest.raises(SceneError) as error:
+        check_memory(scene, "cpu", free=free)
+    suggested = json.loads(str(error.value).split("e.g. ")[1])
+    assert suggested[0] == suggested[1] == suggested[2] < 64
+    check_memory(load_scene(TAYLOR_GREEN, [f"domain.shape={suggested}"]), "cpu", free=free)  # fits
+
+
+def test_the_memory_estimate_counts_the_particles_and_names_them_when_they_dominate():
+    from warpfibre.setup.batch import check_memory, particle_bytes, scene_bytes
+
+    data = {"domain": {"shape": [64, 64, 64]}, "spheres": {"radius": 3.0, "arrangement": "lattice", "count": 1000}}
+    scene = scene_from_dict(data)
+    assert particle_bytes(scene) > 1000 * 100 * 60  # ~100 markers of a = 3, each with its stencil moments
+    assert scene_bytes(scene) > scene_bytes(scene_from_dict({"domain": {"shape": [64, 64, 64]}})) + particle_bytes(
+        scene) - 1
+    with pytest.raises(SceneError, match=r"spheres.count = 1000 is refused: must fit the device memory: 1000 "
+                                         r"spheres with their markers need"):
+        check_memory(scene, "cpu", free=particle_bytes(scene))

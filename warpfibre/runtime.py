@@ -65,11 +65,19 @@ def device_description(device: str) -> dict[str, str]:
 
 
 def free_memory(device: str) -> int:
-    """Free memory of the device in bytes (the host's available memory for the CPU)."""
+    """Free memory of the device in bytes (the host's available memory for the CPU: MemAvailable of /proc/meminfo,
+    which counts the page cache the kernel gives back, else the free pages)."""
     wp = init_warp()
     d = wp.get_device(device)
     if d.is_cuda:
         return int(d.free_memory)
+    try:
+        with open("/proc/meminfo") as handle:
+            for line in handle:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024  # kB
+    except (OSError, ValueError, IndexError):
+        pass
     try:
         return int(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
     except (ValueError, OSError):

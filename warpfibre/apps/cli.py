@@ -173,6 +173,19 @@ def _folder_refused(option: str, path: str | Path, default: bool = False) -> int
     return _fail(f"{given} is refused: must be a folder that can be made and written: {problem}")
 
 
+def _memory_refused(scenes, device: str) -> int | None:
+    """The exit status after the message when a scene does not fit the device's memory (warpfibre.batch.check_memory),
+    else None; checked before anything is allocated or written."""
+    from ..setup.batch import check_memory
+
+    try:
+        for scene in scenes:
+            check_memory(scene, device)
+    except SceneError as error:
+        return _fail(str(error))
+    return None
+
+
 def cmd_run(args) -> int:
     from ..setup.derive import derive
     from ..setup.scene import load_scene
@@ -186,7 +199,6 @@ def cmd_run(args) -> int:
                 return scene
         else:
             scene = load_scene(args.scene, list(args.overrides), steps=args.steps, unset=args.unset)
-        derived = derive(scene)
     except SceneError as error:
         return _fail(str(error))
     out = Path(args.resume) if args.resume else (Path(args.out) if args.out else Path("runs") / scene.scene.name)
@@ -196,6 +208,13 @@ def cmd_run(args) -> int:
     execution, failed = _execution(args)
     if failed is not None:
         return failed
+    refused = _memory_refused([scene], execution.device)  # before derive: a layout of 10^5 spheres takes a while
+    if refused is not None:
+        return refused
+    try:
+        derived = derive(scene)
+    except SceneError as error:
+        return _fail(str(error))
     from .runner import run_scene
 
     try:  # refused before the run takes its folder (runner.check_output_folder)
@@ -254,7 +273,8 @@ def cmd_sweep(args) -> int:
     if failed is not None:
         return failed
     out = Path(args.out) if args.out else Path("runs") / f"{points[0].scene.scene.name}-sweep"
-    refused = _folder_refused("--out", out, default=not args.out)
+    refused = (_folder_refused("--out", out, default=not args.out)
+               or _memory_refused([p.scene for p in points], execution.device))
     if refused is not None:
         return refused
     how = "one after the other" if args.batch == 1 else (f"in batches of up to {args.batch}" if args.batch else

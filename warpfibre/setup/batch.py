@@ -28,7 +28,7 @@ import dataclasses
 import json
 import math
 
-from .scene import Scene
+from .scene import Scene, SceneError
 
 #: Keys of scene sections that per-scene arrays carry (section -> keys; "*": the whole section).
 RUN_TIME_KEYS = {
@@ -48,7 +48,21 @@ RUN_TIME_KEYS = {
 #: Bytes per lattice node of one scene on the device: two population buffers (2 x 19 float32), the force field
 #: (vec3), density (float32) and velocity (vec3), and 8 more for the IB boxes, reductions and host-side staging.
 BYTES_PER_NODE = 2 * 19 * 4 + 12 + 4 + 12 + 8
-#: Fraction of the free device memory a batch may take.
+#: Bytes per lattice node more with spheres that iterate the multi-direct forcing (spheres.iterations > 1): the
+#: second force field (vec3 float32) the iterations alternate with.
+AUX_FIELD_BYTES_PER_NODE = 12
+#: Bytes per sphere, rounded up: about forty float64 vectors, quaternions and matrices (state, loads, internal
+#: momenta, couplings), the contacts' cells and partner lists, the fibre joints.
+BYTES_PER_SPHERE = 2048
+#: Bytes per marker: position, force, increment and direction (vec3 float32 each), density, volume and sphere index
+#: (4 bytes each); and per marker and stencil node the pre-IB moments (u, rho) as a vec4 float32.
+BYTES_PER_MARKER = 4 * 12 + 3 * 4
+BYTES_PER_STENCIL_NODE = 16
+#: Stencil nodes per axis of each delta kernel (warpfibre.kernels.ibm.stencil_width).
+STENCIL_WIDTH = {"roma": 3, "peskin": 4}
+#: Fraction of the free device memory a batch may take, and a single scene too: the rest is left to what the
+#: estimate does not count (Warp's own allocations, the host copies of fields for snapshots and checkpoints, which on
+#: the CPU device share the same memory).
 MEMORY_FRACTION = 0.8
 
 
@@ -117,9 +131,95 @@ def harmonise_substeps(scenes: list[Scene]) -> list[Scene]:
             if s.fibres else s for s in scenes]
 
 
+def lattice_bytes_per_node(scene: Scene) -> int:
+    """Device memory per lattice node of a scene, bytes (BYTES_PER_NODE, and the second force field of iterated
+    multi-direct forcing where the scene has spheres)."""
+    from .scene import Spheres
+
+    particles = scene.spheres is not None or bool(scene.fibres)
+    iterated = particles and (scene.spheres or Spheres()).iterations > 1
+    return BYTES_PER_NODE + (AUX_FIELD_BYTES_PER_NODE if iterated else 0)
+
+
+def sphere_count(scene: Scene) -> int:
+    """Spheres of a scene: those of every fibre, and those of [spheres] (listed, or spheres.count when arranged)."""
+    count = sum(f.count * f.spheres for f in scene.fibres)
+    if scene.spheres is not None:
+        spec = scene.spheres
+        count += len(spec.positions) if spec.arrangement == "positions" else spec.count
+    return count
+
+
+def particle_bytes(scene: Scene) -> int:
+    """Device memory of a scene's spheres and their surface markers, bytes (an estimate that errs high)."""
+    from .markers import default_marker_count
+    from .scene import Spheres
+
+    count = sphere_count(scene)
+    if not count:
+        return 0
+    spec = scene.spheres or Spheres()  # fibre spheres take their properties from [spheres]
+    markers = spec.markers or default_marker_count(spec.radius, spec.retraction)
+    per_marker = BYTES_PER_MARKER + BYTES_PER_STENCIL_NODE * STENCIL_WIDTH[spec.delta] ** 3
+    return count * (BYTES_PER_SPHERE + markers * per_marker)
+
+
 def scene_bytes(scene: Scene) -> int:
-    """Device memory one scene of a batch takes (an estimate that errs high)."""
-    return scene.node_count * BYTES_PER_NODE
+    """Device memory one scene of a batch takes, bytes: its lattice and its particles (an estimate that errs
+    high)."""
+    return scene.node_count * lattice_bytes_per_node(scene) + particle_bytes(scene)
+
+
+def _largest_sphere_key(scene: Scene) -> tuple[str, int, int]:
+    """The key that places most of a scene's spheres, its value and the spheres it places: spheres.count (lattice,
+    random), spheres.positions (the number listed) or a fibre table's count."""
+    options = []
+    if scene.spheres is not None:
+        spec = scene.spheres
+        listed = spec.arrangement == "positions"
+        count = len(spec.positions) if listed else spec.count
+        options.append(("spheres.positions" if listed else "spheres.count", count, count))
+    for index, spec in enumerate(scene.fibres):
+        name = "fibres" if len(scene.fibres) == 1 else f"fibres[{index}]"
+        options.append((f"{name}.count", spec.count, spec.count * spec.spheres))
+    return max(options, key=lambda option: option[2])
+
+
+def _gib(count: float) -> str:
+    """Bytes in GiB, or TiB past 1024 GiB, for messages."""
+    return f"{count / 2**30:.3g} GiB" if count < 2**40 else f"{count / 2**40:.3g} TiB"
+
+
+def check_memory(scene: Scene, device: str, free: int | None = None) -> None:
+    """Refuse, before anything is allocated, a scene whose estimated memory (scene_bytes) exceeds MEMORY_FRACTION of
+    what the device has free (free: bytes, default warpfibre.runtime.free_memory; the host's available memory on
+    the CPU). The SceneError names domain.shape with the largest lattice that fits beside the particles (nodes, and
+    the shape scaled down alike on every axis), or the particle count where the particles alone do not fit."""
+    from ..runtime import free_memory
+
+    free = free_memory(device) if free is None else free
+    room, need = MEMORY_FRACTION * free, scene_bytes(scene)
+    if need <= room:
+        return
+    per_node, particles = lattice_bytes_per_node(scene), particle_bytes(scene)
+    have = f"{int(100 * MEMORY_FRACTION)} % of the {_gib(free)} free on {device}" + (
+        " (the host's available memory)" if device == "cpu" else "")
+    if particles > room / 2:  # the particles take most of it: name the count that placed most of them
+        key, value, _ = _largest_sphere_key(scene)
+        fit = int(value * (room / 2) / particles)
+        raise SceneError(scene.source, key, value, f"must fit the device memory: {sphere_count(scene)} spheres with "
+                         f"their markers need about {_gib(particles)} and the lattice {_gib(need - particles)}, over "
+                         f"{have}; at most about {fit} fit in half of it (the other half for the lattice)")
+    nodes = int((room - particles) / per_node)
+    shape = list(scene.domain.shape)
+    scale = (nodes / scene.node_count) ** (1.0 / 3.0)
+    smaller = [max(1, int(n * scale)) for n in shape]
+    cube = int(nodes ** (1.0 / 3.0))
+    raise SceneError(scene.source, "domain.shape", shape,
+                     f"must fit the device memory: {scene.node_count:.3g} nodes at {per_node} bytes"
+                     + (f" and the particles' {_gib(particles)}" if particles else "")
+                     + f" need about {_gib(need)}, over {have}; at most {nodes:.3g} nodes fit, e.g. {smaller}"
+                     + ("" if smaller == [cube] * 3 else f" or [{cube}, {cube}, {cube}]"))
 
 
 def batch_size(scene: Scene, device: str, limit: int | None = None) -> int:
