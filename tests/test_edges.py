@@ -7,10 +7,12 @@ import json
 import os
 from pathlib import Path
 
+import h5py
+import numpy as np
 import pytest
 from test_user_input import refused
 
-from conftest import ROOT
+from conftest import ROOT, fake_checkpoint
 from warpfibre.io.output import folder_problem
 from warpfibre.setup.scene import SceneError, load_scene, scene_from_dict
 
@@ -115,3 +117,50 @@ def test_the_memory_estimate_counts_the_particles_and_names_them_when_they_domin
     with pytest.raises(SceneError, match=r"spheres.count = 1000 is refused: must fit the device memory: 1000 "
                                          r"spheres with their markers need"):
         check_memory(scene, "cpu", free=particle_bytes(scene))
+
+
+# 3. checkpoints
+
+
+def test_resuming_a_checkpoint_whose_populations_do_not_fit_is_refused(tmp_path, capsys):
+    run = tmp_path / "run"
+    run.mkdir()
+    fake_checkpoint(run / "checkpoint.h5", shape=(8, 8, 8), scene={"domain": {"shape": [16, 16, 16]},
+                                                                    "run": {"steps": 100}})
+    refused(capsys, ["run", "--resume", str(run), "--steps", "200"], f"--resume '{run}' is refused",
+            "holds populations of shape [19, 8, 8, 8], which do not fit the lattice [16, 16, 16] (domain.shape)")
+    assert files_under(run) == ["checkpoint.h5"]
+
+
+def nan_checkpoint(path, shape=(8, 8, 8), scene=None):
+    fake_checkpoint(path, shape=shape, scene=scene)
+    with h5py.File(path, "r+") as h5:
+        h5["fluid/populations"][3, 1, 2, 3] = np.nan
+        h5["fluid/populations"][0, 0, 0, 0] = np.inf
+    return path
+
+
+def test_a_checkpoint_of_non_finite_populations_is_refused_when_resumed_or_started_from(tmp_path, capsys):
+    run = tmp_path / "run"
+    run.mkdir()
+    nan_checkpoint(run / "checkpoint.h5", scene={"domain": {"shape": [8, 8, 8]}, "run": {"steps": 100}})
+    err = refused(capsys, ["run", "--resume", str(run), "--steps", "200"], f"--resume '{run}' is refused",
+                  "holds 2 non-finite populations (NaN or inf)", "at step 100", "gone unstable")
+    assert "tau" not in err and "last good checkpoint" not in err
+    assert files_under(run) == ["checkpoint.h5"]
+    out = tmp_path / "new"
+    refused(capsys, ["run", TAYLOR_GREEN, "--set", "domain.shape=[8,8,8]", "--set", "initial.kind=checkpoint",
+                     "--set", f"initial.file={run}", "--out", str(out)], "initial.file =",
+            "must be a checkpoint a run can start from", "non-finite populations")
+    assert not out.exists()
+
+
+def test_check_checkpoint_refuses_another_population_count(tmp_path):
+    from warpfibre.io.checkpoint import CheckpointError, check_checkpoint
+
+    path = tmp_path / "checkpoint.h5"
+    with h5py.File(path, "w") as h5:
+        h5.attrs["format"], h5.attrs["step"], h5.attrs["scene"] = 1, 10, "{}"
+        h5.create_dataset("fluid/populations", shape=(27, 8, 8, 8), dtype="f4")
+    with pytest.raises(CheckpointError, match=r"shape \[27, 8, 8, 8\].*with 19 populations per node"):
+        check_checkpoint(path, (8, 8, 8))

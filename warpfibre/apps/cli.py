@@ -215,11 +215,12 @@ def cmd_run(args) -> int:
         derived = derive(scene)
     except SceneError as error:
         return _fail(str(error))
+    from ..io.checkpoint import CheckpointError
     from .runner import run_scene
 
     try:  # refused before the run takes its folder (runner.check_output_folder)
         summary = run_scene(scene, derived, execution, out, quiet=args.quiet, resume=bool(args.resume))
-    except SceneError as error:
+    except (SceneError, CheckpointError) as error:  # (a checkpoint that changed since it was checked)
         return _fail(str(error))
     return EXIT_UNSTABLE if summary["status"] == "unstable" else 0
 
@@ -231,7 +232,7 @@ RESUME_SECTIONS = ("run", "output")
 def _resumed_scene(args):
     """The scene stored in --resume DIR's checkpoint with run.steps from --steps, or the exit status after the
     message when the folder, --set or --steps is refused."""
-    from ..io.checkpoint import NAME, CheckpointError, read_scene_data
+    from ..io.checkpoint import NAME, CheckpointError, check_checkpoint, read_scene_data
     from ..setup.scene import apply_overrides, scene_from_dict
 
     folder = Path(args.resume)
@@ -257,7 +258,12 @@ def _resumed_scene(args):
                      f"> {step} steps in total")
     source = f"{folder / NAME}" + (" with --set " + " ".join(args.overrides) if args.overrides else "") + f" ({given})"
     # (the start checkpoint, initial.file, was read at step 0; the run's own checkpoint replaces it: not checked again)
-    return scene_from_dict(apply_overrides(data, [f"run.steps={steps}"]), source)
+    scene = scene_from_dict(apply_overrides(data, [f"run.steps={steps}"]), source)
+    try:  # the state itself, before the run takes the folder: a broken file is named, not a failure later
+        check_checkpoint(folder / NAME, scene.domain.shape)
+    except CheckpointError as error:
+        return _fail(f"--resume {args.resume!r} is refused: {error}")
+    return scene
 
 
 def cmd_sweep(args) -> int:

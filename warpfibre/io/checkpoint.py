@@ -94,20 +94,61 @@ def stored_lattice(path: str | Path) -> tuple[int, int, int]:
         return tuple(int(n) for n in h5["fluid/populations"].shape[1:])
 
 
+def _nonfinite(dataset) -> int:
+    """The NaN and inf entries of an HDF5 dataset, read one slab of its first axis at a time (one population over
+    the lattice: the whole array twice over may not fit the host's memory)."""
+    if dataset.ndim == 0 or dataset.shape[0] == 0:
+        return int(not np.all(np.isfinite(dataset[()])))
+    return sum(int(np.count_nonzero(~np.isfinite(dataset[i]))) for i in range(dataset.shape[0]))
+
+
+def _check_state(path: Path, h5, shape) -> None:
+    """CheckpointError unless the open checkpoint's populations are (Q, *shape) and every stored number of the state
+    is finite."""
+    from ..kernels.lattice import Q
+
+    populations = h5["fluid/populations"]
+    wanted = (Q, *(int(n) for n in shape))
+    if tuple(populations.shape) != wanted:
+        raise CheckpointError(f"{path} holds populations of shape {list(populations.shape)}, which do not fit the "
+                              f"lattice {list(wanted[1:])} (domain.shape) with {Q} populations per node: a damaged "
+                              "or altered file")
+    bad = _nonfinite(populations)
+    if bad:
+        raise CheckpointError(f"{path} holds {bad} non-finite populations (NaN or inf) of {populations.size} at step "
+                              f"{int(h5.attrs.get('step', -1))}: the state of a run that had already gone unstable, "
+                              "or a damaged file, which no run can continue; use an earlier checkpoint, or start "
+                              "anew")
+    for name in SPHERE_ARRAYS:
+        if f"spheres/{name}" in h5 and _nonfinite(h5[f"spheres/{name}"]):
+            raise CheckpointError(f"{path} holds non-finite sphere values (spheres/{name}, NaN or inf) at step "
+                                  f"{int(h5.attrs.get('step', -1))}: a damaged file, or a run that had gone unstable; "
+                                  "use an earlier checkpoint, or start anew")
+
+
+def check_checkpoint(path: str | Path, shape) -> None:
+    """Refuse (CheckpointError, saying why) a checkpoint file that is not one, whose populations do not fit the
+    lattice `shape` (nx, ny, nz), or whose state holds NaN or inf: checked where a run resumes from it or starts
+    from it, before anything is written, so that a broken file is named as such rather than the run failing
+    later."""
+    path = Path(path)
+    with _open_checkpoint(path) as h5:
+        _check_state(path, h5, shape)
+
+
 def load_checkpoint(view, folder: str | Path) -> int:
     """Put a checkpoint's state into a scene (view: Simulation.view(b)) built from the same scene; returns the step it
     continues from (the scenes of a batch must all resume from the same step)."""
     import h5py
 
     b, f = view.index, view.fluid
-    with h5py.File(Path(folder) / NAME, "r") as h5:
+    path = Path(folder) / NAME
+    with h5py.File(path, "r") as h5:
         if int(h5.attrs["format"]) != FORMAT:
-            raise ValueError(f"{folder}/{NAME}: checkpoint format {h5.attrs['format']} is not {FORMAT}")
-        populations = h5["fluid/populations"][...]
+            raise CheckpointError(f"{path}: checkpoint format {h5.attrs['format']} is not {FORMAT}")
         target = f.populations[:, f.scene_rows(b)]
-        if populations.shape != tuple(target.shape):
-            raise ValueError(f"{folder}/{NAME}: populations {populations.shape} do not fit the scene's lattice "
-                             f"{tuple(target.shape)}")
+        _check_state(path, h5, tuple(target.shape)[1:])  # (CheckpointError: a ValueError, as before)
+        populations = h5["fluid/populations"][...]
         step = int(h5.attrs["step"])
         if view.sim.batch > 1 and b > 0 and step != view.sim.step_index:
             raise ValueError(f"{folder}/{NAME}: a checkpoint at step {step}, but this batch resumes at step "
@@ -151,6 +192,10 @@ def check_start_file(scene: Scene) -> None:
     if lattice != tuple(scene.domain.shape):
         raise SceneError(src, "initial.file", given, f"a checkpoint of this scene's lattice {list(scene.domain.shape)}"
                          f" (domain.shape): it holds {list(lattice)}")
+    try:
+        check_checkpoint(path, scene.domain.shape)
+    except CheckpointError as error:
+        raise SceneError(src, "initial.file", given, f"must be a checkpoint a run can start from ({error})") from None
 
 
 def load_start_fluid(view) -> None:
