@@ -164,3 +164,26 @@ def test_check_checkpoint_refuses_another_population_count(tmp_path):
         h5.create_dataset("fluid/populations", shape=(27, 8, 8, 8), dtype="f4")
     with pytest.raises(CheckpointError, match=r"shape \[27, 8, 8, 8\].*with 19 populations per node"):
         check_checkpoint(path, (8, 8, 8))
+
+
+# 4. random packings
+
+
+def test_a_random_packing_past_reach_is_refused_at_once(tmp_path, capsys):
+    scene = tmp_path / "dense.toml"
+    scene.write_text('[domain]\nshape = [32, 32, 32]\n[spheres]\nradius = 3.0\narrangement = "random"\n'
+                     'count = 100000\n')
+    refused(capsys, ["run", str(scene), "--out", str(tmp_path / "out")], "spheres.count = 100000 is refused",
+            "at most 41 spheres of radius 3 in [32, 32, 32]", "tried up to 0.34", "this count makes 818",
+            "arrangement = 'lattice'")
+    assert not (tmp_path / "out").exists()
+
+
+def test_the_packing_bound_lets_through_what_random_placement_reaches():
+    from warpfibre.setup.layout import sphere_centres
+
+    data = {"domain": {"shape": [32, 32, 32]}, "spheres": {"radius": 3.0, "arrangement": "random", "count": 41}}
+    assert len(sphere_centres(scene_from_dict(data))) == 41
+    data["spheres"]["count"] = 42
+    with pytest.raises(SceneError, match="at most 41 spheres"):
+        sphere_centres(scene_from_dict(data))

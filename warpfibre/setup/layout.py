@@ -8,6 +8,45 @@ import numpy as np
 
 from .scene import Scene, SceneError, Spheres
 
+#: Random sequential addition (arrangement = 'random': spheres dropped one by one where they overlap none placed)
+#: jams at a volume fraction of about 0.38 (0.384 for equal spheres in 3-D), approached ever more slowly: in a
+#: 64^3 box with a = 3 it took 27 tries per sphere to reach 0.30 of the excluded spheres, 118 to reach 0.34 and 288
+#: to reach 0.35, past the 200 per sphere that sphere_centres makes. Above this fraction a random arrangement is
+#: refused at once instead of trying for minutes.
+RANDOM_PACKING_LIMIT = 0.34
+#: Tries per sphere that random placement makes before it gives up.
+RANDOM_TRIES_PER_SPHERE = 200
+#: The surface gap random placement keeps between spheres (lattice spacings): each sphere excludes a sphere of
+#: radius a + GAP / 2.
+RANDOM_GAP = 2.0
+
+
+def check_random_packing(scene: Scene, box: np.ndarray, wall: int) -> None:
+    """Refuse a random arrangement past what random sequential addition reaches (RANDOM_PACKING_LIMIT), from the
+    volume fraction of the excluded spheres, N 4/3 pi (a + GAP/2)^3 / V, before any sphere is placed.
+
+    V is the volume their centres may take grown by the excluded radius: the box, with n - 2 nodes across the
+    walls (the centres keep a + 2 from each wall, the excluded spheres reach a + 1 beyond them).
+    """
+    spec = scene.spheres
+    excluded = spec.radius + RANDOM_GAP / 2.0
+    extent = np.array(box, float)
+    if wall >= 0:
+        extent[wall] -= 2.0
+    volume = float(np.prod(np.maximum(extent, 0.0)))
+    each = 4.0 / 3.0 * math.pi * excluded ** 3
+    fraction = spec.count * each / volume if volume > 0 else math.inf
+    if fraction <= RANDOM_PACKING_LIMIT:
+        return
+    solid = spec.count * 4.0 / 3.0 * math.pi * spec.radius ** 3 / float(np.prod(box))
+    most = int(RANDOM_PACKING_LIMIT * volume / each)
+    raise SceneError(scene.source, "spheres.count", spec.count, f"at most {most} spheres of radius {spec.radius:g} "
+                     f"in {[int(n) for n in box]} without overlap with arrangement = 'random': random placement (gap "
+                     f"{RANDOM_GAP:g} between surfaces) jams near a volume fraction of 0.38 of the spheres with half "
+                     f"the gap, N 4/3 pi (a + {RANDOM_GAP / 2:g})^3 / V, and is tried up to {RANDOM_PACKING_LIMIT:g}; "
+                     f"this count makes {fraction:.3g} (solid volume fraction {solid:.3g}); use arrangement = "
+                     "'lattice' for denser packings")
+
 
 def sphere_centres(scene: Scene) -> np.ndarray:
     """Sphere centres (S, 3) from the scene: listed, on a lattice, or random without overlap (seeded)."""
@@ -28,17 +67,19 @@ def sphere_centres(scene: Scene) -> np.ndarray:
     if wall >= 0:
         low[wall] += spec.radius + 2.0
         high[wall] -= spec.radius + 2.0
+    check_random_packing(scene, box, wall)
     accepted = np.empty((0, 3))
-    for _ in range(200 * count):
+    for _ in range(RANDOM_TRIES_PER_SPHERE * count):
         c = rng.uniform(low, high)
         if len(accepted) == 0 or np.min(np.linalg.norm(periodic_difference(accepted - c, box), axis=1)) >= \
-                2 * spec.radius + 2.0:
+                2 * spec.radius + RANDOM_GAP:
             accepted = np.vstack([accepted, c])
             if len(accepted) == count:
                 return accepted
     centres = accepted
     raise SceneError(scene.source, "spheres.count", count, f"must fit in the box without overlap: only "
-                     f"{len(centres)} spheres of radius {spec.radius} found room (gap 2) in {200 * count} tries")
+                     f"{len(centres)} spheres of radius {spec.radius} found room (gap {RANDOM_GAP:g}) in "
+                     f"{RANDOM_TRIES_PER_SPHERE * count} tries")
 
 
 def periodic_difference(d: np.ndarray, box: np.ndarray) -> np.ndarray:
