@@ -187,3 +187,15 @@ def test_the_packing_bound_lets_through_what_random_placement_reaches():
     data["spheres"]["count"] = 42
     with pytest.raises(SceneError, match="at most 41 spheres"):
         sphere_centres(scene_from_dict(data))
+
+
+# 5. empty scene files
+
+
+@pytest.mark.parametrize("text", ["", "# only a comment\n\n"])
+def test_an_empty_scene_file_is_refused(tmp_path, capsys, text):
+    scene = tmp_path / "empty.toml"
+    scene.write_text(text)
+    refused(capsys, ["run", str(scene), "--out", str(tmp_path / "out")], "scene = ", "is refused: must hold at least "
+            "one section", "the file holds none", "quickstart")
+    assert not (tmp_path / "out").exists()

@@ -537,6 +537,12 @@ def _scenario_folder() -> Path | None:
     return None
 
 
+def _shipped_scenes() -> str:
+    """The names of the shipped scenes, for messages."""
+    folder = _scenario_folder()
+    return ", ".join(sorted(p.stem for p in folder.glob("*.toml"))) if folder else "none found"
+
+
 def scenario_path(name: str) -> Path:
     """A scene file shipped with the package (scenarios/NAME.toml)."""
     folder = _scenario_folder()
@@ -561,10 +567,8 @@ def load_scene(path: str | Path, overrides: list[str] | tuple[str, ...] = (), st
             pass
     if not path.exists() or path.is_dir():  # anything else that open() reads will do (a pipe: <(...))
         what = "a folder" if path.is_dir() else "no such file"
-        folder = _scenario_folder()
-        shipped = ", ".join(sorted(p.stem for p in folder.glob("*.toml"))) if folder else "none found"
         raise SceneError(str(path), "scene", str(path), f"must be a TOML scene file ({what}); the shipped scenes "
-                         f"are {shipped}")
+                         f"are {_shipped_scenes()}")
     try:
         with open(path, "rb") as handle:
             data = tomllib.load(handle)
@@ -572,6 +576,10 @@ def load_scene(path: str | Path, overrides: list[str] | tuple[str, ...] = (), st
         raise SceneError(str(path), "scene", str(path), f"must be a readable TOML file ({error.strerror})") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as error:
         raise SceneError(str(path), "scene", str(path), f"must be valid TOML ({error})") from None
+    if not data:  # every section would take its defaults: a run of nothing in particular, refused rather than run
+        raise SceneError(str(path), "scene", str(path), "must hold at least one section ([domain], [fluid], "
+                         f"[spheres], ...; warpfibre info --keys lists them): the file holds none; the shipped "
+                         f"scenes are {_shipped_scenes()}")
     source = str(path) + (" with --unset " + " ".join(unset) if unset else "")
     source += " with --set " + " ".join(overrides) if overrides else ""
     source += " with --vary " + " ".join(varied) if varied else ""
