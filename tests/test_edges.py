@@ -13,7 +13,8 @@ import pytest
 from test_user_input import refused
 
 from conftest import ROOT, fake_checkpoint
-from warpfibre.io.output import folder_problem
+from warpfibre.apps.cli import main
+from warpfibre.io.output import RunDirectory, add_results, folder_problem
 from warpfibre.setup.scene import SceneError, load_scene, scene_from_dict
 
 TAYLOR_GREEN = str(ROOT / "scenarios/taylor_green.toml")
@@ -199,3 +200,44 @@ def test_an_empty_scene_file_is_refused(tmp_path, capsys, text):
     refused(capsys, ["run", str(scene), "--out", str(tmp_path / "out")], "scene = ", "is refused: must hold at least "
             "one section", "the file holds none", "quickstart")
     assert not (tmp_path / "out").exists()
+
+
+# 6. a rerun beside the user's own files
+
+
+def test_a_new_run_removes_only_what_the_earlier_run_lists(tmp_path):
+    (tmp_path / "render").mkdir()
+    (tmp_path / "snapshots").mkdir()
+    for name in ("timeseries.csv", "snapshots/snapshot_000010.h5", "render/snapshot_000010-section.png",
+                 "render/mine.png", "notes.txt"):
+        (tmp_path / name).write_text("x")
+    listed = [*RunDirectory.RESULTS, "render/snapshot_000010-section.png", "../outside", "/etc/passwd"]
+    (tmp_path / "run.json").write_text(json.dumps({"scene": {}, "results": listed}))
+    assert RunDirectory(tmp_path).clear_results() == 4
+    assert files_under(tmp_path) == ["notes.txt", "render", "render/mine.png", "snapshots"]
+
+
+def test_a_record_without_a_results_list_leaves_the_pictures(tmp_path):
+    """A run.json of an older version lists nothing: its fixed names and snapshots go, render/ stays (it may hold
+    the user's own pictures)."""
+    (tmp_path / "render").mkdir()
+    (tmp_path / "render/snapshot_000010-section.png").write_text("x")
+    (tmp_path / "run.json").write_text(json.dumps({"scene": {}}))
+    assert RunDirectory(tmp_path).clear_results() == 1
+    assert (tmp_path / "render/snapshot_000010-section.png").exists()
+
+
+def test_a_rerun_keeps_the_users_own_picture_and_pictures_rendered_later_are_listed(tmp_path, device):
+    out = tmp_path / "run"
+    argv = ["run", TAYLOR_GREEN, *TINY, "--device", device, "--out", str(out), "--quiet"]
+    assert main(argv) == 0
+    record = json.loads((out / "run.json").read_text())
+    assert "timeseries.csv" in record["results"] and "snapshots/snapshot_*.h5" in record["results"]
+    (out / "render").mkdir()
+    mine, rendered = out / "render" / "mine.png", out / "render" / "snapshot_000020-section.png"
+    mine.write_text("the user's")
+    rendered.write_text("a picture of the run")
+    add_results(out, [rendered, tmp_path / "elsewhere.png"])  # as warpfibre render RUN does
+    assert json.loads((out / "run.json").read_text())["results"][-1] == "render/snapshot_000020-section.png"
+    assert main(argv) == 0
+    assert mine.read_text() == "the user's" and not rendered.exists()

@@ -437,6 +437,7 @@ def cmd_validate(args) -> int:
 
 
 def cmd_render(args) -> int:
+    from ..io.output import add_results
     from ..io.render import render, rendering_works
 
     path = Path(args.path)
@@ -452,6 +453,8 @@ def cmd_render(args) -> int:
         written = render(args.path, args.out)
     except (FileNotFoundError, ValueError) as error:
         return _fail(str(error))
+    # pictures in a run's folder are its results: a new run there replaces them (and leaves the user's own)
+    add_results(run, written)
     return 0 if written else _fail(f"{args.path}: nothing to render", 1)
 
 

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core.execution import Execution, as_execution
-from ..io.output import RunDirectory, folder_problem, pyplot, write_csv, write_json
+from ..io.output import RunDirectory, folder_problem, list_results, pyplot, write_csv, write_json
 from ..io.snapshots import SnapshotSeries
 from ..runtime import device_description, versions
 from ..setup import analytic
@@ -286,7 +286,9 @@ class SceneRun:
         #: files of an earlier run in this folder that a fresh run removed (at its first start: see start)
         self.replaced = 0
         self.record = {"scene": scene.to_dict(), "source": scene.source, "derived": derived.to_dict(),
-                       "versions": versions(), "device": device_description(device)}
+                       "versions": versions(), "device": device_description(device),
+                       # what a later new run in this folder removes, and only that (RunDirectory.clear_results)
+                       "results": self.run_dir.results_to_record(resume)}
         self.snapshots: SnapshotSeries | None = None  # opened at the first start
         self.attributes = {"scene": scene.to_dict(), "derived": derived.to_dict(), "versions": self.record["versions"]}
         self.rows: list[dict] = []
@@ -637,6 +639,7 @@ def _finish_scene(r: SceneRun, setup_seconds: float, run_seconds: float, batch: 
         ok, reason = rendering_works()
         if ok:
             summary["pictures"] = [str(p) for p in render(run_dir.path, say=lambda *a: None)]
+            record["results"] = list_results(record["results"], run_dir.path, summary["pictures"])
             say(f"  pictures in {run_dir.path}/render/: " + ", ".join(Path(p).name for p in summary["pictures"]))
         else:
             say(f"  no pictures: {reason}")

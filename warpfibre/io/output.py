@@ -7,6 +7,10 @@ Layout of a run folder:
     spheres.csv       per sphere and diagnostics step: position, velocity, angular velocity, force, torque
     snapshots/        HDF5 snapshots (fields stored (nz, ny, nx[, 3]), spheres) and series.xdmf (warpfibre.snapshots)
     profile.csv/.png  the mean velocity across the walls against the exact solution, when the scene has one
+    render/           pictures (warpfibre.render); the folder may hold the user's own pictures too
+
+run.json lists the files the run writes ("results"), so that a new run in the folder removes those and nothing else
+(RunDirectory.clear_results).
 """
 
 from __future__ import annotations
@@ -142,27 +146,49 @@ class RunDirectory:
         for stale in self.path.glob(".*.tmp"):  # left by a run killed mid-write
             stale.unlink(missing_ok=True)
 
-    #: what a run writes into its folder (warpfibre.runner, warpfibre.snapshots, warpfibre.render)
+    #: What a run writes into its folder under fixed names, and the snapshot series, whose names follow the steps
+    #: (warpfibre.runner, warpfibre.snapshots): the "results" a run's record starts with, listed before any of them is
+    #: written, so that a run stopped part-way is still cleared completely. Pictures (render/) are added one by one
+    #: as they are made, since render/ may hold the user's own; records without a "results" list (written before
+    #: they had one) count as listing RESULTS.
     RESULTS = ("run.json", "checkpoint.h5", "timeseries.csv", "spheres.csv", "fibres.csv", "joints.csv",
                "turbulence.csv", "turbulence.png", "spectrum.csv", "spectrum.png", "profile.csv", "profile.png",
-               "snapshots/snapshot_*.h5", "snapshots/series.xdmf", "render/*.png")
+               "snapshots/snapshot_*.h5", "snapshots/series.xdmf")
+
+    def _record(self) -> dict | None:
+        return run_record(self.path)
 
     def holds_run(self) -> bool:
         """Whether the folder holds an earlier run's record (a run.json with its scene)."""
-        try:
-            return "scene" in json.loads(self.file("run.json").read_text())
-        except (OSError, ValueError):
-            return False
+        return self._record() is not None
+
+    def recorded_results(self) -> list[str]:
+        """The results the earlier run here lists in its run.json: paths relative to the folder (glob patterns for
+        the snapshot series); RESULTS for a record without the list; none without a record."""
+        record = self._record()
+        if record is None:
+            return []
+        listed = record.get("results")
+        return [str(p) for p in listed] if isinstance(listed, list) else list(self.RESULTS)
+
+    def results_to_record(self, resume: bool) -> list[str]:
+        """The "results" a run's record starts with: RESULTS, and for a resumed run also what its earlier part
+        listed beyond them (its pictures), so that a later new run still clears those."""
+        listed = list(self.RESULTS)
+        if resume:
+            listed += [p for p in self.recorded_results() if p not in listed]
+        return listed
 
     def clear_results(self) -> int:
-        """Remove an earlier run's results (RESULTS) before a new run writes here, so that its time series,
-        snapshots and XDMF index do not mix with the new run's; nothing else in the folder is touched, and nothing at
-        all unless holds_run(). Returns the number of files removed."""
-        if not self.holds_run():
-            return 0
+        """Remove an earlier run's results before a new run writes here, so that its time series, snapshots and
+        XDMF index do not mix with the new run's: exactly what the earlier run's run.json lists (recorded_results);
+        nothing else in the folder is touched (a picture of the user's own in render/ stays), and nothing at all
+        without a run record. Returns the number of files removed."""
         removed = 0
-        for pattern in self.RESULTS:
-            for path in self.path.glob(pattern):
+        for entry in self.recorded_results():
+            if not entry or Path(entry).is_absolute() or ".." in Path(entry).parts:
+                continue  # a hand-edited record must not reach outside the folder
+            for path in self.path.glob(entry):
                 if path.is_file():
                     path.unlink()
                     removed += 1
@@ -170,3 +196,42 @@ class RunDirectory:
 
     def file(self, name: str) -> Path:
         return self.path / name
+
+
+def list_results(listed: list[str], folder: str | Path, paths) -> list[str]:
+    """listed (a record's "results") with the paths that lie inside folder added as paths relative to it, once
+    each; others are not the run's and are left out."""
+    root = Path(folder).resolve()
+    out = list(listed)
+    for path in paths:
+        resolved = Path(path).resolve()
+        if root in resolved.parents:
+            relative = resolved.relative_to(root).as_posix()
+            if relative not in out:
+                out.append(relative)
+    return out
+
+
+def run_record(folder: str | Path) -> dict | None:
+    """The run.json of a run in folder (a record with its scene), or None."""
+    try:
+        record = json.loads((Path(folder) / "run.json").read_text())
+    except (OSError, ValueError):
+        return None
+    return record if isinstance(record, dict) and "scene" in record else None
+
+
+def add_results(folder: str | Path, paths) -> None:
+    """List files written into a run folder after its run (pictures of warpfibre render) among the results of its
+    run.json, so that a new run there removes them with the rest (RunDirectory.clear_results); files outside the
+    folder, or a folder without a run record, are left out. (Not a RunDirectory: opening one removes temporary
+    files, which a run still writing there may own.)"""
+    record = run_record(folder)
+    if record is None:
+        return
+    listed = record.get("results")
+    listed = list(listed) if isinstance(listed, list) else list(RunDirectory.RESULTS)
+    updated = list_results(listed, folder, paths)
+    if updated != listed:
+        record["results"] = updated
+        write_json(Path(folder) / "run.json", record)
