@@ -241,3 +241,15 @@ def test_a_rerun_keeps_the_users_own_picture_and_pictures_rendered_later_are_lis
     assert json.loads((out / "run.json").read_text())["results"][-1] == "render/snapshot_000020-section.png"
     assert main(argv) == 0
     assert mine.read_text() == "the user's" and not rendered.exists()
+
+
+# 7. --version
+
+
+def test_version_prints_the_version_and_exits_zero(capsys):
+    from warpfibre import __version__
+
+    with pytest.raises(SystemExit) as done:
+        main(["--version"])
+    assert done.value.code == 0
+    assert capsys.readouterr().out == f"warpfibre {__version__}\n"

@@ -25,6 +25,10 @@ def _parser() -> argparse.ArgumentParser:
         description="Fully resolved flexible fibres in liquid flow "
         "(lattice Boltzmann + immersed boundaries, NVIDIA Warp).",
     )
+    from .. import __version__
+
+    parser.add_argument("--version", action="version", version=f"warpfibre {__version__}",
+                        help="print the version and exit")
     sub = parser.add_subparsers(dest="command", required=True)
 
     run = sub.add_parser("run", help="run a scene")
