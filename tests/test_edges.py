@@ -253,3 +253,13 @@ def test_version_prints_the_version_and_exits_zero(capsys):
         main(["--version"])
     assert done.value.code == 0
     assert capsys.readouterr().out == f"warpfibre {__version__}\n"
+
+
+# 8. render
+
+
+def test_rendering_a_missing_path_says_it_is_missing(tmp_path, capsys):
+    missing = tmp_path / "runs" / "gone"
+    refused(capsys, ["render", str(missing)], f"render '{missing}' is refused: no such file or folder",
+            "snapshot_*.h5")
+    assert not (tmp_path / "runs").exists()

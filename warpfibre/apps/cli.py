@@ -445,6 +445,9 @@ def cmd_render(args) -> int:
     from ..io.render import render, rendering_works
 
     path = Path(args.path)
+    if not path.exists():  # said before the renderer is probed (a subprocess, seconds)
+        return _fail(f"render {args.path!r} is refused: no such file or folder; give a snapshot_*.h5 file or a run "
+                     "folder (e.g. runs/quickstart)")
     run = path if path.is_dir() else path.parent.parent  # (a snapshot's run folder, as warpfibre.render takes it)
     out = Path(args.out) if args.out else run / "render"
     refused = _folder_refused("--out", out.parent if out.suffix.lower() == ".png" else out, default=not args.out)
