@@ -5,6 +5,8 @@ refused with one line on stderr and exit status 2, before anything is written.""
 
 import json
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 import h5py
@@ -263,3 +265,28 @@ def test_rendering_a_missing_path_says_it_is_missing(tmp_path, capsys):
     refused(capsys, ["render", str(missing)], f"render '{missing}' is refused: no such file or folder",
             "snapshot_*.h5")
     assert not (tmp_path / "runs").exists()
+
+
+# 9. --quiet and Warp's start-up notice
+
+
+def warpfibre(*argv) -> subprocess.CompletedProcess:
+    """python -m warpfibre in a fresh process (Warp starts there: the notice of a machine without a GPU shows)."""
+    return subprocess.run([sys.executable, "-m", "warpfibre", *argv], capture_output=True, text=True, timeout=300,
+                          cwd=ROOT)
+
+
+def test_quiet_prints_nothing_and_refused_input_prints_one_line(tmp_path):
+    quiet = warpfibre("run", TAYLOR_GREEN, *TINY, "--out", str(tmp_path / "run"), "--quiet")
+    assert quiet.returncode == 0 and quiet.stdout == "" and quiet.stderr == "", quiet.stderr
+    big = warpfibre("run", TAYLOR_GREEN, "--set", "domain.shape=[4000,4000,4000]", "--out", str(tmp_path / "big"))
+    assert big.returncode == 2 and big.stderr.count("\n") == 1 and "domain.shape" in big.stderr, big.stderr
+
+
+def test_the_notice_filter_passes_real_errors_on(capfd):
+    from warpfibre.runtime import CUDA_DRIVER_NOTICE, stderr_without
+
+    with stderr_without((CUDA_DRIVER_NOTICE,)) as dropped:
+        os.write(2, f"{CUDA_DRIVER_NOTICE}. GPU execution will not be available.\nreal error\n".encode())
+    assert capfd.readouterr().err == "real error\n"
+    assert len(dropped) == 1 and CUDA_DRIVER_NOTICE in dropped[0]

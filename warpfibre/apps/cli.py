@@ -220,8 +220,10 @@ def cmd_run(args) -> int:
     except SceneError as error:
         return _fail(str(error))
     from ..io.checkpoint import CheckpointError
+    from ..runtime import release_notices
     from .runner import run_scene
 
+    release_notices(show=not args.quiet)  # the input is taken: Warp's start-up notice, if any, may show now
     try:  # refused before the run takes its folder (runner.check_output_folder)
         summary = run_scene(scene, derived, execution, out, quiet=args.quiet, resume=bool(args.resume))
     except (SceneError, CheckpointError) as error:  # (a checkpoint that changed since it was checked)
@@ -287,6 +289,9 @@ def cmd_sweep(args) -> int:
                or _memory_refused([p.scene for p in points], execution.device))
     if refused is not None:
         return refused
+    from ..runtime import release_notices
+
+    release_notices()
     how = "one after the other" if args.batch == 1 else (f"in batches of up to {args.batch}" if args.batch else
                                                            "batched as the device memory allows")
     print(f"sweep of {len(points)} scenes on {execution.device} into {out}/ ({how})")
@@ -321,6 +326,9 @@ def cmd_study(args) -> int:
     refused = _folder_refused("--out", out, default=not args.out)
     if refused is not None:
         return refused
+    from ..runtime import release_notices
+
+    release_notices()
     try:
         results = run_study(size, execution, out, batch=args.batch, resume=args.resume)
     except (SceneError, RuntimeError) as error:
@@ -342,6 +350,7 @@ def cmd_bench(args) -> int:
             else f"--sizes {args.sizes!r} is refused: must be comma-separated integers, e.g. 128,256"
         )
     from ..io.output import write_json
+    from ..runtime import release_notices
     from .bench import bench_batch, bench_fibres, bench_lbm, bench_spheres, bench_turbulence
 
     if sizes is None:
@@ -366,6 +375,7 @@ def cmd_bench(args) -> int:
         return _fail(f"--seconds {args.seconds!r} is refused: must be a positive number of seconds per case")
     if not (args.radius > 0.0 and math.isfinite(args.radius)):
         return _fail(f"--radius {args.radius!r} is refused: must be a positive sphere radius (lattice spacings)")
+    release_notices()
     if args.what == "lbm":
         result = bench_lbm(device, sizes, seconds=args.seconds)
     elif args.what == "spheres":
@@ -403,9 +413,10 @@ def cmd_validate(args) -> int:
     if refused is not None:
         return refused
     from ..io.output import write_json
-    from ..runtime import device_description, versions
+    from ..runtime import device_description, release_notices, versions
     from .validate import run_suite
 
+    release_notices()
     start = time.perf_counter()
     results = run_suite(args.suite, device, args.quick)
     failed = [r for r in results if not r.passed]
@@ -471,9 +482,10 @@ def cmd_info(args) -> int:
 
         print(describe_keys())
         return 0
-    from ..runtime import init_warp, versions
+    from ..runtime import init_warp, release_notices, versions
 
     wp = init_warp()
+    release_notices()  # (on a machine without a GPU the notice says why no CUDA device is listed)
     print(
         json.dumps(
             {
@@ -488,12 +500,20 @@ def cmd_info(args) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from ..runtime import hold_notices, release_notices
+
     args = _parser().parse_args(argv)
     if getattr(args, "batch", None) is not None and args.batch < 1:  # sweep and study
         return _fail(f"--batch = {args.batch}: must be at least 1")
     commands = {"run": cmd_run, "sweep": cmd_sweep, "study": cmd_study, "bench": cmd_bench, "validate": cmd_validate,
                 "render": cmd_render, "info": cmd_info}
-    return commands[args.command](args)
+    # Warp's start-up notice (no CUDA driver) is held back until a command has taken its input and starts its work
+    # (runtime.release_notices there; --quiet drops it): input refused before then gets one line on stderr
+    hold_notices()
+    try:
+        return commands[args.command](args)
+    finally:
+        release_notices(show=False)
 
 
 if __name__ == "__main__":
