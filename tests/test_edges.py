@@ -3,6 +3,7 @@ checkpoints, random packings past reach, empty scene files, a rerun beside the u
 missing render path, --quiet against Warp's start-up notice, and the wall time of kept sweep rows. Each bad input is
 refused with one line on stderr and exit status 2, before anything is written."""
 
+import csv
 import json
 import os
 import subprocess
@@ -290,3 +291,18 @@ def test_the_notice_filter_passes_real_errors_on(capfd):
         os.write(2, f"{CUDA_DRIVER_NOTICE}. GPU execution will not be available.\nreal error\n".encode())
     assert capfd.readouterr().err == "real error\n"
     assert len(dropped) == 1 and CUDA_DRIVER_NOTICE in dropped[0]
+
+
+# 10. kept sweep rows
+
+
+def test_a_kept_sweep_row_shows_the_kept_runs_wall_time(tmp_path, device):
+    from warpfibre.apps.sweep import plan, run_sweep
+
+    points = plan(TAYLOR_GREEN, ["fluid.tau=0.8"], ("domain.shape=[8,8,1]", "run.steps=20", "output.render=false"))
+    run_sweep(points, device, tmp_path, say=lambda *a: None, progress=False)
+    summary = json.loads((tmp_path / points[0].name / "run.json").read_text())["summary"]
+    run_sweep(points, device, tmp_path, resume=True, say=lambda *a: None, progress=False)
+    (row,) = list(csv.DictReader(open(tmp_path / "sweep.csv")))
+    expected = summary["setup_seconds"] + summary["run_seconds"] + summary["finish_seconds"]
+    assert float(row["wall_seconds"]) == pytest.approx(expected, rel=1e-6) and expected > 0

@@ -114,6 +114,13 @@ def kept_summary(folder: Path) -> dict:
     return summary
 
 
+def kept_seconds(summary: dict) -> float:
+    """The wall time of a kept run (seconds), from its run.json summary: its set-up, stepping and final writes
+    (setup_seconds + run_seconds + finish_seconds; for a run resumed, those of its last part). A run in a batch
+    shares its batch's set-up and stepping, as the row of a fresh batch shows the batch's wall time."""
+    return float(sum(summary.get(k) or 0.0 for k in ("setup_seconds", "run_seconds", "finish_seconds")))
+
+
 def check_resumable(point: SweepPoint, folder: Path) -> None:
     """Refuse --resume for a folder that holds a run of a different scene (other sizes, durations or options):
     keeping or continuing it would mix two sweeps' results."""
@@ -211,7 +218,8 @@ def run_sweep(points: list[SweepPoint], execution: Execution | str, out: Path, r
     for point in points:
         if resume and finished(out / point.name):
             say(f"{point.name}: finished before, kept")
-            rows[point.name] = summary_row(point, kept_summary(out / point.name), 0.0)
+            summary = kept_summary(out / point.name)
+            rows[point.name] = summary_row(point, summary, kept_seconds(summary))
     plan_ = batches(points, device, batch, out, resume, skip=set(rows))
     for k, chunk in enumerate(plan_):
         names = ", ".join(p.name for p in chunk)
