@@ -282,6 +282,11 @@ def test_quiet_prints_nothing_and_refused_input_prints_one_line(tmp_path):
     assert quiet.returncode == 0 and quiet.stdout == "" and quiet.stderr == "", quiet.stderr
     big = warpfibre("run", TAYLOR_GREEN, "--set", "domain.shape=[4000,4000,4000]", "--out", str(tmp_path / "big"))
     assert big.returncode == 2 and big.stderr.count("\n") == 1 and "domain.shape" in big.stderr, big.stderr
+    start = nan_checkpoint(tmp_path / "start.h5")
+    broken = warpfibre("run", TAYLOR_GREEN, "--set", "domain.shape=[8,8,8]", "--set", "initial.kind=checkpoint",
+                       "--set", f"initial.file={start}", "--out", str(tmp_path / "new"))
+    assert broken.returncode == 2 and broken.stderr.count("\n") == 1 and "non-finite" in broken.stderr, broken.stderr
+    assert not (tmp_path / "new").exists()
 
 
 def test_the_notice_filter_passes_real_errors_on(capfd):

@@ -191,6 +191,7 @@ def _memory_refused(scenes, device: str) -> int | None:
 
 
 def cmd_run(args) -> int:
+    from ..io.checkpoint import check_start_file
     from ..setup.derive import derive
     from ..setup.scene import load_scene
 
@@ -203,6 +204,7 @@ def cmd_run(args) -> int:
                 return scene
         else:
             scene = load_scene(args.scene, list(args.overrides), steps=args.steps, unset=args.unset)
+            check_start_file(scene)  # (run_scenes checks it again: for callers of the Python API)
     except SceneError as error:
         return _fail(str(error))
     out = Path(args.resume) if args.resume else (Path(args.out) if args.out else Path("runs") / scene.scene.name)

@@ -115,10 +115,11 @@ def _check_state(path: Path, h5, shape) -> None:
                               "or altered file")
     bad = _nonfinite(populations)
     if bad:
-        raise CheckpointError(f"{path} holds {bad} non-finite populations (NaN or inf) of {populations.size} at step "
-                              f"{int(h5.attrs.get('step', -1))}: the state of a run that had already gone unstable, "
-                              "or a damaged file, which no run can continue; use an earlier checkpoint, or start "
-                              "anew")
+        step = int(h5.attrs.get("step", -1))
+        raise CheckpointError(f"{path} holds {bad} non-finite population{'s' if bad > 1 else ''} (NaN or inf) of "
+                              f"{populations.size} at step {step}: the state of a run that had already gone "
+                              "unstable, or a damaged file, which no run can continue; use an earlier checkpoint, or "
+                              "start anew")
     for name in SPHERE_ARRAYS:
         if f"spheres/{name}" in h5 and _nonfinite(h5[f"spheres/{name}"]):
             raise CheckpointError(f"{path} holds non-finite sphere values (spheres/{name}, NaN or inf) at step "
