@@ -25,6 +25,10 @@ def _parser() -> argparse.ArgumentParser:
         description="Fully resolved flexible fibres in liquid flow "
         "(lattice Boltzmann + immersed boundaries, NVIDIA Warp).",
     )
+    from .. import __version__
+
+    parser.add_argument("--version", action="version", version=f"warpfibre {__version__}",
+                        help="print the version and exit")
     sub = parser.add_subparsers(dest="command", required=True)
 
     run = sub.add_parser("run", help="run a scene")
@@ -160,7 +164,34 @@ def _fail(message: str, code: int = EXIT_BAD_INPUT) -> int:
     return code
 
 
+def _folder_refused(option: str, path: str | Path, default: bool = False) -> int | None:
+    """The exit status after the message when the folder a command writes into cannot be made or written
+    (warpfibre.output.folder_problem), else None; checked before anything is made there. default: the folder is the
+    command's default, not given."""
+    from ..io.output import folder_problem
+
+    problem = folder_problem(path)
+    if problem is None:
+        return None
+    given = f"the output folder {str(path)!r} (the default; give --out)" if default else f"{option} {str(path)!r}"
+    return _fail(f"{given} is refused: must be a folder that can be made and written: {problem}")
+
+
+def _memory_refused(scenes, device: str) -> int | None:
+    """The exit status after the message when a scene does not fit the device's memory (warpfibre.batch.check_memory),
+    else None; checked before anything is allocated or written."""
+    from ..setup.batch import check_memory
+
+    try:
+        for scene in scenes:
+            check_memory(scene, device)
+    except SceneError as error:
+        return _fail(str(error))
+    return None
+
+
 def cmd_run(args) -> int:
+    from ..io.checkpoint import check_start_file
     from ..setup.derive import derive
     from ..setup.scene import load_scene
 
@@ -173,18 +204,31 @@ def cmd_run(args) -> int:
                 return scene
         else:
             scene = load_scene(args.scene, list(args.overrides), steps=args.steps, unset=args.unset)
-        derived = derive(scene)
+            check_start_file(scene)  # (run_scenes checks it again: for callers of the Python API)
     except SceneError as error:
         return _fail(str(error))
+    out = Path(args.resume) if args.resume else (Path(args.out) if args.out else Path("runs") / scene.scene.name)
+    refused = _folder_refused("--resume" if args.resume else "--out", out, default=not (args.resume or args.out))
+    if refused is not None:
+        return refused
     execution, failed = _execution(args)
     if failed is not None:
         return failed
+    refused = _memory_refused([scene], execution.device)  # before derive: a layout of 10^5 spheres takes a while
+    if refused is not None:
+        return refused
+    try:
+        derived = derive(scene)
+    except SceneError as error:
+        return _fail(str(error))
+    from ..io.checkpoint import CheckpointError
+    from ..runtime import release_notices
     from .runner import exit_status, run_scene
 
-    out = Path(args.resume) if args.resume else (Path(args.out) if args.out else Path("runs") / scene.scene.name)
+    release_notices(show=not args.quiet)  # the input is taken: Warp's start-up notice, if any, may show now
     try:  # refused before the run takes its folder (runner.check_output_folder)
         summary = run_scene(scene, derived, execution, out, quiet=args.quiet, resume=bool(args.resume))
-    except SceneError as error:
+    except (SceneError, CheckpointError) as error:  # (a checkpoint that changed since it was checked)
         return _fail(str(error))
     return exit_status([summary])
 
@@ -196,7 +240,7 @@ RESUME_SECTIONS = ("run", "output")
 def _resumed_scene(args):
     """The scene stored in --resume DIR's checkpoint with run.steps from --steps, or the exit status after the
     message when the folder, --set or --steps is refused."""
-    from ..io.checkpoint import NAME, CheckpointError, read_scene_data
+    from ..io.checkpoint import NAME, CheckpointError, check_checkpoint, read_scene_data
     from ..setup.scene import apply_overrides, scene_from_dict
 
     folder = Path(args.resume)
@@ -222,7 +266,12 @@ def _resumed_scene(args):
                      f"> {step} steps in total")
     source = f"{folder / NAME}" + (" with --set " + " ".join(args.overrides) if args.overrides else "") + f" ({given})"
     # (the start checkpoint, initial.file, was read at step 0; the run's own checkpoint replaces it: not checked again)
-    return scene_from_dict(apply_overrides(data, [f"run.steps={steps}"]), source)
+    scene = scene_from_dict(apply_overrides(data, [f"run.steps={steps}"]), source)
+    try:  # the state itself, before the run takes the folder: a broken file is named, not a failure later
+        check_checkpoint(folder / NAME, scene.domain.shape)
+    except CheckpointError as error:
+        return _fail(f"--resume {args.resume!r} is refused: {error}")
+    return scene
 
 
 def cmd_sweep(args) -> int:
@@ -238,6 +287,13 @@ def cmd_sweep(args) -> int:
     if failed is not None:
         return failed
     out = Path(args.out) if args.out else Path("runs") / f"{points[0].scene.scene.name}-sweep"
+    refused = (_folder_refused("--out", out, default=not args.out)
+               or _memory_refused([p.scene for p in points], execution.device))
+    if refused is not None:
+        return refused
+    from ..runtime import release_notices
+
+    release_notices()
     how = "one after the other" if args.batch == 1 else (f"in batches of up to {args.batch}" if args.batch else
                                                            "batched as the device memory allows")
     print(f"sweep of {len(points)} scenes on {execution.device} into {out}/ ({how})")
@@ -271,6 +327,12 @@ def cmd_study(args) -> int:
     if size.sample <= size.release:
         return _fail(f"--sample = {size.sample:g}: must exceed the {size.release:g} T_L of release transient")
     out = Path(args.out) if args.out else Path("runs") / ("study-quick" if args.quick else "study")
+    refused = _folder_refused("--out", out, default=not args.out)
+    if refused is not None:
+        return refused
+    from ..runtime import release_notices
+
+    release_notices()
     try:
         results = run_study(size, execution, out, batch=args.batch, resume=args.resume)
     except (SceneError, RuntimeError) as error:
@@ -293,6 +355,7 @@ def cmd_bench(args) -> int:
             else f"--sizes {args.sizes!r} is refused: must be comma-separated integers, e.g. 128,256"
         )
     from ..io.output import write_json
+    from ..runtime import release_notices
     from .bench import bench_batch, bench_fibres, bench_lbm, bench_spheres, bench_turbulence
 
     if sizes is None:
@@ -303,6 +366,9 @@ def cmd_bench(args) -> int:
         )
     if any(n < 4 for n in sizes):
         return _fail(f"--sizes {args.sizes!r} is refused: each size must be >= 4")
+    refused = _folder_refused("--out", args.out)
+    if refused is not None:
+        return refused
     try:
         counts = [int(c) for c in (args.count or {"spheres": "6", "batch": "4"}.get(args.what, "1,10,100")).split(",")]
     except ValueError:
@@ -314,6 +380,7 @@ def cmd_bench(args) -> int:
         return _fail(f"--seconds {args.seconds!r} is refused: must be a positive number of seconds per case")
     if not (args.radius > 0.0 and math.isfinite(args.radius)):
         return _fail(f"--radius {args.radius!r} is refused: must be a positive sphere radius (lattice spacings)")
+    release_notices()
     if args.what == "lbm":
         result = bench_lbm(device, sizes, seconds=args.seconds)
     elif args.what == "spheres":
@@ -347,10 +414,14 @@ def cmd_validate(args) -> int:
     device, failed = _device(args.device)
     if failed is not None:
         return failed
+    refused = _folder_refused("--out", args.out)
+    if refused is not None:
+        return refused
     from ..io.output import write_json
-    from ..runtime import device_description, versions
+    from ..runtime import device_description, release_notices, versions
     from .validate import run_suite
 
+    release_notices()
     start = time.perf_counter()
     results = run_suite(args.suite, device, args.quick)
     failed = [r for r in results if not r.passed]
@@ -386,8 +457,18 @@ def cmd_validate(args) -> int:
 
 
 def cmd_render(args) -> int:
+    from ..io.output import add_results
     from ..io.render import render, rendering_works
 
+    path = Path(args.path)
+    if not path.exists():  # said before the renderer is probed (a subprocess, seconds)
+        return _fail(f"render {args.path!r} is refused: no such file or folder; give a snapshot_*.h5 file or a run "
+                     "folder (e.g. runs/quickstart)")
+    run = path if path.is_dir() else path.parent.parent  # (a snapshot's run folder, as warpfibre.render takes it)
+    out = Path(args.out) if args.out else run / "render"
+    refused = _folder_refused("--out", out.parent if out.suffix.lower() == ".png" else out, default=not args.out)
+    if refused is not None:
+        return refused
     ok, reason = rendering_works()
     if not ok:
         return _fail(f"cannot render here: {reason}", 1)
@@ -395,6 +476,8 @@ def cmd_render(args) -> int:
         written = render(args.path, args.out)
     except (FileNotFoundError, ValueError) as error:
         return _fail(str(error))
+    # pictures in a run's folder are its results: a new run there replaces them (and leaves the user's own)
+    add_results(run, written)
     return 0 if written else _fail(f"{args.path}: nothing to render", 1)
 
 
@@ -404,9 +487,10 @@ def cmd_info(args) -> int:
 
         print(describe_keys())
         return 0
-    from ..runtime import init_warp, versions
+    from ..runtime import init_warp, release_notices, versions
 
     wp = init_warp()
+    release_notices()  # (on a machine without a GPU the notice says why no CUDA device is listed)
     print(
         json.dumps(
             {
@@ -421,12 +505,20 @@ def cmd_info(args) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from ..runtime import hold_notices, release_notices
+
     args = _parser().parse_args(argv)
     if getattr(args, "batch", None) is not None and args.batch < 1:  # sweep and study
         return _fail(f"--batch = {args.batch}: must be at least 1")
     commands = {"run": cmd_run, "sweep": cmd_sweep, "study": cmd_study, "bench": cmd_bench, "validate": cmd_validate,
                 "render": cmd_render, "info": cmd_info}
-    return commands[args.command](args)
+    # Warp's start-up notice (no CUDA driver) is held back until a command has taken its input and starts its work
+    # (runtime.release_notices there; --quiet drops it): input refused before then gets one line on stderr
+    hold_notices()
+    try:
+        return commands[args.command](args)
+    finally:
+        release_notices(show=False)
 
 
 if __name__ == "__main__":

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core.execution import Execution, as_execution
-from ..io.output import RunDirectory, pyplot, write_csv, write_json
+from ..io.output import RunDirectory, folder_problem, list_results, pyplot, write_csv, write_json
 from ..io.series import SeriesFile
 from ..io.snapshots import SnapshotSeries
 from ..runtime import device_description, versions
@@ -302,8 +302,14 @@ def _finish_turbulence(sim, rows: list[dict], velocity: np.ndarray, run_dir: Run
 
 
 def check_output_folder(scene: Scene, out: Path) -> None:
-    """Refuse a fresh run into the folder whose checkpoint it starts from (initial.kind = 'checkpoint'): the new run
-    would replace the very run it starts from (warpfibre.output.RunDirectory.clear_results)."""
+    """Refuse, before anything is made or written, a fresh run into a folder it cannot make or write
+    (warpfibre.output.folder_problem: a file, a path under a file, a read-only place), and a run into the folder whose
+    checkpoint it starts from (initial.kind = 'checkpoint'): the new run would replace the very run it starts from
+    (warpfibre.output.RunDirectory.clear_results)."""
+    problem = folder_problem(out)
+    if problem:
+        raise SceneError(scene.source, "output folder", str(out), f"must be a folder that can be made and written: "
+                         f"{problem}")
     if scene.initial.kind != "checkpoint" or not scene.initial.file:
         return
     source = Path(scene.initial.file).resolve()
@@ -329,7 +335,9 @@ class SceneRun:
         #: files of an earlier run in this folder that a fresh run removed (at its first start: see start)
         self.replaced = 0
         self.record = {"scene": scene.to_dict(), "source": scene.source, "derived": derived.to_dict(),
-                       "versions": versions(), "device": device_description(device)}
+                       "versions": versions(), "device": device_description(device),
+                       # what a later new run in this folder removes, and only that (RunDirectory.clear_results)
+                       "results": self.run_dir.results_to_record(resume)}
         self.snapshots: SnapshotSeries | None = None  # opened at the first start
         self.attributes = {"scene": scene.to_dict(), "derived": derived.to_dict(), "versions": self.record["versions"]}
         self.series = {name: SeriesFile(self.run_dir.file(name)) for name in SERIES}
@@ -721,6 +729,7 @@ def _finish_scene(r: SceneRun, setup_seconds: float, run_seconds: float, batch: 
         ok, reason = rendering_works()
         if ok:
             summary["pictures"] = [str(p) for p in render(run_dir.path, say=lambda *a: None)]
+            record["results"] = list_results(record["results"], run_dir.path, summary["pictures"])
             say(f"  pictures in {run_dir.path}/render/: " + ", ".join(Path(p).name for p in summary["pictures"]))
         else:
             say(f"  no pictures: {reason}")
