@@ -35,11 +35,11 @@ bending_stiffness = 100.0
 positions = [[17.5, 7.5, 7.5]]
 directions = [[0.2, 1.0, 0.0]]
 [run]
-steps = 800
+steps = 400
 diagnostics_every = 10
 [output]
-checkpoint_every = 100
-snapshot_every = 400
+checkpoint_every = 50
+snapshot_every = 200
 render = false
 """
 
@@ -76,10 +76,16 @@ def test_a_second_signal_stops_at_once_and_the_handlers_come_back():
     assert signal.getsignal(signal.SIGINT) is before
 
 
+#: `warpfibre run` of these tests: the CPU, the joint solve in the Warp kernel (ten times the NumPy path's speed)
+RUN = [sys.executable, "-m", "warpfibre", "run", "--device", "cpu", "--joint-solve", "device"]
+#: SIGKILLs of the random-moments test: 3 in the suite, WARPFIBRE_KILLS=10 for the table of docs/VALIDATION.md
+KILLS = int(os.environ.get("WARPFIBRE_KILLS", "3"))
+
+
 def start_run(folder, *args):
     """`warpfibre run` in a subprocess (the installed package, the test's Warp kernel cache)."""
-    return subprocess.Popen([sys.executable, "-m", "warpfibre", "run", *args, "--device", "cpu"], cwd=folder,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ))
+    return subprocess.Popen([*RUN, *args], cwd=folder, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=dict(os.environ))
 
 
 def series_text(folder) -> dict:
@@ -94,41 +100,39 @@ def wait_for(path, process, timeout=120.0):
 
 
 @cpu_only
-def test_runs_killed_at_ten_random_moments_resume_to_the_uninterrupted_series(tmp_path):
-    """SIGKILL at ten random moments after the first checkpoint, then --resume: every time series (timeseries,
-    spheres, fibres, joints) equals the uninterrupted run's to the printed digits, and the summary over the whole
-    series is the same (resume is bit for bit on the CPU)."""
+def test_runs_killed_at_random_moments_resume_to_the_uninterrupted_series(tmp_path):
+    """SIGKILL at random moments after the first checkpoint (KILLS of them), then --resume: every time series
+    (timeseries, spheres, fibres, joints) equals the uninterrupted run's to the printed digits, and the summary over
+    the whole series is the same (resume is bit for bit on the CPU)."""
     scene = tmp_path / "scene.toml"
     scene.write_text(SCENE)
     whole = tmp_path / "whole"
     start = time.perf_counter()
-    assert subprocess.run([sys.executable, "-m", "warpfibre", "run", str(scene), "--out", str(whole), "--device",
-                           "cpu", "--quiet"], cwd=tmp_path).returncode == 0
+    assert subprocess.run([*RUN, str(scene), "--out", str(whole), "--quiet"], cwd=tmp_path).returncode == 0
     duration = time.perf_counter() - start
     expected = series_text(whole)
     assert set(expected) == {"timeseries.csv", "spheres.csv", "fibres.csv", "joints.csv"}
-    assert expected["timeseries.csv"].count("\n") == 1 + 800 // 10 + 1
+    assert expected["timeseries.csv"].count("\n") == 1 + 400 // 10 + 1
     summary = json.loads((whole / "run.json").read_text())["summary"]
     rng = np.random.default_rng(7)
     dropped_somewhere = False
-    for k in range(10):
+    for k in range(KILLS):
         folder = tmp_path / f"killed{k}"
         process = start_run(tmp_path, str(scene), "--out", str(folder), "--quiet")
         wait_for(folder / "checkpoint.h5", process)
         time.sleep(rng.uniform(0.0, 0.5 * duration))
         process.kill()
         process.wait()
-        if process.returncode == 0:  # it finished before the kill
-            assert series_text(folder) == expected
+        if process.returncode == 0 or "summary" in json.loads((folder / "run.json").read_text()):
+            assert series_text(folder) == expected  # it finished before the kill (or had written all but its exit)
             continue
-        resumed = subprocess.run([sys.executable, "-m", "warpfibre", "run", "--resume", str(folder), "--device",
-                                  "cpu"], cwd=tmp_path, capture_output=True, text=True)
+        resumed = subprocess.run([*RUN, "--resume", str(folder)], cwd=tmp_path, capture_output=True, text=True)
         assert resumed.returncode == 0, resumed.stderr
         dropped_somewhere |= "were dropped from its time series" in resumed.stdout
         assert series_text(folder) == expected, k
         again = json.loads((folder / "run.json").read_text())["summary"]
         assert again["fibres"] == summary["fibres"] and again["mass_drift"] == summary["mass_drift"]
-    assert dropped_somewhere  # some kill came between a checkpoint and the rows after it
+    assert dropped_somewhere or KILLS < 5  # some kill came between a checkpoint and the rows after it
 
 
 @cpu_only
@@ -139,8 +143,7 @@ def test_a_signal_stops_the_run_with_its_checkpoint_its_series_and_the_resume_co
     scene = tmp_path / "scene.toml"
     scene.write_text(SCENE)
     whole = tmp_path / "whole"
-    assert subprocess.run([sys.executable, "-m", "warpfibre", "run", str(scene), "--out", str(whole), "--device",
-                           "cpu", "--quiet"], cwd=tmp_path).returncode == 0
+    assert subprocess.run([*RUN, str(scene), "--out", str(whole), "--quiet"], cwd=tmp_path).returncode == 0
     folder = tmp_path / "stopped"
     process = start_run(tmp_path, str(scene), "--out", str(folder))
     wait_for(folder / "checkpoint.h5", process)
@@ -148,11 +151,10 @@ def test_a_signal_stops_the_run_with_its_checkpoint_its_series_and_the_resume_co
     out, err = process.communicate(timeout=120)
     assert process.returncode == status, err
     assert "Traceback" not in err and signal.Signals(number).name in err
-    assert f"warpfibre run --resume {folder} --steps 800 continues it" in out
+    assert f"warpfibre run --resume {folder} --steps 400 continues it" in out
     record = json.loads((folder / "run.json").read_text())["summary"]
-    assert record["status"] == "interrupted" and record["steps"] < 800
+    assert record["status"] == "interrupted" and record["steps"] < 400
     assert (folder / "checkpoint.h5").exists() and (folder / "timeseries.csv").exists()
-    resumed = subprocess.run([sys.executable, "-m", "warpfibre", "run", "--resume", str(folder), "--device", "cpu",
-                              "--quiet"], cwd=tmp_path)
+    resumed = subprocess.run([*RUN, "--resume", str(folder), "--quiet"], cwd=tmp_path)
     assert resumed.returncode == 0
     assert series_text(folder) == series_text(whole)

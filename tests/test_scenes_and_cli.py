@@ -184,7 +184,7 @@ def test_unstable_run_stops_with_a_clear_message(tmp_path, capsys):
                  "--set", "run.steps=4000"])
     out = capsys.readouterr().out
     assert code == 3
-    assert "unstable:" in out and "raise tau" in out
+    assert "unstable at step" in out and "raise tau" in out
     assert json.loads((tmp_path / "run.json").read_text())["summary"]["status"] == "unstable"
 
 
@@ -251,3 +251,24 @@ def test_snapshot_of_a_fibre_run_holds_joints_scene_and_versions(tmp_path, devic
     assert list(particles["fibre_length"]) == [3] and particles["joint_angle"].shape == (2,)
     assert snap["attributes"]["versions"]["warp-lang"] != "not installed"
     assert snap["attributes"]["scene"]["fibres"][0]["spheres"] == 3
+
+
+def test_the_quickstart_stays_stable_for_three_times_its_run(tmp_path, device):
+    """The shipped quickstart went unstable when run 1.5 times longer (its flexible chain folded onto itself: spheres
+    overlapping at step 4600 of 6000); with its [contacts] it runs three times its strain. At reduced size (a = 3 in
+    36 x 18 x 24, the same shear Reynolds number a^2 rate / nu = 0.2, so the rate is (4/3)^2 the shipped one) the
+    shipped run's strain of 6.25 three times over is 5063 steps; the run must finish every health check, the fibre
+    bending on the way (the rods of the pictures show it)."""
+    scene = load_scene(ROOT / "scenarios/quickstart.toml")
+    shipped_strain = derive(scene).fluid.shear_rate * scene.run.steps
+    overrides = ["spheres.radius=3.0", "shear.length=3.0", "domain.shape=[36,18,24]",
+                 "fibres.positions=[[17.5,8.5,11.5]]", "output.render=false", "output.snapshot_fields=slices"]
+    small = load_scene(ROOT / "scenarios/quickstart.toml", overrides)
+    steps = int(np.ceil(3 * shipped_strain / derive(small).fluid.shear_rate))
+    assert 5000 < steps < 5200
+    code = main(["run", str(ROOT / "scenarios/quickstart.toml"), "--device", device, "--joint-solve", "device",
+                 "--out", str(tmp_path), "--quiet", "--steps", str(steps), *sum((["--set", o] for o in overrides), [])])
+    summary = json.loads((tmp_path / "run.json").read_text())["summary"]
+    assert code == 0 and summary["status"] == "finished" and summary["steps"] == steps, summary.get("message")
+    fibre = summary["fibres"][0]
+    assert fibre["psi_largest_deg_time_mean"] > 5.0  # it bent

@@ -89,7 +89,10 @@ def test_resume_refuses_set_steps_already_done_and_a_broken_checkpoint(tmp_path,
     refused(capsys, ["run", "--resume", str(run), "--steps", "400", "--set", "fluid.tau=0.9"],
             "--set fluid.tau=0.9 is refused with --resume", "initial.file=")
     refused(capsys, ["run", "--resume", str(run), "--steps", "100"], "--steps 100 is refused", "at step 300 already")
+    (run / "run.json").write_text(json.dumps({"scene": {}, "summary": {"status": "finished"}}))
     refused(capsys, ["run", "--resume", str(run)], "run.steps = 300 (the stored scene's) is refused")
+    (run / "run.json").unlink()  # stopped after its last checkpoint, before its summary: resumed to write its results
+    refused(capsys, ["run", "--resume", str(run)], "do not fit the lattice")  # (here a fake file's populations)
     (run / "checkpoint.h5").write_bytes(b"garbage")
     refused(capsys, ["run", "--resume", str(run), "--steps", "400"], "is not an HDF5 file")
 

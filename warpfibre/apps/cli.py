@@ -237,6 +237,14 @@ def cmd_run(args) -> int:
 RESUME_SECTIONS = ("run", "output")
 
 
+def _finished(folder: Path) -> bool:
+    """Whether the run folder's run.json holds the summary of a run that ended (finished, unstable or stopped)."""
+    try:
+        return "summary" in json.loads((folder / "run.json").read_text())
+    except (OSError, ValueError):
+        return False
+
+
 def _resumed_scene(args):
     """The scene stored in --resume DIR's checkpoint with run.steps from --steps, or the exit status after the
     message when the folder, --set or --steps is refused."""
@@ -261,7 +269,8 @@ def _resumed_scene(args):
     steps = args.steps if args.steps is not None else int(data.get("run", {}).get("steps", 0))
     given = f"--steps {args.steps}" if args.steps is not None else f"run.steps = {steps}" + (
         "" if any(o.strip().startswith("run.steps") for o in args.overrides) else " (the stored scene's)")
-    if steps <= step:
+    # (a run stopped after its last checkpoint but before its summary, at its final step, resumes to write its results)
+    if steps < step or (steps == step and _finished(folder)):
         return _fail(f"{given} is refused: the run in {args.resume} is at step {step} already; give --steps N with N "
                      f"> {step} steps in total")
     source = f"{folder / NAME}" + (" with --set " + " ".join(args.overrides) if args.overrides else "") + f" ({given})"

@@ -18,6 +18,7 @@ from ..io.series import SeriesFile
 from ..io.snapshots import SnapshotSeries
 from ..runtime import device_description, versions
 from ..setup import analytic
+from ..setup.batch import scene_bytes
 from ..setup.derive import AXES, Derived
 from ..setup.scene import Scene, SceneError
 
@@ -70,6 +71,16 @@ class Progress:
         self.start = time.perf_counter()
         self.last = self.start
 
+    def estimate(self, steps_timed: int, seconds: float, steps_left: int) -> None:
+        """One line before the progress lines: the wall time the run will take, from `steps_timed` steps that took
+        `seconds` after the warm-up (kernel compilation and graph capture come with the first steps)."""
+        if steps_timed <= 0 or seconds <= 0 or steps_left <= 0:
+            return
+        rate = steps_timed / seconds
+        self.stream.write(f"  estimate: about {_duration(steps_left / rate)} for the {steps_left} steps left "
+                          f"({rate:.1f} steps/s, {rate * self.nodes / 1e6:.2f} MLUPS after the warm-up)\n")
+        self.stream.flush()
+
     def update(self, step: int, extra: str = "", force: bool = False) -> None:
         now = time.perf_counter()
         if not (self.tty or force or now - self.last >= self.every):
@@ -106,7 +117,7 @@ def describe(scene: Scene, derived: Derived, device: str) -> str:
     lines = [
         f"warpfibre run: {scene.scene.name} ({scene.source}) on {device}",
         f"  lattice {nx} x {ny} x {nz} = {scene.node_count} nodes, walls: {scene.domain.walls}, "
-        f"{scene.run.steps} steps",
+        f"{scene.run.steps} steps; about {scene_bytes(scene) / 2**20:.0f} MiB on the device",
         f"  fluid: {f.collision.upper()} tau = {f.tau:.6g}, nu = {f.viscosity:.6g}"
         + (f", magic = {f.magic:.4g} (tau- = {1 / f.omega_minus:.5g})" if f.collision == "trt" else ""),
     ]
@@ -561,6 +572,7 @@ def _advance_batch(sim, runs: list[SceneRun], quiet: bool, budget: dict[str, flo
                 failed.append(r)
         return failed
 
+    chunks = 0
     while sim.step_index < steps:
         chunk = min(every, steps - sim.step_index)
         for cadence in (cfg.snapshot_every, cfg.checkpoint_every, stats_every):
@@ -569,6 +581,9 @@ def _advance_batch(sim, runs: list[SceneRun], quiet: bool, budget: dict[str, flo
         clock = time.perf_counter()
         sim.advance(chunk)
         sync(sim.device)  # so that the device's time counts as stepping
+        chunks += 1
+        if progress and chunks == 2:  # the first chunk compiled and captured: the second times the steps
+            progress.estimate(chunk, time.perf_counter() - clock, steps - sim.step_index)
         clock = _count(budget, "stepping", clock)
         if stats_every and (sim.step_index % stats_every == 0 or sim.step_index == steps):
             sums = sim.fluid.turbulence_sums()
