@@ -32,7 +32,7 @@ from typing import Any
 
 import warp as wp
 
-from .contact import lubrication_pair, pair_engaged, pair_geometry, repulsion_and_count
+from .contact import ContactSet, contact_repulsion, contact_total, pair_engaged
 from .fibres import (
     BENDING,
     STIFF,
@@ -94,40 +94,6 @@ class FibreTopology:
     sphere_fibre: wp.array(dtype=wp.int32)
     joint_fibre: wp.array(dtype=wp.int32)
     joints: int
-
-
-@wp.struct
-class ContactSet:
-    """The contact pair lists and parameters as the block kernel reads them (warpfibre.contacts builds it).
-
-    partner_start, degree (S,), partner: each sphere's partners (CSR, rebuilt every few lattice steps). radius (S,);
-    box, wall_axis: the periodic box and the wall normal (-1: none). repulsion_range h_r, stiffness k_r (0: no
-    repulsion); lubrication (0/1), viscosity mu, cutoff h_c, saturation_gap. Scratch per sphere: repulsion (the
-    sub-step's soft-sphere force), partners_lubricated (its lubrication-partner count); force: the sub-step's
-    total contact force (kept for diagnostics). engage_gap and schedule (B,): the adaptive sub-steps, per scene of a
-    batch; schedule[b] ends holding the count scene b's step ran. scene (S,): each sphere's scene; scenes: B (1 for
-    one scene).
-    """
-
-    partner_start: wp.array(dtype=wp.int32)
-    degree: wp.array(dtype=wp.int32)
-    partner: wp.array(dtype=wp.int32)
-    radius: wp.array(dtype=wp.float64)
-    box: wp.vec3d
-    wall_axis: int
-    repulsion_range: wp.float64
-    stiffness: wp.float64
-    lubrication: int
-    viscosity: wp.float64
-    cutoff: wp.float64
-    saturation_gap: wp.float64
-    repulsion: wp.array(dtype=wp.vec3d)
-    partners_lubricated: wp.array(dtype=wp.int32)
-    force: wp.array(dtype=wp.vec3d)
-    engage_gap: wp.float64
-    schedule: wp.array(dtype=wp.int32)
-    scene: wp.array(dtype=wp.int32)
-    scenes: int
 
 
 @wp.func
@@ -361,37 +327,6 @@ def weld_impulse(s: int, f: int, topo: FibreTopology, scratch: JointScratch):
         p_lin = p_lin - force
         p_ang = p_ang - (wp.cross(scratch.rod_minus[j0 + m - 1], force) + tail(lam))
     return p_lin, p_ang
-
-
-@wp.func
-def contact_repulsion(s: int, c: ContactSet, position: wp.array(dtype=wp.vec3d)):
-    """Sphere s's soft-sphere repulsion and lubrication-partner count into the scratch of c."""
-    lub_cutoff = wp.where(c.lubrication != 0, c.cutoff, wp.float64(-1.0))
-    force, count = repulsion_and_count(s, 0, 1, c.partner_start, c.degree, c.partner, position, c.radius, c.box,
-                                       c.wall_axis, c.repulsion_range, c.stiffness, lub_cutoff)
-    c.repulsion[s] = force
-    c.partners_lubricated[s] = count
-
-
-@wp.func
-def contact_total(s: int, c: ContactSet, position: wp.array(dtype=wp.vec3d), velocity: wp.array(dtype=wp.vec3d),
-                  load_force: wp.array(dtype=wp.vec3d), mass: wp.array(dtype=wp.float64), dt: wp.float64):
-    """Repulsion plus linearly implicit lubrication on sphere s (kernels.contact's module docstring), from the
-    scratch contact_repulsion filled for every sphere; into c.force."""
-    repulsion_i = c.repulsion[s]
-    count_i = c.partners_lubricated[s]
-    lub = wp.vec3d()
-    if c.lubrication != 0 and count_i > 0:
-        ui = velocity[s] + (dt / mass[s]) * (load_force[s] + repulsion_i)
-        start = c.partner_start[s]
-        for k in range(c.degree[s]):
-            j = c.partner[start + k]
-            n, h = pair_geometry(s, j, position, c.radius, c.box, c.wall_axis)
-            if h < c.cutoff:
-                lub = lub + lubrication_pair(s, j, n, h, ui, count_i, c.partners_lubricated[j], c.repulsion[j],
-                                             velocity[j], load_force[j], mass[s], mass[j], c.radius, c.viscosity,
-                                             c.cutoff, c.saturation_gap, dt)
-    c.force[s] = repulsion_i + lub
 
 
 @functools.cache

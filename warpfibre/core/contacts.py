@@ -195,14 +195,12 @@ class ContactForces:
 
     def kernel_set(self):
         """The pair lists, parameters and per-sphere scratch as the one-block particle kernel reads them
-        (kernels.particle_block.ContactSet; its force array is contact_force); made again once check() grew the
+        (kernels.contact.ContactSet; its force array is contact_force); made again once check() grew the
         buffer, since it holds the arrays of its making."""
-        from ..kernels import particle_block as kpb
-
         if self._kernel_set is not None and self._kernel_set.partner is self.pairs.partner:
             return self._kernel_set
         p, lst = self.params, self.pairs
-        c = kpb.ContactSet()
+        c = kc.ContactSet()
         c.partner_start, c.degree, c.partner, c.radius = lst.partner_start, lst.degree, lst.partner, lst.radius
         c.box, c.wall_axis = wp.vec3d(*lst.box.tolist()), lst.wall_axis
         c.repulsion_range, c.stiffness = p.repulsion_range, p.stiffness if p.repulsion else 0.0

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..kernels import contact as kc
 from ..kernels import fibres as kf
 from ..kernels import particle_block as kpb
 from ..kernels import rigid
@@ -81,7 +82,7 @@ class DeviceFibres:
         # (one thread on the CPU, unless Warp's experimental CPU blocks are on: kernels.blocks)
         self.block_threads = block_lanes(device, min(BLOCK_THREADS, 32 * -(-max(sphere_count, 1) // 32)))
         # structs the kernel takes but, in the variant launched, never reads
-        self._unused = (kpb.ContactSet(), rigid.SphereCoupling())
+        self._unused = (kc.ContactSet(), rigid.SphereCoupling())
 
     def advance_step(
         self,
