@@ -5,10 +5,15 @@ import json
 import h5py
 import numpy as np
 import pytest
+import warp as wp
 
 from conftest import ROOT
 from warpfibre.apps.cli import main
+from warpfibre.core.simulation import Simulation
+from warpfibre.core.spheres import SphereSystem
+from warpfibre.core.state import State, StateField
 from warpfibre.io import checkpoint, output
+from warpfibre.setup.scene import load_scene
 
 
 def write_scene(tmp_path, steps):
@@ -40,7 +45,7 @@ diagnostics_every = 10
 def final_state(folder):
     with h5py.File(folder / "checkpoint.h5") as h5:
         return {"populations": h5["fluid/populations"][...], "step": int(h5.attrs["step"]),
-                **{k: h5[f"spheres/{k}"][...] for k in checkpoint.SPHERE_ARRAYS}}
+                **{k: h5[f"spheres/{k}"][...] for k in SphereSystem.STATE_ARRAYS}}
 
 
 def test_resumed_run_matches_an_uninterrupted_one_to_the_bit(tmp_path, device, capsys):
@@ -95,3 +100,39 @@ def final_state_fluid(folder):
 def test_resume_needs_a_checkpoint(tmp_path, capsys):
     assert main(["run", "--resume", str(tmp_path)]) == 2
     assert "holds no checkpoint.h5" in capsys.readouterr().err
+
+
+def state_arrays(sim, b):
+    """Scene b's part of every State field, as host arrays by field name."""
+    return {f.name: np.array(sim.state.part(f, b).numpy()) for f in sim.state.fields}
+
+
+def test_a_checkpoint_holds_every_state_field_and_restores_it(tmp_path):
+    """Fluid, turbulence controller, spheres of a fibre with contacts: scene 1 of a batch of two is written, then
+    loaded into a fresh solo simulation of the same scene, which must then hold the same State to the bit; a field
+    added to the State (new state of a later feature) is written and restored with no change to the checkpoint."""
+
+    overrides = ["domain.shape=[32,32,32]", "spheres.radius=3.0", "fibres.spheres=3", "initial.kind='random'",
+                 "turbulence.statistics_every=8"]
+    scenes = [load_scene(ROOT / "scenarios/fibre_turbulence.toml",
+                         [*overrides, f"fibres.positions=[[{x},15.5,15.5]]"]) for x in (14.5, 16.5)]
+    batch = Simulation(scenes, "cpu")
+    names = batch.state.names()
+    assert {"fluid/populations", "fluid/step_counter", "fluid/forcing_state"} <= set(names)
+    assert {f"spheres/{n}" for n in ("position", "orientation", "hydro_force", "internal_angular_previous")} <= set(names)
+    batch.state = State(batch.model, [*batch.state.fields, StateField(
+        "spheres/later_feature", lambda a=wp.array(np.arange(6.0), dtype=float, device="cpu"): a, "spheres")])
+    batch.advance(16)
+    checkpoint.write_checkpoint(batch.view(1), tmp_path)
+    written = state_arrays(batch, 1)
+    assert np.any(written["fluid/forcing_state"] != 0) and np.any(written["spheres/hydro_force"] != 0)
+
+    solo = Simulation(scenes[1], "cpu")
+    solo.state = State(solo.model, [*solo.state.fields, StateField(
+        "spheres/later_feature", lambda a=wp.zeros(3, dtype=float, device="cpu"): a, "spheres")])
+    assert checkpoint.load_checkpoint(solo.view(0), tmp_path) == 16
+    restored = state_arrays(solo, 0)
+    assert restored.keys() == written.keys()
+    for name in written:
+        assert np.array_equal(restored[name], written[name]), name
+    assert list(restored["spheres/later_feature"]) == [3.0, 4.0, 5.0]  # scene 1's spheres of the batch's six

@@ -24,6 +24,12 @@ from ..setup.scene import Scene
 from .execution import Execution, as_execution
 from .fluid import Fluid, wp
 from .plan import Stage, StepPlan, plan_period, stage
+from .state import Model, State, StateField
+
+
+def _no_fibres(batch: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """fibre_range, fibre_scene, fibre_group of a batch without fibres (warpfibre.core.state.Model)."""
+    return np.zeros(batch + 1, int), np.zeros(0, np.int32), np.zeros(0, int)
 
 
 class UnstableRunError(RuntimeError):
@@ -149,8 +155,9 @@ class Simulation:
     Attributes:
         scenes, deriveds: the scenes of the batch and their derived parameters; scene, derived: the first ones.
         batch: the number of scenes B. view(b) gives scene b as the runner and the output functions see it.
-        fibre_group: (F,) the [[fibres]] table of each fibre within its scene (-1: a free sphere).
-        fibre_scene, sphere_scene: (F,), (S,) the scene of each fibre and sphere.
+        model: what the batch is, fixed for the run (warpfibre.core.state.Model: which spheres and fibres belong to
+            which scene); state: every device array that changes and that a run needs to continue
+            (warpfibre.core.state.State: what a checkpoint holds).
     """
 
     def __init__(self, scene: Scene | Sequence[Scene], execution: Execution | str = "cpu",
@@ -183,12 +190,14 @@ class Simulation:
         self.spheres = None
         self.fibres = None
         counts = [len(d.sphere_centres) for d in self.deriveds]
-        self.sphere_range = np.concatenate([[0], np.cumsum(counts)]).astype(int)  # scene b: spheres [r[b], r[b+1])
-        self.sphere_scene = np.repeat(np.arange(self.batch), counts).astype(np.int32)
-        self.fibre_range = np.zeros(self.batch + 1, int)
-        self.fibre_scene = np.zeros(0, np.int32)
-        if particles:
-            self._build_particles()
+        sphere_scene = np.repeat(np.arange(self.batch), counts).astype(np.int32)
+        fibre_range, fibre_scene, fibre_group = (self._build_particles(sphere_scene) if particles
+                                                 else _no_fibres(self.batch))
+        self.model = Model(scenes=tuple(self.scenes), deriveds=tuple(self.deriveds), shape=self.fluid.shape,
+                           sphere_range=np.concatenate([[0], np.cumsum(counts)]).astype(int),
+                           sphere_scene=sphere_scene, fibre_range=fibre_range, fibre_scene=fibre_scene,
+                           fibre_group=fibre_group)
+        self.state = State(self.model, self._state_fields())
         self.step_index = 0  # the steps done (the only step counter: recording a step changes none)
         rebuild = self.derived.contacts.rebuild_every if self.derived.contacts is not None else 1
         self.projection_seconds = 0.0  # host time in acoustic projections (advance), for the run's time budget
@@ -205,7 +214,8 @@ class Simulation:
         self._views: dict[int, SceneView] = {}
         self._particle_state = None  # (step, sphere state, fibre step result): particle_state()'s copy
 
-    def _build_particles(self) -> None:
+    def _build_particles(self, sphere_scene: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Build the spheres and fibres of the batch; returns the Model's fibre_range, fibre_scene, fibre_group."""
         from ..setup.scene import Fibres, Spheres
         from .fibres import build_fibres
         from .spheres import SphereSystem
@@ -213,6 +223,7 @@ class Simulation:
         scene = self.scene
         options = None
         contacts = self.derived.contacts
+        fibre_range, fibre_scene, fibre_group = _no_fibres(self.batch)
         if scene.fibres or contacts is not None:  # contacts act through the fibre path: spheres become fibres of one
             chains, groups, scenes, joints, stiffness, rods = [], [], [], [], [], []
             for b, (s, d) in enumerate(zip(self.scenes, self.deriveds, strict=True)):
@@ -225,9 +236,8 @@ class Simulation:
                 joints += [(params[k].joints or s.fibres[k].joints) if k >= 0 else "flexible" for k in g]
                 stiffness += [params[k].bending_stiffness if k >= 0 else 0.0 for k in g]
                 rods += [params[k].rod_length if k >= 0 else free_rod for k in g]
-                self.fibre_range[b + 1] = len(chains)
-            self.fibre_group = np.array(groups, int)
-            self.fibre_scene = np.array(scenes, np.int32)
+                fibre_range[b + 1] = len(chains)
+            fibre_group, fibre_scene = np.array(groups, int), np.array(scenes, np.int32)
             self.fibres = build_fibres(chains, joints, stiffness, rods)
             first = scene.fibres[0] if scene.fibres else Fibres()
             options = {
@@ -241,11 +251,26 @@ class Simulation:
             scene.spheres or Spheres(),
             np.concatenate([np.reshape(d.sphere_centres, (-1, 3)) for d in self.deriveds]),
             self.fluid,
-            scene_index=self.sphere_scene,
+            scene_index=sphere_scene,
             fibres=self.fibres,
             fibre_options=options,
             contacts=contacts,
         )
+        return fibre_range, fibre_scene, fibre_group
+
+    def _state_fields(self) -> list[StateField]:
+        """The State: the current population buffer, the device step counter, the turbulence controller's state
+        and the spheres' state arrays (SphereSystem.STATE_ARRAYS). The fibre structure is rebuilt from the scene."""
+        fluid = self.fluid
+        fields = [StateField("fluid/populations", lambda: fluid.populations, "nodes"),
+                  StateField("fluid/step_counter", lambda: fluid.step_counter, "batch")]
+        if fluid.linear_forcing:
+            fields.append(StateField("fluid/forcing_state", lambda: fluid.forcing_state, "scene"))
+        if self.spheres is not None:
+            spheres = self.spheres
+            fields += [StateField(f"spheres/{name}", lambda name=name: getattr(spheres, name), "spheres")
+                       for name in spheres.STATE_ARRAYS]
+        return fields
 
     def start_loaded(self, index: int) -> None:
         """Scene `index` has its start fluid (warpfibre.io.checkpoint.load_start_fluid)."""
@@ -431,17 +456,16 @@ class SceneView:
         self.sim, self.index = sim, index
         self.scene, self.derived = sim.scenes[index], sim.deriveds[index]
         self.fluid = sim.fluid
-        s0, s1 = (int(v) for v in sim.sphere_range[index : index + 2])
-        f0, f1 = (int(v) for v in sim.fibre_range[index : index + 2])
-        self.spheres_slice, self.fibres_slice = slice(s0, s1), slice(f0, f1)
-        self.sphere_count = s1 - s0
+        self.spheres_slice, self.fibres_slice = sim.model.spheres_of(index), sim.model.fibres_of(index)
+        f0, f1 = self.fibres_slice.start, self.fibres_slice.stop
+        self.sphere_count = self.spheres_slice.stop - self.spheres_slice.start
         self.spheres = sim.spheres  # the batch's SphereSystem (None without spheres); sphere_state() slices it
         self.fibres = None
         if sim.fibres is not None:
             from .fibres import fibre_subset
 
             self.fibres = fibre_subset(sim.fibres, f0, f1)
-            self.fibre_group = sim.fibre_group[f0:f1]
+            self.fibre_group = sim.model.fibre_group[f0:f1]
 
     @property
     def step_index(self) -> int:

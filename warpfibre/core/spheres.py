@@ -80,6 +80,11 @@ class SphereSystem:
         contacts: lubrication and repulsion between all spheres (warpfibre.contacts); needs `fibres`.
     """
 
+    #: The (S,) device arrays a run needs to continue (warpfibre.core.state.State): the motion, the internal
+    #: momenta of the last step (the rigid-body update differences them) and the last hydrodynamic loads.
+    STATE_ARRAYS = ("position", "velocity", "angular_velocity", "orientation", "internal_linear_previous",
+                    "internal_angular_previous", "hydro_force", "hydro_torque")
+
     def __init__(
         self,
         spec: Spheres,

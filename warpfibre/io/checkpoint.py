@@ -1,11 +1,12 @@
 """Checkpoints: everything a run needs to continue, in one HDF5 file written under a temporary name and renamed.
 
-Contents of checkpoint.h5:
-    attrs       step, format version, the resolved scene (JSON)
+Contents of checkpoint.h5: the attributes step, format version and the resolved scene (JSON), and one dataset per
+field of the simulation's State (warpfibre.core.state), scene b's part of it, under the field's name:
     /fluid      populations (19, nx, ny, nz) float32 (the current buffer), step_counter, and forcing_state
                 (1, 9) float64 in turbulence scenes (controller gain, injected energy, ...)
     /spheres    position, velocity, angular_velocity, orientation, internal momenta of the last step, the last
                 hydrodynamic loads (float64), when the scene has spheres or fibres
+New state is a new StateField, and the checkpoint holds it with no change here.
 Every function takes a scene view (warpfibre.core.simulation.SceneView: Simulation.view(b), scene b of a batch as
 a solo run of it would be seen), never the simulation itself.
 
@@ -27,8 +28,6 @@ from .output import write_h5_atomically
 
 FORMAT = 1
 NAME = "checkpoint.h5"
-SPHERE_ARRAYS = ("position", "velocity", "angular_velocity", "orientation", "internal_linear_previous",
-                 "internal_angular_previous", "hydro_force", "hydro_torque")
 
 
 def write_checkpoint(view, folder: str | Path) -> Path:
@@ -37,19 +36,12 @@ def write_checkpoint(view, folder: str | Path) -> Path:
     path = Path(folder) / NAME
 
     def fill(h5) -> None:
-        b, f = view.index, view.fluid
         h5.attrs["step"] = view.step_index
         h5.attrs["format"] = FORMAT
         h5.attrs["scene"] = json.dumps(view.scene.to_dict())
-        fluid = h5.create_group("fluid")
-        fluid.create_dataset("populations", data=f.populations[:, f.scene_rows(b)].numpy())
-        fluid.create_dataset("step_counter", data=f.step_counter.numpy())
-        if f.linear_forcing:
-            fluid.create_dataset("forcing_state", data=f.forcing_state.numpy()[b : b + 1])
-        if view.spheres is not None:
-            group = h5.create_group("spheres")
-            for name in SPHERE_ARRAYS:
-                group.create_dataset(name, data=getattr(view.spheres, name)[view.spheres_slice].numpy())
+        state = view.sim.state
+        for field in state.fields:
+            h5.create_dataset(field.name, data=state.part(field, view.index).numpy())
 
     write_h5_atomically(path, fill)
     return path
@@ -120,8 +112,8 @@ def _check_state(path: Path, h5, shape) -> None:
                               f"{populations.size} at step {step}: the state of a run that had already gone "
                               "unstable, or a damaged file, which no run can continue; use an earlier checkpoint, or "
                               "start anew")
-    for name in SPHERE_ARRAYS:
-        if f"spheres/{name}" in h5 and _nonfinite(h5[f"spheres/{name}"]):
+    for name, dataset in (h5["spheres"].items() if "spheres" in h5 else ()):
+        if _nonfinite(dataset):
             raise CheckpointError(f"{path} holds non-finite sphere values (spheres/{name}, NaN or inf) at step "
                                   f"{int(h5.attrs.get('step', -1))}: a damaged file, or a run that had gone unstable; "
                                   "use an earlier checkpoint, or start anew")
@@ -142,27 +134,28 @@ def load_checkpoint(view, folder: str | Path) -> int:
     continues from (the scenes of a batch must all resume from the same step)."""
     import h5py
 
-    b, f = view.index, view.fluid
+    b, state = view.index, view.sim.state
     path = Path(folder) / NAME
     with h5py.File(path, "r") as h5:
         if int(h5.attrs["format"]) != FORMAT:
             raise CheckpointError(f"{path}: checkpoint format {h5.attrs['format']} is not {FORMAT}")
-        target = f.populations[:, f.scene_rows(b)]
-        _check_state(path, h5, tuple(target.shape)[1:])  # (CheckpointError: a ValueError, as before)
-        populations = h5["fluid/populations"][...]
+        _check_state(path, h5, view.fluid.shape)  # (CheckpointError: a ValueError, as before)
+        missing = [field.name for field in state.fields if field.name not in h5]
+        if missing:
+            raise CheckpointError(f"{path} lacks {', '.join(missing)}, which this scene's state holds: a checkpoint "
+                                  "of another scene, or a damaged file")
         step = int(h5.attrs["step"])
         if view.sim.batch > 1 and b > 0 and step != view.sim.step_index:
             raise ValueError(f"{folder}/{NAME}: a checkpoint at step {step}, but this batch resumes at step "
                              f"{view.sim.step_index}: the scenes of a batch continue from one step")
-        target.assign(populations)
-        f.step_counter.assign(h5["fluid/step_counter"][...])
-        if f.linear_forcing and "fluid/forcing_state" in h5:
-            state = np.array(f.forcing_state.numpy())
-            state[b] = h5["fluid/forcing_state"][0]
-            f.forcing_state.assign(state)
-        if view.spheres is not None:
-            for name in SPHERE_ARRAYS:
-                getattr(view.spheres, name)[view.spheres_slice].assign(np.asarray(h5[f"spheres/{name}"][...]))
+        for field in state.fields:
+            part = state.part(field, b)
+            stored = h5[field.name]
+            wanted = (*part.shape, *getattr(part.dtype, "_shape_", ()))  # a vec3d array's host copy is (n, 3)
+            if tuple(stored.shape) != wanted:
+                raise CheckpointError(f"{path}: {field.name} holds shape {list(stored.shape)}, this scene's state "
+                                      f"{list(wanted)}: a checkpoint of another scene, or a damaged file")
+            part.assign(np.asarray(stored[...]))
         view.sim.step_index = step  # (which steps reduce the forcing sums follows from it)
         view.sim.invalidate_particle_state()
     return step
