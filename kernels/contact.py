@@ -36,13 +36,13 @@ def cell_of(p: wp.vec3d, cell_size: wp.vec3d, cells: wp.vec3i):
 
 
 @wp.func
-def minimum_image(d: wp.vec3d, box: wp.vec3d, wall_axis: int):
-    """The periodic image of a difference vector closest to zero (no wrap along wall_axis; -1: fully periodic)."""
+def minimum_image(d: wp.vec3d, box: wp.vec3d, walls: int):
+    """The periodic image of a difference vector closest to zero (no wrap along the axes of the wall mask)."""
     out = d
     for k in range(3):
         # the division (a float64 divide: a few dozen dependent instructions on a GPU) only for a component at
         # least half a box long; below that the rounded ratio is 0
-        if k != wall_axis and wp.float64(2.0) * wp.abs(d[k]) >= box[k]:
+        if ((walls >> k) & 1) == 0 and wp.float64(2.0) * wp.abs(d[k]) >= box[k]:
             out[k] = d[k] - box[k] * wp.round(d[k] / box[k])
     return out
 
@@ -80,7 +80,7 @@ def gap_below(squared: wp.float64, reach: wp.float64, gap: wp.float64):
 def find_partners(position: wp.array(dtype=wp.vec3d), radius: wp.array(dtype=wp.float64),
                   sphere_cell: wp.array(dtype=wp.int32), cell_slots: int,
                   cell_count: wp.array(dtype=wp.int32), cell_members: wp.array(dtype=wp.int32), cells: wp.vec3i,
-                  box: wp.vec3d, wall_axis: int, gap_range: wp.float64, sphere_scene: wp.array(dtype=wp.int32),
+                  box: wp.vec3d, walls: int, gap_range: wp.float64, sphere_scene: wp.array(dtype=wp.int32),
                   slots: int, degree: wp.array(dtype=wp.int32), partner: wp.array(dtype=wp.int32),
                   most: wp.array(dtype=wp.int32)):
     """Each sphere's partners: every sphere j != i of its scene whose surface gap |x_j - x_i| - a_i - a_j (minimum
@@ -115,7 +115,7 @@ def find_partners(position: wp.array(dtype=wp.vec3d), radius: wp.array(dtype=wp.
                 for k in range(wp.min(cell_count[other], cell_slots)):
                     j = cell_members[other * cell_slots + k]
                     if j != i:
-                        d = minimum_image(position[j] - position[i], box, wall_axis)
+                        d = minimum_image(position[j] - position[i], box, walls)
                         if gap_below(wp.dot(d, d), radius[i] + radius[j], gap_range):
                             if found < slots:
                                 partner[first + found] = j
@@ -127,9 +127,9 @@ def find_partners(position: wp.array(dtype=wp.vec3d), radius: wp.array(dtype=wp.
 
 @wp.func
 def pair_geometry(i: int, j: int, position: wp.array(dtype=wp.vec3d), radius: wp.array(dtype=wp.float64),
-                  box: wp.vec3d, wall_axis: int):
+                  box: wp.vec3d, walls: int):
     """Unit vector n from sphere i to j (minimum image) and the surface gap h = |x_j - x_i| - a_i - a_j."""
-    d = minimum_image(position[j] - position[i], box, wall_axis)
+    d = minimum_image(position[j] - position[i], box, walls)
     distance = wp.length(d)
     return d * (wp.float64(1.0) / distance), distance - radius[i] - radius[j]
 
@@ -143,7 +143,7 @@ def pair_geometry(i: int, j: int, position: wp.array(dtype=wp.vec3d), radius: wp
 def repulsion_and_count(i: int, first: int, stride: int, partner_start: wp.array(dtype=wp.int32),
                         degree: wp.array(dtype=wp.int32), partner: wp.array(dtype=wp.int32),
                         position: wp.array(dtype=wp.vec3d), radius: wp.array(dtype=wp.float64), box: wp.vec3d,
-                        wall_axis: int, repulsion_range: wp.float64, stiffness: wp.float64,
+                        walls: int, repulsion_range: wp.float64, stiffness: wp.float64,
                         lubrication_cutoff: wp.float64):
     """Sphere i's soft-sphere repulsion from its partners first, first + stride, ... of its list, and how many of
     them are within the lubrication cut-off (lubrication partners): all of them with (0, 1), a lane's share with
@@ -157,7 +157,7 @@ def repulsion_and_count(i: int, first: int, stride: int, partner_start: wp.array
     k = first
     while k < degree[i]:
         j = partner[partner_start[i] + k]
-        d = minimum_image(position[j] - position[i], box, wall_axis)
+        d = minimum_image(position[j] - position[i], box, walls)
         squared = wp.dot(d, d)
         reach = radius[i] + radius[j]
         if gap_below(squared, reach, repulsion_range):
@@ -209,14 +209,14 @@ def lubrication_pair(i: int, j: int, n: wp.vec3d, h: wp.float64, ui: wp.vec3d, c
 @wp.func
 def pair_engaged(i: int, partner_start: wp.array(dtype=wp.int32), degree: wp.array(dtype=wp.int32),
                  partner: wp.array(dtype=wp.int32), position: wp.array(dtype=wp.vec3d),
-                 radius: wp.array(dtype=wp.float64), box: wp.vec3d, wall_axis: int, engage_gap: wp.float64):
+                 radius: wp.array(dtype=wp.float64), box: wp.vec3d, walls: int, engage_gap: wp.float64):
     """1 if any partner of sphere i is closer than engage_gap (surface gap), else 0: a squared-distance test
     (gap_below), no square root per partner."""
     start = partner_start[i]
     found = int(0)
     for k in range(degree[i]):
         j = partner[start + k]
-        d = minimum_image(position[j] - position[i], box, wall_axis)
+        d = minimum_image(position[j] - position[i], box, walls)
         if gap_below(wp.dot(d, d), radius[i] + radius[j], engage_gap):
             found = 1
     return found
@@ -230,7 +230,7 @@ class ContactSet:
     """The contact pair lists and parameters as the block kernel reads them (warpfibre.core.contacts builds it).
 
     partner_start, degree (S,), partner: each sphere's partners (CSR, rebuilt every few lattice steps). radius (S,);
-    box, wall_axis: the periodic box and the wall normal (-1: none). repulsion_range h_r, stiffness k_r (0: no
+    box, walls: the periodic box and the wall mask (bit k: walls normal to axis k; 0: none). repulsion_range h_r, stiffness k_r (0: no
     repulsion); lubrication (0/1), viscosity mu, cutoff h_c, saturation_gap. Scratch per sphere: repulsion (the
     sub-step's soft-sphere force), partners_lubricated (its lubrication-partner count); force: the sub-step's
     total contact force (kept for diagnostics). engage_gap and schedule (B,): the adaptive sub-steps, per scene of a
@@ -243,7 +243,7 @@ class ContactSet:
     partner: wp.array(dtype=wp.int32)
     radius: wp.array(dtype=wp.float64)
     box: wp.vec3d
-    wall_axis: int
+    walls: int
     repulsion_range: wp.float64
     stiffness: wp.float64
     lubrication: int
@@ -264,7 +264,7 @@ def contact_repulsion(s: int, c: ContactSet, position: wp.array(dtype=wp.vec3d))
     """Sphere s's soft-sphere repulsion and lubrication-partner count into the scratch of c."""
     lub_cutoff = wp.where(c.lubrication != 0, c.cutoff, wp.float64(-1.0))
     force, count = repulsion_and_count(s, 0, 1, c.partner_start, c.degree, c.partner, position, c.radius, c.box,
-                                       c.wall_axis, c.repulsion_range, c.stiffness, lub_cutoff)
+                                       c.walls, c.repulsion_range, c.stiffness, lub_cutoff)
     c.repulsion[s] = force
     c.partners_lubricated[s] = count
 
@@ -282,7 +282,7 @@ def contact_total(s: int, c: ContactSet, position: wp.array(dtype=wp.vec3d), vel
         start = c.partner_start[s]
         for k in range(c.degree[s]):
             j = c.partner[start + k]
-            n, h = pair_geometry(s, j, position, c.radius, c.box, c.wall_axis)
+            n, h = pair_geometry(s, j, position, c.radius, c.box, c.walls)
             if h < c.cutoff:
                 lub = lub + lubrication_pair(s, j, n, h, ui, count_i, c.partners_lubricated[j], c.repulsion[j],
                                              velocity[j], load_force[j], mass[s], mass[j], c.radius, c.viscosity,

@@ -21,8 +21,8 @@ def wrap_index(i: int, n: int):
     return wp.where(r < 0, r + n, r)
 
 
-#: The wall axis of a fully periodic lattice.
-NO_WALLS = -1
+#: The wall mask of a fully periodic lattice (bit k of a wall mask: half-way walls normal to axis k).
+NO_WALLS = 0
 
 
 @wp.func
@@ -37,12 +37,21 @@ def wrap_above(s: int, n: int):
     return wp.where(s >= n, s - n, s)
 
 
-def make_gather(wall_axis: int):
-    """Return a wp.func that pulls the 19 pre-collision populations of one node (streaming + walls)."""
+def make_gather(walls: int):
+    """Return a wp.func that pulls the 19 pre-collision populations of one node (streaming + walls).
+
+    walls: the wall mask (bit k: walls at -1/2 and n_k - 1/2 normal to axis k). Only the axes it names compile
+    wall code, so a periodic lattice streams exactly as it did without walls.
+
+    The func takes the scene's face velocities as two mat33, row k the velocity of the lower / upper face normal to
+    axis k. A population whose source lies beyond two or three faces at once (a diagonal link at an edge of a
+    duct or a corner of a box) is bounced back from the node with the mean of those faces' velocities.
+    """
+    on = tuple(bool(walls >> k & 1) for k in range(3))
 
     @wp.func
     def gather(src: wp.array4d(dtype=wp.float32), b: int, x: int, y: int, z: int, nx: int, ny: int, nz: int,
-               wall_lower: wp.vec3, wall_upper: wp.vec3):
+               wall_lower: wp.mat33, wall_upper: wp.mat33):
         g = populations_vector()
         xg = b * nx + x
         for i in range(Q):
@@ -52,24 +61,34 @@ def make_gather(wall_axis: int):
             sx = x - cx
             sy = y - cy
             sz = z - cz
-            # Which side, if any, this direction's source can cross along the wall axis:
-            # +1 the lower wall (source below 0), -1 the upper wall (source at n), 0 neither.
-            cw = wp.static(0 if wall_axis == NO_WALLS else VELOCITIES[i][max(wall_axis, 0)])
-            crossed = False
-            if wp.static(cw == 1):
-                if wp.static(wall_axis == 0):
-                    crossed = sx < 0
-                elif wp.static(wall_axis == 1):
-                    crossed = sy < 0
-                else:
-                    crossed = sz < 0
-            if wp.static(cw == -1):
-                if wp.static(wall_axis == 0):
-                    crossed = sx >= nx
-                elif wp.static(wall_axis == 1):
-                    crossed = sy >= ny
-                else:
-                    crossed = sz >= nz
+            # the faces this direction's source can lie beyond: the lower one for c_k = +1, the upper for -1
+            faces = wp.static(int(on[0] and cx != 0) + int(on[1] and cy != 0) + int(on[2] and cz != 0))
+            crossed = int(0)
+            uw = wp.vec3(0.0)
+            if wp.static(on[0] and cx == 1):
+                if sx < 0:
+                    crossed += 1
+                    uw = uw + wall_lower[0]
+            if wp.static(on[0] and cx == -1):
+                if sx >= nx:
+                    crossed += 1
+                    uw = uw + wall_upper[0]
+            if wp.static(on[1] and cy == 1):
+                if sy < 0:
+                    crossed += 1
+                    uw = uw + wall_lower[1]
+            if wp.static(on[1] and cy == -1):
+                if sy >= ny:
+                    crossed += 1
+                    uw = uw + wall_upper[1]
+            if wp.static(on[2] and cz == 1):
+                if sz < 0:
+                    crossed += 1
+                    uw = uw + wall_lower[2]
+            if wp.static(on[2] and cz == -1):
+                if sz >= nz:
+                    crossed += 1
+                    uw = uw + wall_upper[2]
             if wp.static(cx == 1):
                 sx = wrap_below(sx, nx)
             if wp.static(cx == -1):
@@ -82,12 +101,11 @@ def make_gather(wall_axis: int):
                 sz = wrap_below(sz, nz)
             if wp.static(cz == -1):
                 sz = wrap_above(sz, nz)
-            if wp.static(cw != 0):
-                if crossed:
+            if wp.static(faces > 0):
+                if crossed > 0:
                     c = wp.vec3(float(cx), float(cy), float(cz))
-                    uw = wall_lower
-                    if wp.static(cw == -1):
-                        uw = wall_upper
+                    if wp.static(faces > 1):
+                        uw = uw / float(crossed)
                     g[i] = src[wp.static(OPPOSITE[i]), xg, y, z] + float(wp.static(6.0 * WEIGHTS[i])) * wp.dot(c, uw)
                 else:
                     g[i] = src[i, b * nx + sx, sy, sz]

@@ -295,7 +295,7 @@ def make_stencil_clear(kernel: str):
 
 
 @functools.cache
-def marker_iteration_kernel(kernel: str = "roma", wall_axis: int = -1, first_iteration: bool = True):
+def marker_iteration_kernel(kernel: str = "roma", walls: int = 0, first_iteration: bool = True):
     """One multi-direct iteration at the markers, interpolation, forcing and spreading in one launch:
     u = u0 + f_IB/(2 rho) at X_l, dF_l = 2 rho_l (U_d - U_l), F_l += dF_l, and dF_l spread.
 
@@ -323,7 +323,7 @@ def marker_iteration_kernel(kernel: str = "roma", wall_axis: int = -1, first_ite
         place: first iteration only, place the markers, X_l = x_p + R_L n_l (0: keep the given ones, for tests).
             The first iteration starts F_l at zero, gathers the moments and reads no field (no IB force yet).
             clear_old: see above (first iteration only).
-        populations: (Q, B*nx, ny, nz) current post-collision buffer; body_force, wall_lower, wall_upper: (B,) vec3.
+        populations: (Q, B*nx, ny, nz) current post-collision buffer; body_force (B,) vec3; wall_lower, wall_upper: (B,) mat33 face velocities.
         marker_position: (M,) vec3 unwrapped (written when first); marker_sphere: (M,) int32.
         marker_direction: (M,) vec3 unit vectors n_l; marker_radius: (S,) float32 R_L; marker_volume: (M,) float32;
         marker_offset: (S + 1,) int32, the markers of sphere s are marker_offset[s] .. marker_offset[s+1]-1.
@@ -342,7 +342,7 @@ def marker_iteration_kernel(kernel: str = "roma", wall_axis: int = -1, first_ite
     CPU's width-1 blocks too), every lane spreads its nodes and lane 0 writes the marker's outputs.
     """
 
-    gather = make_gather(wall_axis)
+    gather = make_gather(walls)
     stencil_start, stencil_node = _make_stencil(kernel)
     clear_stencil = make_stencil_clear(kernel)
     points = stencil_width(kernel) ** 3
@@ -353,8 +353,8 @@ def marker_iteration_kernel(kernel: str = "roma", wall_axis: int = -1, first_ite
         clear_old: int,
         populations: wp.array4d(dtype=wp.float32),
         body_force: wp.array(dtype=wp.vec3),
-        wall_lower: wp.array(dtype=wp.vec3),
-        wall_upper: wp.array(dtype=wp.vec3),
+        wall_lower: wp.array(dtype=wp.mat33),
+        wall_upper: wp.array(dtype=wp.mat33),
         marker_position: wp.array(dtype=wp.vec3),
         marker_sphere: wp.array(dtype=wp.int32),
         marker_direction: wp.array(dtype=wp.vec3),
@@ -626,18 +626,18 @@ def begin_sphere_sums(s: int, lane: int, step: StepSums):
         step.internal_angular_start[s] = step.internal_angular_previous[s]
 
 
-def make_box_node_momentum(wall_axis: int):
+def make_box_node_momentum(walls: int):
     """box_node_momentum(item, centre, radius, b, o, width, populations, body_force, wall_lower, wall_upper, field,
     nx, ny, nz) -> (linear, angular): alpha rho u and alpha (x - x_p) x rho u at node `item` of a sphere box (first
     node o, width^3 nodes, k fastest), zero outside the sphere (alpha: solid_fraction); rho u = rho u0 from the
     streamed populations plus field / 2, the IB force at the node."""
 
-    gather = make_gather(wall_axis)
+    gather = make_gather(walls)
 
     @wp.func
     def box_node_momentum(item: int, centre: wp.vec3d, radius: wp.float64, b: int, o: wp.vec3i, width: int,
                           populations: wp.array4d(dtype=wp.float32), body_force: wp.array(dtype=wp.vec3),
-                          wall_lower: wp.array(dtype=wp.vec3), wall_upper: wp.array(dtype=wp.vec3),
+                          wall_lower: wp.array(dtype=wp.mat33), wall_upper: wp.array(dtype=wp.mat33),
                           field: wp.array3d(dtype=wp.vec3), nx: int, ny: int, nz: int):
         i = item / (width * width)
         j = (item / width) % width
@@ -661,7 +661,7 @@ def make_box_node_momentum(wall_axis: int):
 
 
 @functools.cache
-def sphere_sums_kernel(wall_axis: int = -1):
+def sphere_sums_kernel(walls: int = 0):
     """The SPHERE_SUMS values of each sphere, in float64, in a launch of their own after the last iteration; added to
     sums, which the first marker_iteration zeroed.
 
@@ -672,21 +672,21 @@ def sphere_sums_kernel(wall_axis: int = -1):
     streamed populations (METHOD.md §2.6 (b)). Each block adds its lanes (a tile reduction) with one atomic per
     value: per-thread atomics onto one sphere's numbers serialise on a GPU.
 
-    Kernel arguments: populations (Q, B*nx, ny, nz); body_force, wall_lower, wall_upper (B,) vec3; force_field
+    Kernel arguments: populations (Q, B*nx, ny, nz); body_force (B,) vec3; wall_lower, wall_upper (B,) mat33; force_field
     (B*nx, ny, nz) vec3 (this step's IB force, complete); sphere_position (S,) vec3d; sphere_radius (S,) float64;
     sphere_scene (S,) int32; half_width, width: the box (box_half_width, box_width); nx, ny, nz; use_internal;
     marker_position (M,) vec3, marker_force (M,) vec3, marker_volume, marker_density (M,) float32, marker_offset
     (S + 1,) int32; sums (S * SPHERE_SUMS,) float64.
     Launch: sums_launch(S, width, markers per sphere, device).
     """
-    box_node_momentum = make_box_node_momentum(wall_axis)
+    box_node_momentum = make_box_node_momentum(walls)
 
     @wp.kernel(enable_backward=False, module="unique")
     def sphere_sums(
         populations: wp.array4d(dtype=wp.float32),
         body_force: wp.array(dtype=wp.vec3),
-        wall_lower: wp.array(dtype=wp.vec3),
-        wall_upper: wp.array(dtype=wp.vec3),
+        wall_lower: wp.array(dtype=wp.mat33),
+        wall_upper: wp.array(dtype=wp.mat33),
         force_field: wp.array3d(dtype=wp.vec3),
         sphere_position: wp.array(dtype=wp.vec3d),
         sphere_radius: wp.array(dtype=wp.float64),

@@ -37,7 +37,7 @@ def make_node_force(has_force_field: bool):
 
 
 @functools.cache
-def stream_collide_kernel(wall_axis: int, has_force_field: bool, linear_forcing: bool = False,
+def stream_collide_kernel(walls: int, has_force_field: bool, linear_forcing: bool = False,
                           reduce_sums: bool = True, region: str = "all"):
     """The fused stream-collide kernel for one scene structure (reduce_sums: with linear forcing, also sum this
     step's drho, rho u and rho |u|^2 for the forcing update; the steps between updates run the kernel without).
@@ -52,7 +52,8 @@ def stream_collide_kernel(wall_axis: int, has_force_field: bool, linear_forcing:
         force_field: per-node force density (B*nx, ny, nz) vec3; read only if has_force_field.
         omega_plus, omega_minus: (B,) float32 even / odd relaxation rates (BGK: equal).
         body_force: (B,) vec3 uniform force density per scene.
-        wall_lower, wall_upper: (B,) vec3 velocities of the walls at -1/2 and n-1/2 along wall_axis.
+        walls: the wall mask (kernels.grid.make_gather); wall_lower, wall_upper: (B,) mat33, row k the velocity of
+            the face at -1/2 / n_k - 1/2 normal to axis k.
         forcing_state: (B, kernels.forcing.FORCING_STATE) float64, the coefficient and mean of the linear force;
             read only with linear_forcing.
         step_sums: (B * kernels.forcing.STEP_SUMS,) float64, this step's sums for kernels.forcing.update_forcing;
@@ -65,13 +66,13 @@ def stream_collide_kernel(wall_axis: int, has_force_field: bool, linear_forcing:
     """
     if region not in ("all", "far", "near"):
         raise ValueError(f"region = {region!r}: must be 'all', 'far' or 'near'")
-    gather = make_gather(wall_axis)
+    gather = make_gather(walls)
     node_force = make_node_force(has_force_field and region != "far")
 
     @wp.func
     def node_state(src: wp.array4d(dtype=wp.float32), force_field: wp.array3d(dtype=wp.vec3),
-                   body_force: wp.array(dtype=wp.vec3), wall_lower: wp.array(dtype=wp.vec3),
-                   wall_upper: wp.array(dtype=wp.vec3), forcing_state: wp.array2d(dtype=wp.float64), b: int, x: int,
+                   body_force: wp.array(dtype=wp.vec3), wall_lower: wp.array(dtype=wp.mat33),
+                   wall_upper: wp.array(dtype=wp.mat33), forcing_state: wp.array2d(dtype=wp.float64), b: int, x: int,
                    y: int, z: int, nx: int, ny: int, nz: int):
         """The streamed populations of node (x, y, z) of scene b, drho, the shifted velocity and the total force."""
         g = gather(src, b, x, y, z, nx, ny, nz, wall_lower[b], wall_upper[b])
@@ -92,7 +93,7 @@ def stream_collide_kernel(wall_axis: int, has_force_field: bool, linear_forcing:
     def stream_collide(src: wp.array4d(dtype=wp.float32), dst: wp.array4d(dtype=wp.float32),
                        force_field: wp.array3d(dtype=wp.vec3), omega_plus: wp.array(dtype=wp.float32),
                        omega_minus: wp.array(dtype=wp.float32), body_force: wp.array(dtype=wp.vec3),
-                       wall_lower: wp.array(dtype=wp.vec3), wall_upper: wp.array(dtype=wp.vec3),
+                       wall_lower: wp.array(dtype=wp.mat33), wall_upper: wp.array(dtype=wp.mat33),
                        forcing_state: wp.array2d(dtype=wp.float64), step_sums: wp.array(dtype=wp.float64),
                        step_counter: wp.array(dtype=wp.int32), nx: int, ny: int, nz: int, near: NearSet):
         if wp.static(region == "all"):
@@ -131,19 +132,19 @@ def stream_collide_kernel(wall_axis: int, has_force_field: bool, linear_forcing:
 
 
 @functools.cache
-def moments_kernel(wall_axis: int, has_force_field: bool):
+def moments_kernel(walls: int, has_force_field: bool):
     """Density and shifted velocity of every node from the pre-collision (streamed) populations.
 
     Same arguments as stream_collide_kernel, with density (B*nx, ny, nz) float32 and velocity
     (B*nx, ny, nz) vec3 as outputs instead of dst and the relaxation rates.
     """
-    gather = make_gather(wall_axis)
+    gather = make_gather(walls)
     node_force = make_node_force(has_force_field)
 
     @wp.kernel(enable_backward=False, module="unique")
     def moments(src: wp.array4d(dtype=wp.float32), force_field: wp.array3d(dtype=wp.vec3),
-                body_force: wp.array(dtype=wp.vec3), wall_lower: wp.array(dtype=wp.vec3),
-                wall_upper: wp.array(dtype=wp.vec3), nx: int, ny: int, nz: int,
+                body_force: wp.array(dtype=wp.vec3), wall_lower: wp.array(dtype=wp.mat33),
+                wall_upper: wp.array(dtype=wp.mat33), nx: int, ny: int, nz: int,
                 density: wp.array3d(dtype=wp.float32), velocity: wp.array3d(dtype=wp.vec3)):
         b, x, y, z = wp.tid()
         xg = b * nx + x
@@ -156,7 +157,7 @@ def moments_kernel(wall_axis: int, has_force_field: bool):
 
 
 @functools.cache
-def statistics_kernel(wall_axis: int, has_force_field: bool, linear_forcing: bool):
+def statistics_kernel(walls: int, has_force_field: bool, linear_forcing: bool):
     """A pass over the current populations that sums, per scene: drho, rho u, rho u_i^2 and the squared
     strain rate S:S from the non-equilibrium stress (METHOD.md §6.4):
 
@@ -175,13 +176,13 @@ def statistics_kernel(wall_axis: int, has_force_field: bool, linear_forcing: boo
     velocity (B*nx, ny, nz) vec3, written: the shifted velocity (linear force included).
     Launch dim: (B, nx, ny, nz) with a block size that divides nx*ny*nz.
     """
-    gather = make_gather(wall_axis)
+    gather = make_gather(walls)
     node_force = make_node_force(has_force_field)
 
     @wp.kernel(enable_backward=False, module="unique")
     def turbulence_statistics(src: wp.array4d(dtype=wp.float32), force_field: wp.array3d(dtype=wp.vec3),
-                              body_force: wp.array(dtype=wp.vec3), wall_lower: wp.array(dtype=wp.vec3),
-                              wall_upper: wp.array(dtype=wp.vec3), omega_plus: wp.array(dtype=wp.float32),
+                              body_force: wp.array(dtype=wp.vec3), wall_lower: wp.array(dtype=wp.mat33),
+                              wall_upper: wp.array(dtype=wp.mat33), omega_plus: wp.array(dtype=wp.float32),
                               forcing_state: wp.array2d(dtype=wp.float64), nx: int, ny: int, nz: int,
                               sums: wp.array(dtype=wp.float64), velocity: wp.array3d(dtype=wp.vec3)):
         b, x, y, z = wp.tid()

@@ -399,7 +399,7 @@ def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = Tr
             if quiet_substeps < substeps:
                 for s in range(lane, spheres, threads):
                     if pair_engaged(s, contact.partner_start, contact.degree, contact.partner, position,
-                                    contact.radius, contact.box, contact.wall_axis, contact.engage_gap) == 1:
+                                    contact.radius, contact.box, contact.walls, contact.engage_gap) == 1:
                         wp.atomic_max(contact.schedule, contact.scene[s], substeps)
             block_sync()
             most = int(0)
@@ -413,7 +413,7 @@ def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = Tr
                 block_sync()
                 for s in range(lane, spheres, threads):
                     if pair_engaged(s, contact.partner_start, contact.degree, contact.partner, position,
-                                    contact.radius, contact.box, contact.wall_axis, contact.engage_gap) == 1:
+                                    contact.radius, contact.box, contact.walls, contact.engage_gap) == 1:
                         wp.atomic_max(contact.schedule, 0, substeps)
                 block_sync()
                 planned = contact.schedule[0]

@@ -16,22 +16,28 @@ def equilibrium(rho, u):
     return W[:, None, None, None] * rho * (1 + 3 * cu + 4.5 * cu ** 2 - 1.5 * usq)
 
 
-def stream(f_post, wall_axis=-1, wall_lower=(0, 0, 0), wall_upper=(0, 0, 0)):
-    """Pull streaming with periodic wrap and half-way bounce-back walls normal to wall_axis."""
+def stream(f_post, wall_axes=(), faces=None):
+    """Pull streaming with periodic wrap and half-way bounce-back walls normal to each of wall_axes.
+
+    faces: [axis][0 lower, 1 upper] -> (3,) face velocities. A source beyond several faces at once (an edge or a
+    corner link) bounces back from the node with the mean of those faces' velocities.
+    """
+    faces = np.zeros((3, 2, 3)) if faces is None else np.asarray(faces, float)
     out = np.empty_like(f_post)
     n = f_post.shape[1:]
+    node = np.indices(n)  # (3, nx, ny, nz)
     for i, c in enumerate(C):
         out[i] = np.roll(f_post[i], shift=tuple(c), axis=(0, 1, 2))
-        if wall_axis >= 0 and c[wall_axis] != 0:
-            idx = [slice(None)] * 3
-            if c[wall_axis] == 1:
-                idx[wall_axis] = 0
-                uw = np.asarray(wall_lower, float)
-            else:
-                idx[wall_axis] = n[wall_axis] - 1
-                uw = np.asarray(wall_upper, float)
-            idx = tuple(idx)
-            out[i][idx] = f_post[OPP[i]][idx] + 6 * W[i] * (c @ uw)
+        crossed = np.zeros(n)
+        wall_velocity = np.zeros((*n, 3))
+        for axis in wall_axes:
+            source = node[axis] - c[axis]
+            for side, beyond in ((0, source < 0), (1, source >= n[axis])):
+                crossed += beyond
+                wall_velocity += beyond[..., None] * faces[axis, side]
+        hit = crossed > 0
+        mean = wall_velocity[hit] / crossed[hit][:, None]
+        out[i][hit] = f_post[OPP[i]][hit] + 6 * W[i] * (mean @ c)
     return out
 
 

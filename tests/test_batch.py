@@ -88,7 +88,7 @@ def test_scenes_of_a_batch_take_their_own_contact_substeps(device, joint_solve):
         particles = sim.spheres.particles
         particles.contacts.update(sim.spheres.position)  # (the first advance lists the pairs again)
         _, gaps = pair_gaps(sim.spheres.position.numpy(), particles.radius, particles.contacts.pairs.pair_array(),
-                            particles.box, particles.wall_axis)
+                            particles.box, particles.walls)
         counts.append(particles.substeps if np.any(gaps < particles.contacts.params.engage_gap)
                       else particles.quiet_substeps)
         sim.advance(6)

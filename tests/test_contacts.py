@@ -84,8 +84,8 @@ def test_no_pairs_across_walls(device):
     """Spheres touching opposite walls of a z-walled box are periodic images of a close pair, not a pair."""
     position = np.array([[5.0, 5.0, 1.0], [5.0, 5.0, 22.5], [5.0, 11.5, 22.5]])
     radius = np.full(3, 3.0)
-    for wall_axis, expected in ((-1, [[0, 1], [0, 2], [1, 2]]), (2, [[1, 2]])):
-        contacts = ContactList(radius, (24.0, 24.0, 24.0), gap_range=1.0, device=device, wall_axis=wall_axis)
+    for walls, expected in ((0, [[0, 1], [0, 2], [1, 2]]), (0b100, [[1, 2]])):
+        contacts = ContactList(radius, (24.0, 24.0, 24.0), gap_range=1.0, device=device, walls=walls)
         contacts.update(wp.array(position, dtype=wp.vec3d, device=device))
         assert contacts.pair_array().tolist() == expected
 

@@ -74,8 +74,9 @@ def test_shear_startup_matches_series(device):
     sim.advance(600)
     u = sim.fields()[1][..., 0].mean(axis=(0, 1))
     f = sim.derived.fluid
-    exact = analytic.couette_startup(n, f.wall_lower_velocity[0], f.wall_upper_velocity[0], f.viscosity, 600)
-    assert np.abs(u - exact).max() / f.wall_upper_velocity[0] < 5e-3
+    lower, upper = f.wall_velocities[2]
+    exact = analytic.couette_startup(n, lower[0], upper[0], f.viscosity, 600)
+    assert np.abs(u - exact).max() / upper[0] < 5e-3
 
 
 def test_poiseuille_trt_magic(device):

@@ -104,6 +104,18 @@ BAD = [
     ({"fluid": {"tau": 0.8, "viscosity": 0.1}}, "fluid.viscosity", "only one of"),
     ({"shear": {"rate": 1e-4}}, "domain.walls", "a shear needs walls"),
     ({"domain": {"walls": "z"}, "walls": {"upper_velocity": [0, 0, 0.01]}}, "walls.upper_velocity", "tangential"),
+    ({"domain": {"walls": "xz"}, "walls": {"x_upper": [0.01, 0, 0]}}, "walls.x_upper", "tangential"),
+    ({"domain": {"walls": "xx"}}, "domain.walls", "one of 'none', 'x'"),
+    ({"domain": {"walls": "xw"}}, "domain.walls", "'xyz'"),
+    ({"domain": {"walls": "z"}, "walls": {"x_lower": [0, 0.01, 0]}}, "walls.x_lower", "only on a wall axis"),
+    ({"domain": {"walls": "none"}, "walls": {"z_upper": [0.01, 0, 0]}}, "walls.z_upper", "only with walls"),
+    ({"domain": {"walls": "xz"}, "walls": {"upper_velocity": [0, 0.01, 0]}}, "walls.upper_velocity",
+     "only with one wall axis"),
+    ({"domain": {"walls": "z"}, "walls": {"upper_velocity": [0.01, 0, 0], "z_upper": [0.01, 0, 0]}},
+     "walls.upper_velocity", "give this face once"),
+    ({"domain": {"walls": "xz"}, "shear": {"rate": 1e-4}}, "domain.walls", "one axis with [shear]"),
+    ({"domain": {"walls": "xz"}, "initial": {"kind": "couette"}}, "initial.kind", "one wall axis"),
+    ({"domain": {"walls": "xyz"}, "walls": {"z_upper": [0.2, 0, 0]}}, "walls.z_upper", "Mach"),
     ({"run": {"steps": True}}, "run.steps", "an integer"),
 ]
 
@@ -149,7 +161,7 @@ def test_dimensionless_targets_derive_lattice_values():
     assert d.fluid.viscosity == pytest.approx(0.1)
     assert d.fluid.tau == pytest.approx(0.8)
     assert d.fluid.shear_rate == pytest.approx(0.05 * 0.1 / 36)
-    assert d.fluid.wall_upper_velocity[0] == pytest.approx(0.5 * d.fluid.shear_rate * 20)
+    assert d.fluid.wall_velocities[2][1][0] == pytest.approx(0.5 * d.fluid.shear_rate * 20)
     assert d.numbers["shear_reynolds"] == pytest.approx(0.05)
 
 

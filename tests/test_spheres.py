@@ -167,7 +167,7 @@ def test_close_pairs_match_brute_force_with_periodic_images_and_walls():
     rng = np.random.default_rng(3)
     box = np.array([30.0, 30.0, 30.0])
     centres = rng.uniform(0, 30, (300, 3))
-    for wall in (-1, 2):
+    for wall, mask in ((-1, 0), (2, 0b100)):
         expected = []
         for i, j in itertools.combinations(range(len(centres)), 2):
             d = centres[j] - centres[i]
@@ -177,9 +177,9 @@ def test_close_pairs_match_brute_force_with_periodic_images_and_walls():
             gap = np.linalg.norm(d) - 6.0
             if gap < 1.0:
                 expected.append((i, j, gap))
-        found = close_pairs(centres, 3.0, box, wall, below=1.0)
+        found = close_pairs(centres, 3.0, box, mask, below=1.0)
         assert [(i, j) for i, j, _ in found] == [(i, j) for i, j, _ in expected]
         assert np.allclose([g for *_, g in found], [g for *_, g in expected])
     near_walls = np.array([[15.0, 15.0, 3.5], [15.0, 15.0, 26.5]])  # 23 apart, 7 through the periodic image
-    assert close_pairs(near_walls, 3.0, box, 2, below=2.0) == []
-    assert len(close_pairs(near_walls, 3.0, box, -1, below=2.0)) == 1
+    assert close_pairs(near_walls, 3.0, box, 0b100, below=2.0) == []
+    assert len(close_pairs(near_walls, 3.0, box, 0, below=2.0)) == 1

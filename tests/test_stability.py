@@ -72,7 +72,7 @@ def test_smallest_gap_uses_the_minimum_image_but_not_across_walls():
     x = np.array([[0.5, 5.0, 5.0], [19.0, 5.0, 5.0], [10.0, 5.0, 5.0]])
     pair, gap = smallest_gaps(x, 0.5, np.array([20.0, 10.0, 10.0]))
     assert pair == (0, 1) and gap == pytest.approx(0.5)
-    pair, gap = smallest_gaps(x, 0.5, np.array([20.0, 10.0, 10.0]), wall_axis=0)
+    pair, gap = smallest_gaps(x, 0.5, np.array([20.0, 10.0, 10.0]), walls=0b001)
     assert pair == (1, 2) and gap == pytest.approx(8.0)
 
 

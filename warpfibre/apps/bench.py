@@ -73,8 +73,8 @@ def fluid_parameters(collision: str, tau: float = 0.8, magic: float = 3.0 / 16.0
     """Periodic fluid parameters for benchmarking."""
     op, om = relaxation_rates(tau, collision, magic)
     return FluidParameters(tau=tau, viscosity=(tau - 0.5) / 3, omega_plus=op, omega_minus=om, collision=collision,
-                           magic=magic, body_force=(1e-7, 0.0, 0.0), wall_axis=-1, wall_lower_velocity=(0.0,) * 3,
-                           wall_upper_velocity=(0.0,) * 3, shear_rate=None, expected_max_speed=0.0)
+                           magic=magic, body_force=(1e-7, 0.0, 0.0), wall_axes=(),
+                           wall_velocities=(((0.0,) * 3,) * 2,) * 3, shear_rate=None, expected_max_speed=0.0)
 
 
 def time_fluid_steps(fluid: Fluid, device: str, seconds: float, captured: bool) -> tuple[float, int]:

@@ -139,17 +139,18 @@ def describe(scene: Scene, derived: Derived, device: str) -> str:
 def wall_profile(
     scene: Scene, derived: Derived, velocity: np.ndarray, t: float, with_exact: bool = True
 ) -> list[dict] | None:
-    """Mean velocity across the walls, with the exact solution where there is one (shear start-up, Poiseuille;
-    not with particles, which disturb the flow)."""
-    axis = derived.fluid.wall_axis
-    if axis < 0:
+    """Mean velocity across the walls of a one-axis channel, with the exact solution where there is one (shear
+    start-up, Poiseuille; not with particles, which disturb the flow). None without walls or with several wall axes
+    (a duct's or a box's field is not one profile: see the snapshots)."""
+    if len(derived.fluid.wall_axes) != 1:
         return None
+    (axis,) = derived.fluid.wall_axes
     others = tuple(i for i in range(3) if i != axis)
     mean = velocity.mean(axis=others)  # (n, 3)
     n = scene.domain.shape[axis]
     f = derived.fluid
     exact = None
-    lower, upper = np.array(f.wall_lower_velocity), np.array(f.wall_upper_velocity)
+    lower, upper = (np.array(v) for v in f.wall_velocities[axis])
     flow = int(np.argmax(np.abs(upper - lower))) if np.any(upper != lower) else None
     if with_exact and flow is not None and not any(f.body_force):
         started = np.inf if scene.initial.kind == "couette" else t  # a Couette start is already steady

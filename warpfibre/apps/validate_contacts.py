@@ -94,7 +94,7 @@ def cloud_collisions(device: str, steps: int = 2800, tolerance: float = 1e-3, so
 
     def energy():
         x, u = arrays["position"].numpy(), arrays["velocity"].numpy()
-        f = contact_forces(x, u, np.zeros_like(x), mass, radius, pairs, params, np.full(3, box), -1, dts)
+        f = contact_forces(x, u, np.zeros_like(x), mass, radius, pairs, params, np.full(3, box), 0, dts)
         _, h = pair_gaps(x, radius, pairs, np.full(3, box))
         potential = 0.5 * params.stiffness * (np.clip(params.repulsion_range - h, 0.0, None) ** 2).sum()
         return 0.5 * (mass[:, None] * (u + 0.5 * dts * f / mass[:, None]) ** 2).sum() + potential, h

@@ -57,7 +57,7 @@ class ContactList:
         gap_range: surface gap below which a pair is listed (the force range plus a skin).
         device: Warp device; slots: partner slots per sphere at first (grown on overflow); cell_slots: sphere slots
             per cell at first (None: default_cell_slots; grown on overflow).
-        wall_axis: axis normal to walls (no periodic image along it), -1 when fully periodic.
+        walls: the wall mask (bit k: walls normal to axis k, no periodic image along it); 0 when fully periodic.
         scene_index: (S,) scene of each sphere in a batch (None: one scene); only pairs within a scene are listed.
     Attributes:
         scene_index (S,) (host), sphere_scene (S,) (device): each sphere's scene; scenes: B, their count.
@@ -67,8 +67,8 @@ class ContactList:
     """
 
     def __init__(self, radius: np.ndarray, box, gap_range: float, device: str, slots: int = 16,
-                 wall_axis: int = -1, scene_index: np.ndarray | None = None, cell_slots: int | None = None):
-        self.device, self.gap_range, self.wall_axis = device, float(gap_range), int(wall_axis)
+                 walls: int = 0, scene_index: np.ndarray | None = None, cell_slots: int | None = None):
+        self.device, self.gap_range, self.walls = device, float(gap_range), int(walls)
         self.box = np.asarray(box, float)
         self.count = len(radius)
         reach = 2.0 * float(np.max(radius)) + self.gap_range
@@ -110,7 +110,7 @@ class ContactList:
                           self.cell_count, self.cell_members, self.most_in_cell])
         wp.launch(kc.find_partners, dim=self.count, device=dev,
                   inputs=[position, self.radius, self.sphere_cell, self.cell_slots, self.cell_count,
-                          self.cell_members, cells, wp.vec3d(*self.box.tolist()), self.wall_axis, self.gap_range,
+                          self.cell_members, cells, wp.vec3d(*self.box.tolist()), self.walls, self.gap_range,
                           self.sphere_scene, self.slots, self.degree, self.partner, self.most])
 
     def check_overflow(self, position) -> bool:
@@ -163,7 +163,7 @@ class ContactForces:
 
     Args:
         params: the scene's derived contact parameters.
-        radius: (S,) sphere radii; box: (3,) box lengths; wall_axis: -1 or the axis normal to the walls.
+        radius: (S,) sphere radii; box: (3,) box lengths; walls: the wall mask (bit k: walls normal to axis k).
         device: Warp device; scene_index: (S,) scene of each sphere in a batch (None: one scene).
     Attributes:
         contact_force: (S,) vec3d, the last sub-step's repulsion + lubrication on each sphere.
@@ -172,12 +172,12 @@ class ContactForces:
         ran (the adaptive sub-steps, planned inside the particle kernel).
     """
 
-    def __init__(self, params: ContactParameters, radius: np.ndarray, box, wall_axis: int, device: str,
+    def __init__(self, params: ContactParameters, radius: np.ndarray, box, walls: int, device: str,
                  slots: int | None = None, scene_index: np.ndarray | None = None):
         self.params, self.device = params, device
         count = len(radius)
         self.pairs = ContactList(radius, box, params.search_range, device,
-                                 slots or default_slots(np.asarray(radius, float), params.search_range), wall_axis,
+                                 slots or default_slots(np.asarray(radius, float), params.search_range), walls,
                                  scene_index)
         self.contact_force = wp.zeros(count, dtype=wp.vec3d, device=device)
         # scratch of the one-block particle kernel: each sphere's repulsion and lubrication-partner count
@@ -202,7 +202,7 @@ class ContactForces:
         p, lst = self.params, self.pairs
         c = kc.ContactSet()
         c.partner_start, c.degree, c.partner, c.radius = lst.partner_start, lst.degree, lst.partner, lst.radius
-        c.box, c.wall_axis = wp.vec3d(*lst.box.tolist()), lst.wall_axis
+        c.box, c.walls = wp.vec3d(*lst.box.tolist()), lst.walls
         c.repulsion_range, c.stiffness = p.repulsion_range, p.stiffness if p.repulsion else 0.0
         c.lubrication, c.viscosity = int(p.lubrication), p.viscosity
         c.cutoff, c.saturation_gap = p.cutoff, p.saturation_gap
@@ -220,24 +220,25 @@ class ContactForces:
 # --- NumPy reference ---------------------------------------------------------------------------------------------
 
 
-def minimum_image(d: np.ndarray, box: np.ndarray, wall_axis: int = -1) -> np.ndarray:
-    """Periodic minimum image of difference vectors (..., 3), not wrapped along wall_axis."""
+def minimum_image(d: np.ndarray, box: np.ndarray, walls: int = 0) -> np.ndarray:
+    """Periodic minimum image of difference vectors (..., 3), not wrapped along the axes of the wall mask."""
     out = d - box * np.round(d / box)
-    if wall_axis >= 0:
-        out[..., wall_axis] = d[..., wall_axis]
+    for axis in range(3):
+        if walls >> axis & 1:
+            out[..., axis] = d[..., axis]
     return out
 
 
-def pair_gaps(position: np.ndarray, radius: np.ndarray, pairs: np.ndarray, box, wall_axis: int = -1):
+def pair_gaps(position: np.ndarray, radius: np.ndarray, pairs: np.ndarray, box, walls: int = 0):
     """Unit vectors n (P, 3) from the first sphere of each pair to the second, and the surface gaps h (P,)."""
     i, j = pairs[:, 0], pairs[:, 1]
-    d = minimum_image(position[j] - position[i], np.asarray(box, float), wall_axis)
+    d = minimum_image(position[j] - position[i], np.asarray(box, float), walls)
     distance = np.linalg.norm(d, axis=1)
     return d / distance[:, None], distance - radius[i] - radius[j]
 
 
 def contact_forces(position: np.ndarray, velocity: np.ndarray, load_force: np.ndarray, mass: np.ndarray,
-                   radius: np.ndarray, pairs: np.ndarray, params: ContactParameters, box, wall_axis: int,
+                   radius: np.ndarray, pairs: np.ndarray, params: ContactParameters, box, walls: int,
                    dt: float) -> np.ndarray:
     """Repulsion + lubrication on every sphere, (S, 3), for a sub-step of length dt: the reference of the particle
     kernel's contact phases (module docstring). position, velocity, load_force: (S, 3); mass, radius: (S,);
@@ -246,7 +247,7 @@ def contact_forces(position: np.ndarray, velocity: np.ndarray, load_force: np.nd
     if len(pairs) == 0:
         return force
     i, j = pairs[:, 0], pairs[:, 1]
-    n, h = pair_gaps(position, radius, pairs, box, wall_axis)
+    n, h = pair_gaps(position, radius, pairs, box, walls)
     if params.repulsion:
         f = np.where(h < params.repulsion_range, params.stiffness * (params.repulsion_range - h), 0.0)[:, None] * n
         np.add.at(force, i, -f)

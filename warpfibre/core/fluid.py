@@ -43,10 +43,11 @@ class Fluid:
     def __init__(self, parameters: list[FluidParameters] | FluidParameters, shape: tuple[int, int, int], device: str,
                  force_field: bool = False, block_dim: int = 256):
         self.parameters = [parameters] if isinstance(parameters, FluidParameters) else list(parameters)
-        axes = {p.wall_axis for p in self.parameters}
-        if len(axes) != 1:
-            raise ValueError("all scenes of a batch must share their wall axis")
-        self.wall_axis = axes.pop()
+        masks = {p.wall_mask for p in self.parameters}
+        if len(masks) != 1:
+            raise ValueError("all scenes of a batch must have walls on the same axes")
+        #: the wall mask the kernels compile for (bit k: half-way walls normal to axis k; 0: fully periodic)
+        self.walls = masks.pop()
         forced = {p.turbulence is not None for p in self.parameters}
         if len(forced) != 1:
             raise ValueError("all scenes of a batch must have linear forcing, or none")
@@ -82,8 +83,9 @@ class Fluid:
         self._omega_plus = wp.zeros(self.batch, dtype=wp.float32, device=device)
         self._omega_minus = wp.zeros(self.batch, dtype=wp.float32, device=device)
         self._body_force = wp.zeros(self.batch, dtype=wp.vec3, device=device)
-        self._wall_lower = wp.zeros(self.batch, dtype=wp.vec3, device=device)
-        self._wall_upper = wp.zeros(self.batch, dtype=wp.vec3, device=device)
+        # row k: the velocity of the face at -1/2 (lower) or n_k - 1/2 (upper) normal to axis k
+        self._wall_lower = wp.zeros(self.batch, dtype=wp.mat33, device=device)
+        self._wall_upper = wp.zeros(self.batch, dtype=wp.mat33, device=device)
         rows = self.batch if self.linear_forcing else 0
         self.forcing_state = wp.zeros((rows, kf.FORCING_STATE), dtype=wp.float64, device=device)
         self._forcing_parameters = wp.zeros((rows, kf.FORCING_PARAMETERS), dtype=wp.float64, device=device)
@@ -91,13 +93,13 @@ class Fluid:
         self._statistics_sums = wp.zeros(self.batch * kf.STATISTICS_SUMS, dtype=wp.float64, device=device)
         self._gradient_sums = wp.zeros(self.batch, dtype=wp.float64, device=device)
         self.set_parameters(self.parameters)
-        self._stream_collide = lbm.stream_collide_kernel(self.wall_axis, force_field, self.linear_forcing)
-        self._stream_collide_plain = (lbm.stream_collide_kernel(self.wall_axis, force_field, True, reduce_sums=False)
+        self._stream_collide = lbm.stream_collide_kernel(self.walls, force_field, self.linear_forcing)
+        self._stream_collide_plain = (lbm.stream_collide_kernel(self.walls, force_field, True, reduce_sums=False)
                                       if self.linear_forcing and self.update_every > 1 else self._stream_collide)
         self._no_near = NearSet()  # the "all" launches read no near set
         self._split_kernels: dict[bool, tuple] = {}  # the split step's (far, near) kernels by reduce_sums, when used
         self._lanes = block_lanes(device, BRICK_NODES)  # the near launch's block (CPU: 1 wide unless kernels.blocks)
-        self._moments = lbm.moments_kernel(self.wall_axis, force_field)
+        self._moments = lbm.moments_kernel(self.walls, force_field)
         self._init = lbm.equilibrium_init_kernel(force_field)
         self.launch_dim = (self.batch, nx, ny, nz)
 
@@ -121,8 +123,9 @@ class Fluid:
         self._omega_plus.assign(np.array([p.omega_plus for p in parameters], dtype=np.float32))
         self._omega_minus.assign(np.array([p.omega_minus for p in parameters], dtype=np.float32))
         self._body_force.assign(np.array([p.body_force for p in parameters], dtype=np.float32))
-        self._wall_lower.assign(np.array([p.wall_lower_velocity for p in parameters], dtype=np.float32))
-        self._wall_upper.assign(np.array([p.wall_upper_velocity for p in parameters], dtype=np.float32))
+        faces = np.array([p.wall_velocities for p in parameters], dtype=np.float32)  # (B, axis, side, 3)
+        self._wall_lower.assign(np.ascontiguousarray(faces[:, :, 0, :]))
+        self._wall_upper.assign(np.ascontiguousarray(faces[:, :, 1, :]))
         if self.linear_forcing:
             rows = np.zeros((self.batch, kf.FORCING_PARAMETERS))
             for row, p in zip(rows, parameters, strict=True):
@@ -208,7 +211,7 @@ class Fluid:
         else:
             if reduce not in self._split_kernels:
                 self._split_kernels[reduce] = tuple(
-                    lbm.stream_collide_kernel(self.wall_axis, self.has_force_field, self.linear_forcing,
+                    lbm.stream_collide_kernel(self.walls, self.has_force_field, self.linear_forcing,
                                               reduce_sums=reduce, region=region) for region in ("far", "near"))
             far, near_kernel = self._split_kernels[reduce]
             far_dim = math.gcd(far_block_dim, int(np.prod(self.shape))) if self.linear_forcing else far_block_dim
@@ -240,14 +243,14 @@ class Fluid:
         (kernels.forcing.strain_square_sums; NaN with walls). Leaves the velocity field filled.
         """
         self.settle_forces()
-        kernel = lbm.statistics_kernel(self.wall_axis, self.has_force_field, self.linear_forcing)
+        kernel = lbm.statistics_kernel(self.walls, self.has_force_field, self.linear_forcing)
         self._statistics_sums.zero_()
         wp.launch(kernel, dim=self.launch_dim, device=self.device, block_dim=self._reduce_block,
                   inputs=[self._buffers[0], self.force_field, self._body_force, self._wall_lower, self._wall_upper,
                           self._omega_plus, self.forcing_state, *self.shape, self._statistics_sums, self.velocity])
         nodes = float(np.prod(self.shape))
         gradient = np.full(self.batch, np.nan)
-        if self.wall_axis == NO_WALLS and min(self.shape) >= 5:
+        if self.walls == NO_WALLS and min(self.shape) >= 5:
             self._gradient_sums.zero_()
             wp.launch(kf.strain_square_sums, dim=self.launch_dim, device=self.device, block_dim=self._reduce_block,
                       inputs=[self.velocity, *self.shape, self._gradient_sums])
@@ -268,7 +271,7 @@ class Fluid:
 
     def _shift_equilibrium(self, density: np.ndarray, velocity: np.ndarray) -> None:
         """replace_fields once self.density / self.velocity hold the current moments."""
-        if self.wall_axis != NO_WALLS:
+        if self.walls != NO_WALLS:
             raise ValueError("replace_fields needs a fully periodic lattice")
         new_density = wp.array(np.asarray(density, np.float32), dtype=wp.float32, device=self.device)
         new_velocity = wp.array(np.asarray(velocity, np.float32), dtype=wp.vec3, device=self.device)

@@ -35,13 +35,13 @@ class ParticleUpdate:
             contacts' engage_gap (the adaptive sub-steps, kernels.contact); None: always `substeps`.
         solver: 'device' (kernels.particle_block, capturable) or 'host' (NumPy, one copy each way per step).
         contacts: contact parameters, or None for no contacts.
-        box: (3,) periodic box lengths; wall_axis: axis normal to walls or -1 (contacts only).
+        box: (3,) periodic box lengths; walls: the wall mask, bit k for walls normal to axis k (contacts only).
         scene_index: (S,) scene of each sphere in a batch (contacts pair spheres of one scene only).
     """
 
     def __init__(self, fibres: FibreSet, radius: np.ndarray, device: str, substeps: int = 1, baumgarte: float = 0.2,
                  projection: bool = True, solver: str = "host", contacts: ContactParameters | None = None,
-                 box=None, wall_axis: int = -1, scene_index: np.ndarray | None = None,
+                 box=None, walls: int = 0, scene_index: np.ndarray | None = None,
                  quiet_substeps: int | None = None):
         self.fibres, self.device = fibres, device
         self.radius = np.asarray(radius, float)
@@ -55,8 +55,8 @@ class ParticleUpdate:
             self.device_fibres = DeviceFibres(fibres, len(self.radius), device)
         self.contacts = None
         if contacts is not None:
-            self.box, self.wall_axis = np.asarray(box, float), int(wall_axis)
-            self.contacts = ContactForces(contacts, self.radius, self.box, self.wall_axis, device,
+            self.box, self.walls = np.asarray(box, float), int(walls)
+            self.contacts = ContactForces(contacts, self.radius, self.box, self.walls, device,
                                           scene_index=scene_index)
         self.rebuild_every = contacts.rebuild_every if contacts is not None else 1
         self._list_stale = True
@@ -100,7 +100,7 @@ class ParticleUpdate:
             pairs = self.contacts.pairs.pair_array()
             counts = np.full(self.contacts.scenes, n)
             if quiet < n:  # the adaptive sub-steps per scene, as kernels.contact.plan_substeps decides on the device
-                _, gaps = pair_gaps(state.position, self.radius, pairs, self.box, self.wall_axis)
+                _, gaps = pair_gaps(state.position, self.radius, pairs, self.box, self.walls)
                 engaged = np.zeros(len(counts), bool)
                 engaged[self.contacts.pairs.scene_index[pairs[gaps < self.contacts.params.engage_gap, 0]]] = True
                 counts = np.where(engaged, n, quiet)
@@ -125,7 +125,7 @@ class ParticleUpdate:
 
             def contact(s: ChainState, dts: float) -> np.ndarray:
                 return contact_forces(s.position, s.velocity, force, mass, radius, pairs, params, self.box,
-                                      self.wall_axis, dts)
+                                      self.walls, dts)
 
         result = advance_chains(fibres, part, force, loads["torque"][spheres], mass, loads["inertia"][spheres], dt=dt,
                                 substeps=n, baumgarte=self.baumgarte, projection=self.projection,

@@ -88,14 +88,13 @@ def initial_velocity(scene: Scene, derived: Derived) -> np.ndarray:
         u[..., 1] = (init.amplitude * np.sin(kx * x) * np.cos(ky * y))[..., None]
     elif init.kind == "couette":
         f = derived.fluid
-        if f.wall_axis < 0:
-            return u
-        n = scene.domain.shape[f.wall_axis]
+        (axis,) = f.wall_axes  # the scene rules ask for one wall axis
+        n = scene.domain.shape[axis]
         s = (np.arange(n) + 0.5) / n  # half-way walls at -1/2 and n - 1/2
-        lower, upper = np.array(f.wall_lower_velocity), np.array(f.wall_upper_velocity)
+        lower, upper = (np.array(v) for v in f.wall_velocities[axis])
         profile = lower[None, :] + (upper - lower)[None, :] * s[:, None]  # (n, 3)
         shape = [1, 1, 1, 3]
-        shape[f.wall_axis] = n
+        shape[axis] = n
         u[...] = profile.reshape(shape)
     elif init.kind == "shear_wave":
         ky = 2 * np.pi * init.wavenumber / ny
@@ -602,7 +601,7 @@ class SceneView:
         from ..setup.layout import smallest_gaps
 
         box = np.array(self.scene.domain.shape, float)
-        pair, gap = smallest_gaps(state["position"], self.sphere_radius, box, self.derived.fluid.wall_axis)
+        pair, gap = smallest_gaps(state["position"], self.sphere_radius, box, self.derived.fluid.wall_mask)
         if pair is None or gap >= 0.0:
             return
         i, j = pair

@@ -160,7 +160,7 @@ class SphereSystem:
         mk.aux = self.aux_field  # the correction zeroes it over the stencils
         # pre-IB (u0, rho) at each marker's stencil nodes, gathered by the first iteration of a step
         self.stencil_moments = wp.zeros((m_count, ibm.stencil_width(spec.delta) ** 3), dtype=wp.vec4, device=device)
-        self._sums = ibm.sphere_sums_kernel(fluid.wall_axis)
+        self._sums = ibm.sphere_sums_kernel(fluid.walls)
         self._clear = ibm.clear_stencils_kernel(spec.delta)
         self._correction = ibm.marker_correction_kernel(spec.delta)
         # the marker kernels run one block of lanes per marker: dim (M, lanes), block_dim = lanes; the sums blocks
@@ -173,7 +173,7 @@ class SphereSystem:
                                                                      self.internal_angular_previous)
         st.internal_linear_start, st.internal_angular_start = self.internal_linear_start, self.internal_angular_start
         # by first iteration: two kernels, so neither carries the other's registers (kernels.ibm)
-        self._iterations = {first: ibm.marker_iteration_kernel(spec.delta, fluid.wall_axis, first)
+        self._iterations = {first: ibm.marker_iteration_kernel(spec.delta, fluid.walls, first)
                             for first in (True, False)}
         ld = self.loads = rigid.SphereLoads()  # what both sphere updates read and write (kernels.rigid)
         ld.sums, ld.use_internal, ld.dt = self.sums, int(self.use_internal), 1.0
@@ -190,7 +190,7 @@ class SphereSystem:
             options = dict(self.fibre_options)
             self.particles = ParticleUpdate(fibres, np.full(s_count, p.radius), device,
                                             solver=options.pop("solver", "host"), contacts=contacts,
-                                            box=fluid.shape[:3] if contacts else None, wall_axis=fluid.wall_axis,
+                                            box=fluid.shape[:3] if contacts else None, walls=fluid.walls,
                                             scene_index=scenes,
                                             **options)
             self.load_force = wp.zeros(s_count, dtype=wp.vec3d, device=device)

@@ -82,7 +82,7 @@ def structure_key(scene: Scene, derived, substeps: bool = True) -> str:
             for k in keys:
                 table.pop(k, None)
     data["has_sections"] = sections
-    data["wall_axis"] = derived.fluid.wall_axis
+    data["wall_axes"] = list(derived.fluid.wall_axes)
     if substeps:
         data["substeps"] = [derived.quiet_substeps, derived.substeps]
     for table in data.get("fibres", []):

@@ -13,15 +13,13 @@ from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
-from .scene import MACH_WARN_SPEED, Scene, SceneError, check_speed
+from .scene import MACH_WARN_SPEED, Scene, SceneError, check_speed, face_velocities, wall_axes, wall_mask
 
 AXES = "xyz"
 #: BGK loses robustness below this tau once gradients are under-resolved (METHOD.md §1.4).
 BGK_FRAGILE_TAU = 0.51
 #: Smallest tau - 1/2 of a turbulent (random) field: as for forced turbulence (derive_turbulence).
 RANDOM_FIELD_TAU_MARGIN = 0.005
-#: Wall axis value that means "fully periodic" (matches kernels.lbm.NO_WALLS).
-NO_WALLS = -1
 #: Fastest bending mode omega_max = 2 sqrt(gamma / I) (radians per lattice step) the immersed-boundary coupling
 #: follows. The hydrodynamic load is computed once per lattice step and held over the particle sub-steps, so a
 #: bending mode that turns by about a radian within one step is driven by a lagging load: measured (validate
@@ -43,8 +41,8 @@ class FluidParameters:
         collision: 'trt' or 'bgk'.
         magic: the TRT parameter Lambda = (1/omega_plus - 1/2)(1/omega_minus - 1/2) in force.
         body_force: uniform force density (3,).
-        wall_axis: 0, 1, 2 for walls normal to x, y, z; -1 when fully periodic.
-        wall_lower_velocity, wall_upper_velocity: (3,) velocities of the walls.
+        wall_axes: the axes (0, 1, 2) with half-way walls normal to them, in order; () when fully periodic.
+        wall_velocities: [axis][0 lower, 1 upper] -> (3,) velocity of each wall face (zero on periodic axes).
         shear_rate: the imposed shear rate, or None.
         expected_max_speed: the largest lattice speed the set-up implies (walls, initial field, Poiseuille peak).
         turbulence: the linear forcing of a turbulence scene, or None.
@@ -57,12 +55,16 @@ class FluidParameters:
     collision: str
     magic: float
     body_force: tuple[float, float, float]
-    wall_axis: int
-    wall_lower_velocity: tuple[float, float, float]
-    wall_upper_velocity: tuple[float, float, float]
+    wall_axes: tuple[int, ...]
+    wall_velocities: tuple[tuple[tuple[float, float, float], tuple[float, float, float]], ...]
     shear_rate: float | None
     expected_max_speed: float
     turbulence: TurbulenceParameters | None = None
+
+    @property
+    def wall_mask(self) -> int:
+        """The wall axes as the bit mask the kernels compile for (bit k: walls normal to axis k; 0: periodic)."""
+        return wall_mask(self.wall_axes)
 
 
 @dataclass(frozen=True)
@@ -343,8 +345,8 @@ def derive(scene: Scene) -> Derived:
         warnings.append("BGK puts a bounce-back wall at a tau-dependent distance from half-way (exact only at "
                         "tau = 0.5 + sqrt(3/16)); TRT with magic = 3/16 keeps it half-way")
 
-    axis = NO_WALLS if scene.domain.walls == "none" else AXES.index(scene.domain.walls)
-    lower, upper = scene.walls.lower_velocity, scene.walls.upper_velocity
+    axes = wall_axes(scene.domain.walls)
+    faces = [list(pair) for pair in face_velocities(scene)]
     numbers: dict[str, float] = {"tau": tau, "viscosity": nu}
     if collision == "trt":
         numbers["tau_minus"] = 1.0 / omega_minus
@@ -352,18 +354,19 @@ def derive(scene: Scene) -> Derived:
     if scene.shear is not None:
         shear = scene.shear
         shear_rate = shear.rate if shear.rate is not None else shear.reynolds * nu / shear.length ** 2
-        height = scene.domain.shape[axis]
+        height = scene.domain.shape[axes[0]]
         wall_speed = 0.5 * shear_rate * height
         flow = AXES.index(shear.flow_axis)
         check_speed(src, "shear.rate" if shear.rate is not None else "shear.reynolds",
                     shear.rate if shear.rate is not None else shear.reynolds, wall_speed)
-        lower = tuple(-wall_speed if i == flow else 0.0 for i in range(3))
-        upper = tuple(wall_speed if i == flow else 0.0 for i in range(3))
+        faces[axes[0]] = [tuple(-wall_speed if i == flow else 0.0 for i in range(3)),
+                          tuple(wall_speed if i == flow else 0.0 for i in range(3))]
         numbers["shear_rate"] = shear_rate
         numbers["shear_reynolds"] = shear_rate * shear.length ** 2 / nu
         numbers["wall_speed"] = wall_speed
 
-    speeds = [math.hypot(*lower), math.hypot(*upper), math.hypot(*scene.initial.velocity)]
+    face_speeds = [math.hypot(*v) for pair in faces for v in pair]
+    speeds = [*face_speeds, math.hypot(*scene.initial.velocity)]
     if scene.initial.kind in ("taylor_green", "shear_wave"):
         speeds.append(scene.initial.amplitude)
     if scene.initial.kind == "random":
@@ -373,12 +376,15 @@ def derive(scene: Scene) -> Derived:
         body = tuple(b + c for b, c in zip(body, counter_force(scene), strict=True))
     g = math.hypot(*body)
     if g > 0.0:
-        if axis != NO_WALLS:
-            if body[axis] != 0.0:
-                warnings.append(f"fluid.body_force has a component normal to the walls ({body[axis]:g}): it builds a "
-                                "hydrostatic density gradient")
-            height = scene.domain.shape[axis]
-            peak = g * height ** 2 / (8.0 * nu)  # Poiseuille centre-line speed between the walls
+        if axes:
+            normal = [f"{AXES[k]}: {body[k]:g}" for k in axes if body[k] != 0.0]
+            if normal:
+                closed = " (a closed box: the pressure gradient balances it, no mean flow)" if len(axes) == 3 else ""
+                warnings.append(f"fluid.body_force has a component normal to the walls ({', '.join(normal)}): it "
+                                f"builds a hydrostatic density gradient{closed}")
+            # the Poiseuille centre-line speed between the closest walls bounds a duct's peak too
+            height = min(scene.domain.shape[k] for k in axes)
+            peak = g * height ** 2 / (8.0 * nu)
             check_speed(src, "fluid.body_force", list(body), peak)
             speeds.append(peak)
             numbers["poiseuille_peak_speed"] = peak
@@ -395,10 +401,9 @@ def derive(scene: Scene) -> Derived:
                         f"{MACH_WARN_SPEED}: compressibility errors of a few percent")
     if scene.flow is not None:
         numbers["reynolds"] = scene.flow.reynolds
-    if axis != NO_WALLS:
-        wall_speed_max = max(math.hypot(*lower), math.hypot(*upper))
-        if wall_speed_max > 0.0:
-            numbers["wall_reynolds"] = wall_speed_max * scene.domain.shape[axis] / nu
+    wall_reynolds = [math.hypot(*faces[k][side]) * scene.domain.shape[k] / nu for k in axes for side in (0, 1)]
+    if wall_reynolds and max(wall_reynolds) > 0.0:
+        numbers["wall_reynolds"] = max(wall_reynolds)
 
     # before the particles: the contacts size their repulsion by the largest expected speed, turbulence included
     # (whatever the initial field: a random start and a spin-up's checkpoint must give the same contact parameters)
@@ -433,9 +438,9 @@ def derive(scene: Scene) -> Derived:
 
     fluid = FluidParameters(tau=tau, viscosity=nu, omega_plus=omega_plus, omega_minus=omega_minus,
                             collision=collision, magic=(1.0 / omega_plus - 0.5) * (1.0 / omega_minus - 0.5),
-                            body_force=tuple(float(b) for b in body), wall_axis=axis,
-                            wall_lower_velocity=tuple(float(v) for v in lower),
-                            wall_upper_velocity=tuple(float(v) for v in upper), shear_rate=shear_rate,
+                            body_force=tuple(float(b) for b in body), wall_axes=axes,
+                            wall_velocities=tuple((tuple(map(float, lo)), tuple(map(float, hi))) for lo, hi in faces),
+                            shear_rate=shear_rate,
                             expected_max_speed=expected, turbulence=turbulence)
     return Derived(fluid=fluid, numbers=numbers, warnings=tuple(warnings), sphere_centres=centres,
                    fibres=fibre_parameters, contacts=contacts)
@@ -559,7 +564,7 @@ def derive_fibres(scene: Scene, spec, index: int, nu: float, shear_rate: float |
         warnings.append(f"gamma = {gamma:.4g} needs {substeps} particle sub-steps per lattice step; for a fibre this "
                         "stiff use fibres.joints = 'stiff'")
     span = 2.0 * rod * (spec.spheres - 1) + 2.0 * radius
-    periodic = [(axis, n) for axis, n in zip(AXES, scene.domain.shape, strict=True) if axis != scene.domain.walls
+    periodic = [(axis, n) for axis, n in zip(AXES, scene.domain.shape, strict=True) if axis not in scene.domain.walls
                 and n > 1]  # no images across walls
     if periodic:
         axis, n = min(periodic, key=lambda item: item[1])
@@ -593,8 +598,8 @@ def counter_force(scene: Scene) -> tuple[float, float, float]:
     count = len(all_sphere_centres(scene)[0])  # fibre spheres feel gravity too
     weight = (spec.density_ratio - 1.0) * 4.0 / 3.0 * math.pi * spec.radius ** 3 * count
     volume = float(np.prod(scene.domain.shape))
-    wall = AXES.index(scene.domain.walls) if scene.domain.walls != "none" else NO_WALLS
-    return tuple(0.0 if i == wall else -weight * spec.gravity[i] / volume for i in range(3))
+    walls = wall_axes(scene.domain.walls)
+    return tuple(0.0 if i in walls else -weight * spec.gravity[i] / volume for i in range(3))
 
 
 def derive_spheres(scene: Scene, nu: float, numbers: dict, warnings: list[str], speeds: list[float]) -> tuple:

@@ -6,7 +6,11 @@ import math
 
 import numpy as np
 
-from .scene import Scene, SceneError, Spheres
+from .scene import Scene, SceneError, Spheres, wall_axes, wall_mask
+
+#: Round-off allowed in the layout checks (lattice spacings): touching spheres (a fibre with rod_ratio = 1, a gap of
+#: -2e-15 after the chain's arithmetic) and a surface exactly at the wall margin are accepted at every radius.
+LAYOUT_TOLERANCE = 1e-9
 
 #: Random sequential addition (arrangement = 'random': spheres dropped one by one where they overlap none placed)
 #: jams at a volume fraction of about 0.38 (0.384 for equal spheres in 3-D), approached ever more slowly: in a
@@ -21,7 +25,7 @@ RANDOM_TRIES_PER_SPHERE = 200
 RANDOM_GAP = 2.0
 
 
-def check_random_packing(scene: Scene, box: np.ndarray, wall: int) -> None:
+def check_random_packing(scene: Scene, box: np.ndarray, walls: tuple[int, ...]) -> None:
     """Refuse a random arrangement past what random sequential addition reaches (RANDOM_PACKING_LIMIT), from the
     volume fraction of the excluded spheres, N 4/3 pi (a + GAP/2)^3 / V, before any sphere is placed.
 
@@ -31,8 +35,8 @@ def check_random_packing(scene: Scene, box: np.ndarray, wall: int) -> None:
     spec = scene.spheres
     excluded = spec.radius + RANDOM_GAP / 2.0
     extent = np.array(box, float)
-    if wall >= 0:
-        extent[wall] -= 2.0
+    for axis in walls:
+        extent[axis] -= 2.0
     volume = float(np.prod(np.maximum(extent, 0.0)))
     each = 4.0 / 3.0 * math.pi * excluded ** 3
     fraction = spec.count * each / volume if volume > 0 else math.inf
@@ -62,12 +66,12 @@ def sphere_centres(scene: Scene) -> np.ndarray:
         grid = np.stack(np.meshgrid(*[np.arange(per_axis)] * 3, indexing="ij"), -1).reshape(-1, 3)[:count]
         return (grid + 0.5) * box / per_axis - 0.5
     rng = np.random.default_rng(scene.run.seed)
-    wall = "xyz".index(scene.domain.walls) if scene.domain.walls != "none" else -1
+    walls = wall_axes(scene.domain.walls)
     low, high = np.zeros(3) - 0.5, box - 0.5
-    if wall >= 0:
-        low[wall] += spec.radius + 2.0
-        high[wall] -= spec.radius + 2.0
-    check_random_packing(scene, box, wall)
+    for axis in walls:
+        low[axis] += spec.radius + 2.0
+        high[axis] -= spec.radius + 2.0
+    check_random_packing(scene, box, walls)
     accepted = np.empty((0, 3))
     for _ in range(RANDOM_TRIES_PER_SPHERE * count):
         c = rng.uniform(low, high)
@@ -96,7 +100,7 @@ def check_sphere_layout(scene: Scene, centres: np.ndarray, bonded: set | None = 
     bonded = bonded or set()
     box = np.array(scene.domain.shape, dtype=float)
     warnings = []
-    wall = "xyz".index(scene.domain.walls) if scene.domain.walls != "none" else -1
+    walls = wall_axes(scene.domain.walls)
     origins = sphere_origins(scene)
     if len(origins) != len(centres):  # centres not from this scene's keys: name the spheres themselves
         origins = [(f"spheres.positions[{s}]", c.tolist()) for s, c in enumerate(centres)]
@@ -108,17 +112,22 @@ def check_sphere_layout(scene: Scene, centres: np.ndarray, bonded: set | None = 
 
     for s, c in enumerate(centres):
         # periodic axes take any position (the kernels wrap it); across walls the sphere must be inside
-        if not np.all(np.isfinite(c)) or (wall >= 0 and not -0.5 <= c[wall] <= box[wall] - 0.5):
-            refuse(s, f"must be finite and lie between the walls, -0.5 .. {box[wall] - 0.5 if wall >= 0 else 0} "
-                   f"along {scene.domain.walls}")
-        if wall >= 0 and min(c[wall] + 0.5, box[wall] - 0.5 - c[wall]) < spec.radius + 2.0:
-            refuse(s, f"must keep the surface of a sphere of radius {spec.radius:g} (spheres.radius) at least 2 "
-                   f"lattice spacings (the delta kernel support) from the walls normal to {scene.domain.walls}")
+        if not np.all(np.isfinite(c)):
+            refuse(s, "must be finite")
+        for axis in walls:
+            if not -0.5 <= c[axis] <= box[axis] - 0.5:
+                refuse(s, f"must lie between the walls, -0.5 .. {box[axis] - 0.5:g} along {'xyz'[axis]}")
+            if min(c[axis] + 0.5, box[axis] - 0.5 - c[axis]) < spec.radius + 2.0 - LAYOUT_TOLERANCE:
+                refuse(s, f"must keep the surface of a sphere of radius {spec.radius:g} (spheres.radius) at least 2 "
+                       f"lattice spacings (the delta kernel support) from the walls normal to {'xyz'[axis]}")
     if np.min(box) < 2 * spec.radius + 4:
         raise SceneError(src, "spheres.radius", spec.radius, f"must leave room in the box {box.tolist()}: the box "
                          "needs at least 2a + 4 nodes per axis")
-    for i, j, gap in close_pairs(centres, spec.radius, box, wall, below=2.0):
-        if gap < 0:
+    for i, j, gap in close_pairs(centres, spec.radius, box, wall_mask(walls), below=2.0):
+        if gap < -LAYOUT_TOLERANCE:
+            if (i, j) in bonded:  # neighbours of one fibre: their distance is 2 j, set by the rod ratio
+                refuse(j, f"must not overlap its neighbour, sphere {i}, in the fibre (gap {gap:.3g}): fibres.rod_ratio "
+                       "must be at least 1.0 (touching spheres)")
             refuse(j, f"must not overlap sphere {i} (placed by {origins[i][0]}; gap {gap:.3g}, radius "
                    f"{spec.radius:g})")
         if (i, j) not in bonded:
@@ -194,12 +203,12 @@ def _table_chains(scene: Scene, spec, name: str, placed: np.ndarray | None) -> l
     rng = np.random.default_rng(scene.run.seed + 1 + len(placed if placed is not None else ()))
     chains = []
     placed = np.empty((0, 3)) if placed is None else placed
-    wall = "xyz".index(scene.domain.walls) if scene.domain.walls != "none" else -1
+    walls = wall_axes(scene.domain.walls)
     for _ in range(200 * spec.count):
         direction = rng.normal(size=3)
         centres, joints = straight_chain(rng.uniform(0, 1, 3) * box - 0.5, direction, spec.spheres, rod, bend,
                                          np.cross(direction, rng.normal(size=3)))
-        if wall >= 0 and (centres[:, wall].min() < radius + 1.5 or centres[:, wall].max() > box[wall] - radius - 2.5):
+        if any(centres[:, k].min() < radius + 1.5 or centres[:, k].max() > box[k] - radius - 2.5 for k in walls):
             continue
         if len(placed):
             d = np.linalg.norm(periodic_difference(centres[:, None] - placed[None], box), axis=-1)
@@ -243,14 +252,16 @@ def sphere_origins(scene: Scene) -> list[tuple[str, object]]:
     return origins
 
 
-def _pair_distances(centres: np.ndarray, box, wall_axis: int, chunk: int = 512):
+def _pair_distances(centres: np.ndarray, box, walls: int, chunk: int = 512):
     """Yield (first row, distances (rows, S)) of equal-sphere centres in chunks of rows, each pair (i < j) once: the
-    other entries are inf. Minimum image along the periodic axes, not across the walls normal to wall_axis.
+    other entries are inf. Minimum image along the periodic axes, not across the walls of the wall mask (bit k: walls
+    normal to axis k).
     O(S^2) work in NumPy, about a second for 10^4 spheres."""
     centres = np.asarray(centres, float)
     period = np.array(box, float)
-    if wall_axis >= 0:
-        period[wall_axis] = np.inf
+    for axis in range(3):
+        if walls >> axis & 1:
+            period[axis] = np.inf
     finite = np.isfinite(period)
     for first in range(0, max(len(centres) - 1, 0), chunk):
         rows = centres[first:first + chunk]
@@ -262,27 +273,27 @@ def _pair_distances(centres: np.ndarray, box, wall_axis: int, chunk: int = 512):
         yield first, distance
 
 
-def close_pairs(centres: np.ndarray, radius: float, box, wall_axis: int = -1,
+def close_pairs(centres: np.ndarray, radius: float, box, walls: int = 0,
                 below: float = 2.0) -> list[tuple[int, int, float]]:
     """Every pair (i, j), i < j, of equal spheres whose surface gap |x_j - x_i| - 2a is below `below`, with the gap,
     in order of i then j."""
     pairs = []
-    for first, distance in _pair_distances(centres, box, wall_axis):
+    for first, distance in _pair_distances(centres, box, walls):
         rows, cols = np.nonzero(distance - 2.0 * radius < below)
         pairs += [(first + int(r), int(c), float(distance[r, c] - 2.0 * radius)) for r, c in zip(rows, cols,
                                                                                               strict=True)]
     return sorted(pairs)
 
 
-def smallest_gaps(centres: np.ndarray, radius: float, box: np.ndarray, wall_axis: int = -1,
+def smallest_gaps(centres: np.ndarray, radius: float, box: np.ndarray, walls: int = 0,
                   chunk: int = 512) -> tuple[tuple[int, int] | None, float]:
     """The pair (i, j), i < j, of equal spheres with the smallest surface gap |x_j - x_i| - 2a, and that gap.
 
-    Minimum image along the periodic axes (not across the walls normal to wall_axis); the health check does it every
+    Minimum image along the periodic axes (not across the walls of the wall mask); the health check does it every
     K steps only.
     """
     best, best_pair = math.inf, None
-    for first, distance in _pair_distances(centres, box, wall_axis, chunk):
+    for first, distance in _pair_distances(centres, box, walls, chunk):
         k = np.unravel_index(np.argmin(distance), distance.shape)
         if distance[k] - 2.0 * radius < best:
             best, best_pair = float(distance[k] - 2.0 * radius), (first + int(k[0]), int(k[1]))

@@ -29,6 +29,36 @@ MACH_LIMIT_SPEED = 0.17
 MACH_WARN_SPEED = 0.1
 
 
+#: The values of domain.walls: no walls, or the wall axes in x, y, z order.
+WALL_CHOICES = ("none", "x", "y", "z", "xy", "xz", "yz", "xyz")
+
+
+def wall_axes(walls: str) -> tuple[int, ...]:
+    """The axes (0, 1, 2) with walls normal to them, for a domain.walls value; () when fully periodic."""
+    return () if walls == "none" else tuple("xyz".index(c) for c in walls)
+
+
+def wall_mask(axes: tuple[int, ...]) -> int:
+    """The wall mask the kernels compile for (bit k: walls normal to axis k; 0: fully periodic) of wall axes."""
+    return sum(1 << axis for axis in axes)
+
+
+def face_velocities(scene: Scene) -> tuple[tuple[tuple[float, ...], tuple[float, ...]], ...]:
+    """The velocity of each wall face, [axis][0 lower, 1 upper] -> (3,), zero on periodic axes and faces not given.
+
+    [shear] is not applied here (setup.derive turns its rate into the faces' velocities).
+    """
+    walls, axes = scene.walls, wall_axes(scene.domain.walls)
+    out = []
+    for axis, name in enumerate("xyz"):
+        lower, upper = getattr(walls, f"{name}_lower"), getattr(walls, f"{name}_upper")
+        if axes == (axis,):
+            lower = tuple(a + b for a, b in zip(lower, walls.lower_velocity, strict=True))
+            upper = tuple(a + b for a, b in zip(upper, walls.upper_velocity, strict=True))
+        out.append((tuple(float(v) for v in lower), tuple(float(v) for v in upper)))
+    return tuple(out)
+
+
 class SceneError(ValueError):
     """Bad scene input: one message naming the file, the key, the value and what is allowed."""
 
@@ -74,8 +104,8 @@ class Domain:
     """[domain]: the lattice."""
 
     shape: tuple[int, ...] = key((32, 32, 32), "nodes along x, y, z", ge=1, length=3)
-    walls: str = key("none", "axis normal to a pair of flat half-way walls at -1/2 and n-1/2, or none (fully periodic)",
-                     choices=("none", "x", "y", "z"))
+    walls: str = key("none", "the axes with a pair of flat half-way walls at -1/2 and n-1/2 normal to them (z: a "
+                     "channel, xz: a duct, xyz: a closed box), or none (fully periodic)", choices=WALL_CHOICES)
 
 
 @dataclass(frozen=True)
@@ -95,10 +125,22 @@ class Fluid:
 
 @dataclass(frozen=True)
 class Walls:
-    """[walls]: velocities of the two walls normal to domain.walls (tangential only)."""
+    """[walls]: the velocities of the wall faces (tangential only; a face not given is at rest).
 
-    lower_velocity: tuple[float, ...] = key((0.0, 0.0, 0.0), "velocity of the wall at -1/2", length=3)
-    upper_velocity: tuple[float, ...] = key((0.0, 0.0, 0.0), "velocity of the wall at n-1/2", length=3)
+    With one wall axis, lower_velocity and upper_velocity give its two faces; with any walls, <axis>_lower and
+    <axis>_upper give the faces at -1/2 and n-1/2 normal to that axis (z_upper = [0.1, 0, 0]: a lid moving in x).
+    """
+
+    lower_velocity: tuple[float, ...] = key((0.0, 0.0, 0.0), "velocity of the wall at -1/2 when domain.walls names "
+                                            "one axis", length=3)
+    upper_velocity: tuple[float, ...] = key((0.0, 0.0, 0.0), "velocity of the wall at n-1/2 when domain.walls names "
+                                            "one axis", length=3)
+    x_lower: tuple[float, ...] = key((0.0, 0.0, 0.0), "velocity of the face at x = -1/2", length=3)
+    x_upper: tuple[float, ...] = key((0.0, 0.0, 0.0), "velocity of the face at x = nx - 1/2", length=3)
+    y_lower: tuple[float, ...] = key((0.0, 0.0, 0.0), "velocity of the face at y = -1/2", length=3)
+    y_upper: tuple[float, ...] = key((0.0, 0.0, 0.0), "velocity of the face at y = ny - 1/2", length=3)
+    z_lower: tuple[float, ...] = key((0.0, 0.0, 0.0), "velocity of the face at z = -1/2", length=3)
+    z_upper: tuple[float, ...] = key((0.0, 0.0, 0.0), "velocity of the face at z = nz - 1/2", length=3)
 
 
 @dataclass(frozen=True)
@@ -603,24 +645,14 @@ def _check_consistency(scene: Scene) -> None:
         (other, other_value), (name, value) = given[:2]
         raise SceneError(src, name, value, f"give only one of {', '.join(n for n, _ in given)}: each fixes the "
                          f"viscosity, and {other} = {_show(other_value)} is given too")
-    axes = "xyz"
-    if scene.domain.walls != "none":
-        axis = axes.index(scene.domain.walls)
-        if scene.domain.shape[axis] < 2:
-            raise SceneError(src, "domain.shape", list(scene.domain.shape),
-                             f"at least 2 nodes across the walls (domain.walls = {scene.domain.walls!r})")
-        for name in ("lower_velocity", "upper_velocity"):
-            if getattr(scene.walls, name)[axis] != 0.0:
-                raise SceneError(src, f"walls.{name}", list(getattr(scene.walls, name)),
-                                 f"a tangential velocity: its {scene.domain.walls} component must be 0")
-    elif scene.walls != Walls():
-        name, value = _wall_velocity_given(scene.walls)
-        raise SceneError(src, name, value, "wall velocities only with domain.walls = 'x', 'y' or 'z' (domain.walls "
-                         "= 'none')")
+    _check_walls(scene)
     if scene.shear is not None:
-        shear = scene.shear
-        if scene.domain.walls == "none":
+        shear, axes = scene.shear, wall_axes(scene.domain.walls)
+        if not axes:
             raise SceneError(src, "domain.walls", "none", "'x', 'y' or 'z' with [shear]: a shear needs walls")
+        if len(axes) > 1:
+            raise SceneError(src, "domain.walls", scene.domain.walls, "one axis with [shear] (it moves the two walls "
+                             "of one axis); for several wall axes give the face velocities in [walls]")
         if shear.flow_axis == scene.domain.walls:
             raise SceneError(src, "shear.flow_axis", shear.flow_axis,
                              f"a direction tangential to the walls (not {scene.domain.walls!r})")
@@ -635,12 +667,15 @@ def _check_consistency(scene: Scene) -> None:
     if initial.kind == "checkpoint" and not initial.file:
         raise SceneError(src, "initial.file", initial.file, "a checkpoint.h5 path (or run folder) with kind = "
                          "'checkpoint'")
+    if initial.kind == "couette" and len(wall_axes(scene.domain.walls)) != 1:
+        raise SceneError(src, "initial.kind", "couette", f"one wall axis (the linear profile between two walls; "
+                         f"domain.walls = {scene.domain.walls!r})")
     if initial.kind == "random" and initial.rms is None and scene.turbulence is None:
         raise SceneError(src, "initial.rms", None, "a positive rms velocity for kind = 'random' (or a [turbulence] "
                          "section to take it from)")
-    speeds = {"initial.velocity": (list(initial.velocity), _norm(initial.velocity)),
-              "walls.lower_velocity": (list(scene.walls.lower_velocity), _norm(scene.walls.lower_velocity)),
-              "walls.upper_velocity": (list(scene.walls.upper_velocity), _norm(scene.walls.upper_velocity))}
+    speeds = {"initial.velocity": (list(initial.velocity), _norm(initial.velocity))}
+    for f in dataclasses.fields(Walls):
+        speeds[f"walls.{f.name}"] = (list(getattr(scene.walls, f.name)), _norm(getattr(scene.walls, f.name)))
     if initial.kind in ("taylor_green", "shear_wave"):
         speeds["initial.amplitude"] = (initial.amplitude, initial.amplitude)
     for name, (value, speed) in speeds.items():
@@ -682,12 +717,45 @@ def _viscosity_keys(scene: Scene) -> list[tuple[str, Any]]:
     return [(name, value) for name, value in candidates if value is not None]
 
 
+def _wall_velocities_given(walls: Walls) -> list[tuple[str, list]]:
+    """The wall velocities that differ from rest, as (key, value)."""
+    return [(f"walls.{f.name}", list(getattr(walls, f.name))) for f in dataclasses.fields(Walls)
+            if getattr(walls, f.name) != f.default]
+
+
 def _wall_velocity_given(walls: Walls) -> tuple[str, list]:
-    """The first wall velocity that differs from the default (key, value)."""
-    for name in ("lower_velocity", "upper_velocity"):
-        if getattr(walls, name) != getattr(Walls(), name):
-            return f"walls.{name}", list(getattr(walls, name))
-    return "walls", "given"
+    """The first wall velocity that differs from rest (key, value)."""
+    given = _wall_velocities_given(walls)
+    return given[0] if given else ("walls", "given")
+
+
+def _check_walls(scene: Scene) -> None:
+    """Walls need 2 nodes across them; face velocities only on wall axes, tangential, each face given once."""
+    src, walls, axes = scene.source, scene.walls, wall_axes(scene.domain.walls)
+    for axis in axes:
+        if scene.domain.shape[axis] < 2:
+            raise SceneError(src, "domain.shape", list(scene.domain.shape), f"at least 2 nodes across the walls "
+                             f"normal to {'xyz'[axis]} (domain.walls = {scene.domain.walls!r})")
+    for name, value in _wall_velocities_given(walls):
+        face = name.removeprefix("walls.")
+        if not axes:
+            raise SceneError(src, name, value, "wall velocities only with walls (domain.walls = 'none'; give e.g. "
+                             "domain.walls = 'z')")
+        if face in ("lower_velocity", "upper_velocity"):
+            if len(axes) > 1:
+                raise SceneError(src, name, value, f"walls.{face} only with one wall axis; with domain.walls = "
+                                 f"{scene.domain.walls!r} give each face as walls.<axis>_lower or _upper")
+            axis = axes[0]
+            twin = f"walls.{'xyz'[axis]}_{face.split('_')[0]}"
+            if getattr(walls, twin.removeprefix("walls.")) != (0.0, 0.0, 0.0):
+                raise SceneError(src, name, value, f"give this face once: {twin} is given too")
+        else:
+            axis = "xyz".index(face[0])
+            if axis not in axes:
+                raise SceneError(src, name, value, f"a face velocity only on a wall axis: domain.walls = "
+                                 f"{scene.domain.walls!r} has no walls normal to {face[0]}")
+        if value[axis] != 0.0:
+            raise SceneError(src, name, value, f"a tangential velocity: its {'xyz'[axis]} component must be 0")
 
 
 def check_speed(source: str, name: str, value: Any, speed: float) -> None:
