@@ -86,12 +86,34 @@ def test_scene_without_spheres_reads_no_force_field(device):
     ({"positions": [[10, 10, 10]], "angular_velocity": [0, 0, 0.05]}, {}, "spheres.angular_velocity", "Mach"),
     ({"positions": [[10, 10, 30]]}, {"walls": "z"}, "spheres.positions[0]", "between the walls"),
     ({"arrangement": "random", "count": 500}, {}, "spheres.count", "without overlap"),
+    ({"positions": [[10, 20, 10]]}, {"walls": "xy"}, "spheres.positions[0]", "from the walls normal to y"),
+    ({"positions": [[10, 10, 19.5]]}, {"walls": "xyz"}, "spheres.positions[0]", "from the walls normal to z"),
 ])
 def test_bad_sphere_layouts_are_refused(spheres, domain, key, text):
     data = {"domain": {"shape": [24, 24, 24], **domain}, "spheres": {"radius": 4.0, **spheres}}
     with pytest.raises(SceneError) as error:
         derive(scene_from_dict(data, "s.toml"))
     assert str(error.value).startswith(f"s.toml: {key} = ") and text in str(error.value)
+
+
+@pytest.mark.parametrize("radius", [3.0, 4.0, 5.0, 6.0])
+def test_a_fibre_of_touching_spheres_is_accepted_at_every_radius(radius):
+    """rod_ratio = 1 puts neighbours in contact (gap 0 up to the chain arithmetic's round-off, -1.8e-15 at a = 4):
+    accepted at every radius, as is a surface exactly at the wall margin (a + 2 from a wall); a real overlap is still
+    refused."""
+    n = int(4 * radius + 16)
+    data = {"domain": {"shape": [n, n, n], "walls": "z"}, "spheres": {"radius": radius},
+            "fibres": {"spheres": 3, "rod_ratio": 1.0, "positions": [[n / 2 + 0.1, n / 2 + 0.3, n / 2 - 0.2]],
+                       "directions": [[1.0, 0.7, 0.3]]}}
+    centres = derive(scene_from_dict(data)).sphere_centres
+    gaps = np.linalg.norm(np.diff(centres, axis=0), axis=1) - 2 * radius
+    assert np.all(np.abs(gaps) < 1e-9)
+    at_margin = {"domain": {"shape": [n, n, n], "walls": "z"}, "spheres": {"radius": radius,
+                                                                          "positions": [[10.0, 10.0, radius + 1.5]]}}
+    derive(scene_from_dict(at_margin))
+    with pytest.raises(SceneError, match="must not overlap"):
+        derive(scene_from_dict({"domain": {"shape": [n, n, n]}, "spheres": {"radius": radius, "positions": [
+            [10.0, 10.0, 10.0], [10.0 + 2 * radius - 1e-6, 10.0, 10.0]]}}))
 
 
 def test_sphere_generators_are_seeded_and_non_overlapping():
