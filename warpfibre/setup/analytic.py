@@ -57,3 +57,42 @@ def drag_hydrodynamic_radius(force: float, superficial_velocity: float, viscosit
         phi = 4.0 / 3.0 * math.pi * radius ** 3 / box ** 3
         radius = abs(force) / (6.0 * math.pi * viscosity * abs(superficial_velocity) * hasimoto_drag_factor(phi))
     return radius
+
+
+def duct_poiseuille(ny: int, nz: int, force: float, viscosity: float, terms: int = 200) -> np.ndarray:
+    """Steady body-force flow along x in a rectangular duct of ny x nz nodes between resting half-way walls, (ny, nz).
+
+    The series of the Poisson problem nu (u_yy + u_zz) = -g with u = 0 on the walls (White, Viscous Fluid Flow,
+    eq. 3-48), half-widths b = ny / 2 (in y) and c = nz / 2 (in z), coordinates from the duct's axis:
+    u = 16 g b^2 / (nu pi^3) sum_{i odd} (-1)^((i-1)/2) / i^3 [1 - cosh(i pi z / 2b) / cosh(i pi c / 2b)]
+    cos(i pi y / 2b). Terms fall as i^-3; 200 leave < 1e-7 of the peak.
+    """
+    b, c = ny / 2.0, nz / 2.0
+    y = (wall_coordinate(ny) - b)[:, None]
+    z = (wall_coordinate(nz) - c)[None, :]
+    u = np.zeros((ny, nz))
+    for i in range(1, 2 * terms, 2):
+        k = i * math.pi / (2.0 * b)
+        # cosh(k z) / cosh(k c) as exp(k (|z| - c)) (1 + exp(-2 k |z|)) / (1 + exp(-2 k c)): no overflow at large k
+        ratio = np.exp(k * (np.abs(z) - c)) * (1.0 + np.exp(-2.0 * k * np.abs(z))) / (1.0 + math.exp(-2.0 * k * c))
+        u += (-1.0) ** ((i - 1) // 2) / i ** 3 * (1.0 - ratio) * np.cos(k * y)
+    return 16.0 * force * b * b / (viscosity * math.pi ** 3) * u
+
+
+#: Ghia, Ghia & Shin, J. Comput. Phys. 48 (1982) 387, Tables I and II: the lid-driven square cavity (lid at y = 1
+#: moving in +x at U = 1). "u": u on the vertical centre line x = 1/2 at the heights "y"; "v": v on the horizontal
+#: centre line y = 1/2 at the abscissae "x"; by Reynolds number U L / nu.
+GHIA_CAVITY = {
+    "y": (1.0, 0.9766, 0.9688, 0.9609, 0.9531, 0.8516, 0.7344, 0.6172, 0.5, 0.4531, 0.2813, 0.1719, 0.1016, 0.0703,
+          0.0625, 0.0547, 0.0),
+    "x": (1.0, 0.9688, 0.9609, 0.9531, 0.9453, 0.9063, 0.8594, 0.8047, 0.5, 0.2344, 0.2266, 0.1563, 0.0938, 0.0781,
+          0.0703, 0.0625, 0.0),
+    100: {"u": (1.0, 0.84123, 0.78871, 0.73722, 0.68717, 0.23151, 0.00332, -0.13641, -0.20581, -0.21090, -0.15662,
+                -0.10150, -0.06434, -0.04775, -0.04192, -0.03717, 0.0),
+          "v": (0.0, -0.05906, -0.07391, -0.08864, -0.10313, -0.16914, -0.22445, -0.24533, 0.05454, 0.17527, 0.17507,
+                0.16077, 0.12317, 0.10890, 0.10091, 0.09233, 0.0)},
+    1000: {"u": (1.0, 0.65928, 0.57492, 0.51117, 0.46604, 0.33304, 0.18719, 0.05702, -0.06080, -0.10648, -0.27805,
+                 -0.38289, -0.29730, -0.22220, -0.20196, -0.18109, 0.0),
+           "v": (0.0, -0.21388, -0.27669, -0.33714, -0.39188, -0.51550, -0.42665, -0.31966, 0.02526, 0.32235, 0.33075,
+                 0.37095, 0.32627, 0.30353, 0.29012, 0.27485, 0.0)},
+}

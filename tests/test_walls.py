@@ -1,0 +1,65 @@
+"""Walls on several axes: a square duct against its series, the lid-driven cavity against Ghia, Ghia & Shin, mass
+in a closed box, and the checks that know every wall."""
+
+import numpy as np
+import pytest
+
+from warpfibre.apps.cli import main
+from warpfibre.apps.validate_walls import lid_driven_cavity, square_duct
+from warpfibre.core.simulation import Simulation
+from warpfibre.setup.analytic import duct_poiseuille, poiseuille
+from warpfibre.setup.derive import derive
+from warpfibre.setup.scene import scene_from_dict
+
+
+def test_the_duct_series_tends_to_the_channel_and_is_symmetric():
+    """A duct much wider than high is the channel between its close walls; a square duct is symmetric and peaks at
+    0.2947 g b^2 / nu on its axis (White, Table 3-2: 0.2947 for b = c)."""
+    wide = duct_poiseuille(16, 801, 1e-5, 0.1)[:, 400]
+    assert np.abs(wide - poiseuille(16, 1e-5, 0.1)).max() < 1e-7 * wide.max()
+    square = duct_poiseuille(21, 21, 1e-5, 0.1)
+    # transposing swaps the roles of the series' two coordinates: equal to the truncation (terms fall as i^-3)
+    assert np.abs(square - square.T).max() < 1e-7 * square.max()
+    assert np.abs(square - square[::-1]).max() < 1e-12 * square.max()
+    centre = duct_poiseuille(201, 201, 1e-5, 0.1)[100, 100]
+    assert centre * 0.1 / (1e-5 * 100.5 ** 2) == pytest.approx(0.2947, abs=2e-4)
+
+
+def test_square_duct_flow_matches_the_series(device):
+    """16^2 nodes: the largest deviation over the cross-section is 9e-4 of the peak (the corners' second-order
+    error; 4e-4 at 24^2)."""
+    r = square_duct(16, device)
+    assert r.error < 2e-3 and r.value == pytest.approx(r.reference, rel=2e-3)
+
+
+def test_lid_driven_cavity_at_re_100_matches_ghia(device):
+    """48^2 nodes, Re = 100: both centre lines within 1.5 % of the lid speed of Ghia's 15 interior points (0.5 %
+    measured)."""
+    rows = lid_driven_cavity(100, 48, device, tolerance=0.015)
+    assert [r.passed for r in rows] == [True, True], [r.note for r in rows]
+    assert "NOT steady" not in rows[0].note
+
+
+def test_a_closed_box_with_a_moving_lid_keeps_its_mass(device):
+    """Bounce-back on every face exchanges no mass: a closed box (walls xyz) stirred by a lid and two moving side
+    faces holds its mass to float32 round-off over 500 steps."""
+    data = {"domain": {"shape": [10, 12, 14], "walls": "xyz"}, "fluid": {"tau": 0.6},
+            "walls": {"z_upper": [0.05, 0.02, 0.0], "x_lower": [0.0, 0.03, -0.02], "y_upper": [0.01, 0.0, 0.04]}}
+    sim = Simulation(scene_from_dict(data), device)
+    before = sim.fluid.totals()["mass"][0]
+    sim.advance(500)
+    totals = sim.fluid.totals()
+    assert abs(totals["mass"][0] - before) < 1e-6 * before
+    assert totals["kinetic_energy"][0] > 0.0  # the faces did stir it
+
+
+def test_a_closed_box_with_gravity_warns_that_the_pressure_balances_it():
+    d = derive(scene_from_dict({"domain": {"shape": [8, 8, 8], "walls": "xyz"},
+                                "fluid": {"body_force": [0.0, 0.0, -1e-6]}}))
+    assert any("closed box" in w and "pressure gradient balances it" in w for w in d.warnings)
+
+
+def test_validate_walls_quick_writes_its_table(tmp_path, capsys):
+    assert main(["validate", "walls", "--quick", "--device", "cpu", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "square duct 16^2" in out and "cavity Re 100 48^2" in out

@@ -1,0 +1,118 @@
+"""Validation cases of walls on several axes: Poiseuille flow in a square duct against its series, and the
+lid-driven cavity against Ghia, Ghia & Shin (1982)."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from ..setup.analytic import GHIA_CAVITY, duct_poiseuille
+from ..setup.scene import scene_from_dict
+from .validation import CaseResult
+
+
+def square_duct(width: int, device: str, tau: float = 0.8, tolerance: float = 0.01) -> CaseResult:
+    """Body-force flow along x in a square duct of width x width nodes (walls normal to y and z), run until its
+    slowest mode has decayed by e^-12, against the series solution (setup.analytic.duct_poiseuille).
+
+    Reported value: the centre-line speed against the series'; the error is the largest deviation over the whole
+    cross-section relative to the series' peak. TRT with Lambda = 3/16 puts each wall half-way, so what is left is
+    the second-order error of the corners' bounce-back.
+    """
+    from ..core.simulation import Simulation
+
+    nu = (tau - 0.5) / 3.0
+    force = 4e-3 * nu / width ** 2  # a peak speed of 0.2947 g (width / 2)^2 / nu = 3e-4 at any width: low Mach
+    steps = int(math.ceil(12.0 * width ** 2 / (2.0 * math.pi ** 2 * nu)))
+    start = time.perf_counter()
+    sim = Simulation(scene_from_dict({"scene": {"name": "square duct"}, "domain": {"shape": [2, width, width],
+                                      "walls": "yz"}, "fluid": {"tau": tau, "body_force": [force, 0.0, 0.0]}},
+                                     "validate"), device)
+    sim.advance(steps)
+    seconds = time.perf_counter() - start
+    u = sim.fields()[1][..., 0].mean(axis=0)  # (width, width)
+    exact = duct_poiseuille(width, width, force, nu)
+    error = float(np.abs(u - exact).max() / exact.max())
+    centre = slice(width // 2 - 1 + width % 2, width // 2 + 1)
+    value, reference = float(u[centre, centre].mean()), float(exact[centre, centre].mean())
+    l2 = float(np.sqrt(((u - exact) ** 2).sum() / (exact ** 2).sum()))
+    result = CaseResult(f"square duct {width}^2, centre-line speed", 0.0, value, reference, error, tolerance, steps,
+                        2 * width * width, seconds, device, f"max deviation / peak {error:.2e}, L2 {l2:.2e}, "
+                        f"tau {tau}")
+    result.error = error  # the field's largest deviation, not the centre's alone
+    return result
+
+
+def lid_driven_cavity(reynolds: float, size: int, device: str, lid_speed: float = 0.1, tolerance: float = 0.02,
+                      max_passes: int = 400, settled: float = 1e-5) -> list[CaseResult]:
+    """The square cavity of size x size nodes (walls normal to x and z, one node periodic along y: a 2-D flow), its
+    lid z = size - 1/2 moving in +x at lid_speed, Re = U size / nu, run until steady, against Ghia, Ghia & Shin (1982).
+
+    Steady: the centre-line profiles change by less than settled * U over one lid pass (size / U steps). Two rows:
+    u on the vertical centre line and v on the horizontal one, each the largest deviation from the 15 interior
+    points of Ghia's table relative to U (linear interpolation between nodes; the walls at -1/2 and size - 1/2
+    are x, z = 0 and 1). The lid's two upper corners are singular; the links that cross the lid and a side wall at
+    once take the mean of their velocities, U / 2 (kernels.grid.make_gather).
+    """
+    from ..core.simulation import Simulation
+
+    reference = GHIA_CAVITY[int(reynolds)]
+    nu = lid_speed * size / reynolds
+    start = time.perf_counter()
+    sim = Simulation(scene_from_dict({"scene": {"name": f"cavity Re {reynolds:g}"},
+                                      "domain": {"shape": [size, 1, size], "walls": "xz"},
+                                      "fluid": {"viscosity": nu}, "walls": {"z_upper": [lid_speed, 0.0, 0.0]}},
+                                     "validate"), device)
+    s = np.concatenate([[0.0], (np.arange(size) + 0.5) / size, [1.0]])  # walls and nodes in unit coordinates
+    mid = [size // 2 - 1, size // 2] if size % 2 == 0 else [size // 2]
+    chunk = max(1, int(size / lid_speed))
+
+    def profiles():
+        v = sim.fields()[1][:, 0, :, :] / lid_speed  # (x, z, 3)
+        u_line = np.concatenate([[0.0], v[mid, :, 0].mean(axis=0), [1.0]])  # u(z) on x = 1/2, lid at z = 1
+        v_line = np.concatenate([[0.0], v[:, mid, 2].mean(axis=1), [0.0]])  # v(x) on z = 1/2
+        return u_line, v_line
+
+    last, steps, change = profiles(), 0, math.inf
+    for _ in range(max_passes):
+        sim.advance(chunk)
+        steps += chunk
+        now = profiles()
+        change = max(np.abs(now[0] - last[0]).max(), np.abs(now[1] - last[1]).max())
+        last = now
+        if change < settled:
+            break
+    seconds = time.perf_counter() - start
+    u_line, v_line = last
+    rows = []
+    for name, line, at, ref in (("u on x = 1/2", u_line, GHIA_CAVITY["y"], reference["u"]),
+                                ("v on z = 1/2", v_line, GHIA_CAVITY["x"], reference["v"])):
+        at, ref = np.array(at)[1:-1], np.array(ref)[1:-1]  # the 15 interior points
+        measured = np.interp(at, s, line)
+        deviation = measured - ref
+        k = int(np.argmax(np.abs(deviation)))
+        extreme = int(np.argmax(np.abs(ref)))
+        rows.append(CaseResult(f"cavity Re {reynolds:g} {size}^2, {name}", 0.0, float(measured[extreme]),
+                               float(ref[extreme]), float(np.abs(deviation).max()), tolerance, steps, size * size,
+                               seconds, device, f"value: at the table's extreme; error: the largest deviation / U, "
+                               f"{deviation[k]:+.4f} at {at[k]:.4f}; U {lid_speed}, tau {0.5 + 3 * nu:.4f}, "
+                               f"last pass changed {change:.1e} U" + ("" if change < settled else " (NOT steady)")))
+    return rows
+
+
+def walls_suite(device: str, quick: bool) -> list:
+    """The walls validation table: the square duct and the lid-driven cavity at Re = 100 and 1000.
+
+    Tolerances: the duct's error falls as width^-2 (9.1e-4 at 16^2, 4.0e-4 at 24^2 measured); the cavity's is
+    0.5 % of U at 48^2, Re = 100, and a wall half a node out of place would move the profiles by about 10 %.
+    --quick: the duct at 16^2 and Re = 100 on 48^2 (CPU, seconds); full: the duct at 16^2 and 48^2, Re = 100 on
+    128^2 and Re = 1000 on 256^2 (a GPU: Re = 1000 takes about 10^6 steps).
+    """
+    if quick:
+        return [(square_duct, {"width": 16, "tolerance": 2e-3}),
+                (lid_driven_cavity, {"reynolds": 100, "size": 48, "tolerance": 0.015})]
+    return [(square_duct, {"width": 16, "tolerance": 2e-3}), (square_duct, {"width": 48, "tolerance": 3e-4}),
+            (lid_driven_cavity, {"reynolds": 100, "size": 128, "tolerance": 0.01}),
+            (lid_driven_cavity, {"reynolds": 1000, "size": 256, "tolerance": 0.01, "max_passes": 400})]
