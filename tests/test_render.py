@@ -14,17 +14,18 @@ import numpy as np
 import pytest
 
 from conftest import DEVICE, ROOT
-from warpfibre.io.render import JOINT_COLOUR, ROD_COLOUR, SPHERE_COLOUR, plot_series, rendering_works
+from warpfibre.io.render import JOINT_COLOUR, ROD_COLOUR, SPHERE_COLOUR, WALL_COLOUR, plot_series, rendering_works
 from warpfibre.io.snapshots import SnapshotSeries, list_snapshots, read_snapshot
 from warpfibre.setup.layout import straight_chain
 
 
-def snapshot_with_sphere(folder, centre, shape=(40, 20, 30), radius=3.0):
+def snapshot_with_sphere(folder, centre, shape=(40, 20, 30), radius=3.0, walls="none"):
     series = SnapshotSeries(folder, every=1)
     velocity = np.zeros((*shape, 3), np.float32)
     velocity[..., 0] = np.linspace(-0.01, 0.01, shape[2])[None, None, :]
     return series.write(5, 5.0, np.ones(shape, np.float32), velocity,
-                        particles={"positions": np.array([centre], float), "radius": np.array([radius])})
+                        particles={"positions": np.array([centre], float), "radius": np.array([radius])},
+                        attributes={"scene": {"domain": {"shape": list(shape), "walls": walls}}})
 
 
 def sphere_pixels(png, half):
@@ -62,6 +63,34 @@ def test_fibre_view_shows_the_sphere_where_it_is(tmp_path, centre):
     assert fz == pytest.approx((centre[2] + 0.5) / 30, abs=0.03)
     assert (tmp_path / "picture-section.png").exists()
     assert SPHERE_COLOUR[0] > 0.45 and max(SPHERE_COLOUR[1:]) < 0.3  # the colour the pixel test looks for
+
+
+@pytest.mark.parametrize("walls, horizontal, vertical", [("z", True, False), ("x", False, True), ("xz", True, True),
+                                                          ("y", False, False)])
+def test_the_walls_seen_edge_on_are_drawn_outside_the_outline(tmp_path, walls, horizontal, vertical):
+    """Side view along y: walls normal to z are grey bands above and below the outlined box, walls normal to x bands
+    left and right of it; walls normal to y (seen face-on) are not drawn."""
+    path = snapshot_with_sphere(tmp_path / "snap", [20.0, 10.0, 15.0], walls=walls)
+    out = tmp_path / "picture.png"
+    result = subprocess.run([sys.executable, "-m", "warpfibre", "render", str(path), "--out", str(out)],
+                            capture_output=True, text=True, timeout=180)
+    assert result.returncode == 0, result.stderr[-2000:]
+    panel = mpimg.imread(tmp_path / "picture-fibres.png")[..., :3]
+    panel = panel[:, :panel.shape[1] // 2]
+    grey = (np.abs(panel - WALL_COLOUR[0]).max(axis=-1) < 0.08)
+    dark = panel.sum(axis=-1) < 0.3
+    rows = np.nonzero(dark.sum(axis=1) > 0.3 * dark.shape[1])[0]
+    cols = np.nonzero(dark.sum(axis=0) > 0.3 * dark.shape[0])[0]
+    left, right, top, bottom = cols.min(), cols.max(), rows.min(), rows.max()
+    inner = slice(left + 5, right - 5), slice(top + 5, bottom - 5)
+    # a slab one spacing thick is about 10 pixels wide here, 3 to 4 pixels out (the gap); the outline's anti-aliased
+    # edge (grey too) lies within 2 pixels of it, the panels' grey divider farther out than 30
+    near, edge = 30, 3
+    above, below = grey[top - near:top - edge, inner[0]].sum(), grey[bottom + edge:bottom + near, inner[0]].sum()
+    beside = grey[inner[1], left - near:left - edge].sum() + grey[inner[1], right + edge:right + near].sum()
+    band = 0.5 * (right - left)  # a slab one spacing thick over the box's width: some hundreds of pixels
+    assert (above > band and below > band) == horizontal, (above, below)
+    assert (beside > band) == vertical, beside
 
 
 # --- fibres: the bend shows in the rods and joints -----------------------------------------------------------------

@@ -31,6 +31,9 @@ OUTLINE_COLOUR = (0.0, 0.0, 0.0)
 ROD_COLOUR = (0.1, 0.3, 0.95)  # blue: apart from the red spheres and the black outline, for eye and pixel tests
 JOINT_COLOUR = (1.0, 0.7, 0.0)  # amber
 FIBRE_SPHERE_OPACITY = 0.3  # low enough that the rods inside the spheres show through
+WALL_COLOUR = (0.6, 0.6, 0.6)  # grey slabs just outside the domain outline
+WALL_THICKNESS = 1.0  # lattice spacings: drawn, not simulated (the half-way walls have none)
+WALL_GAP = 0.3  # lattice spacings between the outline and a wall's slab, so that the outline stays in sight
 
 _PROBE = """
 import pyvista as pv
@@ -88,6 +91,25 @@ def _outline(plotter, pv, shape) -> None:
     plotter.add_mesh(box.outline(), color=OUTLINE_COLOUR, line_width=2)
 
 
+def wall_axes_of(snapshot: dict) -> tuple[int, ...]:
+    """The wall axes of the scene a snapshot was written from (its scene attribute's domain.walls); () if none."""
+    walls = ((snapshot.get("attributes") or {}).get("scene") or {}).get("domain", {}).get("walls", "none")
+    return () if walls == "none" else tuple("xyz".index(c) for c in walls)
+
+
+def _walls(plotter, pv, shape, axes: tuple[int, ...], view_axis: int) -> None:
+    """Each wall as a grey slab just outside its face of the domain, for the walls seen edge-on from along view_axis
+    (a wall seen face-on would hide the domain)."""
+    for axis in axes:
+        if axis == view_axis:
+            continue
+        for face in (-0.5, shape[axis] - 0.5):
+            bounds = [-0.5, shape[0] - 0.5, -0.5, shape[1] - 0.5, -0.5, shape[2] - 0.5]
+            out = -1.0 if face < 0 else 1.0
+            bounds[2 * axis:2 * axis + 2] = sorted((face + out * WALL_GAP, face + out * (WALL_GAP + WALL_THICKNESS)))
+            plotter.add_mesh(pv.Box(bounds=bounds), color=WALL_COLOUR, lighting=False)
+
+
 def fibre_geometry(snapshot: dict) -> dict[str, np.ndarray] | None:
     """The rods and joints of a snapshot's fibres, in lattice units; None where the snapshot holds no rods
     (no fibres, or written before rod_plus and rod_minus were stored).
@@ -130,7 +152,8 @@ def _fibre_notes(snapshot: dict, geometry: dict | None) -> tuple[str, str]:
 
 
 def render_fibres(snapshot: dict, out: Path, window: tuple[int, int] = (1200, 600)) -> Path:
-    """Side views of the spheres and fibres (along y, left; along z, right), parallel projection, domain outlined.
+    """Side views of the spheres and fibres (along y, left; along z, right), parallel projection, domain outlined,
+    the walls seen edge-on as grey slabs outside it.
 
     Fibres are drawn with their rods (lines from every sphere's centre to its joints) and joints (dots) inside
     semi-transparent spheres: the bend psi is the angle between neighbouring rods, which the spheres alone hide.
@@ -144,9 +167,11 @@ def render_fibres(snapshot: dict, out: Path, window: tuple[int, int] = (1200, 60
     notes = _fibre_notes(snapshot, geometry)
     shape = snapshot["grid_shape"]
     plotter = pv.Plotter(off_screen=True, shape=(1, 2), window_size=window)
-    for column, (view, title) in enumerate((("xz", "side view along y"), ("xy", "top view along z"))):
+    walls = wall_axes_of(snapshot)
+    for column, (view, title, along) in enumerate((("xz", "side view along y", 1), ("xy", "top view along z", 2))):
         plotter.subplot(0, column)
         _outline(plotter, pv, shape)
+        _walls(plotter, pv, shape, walls, along)
         if geometry is not None and len(geometry["rods"]):
             rods = geometry["rods"]
             lines = np.column_stack([np.full(len(rods), 2), 2 * np.arange(len(rods)), 2 * np.arange(len(rods)) + 1])
