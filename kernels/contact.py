@@ -17,6 +17,12 @@ with n the unit vector from sphere 1 to 2, h the surface gap, v*_n = (U*_1 - U*_
 velocity (loads and repulsion of both spheres) and m_s the reduced mass with each sphere's mass split over its
 lubrication partners (warpfibre.contacts explains why that update is unconditionally stable). The two spheres of a
 pair compute its force with n and -n, so the pair's forces cancel exactly; no atomics, nothing to zero.
+
+Walls: each face of a wall axis (the half-way planes at -1/2 and n - 1/2) is a partner of every sphere, with the
+sphere-plane forms (the wall has infinite mass and no normal velocity): the same repulsion k_r (h_r - h), and
+lubrication with a* = a (the sphere-plane limit of a_1 a_2 / (a_1 + a_2), Nguyen & Ladd 2002), zeta = 6 pi mu a^2
+(1/h_e - 1/h_c), applied as -zeta / (1 + zeta dt_s / m_s) (U*.n) n with m_s the sphere's mass over its lubrication
+partners, walls counted among them (so the stability bound of the pairs holds with the walls too).
 """
 
 import math
@@ -126,6 +132,58 @@ def find_partners(position: wp.array(dtype=wp.vec3d), radius: wp.array(dtype=wp.
 
 
 @wp.func
+def wall_gap(p: wp.vec3d, a: wp.float64, box: wp.vec3d, axis: int, side: int):
+    """Surface gap of a sphere (centre p, radius a) to the wall face at -1/2 (side 0) or box[axis] - 1/2 (side 1)."""
+    half = wp.float64(0.5)
+    return wp.where(side == 0, p[axis] + half - a, box[axis] - half - p[axis] - a)
+
+
+@wp.func
+def wall_repulsion_and_count(p: wp.vec3d, a: wp.float64, box: wp.vec3d, walls: int, repulsion_range: wp.float64,
+                             stiffness: wp.float64, lubrication_cutoff: wp.float64):
+    """The repulsion of the wall faces of the wall mask on a sphere (centre p, radius a), and how many of them are
+    within the lubrication cut-off."""
+    force = wp.vec3d()
+    count = int(0)
+    for axis in range(3):
+        if ((walls >> axis) & 1) != 0:
+            for side in range(2):
+                h = wall_gap(p, a, box, axis, side)
+                if h < repulsion_range:
+                    # away from the face: +axis from the lower one, -axis from the upper one
+                    push = stiffness * (repulsion_range - h)
+                    force[axis] = force[axis] + wp.where(side == 0, push, -push)
+                if h < lubrication_cutoff:
+                    count += 1
+    return force, count
+
+
+@wp.func
+def wall_lubrication(p: wp.vec3d, a: wp.float64, ui: wp.vec3d, count_i: int, mi: wp.float64, box: wp.vec3d,
+                     walls: int, viscosity: wp.float64, cutoff: wp.float64, saturation_gap: wp.float64,
+                     dt: wp.float64):
+    """The linearly implicit sphere-plane lubrication of every wall face within the cut-off on a sphere with
+    predicted velocity ui, count_i lubrication partners and mass mi: per face -zeta / (1 + zeta dt count_i / mi)
+    (ui . n) n, n the outward normal towards the face, zeta = 6 pi mu a^2 (1/h_e - 1/h_c) written over one
+    denominator as in lubrication_pair: num mi / (den mi + num dt count_i), num = 6 pi mu a^2 (h_c - h_e),
+    den = h_e h_c."""
+    force = wp.vec3d()
+    for axis in range(3):
+        if ((walls >> axis) & 1) != 0:
+            for side in range(2):
+                h = wall_gap(p, a, box, axis, side)
+                if h < cutoff:
+                    he = wp.max(h, saturation_gap)
+                    num = SIX_PI * viscosity * a * a * (cutoff - he)
+                    den = he * cutoff
+                    # the approach speed towards the face: -u_axis towards the lower face, +u_axis the upper
+                    approach = wp.where(side == 0, -ui[axis], ui[axis])
+                    magnitude = num * mi / (den * mi + num * dt * wp.float64(count_i)) * approach
+                    force[axis] = force[axis] + wp.where(side == 0, magnitude, -magnitude)
+    return force
+
+
+@wp.func
 def pair_geometry(i: int, j: int, position: wp.array(dtype=wp.vec3d), radius: wp.array(dtype=wp.float64),
                   box: wp.vec3d, walls: int):
     """Unit vector n from sphere i to j (minimum image) and the surface gap h = |x_j - x_i| - a_i - a_j."""
@@ -210,8 +268,8 @@ def lubrication_pair(i: int, j: int, n: wp.vec3d, h: wp.float64, ui: wp.vec3d, c
 def pair_engaged(i: int, partner_start: wp.array(dtype=wp.int32), degree: wp.array(dtype=wp.int32),
                  partner: wp.array(dtype=wp.int32), position: wp.array(dtype=wp.vec3d),
                  radius: wp.array(dtype=wp.float64), box: wp.vec3d, walls: int, engage_gap: wp.float64):
-    """1 if any partner of sphere i is closer than engage_gap (surface gap), else 0: a squared-distance test
-    (gap_below), no square root per partner."""
+    """1 if any partner of sphere i, or a wall face, is closer than engage_gap (surface gap), else 0: a
+    squared-distance test (gap_below), no square root per partner."""
     start = partner_start[i]
     found = int(0)
     for k in range(degree[i]):
@@ -219,6 +277,11 @@ def pair_engaged(i: int, partner_start: wp.array(dtype=wp.int32), degree: wp.arr
         d = minimum_image(position[j] - position[i], box, walls)
         if gap_below(wp.dot(d, d), radius[i] + radius[j], engage_gap):
             found = 1
+    for axis in range(3):  # the wall faces are partners of every sphere
+        if ((walls >> axis) & 1) != 0:
+            for side in range(2):
+                if wall_gap(position[i], radius[i], box, axis, side) < engage_gap:
+                    found = 1
     return found
 
 
@@ -230,8 +293,9 @@ class ContactSet:
     """The contact pair lists and parameters as the block kernel reads them (warpfibre.core.contacts builds it).
 
     partner_start, degree (S,), partner: each sphere's partners (CSR, rebuilt every few lattice steps). radius (S,);
-    box, walls: the periodic box and the wall mask (bit k: walls normal to axis k; 0: none). repulsion_range h_r, stiffness k_r (0: no
-    repulsion); lubrication (0/1), viscosity mu, cutoff h_c, saturation_gap. Scratch per sphere: repulsion (the
+    box, walls: the periodic box and the wall mask (bit k: walls normal to axis k, whose faces are partners of every
+    sphere; 0: none). repulsion_range h_r, stiffness k_r (0: no repulsion); lubrication (0/1), viscosity mu, cutoff
+    h_c, saturation_gap. Scratch per sphere: repulsion (the
     sub-step's soft-sphere force), partners_lubricated (its lubrication-partner count); force: the sub-step's
     total contact force (kept for diagnostics). engage_gap and schedule (B,): the adaptive sub-steps, per scene of a
     batch; schedule[b] ends holding the count scene b's step ran. scene (S,): each sphere's scene; scenes: B (1 for
@@ -265,6 +329,11 @@ def contact_repulsion(s: int, c: ContactSet, position: wp.array(dtype=wp.vec3d))
     lub_cutoff = wp.where(c.lubrication != 0, c.cutoff, wp.float64(-1.0))
     force, count = repulsion_and_count(s, 0, 1, c.partner_start, c.degree, c.partner, position, c.radius, c.box,
                                        c.walls, c.repulsion_range, c.stiffness, lub_cutoff)
+    if c.walls != 0:
+        wall_force, wall_count = wall_repulsion_and_count(position[s], c.radius[s], c.box, c.walls,
+                                                          c.repulsion_range, c.stiffness, lub_cutoff)
+        force = force + wall_force
+        count += wall_count
     c.repulsion[s] = force
     c.partners_lubricated[s] = count
 
@@ -287,4 +356,7 @@ def contact_total(s: int, c: ContactSet, position: wp.array(dtype=wp.vec3d), vel
                 lub = lub + lubrication_pair(s, j, n, h, ui, count_i, c.partners_lubricated[j], c.repulsion[j],
                                              velocity[j], load_force[j], mass[s], mass[j], c.radius, c.viscosity,
                                              c.cutoff, c.saturation_gap, dt)
+        if c.walls != 0:
+            lub = lub + wall_lubrication(position[s], c.radius[s], ui, count_i, mass[s], c.box, c.walls, c.viscosity,
+                                         c.cutoff, c.saturation_gap, dt)
     c.force[s] = repulsion_i + lub

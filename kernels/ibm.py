@@ -191,8 +191,13 @@ def stencil_launch(kernel: str, markers: int, device) -> dict:
     return {"dim": (markers, lanes), "block_dim": lanes, "device": device}
 
 
-def _make_stencil(kernel: str):
+def _make_stencil(kernel: str, walls: int = 0):
     """(stencil_start, stencil_node) wp.funcs of a delta kernel.
+
+    walls: the wall mask (kernels.grid.make_gather). Along a wall axis the nodes of a stencil beyond a wall (index
+    < 0 or >= n: they would wrap to the other wall) get weight 0, so a marker within 3/2 (Roma) of a wall neither
+    reads nor forces the fluid across it; interpolation and spreading stay each other's transpose. Periodic axes
+    compile no test.
 
     stencil_start(p, nx, ny, nz) -> (start, wrapped, wx, wy, wz): the first node of the marker's width^3 stencil
     per axis (vec3i, unwrapped and periodically wrapped into one scene of nx, ny, nz nodes) and the 1D weights
@@ -208,6 +213,7 @@ def _make_stencil(kernel: str):
     delta = _delta_for(kernel)
     width = stencil_width(kernel)
     axis_weights = wp.types.vector(length=width, dtype=wp.float32)
+    on = tuple(bool(walls >> k & 1) for k in range(3))
 
     @wp.func
     def axis_start(x: float):
@@ -225,6 +231,13 @@ def _make_stencil(kernel: str):
         return w
 
     @wp.func
+    def inside_only(w: axis_weights, first: int, n: int):
+        for i in range(wp.static(width)):
+            node = first + i
+            w[i] = wp.where(node >= 0 and node < n, w[i], 0.0)
+        return w
+
+    @wp.func
     def pick(w: axis_weights, i: int):
         value = wp.where(i == 0, w[0], w[1])
         value = wp.where(i == 2, w[2], value)
@@ -236,8 +249,16 @@ def _make_stencil(kernel: str):
     def stencil_start(p: wp.vec3, nx: int, ny: int, nz: int):
         start = wp.vec3i(axis_start(p[0]), axis_start(p[1]), axis_start(p[2]))
         wrapped = wp.vec3i(wrap_index(start[0], nx), wrap_index(start[1], ny), wrap_index(start[2], nz))
-        return (start, wrapped, weights_along(start[0], p[0]), weights_along(start[1], p[1]),
-                weights_along(start[2], p[2]))
+        wx = weights_along(start[0], p[0])
+        wy = weights_along(start[1], p[1])
+        wz = weights_along(start[2], p[2])
+        if wp.static(on[0]):
+            wx = inside_only(wx, start[0], nx)
+        if wp.static(on[1]):
+            wy = inside_only(wy, start[1], ny)
+        if wp.static(on[2]):
+            wz = inside_only(wz, start[2], nz)
+        return start, wrapped, wx, wy, wz
 
     @wp.func
     def stencil_node(start: wp.vec3i, wrapped: wp.vec3i, wx: axis_weights, wy: axis_weights, wz: axis_weights,
@@ -254,11 +275,11 @@ def _make_stencil(kernel: str):
     return stencil_start, stencil_node
 
 
-def make_stencil_spread(kernel: str):
+def make_stencil_spread(kernel: str, walls: int = 0):
     """spread_stencil(p, f, first, stride, base, nx, ny, nz, force_field): force_field(x) += f delta(x - p) over the
-    stencil nodes first, first + stride, ... of p (atomics, periodic wrap): a lane's share with (lane,
-    wp.block_dim()), the whole stencil with (0, 1)."""
-    stencil_start, stencil_node = _make_stencil(kernel)
+    stencil nodes first, first + stride, ... of p (atomics, periodic wrap, nothing beyond the walls of the wall
+    mask): a lane's share with (lane, wp.block_dim()), the whole stencil with (0, 1)."""
+    stencil_start, stencil_node = _make_stencil(kernel, walls)
     points = stencil_width(kernel) ** 3
 
     @wp.func
@@ -343,7 +364,7 @@ def marker_iteration_kernel(kernel: str = "roma", walls: int = 0, first_iteratio
     """
 
     gather = make_gather(walls)
-    stencil_start, stencil_node = _make_stencil(kernel)
+    stencil_start, stencil_node = _make_stencil(kernel, walls)
     clear_stencil = make_stencil_clear(kernel)
     points = stencil_width(kernel) ** 3
 
@@ -472,7 +493,7 @@ class MarkerSet:
 
 
 @functools.cache
-def marker_correction_kernel(kernel: str = "roma"):
+def marker_correction_kernel(kernel: str = "roma", walls: int = 0):
     """Marker forces that carry the fluid along with the particle's velocity change of this step,
     dF_l = 2 rho_l (dU + dOmega x r_l) with the lever arm r_l = R_L n_l the marker was placed at, added to F_l and
     spread at once (kernels.rigid explains why). The arm does not depend on the sphere's centre, so the particle
@@ -481,9 +502,9 @@ def marker_correction_kernel(kernel: str = "roma"):
     Arguments: markers (MarkerSet), velocity_change, angular_velocity_change (S,) vec3d, force_field (B*nx, ny, nz)
     vec3. Launch: stencil_launch(kernel, M, device); every lane computes dF_l, lane 0 adds it to F_l and each lane
     spreads its stencil nodes (one atomic per lane: the atomics of a marker go out together) and zeroes them in
-    markers.aux.
+    markers.aux. walls: the wall mask (no weight beyond a wall, _make_stencil).
     """
-    correct = make_marker_correction(kernel)
+    correct = make_marker_correction(kernel, walls)
 
     @wp.kernel(enable_backward=False, module="unique")
     def marker_correction(markers: MarkerSet, velocity_change: wp.array(dtype=wp.vec3d),
@@ -496,11 +517,11 @@ def marker_correction_kernel(kernel: str = "roma"):
 
 
 @functools.cache
-def make_marker_correction(kernel: str = "roma"):
+def make_marker_correction(kernel: str = "roma", walls: int = 0):
     """correct(m, lane, s, dU, dOmega, markers, force_field): marker m's correction dF_l = 2 rho_l (dU + dOmega x
     r_l), r_l = R_L n_l, added to F_l by lane 0 and spread over the lane's stencil nodes (marker_correction_kernel);
-    the lane's nodes of markers.aux are zeroed."""
-    spread = make_stencil_spread(kernel)
+    the lane's nodes of markers.aux are zeroed. walls: the wall mask (no weight beyond a wall)."""
+    spread = make_stencil_spread(kernel, walls)
     clear_stencil = make_stencil_clear(kernel)
 
     @wp.func

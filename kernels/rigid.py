@@ -194,7 +194,7 @@ def update_spheres(u: FreeSpheres):
 
 
 @functools.cache
-def update_and_correct_kernel(kernel: str = "roma"):
+def update_and_correct_kernel(kernel: str = "roma", walls: int = 0):
     """The update of free spheres and the implicit marker correction in one launch: the block of each marker (lanes
     over its stencil, stencil_launch) computes its sphere's (dU, dOmega) with free_sphere_update (every block of a
     sphere the same, from the same sums), the block of the sphere's first marker also writes the step, and every
@@ -204,9 +204,9 @@ def update_and_correct_kernel(kernel: str = "roma"):
     runs in every block instead of waiting out a launch of its own.
 
     Arguments: u (FreeSpheres), markers (kernels.ibm.MarkerSet), force_field (B*nx, ny, nz) vec3. Launch:
-    kernels.ibm.stencil_launch(kernel, M, device).
+    kernels.ibm.stencil_launch(kernel, M, device). walls: the wall mask (no stencil weight beyond a wall).
     """
-    correct = make_marker_correction(kernel)
+    correct = make_marker_correction(kernel, walls)
 
     @wp.kernel(enable_backward=False, module="unique")
     def update_and_correct(u: FreeSpheres, markers: MarkerSet, force_field: wp.array3d(dtype=wp.vec3)):

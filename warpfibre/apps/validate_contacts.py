@@ -197,12 +197,79 @@ def contact_approach(device: str, speed: float, steps: int, tolerance: float = 0
                       f"{params.stiffness:.3g}, {params.substeps} sub-steps, h_r = {params.repulsion_range:.3g}")
 
 
+def wall_run(device: str, params, mass: float, gap: float, speed: float, steps: int, substeps: int,
+             force: float = 0.0, every_substep: bool = False, solver: str = "device") -> dict:
+    """One sphere of radius 6 above the lower face of a z wall (the half-way plane z = -1/2 of a 40^3 box with walls
+    normal to z), gap away, approaching it at `speed` and pushed towards it by `force`, without fluid. Returns times,
+    gaps, approach speeds (every step, or every sub-step) and the final velocity."""
+    from ..core.particles import ADVANCE_ARGUMENTS, granular_update
+
+    a = CONTACT_RADIUS
+    x = np.array([[20.0, 20.0, -0.5 + a + gap]])
+    calls, per_call = (steps * substeps, 1) if every_substep else (steps, substeps)
+    update, arrays = granular_update(x, np.full(1, a), np.full(1, mass), (40.0, 40.0, 40.0), params, device,
+                                     per_call, velocity=np.array([[0.0, 0.0, -speed]]), solver=solver, walls=0b100)
+    arrays["load_force"].assign(np.array([[0.0, 0.0, -force]]))
+    dt = 1.0 / substeps if every_substep else 1.0
+    args = [arrays[k] for k in ADVANCE_ARGUMENTS]
+    gaps, speeds = np.empty(calls), np.empty(calls)
+    for k in range(calls):
+        update.advance(*args, dt=dt)
+        x, u = arrays["position"].numpy(), arrays["velocity"].numpy()
+        gaps[k], speeds[k] = x[0, 2] + 0.5 - a, -u[0, 2]
+    return {"time": dt * np.arange(1, calls + 1), "gap": gaps, "speed": speeds, "velocity": arrays["velocity"].numpy()}
+
+
+def wall_squeeze_film(device: str, tolerance: float = 0.01, solver: str = "device") -> CaseResult:
+    """Lubrication alone, a light sphere (M = 1: inertia negligible, zeta dt_s / M up to 1e4) pushed onto a wall by
+    F = 0.2: the sphere-plane squeeze-film law F = 6 pi mu a^2 (1/h - 1/h_c) dh/dt integrates to
+    t(h) = (6 pi mu a^2 / F) [ln(h0/h) - (h0 - h)/h_c] (Nguyen & Ladd 2002's sphere-plane form; the a*^2 of a pair
+    becomes a^2). Value: the time to reach h = 0.02 against the law; error: the largest relative deviation at
+    h = 0.5, 0.1, 0.02, 0.005."""
+    params, _ = _contact_params(repulsion=False)
+    force, h0 = 0.2, 0.9
+    start = time.perf_counter()
+    run = wall_run(device, params, 1.0, h0, 0.0, 4000, 4, force=force, solver=solver)
+    seconds = time.perf_counter() - start
+    prefactor = 6 * math.pi * params.viscosity * CONTACT_RADIUS ** 2
+    errors, values = [], {}
+    for h in (0.5, 0.1, 0.02, 0.005):
+        measured = float(np.interp(-h, -run["gap"], run["time"]))
+        law = prefactor / force * (math.log(h0 / h) - (h0 - h) / params.cutoff)
+        errors.append(measured / law - 1.0)
+        values[h] = (measured, law)
+    worst = max(errors, key=abs)
+    return CaseResult("sphere-wall squeeze film, t(h = 0.02)", CONTACT_RADIUS, values[0.02][0], values[0.02][1],
+                      worst, tolerance, 4000 * 4, 0, seconds, device, "largest deviation over h = 0.5, 0.1, 0.02, "
+                      f"0.005; h_c = {params.cutoff:g}, mu = {params.viscosity:.4g}, F = {force:g}")
+
+
+def wall_bounce(device: str, tolerance: float = 3e-3, solver: str = "device") -> CaseResult:
+    """Repulsion alone, a sphere of the paper's (a = 6, rho_p = 3) hitting a wall at v_max = 0.01: restitution 1
+    (symplectic sub-steps, no dashpot), and the smallest gap of the spring law h_r - v sqrt(M / k_r) (the wall's
+    infinite mass: M where a pair has M / 2), observed every sub-step. Reaching the wall fails the case."""
+    params, mass = _contact_params(lubrication=False)
+    substeps = params.substeps
+    start = time.perf_counter()
+    run = wall_run(device, params, mass, 0.05, 0.01, 16, substeps, every_substep=True, solver=solver)
+    seconds = time.perf_counter() - start
+    restitution = float(run["velocity"][0, 2]) / 0.01
+    smallest = float(run["gap"].min())
+    predicted = params.repulsion_range - 0.01 * math.sqrt(mass / params.stiffness)
+    error = restitution - 1.0 if smallest > 0.0 else math.inf
+    result = CaseResult("sphere-wall bounce, restitution", CONTACT_RADIUS, restitution, 1.0, error, tolerance,
+                        16 * substeps, 0, seconds, device, f"smallest gap {smallest:.4g} (spring law {predicted:.4g}), "
+                        f"{substeps} sub-steps")
+    result.samples = {"smallest_gap": smallest, "predicted_gap": predicted}
+    return result
+
+
 def contacts_suite(device: str, quick: bool) -> list:
     """Granular contact cases without fluid: head-on restitution, cloud energy, squeeze-film law, approach speeds
     1e-4 .. 0.05 (quick: shorter slow approaches). The steps column counts particle sub-steps. Tolerances:
     restitution 3e-3 at the derived dt_s = t_c / 22.6 (O(dt_s^2): measured 0.8e-3 .. 1.7e-3 depending on the
     phase of entry), 3e-4 at 32 sub-steps, energy 1e-3, squeeze law 1 %, smallest gaps 1 % (measured < 0.1 %), also
-    with the adaptive sub-steps."""
+    with the adaptive sub-steps; a sphere against a wall: the squeeze law 1 %, restitution 3e-3."""
     slow = 600 if quick else 1500
     return [(head_on_collision, {}),
             (head_on_collision, dict(substeps=32, tolerance=3e-4)),
@@ -212,4 +279,6 @@ def contacts_suite(device: str, quick: bool) -> list:
             (contact_approach, dict(speed=1e-3, steps=slow)),
             (contact_approach, dict(speed=1e-2, steps=60)),
             (contact_approach, dict(speed=5e-2, steps=20)),
-            (contact_approach, dict(speed=1e-3, steps=slow, adaptive=True))]
+            (contact_approach, dict(speed=1e-3, steps=slow, adaptive=True)),
+            (wall_squeeze_film, {}),
+            (wall_bounce, {})]

@@ -237,32 +237,59 @@ def pair_gaps(position: np.ndarray, radius: np.ndarray, pairs: np.ndarray, box, 
     return d / distance[:, None], distance - radius[i] - radius[j]
 
 
+def wall_gaps(position: np.ndarray, radius: np.ndarray, box, walls: int):
+    """Every sphere's gap to every wall face of the wall mask: (sphere (F,), n (F, 3) the unit normal from the
+    sphere towards the face, h (F,) the surface gap), the faces at -1/2 and box - 1/2 of each wall axis."""
+    box, count = np.asarray(box, float), len(position)
+    spheres, normals, gaps = [], [], []
+    for axis in range(3):
+        if walls >> axis & 1:
+            for sign, h in ((-1.0, position[:, axis] + 0.5 - radius), (1.0, box[axis] - 0.5 - position[:, axis] - radius)):
+                n = np.zeros((count, 3))
+                n[:, axis] = sign
+                spheres.append(np.arange(count))
+                normals.append(n)
+                gaps.append(h)
+    if not spheres:
+        return np.zeros(0, int), np.zeros((0, 3)), np.zeros(0)
+    return np.concatenate(spheres), np.concatenate(normals), np.concatenate(gaps)
+
+
 def contact_forces(position: np.ndarray, velocity: np.ndarray, load_force: np.ndarray, mass: np.ndarray,
                    radius: np.ndarray, pairs: np.ndarray, params: ContactParameters, box, walls: int,
                    dt: float) -> np.ndarray:
     """Repulsion + lubrication on every sphere, (S, 3), for a sub-step of length dt: the reference of the particle
-    kernel's contact phases (module docstring). position, velocity, load_force: (S, 3); mass, radius: (S,);
-    pairs: (P, 2) candidate pairs (i, j)."""
+    kernel's contact phases (module docstring; the wall faces of the wall mask are partners of every sphere).
+    position, velocity, load_force: (S, 3); mass, radius: (S,); pairs: (P, 2) candidate pairs (i, j)."""
     force = np.zeros_like(position)
-    if len(pairs) == 0:
-        return force
+    pairs = np.asarray(pairs, int).reshape(-1, 2)
     i, j = pairs[:, 0], pairs[:, 1]
-    n, h = pair_gaps(position, radius, pairs, box, walls)
+    n, h = pair_gaps(position, radius, pairs, box, walls) if len(pairs) else (np.zeros((0, 3)), np.zeros(0))
+    w, wn, wh = wall_gaps(position, radius, box, walls)
     if params.repulsion:
         f = np.where(h < params.repulsion_range, params.stiffness * (params.repulsion_range - h), 0.0)[:, None] * n
         np.add.at(force, i, -f)
         np.add.at(force, j, f)
+        fw = np.where(wh < params.repulsion_range, params.stiffness * (params.repulsion_range - wh), 0.0)
+        np.add.at(force, w, -fw[:, None] * wn)
     if params.lubrication:
-        near = h < params.cutoff
-        partners = np.bincount(i[near], minlength=len(mass)) + np.bincount(j[near], minlength=len(mass))
+        near, wall_near = h < params.cutoff, wh < params.cutoff
+        partners = (np.bincount(i[near], minlength=len(mass)) + np.bincount(j[near], minlength=len(mass))
+                    + np.bincount(w[wall_near], minlength=len(mass)))
+        predicted = velocity + dt * (load_force + force) / mass[:, None]  # force holds the repulsion only here
         i, j, n, h = i[near], j[near], n[near], h[near]
         he = np.maximum(h, params.saturation_gap)
         a_star = radius[i] * radius[j] / (radius[i] + radius[j])
         zeta = 6.0 * np.pi * params.viscosity * a_star ** 2 * (1.0 / he - 1.0 / params.cutoff)
         split_mass = 1.0 / (partners[i] / mass[i] + partners[j] / mass[j])
-        predicted = velocity + dt * (load_force + force) / mass[:, None]  # force holds the repulsion only here
         vn = ((predicted[i] - predicted[j]) * n).sum(axis=1)
         f = (zeta / (1.0 + zeta * dt / split_mass) * vn)[:, None] * n
         np.add.at(force, i, -f)
         np.add.at(force, j, f)
+        # sphere-plane: a* = a, the wall at rest along its normal, the sphere's mass split over its partners
+        w, wn, wh = w[wall_near], wn[wall_near], wh[wall_near]
+        he = np.maximum(wh, params.saturation_gap)
+        zeta = 6.0 * np.pi * params.viscosity * radius[w] ** 2 * (1.0 / he - 1.0 / params.cutoff)
+        vn = (predicted[w] * wn).sum(axis=1)
+        np.add.at(force, w, -(zeta / (1.0 + zeta * dt * partners[w] / mass[w]) * vn)[:, None] * wn)
     return force

@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..setup.derive import ContactParameters
-from .contacts import ContactForces, contact_forces, pair_gaps
+from .contacts import ContactForces, contact_forces, pair_gaps, wall_gaps
 from .fibres import ChainState, FibreSet, StepResult, advance_chains, fibre_subset
 from .fluid import wp
 
@@ -101,8 +101,11 @@ class ParticleUpdate:
             counts = np.full(self.contacts.scenes, n)
             if quiet < n:  # the adaptive sub-steps per scene, as kernels.contact.plan_substeps decides on the device
                 _, gaps = pair_gaps(state.position, self.radius, pairs, self.box, self.walls)
+                engage = self.contacts.params.engage_gap
                 engaged = np.zeros(len(counts), bool)
-                engaged[self.contacts.pairs.scene_index[pairs[gaps < self.contacts.params.engage_gap, 0]]] = True
+                engaged[self.contacts.pairs.scene_index[pairs[gaps < engage, 0]]] = True
+                near_wall, _, wall_gap = wall_gaps(state.position, self.radius, self.box, self.walls)
+                engaged[self.contacts.pairs.scene_index[near_wall[wall_gap < engage]]] = True
                 counts = np.where(engaged, n, quiet)
             if np.all(counts == counts[0]):
                 self.last_step = self._host_step(self.fibres, slice(None), int(counts[0]), pairs, state, loads, dt)
@@ -183,10 +186,11 @@ class ParticleUpdate:
 
 def granular_update(position: np.ndarray, radius: np.ndarray, mass: np.ndarray, box, contacts: ContactParameters,
                     device: str, substeps: int, solver: str = "device", velocity: np.ndarray | None = None,
-                    fibres: FibreSet | None = None, quiet_substeps: int | None = None, projection: bool = True):
+                    fibres: FibreSet | None = None, quiet_substeps: int | None = None, projection: bool = True,
+                    walls: int = 0):
     """A ParticleUpdate and its device state for spheres without fluid (tests, validate contacts): every sphere a
-    fibre of one unless `fibres` is given; inertia (2/5) M a^2, no IB moment; quiet_substeps and projection as
-    ParticleUpdate's.
+    fibre of one unless `fibres` is given; inertia (2/5) M a^2, no IB moment; quiet_substeps, projection and walls
+    (the wall mask: the faces at -1/2 and box - 1/2 of its axes are contact partners) as ParticleUpdate's.
 
     Returns:
         (update, arrays) with arrays a dict of the state and load arrays advance() takes, by argument name
@@ -199,7 +203,7 @@ def granular_update(position: np.ndarray, radius: np.ndarray, mass: np.ndarray, 
         fibres = build_fibres([(p[None, :], np.empty((0, 3))) for p in position], ["flexible"] * count,
                               [0.0] * count, [1.0] * count)
     update = ParticleUpdate(fibres, radius, device, substeps=substeps, solver=solver, contacts=contacts, box=box,
-                            quiet_substeps=quiet_substeps, projection=projection)
+                            quiet_substeps=quiet_substeps, projection=projection, walls=walls)
 
     def vec(values):
         return wp.array(np.asarray(values, float), dtype=wp.vec3d, device=device)

@@ -162,7 +162,7 @@ class SphereSystem:
         self.stencil_moments = wp.zeros((m_count, ibm.stencil_width(spec.delta) ** 3), dtype=wp.vec4, device=device)
         self._sums = ibm.sphere_sums_kernel(fluid.walls)
         self._clear = ibm.clear_stencils_kernel(spec.delta)
-        self._correction = ibm.marker_correction_kernel(spec.delta)
+        self._correction = ibm.marker_correction_kernel(spec.delta, fluid.walls)
         # the marker kernels run one block of lanes per marker: dim (M, lanes), block_dim = lanes; the sums blocks
         # of lanes over each sphere's box and markers
         self._stencil_launch = ibm.stencil_launch(spec.delta, m_count, device)
@@ -213,7 +213,7 @@ class SphereSystem:
             u.translation_mode, u.rotation_mode = self.translation_mode, self.rotation_mode
             u.position, u.orientation, u.velocity, u.angular_velocity = (self.position, self.orientation,
                                                                          self.velocity, self.angular_velocity)
-            self._update_and_correct = rigid.update_and_correct_kernel(spec.delta)
+            self._update_and_correct = rigid.update_and_correct_kernel(spec.delta, fluid.walls)
         if self.use_internal:  # start the internal-momentum history from the initial state (no IB force yet)
             self._sum_loads()  # the sums start at zero
             linear, angular = self.internal_momentum()

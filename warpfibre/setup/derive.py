@@ -274,6 +274,12 @@ def derive_contacts(scene: Scene, nu: float, expected_speed: float, numbers: dic
                              f"{contact_stiffness(p.reduced_mass, v_max, 2.0 * p.repulsion_range):.4g}: at "
                              f"v_max = {v_max:g} a pair would penetrate {penetration:.3g} > h_r = "
                              f"{p.repulsion_range:.3g} and overlap")
+        wall_penetration = v_max * math.sqrt(mass / p.stiffness)  # a wall is a partner of infinite mass
+        if wall_axes(scene.domain.walls) and wall_penetration >= p.repulsion_range:
+            raise SceneError(src, "contacts.stiffness", spec.stiffness, f"must be >= "
+                             f"{contact_stiffness(mass, v_max, 2.0 * p.repulsion_range):.4g}: at v_max = {v_max:g} a "
+                             f"sphere would penetrate {wall_penetration:.3g} > h_r = {p.repulsion_range:.3g} into a "
+                             "wall's repulsion and reach the wall")
         if p.substeps > 256:
             warnings.append(f"contacts need {p.substeps} particle sub-steps per lattice step (t_c = "
                             f"{p.contact_time:.3g}); lower contacts.max_approach_speed if approaches are slower")
