@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from warpfibre.apps.validate_spheres import fixed_sphere_drag, sphere_in_shear, spinning_sphere
+from warpfibre.apps.validate_spheres import array_drag, fixed_sphere_drag, sphere_in_shear, spinning_sphere
 from warpfibre.core.simulation import Simulation
 from warpfibre.setup.derive import derive
 from warpfibre.setup.scene import SceneError, scene_from_dict
@@ -15,10 +15,19 @@ def test_spinning_sphere_torque(device):
     assert r.passed, r
 
 
-def test_fixed_sphere_drag_against_hasimoto(device):
+def test_fixed_sphere_drag_against_sangani_acrivos(device):
     """Drag on a fixed sphere in a periodic box: the drag radius is within 3 % of a at a = 4."""
     r = fixed_sphere_drag(4.0, 32, device, steps=800, tolerance=0.03)
     assert r.passed, r
+
+
+def test_a_dense_array_drags_as_the_sangani_acrivos_series_says(device):
+    """phi = 0.2 (a = 8 in a 22^3 cube, where Hasimoto's three terms are 55 % high): K within 3 % of the series
+    (-0.7 % measured), and the drag radius solved in the dense box within 1 % of a (0.998)."""
+    r = array_drag(8.0, 0.2, device, tolerance=0.03)
+    assert r.passed, r
+    a_h = float(r.note.split("a_h / a = ")[1].split(",")[0])
+    assert a_h == pytest.approx(1.0, abs=0.01)
 
 
 def test_torque_free_sphere_spins_at_half_the_shear_rate(device):

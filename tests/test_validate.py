@@ -17,10 +17,29 @@ def test_doublet_fit_recovers_c():
     assert validate_spheres.fit_doublet_coefficient(theta, omega, rate) == pytest.approx(0.724, abs=1e-12)
 
 
-def test_hasimoto_radius_inverts_the_drag_law():
-    a, box, nu, u = 5.0, 40, 0.1, 1e-3
-    force = 6 * np.pi * nu * a * u * analytic.hasimoto_drag_factor(4 / 3 * np.pi * a ** 3 / box ** 3)
-    assert analytic.drag_hydrodynamic_radius(force, u, nu, box) == pytest.approx(a, rel=1e-10)
+@pytest.mark.parametrize("a, box", [(5.0, 40), (6.0, 24), (6.0, 32), (14.0, 32), (15.9, 32)])
+def test_the_drag_radius_inverts_the_sangani_acrivos_law_in_dilute_and_dense_boxes(a, box):
+    """Bisection on the bracket (0, L/2]: the radius comes back to 1e-12 from L = 8a down to touching spheres (L = 4a
+    made the fixed-point iteration overflow; 5.33a sent it to 1.176 where 1.037 is right)."""
+    nu, u = 0.1, 1e-3
+    force = 6 * np.pi * nu * a * u * analytic.sangani_acrivos_drag_factor(4 / 3 * np.pi * a ** 3 / box ** 3)
+    assert analytic.drag_hydrodynamic_radius(force, u, nu, box) == pytest.approx(a, rel=1e-12)
+    assert analytic.drag_hydrodynamic_radius(-force, -u, nu, box) == pytest.approx(a, rel=1e-12)
+
+
+def test_the_sangani_acrivos_series_starts_as_hasimoto_and_refuses_impossible_fractions():
+    """The series agrees with Hasimoto's three terms to its next term, 3.98 phi^(8/3) (4e-6 at phi = 0.001), and
+    departs from it as they diverge (Hasimoto is 0.7 % high at phi = 0.065, singular near 0.29)."""
+    for phi in (1e-4, 1e-3):
+        sa, h = analytic.sangani_acrivos_drag_factor(phi), analytic.hasimoto_drag_factor(phi)
+        assert sa == pytest.approx(h, rel=5 * phi ** (8 / 3))
+    assert analytic.hasimoto_drag_factor(0.065) / analytic.sangani_acrivos_drag_factor(0.065) == pytest.approx(
+        1.0068, abs=5e-4)
+    assert 14.0 < analytic.sangani_acrivos_drag_factor(0.34) < 14.2
+    with pytest.raises(ValueError, match="outside"):
+        analytic.sangani_acrivos_drag_factor(0.6)
+    with pytest.raises(ValueError, match="touching spheres"):
+        analytic.drag_hydrodynamic_radius(10.0, 1e-3, 0.1, 32)
 
 
 def _case(value, tolerance):

@@ -8,7 +8,7 @@ import time
 
 import numpy as np
 
-from ..setup.analytic import drag_hydrodynamic_radius, hasimoto_drag_factor
+from ..setup.analytic import drag_hydrodynamic_radius, sangani_acrivos_drag_factor
 from ..setup.scene import scene_from_dict
 from .validation import CaseResult
 
@@ -48,21 +48,14 @@ def spinning_sphere(radius: float, box: int, device: str, tau: float = 1.0, step
                       box ** 3, seconds, device, f"T_z = {torque[2]:.5g}, box {box}^3, tau {tau}")
 
 
-def fixed_sphere_drag(radius: float, box: int, device: str, tau: float = 1.0, steps: int | None = None,
-                      tolerance: float = 0.02, retraction: float | None = None,
-                      reynolds: float = 0.1) -> CaseResult:
-    """Drag on a fixed sphere in a periodic box under a body force, against Hasimoto's dilute array (METHOD.md §7.2).
-
-    The body force is chosen for the particle Reynolds number 2 a U_s / nu = reynolds (Stokes conditions; a fixed
-    force would put a = 8 at Re = 2.7 and tau = 0.7 at Re = 8.6, where inertia adds drag). The fluid starts at the
-    superficial velocity Hasimoto predicts for a_h = a, so only the local flow has to develop (~L^2 / (4 pi^2 nu));
-    the drag is read against the superficial velocity of the same step, which holds quasi-statically while U_s
-    still adjusts. Reported value: the drag radius a_h against a.
-    """
+def _drag_run(radius: float, box: int, device: str, tau: float, steps: int | None, retraction: float | None,
+              reynolds: float) -> tuple[float, float, float, int, float]:
+    """A fixed sphere in a periodic cube under a body force (fixed_sphere_drag): (drag, superficial velocity, nu,
+    steps, seconds)."""
     nu = (tau - 0.5) / 3.0
     phi = 4.0 / 3.0 * math.pi * radius ** 3 / box ** 3
     guess = reynolds * nu / (2.0 * radius)
-    force = guess * 6.0 * math.pi * nu * radius * hasimoto_drag_factor(phi) / box ** 3
+    force = guess * 6.0 * math.pi * nu * radius * sangani_acrivos_drag_factor(phi) / box ** 3
     steps = steps or int(0.15 * box ** 2 / nu)  # six e-folds of the slowest box mode
     extra = {} if retraction is None else {"retraction": retraction}
     centre = [n / 2 - 0.5 + d for n, d in zip((box,) * 3, (0.13, 0.27, 0.0), strict=True)]  # off the node grid
@@ -73,12 +66,45 @@ def fixed_sphere_drag(radius: float, box: int, device: str, tau: float = 1.0, st
     sim, seconds = _run(data, device, steps)
     drag = sim.spheres.state()["hydro_force"][0][0]
     d = sim.diagnostics()
-    superficial = d.momentum[0] / d.mass
+    return drag, d.momentum[0] / d.mass, nu, steps, seconds
+
+
+def fixed_sphere_drag(radius: float, box: int, device: str, tau: float = 1.0, steps: int | None = None,
+                      tolerance: float = 0.02, retraction: float | None = None,
+                      reynolds: float = 0.1) -> CaseResult:
+    """Drag on a fixed sphere in a periodic box under a body force, against the Sangani-Acrivos series of simple
+    cubic arrays (METHOD.md §7.2; Hasimoto's in the dilute limit).
+
+    The body force is chosen for the particle Reynolds number 2 a U_s / nu = reynolds (Stokes conditions; a fixed
+    force would put a = 8 at Re = 2.7 and tau = 0.7 at Re = 8.6, where inertia adds drag). The fluid starts at the
+    superficial velocity the series predicts for a_h = a, so only the local flow has to develop (~L^2 / (4 pi^2 nu));
+    the drag is read against the superficial velocity of the same step, which holds quasi-statically while U_s
+    still adjusts. Reported value: the drag radius a_h against a (analytic.drag_hydrodynamic_radius).
+    """
+    drag, superficial, nu, steps, seconds = _drag_run(radius, box, device, tau, steps, retraction, reynolds)
     a_h = drag_hydrodynamic_radius(drag, superficial, nu, box)
-    return CaseResult("fixed sphere drag radius (Hasimoto)", radius, a_h, radius, a_h / radius - 1.0, tolerance, steps,
-                      box ** 3, seconds, device,
+    return CaseResult("fixed sphere drag radius (Sangani-Acrivos)", radius, a_h, radius, a_h / radius - 1.0, tolerance,
+                      steps, box ** 3, seconds, device,
                       f"F = {drag:.5g}, U_s = {superficial:.5g}, Re = {2 * radius * superficial / nu:.3g}, "
                       f"box {box}^3, tau {tau}")
+
+
+def array_drag(radius: float, volume_fraction: float, device: str, tau: float = 1.0, steps: int | None = None,
+               tolerance: float = 0.05) -> CaseResult:
+    """The drag factor K = F / (6 pi mu a U_s) of a simple cubic array (one fixed sphere in a periodic cube of side
+    L = a (4 pi / (3 phi))^(1/3), rounded to whole nodes) against the Sangani-Acrivos series at the cube's phi.
+    The error holds the input radius's offset from the hydrodynamic one (a_h != a: K grows with a_h at a rate
+    that rises with phi) and, past phi ~ 0.2, the series' truncation; the drag radius solved from the run is in the
+    note, the same in every box to the extent that a_h does not depend on phi."""
+    box = int(round(radius * (4.0 * math.pi / (3.0 * volume_fraction)) ** (1.0 / 3.0)))
+    drag, superficial, nu, steps, seconds = _drag_run(radius, box, device, tau, steps, None, 0.1)
+    phi = 4.0 / 3.0 * math.pi * radius ** 3 / box ** 3
+    measured = drag / (6.0 * math.pi * nu * radius * superficial)
+    reference = sangani_acrivos_drag_factor(phi)
+    a_h = drag_hydrodynamic_radius(drag, superficial, nu, box)
+    return CaseResult(f"array drag K, phi {phi:.3g} (Sangani-Acrivos)", radius, measured, reference,
+                      measured / reference - 1.0, tolerance, steps, box ** 3, seconds, device,
+                      f"box {box}^3, a_h / a = {a_h / radius:.4f}, tau {tau}")
 
 
 def sphere_in_shear(radius: float, box: int, height: int, device: str, steps: int | None = None,
@@ -102,14 +128,16 @@ def sphere_suite(device: str, quick: bool) -> list:
     """The [spheres] validation table: (case function, arguments) for a = 3, 4, 6, 8 (quick: 3 and 4, small boxes).
 
     Tolerances: 2 % on the drag and torque radii at a >= 6 (the calibration target), 4 % below; 1 % on the
-    rotation in shear. --quick runs on the CPU in minutes with looser stated tolerances (5 %, 5 %, 2 %).
+    rotation in shear; the array drag table ARRAY_DRAG says its own. --quick runs on the CPU in minutes with looser
+    stated tolerances (5 %, 5 %, 2 %; ARRAY_DRAG_QUICK).
     """
     if quick:
         return [(spinning_sphere, dict(radius=3.0, box=24, steps=400, tolerance=0.05)),
                 (spinning_sphere, dict(radius=4.0, box=32, steps=500, tolerance=0.05)),
                 (fixed_sphere_drag, dict(radius=3.0, box=24, steps=500, tolerance=0.05)),
                 (fixed_sphere_drag, dict(radius=4.0, box=32, steps=800, tolerance=0.05)),
-                (sphere_in_shear, dict(radius=3.0, box=24, height=32, steps=2100, tolerance=0.02))]
+                (sphere_in_shear, dict(radius=3.0, box=24, height=32, steps=2100, tolerance=0.02)),
+                *ARRAY_DRAG_QUICK]
     cases = []
     for a, box in ((3.0, 32), (4.0, 40), (6.0, 64), (8.0, 80)):
         tol = 0.02 if a >= 6 else 0.04
@@ -118,7 +146,22 @@ def sphere_suite(device: str, quick: bool) -> list:
     cases.append((fixed_sphere_drag, dict(radius=6.0, box=64, tau=0.7, tolerance=0.02)))
     for a, box, height in ((3.0, 32, 48), (4.0, 40, 64), (6.0, 64, 96)):
         cases.append((sphere_in_shear, dict(radius=a, box=box, height=height, tolerance=0.01)))
-    return cases
+    return cases + ARRAY_DRAG
+
+
+#: The drag table of simple cubic arrays against the Sangani-Acrivos series, phi = 0.001 .. 0.34. A radius per phi
+#: keeps the cube at least 2a + 4 nodes wide (the sphere box); a = 14 in a 32^3 cube reaches phi = 0.35. The error
+#: of K carries the radius's offset amplified (2.3 a_h/a - 1 at phi = 0.05) and, past phi ~ 0.2, the series'
+#: truncation (a few percent at 0.34). Quick, measured on the CPU: +4.6 and +6.7 % at a = 3 (a_h / a = 1.029),
+#: +4.2 % at a = 4, -0.7 % at a = 8, +3.8 % at a = 14 (phi 0.35).
+ARRAY_DRAG_QUICK = [(array_drag, dict(radius=3.0, volume_fraction=0.01, tolerance=0.08)),
+                    (array_drag, dict(radius=3.0, volume_fraction=0.05, tolerance=0.08)),
+                    (array_drag, dict(radius=4.0, volume_fraction=0.1, tolerance=0.08)),
+                    (array_drag, dict(radius=8.0, volume_fraction=0.2, tolerance=0.05)),
+                    (array_drag, dict(radius=14.0, volume_fraction=0.34, tolerance=0.08))]
+ARRAY_DRAG = [(array_drag, dict(radius=6.0, volume_fraction=phi, tolerance=0.03 if phi <= 0.2 else 0.08))
+              for phi in (0.001, 0.01, 0.05, 0.1, 0.2)] + [
+    (array_drag, dict(radius=14.0, volume_fraction=0.34, tolerance=0.08))]
 
 
 #: Arp & Mason (1977) C of a rigid sphere doublet in simple shear, by rod ratio j/a (METHOD.md §7.1; paper Table 1).

@@ -45,18 +45,58 @@ def taylor_green_energy_decay_rate(n: int, viscosity: float, wavenumber: int = 1
 
 
 def hasimoto_drag_factor(volume_fraction: float) -> float:
-    """K(phi) of a simple cubic array of spheres in Stokes flow, dilute limit (Hasimoto 1959; METHOD.md §7.2)."""
+    """K(phi) of a simple cubic array of spheres in Stokes flow, dilute limit (Hasimoto 1959; METHOD.md §7.2): the
+    first three terms of the Sangani-Acrivos series, 0.7 % high at phi = 0.065 and singular near 0.29."""
     phi = volume_fraction
     return 1.0 / (1.0 - 1.7601 * phi ** (1.0 / 3.0) + phi - 1.5593 * phi ** 2)
 
 
-def drag_hydrodynamic_radius(force: float, superficial_velocity: float, viscosity: float, box: float) -> float:
-    """Solve F = 6 pi mu a_h U_s K(phi(a_h)) for a_h (fixed-point iteration; rho_f = 1)."""
-    radius = abs(force) / (6.0 * math.pi * viscosity * abs(superficial_velocity))
-    for _ in range(100):
-        phi = 4.0 / 3.0 * math.pi * radius ** 3 / box ** 3
-        radius = abs(force) / (6.0 * math.pi * viscosity * abs(superficial_velocity) * hasimoto_drag_factor(phi))
-    return radius
+#: Simple cubic packing: spheres touch at phi = pi / 6.
+SIMPLE_CUBIC_PACKING = math.pi / 6.0
+
+
+def sangani_acrivos_drag_factor(volume_fraction: float) -> float:
+    """K(phi) = F / (6 pi mu a U_s) of a simple cubic array of spheres in Stokes flow, the series of Sangani &
+    Acrivos (Int. J. Multiphase Flow 8, 1982, 343) in chi = phi^(1/3):
+    K = 1 / (1 - 1.7601 chi + chi^3 - 1.5593 chi^6 + 3.9799 chi^8 - 3.0734 chi^10 + O(chi^11)).
+    The first three terms are Hasimoto's (1959). Its truncation error grows with chi^11: a fraction of a percent up
+    to phi ~ 0.2, a few percent by 0.34 (their numerical table goes on to touching spheres). phi in [0, pi/6]."""
+    phi = float(volume_fraction)
+    if not 0.0 <= phi <= SIMPLE_CUBIC_PACKING:
+        raise ValueError(f"volume fraction {phi:g} outside [0, pi/6] of a simple cubic array")
+    chi = phi ** (1.0 / 3.0)
+    return 1.0 / (1.0 - 1.7601 * chi + chi ** 3 - 1.5593 * chi ** 6 + 3.9799 * chi ** 8 - 3.0734 * chi ** 10)
+
+
+def drag_hydrodynamic_radius(force: float, superficial_velocity: float, viscosity: float, box: float,
+                             drag_factor=sangani_acrivos_drag_factor) -> float:
+    """The radius a_h of a sphere in a periodic cube of side `box` whose Stokes drag is `force` at the superficial
+    velocity U_s: the root of 6 pi mu a U_s K(phi(a)) = |F| (rho_f = 1), phi = 4/3 pi a^3 / box^3.
+
+    The drag grows monotonically with a up to touching spheres (a = box / 2), so the root is bracketed in
+    (0, box / 2] and found by bisection to round-off, in dense boxes too (a fixed-point iteration diverges there).
+    Raises ValueError when even touching spheres drag less than `force`.
+    """
+    target = abs(force)
+    scale = 6.0 * math.pi * viscosity * abs(superficial_velocity)
+
+    def drag(a: float) -> float:
+        phi = min(4.0 / 3.0 * math.pi * a ** 3 / box ** 3, SIMPLE_CUBIC_PACKING)
+        return scale * a * drag_factor(phi)
+
+    low, high = 0.0, 0.5 * box
+    if not drag(high) >= target:
+        raise ValueError(f"a drag of {target:.4g} at U_s = {superficial_velocity:.4g} exceeds that of touching spheres "
+                         f"({drag(high):.4g}) in a box of {box:g}")
+    for _ in range(200):
+        middle = 0.5 * (low + high)
+        if drag(middle) < target:
+            low = middle
+        else:
+            high = middle
+        if high - low <= 1e-15 * high:
+            break
+    return 0.5 * (low + high)
 
 
 def duct_poiseuille(ny: int, nz: int, force: float, viscosity: float, terms: int = 200) -> np.ndarray:
