@@ -11,8 +11,11 @@
 #                    pip --target) and with this one, twice each, interleaved, in one run on one card: the before and
 #                    after rows of a change and the run-to-run noise beside them
 #   fibrekernel      bench/time_fibre_kernel.py: the one-block particle kernel alone
+#   walls-speed      bench/time_walls.py: the fused step at 256^3 with walls on none, z, xz, xyz axes; with
+#                    $BEFORE_SITE set, the earlier package's rows first (twice each, interleaved)
+#   drag-tau         bench/drag_radius_over_tau.py: the drag radius over tau and the retraction, a = 4 and 6
 #   tests            the tests whose CUDA paths only a GPU runs, on cuda:0 (pytest importable)
-#   sphere doublet contacts turbulence stability
+#   sphere doublet contacts turbulence stability walls
 #                    warpfibre validate SUITE (the full tables)
 #   study            warpfibre study (the paper's stiffness study, docs/STUDY.md)
 # default: bench fibrekernel tests
@@ -56,12 +59,22 @@ for w in $what; do
       both batch bench batch --sizes 128 --count 4 --seconds 0.5 2>&1 | tee "$out/compare-batch.txt" ;;
     fibrekernel)
       python3 "$here/bench/time_fibre_kernel.py" cuda:0 2>&1 | tee "$out/fibre-kernel.txt" ;;
+    walls-speed)
+      for round in 1 2; do
+        if [ -n "${BEFORE_SITE:-}" ]; then
+          echo "== before (round $round)"; PYTHONPATH="$BEFORE_SITE${PYTHONPATH:+:$PYTHONPATH}" python3 "$here/bench/time_walls.py" cuda:0
+        fi
+        echo "== after (round $round)"; python3 "$here/bench/time_walls.py" cuda:0
+      done 2>&1 | tee "$out/walls-speed.txt" ;;
+    drag-tau)
+      python3 "$here/bench/drag_radius_over_tau.py" cuda:0 2>&1 | tee "$out/drag-tau.txt" ;;
     tests)
       WARPFIBRE_TEST_DEVICE=cuda:0 python3 -m pytest -q -p no:cacheprovider \
         "$here/tests/test_near_region.py" "$here/tests/test_fibre_device.py" "$here/tests/test_contacts.py" \
         "$here/tests/test_fibres_in_fluid.py" "$here/tests/test_ib_reference.py" "$here/tests/test_batch.py" \
-        "$here/tests/test_plan.py" -k "not cpu_only" 2>&1 | tee "$out/tests.txt" ;;
-    sphere|doublet|turbulence|contacts|stability)
+        "$here/tests/test_plan.py" "$here/tests/test_wall_contacts.py" "$here/tests/test_lbm_kernel.py" \
+        -k "not cpu_only" 2>&1 | tee "$out/tests.txt" ;;
+    sphere|doublet|turbulence|contacts|stability|walls)
       py validate "$w" --out "$out" 2>&1 | tee "$out/validate-$w.txt" ;;
     study)
       py study --out "$out/study" 2>&1 | tee "$out/study.txt" ;;
