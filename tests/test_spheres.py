@@ -21,6 +21,30 @@ def test_fixed_sphere_drag_against_sangani_acrivos(device):
     assert r.passed, r
 
 
+def test_the_drag_radius_does_not_depend_on_tau(device):
+    """a = 4 in a 24^3 cube at tau = 0.7 and 1.4, the calibrated retraction: both drag radii within 0.5 % of a and of
+    each other (the issue's target at a = 4; with the fixed r_d = 0.4 they were 1.6 % apart over that range)."""
+    radii = [fixed_sphere_drag(4.0, 24, device, tau=tau).value / 4.0 for tau in (0.7, 1.4)]
+    assert radii == pytest.approx([1.0, 1.0], abs=0.005)
+    assert abs(radii[0] - radii[1]) < 0.005
+
+
+def test_scenes_of_one_batch_at_different_tau_keep_one_marker_count_and_their_own_shells(device):
+    """The retraction follows each scene's tau; the marker count (structure) is the one at tau = 1 in both."""
+    from warpfibre.setup.markers import calibrated_retraction, marker_count
+    from warpfibre.setup.scene import Spheres
+
+    scenes = [scene_from_dict({"domain": {"shape": [24, 24, 24]}, "fluid": {"tau": tau},
+                               "spheres": {"radius": 4.0, "positions": [[11.5, 11.5, 11.5]]}}) for tau in (0.6, 1.5)]
+    sim = Simulation(scenes, device)
+    shells = sim.spheres.marker_radius.numpy()
+    assert shells == pytest.approx([4.0 - calibrated_retraction(4.0, 0.6), 4.0 - calibrated_retraction(4.0, 1.5)],
+                                   abs=1e-6)
+    assert sim.spheres.marker_total == 2 * marker_count(Spheres(radius=4.0))
+    volumes = sim.spheres.marker_volume.numpy().reshape(2, -1)
+    assert volumes[0, 0] < volumes[1, 0]  # the deeper shell of tau = 0.6 carries less volume per marker
+
+
 def test_a_dense_array_drags_as_the_sangani_acrivos_series_says(device):
     """phi = 0.2 (a = 8 in a 22^3 cube, where Hasimoto's three terms are 55 % high): K within 3 % of the series
     (-0.7 % measured), and the drag radius solved in the dense box within 1 % of a (0.998)."""

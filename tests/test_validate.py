@@ -17,6 +17,23 @@ def test_doublet_fit_recovers_c():
     assert validate_spheres.fit_doublet_coefficient(theta, omega, rate) == pytest.approx(0.724, abs=1e-12)
 
 
+def test_a_deficit_of_the_mean_rate_goes_into_c_unless_the_mean_is_fitted():
+    """An orbit at 0.99 of Jeffery's mean rate: the fit with the mean held at rate/2 takes C down by about the deficit
+    over the cos 2 theta weight; the fit of both returns C and the mean exactly, and its orbit takes the orbit's time
+    (the period check of the doublet rows)."""
+    theta = np.linspace(np.radians(95), np.radians(265), 60)
+    rate, c, mean = 3e-4, 0.724, 0.99
+    omega = mean * 0.5 * rate * (1 + c * np.cos(2 * theta))
+    held = validate_spheres.fit_doublet_coefficient(theta, omega, rate)
+    assert abs(held / c - 1) > 0.005
+    fitted_c, fitted_mean = validate_spheres.fit_doublet_with_mean(theta, omega, rate)
+    assert fitted_c == pytest.approx(c, abs=1e-12) and fitted_mean == pytest.approx(mean, abs=1e-12)
+    flip = validate_spheres.jeffery_time(0.0, np.pi, rate, c)
+    assert flip == pytest.approx(2 * np.pi / (rate * np.sqrt(1 - c ** 2)), rel=1e-6)
+    slower = validate_spheres.jeffery_time(0.0, np.pi, rate, c, mean)
+    assert slower == pytest.approx(flip / mean, rel=1e-9)
+
+
 @pytest.mark.parametrize("a, box", [(5.0, 40), (6.0, 24), (6.0, 32), (14.0, 32), (15.9, 32)])
 def test_the_drag_radius_inverts_the_sangani_acrivos_law_in_dilute_and_dense_boxes(a, box):
     """Bisection on the bracket (0, L/2]: the radius comes back to 1e-12 from L = 8a down to touching spheres (L = 4a

@@ -165,13 +165,33 @@ ARRAY_DRAG = [(array_drag, dict(radius=6.0, volume_fraction=phi, tolerance=0.03 
 
 
 #: Arp & Mason (1977) C of a rigid sphere doublet in simple shear, by rod ratio j/a (METHOD.md §7.1; paper Table 1).
-ARP_MASON = {1.2: 0.654, 1.5: 0.724, 2.0: 0.805}
+#: j/a = 1, touching spheres: Arp & Mason's effective axis ratio r_e = 1.98 of a doublet of touching spheres (after
+#: the exact solution of Nir & Acrivos 1973), C = (r_e^2 - 1) / (r_e^2 + 1) = 0.593; METHOD.md §4.1 has the same
+#: value as C_0 + 0.165 at d/a = 2.
+ARP_MASON = {1.0: 0.593, 1.2: 0.654, 1.5: 0.724, 2.0: 0.805}
 
 
 def fit_doublet_coefficient(theta: np.ndarray, omega: np.ndarray, rate: float) -> float:
-    """Least-squares C of Omega_y = (rate/2)(1 + C cos 2 theta), theta from the velocity-gradient axis."""
+    """Least-squares C of Omega_y = (rate/2)(1 + C cos 2 theta), theta from the velocity-gradient axis: the mean
+    rotation rate held at Jeffery's rate/2."""
     c2 = np.cos(2.0 * theta)
     return float(np.sum((2.0 * omega / rate - 1.0) * c2) / np.sum(c2 * c2))
+
+
+def fit_doublet_with_mean(theta: np.ndarray, omega: np.ndarray, rate: float) -> tuple[float, float]:
+    """Least-squares (C, m) of Omega_y = m (rate/2)(1 + C cos 2 theta): the mean rate fitted too, so that a deficit
+    of the mean (m < 1: the walls, the finite Reynolds number, the resolution) does not go into C."""
+    design = np.column_stack([np.ones_like(theta), np.cos(2.0 * theta)])
+    (mean, amplitude), *_ = np.linalg.lstsq(design, 2.0 * np.asarray(omega) / rate, rcond=None)
+    return float(amplitude / mean), float(mean)
+
+
+def jeffery_time(theta_from: float, theta_to: float, rate: float, c: float, mean: float = 1.0) -> float:
+    """Time for theta to go from theta_from to theta_to (radians, within one flip) under dtheta/dt = m (rate/2)(1 +
+    C cos 2 theta), by quadrature."""
+    grid = np.linspace(theta_from, theta_to, 4001)
+    speed = mean * 0.5 * rate * (1.0 + c * np.cos(2.0 * grid))
+    return float(np.trapezoid(1.0 / speed, grid))
 
 
 def doublet_in_shear(rod_ratio: float, radius: float, device: str, tolerance: float = 0.01,
@@ -186,7 +206,9 @@ def doublet_in_shear(rod_ratio: float, radius: float, device: str, tolerance: fl
     14 a + 4: closer walls slow the flip and raise C (measured on an H200 at a = 4, j/a = 1.5: +4.6 % with the walls at
     3 a + L/2, +1.3 % at 15 a + L/2, +1.1 % with the width doubled as well). tight: the walls at 3 a + L/2 and a width
     of 6 a + 8 (the CPU quick version, with its looser tolerance).
-    Returns the CaseResult with the samples (theta, 2 Omega_y / rate) behind the fit.
+    Returns two CaseResults of the one run: C with the mean rate held at rate/2 (with the samples theta,
+    2 Omega_y / rate behind the fit) and C with the mean fitted too (fit_doublet_with_mean); the first's note compares
+    the flip time measured (from 100 to 260 degrees, scaled to a flip) with what each fit's orbit predicts.
     """
     from ..core.simulation import Simulation
 
@@ -206,7 +228,7 @@ def doublet_in_shear(rod_ratio: float, radius: float, device: str, tolerance: fl
     c_ref = ARP_MASON[rod_ratio]
     flip = 2.0 * np.pi / np.sqrt(1.0 - c_ref ** 2) / rate  # time for theta to advance by pi
     chunk = max(1, int(flip * (170.0 / 180.0) / samples))
-    thetas, omegas = [], []
+    thetas, omegas, times = [], [], []
     while True:
         sim.advance(chunk)
         state = sim.spheres.state()
@@ -214,20 +236,39 @@ def doublet_in_shear(rod_ratio: float, radius: float, device: str, tolerance: fl
         theta = np.arctan2(axis[0], axis[2]) % (2 * np.pi)  # from +z toward +x
         thetas.append(theta)
         omegas.append(state["angular_velocity"][:2, 1].mean())
+        times.append(float(sim.step_index))
         if theta > np.radians(265.0) or sim.step_index > 3 * flip:
             break
     seconds = time.perf_counter() - start
-    c = fit_doublet_coefficient(np.array(thetas), np.array(omegas), rate)
-    result = CaseResult(f"doublet in shear, C (j/a = {rod_ratio})", radius, c, c_ref, c / c_ref - 1.0, tolerance,
-                        sim.step_index, int(np.prod(box)), seconds, device,
-                        f"box {box[0]}x{box[1]}x{box[2]}, Re = {reynolds}, tau {tau}, {len(thetas)} samples")
-    result.samples = {"theta": [float(t) for t in thetas], "omega_over_half_rate": [2.0 * w / rate for w in omegas]}
-    return result
+    theta, omega = np.array(thetas), np.array(omegas)
+    c = fit_doublet_coefficient(theta, omega, rate)
+    c_free, mean = fit_doublet_with_mean(theta, omega, rate)
+    # the period: the time from 100 to 260 degrees, measured and as each fit's orbit predicts it, scaled to a flip
+    window = np.radians([100.0, 260.0])
+    measured = float(np.diff(np.interp(window, theta, times))[0]) if theta[-1] > window[1] else float("nan")
+    to_flip = jeffery_time(0.0, np.pi, rate, c_ref) / jeffery_time(*window, rate, c_ref)
+    fixed_period, free_period = (jeffery_time(*window, rate, c), jeffery_time(*window, rate, c_free, mean))
+    period = (f"flip {measured * to_flip * rate:.4g} / rate measured; the fits' orbits "
+              f"{fixed_period * to_flip * rate:.4g} ({fixed_period / measured - 1:+.2%}, mean held) and "
+              f"{free_period * to_flip * rate:.4g} ({free_period / measured - 1:+.2%}, mean fitted); Arp & Mason "
+              f"{2 * np.pi / np.sqrt(1 - c_ref ** 2):.4g}")
+    where = f"box {box[0]}x{box[1]}x{box[2]}, Re = {reynolds}, tau {tau}, {len(thetas)} samples"
+    common = (radius, c_ref, tolerance, sim.step_index, int(np.prod(box)), seconds, device)
+    held = CaseResult(f"doublet in shear, C (j/a = {rod_ratio})", common[0], c, c_ref, c / c_ref - 1.0, *common[2:],
+                      f"{where}; mean rate held at rate/2; {period}")
+    held.samples = {"theta": [float(t) for t in thetas], "omega_over_half_rate": [2.0 * w / rate for w in omegas],
+                    "step": times, "rate": rate}
+    free = CaseResult(f"doublet in shear, C with the mean fitted (j/a = {rod_ratio})", common[0], c_free, c_ref,
+                      c_free / c_ref - 1.0, *common[2:], f"{where}; mean rate {mean:.4f} of rate/2")
+    free.samples = {"mean_rate_over_half_rate": mean, "flip_measured": measured * to_flip,
+                    "flip_mean_held": fixed_period * to_flip, "flip_mean_fitted": free_period * to_flip}
+    return [held, free]
 
 
 def doublet_suite(device: str, quick: bool) -> list:
-    """The paper's Table 1 (Arp & Mason C for j/a = 1.2, 1.5, 2.0): a = 6 and 8 at 1 % on the GPU, with a = 3, 4 for
-    the error against the run time; --quick: a = 3 (three nodes per radius) in a tight box on the CPU at a looser 8 %
+    """The paper's Table 1 (Arp & Mason C for j/a = 1.2, 1.5, 2.0) and the touching doublet (j/a = 1): a = 6 and 8 at
+    1 % on the GPU, a = 6 at tau = 0.7 and 1.5 too, with a = 3, 4 for the error against the run time; each run gives
+    C with the mean rate held and fitted; --quick: a = 3 (three nodes per radius) in a tight box on the CPU at a looser 8 %
     (measured: +5 % at j/a = 1.2, +3 % at 2.0, mostly the walls' confinement)."""
     if quick:
         return [(doublet_in_shear, dict(rod_ratio=r, radius=3.0, tolerance=0.08, tau=1.5, tight=True))
@@ -236,6 +277,9 @@ def doublet_suite(device: str, quick: bool) -> list:
     for a in (3.0, 4.0, 6.0, 8.0):
         for r in ARP_MASON:
             cases.append((doublet_in_shear, dict(rod_ratio=r, radius=a, tolerance=0.01 if a >= 6 else 0.05)))
+    for tau in (0.7, 1.5):  # the error against tau at a = 6 (tau = 1 above)
+        for r in ARP_MASON:
+            cases.append((doublet_in_shear, dict(rod_ratio=r, radius=6.0, tau=tau, tolerance=0.01)))
     return cases
 
 
@@ -249,7 +293,7 @@ def plot_doublet_samples(results: list[CaseResult], path) -> bool:
     fig, ax = plt.subplots(figsize=(6, 4))
     theta = np.linspace(np.radians(90), np.radians(270), 200)
     for i, r in enumerate(results):
-        if not r.samples:
+        if not r.samples or "theta" not in r.samples:  # the mean-fitted row of a run carries no samples of its own
             continue
         colour = f"C{i}"
         t = np.array(r.samples["theta"])

@@ -28,7 +28,7 @@ import numpy as np
 
 from ..kernels import grid, ibm, rigid
 from ..setup.derive import ContactParameters
-from ..setup.markers import default_marker_count, fibonacci_directions, marker_volume
+from ..setup.markers import fibonacci_directions, marker_count, marker_retraction, marker_volume
 from ..setup.scene import Spheres
 from .fibres import FibreSet
 from .fluid import Fluid, wp
@@ -50,15 +50,17 @@ class SphereProperties:
     fluid_mass: float  # rho_f V (rho_f = 1)
 
     @classmethod
-    def of(cls, spec: Spheres) -> SphereProperties:
+    def of(cls, spec: Spheres, tau: float) -> SphereProperties:
+        """The constants of spheres of `spec` in a fluid of relaxation time tau (the retraction may depend on it)."""
         volume = 4.0 / 3.0 * math.pi * spec.radius**3
         mass = spec.density_ratio * volume
-        count = spec.markers or default_marker_count(spec.radius, spec.retraction)
+        count = marker_count(spec)
+        retraction = marker_retraction(spec, tau)
         return cls(
             radius=spec.radius,
-            marker_radius=spec.radius - spec.retraction,
+            marker_radius=spec.radius - retraction,
             marker_count=count,
-            marker_volume=marker_volume(spec.radius, spec.retraction, count),
+            marker_volume=marker_volume(spec.radius, retraction, count),
             mass=mass,
             inertia=0.4 * mass * spec.radius**2,
             fluid_mass=volume,
@@ -100,10 +102,13 @@ class SphereSystem:
         self.spec = spec
         self.fluid = fluid
         self.device = device = fluid.device
-        self.properties = p = SphereProperties.of(spec)
         self.count = s_count = len(centres)
-        self.marker_total = m_count = s_count * p.marker_count
         scenes = np.zeros(s_count, np.int32) if scene_index is None else np.asarray(scene_index, np.int32)
+        # per scene of the batch: the marker shell follows each scene's tau (the count does not: markers.marker_count)
+        per_scene = [SphereProperties.of(spec, f.tau) for f in fluid.parameters]
+        #: the properties of the first scene (all but the marker radius and volume are the same in every scene)
+        self.properties = p = per_scene[0]
+        self.marker_total = m_count = s_count * p.marker_count
 
         def array(values, dtype):
             return wp.array(np.asarray(values), dtype=dtype, device=device)
@@ -116,12 +121,13 @@ class SphereSystem:
         self.hydro_torque = wp.zeros(s_count, dtype=wp.vec3d, device=device)
         self.sphere_scene = array(scenes, wp.int32)
         self.sphere_radius = array(np.full(s_count, p.radius), wp.float64)
-        self.marker_radius = array(np.full(s_count, p.marker_radius, np.float32), wp.float32)
+        self.marker_radius = array(np.array([per_scene[b].marker_radius for b in scenes], np.float32), wp.float32)
         self.marker_sphere = array(np.repeat(np.arange(s_count, dtype=np.int32), p.marker_count), wp.int32)
         self.marker_offset = array(np.arange(s_count + 1, dtype=np.int32) * p.marker_count, wp.int32)
         directions = np.tile(fibonacci_directions(p.marker_count), (s_count, 1)).astype(np.float32)
         self.marker_direction = array(directions, wp.vec3)
-        self.marker_volume = array(np.full(m_count, p.marker_volume, np.float32), wp.float32)
+        self.marker_volume = array(np.repeat(np.array([per_scene[b].marker_volume for b in scenes], np.float32),
+                                             p.marker_count), wp.float32)
         self.marker_position = wp.zeros(m_count, dtype=wp.vec3, device=device)
         self.marker_force = wp.zeros(m_count, dtype=wp.vec3, device=device)
         self.sums = wp.zeros(s_count * ibm.SPHERE_SUMS, dtype=wp.float64, device=device)
@@ -151,8 +157,9 @@ class SphereSystem:
         self.translation_mode = array(np.full(s_count, MODES[spec.translation], np.int32), wp.int32)
         self.rotation_mode = array(np.full(s_count, MODES[spec.rotation], np.int32), wp.int32)
 
-        self.half_width = grid.box_half_width(p.marker_radius)
-        self.width = grid.box_width(p.marker_radius)
+        widest = max(q.marker_radius for q in per_scene)
+        self.half_width = grid.box_half_width(widest)
+        self.width = grid.box_width(widest)
         w = self.width
         # multi-direct iterations alternate between the force field and this one (kernels.ibm.marker_iteration)
         self.aux_field = wp.zeros(fluid.force_field.shape if spec.iterations > 1 else (0, 0, 0), dtype=wp.vec3,

@@ -152,14 +152,14 @@ def sphere_count(scene: Scene) -> int:
 
 def particle_bytes(scene: Scene) -> int:
     """Device memory of a scene's spheres and their surface markers, bytes (an estimate that errs high)."""
-    from .markers import default_marker_count
+    from .markers import marker_count
     from .scene import Spheres
 
     count = sphere_count(scene)
     if not count:
         return 0
     spec = scene.spheres or Spheres()  # fibre spheres take their properties from [spheres]
-    markers = spec.markers or default_marker_count(spec.radius, spec.retraction)
+    markers = marker_count(spec)
     per_marker = BYTES_PER_MARKER + BYTES_PER_STENCIL_NODE * STENCIL_WIDTH[spec.delta] ** 3
     return count * (BYTES_PER_SPHERE + markers * per_marker)
 

@@ -611,7 +611,7 @@ def counter_force(scene: Scene) -> tuple[float, float, float]:
 def derive_spheres(scene: Scene, nu: float, numbers: dict, warnings: list[str], speeds: list[float]) -> tuple:
     """Sphere layout (fibre spheres first), its checks, and the sphere numbers (radius, particle Reynolds numbers)."""
     from .layout import all_sphere_centres, check_sphere_layout
-    from .markers import default_marker_count
+    from .markers import marker_count, marker_retraction
     from .scene import Spheres
 
     spec, src = scene.spheres or Spheres(), scene.source
@@ -630,8 +630,11 @@ def derive_spheres(scene: Scene, nu: float, numbers: dict, warnings: list[str], 
     if spec.internal_fluid == "integrate" and spec.density_ratio < 0.3:
         warnings.append(f"density ratio {spec.density_ratio}: direct internal-fluid integration is reported stable "
                         "down to about 0.3 only")
-    if spec.retraction >= spec.radius - 1.0:
-        raise SceneError(src, "spheres.retraction", spec.retraction, "must leave a marker radius above 1")
+    retraction = marker_retraction(spec, 0.5 + 3.0 * nu)
+    if spec.radius - retraction <= 1.0:
+        key, value = ("spheres.retraction", spec.retraction) if spec.retraction is not None else ("spheres.radius",
+                                                                                                  spec.radius)
+        raise SceneError(src, key, value, f"must leave a marker radius R_L = a - r_d above 1 (r_d = {retraction:.3g})")
     spin = math.hypot(*spec.angular_velocity) * spec.radius
     speed = math.hypot(*spec.velocity) + spin
     check_speed(src, "spheres.velocity" if spin == 0.0 else "spheres.angular_velocity",
@@ -639,7 +642,8 @@ def derive_spheres(scene: Scene, nu: float, numbers: dict, warnings: list[str], 
     speeds.append(speed)
     numbers["sphere_count"] = len(centres)
     numbers["sphere_radius"] = spec.radius
-    numbers["markers_per_sphere"] = spec.markers or default_marker_count(spec.radius, spec.retraction)
+    numbers["markers_per_sphere"] = marker_count(spec)
+    numbers["retraction"] = retraction
     numbers["density_ratio"] = spec.density_ratio
     if speed > 0.0:
         numbers["particle_reynolds"] = 2.0 * spec.radius * speed / nu

@@ -221,9 +221,9 @@ class Spheres:
     gravity: tuple[float, ...] = key((0.0, 0.0, 0.0), "gravitational acceleration; spheres feel (rho_s - rho_f) V g",
                                      length=3)
     markers: int = key(0, "markers per sphere; 0: about one per lattice spacing, pi/3 (12 R_L^2 + 1)", ge=0)
-    retraction: float = key(0.4, "inward retraction r_d of the marker shell, R_L = a - r_d (calibrated at a = 6, "
-                            "tau = 1: drag radius 1.004 a, torque radius 0.996 a)",
-                            ge=0.0, le=1.0)
+    retraction: float | None = key(None, "inward retraction r_d of the marker shell, R_L = a - r_d; default: "
+                                   "calibrated, 1/3 + (5 - 2 tau) / (6 a), which holds the drag radius within 0.1 % "
+                                   "of a over tau = 0.6 .. 1.5 at a = 4 and 6", ge=0.0, le=1.0)
     delta: str = key("roma", "regularised delta kernel: roma (3-point) or peskin (4-point)", choices=("roma", "peskin"))
     iterations: int = key(2, "multi-direct forcing iterations per step", ge=1, le=10)
     internal_fluid: str = key("integrate", "integrate (the fluid momentum inside each sphere, stable down to density "
