@@ -13,7 +13,9 @@
 #   fibrekernel      bench/time_fibre_kernel.py: the one-block particle kernel alone
 #   walls-speed      bench/time_walls.py: the fused step at 256^3 with walls on none, z, xz, xyz axes; with
 #                    $BEFORE_SITE set, the earlier package's rows first (twice each, interleaved)
-#   drag-tau         bench/drag_radius_over_tau.py: the drag radius over tau and the retraction, a = 4 and 6
+#   drag-tau         bench/drag_radius_over_tau.py: the drag and torque radii over tau with the calibrated
+#                    retraction, a = 4 and 6 (drag-tau-grid: and at r_d = 0.3, 0.4, 0.5, the calibration's data)
+#   doublet-tau      bench/doublet_over_tau.py: Arp & Mason's doublet at a = 6, tau = 1, 0.7 and 1.5
 #   tests            the tests whose CUDA paths only a GPU runs, on cuda:0 (pytest importable)
 #   sphere doublet contacts turbulence stability walls
 #                    warpfibre validate SUITE (the full tables)
@@ -68,6 +70,10 @@ for w in $what; do
       done 2>&1 | tee "$out/walls-speed.txt" ;;
     drag-tau)
       python3 "$here/bench/drag_radius_over_tau.py" cuda:0 2>&1 | tee "$out/drag-tau.txt" ;;
+    drag-tau-grid)
+      python3 "$here/bench/drag_radius_over_tau.py" cuda:0 --grid 2>&1 | tee "$out/drag-tau-grid.txt" ;;
+    doublet-tau)
+      python3 "$here/bench/doublet_over_tau.py" cuda:0 2>&1 | tee "$out/doublet-tau.txt" ;;
     tests)
       WARPFIBRE_TEST_DEVICE=cuda:0 python3 -m pytest -q -p no:cacheprovider \
         "$here/tests/test_near_region.py" "$here/tests/test_fibre_device.py" "$here/tests/test_contacts.py" \
