@@ -169,6 +169,29 @@ def doublet_in_shear(path):
     return Case(overrides, steps, check, joint_solve="device")
 
 
+def sphere_settling_in_a_box(path):
+    """a = 3 in 16 x 16 x 24 released 16 above the bottom (a third of the shipped height; the side walls closer, 2.7 a
+    from the axis), gravity 16 times the shipped (an unbounded Stokes speed 4 times), for three times the shipped run
+    in fall times (height / speed: 8 times shorter here): 5625 steps. It lands on the bottom wall and rests there,
+    never reaching it, and stays on the box's axis."""
+    scene, _ = shipped(path)
+    shape = [16, 16, 24]
+    start = [*centre(shape)[:2], 16.0]
+    gravity = [16 * g for g in scene.spheres.gravity]
+    steps = 3 * scene.run.steps // 8
+
+    def check(folder, summary, small, d):
+        spheres = rows(folder, "spheres.csv")
+        gap = spheres["position_z"] + 0.5 - small.spheres.radius
+        speed = np.abs(spheres["velocity_z"])
+        assert 0.0 < gap[-1] < 0.5 and np.all(gap > 0.0)
+        assert speed[-1] < 0.05 * speed.max()
+        assert np.max(np.abs(spheres["position_x"] - spheres["position_x"][0])) < 0.05
+
+    return Case([f"domain.shape={shape}", "spheres.radius=3.0", f"spheres.positions=[{start}]",
+                 f"spheres.gravity={gravity}", "run.diagnostics_every=125"], steps, check)
+
+
 # --- turbulence ----------------------------------------------------------------------------------------------------
 
 #: Linear forcing settles to an integral scale l near L / 4 in the small boxes below (measured in 20^3: 0.22 - 0.25 L),
@@ -238,7 +261,7 @@ def fibre_turbulence(path):
 
 
 CASES = {f.__name__: f for f in (poiseuille, shear_startup, taylor_green, spinning_sphere, sphere_in_shear,
-                                 doublet_in_shear, turbulence, fibre_turbulence)}
+                                 doublet_in_shear, sphere_settling_in_a_box, turbulence, fibre_turbulence)}
 
 
 def test_every_shipped_scene_has_a_case():

@@ -116,6 +116,21 @@ def test_the_immersed_boundary_does_not_reach_across_a_wall(device):
     assert force[:, :, -3:].max() == 0.0
 
 
+def test_a_sphere_that_reaches_a_wall_stops_the_run_with_the_face_named(device):
+    """Without [contacts] nothing holds a sphere off a wall: the health check stops the run naming the sphere, the
+    face and the fix."""
+    from warpfibre.core.simulation import UnstableRunError
+
+    data = settling_scene()
+    del data["contacts"]
+    sim = Simulation(scene_from_dict(data), device)
+    position = sim.spheres.position.numpy()
+    position[0, 2] = -0.5 + 3.0 - 0.2  # 0.2 into the lower wall
+    sim.spheres.position.assign(position)
+    with pytest.raises(UnstableRunError, match="crosses the lower wall normal to z by 0.2.*add a \\[contacts\\]"):
+        sim.check_health(sim.diagnostics())
+
+
 def test_a_settling_sphere_lands_on_the_wall_as_the_sphere_plane_law_says(device):
     """a = 3, rho_p = 3 under gravity in a 16 x 16 x 20 channel with [contacts], from a gap of 2: the last part of
     its approach follows Cox & Brenner's sphere-plane resistance, F = 6 pi mu a U (a/h + (1/5) ln(a/h) + 0.971)

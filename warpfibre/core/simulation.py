@@ -540,6 +540,34 @@ class SceneView:
                 )
             self._check_welds(d, state)
         self._check_overlap(d, state)
+        self._check_walls(d, state)
+
+    def _check_walls(self, d: Diagnostics, state: dict) -> None:
+        """No sphere may reach a wall: with [contacts] the wall's repulsion failed to stop it; without, nothing
+        holds it (its immersed boundary would then force nodes on both sides of the wall)."""
+        from .contacts import wall_gaps
+
+        walls = self.derived.fluid.wall_mask
+        if walls == 0:
+            return
+        radius = np.full(len(state["position"]), self.sphere_radius)
+        sphere, normal, gap = wall_gaps(state["position"], radius, self.scene.domain.shape, walls)
+        if len(gap) == 0 or gap.min() >= 0.0:
+            return
+        k = int(np.argmin(gap))
+        axis = int(np.nonzero(normal[k])[0][0])
+        face = "lower" if normal[k, axis] < 0 else "upper"
+        if self.derived.contacts is not None and self.derived.contacts.repulsion:
+            c = self.derived.contacts
+            advice = (f"the repulsion (k_r = {c.stiffness:.3g}, for approach speeds up to v_max = "
+                      f"{c.max_approach_speed:g}) is too soft for this approach: raise contacts.max_approach_speed or "
+                      "contacts.stiffness")
+        else:
+            advice = "nothing keeps spheres off the walls: add a [contacts] section (the walls are contact partners)"
+        raise UnstableRunError(
+            f"step {d.step}: {self.sphere_name(int(sphere[k]))} crosses the {face} wall normal to {'xyz'[axis]} by "
+            f"{-gap[k]:.3g} lattice spacings; {advice}"
+        )
 
     def _check_density(self, d: Diagnostics, advice: str) -> None:
         """The density must stay near its mean: a large excursion is a pressure wave or a collapse (Mach, tau)."""
