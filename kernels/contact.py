@@ -139,12 +139,24 @@ def wall_gap(p: wp.vec3d, a: wp.float64, box: wp.vec3d, axis: int, side: int):
 
 
 @wp.func
-def wall_repulsion_and_count(p: wp.vec3d, a: wp.float64, box: wp.vec3d, walls: int, repulsion_range: wp.float64,
-                             stiffness: wp.float64, lubrication_cutoff: wp.float64):
-    """The repulsion of the wall faces of the wall mask on a sphere (centre p, radius a), and how many of them are
-    within the lubrication cut-off."""
+def implicit_dashpot(damping: wp.float64, stiffness: wp.float64, reduced_mass: wp.float64, dt: wp.float64):
+    """The coefficient c / (1 + c dt_s / (2 m*)) of the dashpot c = 2 zeta sqrt(k_r m*) applied to the sub-step's
+    start velocity: for a free pair the relative velocity then decays by the trapezoidal factor (1 - c dt_s / 2m*) /
+    (1 + c dt_s / 2m*), second order in dt_s (the explicit c w made e low by about zeta omega dt_s ln(1/e))."""
+    c = wp.float64(2.0) * damping * wp.sqrt(stiffness * reduced_mass)
+    return c / (wp.float64(1.0) + c * dt / (wp.float64(2.0) * reduced_mass))
+
+
+@wp.func
+def wall_repulsion_and_count(p: wp.vec3d, v: wp.vec3d, m: wp.float64, a: wp.float64, box: wp.vec3d, walls: int,
+                             repulsion_range: wp.float64, stiffness: wp.float64, damping: wp.float64,
+                             lubrication_cutoff: wp.float64, dt: wp.float64):
+    """The repulsion (spring and, with damping ratio zeta > 0, the dashpot of repulsion_and_count with m* = m: the
+    wall does not move) of the wall faces of the wall mask on a sphere (centre p, velocity v, mass m, radius a), and
+    how many of them are within the lubrication cut-off."""
     force = wp.vec3d()
     count = int(0)
+    dashpot = implicit_dashpot(damping, stiffness, m, dt)
     for axis in range(3):
         if ((walls >> axis) & 1) != 0:
             for side in range(2):
@@ -152,6 +164,8 @@ def wall_repulsion_and_count(p: wp.vec3d, a: wp.float64, box: wp.vec3d, walls: i
                 if h < repulsion_range:
                     # away from the face: +axis from the lower one, -axis from the upper one
                     push = stiffness * (repulsion_range - h)
+                    if damping > wp.float64(0.0):
+                        push = push + dashpot * wp.where(side == 0, -v[axis], v[axis])
                     force[axis] = force[axis] + wp.where(side == 0, push, -push)
                 if h < lubrication_cutoff:
                     count += 1
@@ -200,12 +214,14 @@ def pair_geometry(i: int, j: int, position: wp.array(dtype=wp.vec3d), radius: wp
 @wp.func
 def repulsion_and_count(i: int, first: int, stride: int, partner_start: wp.array(dtype=wp.int32),
                         degree: wp.array(dtype=wp.int32), partner: wp.array(dtype=wp.int32),
-                        position: wp.array(dtype=wp.vec3d), radius: wp.array(dtype=wp.float64), box: wp.vec3d,
-                        walls: int, repulsion_range: wp.float64, stiffness: wp.float64,
-                        lubrication_cutoff: wp.float64):
+                        position: wp.array(dtype=wp.vec3d), velocity: wp.array(dtype=wp.vec3d),
+                        mass: wp.array(dtype=wp.float64), radius: wp.array(dtype=wp.float64), box: wp.vec3d,
+                        walls: int, repulsion_range: wp.float64, stiffness: wp.float64, damping: wp.float64,
+                        lubrication_cutoff: wp.float64, dt: wp.float64):
     """Sphere i's soft-sphere repulsion from its partners first, first + stride, ... of its list, and how many of
     them are within the lubrication cut-off (lubrication partners): all of them with (0, 1), a lane's share with
-    (lane, wp.block_dim()).
+    (lane, wp.block_dim()). With damping ratio zeta > 0 the repulsion has a dashpot on the approach speed w,
+    implicit_dashpot (m* = m_i m_j / (m_i + m_j)), for a restitution e < 1, in the sub-steps that start within h_r.
 
     The range tests compare squared distances (gap_below), so the square root and the reciprocal of a pair's
     distance are taken only for a pair within the repulsion range: in a quiet step none is, and this walk runs once
@@ -221,7 +237,12 @@ def repulsion_and_count(i: int, first: int, stride: int, partner_start: wp.array
         if gap_below(squared, reach, repulsion_range):
             distance = wp.sqrt(squared)
             h = distance - radius[i] - radius[j]
-            force = force - stiffness * (repulsion_range - h) * (d * (wp.float64(1.0) / distance))
+            n = d * (wp.float64(1.0) / distance)
+            push = stiffness * (repulsion_range - h)
+            if damping > wp.float64(0.0):
+                reduced = mass[i] * mass[j] / (mass[i] + mass[j])
+                push = push + implicit_dashpot(damping, stiffness, reduced, dt) * wp.dot(velocity[i] - velocity[j], n)
+            force = force - push * n
         if gap_below(squared, reach, lubrication_cutoff):
             count += 1
         k += stride
@@ -294,7 +315,8 @@ class ContactSet:
 
     partner_start, degree (S,), partner: each sphere's partners (CSR, rebuilt every few lattice steps). radius (S,);
     box, walls: the periodic box and the wall mask (bit k: walls normal to axis k, whose faces are partners of every
-    sphere; 0: none). repulsion_range h_r, stiffness k_r (0: no repulsion); lubrication (0/1), viscosity mu, cutoff
+    sphere; 0: none). repulsion_range h_r, stiffness k_r (0: no repulsion), damping zeta of its dashpot (0: elastic);
+    lubrication (0/1), viscosity mu, cutoff
     h_c, saturation_gap. Scratch per sphere: repulsion (the
     sub-step's soft-sphere force), partners_lubricated (its lubrication-partner count); force: the sub-step's
     total contact force (kept for diagnostics). engage_gap and schedule (B,): the adaptive sub-steps, per scene of a
@@ -310,6 +332,7 @@ class ContactSet:
     walls: int
     repulsion_range: wp.float64
     stiffness: wp.float64
+    damping: wp.float64
     lubrication: int
     viscosity: wp.float64
     cutoff: wp.float64
@@ -324,14 +347,18 @@ class ContactSet:
 
 
 @wp.func
-def contact_repulsion(s: int, c: ContactSet, position: wp.array(dtype=wp.vec3d)):
-    """Sphere s's soft-sphere repulsion and lubrication-partner count into the scratch of c."""
+def contact_repulsion(s: int, c: ContactSet, position: wp.array(dtype=wp.vec3d), velocity: wp.array(dtype=wp.vec3d),
+                      mass: wp.array(dtype=wp.float64), dt: wp.float64):
+    """Sphere s's soft-sphere repulsion and lubrication-partner count into the scratch of c (the dashpot, if any,
+    from the start velocities of the sub-step of length dt)."""
     lub_cutoff = wp.where(c.lubrication != 0, c.cutoff, wp.float64(-1.0))
-    force, count = repulsion_and_count(s, 0, 1, c.partner_start, c.degree, c.partner, position, c.radius, c.box,
-                                       c.walls, c.repulsion_range, c.stiffness, lub_cutoff)
+    force, count = repulsion_and_count(s, 0, 1, c.partner_start, c.degree, c.partner, position, velocity, mass,
+                                       c.radius, c.box, c.walls, c.repulsion_range, c.stiffness, c.damping,
+                                       lub_cutoff, dt)
     if c.walls != 0:
-        wall_force, wall_count = wall_repulsion_and_count(position[s], c.radius[s], c.box, c.walls,
-                                                          c.repulsion_range, c.stiffness, lub_cutoff)
+        wall_force, wall_count = wall_repulsion_and_count(position[s], velocity[s], mass[s], c.radius[s], c.box,
+                                                          c.walls, c.repulsion_range, c.stiffness, c.damping,
+                                                          lub_cutoff, dt)
         force = force + wall_force
         count += wall_count
     c.repulsion[s] = force

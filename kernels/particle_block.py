@@ -433,11 +433,12 @@ def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = Tr
         for sub in range(steps):
             if wp.static(contacts):
                 for s in range(lane, spheres, threads):
+                    dts_s = dts
                     if wp.static(per_scene):
                         n_s, live, dts_s = scene_live(contact, s, sub, dt)
                         if live == 0:
                             continue
-                    contact_repulsion(s, contact, position)
+                    contact_repulsion(s, contact, position, velocity, mass, dts_s)
                 block_sync()
                 for s in range(lane, spheres, threads):
                     dts_s = dts

@@ -123,6 +123,28 @@ def test_head_on_collision_is_elastic_and_penetrates_as_the_spring_law_says(devi
     assert s["smallest_gap"] == pytest.approx(s["predicted_gap"], rel=0.02)
 
 
+@pytest.mark.parametrize("restitution", [0.2, 0.5, 0.9])
+@pytest.mark.parametrize("wall", [False, True], ids=["pair", "wall"])
+def test_a_set_restitution_is_what_a_collision_leaves(device, restitution, wall):
+    """contacts.restitution = e: the repulsion's dashpot (trapezoidal in the sub-step) leaves a head-on pair, or a
+    sphere hitting a wall, at e times its approach speed within 1 % (2 % at e = 0.2; measured +1.0, +0.7, -0.1, +0.1,
+    +0.03, 0.00 % at the t_c / 160 sub-steps a damped contact takes), never overlapping; the NumPy path gives the same
+    to round-off."""
+    r = validate.inelastic_collision(device, restitution, wall=wall, tolerance=0.02 if restitution < 0.3 else 0.01)
+    assert r.passed, r.note
+    if wall:
+        host = validate.inelastic_collision(device, restitution, wall=True, solver="host")
+        assert host.value == pytest.approx(r.value, abs=1e-12)
+
+
+def test_the_dashpot_needs_more_substeps_and_leaves_the_elastic_contact_as_it_was():
+    """e < 1 takes t_c / 160 sub-steps (its entry impulse is O(dt_s)), e = 1 keeps t_c / 20 and no dashpot; the
+    damping ratio is -ln e / sqrt(pi^2 + ln^2 e)."""
+    elastic, damped = params(), params(restitution=0.5)
+    assert elastic.damping_ratio == 0.0 and damped.damping_ratio == pytest.approx(0.2155, abs=1e-4)
+    assert damped.substeps >= 8 * elastic.substeps - 7 and damped.stiffness == elastic.stiffness
+
+
 def test_dense_cloud_collides_elastically(device):
     """27 spheres at volume fraction 0.33 in a periodic box, random velocities, repulsion only: over 100+
     collisions the energy (validate.cloud_collisions) stays within 0.1 %, no pair ever overlaps, momentum holds."""
@@ -459,6 +481,8 @@ def test_fibre_scene_without_contacts_has_none(device):
     (lambda d: d["contacts"].update(stiffness=10.0), "contacts.stiffness"),
     (lambda d: d["contacts"].update(skin=0.01) or d["spheres"].update(velocity=[0.01, 0.0, 0.0]), "contacts.skin"),
     (lambda d: d["contacts"].update(cutoff=-1.0), "contacts.cutoff"),
+    (lambda d: d["contacts"].update(restitution=0.0), "contacts.restitution"),
+    (lambda d: d["contacts"].update(restitution=1.2), "contacts.restitution"),
     (lambda d: d["spheres"].update(translation="fixed"), "spheres.translation"),
     (lambda d: d["contacts"].update(quiet_forces="hold"), "contacts.quiet_forces"),
 ])

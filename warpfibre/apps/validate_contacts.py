@@ -264,12 +264,37 @@ def wall_bounce(device: str, tolerance: float = 3e-3, solver: str = "device") ->
     return result
 
 
+def inelastic_collision(device: str, restitution: float, wall: bool = False, tolerance: float = 0.01,
+                        solver: str = "device") -> CaseResult:
+    """Repulsion with a dashpot for the restitution e (contacts.restitution), no lubrication: a head-on pair (or a
+    sphere against a wall) at v_max = 0.01 leaves at e times its approach speed (the linear spring-dashpot's
+    e = exp(-pi zeta / sqrt(1 - zeta^2)); Chung & Ooi 2011's normal-impact benchmark), observed every sub-step."""
+    params, mass = _contact_params(lubrication=False, restitution=restitution)
+    substeps = params.substeps
+    start = time.perf_counter()
+    if wall:
+        run = wall_run(device, params, mass, 0.05, 0.01, 24, substeps, every_substep=True, solver=solver)
+        value = float(run["velocity"][0, 2]) / 0.01
+    else:
+        run = pair_run(device, params, mass, 0.05, 0.01, 24, substeps, every_substep=True)
+        value = float(run["velocity"][1, 0] - run["velocity"][0, 0]) / 0.01
+    seconds = time.perf_counter() - start
+    smallest = float(run["gap"].min())
+    error = value / restitution - 1.0 if smallest > 0.0 else math.inf
+    what = "sphere-wall" if wall else "head-on"
+    return CaseResult(f"{what} collision at e = {restitution:g}", CONTACT_RADIUS, value, restitution, error, tolerance,
+                      24 * substeps, 0, seconds, device, f"damping ratio {params.damping_ratio:.4f}, smallest gap "
+                      f"{smallest:.4g}, {substeps} sub-steps")
+
+
 def contacts_suite(device: str, quick: bool) -> list:
     """Granular contact cases without fluid: head-on restitution, cloud energy, squeeze-film law, approach speeds
     1e-4 .. 0.05 (quick: shorter slow approaches). The steps column counts particle sub-steps. Tolerances:
     restitution 3e-3 at the derived dt_s = t_c / 22.6 (O(dt_s^2): measured 0.8e-3 .. 1.7e-3 depending on the
     phase of entry), 3e-4 at 32 sub-steps, energy 1e-3, squeeze law 1 %, smallest gaps 1 % (measured < 0.1 %), also
-    with the adaptive sub-steps; a sphere against a wall: the squeeze law 1 %, restitution 3e-3."""
+    with the adaptive sub-steps; a sphere against a wall: the squeeze law 1 %, restitution 3e-3; a set restitution
+    e < 1 (pair and wall): 1 % (measured within 0.13 % at e = 0.5 and 0.9), 2 % at e = 0.2 (+1.0 %: the dashpot's
+    entry impulse, relative to a small e)."""
     slow = 600 if quick else 1500
     return [(head_on_collision, {}),
             (head_on_collision, dict(substeps=32, tolerance=3e-4)),
@@ -281,4 +306,8 @@ def contacts_suite(device: str, quick: bool) -> list:
             (contact_approach, dict(speed=5e-2, steps=20)),
             (contact_approach, dict(speed=1e-3, steps=slow, adaptive=True)),
             (wall_squeeze_film, {}),
-            (wall_bounce, {})]
+            (wall_bounce, {}),
+            (inelastic_collision, dict(restitution=0.5)),
+            (inelastic_collision, dict(restitution=0.5, wall=True)),
+            (inelastic_collision, dict(restitution=0.9, wall=True)),
+            (inelastic_collision, dict(restitution=0.2, tolerance=0.02))]

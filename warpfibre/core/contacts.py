@@ -5,7 +5,10 @@ Every sphere pair counts: spheres of different fibres, free spheres, and spheres
 included (they come within range only at bends past psi_max). Per particle sub-step dt_s, for a pair (1, 2)
 with n from 1 to 2 and surface gap h:
 
-    repulsion    F_1 = -k_r (h_r - h) n                  for h < h_r   (conservative, no dashpot)
+    repulsion    F_1 = -[k_r (h_r - h) + c w] n          for h < h_r   (c = 0, conservative, unless
+                                                                        contacts.restitution < 1: the dashpot
+                                                                        c = 2 zeta sqrt(k_r m*) on the approach
+                                                                        speed w = (U_1 - U_2).n)
     lubrication  F_1 = -zeta / (1 + zeta dt_s / m_s) v*_n n   for h < h_c,
                  zeta = 6 pi mu a*^2 (1/h_e - 1/h_c), h_e = max(h, h_min), F_2 = -F_1.
 
@@ -204,6 +207,7 @@ class ContactForces:
         c.partner_start, c.degree, c.partner, c.radius = lst.partner_start, lst.degree, lst.partner, lst.radius
         c.box, c.walls = wp.vec3d(*lst.box.tolist()), lst.walls
         c.repulsion_range, c.stiffness = p.repulsion_range, p.stiffness if p.repulsion else 0.0
+        c.damping = p.damping_ratio if p.repulsion else 0.0
         c.lubrication, c.viscosity = int(p.lubrication), p.viscosity
         c.cutoff, c.saturation_gap = p.cutoff, p.saturation_gap
         c.repulsion, c.partners_lubricated, c.force = self.repulsion, self.partners_lubricated, self.contact_force
@@ -267,11 +271,19 @@ def contact_forces(position: np.ndarray, velocity: np.ndarray, load_force: np.nd
     n, h = pair_gaps(position, radius, pairs, box, walls) if len(pairs) else (np.zeros((0, 3)), np.zeros(0))
     w, wn, wh = wall_gaps(position, radius, box, walls)
     if params.repulsion:
-        f = np.where(h < params.repulsion_range, params.stiffness * (params.repulsion_range - h), 0.0)[:, None] * n
-        np.add.at(force, i, -f)
-        np.add.at(force, j, f)
-        fw = np.where(wh < params.repulsion_range, params.stiffness * (params.repulsion_range - wh), 0.0)
-        np.add.at(force, w, -fw[:, None] * wn)
+        h_r = params.repulsion_range
+        push = np.where(h < h_r, params.stiffness * (h_r - h), 0.0)
+        wall_push = np.where(wh < h_r, params.stiffness * (h_r - wh), 0.0)
+        if params.damping_ratio > 0.0:  # the dashpot, in the sub-steps that start within h_r (implicit_dashpot)
+            def dashpot(reduced, gap, approach):
+                c = 2 * params.damping_ratio * np.sqrt(params.stiffness * reduced)
+                return np.where(gap < h_r, c / (1 + c * dt / (2 * reduced)) * approach, 0.0)
+
+            push = push + dashpot(mass[i] * mass[j] / (mass[i] + mass[j]), h, ((velocity[i] - velocity[j]) * n).sum(1))
+            wall_push = wall_push + dashpot(mass[w], wh, (velocity[w] * wn).sum(axis=1))
+        np.add.at(force, i, -push[:, None] * n)
+        np.add.at(force, j, push[:, None] * n)
+        np.add.at(force, w, -wall_push[:, None] * wn)
     if params.lubrication:
         near, wall_near = h < params.cutoff, wh < params.cutoff
         partners = (np.bincount(i[near], minlength=len(mass)) + np.bincount(j[near], minlength=len(mass))

@@ -166,6 +166,8 @@ class ContactParameters:
         viscosity: dynamic viscosity mu = rho_f nu of the lubrication law.
         cutoff: h_c; saturation_gap: h_min (lattice spacings, absolute); repulsion_range: h_r (absolute).
         stiffness: k_r; max_approach_speed: the v_max it was chosen for; reduced_mass: m* of two spheres.
+        damping_ratio: zeta of the repulsion's dashpot, c = 2 zeta sqrt(k_r m*) with m* the pair's reduced mass (the
+            sphere's mass against a wall), zeta = -ln e / sqrt(pi^2 + ln^2 e) for the restitution e (0: elastic).
         contact_time: t_c = pi sqrt(m* / k_r) (lattice steps); substeps: sub-steps per step with dt_s <= t_c / 20.
         skin: extra gap of the pair list.
         rebuild_every: lattice steps between pair-list rebuilds (pair_list_interval).
@@ -187,6 +189,7 @@ class ContactParameters:
     skin: float
     rebuild_every: int = 1
     adaptive: bool = False
+    damping_ratio: float = 0.0
 
     @property
     def engage_gap(self) -> float:
@@ -219,6 +222,12 @@ def pair_list_interval(skin: float, expected_speed: float) -> int:
 
 #: Contact-time resolution: particle sub-steps per contact duration t_c (DEM practice, METHOD.md §5.3).
 STEPS_PER_CONTACT = 20
+#: Sub-steps per contact time with a dashpot (restitution e < 1): its force jumps from 0 to c w when a pair enters the
+#: repulsion range, and the part of the entry sub-step spent outside it makes an O(dt_s) error in the impulse that
+#: depends on the phase of entry (measured, e = 0.5 at v_max, a = 6, trapezoidal dashpot: +2.3 % against a wall at
+#: t_c / dt_s = 22.6, +0.7 % at 45, within 0.2 % at 90 and 180; e = 0.2: +2.2 % (pair) at 90, +1.0 % at 180). The
+#: damped steps are engaged ones only (the adaptive sub-steps), so the cost falls where a pair is in contact.
+STEPS_PER_DAMPED_CONTACT = 160
 
 
 def contact_stiffness(reduced_mass: float, max_approach_speed: float, repulsion_range: float) -> float:
@@ -227,10 +236,11 @@ def contact_stiffness(reduced_mass: float, max_approach_speed: float, repulsion_
     return reduced_mass * (max_approach_speed / (0.5 * repulsion_range)) ** 2
 
 
-def contact_substeps(reduced_mass: float, stiffness: float, dt: float = 1.0) -> tuple[float, int]:
-    """(t_c, sub-steps) with t_c = pi sqrt(m* / k_r) and dt / substeps <= t_c / STEPS_PER_CONTACT."""
+def contact_substeps(reduced_mass: float, stiffness: float, dt: float = 1.0,
+                     per_contact: int = STEPS_PER_CONTACT) -> tuple[float, int]:
+    """(t_c, sub-steps) with t_c = pi sqrt(m* / k_r) and dt / substeps <= t_c / per_contact."""
     contact_time = math.pi * math.sqrt(reduced_mass / stiffness)
-    return contact_time, max(1, math.ceil(STEPS_PER_CONTACT * dt / contact_time))
+    return contact_time, max(1, math.ceil(per_contact * dt / contact_time))
 
 
 def contact_parameters(spec, radius: float, mass: float, viscosity: float, max_approach_speed: float,
@@ -242,11 +252,22 @@ def contact_parameters(spec, radius: float, mass: float, viscosity: float, max_a
                          f"contacts.cutoff = {spec.cutoff:g} (now {saturation_gap:.4g})")
     reduced_mass = 0.5 * mass
     stiffness = spec.stiffness or contact_stiffness(reduced_mass, max_approach_speed, repulsion_range)
-    contact_time, substeps = contact_substeps(reduced_mass, stiffness)
+    contact_time, substeps = contact_substeps(reduced_mass, stiffness, per_contact=STEPS_PER_CONTACT if
+                                              spec.restitution >= 1.0 else STEPS_PER_DAMPED_CONTACT)
     return ContactParameters(lubrication=spec.lubrication, repulsion=spec.repulsion, viscosity=viscosity,
                              cutoff=spec.cutoff, saturation_gap=saturation_gap, repulsion_range=repulsion_range,
                              stiffness=stiffness, max_approach_speed=max_approach_speed, reduced_mass=reduced_mass,
-                             contact_time=contact_time, substeps=substeps if spec.repulsion else 1, skin=spec.skin)
+                             contact_time=contact_time, substeps=substeps if spec.repulsion else 1, skin=spec.skin,
+                             damping_ratio=damping_ratio(spec.restitution))
+
+
+def damping_ratio(restitution: float) -> float:
+    """zeta of a linear spring-dashpot whose collision (the force acting while the gap is below h_r, the dashpot's pull
+    at the end included) leaves the approach speed times e: e = exp(-pi zeta / sqrt(1 - zeta^2))."""
+    if restitution >= 1.0:
+        return 0.0
+    log = math.log(restitution)
+    return -log / math.sqrt(math.pi ** 2 + log ** 2)
 
 
 def derive_contacts(scene: Scene, nu: float, expected_speed: float, numbers: dict, warnings: list[str]):

@@ -275,6 +275,9 @@ class Contacts:
                         "flow above it", gt=0.0, le=10.0)
     saturation: float = key(2e-4, "lubrication saturation gap h_min / a (roughness)", gt=0.0, lt=1.0)
     repulsion_range: float = key(3e-3, "repulsion range h_r / a", gt=0.0, lt=1.0)
+    restitution: float = key(1.0, "dry restitution coefficient e of a collision through the repulsion (a linear "
+                             "spring-dashpot while h < h_r; 1: elastic, no dashpot), pairs and walls alike", gt=0.0,
+                             le=1.0)
     max_approach_speed: float | None = key(None, "largest expected approach speed v_max (lattice units) that fixes "
                                            "k_r; default: the scene's largest expected speed, at least 0.01",
                                            gt=0.0, le=0.5)
