@@ -85,8 +85,9 @@ def test_split_step_equals_the_single_launch(device, case):
         else:
             scale = max(float(np.abs(value).max()), 1e-30)
             # (on a GPU the forced flow is chaotic: float32 round-off grows over the steps to ~1e-6 of the loads;
-            # with Warp's CPU blocks the two parts reduce the forcing sums in blocks of other shapes too)
-            cpu = 2e-6 if cpu_runs_gpu_blocks() else 1e-12
+            # with Warp's CPU blocks the two parts reduce the forcing sums in blocks of other shapes too: 2.1e-6 of
+            # the largest torque measured with the calibrated retraction; a node in the wrong part costs ~1e-3)
+            cpu = 1e-5 if cpu_runs_gpu_blocks() else 1e-12
             assert np.abs(runs[True][key] - value).max() <= roundoff(device, cpu, 2e-5) * scale, key
     assert np.abs(runs[True]["position"] - start).max() > 0.02  # the spheres moved (their boxes with them)
 
