@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from warpfibre.apps.cli import main
-from warpfibre.apps.validate_walls import lid_driven_cavity, square_duct
+from warpfibre.apps.validate_walls import (faxen_midplane_factor, lid_driven_cavity, square_duct,
+                                          translating_sphere_drag)
 from warpfibre.core.simulation import Simulation
 from warpfibre.setup.analytic import duct_poiseuille, poiseuille
 from warpfibre.setup.derive import derive
@@ -63,3 +64,13 @@ def test_validate_walls_quick_writes_its_table(tmp_path, capsys):
     assert main(["validate", "walls", "--quick", "--device", "cpu", "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     assert "square duct 16^2" in out and "cavity Re 100 48^2" in out
+
+
+def test_a_sphere_between_two_walls_drags_as_faxen_says(device):
+    """a = 3 translating midway between walls 12 apart (a / l = 0.5), in a box 48 wide: K = F / (6 pi mu a U) is
+    1.760, 1.8 % below Faxen's 1.792 (the periodic box's mean flow, 5.9 % of U, lowers it; validate walls
+    extrapolates it away: +2.4 %). Without the walls' effect K would be near 1."""
+    assert faxen_midplane_factor(0.0) == 1.0 and faxen_midplane_factor(1 / 3) == pytest.approx(1.4647, abs=1e-4)
+    k, mean, _ = translating_sphere_drag(3.0, 12, 48, device, 1.0, 2592)
+    assert k == pytest.approx(faxen_midplane_factor(0.5), rel=0.04)
+    assert 0.03 < mean < 0.09

@@ -1,5 +1,5 @@
-"""Validation cases of walls on several axes: Poiseuille flow in a square duct against its series, and the
-lid-driven cavity against Ghia, Ghia & Shin (1982)."""
+"""Validation cases of walls on several axes: Poiseuille flow in a square duct against its series, the lid-driven
+cavity against Ghia, Ghia & Shin (1982), and the drag of a sphere between two walls against Faxen's correction."""
 
 from __future__ import annotations
 
@@ -102,8 +102,66 @@ def lid_driven_cavity(reynolds: float, size: int, device: str, lid_speed: float 
     return rows
 
 
+def faxen_midplane_factor(ratio: float) -> float:
+    """Faxen's wall correction K = F / (6 pi mu a U) of a sphere translating parallel to two plane walls midway
+    between them, ratio = a / l with l the distance from its centre to each wall (Faxen 1923; Happel & Brenner, Low
+    Reynolds Number Hydrodynamics, 1965, eq. 7-4.39): K = 1 / (1 - 1.004 r + 0.418 r^3 + 0.21 r^4 - 0.169 r^5). A
+    series in a / l, accurate to about a percent up to r ~ 0.4 and less so beyond."""
+    r = ratio
+    return 1.0 / (1.0 - 1.004 * r + 0.418 * r ** 3 + 0.21 * r ** 4 - 0.169 * r ** 5)
+
+
+def translating_sphere_drag(radius: float, height: int, width: int, device: str, tau: float, steps: int):
+    """A sphere moving at U (Re = 2 a U / nu = 0.1) along x on the mid-plane between walls normal to z, height nodes
+    apart, in a box periodic in x and y of width nodes: (K = F / (6 pi mu a U), the mean fluid velocity / U, seconds),
+    the force averaged over the last fifth of the run."""
+    from ..core.simulation import Simulation
+
+    nu = (tau - 0.5) / 3.0
+    speed = 0.1 * nu / (2.0 * radius)
+    data = {"scene": {"name": "sphere between walls"}, "domain": {"shape": [width, width, height], "walls": "z"},
+            "fluid": {"tau": tau},
+            "spheres": {"radius": radius, "positions": [[width / 2 - 0.37, width / 2 - 0.23, height / 2 - 0.5]],
+                        "translation": "prescribed", "rotation": "fixed", "velocity": [speed, 0.0, 0.0]}}
+    start = time.perf_counter()
+    sim = Simulation(scene_from_dict(data, "validate"), device)
+    forces, means = [], []
+    chunk = max(1, steps // 40)
+    for _ in range(40):
+        sim.advance(chunk)
+        forces.append(sim.spheres.state()["hydro_force"][0][0])
+        d = sim.diagnostics()
+        means.append(d.momentum[0] / d.mass)
+    drag = -float(np.mean(forces[-8:]))  # the lattice crossing makes the force ripple by ~0.5 %
+    return drag / (6.0 * math.pi * nu * radius * speed), float(np.mean(means[-8:])) / speed, time.perf_counter() - start
+
+
+def sphere_between_walls(radius: float, ratio: float, device: str, widths: tuple[float, float] = (4.0, 6.0),
+                         tau: float = 1.0, tolerance: float = 0.03) -> CaseResult:
+    """Stokes drag of a sphere translating parallel to two walls midway between them (walls 2 a / ratio apart), against
+    Faxen's wall correction (faxen_midplane_factor).
+
+    The box is periodic along the walls: the sphere's force drives a mean flow through it, u_s, which falls as
+    1 / width^2 and lowers the drag in proportion. Two widths (widths times the wall distance) give K at two u_s / U;
+    the value is K extrapolated linearly in u_s / U to u_s = 0, the unbounded slit of Faxen's result (measured at
+    a = 3, ratio 0.5: K = 1.760 at width 4 H with u_s = 5.9 % of U, 1.801 at 6 H with 2.7 %).
+    """
+    height = int(round(2.0 * radius / ratio))
+    nu = (tau - 0.5) / 3.0
+    steps = int(3.0 * height ** 2 / nu)  # the channel's viscous time, three times
+    runs = [translating_sphere_drag(radius, height, int(round(w * height)), device, tau, steps) for w in widths]
+    (k1, m1, t1), (k2, m2, t2) = runs
+    unbounded = k2 + (k2 - k1) * m2 / (m1 - m2)
+    reference = faxen_midplane_factor(ratio)
+    return CaseResult(f"sphere between walls, a/l = {ratio:g} (Faxen)", radius, unbounded, reference,
+                      unbounded / reference - 1.0, tolerance, 2 * steps, int(height * (widths[1] * height) ** 2),
+                      t1 + t2, device, f"K = {k1:.4f} at width {widths[0]:g} H (u_s / U = {m1:.4f}), {k2:.4f} at "
+                      f"{widths[1]:g} H ({m2:.4f}); extrapolated to u_s = 0; H = {height}, tau {tau}")
+
+
 def walls_suite(device: str, quick: bool) -> list:
-    """The walls validation table: the square duct and the lid-driven cavity at Re = 100 and 1000.
+    """The walls validation table: the square duct, the lid-driven cavity at Re = 100 and 1000, and a sphere between
+    two walls (Faxen's correction).
 
     Tolerances: the duct's error falls as width^-2 (9.1e-4 at 16^2, 4.0e-4 at 24^2 measured); the cavity's is
     0.5 % of U at 48^2, Re = 100, and a wall half a node out of place would move the profiles by about 10 %.
@@ -112,7 +170,10 @@ def walls_suite(device: str, quick: bool) -> list:
     """
     if quick:
         return [(square_duct, {"width": 16, "tolerance": 2e-3}),
-                (lid_driven_cavity, {"reynolds": 100, "size": 48, "tolerance": 0.015})]
+                (lid_driven_cavity, {"reynolds": 100, "size": 48, "tolerance": 0.015}),
+                (sphere_between_walls, {"radius": 3.0, "ratio": 0.5, "tolerance": 0.05})]
     return [(square_duct, {"width": 16, "tolerance": 2e-3}), (square_duct, {"width": 48, "tolerance": 3e-4}),
             (lid_driven_cavity, {"reynolds": 100, "size": 128, "tolerance": 0.01}),
-            (lid_driven_cavity, {"reynolds": 1000, "size": 256, "tolerance": 0.01, "max_passes": 400})]
+            (lid_driven_cavity, {"reynolds": 1000, "size": 256, "tolerance": 0.01, "max_passes": 400}),
+            (sphere_between_walls, {"radius": 6.0, "ratio": 1.0 / 3.0, "tolerance": 0.02}),
+            (sphere_between_walls, {"radius": 6.0, "ratio": 0.5, "tolerance": 0.05})]
