@@ -178,7 +178,7 @@ def test_a_random_packing_past_reach_is_refused_at_once(tmp_path, capsys):
     scene.write_text('[domain]\nshape = [32, 32, 32]\n[spheres]\nradius = 3.0\narrangement = "random"\n'
                      'count = 100000\n')
     refused(capsys, ["run", str(scene), "--out", str(tmp_path / "out")], "spheres.count = 100000 is refused",
-            "at most 41 spheres of radius 3 in [32, 32, 32]", "tried up to 0.34", "this count makes 818",
+            "at most 41 spheres of radius 3 in [32, 32, 32]", "tried up to 0.34", "this count (100000) makes 818",
             "arrangement = 'lattice'")
     assert not (tmp_path / "out").exists()
 

@@ -238,3 +238,64 @@ def test_close_pairs_match_brute_force_with_periodic_images_and_walls():
     near_walls = np.array([[15.0, 15.0, 3.5], [15.0, 15.0, 26.5]])  # 23 apart, 7 through the periodic image
     assert close_pairs(near_walls, 3.0, box, 0b100, below=2.0) == []
     assert len(close_pairs(near_walls, 3.0, box, 0, below=2.0)) == 1
+
+
+def test_the_neighbour_grid_decides_as_a_brute_force_search_does():
+    """Random candidates against random placed centres, periodic and with walls on x and z: the grid's verdict equals
+    the minimum-image distance test over every placed centre."""
+    from warpfibre.setup.layout import NeighbourGrid
+
+    rng = np.random.default_rng(5)
+    box = np.array([30.0, 24.0, 18.0])
+    for walls in ((), (0, 2)):
+        grid = NeighbourGrid(box, 5.0, walls)
+        placed = rng.uniform(-0.5, box - 0.5, (40, 3))
+        grid.add(placed)
+        candidates = rng.uniform(-0.5, box - 0.5, (500, 3))
+        d = placed[None] - candidates[:, None]
+        for axis in range(3):
+            if axis not in walls:
+                d[..., axis] -= box[axis] * np.round(d[..., axis] / box[axis])
+        expected = np.linalg.norm(d, axis=-1).min(axis=1) >= 5.0
+        assert np.array_equal(grid.clear(candidates), expected)
+        assert 50 < expected.sum() < 450  # both verdicts occur
+
+
+def test_a_volume_fraction_sets_the_count_and_a_dense_suspension_is_placed():
+    """spheres.volume_fraction = 0.3 at a = 3 in 64^3 with gap 0.2 (and [contacts]): round(0.3 V / (4/3 pi a^3)) =
+    695 spheres, none closer than the gap, printed as sphere_count; fibres.volume_fraction derives the fibre count
+    the same way with the spheres per fibre."""
+    data = {"domain": {"shape": [64, 64, 64]}, "spheres": {"radius": 3.0, "arrangement": "random",
+                                                            "volume_fraction": 0.3, "gap": 0.2}, "contacts": {}}
+    scene = scene_from_dict(data)
+    d = derive(scene)
+    assert scene.spheres.count == round(0.3 * 64 ** 3 / (4 / 3 * np.pi * 27)) == d.numbers["sphere_count"] == 695
+    from warpfibre.setup.layout import smallest_gaps
+
+    _, gap = smallest_gaps(d.sphere_centres, 3.0, np.array([64.0, 64.0, 64.0]))
+    assert gap >= 0.2
+    fibres = scene_from_dict({"domain": {"shape": [48, 48, 48], "walls": "z"}, "spheres": {"radius": 3.0},
+                              "fibres": {"arrangement": "random", "volume_fraction": 0.02, "spheres": 4}})
+    assert fibres.fibres[0].count == round(0.02 * 48 ** 3 / (4 * 4 / 3 * np.pi * 27))
+    assert len(derive(fibres).sphere_centres) == 4 * fibres.fibres[0].count
+    again = scene_from_dict({**data, "spheres": {**data["spheres"], "count": 695}})  # as a resumed scene gives it
+    assert again.spheres.count == 695
+
+
+@pytest.mark.parametrize("change, key, text", [
+    ({"spheres": {"radius": 3.0, "arrangement": "random", "volume_fraction": 0.1, "count": 12}}, "spheres.count",
+     "not both"),
+    ({"spheres": {"radius": 3.0, "positions": [[5, 5, 5]], "volume_fraction": 0.1}}, "spheres.volume_fraction",
+     "arrangement"),
+    ({"spheres": {"radius": 3.0, "arrangement": "random", "volume_fraction": 1e-6}}, "spheres.volume_fraction",
+     "at least one"),
+    ({"spheres": {"radius": 3.0}, "fibres": {"volume_fraction": 0.05}}, "fibres.volume_fraction", "random"),
+    ({"spheres": {"radius": 3.0, "gap": 1.0}, "fibres": {"arrangement": "random", "volume_fraction": 0.2,
+                                                          "spheres": 6}}, "fibres.volume_fraction", "a volume fraction of"),
+    ({"spheres": {"radius": 3.0, "arrangement": "random", "volume_fraction": 0.3}}, "spheres.volume_fraction",
+     "spheres.gap"),
+])
+def test_a_volume_fraction_that_cannot_be_had_is_refused_with_what_was_reached(change, key, text):
+    with pytest.raises(SceneError) as error:
+        derive(scene_from_dict({"domain": {"shape": [40, 40, 40]}, **change}, "s.toml"))
+    assert str(error.value).startswith(f"s.toml: {key} = ") and text in str(error.value), str(error.value)

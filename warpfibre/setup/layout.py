@@ -25,15 +25,78 @@ RANDOM_TRIES_PER_SPHERE = 200
 RANDOM_GAP = 2.0
 
 
+class NeighbourGrid:
+    """Placed sphere centres binned in cells at least one exclusion distance wide, so that a new centre is tested
+    against the 27 cells around it only: random placement of N spheres in O(N) tests, not O(N^2), and the tests of
+    a batch of candidates vectorised (thousands of spheres in seconds). Periodic along the axes without walls
+    (minimum image), not across walls.
+
+    Args:
+        box: (3,) box lengths; distance: the smallest allowed centre distance; walls: the wall axes.
+    """
+
+    def __init__(self, box: np.ndarray, distance: float, walls: tuple[int, ...] = ()):
+        self.box, self.distance = np.asarray(box, float), float(distance)
+        self.cells = np.maximum(1, np.floor(self.box / max(self.distance, 1e-9))).astype(int)
+        self.size = self.box / self.cells
+        self.periodic = np.array([axis not in walls for axis in range(3)])
+        # each cell's centres in slots (-1: empty); centres >= distance apart fit at most 8 times in a cell that
+        # wide, more only in the coarse cells of a box narrower than two distances (the slots grow)
+        self.slots = np.full((*self.cells, 8), -1, dtype=np.int64)
+        self.points = np.empty((64, 3))
+        self.count = 0
+        self._offsets = np.array(list(np.ndindex(3, 3, 3))) - 1  # (27, 3)
+
+    def _cells(self, c: np.ndarray) -> np.ndarray:
+        """(K, 3) cells of (K, 3) centres (nodes from -1/2: the walls' faces are cell faces)."""
+        index = np.floor((c + 0.5) / self.size).astype(int)
+        return np.where(self.periodic, index % self.cells, np.clip(index, 0, self.cells - 1))
+
+    def clear(self, centres: np.ndarray) -> np.ndarray:
+        """(K,) whether each of (K, 3) centres keeps the distance from every placed centre."""
+        centres = np.atleast_2d(centres)
+        cells = self._cells(centres)[:, None, :] + self._offsets[None]  # (K, 27, 3)
+        inside = np.all(self.periodic | ((cells >= 0) & (cells < self.cells)), axis=2)
+        cells = np.where(self.periodic, cells % self.cells, np.clip(cells, 0, self.cells - 1))
+        near = self.slots[cells[..., 0], cells[..., 1], cells[..., 2]]  # (K, 27, slots)
+        near = np.where(inside[..., None], near, -1).reshape(len(centres), -1)
+        d = self.points[np.maximum(near, 0)] - centres[:, None, :]
+        d = np.where(self.periodic, d - self.box * np.round(d / self.box), d)
+        close = (np.einsum("kij,kij->ki", d, d) < self.distance ** 2) & (near >= 0)
+        return ~close.any(axis=1)
+
+    def clear_of(self, centres: np.ndarray) -> bool:
+        """Whether all of (K, 3) centres keep the distance from every placed centre."""
+        return bool(self.clear(centres).all())
+
+    def add(self, centres: np.ndarray) -> None:
+        for c in np.atleast_2d(centres):
+            if self.count == len(self.points):
+                self.points = np.concatenate([self.points, np.empty_like(self.points)])
+            self.points[self.count] = c
+            cell = tuple(self._cells(c[None])[0])
+            free = np.nonzero(self.slots[cell] < 0)[0]
+            if len(free) == 0:
+                self.slots = np.concatenate([self.slots, np.full_like(self.slots, -1)], axis=3)
+                free = np.nonzero(self.slots[cell] < 0)[0]
+            self.slots[cell + (int(free[0]),)] = self.count
+            self.count += 1
+
+    def placed(self) -> np.ndarray:
+        """The centres added, (N, 3)."""
+        return self.points[:self.count].copy()
+
+
 def check_random_packing(scene: Scene, box: np.ndarray, walls: tuple[int, ...]) -> None:
     """Refuse a random arrangement past what random sequential addition reaches (RANDOM_PACKING_LIMIT), from the
-    volume fraction of the excluded spheres, N 4/3 pi (a + GAP/2)^3 / V, before any sphere is placed.
+    volume fraction of the excluded spheres, N 4/3 pi (a + g/2)^3 / V (g: spheres.gap), before any sphere is placed.
 
     V is the volume their centres may take grown by the excluded radius: the box, with n - 2 nodes across the
     walls (the centres keep a + 2 from each wall, the excluded spheres reach a + 1 beyond them).
     """
     spec = scene.spheres
-    excluded = spec.radius + RANDOM_GAP / 2.0
+    gap = spec.gap
+    excluded = spec.radius + gap / 2.0
     extent = np.array(box, float)
     for axis in walls:
         extent[axis] -= 2.0
@@ -44,12 +107,14 @@ def check_random_packing(scene: Scene, box: np.ndarray, walls: tuple[int, ...]) 
         return
     solid = spec.count * 4.0 / 3.0 * math.pi * spec.radius ** 3 / float(np.prod(box))
     most = int(RANDOM_PACKING_LIMIT * volume / each)
-    raise SceneError(scene.source, "spheres.count", spec.count, f"at most {most} spheres of radius {spec.radius:g} "
+    key, value = ("spheres.volume_fraction", spec.volume_fraction) if spec.volume_fraction else ("spheres.count",
+                                                                                                spec.count)
+    raise SceneError(scene.source, key, value, f"at most {most} spheres of radius {spec.radius:g} "
                      f"in {[int(n) for n in box]} without overlap with arrangement = 'random': random placement (gap "
-                     f"{RANDOM_GAP:g} between surfaces) jams near a volume fraction of 0.38 of the spheres with half "
-                     f"the gap, N 4/3 pi (a + {RANDOM_GAP / 2:g})^3 / V, and is tried up to {RANDOM_PACKING_LIMIT:g}; "
-                     f"this count makes {fraction:.3g} (solid volume fraction {solid:.3g}); use arrangement = "
-                     "'lattice' for denser packings")
+                     f"{gap:g} between surfaces, spheres.gap) jams near a volume fraction of 0.38 of the spheres with "
+                     f"half the gap, N 4/3 pi (a + {gap / 2:g})^3 / V, and is tried up to {RANDOM_PACKING_LIMIT:g}; "
+                     f"this count ({spec.count}) makes {fraction:.3g} (solid volume fraction {solid:.3g}); lower "
+                     "spheres.gap (with [contacts]) or use arrangement = 'lattice' for denser packings")
 
 
 def sphere_centres(scene: Scene) -> np.ndarray:
@@ -72,18 +137,23 @@ def sphere_centres(scene: Scene) -> np.ndarray:
         low[axis] += spec.radius + 2.0
         high[axis] -= spec.radius + 2.0
     check_random_packing(scene, box, walls)
-    accepted = np.empty((0, 3))
-    for _ in range(RANDOM_TRIES_PER_SPHERE * count):
-        c = rng.uniform(low, high)
-        if len(accepted) == 0 or np.min(np.linalg.norm(periodic_difference(accepted - c, box), axis=1)) >= \
-                2 * spec.radius + RANDOM_GAP:
-            accepted = np.vstack([accepted, c])
-            if len(accepted) == count:
-                return accepted
-    centres = accepted
-    raise SceneError(scene.source, "spheres.count", count, f"must fit in the box without overlap: only "
-                     f"{len(centres)} spheres of radius {spec.radius} found room (gap {RANDOM_GAP:g}) in "
-                     f"{RANDOM_TRIES_PER_SPHERE * count} tries")
+    grid = NeighbourGrid(box, 2 * spec.radius + spec.gap, walls)
+    tries, batch = 0, 256
+    while tries < RANDOM_TRIES_PER_SPHERE * count:
+        candidates = rng.uniform(low, high, (batch, 3))
+        tries += batch
+        # the batch against the placed centres at once, then each survivor against those the batch placed before it
+        for c in candidates[grid.clear(candidates)]:
+            if grid.clear_of(c):
+                grid.add(c)
+                if grid.count == count:
+                    return grid.placed()
+    reached = grid.count * 4.0 / 3.0 * math.pi * spec.radius ** 3 / float(np.prod(box))
+    key, value = ("spheres.volume_fraction", spec.volume_fraction) if spec.volume_fraction else ("spheres.count",
+                                                                                                count)
+    raise SceneError(scene.source, key, value, f"must fit in the box without overlap: only {grid.count} of "
+                     f"{count} spheres of radius {spec.radius} found room (gap {spec.gap:g}) in "
+                     f"{RANDOM_TRIES_PER_SPHERE * count} tries, a volume fraction of {reached:.3g}")
 
 
 def periodic_difference(d: np.ndarray, box: np.ndarray) -> np.ndarray:
@@ -202,24 +272,28 @@ def _table_chains(scene: Scene, spec, name: str, placed: np.ndarray | None) -> l
         return chains
     rng = np.random.default_rng(scene.run.seed + 1 + len(placed if placed is not None else ()))
     chains = []
-    placed = np.empty((0, 3)) if placed is None else placed
     walls = wall_axes(scene.domain.walls)
+    gap = scene.spheres.gap if scene.spheres is not None else RANDOM_GAP
+    grid = NeighbourGrid(box, 2 * radius + gap, walls)
+    if placed is not None and len(placed):
+        grid.add(placed)
     for _ in range(200 * spec.count):
         direction = rng.normal(size=3)
         centres, joints = straight_chain(rng.uniform(0, 1, 3) * box - 0.5, direction, spec.spheres, rod, bend,
                                          np.cross(direction, rng.normal(size=3)))
         if any(centres[:, k].min() < radius + 1.5 or centres[:, k].max() > box[k] - radius - 2.5 for k in walls):
             continue
-        if len(placed):
-            d = np.linalg.norm(periodic_difference(centres[:, None] - placed[None], box), axis=-1)
-            if d.min() < 2 * radius + 2.0:
-                continue
+        if not grid.clear_of(centres):
+            continue
         chains.append((centres, joints))
-        placed = np.vstack([placed, centres])
+        grid.add(centres)
         if len(chains) == spec.count:
             return chains
-    raise SceneError(src, f"{name}.count", spec.count, f"must fit in the box without overlap: only {len(chains)} "
-                     f"fibres found room in {200 * spec.count} tries")
+    reached = len(chains) * spec.spheres * 4.0 / 3.0 * math.pi * radius ** 3 / float(np.prod(box))
+    key, value = (f"{name}.volume_fraction", spec.volume_fraction) if spec.volume_fraction else (f"{name}.count",
+                                                                                                 spec.count)
+    raise SceneError(src, key, value, f"must fit in the box without overlap: only {len(chains)} of {spec.count} "
+                     f"fibres found room in {200 * spec.count} tries, a volume fraction of {reached:.3g}")
 
 
 def all_sphere_centres(scene: Scene) -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]]]:

@@ -211,6 +211,11 @@ class Spheres:
                            "the box) or random (count spheres without overlap, seeded by run.seed)",
                            choices=("positions", "lattice", "random"))
     count: int = key(0, "number of spheres for the lattice and random arrangements", ge=0, le=100000)
+    volume_fraction: float | None = key(None, "solid volume fraction phi of the free spheres, instead of count (the "
+                                        "count is derived, round(phi V / (4/3 pi a^3)), and printed)", gt=0.0,
+                                        lt=0.5236)
+    gap: float = key(2.0, "smallest surface gap between spheres placed at random (lattice spacings); below 2 their "
+                     "immersed-boundary stencils overlap, so denser suspensions want [contacts]", ge=0.0, le=20.0)
     velocity: tuple[float, ...] = key((0.0, 0.0, 0.0), "initial (or prescribed) velocity of every sphere", length=3)
     angular_velocity: tuple[float, ...] = key((0.0, 0.0, 0.0), "initial (or prescribed) angular velocity",
                                               length=3)
@@ -241,6 +246,9 @@ class Fibres:
     """
 
     count: int = key(1, "number of fibres", ge=1, le=100000)
+    volume_fraction: float | None = key(None, "solid volume fraction phi of these fibres' spheres, instead of count "
+                                        "(the count is derived, round(phi V / (spheres 4/3 pi a^3)), and printed); "
+                                        "arrangement = 'random'", gt=0.0, lt=0.5236)
     spheres: int = key(6, "spheres per fibre", ge=1, le=1000)
     rod_ratio: float = key(1.2, "rod length j / a, sphere centre to joint (the paper's j)", ge=1.0, le=10.0)
     joints: str = key("flexible", "flexible (no torque), bending (torque -gamma (j_m x j_m+1)/j^2) or stiff (welded)",
@@ -567,9 +575,45 @@ def scene_from_dict(data: dict, source: str = "<dict>") -> Scene:
                                                  source) for i, t in enumerate(tables))
         else:
             sections[name] = _read_section(SECTIONS[name], table, name, source)
-    scene = Scene(**sections, source=source)
+    scene = _counts_from_volume_fractions(Scene(**sections, source=source))
     _check_consistency(scene)
     return scene
+
+
+def _counts_from_volume_fractions(scene: Scene) -> Scene:
+    """The scene with spheres.count and each fibres table's count derived from its volume_fraction where one is
+    given: round(phi V / (n 4/3 pi a^3)), V the box volume, n the spheres per fibre (1 for [spheres]). A count given
+    beside it must be that count (a resumed scene gives both), or the table's default."""
+    src, volume = scene.source, float(math.prod(scene.domain.shape))
+    radius = scene.spheres.radius if scene.spheres is not None else Spheres().radius
+    each = 4.0 / 3.0 * math.pi * radius ** 3
+
+    def derived(name: str, phi: float, per: int, given: int, default: int) -> int:
+        count = int(round(phi * volume / (per * each)))
+        if count < 1:
+            raise SceneError(src, f"{name}.volume_fraction", phi, f"must give at least one {'fibre' if per > 1 else ''}"
+                             f"{'' if per > 1 else 'sphere'} in the box ({volume:.0f} nodes; one takes "
+                             f"{per * each / volume:.3g})")
+        if given not in (default, count):
+            raise SceneError(src, f"{name}.count", given, f"give {name}.count or {name}.volume_fraction, not both "
+                             f"(volume_fraction = {phi:g} makes {count})")
+        return count
+
+    spheres = scene.spheres
+    if spheres is not None and spheres.volume_fraction is not None:
+        if spheres.arrangement == "positions" or spheres.positions:
+            raise SceneError(src, "spheres.volume_fraction", spheres.volume_fraction, "needs arrangement = 'random' "
+                             "or 'lattice' (and no spheres.positions)")
+        spheres = dataclasses.replace(spheres, count=derived("spheres", spheres.volume_fraction, 1, spheres.count, 0))
+    fibres = []
+    for index, spec in enumerate(scene.fibres):
+        name = "fibres" if len(scene.fibres) == 1 else f"fibres[{index}]"
+        if spec.volume_fraction is not None:
+            if spec.arrangement != "random":
+                raise SceneError(src, f"{name}.volume_fraction", spec.volume_fraction, "needs arrangement = 'random'")
+            spec = dataclasses.replace(spec, count=derived(name, spec.volume_fraction, spec.spheres, spec.count, 1))
+        fibres.append(spec)
+    return dataclasses.replace(scene, spheres=spheres, fibres=tuple(fibres))
 
 
 def _scenario_folder() -> Path | None:
