@@ -17,7 +17,7 @@
 #                    retraction, a = 4 and 6 (drag-tau-grid: and at r_d = 0.3, 0.4, 0.5, the calibration's data)
 #   doublet-tau      bench/doublet_over_tau.py: Arp & Mason's doublet at a = 6, tau = 1, 0.7 and 1.5
 #   tests            the tests whose CUDA paths only a GPU runs, on cuda:0 (pytest importable)
-#   sphere doublet contacts turbulence stability walls
+#   sphere doublet contacts turbulence stability walls suspension
 #                    warpfibre validate SUITE (the full tables)
 #   study            warpfibre study (the paper's stiffness study, docs/STUDY.md)
 # default: bench fibrekernel tests
@@ -80,7 +80,7 @@ for w in $what; do
         "$here/tests/test_fibres_in_fluid.py" "$here/tests/test_ib_reference.py" "$here/tests/test_batch.py" \
         "$here/tests/test_plan.py" "$here/tests/test_wall_contacts.py" "$here/tests/test_lbm_kernel.py" \
         -k "not cpu_only" 2>&1 | tee "$out/tests.txt" ;;
-    sphere|doublet|turbulence|contacts|stability|walls)
+    sphere|doublet|turbulence|contacts|stability|walls|suspension)
       py validate "$w" --out "$out" 2>&1 | tee "$out/validate-$w.txt" ;;
     study)
       py study --out "$out/study" 2>&1 | tee "$out/study.txt" ;;

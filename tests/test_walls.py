@@ -74,3 +74,14 @@ def test_a_sphere_between_two_walls_drags_as_faxen_says(device):
     k, mean, _ = translating_sphere_drag(3.0, 12, 48, device, 1.0, 2592)
     assert k == pytest.approx(faxen_midplane_factor(0.5), rel=0.04)
     assert 0.03 < mean < 0.09
+
+
+def test_the_walls_give_the_fluid_its_own_viscosity_and_a_sphere_batchelors_stresslet(device):
+    """Suspension rheology's two readings: the relative viscosity of the fluid alone, from the walls' shear stress,
+    is 1 (4.5e-6 off after the start-up); a torque-free sphere (a = 3) on the mid-plane of shear has the stresslet
+    S_xz = (10/3) pi mu a^3 rate of Batchelor (1970) within 3 % (0.992 measured), its trace zero."""
+    from warpfibre.apps.validate_suspension import couette_viscosity, sphere_stresslet
+
+    assert abs(couette_viscosity(24, device).error) < 1e-4
+    r = sphere_stresslet(3.0, 24, 32, device, steps=2100)
+    assert r.passed and abs(r.error) < 0.03, r.note

@@ -114,7 +114,8 @@ def _parser() -> argparse.ArgumentParser:
                         "NAME-section.png, NAME-fibres.png and NAME-series.png")
 
     validate = sub.add_parser("validate", help="physics cases against analytical and published values")
-    validate.add_argument("suite", choices=["sphere", "doublet", "contacts", "turbulence", "stability", "walls"],
+    validate.add_argument("suite", choices=["sphere", "doublet", "contacts", "turbulence", "stability", "walls",
+                                                   "suspension"],
                           help="which validation table")
     validate.add_argument("--quick", action="store_true", help="small sizes on the CPU, looser stated tolerances")
     validate.add_argument("--device", default=None)

@@ -3,7 +3,7 @@
 Each case is a function returning a CaseResult (value, reference, error, tolerance, steps, wall time). Tests call
 the same functions at small sizes; `warpfibre validate NAME [--quick]` runs the table of a suite, prints it, writes
 it as JSON, and exits non-zero when a case misses its stated tolerance. The suites live in validate_spheres,
-validate_contacts, validate_turbulence, validate_stability and validate_walls; SUITES lists them by name.
+validate_contacts, validate_turbulence, validate_stability, validate_walls and validate_suspension; SUITES lists them by name.
 """
 
 from __future__ import annotations
@@ -11,12 +11,14 @@ from __future__ import annotations
 from .validate_contacts import contacts_suite
 from .validate_spheres import doublet_suite, sphere_suite
 from .validate_stability import stability_suite
+from .validate_suspension import suspension_suite
 from .validate_turbulence import turbulence_suite
 from .validate_walls import walls_suite
 from .validation import CaseResult
 
 SUITES = {"sphere": sphere_suite, "doublet": doublet_suite, "contacts": contacts_suite,
-          "turbulence": turbulence_suite, "stability": stability_suite, "walls": walls_suite}
+          "turbulence": turbulence_suite, "stability": stability_suite, "walls": walls_suite,
+          "suspension": suspension_suite}
 
 
 def run_suite(name: str, device: str, quick: bool, say=print) -> list[CaseResult]:
