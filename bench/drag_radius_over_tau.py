@@ -37,7 +37,8 @@ def main() -> None:
             if grid:
                 drag = np.array([fixed_sphere_drag(a, box, device, tau=tau, retraction=r).value for r in RETRACTIONS])
                 slope, intercept = np.polyfit(RETRACTIONS, drag, 1)  # a_h falls with r_d about linearly
-                row.update(grid=dict(zip(map(str, RETRACTIONS), drag.tolist())), retraction_for_a=(a - intercept) / slope)
+                row.update(grid=dict(zip(map(str, RETRACTIONS), drag.tolist(), strict=True)),
+                           retraction_for_a=(a - intercept) / slope)
                 line += (f"; at r_d {RETRACTIONS}: " + " ".join(f"{v / a:.4f}" for v in drag)
                          + f"; r_d for a_h = a: {row['retraction_for_a']:.3f}")
             rows.append(row)

@@ -344,7 +344,8 @@ def marker_iteration_kernel(kernel: str = "roma", walls: int = 0, first_iteratio
         place: first iteration only, place the markers, X_l = x_p + R_L n_l (0: keep the given ones, for tests).
             The first iteration starts F_l at zero, gathers the moments and reads no field (no IB force yet).
             clear_old: see above (first iteration only).
-        populations: (Q, B*nx, ny, nz) current post-collision buffer; body_force (B,) vec3; wall_lower, wall_upper: (B,) mat33 face velocities.
+        populations: (Q, B*nx, ny, nz) current post-collision buffer; body_force (B,) vec3; wall_lower, wall_upper:
+            (B,) mat33 face velocities.
         marker_position: (M,) vec3 unwrapped (written when first); marker_sphere: (M,) int32.
         marker_direction: (M,) vec3 unit vectors n_l; marker_radius: (S,) float32 R_L; marker_volume: (M,) float32;
         marker_offset: (S + 1,) int32, the markers of sphere s are marker_offset[s] .. marker_offset[s+1]-1.
@@ -693,7 +694,8 @@ def sphere_sums_kernel(walls: int = 0):
     streamed populations (METHOD.md §2.6 (b)). Each block adds its lanes (a tile reduction) with one atomic per
     value: per-thread atomics onto one sphere's numbers serialise on a GPU.
 
-    Kernel arguments: populations (Q, B*nx, ny, nz); body_force (B,) vec3; wall_lower, wall_upper (B,) mat33; force_field
+    Kernel arguments: populations (Q, B*nx, ny, nz); body_force (B,) vec3; wall_lower, wall_upper (B,) mat33;
+    force_field
     (B*nx, ny, nz) vec3 (this step's IB force, complete); sphere_position (S,) vec3d; sphere_radius (S,) float64;
     sphere_scene (S,) int32; half_width, width: the box (box_half_width, box_width); nx, ny, nz; use_internal;
     marker_position (M,) vec3, marker_force (M,) vec3, marker_volume, marker_density (M,) float32, marker_offset

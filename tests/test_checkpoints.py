@@ -119,17 +119,20 @@ def test_a_checkpoint_holds_every_state_field_and_restores_it(tmp_path):
     batch = Simulation(scenes, "cpu")
     names = batch.state.names()
     assert {"fluid/populations", "fluid/step_counter", "fluid/forcing_state"} <= set(names)
-    assert {f"spheres/{n}" for n in ("position", "orientation", "hydro_force", "internal_angular_previous")} <= set(names)
-    batch.state = State(batch.model, [*batch.state.fields, StateField(
-        "spheres/later_feature", lambda a=wp.array(np.arange(6.0), dtype=float, device="cpu"): a, "spheres")])
+    assert {f"spheres/{n}" for n in ("position", "orientation", "hydro_force", "internal_angular_previous")} <= \
+        set(names)
+    later = wp.array(np.arange(6.0), dtype=float, device="cpu")
+    batch.state = State(batch.model, [*batch.state.fields, StateField("spheres/later_feature", lambda: later,
+                                                                      "spheres")])
     batch.advance(16)
     checkpoint.write_checkpoint(batch.view(1), tmp_path)
     written = state_arrays(batch, 1)
     assert np.any(written["fluid/forcing_state"] != 0) and np.any(written["spheres/hydro_force"] != 0)
 
     solo = Simulation(scenes[1], "cpu")
-    solo.state = State(solo.model, [*solo.state.fields, StateField(
-        "spheres/later_feature", lambda a=wp.zeros(3, dtype=float, device="cpu"): a, "spheres")])
+    empty = wp.zeros(3, dtype=float, device="cpu")
+    solo.state = State(solo.model, [*solo.state.fields, StateField("spheres/later_feature", lambda: empty,
+                                                                   "spheres")])
     assert checkpoint.load_checkpoint(solo.view(0), tmp_path) == 16
     restored = state_arrays(solo, 0)
     assert restored.keys() == written.keys()

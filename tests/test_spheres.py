@@ -291,7 +291,8 @@ def test_a_volume_fraction_sets_the_count_and_a_dense_suspension_is_placed():
      "at least one"),
     ({"spheres": {"radius": 3.0}, "fibres": {"volume_fraction": 0.05}}, "fibres.volume_fraction", "random"),
     ({"spheres": {"radius": 3.0, "gap": 1.0}, "fibres": {"arrangement": "random", "volume_fraction": 0.2,
-                                                          "spheres": 6}}, "fibres.volume_fraction", "a volume fraction of"),
+                                                          "spheres": 6}},
+     "fibres.volume_fraction", "a volume fraction of"),
     ({"spheres": {"radius": 3.0, "arrangement": "random", "volume_fraction": 0.3}}, "spheres.volume_fraction",
      "spheres.gap"),
 ])

@@ -5,8 +5,7 @@ import numpy as np
 import pytest
 
 from warpfibre.apps.cli import main
-from warpfibre.apps.validate_walls import (faxen_midplane_factor, lid_driven_cavity, square_duct,
-                                          translating_sphere_drag)
+from warpfibre.apps.validate_walls import faxen_midplane_factor, lid_driven_cavity, square_duct, translating_sphere_drag
 from warpfibre.core.simulation import Simulation
 from warpfibre.setup.analytic import duct_poiseuille, poiseuille
 from warpfibre.setup.derive import derive

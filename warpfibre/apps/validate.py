@@ -3,7 +3,8 @@
 Each case is a function returning a CaseResult (value, reference, error, tolerance, steps, wall time). Tests call
 the same functions at small sizes; `warpfibre validate NAME [--quick]` runs the table of a suite, prints it, writes
 it as JSON, and exits non-zero when a case misses its stated tolerance. The suites live in validate_spheres,
-validate_contacts, validate_turbulence, validate_stability, validate_walls and validate_suspension; SUITES lists them by name.
+validate_contacts, validate_turbulence, validate_stability, validate_walls and validate_suspension; SUITES lists them
+by name.
 """
 
 from __future__ import annotations

@@ -31,7 +31,7 @@ def pair_run(device: str, params, mass: float, gap: float, speed: float, steps: 
     by +-force, without fluid. Returns times, gaps, approach speeds (at every step, or every sub-step) and the
     final velocities. quiet_substeps: the adaptive sub-steps' count for a step without an engaged pair (steps
     only)."""
-    from ..core.particles import ADVANCE_ARGUMENTS, granular_update
+    from ..core.particles import granular_update
 
     a = CONTACT_RADIUS
     x = np.array([[20.0, 20.0, 20.0], [20.0 + 2 * a + gap, 20.0, 20.0]])
@@ -40,13 +40,20 @@ def pair_run(device: str, params, mass: float, gap: float, speed: float, steps: 
     update, arrays = granular_update(x, np.full(2, a), np.full(2, mass), (64.0, 40.0, 40.0), params, device,
                                      per_call, velocity=v, quiet_substeps=quiet_substeps)
     arrays["load_force"].assign(np.array([[force, 0.0, 0.0], [-force, 0.0, 0.0]]))
-    dt = 1.0 / substeps if every_substep else 1.0
+    return _record(update, arrays, calls, 1.0 / substeps if every_substep else 1.0,
+                   lambda x, u: (x[1, 0] - x[0, 0] - 2 * a, u[0, 0] - u[1, 0]))
+
+
+def _record(update, arrays: dict, calls: int, dt: float, gap_and_speed) -> dict:
+    """Advance `calls` times by dt, recording gap_and_speed(positions, velocities) -> (gap, approach speed) after
+    each: the times, gaps, approach speeds and the final velocities."""
+    from ..core.particles import ADVANCE_ARGUMENTS
+
     args = [arrays[k] for k in ADVANCE_ARGUMENTS]
     gaps, speeds = np.empty(calls), np.empty(calls)
     for k in range(calls):
         update.advance(*args, dt=dt)
-        x, u = arrays["position"].numpy(), arrays["velocity"].numpy()
-        gaps[k], speeds[k] = x[1, 0] - x[0, 0] - 2 * a, u[0, 0] - u[1, 0]
+        gaps[k], speeds[k] = gap_and_speed(arrays["position"].numpy(), arrays["velocity"].numpy())
     return {"time": dt * np.arange(1, calls + 1), "gap": gaps, "speed": speeds, "velocity": arrays["velocity"].numpy()}
 
 
@@ -202,7 +209,7 @@ def wall_run(device: str, params, mass: float, gap: float, speed: float, steps: 
     """One sphere of radius 6 above the lower face of a z wall (the half-way plane z = -1/2 of a 40^3 box with walls
     normal to z), gap away, approaching it at `speed` and pushed towards it by `force`, without fluid. Returns times,
     gaps, approach speeds (every step, or every sub-step) and the final velocity."""
-    from ..core.particles import ADVANCE_ARGUMENTS, granular_update
+    from ..core.particles import granular_update
 
     a = CONTACT_RADIUS
     x = np.array([[20.0, 20.0, -0.5 + a + gap]])
@@ -210,14 +217,8 @@ def wall_run(device: str, params, mass: float, gap: float, speed: float, steps: 
     update, arrays = granular_update(x, np.full(1, a), np.full(1, mass), (40.0, 40.0, 40.0), params, device,
                                      per_call, velocity=np.array([[0.0, 0.0, -speed]]), solver=solver, walls=0b100)
     arrays["load_force"].assign(np.array([[0.0, 0.0, -force]]))
-    dt = 1.0 / substeps if every_substep else 1.0
-    args = [arrays[k] for k in ADVANCE_ARGUMENTS]
-    gaps, speeds = np.empty(calls), np.empty(calls)
-    for k in range(calls):
-        update.advance(*args, dt=dt)
-        x, u = arrays["position"].numpy(), arrays["velocity"].numpy()
-        gaps[k], speeds[k] = x[0, 2] + 0.5 - a, -u[0, 2]
-    return {"time": dt * np.arange(1, calls + 1), "gap": gaps, "speed": speeds, "velocity": arrays["velocity"].numpy()}
+    return _record(update, arrays, calls, 1.0 / substeps if every_substep else 1.0,
+                   lambda x, u: (x[0, 2] + 0.5 - a, -u[0, 2]))
 
 
 def wall_squeeze_film(device: str, tolerance: float = 0.01, solver: str = "device") -> CaseResult:

@@ -268,8 +268,8 @@ def doublet_in_shear(rod_ratio: float, radius: float, device: str, tolerance: fl
 def doublet_suite(device: str, quick: bool) -> list:
     """The paper's Table 1 (Arp & Mason C for j/a = 1.2, 1.5, 2.0) and the touching doublet (j/a = 1): a = 6 and 8 at
     1 % on the GPU, a = 6 at tau = 0.7 and 1.5 too, with a = 3, 4 for the error against the run time; each run gives
-    C with the mean rate held and fitted; --quick: a = 3 (three nodes per radius) in a tight box on the CPU at a looser 8 %
-    (measured: +5 % at j/a = 1.2, +3 % at 2.0, mostly the walls' confinement)."""
+    C with the mean rate held and fitted; --quick: a = 3 (three nodes per radius) in a tight box on the CPU at a looser
+    8 % (measured: +6.7 % at j/a = 1.0, +5.8 % at 1.2, +3.7 % at 2.0, mostly the walls' confinement)."""
     if quick:
         return [(doublet_in_shear, dict(rod_ratio=r, radius=3.0, tolerance=0.08, tau=1.5, tight=True))
                 for r in ARP_MASON]

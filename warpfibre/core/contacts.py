@@ -248,7 +248,8 @@ def wall_gaps(position: np.ndarray, radius: np.ndarray, box, walls: int):
     spheres, normals, gaps = [], [], []
     for axis in range(3):
         if walls >> axis & 1:
-            for sign, h in ((-1.0, position[:, axis] + 0.5 - radius), (1.0, box[axis] - 0.5 - position[:, axis] - radius)):
+            lower, upper = position[:, axis] + 0.5 - radius, box[axis] - 0.5 - position[:, axis] - radius
+            for sign, h in ((-1.0, lower), (1.0, upper)):
                 n = np.zeros((count, 3))
                 n[:, axis] = sign
                 spheres.append(np.arange(count))

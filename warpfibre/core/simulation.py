@@ -557,13 +557,8 @@ class SceneView:
         k = int(np.argmin(gap))
         axis = int(np.nonzero(normal[k])[0][0])
         face = "lower" if normal[k, axis] < 0 else "upper"
-        if self.derived.contacts is not None and self.derived.contacts.repulsion:
-            c = self.derived.contacts
-            advice = (f"the repulsion (k_r = {c.stiffness:.3g}, for approach speeds up to v_max = "
-                      f"{c.max_approach_speed:g}) is too soft for this approach: raise contacts.max_approach_speed or "
-                      "contacts.stiffness")
-        else:
-            advice = "nothing keeps spheres off the walls: add a [contacts] section (the walls are contact partners)"
+        advice = self._repulsion_advice("nothing keeps spheres off the walls: add a [contacts] section (the walls are "
+                                        "contact partners)")
         raise UnstableRunError(
             f"step {d.step}: {self.sphere_name(int(sphere[k]))} crosses the {face} wall normal to {'xyz'[axis]} by "
             f"{-gap[k]:.3g} lattice spacings; {advice}"
@@ -633,17 +628,21 @@ class SceneView:
         if pair is None or gap >= 0.0:
             return
         i, j = pair
-        if self.derived.contacts is not None and self.derived.contacts.repulsion:
-            c = self.derived.contacts
-            advice = (f"the repulsion (k_r = {c.stiffness:.3g}, chosen for approach speeds up to "
-                      f"v_max = {c.max_approach_speed:g}) is too soft for this approach: raise "
-                      "contacts.max_approach_speed or contacts.stiffness")
-        else:
-            advice = "nothing keeps them apart: add a [contacts] section (lubrication and repulsion)"
+        advice = self._repulsion_advice("nothing keeps them apart: add a [contacts] section (lubrication and "
+                                        "repulsion)")
         raise UnstableRunError(
             f"step {d.step}: {self.sphere_name(i)} and {self.sphere_name(j)} overlap by {-gap:.3g} lattice "
             f"spacings; {advice}"
         )
+
+    def _repulsion_advice(self, without: str) -> str:
+        """What to do when a sphere got through the repulsion (a pair, or a wall), or `without` [contacts]."""
+        if self.derived.contacts is None or not self.derived.contacts.repulsion:
+            return without
+        c = self.derived.contacts
+        return (f"the repulsion (k_r = {c.stiffness:.3g}, chosen for approach speeds up to v_max = "
+                f"{c.max_approach_speed:g}) is too soft for this approach: raise contacts.max_approach_speed or "
+                "contacts.stiffness")
 
     def _check_contacts(self, d: Diagnostics, state: dict) -> None:
         """Every K steps: grow the contact slots (cells, partners) if they overflowed (then capture the step again:

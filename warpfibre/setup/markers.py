@@ -12,7 +12,6 @@ import math
 
 import numpy as np
 
-
 #: The tau at which a calibrated retraction sets the marker count (the count is part of a batch's structure; tau is
 #: not, so the scenes of a sweep over tau keep one count and differ in R_L and dV only).
 REFERENCE_TAU = 1.0
