@@ -229,6 +229,67 @@ def fibre_tables(sim) -> tuple[list[dict], list[dict]]:
     return fibre_rows, joint_rows
 
 
+def suspension_row(view) -> list[dict]:
+    """The suspension's row of this step for a scene with spheres (a SceneView; [] without): the particle stress
+    sum_s S_s / V from the spheres' stresslets (warpfibre.core.rheology), in simple shear the relative viscosity read
+    from the walls and the stresslets' share of it, sum S_flow,gradient / (V mu rate) (equal to eta_r - 1 in a steady
+    shear); for fibres the orientation tensor <p p> of their end-to-end unit vectors p, the mean bend and the joint
+    forces; with [contacts] the pairs within the lubrication cut-off and the smallest gap."""
+    if view.spheres is None or view.sphere_count == 0:
+        return []
+    from ..core.contacts import minimum_image, pair_gaps
+    from ..core.fibres import joint_table
+    from ..core.rheology import relative_viscosity
+
+    sim, scene, f = view.sim, view.scene, view.derived.fluid
+    volume = float(scene.node_count)
+    stress = sim.spheres.stresslets()[view.spheres_slice].sum(axis=0) / volume
+    row = {"step": view.step_index}
+    for i, j in ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)):
+        row[f"particle_stress_{'xyz'[i]}{'xyz'[j]}"] = float(stress[i, j])
+    if f.shear_rate is not None and len(f.wall_axes) == 1:
+        (axis,) = f.wall_axes
+        flow = AXES_INDEX[scene.shear.flow_axis]
+        lower, upper = (v[flow] for v in f.wall_velocities[axis])
+        row["relative_viscosity"] = float(relative_viscosity(view.fields()[1], axis, flow, lower, upper, f.viscosity,
+                                                             f.shear_rate))
+        row["stresslet_viscosity"] = float(stress[flow, axis] / (f.viscosity * f.shear_rate))
+    state = view.sphere_state()
+    box = np.array(scene.domain.shape, float)
+    if view.fibres is not None and view.fibres.max_joints:
+        ends = []
+        for start, length in zip(view.fibres.start, view.fibres.length, strict=True):
+            if length > 1:
+                steps = minimum_image(np.diff(state["position"][start:start + length], axis=0), box, f.wall_mask)
+                p = steps.sum(axis=0)
+                ends.append(p / np.linalg.norm(p))
+        if ends:
+            order = np.einsum("fi,fj->ij", np.array(ends), np.array(ends)) / len(ends)
+            for i, j in ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)):
+                row[f"orientation_{'xyz'[i]}{'xyz'[j]}"] = float(order[i, j])
+            table = joint_table(view.fibres, state["orientation"], view.fibre_step())
+            joints = table["force_magnitude"][view.fibres.active]
+            row["bend_mean_deg"] = float(np.degrees(table["psi"][view.fibres.active]).mean())
+            row["joint_force_mean"], row["joint_force_max"] = float(joints.mean()), float(joints.max())
+    if view.derived.contacts is not None:
+        contacts = sim.spheres.particles.contacts
+        pairs = contacts.pairs.pair_array()
+        first = view.spheres_slice.start
+        mine = pairs[(pairs[:, 0] >= first) & (pairs[:, 0] < view.spheres_slice.stop)] - first
+        if len(mine):
+            _, gaps = pair_gaps(state["position"], np.full(view.sphere_count, view.sphere_radius), mine, box,
+                                f.wall_mask)
+            row["lubricated_pairs"] = int(np.sum(gaps < view.derived.contacts.cutoff))
+            row["smallest_gap"] = float(gaps.min())
+        else:
+            row["lubricated_pairs"], row["smallest_gap"] = 0, float("nan")
+    return [row]
+
+
+#: x, y, z -> 0, 1, 2.
+AXES_INDEX = {"x": 0, "y": 1, "z": 2}
+
+
 def write_snapshot(series, sim, attributes: dict):
     """A snapshot of the scene's current state (a SceneView: fields and spheres); returns the host fields (density,
     velocity)."""
@@ -332,7 +393,7 @@ def check_output_folder(scene: Scene, out: Path) -> None:
 
 
 #: The time series of a run folder, written as they are made (warpfibre.io.series).
-SERIES = ("timeseries.csv", "spheres.csv", "fibres.csv", "joints.csv", "turbulence.csv")
+SERIES = ("timeseries.csv", "spheres.csv", "fibres.csv", "joints.csv", "turbulence.csv", "suspension.csv")
 
 
 class SceneRun:
@@ -427,6 +488,7 @@ class SceneRun:
         more_fibres, more_joints = fibre_tables(self.view)
         self.series["fibres.csv"].append(more_fibres)
         self.series["joints.csv"].append(more_joints)
+        self.series["suspension.csv"].append(suspension_row(self.view))
 
     def close(self) -> None:
         for series in self.series.values():

@@ -1,5 +1,5 @@
-"""Validation cases of the rheology of suspensions: the relative viscosity read from the walls, and the stresslet of a
-torque-free sphere in shear against Batchelor (1970)."""
+"""Validation cases of the rheology of suspensions: the relative viscosity read from the walls, the stresslet of a
+torque-free sphere in shear against Batchelor (1970), and the two readings against each other."""
 
 from __future__ import annotations
 
@@ -60,14 +60,44 @@ def sphere_stresslet(radius: float, box: int, height: int, device: str, tau: flo
                       f"box {box}x{box}x{height}, tau {tau}")
 
 
+def viscosity_two_ways(radius: float, box: int, height: int, device: str, tau: float = 1.0, steps: int | None = None,
+                       tolerance: float = 0.01) -> CaseResult:
+    """One torque-free sphere on the mid-plane of a steady simple shear: the excess viscosity read from the walls,
+    eta_r - 1, against the stresslet's share of the stress, S_xz / (V mu rate) (V the box), which a steady shear's
+    momentum balance makes equal. Einstein's 2.5 phi is in the note (walls and a single sphere: not its setting)."""
+    from ..core.rheology import relative_viscosity
+
+    rate = 2e-4
+    nu = (tau - 0.5) / 3.0
+    steps = steps or int(1.2 * height ** 2 / nu)
+    data = {"domain": {"shape": [box, box, height], "walls": "z"}, "fluid": {"tau": tau}, "shear": {"rate": rate},
+            "initial": {"kind": "couette"},
+            "spheres": {"radius": radius, "positions": [[box / 2 - 0.5, box / 2 - 0.5, height / 2 - 0.5]],
+                        "translation": "fixed", "rotation": "free"}}
+    sim, seconds = _shear_run(data, device, steps)
+    f = sim.derived.fluid
+    lower, upper = (v[0] for v in f.wall_velocities[2])
+    excess = relative_viscosity(sim.fields()[1], 2, 0, lower, upper, f.viscosity, f.shear_rate) - 1.0
+    volume = float(box * box * height)
+    share = sim.spheres.stresslets()[0][0, 2] / (volume * f.viscosity * f.shear_rate)
+    phi = 4.0 / 3.0 * math.pi * radius ** 3 / volume
+    return CaseResult("one sphere in shear, eta_r - 1 (walls) / stresslet share", radius, excess, share,
+                      excess / share - 1.0, tolerance, steps, int(volume), seconds, device,
+                      f"eta_r - 1 = {excess:.5g} from the walls, {share:.5g} from the stresslet; Einstein 2.5 phi = "
+                      f"{2.5 * phi:.5g} (phi {phi:.4g}); box {box}x{box}x{height}, tau {tau}")
+
+
 def suspension_suite(device: str, quick: bool) -> list:
-    """The suspension validation table (so far): the fluid's relative viscosity from the walls (1 to 1e-4) and the
+    """The suspension validation table (so far): the fluid's relative viscosity from the walls (1 to 1e-4), the
     stresslet of one torque-free sphere in shear against Batchelor (quick: a = 3 and 4 on the CPU at 6 %; full: a = 4
-    and 6 at 3 %). Einstein's dilute limit, Krieger-Dougherty and Jeffery's orbit are still to come."""
+    and 6 at 3 %), and that sphere's excess viscosity from the walls against its stresslet's share (1 %). Einstein's
+    dilute limit, Krieger-Dougherty and Jeffery's orbit are still to come."""
     if quick:
         return [(couette_viscosity, {"height": 24}),
                 (sphere_stresslet, {"radius": 3.0, "box": 24, "height": 32, "steps": 2100, "tolerance": 0.06}),
-                (sphere_stresslet, {"radius": 4.0, "box": 32, "height": 48, "steps": 4000, "tolerance": 0.06})]
+                (sphere_stresslet, {"radius": 4.0, "box": 32, "height": 48, "steps": 4000, "tolerance": 0.06}),
+                (viscosity_two_ways, {"radius": 3.0, "box": 24, "height": 32, "steps": 2400})]
     return [(couette_viscosity, {"height": 48}),
             (sphere_stresslet, {"radius": 4.0, "box": 40, "height": 64}),
-            (sphere_stresslet, {"radius": 6.0, "box": 64, "height": 96})]
+            (sphere_stresslet, {"radius": 6.0, "box": 64, "height": 96}),
+            (viscosity_two_ways, {"radius": 6.0, "box": 64, "height": 96})]
