@@ -102,7 +102,7 @@ def wait_for(path, process, timeout=120.0):
 @cpu_only
 def test_runs_killed_at_random_moments_resume_to_the_uninterrupted_series(tmp_path):
     """SIGKILL at random moments after the first checkpoint (KILLS of them), then --resume: every time series
-    (timeseries, spheres, fibres, joints) equals the uninterrupted run's to the printed digits, and the summary over
+    (timeseries, spheres, fibres, joints, suspension) equals the uninterrupted run's to the printed digits, and the summary over
     the whole series is the same (resume is bit for bit on the CPU)."""
     scene = tmp_path / "scene.toml"
     scene.write_text(SCENE)
@@ -111,7 +111,7 @@ def test_runs_killed_at_random_moments_resume_to_the_uninterrupted_series(tmp_pa
     assert subprocess.run([*RUN, str(scene), "--out", str(whole), "--quiet"], cwd=tmp_path).returncode == 0
     duration = time.perf_counter() - start
     expected = series_text(whole)
-    assert set(expected) == {"timeseries.csv", "spheres.csv", "fibres.csv", "joints.csv"}
+    assert set(expected) == {"timeseries.csv", "spheres.csv", "fibres.csv", "joints.csv", "suspension.csv"}
     assert expected["timeseries.csv"].count("\n") == 1 + 400 // 10 + 1
     summary = json.loads((whole / "run.json").read_text())["summary"]
     rng = np.random.default_rng(7)

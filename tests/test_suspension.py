@@ -32,3 +32,20 @@ def test_a_fibre_run_writes_its_suspension_series(tmp_path, device):
     assert rows["orientation_xx"][0] == np.float64(0.36) and abs(rows["orientation_xz"][0] - 0.48) < 1e-9
     assert abs(rows["relative_viscosity"][0] - 1.0) < 1e-3 and rows["relative_viscosity"][-1] > 1.0
     assert np.all(rows["joint_force_max"] >= rows["joint_force_mean"]) and np.all(rows["lubricated_pairs"] >= 0)
+
+
+def test_the_radial_distribution_is_one_for_an_ideal_gas_and_empty_inside_contact():
+    """g(r) of uniform random points is 1 within its counting noise; of spheres placed without overlap (a = 3, gap 0.5,
+    phi = 0.2) it is 0 below 2 a + gap and rises above 1 just past it (the first shell of neighbours)."""
+    from warpfibre.core.rheology import radial_distribution
+    from warpfibre.setup.derive import derive
+    from warpfibre.setup.scene import scene_from_dict
+
+    rng = np.random.default_rng(2)
+    r, g = radial_distribution(rng.uniform(0, 40, (3000, 3)), (40.0, 40.0, 40.0), bin_width=1.0)
+    assert np.all(np.abs(g[3:] - 1) < 0.06) and abs(g[5:].mean() - 1) < 0.01
+    d = derive(scene_from_dict({"domain": {"shape": [48, 48, 48]}, "spheres": {
+        "radius": 3.0, "arrangement": "random", "volume_fraction": 0.2, "gap": 0.5}, "contacts": {}}))
+    r, g = radial_distribution(d.sphere_centres, (48.0, 48.0, 48.0), bin_width=0.25)
+    assert np.all(g[r < 6.5 - 0.125] == 0.0)
+    assert g[(r > 6.5) & (r < 7.5)].max() > 1.2

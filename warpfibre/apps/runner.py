@@ -319,6 +319,13 @@ def write_snapshot(series, sim, attributes: dict):
             particles["joint_angle"] = table["psi"][active]  # (joints,) radians, fibre by fibre
             particles["joint_force"] = table["force"][active]  # (joints, 3) on the first sphere of each joint
             particles["joint_torque"] = table["torque"][active]
+        if sim.sphere_count >= 2:
+            from ..core.rheology import radial_distribution
+
+            # (bins, 2): r and g(r) of the centres, the first measure of clustering
+            particles["radial_distribution"] = np.column_stack(radial_distribution(
+                state["position"], sim.scene.domain.shape, sim.derived.fluid.wall_mask,
+                bin_width=0.25 * sim.sphere_radius))
     series.write(sim.step_index, float(sim.step_index), density, velocity, particles=particles, attributes=attributes)
     return density, velocity
 

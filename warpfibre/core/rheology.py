@@ -1,4 +1,5 @@
-"""What a suspension's rheology is read from: the shear stress on the walls and the stresslets of the spheres.
+"""What a suspension's rheology and structure are read from: the shear stress on the walls, the stresslets of the
+spheres, and the radial distribution of their centres.
 
 Lattice units throughout (rho_f = 1, so the dynamic viscosity mu equals nu).
 
@@ -52,3 +53,24 @@ def sphere_stresslets(marker_force: np.ndarray, marker_volume: np.ndarray, marke
     symmetric = 0.5 * (moment + np.swapaxes(moment, 1, 2))
     trace = np.trace(symmetric, axis1=1, axis2=2)
     return symmetric - trace[:, None, None] * np.eye(3) / 3.0
+
+
+def radial_distribution(centres: np.ndarray, box, walls: int = 0, bin_width: float = 0.5,
+                        largest: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """g(r) of sphere centres (N, 3) in the box (minimum image along the axes without walls, bit k of `walls`: walls
+    normal to axis k): (bin centres (K,), g (K,)), pairs counted in shells of bin_width up to `largest` (default half
+    the smallest box length) over what an ideal gas of the same number density gives, 4 pi r^2 dr N (N - 1) / (2 V)
+    per shell. With walls the ideal count ignores the wall's excluded volume: g falls below 1 at large r there."""
+    from ..setup.layout import pair_distance_chunks
+
+    centres = np.asarray(centres, float)
+    box = np.asarray(box, float)
+    largest = float(largest if largest is not None else 0.5 * box.min())
+    edges = np.arange(0.0, largest + bin_width, bin_width)
+    counts = np.zeros(len(edges) - 1)
+    for _, distance in pair_distance_chunks(centres, box, walls):
+        counts += np.histogram(distance[np.isfinite(distance)], bins=edges)[0]
+    n, volume = len(centres), float(np.prod(box))
+    shells = 4.0 / 3.0 * np.pi * (edges[1:] ** 3 - edges[:-1] ** 3)
+    ideal = shells * n * (n - 1) / (2.0 * volume)
+    return 0.5 * (edges[1:] + edges[:-1]), counts / np.maximum(ideal, 1e-300)

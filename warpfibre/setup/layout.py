@@ -347,6 +347,12 @@ def _pair_distances(centres: np.ndarray, box, walls: int, chunk: int = 512):
         yield first, distance
 
 
+def pair_distance_chunks(centres: np.ndarray, box, walls: int = 0, chunk: int = 512):
+    """_pair_distances for readers outside this module (core.rheology.radial_distribution): (first row, distances
+    (rows, S)), each pair once, the other entries inf."""
+    return _pair_distances(centres, box, walls, chunk)
+
+
 def close_pairs(centres: np.ndarray, radius: float, box, walls: int = 0,
                 below: float = 2.0) -> list[tuple[int, int, float]]:
     """Every pair (i, j), i < j, of equal spheres whose surface gap |x_j - x_i| - 2a is below `below`, with the gap,
