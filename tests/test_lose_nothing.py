@@ -102,8 +102,8 @@ def wait_for(path, process, timeout=120.0):
 @cpu_only
 def test_runs_killed_at_random_moments_resume_to_the_uninterrupted_series(tmp_path):
     """SIGKILL at random moments after the first checkpoint (KILLS of them), then --resume: every time series
-    (timeseries, spheres, fibres, joints, suspension) equals the uninterrupted run's to the printed digits, and the summary over
-    the whole series is the same (resume is bit for bit on the CPU)."""
+    (timeseries, spheres, fibres, joints, suspension) equals the uninterrupted run's to the printed digits, and the
+    summary over the whole series is the same (resume is bit for bit on the CPU)."""
     scene = tmp_path / "scene.toml"
     scene.write_text(SCENE)
     whole = tmp_path / "whole"
