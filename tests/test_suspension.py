@@ -1,7 +1,10 @@
 """A suspension's readings in a run: suspension.csv beside the other series, and the two ways its viscosity is read
 agree (the walls' shear stress and the spheres' stresslets)."""
 
+import json
+
 import numpy as np
+import pytest
 
 from conftest import ROOT
 from warpfibre.apps.cli import main
@@ -32,6 +35,9 @@ def test_a_fibre_run_writes_its_suspension_series(tmp_path, device):
     assert rows["orientation_xx"][0] == np.float64(0.36) and abs(rows["orientation_xz"][0] - 0.48) < 1e-9
     assert abs(rows["relative_viscosity"][0] - 1.0) < 1e-3 and rows["relative_viscosity"][-1] > 1.0
     assert np.all(rows["joint_force_max"] >= rows["joint_force_mean"]) and np.all(rows["lubricated_pairs"] >= 0)
+    summary = json.loads((out / "run.json").read_text())["summary"]["suspension"]
+    assert summary["from_step"] == 100 and summary["samples"] == 2
+    assert summary["relative_viscosity"]["mean"] == pytest.approx(rows["relative_viscosity"][1:].mean())
 
 
 def test_the_radial_distribution_is_one_for_an_ideal_gas_and_empty_inside_contact():
@@ -49,3 +55,17 @@ def test_the_radial_distribution_is_one_for_an_ideal_gas_and_empty_inside_contac
     r, g = radial_distribution(d.sphere_centres, (48.0, 48.0, 48.0), bin_width=0.25)
     assert np.all(g[r < 6.5 - 0.125] == 0.0)
     assert g[(r > 6.5) & (r < 7.5)].max() > 1.2
+
+
+def test_the_series_summary_takes_the_second_half_and_a_batch_mean_error():
+    """Rows of a known series: the mean of the second half, and the standard error of ten batch means (white noise:
+    near sigma / sqrt(n)); a column that holds a NaN is left out."""
+    from warpfibre.apps.runner import series_summary
+
+    rng = np.random.default_rng(1)
+    noise = rng.normal(0.0, 0.1, 2000)
+    rows = [{"step": k, "eta": 1.5 + noise[k], "gap": float("nan") if k == 1500 else 1.0} for k in range(2000)]
+    s = series_summary(rows)
+    assert s["from_step"] == 1000 and s["samples"] == 1000 and "gap" not in s
+    assert s["eta"]["mean"] == pytest.approx(1.5 + noise[1000:].mean(), abs=1e-12)
+    assert 0.5 * 0.1 / np.sqrt(1000) < s["eta"]["error"] < 2.0 * 0.1 / np.sqrt(1000)

@@ -712,6 +712,31 @@ def fibre_summary(fibre_rows: list[dict]) -> list[dict]:
     return out
 
 
+def series_summary(rows: list[dict], skip: float = 0.5, batches: int = 10) -> dict:
+    """Per numeric column of a time series (suspension.csv's rows): the mean over the rows after the first `skip` of
+    the run (the start-up) and its batch-mean standard error, the rows cut into `batches` consecutive batches (fewer
+    when there are fewer than 2 rows a batch), s / sqrt(batches) of the batch means: an error bar that holds while
+    the batches are longer than the series' correlation time. NaN columns and the step are left out."""
+    if not rows:
+        return {}
+    steps = np.array([float(row["step"]) for row in rows])
+    kept = [row for row, step in zip(rows, steps, strict=True) if step >= steps[0] + skip * (steps[-1] - steps[0])]
+    out = {"from_step": int(float(kept[0]["step"])), "samples": len(kept)}
+    count = min(batches, len(kept) // 2)
+    for name in rows[0]:
+        if name == "step":
+            continue
+        values = np.array([float(row[name]) for row in kept])
+        if not np.all(np.isfinite(values)):
+            continue
+        entry = {"mean": float(values.mean())}
+        if count >= 2:
+            means = [part.mean() for part in np.array_split(values, count)]
+            entry["error"] = float(np.std(means, ddof=1) / np.sqrt(count))
+        out[name] = entry
+    return out
+
+
 def _count(budget: dict[str, float], part: str, since: float) -> float:
     """Add the seconds since `since` to budget[part]; returns now."""
     now = time.perf_counter()
@@ -774,6 +799,8 @@ def _finish_scene(r: SceneRun, setup_seconds: float, run_seconds: float, batch: 
         summary["turbulence"] = turbulence_summary
     if fibre_rows:
         summary["fibres"] = fibre_summary(fibre_rows)
+    if r.series["suspension.csv"].rows:
+        summary["suspension"] = series_summary(r.series["suspension.csv"].rows)
     profile = wall_profile(scene, derived, velocity, float(sim.step_index), with_exact=sim.spheres is None)
     if profile:
         write_csv(run_dir.file("profile.csv"), profile)
