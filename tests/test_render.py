@@ -248,3 +248,17 @@ def test_figures_without_labelled_lines_warn_nothing(tmp_path):
         warnings.simplefilter("error")  # "No artists with labels found to put in legend" among them
         assert plot_profile(rows, tmp_path / "profile.png", "a fluid at rest")
         assert plot_series(tmp_path, tmp_path / "series.png")
+
+
+def test_the_fibres_of_a_suspension_are_coloured_each_their_own():
+    """Several fibres: each fibre's spheres one colour, different from fibre to fibre (a qualitative map), free
+    spheres red; one fibre keeps the red the pixel tests look for."""
+    from warpfibre.io.render import sphere_colours
+
+    particles = {"positions": np.zeros((7, 3)), "fibre_start": np.array([0, 3, 6]),
+                 "fibre_length": np.array([3, 3, 1])}
+    colours = sphere_colours({"particles": particles})
+    assert colours[0] == colours[1] == colours[2] and colours[3] == colours[4] == colours[5]
+    assert colours[0] != colours[3] and colours[6] == SPHERE_COLOUR
+    one = {"positions": np.zeros((3, 3)), "fibre_start": np.array([0]), "fibre_length": np.array([3])}
+    assert sphere_colours({"particles": one}) == [SPHERE_COLOUR] * 3

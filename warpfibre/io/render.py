@@ -138,6 +138,25 @@ def fibre_geometry(snapshot: dict) -> dict[str, np.ndarray] | None:
     return {"rods": rods, "joints": joints, "fibre_sphere": has_plus | has_minus}
 
 
+def sphere_colours(snapshot: dict) -> list[tuple[float, float, float]]:
+    """A colour per sphere: SPHERE_COLOUR for all where the snapshot holds one fibre or none; with several fibres
+    (a suspension) each fibre's spheres in its own colour of a qualitative map (tab20, cycling), free spheres red."""
+    particles = snapshot.get("particles") or {}
+    count = len(np.asarray(particles.get("positions", np.empty((0, 3)))))
+    colours = [SPHERE_COLOUR] * count
+    starts, lengths = particles.get("fibre_start"), particles.get("fibre_length")
+    if starts is None or lengths is None or sum(1 for n in lengths if n > 1) < 2:
+        return colours
+    from matplotlib import colormaps
+
+    palette = colormaps["tab20"]
+    for f, (start, length) in enumerate(zip(starts, lengths, strict=True)):
+        if length > 1:
+            colour = tuple(float(c) for c in palette(f % 20)[:3])
+            colours[int(start):int(start) + int(length)] = [colour] * int(length)
+    return colours
+
+
 def _fibre_notes(snapshot: dict, geometry: dict | None) -> tuple[str, str]:
     """The lines under the two views: what the colours are (left), the joint angles the snapshot records (right)."""
     particles = snapshot.get("particles") or {}
@@ -157,7 +176,8 @@ def render_fibres(snapshot: dict, out: Path, window: tuple[int, int] = (1200, 60
 
     Fibres are drawn with their rods (lines from every sphere's centre to its joints) and joints (dots) inside
     semi-transparent spheres: the bend psi is the angle between neighbouring rods, which the spheres alone hide.
-    Spheres without rods (free spheres, or a snapshot without rods) stay opaque.
+    Spheres without rods (free spheres, or a snapshot without rods) stay opaque. With several fibres each fibre's
+    spheres take a colour of their own (sphere_colours).
     """
     pv = _pyvista()
 
@@ -168,6 +188,7 @@ def render_fibres(snapshot: dict, out: Path, window: tuple[int, int] = (1200, 60
     shape = snapshot["grid_shape"]
     plotter = pv.Plotter(off_screen=True, shape=(1, 2), window_size=window)
     walls = wall_axes_of(snapshot)
+    colours = sphere_colours(snapshot)
     for column, (view, title, along) in enumerate((("xz", "side view along y", 1), ("xy", "top view along z", 2))):
         plotter.subplot(0, column)
         _outline(plotter, pv, shape)
@@ -182,9 +203,9 @@ def render_fibres(snapshot: dict, out: Path, window: tuple[int, int] = (1200, 60
             dot = pv.Sphere(radius=0.2 * float(np.median(radii)), theta_resolution=16, phi_resolution=16)
             dots = pv.PolyData(geometry["joints"]).glyph(geom=dot, scale=False, orient=False)
             plotter.add_mesh(dots, color=JOINT_COLOUR, lighting=False)
-        for c, r, clear in zip(centres, radii, see_through, strict=True):
+        for c, r, clear, colour in zip(centres, radii, see_through, colours, strict=True):
             plotter.add_mesh(pv.Sphere(radius=r, center=c, theta_resolution=32, phi_resolution=32),
-                             color=SPHERE_COLOUR, smooth_shading=True,
+                             color=colour, smooth_shading=True,
                              opacity=FIBRE_SPHERE_OPACITY if clear else 1.0)
         plotter.add_text(f"{title}, step {snapshot['step']}", font_size=10, color="black")
         if notes[column]:
