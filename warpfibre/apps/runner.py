@@ -251,7 +251,8 @@ def suspension_row(view) -> list[dict]:
         (axis,) = f.wall_axes
         flow = AXES_INDEX[scene.shear.flow_axis]
         lower, upper = (v[flow] for v in f.wall_velocities[axis])
-        row["relative_viscosity"] = float(relative_viscosity(view.fields()[1], axis, flow, lower, upper, f.viscosity,
+        layers = view.fluid.wall_layers(view.index, axis)
+        row["relative_viscosity"] = float(relative_viscosity(layers, axis, flow, lower, upper, f.viscosity,
                                                              f.shear_rate))
         row["stresslet_viscosity"] = float(stress[flow, axis] / (f.viscosity * f.shear_rate))
     state = view.sphere_state()
@@ -434,16 +435,8 @@ class SceneRun:
         return self.series["timeseries.csv"].rows
 
     @property
-    def sphere_rows(self) -> list[dict]:
-        return self.series["spheres.csv"].rows
-
-    @property
     def fibre_rows(self) -> list[dict]:
         return self.series["fibres.csv"].rows
-
-    @property
-    def joint_rows(self) -> list[dict]:
-        return self.series["joints.csv"].rows
 
     @property
     def turbulence_rows(self) -> list[dict]:

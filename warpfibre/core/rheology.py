@@ -24,7 +24,8 @@ def wall_shear_stress(velocity: np.ndarray, axis: int, flow: int, lower: float, 
                       viscosity: float) -> tuple[float, float]:
     """The shear stress mu du_flow/dn on the lower and upper wall normal to `axis` (the force per area the fluid puts
     on each wall along `flow`, positive along +flow), from velocity (nx, ny, nz, 3) and the walls' velocities along
-    flow (lower, upper)."""
+    flow (lower, upper). Only the two node layers next to each wall are read: the whole field, or those four layers
+    alone (Fluid.wall_layers)."""
     others = tuple(k for k in range(3) if k != axis)
     profile = velocity[..., flow].mean(axis=others)  # (n,), the nodes at k + 1/2 from the lower wall
     slope_lower = (9.0 * (profile[0] - lower) - (profile[1] - lower)) / 3.0
