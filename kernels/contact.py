@@ -156,7 +156,9 @@ def wall_repulsion_and_count(p: wp.vec3d, v: wp.vec3d, m: wp.float64, a: wp.floa
     how many of them are within the lubrication cut-off."""
     force = wp.vec3d()
     count = int(0)
-    dashpot = implicit_dashpot(damping, stiffness, m, dt)
+    dashpot = wp.float64(0.0)
+    if damping > wp.float64(0.0):
+        dashpot = implicit_dashpot(damping, stiffness, m, dt)
     for axis in range(3):
         if ((walls >> axis) & 1) != 0:
             for side in range(2):

@@ -27,6 +27,32 @@ def device():
 cpu_only = pytest.mark.skipif(DEVICE != "cpu", reason="a test of the CPU device; the suite runs on " + DEVICE)
 
 
+def sphere_and_fibre_scene(steps: int, header: str = "", output: str = "") -> str:
+    """The TOML of a small scene with a moving, spinning free sphere and a bending doublet (24 x 16 x 16, a = 3), for
+    the checkpoint and lose-nothing tests: `header` goes before it, `output` after it."""
+    return f"""{header}
+[domain]
+shape = [24, 16, 16]
+[fluid]
+tau = 0.8
+[spheres]
+radius = 3.0
+positions = [[8.3, 7.6, 7.5]]
+velocity = [0.01, 0.002, 0.0]
+angular_velocity = [0.0, 0.0, 0.001]
+[fibres]
+count = 1
+spheres = 2
+joints = "bending"
+bending_stiffness = 100.0
+positions = [[17.5, 7.5, 7.5]]
+directions = [[0.2, 1.0, 0.0]]
+[run]
+steps = {steps}
+diagnostics_every = 10
+{output}"""
+
+
 def roundoff(device: str, cpu: float, cuda: float) -> float:
     """The tolerance of a comparison that is bitwise-reproducible on the CPU but not on a GPU, where the order of
     float32 atomic adds (spreading, sums) changes from run to run: `cpu` there, `cuda` on a GPU."""

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import warp as wp
 
-from conftest import ROOT
+from conftest import ROOT, sphere_and_fibre_scene
 from warpfibre.apps.cli import main
 from warpfibre.core.simulation import Simulation
 from warpfibre.core.spheres import SphereSystem
@@ -18,27 +18,7 @@ from warpfibre.setup.scene import load_scene
 
 def write_scene(tmp_path, steps):
     path = tmp_path / "scene.toml"
-    path.write_text(f"""
-[domain]
-shape = [24, 16, 16]
-[fluid]
-tau = 0.8
-[spheres]
-radius = 3.0
-positions = [[8.3, 7.6, 7.5]]
-velocity = [0.01, 0.002, 0.0]
-angular_velocity = [0.0, 0.0, 0.001]
-[fibres]
-count = 1
-spheres = 2
-joints = "bending"
-bending_stiffness = 100.0
-positions = [[17.5, 7.5, 7.5]]
-directions = [[0.2, 1.0, 0.0]]
-[run]
-steps = {steps}
-diagnostics_every = 10
-""")
+    path.write_text(sphere_and_fibre_scene(steps))
     return path
 
 

@@ -11,37 +11,15 @@ import time
 import numpy as np
 import pytest
 
-from conftest import cpu_only
+from conftest import cpu_only, sphere_and_fibre_scene
 from warpfibre.apps.runner import SERIES, StopSignals
 from warpfibre.io.series import SeriesFile
 
-SCENE = """
-[scene]
-name = "lose-nothing"
-[domain]
-shape = [24, 16, 16]
-[fluid]
-tau = 0.8
-[spheres]
-radius = 3.0
-positions = [[8.3, 7.6, 7.5]]
-velocity = [0.01, 0.002, 0.0]
-angular_velocity = [0.0, 0.0, 0.001]
-[fibres]
-count = 1
-spheres = 2
-joints = "bending"
-bending_stiffness = 100.0
-positions = [[17.5, 7.5, 7.5]]
-directions = [[0.2, 1.0, 0.0]]
-[run]
-steps = 400
-diagnostics_every = 10
-[output]
+SCENE = sphere_and_fibre_scene(400, header='[scene]\nname = "lose-nothing"', output="""[output]
 checkpoint_every = 50
 snapshot_every = 200
 render = false
-"""
+""")
 
 
 def test_a_series_resumes_from_a_step_and_drops_what_came_after_it_and_cut_lines(tmp_path):

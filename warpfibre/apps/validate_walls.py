@@ -38,11 +38,9 @@ def square_duct(width: int, device: str, tau: float = 0.8, tolerance: float = 0.
     centre = slice(width // 2 - 1 + width % 2, width // 2 + 1)
     value, reference = float(u[centre, centre].mean()), float(exact[centre, centre].mean())
     l2 = float(np.sqrt(((u - exact) ** 2).sum() / (exact ** 2).sum()))
-    result = CaseResult(f"square duct {width}^2, centre-line speed", 0.0, value, reference, error, tolerance, steps,
-                        2 * width * width, seconds, device, f"max deviation / peak {error:.2e}, L2 {l2:.2e}, "
-                        f"tau {tau}")
-    result.error = error  # the field's largest deviation, not the centre's alone
-    return result
+    # the error is the field's largest deviation, not the centre's alone
+    return CaseResult(f"square duct {width}^2, centre-line speed", 0.0, value, reference, error, tolerance, steps,
+                      2 * width * width, seconds, device, f"max deviation / peak {error:.2e}, L2 {l2:.2e}, tau {tau}")
 
 
 def lid_driven_cavity(reynolds: float, size: int, device: str, lid_speed: float = 0.1, tolerance: float = 0.02,

@@ -326,7 +326,7 @@ def sphere_origins(scene: Scene) -> list[tuple[str, object]]:
     return origins
 
 
-def _pair_distances(centres: np.ndarray, box, walls: int, chunk: int = 512):
+def pair_distance_chunks(centres: np.ndarray, box, walls: int, chunk: int = 512):
     """Yield (first row, distances (rows, S)) of equal-sphere centres in chunks of rows, each pair (i < j) once: the
     other entries are inf. Minimum image along the periodic axes, not across the walls of the wall mask (bit k: walls
     normal to axis k).
@@ -347,18 +347,12 @@ def _pair_distances(centres: np.ndarray, box, walls: int, chunk: int = 512):
         yield first, distance
 
 
-def pair_distance_chunks(centres: np.ndarray, box, walls: int = 0, chunk: int = 512):
-    """_pair_distances for readers outside this module (core.rheology.radial_distribution): (first row, distances
-    (rows, S)), each pair once, the other entries inf."""
-    return _pair_distances(centres, box, walls, chunk)
-
-
 def close_pairs(centres: np.ndarray, radius: float, box, walls: int = 0,
                 below: float = 2.0) -> list[tuple[int, int, float]]:
     """Every pair (i, j), i < j, of equal spheres whose surface gap |x_j - x_i| - 2a is below `below`, with the gap,
     in order of i then j."""
     pairs = []
-    for first, distance in _pair_distances(centres, box, walls):
+    for first, distance in pair_distance_chunks(centres, box, walls):
         rows, cols = np.nonzero(distance - 2.0 * radius < below)
         pairs += [(first + int(r), int(c), float(distance[r, c] - 2.0 * radius)) for r, c in zip(rows, cols,
                                                                                               strict=True)]
@@ -373,7 +367,7 @@ def smallest_gaps(centres: np.ndarray, radius: float, box: np.ndarray, walls: in
     K steps only.
     """
     best, best_pair = math.inf, None
-    for first, distance in _pair_distances(centres, box, walls, chunk):
+    for first, distance in pair_distance_chunks(centres, box, walls, chunk):
         k = np.unravel_index(np.argmin(distance), distance.shape)
         if distance[k] - 2.0 * radius < best:
             best, best_pair = float(distance[k] - 2.0 * radius), (first + int(k[0]), int(k[1]))
