@@ -69,3 +69,57 @@ def test_the_series_summary_takes_the_second_half_and_a_batch_mean_error():
     assert s["from_step"] == 1000 and s["samples"] == 1000 and "gap" not in s
     assert s["eta"]["mean"] == pytest.approx(1.5 + noise[1000:].mean(), abs=1e-12)
     assert 0.5 * 0.1 / np.sqrt(1000) < s["eta"]["error"] < 2.0 * 0.1 / np.sqrt(1000)
+
+
+def test_a_length_mixture_is_shared_out_by_weight_and_placed_longest_first():
+    """fibres.lengths with length_weights: one kind per length, longest first; a count is shared out by the weights
+    (parts adding up to it), a volume fraction gives the count with the mixture's mean length; every fibre's spheres
+    lie on their chain (neighbours 2 j apart) with no overlap, clear of the walls; the resolved scene reads back
+    equal (as a resumed run reads it)."""
+    from warpfibre.setup.derive import derive
+    from warpfibre.setup.layout import smallest_gaps
+    from warpfibre.setup.scene import scene_from_dict, shares
+
+    assert shares(10, [0.5, 0.3, 0.2]) == [5, 3, 2] and shares(7, [1, 1, 1]) == [3, 2, 2]
+    base = {"domain": {"shape": [48, 48, 48], "walls": "z"}, "spheres": {"radius": 3.0}}
+    counted = scene_from_dict({**base, "fibres": {"arrangement": "random", "count": 10, "lengths": [2, 4, 8],
+                                                  "length_weights": [0.5, 0.3, 0.2]}})
+    assert [(f.spheres, f.count) for f in counted.fibres] == [(8, 2), (4, 3), (2, 5)]
+    scene = scene_from_dict({**base, "fibres": {"arrangement": "random", "volume_fraction": 0.05, "lengths": [1, 4, 8],
+                                                "length_weights": [2, 1, 1], "rod_ratio": 1.1}})
+    each, volume = 4 / 3 * np.pi * 27, 48.0 ** 3
+    count = round(0.05 * volume / (3.5 * each))  # mean length (2 * 1 + 4 + 8) / 4
+    assert sum(f.count for f in scene.fibres) == count and [f.spheres for f in scene.fibres] == [8, 4, 1]
+    assert scene_from_dict(json.loads(json.dumps(scene.to_dict()))) == scene
+    d = derive(scene)
+    centres = np.asarray(d.sphere_centres)
+    solid = len(centres) * each / volume
+    assert abs(solid - 0.05) < 8 * each / volume  # within one long fibre of the target
+    start = 0
+    for spec in scene.fibres:
+        for _ in range(spec.count):
+            chain = centres[start:start + spec.spheres]
+            start += spec.spheres
+            np.testing.assert_allclose(np.linalg.norm(np.diff(chain, axis=0), axis=1), 2 * 1.1 * 3.0, rtol=1e-9)
+    assert start == len(centres)
+    _, gap = smallest_gaps(centres, 3.0, np.array([48.0] * 3), walls=4)
+    assert gap > 0
+    wall_gaps = np.concatenate([centres[:, 2] + 0.5, 47.5 - centres[:, 2]]) - 3.0  # the walls at -1/2, 47.5
+    assert wall_gaps.min() >= 2.0
+
+
+@pytest.mark.parametrize("fibres, key, text", [
+    ({"arrangement": "random", "length_weights": [1, 2]}, "fibres.length_weights", "needs fibres.lengths"),
+    ({"arrangement": "random", "lengths": [2, 4], "length_weights": [1]}, "fibres.length_weights", "one weight"),
+    ({"arrangement": "random", "lengths": [2, 2]}, "fibres.lengths", "repeat"),
+    ({"arrangement": "random", "lengths": [2, 4], "spheres": 3}, "fibres.spheres", "not both"),
+    ({"lengths": [2, 4]}, "fibres.lengths", "random"),
+    ({"arrangement": "random", "lengths": [2, 4], "count": 3, "volume_fraction": 0.05}, "fibres.count", "not both"),
+    ({"arrangement": "random", "lengths": [2, "4"]}, "fibres.lengths", "list of integers"),
+])
+def test_a_length_mixture_that_does_not_add_up_is_refused(fibres, key, text):
+    from warpfibre.setup.scene import SceneError, scene_from_dict
+
+    with pytest.raises(SceneError) as error:
+        scene_from_dict({"domain": {"shape": [48, 48, 48]}, "spheres": {"radius": 3.0}, "fibres": fibres}, "s.toml")
+    assert str(error.value).startswith(f"s.toml: {key} = ") and text in str(error.value), str(error.value)

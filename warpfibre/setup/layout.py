@@ -289,11 +289,13 @@ def _table_chains(scene: Scene, spec, name: str, placed: np.ndarray | None) -> l
         grid.add(centres)
         if len(chains) == spec.count:
             return chains
-    reached = len(chains) * spec.spheres * 4.0 / 3.0 * math.pi * radius ** 3 / float(np.prod(box))
+    earlier = 0 if placed is None else len(placed)
+    reached = (earlier + len(chains) * spec.spheres) * 4.0 / 3.0 * math.pi * radius ** 3 / float(np.prod(box))
     key, value = (f"{name}.volume_fraction", spec.volume_fraction) if spec.volume_fraction else (f"{name}.count",
                                                                                                  spec.count)
     raise SceneError(src, key, value, f"must fit in the box without overlap: only {len(chains)} of {spec.count} "
-                     f"fibres found room in {200 * spec.count} tries, a volume fraction of {reached:.3g}")
+                     f"fibres found room in {200 * spec.count} tries, a volume fraction of {reached:.3g}"
+                     + (" with the spheres placed before them" if earlier else ""))
 
 
 def all_sphere_centres(scene: Scene) -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]]]:

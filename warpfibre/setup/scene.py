@@ -77,13 +77,14 @@ def _show(value: Any) -> str:
 
 def key(default: Any, doc: str, *, gt: float | None = None, ge: float | None = None, lt: float | None = None,
         le: float | None = None, choices: tuple | None = None, length: int | None = None,
-        item_length: int | None = None) -> Any:
+        item_length: int | None = None, variable: bool = False) -> Any:
     """Declare a scene key: its default, meaning (with units) and allowed values.
 
-    length: a fixed-length list (a vector); item_length: a list of any length of such vectors.
+    length: a fixed-length list (a vector); item_length: a list of any length of such vectors; variable: a list of
+    any length of numbers.
     """
     meta = {"doc": doc, "gt": gt, "ge": ge, "lt": lt, "le": le, "choices": choices, "length": length,
-            "item_length": item_length}
+            "item_length": item_length, "variable": variable}
     return field(default=default, metadata=meta)
 
 
@@ -250,6 +251,12 @@ class Fibres:
                                         "(the count is derived, round(phi V / (spheres 4/3 pi a^3)), and printed); "
                                         "arrangement = 'random'", gt=0.0, lt=0.5236)
     spheres: int = key(6, "spheres per fibre", ge=1, le=1000)
+    lengths: tuple[int, ...] = key((), "a mixture of lengths instead of spheres: spheres per fibre of each, e.g. "
+                                   "[2, 4, 8] (1: free spheres as fibres of one); the table becomes one kind per "
+                                   "length, the longest placed first", ge=1, le=1000, variable=True)
+    length_weights: tuple[float, ...] = key((), "number fractions of the lengths (default: equal); the count, or "
+                                            "the count volume_fraction derives, is shared out in them", ge=0.0,
+                                            variable=True)
     rod_ratio: float = key(1.2, "rod length j / a, sphere centre to joint (the paper's j)", ge=1.0, le=10.0)
     joints: str = key("flexible", "flexible (no torque), bending (torque -gamma (j_m x j_m+1)/j^2) or stiff (welded)",
                       choices=("flexible", "bending", "stiff"))
@@ -366,9 +373,11 @@ class Scene:
     def to_dict(self) -> dict:
         """The resolved scene as plain data (sections that are off are left out)."""
         out = {}
+        def listed(v):
+            return [listed(x) for x in v] if isinstance(v, tuple) else v
+
         def plain(section):
-            return {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(section).items()
-                    if v is not None}
+            return {k: listed(v) for k, v in dataclasses.asdict(section).items() if v is not None}
 
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
@@ -407,6 +416,8 @@ def _allowed_text(annotation: Any, meta: dict) -> str:
         noun = f"a list of {meta['length']} {'integers' if base is int else 'numbers'}"
     if meta.get("item_length"):
         noun = f"a list of [{', '.join('x y z'.split()[:meta['item_length']])}] lists of numbers"
+    if meta.get("variable"):
+        noun = f"a list of {'integers' if base is int else 'numbers'}"
     if meta.get("choices"):
         noun = "one of " + ", ".join(repr(c) for c in meta["choices"])
     bounds = " and ".join(f"{op} {meta[k]}" for k, op in (("gt", ">"), ("ge", ">="), ("lt", "<"), ("le", "<="))
@@ -479,8 +490,8 @@ def _read_section(cls: type, table: Any, section: str, source: str):
                                                         for v in raw):
                     raise TypeError
                 value = tuple(tuple(_coerce_scalar(c, base) for c in v) for v in raw)
-            elif meta.get("length"):
-                if not isinstance(raw, list) or len(raw) != meta["length"]:
+            elif meta.get("length") or meta.get("variable"):
+                if not isinstance(raw, list) or len(raw) != (meta["length"] or len(raw)):
                     raise TypeError
                 value = tuple(_coerce_scalar(v, base) for v in raw)
             else:
@@ -575,9 +586,65 @@ def scene_from_dict(data: dict, source: str = "<dict>") -> Scene:
                                                  source) for i, t in enumerate(tables))
         else:
             sections[name] = _read_section(SECTIONS[name], table, name, source)
-    scene = _counts_from_volume_fractions(Scene(**sections, source=source))
+    scene = _counts_from_volume_fractions(_length_mixtures(Scene(**sections, source=source)))
     _check_consistency(scene)
     return scene
+
+
+def shares(total: int, weights) -> list[int]:
+    """total split in proportion to weights, rounded so that the parts add up to total (largest remainders first)."""
+    exact = [total * w / sum(weights) for w in weights]
+    parts = [math.floor(e) for e in exact]
+    by_remainder = sorted(range(len(parts)), key=lambda k: parts[k] - exact[k])
+    for k in by_remainder[: total - sum(parts)]:
+        parts[k] += 1
+    return parts
+
+
+def _length_mixtures(scene: Scene) -> Scene:
+    """The scene with every fibres table that gives lengths split into one table per length, longest first (placed
+    first: long fibres find room more easily in an empty box). The count (given, or derived here from
+    volume_fraction with the mean spheres per fibre of the mixture) is shared out by length_weights."""
+    if not any(spec.lengths or spec.length_weights for spec in scene.fibres):
+        return scene
+    src, volume = scene.source, float(math.prod(scene.domain.shape))
+    radius = scene.spheres.radius if scene.spheres is not None else Spheres().radius
+    tables = []
+    for index, spec in enumerate(scene.fibres):
+        name = "fibres" if len(scene.fibres) == 1 else f"fibres[{index}]"
+        if not spec.lengths:
+            if spec.length_weights:
+                raise SceneError(src, f"{name}.length_weights", list(spec.length_weights), f"needs {name}.lengths")
+            tables.append(spec)
+            continue
+        if len(set(spec.lengths)) != len(spec.lengths):
+            raise SceneError(src, f"{name}.lengths", list(spec.lengths), "must not repeat a length")
+        weights = spec.length_weights or (1.0,) * len(spec.lengths)
+        if len(weights) != len(spec.lengths) or sum(weights) <= 0:
+            raise SceneError(src, f"{name}.length_weights", list(spec.length_weights), f"must give one weight per "
+                             f"length ({len(spec.lengths)}), not all zero")
+        if spec.spheres != Fibres.spheres:
+            raise SceneError(src, f"{name}.spheres", spec.spheres, f"give {name}.spheres or {name}.lengths, not both")
+        count = spec.count
+        if spec.volume_fraction is not None:
+            if spec.arrangement != "random":
+                raise SceneError(src, f"{name}.volume_fraction", spec.volume_fraction, "needs arrangement = 'random'")
+            mean = sum(w * n for w, n in zip(weights, spec.lengths, strict=True)) / sum(weights)
+            count = int(round(spec.volume_fraction * volume / (mean * 4.0 / 3.0 * math.pi * radius ** 3)))
+            if spec.count not in (Fibres.count, count):
+                raise SceneError(src, f"{name}.count", spec.count, f"give {name}.count or {name}.volume_fraction, "
+                                 f"not both (volume_fraction = {spec.volume_fraction:g} makes {count})")
+        if spec.arrangement != "random":
+            raise SceneError(src, f"{name}.lengths", list(spec.lengths), "needs arrangement = 'random' (a mixture "
+                             "is placed at random)")
+        parts = sorted(zip(spec.lengths, shares(count, weights), strict=True), reverse=True)
+        kinds = [dataclasses.replace(spec, spheres=n, count=c, lengths=(), length_weights=(), volume_fraction=None)
+                 for n, c in parts if c > 0]
+        if not kinds:
+            raise SceneError(src, f"{name}.volume_fraction" if spec.volume_fraction else f"{name}.count",
+                             spec.volume_fraction or count, "must give at least one fibre in the box")
+        tables += kinds
+    return dataclasses.replace(scene, fibres=tuple(tables))
 
 
 def _counts_from_volume_fractions(scene: Scene) -> Scene:
