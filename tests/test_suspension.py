@@ -40,6 +40,27 @@ def test_a_fibre_run_writes_its_suspension_series(tmp_path, device):
     assert summary["relative_viscosity"]["mean"] == pytest.approx(rows["relative_viscosity"][1:].mean())
 
 
+def test_a_rigid_doublet_raises_the_wall_stress_by_its_whole_stresslet(tmp_path, device):
+    """A welded doublet (a = 3, j/a = 1.2, 24 x 24 x 32, rate 4e-3, Re_p = 0.11) over one Jeffery flip,
+    2 pi / (rate sqrt(1 - C^2)) = 2076 steps: the mean of eta_r - 1 read from the walls equals the particle
+    stress's share within 2 % (0.03 % measured; 0.02 % at rate 2e-3 over 4150 steps). The doublet's stresslet is
+    the sum over its markers with lever arms from its centre: the two spheres' own stresslets hold only 52 % of it
+    (the moment of the forces the weld balances is the rest), which this test fails by far."""
+    scene = tmp_path / "doublet.toml"
+    scene.write_text("""[domain]\nshape = [24, 24, 32]\nwalls = "z"\n[fluid]\ntau = 1.5\n[shear]\nrate = 4e-3\n
+[initial]\nkind = "couette"\n[spheres]\nradius = 3.0\ndensity_ratio = 3.0\n[fibres]\nspheres = 2\n
+rod_ratio = 1.2\njoints = "stiff"\npositions = [[11.5, 11.5, 15.5]]\ndirections = [[0.996, 0.0, -0.087]]\n""")
+    out = tmp_path / "run"
+    assert main(["run", str(scene), "--device", device, "--out", str(out), "--quiet", "--steps", "2600",
+                 "--set", "run.diagnostics_every=26", "--set", "output.render=false",
+                 "--set", "output.checkpoint_every=0", "--set", "output.snapshot_every=0"]) == 0
+    rows = np.genfromtxt(out / "suspension.csv", delimiter=",", names=True)
+    flip = (rows["step"] >= 520) & (rows["step"] < 520 + 2076)
+    walls, particles = rows["relative_viscosity"][flip].mean() - 1.0, rows["stresslet_viscosity"][flip].mean()
+    assert 0.02 < walls < 0.1
+    assert abs(particles / walls - 1.0) < 0.02, (walls, particles)
+
+
 def test_the_radial_distribution_is_one_for_an_ideal_gas_and_empty_inside_contact():
     """g(r) of uniform random points is 1 within its counting noise; of spheres placed without overlap (a = 3, gap 0.5,
     phi = 0.2) it is 0 below 2 a + gap and rises above 1 just past it (the first shell of neighbours)."""
@@ -123,3 +144,29 @@ def test_a_length_mixture_that_does_not_add_up_is_refused(fibres, key, text):
     with pytest.raises(SceneError) as error:
         scene_from_dict({"domain": {"shape": [48, 48, 48]}, "spheres": {"radius": 3.0}, "fibres": fibres}, "s.toml")
     assert str(error.value).startswith(f"s.toml: {key} = ") and text in str(error.value), str(error.value)
+
+
+def test_the_contact_stress_is_the_virial_of_the_contact_forces():
+    """Three spheres pressed within the repulsion range and closing (lubrication): contact_stress of the pair forces
+    equals the traceless symmetric part of -sum_i x_i F_i of the same forces summed onto the spheres (the virial,
+    no periodic image in between), and a pair pushed apart along x is compressive along x (negative xx)."""
+    from warpfibre.core.contacts import contact_forces, contact_pair_forces
+    from warpfibre.core.rheology import contact_stress
+    from warpfibre.setup.derive import derive
+    from warpfibre.setup.scene import scene_from_dict
+
+    params = derive(scene_from_dict({"domain": {"shape": [40, 40, 40]}, "spheres": {"radius": 3.0},
+                                     "contacts": {"restitution": 0.5}})).contacts
+    x = np.array([[10.0, 10.0, 10.0], [16.005, 10.3, 9.8], [13.0, 15.2, 10.1]])
+    u = np.array([[1e-3, 0.0, 0.0], [-1e-3, 2e-4, 0.0], [0.0, -1e-3, 0.0]])
+    mass, radius, box = np.full(3, 340.0), np.full(3, 3.0), np.full(3, 40.0)
+    pairs = np.array([[0, 1], [0, 2], [1, 2]])
+    forces = contact_pair_forces(x, u, np.zeros_like(x), mass, radius, pairs, params, box, 0, 0.0)
+    assert np.all(forces.along > 0)
+    stress = contact_stress(forces.n, forces.h + 6.0, forces.along)
+    total = contact_forces(x, u, np.zeros_like(x), mass, radius, pairs, params, box, 0, 0.0)
+    virial = -np.einsum("si,sj->ij", x, total)
+    virial = 0.5 * (virial + virial.T) - np.trace(virial) * np.eye(3) / 3
+    np.testing.assert_allclose(stress, virial, rtol=1e-9, atol=1e-12 * np.abs(virial).max())
+    one = contact_pair_forces(x[:2], u[:2], np.zeros((2, 3)), mass[:2], radius[:2], pairs[:1], params, box, 0, 0.0)
+    assert contact_stress(one.n, one.h + 6.0, one.along)[0, 0] < 0

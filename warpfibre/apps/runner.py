@@ -229,12 +229,41 @@ def fibre_tables(sim) -> tuple[list[dict], list[dict]]:
     return fibre_rows, joint_rows
 
 
+def particle_stress(view) -> np.ndarray:
+    """(3, 3) the particle stress of a scene (a SceneView) at this step: the symmetric traceless stresslets of its
+    bodies (a fibre's spheres with lever arms from the fibre's centre, free spheres alone) plus, with [contacts], the
+    stress of the contact forces between spheres at the current velocities, over the box volume
+    (warpfibre.core.rheology)."""
+    from ..core.contacts import contact_pair_forces
+    from ..core.rheology import chain_offsets, contact_stress
+
+    sim, scene, f = view.sim, view.scene, view.derived.fluid
+    state = view.sphere_state()
+    box = np.array(scene.domain.shape, float)
+    offsets = np.zeros((sim.spheres.count, 3))
+    if view.fibres is not None:
+        offsets[view.spheres_slice] = chain_offsets(state["position"], view.fibres.start, view.fibres.length, box,
+                                                    f.wall_mask)
+    total = sim.spheres.stresslets(offsets)[view.spheres_slice].sum(axis=0)
+    if view.derived.contacts is not None:
+        first = view.spheres_slice.start
+        pairs = sim.spheres.particles.contacts.pairs.pair_array()
+        mine = pairs[(pairs[:, 0] >= first) & (pairs[:, 0] < view.spheres_slice.stop)] - first
+        radius = np.full(view.sphere_count, view.sphere_radius)
+        mass = sim.spheres.translational_mass.numpy()[view.spheres_slice]  # the dashpot's reduced mass
+        forces = contact_pair_forces(state["position"], state["velocity"], np.zeros_like(state["velocity"]), mass,
+                                     radius, mine, view.derived.contacts, box, f.wall_mask, 0.0)
+        total = total + contact_stress(forces.n, forces.h + 2 * view.sphere_radius, forces.along)
+    return total / float(scene.node_count)
+
+
 def suspension_row(view) -> list[dict]:
     """The suspension's row of this step for a scene with spheres (a SceneView; [] without): the particle stress
-    sum_s S_s / V from the spheres' stresslets (warpfibre.core.rheology), in simple shear the relative viscosity read
-    from the walls and the stresslets' share of it, sum S_flow,gradient / (V mu rate) (equal to eta_r - 1 in a steady
-    shear); for fibres the orientation tensor <p p> of their end-to-end unit vectors p, the mean bend and the joint
-    forces; with [contacts] the pairs within the lubrication cut-off and the smallest gap."""
+    (the bodies' stresslets, fibres as whole bodies, plus the contact forces' stress, over V; warpfibre.core.rheology),
+    in simple shear the relative viscosity read from the walls and the particle stress's share of it,
+    Sigma_flow,gradient / (mu rate) (equal to eta_r - 1 in a steady shear); for fibres the orientation tensor <p p>
+    of their end-to-end unit vectors p, the mean bend and the joint forces; with [contacts] the pairs within the
+    lubrication cut-off and the smallest gap."""
     if view.spheres is None or view.sphere_count == 0:
         return []
     from ..core.contacts import minimum_image, pair_gaps
@@ -242,8 +271,7 @@ def suspension_row(view) -> list[dict]:
     from ..core.rheology import relative_viscosity
 
     sim, scene, f = view.sim, view.scene, view.derived.fluid
-    volume = float(scene.node_count)
-    stress = sim.spheres.stresslets()[view.spheres_slice].sum(axis=0) / volume
+    stress = particle_stress(view)
     row = {"step": view.step_index}
     for i, j in ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)):
         row[f"particle_stress_{'xyz'[i]}{'xyz'[j]}"] = float(stress[i, j])
@@ -254,6 +282,7 @@ def suspension_row(view) -> list[dict]:
         layers = view.fluid.wall_layers(view.index, axis)
         row["relative_viscosity"] = float(relative_viscosity(layers, axis, flow, lower, upper, f.viscosity,
                                                              f.shear_rate))
+        # the particle stress's share: equal to relative_viscosity - 1 in a steady shear (momentum balance)
         row["stresslet_viscosity"] = float(stress[flow, axis] / (f.viscosity * f.shear_rate))
     state = view.sphere_state()
     box = np.array(scene.domain.shape, float)

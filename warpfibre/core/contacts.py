@@ -44,6 +44,8 @@ diagnostics step (Simulation.check_health).
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 from ..kernels import contact as kc
@@ -260,49 +262,78 @@ def wall_gaps(position: np.ndarray, radius: np.ndarray, box, walls: int):
     return np.concatenate(spheres), np.concatenate(normals), np.concatenate(gaps)
 
 
+class PairForces(NamedTuple):
+    """The contact forces of a sub-step pair by pair (contact_pair_forces): pair (i[p], j[p]) with unit normal n[p]
+    from i to j and gap h[p] puts -along[p] n[p] on sphere i and +along[p] n[p] on j (along > 0 pushes them apart);
+    wall contact k puts -wall_along[k] wall_normal[k] on sphere wall_sphere[k] (wall_normal towards the wall)."""
+
+    i: np.ndarray
+    j: np.ndarray
+    n: np.ndarray
+    h: np.ndarray
+    along: np.ndarray
+    wall_sphere: np.ndarray
+    wall_normal: np.ndarray
+    wall_along: np.ndarray
+
+
+def contact_pair_forces(position: np.ndarray, velocity: np.ndarray, load_force: np.ndarray, mass: np.ndarray,
+                        radius: np.ndarray, pairs: np.ndarray, params: ContactParameters, box, walls: int,
+                        dt: float) -> PairForces:
+    """Repulsion + lubrication of every candidate pair and wall contact for a sub-step of length dt (module
+    docstring; contact_forces sums them onto the spheres). position, velocity, load_force: (S, 3); mass, radius:
+    (S,); pairs: (P, 2) candidate pairs (i, j). dt = 0 gives the lubrication of the current velocities."""
+    pairs = np.asarray(pairs, int).reshape(-1, 2)
+    i, j = pairs[:, 0], pairs[:, 1]
+    n, h = pair_gaps(position, radius, pairs, box, walls) if len(pairs) else (np.zeros((0, 3)), np.zeros(0))
+    w, wn, wh = wall_gaps(position, radius, box, walls)
+    along, wall_along = np.zeros(len(h)), np.zeros(len(wh))
+    if params.repulsion:
+        h_r = params.repulsion_range
+        along += np.where(h < h_r, params.stiffness * (h_r - h), 0.0)
+        wall_along += np.where(wh < h_r, params.stiffness * (h_r - wh), 0.0)
+        if params.damping_ratio > 0.0:  # the dashpot, in the sub-steps that start within h_r (implicit_dashpot)
+            def dashpot(reduced, gap, approach):
+                c = 2 * params.damping_ratio * np.sqrt(params.stiffness * reduced)
+                return np.where(gap < h_r, c / (1 + c * dt / (2 * reduced)) * approach, 0.0)
+
+            along += dashpot(mass[i] * mass[j] / (mass[i] + mass[j]), h, ((velocity[i] - velocity[j]) * n).sum(1))
+            wall_along += dashpot(mass[w], wh, (velocity[w] * wn).sum(axis=1))
+    if params.lubrication:
+        near, wall_near = h < params.cutoff, wh < params.cutoff
+        partners = (np.bincount(i[near], minlength=len(mass)) + np.bincount(j[near], minlength=len(mass))
+                    + np.bincount(w[wall_near], minlength=len(mass)))
+        repulsion = _summed(PairForces(i, j, n, h, along, w, wn, wall_along), len(mass))
+        predicted = velocity + dt * (load_force + repulsion) / mass[:, None]
+        he = np.maximum(h[near], params.saturation_gap)
+        a_star = radius[i[near]] * radius[j[near]] / (radius[i[near]] + radius[j[near]])
+        zeta = 6.0 * np.pi * params.viscosity * a_star ** 2 * (1.0 / he - 1.0 / params.cutoff)
+        split_mass = 1.0 / (partners[i[near]] / mass[i[near]] + partners[j[near]] / mass[j[near]])
+        vn = ((predicted[i[near]] - predicted[j[near]]) * n[near]).sum(axis=1)
+        along[near] += zeta / (1.0 + zeta * dt / split_mass) * vn
+        # sphere-plane: a* = a, the wall at rest along its normal, the sphere's mass split over its partners
+        ws = w[wall_near]
+        he = np.maximum(wh[wall_near], params.saturation_gap)
+        zeta = 6.0 * np.pi * params.viscosity * radius[ws] ** 2 * (1.0 / he - 1.0 / params.cutoff)
+        vn = (predicted[ws] * wn[wall_near]).sum(axis=1)
+        wall_along[wall_near] += zeta / (1.0 + zeta * dt * partners[ws] / mass[ws]) * vn
+    return PairForces(i, j, n, h, along, w, wn, wall_along)
+
+
+def _summed(forces: PairForces, spheres: int) -> np.ndarray:
+    """(S, 3) the pair and wall forces of a PairForces summed onto the spheres."""
+    total = np.zeros((spheres, 3))
+    np.add.at(total, forces.i, -forces.along[:, None] * forces.n)
+    np.add.at(total, forces.j, forces.along[:, None] * forces.n)
+    np.add.at(total, forces.wall_sphere, -forces.wall_along[:, None] * forces.wall_normal)
+    return total
+
+
 def contact_forces(position: np.ndarray, velocity: np.ndarray, load_force: np.ndarray, mass: np.ndarray,
                    radius: np.ndarray, pairs: np.ndarray, params: ContactParameters, box, walls: int,
                    dt: float) -> np.ndarray:
     """Repulsion + lubrication on every sphere, (S, 3), for a sub-step of length dt: the reference of the particle
     kernel's contact phases (module docstring; the wall faces of the wall mask are partners of every sphere).
     position, velocity, load_force: (S, 3); mass, radius: (S,); pairs: (P, 2) candidate pairs (i, j)."""
-    force = np.zeros_like(position)
-    pairs = np.asarray(pairs, int).reshape(-1, 2)
-    i, j = pairs[:, 0], pairs[:, 1]
-    n, h = pair_gaps(position, radius, pairs, box, walls) if len(pairs) else (np.zeros((0, 3)), np.zeros(0))
-    w, wn, wh = wall_gaps(position, radius, box, walls)
-    if params.repulsion:
-        h_r = params.repulsion_range
-        push = np.where(h < h_r, params.stiffness * (h_r - h), 0.0)
-        wall_push = np.where(wh < h_r, params.stiffness * (h_r - wh), 0.0)
-        if params.damping_ratio > 0.0:  # the dashpot, in the sub-steps that start within h_r (implicit_dashpot)
-            def dashpot(reduced, gap, approach):
-                c = 2 * params.damping_ratio * np.sqrt(params.stiffness * reduced)
-                return np.where(gap < h_r, c / (1 + c * dt / (2 * reduced)) * approach, 0.0)
-
-            push = push + dashpot(mass[i] * mass[j] / (mass[i] + mass[j]), h, ((velocity[i] - velocity[j]) * n).sum(1))
-            wall_push = wall_push + dashpot(mass[w], wh, (velocity[w] * wn).sum(axis=1))
-        np.add.at(force, i, -push[:, None] * n)
-        np.add.at(force, j, push[:, None] * n)
-        np.add.at(force, w, -wall_push[:, None] * wn)
-    if params.lubrication:
-        near, wall_near = h < params.cutoff, wh < params.cutoff
-        partners = (np.bincount(i[near], minlength=len(mass)) + np.bincount(j[near], minlength=len(mass))
-                    + np.bincount(w[wall_near], minlength=len(mass)))
-        predicted = velocity + dt * (load_force + force) / mass[:, None]  # force holds the repulsion only here
-        i, j, n, h = i[near], j[near], n[near], h[near]
-        he = np.maximum(h, params.saturation_gap)
-        a_star = radius[i] * radius[j] / (radius[i] + radius[j])
-        zeta = 6.0 * np.pi * params.viscosity * a_star ** 2 * (1.0 / he - 1.0 / params.cutoff)
-        split_mass = 1.0 / (partners[i] / mass[i] + partners[j] / mass[j])
-        vn = ((predicted[i] - predicted[j]) * n).sum(axis=1)
-        f = (zeta / (1.0 + zeta * dt / split_mass) * vn)[:, None] * n
-        np.add.at(force, i, -f)
-        np.add.at(force, j, f)
-        # sphere-plane: a* = a, the wall at rest along its normal, the sphere's mass split over its partners
-        w, wn, wh = w[wall_near], wn[wall_near], wh[wall_near]
-        he = np.maximum(wh, params.saturation_gap)
-        zeta = 6.0 * np.pi * params.viscosity * radius[w] ** 2 * (1.0 / he - 1.0 / params.cutoff)
-        vn = (predicted[w] * wn).sum(axis=1)
-        np.add.at(force, w, -(zeta / (1.0 + zeta * dt * partners[w] / mass[w]) * vn)[:, None] * wn)
-    return force
+    return _summed(contact_pair_forces(position, velocity, load_force, mass, radius, pairs, params, box, walls, dt),
+                   len(mass))

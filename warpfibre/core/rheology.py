@@ -13,6 +13,13 @@ force the marker put into the fluid. With the interior fluid integrated, the mar
 the fluid inside it as one body: in steady (or slow) flow that fluid moves rigidly and adds no stress of its own, so
 this is the stresslet of the sphere, interior included (its inertial part, rho x a, is left out: it is of the order
 of the particle Reynolds number).
+
+Stresslet of a fibre: the same sum over all its spheres' markers with the lever arms measured from the fibre's centre,
+r_l = (x_s - x_c) + R_L n_l (x_s unwrapped along the chain). The spheres of a fibre carry forces the joints balance;
+their own stresslets miss the moment of those forces, sym((x_s - x_c) F_s), which for a rod in shear is most of its
+stress. Free spheres in contact: the contact forces between bodies add -sum_pairs sym(r_ij F_ij) (r_ij = x_i - x_j,
+F_ij the force on i; Batchelor 1977), contact_stress. The particle stress of a suspension is
+(sum of the bodies' stresslets + the contact stress) / V.
 """
 
 from __future__ import annotations
@@ -43,17 +50,49 @@ def relative_viscosity(velocity: np.ndarray, axis: int, flow: int, lower: float,
 
 
 def sphere_stresslets(marker_force: np.ndarray, marker_volume: np.ndarray, marker_direction: np.ndarray,
-                      marker_radius: np.ndarray, markers_per_sphere: int) -> np.ndarray:
+                      marker_radius: np.ndarray, markers_per_sphere: int,
+                      offsets: np.ndarray | None = None) -> np.ndarray:
     """(S, 3, 3) stresslets of the spheres from their markers (module docstring): marker_force (M, 3) F_l,
     marker_volume (M,), marker_direction (M, 3) n_l, marker_radius (S,) R_L; the markers of sphere s are
-    s * markers_per_sphere ... (s + 1) * markers_per_sphere - 1."""
+    s * markers_per_sphere ... (s + 1) * markers_per_sphere - 1. offsets (S, 3), each sphere's centre from its body's
+    (chain_offsets), join the lever arms: the spheres of a fibre then sum to the fibre's stresslet."""
     spheres = len(marker_radius)
     arm = np.asarray(marker_direction, float) * np.repeat(np.asarray(marker_radius, float), markers_per_sphere)[:, None]
+    if offsets is not None:
+        arm = arm + np.repeat(np.asarray(offsets, float), markers_per_sphere, axis=0)
     force = np.asarray(marker_force, float) * np.asarray(marker_volume, float)[:, None]
     moment = -np.einsum("mi,mj->mij", arm, force).reshape(spheres, markers_per_sphere, 3, 3).sum(axis=1)
-    symmetric = 0.5 * (moment + np.swapaxes(moment, 1, 2))
-    trace = np.trace(symmetric, axis1=1, axis2=2)
-    return symmetric - trace[:, None, None] * np.eye(3) / 3.0
+    return _symmetric_traceless(moment)
+
+
+def _symmetric_traceless(moment: np.ndarray) -> np.ndarray:
+    symmetric = 0.5 * (moment + np.swapaxes(moment, -1, -2))
+    trace = np.trace(symmetric, axis1=-2, axis2=-1)
+    return symmetric - trace[..., None, None] * np.eye(3) / 3.0
+
+
+def chain_offsets(position: np.ndarray, starts, lengths, box, walls: int = 0) -> np.ndarray:
+    """(S, 3) each sphere's centre from its fibre's centre, the chain unwrapped across periodic faces by the minimum
+    image of each link; zero for spheres of no chain (free spheres). position (S, 3); starts, lengths: the chains'
+    first sphere and sphere count."""
+    from .contacts import minimum_image
+
+    offsets = np.zeros((len(position), 3))
+    box = np.asarray(box, float)
+    for start, length in zip(starts, lengths, strict=True):
+        if length > 1:
+            links = minimum_image(np.diff(position[start:start + length], axis=0), box, walls)
+            chain = np.concatenate([np.zeros((1, 3)), np.cumsum(links, axis=0)])
+            offsets[start:start + length] = chain - chain.mean(axis=0)
+    return offsets
+
+
+def contact_stress(n: np.ndarray, distance: np.ndarray, along: np.ndarray) -> np.ndarray:
+    """(3, 3) the symmetric traceless part of -sum_pairs r_ij F_ij of the contact forces between spheres: pair p
+    with unit normal n[p] from i to j, centre distance distance[p] and force -along[p] n[p] on i (along > 0 pushes
+    apart; warpfibre.core.contacts.PairForces), so r_ij F_ij = distance along n n. Repulsion adds compression."""
+    moment = -np.einsum("p,pi,pj->ij", np.asarray(distance, float) * np.asarray(along, float), n, n)
+    return _symmetric_traceless(moment)
 
 
 def radial_distribution(centres: np.ndarray, box, walls: int = 0, bin_width: float = 0.5,

@@ -359,12 +359,13 @@ class SphereSystem:
             "hydro_torque": self.hydro_torque.numpy(),
         }
 
-    def stresslets(self) -> np.ndarray:
-        """(S, 3, 3) the spheres' stresslets from the markers' forces of the last step (warpfibre.core.rheology)."""
+    def stresslets(self, offsets: np.ndarray | None = None) -> np.ndarray:
+        """(S, 3, 3) the spheres' stresslets from the markers' forces of the last step (warpfibre.core.rheology);
+        with offsets (S, 3) from their bodies' centres (rheology.chain_offsets), their shares of the bodies'."""
         from .rheology import sphere_stresslets
 
         return sphere_stresslets(self.marker_force.numpy(), self.marker_volume.numpy(), self.marker_direction.numpy(),
-                                 self.marker_radius.numpy(), self.properties.marker_count)
+                                 self.marker_radius.numpy(), self.properties.marker_count, offsets)
 
     def momentum(self) -> np.ndarray:
         """Total particle momentum (3,) as the chosen internal-fluid treatment books it.
