@@ -260,8 +260,51 @@ def fibre_turbulence(path):
                  "initial.kind=random", "initial.wavenumber=2"], steps, check, joint_solve="device")
 
 
+def suspension_shear(path):
+    """Fibres of three welded spheres of a = 3 at the shipped phi = 0.1 in 32 x 24 x 24 (5 fibres), shear Reynolds
+    number 0.1 as shipped, tau 2.5 (a shear rate of 7.4e-3 per step), for three times the shipped 10 strain units:
+    4090 steps. No sphere overlaps another or a wall, eta_r exceeds 1, and over the second half the walls' eta_r - 1
+    and the particle stress's share of it agree (the momentum balance of a suspension in shear)."""
+    scene, d = shipped(path)
+    overrides = ["domain.shape=[32,24,24]", "spheres.radius=3.0", "fibres.spheres=3", "shear.length=3.0",
+                 "fluid.tau=2.5", "run.diagnostics_every=20"]
+    steps = math.ceil(3 * d.fluid.shear_rate * scene.run.steps / derive(load_scene(path, overrides)).fluid.shear_rate)
+    assert 4000 < steps < 4200
+
+    def check(folder, summary, small, d):
+        assert sum(f.count for f in small.fibres) == 5
+        series = rows(folder, "suspension.csv")
+        late = series[len(series) // 2:]
+        walls, particles = late["relative_viscosity"].mean() - 1, late["stresslet_viscosity"].mean()
+        assert 0.1 < walls < 3.0
+        assert abs(particles / walls - 1) < 0.05, (walls, particles)  # 0.422 and 0.426 measured
+        assert np.nanmin(series["smallest_gap"]) >= 0.0
+        trace = series["orientation_xx"] + series["orientation_yy"] + series["orientation_zz"]
+        assert np.allclose(trace, 1.0)
+
+    return Case(overrides, steps, check, joint_solve="device")
+
+
+def suspension_turbulence(path):
+    """Three fibres of two spheres of a = 3 (phi 0.085 as the shipped 0.083; rod ratio 1.2, density ratio 3,
+    gamma* = 14.2, the contacts for v_max = u') in 20^3 with the shipped fluid, from a random field, for three times
+    the shipped 20 T_L (as fibre_turbulence). The turbulence holds, no sphere overlaps another and no bend passes
+    psi_max."""
+    shape = [20, 20, 20]
+    steps, turnovers = turbulence_steps(path, shape)
+
+    def check(folder, summary, small, d):
+        check_turbulence(folder, small, d, turnovers)
+        assert np.max(rows(folder, "fibres.csv")["psi_largest_deg"]) < d.numbers["psi_max_degrees"]
+        assert np.nanmin(rows(folder, "suspension.csv")["smallest_gap"]) >= 0.0
+
+    return Case([f"domain.shape={shape}", "spheres.radius=3.0", "fibres.count=3", "fibres.spheres=2",
+                 "initial.kind=random", "initial.wavenumber=2"], steps, check, joint_solve="device")
+
+
 CASES = {f.__name__: f for f in (poiseuille, shear_startup, taylor_green, spinning_sphere, sphere_in_shear,
-                                 doublet_in_shear, sphere_settling_in_a_box, turbulence, fibre_turbulence)}
+                                 doublet_in_shear, sphere_settling_in_a_box, turbulence, fibre_turbulence,
+                                 suspension_shear, suspension_turbulence)}
 
 
 def test_every_shipped_scene_has_a_case():

@@ -1,6 +1,7 @@
 """A suspension's readings in a run: suspension.csv beside the other series, and the two ways its viscosity is read
 agree (the walls' shear stress and the spheres' stresslets)."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -170,3 +171,29 @@ def test_the_contact_stress_is_the_virial_of_the_contact_forces():
     np.testing.assert_allclose(stress, virial, rtol=1e-9, atol=1e-12 * np.abs(virial).max())
     one = contact_pair_forces(x[:2], u[:2], np.zeros((2, 3)), mass[:2], radius[:2], pairs[:1], params, box, 0, 0.0)
     assert contact_stress(one.n, one.h + 6.0, one.along)[0, 0] < 0
+
+
+def test_a_suspension_warns_once_of_its_close_pairs_and_not_of_periodic_images():
+    """The shipped suspension_shear (132 spheres at phi = 0.1): its close pairs make one warning line, not one per
+    pair, and no fibre is warned of its periodic images (in a suspension the other fibres are nearer)."""
+    from warpfibre.setup.derive import derive
+    from warpfibre.setup.scene import load_scene
+
+    warnings = derive(load_scene(ROOT / "scenarios/suspension_shear.toml")).warnings
+    close = [w for w in warnings if "stencils overlap" in w]
+    assert len(close) == 1 and "sphere pairs start less than 2 lattice spacings apart" in close[0], warnings
+    assert not any("periodic images" in w for w in warnings)
+
+
+def test_random_fibres_longer_than_the_box_never_meet_themselves():
+    """Fibres of six spheres (a = 3, span 34.8) placed at random in a box 14 wide along y: a chain that wraps across
+    the periodic faces must not come back onto its own spheres (placement used to check other fibres only, and the
+    layout check then refused the scene)."""
+    from warpfibre.setup.derive import derive
+    from warpfibre.setup.scene import scene_from_dict
+
+    scene = scene_from_dict({"domain": {"shape": [48, 14, 48]}, "spheres": {"radius": 3.0},
+                             "fibres": {"arrangement": "random", "count": 3, "spheres": 6}})
+    for seed in range(20):
+        assert len(derive(dataclasses.replace(scene, run=dataclasses.replace(scene.run, seed=seed))).sphere_centres) \
+            == 18

@@ -593,7 +593,8 @@ def derive_fibres(scene: Scene, spec, index: int, nu: float, shear_rate: float |
     span = 2.0 * rod * (spec.spheres - 1) + 2.0 * radius
     periodic = [(axis, n) for axis, n in zip(AXES, scene.domain.shape, strict=True) if axis not in scene.domain.walls
                 and n > 1]  # no images across walls
-    if periodic:
+    alone = sum(f.count for f in scene.fibres) == 1  # in a suspension the others are nearer than the images
+    if periodic and alone:
         axis, n = min(periodic, key=lambda item: item[1])
         if span > 0.5 * n:
             warnings.append(f"a fibre spans {span:.1f} lattice spacings, more than half the periodic box along {axis} "

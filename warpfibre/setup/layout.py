@@ -193,6 +193,7 @@ def check_sphere_layout(scene: Scene, centres: np.ndarray, bonded: set | None = 
     if np.min(box) < 2 * spec.radius + 4:
         raise SceneError(src, "spheres.radius", spec.radius, f"must leave room in the box {box.tolist()}: the box "
                          "needs at least 2a + 4 nodes per axis")
+    close = []
     for i, j, gap in close_pairs(centres, spec.radius, box, wall_mask(walls), below=2.0):
         if gap < -LAYOUT_TOLERANCE:
             if (i, j) in bonded:  # neighbours of one fibre: their distance is 2 j, set by the rod ratio
@@ -201,8 +202,15 @@ def check_sphere_layout(scene: Scene, centres: np.ndarray, bonded: set | None = 
             refuse(j, f"must not overlap sphere {i} (placed by {origins[i][0]}; gap {gap:.3g}, radius "
                    f"{spec.radius:g})")
         if (i, j) not in bonded:
-            warnings.append(f"spheres {i} and {j} start {gap:.2f} lattice spacings apart: their immersed-boundary "
-                            "stencils overlap (force noise, METHOD.md §2.7)")
+            close.append((gap, i, j))
+    if 0 < len(close) <= 3:
+        warnings += [f"spheres {i} and {j} start {gap:.2f} lattice spacings apart: their immersed-boundary stencils "
+                     "overlap (force noise, METHOD.md §2.7)" for gap, i, j in close]
+    elif close:  # a suspension: one line, not one per pair
+        gap, i, j = min(close)
+        warnings.append(f"{len(close)} sphere pairs start less than 2 lattice spacings apart (the closest, spheres {i} "
+                        f"and {j}, {gap:.2f}): their immersed-boundary stencils overlap (force noise, METHOD.md §2.7)"
+                        + ("" if scene.contacts is not None else "; [contacts] keeps such pairs apart"))
     return warnings
 
 
@@ -283,7 +291,7 @@ def _table_chains(scene: Scene, spec, name: str, placed: np.ndarray | None) -> l
                                          np.cross(direction, rng.normal(size=3)))
         if any(centres[:, k].min() < radius + 1.5 or centres[:, k].max() > box[k] - radius - 2.5 for k in walls):
             continue
-        if not grid.clear_of(centres):
+        if not grid.clear_of(centres) or not _clear_of_itself(centres, 2 * radius + gap, box, wall_mask(walls)):
             continue
         chains.append((centres, joints))
         grid.add(centres)
@@ -296,6 +304,19 @@ def _table_chains(scene: Scene, spec, name: str, placed: np.ndarray | None) -> l
     raise SceneError(src, key, value, f"must fit in the box without overlap: only {len(chains)} of {spec.count} "
                      f"fibres found room in {200 * spec.count} tries, a volume fraction of {reached:.3g}"
                      + (" with the spheres placed before them" if earlier else ""))
+
+
+def _clear_of_itself(centres: np.ndarray, reach: float, box: np.ndarray, walls: int) -> bool:
+    """Whether a chain's spheres two or more links apart keep at least `reach` between centres, periodic images
+    included (a chain longer than a periodic box can meet itself)."""
+    if len(centres) < 3:
+        return True
+    d = centres[:, None, :] - centres[None, :, :]
+    periodic = np.array([not walls & (1 << k) for k in range(3)])
+    d = np.where(periodic, d - box * np.round(d / box), d)
+    distance = np.linalg.norm(d, axis=2)
+    far = np.abs(np.subtract.outer(np.arange(len(centres)), np.arange(len(centres)))) >= 2
+    return bool(np.all(distance[far] >= reach))
 
 
 def all_sphere_centres(scene: Scene) -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]]]:
