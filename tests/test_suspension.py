@@ -138,6 +138,8 @@ def test_a_length_mixture_is_shared_out_by_weight_and_placed_longest_first():
     ({"lengths": [2, 4]}, "fibres.lengths", "random"),
     ({"arrangement": "random", "lengths": [2, 4], "count": 3, "volume_fraction": 0.05}, "fibres.count", "not both"),
     ({"arrangement": "random", "lengths": [2, "4"]}, "fibres.lengths", "list of integers"),
+    ({"arrangement": "random", "spheres": 14}, "fibres.spheres", "longer than the box's diagonal 83.14"),
+    ({"arrangement": "random", "lengths": [2, 20]}, "fibres.lengths", "at most 11 spheres fit"),
 ])
 def test_a_length_mixture_that_does_not_add_up_is_refused(fibres, key, text):
     from warpfibre.setup.scene import SceneError, scene_from_dict

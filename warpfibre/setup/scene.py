@@ -617,6 +617,8 @@ def _length_mixtures(scene: Scene) -> Scene:
                 raise SceneError(src, f"{name}.length_weights", list(spec.length_weights), f"needs {name}.lengths")
             tables.append(spec)
             continue
+        for n in spec.lengths:
+            _refuse_too_long(scene, f"{name}.lengths", list(spec.lengths), n, spec.rod_ratio)
         if len(set(spec.lengths)) != len(spec.lengths):
             raise SceneError(src, f"{name}.lengths", list(spec.lengths), "must not repeat a length")
         weights = spec.length_weights or (1.0,) * len(spec.lengths)
@@ -747,6 +749,27 @@ def load_scene(path: str | Path, overrides: list[str] | tuple[str, ...] = (), st
     return scene_from_dict(data, source)
 
 
+def _check_fibre_lengths(scene: Scene) -> None:
+    """Refuse a fibre longer than the box's diagonal (too_long)."""
+    for index, spec in enumerate(scene.fibres):
+        name = "fibres" if len(scene.fibres) == 1 else f"fibres[{index}]"
+        _refuse_too_long(scene, f"{name}.spheres", spec.spheres, spec.spheres, spec.rod_ratio)
+
+
+def _refuse_too_long(scene: Scene, key: str, value, spheres: int, rod_ratio: float) -> None:
+    """Refuse (naming key = value) a fibre of `spheres` spheres longer than the box's diagonal: 2 a + 2 j (n - 1),
+    rods j = rod_ratio a. (Fibres that fit only along a diagonal are left to the placement, which says what it
+    reached.)"""
+    radius = scene.spheres.radius if scene.spheres is not None else Spheres().radius
+    diagonal = math.sqrt(sum(n * n for n in scene.domain.shape))
+    span = 2.0 * radius + 2.0 * rod_ratio * radius * (spheres - 1)
+    if span > diagonal:
+        raise SceneError(scene.source, key, value, f"makes a fibre of {spheres} spheres {span:.4g} lattice spacings "
+                         f"long (2 a + 2 j (n - 1), a = {radius:g}, j/a = {rod_ratio:g}), longer than the box's "
+                         f"diagonal {diagonal:.4g} ({list(scene.domain.shape)}); at most "
+                         f"{int((diagonal - 2 * radius) / (2 * rod_ratio * radius)) + 1} spheres fit")
+
+
 def _check_consistency(scene: Scene) -> None:
     """Rules between keys (range rules per key are in the declarations)."""
     src = scene.source
@@ -760,6 +783,7 @@ def _check_consistency(scene: Scene) -> None:
         raise SceneError(src, name, value, f"give only one of {', '.join(n for n, _ in given)}: each fixes the "
                          f"viscosity, and {other} = {_show(other_value)} is given too")
     _check_walls(scene)
+    _check_fibre_lengths(scene)
     if scene.shear is not None:
         shear, axes = scene.shear, wall_axes(scene.domain.walls)
         if not axes:
