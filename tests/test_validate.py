@@ -73,3 +73,36 @@ def test_validate_exits_non_zero_on_a_miss(monkeypatch, tmp_path, capsys, value,
     table = json.loads((tmp_path / "validate-sphere-quick.json").read_text())
     assert table["cases"][0]["value"] == value and table["cases"][0]["passed"] == (code == 0)
     assert ("NO" in capsys.readouterr().out) == (code == 1)
+
+
+@pytest.mark.parametrize("wobble", [0.0, 2.0])
+def test_the_jeffery_row_follows_the_exact_orbit_and_sees_a_departure(monkeypatch, wobble):
+    """Jeffery's orbit, tan theta = r_e tan psi with psi growing at m (rate/2)(1 - C) r_e, sampled over a period:
+    the row's orbit from the fitted C and mean, integrated from the first sample, stays within 0.01 degrees of it; an
+    added wobble of 2 degrees shows as a 2-degree deviation."""
+    from warpfibre.apps import validate_suspension
+
+    rate, c, mean = 2e-3, 0.8, 0.99
+    r = np.sqrt((1 + c) / (1 - c))
+    psi0 = np.arctan2(np.tan(np.radians(95.0)) / r, 1.0) + np.pi
+    steps = np.linspace(0.0, 2 * np.pi / (mean * 0.5 * rate * (1 - c) * r), 120)
+    psi = psi0 + mean * 0.5 * rate * (1 - c) * r * steps
+    theta = np.unwrap(np.arctan2(r * np.sin(psi), np.cos(psi)))
+    omega = mean * 0.5 * rate * (1 + c * np.cos(2 * theta))
+    theta = theta + np.radians(wobble) * np.sin(2 * np.pi * steps / steps[-1] * 3)
+    run = validate_spheres.RigidFibreRun(theta, omega, steps + 100.0, rate, 0.0, (10, 10, 10))
+    monkeypatch.setattr(validate_spheres, "rigid_fibre_in_shear", lambda *args, **kw: run)
+    row = validate_suspension.jeffery_orbit(3.0, "cpu")
+    if wobble:
+        assert 1.5 < row.value < 2.5
+    else:
+        assert row.value < 0.01 and f"r_e = {r:.3f}" in row.note
+
+
+def test_krieger_dougherty_starts_at_einstein_and_diverges_at_random_close_packing():
+    from warpfibre.apps.validate_suspension import krieger_dougherty
+
+    assert krieger_dougherty(0.0) == 1.0
+    assert (krieger_dougherty(1e-6) - 1.0) / 1e-6 == pytest.approx(2.5, rel=1e-5)
+    assert krieger_dougherty(0.3) == pytest.approx((1 - 0.3 / 0.63) ** -1.575, rel=1e-12)
+    assert krieger_dougherty(0.3) == pytest.approx(2.769, abs=1e-3) and krieger_dougherty(0.629) > 1e4

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -194,25 +195,33 @@ def jeffery_time(theta_from: float, theta_to: float, rate: float, c: float, mean
     return float(np.trapezoid(1.0 / speed, grid))
 
 
-def doublet_in_shear(rod_ratio: float, radius: float, device: str, tolerance: float = 0.01,
-                     box: tuple[int, int, int] | None = None, tau: float = 1.0, reynolds: float = 0.05,
-                     samples: int = 60, tight: bool = False) -> CaseResult:
-    """A rigid (welded) sphere doublet on the mid-plane of simple shear rotates at
-    Omega_y = (rate/2)(1 + C cos 2 theta); C is fitted over one flip (theta from 95 to 265 degrees) and compared
-    with Arp & Mason (paper Table 1).
+@dataclass
+class RigidFibreRun:
+    """The samples of rigid_fibre_in_shear: theta (radians from +z toward +x, unwrapped), omega (Omega_y), steps,
+    the shear rate, the wall time and the box."""
 
-    The fluid starts from the steady Couette profile, the doublet's axis in the x-z plane at 95 degrees from z.
-    The walls stand 15 a + L/2 from the doublet's centre (L its length), the periodic width across the shear plane is
-    14 a + 4: closer walls slow the flip and raise C (measured on an H200 at a = 4, j/a = 1.5: +4.6 % with the walls at
-    3 a + L/2, +1.3 % at 15 a + L/2, +1.1 % with the width doubled as well). tight: the walls at 3 a + L/2 and a width
-    of 6 a + 8 (the CPU quick version, with its looser tolerance).
-    Returns two CaseResults of the one run: C with the mean rate held at rate/2 (with the samples theta,
-    2 Omega_y / rate behind the fit) and C with the mean fitted too (fit_doublet_with_mean); the first's note compares
-    the flip time measured (from 100 to 260 degrees, scaled to a flip) with what each fit's orbit predicts.
-    """
+    theta: np.ndarray
+    omega: np.ndarray
+    steps: np.ndarray
+    rate: float
+    seconds: float
+    box: tuple[int, int, int]
+
+
+def rigid_fibre_in_shear(spheres: int, rod_ratio: float, radius: float, device: str, c_guess: float,
+                         box: tuple[int, int, int] | None = None, tau: float = 1.0, reynolds: float = 0.05,
+                         samples: int = 60, tight: bool = False, flips: int = 1) -> RigidFibreRun:
+    """Run a welded fibre of `spheres` spheres on the mid-plane of simple shear (walls normal to z, flow along x),
+    its axis in the x-z plane starting 95 degrees from z, and sample its orientation and rotation rate until it has
+    turned through `flips` half-turns (to 95 + 180 flips - 10 degrees). c_guess (the expected C) spaces the samples.
+
+    The fluid starts from the steady Couette profile. The walls stand 15 a + L/2 from the fibre's centre (L its
+    length), the periodic width across the shear plane is 14 a + 4: closer walls slow the flip and raise C (measured
+    on an H200 at a = 4, j/a = 1.5: +4.6 % with the walls at 3 a + L/2, +1.3 % at 15 a + L/2, +1.1 % with the width
+    doubled as well). tight: the walls at 3 a + L/2 and a width of 6 a + 8 (the CPU quick versions)."""
     from ..core.simulation import Simulation
 
-    length = 2.0 * rod_ratio * radius + 2.0 * radius
+    length = 2.0 * rod_ratio * radius * (spheres - 1) + 2.0 * radius
     if box is None:
         box = ((int(2 * length + 8 * radius), int(6 * radius + 8), int(6 * radius + length)) if tight else
                (int(2 * length + 8 * radius), int(14 * radius + 4), int(30 * radius + length)))
@@ -220,27 +229,46 @@ def doublet_in_shear(rod_ratio: float, radius: float, device: str, tolerance: fl
     data = {"domain": {"shape": list(box), "walls": "z"}, "fluid": {"tau": tau},
             "shear": {"reynolds": reynolds, "length": radius}, "initial": {"kind": "couette"},
             "spheres": {"radius": radius},
-            "fibres": {"count": 1, "spheres": 2, "joints": "stiff", "rod_ratio": rod_ratio,
+            "fibres": {"count": 1, "spheres": spheres, "joints": "stiff", "rod_ratio": rod_ratio,
                        "positions": [[n / 2 - 0.5 for n in box]], "directions": [[np.sin(angle), 0.0, np.cos(angle)]]}}
     start = time.perf_counter()
-    sim = Simulation(scene_from_dict(data, "validate doublet"), device)
+    sim = Simulation(scene_from_dict(data, "validate rigid fibre"), device)
     rate = sim.derived.fluid.shear_rate
-    c_ref = ARP_MASON[rod_ratio]
-    flip = 2.0 * np.pi / np.sqrt(1.0 - c_ref ** 2) / rate  # time for theta to advance by pi
-    chunk = max(1, int(flip * (170.0 / 180.0) / samples))
+    flip = 2.0 * np.pi / np.sqrt(1.0 - c_guess ** 2) / rate  # time for theta to advance by pi
+    end = np.radians(95.0 + 180.0 * flips - 10.0)
+    chunk = max(1, int(flip * flips * (170.0 / 180.0) / (samples * flips)))
     thetas, omegas, times = [], [], []
     while True:
         sim.advance(chunk)
         state = sim.spheres.state()
-        axis = state["position"][1] - state["position"][0]
+        axis = state["position"][spheres - 1] - state["position"][0]
         theta = np.arctan2(axis[0], axis[2]) % (2 * np.pi)  # from +z toward +x
+        if thetas:
+            theta = thetas[-1] + (theta - thetas[-1] + np.pi) % (2 * np.pi) - np.pi  # unwrapped
         thetas.append(theta)
-        omegas.append(state["angular_velocity"][:2, 1].mean())
+        omegas.append(state["angular_velocity"][:spheres, 1].mean())
         times.append(float(sim.step_index))
-        if theta > np.radians(265.0) or sim.step_index > 3 * flip:
+        if theta > end or sim.step_index > 3 * flip * flips:
             break
-    seconds = time.perf_counter() - start
-    theta, omega = np.array(thetas), np.array(omegas)
+    return RigidFibreRun(np.array(thetas), np.array(omegas), np.array(times), rate, time.perf_counter() - start,
+                         tuple(box))
+
+
+def doublet_in_shear(rod_ratio: float, radius: float, device: str, tolerance: float = 0.01,
+                     box: tuple[int, int, int] | None = None, tau: float = 1.0, reynolds: float = 0.05,
+                     samples: int = 60, tight: bool = False) -> CaseResult:
+    """A rigid (welded) sphere doublet on the mid-plane of simple shear rotates at
+    Omega_y = (rate/2)(1 + C cos 2 theta); C is fitted over one flip (theta from 95 to 265 degrees) and compared
+    with Arp & Mason (paper Table 1).
+
+    The run and its box: rigid_fibre_in_shear (tight: the CPU quick version, with its looser tolerance).
+    Returns two CaseResults of the one run: C with the mean rate held at rate/2 (with the samples theta,
+    2 Omega_y / rate behind the fit) and C with the mean fitted too (fit_doublet_with_mean); the first's note compares
+    the flip time measured (from 100 to 260 degrees, scaled to a flip) with what each fit's orbit predicts.
+    """
+    c_ref = ARP_MASON[rod_ratio]
+    run = rigid_fibre_in_shear(2, rod_ratio, radius, device, c_ref, box, tau, reynolds, samples, tight)
+    theta, omega, times, rate, seconds, box = run.theta, run.omega, run.steps, run.rate, run.seconds, run.box
     c = fit_doublet_coefficient(theta, omega, rate)
     c_free, mean = fit_doublet_with_mean(theta, omega, rate)
     # the period: the time from 100 to 260 degrees, measured and as each fit's orbit predicts it, scaled to a flip
@@ -252,12 +280,12 @@ def doublet_in_shear(rod_ratio: float, radius: float, device: str, tolerance: fl
               f"{fixed_period * to_flip * rate:.4g} ({fixed_period / measured - 1:+.2%}, mean held) and "
               f"{free_period * to_flip * rate:.4g} ({free_period / measured - 1:+.2%}, mean fitted); Arp & Mason "
               f"{2 * np.pi / np.sqrt(1 - c_ref ** 2):.4g}")
-    where = f"box {box[0]}x{box[1]}x{box[2]}, Re = {reynolds}, tau {tau}, {len(thetas)} samples"
-    common = (radius, c_ref, tolerance, sim.step_index, int(np.prod(box)), seconds, device)
+    where = f"box {box[0]}x{box[1]}x{box[2]}, Re = {reynolds}, tau {tau}, {len(theta)} samples"
+    common = (radius, c_ref, tolerance, int(times[-1]), int(np.prod(box)), seconds, device)
     held = CaseResult(f"doublet in shear, C (j/a = {rod_ratio})", common[0], c, c_ref, c / c_ref - 1.0, *common[2:],
                       f"{where}; mean rate held at rate/2; {period}")
-    held.samples = {"theta": [float(t) for t in thetas], "omega_over_half_rate": [2.0 * w / rate for w in omegas],
-                    "step": times, "rate": rate}
+    held.samples = {"theta": [float(t) for t in theta], "omega_over_half_rate": [2.0 * w / rate for w in omega],
+                    "step": [float(t) for t in times], "rate": rate}
     free = CaseResult(f"doublet in shear, C with the mean fitted (j/a = {rod_ratio})", common[0], c_free, c_ref,
                       c_free / c_ref - 1.0, *common[2:], f"{where}; mean rate {mean:.4f} of rate/2")
     free.samples = {"mean_rate_over_half_rate": mean, "flip_measured": measured * to_flip,

@@ -6,6 +6,8 @@ from __future__ import annotations
 import math
 import time
 
+import numpy as np
+
 from ..setup.scene import scene_from_dict
 from .validation import CaseResult
 
@@ -61,13 +63,12 @@ def sphere_stresslet(radius: float, box: int, height: int, device: str, tau: flo
 
 
 def viscosity_two_ways(radius: float, box: int, height: int, device: str, tau: float = 1.0, steps: int | None = None,
-                       tolerance: float = 0.01) -> CaseResult:
+                       tolerance: float = 0.01, rate: float = 2e-4) -> CaseResult:
     """One torque-free sphere on the mid-plane of a steady simple shear: the excess viscosity read from the walls,
     eta_r - 1, against the stresslet's share of the stress, S_xz / (V mu rate) (V the box), which a steady shear's
     momentum balance makes equal. Einstein's 2.5 phi is in the note (walls and a single sphere: not its setting)."""
     from ..core.rheology import relative_viscosity
 
-    rate = 2e-4
     nu = (tau - 0.5) / 3.0
     steps = steps or int(1.2 * height ** 2 / nu)
     data = {"domain": {"shape": [box, box, height], "walls": "z"}, "fluid": {"tau": tau}, "shear": {"rate": rate},
@@ -87,17 +88,128 @@ def viscosity_two_ways(radius: float, box: int, height: int, device: str, tau: f
                       f"{2.5 * phi:.5g} (phi {phi:.4g}); box {box}x{box}x{height}, tau {tau}")
 
 
+def krieger_dougherty(volume_fraction: float, maximum: float = 0.63, intrinsic: float = 2.5) -> float:
+    """eta_r = (1 - phi / phi_m)^(-[eta] phi_m), Krieger & Dougherty (1959): an empirical fit to experiments and
+    Stokesian dynamics of hard-sphere suspensions (phi_m = 0.63, [eta] = 2.5: Einstein's limit at small phi)."""
+    return (1.0 - volume_fraction / maximum) ** (-intrinsic * maximum)
+
+
+def _sheared_spheres(radius: float, box: int, volume_fraction: float, device: str, tau: float, reynolds: float,
+                     samples: int, gap: float):
+    """Free, neutrally buoyant spheres placed at random (seeded) at volume fraction phi in a cube of side box with
+    walls normal to z, in simple shear at the particle Reynolds number rate a^2 / nu = reynolds, with [contacts].
+    The flow starts from the Couette profile and runs 1.2 H^2 / nu (twelve e-folds of the slowest channel mode).
+    Returns (phi placed, eta_r - 1 from the walls and from the particle stress (apps.runner.particle_stress), each
+    (mean, standard deviation) over the second half's samples, spheres, steps, seconds)."""
+    from ..core.rheology import relative_viscosity
+    from ..core.simulation import SceneView, Simulation
+    from .runner import particle_stress
+
+    steps = int(1.2 * box ** 2 / ((tau - 0.5) / 3.0))
+    data = {"domain": {"shape": [box, box, box], "walls": "z"}, "fluid": {"tau": tau},
+            "shear": {"reynolds": reynolds, "length": radius}, "initial": {"kind": "couette"},
+            "spheres": {"radius": radius, "density_ratio": 1.0, "arrangement": "random",
+                        "volume_fraction": volume_fraction, "gap": gap},
+            "contacts": {}}
+    start = time.perf_counter()
+    sim = Simulation(scene_from_dict(data, "validate suspension"), device)
+    f = sim.derived.fluid
+    lower, upper = (v[0] for v in f.wall_velocities[2])
+    chunk = max(1, steps // samples)
+    walls, particles = [], []
+    for k in range(samples):
+        sim.advance(chunk)
+        if k >= samples // 2:
+            walls.append(relative_viscosity(sim.fluid.wall_layers(0, 2), 2, 0, lower, upper, f.viscosity,
+                                            f.shear_rate) - 1.0)
+            particles.append(particle_stress(SceneView(sim, 0))[0, 2] / (f.viscosity * f.shear_rate))
+    phi = sim.spheres.count * 4.0 / 3.0 * math.pi * radius ** 3 / box ** 3
+    return (phi, (float(np.mean(walls)), float(np.std(walls))), (float(np.mean(particles)), float(np.std(particles))),
+            sim.spheres.count, chunk * samples, time.perf_counter() - start)
+
+
+def dilute_spheres(radius: float, box: int, volume_fractions: tuple[float, ...], device: str, tau: float = 1.0,
+                   reynolds: float = 0.05, tolerance: float = 0.1, samples: int = 20) -> CaseResult:
+    """Einstein's dilute limit, eta_r = 1 + [eta] phi with [eta] = 2.5 (Einstein 1906, 1911): one run per phi
+    (_sheared_spheres), and (eta_r - 1) / phi from the walls fitted by a line in phi, whose intercept is [eta]
+    (the slope is the O(phi^2) coefficient of the pair interactions: 5.2 to 7.6 after Batchelor & Green 1972, which a
+    single phi would put into [eta]). Reported value: that intercept, against 2.5. At Re_p = 0.05 inertia adds
+    1.34 Re_p^(3/2) = 0.015 to [eta] (Lin, Peery & Schowalter 1970): 0.6 %."""
+    runs = [_sheared_spheres(radius, box, phi, device, tau, reynolds, samples, gap=1.0) for phi in volume_fractions]
+    phis = np.array([r[0] for r in runs])
+    ratios = np.array([r[1][0] for r in runs]) / phis
+    slope, intercept = np.polyfit(phis, ratios, 1)
+    each = ", ".join(f"{r[0]:.3g}: {ratio:.3f} (particle stress {r[2][0] / r[0]:.3f}, {r[3]} spheres)"
+                     for r, ratio in zip(runs, ratios, strict=True))
+    return CaseResult("dilute spheres, intrinsic viscosity [eta] (Einstein)", radius, float(intercept), 2.5,
+                      float(intercept) / 2.5 - 1.0, tolerance, sum(r[4] for r in runs), box ** 3,
+                      sum(r[5] for r in runs), device,
+                      f"(eta_r - 1) / phi from the walls at phi {each}; the line's slope {slope:.3g} (the phi^2 "
+                      f"coefficient); Re_p = rate a^2 / nu = {reynolds:g}, box {box}^3 (walls z), tau {tau}, the "
+                      f"second half's {samples - samples // 2} samples of each run")
+
+
+def dense_spheres(radius: float, box: int, volume_fraction: float, device: str, tau: float = 1.0,
+                  reynolds: float = 0.05, tolerance: float = 0.15, samples: int = 20) -> CaseResult:
+    """eta_r of a denser sphere suspension (_sheared_spheres, gap 0.2 at placement) against Krieger-Dougherty with
+    phi_m = 0.63 and [eta] = 2.5 (krieger_dougherty). Reported value: eta_r from the walls."""
+    phi, walls, particles, count, steps, seconds = _sheared_spheres(radius, box, volume_fraction, device, tau,
+                                                                    reynolds, samples, gap=0.2)
+    value, reference = 1.0 + walls[0], krieger_dougherty(phi)
+    return CaseResult(f"spheres, relative viscosity (Krieger-Dougherty), phi {phi:.3g}", radius, value, reference,
+                      value / reference - 1.0, tolerance, steps, box ** 3, seconds, device,
+                      f"eta_r from the walls {value:.4g} (+- {walls[1]:.2g}), from the particle stress "
+                      f"{1 + particles[0]:.4g}; {count} spheres, Re_p = rate a^2 / nu = {reynolds:g}, box {box}^3 "
+                      f"(walls z), tau {tau}")
+
+
+def jeffery_orbit(radius: float, device: str, spheres: int = 3, rod_ratio: float = 1.2, flips: int = 2,
+                  tight: bool = False, tau: float = 1.0, tolerance: float = 0.01) -> CaseResult:
+    """One rigid (welded) fibre of `spheres` spheres in simple shear against Jeffery's orbit (1922) of the ellipsoid
+    with its equivalent axis ratio r_e: C and the mean rate m fitted to Omega_y = m (rate/2)(1 + C cos 2 theta), r_e
+    = sqrt((1 + C) / (1 - C)), and the orientation that orbit gives from the first sample, theta_J(t) (by
+    quadrature), against theta(t) over `flips` half-turns (2: a Jeffery period). Reported value: the largest
+    |theta - theta_J| in degrees; error: that over 180 degrees (a flip). Run: validate_spheres.rigid_fibre_in_shear
+    (tight: the CPU's box)."""
+    from .validate_spheres import fit_doublet_with_mean, jeffery_time, rigid_fibre_in_shear
+
+    run = rigid_fibre_in_shear(spheres, rod_ratio, radius, device, 0.85, tau=tau, tight=tight, flips=flips)
+    theta, steps, rate = run.theta, run.steps, run.rate
+    c, mean = fit_doublet_with_mean(theta, run.omega, rate)
+    grid = np.linspace(theta[0], theta[-1] + 0.2, 2001)
+    orbit_time = steps[0] + np.array([jeffery_time(theta[0], g, rate, c, mean) for g in grid])
+    deviation = np.degrees(np.abs(theta - np.interp(steps, orbit_time, grid)))
+    r_e = math.sqrt((1.0 + c) / (1.0 - c))
+    period = 2.0 * math.pi / (mean * 0.5 * rate * math.sqrt(1.0 - c * c))
+    box = run.box
+    return CaseResult(f"rigid fibre of {spheres} in shear, orientation against Jeffery's orbit", radius,
+                      float(deviation.max()), 0.0, float(deviation.max() / 180.0), tolerance, int(steps[-1]),
+                      int(np.prod(box)), run.seconds, device,
+                      f"largest |theta - theta_J| in degrees, over {np.degrees(theta[-1] - theta[0]):.0f} degrees of "
+                      f"turn; C = {c:.4f}, r_e = {r_e:.3f}, mean rate {mean:.4f} of rate/2, period {period * rate:.4g}"
+                      f" / rate (Jeffery: 2 pi (r_e + 1/r_e) / (m rate)); box {box[0]}x{box[1]}x{box[2]}, tau {tau}, "
+                      f"j/a {rod_ratio}")
+
+
 def suspension_suite(device: str, quick: bool) -> list:
     """The suspension validation table (so far): the fluid's relative viscosity from the walls (1 to 1e-4), the
     stresslet of one torque-free sphere in shear against Batchelor (quick: a = 3 and 4 on the CPU at 6 %; full: a = 4
-    and 6 at 3 %), and that sphere's excess viscosity from the walls against its stresslet's share (1 %). Einstein's
-    dilute limit, Krieger-Dougherty and Jeffery's orbit are still to come."""
+    and 6 at 3 %), that sphere's excess viscosity from the walls against its stresslet's share (1 %), and a rigid
+    fibre of three spheres against Jeffery's orbit (quick: a = 3, one flip in the tight box, 2 % of a flip; full:
+    a = 6, a period, 1 %), Einstein's [eta] from phi = 0.02 to 0.05 (10 %) and Krieger-Dougherty (15 %; quick: a = 3
+    in 36^3 at phi = 0.1; full: a = 6 in 96^3 at phi = 0.1, 0.2, 0.3)."""
     if quick:
         return [(couette_viscosity, {"height": 24}),
                 (sphere_stresslet, {"radius": 3.0, "box": 24, "height": 32, "steps": 2100, "tolerance": 0.06}),
                 (sphere_stresslet, {"radius": 4.0, "box": 32, "height": 48, "steps": 4000, "tolerance": 0.06}),
-                (viscosity_two_ways, {"radius": 3.0, "box": 24, "height": 32, "steps": 2400})]
+                (viscosity_two_ways, {"radius": 3.0, "box": 24, "height": 32, "steps": 2400}),
+                (jeffery_orbit, {"radius": 3.0, "flips": 1, "tight": True, "tau": 1.5, "tolerance": 0.02}),
+                (dilute_spheres, {"radius": 3.0, "box": 36, "volume_fractions": (0.02, 0.035, 0.05), "tau": 1.5}),
+                (dense_spheres, {"radius": 3.0, "box": 36, "volume_fraction": 0.1, "tau": 1.5})]
     return [(couette_viscosity, {"height": 48}),
             (sphere_stresslet, {"radius": 4.0, "box": 40, "height": 64}),
             (sphere_stresslet, {"radius": 6.0, "box": 64, "height": 96}),
-            (viscosity_two_ways, {"radius": 6.0, "box": 64, "height": 96})]
+            (viscosity_two_ways, {"radius": 6.0, "box": 64, "height": 96}),
+            (jeffery_orbit, {"radius": 6.0, "flips": 2}),
+            (dilute_spheres, {"radius": 6.0, "box": 96, "volume_fractions": (0.02, 0.035, 0.05)}),
+            *((dense_spheres, {"radius": 6.0, "box": 96, "volume_fraction": phi}) for phi in (0.1, 0.2, 0.3))]
