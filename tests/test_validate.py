@@ -75,6 +75,19 @@ def test_validate_exits_non_zero_on_a_miss(monkeypatch, tmp_path, capsys, value,
     assert ("NO" in capsys.readouterr().out) == (code == 1)
 
 
+def test_a_refused_case_is_a_failed_row_and_the_rest_still_run(monkeypatch, tmp_path, capsys):
+    """A case whose scene is refused (here: a volume fraction random placement cannot reach) becomes a row that
+    failed, naming the error; the next case runs; the exit status says a case missed."""
+    from warpfibre.apps.validate_suspension import dense_spheres
+
+    monkeypatch.setitem(validate.SUITES, "sphere", lambda device, quick: [
+        (dense_spheres, {"radius": 3.0, "box": 16, "volume_fraction": 0.45}), (_case(1.0, 0.01), {})])
+    assert main(["validate", "sphere", "--quick", "--device", "cpu", "--out", str(tmp_path)]) == 1
+    cases = json.loads((tmp_path / "validate-sphere-quick.json").read_text())["cases"]
+    assert [c["passed"] for c in cases] == [False, True]
+    assert "did not run" in cases[0]["note"] and "spheres.volume_fraction = 0.45" in cases[0]["note"]
+
+
 @pytest.mark.parametrize("wobble", [0.0, 2.0])
 def test_the_jeffery_row_follows_the_exact_orbit_and_sees_a_departure(monkeypatch, wobble):
     """Jeffery's orbit, tan theta = r_e tan psi with psi growing at m (rate/2)(1 - C) r_e, sampled over a period:

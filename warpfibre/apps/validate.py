@@ -9,6 +9,9 @@ by name.
 
 from __future__ import annotations
 
+import math
+
+from ..setup.scene import SceneError
 from .validate_contacts import contacts_suite
 from .validate_spheres import doublet_suite, sphere_suite
 from .validate_stability import stability_suite
@@ -23,12 +26,20 @@ SUITES = {"sphere": sphere_suite, "doublet": doublet_suite, "contacts": contacts
 
 
 def run_suite(name: str, device: str, quick: bool, say=print) -> list[CaseResult]:
-    """Run a validation suite case by case, printing each row as it finishes."""
+    """Run a validation suite case by case, printing each row as it finishes. A case whose scene is refused or whose
+    run goes unstable becomes a failed row naming the error; the others still run."""
+    from ..core.simulation import UnstableRunError  # Warp loads here, not on `warpfibre --help`
+
     results = []
     say(f"{'case':<46} {'a':>4} {'value':>10} {'reference':>10} {'error':>8} {'tol':>6} {'steps':>7} "
         f"{'nodes':>9} {'wall s':>8}  ok")
     for case, kwargs in SUITES[name](device, quick):
-        out = case(device=device, **kwargs)
+        try:
+            out = case(device=device, **kwargs)
+        except (SceneError, UnstableRunError) as error:  # one case refused or blown up: a failed row, the rest run
+            out = CaseResult(f"{case.__name__} ({', '.join(f'{k}={v}' for k, v in kwargs.items())})",
+                             float(kwargs.get("radius", 0.0)), math.nan, math.nan, math.nan,
+                             float(kwargs.get("tolerance", 0.0)), 0, 0, 0.0, str(device), f"did not run: {error}")
         for r in out if isinstance(out, list) else [out]:  # a case may report several values of one run
             results.append(r)
             say(f"{r.case:<46} {r.radius:>4g} {r.value:>10.5g} {r.reference:>10.5g} {100 * r.error:>7.2f}% "
