@@ -13,8 +13,8 @@ from warpfibre.apps.validate_suspension import viscosity_two_ways
 
 
 def test_a_sphere_in_shear_raises_the_wall_stress_by_its_stresslet(device):
-    """Steady shear with one torque-free sphere (a = 3, 24 x 24 x 32): eta_r - 1 read from the walls (0.015238)
-    equals the stresslet's share S_xz / (V mu rate) (0.015217) within 1 % (0.14 % measured): the momentum balance
+    """Steady shear with one torque-free sphere (a = 3, 24 x 24 x 32): eta_r - 1 read from the walls (0.015189)
+    equals the stresslet's share S_xz / (V mu rate) (0.015217) within 1 % (-0.18 % measured): the momentum balance
     the suspension's viscosity rests on."""
     r = viscosity_two_ways(3.0, 24, 32, device, steps=2400)
     assert r.passed, r.note
@@ -199,3 +199,22 @@ def test_random_fibres_longer_than_the_box_never_meet_themselves():
     for seed in range(20):
         assert len(derive(dataclasses.replace(scene, run=dataclasses.replace(scene.run, seed=seed))).sphere_centres) \
             == 18
+
+
+def test_spheres_past_what_random_addition_reaches_are_relaxed_apart():
+    """phi = 0.3 of a = 3 spheres between walls 48 apart with gap 0.2: the walls keep the centres in 37 of the 48
+    nodes, so random sequential addition stalls (it reaches about 0.29); the rest are dropped at random and the
+    overlaps relaxed away. Every gap keeps spheres.gap, every centre keeps a + 2 from the walls, and the count is the
+    volume fraction's."""
+    from warpfibre.setup.derive import derive
+    from warpfibre.setup.layout import smallest_gaps
+    from warpfibre.setup.scene import scene_from_dict
+
+    scene = scene_from_dict({"domain": {"shape": [48, 48, 48], "walls": "z"},
+                             "spheres": {"radius": 3.0, "arrangement": "random", "volume_fraction": 0.3, "gap": 0.2},
+                             "contacts": {}})
+    centres = np.asarray(derive(scene).sphere_centres)
+    assert len(centres) == round(0.3 * 48 ** 3 / (4 / 3 * np.pi * 27))
+    _, gap = smallest_gaps(centres, 3.0, np.array([48.0] * 3), walls=4)
+    assert gap >= 0.2 - 1e-9
+    assert centres[:, 2].min() >= -0.5 + 5.0 - 1e-9 and centres[:, 2].max() <= 47.5 - 5.0 + 1e-9

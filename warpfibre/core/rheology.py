@@ -4,8 +4,13 @@ spheres, and the radial distribution of their centres.
 Lattice units throughout (rho_f = 1, so the dynamic viscosity mu equals nu).
 
 Wall shear stress: from the plane-averaged velocity of the two node layers next to a half-way wall (at 1/2 and 3/2
-from it) and the wall's velocity, with the quadratic through the three, du/dn at the wall = (9 (u_1 - U_w) -
-(u_2 - U_w)) / 3: exact for the linear and parabolic profiles of Couette and Poiseuille flow.
+from it). Without a body force those layers carry no force (spheres keep 2 spacings from the walls), so their plane
+averages are linear and du/dn = u_2 - u_1 is the fluid's shear stress there, which a steady flow passes on to the wall
+whole. It leaves out the wall velocity on purpose: near a sphere's disturbance the half-way wall slips by an amount of
+the order of the local profiles' third derivative, which does not cancel in the plane average (one sphere of a = 3 in
+32 x 32 x 48: the quadratic through the wall read eta_r - 1 2.3 % low against the momentum balance, the two layers'
+slope 0.65 %). With a body force (Poiseuille) the quadratic through the wall and the two layers, du/dn = (9 (u_1 -
+U_w) - (u_2 - U_w)) / 3, is exact.
 
 Stresslet of a sphere: the symmetric, traceless first moment of the force the fluid exerts on it through its markers,
 S = -sum_l [ (r_l F_l + F_l r_l) / 2 - (r_l . F_l) I / 3 ] dV_l, r_l = R_L n_l the marker's lever arm and F_l dV_l the
@@ -28,15 +33,18 @@ import numpy as np
 
 
 def wall_shear_stress(velocity: np.ndarray, axis: int, flow: int, lower: float, upper: float,
-                      viscosity: float) -> tuple[float, float]:
+                      viscosity: float, body_force: bool = False) -> tuple[float, float]:
     """The shear stress mu du_flow/dn on the lower and upper wall normal to `axis` (the force per area the fluid puts
     on each wall along `flow`, positive along +flow), from velocity (nx, ny, nz, 3) and the walls' velocities along
-    flow (lower, upper). Only the two node layers next to each wall are read: the whole field, or those four layers
-    alone (Fluid.wall_layers)."""
+    flow (lower, upper; used with body_force only, module docstring). Only the two node layers next to each wall are
+    read: the whole field, or those four layers alone (Fluid.wall_layers)."""
     others = tuple(k for k in range(3) if k != axis)
     profile = velocity[..., flow].mean(axis=others)  # (n,), the nodes at k + 1/2 from the lower wall
-    slope_lower = (9.0 * (profile[0] - lower) - (profile[1] - lower)) / 3.0
-    slope_upper = (9.0 * (upper - profile[-1]) - (upper - profile[-2])) / 3.0
+    if body_force:  # a pressure-driven flow: the quadratic through the wall and the two layers
+        slope_lower = (9.0 * (profile[0] - lower) - (profile[1] - lower)) / 3.0
+        slope_upper = (9.0 * (upper - profile[-1]) - (upper - profile[-2])) / 3.0
+    else:  # the plane averages are linear there: the slope between the two layers
+        slope_lower, slope_upper = profile[1] - profile[0], profile[-1] - profile[-2]
     # on the lower wall the fluid above pulls along +flow with mu du/dz; on the upper wall the fluid below pulls back
     return viscosity * slope_lower, -viscosity * slope_upper
 

@@ -18,8 +18,14 @@ LAYOUT_TOLERANCE = 1e-9
 #: to reach 0.35, past the 200 per sphere that sphere_centres makes. Above this fraction a random arrangement is
 #: refused at once instead of trying for minutes.
 RANDOM_PACKING_LIMIT = 0.34
+#: Past what random sequential addition reaches (or where the walls make it stall early), the spheres it could not
+#: place are dropped at random anyway and the overlaps relaxed away (relax_overlaps), up to this fraction of the
+#: excluded spheres; denser random arrangements are refused.
+RELAXED_PACKING_LIMIT = 0.5
 #: Tries per sphere that random placement makes before it gives up.
 RANDOM_TRIES_PER_SPHERE = 200
+#: Relaxation sweeps before a random arrangement is refused.
+RELAXATION_SWEEPS = 3000
 #: The surface gap random placement keeps between spheres (lattice spacings): each sphere excludes a sphere of
 #: radius a + GAP / 2.
 RANDOM_GAP = 2.0
@@ -103,16 +109,16 @@ def check_random_packing(scene: Scene, box: np.ndarray, walls: tuple[int, ...]) 
     volume = float(np.prod(np.maximum(extent, 0.0)))
     each = 4.0 / 3.0 * math.pi * excluded ** 3
     fraction = spec.count * each / volume if volume > 0 else math.inf
-    if fraction <= RANDOM_PACKING_LIMIT:
+    if fraction <= RELAXED_PACKING_LIMIT:
         return
     solid = spec.count * 4.0 / 3.0 * math.pi * spec.radius ** 3 / float(np.prod(box))
-    most = int(RANDOM_PACKING_LIMIT * volume / each)
+    most = int(RELAXED_PACKING_LIMIT * volume / each)
     key, value = ("spheres.volume_fraction", spec.volume_fraction) if spec.volume_fraction else ("spheres.count",
                                                                                                 spec.count)
     raise SceneError(scene.source, key, value, f"at most {most} spheres of radius {spec.radius:g} "
                      f"in {[int(n) for n in box]} without overlap with arrangement = 'random': random placement (gap "
                      f"{gap:g} between surfaces, spheres.gap) jams near a volume fraction of 0.38 of the spheres with "
-                     f"half the gap, N 4/3 pi (a + {gap / 2:g})^3 / V, and is tried up to {RANDOM_PACKING_LIMIT:g}; "
+                     f"half the gap, N 4/3 pi (a + {gap / 2:g})^3 / V, and relaxed up to {RELAXED_PACKING_LIMIT:g}; "
                      f"this count ({spec.count}) makes {fraction:.3g} (solid volume fraction {solid:.3g}); lower "
                      "spheres.gap (with [contacts]) or use arrangement = 'lattice' for denser packings")
 
@@ -148,12 +154,55 @@ def sphere_centres(scene: Scene) -> np.ndarray:
                 grid.add(c)
                 if grid.count == count:
                     return grid.placed()
+    # random sequential addition stalled: drop the rest anywhere and push the overlaps apart
+    dropped = np.concatenate([grid.placed(), rng.uniform(low, high, (count - grid.count, 3))])
+    relaxed, sweeps = relax_overlaps(dropped, 2 * spec.radius + spec.gap, box, wall_mask(walls), low, high)
+    if relaxed is not None:
+        return relaxed
     reached = grid.count * 4.0 / 3.0 * math.pi * spec.radius ** 3 / float(np.prod(box))
     key, value = ("spheres.volume_fraction", spec.volume_fraction) if spec.volume_fraction else ("spheres.count",
                                                                                                 count)
     raise SceneError(scene.source, key, value, f"must fit in the box without overlap: only {grid.count} of "
                      f"{count} spheres of radius {spec.radius} found room (gap {spec.gap:g}) in "
-                     f"{RANDOM_TRIES_PER_SPHERE * count} tries, a volume fraction of {reached:.3g}")
+                     f"{RANDOM_TRIES_PER_SPHERE * count} tries, a volume fraction of {reached:.3g}, and "
+                     f"{sweeps} sweeps of relaxation left overlaps")
+
+
+def relax_overlaps(centres: np.ndarray, reach: float, box: np.ndarray, walls: int, low: np.ndarray,
+                   high: np.ndarray, sweeps: int = RELAXATION_SWEEPS) -> tuple[np.ndarray | None, int]:
+    """Push apart every pair of centres closer than `reach` (minimum image along the periodic axes, bit k of walls:
+    walls normal to axis k) until none is: each sweep moves both of a pair apart by half of what they lack of reach +
+    0.05 (the margin keeps the sweeps from creeping up on reach without reaching it), each sphere by the mean of its
+    pairs' pushes (a sum would overshoot where many overlap), then keeps the centres in [low, high] across the walls
+    and wraps them along the periodic axes. Returns (the centres (S, 3), sweeps taken), or (None, sweeps) if overlaps
+    remain after `sweeps` sweeps."""
+    x = np.array(centres, float)
+    box = np.asarray(box, float)
+    periodic = np.array([not walls >> k & 1 for k in range(3)])
+    target = reach + 0.05
+    for sweep in range(sweeps):
+        moves, partners = np.zeros_like(x), np.zeros(len(x))
+        overlapping = False
+        for first, distance in pair_distance_chunks(x, box, walls):
+            rows, cols = np.nonzero(distance < target)
+            if not len(rows):
+                continue
+            overlapping = overlapping or bool(np.any(distance[rows, cols] < reach))
+            i = first + rows
+            d = x[cols] - x[i]
+            d[:, periodic] -= box[periodic] * np.round(d[:, periodic] / box[periodic])
+            length = np.maximum(distance[rows, cols], 1e-9)
+            push = (0.5 * (target - length) / length)[:, None] * d
+            np.add.at(moves, i, -push)
+            np.add.at(moves, cols, push)
+            np.add.at(partners, i, 1.0)
+            np.add.at(partners, cols, 1.0)
+        if not overlapping:
+            return x, sweep
+        x = x + moves / np.maximum(partners, 1.0)[:, None]
+        x[:, ~periodic] = np.clip(x[:, ~periodic], low[~periodic], high[~periodic])
+        x[:, periodic] = (x[:, periodic] + 0.5) % box[periodic] - 0.5
+    return None, sweeps
 
 
 def periodic_difference(d: np.ndarray, box: np.ndarray) -> np.ndarray:
