@@ -178,18 +178,18 @@ def test_a_random_packing_past_reach_is_refused_at_once(tmp_path, capsys):
     scene.write_text('[domain]\nshape = [32, 32, 32]\n[spheres]\nradius = 3.0\narrangement = "random"\n'
                      'count = 100000\n')
     refused(capsys, ["run", str(scene), "--out", str(tmp_path / "out")], "spheres.count = 100000 is refused",
-            "at most 41 spheres of radius 3 in [32, 32, 32]", "tried up to 0.34", "this count (100000) makes 818",
-            "arrangement = 'lattice'")
+            "at most 61 spheres of radius 3 in [32, 32, 32]", "relaxed apart, up to 0.5",
+            "this count (100000) makes 818", "arrangement = 'lattice'")
     assert not (tmp_path / "out").exists()
 
 
 def test_the_packing_bound_lets_through_what_random_placement_reaches():
     from warpfibre.setup.layout import sphere_centres
 
-    data = {"domain": {"shape": [32, 32, 32]}, "spheres": {"radius": 3.0, "arrangement": "random", "count": 41}}
-    assert len(sphere_centres(scene_from_dict(data))) == 41
-    data["spheres"]["count"] = 42
-    with pytest.raises(SceneError, match="at most 41 spheres"):
+    data = {"domain": {"shape": [32, 32, 32]}, "spheres": {"radius": 3.0, "arrangement": "random", "count": 61}}
+    assert len(sphere_centres(scene_from_dict(data))) == 61  # past random addition: relaxed apart
+    data["spheres"]["count"] = 62
+    with pytest.raises(SceneError, match="at most 61 spheres"):
         sphere_centres(scene_from_dict(data))
 
 

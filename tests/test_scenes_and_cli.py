@@ -29,6 +29,9 @@ def small_overrides(path):
     if scene.fibres:  # two spheres of a = 3 along x
         shape = [32] * 3 if scene.turbulence else [32, *shape[1:]]  # a random start needs a cubic box
         centre = [n / 2 - 0.5 for n in shape]
+        if scene.fibres[0].arrangement == "random":  # a suspension: its volume fraction, or two fibres
+            count = [] if scene.fibres[0].volume_fraction else ["fibres.count=2"]
+            return [f"domain.shape={shape}", "spheres.radius=3.0", "fibres.spheres=2", *count, *steps]
         return [f"domain.shape={shape}", "spheres.radius=3.0", "fibres.spheres=2", f"fibres.positions=[{centre}]",
                 "fibres.directions=[[1.0, 0.0, 0.0]]", *steps]
     return [f"domain.shape={shape}", "spheres.radius=3.0", f"spheres.positions=[{centre}]", *steps]
@@ -213,6 +216,16 @@ def test_bench_spheres_and_fibres_write_json(tmp_path, device):
     contact_rows = [c for c in fibres["cases"] if c["contacts"]]
     assert len(contact_rows) == 1
     assert all("contact_stage_ms" in c and c["substeps_ran"] >= c["quiet_substeps"] for c in contact_rows)
+
+
+def test_bench_suspension_reports_the_step_against_the_bare_lbm_step(tmp_path, device):
+    """The suspension bench in its CPU size (64^3, 16 six-sphere fibres of a = 6 in turbulence with contacts): the
+    full step over the bare LBM step, the contact stage's share, the memory per sphere, with the targets beside."""
+    assert main(["bench", "suspension", "--device", device, "--seconds", "0.05", "--out", str(tmp_path)]) == 0
+    result = json.loads((tmp_path / "bench-suspension.json").read_text())
+    assert result["size"] == 64 and result["fibres"] == 16 and result["spheres"] == 96
+    assert result["step_over_bare"] > 1.0 and result["step_target"] == 1.6 and result["contact_target"] == 0.15
+    assert result["contact_stage_ms"] > 0 and 1e3 < result["bytes_per_sphere"] < 1e7
 
 
 def test_bench_fibres_refuses_a_negative_bending_stiffness(capsys):

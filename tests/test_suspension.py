@@ -13,9 +13,9 @@ from warpfibre.apps.validate_suspension import viscosity_two_ways
 
 
 def test_a_sphere_in_shear_raises_the_wall_stress_by_its_stresslet(device):
-    """Steady shear with one torque-free sphere (a = 3, 24 x 24 x 32): eta_r - 1 read from the walls (0.015189)
-    equals the stresslet's share S_xz / (V mu rate) (0.015217) within 1 % (-0.18 % measured): the momentum balance
-    the suspension's viscosity rests on."""
+    """Steady shear with one torque-free sphere (a = 3, 24 x 24 x 32): eta_r - 1 read from the walls' momentum
+    exchange (0.015200) equals the stresslet's share S_xz / (V mu rate) (0.015217) within 1 % (-0.12 % measured):
+    the momentum balance the suspension's viscosity rests on."""
     r = viscosity_two_ways(3.0, 24, 32, device, steps=2400)
     assert r.passed, r.note
     assert 0.01 < r.value < 0.02
@@ -218,3 +218,20 @@ def test_spheres_past_what_random_addition_reaches_are_relaxed_apart():
     _, gap = smallest_gaps(centres, 3.0, np.array([48.0] * 3), walls=4)
     assert gap >= 0.2 - 1e-9
     assert centres[:, 2].min() >= -0.5 + 5.0 - 1e-9 and centres[:, 2].max() <= 47.5 - 5.0 + 1e-9
+
+
+def test_the_walls_momentum_exchange_balances_the_body_force(device):
+    """Poiseuille flow between walls 16 apart under a body force g along x, run to steady (3 H^2 / nu): the momentum
+    exchange gives each wall g H / 2 along the flow (the body force on the fluid, shared by two walls), to float32
+    round-off (1e-4 asked), and nothing across the flow."""
+    from warpfibre.core.rheology import wall_momentum_exchange
+    from warpfibre.core.simulation import Simulation
+    from warpfibre.setup.scene import scene_from_dict
+
+    g, height, tau = 1e-5, 16, 0.8
+    sim = Simulation(scene_from_dict({"domain": {"shape": [4, 4, height], "walls": "z"}, "fluid": {
+        "tau": tau, "body_force": [g, 0.0, 0.0]}}), device)
+    sim.advance(int(3 * height ** 2 / ((tau - 0.5) / 3)))
+    lower, upper = wall_momentum_exchange(sim.fluid.wall_populations(0, 2), 2, np.zeros(3), np.zeros(3))
+    assert lower[0] == pytest.approx(g * height / 2, rel=1e-4) and upper[0] == pytest.approx(g * height / 2, rel=1e-4)
+    assert abs(lower[1]) < 1e-12 and abs(upper[1]) < 1e-12 and abs(lower[2] + upper[2]) < 1e-3 * g * height

@@ -86,18 +86,19 @@ def test_the_walls_give_the_fluid_its_own_viscosity_and_a_sphere_batchelors_stre
     assert r.passed and abs(r.error) < 0.03, r.note
 
 
-def test_the_wall_layers_are_the_full_fields_planes_next_to_each_wall(device):
-    """Fluid.wall_layers (what suspension.csv reads the wall stress from, four planes copied instead of the field):
-    for walls on x, y or z and either scene of a batch of two unlike scenes, the layers 0, 1, n-2, n-1 of that
-    scene's full velocity field."""
+def test_the_wall_populations_are_the_buffers_planes_next_to_each_wall(device):
+    """Fluid.wall_populations (what suspension.csv reads the walls' momentum exchange from, two planes copied instead
+    of the populations): for walls on x, y or z and either scene of a batch of two unlike scenes, the layers 0 and
+    n-1 of that scene's current populations."""
     for walls, axis in (("x", 0), ("y", 1), ("z", 2)):
         scenes = [scene_from_dict({"domain": {"shape": [6, 5, 7], "walls": walls}, "fluid": {
             "tau": 0.8, "body_force": [1e-5 * (b + 1), 2e-5, 3e-5 * (2 - b)]}}) for b in range(2)]
         sim = Simulation(scenes, device)
         sim.advance(5)
+        full = sim.fluid.populations.numpy()
         for b in range(2):
-            full = sim.fields(b)[1]
-            n = full.shape[axis]
-            expected = np.take(full, [0, 1, n - 2, n - 1], axis=axis)
-            assert np.array_equal(sim.fluid.wall_layers(b, axis), expected), (walls, b)
+            mine = full[:, b * 6:(b + 1) * 6]
+            n = mine.shape[axis + 1]
+            expected = np.take(mine, [0, n - 1], axis=axis + 1)
+            assert np.array_equal(sim.fluid.wall_populations(b, axis), expected), (walls, b)
         assert not np.array_equal(sim.fields(0)[1], sim.fields(1)[1])

@@ -452,6 +452,54 @@ def bench_turbulence(device: str, size: int, seconds: float = 1.0, every: int = 
             "statistics_ms": statistics * 1e3, "statistics_every": every, "statistics_percent": statistics_percent}
 
 
+#: Targets of bench suspension (issue: suspensions): the full step at most this many bare LBM steps, the contact
+#: stage at most this share of the bare step.
+SUSPENSION_STEP_TARGET, SUSPENSION_CONTACT_TARGET = 1.6, 0.15
+
+
+def bench_suspension(device: str, size: int, count: int, radius: float = 6.0, seconds: float = 1.0,
+                     say=print) -> dict:
+    """The full step of a fibre suspension in turbulence (scenarios/suspension_turbulence.toml: six-sphere fibres in
+    the paper's linearly forced turbulence, placed at random, with [contacts]; here `count` fibres of spheres of
+    `radius` in size^3 from a random field) against the bare LBM step of the same box in the same run (captured on
+    CUDA), the contact stage alone (time_contact_stage), the per-kernel profile, and the device memory per sphere
+    (setup.batch.particle_bytes over the spheres). Targets: SUSPENSION_STEP_TARGET and SUSPENSION_CONTACT_TARGET."""
+    from ..core.simulation import Simulation
+    from ..setup.batch import particle_bytes
+    from ..setup.scene import load_scene, scenario_path
+
+    is_cuda = wp.get_device(device).is_cuda
+    scene = load_scene(scenario_path("suspension_turbulence"),
+                       [f"domain.shape=[{size},{size},{size}]", f"fibres.count={count}", f"spheres.radius={radius}",
+                        "initial.kind=random", "initial.wavenumber=3"])
+    sim = Simulation(scene, Execution(device, "device"))  # the joint solve in the step, as on a GPU
+    bare = Fluid(fluid_parameters("trt", tau=sim.derived.fluid.tau), (size,) * 3, device, force_field=True)
+    bare.initialise()
+    bare_step, _ = time_fluid_steps(bare, device, seconds, captured=is_cuda)
+    del bare
+    steps = max(4, int(seconds / max(bare_step * 10, 1e-6)))
+    per_step = best_step_time(sim, device, steps)
+    contact_ms, ran = time_contact_stage(sim, device, seconds)
+    spheres = sim.spheres.count
+    per_sphere = particle_bytes(scene) / spheres
+    ratio, contact_share = per_step / bare_step, contact_ms / (bare_step * 1e3)
+    say(f"{size}^3 on {device} ({'captured' if sim.capture else 'eager'}): {count} fibres of "
+        f"{scene.fibres[0].spheres} spheres (a = {scene.spheres.radius:g}, phi "
+        f"{spheres * 4 / 3 * math.pi * scene.spheres.radius ** 3 / size ** 3:.3g}), turbulence, contacts")
+    say(f"  bare LBM step {bare_step * 1e3:.4f} ms; full step {per_step * 1e3:.4f} ms = {ratio:.2f} bare steps "
+        f"(target <= {SUSPENSION_STEP_TARGET:g}); contact stage {contact_ms:.4f} ms = {100 * contact_share:.1f} % of "
+        f"the bare step (target <= {100 * SUSPENSION_CONTACT_TARGET:g} %; {ran} of {sim.derived.substeps} sub-steps "
+        f"ran); {per_sphere / 2 ** 10:.1f} KiB per sphere")
+    profile = kernel_profile(sim.step, device)
+    say_profile(profile, say)
+    return {"benchmark": "suspension", "device": device, "device_name": wp.get_device(device).name, "size": size,
+            "fibres": count, "spheres": spheres, "bare_lbm_ms": bare_step * 1e3, "step_ms": per_step * 1e3,
+            "step_over_bare": ratio, "step_target": SUSPENSION_STEP_TARGET, "contact_stage_ms": contact_ms,
+            "contact_share_of_bare": contact_share, "contact_target": SUSPENSION_CONTACT_TARGET,
+            "substeps": sim.derived.substeps, "substeps_ran": ran, "bytes_per_sphere": per_sphere,
+            "kernels": [list(r) for r in profile]}
+
+
 def study_scene_data(size: int, radius: float, stiffness_star: float) -> dict:
     """The study's scene (scenarios/fibre_turbulence.toml: forced turbulence, one six-sphere fibre with contacts) in
     a size^3 box with spheres of `radius`, started from a random field; stiffness_star = inf: the welded fibre."""

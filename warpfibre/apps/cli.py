@@ -86,10 +86,12 @@ def _parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="measure speed against the copy-bandwidth roofline")
     bench.add_argument(
         "what",
-        choices=["lbm", "spheres", "fibres", "turbulence", "batch"],
+        choices=["lbm", "spheres", "fibres", "turbulence", "batch", "suspension"],
         help="what to benchmark: the fluid kernel, "
         "the immersed-boundary stage of spheres against it, whole fibre steps (device and host "
-        "joint solve), or linear forcing and the turbulence statistics against the bare fluid step",
+        "joint solve), linear forcing and the turbulence statistics against the bare fluid step, a batch of "
+        "scenes, or a fibre suspension in turbulence (suspension_turbulence.toml; --count fibres, default 256 on a "
+        "GPU at 256^3, 16 on the CPU at 64^3)",
     )
     bench.add_argument(
         "--sizes", default=None, help="cubic sizes, e.g. 128,256 (default: 128,256 on a GPU, 32,64 on the CPU)"
@@ -102,7 +104,8 @@ def _parser() -> argparse.ArgumentParser:
         help="spheres (bench spheres, default 6), fibre counts (bench fibres, default 1,10,100) or scenes "
         "(bench batch, default 4)",
     )
-    bench.add_argument("--radius", type=float, default=6.0, help="sphere radius (bench spheres)")
+    bench.add_argument("--radius", type=float, default=None,
+                       help="sphere radius (default 6; bench suspension on the CPU: 3, so its 16 fibres fit 64^3)")
     bench.add_argument("--bending-stiffness", type=float, default=100.0,
                        help="bending stiffness gamma of the fibres (bench fibres, lattice units; default 100: 3 "
                             "sub-steps at a = 6; the study's stiffest bending fibre is 7.4: 1 sub-step)")
@@ -366,12 +369,13 @@ def cmd_bench(args) -> int:
         )
     from ..io.output import write_json
     from ..runtime import release_notices
-    from .bench import bench_batch, bench_fibres, bench_lbm, bench_spheres, bench_turbulence
+    from .bench import bench_batch, bench_fibres, bench_lbm, bench_spheres, bench_suspension, bench_turbulence
 
     if sizes is None:
         sizes = (
             ([128, 256] if device.startswith("cuda") else [32, 64])
             if args.what == "lbm"
+            else ([256] if device.startswith("cuda") else [64]) if args.what == "suspension"
             else ([128] if device.startswith("cuda") else [48])
         )
     if any(n < 4 for n in sizes):
@@ -380,7 +384,8 @@ def cmd_bench(args) -> int:
     if refused is not None:
         return refused
     try:
-        counts = [int(c) for c in (args.count or {"spheres": "6", "batch": "4"}.get(args.what, "1,10,100")).split(",")]
+        default = {"spheres": "6", "batch": "4", "suspension": "256" if device.startswith("cuda") else "16"}
+        counts = [int(c) for c in (args.count or default.get(args.what, "1,10,100")).split(",")]
     except ValueError:
         counts = []
     if not counts or min(counts) < 1:
@@ -388,6 +393,8 @@ def cmd_bench(args) -> int:
                      "integers")
     if not (args.seconds > 0.0 and math.isfinite(args.seconds)):
         return _fail(f"--seconds {args.seconds!r} is refused: must be a positive number of seconds per case")
+    if args.radius is None:
+        args.radius = 3.0 if args.what == "suspension" and not device.startswith("cuda") else 6.0
     if not (args.radius > 0.0 and math.isfinite(args.radius)):
         return _fail(f"--radius {args.radius!r} is refused: must be a positive sphere radius (lattice spacings)")
     release_notices()
@@ -400,6 +407,11 @@ def cmd_bench(args) -> int:
             return _fail(str(error))
     elif args.what == "turbulence":
         result = bench_turbulence(device, sizes[0], seconds=args.seconds)
+    elif args.what == "suspension":
+        try:
+            result = bench_suspension(device, sizes[0], counts[0], args.radius, seconds=args.seconds)
+        except SceneError as error:
+            return _fail(str(error))
     elif args.what == "batch":
         try:
             result = bench_batch(device, sizes[0], counts[0], args.radius, seconds=args.seconds)

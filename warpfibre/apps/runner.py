@@ -232,7 +232,7 @@ def fibre_tables(sim) -> tuple[list[dict], list[dict]]:
 def particle_stress(view) -> np.ndarray:
     """(3, 3) the particle stress of a scene (a SceneView) at this step: the symmetric traceless stresslets of its
     bodies (a fibre's spheres with lever arms from the fibre's centre, free spheres alone) plus, with [contacts], the
-    stress of the contact forces between spheres at the current velocities, over the box volume
+    stress of the contact forces between spheres over one particle sub-step from the current state, over the box volume
     (warpfibre.core.rheology)."""
     from ..core.contacts import contact_pair_forces
     from ..core.rheology import chain_offsets, contact_stress
@@ -250,9 +250,11 @@ def particle_stress(view) -> np.ndarray:
         pairs = sim.spheres.particles.contacts.pairs.pair_array()
         mine = pairs[(pairs[:, 0] >= first) & (pairs[:, 0] < view.spheres_slice.stop)] - first
         radius = np.full(view.sphere_count, view.sphere_radius)
-        mass = sim.spheres.translational_mass.numpy()[view.spheres_slice]  # the dashpot's reduced mass
+        mass = sim.spheres.translational_mass.numpy()[view.spheres_slice]
+        # over one particle sub-step, as the step applies them: the implicit lubrication of a close pair is bounded
+        # by m v / dt_s, where the bare zeta v of dt = 0 grows as 1/h
         forces = contact_pair_forces(state["position"], state["velocity"], np.zeros_like(state["velocity"]), mass,
-                                     radius, mine, view.derived.contacts, box, f.wall_mask, 0.0)
+                                     radius, mine, view.derived.contacts, box, f.wall_mask, 1.0 / view.derived.substeps)
         total = total + contact_stress(forces.n, forces.h + 2 * view.sphere_radius, forces.along)
     return total / float(scene.node_count)
 
@@ -278,8 +280,8 @@ def suspension_row(view) -> list[dict]:
     if f.shear_rate is not None and len(f.wall_axes) == 1:
         (axis,) = f.wall_axes
         flow = AXES_INDEX[scene.shear.flow_axis]
-        lower, upper = (v[flow] for v in f.wall_velocities[axis])
-        layers = view.fluid.wall_layers(view.index, axis)
+        lower, upper = f.wall_velocities[axis]
+        layers = view.fluid.wall_populations(view.index, axis)
         row["relative_viscosity"] = float(relative_viscosity(layers, axis, flow, lower, upper, f.viscosity,
                                                              f.shear_rate))
         # the particle stress's share: equal to relative_viscosity - 1 in a steady shear (momentum balance)

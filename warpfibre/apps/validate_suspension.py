@@ -32,8 +32,8 @@ def couette_viscosity(height: int, device: str, tau: float = 0.8, tolerance: flo
     data = {"domain": {"shape": [4, 4, height], "walls": "z"}, "fluid": {"tau": tau}, "shear": {"rate": 2e-4}}
     sim, seconds = _shear_run(data, device, steps)
     f = sim.derived.fluid
-    (lower, upper) = (v[0] for v in f.wall_velocities[2])
-    eta = relative_viscosity(sim.fields()[1], 2, 0, lower, upper, f.viscosity, f.shear_rate)
+    lower, upper = f.wall_velocities[2]
+    eta = relative_viscosity(sim.fluid.wall_populations(0, 2), 2, 0, lower, upper, f.viscosity, f.shear_rate)
     return CaseResult(f"relative viscosity of the fluid, {height} nodes", 0.0, eta, 1.0, eta - 1.0, tolerance, steps,
                       16 * height, seconds, device, f"tau {tau}, rate {f.shear_rate:g}")
 
@@ -77,8 +77,9 @@ def viscosity_two_ways(radius: float, box: int, height: int, device: str, tau: f
                         "translation": "fixed", "rotation": "free"}}
     sim, seconds = _shear_run(data, device, steps)
     f = sim.derived.fluid
-    lower, upper = (v[0] for v in f.wall_velocities[2])
-    excess = relative_viscosity(sim.fields()[1], 2, 0, lower, upper, f.viscosity, f.shear_rate) - 1.0
+    lower, upper = f.wall_velocities[2]
+    excess = relative_viscosity(sim.fluid.wall_populations(0, 2), 2, 0, lower, upper, f.viscosity,
+                                f.shear_rate) - 1.0
     volume = float(box * box * height)
     share = sim.spheres.stresslets()[0][0, 2] / (volume * f.viscosity * f.shear_rate)
     phi = 4.0 / 3.0 * math.pi * radius ** 3 / volume
@@ -114,13 +115,13 @@ def _sheared_spheres(radius: float, box: int, volume_fraction: float, device: st
     start = time.perf_counter()
     sim = Simulation(scene_from_dict(data, "validate suspension"), device)
     f = sim.derived.fluid
-    lower, upper = (v[0] for v in f.wall_velocities[2])
+    lower, upper = f.wall_velocities[2]
     chunk = max(1, steps // samples)
     walls, particles = [], []
     for k in range(samples):
         sim.advance(chunk)
         if k >= samples // 2:
-            walls.append(relative_viscosity(sim.fluid.wall_layers(0, 2), 2, 0, lower, upper, f.viscosity,
+            walls.append(relative_viscosity(sim.fluid.wall_populations(0, 2), 2, 0, lower, upper, f.viscosity,
                                             f.shear_rate) - 1.0)
             particles.append(particle_stress(SceneView(sim, 0))[0, 2] / (f.viscosity * f.shear_rate))
     phi = sim.spheres.count * 4.0 / 3.0 * math.pi * radius ** 3 / box ** 3

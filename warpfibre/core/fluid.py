@@ -344,18 +344,17 @@ class Fluid:
         rows = self.scene_rows(scene)
         return self.density[rows].numpy(), self.velocity[rows].numpy()
 
-    def wall_layers(self, scene: int, axis: int) -> np.ndarray:
-        """Host copy of scene `scene`'s velocity at the two node layers next to each wall normal to `axis` (layers 0,
-        1, n-2, n-1 along it, in that order; (.., 4, .., 3)): what the walls' shear stress is read from
-        (core.rheology), sliced on the device so that a diagnostics step copies four planes, not the field."""
-        self.moments()
+    def wall_populations(self, scene: int, axis: int) -> np.ndarray:
+        """Host copy of scene `scene`'s current post-collision populations at the node layer next to each wall
+        normal to `axis` (layers 0 and n-1 along it; (Q, .., 2, ..)): what the walls' momentum exchange is read from
+        (core.rheology), sliced on the device so that a diagnostics step copies two planes, not the field."""
         rows, n = self.scene_rows(scene), self.shape[axis]
         parts = []
-        for layers in (slice(0, 2), slice(n - 2, n)):
-            index = [rows, slice(None), slice(None)]
-            index[axis] = layers if axis else slice(rows.start + layers.start, rows.start + layers.stop)
-            parts.append(self.velocity[tuple(index)].numpy())
-        return np.concatenate(parts, axis=axis)
+        for layer in (0, n - 1):
+            index = [slice(None), rows, slice(None), slice(None)]
+            index[axis + 1] = slice(layer, layer + 1) if axis else slice(rows.start + layer, rows.start + layer + 1)
+            parts.append(self.populations[tuple(index)].numpy())
+        return np.concatenate(parts, axis=axis + 1)
 
     def scene_rows(self, scene: int) -> slice:
         """The x range of scene `scene` in the (B*nx, ny, nz) fields."""

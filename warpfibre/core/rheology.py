@@ -3,14 +3,13 @@ spheres, and the radial distribution of their centres.
 
 Lattice units throughout (rho_f = 1, so the dynamic viscosity mu equals nu).
 
-Wall shear stress: from the plane-averaged velocity of the two node layers next to a half-way wall (at 1/2 and 3/2
-from it). Without a body force those layers carry no force (spheres keep 2 spacings from the walls), so their plane
-averages are linear and du/dn = u_2 - u_1 is the fluid's shear stress there, which a steady flow passes on to the wall
-whole. It leaves out the wall velocity on purpose: near a sphere's disturbance the half-way wall slips by an amount of
-the order of the local profiles' third derivative, which does not cancel in the plane average (one sphere of a = 3 in
-32 x 32 x 48: the quadratic through the wall read eta_r - 1 2.3 % low against the momentum balance, the two layers'
-slope 0.65 %). With a body force (Poiseuille) the quadratic through the wall and the two layers, du/dn = (9 (u_1 -
-U_w) - (u_2 - U_w)) / 3, is exact.
+Wall shear stress: the momentum the fluid gives each wall in a step, counted link by link (momentum exchange). A
+population f*_i leaving the wall layer toward a half-way wall comes back as f*_i + 6 w_i (-c_i) . u_w (kernels.grid),
+so the wall takes c_i (2 f*_i - 6 w_i c_i . u_w) from it; summed over the wall's nodes and the five links of each,
+over the wall's area. It reads the stored post-collision populations of the one layer next to each wall, and holds
+whatever forces act on that layer (a sphere near the wall, a body force). (The velocity profile's slope near the wall
+is not enough: near a sphere's disturbance a half-way wall slips, and in a suspension spheres reach the first
+layers; for one sphere of a = 6 in 64 x 64 x 96 the quadratic through the wall read eta_r - 1 9.3 % low.)
 
 Stresslet of a sphere: the symmetric, traceless first moment of the force the fluid exerts on it through its markers,
 S = -sum_l [ (r_l F_l + F_l r_l) / 2 - (r_l . F_l) I / 3 ] dV_l, r_l = R_L n_l the marker's lever arm and F_l dV_l the
@@ -32,29 +31,33 @@ from __future__ import annotations
 import numpy as np
 
 
-def wall_shear_stress(velocity: np.ndarray, axis: int, flow: int, lower: float, upper: float,
-                      viscosity: float, body_force: bool = False) -> tuple[float, float]:
-    """The shear stress mu du_flow/dn on the lower and upper wall normal to `axis` (the force per area the fluid puts
-    on each wall along `flow`, positive along +flow), from velocity (nx, ny, nz, 3) and the walls' velocities along
-    flow (lower, upper; used with body_force only, module docstring). Only the two node layers next to each wall are
-    read: the whole field, or those four layers alone (Fluid.wall_layers)."""
-    others = tuple(k for k in range(3) if k != axis)
-    profile = velocity[..., flow].mean(axis=others)  # (n,), the nodes at k + 1/2 from the lower wall
-    if body_force:  # a pressure-driven flow: the quadratic through the wall and the two layers
-        slope_lower = (9.0 * (profile[0] - lower) - (profile[1] - lower)) / 3.0
-        slope_upper = (9.0 * (upper - profile[-1]) - (upper - profile[-2])) / 3.0
-    else:  # the plane averages are linear there: the slope between the two layers
-        slope_lower, slope_upper = profile[1] - profile[0], profile[-1] - profile[-2]
-    # on the lower wall the fluid above pulls along +flow with mu du/dz; on the upper wall the fluid below pulls back
-    return viscosity * slope_lower, -viscosity * slope_upper
+def wall_momentum_exchange(populations: np.ndarray, axis: int, lower: np.ndarray,
+                           upper: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(force per area on the lower wall (3,), on the upper one (3,)) normal to `axis`, from the post-collision
+    populations of the two wall layers, (Q, ..) with the layer next to the lower wall and the one next to the upper
+    wall along axis + 1 (Fluid.wall_populations; deviations from the weights), and the walls' velocities (3,)
+    (module docstring). A wall moving along the flow that the fluid pulls forward takes a positive force."""
+    from ..kernels.lattice import VELOCITIES, WEIGHTS
+
+    others = tuple(k + 1 for k in range(3) if k != axis)
+    plane = np.moveaxis(np.asarray(populations, float).mean(axis=others), 0, -1)  # (2 layers, Q)
+    forces = []
+    for layer, towards, wall in ((0, -1, np.asarray(lower, float)), (1, 1, np.asarray(upper, float))):
+        force = np.zeros(3)
+        for i, c in enumerate(VELOCITIES):
+            if c[axis] == towards:
+                c = np.array(c, float)
+                force += c * (2.0 * plane[layer, i] - 6.0 * WEIGHTS[i] * np.dot(c, wall))
+        forces.append(force)
+    return forces[0], forces[1]
 
 
-def relative_viscosity(velocity: np.ndarray, axis: int, flow: int, lower: float, upper: float, viscosity: float,
-                       rate: float) -> float:
-    """eta_r = the mean wall shear stress over mu * rate, the two walls' stresses (equal and opposite in a steady
-    shear) averaged as |sigma|."""
-    below, above = wall_shear_stress(velocity, axis, flow, lower, upper, viscosity)
-    return 0.5 * (abs(below) + abs(above)) / (viscosity * rate)
+def relative_viscosity(populations: np.ndarray, axis: int, flow: int, lower: np.ndarray, upper: np.ndarray,
+                       viscosity: float, rate: float) -> float:
+    """eta_r = the walls' mean shear stress over mu * rate (wall_momentum_exchange), the two walls' stresses (equal
+    and opposite in a steady shear) averaged as |sigma|."""
+    below, above = wall_momentum_exchange(populations, axis, lower, upper)
+    return 0.5 * (abs(below[flow]) + abs(above[flow])) / (viscosity * rate)
 
 
 def sphere_stresslets(marker_force: np.ndarray, marker_volume: np.ndarray, marker_direction: np.ndarray,

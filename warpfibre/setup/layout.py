@@ -118,7 +118,8 @@ def check_random_packing(scene: Scene, box: np.ndarray, walls: tuple[int, ...]) 
     raise SceneError(scene.source, key, value, f"at most {most} spheres of radius {spec.radius:g} "
                      f"in {[int(n) for n in box]} without overlap with arrangement = 'random': random placement (gap "
                      f"{gap:g} between surfaces, spheres.gap) jams near a volume fraction of 0.38 of the spheres with "
-                     f"half the gap, N 4/3 pi (a + {gap / 2:g})^3 / V, and relaxed up to {RELAXED_PACKING_LIMIT:g}; "
+                     f"half the gap, N 4/3 pi (a + {gap / 2:g})^3 / V; past it the overlaps are relaxed apart, up to "
+                     f"{RELAXED_PACKING_LIMIT:g}; "
                      f"this count ({spec.count}) makes {fraction:.3g} (solid volume fraction {solid:.3g}); lower "
                      "spheres.gap (with [contacts]) or use arrangement = 'lattice' for denser packings")
 
