@@ -10,6 +10,7 @@
 #                    that bench with the package installed at $BEFORE_SITE (an earlier commit's wheel, installed with
 #                    pip --target) and with this one, twice each, interleaved, in one run on one card: the before and
 #                    after rows of a change and the run-to-run noise beside them
+#   bench-suspension warpfibre bench suspension: 256 six-sphere fibres in 256^3 turbulence against the bare LBM step
 #   fibrekernel      bench/time_fibre_kernel.py: the one-block particle kernel alone
 #   walls-speed      bench/time_walls.py: the fused step at 256^3 with walls on none, z, xz, xyz axes; with
 #                    $BEFORE_SITE set, the earlier package's rows first (twice each, interleaved)
@@ -59,6 +60,8 @@ for w in $what; do
         | tee "$out/compare-fibres.txt" ;;
     compare-batch)
       both batch bench batch --sizes 128 --count 4 --seconds 0.5 2>&1 | tee "$out/compare-batch.txt" ;;
+    bench-suspension)
+      py bench suspension --seconds 0.5 --out "$out" 2>&1 | tee "$out/bench-suspension.txt" ;;
     fibrekernel)
       python3 "$here/bench/time_fibre_kernel.py" cuda:0 2>&1 | tee "$out/fibre-kernel.txt" ;;
     walls-speed)
