@@ -235,3 +235,23 @@ def test_the_walls_momentum_exchange_balances_the_body_force(device):
     lower, upper = wall_momentum_exchange(sim.fluid.wall_populations(0, 2), 2, np.zeros(3), np.zeros(3))
     assert lower[0] == pytest.approx(g * height / 2, rel=1e-4) and upper[0] == pytest.approx(g * height / 2, rel=1e-4)
     assert abs(lower[1]) < 1e-12 and abs(upper[1]) < 1e-12 and abs(lower[2] + upper[2]) < 1e-3 * g * height
+
+
+def test_a_length_mixture_reports_bend_and_joint_loads_by_length(tmp_path, device):
+    """A run of fibres of two and three spheres (fibres.lengths) writes run.json's fibre_lengths: one entry per
+    length with its fibre count and the fibres' mean psi-bar, joint force and torque, each the mean of that length's
+    fibres in summary.fibres (with the standard error over them)."""
+    scene = tmp_path / "mixture.toml"
+    scene.write_text('[domain]\nshape = [32, 24, 24]\nwalls = "z"\n[fluid]\ntau = 1.5\n[shear]\nrate = 2e-3\n'
+                     '[initial]\nkind = "couette"\n[spheres]\nradius = 3.0\n[fibres]\narrangement = "random"\n'
+                     'count = 4\nlengths = [2, 3]\njoints = "bending"\nbending_stiffness = 10.0\n[contacts]\n')
+    out = tmp_path / "run"
+    assert main(["run", str(scene), "--device", device, "--out", str(out), "--quiet", "--steps", "60",
+                 "--set", "run.diagnostics_every=20", "--set", "output.render=false"]) == 0
+    summary = json.loads((out / "run.json").read_text())["summary"]
+    classes = summary["fibre_lengths"]
+    assert [(c["spheres"], c["fibres"]) for c in classes] == [(2, 2), (3, 2)]
+    fibres = summary["fibres"]
+    for c, members in zip(classes, (fibres[2:], fibres[:2]), strict=True):  # the longest placed first
+        assert c["joint_force_mean"] == pytest.approx(np.mean([f["joint_force_mean_time_mean"] for f in members]))
+        assert c["psi_mean_deg"] >= 0 and "joint_torque_mean_error" in c

@@ -736,6 +736,24 @@ def fibre_summary(fibre_rows: list[dict]) -> list[dict]:
     return out
 
 
+def length_class_summary(fibres: list[dict], lengths) -> list[dict]:
+    """Per fibre length (spheres per fibre), over its fibres (fibre_summary's entries; lengths[f] the spheres of
+    fibre f): the count and the mean over those fibres of each run-mean value (psi-bar, its largest joint bend, the
+    mean joint force and torque) with its standard error over the fibres (none for a class of one)."""
+    names = ("psi_mean_deg", "psi_largest_deg", "joint_force_mean", "joint_torque_mean")
+    out = []
+    for n in sorted({int(v) for v in lengths}):
+        mine = [e for e in fibres if int(lengths[e["fibre"]]) == n]
+        entry = {"spheres": n, "fibres": len(mine)}
+        for name in names:
+            values = np.array([e[f"{name}_time_mean"] for e in mine])
+            entry[name] = float(values.mean())
+            if len(values) > 1:
+                entry[f"{name}_error"] = float(values.std(ddof=1) / np.sqrt(len(values)))
+        out.append(entry)
+    return out
+
+
 def series_summary(rows: list[dict], skip: float = 0.5, batches: int = 10) -> dict:
     """Per numeric column of a time series (suspension.csv's rows): the mean over the rows after the first `skip` of
     the run (the start-up) and its batch-mean standard error, the rows cut into `batches` consecutive batches (fewer
@@ -823,6 +841,8 @@ def _finish_scene(r: SceneRun, setup_seconds: float, run_seconds: float, batch: 
         summary["turbulence"] = turbulence_summary
     if fibre_rows:
         summary["fibres"] = fibre_summary(fibre_rows)
+        if sim.fibres is not None and len(set(sim.fibres.length.tolist())) > 1:  # a mixture of lengths
+            summary["fibre_lengths"] = length_class_summary(summary["fibres"], sim.fibres.length)
     if r.series["suspension.csv"].rows:
         summary["suspension"] = series_summary(r.series["suspension.csv"].rows)
     profile = wall_profile(scene, derived, velocity, float(sim.step_index), with_exact=sim.spheres is None)
@@ -885,6 +905,9 @@ def _finish_scene(r: SceneRun, setup_seconds: float, run_seconds: float, batch: 
             f"{entry['joint_force_mean']:.4g}, T_j {entry['joint_torque_mean']:.4g}")
     if len(summary.get("fibres", [])) > shown:
         say(f"  ... and {len(summary['fibres']) - shown} more fibres (run.json, fibres.csv)")
+    for c in summary.get("fibre_lengths", []):
+        say(f"  fibres of {c['spheres']} spheres ({c['fibres']}), run means: psi-bar {c['psi_mean_deg']:.2f} deg, "
+            f"F_j {c['joint_force_mean']:.4g}, T_j {c['joint_torque_mean']:.4g}")
     written = [name for name in ("run.json", "checkpoint.h5", *SERIES, "profile.csv", "profile.png", "turbulence.png",
                                  "spectrum.csv", "spectrum.png") if run_dir.file(name).is_file()]
     if (run_dir.file("snapshots") / "series.xdmf").is_file():
