@@ -67,6 +67,9 @@ def _parser() -> argparse.ArgumentParser:
     _add_execution(sweep)
     sweep.add_argument("--out", default=None, help="output folder (default: runs/<scene name>-sweep)")
     sweep.add_argument("--resume", action="store_true", help="keep finished scenes, continue stopped ones")
+    sweep.add_argument("--cluster", default=None, metavar="local:N|tcp://HOST:PORT",
+                       help="run the batches as tasks on a Dask cluster: N local worker processes, or a running "
+                       "scheduler (pip install \"warpfibre[cluster]\")")
     sweep.add_argument("--batch", type=int, default=None, metavar="B",
                        help="scenes per batched simulation (default: as many as the device memory holds; 1: one "
                             "after the other)")
@@ -299,6 +302,14 @@ def cmd_sweep(args) -> int:
     execution, failed = _execution(args)
     if failed is not None:
         return failed
+    spec = None
+    if args.cluster:
+        from .cluster import ClusterError, parse_cluster
+
+        try:
+            spec = parse_cluster(args.cluster)
+        except ClusterError as error:
+            return _fail(str(error))
     out = Path(args.out) if args.out else Path("runs") / f"{points[0].scene.scene.name}-sweep"
     refused = (_folder_refused("--out", out, default=not args.out)
                or _memory_refused([p.scene for p in points], execution.device))
@@ -310,10 +321,31 @@ def cmd_sweep(args) -> int:
     how = "one after the other" if args.batch == 1 else (f"in batches of up to {args.batch}" if args.batch else
                                                            "batched as the device memory allows")
     print(f"sweep of {len(points)} scenes on {execution.device} into {out}/ ({how})")
+    client = None
+    if spec is not None:
+        from .cluster import ClusterError, open_client
+
+        try:
+            client = open_client(spec)
+        except ClusterError as error:
+            return _fail(str(error))
     try:
-        rows = run_sweep(points, execution, out, resume=args.resume, batch=args.batch)
+        on_cluster = None
+        if client is not None:
+            import functools
+
+            from .cluster import run_plan
+
+            on_cluster = functools.partial(run_plan, client)
+        rows = run_sweep(points, execution, out, resume=args.resume, batch=args.batch, run_plan=on_cluster)
     except SceneError as error:
         return _fail(str(error))
+    finally:
+        if client is not None:
+            cluster = client.cluster  # a local cluster started here closes with the sweep
+            client.close()
+            if cluster is not None:
+                cluster.close()
     unstable = [r["folder"] for r in rows if r["status"] != "finished"]
     print(f"{len(rows) - len(unstable)} of {len(points)} scenes finished; table: {out}/sweep.csv"
           + (f"; not finished: {', '.join(unstable)}" if unstable else ""))

@@ -199,10 +199,11 @@ def batches(points: list[SweepPoint], device: str, batch: int | None = None, out
 
 
 def run_sweep(points: list[SweepPoint], execution: Execution | str, out: Path, resume: bool = False,
-              batch: int | None = None, say=print, progress: bool = True) -> list[dict]:
+              batch: int | None = None, say=print, progress: bool = True, run_plan=None) -> list[dict]:
     """Run the points into out/<name>/, batched (see batches), with warpfibre.execution.Execution `execution` (or a
     device alias); write out/sweep.csv and out/sweep.json (rows in the order of the points). progress: a progress
-    line per batch (every 10 s off a terminal)."""
+    line per batch (every 10 s off a terminal). run_plan: run the batches elsewhere instead, run_plan(batches,
+    points, execution, out, rows, say) -> the table (apps.cluster.run_plan: as tasks on a Dask cluster)."""
     from ..io.output import write_csv, write_json
     from .runner import describe_time_budget, run_scenes
 
@@ -221,6 +222,8 @@ def run_sweep(points: list[SweepPoint], execution: Execution | str, out: Path, r
             summary = kept_summary(out / point.name)
             rows[point.name] = summary_row(point, summary, kept_seconds(summary))
     plan_ = batches(points, device, batch, out, resume, skip=set(rows))
+    if run_plan is not None:
+        return run_plan(plan_, points, execution, out, rows, say)
     for k, chunk in enumerate(plan_):
         names = ", ".join(p.name for p in chunk)
         again = [resume and (out / p.name / "checkpoint.h5").exists() for p in chunk]

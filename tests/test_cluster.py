@@ -1,0 +1,80 @@
+"""warpfibre sweep --cluster: the batches as Dask tasks give the local sweep's table, a retried batch continues its
+scenes from their checkpoints, and a bad --cluster is refused before anything runs."""
+
+import csv
+import json
+import os
+import signal
+
+import pytest
+
+from conftest import ROOT
+from warpfibre.apps.cli import main
+
+distributed = pytest.importorskip("distributed")  # the optional extra, warpfibre[cluster]; CI installs it
+
+SCENE = ROOT / "scenarios" / "taylor_green.toml"
+SMALL = ["--set", "domain.shape=[16,16,1]", "--set", "run.steps=40", "--set", "run.diagnostics_every=20",
+         "--set", "output.render=false"]
+#: What differs between two runs of one scene: the wall time and what is made of it.
+TIMING = ("wall_seconds", "mlups")
+
+
+def table(path):
+    return [{k: v for k, v in row.items() if k not in TIMING} for row in csv.DictReader(open(path))]
+
+
+def test_a_local_cluster_of_two_workers_gives_the_local_sweeps_table(tmp_path, device, capsys):
+    """2 x 2 scenes, one batch each (--batch 1), on a local cluster of 2 worker processes: sweep.csv and each scene's
+    final state are those of the same sweep run here, to the bit (CPU); a line per finished batch counts the scenes
+    done, running and left, and the dashboard's address is printed."""
+    args = ["sweep", str(SCENE), "--vary", "fluid.tau=0.6,0.9", "--vary", "initial.amplitude=0.01,0.02",
+            "--batch", "1", "--device", device, *SMALL]
+    assert main([*args, "--out", str(tmp_path / "here")]) == 0
+    capsys.readouterr()
+    assert main([*args, "--out", str(tmp_path / "cluster"), "--cluster", "local:2"]) == 0
+    out = capsys.readouterr().out
+    assert "4 batches on 2 workers; dashboard http" in out and "[4 of 4 scenes done, 0 running, 0 left]" in out
+    assert table(tmp_path / "cluster" / "sweep.csv") == table(tmp_path / "here" / "sweep.csv")
+    for name in ("tau-0.6_amplitude-0.01", "tau-0.9_amplitude-0.02"):
+        finals = [json.loads((tmp_path / where / name / "run.json").read_text())["summary"]["final"]
+                  for where in ("here", "cluster")]
+        assert finals[0] == finals[1]
+
+
+def test_a_retried_batch_continues_its_scenes_from_their_checkpoints(tmp_path, device, monkeypatch):
+    """A batch whose first attempt stopped after a checkpoint (here: interrupted at step 20 of 40, as a worker that
+    dies leaves its last checkpoint) is run again by cluster.run_batch, which continues the scene from that
+    checkpoint: 20 more steps, and the final state of an unbroken run, to the bit."""
+    from warpfibre.apps.cluster import run_batch
+    from warpfibre.apps.sweep import plan
+    from warpfibre.core.execution import Execution
+    from warpfibre.core.simulation import Simulation
+
+    overrides = ("domain.shape=[16,16,1]", "run.steps=40", "run.diagnostics_every=20", "output.render=false",
+                 "output.checkpoint_every=20")
+    (point,) = plan(SCENE, ["fluid.tau=0.7"], overrides)
+    whole, _ = run_batch([point], Execution(device), tmp_path / "whole")
+    advance = Simulation.advance
+
+    def stopped_at_20(self, steps, *args, **kwargs):
+        advance(self, steps, *args, **kwargs)
+        if self.step_index == 20:
+            os.kill(os.getpid(), signal.SIGINT)  # stopped there, its checkpoint at 20 on disk
+
+    monkeypatch.setattr(Simulation, "advance", stopped_at_20)
+    first, _ = run_batch([point], Execution(device), tmp_path / "broken")
+    monkeypatch.setattr(Simulation, "advance", advance)
+    assert first[0]["status"] == "interrupted" and first[0]["steps"] == 20
+    resumed, _ = run_batch([point], Execution(device), tmp_path / "broken")
+    assert resumed[0]["steps"] == 40 and resumed[0]["final"] == whole[0]["final"]
+
+
+@pytest.mark.parametrize("value, text", [("local:0", "N >= 1"), ("local:two", "N >= 1"),
+                                         ("slurm:4", "must be local:N"), ("tcp://nohost", "must be local:N")])
+def test_a_bad_cluster_is_refused_before_anything_runs(tmp_path, capsys, value, text):
+    code = main(["sweep", str(SCENE), "--vary", "fluid.tau=0.8,0.9", "--out", str(tmp_path / "s"), "--cluster",
+                 value, *SMALL])
+    err = capsys.readouterr().err
+    assert code == 2 and not (tmp_path / "s").exists()
+    assert f"--cluster {value!r} is refused" in err and text in err, err

@@ -1,0 +1,130 @@
+"""Sweeps on a Dask cluster (`warpfibre sweep ... --cluster SPEC`): each batch of the local sweep's plan becomes one
+Dask task that runs in a worker process and writes its scenes' folders on the shared output path; the table is
+gathered as the local sweep writes it.
+
+SPEC: `local:N` starts a local cluster of N worker processes (one thread each; on a machine with GPUs worker k runs
+its batches on cuda:(k mod GPUs)), `tcp://HOST:PORT` joins a running scheduler. A task that dies with its worker
+is retried (Dask's retries) and continues each scene from the checkpoint its folder holds, so nothing that reached
+a checkpoint is run again. The Dask packages are optional: `pip install "warpfibre[cluster]"`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+#: Times Dask runs a batch again after its worker died.
+RETRIES = 3
+
+
+class ClusterError(ValueError):
+    """A --cluster value that is not allowed, or a cluster that cannot be had: the message says why."""
+
+
+@dataclass(frozen=True)
+class ClusterSpec:
+    """Where a sweep's batches run: kind 'local' (workers: N processes) or 'address' (a scheduler to join)."""
+
+    kind: str
+    workers: int = 0
+    address: str = ""
+
+
+def parse_cluster(text: str) -> ClusterSpec:
+    """ClusterSpec of a --cluster value; ClusterError naming the value and what is allowed."""
+    allowed = "local:N (N worker processes) or tcp://HOST:PORT (a running Dask scheduler)"
+    if text.startswith("local:"):
+        count = text.partition(":")[2]
+        if not count.isdigit() or int(count) < 1:
+            raise ClusterError(f"--cluster {text!r} is refused: local:N needs a whole number N >= 1 of workers")
+        return ClusterSpec("local", workers=int(count))
+    if text.startswith("tcp://") and ":" in text[len("tcp://"):]:
+        return ClusterSpec("address", address=text)
+    raise ClusterError(f"--cluster {text!r} is refused: must be {allowed}")
+
+
+def open_client(spec: ClusterSpec):
+    """A dask.distributed Client on the cluster of `spec` (a local one is started here, and closes with the client);
+    ClusterError when the Dask packages are missing or the scheduler cannot be reached."""
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError:
+        raise ClusterError("--cluster needs Dask: pip install \"warpfibre[cluster]\" (dask[distributed])") from None
+    if spec.kind == "local":
+        cluster = LocalCluster(n_workers=spec.workers, threads_per_worker=1, processes=True, dashboard_address=":0")
+        return Client(cluster)
+    try:
+        return Client(spec.address, timeout="10s")
+    except OSError as error:
+        raise ClusterError(f"--cluster {spec.address!r}: no Dask scheduler answered there ({error})") from None
+
+
+def worker_device(device: str) -> str:
+    """The device a worker runs its batches on: `device` on the CPU; on a GPU machine the worker's own card, by its
+    rank among the local cluster's workers (its name), modulo the cards."""
+    if not device.startswith("cuda"):
+        return device
+    import warp as wp
+    from distributed import get_worker
+
+    cards = max(1, wp.get_cuda_device_count())
+    name = get_worker().name
+    return f"cuda:{int(name) % cards}" if isinstance(name, int) or str(name).isdigit() else device
+
+
+def run_batch(chunk: list, execution, out: Path, progress: bool = False) -> tuple[list[dict], float]:
+    """One task: run a batch of sweep points (sweep.SweepPoint) into out/<name>/, each scene continuing from the
+    checkpoint its folder holds (a retried task: its first attempt's worker died); (their summaries, the wall
+    seconds of the batch)."""
+    import dataclasses
+    import time
+
+    from .runner import run_scenes
+    from .sweep import check_resumable
+
+    execution = dataclasses.replace(execution, device=worker_device(execution.device))
+    again = [(out / p.name / "checkpoint.h5").exists() for p in chunk]
+    for p, resumed in zip(chunk, again, strict=True):
+        if resumed:
+            check_resumable(p, out / p.name)
+    start = time.perf_counter()
+    summaries = run_scenes([(p.scene, p.derived, out / p.name) for p in chunk], execution, quiet=True, resume=again,
+                           progress=progress)
+    return summaries, time.perf_counter() - start
+
+
+def submit_batches(client, plan: list[list], execution, out: Path):
+    """Submit every batch of the plan as a task (retried RETRIES times); yields (batch index, (summaries, seconds),
+    the indices of the batches running now) as they finish, in the order they finish."""
+    from distributed import as_completed
+
+    futures = {client.submit(run_batch, chunk, execution, out, retries=RETRIES, pure=False, key=f"batch-{k}"): k
+               for k, chunk in enumerate(plan)}
+    for future in as_completed(futures):
+        running = {key for keys in client.processing().values() for key in keys}
+        yield futures[future], future.result(), {futures[f] for f in futures if f.key in running}
+
+
+def run_plan(client, plan_: list[list], points: list, execution, out: Path, rows: dict[str, dict], say) -> list[dict]:
+    """sweep.run_sweep's batches as tasks on the cluster of `client` (submit_batches; pass it as run_sweep's run_plan
+    with the client bound); the table as run_sweep writes it (a batch's wall_seconds: its worker's run of it)."""
+    from ..io.output import write_csv, write_json
+    from .sweep import summary_row
+
+    order = [p.name for p in points]
+    say(f"{len(plan_)} batches on {len(client.scheduler_info()['workers'])} workers; dashboard "
+        f"{client.dashboard_link}")
+    total, done = sum(len(c) for c in plan_), 0
+    for k, (summaries, seconds), running in submit_batches(client, plan_, execution, out):
+        for p, summary in zip(plan_[k], summaries, strict=True):
+            rows[p.name] = summary_row(p, summary, seconds)
+            say(f"  {p.name}: {summary['status']} at step {summary['steps']}"
+                + (f" ({summary['message']})" if summary.get("message") else ""))
+        done += len(plan_[k])
+        busy = sum(len(plan_[j]) for j in running)
+        say(f"[{done} of {total} scenes done, {busy} running, {total - done - busy} left]")
+        write_csv(out / "sweep.csv", [rows[n] for n in order if n in rows])
+    table = [rows[n] for n in order if n in rows]
+    write_csv(out / "sweep.csv", table)
+    write_json(out / "sweep.json", {"device": execution.device, "scenes": table})
+    return table
