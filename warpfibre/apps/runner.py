@@ -742,7 +742,7 @@ def length_class_summary(fibres: list[dict], lengths) -> list[dict]:
     mean joint force and torque) with its standard error over the fibres (none for a class of one)."""
     names = ("psi_mean_deg", "psi_largest_deg", "joint_force_mean", "joint_torque_mean")
     out = []
-    for n in sorted({int(v) for v in lengths}):
+    for n in sorted({int(lengths[e["fibre"]]) for e in fibres}):
         mine = [e for e in fibres if int(lengths[e["fibre"]]) == n]
         entry = {"spheres": n, "fibres": len(mine)}
         for name in names:
@@ -841,8 +841,9 @@ def _finish_scene(r: SceneRun, setup_seconds: float, run_seconds: float, batch: 
         summary["turbulence"] = turbulence_summary
     if fibre_rows:
         summary["fibres"] = fibre_summary(fibre_rows)
-        if sim.fibres is not None and len(set(sim.fibres.length.tolist())) > 1:  # a mixture of lengths
-            summary["fibre_lengths"] = length_class_summary(summary["fibres"], sim.fibres.length)
+        lengths = sim.fibres.length if sim.fibres is not None else ()
+        if len({int(lengths[e["fibre"]]) for e in summary["fibres"]}) > 1:  # a mixture of lengths (free spheres,
+            summary["fibre_lengths"] = length_class_summary(summary["fibres"], lengths)  # chains of one, aside)
     if r.series["suspension.csv"].rows:
         summary["suspension"] = series_summary(r.series["suspension.csv"].rows)
     profile = wall_profile(scene, derived, velocity, float(sim.step_index), with_exact=sim.spheres is None)
