@@ -78,3 +78,9 @@ def test_a_bad_cluster_is_refused_before_anything_runs(tmp_path, capsys, value, 
     err = capsys.readouterr().err
     assert code == 2 and not (tmp_path / "s").exists()
     assert f"--cluster {value!r} is refused" in err and text in err, err
+
+
+def test_the_study_refuses_a_bad_cluster_before_its_spin_up(tmp_path, capsys):
+    code = main(["study", "--quick", "--out", str(tmp_path / "s"), "--cluster", "local:-1"])
+    err = capsys.readouterr().err
+    assert code == 2 and not (tmp_path / "s").exists() and "--cluster 'local:-1' is refused" in err, err

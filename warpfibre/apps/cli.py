@@ -81,6 +81,8 @@ def _parser() -> argparse.ArgumentParser:
     study.add_argument("--out", default=None, help="output folder (default: runs/study or runs/study-quick)")
     study.add_argument("--batch", type=int, default=None, metavar="B", help="scenes per batch (default: all five)")
     study.add_argument("--resume", action="store_true", help="keep finished cases, continue stopped ones")
+    study.add_argument("--cluster", default=None, metavar="local:N|tcp://HOST:PORT",
+                       help="run the cases' batches as tasks on a Dask cluster (as warpfibre sweep --cluster)")
     study.add_argument("--sample", type=float, default=None, metavar="T_L",
                        help="large-eddy times per case after the release (default: 40; --quick 14)")
     study.add_argument("--spinup", type=float, default=None, metavar="T_L",
@@ -290,6 +292,18 @@ def _resumed_scene(args):
     return scene
 
 
+def _cluster_spec(args):
+    """(the ClusterSpec of --cluster or None, None), or (None, the exit status of a refused value)."""
+    if not args.cluster:
+        return None, None
+    from .cluster import ClusterError, parse_cluster
+
+    try:
+        return parse_cluster(args.cluster), None
+    except ClusterError as error:
+        return None, _fail(str(error))
+
+
 def cmd_sweep(args) -> int:
     from .sweep import plan, run_sweep
 
@@ -302,14 +316,9 @@ def cmd_sweep(args) -> int:
     execution, failed = _execution(args)
     if failed is not None:
         return failed
-    spec = None
-    if args.cluster:
-        from .cluster import ClusterError, parse_cluster
-
-        try:
-            spec = parse_cluster(args.cluster)
-        except ClusterError as error:
-            return _fail(str(error))
+    spec, failed = _cluster_spec(args)
+    if failed is not None:
+        return failed
     out = Path(args.out) if args.out else Path("runs") / f"{points[0].scene.scene.name}-sweep"
     refused = (_folder_refused("--out", out, default=not args.out)
                or _memory_refused([p.scene for p in points], execution.device))
@@ -321,31 +330,13 @@ def cmd_sweep(args) -> int:
     how = "one after the other" if args.batch == 1 else (f"in batches of up to {args.batch}" if args.batch else
                                                            "batched as the device memory allows")
     print(f"sweep of {len(points)} scenes on {execution.device} into {out}/ ({how})")
-    client = None
-    if spec is not None:
-        from .cluster import ClusterError, open_client
+    from .cluster import ClusterError, plan_runner
 
-        try:
-            client = open_client(spec)
-        except ClusterError as error:
-            return _fail(str(error))
     try:
-        on_cluster = None
-        if client is not None:
-            import functools
-
-            from .cluster import run_plan
-
-            on_cluster = functools.partial(run_plan, client)
-        rows = run_sweep(points, execution, out, resume=args.resume, batch=args.batch, run_plan=on_cluster)
-    except SceneError as error:
+        with plan_runner(spec) as on_cluster:
+            rows = run_sweep(points, execution, out, resume=args.resume, batch=args.batch, run_plan=on_cluster)
+    except (SceneError, ClusterError) as error:
         return _fail(str(error))
-    finally:
-        if client is not None:
-            cluster = client.cluster  # a local cluster started here closes with the sweep
-            client.close()
-            if cluster is not None:
-                cluster.close()
     unstable = [r["folder"] for r in rows if r["status"] != "finished"]
     print(f"{len(rows) - len(unstable)} of {len(points)} scenes finished; table: {out}/sweep.csv"
           + (f"; not finished: {', '.join(unstable)}" if unstable else ""))
@@ -371,16 +362,21 @@ def cmd_study(args) -> int:
             size = dataclasses.replace(size, **{key: value})
     if size.sample <= size.release:
         return _fail(f"--sample = {size.sample:g}: must exceed the {size.release:g} T_L of release transient")
+    spec, failed = _cluster_spec(args)
+    if failed is not None:
+        return failed
     out = Path(args.out) if args.out else Path("runs") / ("study-quick" if args.quick else "study")
     refused = _folder_refused("--out", out, default=not args.out)
     if refused is not None:
         return refused
     from ..runtime import release_notices
+    from .cluster import ClusterError, plan_runner
 
     release_notices()
     try:
-        results = run_study(size, execution, out, batch=args.batch, resume=args.resume)
-    except (SceneError, RuntimeError) as error:
+        with plan_runner(spec) as on_cluster:
+            results = run_study(size, execution, out, batch=args.batch, resume=args.resume, run_plan=on_cluster)
+    except (SceneError, RuntimeError, ClusterError) as error:
         return _fail(str(error))
     from .runner import exit_status
 

@@ -10,6 +10,8 @@ a checkpoint is run again. The Dask packages are optional: `pip install "warpfib
 
 from __future__ import annotations
 
+import contextlib
+import functools
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -57,6 +59,23 @@ def open_client(spec: ClusterSpec):
         return Client(spec.address, timeout="10s")
     except OSError as error:
         raise ClusterError(f"--cluster {spec.address!r}: no Dask scheduler answered there ({error})") from None
+
+
+@contextlib.contextmanager
+def plan_runner(spec: ClusterSpec | None):
+    """sweep.run_sweep's run_plan for `spec` (None: None, the batches run here): the client opened (open_client;
+    ClusterError if it cannot be), and on leaving closed with the local cluster it started."""
+    if spec is None:
+        yield None
+        return
+    client = open_client(spec)
+    try:
+        yield functools.partial(run_plan, client)
+    finally:
+        cluster = client.cluster  # None when a running scheduler was joined
+        client.close()
+        if cluster is not None:
+            cluster.close()
 
 
 def worker_device(device: str) -> str:

@@ -95,11 +95,12 @@ def spinup_scene(size: StudySize, steps: int):
 
 
 def run_study(size: StudySize, execution: Execution | str, out: Path, batch: int | None = None, resume: bool = False,
-              say=print) -> dict:
+              say=print, run_plan=None) -> dict:
     """Spin-up, batched sweep and analysis (module docstring); returns the study's summary (also OUT/study.json).
     execution: warpfibre.execution.Execution or a device alias (its joint_solve 'auto' takes size.joint_solve).
     resume: keep the cases that finished before and continue stopped ones from their checkpoints (a finished spin-up
-    of the same length is always kept)."""
+    of the same length is always kept). run_plan: where the cases' batches run (sweep.run_sweep's; apps.cluster on
+    a Dask cluster); the spin-up runs here."""
     from ..setup.derive import derive
     from .runner import run_scene
     from .sweep import SweepPoint, finished, run_sweep
@@ -133,7 +134,8 @@ def run_study(size: StudySize, execution: Execution | str, out: Path, batch: int
         scene = study_scene(size, extra)
         points.append(SweepPoint(tuple(extra[:len(overrides)]), name, scene, derive(scene)))
     t1 = time.perf_counter()
-    rows = run_sweep(points, execution, out / "sweep", resume=resume, batch=batch, say=lambda m: say("  " + m))
+    rows = run_sweep(points, execution, out / "sweep", resume=resume, batch=batch, say=lambda m: say("  " + m),
+                     run_plan=run_plan)
     sweep_seconds = time.perf_counter() - t1
     results = analyse(out, points, turnover, size)
     results.update({"device": device, "size": size.__dict__, "eddy_turnover_time": turnover,
