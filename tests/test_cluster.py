@@ -84,3 +84,45 @@ def test_the_study_refuses_a_bad_cluster_before_its_spin_up(tmp_path, capsys):
     code = main(["study", "--quick", "--out", str(tmp_path / "s"), "--cluster", "local:-1"])
     err = capsys.readouterr().err
     assert code == 2 and not (tmp_path / "s").exists() and "--cluster 'local:-1' is refused" in err, err
+
+
+def test_a_worker_killed_mid_batch_is_replaced_and_its_scene_ends_as_an_unkilled_run(tmp_path, device):
+    """A local cluster of 2 workers; the worker running the sweep's one batch is killed (SIGKILL) once the scene has
+    written a checkpoint; Dask runs the batch again on a worker, which continues from the last checkpoint: the
+    scene finishes with the final state of the same sweep run here without a kill, to the bit (CPU)."""
+    import threading
+    import time
+
+    from distributed import Client, LocalCluster
+
+    from warpfibre.apps.cluster import run_plan
+    from warpfibre.apps.sweep import plan, run_sweep
+
+    overrides = ("domain.shape=[16,16,1]", "run.steps=3000", "run.diagnostics_every=100", "output.render=false",
+                 "output.checkpoint_every=100")
+    points = plan(SCENE, ["fluid.tau=0.7"], overrides)
+    run_sweep(points, device, tmp_path / "here", say=lambda m: None, progress=False)
+    killed = []
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0") as cluster, \
+            Client(cluster) as client:
+        def kill_when_checkpointed():
+            checkpoint = tmp_path / "cluster" / points[0].name / "checkpoint.h5"
+            for _ in range(600):
+                busy = [w for w, keys in client.processing().items() if keys]
+                if checkpoint.exists() and busy:
+                    pid = client.run(os.getpid, workers=busy)[busy[0]]
+                    os.kill(pid, signal.SIGKILL)
+                    killed.append(pid)
+                    return
+                time.sleep(0.05)
+
+        killer = threading.Thread(target=kill_when_checkpointed)
+        killer.start()
+        rows = run_sweep(points, device, tmp_path / "cluster", say=lambda m: None, progress=False,
+                         run_plan=lambda *args: run_plan(client, *args))
+        killer.join()
+    assert killed, "the batch finished before a checkpoint was seen: lengthen the run"
+    assert rows[0]["status"] == "finished" and int(rows[0]["steps"]) == 3000
+    finals = [json.loads((tmp_path / where / points[0].name / "run.json").read_text())["summary"]
+              for where in ("here", "cluster")]
+    assert finals[1]["final"] == finals[0]["final"] and finals[1].get("resumed_from", 0) > 0
