@@ -3,9 +3,9 @@ Dask task that runs in a worker process and writes its scenes' folders on the sh
 gathered as the local sweep writes it.
 
 SPEC: `local:N` starts a local cluster of N worker processes (one thread each; on a machine with GPUs worker k runs
-its batches on cuda:(k mod GPUs)), `tcp://HOST:PORT` joins a running scheduler. A task that dies with its worker
-is retried (Dask's retries) and continues each scene from the checkpoint its folder holds, so nothing that reached
-a checkpoint is run again. The Dask packages are optional: `pip install "warpfibre[cluster]"`.
+its batches on cuda:(k mod GPUs)), `tcp://HOST:PORT` joins a running scheduler. A batch whose worker dies is run
+again on a live one (the scheduler reschedules it) and continues each scene from the checkpoint its folder holds, so
+nothing that reached a checkpoint is run again. The Dask packages are optional: `pip install "warpfibre[cluster]"`.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import functools
 from dataclasses import dataclass
 from pathlib import Path
 
-#: Times Dask runs a batch again after its worker died.
+#: Times Dask runs a batch again after it raised (a dead worker's batch is rescheduled apart from these).
 RETRIES = 3
 
 
@@ -113,8 +113,8 @@ def run_batch(chunk: list, execution, out: Path, progress: bool = False) -> tupl
 
 
 def submit_batches(client, plan: list[list], execution, out: Path):
-    """Submit every batch of the plan as a task (retried RETRIES times); yields (batch index, (summaries, seconds),
-    the indices of the batches running now) as they finish, in the order they finish."""
+    """Submit every batch of the plan as a task (RETRIES more tries if it raises); yields (batch index, (summaries,
+    seconds), the indices of the batches running now) as they finish, in the order they finish."""
     from distributed import as_completed
 
     futures = {client.submit(run_batch, chunk, execution, out, retries=RETRIES, pure=False, key=f"batch-{k}"): k
