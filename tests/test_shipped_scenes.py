@@ -277,7 +277,7 @@ def suspension_shear(path):
         late = series[len(series) // 2:]
         walls, particles = late["relative_viscosity"].mean() - 1, late["stresslet_viscosity"].mean()
         assert 0.1 < walls < 3.0
-        assert abs(particles / walls - 1) < 0.08, (walls, particles)  # 0.441 and 0.420 measured
+        assert abs(particles / walls - 1) < 0.05, (walls, particles)  # 0.441 and 0.420 measured
         assert np.nanmin(series["smallest_gap"]) >= 0.0
         trace = series["orientation_xx"] + series["orientation_yy"] + series["orientation_zz"]
         assert np.allclose(trace, 1.0)

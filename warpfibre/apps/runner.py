@@ -229,32 +229,48 @@ def fibre_tables(sim) -> tuple[list[dict], list[dict]]:
     return fibre_rows, joint_rows
 
 
-def particle_stress(view) -> np.ndarray:
+def scene_particles(view) -> tuple[dict, np.ndarray, np.ndarray | None]:
+    """What a scene's (a SceneView's) suspension readings start from, copied from the device once: its spheres' state
+    (SceneView.sphere_state), each sphere's centre from its fibre's centre along the unwrapped chain (S, 3)
+    (rheology.chain_offsets; zero for free spheres), and with [contacts] its candidate pairs, numbered within the
+    scene (P, 2) (None without)."""
+    from ..core.rheology import chain_offsets
+
+    state = view.sphere_state()
+    box = np.array(view.scene.domain.shape, float)
+    offsets = np.zeros((view.sphere_count, 3))
+    if view.fibres is not None:
+        offsets = chain_offsets(state["position"], view.fibres.start, view.fibres.length, box,
+                                view.derived.fluid.wall_mask)
+    pairs = None
+    if view.derived.contacts is not None:
+        first, stop = view.spheres_slice.start, view.spheres_slice.stop
+        every = view.sim.spheres.particles.contacts.pairs.pair_array()
+        pairs = every[(every[:, 0] >= first) & (every[:, 0] < stop)] - first
+    return state, offsets, pairs
+
+
+def particle_stress(view, particles: tuple | None = None) -> np.ndarray:
     """(3, 3) the particle stress of a scene (a SceneView) at this step: the symmetric traceless stresslets of its
     bodies (a fibre's spheres with lever arms from the fibre's centre, free spheres alone) plus, with [contacts], the
     stress of the contact forces between spheres over one particle sub-step from the current state, over the box volume
-    (warpfibre.core.rheology)."""
+    (warpfibre.core.rheology). particles: scene_particles(view), when the caller has it already."""
     from ..core.contacts import contact_pair_forces
-    from ..core.rheology import chain_offsets, contact_stress
+    from ..core.rheology import contact_stress
 
     sim, scene, f = view.sim, view.scene, view.derived.fluid
-    state = view.sphere_state()
-    box = np.array(scene.domain.shape, float)
-    offsets = np.zeros((sim.spheres.count, 3))
-    if view.fibres is not None:
-        offsets[view.spheres_slice] = chain_offsets(state["position"], view.fibres.start, view.fibres.length, box,
-                                                    f.wall_mask)
-    total = sim.spheres.stresslets(offsets)[view.spheres_slice].sum(axis=0)
-    if view.derived.contacts is not None:
-        first = view.spheres_slice.start
-        pairs = sim.spheres.particles.contacts.pairs.pair_array()
-        mine = pairs[(pairs[:, 0] >= first) & (pairs[:, 0] < view.spheres_slice.stop)] - first
+    state, offsets, pairs = particles or scene_particles(view)
+    every = np.zeros((sim.spheres.count, 3))
+    every[view.spheres_slice] = offsets
+    total = sim.spheres.stresslets(every)[view.spheres_slice].sum(axis=0)
+    if pairs is not None:
         radius = np.full(view.sphere_count, view.sphere_radius)
         mass = sim.spheres.translational_mass.numpy()[view.spheres_slice]
         # over one particle sub-step, as the step applies them: the implicit lubrication of a close pair is bounded
         # by m v / dt_s, where the bare zeta v of dt = 0 grows as 1/h
         forces = contact_pair_forces(state["position"], state["velocity"], np.zeros_like(state["velocity"]), mass,
-                                     radius, mine, view.derived.contacts, box, f.wall_mask, 1.0 / view.derived.substeps)
+                                     radius, pairs, view.derived.contacts, np.array(scene.domain.shape, float),
+                                     f.wall_mask, 1.0 / view.derived.substeps)
         total = total + contact_stress(forces.n, forces.h + 2 * view.sphere_radius, forces.along)
     return total / float(scene.node_count)
 
@@ -268,12 +284,14 @@ def suspension_row(view) -> list[dict]:
     lubrication cut-off and the smallest gap."""
     if view.spheres is None or view.sphere_count == 0:
         return []
-    from ..core.contacts import minimum_image, pair_gaps
+    from ..core.contacts import pair_gaps
     from ..core.fibres import joint_table
     from ..core.rheology import relative_viscosity
 
-    sim, scene, f = view.sim, view.scene, view.derived.fluid
-    stress = particle_stress(view)
+    scene, f = view.scene, view.derived.fluid
+    particles = scene_particles(view)
+    state, offsets, pairs = particles
+    stress = particle_stress(view, particles)
     row = {"step": view.step_index}
     for i, j in ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)):
         row[f"particle_stress_{'xyz'[i]}{'xyz'[j]}"] = float(stress[i, j])
@@ -286,31 +304,22 @@ def suspension_row(view) -> list[dict]:
                                                              f.shear_rate))
         # the particle stress's share: equal to relative_viscosity - 1 in a steady shear (momentum balance)
         row["stresslet_viscosity"] = float(stress[flow, axis] / (f.viscosity * f.shear_rate))
-    state = view.sphere_state()
-    box = np.array(scene.domain.shape, float)
     if view.fibres is not None and view.fibres.max_joints:
-        ends = []
-        for start, length in zip(view.fibres.start, view.fibres.length, strict=True):
-            if length > 1:
-                steps = minimum_image(np.diff(state["position"][start:start + length], axis=0), box, f.wall_mask)
-                p = steps.sum(axis=0)
-                ends.append(p / np.linalg.norm(p))
+        ends = [offsets[start + length - 1] - offsets[start]  # the unwrapped chain's end-to-end vector
+                for start, length in zip(view.fibres.start, view.fibres.length, strict=True) if length > 1]
         if ends:
-            order = np.einsum("fi,fj->ij", np.array(ends), np.array(ends)) / len(ends)
+            ends = np.array(ends) / np.linalg.norm(ends, axis=1)[:, None]
+            order = np.einsum("fi,fj->ij", ends, ends) / len(ends)
             for i, j in ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)):
                 row[f"orientation_{'xyz'[i]}{'xyz'[j]}"] = float(order[i, j])
             table = joint_table(view.fibres, state["orientation"], view.fibre_step())
             joints = table["force_magnitude"][view.fibres.active]
             row["bend_mean_deg"] = float(np.degrees(table["psi"][view.fibres.active]).mean())
             row["joint_force_mean"], row["joint_force_max"] = float(joints.mean()), float(joints.max())
-    if view.derived.contacts is not None:
-        contacts = sim.spheres.particles.contacts
-        pairs = contacts.pairs.pair_array()
-        first = view.spheres_slice.start
-        mine = pairs[(pairs[:, 0] >= first) & (pairs[:, 0] < view.spheres_slice.stop)] - first
-        if len(mine):
-            _, gaps = pair_gaps(state["position"], np.full(view.sphere_count, view.sphere_radius), mine, box,
-                                f.wall_mask)
+    if pairs is not None:
+        if len(pairs):
+            _, gaps = pair_gaps(state["position"], np.full(view.sphere_count, view.sphere_radius), pairs,
+                                np.array(scene.domain.shape, float), f.wall_mask)
             row["lubricated_pairs"] = int(np.sum(gaps < view.derived.contacts.cutoff))
             row["smallest_gap"] = float(gaps.min())
         else:

@@ -359,14 +359,7 @@ def _table_chains(scene: Scene, spec, name: str, placed: np.ndarray | None) -> l
 def _clear_of_itself(centres: np.ndarray, reach: float, box: np.ndarray, walls: int) -> bool:
     """Whether a chain's spheres two or more links apart keep at least `reach` between centres, periodic images
     included (a chain longer than a periodic box can meet itself)."""
-    if len(centres) < 3:
-        return True
-    d = centres[:, None, :] - centres[None, :, :]
-    periodic = np.array([not walls & (1 << k) for k in range(3)])
-    d = np.where(periodic, d - box * np.round(d / box), d)
-    distance = np.linalg.norm(d, axis=2)
-    far = np.abs(np.subtract.outer(np.arange(len(centres)), np.arange(len(centres)))) >= 2
-    return bool(np.all(distance[far] >= reach))
+    return not any(j - i >= 2 for i, j, _ in close_pairs(centres, reach / 2.0, box, walls, below=0.0))
 
 
 def all_sphere_centres(scene: Scene) -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]]]:

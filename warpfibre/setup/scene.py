@@ -15,6 +15,7 @@ All values are in lattice units (spacing 1, time step 1, rest density 1) unless 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import tomllib
 import types
@@ -607,8 +608,7 @@ def _length_mixtures(scene: Scene) -> Scene:
     volume_fraction with the mean spheres per fibre of the mixture) is shared out by length_weights."""
     if not any(spec.lengths or spec.length_weights for spec in scene.fibres):
         return scene
-    src, volume = scene.source, float(math.prod(scene.domain.shape))
-    radius = scene.spheres.radius if scene.spheres is not None else Spheres().radius
+    src = scene.source
     tables = []
     for index, spec in enumerate(scene.fibres):
         name = "fibres" if len(scene.fibres) == 1 else f"fibres[{index}]"
@@ -627,18 +627,13 @@ def _length_mixtures(scene: Scene) -> Scene:
                              f"length ({len(spec.lengths)}), not all zero")
         if spec.spheres != Fibres.spheres:
             raise SceneError(src, f"{name}.spheres", spec.spheres, f"give {name}.spheres or {name}.lengths, not both")
-        count = spec.count
-        if spec.volume_fraction is not None:
-            if spec.arrangement != "random":
-                raise SceneError(src, f"{name}.volume_fraction", spec.volume_fraction, "needs arrangement = 'random'")
-            mean = sum(w * n for w, n in zip(weights, spec.lengths, strict=True)) / sum(weights)
-            count = int(round(spec.volume_fraction * volume / (mean * 4.0 / 3.0 * math.pi * radius ** 3)))
-            if spec.count not in (Fibres.count, count):
-                raise SceneError(src, f"{name}.count", spec.count, f"give {name}.count or {name}.volume_fraction, "
-                                 f"not both (volume_fraction = {spec.volume_fraction:g} makes {count})")
         if spec.arrangement != "random":
             raise SceneError(src, f"{name}.lengths", list(spec.lengths), "needs arrangement = 'random' (a mixture "
                              "is placed at random)")
+        count = spec.count
+        if spec.volume_fraction is not None:
+            mean = sum(w * n for w, n in zip(weights, spec.lengths, strict=True)) / sum(weights)
+            count = _count_from_fraction(scene, name, spec.volume_fraction, mean, spec.count, Fibres.count)
         parts = sorted(zip(spec.lengths, shares(count, weights), strict=True), reverse=True)
         kinds = [dataclasses.replace(spec, spheres=n, count=c, lengths=(), length_weights=(), volume_fraction=None)
                  for n, c in parts if c > 0]
@@ -649,25 +644,30 @@ def _length_mixtures(scene: Scene) -> Scene:
     return dataclasses.replace(scene, fibres=tuple(tables))
 
 
+def _count_from_fraction(scene: Scene, name: str, phi: float, per: float, given: int, default: int) -> int:
+    """The count of table `name` (spheres, or fibres of `per` spheres on average) that fills volume fraction phi of
+    the box, round(phi V / (per 4/3 pi a^3)); refused below one, or beside a given count (not the table's default)
+    that differs."""
+    volume = float(math.prod(scene.domain.shape))
+    radius = scene.spheres.radius if scene.spheres is not None else Spheres().radius
+    each = 4.0 / 3.0 * math.pi * radius ** 3
+    count = int(round(phi * volume / (per * each)))
+    if count < 1:
+        raise SceneError(scene.source, f"{name}.volume_fraction", phi, f"must give at least one "
+                         f"{'fibre' if per > 1 else 'sphere'} in the box ({volume:.0f} nodes; one takes "
+                         f"{per * each / volume:.3g})")
+    if given not in (default, count):
+        raise SceneError(scene.source, f"{name}.count", given, f"give {name}.count or {name}.volume_fraction, not "
+                         f"both (volume_fraction = {phi:g} makes {count})")
+    return count
+
+
 def _counts_from_volume_fractions(scene: Scene) -> Scene:
     """The scene with spheres.count and each fibres table's count derived from its volume_fraction where one is
     given: round(phi V / (n 4/3 pi a^3)), V the box volume, n the spheres per fibre (1 for [spheres]). A count given
     beside it must be that count (a resumed scene gives both), or the table's default."""
-    src, volume = scene.source, float(math.prod(scene.domain.shape))
-    radius = scene.spheres.radius if scene.spheres is not None else Spheres().radius
-    each = 4.0 / 3.0 * math.pi * radius ** 3
-
-    def derived(name: str, phi: float, per: int, given: int, default: int) -> int:
-        count = int(round(phi * volume / (per * each)))
-        if count < 1:
-            raise SceneError(src, f"{name}.volume_fraction", phi, f"must give at least one {'fibre' if per > 1 else ''}"
-                             f"{'' if per > 1 else 'sphere'} in the box ({volume:.0f} nodes; one takes "
-                             f"{per * each / volume:.3g})")
-        if given not in (default, count):
-            raise SceneError(src, f"{name}.count", given, f"give {name}.count or {name}.volume_fraction, not both "
-                             f"(volume_fraction = {phi:g} makes {count})")
-        return count
-
+    src = scene.source
+    derived = functools.partial(_count_from_fraction, scene)
     spheres = scene.spheres
     if spheres is not None and spheres.volume_fraction is not None:
         if spheres.arrangement == "positions" or spheres.positions:
