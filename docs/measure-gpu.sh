@@ -17,6 +17,11 @@
 #   drag-tau         bench/drag_radius_over_tau.py: the drag and torque radii over tau with the calibrated
 #                    retraction, a = 4 and 6 (drag-tau-grid: and at r_d = 0.3, 0.4, 0.5, the calibration's data)
 #   doublet-tau      bench/doublet_over_tau.py: Arp & Mason's doublet at a = 6, tau = 1, 0.7 and 1.5
+#   precision        the precision axis (fluid.storage): bench lbm at 128^3 and 256^3 in fp32, fp16s and fp16c, then
+#                    bench/precision_axis.py (doublet C and drag radius at a = 6, Taylor-Green) in all three
+#   precision-sphere validate sphere in fp32, fp16s and fp16c
+#   precision-turbulence, precision-study
+#                    validate turbulence / warpfibre study in fp32 and fp16s, one after the other on one card
 #   tests            the tests whose CUDA paths only a GPU runs, on cuda:0 (pytest importable)
 #   sphere doublet contacts turbulence stability walls suspension
 #                    warpfibre validate SUITE (the full tables)
@@ -77,6 +82,17 @@ for w in $what; do
       python3 "$here/bench/drag_radius_over_tau.py" cuda:0 --grid 2>&1 | tee "$out/drag-tau-grid.txt" ;;
     doublet-tau)
       python3 "$here/bench/doublet_over_tau.py" cuda:0 2>&1 | tee "$out/doublet-tau.txt" ;;
+    precision)
+      { py bench lbm --sizes 128,256 --storage all --seconds 0.5 --out "$out"
+        python3 "$here/bench/precision_axis.py" cuda:0; } 2>&1 | tee "$out/precision.txt" ;;
+    precision-sphere)
+      for s in fp32 fp16s fp16c; do py validate sphere --storage $s --out "$out"; done 2>&1 \
+        | tee "$out/precision-sphere.txt" ;;
+    precision-turbulence)
+      for s in fp32 fp16s; do py validate turbulence --storage $s --out "$out"; done 2>&1 \
+        | tee "$out/precision-turbulence.txt" ;;
+    precision-study)
+      for s in fp32 fp16s; do py study --storage $s --out "$out/study-$s"; done 2>&1 | tee "$out/precision-study.txt" ;;
     tests)
       WARPFIBRE_TEST_DEVICE=cuda:0 python3 -m pytest -q -p no:cacheprovider \
         "$here/tests/test_near_region.py" "$here/tests/test_fibre_device.py" "$here/tests/test_contacts.py" \

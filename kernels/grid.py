@@ -1,10 +1,10 @@
 """Lattice helpers the fluid, immersed-boundary and near-region kernels share: periodic indices, the streaming pull
 with the half-way walls, and the sphere boxes.
 
-Populations are float32 arrays shaped (Q, B*nx, ny, nz): B scenes of nx*ny*nz nodes side by side along x, z fastest
-(kernels.lbm). Along a wall axis a source outside [0, n) lies beyond a half-way wall: the population is bounced back
-from the node itself, with the moving-wall term 6 w_i rho_w c_i . u_w (rho_w = 1), METHOD.md §1 and Krüger et al.
-§5.3.
+Populations are arrays shaped (Q, B*nx, ny, nz), float32 or 16 bits (kernels.storage): B scenes of nx*ny*nz nodes
+side by side along x, z fastest (kernels.lbm). Along a wall axis a source outside [0, n) lies beyond a half-way
+wall: the population is bounced back from the node itself, with the moving-wall term 6 w_i rho_w c_i . u_w
+(rho_w = 1), METHOD.md §1 and Krüger et al. §5.3.
 """
 
 import math
@@ -12,6 +12,7 @@ import math
 import warp as wp
 
 from .lattice import OPPOSITE, VELOCITIES, WEIGHTS, Q, populations_vector
+from .storage import make_population_access, population_dtype
 
 
 @wp.func
@@ -37,21 +38,23 @@ def wrap_above(s: int, n: int):
     return wp.where(s >= n, s - n, s)
 
 
-def make_gather(walls: int):
+def make_gather(walls: int, storage: str = "fp32"):
     """Return a wp.func that pulls the 19 pre-collision populations of one node (streaming + walls).
 
     walls: the wall mask (bit k: walls at -1/2 and n_k - 1/2 normal to axis k). Only the axes it names compile
     wall code, so a periodic lattice streams exactly as it did without walls.
+    storage: how the source buffer stores them (kernels.storage); the func returns float32 deviations.
 
     The func takes the scene's face velocities as two mat33, row k the velocity of the lower / upper face normal to
     axis k. A population whose source lies beyond two or three faces at once (a diagonal link at an edge of a
     duct or a corner of a box) is bounced back from the node with the mean of those faces' velocities.
     """
     on = tuple(bool(walls >> k & 1) for k in range(3))
+    load, _ = make_population_access(storage)
 
     @wp.func
-    def gather(src: wp.array4d(dtype=wp.float32), b: int, x: int, y: int, z: int, nx: int, ny: int, nz: int,
-               wall_lower: wp.mat33, wall_upper: wp.mat33):
+    def gather(src: wp.array4d(dtype=population_dtype(storage)), b: int, x: int, y: int, z: int, nx: int, ny: int,
+               nz: int, wall_lower: wp.mat33, wall_upper: wp.mat33):
         g = populations_vector()
         xg = b * nx + x
         for i in range(Q):
@@ -106,11 +109,12 @@ def make_gather(walls: int):
                     c = wp.vec3(float(cx), float(cy), float(cz))
                     if wp.static(faces > 1):
                         uw = uw / float(crossed)
-                    g[i] = src[wp.static(OPPOSITE[i]), xg, y, z] + float(wp.static(6.0 * WEIGHTS[i])) * wp.dot(c, uw)
+                    bounced = load(src, wp.static(OPPOSITE[i]), xg, y, z)
+                    g[i] = bounced + float(wp.static(6.0 * WEIGHTS[i])) * wp.dot(c, uw)
                 else:
-                    g[i] = src[i, b * nx + sx, sy, sz]
+                    g[i] = load(src, i, b * nx + sx, sy, sz)
             else:
-                g[i] = src[i, b * nx + sx, sy, sz]
+                g[i] = load(src, i, b * nx + sx, sy, sz)
         return g
 
     return gather

@@ -23,6 +23,7 @@ from .forcing import STATISTICS_SUMS, add_linear_force, reduce_step_sums, vec8d
 from .grid import make_gather
 from .lattice import VELOCITIES, WEIGHTS, Q, collide_trt, equilibrium_deviation, node_moments
 from .near import NearSet, brick_node, is_near
+from .storage import make_population_access, population_dtype
 
 
 def make_node_force(has_force_field: bool):
@@ -38,7 +39,7 @@ def make_node_force(has_force_field: bool):
 
 @functools.cache
 def stream_collide_kernel(walls: int, has_force_field: bool, linear_forcing: bool = False,
-                          reduce_sums: bool = True, region: str = "all"):
+                          reduce_sums: bool = True, region: str = "all", storage: str = "fp32"):
     """The fused stream-collide kernel for one scene structure (reduce_sums: with linear forcing, also sum this
     step's drho, rho u and rho |u|^2 for the forcing update; the steps between updates run the kernel without).
 
@@ -46,9 +47,11 @@ def stream_collide_kernel(walls: int, has_force_field: bool, linear_forcing: boo
     field (the IB force is zero there); "near" the listed bricks of `near`, launch dim (capacity, BRICK_NODES) with
     block_dim BRICK_NODES on a GPU, so that a block is one brick of one scene for the forcing sums. A node's update
     is the same code in every region; the step counter counts in "all" and "near".
+    storage: how src and dst store the populations (kernels.storage); the node's arithmetic is float32 in every one.
 
     Kernel arguments:
-        src, dst: populations (Q, B*nx, ny, nz) float32, deviations from the weights; read / written.
+        src, dst: populations (Q, B*nx, ny, nz) of population_dtype(storage), deviations from the weights; read /
+            written.
         force_field: per-node force density (B*nx, ny, nz) vec3; read only if has_force_field.
         omega_plus, omega_minus: (B,) float32 even / odd relaxation rates (BGK: equal).
         body_force: (B,) vec3 uniform force density per scene.
@@ -66,11 +69,13 @@ def stream_collide_kernel(walls: int, has_force_field: bool, linear_forcing: boo
     """
     if region not in ("all", "far", "near"):
         raise ValueError(f"region = {region!r}: must be 'all', 'far' or 'near'")
-    gather = make_gather(walls)
+    gather = make_gather(walls, storage)
+    _, store = make_population_access(storage)
+    populations = wp.array4d(dtype=population_dtype(storage))
     node_force = make_node_force(has_force_field and region != "far")
 
     @wp.func
-    def node_state(src: wp.array4d(dtype=wp.float32), force_field: wp.array3d(dtype=wp.vec3),
+    def node_state(src: populations, force_field: wp.array3d(dtype=wp.vec3),
                    body_force: wp.array(dtype=wp.vec3), wall_lower: wp.array(dtype=wp.mat33),
                    wall_upper: wp.array(dtype=wp.mat33), forcing_state: wp.array2d(dtype=wp.float64), b: int, x: int,
                    y: int, z: int, nx: int, ny: int, nz: int):
@@ -84,13 +89,13 @@ def stream_collide_kernel(walls: int, has_force_field: bool, linear_forcing: boo
 
     @wp.func
     def collide_and_store(g: Any, drho: float, u: wp.vec3, force: wp.vec3, omega_plus: float, omega_minus: float,
-                          dst: wp.array4d(dtype=wp.float32), xg: int, y: int, z: int):
+                          dst: populations, xg: int, y: int, z: int):
         out = collide_trt(g, drho, u, force, omega_plus, omega_minus)
         for i in range(Q):
-            dst[i, xg, y, z] = out[i]
+            store(dst, i, xg, y, z, out[i])
 
     @wp.kernel(enable_backward=False, module="unique")
-    def stream_collide(src: wp.array4d(dtype=wp.float32), dst: wp.array4d(dtype=wp.float32),
+    def stream_collide(src: populations, dst: populations,
                        force_field: wp.array3d(dtype=wp.vec3), omega_plus: wp.array(dtype=wp.float32),
                        omega_minus: wp.array(dtype=wp.float32), body_force: wp.array(dtype=wp.vec3),
                        wall_lower: wp.array(dtype=wp.mat33), wall_upper: wp.array(dtype=wp.mat33),
@@ -132,17 +137,17 @@ def stream_collide_kernel(walls: int, has_force_field: bool, linear_forcing: boo
 
 
 @functools.cache
-def moments_kernel(walls: int, has_force_field: bool):
+def moments_kernel(walls: int, has_force_field: bool, storage: str = "fp32"):
     """Density and shifted velocity of every node from the pre-collision (streamed) populations.
 
     Same arguments as stream_collide_kernel, with density (B*nx, ny, nz) float32 and velocity
     (B*nx, ny, nz) vec3 as outputs instead of dst and the relaxation rates.
     """
-    gather = make_gather(walls)
+    gather = make_gather(walls, storage)
     node_force = make_node_force(has_force_field)
 
     @wp.kernel(enable_backward=False, module="unique")
-    def moments(src: wp.array4d(dtype=wp.float32), force_field: wp.array3d(dtype=wp.vec3),
+    def moments(src: wp.array4d(dtype=population_dtype(storage)), force_field: wp.array3d(dtype=wp.vec3),
                 body_force: wp.array(dtype=wp.vec3), wall_lower: wp.array(dtype=wp.mat33),
                 wall_upper: wp.array(dtype=wp.mat33), nx: int, ny: int, nz: int,
                 density: wp.array3d(dtype=wp.float32), velocity: wp.array3d(dtype=wp.vec3)):
@@ -157,7 +162,7 @@ def moments_kernel(walls: int, has_force_field: bool):
 
 
 @functools.cache
-def statistics_kernel(walls: int, has_force_field: bool, linear_forcing: bool):
+def statistics_kernel(walls: int, has_force_field: bool, linear_forcing: bool, storage: str = "fp32"):
     """A pass over the current populations that sums, per scene: drho, rho u, rho u_i^2 and the squared
     strain rate S:S from the non-equilibrium stress (METHOD.md §6.4):
 
@@ -176,11 +181,11 @@ def statistics_kernel(walls: int, has_force_field: bool, linear_forcing: bool):
     velocity (B*nx, ny, nz) vec3, written: the shifted velocity (linear force included).
     Launch dim: (B, nx, ny, nz) with a block size that divides nx*ny*nz.
     """
-    gather = make_gather(walls)
+    gather = make_gather(walls, storage)
     node_force = make_node_force(has_force_field)
 
     @wp.kernel(enable_backward=False, module="unique")
-    def turbulence_statistics(src: wp.array4d(dtype=wp.float32), force_field: wp.array3d(dtype=wp.vec3),
+    def turbulence_statistics(src: wp.array4d(dtype=population_dtype(storage)), force_field: wp.array3d(dtype=wp.vec3),
                               body_force: wp.array(dtype=wp.vec3), wall_lower: wp.array(dtype=wp.mat33),
                               wall_upper: wp.array(dtype=wp.mat33), omega_plus: wp.array(dtype=wp.float32),
                               forcing_state: wp.array2d(dtype=wp.float64), nx: int, ny: int, nz: int,
@@ -215,7 +220,7 @@ def statistics_kernel(walls: int, has_force_field: bool, linear_forcing: bool):
 
 
 @functools.cache
-def equilibrium_init_kernel(has_force_field: bool):
+def equilibrium_init_kernel(has_force_field: bool, storage: str = "fp32"):
     """Fill a population buffer with the equilibrium of given density and velocity fields.
 
     The stored populations carry the momentum rho u - F/2, so that the shifted velocity of the first
@@ -224,11 +229,12 @@ def equilibrium_init_kernel(has_force_field: bool):
     Launch dim: (B, nx, ny, nz).
     """
     node_force = make_node_force(has_force_field)
+    _, store = make_population_access(storage)
 
     @wp.kernel(enable_backward=False, module="unique")
     def equilibrium_init(density: wp.array3d(dtype=wp.float32), velocity: wp.array3d(dtype=wp.vec3),
                          force_field: wp.array3d(dtype=wp.vec3), body_force: wp.array(dtype=wp.vec3), nx: int,
-                         dst: wp.array4d(dtype=wp.float32)):
+                         dst: wp.array4d(dtype=population_dtype(storage))):
         b, x, y, z = wp.tid()
         xg = b * nx + x
         rho = density[xg, y, z]
@@ -236,40 +242,47 @@ def equilibrium_init_kernel(has_force_field: bool):
         for i in range(Q):
             c = wp.vec3(float(wp.static(VELOCITIES[i][0])), float(wp.static(VELOCITIES[i][1])),
                         float(wp.static(VELOCITIES[i][2])))
-            dst[i, xg, y, z] = equilibrium_deviation(float(wp.static(WEIGHTS[i])), c, rho - 1.0, u)
+            store(dst, i, xg, y, z, equilibrium_deviation(float(wp.static(WEIGHTS[i])), c, rho - 1.0, u))
 
     return equilibrium_init
 
 
-@wp.kernel(enable_backward=False)
-def shift_equilibrium(density_old: wp.array3d(dtype=wp.float32), velocity_old: wp.array3d(dtype=wp.vec3),
-                      density_new: wp.array3d(dtype=wp.float32), velocity_new: wp.array3d(dtype=wp.vec3),
-                      nx: int, ny: int, nz: int, populations: wp.array4d(dtype=wp.float32)):
-    """Move every node's equilibrium from (rho, u)_old to (rho, u)_new and keep its non-equilibrium part, in a fully
-    periodic lattice: f_i(x) += f_i^eq(new) - f_i^eq(old) for the populations x will pull next step.
+@functools.cache
+def shift_equilibrium_kernel(storage: str = "fp32"):
+    """The kernel shift_equilibrium below for one storage format (kernels.storage)."""
+    load, store = make_population_access(storage)
 
-    The fields are those of the streamed populations (Fluid.moments), while the buffer holds post-collision
-    populations before streaming: the change for direction i at x goes to the buffer at x - c_i, which is where x
-    pulls it from. (Adding it at x itself would shift each direction's share by one cell, a scramble of the
-    shortest waves that grows over repeated changes.) Launch dim: (B, nx, ny, nz).
-    """
-    b, x, y, z = wp.tid()
-    xg = b * nx + x
-    ro = density_old[xg, y, z] - 1.0
-    rn = density_new[xg, y, z] - 1.0
-    uo = velocity_old[xg, y, z]
-    un = velocity_new[xg, y, z]
-    for i in range(Q):
-        cx = wp.static(VELOCITIES[i][0])
-        cy = wp.static(VELOCITIES[i][1])
-        cz = wp.static(VELOCITIES[i][2])
-        c = wp.vec3(float(cx), float(cy), float(cz))
-        w = float(wp.static(WEIGHTS[i]))
-        sx = b * nx + (x - cx + nx) % nx
-        sy = (y - cy + ny) % ny
-        sz = (z - cz + nz) % nz
-        populations[i, sx, sy, sz] = populations[i, sx, sy, sz] + (equilibrium_deviation(w, c, rn, un)
-                                                                   - equilibrium_deviation(w, c, ro, uo))
+    @wp.kernel(enable_backward=False, module="unique")
+    def shift_equilibrium(density_old: wp.array3d(dtype=wp.float32), velocity_old: wp.array3d(dtype=wp.vec3),
+                          density_new: wp.array3d(dtype=wp.float32), velocity_new: wp.array3d(dtype=wp.vec3),
+                          nx: int, ny: int, nz: int, populations: wp.array4d(dtype=population_dtype(storage))):
+        """Move every node's equilibrium from (rho, u)_old to (rho, u)_new and keep its non-equilibrium part, in a fully
+        periodic lattice: f_i(x) += f_i^eq(new) - f_i^eq(old) for the populations x will pull next step.
+
+        The fields are those of the streamed populations (Fluid.moments), while the buffer holds post-collision
+        populations before streaming: the change for direction i at x goes to the buffer at x - c_i, which is where x
+        pulls it from. (Adding it at x itself would shift each direction's share by one cell, a scramble of the
+        shortest waves that grows over repeated changes.) Launch dim: (B, nx, ny, nz).
+        """
+        b, x, y, z = wp.tid()
+        xg = b * nx + x
+        ro = density_old[xg, y, z] - 1.0
+        rn = density_new[xg, y, z] - 1.0
+        uo = velocity_old[xg, y, z]
+        un = velocity_new[xg, y, z]
+        for i in range(Q):
+            cx = wp.static(VELOCITIES[i][0])
+            cy = wp.static(VELOCITIES[i][1])
+            cz = wp.static(VELOCITIES[i][2])
+            c = wp.vec3(float(cx), float(cy), float(cz))
+            w = float(wp.static(WEIGHTS[i]))
+            sx = b * nx + (x - cx + nx) % nx
+            sy = (y - cy + ny) % ny
+            sz = (z - cz + nz) % nz
+            shift = equilibrium_deviation(w, c, rn, un) - equilibrium_deviation(w, c, ro, uo)
+            store(populations, i, sx, sy, sz, load(populations, i, sx, sy, sz) + shift)
+
+    return shift_equilibrium
 
 
 @wp.kernel(enable_backward=False)

@@ -13,7 +13,7 @@ import sys
 import time
 from pathlib import Path
 
-from ..setup.scene import SceneError
+from ..setup.scene import STORAGE_CHOICES, SceneError
 
 EXIT_BAD_INPUT = 2
 EXIT_UNSTABLE = 3
@@ -83,6 +83,8 @@ def _parser() -> argparse.ArgumentParser:
     study.add_argument("--resume", action="store_true", help="keep finished cases, continue stopped ones")
     study.add_argument("--cluster", default=None, metavar="local:N|tcp://HOST:PORT",
                        help="run the cases' batches as tasks on a Dask cluster (as warpfibre sweep --cluster)")
+    study.add_argument("--storage", default="fp32", choices=list(STORAGE_CHOICES),
+                       help="fluid.storage of every scene of the study (default fp32)")
     study.add_argument("--sample", type=float, default=None, metavar="T_L",
                        help="large-eddy times per case after the release (default: 40; --quick 14)")
     study.add_argument("--spinup", type=float, default=None, metavar="T_L",
@@ -102,6 +104,9 @@ def _parser() -> argparse.ArgumentParser:
         "--sizes", default=None, help="cubic sizes, e.g. 128,256 (default: 128,256 on a GPU, 32,64 on the CPU)"
     )
     bench.add_argument("--device", default=None)
+    bench.add_argument("--storage", default="fp32",
+                       help="bench lbm: population storages, comma-separated, or all (fp32,fp16s,fp16c; default "
+                            "fp32); the 16-bit rows also as a ratio to float32")
     bench.add_argument("--seconds", type=float, default=1.0, help="timing length per case")
     bench.add_argument(
         "--count",
@@ -126,6 +131,8 @@ def _parser() -> argparse.ArgumentParser:
                                                    "suspension"],
                           help="which validation table")
     validate.add_argument("--quick", action="store_true", help="small sizes on the CPU, looser stated tolerances")
+    validate.add_argument("--storage", default="fp32", choices=list(STORAGE_CHOICES),
+                          help="fluid.storage of every case (default fp32): the table along the precision axis")
     validate.add_argument("--device", default=None)
     validate.add_argument("--out", default="runs/validate", help="folder for the JSON table")
 
@@ -360,6 +367,7 @@ def cmd_study(args) -> int:
             if not value > 0:
                 return _fail(f"--{key} = {value}: must be a positive number of large-eddy times")
             size = dataclasses.replace(size, **{key: value})
+    size = dataclasses.replace(size, storage=args.storage)
     if size.sample <= size.release:
         return _fail(f"--sample = {size.sample:g}: must exceed the {size.release:g} T_L of release transient")
     spec, failed = _cluster_spec(args)
@@ -425,9 +433,17 @@ def cmd_bench(args) -> int:
         args.radius = 3.0 if args.what == "suspension" and not device.startswith("cuda") else 6.0
     if not (args.radius > 0.0 and math.isfinite(args.radius)):
         return _fail(f"--radius {args.radius!r} is refused: must be a positive sphere radius (lattice spacings)")
+    storages = list(STORAGE_CHOICES) if args.storage == "all" else [s.strip() for s in args.storage.split(",")]
+    wrong = [s for s in storages if s not in STORAGE_CHOICES]
+    if wrong or not storages:
+        return _fail(f"--storage {args.storage!r} is refused: must be comma-separated storages of "
+                     f"{', '.join(STORAGE_CHOICES)}, or all")
+    if "fp32" in storages:  # the float32 rows first: the 16-bit rows are given as a ratio to them
+        storages.remove("fp32")
+        storages.insert(0, "fp32")
     release_notices()
     if args.what == "lbm":
-        result = bench_lbm(device, sizes, seconds=args.seconds)
+        result = bench_lbm(device, sizes, seconds=args.seconds, storages=storages)
     elif args.what == "spheres":
         try:
             result = bench_spheres(device, sizes[0], counts[0], args.radius, seconds=args.seconds)
@@ -473,14 +489,16 @@ def cmd_validate(args) -> int:
 
     release_notices()
     start = time.perf_counter()
-    results = run_suite(args.suite, device, args.quick)
+    results = run_suite(args.suite, device, args.quick, storage=args.storage)
     failed = [r for r in results if not r.passed]
-    path = Path(args.out) / f"validate-{args.suite}{'-quick' if args.quick else ''}.json"
+    stored = "" if args.storage == "fp32" else f"-{args.storage}"
+    path = Path(args.out) / f"validate-{args.suite}{'-quick' if args.quick else ''}{stored}.json"
     write_json(
         path,
         {
             "suite": args.suite,
             "quick": args.quick,
+            "storage": args.storage,
             "device": device_description(device),
             "versions": versions(),
             "date": time.strftime("%Y-%m-%d %H:%M:%S"),

@@ -54,11 +54,13 @@ class StudySize:
     #: the joint solve when the execution leaves it to the study ('auto'): the quick study takes the Warp kernel on
     #: the CPU too, ten times faster there than the NumPy reference (docs/PERFORMANCE.md)
     joint_solve: str = "auto"
+    #: fluid.storage of every scene of the study (the precision axis of its table)
+    storage: str = "fp32"
 
     def overrides(self) -> list[str]:
         c = (self.shape - 1) / 2.0
         n = self.shape
-        return [f"domain.shape=[{n},{n},{n}]", f"spheres.radius={self.radius}",
+        return [f"domain.shape=[{n},{n},{n}]", f"fluid.storage={self.storage}", f"spheres.radius={self.radius}",
                 f"turbulence.length={self.radius}", f"turbulence.reynolds_rms={self.reynolds_rms}",
                 f"turbulence.radius_over_eta={self.radius_over_eta}", f"fibres.spheres={self.spheres}",
                 f"fibres.positions=[[{c},{c},{c}]]", "output.render=false", "output.snapshot_fields=full"]

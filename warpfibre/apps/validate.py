@@ -18,16 +18,22 @@ from .validate_stability import stability_suite
 from .validate_suspension import suspension_suite
 from .validate_turbulence import turbulence_suite
 from .validate_walls import walls_suite
-from .validation import CaseResult
+from .validation import CaseResult, storage_of_cases
 
 SUITES = {"sphere": sphere_suite, "doublet": doublet_suite, "contacts": contacts_suite,
           "turbulence": turbulence_suite, "stability": stability_suite, "walls": walls_suite,
           "suspension": suspension_suite}
 
 
-def run_suite(name: str, device: str, quick: bool, say=print) -> list[CaseResult]:
+def run_suite(name: str, device: str, quick: bool, say=print, storage: str = "fp32") -> list[CaseResult]:
     """Run a validation suite case by case, printing each row as it finishes. A case whose scene is refused or whose
-    run goes unstable becomes a failed row naming the error; the others still run."""
+    run goes unstable becomes a failed row naming the error; the others still run. storage: every case's
+    fluid.storage (the precision axis of the table; its rows record it)."""
+    with storage_of_cases(storage):
+        return _run_cases(name, device, quick, say, storage)
+
+
+def _run_cases(name: str, device: str, quick: bool, say, storage: str) -> list[CaseResult]:
     from ..core.simulation import UnstableRunError  # Warp loads here, not on `warpfibre --help`
 
     results = []
@@ -41,6 +47,7 @@ def run_suite(name: str, device: str, quick: bool, say=print) -> list[CaseResult
                              float(kwargs.get("radius", 0.0)), math.nan, math.nan, math.nan,
                              float(kwargs.get("tolerance", 0.0)), 0, 0, 0.0, str(device), f"did not run: {error}")
         for r in out if isinstance(out, list) else [out]:  # a case may report several values of one run
+            r.storage = storage
             results.append(r)
             say(f"{r.case:<46} {r.radius:>4g} {r.value:>10.5g} {r.reference:>10.5g} {100 * r.error:>7.2f}% "
                 f"{100 * r.tolerance:>5.2g}% {r.steps:>7} {r.nodes:>9} {r.wall_seconds:>8.1f}  "

@@ -10,8 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..setup.analytic import drag_hydrodynamic_radius, sangani_acrivos_drag_factor
-from ..setup.scene import scene_from_dict
-from .validation import CaseResult
+from .validation import CaseResult, case_scene
 
 
 def _sphere_scene(radius: float, box: tuple[int, int, int], tau: float, spheres: dict, **sections) -> dict:
@@ -26,7 +25,7 @@ def _run(data: dict, device: str, steps: int):
     from ..core.simulation import Simulation
 
     start = time.perf_counter()
-    sim = Simulation(scene_from_dict(data, "validate"), device)
+    sim = Simulation(case_scene(data, "validate"), device)
     sim.advance(steps)
     return sim, time.perf_counter() - start
 
@@ -232,7 +231,7 @@ def rigid_fibre_in_shear(spheres: int, rod_ratio: float, radius: float, device: 
             "fibres": {"count": 1, "spheres": spheres, "joints": "stiff", "rod_ratio": rod_ratio,
                        "positions": [[n / 2 - 0.5 for n in box]], "directions": [[np.sin(angle), 0.0, np.cos(angle)]]}}
     start = time.perf_counter()
-    sim = Simulation(scene_from_dict(data, "validate rigid fibre"), device)
+    sim = Simulation(case_scene(data, "validate rigid fibre"), device)
     rate = sim.derived.fluid.shear_rate
     flip = 2.0 * np.pi / np.sqrt(1.0 - c_guess ** 2) / rate  # time for theta to advance by pi
     end = np.radians(95.0 + 180.0 * flips - 10.0)

@@ -22,8 +22,8 @@ import numpy as np
 
 from ..core.execution import Execution
 from ..setup.analytic import hasimoto_drag_factor
-from ..setup.scene import SceneError, scene_from_dict
-from .validation import CaseResult
+from ..setup.scene import SceneError
+from .validation import CaseResult, case_scene
 
 
 @dataclass
@@ -59,7 +59,7 @@ class _Run:
         self.sim, self.outcome, self.message, self.warnings, self.samples = None, "finished", "", (), []
         start = time.perf_counter()
         try:
-            scene = scene_from_dict(data, data.get("scene", {}).get("name", "stability"))
+            scene = case_scene(data, data.get("scene", {}).get("name", "stability"))
             derived = derive(scene)
             self.warnings = derived.warnings
             self.sim = Simulation(scene, device, derived)

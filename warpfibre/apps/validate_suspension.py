@@ -8,15 +8,14 @@ import time
 
 import numpy as np
 
-from ..setup.scene import scene_from_dict
-from .validation import CaseResult
+from .validation import CaseResult, case_scene
 
 
 def _shear_run(data: dict, device: str, steps: int):
     from ..core.simulation import Simulation
 
     start = time.perf_counter()
-    sim = Simulation(scene_from_dict(data, "validate suspension"), device)
+    sim = Simulation(case_scene(data, "validate suspension"), device)
     sim.advance(steps)
     return sim, time.perf_counter() - start
 
@@ -113,7 +112,7 @@ def _sheared_spheres(radius: float, box: int, volume_fraction: float, device: st
                         "volume_fraction": volume_fraction, "gap": gap},
             "contacts": {}}
     start = time.perf_counter()
-    sim = Simulation(scene_from_dict(data, "validate suspension"), device)
+    sim = Simulation(case_scene(data, "validate suspension"), device)
     f = sim.derived.fluid
     lower, upper = f.wall_velocities[2]
     chunk = max(1, steps // samples)

@@ -19,8 +19,7 @@ import time
 
 import numpy as np
 
-from ..setup.scene import scene_from_dict
-from .validation import CaseResult
+from .validation import CaseResult, case_scene
 
 
 def _scene(shape: int, radius_over_eta: float, reynolds_rms: float, rms_velocity: float, length: float,
@@ -74,7 +73,7 @@ def forced_turbulence(shape: int, radius_over_eta: float, reynolds_rms: float, r
 
     start = time.perf_counter()
     # this loop takes the statistics rows itself, so the scene's statistics_every does not matter here
-    scene = scene_from_dict(_scene(shape, radius_over_eta, reynolds_rms, rms_velocity, length, 1, seed),
+    scene = case_scene(_scene(shape, radius_over_eta, reynolds_rms, rms_velocity, length, 1, seed),
                             "validate turbulence")
     sim = Simulation(scene, device)
     t = sim.derived.fluid.turbulence

@@ -9,8 +9,7 @@ import time
 import numpy as np
 
 from ..setup.analytic import GHIA_CAVITY, duct_poiseuille
-from ..setup.scene import scene_from_dict
-from .validation import CaseResult
+from .validation import CaseResult, case_scene
 
 
 def square_duct(width: int, device: str, tau: float = 0.8, tolerance: float = 0.01) -> CaseResult:
@@ -27,7 +26,7 @@ def square_duct(width: int, device: str, tau: float = 0.8, tolerance: float = 0.
     force = 4e-3 * nu / width ** 2  # a peak speed of 0.2947 g (width / 2)^2 / nu = 3e-4 at any width: low Mach
     steps = int(math.ceil(12.0 * width ** 2 / (2.0 * math.pi ** 2 * nu)))
     start = time.perf_counter()
-    sim = Simulation(scene_from_dict({"scene": {"name": "square duct"}, "domain": {"shape": [2, width, width],
+    sim = Simulation(case_scene({"scene": {"name": "square duct"}, "domain": {"shape": [2, width, width],
                                       "walls": "yz"}, "fluid": {"tau": tau, "body_force": [force, 0.0, 0.0]}},
                                      "validate"), device)
     sim.advance(steps)
@@ -59,7 +58,7 @@ def lid_driven_cavity(reynolds: float, size: int, device: str, lid_speed: float 
     reference = GHIA_CAVITY[int(reynolds)]
     nu = lid_speed * size / reynolds
     start = time.perf_counter()
-    sim = Simulation(scene_from_dict({"scene": {"name": f"cavity Re {reynolds:g}"},
+    sim = Simulation(case_scene({"scene": {"name": f"cavity Re {reynolds:g}"},
                                       "domain": {"shape": [size, 1, size], "walls": "xz"},
                                       "fluid": {"viscosity": nu}, "walls": {"z_upper": [lid_speed, 0.0, 0.0]}},
                                      "validate"), device)
@@ -122,7 +121,7 @@ def translating_sphere_drag(radius: float, height: int, width: int, device: str,
             "spheres": {"radius": radius, "positions": [[width / 2 - 0.37, width / 2 - 0.23, height / 2 - 0.5]],
                         "translation": "prescribed", "rotation": "fixed", "velocity": [speed, 0.0, 0.0]}}
     start = time.perf_counter()
-    sim = Simulation(scene_from_dict(data, "validate"), device)
+    sim = Simulation(case_scene(data, "validate"), device)
     forces, means = [], []
     chunk = max(1, steps // 40)
     for _ in range(40):

@@ -1,7 +1,8 @@
 """The lattice-Boltzmann fluid: populations on the device and the launches that advance and read them.
 
 Shapes (B scenes side by side along x, DESIGN.md principle 5):
-    populations     (19, B*nx, ny, nz) float32, deviations from the weights, two buffers
+    populations     (19, B*nx, ny, nz) deviations from the weights, two buffers, stored as float32 or in 16 bits
+                    (parameters.storage, kernels.storage: storage_dtype), read back as float32 by decode()
     force_field     (B*nx, ny, nz) vec3 float32 force density, only when the scene has one
     density         (B*nx, ny, nz) float32, velocity (B*nx, ny, nz) vec3: filled by moments()
     forcing_state   (B, kernels.forcing.FORCING_STATE) float64, linear forcing of turbulence scenes only
@@ -22,6 +23,7 @@ wp = init_warp()
 
 from ..kernels import forcing as kf  # noqa: E402
 from ..kernels import lbm  # noqa: E402
+from ..kernels import storage as ks  # noqa: E402
 from ..kernels.blocks import block_lanes  # noqa: E402
 from ..kernels.grid import NO_WALLS  # noqa: E402
 from ..kernels.lattice import Q  # noqa: E402
@@ -52,6 +54,11 @@ class Fluid:
         if len(forced) != 1:
             raise ValueError("all scenes of a batch must have linear forcing, or none")
         self.linear_forcing = forced.pop()
+        storages = {p.storage for p in self.parameters}
+        if len(storages) != 1:
+            raise ValueError("all scenes of a batch must store their populations alike (fluid.storage)")
+        #: how the populations are stored ('fp32', 'fp16s', 'fp16c'; kernels.storage): a compile-time choice
+        self.storage = ks.check_storage(storages.pop())
         intervals = {p.turbulence.update_every for p in self.parameters if p.turbulence is not None}
         if len(intervals) > 1:
             raise ValueError("all scenes of a batch must share turbulence.update_every")
@@ -66,7 +73,8 @@ class Fluid:
         self.block_dim = math.gcd(block_dim, nx * ny * nz) if self.linear_forcing else block_dim
         self._reduce_block = math.gcd(256, nx * ny * nz)
         field_shape = (self.batch * nx, ny, nz)
-        self._buffers = [wp.zeros((Q, *field_shape), dtype=wp.float32, device=device) for _ in range(2)]
+        self._buffers = [wp.zeros((Q, *field_shape), dtype=ks.population_dtype(self.storage), device=device)
+                         for _ in range(2)]
         self._first_buffer = self._buffers[0]
         self.force_field = wp.zeros(field_shape if force_field else (0, 0, 0), dtype=wp.vec3, device=device)
         #: callables that clear a force the last step has spent (SphereSystem.release: the IB force stays in the
@@ -93,14 +101,16 @@ class Fluid:
         self._statistics_sums = wp.zeros(self.batch * kf.STATISTICS_SUMS, dtype=wp.float64, device=device)
         self._gradient_sums = wp.zeros(self.batch, dtype=wp.float64, device=device)
         self.set_parameters(self.parameters)
-        self._stream_collide = lbm.stream_collide_kernel(self.walls, force_field, self.linear_forcing)
-        self._stream_collide_plain = (lbm.stream_collide_kernel(self.walls, force_field, True, reduce_sums=False)
+        self._stream_collide = lbm.stream_collide_kernel(self.walls, force_field, self.linear_forcing,
+                                                         storage=self.storage)
+        self._stream_collide_plain = (lbm.stream_collide_kernel(self.walls, force_field, True, reduce_sums=False,
+                                                                storage=self.storage)
                                       if self.linear_forcing and self.update_every > 1 else self._stream_collide)
         self._no_near = NearSet()  # the "all" launches read no near set
         self._split_kernels: dict[bool, tuple] = {}  # the split step's (far, near) kernels by reduce_sums, when used
         self._lanes = block_lanes(device, BRICK_NODES)  # the near launch's block (CPU: 1 wide unless kernels.blocks)
-        self._moments = lbm.moments_kernel(self.walls, force_field)
-        self._init = lbm.equilibrium_init_kernel(force_field)
+        self._moments = lbm.moments_kernel(self.walls, force_field, self.storage)
+        self._init = lbm.equilibrium_init_kernel(force_field, self.storage)
         self.launch_dim = (self.batch, nx, ny, nz)
 
     @property
@@ -212,7 +222,8 @@ class Fluid:
             if reduce not in self._split_kernels:
                 self._split_kernels[reduce] = tuple(
                     lbm.stream_collide_kernel(self.walls, self.has_force_field, self.linear_forcing,
-                                              reduce_sums=reduce, region=region) for region in ("far", "near"))
+                                              reduce_sums=reduce, region=region, storage=self.storage)
+                    for region in ("far", "near"))
             far, near_kernel = self._split_kernels[reduce]
             far_dim = math.gcd(far_block_dim, int(np.prod(self.shape))) if self.linear_forcing else far_block_dim
             # far_blocks counts blocks of far_block_dim threads: smaller blocks (a scene size with few factors of 2)
@@ -243,7 +254,7 @@ class Fluid:
         (kernels.forcing.strain_square_sums; NaN with walls). Leaves the velocity field filled.
         """
         self.settle_forces()
-        kernel = lbm.statistics_kernel(self.walls, self.has_force_field, self.linear_forcing)
+        kernel = lbm.statistics_kernel(self.walls, self.has_force_field, self.linear_forcing, self.storage)
         self._statistics_sums.zero_()
         wp.launch(kernel, dim=self.launch_dim, device=self.device, block_dim=self._reduce_block,
                   inputs=[self._buffers[0], self.force_field, self._body_force, self._wall_lower, self._wall_upper,
@@ -275,7 +286,7 @@ class Fluid:
             raise ValueError("replace_fields needs a fully periodic lattice")
         new_density = wp.array(np.asarray(density, np.float32), dtype=wp.float32, device=self.device)
         new_velocity = wp.array(np.asarray(velocity, np.float32), dtype=wp.vec3, device=self.device)
-        wp.launch(lbm.shift_equilibrium, dim=self.launch_dim, device=self.device,
+        wp.launch(lbm.shift_equilibrium_kernel(self.storage), dim=self.launch_dim, device=self.device,
                   inputs=[self.density, self.velocity, new_density, new_velocity, *self.shape, self._buffers[0]])
 
     def remove_acoustic_part(self, scenes: list[int] | None = None) -> None:
@@ -353,8 +364,16 @@ class Fluid:
         for layer in (0, n - 1):
             index = [slice(None), rows, slice(None), slice(None)]
             index[axis + 1] = slice(layer, layer + 1) if axis else slice(rows.start + layer, rows.start + layer + 1)
-            parts.append(self.populations[tuple(index)].numpy())
+            parts.append(self.decode(self.populations[tuple(index)].numpy()))
         return np.concatenate(parts, axis=axis + 1)
+
+    def decode(self, stored: np.ndarray) -> np.ndarray:
+        """float32 deviations from a host copy of stored populations (any slice of a buffer)."""
+        return ks.decode(stored, self.storage)
+
+    def encode(self, deviations: np.ndarray) -> np.ndarray:
+        """The stored form of float32 deviations, bit for bit what the kernels store (kernels.storage)."""
+        return ks.encode(deviations, self.storage)
 
     def scene_rows(self, scene: int) -> slice:
         """The x range of scene `scene` in the (B*nx, ny, nz) fields."""

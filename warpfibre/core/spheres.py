@@ -167,7 +167,7 @@ class SphereSystem:
         mk.aux = self.aux_field  # the correction zeroes it over the stencils
         # pre-IB (u0, rho) at each marker's stencil nodes, gathered by the first iteration of a step
         self.stencil_moments = wp.zeros((m_count, ibm.stencil_width(spec.delta) ** 3), dtype=wp.vec4, device=device)
-        self._sums = ibm.sphere_sums_kernel(fluid.walls)
+        self._sums = ibm.sphere_sums_kernel(fluid.walls, fluid.storage)
         self._clear = ibm.clear_stencils_kernel(spec.delta)
         self._correction = ibm.marker_correction_kernel(spec.delta, fluid.walls)
         # the marker kernels run one block of lanes per marker: dim (M, lanes), block_dim = lanes; the sums blocks
@@ -180,7 +180,7 @@ class SphereSystem:
                                                                      self.internal_angular_previous)
         st.internal_linear_start, st.internal_angular_start = self.internal_linear_start, self.internal_angular_start
         # by first iteration: two kernels, so neither carries the other's registers (kernels.ibm)
-        self._iterations = {first: ibm.marker_iteration_kernel(spec.delta, fluid.walls, first)
+        self._iterations = {first: ibm.marker_iteration_kernel(spec.delta, fluid.walls, first, fluid.storage)
                             for first in (True, False)}
         ld = self.loads = rigid.SphereLoads()  # what both sphere updates read and write (kernels.rigid)
         ld.sums, ld.use_internal, ld.dt = self.sums, int(self.use_internal), 1.0

@@ -2,7 +2,8 @@
 
 Contents of checkpoint.h5: the attributes step, format version and the resolved scene (JSON), and one dataset per
 field of the simulation's State (warpfibre.core.state), scene b's part of it, under the field's name:
-    /fluid      populations (19, nx, ny, nz) float32 (the current buffer), step_counter, and forcing_state
+    /fluid      populations (19, nx, ny, nz) as the scene stores them (the current buffer: float32, float16 for
+                fluid.storage = 'fp16s', uint16 for 'fp16c'), step_counter, and forcing_state
                 (1, 9) float64 in turbulence scenes (controller gain, injected energy, ...)
     /spheres    position, velocity, angular_velocity, orientation, internal momenta of the last step, the last
                 hydrodynamic loads (float64), when the scene has spheres or fibres
@@ -119,6 +120,22 @@ def _check_state(path: Path, h5, shape) -> None:
                                   "use an earlier checkpoint, or start anew")
 
 
+def stored_storage(dataset) -> str:
+    """How a checkpoint's populations are stored ('fp32', 'fp16s', 'fp16c'; warpfibre.kernels.storage)."""
+    from ..kernels.storage import storage_of_dtype
+
+    return storage_of_dtype(dataset.dtype)
+
+
+def _check_storage(path: Path, dataset, storage: str) -> None:
+    """A resumed run continues bit for bit in the storage it was written in, and only in that one."""
+    stored = stored_storage(dataset)
+    if stored != storage:
+        raise CheckpointError(f"{path} holds populations stored as {stored}, this scene's fluid.storage is {storage}: "
+                              f"resume with fluid.storage = '{stored}', or start a new run from it (initial.kind = "
+                              "'checkpoint'), which converts")
+
+
 def check_checkpoint(path: str | Path, shape) -> None:
     """Refuse (CheckpointError, saying why) a checkpoint file that is not one, whose populations do not fit the
     lattice `shape` (nx, ny, nz), or whose state holds NaN or inf: checked where a run resumes from it or starts
@@ -155,6 +172,8 @@ def load_checkpoint(view, folder: str | Path) -> int:
             if tuple(stored.shape) != wanted:
                 raise CheckpointError(f"{path}: {field.name} holds shape {list(stored.shape)}, this scene's state "
                                       f"{list(wanted)}: a checkpoint of another scene, or a damaged file")
+            if field.name == "fluid/populations":
+                _check_storage(path, stored, view.fluid.storage)
             part.assign(np.asarray(stored[...]))
         view.sim.step_index = step  # (which steps reduce the forcing sums follows from it)
         view.sim.invalidate_particle_state()
@@ -205,7 +224,13 @@ def load_start_fluid(view) -> None:
     check_start_file(view.scene)
     fluid, b = view.fluid, view.index
     with h5py.File(start_file(view.scene), "r") as h5:
-        fluid.populations[:, fluid.scene_rows(b)].assign(h5["fluid/populations"][...])
+        stored = h5["fluid/populations"]
+        populations = stored[...]
+        if stored_storage(stored) != fluid.storage:  # a spin-up stored otherwise: its deviations, rounded anew
+            from ..kernels.storage import decode
+
+            populations = fluid.encode(decode(populations, stored_storage(stored)))
+        fluid.populations[:, fluid.scene_rows(b)].assign(populations)
         if fluid.linear_forcing and "fluid/forcing_state" in h5:
             from ..kernels import forcing as kf
 

@@ -6,12 +6,14 @@ solve over all fibres of all scenes at once. That works when the scenes share th
 arrays and picks the compiled kernels) and differ only in *run-time numbers*, which live in per-scene or
 per-fibre arrays:
 
-    run-time      fluid (tau, viscosity, collision, magic, body force), wall velocities, shear, flow, turbulence
-                  targets and controller, the initial fields (kind, seed, amplitude, checkpoint file), sphere and
-                  fibre positions and directions, joint type, bending stiffness, rod ratio, run.seed, the name
-    structure     everything else: the lattice, the walls, the [spheres] section, each fibre table's count, sphere
-                  count and solver options (substeps, baumgarte, projection), the contact parameters, run length
-                  and output cadences (each turbulence scene projects its sound waves out at its own interval)
+    run-time      fluid (tau, viscosity, collision, magic, body force; not its storage), wall velocities, shear,
+                  flow, turbulence targets and controller, the initial fields (kind, seed, amplitude, checkpoint
+                  file), sphere and fibre positions and directions, joint type, bending stiffness, rod ratio,
+                  run.seed, the name
+    structure     everything else: the lattice, the walls, fluid.storage, the [spheres] section, each fibre table's
+                  count, sphere count and solver options (substeps, baumgarte, projection), the contact parameters,
+                  run length and output cadences (each turbulence scene projects its sound waves out at its own
+                  interval)
 
 The particle sub-step count is structural too (the fibre kernel runs one count for all fibres), but it follows
 from the bending stiffness, so a stiffness sweep would split into one group per scene. harmonise_substeps gives
@@ -45,9 +47,13 @@ RUN_TIME_KEYS = {
                "directions", "bend_angle", "bend_axis"),
     "run": ("seed",),
 }
-#: Bytes per lattice node of one scene on the device: two population buffers (2 x 19 float32), the force field
-#: (vec3), density (float32) and velocity (vec3), and 8 more for the IB boxes, reductions and host-side staging.
-BYTES_PER_NODE = 2 * 19 * 4 + 12 + 4 + 12 + 8
+#: Bytes per lattice node of one scene on the device besides its populations: the force field (vec3), density
+#: (float32) and velocity (vec3), and 8 more for the IB boxes, reductions and host-side staging.
+FIELD_BYTES_PER_NODE = 12 + 4 + 12 + 8
+#: Bytes of one stored population by fluid.storage (warpfibre.kernels.storage.BYTES_PER_POPULATION).
+BYTES_PER_POPULATION = {"fp32": 4, "fp16s": 2, "fp16c": 2}
+#: Bytes per lattice node of one float32 scene: two population buffers (2 x 19 float32) and the fields.
+BYTES_PER_NODE = 2 * 19 * BYTES_PER_POPULATION["fp32"] + FIELD_BYTES_PER_NODE
 #: Bytes per lattice node more with spheres that iterate the multi-direct forcing (spheres.iterations > 1): the
 #: second force field (vec3 float32) the iterations alternate with.
 AUX_FIELD_BYTES_PER_NODE = 12
@@ -83,6 +89,7 @@ def structure_key(scene: Scene, derived, substeps: bool = True) -> str:
                 table.pop(k, None)
     data["has_sections"] = sections
     data["wall_axes"] = list(derived.fluid.wall_axes)
+    data["storage"] = derived.fluid.storage  # [fluid] is run-time but for this: the kernels compile for it
     if substeps:
         data["substeps"] = [derived.quiet_substeps, derived.substeps]
     for table in data.get("fibres", []):
@@ -132,13 +139,15 @@ def harmonise_substeps(scenes: list[Scene]) -> list[Scene]:
 
 
 def lattice_bytes_per_node(scene: Scene) -> int:
-    """Device memory per lattice node of a scene, bytes (BYTES_PER_NODE, and the second force field of iterated
-    multi-direct forcing where the scene has spheres)."""
+    """Device memory per lattice node of a scene, bytes: two population buffers as fluid.storage stores them, the
+    fields (FIELD_BYTES_PER_NODE), and the second force field of iterated multi-direct forcing where the scene has
+    spheres."""
     from .scene import Spheres
 
     particles = scene.spheres is not None or bool(scene.fibres)
     iterated = particles and (scene.spheres or Spheres()).iterations > 1
-    return BYTES_PER_NODE + (AUX_FIELD_BYTES_PER_NODE if iterated else 0)
+    populations = 2 * 19 * BYTES_PER_POPULATION[scene.fluid.storage]
+    return populations + FIELD_BYTES_PER_NODE + (AUX_FIELD_BYTES_PER_NODE if iterated else 0)
 
 
 def sphere_count(scene: Scene) -> int:

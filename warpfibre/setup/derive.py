@@ -46,6 +46,7 @@ class FluidParameters:
         shear_rate: the imposed shear rate, or None.
         expected_max_speed: the largest lattice speed the set-up implies (walls, initial field, Poiseuille peak).
         turbulence: the linear forcing of a turbulence scene, or None.
+        storage: how the populations are stored, 'fp32', 'fp16s' or 'fp16c' (warpfibre.kernels.storage).
     """
 
     tau: float
@@ -60,6 +61,7 @@ class FluidParameters:
     shear_rate: float | None
     expected_max_speed: float
     turbulence: TurbulenceParameters | None = None
+    storage: str = "fp32"
 
     @property
     def wall_mask(self) -> int:
@@ -468,7 +470,7 @@ def derive(scene: Scene) -> Derived:
                             body_force=tuple(float(b) for b in body), wall_axes=axes,
                             wall_velocities=tuple((tuple(map(float, lo)), tuple(map(float, hi))) for lo, hi in faces),
                             shear_rate=shear_rate,
-                            expected_max_speed=expected, turbulence=turbulence)
+                            expected_max_speed=expected, turbulence=turbulence, storage=scene.fluid.storage)
     return Derived(fluid=fluid, numbers=numbers, warnings=tuple(warnings), sphere_centres=centres,
                    fibres=fibre_parameters, contacts=contacts)
 

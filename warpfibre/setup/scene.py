@@ -32,6 +32,8 @@ MACH_WARN_SPEED = 0.1
 
 #: The values of domain.walls: no walls, or the wall axes in x, y, z order.
 WALL_CHOICES = ("none", "x", "y", "z", "xy", "xz", "yz", "xyz")
+#: The values of fluid.storage (warpfibre.kernels.storage.STORAGES, which the kernels compile for).
+STORAGE_CHOICES = ("fp32", "fp16s", "fp16c")
 
 
 def wall_axes(walls: str) -> tuple[int, ...]:
@@ -123,6 +125,10 @@ class Fluid:
                        le=10.0)
     body_force: tuple[float, ...] = key((0.0, 0.0, 0.0), "uniform force density on the fluid (lattice units)",
                                         length=3)
+    storage: str = key("fp32", "how the populations are stored: fp32 (float32), fp16s (IEEE half of the deviations "
+                       "from the weights, scaled) or fp16c (a 16-bit code with one more mantissa bit and less range); "
+                       "arithmetic is float32 in all three (docs/VALIDATION.md has the error of each)",
+                       choices=STORAGE_CHOICES)
 
 
 @dataclass(frozen=True)

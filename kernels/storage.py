@@ -1,0 +1,181 @@
+"""How the populations are stored: float32, or 16 bits per population with float32 arithmetic.
+
+Every fluid kernel stores the deviations from the rest weights, d_i = f_i - w_i (kernels.lattice), and computes in
+float32 whatever the storage; only the loads and stores below change. A storage format is a compile-time choice of
+the kernel factories (kernels.lbm, kernels.ibm): "fp32" compiles the plain float32 loads and stores, so a scene
+that does not ask for 16 bits runs exactly the kernel it ran before.
+
+    "fp32"   float32 d_i.
+    "fp16s"  IEEE 754 binary16 of d_i * 2^15 (FP16S_SCALE): 10 stored mantissa bits, so a stored value is within
+             2^-11 |d_i| of d_i (round to nearest, ties to even: cvt.rn.f16.f32 on CUDA, the C conversion on the
+             CPU). Normal for 2^-29 (1.9e-9) <= |d_i| < 2, with a step of 2^-39 below; |d_i| >= 2 overflows to
+             inf, which the stability checks see as a non-finite node.
+    "fp16c"  a 16-bit code of our own: 1 sign bit, 4 exponent bits, 11 mantissa bits (one more than binary16, so
+             within 2^-12 |d_i|), rounded to nearest, ties to even. Normal for 2^-16 (1.5e-5) <= |d_i| < 1/2; below
+             2^-16 it counts steps of 2^-27 (7.5e-9); it saturates at the largest code (0.49994, sign kept),
+             since there is no inf. It holds where the deviations stay well inside (1e-5, 0.5): at very low Mach
+             the velocity part of the small populations falls into the steps (warpfibre.setup.derive warns).
+
+The codes, bit for bit, have a NumPy reference (encode / decode below) that the host uses to read stored
+populations (checkpoints, wall layers) and that the tests compare the kernels with.
+"""
+
+import numpy as np
+import warp as wp
+
+STORAGES = ("fp32", "fp16s", "fp16c")
+
+#: fp16s stores d * FP16S_SCALE: 2^15 puts the largest binary16 (65504) at |d| = 2 and its smallest normal at 2^-29.
+FP16S_SCALE = 32768.0
+#: fp16c: exponent field E = (float32 exponent field) - FP16C_EXPONENT_OFFSET, E = 1 .. 15 for 2^-16 <= |d| < 1/2.
+FP16C_EXPONENT_OFFSET = 110
+#: fp16c codes below 2^11 (E = 0) count steps of 2^-FP16C_STEP_EXPONENT = 2^-27 (continuing the normal spacing).
+FP16C_STEP_EXPONENT = 27
+FP16C_STEPS_PER_UNIT = float(2 ** FP16C_STEP_EXPONENT)
+FP16C_STEP = 1.0 / FP16C_STEPS_PER_UNIT
+FP16C_SMALLEST_NORMAL_BITS = (FP16C_EXPONENT_OFFSET + 1) << 23
+FP16C_OFFSET_CODE = FP16C_EXPONENT_OFFSET << 11
+FP16S_INVERSE_SCALE = 1.0 / FP16S_SCALE
+FP16C_LARGEST = 0x7FFF
+
+#: Bytes of one stored population.
+BYTES_PER_POPULATION = {"fp32": 4, "fp16s": 2, "fp16c": 2}
+
+
+def check_storage(storage: str) -> str:
+    if storage not in STORAGES:
+        raise ValueError(f"storage = {storage!r}: must be one of {', '.join(STORAGES)}")
+    return storage
+
+
+def population_dtype(storage: str):
+    """The Warp dtype of a stored population."""
+    return {"fp32": wp.float32, "fp16s": wp.float16, "fp16c": wp.uint16}[check_storage(storage)]
+
+
+def numpy_dtype(storage: str):
+    return {"fp32": np.float32, "fp16s": np.float16, "fp16c": np.uint16}[check_storage(storage)]
+
+
+@wp.func_native("union { float f; unsigned int u; } c; c.f = x; return wp::uint32(c.u);")
+def float_bits(x: wp.float32) -> wp.uint32: ...
+
+
+@wp.func_native("union { float f; unsigned int u; } c; c.u = (unsigned int)(u); return c.f;")
+def bits_float(u: wp.uint32) -> wp.float32: ...
+
+
+@wp.func
+def fp16c_encode(x: float):
+    bits = float_bits(x)
+    sign = (bits >> wp.uint32(16)) & wp.uint32(0x8000)
+    magnitude = bits & wp.uint32(0x7FFFFFFF)
+    code = wp.uint32(0)
+    if magnitude >= wp.uint32(FP16C_SMALLEST_NORMAL_BITS):
+        # drop 12 mantissa bits, ties to even; a carry moves into the exponent as it should
+        rounded = magnitude + wp.uint32(0x7FF) + ((magnitude >> wp.uint32(12)) & wp.uint32(1))
+        code = wp.min((rounded >> wp.uint32(12)) - wp.uint32(FP16C_OFFSET_CODE), wp.uint32(FP16C_LARGEST))
+    else:
+        # exact scaling by a power of two, then ties to even; 2^11 is the smallest normal's code, as it should be
+        code = wp.uint32(wp.rint(wp.abs(x) * float(FP16C_STEPS_PER_UNIT)))
+    return wp.uint16(code | sign)
+
+
+@wp.func
+def fp16c_decode(c: wp.uint16):
+    code = wp.uint32(c)
+    sign = (code & wp.uint32(0x8000)) << wp.uint32(16)
+    magnitude = code & wp.uint32(0x7FFF)
+    value = float(0.0)
+    if magnitude >= wp.uint32(1 << 11):
+        value = bits_float(((magnitude + wp.uint32(FP16C_OFFSET_CODE)) << wp.uint32(12)) | sign)
+    else:
+        value = float(magnitude) * float(FP16C_STEP)
+        if sign != wp.uint32(0):
+            value = -value
+    return value
+
+
+def make_population_access(storage: str):
+    """(load, store) wp.funcs for one storage format:
+
+        load(a, i, x, y, z) -> float32 d_i of population i at node (x, y, z) (x counts over the batch's scenes)
+        store(a, i, x, y, z, d)
+
+    a: wp.array4d of population_dtype(storage), shaped (Q, B*nx, ny, nz)."""
+    populations = wp.array4d(dtype=population_dtype(storage))
+
+    if storage == "fp32":
+        @wp.func
+        def load(a: populations, i: int, x: int, y: int, z: int):
+            return a[i, x, y, z]
+
+        @wp.func
+        def store(a: populations, i: int, x: int, y: int, z: int, d: float):
+            a[i, x, y, z] = d
+    elif storage == "fp16s":
+        @wp.func
+        def load(a: populations, i: int, x: int, y: int, z: int):
+            return float(a[i, x, y, z]) * float(FP16S_INVERSE_SCALE)
+
+        @wp.func
+        def store(a: populations, i: int, x: int, y: int, z: int, d: float):
+            a[i, x, y, z] = wp.float16(d * float(FP16S_SCALE))
+    else:
+        @wp.func
+        def load(a: populations, i: int, x: int, y: int, z: int):
+            return fp16c_decode(a[i, x, y, z])
+
+        @wp.func
+        def store(a: populations, i: int, x: int, y: int, z: int, d: float):
+            a[i, x, y, z] = fp16c_encode(d)
+
+    return load, store
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# The NumPy reference of the codes (host reads of stored populations, and the tests).
+
+
+def encode(d: np.ndarray, storage: str) -> np.ndarray:
+    """Stored form of float32 deviations d (any shape), bit for bit what the kernels store."""
+    d = np.asarray(d, np.float32)
+    if check_storage(storage) == "fp32":
+        return d.copy()
+    if storage == "fp16s":
+        with np.errstate(over="ignore"):
+            return (d * np.float32(FP16S_SCALE)).astype(np.float16)  # NumPy rounds to nearest, ties to even
+    bits = d.view(np.uint32)
+    sign = ((bits >> 16) & 0x8000).astype(np.uint32)
+    magnitude = bits & np.uint32(0x7FFFFFFF)
+    rounded = magnitude + np.uint32(0x7FF) + ((magnitude >> 12) & np.uint32(1))
+    normal = np.minimum((rounded >> 12).astype(np.int64) - (FP16C_EXPONENT_OFFSET << 11), FP16C_LARGEST)
+    small = np.rint(np.where(magnitude < FP16C_SMALLEST_NORMAL_BITS, np.abs(d), 0.0) * np.float32(FP16C_STEPS_PER_UNIT))
+    small = small.astype(np.int64)
+    code = np.where(magnitude >= np.uint32((FP16C_EXPONENT_OFFSET + 1) << 23), normal, small)
+    return (code.astype(np.uint32) | sign).astype(np.uint16)
+
+
+def decode(stored: np.ndarray, storage: str) -> np.ndarray:
+    """float32 deviations from their stored form (the inverse of encode up to its rounding)."""
+    stored = np.asarray(stored)
+    if check_storage(storage) == "fp32":
+        return stored.astype(np.float32)
+    if storage == "fp16s":
+        return stored.astype(np.float32) * np.float32(1.0 / FP16S_SCALE)
+    code = stored.astype(np.uint32)
+    sign = (code & 0x8000) << 16
+    magnitude = code & np.uint32(0x7FFF)
+    normal = (((magnitude + np.uint32(FP16C_EXPONENT_OFFSET << 11)) << 12) | sign).astype(np.uint32).view(np.float32)
+    small = magnitude.astype(np.float32) * np.float32(FP16C_STEP)
+    small = np.where(sign != 0, -small, small)
+    return np.where(magnitude >= (1 << 11), normal, small).astype(np.float32)
+
+
+def storage_of_dtype(dtype) -> str:
+    """The storage format whose populations have NumPy dtype `dtype` (how a checkpoint's populations were stored)."""
+    for storage in STORAGES:
+        if np.dtype(numpy_dtype(storage)) == np.dtype(dtype):
+            return storage
+    raise ValueError(f"populations of dtype {np.dtype(dtype)} are not stored populations "
+                     f"(float32, float16 or uint16: {', '.join(STORAGES)})")
