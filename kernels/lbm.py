@@ -23,7 +23,7 @@ from .forcing import STATISTICS_SUMS, add_linear_force, reduce_step_sums, vec8d
 from .grid import make_gather
 from .lattice import VELOCITIES, WEIGHTS, Q, collide_trt, equilibrium_deviation, node_moments
 from .near import NearSet, brick_node, is_near
-from .storage import make_population_access, population_dtype
+from .storage import make_dithered_store, make_population_access, population_dtype, rounds_stochastically
 
 
 def make_node_force(has_force_field: bool):
@@ -63,6 +63,9 @@ def stream_collide_kernel(walls: int, has_force_field: bool, linear_forcing: boo
             accumulated only with linear_forcing and reduce_sums (then launch with a block size that divides
             nx*ny*nz).
         step_counter: (1,) int32, incremented once per launch (the device-side step count).
+        dither_seed: (2,) int32, the seeds of the stochastic rounding of 16-bit storage: a step reads slot parity
+            (Fluid.phase: which buffer is the source) and writes the next step's seed into the other slot, so no
+            thread reads what this launch writes. Unused in fp32.
         nx, ny, nz: nodes of one scene.
         near: kernels.near.NearSet, read in the "far" and "near" regions only.
     Launch dim: (B, nx, ny, nz); "near": (capacity, BRICK_NODES).
@@ -70,7 +73,8 @@ def stream_collide_kernel(walls: int, has_force_field: bool, linear_forcing: boo
     if region not in ("all", "far", "near"):
         raise ValueError(f"region = {region!r}: must be 'all', 'far' or 'near'")
     gather = make_gather(walls, storage)
-    _, store = make_population_access(storage)
+    store = make_dithered_store(storage)
+    stochastic = rounds_stochastically(storage)
     populations = wp.array4d(dtype=population_dtype(storage))
     node_force = make_node_force(has_force_field and region != "far")
 
@@ -89,10 +93,16 @@ def stream_collide_kernel(walls: int, has_force_field: bool, linear_forcing: boo
 
     @wp.func
     def collide_and_store(g: Any, drho: float, u: wp.vec3, force: wp.vec3, omega_plus: float, omega_minus: float,
-                          dst: populations, xg: int, y: int, z: int):
+                          dst: populations, xg: int, x: int, y: int, z: int, ny: int, nz: int, seed: int):
         out = collide_trt(g, drho, u, force, omega_plus, omega_minus)
-        for i in range(Q):
-            store(dst, i, xg, y, z, out[i])
+        if wp.static(stochastic):
+            # one random stream per node of its scene (the same in a batch as alone), a new one every step
+            state = wp.rand_init(seed, (x * ny + y) * nz + z)
+            for i in range(Q):
+                store(dst, i, xg, y, z, out[i], wp.randu(state))
+        else:
+            for i in range(Q):
+                store(dst, i, xg, y, z, out[i], wp.uint32(0))
 
     @wp.kernel(enable_backward=False, module="unique")
     def stream_collide(src: populations, dst: populations,
@@ -100,16 +110,23 @@ def stream_collide_kernel(walls: int, has_force_field: bool, linear_forcing: boo
                        omega_minus: wp.array(dtype=wp.float32), body_force: wp.array(dtype=wp.vec3),
                        wall_lower: wp.array(dtype=wp.mat33), wall_upper: wp.array(dtype=wp.mat33),
                        forcing_state: wp.array2d(dtype=wp.float64), step_sums: wp.array(dtype=wp.float64),
-                       step_counter: wp.array(dtype=wp.int32), nx: int, ny: int, nz: int, near: NearSet):
+                       step_counter: wp.array(dtype=wp.int32), dither_seed: wp.array(dtype=wp.int32), parity: int,
+                       nx: int, ny: int, nz: int, near: NearSet):
+        seed = int(0)
+        if wp.static(stochastic):
+            seed = dither_seed[parity]
         if wp.static(region == "all"):
             b, x, y, z = wp.tid()
             g, drho, u, force = node_state(src, force_field, body_force, wall_lower, wall_upper, forcing_state, b,
                                            x, y, z, nx, ny, nz)
             if wp.static(linear_forcing and reduce_sums):  # before the stores: cheaper (kernels.forcing)
                 reduce_step_sums(drho, u, step_sums, b)
-            collide_and_store(g, drho, u, force, omega_plus[b], omega_minus[b], dst, b * nx + x, y, z)
+            collide_and_store(g, drho, u, force, omega_plus[b], omega_minus[b], dst, b * nx + x, x, y, z, ny, nz,
+                              seed)
             if b == 0 and x == 0 and y == 0 and z == 0:
                 step_counter[0] = step_counter[0] + 1
+                if wp.static(stochastic):
+                    dither_seed[1 - parity] = seed + 1
         else:
             if wp.static(region == "far"):
                 b, x, y, z = wp.tid()
@@ -118,6 +135,8 @@ def stream_collide_kernel(walls: int, has_force_field: bool, linear_forcing: boo
                 slot, lane = wp.tid()
                 if slot == 0 and lane == 0:
                     step_counter[0] = step_counter[0] + 1
+                    if wp.static(stochastic):
+                        dither_seed[1 - parity] = seed + 1
                 if slot >= near.count[0]:  # past the list: the whole block (one slot) leaves, reduction and all
                     return
                 b, x, y, z, active = brick_node(slot, lane, near, nx, ny, nz)
@@ -129,7 +148,8 @@ def stream_collide_kernel(walls: int, has_force_field: bool, linear_forcing: boo
                                                          forcing_state, b, x, y, z, nx, ny, nz)
                 drho = drho_node
                 u = u_node
-                collide_and_store(g, drho_node, u_node, force, omega_plus[b], omega_minus[b], dst, b * nx + x, y, z)
+                collide_and_store(g, drho_node, u_node, force, omega_plus[b], omega_minus[b], dst, b * nx + x, x, y,
+                                  z, ny, nz, seed)
             if wp.static(linear_forcing and reduce_sums):
                 reduce_step_sums(drho, u, step_sums, b)
 

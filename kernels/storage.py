@@ -16,8 +16,15 @@ that does not ask for 16 bits runs exactly the kernel it ran before.
              since there is no inf. It holds where the deviations stay well inside (1e-5, 0.5): at very low Mach
              the velocity part of the small populations falls into the steps (warpfibre.setup.derive warns).
 
-The codes, bit for bit, have a NumPy reference (encode / decode below) that the host uses to read stored
-populations (checkpoints, wall layers) and that the tests compare the kernels with.
+How they round. The fused step stores its post-collision populations with stochastic rounding: up or down to the
+two neighbouring codes with probabilities that make the stored value exact on average (a random word per population,
+make_dithered_store). Rounding to nearest would be biased where a population changes by less than half a code per
+step, which is the viscous decay of any well-resolved flow (relative change nu k^2 per step): in a 128^2
+Taylor-Green vortex, to nearest, fp16s decays 1.2 % too slowly and fp16c 0.3 %. Initial states, the equilibrium
+shift of the acoustic projection and host conversions (encode) round to nearest, ties to even.
+
+The codes, bit for bit, have a NumPy reference (encode, encode_dithered, decode below) that the host uses to read
+stored populations (checkpoints, wall layers) and that the tests compare the kernels with.
 """
 
 import numpy as np
@@ -34,8 +41,18 @@ FP16C_STEP_EXPONENT = 27
 FP16C_STEPS_PER_UNIT = float(2 ** FP16C_STEP_EXPONENT)
 FP16C_STEP = 1.0 / FP16C_STEPS_PER_UNIT
 FP16C_SMALLEST_NORMAL_BITS = (FP16C_EXPONENT_OFFSET + 1) << 23
+FP16C_SMALLEST_NORMAL = 2.0 ** (FP16C_EXPONENT_OFFSET + 1 - 127)
 FP16C_OFFSET_CODE = FP16C_EXPONENT_OFFSET << 11
 FP16S_INVERSE_SCALE = 1.0 / FP16S_SCALE
+#: binary16: float32 exponent field of its smallest normal (2^-14), and the code offset of the exponent (bias 15)
+HALF_SMALLEST_NORMAL_BITS = (127 - 14) << 23
+HALF_SMALLEST_NORMAL = 2.0 ** -14
+HALF_OFFSET_CODE = (127 - 15) << 10
+HALF_INFINITY = 0x7C00
+#: binary16 subnormals count steps of 2^-24
+HALF_STEPS_PER_UNIT = float(2 ** 24)
+#: a random word's top 24 bits as a fraction in [0, 1)
+UNIT_FRACTION = 1.0 / float(2 ** 24)
 FP16C_LARGEST = 0x7FFF
 
 #: Bytes of one stored population.
@@ -57,12 +74,33 @@ def numpy_dtype(storage: str):
     return {"fp32": np.float32, "fp16s": np.float16, "fp16c": np.uint16}[check_storage(storage)]
 
 
-@wp.func_native("union { float f; unsigned int u; } c; c.f = x; return wp::uint32(c.u);")
+# Bit casts: CUDA's intrinsics (register moves), a union on the CPU.
+@wp.func_native("""
+#if defined(__CUDA_ARCH__)
+return wp::uint32(__float_as_uint(x));
+#else
+union { float f; unsigned int u; } c; c.f = x; return wp::uint32(c.u);
+#endif
+""")
 def float_bits(x: wp.float32) -> wp.uint32: ...
 
 
-@wp.func_native("union { float f; unsigned int u; } c; c.u = (unsigned int)(u); return c.f;")
+@wp.func_native("""
+#if defined(__CUDA_ARCH__)
+return __uint_as_float((unsigned int)(u));
+#else
+union { float f; unsigned int u; } c; c.u = (unsigned int)(u); return c.f;
+#endif
+""")
 def bits_float(u: wp.uint32) -> wp.float32: ...
+
+
+@wp.func_native("wp::half h; h.u = (unsigned short)(code); return h;")
+def half_from_bits(code: wp.uint32) -> wp.float16: ...
+
+
+# The encoders and the decoder select between their normal and small branches (wp.where) instead of branching, so
+# that the 19 populations of a node compile to straight-line code.
 
 
 @wp.func
@@ -70,15 +108,13 @@ def fp16c_encode(x: float):
     bits = float_bits(x)
     sign = (bits >> wp.uint32(16)) & wp.uint32(0x8000)
     magnitude = bits & wp.uint32(0x7FFFFFFF)
-    code = wp.uint32(0)
-    if magnitude >= wp.uint32(FP16C_SMALLEST_NORMAL_BITS):
-        # drop 12 mantissa bits, ties to even; a carry moves into the exponent as it should
-        rounded = magnitude + wp.uint32(0x7FF) + ((magnitude >> wp.uint32(12)) & wp.uint32(1))
-        code = wp.min((rounded >> wp.uint32(12)) - wp.uint32(FP16C_OFFSET_CODE), wp.uint32(FP16C_LARGEST))
-    else:
-        # exact scaling by a power of two, then ties to even; 2^11 is the smallest normal's code, as it should be
-        code = wp.uint32(wp.rint(wp.abs(x) * float(FP16C_STEPS_PER_UNIT)))
-    return wp.uint16(code | sign)
+    # normal: drop 12 mantissa bits, ties to even; a carry moves into the exponent as it should
+    rounded = magnitude + wp.uint32(0x7FF) + ((magnitude >> wp.uint32(12)) & wp.uint32(1))
+    normal = wp.min((rounded >> wp.uint32(12)) - wp.uint32(FP16C_OFFSET_CODE), wp.uint32(FP16C_LARGEST))
+    # small: exact scaling by a power of two, then ties to even; 2^11 is the smallest normal's code, as it should be
+    fine = wp.min(wp.abs(x), float(FP16C_SMALLEST_NORMAL))
+    small = wp.uint32(wp.rint(fine * float(FP16C_STEPS_PER_UNIT)))
+    return wp.uint16(wp.where(magnitude >= wp.uint32(FP16C_SMALLEST_NORMAL_BITS), normal, small) | sign)
 
 
 @wp.func
@@ -86,14 +122,64 @@ def fp16c_decode(c: wp.uint16):
     code = wp.uint32(c)
     sign = (code & wp.uint32(0x8000)) << wp.uint32(16)
     magnitude = code & wp.uint32(0x7FFF)
-    value = float(0.0)
-    if magnitude >= wp.uint32(1 << 11):
-        value = bits_float(((magnitude + wp.uint32(FP16C_OFFSET_CODE)) << wp.uint32(12)) | sign)
+    normal = ((magnitude + wp.uint32(FP16C_OFFSET_CODE)) << wp.uint32(12)) | sign
+    small = bits_float(float_bits(float(magnitude) * float(FP16C_STEP)) | sign)
+    return wp.where(magnitude >= wp.uint32(1 << 11), bits_float(normal), small)
+
+
+@wp.func
+def fp16s_encode_dithered(d: float, r: wp.uint32):
+    """binary16 of d * 2^15 rounded stochastically with the random word r: the 13 dropped mantissa bits plus r's low
+    13 bits carry into the kept ones with probability (dropped bits) / 2^13; below the normals, r's top 24 bits
+    dither the subnormal step. Past the largest finite value: inf."""
+    x = d * float(FP16S_SCALE)
+    bits = float_bits(x)
+    sign = (bits >> wp.uint32(16)) & wp.uint32(0x8000)
+    magnitude = bits & wp.uint32(0x7FFFFFFF)
+    normal = wp.min(((magnitude + (r & wp.uint32(0x1FFF))) >> wp.uint32(13)) - wp.uint32(HALF_OFFSET_CODE),
+                    wp.uint32(HALF_INFINITY))
+    u = float(r >> wp.uint32(8)) * float(UNIT_FRACTION)
+    fine = wp.min(wp.abs(x), float(HALF_SMALLEST_NORMAL))
+    small = wp.uint32(wp.floor(fine * float(HALF_STEPS_PER_UNIT) + u))
+    return half_from_bits(wp.where(magnitude >= wp.uint32(HALF_SMALLEST_NORMAL_BITS), normal, small) | sign)
+
+
+@wp.func
+def fp16c_encode_dithered(d: float, r: wp.uint32):
+    """fp16c of d rounded stochastically with the random word r (as fp16s_encode_dithered, 12 dropped bits)."""
+    bits = float_bits(d)
+    sign = (bits >> wp.uint32(16)) & wp.uint32(0x8000)
+    magnitude = bits & wp.uint32(0x7FFFFFFF)
+    normal = wp.min(((magnitude + (r & wp.uint32(0xFFF))) >> wp.uint32(12)) - wp.uint32(FP16C_OFFSET_CODE),
+                    wp.uint32(FP16C_LARGEST))
+    u = float(r >> wp.uint32(8)) * float(UNIT_FRACTION)
+    fine = wp.min(wp.abs(d), float(FP16C_SMALLEST_NORMAL))
+    small = wp.uint32(wp.floor(fine * float(FP16C_STEPS_PER_UNIT) + u))
+    return wp.uint16(wp.where(magnitude >= wp.uint32(FP16C_SMALLEST_NORMAL_BITS), normal, small) | sign)
+
+
+def rounds_stochastically(storage: str) -> bool:
+    """Whether the fused step stores this format with stochastic rounding (every 16-bit format)."""
+    return check_storage(storage) != "fp32"
+
+
+def make_dithered_store(storage: str):
+    """store(a, i, x, y, z, d, r): the fused step's store, stochastically rounded with the random word r (uint32) for
+    a 16-bit format; for fp32 the plain store, r unused (the caller draws no random words: rounds_stochastically)."""
+    populations = wp.array4d(dtype=population_dtype(storage))
+    if storage == "fp32":
+        @wp.func
+        def store(a: populations, i: int, x: int, y: int, z: int, d: float, r: wp.uint32):
+            a[i, x, y, z] = d
+    elif storage == "fp16s":
+        @wp.func
+        def store(a: populations, i: int, x: int, y: int, z: int, d: float, r: wp.uint32):
+            a[i, x, y, z] = fp16s_encode_dithered(d, r)
     else:
-        value = float(magnitude) * float(FP16C_STEP)
-        if sign != wp.uint32(0):
-            value = -value
-    return value
+        @wp.func
+        def store(a: populations, i: int, x: int, y: int, z: int, d: float, r: wp.uint32):
+            a[i, x, y, z] = fp16c_encode_dithered(d, r)
+    return store
 
 
 def make_population_access(storage: str):
@@ -154,6 +240,31 @@ def encode(d: np.ndarray, storage: str) -> np.ndarray:
     small = small.astype(np.int64)
     code = np.where(magnitude >= np.uint32((FP16C_EXPONENT_OFFSET + 1) << 23), normal, small)
     return (code.astype(np.uint32) | sign).astype(np.uint16)
+
+
+def encode_dithered(d: np.ndarray, r: np.ndarray, storage: str) -> np.ndarray:
+    """Stored form of float32 deviations d rounded stochastically with the random words r (uint32, d's shape), bit for
+    bit what make_dithered_store stores."""
+    d = np.asarray(d, np.float32)
+    r = np.asarray(r, np.uint32)
+    if check_storage(storage) == "fp32":
+        return d.copy()
+    half = storage == "fp16s"
+    x = d * np.float32(FP16S_SCALE) if half else d
+    bits = x.view(np.uint32)
+    sign = ((bits >> 16) & 0x8000).astype(np.uint32)
+    magnitude = bits & np.uint32(0x7FFFFFFF)
+    dropped, low = (13, 0x1FFF) if half else (12, 0xFFF)
+    offset, largest = (HALF_OFFSET_CODE, HALF_INFINITY) if half else (FP16C_OFFSET_CODE, FP16C_LARGEST)
+    threshold = HALF_SMALLEST_NORMAL_BITS if half else FP16C_SMALLEST_NORMAL_BITS
+    steps = np.float32(HALF_STEPS_PER_UNIT if half else FP16C_STEPS_PER_UNIT)
+    carried = (magnitude.astype(np.int64) + (r & np.uint32(low))) >> dropped
+    normal = np.minimum(carried - offset, largest)
+    u = (r >> 8).astype(np.float32) * np.float32(UNIT_FRACTION)
+    fine = np.where(magnitude < threshold, np.abs(x), np.float32(0.0)).astype(np.float32)
+    small = np.floor(fine * steps + u).astype(np.int64)
+    code = (np.where(magnitude >= threshold, normal, small).astype(np.uint32) | sign).astype(np.uint16)
+    return code.view(np.float16) if half else code
 
 
 def decode(stored: np.ndarray, storage: str) -> np.ndarray:

@@ -81,11 +81,57 @@ def test_codes_match_their_numpy_reference_bit_for_bit_and_round_to_nearest(devi
             assert ties[2] == np.float32(2.0 ** -26)  # 2.5 steps: to the even 2
 
 
+def kernel_dithered(values: np.ndarray, words: np.ndarray, storage: str, device: str) -> np.ndarray:
+    """The stored codes of values through the fused step's stochastically rounded store, with the given words."""
+    store = ks.make_dithered_store(storage)
+
+    @wp.kernel(module="unique")
+    def dithered(src: wp.array4d(dtype=wp.float32), r: wp.array(dtype=wp.uint32),
+                 stored: wp.array4d(dtype=ks.population_dtype(storage))):
+        i = wp.tid()
+        store(stored, 0, i, 0, 0, src[0, i, 0, 0], r[i])
+
+    shape = (1, values.size, 1, 1)
+    stored = wp.zeros(shape, dtype=ks.population_dtype(storage), device=device)
+    wp.launch(dithered, dim=values.size, device=device,
+              inputs=[wp.array(values.reshape(shape), dtype=wp.float32, device=device),
+                      wp.array(words, dtype=wp.uint32, device=device), stored])
+    return stored.numpy().ravel()
+
+
+@pytest.mark.parametrize("storage", SIXTEEN_BITS)
+def test_stochastic_rounding_matches_its_reference_and_is_exact_on_average(device, storage):
+    """The step's store rounds up or down to a neighbouring code, bit for bit as the NumPy reference does with the
+    same random words, and its mean over many words is the value itself (within 4 standard errors) where rounding to
+    nearest is off by up to half a step: normal and subnormal values of each format."""
+    rng = np.random.default_rng(11)
+    magnitudes = 10.0 ** rng.uniform(-10, -0.5, 5000)
+    values = (magnitudes * rng.choice([-1.0, 1.0], magnitudes.size)).astype(np.float32)
+    words = rng.integers(0, 2 ** 32, values.size, dtype=np.uint64).astype(np.uint32)
+    codes = kernel_dithered(values, words, storage, device)
+    reference = ks.encode_dithered(values, words, storage)
+    assert np.array_equal(codes.view(np.uint16), reference.view(np.uint16))
+    nearest = ks.decode(ks.encode(values, storage), storage)
+    rounded = ks.decode(reference, storage)
+    step = np.where(np.abs(values) < (2.0 ** -29 if storage == "fp16s" else 2.0 ** -16),
+                    2.0 ** (-39 if storage == "fp16s" else -27), np.abs(values) * 2.0 ** (-10 if storage == "fp16s"
+                                                                                           else -11))
+    assert np.all(np.abs(rounded - values) <= step)  # one of the two neighbours
+    # the mean of many roundings of a few values between two codes, away from both
+    for value in (np.float32(1.3e-3 + 1e-8), np.float32(-7.77e-6), np.float32(3.1e-10)):
+        draws = rng.integers(0, 2 ** 32, 20000, dtype=np.uint64).astype(np.uint32)
+        samples = ks.decode(ks.encode_dithered(np.full(draws.size, value), draws, storage), storage).astype(float)
+        spread = samples.std() / np.sqrt(samples.size)
+        assert abs(samples.mean() - value) <= 4 * spread + 1e-6 * abs(value)
+        assert samples.std() > 0 or ks.decode(ks.encode(value, storage), storage) == value
+    del nearest
+
+
 @pytest.mark.parametrize("storage", SIXTEEN_BITS)
 def test_one_step_matches_the_reference_to_a_storage_step(device, storage):
     """One fused step from a stored state with a body force and a moving-wall box (every face a wall, edge and corner
-    links included), against the float64 reference run from the same decoded state: each population within one
-    rounding of its stored format (plus float32 arithmetic)."""
+    links included), against the float64 reference run from the same decoded state: each population within one step
+    of its stored format (stochastic rounding goes to either neighbour; plus float32 arithmetic)."""
     data = {"domain": {"shape": [5, 6, 7], "walls": "xyz"},
             "fluid": {"tau": 0.7, "body_force": [2e-5, -1e-5, 3e-5], "storage": storage},
             "walls": {"x_lower": [0.0, 0.01, -0.004], "z_upper": [0.03, -0.01, 0.0], "y_upper": [-0.02, 0.0, 0.01]},
@@ -103,7 +149,7 @@ def test_one_step_matches_the_reference_to_a_storage_step(device, storage):
     expected, _, _ = collide(stream(f, p.wall_axes, p.wall_velocities), force, p.omega_plus, p.omega_minus)
     expected -= W[:, None, None, None]
     got = fluid.decode(fluid.populations.numpy()).astype(np.float64)
-    step = 2.0 ** (-11 if storage == "fp16s" else -12)
+    step = 2.0 ** (-10 if storage == "fp16s" else -11)
     assert np.all(np.abs(got - expected) <= step * np.abs(expected) + 3e-8)
     # and it does round: a float32 step would be 1e3 times closer
     assert np.abs(got - expected).max() > 1e-3 * step * np.abs(expected).max()
@@ -111,9 +157,10 @@ def test_one_step_matches_the_reference_to_a_storage_step(device, storage):
 
 @pytest.mark.parametrize("storage", SIXTEEN_BITS)
 def test_taylor_green_viscosity_in_sixteen_bits(device, storage):
-    """The decay of a 64^2 Taylor-Green vortex (u0 = 0.01) gives nu = (tau - 1/2)/3 within 0.2 % in 16-bit storage
-    (measured -0.11 % in fp16s, +0.00 % in fp16c; float32 -0.01 %), and mass stays within 1e-6."""
-    n, tau, amplitude = 64, 0.8, 1e-2
+    """The decay of a 128^2 Taylor-Green vortex (u0 = 0.01) gives nu = (tau - 1/2)/3 within 0.05 % in 16-bit storage,
+    where its populations change by about 2^-12 per step: measured -0.012 % in fp16s and -0.015 % in fp16c with
+    stochastic rounding, -0.010 % in float32; rounding to nearest gave -1.2 % and -0.3 %. Mass within 1e-6."""
+    n, tau, amplitude = 128, 0.8, 1e-2
     sim = Simulation(scene_from_dict({"domain": {"shape": [n, n, 1]}, "fluid": {"tau": tau, "storage": storage},
                                       "initial": {"kind": "taylor_green", "amplitude": amplitude}}), device)
     nu = (tau - 0.5) / 3.0
@@ -124,7 +171,7 @@ def test_taylor_green_viscosity_in_sixteen_bits(device, storage):
     sim.advance(steps)
     d1 = sim.diagnostics()
     measured = -np.log(d1.kinetic_energy / d0.kinetic_energy) / (sim.step_index - s0) / rate
-    assert abs(measured / nu - 1.0) < 2e-3
+    assert abs(measured / nu - 1.0) < 5e-4
     assert abs(d1.mass / (n * n) - 1.0) < 1e-6
 
 
@@ -137,13 +184,14 @@ def test_storage_is_structural_and_sixteen_bits_take_half_the_population_memory(
 
 
 def test_a_resumed_sixteen_bit_run_matches_an_uninterrupted_one_to_the_bit(tmp_path, device):
-    """fp16s with a free sphere and a bending doublet: 40 steps straight against 20 + 20 from the checkpoint; the
-    checkpoint holds the stored codes (float16), and a resume in another storage is refused by name."""
+    """fp16s with a free sphere and a bending doublet: 40 steps straight against 15 + 25 from the checkpoint (an odd
+    step: the other buffer phase, and the rounding's seed with it); the checkpoint holds the stored codes
+    (float16)."""
     path = tmp_path / "scene.toml"
     path.write_text(sphere_and_fibre_scene(40).replace("[fluid]\ntau = 0.8", "[fluid]\ntau = 0.8\nstorage = \"fp16s\""))
     straight, split = tmp_path / "straight", tmp_path / "split"
     assert main(["run", str(path), "--device", device, "--out", str(straight), "--quiet"]) == 0
-    assert main(["run", str(path), "--device", device, "--out", str(split), "--quiet", "--steps", "20"]) == 0
+    assert main(["run", str(path), "--device", device, "--out", str(split), "--quiet", "--steps", "15"]) == 0
     assert main(["run", "--resume", str(split), "--device", device, "--steps", "40", "--quiet"]) == 0
     with h5py.File(straight / "checkpoint.h5") as a, h5py.File(split / "checkpoint.h5") as b:
         assert a["fluid/populations"].dtype == np.float16

@@ -196,7 +196,13 @@ def bench_lbm(device: str, sizes: list[int], seconds: float = 1.0, say=print, st
             for block_dim in (128, 256, 512):
                 fluid = Fluid(fluid_parameters("trt", storage=storage), (n, n, n), device, block_dim=block_dim)
                 fluid.initialise()
-                per_step, _ = time_fluid_steps(fluid, device, seconds, True)
+                try:
+                    per_step, _ = time_fluid_steps(fluid, device, seconds, True)
+                except RuntimeError as error:  # a block size the kernel's registers do not allow
+                    tuning.append({"size": n, "storage": storage, "block_dim": block_dim, "error": str(error)})
+                    say(f"  {storage:>6} block_dim {block_dim:>4}: does not launch ({str(error)[:80]})")
+                    del fluid
+                    continue
                 mlups = n ** 3 / per_step / 1e6
                 pct = 100.0 * mlups / (bandwidth / (2 * Q * BYTES_PER_POPULATION[storage]) / 1e6)
                 tuning.append({"size": n, "storage": storage, "block_dim": block_dim, "mlups": mlups,

@@ -83,6 +83,9 @@ class Fluid:
         self.density = wp.zeros(field_shape, dtype=wp.float32, device=device)
         self.velocity = wp.zeros(field_shape, dtype=wp.vec3, device=device)
         self.step_counter = wp.zeros(1, dtype=wp.int32, device=device)
+        #: the stochastic rounding's seeds of 16-bit storage (kernels.lbm: slot phase is this step's, the step writes
+        #: the next one into the other slot)
+        self.dither_seed = wp.zeros(2, dtype=wp.int32, device=device)
         self._totals = wp.zeros((self.batch, 5), dtype=wp.float64, device=device)
         self._speed_max = wp.zeros(self.batch, dtype=wp.float32, device=device)
         self._nonfinite = wp.zeros(self.batch, dtype=wp.int32, device=device)
@@ -117,6 +120,12 @@ class Fluid:
     def phase(self) -> int:
         """0 while the first buffer holds the current populations, 1 while the second does."""
         return 0 if self._buffers[0] is self._first_buffer else 1
+
+    @property
+    def current_seed(self):
+        """The stochastic rounding's seed of the next step, a (1,) view of dither_seed (checkpointed: a resumed run
+        rounds as the uninterrupted one does, whichever buffer phase it resumes in)."""
+        return self.dither_seed[self.phase : self.phase + 1]
 
     @property
     def populations(self):
@@ -164,6 +173,7 @@ class Fluid:
                   inputs=[self.density, self.velocity, self.force_field, self._body_force, self.shape[0],
                           self._buffers[0]])
         self.step_counter.zero_()
+        self.dither_seed.zero_()
         if self.linear_forcing:
             self._start_forcing(rho, u)
 
@@ -213,7 +223,7 @@ class Fluid:
         reduce = update or not self.linear_forcing
         inputs = [src, dst, self.force_field, self._omega_plus, self._omega_minus, self._body_force,
                   self._wall_lower, self._wall_upper, self.forcing_state, self._step_sums, self.step_counter,
-                  *self.shape]
+                  self.dither_seed, self.phase, *self.shape]
         if near is None:
             kernel = self._stream_collide if reduce else self._stream_collide_plain
             wp.launch(kernel, dim=self.launch_dim, device=self.device, block_dim=self.block_dim,

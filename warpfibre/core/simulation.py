@@ -263,6 +263,8 @@ class Simulation:
         fluid = self.fluid
         fields = [StateField("fluid/populations", lambda: fluid.populations, "nodes"),
                   StateField("fluid/step_counter", lambda: fluid.step_counter, "batch")]
+        if fluid.storage != "fp32":  # the stochastic rounding's seed
+            fields.append(StateField("fluid/dither_seed", lambda: fluid.current_seed, "batch"))
         if fluid.linear_forcing:
             fields.append(StateField("fluid/forcing_state", lambda: fluid.forcing_state, "scene"))
         if self.spheres is not None:

@@ -157,6 +157,7 @@ def load_checkpoint(view, folder: str | Path) -> int:
         if int(h5.attrs["format"]) != FORMAT:
             raise CheckpointError(f"{path}: checkpoint format {h5.attrs['format']} is not {FORMAT}")
         _check_state(path, h5, view.fluid.shape)  # (CheckpointError: a ValueError, as before)
+        _check_storage(path, h5["fluid/populations"], view.fluid.storage)
         missing = [field.name for field in state.fields if field.name not in h5]
         if missing:
             raise CheckpointError(f"{path} lacks {', '.join(missing)}, which this scene's state holds: a checkpoint "
@@ -172,8 +173,6 @@ def load_checkpoint(view, folder: str | Path) -> int:
             if tuple(stored.shape) != wanted:
                 raise CheckpointError(f"{path}: {field.name} holds shape {list(stored.shape)}, this scene's state "
                                       f"{list(wanted)}: a checkpoint of another scene, or a damaged file")
-            if field.name == "fluid/populations":
-                _check_storage(path, stored, view.fluid.storage)
             part.assign(np.asarray(stored[...]))
         view.sim.step_index = step  # (which steps reduce the forcing sums follows from it)
         view.sim.invalidate_particle_state()
