@@ -23,7 +23,14 @@ from .forcing import STATISTICS_SUMS, add_linear_force, reduce_step_sums, vec8d
 from .grid import make_gather
 from .lattice import VELOCITIES, WEIGHTS, Q, collide_trt, equilibrium_deviation, node_moments
 from .near import NearSet, brick_node, is_near
-from .storage import make_dithered_store, make_population_access, population_dtype, rounds_stochastically
+from .storage import (
+    dither_words,
+    make_dithered_store,
+    make_population_access,
+    next_dither_word,
+    population_dtype,
+    rounds_stochastically,
+)
 
 
 def make_node_force(has_force_field: bool):
@@ -97,9 +104,10 @@ def stream_collide_kernel(walls: int, has_force_field: bool, linear_forcing: boo
         out = collide_trt(g, drho, u, force, omega_plus, omega_minus)
         if wp.static(stochastic):
             # one random stream per node of its scene (the same in a batch as alone), a new one every step
-            state = wp.rand_init(seed, (x * ny + y) * nz + z)
+            word = dither_words(seed, (x * ny + y) * nz + z)
             for i in range(Q):
-                store(dst, i, xg, y, z, out[i], wp.randu(state))
+                store(dst, i, xg, y, z, out[i], word)
+                word = next_dither_word(word)
         else:
             for i in range(Q):
                 store(dst, i, xg, y, z, out[i], wp.uint32(0))

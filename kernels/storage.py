@@ -129,14 +129,15 @@ def fp16c_decode(c: wp.uint16):
 
 @wp.func
 def fp16s_encode_dithered(d: float, r: wp.uint32):
-    """binary16 of d * 2^15 rounded stochastically with the random word r: the 13 dropped mantissa bits plus r's low
+    """binary16 of d * 2^15 rounded stochastically with the random word r: the 13 dropped mantissa bits plus r's top
     13 bits carry into the kept ones with probability (dropped bits) / 2^13; below the normals, r's top 24 bits
-    dither the subnormal step. Past the largest finite value: inf."""
+    dither the subnormal step. Past the largest finite value: inf. (The top bits: the words come from an LCG,
+    dither_words, whose low bits are poor.)"""
     x = d * float(FP16S_SCALE)
     bits = float_bits(x)
     sign = (bits >> wp.uint32(16)) & wp.uint32(0x8000)
     magnitude = bits & wp.uint32(0x7FFFFFFF)
-    normal = wp.min(((magnitude + (r & wp.uint32(0x1FFF))) >> wp.uint32(13)) - wp.uint32(HALF_OFFSET_CODE),
+    normal = wp.min(((magnitude + (r >> wp.uint32(19))) >> wp.uint32(13)) - wp.uint32(HALF_OFFSET_CODE),
                     wp.uint32(HALF_INFINITY))
     u = float(r >> wp.uint32(8)) * float(UNIT_FRACTION)
     fine = wp.min(wp.abs(x), float(HALF_SMALLEST_NORMAL))
@@ -150,12 +151,35 @@ def fp16c_encode_dithered(d: float, r: wp.uint32):
     bits = float_bits(d)
     sign = (bits >> wp.uint32(16)) & wp.uint32(0x8000)
     magnitude = bits & wp.uint32(0x7FFFFFFF)
-    normal = wp.min(((magnitude + (r & wp.uint32(0xFFF))) >> wp.uint32(12)) - wp.uint32(FP16C_OFFSET_CODE),
+    normal = wp.min(((magnitude + (r >> wp.uint32(20))) >> wp.uint32(12)) - wp.uint32(FP16C_OFFSET_CODE),
                     wp.uint32(FP16C_LARGEST))
     u = float(r >> wp.uint32(8)) * float(UNIT_FRACTION)
     fine = wp.min(wp.abs(d), float(FP16C_SMALLEST_NORMAL))
     small = wp.uint32(wp.floor(fine * float(FP16C_STEPS_PER_UNIT) + u))
     return wp.uint16(wp.where(magnitude >= wp.uint32(FP16C_SMALLEST_NORMAL_BITS), normal, small) | sign)
+
+
+# The hash's and the LCG's constants as uint32 (as int literals, those past 2^31 would compile as int32)
+_GOLDEN = wp.constant(wp.uint32(0x9E3779B9))
+_LCG_MULTIPLIER = wp.constant(wp.uint32(747796405))
+_LCG_INCREMENT = wp.constant(wp.uint32(2891336453))
+_PCG_OUTPUT = wp.constant(wp.uint32(277803737))
+
+
+@wp.func
+def dither_words(seed: int, node: int):
+    """The first random word of a node's stream for one step: a PCG hash (Jarzynski & Olano 2020) of the step's seed
+    and the node. The node's next words: next_dither_word, one multiply-add each, whose top bits the stores use."""
+    state = wp.uint32(seed) * _GOLDEN + wp.uint32(node)
+    state = state * _LCG_MULTIPLIER + _LCG_INCREMENT
+    word = ((state >> ((state >> wp.uint32(28)) + wp.uint32(4))) ^ state) * _PCG_OUTPUT
+    return (word >> wp.uint32(22)) ^ word
+
+
+@wp.func
+def next_dither_word(word: wp.uint32):
+    """A 32-bit LCG step (the multiplier and increment of PCG's state update)."""
+    return word * _LCG_MULTIPLIER + _LCG_INCREMENT
 
 
 def rounds_stochastically(storage: str) -> bool:
@@ -254,11 +278,11 @@ def encode_dithered(d: np.ndarray, r: np.ndarray, storage: str) -> np.ndarray:
     bits = x.view(np.uint32)
     sign = ((bits >> 16) & 0x8000).astype(np.uint32)
     magnitude = bits & np.uint32(0x7FFFFFFF)
-    dropped, low = (13, 0x1FFF) if half else (12, 0xFFF)
+    dropped = 13 if half else 12
     offset, largest = (HALF_OFFSET_CODE, HALF_INFINITY) if half else (FP16C_OFFSET_CODE, FP16C_LARGEST)
     threshold = HALF_SMALLEST_NORMAL_BITS if half else FP16C_SMALLEST_NORMAL_BITS
     steps = np.float32(HALF_STEPS_PER_UNIT if half else FP16C_STEPS_PER_UNIT)
-    carried = (magnitude.astype(np.int64) + (r & np.uint32(low))) >> dropped
+    carried = (magnitude.astype(np.int64) + (r >> (32 - dropped))) >> dropped
     normal = np.minimum(carried - offset, largest)
     u = (r >> 8).astype(np.float32) * np.float32(UNIT_FRACTION)
     fine = np.where(magnitude < threshold, np.abs(x), np.float32(0.0)).astype(np.float32)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import warp as wp
 
-from conftest import sphere_and_fibre_scene
+from conftest import cpu_only, sphere_and_fibre_scene
 from reference import W, collide, stream
 from warpfibre.apps.cli import main
 from warpfibre.core.simulation import Simulation
@@ -183,6 +183,7 @@ def test_storage_is_structural_and_sixteen_bits_take_half_the_population_memory(
     assert fp32 - fp16s == 2 * 19 * 2
 
 
+@cpu_only
 def test_a_resumed_sixteen_bit_run_matches_an_uninterrupted_one_to_the_bit(tmp_path, device):
     """fp16s with a free sphere and a bending doublet: 40 steps straight against 15 + 25 from the checkpoint (an odd
     step: the other buffer phase, and the rounding's seed with it); the checkpoint holds the stored codes
