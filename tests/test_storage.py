@@ -225,3 +225,16 @@ def test_a_resume_in_another_storage_is_refused_and_a_start_from_it_converts(tmp
         converted = ks.decode(b["fluid/populations"][...], "fp16c")
         # a node's collision mixes the rounding of its 19 populations: bound it by the largest deviation
         assert np.abs(converted - reference).max() <= 2.0 ** -10 * np.abs(reference).max()
+
+
+def test_the_pre_run_check_warns_where_sixteen_bits_lose_the_flow():
+    """fp16c below the speeds it resolves (its velocity signal in the fixed steps under 2^-16) is warned, naming the
+    key and what to use; the same scene at a speed it holds, or in fp32, is not."""
+    def warnings(storage, amplitude):
+        scene = scene_from_dict({"domain": {"shape": [16, 16, 16]}, "fluid": {"storage": storage},
+                                 "initial": {"kind": "taylor_green", "amplitude": amplitude}})
+        return [w for w in derive(scene).warnings if "fluid.storage" in w]
+
+    slow = warnings("fp16c", 1e-5)
+    assert len(slow) == 1 and "'fp16c'" in slow[0] and "fp32 or fp16s" in slow[0]
+    assert warnings("fp16c", 1e-2) == [] and warnings("fp32", 1e-5) == [] and warnings("fp16s", 1e-5) == []

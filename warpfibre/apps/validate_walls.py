@@ -9,7 +9,7 @@ import time
 import numpy as np
 
 from ..setup.analytic import GHIA_CAVITY, duct_poiseuille
-from .validation import CaseResult, case_scene
+from .validation import CaseResult, case_scene, case_storage
 
 
 def square_duct(width: int, device: str, tau: float = 0.8, tolerance: float = 0.01) -> CaseResult:
@@ -42,6 +42,12 @@ def square_duct(width: int, device: str, tau: float = 0.8, tolerance: float = 0.
                       2 * width * width, seconds, device, f"max deviation / peak {error:.2e}, L2 {l2:.2e}, tau {tau}")
 
 
+#: The cavity's steadiness threshold in 16-bit storage (per lid pass, of U): a snapshot's profile there carries the
+#: rounding's noise, 1.3e-4 U at 128^2 and 4.1e-4 U at 256^2 between passes (H100, fp16s), where float32 settles
+#: below 1e-5.
+SIXTEEN_BIT_SETTLED = 1e-3
+
+
 def lid_driven_cavity(reynolds: float, size: int, device: str, lid_speed: float = 0.1, tolerance: float = 0.02,
                       max_passes: int = 400, settled: float = 1e-5) -> list[CaseResult]:
     """The square cavity of size x size nodes (walls normal to x and z, one node periodic along y: a 2-D flow), its
@@ -72,6 +78,8 @@ def lid_driven_cavity(reynolds: float, size: int, device: str, lid_speed: float 
         v_line = np.concatenate([[0.0], v[:, mid, 2].mean(axis=1), [0.0]])  # v(x) on z = 1/2
         return u_line, v_line
 
+    if case_storage() != "fp32":  # 16-bit storage: its stochastic rounding keeps a noise of ~4e-4 U in a snapshot
+        settled = max(settled, SIXTEEN_BIT_SETTLED)
     last, steps, change = profiles(), 0, math.inf
     for _ in range(max_passes):
         sim.advance(chunk)

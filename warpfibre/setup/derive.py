@@ -465,6 +465,7 @@ def derive(scene: Scene) -> Derived:
         else:  # the fibres and the contacts share the particle sub-steps: the larger count serves both
             fibre_parameters = tuple(replace(p, substeps=numbers["substeps"]) for p in fibre_parameters)
 
+    _warn_storage(scene.fluid.storage, expected, warnings)
     fluid = FluidParameters(tau=tau, viscosity=nu, omega_plus=omega_plus, omega_minus=omega_minus,
                             collision=collision, magic=(1.0 / omega_plus - 0.5) * (1.0 / omega_minus - 0.5),
                             body_force=tuple(float(b) for b in body), wall_axes=axes,
@@ -473,6 +474,24 @@ def derive(scene: Scene) -> Derived:
                             expected_max_speed=expected, turbulence=turbulence, storage=scene.fluid.storage)
     return Derived(fluid=fluid, numbers=numbers, warnings=tuple(warnings), sphere_centres=centres,
                    fibres=fibre_parameters, contacts=contacts)
+
+
+#: The largest expected speed below which a 16-bit storage's velocity signal falls into its fixed steps: fp16c's
+#: below 2^-16 (the velocity part of a diagonal population is about u/12), fp16s's binary16 subnormals far lower. A
+#: 64^2 Taylor-Green vortex's viscosity, fp16c: +0.04 % at u0 = 1e-5, -0.3 % at 1e-6, -30 % at 1e-7; fp16s within
+#: 0.013 % down to 1e-7 (docs/VALIDATION.md).
+LOW_SPEED_FOR_STORAGE = {"fp16c": 1e-4, "fp16s": 1e-7}
+
+
+def _warn_storage(storage: str, expected_speed: float, warnings: list[str]) -> None:
+    """Warn where a 16-bit storage is used below the speeds it resolves (a scene whose speed the set-up does not say,
+    0: one driven by its particles, is not judged)."""
+    low = LOW_SPEED_FOR_STORAGE.get(storage)
+    if low is not None and 0.0 < expected_speed < low:
+        warnings.append(f"fluid.storage = '{storage}' with a largest expected speed of {expected_speed:.3g}, below "
+                        f"{low:g}: the populations' velocity part falls into the format's fixed steps and the flow "
+                        "loses precision (docs/VALIDATION.md, the precision axis); use fp32"
+                        + (" or fp16s" if storage == "fp16c" else ""))
 
 
 def derive_turbulence(scene: Scene, nu: float, tau: float, numbers: dict, warnings: list[str],
