@@ -174,6 +174,7 @@ def load_checkpoint(view, folder: str | Path) -> int:
                 raise CheckpointError(f"{path}: {field.name} holds shape {list(stored.shape)}, this scene's state "
                                       f"{list(wanted)}: a checkpoint of another scene, or a damaged file")
             part.assign(np.asarray(stored[...]))
+        view.fluid.restore_phase()  # in-place streaming: the layout the buffer was written in
         view.sim.step_index = step  # (which steps reduce the forcing sums follows from it)
         view.sim.invalidate_particle_state()
     return step
