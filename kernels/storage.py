@@ -128,35 +128,37 @@ def fp16c_decode(c: wp.uint16):
 
 
 @wp.func
-def fp16s_encode_dithered(d: float, r: wp.uint32):
-    """binary16 of d * 2^15 rounded stochastically with the random word r: the 13 dropped mantissa bits plus r's top
-    13 bits carry into the kept ones with probability (dropped bits) / 2^13; below the normals, r's top 24 bits
-    dither the subnormal step. Past the largest finite value: inf. (The top bits: the words come from an LCG,
+def code_dithered(x: float, r: wp.uint32, dropped: wp.uint32, offset_code: wp.uint32, largest: wp.uint32,
+                  smallest_normal_bits: wp.uint32, smallest_normal: float, steps_per_unit: float):
+    """The 16-bit code of x rounded stochastically with the random word r, for a format that keeps the float32
+    exponent less offset_code >> (23 - dropped) and 23 - dropped mantissa bits: the dropped bits plus as many of r's
+    top bits carry into the kept ones with probability (dropped bits) / 2^dropped, saturating at `largest`; below
+    the normals, r's top 24 bits dither the fixed step 1 / steps_per_unit. (The top bits: the words come from an LCG,
     dither_words, whose low bits are poor.)"""
-    x = d * float(FP16S_SCALE)
     bits = float_bits(x)
     sign = (bits >> wp.uint32(16)) & wp.uint32(0x8000)
     magnitude = bits & wp.uint32(0x7FFFFFFF)
-    normal = wp.min(((magnitude + (r >> wp.uint32(19))) >> wp.uint32(13)) - wp.uint32(HALF_OFFSET_CODE),
-                    wp.uint32(HALF_INFINITY))
+    normal = wp.min(((magnitude + (r >> (wp.uint32(32) - dropped))) >> dropped) - offset_code, largest)
     u = float(r >> wp.uint32(8)) * float(UNIT_FRACTION)
-    fine = wp.min(wp.abs(x), float(HALF_SMALLEST_NORMAL))
-    small = wp.uint32(wp.floor(fine * float(HALF_STEPS_PER_UNIT) + u))
-    return half_from_bits(wp.where(magnitude >= wp.uint32(HALF_SMALLEST_NORMAL_BITS), normal, small) | sign)
+    small = wp.uint32(wp.floor(wp.min(wp.abs(x), smallest_normal) * steps_per_unit + u))
+    return wp.where(magnitude >= smallest_normal_bits, normal, small) | sign
+
+
+@wp.func
+def fp16s_encode_dithered(d: float, r: wp.uint32):
+    """binary16 of d * 2^15 rounded stochastically with the random word r (13 dropped bits; past the largest finite
+    value: inf)."""
+    return half_from_bits(code_dithered(d * float(FP16S_SCALE), r, wp.uint32(13), wp.uint32(HALF_OFFSET_CODE),
+                                        wp.uint32(HALF_INFINITY), wp.uint32(HALF_SMALLEST_NORMAL_BITS),
+                                        float(HALF_SMALLEST_NORMAL), float(HALF_STEPS_PER_UNIT)))
 
 
 @wp.func
 def fp16c_encode_dithered(d: float, r: wp.uint32):
-    """fp16c of d rounded stochastically with the random word r (as fp16s_encode_dithered, 12 dropped bits)."""
-    bits = float_bits(d)
-    sign = (bits >> wp.uint32(16)) & wp.uint32(0x8000)
-    magnitude = bits & wp.uint32(0x7FFFFFFF)
-    normal = wp.min(((magnitude + (r >> wp.uint32(20))) >> wp.uint32(12)) - wp.uint32(FP16C_OFFSET_CODE),
-                    wp.uint32(FP16C_LARGEST))
-    u = float(r >> wp.uint32(8)) * float(UNIT_FRACTION)
-    fine = wp.min(wp.abs(d), float(FP16C_SMALLEST_NORMAL))
-    small = wp.uint32(wp.floor(fine * float(FP16C_STEPS_PER_UNIT) + u))
-    return wp.uint16(wp.where(magnitude >= wp.uint32(FP16C_SMALLEST_NORMAL_BITS), normal, small) | sign)
+    """fp16c of d rounded stochastically with the random word r (12 dropped bits; saturating)."""
+    return wp.uint16(code_dithered(d, r, wp.uint32(12), wp.uint32(FP16C_OFFSET_CODE), wp.uint32(FP16C_LARGEST),
+                                   wp.uint32(FP16C_SMALLEST_NORMAL_BITS), float(FP16C_SMALLEST_NORMAL),
+                                   float(FP16C_STEPS_PER_UNIT)))
 
 
 # The hash's and the LCG's constants as uint32 (as int literals, those past 2^31 would compile as int32)

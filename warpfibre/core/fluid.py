@@ -133,6 +133,11 @@ class Fluid:
         return self._phase
 
     @property
+    def layouts(self) -> tuple[str, ...]:
+        """The layouts the buffer takes, each once (kernels compiled for each: the IB's, kernels.ibm)."""
+        return tuple(sorted(set(self._layouts)))
+
+    @property
     def layout(self) -> str:
         """How the buffer holds the current populations (kernels.grid.LAYOUTS)."""
         return self._layouts[self._phase]

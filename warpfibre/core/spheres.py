@@ -168,7 +168,7 @@ class SphereSystem:
         # pre-IB (u0, rho) at each marker's stencil nodes, gathered by the first iteration of a step
         self.stencil_moments = wp.zeros((m_count, ibm.stencil_width(spec.delta) ** 3), dtype=wp.vec4, device=device)
         self._sums = {layout: ibm.sphere_sums_kernel(fluid.walls, fluid.storage, layout)
-                      for layout in sorted(set(fluid._layouts))}
+                      for layout in fluid.layouts}
         self._clear = ibm.clear_stencils_kernel(spec.delta)
         self._correction = ibm.marker_correction_kernel(spec.delta, fluid.walls)
         # the marker kernels run one block of lanes per marker: dim (M, lanes), block_dim = lanes; the sums blocks
@@ -183,7 +183,7 @@ class SphereSystem:
         # by first iteration: two kernels, so neither carries the other's registers (kernels.ibm)
         self._iterations = {(first, layout): ibm.marker_iteration_kernel(spec.delta, fluid.walls, first, fluid.storage,
                                                                          layout)
-                            for first in (True, False) for layout in sorted(set(fluid._layouts))}
+                            for first in (True, False) for layout in fluid.layouts}
         ld = self.loads = rigid.SphereLoads()  # what both sphere updates read and write (kernels.rigid)
         ld.sums, ld.use_internal, ld.dt = self.sums, int(self.use_internal), 1.0
         ld.internal_linear_previous, ld.internal_angular_previous = (self.internal_linear_previous,
