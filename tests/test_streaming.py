@@ -167,3 +167,21 @@ def test_an_in_place_run_resumes_to_the_bit_from_an_odd_step(tmp_path, device):
         for name in ("fluid/populations", "spheres/position", "spheres/angular_velocity"):
             assert np.array_equal(a[name][...], b[name][...]), name
     assert load_scene(path).fluid.streaming == "in-place"
+
+
+@cpu_only
+def test_a_batch_streams_in_place_as_its_scenes_alone(device):
+    """Two scenes of one structure (other relaxation times and wall speeds) side by side in one buffer: each scene's
+    fields equal its solo in-place run's to the bit after an odd number of steps."""
+    scenes = []
+    for tau, speed in ((0.7, 0.03), (0.9, -0.02)):
+        data = {**BOX, "fluid": {**BOX["fluid"], "tau": tau, "streaming": "in-place"},
+                "walls": {**BOX["walls"], "z_upper": [speed, -0.01, 0.0]}}
+        scenes.append(scene_from_dict(data))
+    batch_run = Simulation(scenes, device)
+    batch_run.advance(5)
+    for b, scene in enumerate(scenes):
+        solo = Simulation(scene, device)
+        solo.advance(5)
+        for a, c in zip(batch_run.fields(b), solo.fields(), strict=True):
+            assert np.array_equal(a, c)
