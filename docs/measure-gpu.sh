@@ -21,6 +21,8 @@
 #                    fp16s and fp16c, two-buffer and in place, then
 #                    bench/precision_axis.py (doublet C and drag radius at a = 6, Taylor-Green) in all three
 #   precision-sphere validate sphere in fp32, fp16s and fp16c
+#   precision-tables validate doublet, walls, stability and suspension in fp32 and fp16s (the full tables the
+#                    precision axis of docs/VALIDATION.md has not measured on a GPU yet: stability, suspension)
 #   precision-turbulence, precision-study
 #                    validate turbulence / warpfibre study in fp32 and fp16s, one after the other on one card
 #   tests            the tests whose CUDA paths only a GPU runs, on cuda:0 (pytest importable)
@@ -89,6 +91,10 @@ for w in $what; do
     precision-sphere)
       for s in fp32 fp16s fp16c; do py validate sphere --storage $s --out "$out"; done 2>&1 \
         | tee "$out/precision-sphere.txt" ;;
+    precision-tables)
+      for suite in doublet walls stability suspension; do
+        for s in fp32 fp16s; do py validate $suite --storage $s --out "$out"; done
+      done 2>&1 | tee "$out/precision-tables.txt" ;;
     precision-turbulence)
       for s in fp32 fp16s; do py validate turbulence --storage $s --out "$out"; done 2>&1 \
         | tee "$out/precision-turbulence.txt" ;;

@@ -11,6 +11,7 @@ from warpfibre.apps.cli import main
 from warpfibre.core.execution import Execution
 from warpfibre.core.rheology import wall_momentum_exchange
 from warpfibre.core.simulation import Simulation
+from warpfibre.io.checkpoint import CheckpointError, load_checkpoint
 from warpfibre.kernels.lattice import OPPOSITE, VELOCITIES
 from warpfibre.setup import batch
 from warpfibre.setup.scene import load_scene, scene_from_dict
@@ -185,3 +186,36 @@ def test_a_batch_streams_in_place_as_its_scenes_alone(device):
         solo.advance(5)
         for a, c in zip(batch_run.fields(b), solo.fields(), strict=True):
             assert np.array_equal(a, c)
+
+
+@cpu_only
+def test_runs_start_from_checkpoints_of_either_streaming(tmp_path, device, capsys):
+    """initial.kind = 'checkpoint' across the two streamings: a two-buffer checkpoint and an in-place one of an even
+    step start either kind of run, alike to the bit one step on; an in-place checkpoint of an odd step (its buffer
+    pre-collision) is refused by initial.file; a resume in the other streaming is refused by the checkpoint."""
+    path = tmp_path / "tg.toml"
+    path.write_text("[domain]\nshape = [12, 12, 12]\nwalls = \"z\"\n[fluid]\ntau = 0.8\n[walls]\n"
+                    "upper_velocity = [0.02, 0, 0]\n[initial]\nkind = \"taylor_green\"\namplitude = 0.01\n"
+                    "[run]\nsteps = 10\n")
+    for streaming, steps in (("two-buffer", 10), ("in-place", 10), ("in-place", 11)):
+        assert main(["run", str(path), "--device", device, "--quiet", "--out", str(tmp_path / f"{streaming}-{steps}"),
+                     "--set", f"fluid.streaming={streaming}", "--steps", str(steps)]) == 0
+    for source in ("two-buffer-10", "in-place-10"):
+        started = {}
+        for streaming in ("two-buffer", "in-place"):
+            out = tmp_path / f"from-{source}-{streaming}"
+            assert main(["run", str(path), "--device", device, "--quiet", "--out", str(out), "--steps", "1",
+                         "--set", f"fluid.streaming={streaming}", "--set", "initial.kind=checkpoint",
+                         "--set", f"initial.file={tmp_path / source}"]) == 0
+            sim = Simulation(load_scene(path, [f"fluid.streaming={streaming}"]), device)
+            load_checkpoint(sim.view(0), out)
+            started[streaming] = sim.fields()
+        for a, b in zip(started["two-buffer"], started["in-place"], strict=True):
+            assert np.array_equal(a, b)
+    capsys.readouterr()
+    assert main(["run", str(path), "--device", device, "--quiet", "--out", str(tmp_path / "refused"),
+                 "--set", "initial.kind=checkpoint", "--set", f"initial.file={tmp_path / 'in-place-11'}"]) != 0
+    assert "initial.file" in capsys.readouterr().err
+    two = Simulation(load_scene(path), device)
+    with pytest.raises(CheckpointError, match="written with fluid.streaming = 'in-place'"):
+        load_checkpoint(two.view(0), tmp_path / "in-place-10")
