@@ -6,22 +6,23 @@ the kernel factories (kernels.lbm, kernels.ibm): "fp32" compiles the plain float
 that does not ask for 16 bits runs exactly the kernel it ran before.
 
     "fp32"   float32 d_i.
-    "fp16s"  IEEE 754 binary16 of d_i * 2^15 (FP16S_SCALE): 10 stored mantissa bits, so a stored value is within
-             2^-11 |d_i| of d_i (round to nearest, ties to even: cvt.rn.f16.f32 on CUDA, the C conversion on the
-             CPU). Normal for 2^-29 (1.9e-9) <= |d_i| < 2, with a step of 2^-39 below; |d_i| >= 2 overflows to
-             inf, which the stability checks see as a non-finite node.
-    "fp16c"  a 16-bit code of our own: 1 sign bit, 4 exponent bits, 11 mantissa bits (one more than binary16, so
-             within 2^-12 |d_i|), rounded to nearest, ties to even. Normal for 2^-16 (1.5e-5) <= |d_i| < 1/2; below
-             2^-16 it counts steps of 2^-27 (7.5e-9); it saturates at the largest code (0.49994, sign kept),
-             since there is no inf. It holds where the deviations stay well inside (1e-5, 0.5): at very low Mach
-             the velocity part of the small populations falls into the steps (warpfibre.setup.derive warns).
+    "fp16s"  IEEE 754 binary16 of d_i * 2^15 (FP16S_SCALE): 10 stored mantissa bits, so neighbouring codes are
+             2^-10 |d_i| apart (rounded to nearest: within 2^-11 |d_i|). Normal for 2^-29 (1.9e-9) <= |d_i| < 2,
+             with a step of 2^-39 below; |d_i| >= 2 overflows to inf, which the stability checks see as a
+             non-finite node.
+    "fp16c"  a 16-bit code of our own: 1 sign bit, 4 exponent bits, 11 mantissa bits (one more than binary16: codes
+             2^-11 |d_i| apart). Normal for 2^-16 (1.5e-5) <= |d_i| < 1/2; below 2^-16 it counts steps of 2^-27
+             (7.5e-9); it saturates at the largest code (0.49994, sign kept), since there is no inf. It holds where
+             the deviations stay well inside (1e-5, 0.5): at very low Mach the velocity part of the small
+             populations falls into the steps (warpfibre.setup.derive warns).
 
 How they round. The fused step stores its post-collision populations with stochastic rounding: up or down to the
 two neighbouring codes with probabilities that make the stored value exact on average (a random word per population,
 make_dithered_store). Rounding to nearest would be biased where a population changes by less than half a code per
 step, which is the viscous decay of any well-resolved flow (relative change nu k^2 per step): in a 128^2
 Taylor-Green vortex, to nearest, fp16s decays 1.2 % too slowly and fp16c 0.3 %. Initial states, the equilibrium
-shift of the acoustic projection and host conversions (encode) round to nearest, ties to even.
+shift of the acoustic projection and host conversions (encode) round to nearest, ties to even (binary16: the
+hardware conversion, cvt.rn.f16.f32 on CUDA, the C conversion on the CPU).
 
 The codes, bit for bit, have a NumPy reference (encode, encode_dithered, decode below) that the host uses to read
 stored populations (checkpoints, wall layers) and that the tests compare the kernels with.
@@ -43,6 +44,7 @@ FP16C_STEP = 1.0 / FP16C_STEPS_PER_UNIT
 FP16C_SMALLEST_NORMAL_BITS = (FP16C_EXPONENT_OFFSET + 1) << 23
 FP16C_SMALLEST_NORMAL = 2.0 ** (FP16C_EXPONENT_OFFSET + 1 - 127)
 FP16C_OFFSET_CODE = FP16C_EXPONENT_OFFSET << 11
+FP16C_LARGEST = 0x7FFF
 FP16S_INVERSE_SCALE = 1.0 / FP16S_SCALE
 #: binary16: float32 exponent field of its smallest normal (2^-14), and the code offset of the exponent (bias 15)
 HALF_SMALLEST_NORMAL_BITS = (127 - 14) << 23
@@ -53,7 +55,6 @@ HALF_INFINITY = 0x7C00
 HALF_STEPS_PER_UNIT = float(2 ** 24)
 #: a random word's top 24 bits as a fraction in [0, 1)
 UNIT_FRACTION = 1.0 / float(2 ** 24)
-FP16C_LARGEST = 0x7FFF
 
 #: Bytes of one stored population.
 BYTES_PER_POPULATION = {"fp32": 4, "fp16s": 2, "fp16c": 2}

@@ -8,7 +8,7 @@ import time
 
 import numpy as np
 
-from .validation import CaseResult, case_scene
+from .validation import CaseResult, case_scene, case_storage
 
 
 def _shear_run(data: dict, device: str, steps: int):
@@ -20,19 +20,38 @@ def _shear_run(data: dict, device: str, steps: int):
     return sim, time.perf_counter() - start
 
 
+#: Wall readings averaged over this many consecutive steps in 16-bit storage: its stochastic rounding leaves a noise
+#: of 2.8e-4 in a snapshot's eta_r, uncorrelated from step to step (lag-one correlation 0.04), 1.8 % of one a = 3
+#: sphere's excess (fp16s, CPU); 64 steps bring the mean within 0.2 %.
+SIXTEEN_BIT_WALL_READINGS = 64
+
+
+def steady_wall_viscosity(sim, viscosity: float, rate: float) -> float:
+    """eta_r from the walls of a steady shear (core.rheology.relative_viscosity): one reading in float32, the mean
+    of SIXTEEN_BIT_WALL_READINGS consecutive steps' in 16-bit storage (it advances the simulation by as many)."""
+    from ..core.rheology import relative_viscosity
+
+    lower, upper = sim.derived.fluid.wall_velocities[2]
+    count = 1 if case_storage() == "fp32" else SIXTEEN_BIT_WALL_READINGS
+    readings = []
+    for k in range(count):
+        if k:
+            sim.advance(1)
+        readings.append(relative_viscosity(sim.fluid.wall_populations(0, 2), 2, 0, lower, upper, viscosity, rate))
+    return float(np.mean(readings))
+
+
 def couette_viscosity(height: int, device: str, tau: float = 0.8, tolerance: float = 1e-4) -> CaseResult:
     """Simple shear of the fluid alone between walls height nodes apart, started from rest and run for twelve decay
     times of its slowest mode: the relative viscosity read from the walls' shear stress (core.rheology) is 1, to
     the float32 round-off and the e^-12 left of the start-up."""
-    from ..core.rheology import relative_viscosity
 
     nu = (tau - 0.5) / 3.0
     steps = int(12.0 * height ** 2 / (math.pi ** 2 * nu))
     data = {"domain": {"shape": [4, 4, height], "walls": "z"}, "fluid": {"tau": tau}, "shear": {"rate": 2e-4}}
     sim, seconds = _shear_run(data, device, steps)
     f = sim.derived.fluid
-    lower, upper = f.wall_velocities[2]
-    eta = relative_viscosity(sim.fluid.wall_populations(0, 2), 2, 0, lower, upper, f.viscosity, f.shear_rate)
+    eta = steady_wall_viscosity(sim, f.viscosity, f.shear_rate)
     return CaseResult(f"relative viscosity of the fluid, {height} nodes", 0.0, eta, 1.0, eta - 1.0, tolerance, steps,
                       16 * height, seconds, device, f"tau {tau}, rate {f.shear_rate:g}")
 
@@ -66,7 +85,6 @@ def viscosity_two_ways(radius: float, box: int, height: int, device: str, tau: f
     """One torque-free sphere on the mid-plane of a steady simple shear: the excess viscosity read from the walls,
     eta_r - 1, against the stresslet's share of the stress, S_xz / (V mu rate) (V the box), which a steady shear's
     momentum balance makes equal. Einstein's 2.5 phi is in the note (walls and a single sphere: not its setting)."""
-    from ..core.rheology import relative_viscosity
 
     nu = (tau - 0.5) / 3.0
     steps = steps or int(1.2 * height ** 2 / nu)
@@ -76,9 +94,7 @@ def viscosity_two_ways(radius: float, box: int, height: int, device: str, tau: f
                         "translation": "fixed", "rotation": "free"}}
     sim, seconds = _shear_run(data, device, steps)
     f = sim.derived.fluid
-    lower, upper = f.wall_velocities[2]
-    excess = relative_viscosity(sim.fluid.wall_populations(0, 2), 2, 0, lower, upper, f.viscosity,
-                                f.shear_rate) - 1.0
+    excess = steady_wall_viscosity(sim, f.viscosity, f.shear_rate) - 1.0
     volume = float(box * box * height)
     share = sim.spheres.stresslets()[0][0, 2] / (volume * f.viscosity * f.shear_rate)
     phi = 4.0 / 3.0 * math.pi * radius ** 3 / volume
