@@ -42,10 +42,13 @@ def square_duct(width: int, device: str, tau: float = 0.8, tolerance: float = 0.
                       2 * width * width, seconds, device, f"max deviation / peak {error:.2e}, L2 {l2:.2e}, tau {tau}")
 
 
-#: The cavity's steadiness threshold in 16-bit storage (per lid pass, of U): a snapshot's profile there carries the
-#: rounding's noise, 1.3e-4 U at 128^2 and 4.1e-4 U at 256^2 between passes (H100, fp16s), where float32 settles
-#: below 1e-5.
-SIXTEEN_BIT_SETTLED = 1e-3
+#: In 16-bit storage the cavity's profiles are the mean of this many snapshots over the last lid pass: one snapshot
+#: carries the rounding's noise, 1.3e-4 U at 128^2 and 4.1e-4 U at 256^2 from pass to pass (H100, fp16s), where
+#: float32 settles below 1e-5; the means, with the threshold below, settle as float32 does.
+SIXTEEN_BIT_SNAPSHOTS = 32
+#: ... and the threshold per pass (of U) for those means: their own noise floor is 3.2e-5 U at 48^2 (fp16s, CPU;
+#: the profiles then within 2e-5 U of float32's).
+SIXTEEN_BIT_SETTLED = 1e-4
 
 
 def lid_driven_cavity(reynolds: float, size: int, device: str, lid_speed: float = 0.1, tolerance: float = 0.02,
@@ -78,13 +81,24 @@ def lid_driven_cavity(reynolds: float, size: int, device: str, lid_speed: float 
         v_line = np.concatenate([[0.0], v[:, mid, 2].mean(axis=1), [0.0]])  # v(x) on z = 1/2
         return u_line, v_line
 
-    if case_storage() != "fp32":  # 16-bit storage: its stochastic rounding keeps a noise of ~4e-4 U in a snapshot
+    snapshots = 1
+    if case_storage() != "fp32":  # 16-bit storage: average the rounding's noise out of each pass's profiles
+        snapshots = SIXTEEN_BIT_SNAPSHOTS
         settled = max(settled, SIXTEEN_BIT_SETTLED)
+    between = max(1, chunk // snapshots)
+
+    def pass_profiles():
+        """One lid pass (chunk steps) on; its profiles at the end, or the mean of `snapshots` over it."""
+        taken = []
+        for k in range(snapshots):
+            sim.advance(chunk - between * (snapshots - 1) if k == 0 else between)
+            taken.append(profiles())
+        return tuple(np.mean([t[j] for t in taken], axis=0) for j in range(2))
+
     last, steps, change = profiles(), 0, math.inf
     for _ in range(max_passes):
-        sim.advance(chunk)
+        now = pass_profiles()
         steps += chunk
-        now = profiles()
         change = max(np.abs(now[0] - last[0]).max(), np.abs(now[1] - last[1]).max())
         last = now
         if change < settled:

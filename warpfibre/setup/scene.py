@@ -132,7 +132,7 @@ class Fluid:
                        "arithmetic is float32 in all three (docs/VALIDATION.md has the error of each)",
                        choices=STORAGE_CHOICES)
     streaming: str = key("two-buffer", "two-buffer (read one population buffer, write the other) or in-place (one "
-                         "buffer, the AA pattern: the same results to the bit in half the population memory)",
+                         "buffer, the AA pattern: the same results, to the bit in fp32, in half the population memory)",
                          choices=STREAMING_CHOICES)
 
 
