@@ -70,8 +70,8 @@ def test_a_retried_batch_continues_its_scenes_from_their_checkpoints(tmp_path, d
     assert resumed[0]["steps"] == 40 and resumed[0]["final"] == whole[0]["final"]
 
 
-@pytest.mark.parametrize("value, text", [("local:0", "N >= 1"), ("local:two", "N >= 1"),
-                                         ("slurm:4", "must be local:N"), ("tcp://nohost", "must be local:N")])
+@pytest.mark.parametrize("value, text", [("local:0", "N >= 1"), ("local:two", "N >= 1"), ("slurm:0", "JOBS >= 1"),
+                                         ("pbs:4", "must be local:N"), ("tcp://nohost", "must be local:N")])
 def test_a_bad_cluster_is_refused_before_anything_runs(tmp_path, capsys, value, text):
     code = main(["sweep", str(SCENE), "--vary", "fluid.tau=0.8,0.9", "--out", str(tmp_path / "s"), "--cluster",
                  value, *SMALL])
@@ -126,3 +126,64 @@ def test_a_worker_killed_mid_batch_is_replaced_and_its_scene_ends_as_an_unkilled
     finals = [json.loads((tmp_path / where / points[0].name / "run.json").read_text())["summary"]
               for where in ("here", "cluster")]
     assert finals[1]["final"] == finals[0]["final"] and finals[1].get("resumed_from", 0) > 0
+
+
+def slurm_config(tmp_path, text: str):
+    path = tmp_path / "cluster.toml"
+    path.write_text(text)
+    return path
+
+
+def test_slurm_jobs_book_what_the_cluster_table_asks(tmp_path):
+    """--cluster slurm:3 with a [cluster] table: each job's script books the partition, account, wall time, memory,
+    cores and GPUs, and runs one single-threaded Dask worker per GPU (dask-jobqueue; nothing is submitted)."""
+    pytest.importorskip("dask_jobqueue")
+    from warpfibre.apps.cluster import parse_cluster, slurm_cluster
+
+    config = slurm_config(tmp_path, '[cluster]\nqueue = "gpu"\naccount = "fibres"\nwalltime = "02:00:00"\n'
+                                    'memory = "32GB"\ncores = 8\ngpus = 2\njob_extra = ["--exclusive"]\n')
+    spec = parse_cluster("slurm:3", config)
+    assert spec.kind == "slurm" and spec.workers == 3 and dict(spec.options)["workers"] == 2
+    cluster = slurm_cluster(spec)
+    try:
+        script = cluster.job_script()
+    finally:
+        cluster.close()
+    for line in ("#SBATCH -p gpu", "#SBATCH -A fibres", "#SBATCH -t 02:00:00", "#SBATCH --cpus-per-task=8",
+                 "#SBATCH --gres=gpu:2", "#SBATCH --exclusive"):
+        assert line in script, script
+    assert "--nthreads 1" in script and "--nworkers 2" in script, script
+    assert parse_cluster("slurm").workers == 1 and dict(parse_cluster("slurm").options)["gpus"] == 0
+
+
+@pytest.mark.parametrize("text, wanted", [
+    ("[cluster]\nqueues = 'gpu'\n", "cluster.queues is refused: not a key of [cluster]; the keys are queue"),
+    ("[cluster]\ncores = 0\n", "cluster.cores = 0 is refused: must be a whole number >= 1"),
+    ("[cluster]\nmemory = 16\n", "cluster.memory = 16 is refused: must be a string"),
+    ("[cluster]\njob_extra = '--exclusive'\n", "cluster.job_extra = '--exclusive' is refused: must be a list"),
+    ("[jobs]\ncores = 2\n", "must hold one [cluster] table"),
+])
+def test_a_bad_cluster_table_is_refused_naming_its_key(tmp_path, capsys, text, wanted):
+    config = slurm_config(tmp_path, text)
+    code = main(["sweep", str(SCENE), "--vary", "fluid.tau=0.8,0.9", "--out", str(tmp_path / "s"), "--cluster",
+                 "slurm:2", "--cluster-config", str(config), *SMALL])
+    err = capsys.readouterr().err
+    assert code == 2 and not (tmp_path / "s").exists() and wanted in err, err
+
+
+def test_a_cluster_config_without_slurm_is_refused(tmp_path, capsys):
+    config = slurm_config(tmp_path, "[cluster]\ncores = 2\n")
+    for extra in ([], ["--cluster", "local:2"]):
+        code = main(["sweep", str(SCENE), "--vary", "fluid.tau=0.8,0.9", "--out", str(tmp_path / "s"),
+                     "--cluster-config", str(config), *extra, *SMALL])
+        assert code == 2 and "--cluster-config" in capsys.readouterr().err
+
+
+def test_slurm_without_dask_jobqueue_says_what_to_install(tmp_path, monkeypatch):
+    import sys
+
+    from warpfibre.apps.cluster import ClusterError, parse_cluster, slurm_cluster
+
+    monkeypatch.setitem(sys.modules, "dask_jobqueue", None)  # an import of it raises ImportError
+    with pytest.raises(ClusterError, match=r'needs dask-jobqueue: pip install "warpfibre\[cluster\]"'):
+        slurm_cluster(parse_cluster("slurm"))

@@ -67,9 +67,12 @@ def _parser() -> argparse.ArgumentParser:
     _add_execution(sweep)
     sweep.add_argument("--out", default=None, help="output folder (default: runs/<scene name>-sweep)")
     sweep.add_argument("--resume", action="store_true", help="keep finished scenes, continue stopped ones")
-    sweep.add_argument("--cluster", default=None, metavar="local:N|tcp://HOST:PORT",
-                       help="run the batches as tasks on a Dask cluster: N local worker processes, or a running "
-                       "scheduler (pip install \"warpfibre[cluster]\")")
+    sweep.add_argument("--cluster", default=None, metavar="local:N|tcp://HOST:PORT|slurm[:JOBS]",
+                       help="run the batches as tasks on a Dask cluster: N local worker processes, a running "
+                       "scheduler, or JOBS SLURM batch jobs (pip install \"warpfibre[cluster]\")")
+    sweep.add_argument("--cluster-config", default=None, metavar="FILE",
+                       help="with --cluster slurm: a TOML file whose [cluster] table gives queue, account, walltime, "
+                       "memory, cores, gpus, workers, job_extra")
     sweep.add_argument("--batch", type=int, default=None, metavar="B",
                        help="scenes per batched simulation (default: as many as the device memory holds; 1: one "
                             "after the other)")
@@ -81,8 +84,10 @@ def _parser() -> argparse.ArgumentParser:
     study.add_argument("--out", default=None, help="output folder (default: runs/study or runs/study-quick)")
     study.add_argument("--batch", type=int, default=None, metavar="B", help="scenes per batch (default: all five)")
     study.add_argument("--resume", action="store_true", help="keep finished cases, continue stopped ones")
-    study.add_argument("--cluster", default=None, metavar="local:N|tcp://HOST:PORT",
+    study.add_argument("--cluster", default=None, metavar="local:N|tcp://HOST:PORT|slurm[:JOBS]",
                        help="run the cases' batches as tasks on a Dask cluster (as warpfibre sweep --cluster)")
+    study.add_argument("--cluster-config", default=None, metavar="FILE",
+                       help="with --cluster slurm: the [cluster] table's TOML file (as warpfibre sweep)")
     study.add_argument("--storage", default="fp32", choices=list(STORAGE_CHOICES),
                        help="fluid.storage of every scene of the study (default fp32)")
     study.add_argument("--sample", type=float, default=None, metavar="T_L",
@@ -304,11 +309,13 @@ def _resumed_scene(args):
 def _cluster_spec(args):
     """(the ClusterSpec of --cluster or None, None), or (None, the exit status of a refused value)."""
     if not args.cluster:
+        if args.cluster_config:
+            return None, _fail(f"--cluster-config {args.cluster_config!r} is refused without --cluster slurm")
         return None, None
     from .cluster import ClusterError, parse_cluster
 
     try:
-        return parse_cluster(args.cluster), None
+        return parse_cluster(args.cluster, args.cluster_config), None
     except ClusterError as error:
         return None, _fail(str(error))
 

@@ -3,9 +3,12 @@ Dask task that runs in a worker process and writes its scenes' folders on the sh
 gathered as the local sweep writes it.
 
 SPEC: `local:N` starts a local cluster of N worker processes (one thread each; on a machine with GPUs worker k runs
-its batches on cuda:(k mod GPUs)), `tcp://HOST:PORT` joins a running scheduler. A batch whose worker dies is run
-again on a live one (the scheduler reschedules it) and continues each scene from the checkpoint its folder holds, so
-nothing that reached a checkpoint is run again. The Dask packages are optional: `pip install "warpfibre[cluster]"`.
+its batches on cuda:(k mod GPUs)), `tcp://HOST:PORT` joins a running scheduler, `slurm[:JOBS]` submits JOBS batch
+jobs (default 1) through dask-jobqueue, each with the workers, cores, GPUs, memory and wall time of the [cluster]
+table of `--cluster-config FILE` (SLURM_KEYS; every worker one thread, worker k of a job on its job's GPU k). A
+batch whose worker dies is run again on a live one (the scheduler reschedules it) and continues each scene from the
+checkpoint its folder holds, so nothing that reached a checkpoint is run again. The Dask packages are optional:
+`pip install "warpfibre[cluster]"` (dask[distributed], dask-jobqueue).
 """
 
 from __future__ import annotations
@@ -23,18 +26,84 @@ class ClusterError(ValueError):
     """A --cluster value that is not allowed, or a cluster that cannot be had: the message says why."""
 
 
+#: The keys of a --cluster-config file's [cluster] table for slurm (what, allowed) and their defaults.
+SLURM_KEYS = {
+    "queue": ("the partition (sbatch -p)", None),
+    "account": ("the account (sbatch -A)", None),
+    "walltime": ("each job's wall time, HH:MM:SS", "01:00:00"),
+    "memory": ("each job's memory, e.g. '16GB'", "8GB"),
+    "cores": ("CPU cores each job books", 1),
+    "gpus": ("GPUs each job books (--gres=gpu:N)", 0),
+    "workers": ("Dask workers per job, one thread each (default: one per GPU, else 1)", None),
+    "job_extra": ("more #SBATCH directives, a list of strings", []),
+}
+
+
 @dataclass(frozen=True)
 class ClusterSpec:
-    """Where a sweep's batches run: kind 'local' (workers: N processes) or 'address' (a scheduler to join)."""
+    """Where a sweep's batches run: kind 'local' (workers: N processes), 'address' (a scheduler to join) or 'slurm'
+    (workers: JOBS batch jobs, options: the [cluster] table's keys, SLURM_KEYS)."""
 
     kind: str
     workers: int = 0
     address: str = ""
+    options: tuple = ()
 
 
-def parse_cluster(text: str) -> ClusterSpec:
-    """ClusterSpec of a --cluster value; ClusterError naming the value and what is allowed."""
-    allowed = "local:N (N worker processes) or tcp://HOST:PORT (a running Dask scheduler)"
+def slurm_options(config: str | Path | None) -> dict:
+    """The [cluster] table of a --cluster-config TOML file checked against SLURM_KEYS, with the defaults filled in;
+    ClusterError naming the file, the key, the value and what is allowed."""
+    import tomllib
+
+    table = {}
+    if config is not None:
+        path = Path(config)
+        try:
+            data = tomllib.loads(path.read_text())
+        except (OSError, tomllib.TOMLDecodeError) as error:
+            raise ClusterError(f"--cluster-config {str(config)!r} is refused: not a readable TOML file ({error})") \
+                from None
+        table = data.get("cluster", {})
+        if not isinstance(table, dict) or set(data) - {"cluster"}:
+            raise ClusterError(f"--cluster-config {str(config)!r} is refused: must hold one [cluster] table (keys: "
+                               f"{', '.join(SLURM_KEYS)})")
+    options = {key: default for key, (_, default) in SLURM_KEYS.items()}
+    for key, value in table.items():
+        if key not in SLURM_KEYS:
+            raise ClusterError(f"{config}: cluster.{key} is refused: not a key of [cluster]; the keys are "
+                               f"{', '.join(SLURM_KEYS)}")
+        options[key] = value
+    for key in ("cores", "gpus", "workers"):
+        value = options[key]
+        low = 0 if key == "gpus" else 1
+        if value is not None and (not isinstance(value, int) or isinstance(value, bool) or value < low):
+            raise ClusterError(f"{config}: cluster.{key} = {value!r} is refused: must be a whole number >= {low} "
+                               f"({SLURM_KEYS[key][0]})")
+    for key in ("queue", "account", "walltime", "memory"):
+        if options[key] is not None and not isinstance(options[key], str):
+            raise ClusterError(f"{config}: cluster.{key} = {options[key]!r} is refused: must be a string "
+                               f"({SLURM_KEYS[key][0]})")
+    if not (isinstance(options["job_extra"], list) and all(isinstance(x, str) for x in options["job_extra"])):
+        raise ClusterError(f"{config}: cluster.job_extra = {options['job_extra']!r} is refused: must be a list of "
+                           "strings (#SBATCH directives, e.g. ['--exclusive'])")
+    if options["workers"] is None:
+        options["workers"] = max(1, options["gpus"])
+    return options
+
+
+def parse_cluster(text: str, config: str | Path | None = None) -> ClusterSpec:
+    """ClusterSpec of a --cluster value (and, for slurm, of the --cluster-config file); ClusterError naming the value
+    and what is allowed."""
+    allowed = ("local:N (N worker processes), tcp://HOST:PORT (a running Dask scheduler) or slurm[:JOBS] (batch "
+               "jobs through dask-jobqueue, options from --cluster-config)")
+    if text == "slurm" or text.startswith("slurm:"):
+        jobs = text.partition(":")[2] or "1"
+        if not jobs.isdigit() or int(jobs) < 1:
+            raise ClusterError(f"--cluster {text!r} is refused: slurm:JOBS needs a whole number JOBS >= 1 of jobs")
+        return ClusterSpec("slurm", workers=int(jobs), options=tuple(slurm_options(config).items()))
+    if config is not None:
+        raise ClusterError(f"--cluster-config {str(config)!r} is refused with --cluster {text!r}: it configures "
+                           "slurm jobs only")
     if text.startswith("local:"):
         count = text.partition(":")[2]
         if not count.isdigit() or int(count) < 1:
@@ -55,10 +124,29 @@ def open_client(spec: ClusterSpec):
     if spec.kind == "local":
         cluster = LocalCluster(n_workers=spec.workers, threads_per_worker=1, processes=True, dashboard_address=":0")
         return Client(cluster)
+    if spec.kind == "slurm":
+        cluster = slurm_cluster(spec)
+        cluster.scale(jobs=spec.workers)
+        return Client(cluster)
     try:
         return Client(spec.address, timeout="10s")
     except OSError as error:
         raise ClusterError(f"--cluster {spec.address!r}: no Dask scheduler answered there ({error})") from None
+
+
+def slurm_cluster(spec: ClusterSpec):
+    """The dask-jobqueue SLURMCluster of a slurm spec, no job submitted yet (its job_script() is what each job runs);
+    ClusterError when dask-jobqueue is missing. Each job books `cores` CPUs, `gpus` GPUs and runs `workers` Dask
+    workers of one thread each."""
+    try:
+        from dask_jobqueue import SLURMCluster
+    except ImportError:
+        raise ClusterError("--cluster slurm needs dask-jobqueue: pip install \"warpfibre[cluster]\"") from None
+    o = dict(spec.options)
+    extra = list(o["job_extra"]) + ([f"--gres=gpu:{o['gpus']}"] if o["gpus"] else [])
+    return SLURMCluster(cores=o["workers"], processes=o["workers"], job_cpu=o["cores"], memory=o["memory"],
+                        walltime=o["walltime"], queue=o["queue"], account=o["account"], job_extra_directives=extra,
+                        scheduler_options={"dashboard_address": ":0"})
 
 
 @contextlib.contextmanager
@@ -87,8 +175,9 @@ def worker_device(device: str) -> str:
     from distributed import get_worker
 
     cards = max(1, wp.get_cuda_device_count())
-    name = get_worker().name
-    return f"cuda:{int(name) % cards}" if isinstance(name, int) or str(name).isdigit() else device
+    name = str(get_worker().name)
+    rank = name.rsplit("-", 1)[-1]  # a local worker's number, or a slurm job's worker k (name JOB-k)
+    return f"cuda:{int(rank) % cards}" if rank.isdigit() else device
 
 
 def run_batch(chunk: list, execution, out: Path, progress: bool = False) -> tuple[list[dict], float]:
