@@ -17,8 +17,7 @@
 #   drag-tau         bench/drag_radius_over_tau.py: the drag and torque radii over tau with the calibrated
 #                    retraction, a = 4 and 6 (drag-tau-grid: and at r_d = 0.3, 0.4, 0.5, the calibration's data)
 #   doublet-tau      bench/doublet_over_tau.py: Arp & Mason's doublet at a = 6, tau = 1, 0.7 and 1.5
-#   precision        the precision axis (fluid.storage) and in-place streaming: bench lbm at 128^3 and 256^3 in fp32,
-#                    fp16s and fp16c, two-buffer and in place, then
+#   precision        the precision axis (fluid.storage): bench lbm at 128^3 and 256^3 in fp32, fp16s and fp16c, then
 #                    bench/precision_axis.py (doublet C and drag radius at a = 6, Taylor-Green) in all three
 #   precision-sphere validate sphere in fp32, fp16s and fp16c
 #   precision-tables validate doublet, walls, stability and suspension in fp32 and fp16s (the full tables the
@@ -86,7 +85,7 @@ for w in $what; do
     doublet-tau)
       python3 "$here/bench/doublet_over_tau.py" cuda:0 2>&1 | tee "$out/doublet-tau.txt" ;;
     precision)
-      { py bench lbm --sizes 128,256 --storage all --streaming all --seconds 0.5 --out "$out"
+      { py bench lbm --sizes 128,256 --storage all --seconds 0.5 --out "$out"
         python3 "$here/bench/precision_axis.py" cuda:0; } 2>&1 | tee "$out/precision.txt" ;;
     precision-sphere)
       for s in fp32 fp16s fp16c; do py validate sphere --storage $s --out "$out"; done 2>&1 \

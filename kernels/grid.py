@@ -12,7 +12,7 @@ import math
 import warp as wp
 
 from .lattice import OPPOSITE, VELOCITIES, WEIGHTS, Q, populations_vector
-from .storage import make_dithered_store, make_population_access, next_dither_word, population_dtype
+from .storage import make_population_access, population_dtype
 
 
 @wp.func
@@ -38,41 +38,33 @@ def wrap_above(s: int, n: int):
     return wp.where(s >= n, s - n, s)
 
 
-#: How a buffer holds a lattice's populations between steps (Fluid: two-buffer streaming keeps "pull"; in-place
-#: streaming alternates "swapped" and "local"):
-#:   pull      slot i of node x: the post-collision f*_i(x); a step pulls f_i(x) from x - c_i
-#:   swapped   slot opp(i) of node x: f*_i(x) (in-place, after its local step); pulled like "pull", slots swapped
-#:   local     slot i of node x: the pre-collision f_i(x), streamed and bounced back already (in-place, after its
-#:             pull step)
-LAYOUTS = ("pull", "swapped", "local")
+def make_gather(walls: int, storage: str = "fp32"):
+    """Return a wp.func that pulls the 19 pre-collision populations of one node (streaming + walls).
 
+    walls: the wall mask (bit k: walls at -1/2 and n_k - 1/2 normal to axis k). Only the axes it names compile
+    wall code, so a periodic lattice streams exactly as it did without walls.
+    storage: how the source buffer stores them (kernels.storage); the func returns float32 deviations.
 
-def _make_links(walls: int, storage: str, scatter: bool, layout: str = "pull"):
-    """The walk over a node's 19 links that streaming and the half-way walls share (make_gather, make_scatter).
-
-    The gather looks at each direction's source x - c_i; the scatter at its target x + c_i, which is the source of the
-    opposite direction, so it walks the signed directions -c_i through the same code. A link beyond a face (beyond
-    two or three at an edge or a corner: the mean of their velocities) comes back at the node itself in the opposite
-    slot with the moving-wall term 6 w_i c . u_w of its signed direction c."""
+    The func takes the scene's face velocities as two mat33, row k the velocity of the lower / upper face normal to
+    axis k. A population whose source lies beyond two or three faces at once (a diagonal link at an edge of a
+    duct or a corner of a box) is bounced back from the node with the mean of those faces' velocities.
+    """
     on = tuple(bool(walls >> k & 1) for k in range(3))
     load, _ = make_population_access(storage)
-    store = make_dithered_store(storage)
-    sign = -1 if scatter else 1
-    swapped = layout == "swapped"  # a bool the kernels' hashes see, as they see the wall mask
-    populations = wp.array4d(dtype=population_dtype(storage))
 
     @wp.func
-    def links(a: populations, g: populations_vector, b: int, x: int, y: int, z: int, nx: int, ny: int, nz: int,
-              wall_lower: wp.mat33, wall_upper: wp.mat33, word: wp.uint32):
+    def gather(src: wp.array4d(dtype=population_dtype(storage)), b: int, x: int, y: int, z: int, nx: int, ny: int,
+               nz: int, wall_lower: wp.mat33, wall_upper: wp.mat33):
+        g = populations_vector()
         xg = b * nx + x
         for i in range(Q):
-            cx = wp.static(sign * VELOCITIES[i][0])
-            cy = wp.static(sign * VELOCITIES[i][1])
-            cz = wp.static(sign * VELOCITIES[i][2])
+            cx = wp.static(VELOCITIES[i][0])
+            cy = wp.static(VELOCITIES[i][1])
+            cz = wp.static(VELOCITIES[i][2])
             sx = x - cx
             sy = y - cy
             sz = z - cz
-            # the faces this link can lie beyond: the lower one for c_k = +1, the upper for -1
+            # the faces this direction's source can lie beyond: the lower one for c_k = +1, the upper for -1
             faces = wp.static(int(on[0] and cx != 0) + int(on[1] and cy != 0) + int(on[2] and cz != 0))
             crossed = int(0)
             uw = wp.vec3(0.0)
@@ -112,74 +104,20 @@ def _make_links(walls: int, storage: str, scatter: bool, layout: str = "pull"):
                 sz = wrap_below(sz, nz)
             if wp.static(cz == -1):
                 sz = wrap_above(sz, nz)
-            bounce = False
-            if wp.static(faces > 0):  # a periodic direction compiles no wall branch at all
-                bounce = crossed > 0
-            if bounce:
-                if wp.static(faces > 1):
-                    uw = uw / float(crossed)
-                moving = float(wp.static(6.0 * WEIGHTS[i])) * wp.dot(wp.vec3(float(cx), float(cy), float(cz)), uw)
-                if wp.static(scatter):
-                    store(a, wp.static(OPPOSITE[i]), xg, y, z, g[i] + moving, word)
+            if wp.static(faces > 0):
+                if crossed > 0:
+                    c = wp.vec3(float(cx), float(cy), float(cz))
+                    if wp.static(faces > 1):
+                        uw = uw / float(crossed)
+                    bounced = load(src, wp.static(OPPOSITE[i]), xg, y, z)
+                    g[i] = bounced + float(wp.static(6.0 * WEIGHTS[i])) * wp.dot(c, uw)
                 else:
-                    g[i] = load(a, wp.static(i if swapped else OPPOSITE[i]), xg, y, z) + moving
+                    g[i] = load(src, i, b * nx + sx, sy, sz)
             else:
-                if wp.static(scatter):
-                    store(a, i, b * nx + sx, sy, sz, g[i], word)
-                else:
-                    g[i] = load(a, wp.static(OPPOSITE[i] if swapped else i), b * nx + sx, sy, sz)
-            if wp.static(scatter):
-                word = next_dither_word(word)
+                g[i] = load(src, i, b * nx + sx, sy, sz)
         return g
 
-    return links
-
-
-def make_gather(walls: int, storage: str = "fp32", layout: str = "pull"):
-    """Return a wp.func that gives the 19 pre-collision populations of one node (streaming + walls).
-
-    walls: the wall mask (bit k: walls at -1/2 and n_k - 1/2 normal to axis k). Only the axes it names compile
-    wall code, so a periodic lattice streams exactly as it did without walls.
-    storage: how the buffer stores them (kernels.storage); the func returns float32 deviations.
-    layout: how the buffer holds them (LAYOUTS): "pull" and "swapped" pull from the neighbours, "local" reads the
-    node's own slots.
-
-    The func takes the scene's face velocities as two mat33, row k the velocity of the lower / upper face normal to
-    axis k. A population whose source lies beyond two or three faces at once (a diagonal link at an edge of a
-    duct or a corner of a box) is bounced back from the node with the mean of those faces' velocities.
-    """
-    if layout not in LAYOUTS:
-        raise ValueError(f"layout = {layout!r}: must be one of {', '.join(LAYOUTS)}")
-    populations = wp.array4d(dtype=population_dtype(storage))
-    if layout == "local":
-        load, _ = make_population_access(storage)
-
-        @wp.func
-        def gather_local(src: populations, b: int, x: int, y: int, z: int, nx: int, ny: int, nz: int,
-                         wall_lower: wp.mat33, wall_upper: wp.mat33):
-            g = populations_vector()
-            for i in range(Q):
-                g[i] = load(src, i, b * nx + x, y, z)
-            return g
-
-        return gather_local
-    links = _make_links(walls, storage, False, layout)
-
-    @wp.func
-    def gather(src: populations, b: int, x: int, y: int, z: int, nx: int, ny: int, nz: int, wall_lower: wp.mat33,
-               wall_upper: wp.mat33):
-        return links(src, populations_vector(), b, x, y, z, nx, ny, nz, wall_lower, wall_upper, wp.uint32(0))
-
     return gather
-
-
-def make_scatter(walls: int, storage: str = "fp32"):
-    """Return a wp.func scatter(dst, out, b, x, y, z, nx, ny, nz, wall_lower, wall_upper, word) that streams a node's
-    post-collision populations out (in-place streaming's pull step): out[i] to slot i of x + c_i, the next step's
-    pre-collision f_i there ("local" layout), or, beyond a wall, back to slot opp(i) of x with the moving-wall term.
-    word: the node's first random word for 16-bit storage's stochastic rounding (kernels.storage.dither_words), one
-    word per direction in order, as the two-buffer step takes them."""
-    return _make_links(walls, storage, True)
 
 
 # ---------------------------------------------------------------------------------------------------------------

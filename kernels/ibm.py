@@ -318,7 +318,7 @@ def make_stencil_clear(kernel: str):
 
 @functools.cache
 def marker_iteration_kernel(kernel: str = "roma", walls: int = 0, first_iteration: bool = True,
-                            storage: str = "fp32", layout: str = "pull"):
+                            storage: str = "fp32"):
     """One multi-direct iteration at the markers, interpolation, forcing and spreading in one launch:
     u = u0 + f_IB/(2 rho) at X_l, dF_l = 2 rho_l (U_d - U_l), F_l += dF_l, and dF_l spread.
 
@@ -346,8 +346,7 @@ def marker_iteration_kernel(kernel: str = "roma", walls: int = 0, first_iteratio
         place: first iteration only, place the markers, X_l = x_p + R_L n_l (0: keep the given ones, for tests).
             The first iteration starts F_l at zero, gathers the moments and reads no field (no IB force yet).
             clear_old: see above (first iteration only).
-        populations: (Q, B*nx, ny, nz) the current buffer, stored as `storage` (kernels.storage), held as `layout`
-            (kernels.grid.LAYOUTS);
+        populations: (Q, B*nx, ny, nz) current post-collision buffer, stored as `storage` (kernels.storage);
             body_force (B,) vec3; wall_lower, wall_upper: (B,) mat33 face velocities.
         marker_position: (M,) vec3 unwrapped (written when first); marker_sphere: (M,) int32.
         marker_direction: (M,) vec3 unit vectors n_l; marker_radius: (S,) float32 R_L; marker_volume: (M,) float32;
@@ -367,7 +366,7 @@ def marker_iteration_kernel(kernel: str = "roma", walls: int = 0, first_iteratio
     CPU's width-1 blocks too), every lane spreads its nodes and lane 0 writes the marker's outputs.
     """
 
-    gather = make_gather(walls, storage, layout)
+    gather = make_gather(walls, storage)
     stencil_start, stencil_node = _make_stencil(kernel, walls)
     clear_stencil = make_stencil_clear(kernel)
     points = stencil_width(kernel) ** 3
@@ -651,13 +650,13 @@ def begin_sphere_sums(s: int, lane: int, step: StepSums):
         step.internal_angular_start[s] = step.internal_angular_previous[s]
 
 
-def make_box_node_momentum(walls: int, storage: str = "fp32", layout: str = "pull"):
+def make_box_node_momentum(walls: int, storage: str = "fp32"):
     """box_node_momentum(item, centre, radius, b, o, width, populations, body_force, wall_lower, wall_upper, field,
     nx, ny, nz) -> (linear, angular): alpha rho u and alpha (x - x_p) x rho u at node `item` of a sphere box (first
     node o, width^3 nodes, k fastest), zero outside the sphere (alpha: solid_fraction); rho u = rho u0 from the
     streamed populations plus field / 2, the IB force at the node."""
 
-    gather = make_gather(walls, storage, layout)
+    gather = make_gather(walls, storage)
 
     @wp.func
     def box_node_momentum(item: int, centre: wp.vec3d, radius: wp.float64, b: int, o: wp.vec3i, width: int,
@@ -686,7 +685,7 @@ def make_box_node_momentum(walls: int, storage: str = "fp32", layout: str = "pul
 
 
 @functools.cache
-def sphere_sums_kernel(walls: int = 0, storage: str = "fp32", layout: str = "pull"):
+def sphere_sums_kernel(walls: int = 0, storage: str = "fp32"):
     """The SPHERE_SUMS values of each sphere, in float64, in a launch of their own after the last iteration; added to
     sums, which the first marker_iteration zeroed.
 
@@ -705,7 +704,7 @@ def sphere_sums_kernel(walls: int = 0, storage: str = "fp32", layout: str = "pul
     (S + 1,) int32; sums (S * SPHERE_SUMS,) float64.
     Launch: sums_launch(S, width, markers per sphere, device).
     """
-    box_node_momentum = make_box_node_momentum(walls, storage, layout)
+    box_node_momentum = make_box_node_momentum(walls, storage)
 
     @wp.kernel(enable_backward=False, module="unique")
     def sphere_sums(

@@ -20,8 +20,8 @@ from typing import Any
 import warp as wp
 
 from .forcing import STATISTICS_SUMS, add_linear_force, reduce_step_sums, vec8d
-from .grid import make_gather, make_scatter
-from .lattice import OPPOSITE, VELOCITIES, WEIGHTS, Q, collide_trt, equilibrium_deviation, node_moments
+from .grid import make_gather
+from .lattice import VELOCITIES, WEIGHTS, Q, collide_trt, equilibrium_deviation, node_moments
 from .near import NearSet, brick_node, is_near
 from .storage import (
     dither_words,
@@ -31,9 +31,6 @@ from .storage import (
     population_dtype,
     rounds_stochastically,
 )
-
-#: How the fluid streams: two buffers (read one, write the other) or one (in place, the AA pattern).
-STREAMINGS = ("two-buffer", "in-place")
 
 
 def make_node_force(has_force_field: bool):
@@ -49,7 +46,7 @@ def make_node_force(has_force_field: bool):
 
 @functools.cache
 def stream_collide_kernel(walls: int, has_force_field: bool, linear_forcing: bool = False,
-                          reduce_sums: bool = True, region: str = "all", storage: str = "fp32", layout: str = "pull"):
+                          reduce_sums: bool = True, region: str = "all", storage: str = "fp32"):
     """The fused stream-collide kernel for one scene structure (reduce_sums: with linear forcing, also sum this
     step's drho, rho u and rho |u|^2 for the forcing update; the steps between updates run the kernel without).
 
@@ -58,12 +55,6 @@ def stream_collide_kernel(walls: int, has_force_field: bool, linear_forcing: boo
     block_dim BRICK_NODES on a GPU, so that a block is one brick of one scene for the forcing sums. A node's update
     is the same code in every region; the step counter counts in "all" and "near".
     storage: how src and dst store the populations (kernels.storage); the node's arithmetic is float32 in every one.
-    layout: how src holds them (kernels.grid.LAYOUTS). "pull": two-buffer streaming, src and dst two buffers, dst
-    written at x. In-place streaming passes one buffer as src and dst and alternates two kernels: from "swapped" the
-    node pulls its populations and scatters its results to its neighbours (kernels.grid.make_scatter), leaving
-    "local"; from "local" it reads and writes its own slots only, opposite slots for its results, leaving "swapped".
-    Either way every slot a node reads is one only it writes, so one buffer serves (the AA pattern of Bailey et al.
-    2009), and the arithmetic per node is the two-buffer step's, to the bit.
 
     Kernel arguments:
         src, dst: populations (Q, B*nx, ny, nz) of population_dtype(storage), deviations from the weights; read /
@@ -88,8 +79,7 @@ def stream_collide_kernel(walls: int, has_force_field: bool, linear_forcing: boo
     """
     if region not in ("all", "far", "near"):
         raise ValueError(f"region = {region!r}: must be 'all', 'far' or 'near'")
-    gather = make_gather(walls, storage, layout)
-    scatter = make_scatter(walls, storage)
+    gather = make_gather(walls, storage)
     store = make_dithered_store(storage)
     stochastic = rounds_stochastically(storage)
     populations = wp.array4d(dtype=population_dtype(storage))
@@ -110,24 +100,17 @@ def stream_collide_kernel(walls: int, has_force_field: bool, linear_forcing: boo
 
     @wp.func
     def collide_and_store(g: Any, drho: float, u: wp.vec3, force: wp.vec3, omega_plus: float, omega_minus: float,
-                          dst: populations, b: int, x: int, y: int, z: int, nx: int, ny: int, nz: int,
-                          wall_lower: wp.mat33, wall_upper: wp.mat33, seed: int):
+                          dst: populations, xg: int, x: int, y: int, z: int, ny: int, nz: int, seed: int):
         out = collide_trt(g, drho, u, force, omega_plus, omega_minus)
-        word = wp.uint32(0)
         if wp.static(stochastic):
             # one random stream per node of its scene (the same in a batch as alone), a new one every step
             word = dither_words(seed, (x * ny + y) * nz + z)
-        xg = b * nx + x
-        if wp.static(layout == "swapped"):
-            scatter(dst, out, b, x, y, z, nx, ny, nz, wall_lower, wall_upper, word)
+            for i in range(Q):
+                store(dst, i, xg, y, z, out[i], word)
+                word = next_dither_word(word)
         else:
             for i in range(Q):
-                if wp.static(layout == "local"):
-                    store(dst, wp.static(OPPOSITE[i]), xg, y, z, out[i], word)
-                else:
-                    store(dst, i, xg, y, z, out[i], word)
-                if wp.static(stochastic):
-                    word = next_dither_word(word)
+                store(dst, i, xg, y, z, out[i], wp.uint32(0))
 
     @wp.kernel(enable_backward=False, module="unique")
     def stream_collide(src: populations, dst: populations,
@@ -146,8 +129,8 @@ def stream_collide_kernel(walls: int, has_force_field: bool, linear_forcing: boo
                                            x, y, z, nx, ny, nz)
             if wp.static(linear_forcing and reduce_sums):  # before the stores: cheaper (kernels.forcing)
                 reduce_step_sums(drho, u, step_sums, b)
-            collide_and_store(g, drho, u, force, omega_plus[b], omega_minus[b], dst, b, x, y, z, nx, ny, nz,
-                              wall_lower[b], wall_upper[b], seed)
+            collide_and_store(g, drho, u, force, omega_plus[b], omega_minus[b], dst, b * nx + x, x, y, z, ny, nz,
+                              seed)
             if b == 0 and x == 0 and y == 0 and z == 0:
                 step_counter[0] = step_counter[0] + 1
                 if wp.static(stochastic):
@@ -173,8 +156,8 @@ def stream_collide_kernel(walls: int, has_force_field: bool, linear_forcing: boo
                                                          forcing_state, b, x, y, z, nx, ny, nz)
                 drho = drho_node
                 u = u_node
-                collide_and_store(g, drho_node, u_node, force, omega_plus[b], omega_minus[b], dst, b, x, y, z, nx,
-                                  ny, nz, wall_lower[b], wall_upper[b], seed)
+                collide_and_store(g, drho_node, u_node, force, omega_plus[b], omega_minus[b], dst, b * nx + x, x, y,
+                                  z, ny, nz, seed)
             if wp.static(linear_forcing and reduce_sums):
                 reduce_step_sums(drho, u, step_sums, b)
 
@@ -182,13 +165,13 @@ def stream_collide_kernel(walls: int, has_force_field: bool, linear_forcing: boo
 
 
 @functools.cache
-def moments_kernel(walls: int, has_force_field: bool, storage: str = "fp32", layout: str = "pull"):
+def moments_kernel(walls: int, has_force_field: bool, storage: str = "fp32"):
     """Density and shifted velocity of every node from the pre-collision (streamed) populations.
 
     Same arguments as stream_collide_kernel, with density (B*nx, ny, nz) float32 and velocity
     (B*nx, ny, nz) vec3 as outputs instead of dst and the relaxation rates.
     """
-    gather = make_gather(walls, storage, layout)
+    gather = make_gather(walls, storage)
     node_force = make_node_force(has_force_field)
 
     @wp.kernel(enable_backward=False, module="unique")
@@ -207,8 +190,7 @@ def moments_kernel(walls: int, has_force_field: bool, storage: str = "fp32", lay
 
 
 @functools.cache
-def statistics_kernel(walls: int, has_force_field: bool, linear_forcing: bool, storage: str = "fp32",
-                      layout: str = "pull"):
+def statistics_kernel(walls: int, has_force_field: bool, linear_forcing: bool, storage: str = "fp32"):
     """A pass over the current populations that sums, per scene: drho, rho u, rho u_i^2 and the squared
     strain rate S:S from the non-equilibrium stress (METHOD.md §6.4):
 
@@ -227,7 +209,7 @@ def statistics_kernel(walls: int, has_force_field: bool, linear_forcing: bool, s
     velocity (B*nx, ny, nz) vec3, written: the shifted velocity (linear force included).
     Launch dim: (B, nx, ny, nz) with a block size that divides nx*ny*nz.
     """
-    gather = make_gather(walls, storage, layout)
+    gather = make_gather(walls, storage)
     node_force = make_node_force(has_force_field)
 
     @wp.kernel(enable_backward=False, module="unique")
@@ -266,7 +248,7 @@ def statistics_kernel(walls: int, has_force_field: bool, linear_forcing: bool, s
 
 
 @functools.cache
-def equilibrium_init_kernel(has_force_field: bool, storage: str = "fp32", layout: str = "pull"):
+def equilibrium_init_kernel(has_force_field: bool, storage: str = "fp32"):
     """Fill a population buffer with the equilibrium of given density and velocity fields.
 
     The stored populations carry the momentum rho u - F/2, so that the shifted velocity of the first
@@ -288,16 +270,14 @@ def equilibrium_init_kernel(has_force_field: bool, storage: str = "fp32", layout
         for i in range(Q):
             c = wp.vec3(float(wp.static(VELOCITIES[i][0])), float(wp.static(VELOCITIES[i][1])),
                         float(wp.static(VELOCITIES[i][2])))
-            slot = wp.static(OPPOSITE[i] if layout == "swapped" else i)  # in-place streaming starts "swapped"
-            store(dst, slot, xg, y, z, equilibrium_deviation(float(wp.static(WEIGHTS[i])), c, rho - 1.0, u))
+            store(dst, i, xg, y, z, equilibrium_deviation(float(wp.static(WEIGHTS[i])), c, rho - 1.0, u))
 
     return equilibrium_init
 
 
 @functools.cache
-def shift_equilibrium_kernel(storage: str = "fp32", layout: str = "pull"):
-    """The kernel shift_equilibrium below for one storage format (kernels.storage) and buffer layout
-    (kernels.grid.LAYOUTS: where the population x pulls next lies)."""
+def shift_equilibrium_kernel(storage: str = "fp32"):
+    """The kernel shift_equilibrium below for one storage format (kernels.storage)."""
     load, store = make_population_access(storage)
 
     @wp.kernel(enable_backward=False, module="unique")
@@ -327,13 +307,8 @@ def shift_equilibrium_kernel(storage: str = "fp32", layout: str = "pull"):
             sx = b * nx + (x - cx + nx) % nx
             sy = (y - cy + ny) % ny
             sz = (z - cz + nz) % nz
-            if wp.static(layout == "local"):  # the node's own slot holds what it collides next
-                sx = b * nx + x
-                sy = y
-                sz = z
-            slot = wp.static(OPPOSITE[i] if layout == "swapped" else i)
             shift = equilibrium_deviation(w, c, rn, un) - equilibrium_deviation(w, c, ro, uo)
-            store(populations, slot, sx, sy, sz, load(populations, slot, sx, sy, sz) + shift)
+            store(populations, i, sx, sy, sz, load(populations, i, sx, sy, sz) + shift)
 
     return shift_equilibrium
 

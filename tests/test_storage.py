@@ -111,7 +111,6 @@ def test_stochastic_rounding_matches_its_reference_and_is_exact_on_average(devic
     codes = kernel_dithered(values, words, storage, device)
     reference = ks.encode_dithered(values, words, storage)
     assert np.array_equal(codes.view(np.uint16), reference.view(np.uint16))
-    nearest = ks.decode(ks.encode(values, storage), storage)
     rounded = ks.decode(reference, storage)
     step = np.where(np.abs(values) < (2.0 ** -29 if storage == "fp16s" else 2.0 ** -16),
                     2.0 ** (-39 if storage == "fp16s" else -27), np.abs(values) * 2.0 ** (-10 if storage == "fp16s"
@@ -124,7 +123,6 @@ def test_stochastic_rounding_matches_its_reference_and_is_exact_on_average(devic
         spread = samples.std() / np.sqrt(samples.size)
         assert abs(samples.mean() - value) <= 4 * spread + 1e-6 * abs(value)
         assert samples.std() > 0 or ks.decode(ks.encode(value, storage), storage) == value
-    del nearest
 
 
 @pytest.mark.parametrize("storage", SIXTEEN_BITS)

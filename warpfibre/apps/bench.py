@@ -73,13 +73,13 @@ def say_profile(rows: list[tuple[str, float, float]], say, limit: int = 14) -> N
 
 
 def fluid_parameters(collision: str, tau: float = 0.8, magic: float = 3.0 / 16.0,
-                     storage: str = "fp32", streaming: str = "two-buffer") -> FluidParameters:
+                     storage: str = "fp32") -> FluidParameters:
     """Periodic fluid parameters for benchmarking."""
     op, om = relaxation_rates(tau, collision, magic)
     return FluidParameters(tau=tau, viscosity=(tau - 0.5) / 3, omega_plus=op, omega_minus=om, collision=collision,
                            magic=magic, body_force=(1e-7, 0.0, 0.0), wall_axes=(),
                            wall_velocities=(((0.0,) * 3,) * 2,) * 3, shear_rate=None, expected_max_speed=0.0,
-                           storage=storage, streaming=streaming)
+                           storage=storage)
 
 
 def time_fluid_steps(fluid: Fluid, device: str, seconds: float, captured: bool) -> tuple[float, int]:
@@ -121,11 +121,10 @@ def time_fluid_steps(fluid: Fluid, device: str, seconds: float, captured: bool) 
     return best / (cycle * cycles), cycle * cycles
 
 
-def fluid_bytes_per_node(storage: str, force_field: bool, streaming: str = "two-buffer") -> int:
-    """Device memory per node of a bare Fluid: two population buffers as stored (one in place), density and
-    velocity, and the force field where there is one."""
-    buffers = 2 if streaming == "two-buffer" else 1
-    return buffers * Q * BYTES_PER_POPULATION[storage] + 4 + 12 + (12 if force_field else 0)
+def fluid_bytes_per_node(storage: str, force_field: bool) -> int:
+    """Device memory per node of a bare Fluid: two population buffers as stored, density and velocity, and the force
+    field where there is one."""
+    return 2 * Q * BYTES_PER_POPULATION[storage] + 4 + 12 + (12 if force_field else 0)
 
 
 def largest_cube(free_bytes: int, bytes_per_node: int) -> int:
@@ -138,14 +137,11 @@ def largest_cube(free_bytes: int, bytes_per_node: int) -> int:
     return n
 
 
-def bench_lbm(device: str, sizes: list[int], seconds: float = 1.0, say=print, storages=("fp32",),
-              streamings=("two-buffer",)) -> dict:
+def bench_lbm(device: str, sizes: list[int], seconds: float = 1.0, say=print, storages=("fp32",)) -> dict:
     """LBM throughput for TRT/BGK with and without a force field at each cubic size, for each population storage
-    (kernels.storage) and streaming (two buffers or in place): MLUPS, the share of the roofline of the bytes that
-    storage moves (2 Q bytes per population per node, plus the force field's 12; in place as two buffers: the same
-    reads and writes), memory per node and the largest cube that fits the device's free memory (as check_memory
-    admits a scene); every other row also as a ratio to the float32 two-buffer row of the same case."""
-    modes_of = [(storage, streaming) for storage in storages for streaming in streamings]
+    (kernels.storage): MLUPS, the share of the roofline of the bytes that storage moves (2 Q bytes per population
+    per node, plus the force field's 12), memory per node and the largest cube that fits the device's free memory
+    (as check_memory admits a scene); the 16-bit rows also as a ratio to the float32 row of the same case."""
     is_cuda = wp.get_device(device).is_cuda
     free = free_memory(device)
     largest = max(sizes) ** 3 * Q * 4
@@ -153,70 +149,65 @@ def bench_lbm(device: str, sizes: list[int], seconds: float = 1.0, say=print, st
     say(f"device {device} ({wp.get_device(device).name}): copy bandwidth {bandwidth / 1e9:.1f} GB/s "
         f"(read + write, {min(largest, 2 << 30) / 2**20:.0f} MiB buffer)")
     memory = []
-    for storage, streaming in modes_of:
+    for storage in storages:
         for has_field in (False, True):
-            per_node = fluid_bytes_per_node(storage, has_field, streaming)
-            memory.append({"storage": storage, "streaming": streaming, "force_field": has_field,
-                           "bytes_per_node": per_node, "largest_cube": largest_cube(free, per_node)})
-            say(f"  {storage:>6} {streaming:>10} {'with' if has_field else 'without'} force field: {per_node} bytes "
-                f"per node, largest cube {memory[-1]['largest_cube']}^3 in {int(100 * MEMORY_FRACTION)} % of "
+            per_node = fluid_bytes_per_node(storage, has_field)
+            memory.append({"storage": storage, "force_field": has_field, "bytes_per_node": per_node,
+                           "largest_cube": largest_cube(free, per_node)})
+            say(f"  {storage:>6} {'with' if has_field else 'without'} force field: {per_node} bytes per node, "
+                f"largest cube {memory[-1]['largest_cube']}^3 in {int(100 * MEMORY_FRACTION)} % of "
                 f"{free / 2**30:.1f} GiB free")
-    say(f"{'size':>6} {'storage':>7} {'streaming':>10} {'collision':>9} {'force field':>11} {'mode':>8} "
-        f"{'ms/step':>9} {'MLUPS':>9} {'% roofline':>10} {'x fp32':>7}")
+    say(f"{'size':>6} {'storage':>7} {'collision':>9} {'force field':>11} {'mode':>8} {'ms/step':>9} {'MLUPS':>9} "
+        f"{'% roofline':>10} {'x fp32':>7}")
     cases = []
     for n in sizes:
         for has_field in (False, True):
             for collision in ("trt", "bgk"):
-                for storage, streaming in modes_of:
-                    fluid = Fluid(fluid_parameters(collision, storage=storage, streaming=streaming), (n, n, n),
-                                  device, force_field=has_field)
+                for storage in storages:
+                    fluid = Fluid(fluid_parameters(collision, storage=storage), (n, n, n), device,
+                                  force_field=has_field)
                     fluid.initialise()
                     modes = [("captured", True), ("eager", False)] if is_cuda else [("eager", False)]
                     for mode, captured in modes:
-                        if mode == "eager" and is_cuda and (n != min(sizes) or (storage, streaming) != modes_of[0]):
+                        if mode == "eager" and is_cuda and (n != min(sizes) or storage != "fp32"):
                             continue  # eager vs captured is a launch-overhead question: report it at the small size
                         per_step, steps = time_fluid_steps(fluid, device, seconds, captured)
                         mlups = n ** 3 / per_step / 1e6
                         bytes_per_node = (2 * Q * BYTES_PER_POPULATION[storage]
                                           + (FORCE_FIELD_BYTES_PER_NODE if has_field else 0))
                         roofline = bandwidth / bytes_per_node / 1e6
-                        case = {"size": n, "storage": storage, "streaming": streaming, "collision": collision,
-                                "force_field": has_field,
+                        case = {"size": n, "storage": storage, "collision": collision, "force_field": has_field,
                                 "mode": mode, "ms_per_step": per_step * 1e3, "mlups": mlups,
                                 "bytes_per_node": bytes_per_node, "roofline_mlups": roofline,
                                 "percent_of_roofline": 100.0 * mlups / roofline, "steps_timed": steps}
-                        same = [c for c in cases if (c["storage"], c["streaming"]) == ("fp32", "two-buffer") and all(
+                        same = [c for c in cases if c["storage"] == "fp32" and all(
                             c[k] == case[k] for k in ("size", "collision", "force_field", "mode"))]
                         case["ratio_to_fp32"] = mlups / same[0]["mlups"] if same else None
                         cases.append(case)
                         ratio = f"{case['ratio_to_fp32']:>7.3f}" if same else f"{'':>7}"
-                        say(f"{n:>5}^3 {storage:>7} {streaming:>10} {collision:>9} {'yes' if has_field else 'no':>11} "
-                            f"{mode:>8} "
+                        say(f"{n:>5}^3 {storage:>7} {collision:>9} {'yes' if has_field else 'no':>11} {mode:>8} "
                             f"{per_step * 1e3:>9.3f} {mlups:>9.1f} {case['percent_of_roofline']:>9.1f}% {ratio}")
                     del fluid
     tuning = []
     if is_cuda:
         n = max(sizes)
         say(f"threads per block at {n}^3 (TRT, no force field, captured):")
-        for storage, streaming in modes_of:
+        for storage in storages:
             for block_dim in (128, 256, 512):
-                fluid = Fluid(fluid_parameters("trt", storage=storage, streaming=streaming), (n, n, n), device,
-                              block_dim=block_dim)
+                fluid = Fluid(fluid_parameters("trt", storage=storage), (n, n, n), device, block_dim=block_dim)
                 fluid.initialise()
                 try:
                     per_step, _ = time_fluid_steps(fluid, device, seconds, True)
                 except RuntimeError as error:  # a block size the kernel's registers do not allow
-                    tuning.append({"size": n, "storage": storage, "streaming": streaming, "block_dim": block_dim,
-                                   "error": str(error)})
-                    say(f"  {storage:>6} {streaming:>10} block_dim {block_dim:>4}: does not launch "
-                        f"({str(error)[:80]})")
+                    tuning.append({"size": n, "storage": storage, "block_dim": block_dim, "error": str(error)})
+                    say(f"  {storage:>6} block_dim {block_dim:>4}: does not launch ({str(error)[:80]})")
                     del fluid
                     continue
                 mlups = n ** 3 / per_step / 1e6
                 pct = 100.0 * mlups / (bandwidth / (2 * Q * BYTES_PER_POPULATION[storage]) / 1e6)
-                tuning.append({"size": n, "storage": storage, "streaming": streaming, "block_dim": block_dim,
-                               "mlups": mlups, "percent_of_roofline": pct})
-                say(f"  {storage:>6} {streaming:>10} block_dim {block_dim:>4}: {mlups:9.1f} MLUPS {pct:6.1f}%")
+                tuning.append({"size": n, "storage": storage, "block_dim": block_dim, "mlups": mlups,
+                               "percent_of_roofline": pct})
+                say(f"  {storage:>6} block_dim {block_dim:>4}: {mlups:9.1f} MLUPS {pct:6.1f}%")
                 del fluid
     return {"benchmark": "lbm", "device": device, "device_name": wp.get_device(device).name,
             "copy_bandwidth_bytes_per_s": bandwidth, "free_bytes": free, "memory": memory, "cases": cases,

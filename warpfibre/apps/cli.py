@@ -13,7 +13,7 @@ import sys
 import time
 from pathlib import Path
 
-from ..setup.scene import STORAGE_CHOICES, STREAMING_CHOICES, SceneError
+from ..setup.scene import STORAGE_CHOICES, SceneError
 
 EXIT_BAD_INPUT = 2
 EXIT_UNSTABLE = 3
@@ -112,8 +112,6 @@ def _parser() -> argparse.ArgumentParser:
     bench.add_argument("--storage", default="fp32",
                        help="bench lbm: population storages, comma-separated, or all (fp32,fp16s,fp16c; default "
                             "fp32); the 16-bit rows also as a ratio to float32")
-    bench.add_argument("--streaming", default="two-buffer",
-                       help="bench lbm: two-buffer, in-place, comma-separated, or all (default two-buffer)")
     bench.add_argument("--seconds", type=float, default=1.0, help="timing length per case")
     bench.add_argument(
         "--count",
@@ -450,16 +448,9 @@ def cmd_bench(args) -> int:
     if "fp32" in storages:  # the float32 rows first: the 16-bit rows are given as a ratio to them
         storages.remove("fp32")
         storages.insert(0, "fp32")
-    streamings = (list(STREAMING_CHOICES) if args.streaming == "all"
-                  else [s.strip() for s in args.streaming.split(",")])
-    wrong = [s for s in streamings if s not in STREAMING_CHOICES]
-    if wrong or not streamings:
-        return _fail(f"--streaming {args.streaming!r} is refused: must be comma-separated streamings of "
-                     f"{', '.join(STREAMING_CHOICES)}, or all")
-    streamings.sort(key=STREAMING_CHOICES.index)  # two-buffer first, the rows' reference
     release_notices()
     if args.what == "lbm":
-        result = bench_lbm(device, sizes, seconds=args.seconds, storages=storages, streamings=streamings)
+        result = bench_lbm(device, sizes, seconds=args.seconds, storages=storages)
     elif args.what == "spheres":
         try:
             result = bench_spheres(device, sizes[0], counts[0], args.radius, seconds=args.seconds)

@@ -168,7 +168,7 @@ def plan_runner(spec: ClusterSpec | None):
 
 def worker_device(device: str) -> str:
     """The device a worker runs its batches on: `device` on the CPU; on a GPU machine the worker's own card, by its
-    rank among the local cluster's workers (its name), modulo the cards."""
+    rank (a local cluster's worker k is named k, a slurm job's worker k JOB-k), modulo the cards."""
     if not device.startswith("cuda"):
         return device
     import warp as wp

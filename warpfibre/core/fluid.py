@@ -1,9 +1,8 @@
 """The lattice-Boltzmann fluid: populations on the device and the launches that advance and read them.
 
 Shapes (B scenes side by side along x, DESIGN.md principle 5):
-    populations     (19, B*nx, ny, nz) deviations from the weights, stored as float32 or in 16 bits
-                    (parameters.storage, kernels.storage), read back as float32 by decode(); two buffers, or one
-                    with in-place streaming (parameters.streaming: the layout alternates, kernels.grid.LAYOUTS)
+    populations     (19, B*nx, ny, nz) deviations from the weights, two buffers, stored as float32 or in 16 bits
+                    (parameters.storage, kernels.storage: storage_dtype), read back as float32 by decode()
     force_field     (B*nx, ny, nz) vec3 float32 force density, only when the scene has one
     density         (B*nx, ny, nz) float32, velocity (B*nx, ny, nz) vec3: filled by moments()
     forcing_state   (B, kernels.forcing.FORCING_STATE) float64, linear forcing of turbulence scenes only
@@ -27,12 +26,7 @@ from ..kernels import lbm  # noqa: E402
 from ..kernels import storage as ks  # noqa: E402
 from ..kernels.blocks import block_lanes  # noqa: E402
 from ..kernels.grid import NO_WALLS  # noqa: E402
-from ..kernels.lattice import (  # noqa: E402
-    OPPOSITE,
-    VELOCITIES,
-    WEIGHTS,
-    Q,  # noqa: E402
-)
+from ..kernels.lattice import Q  # noqa: E402
 from ..kernels.near import BRICK_NODES, NearSet  # noqa: E402
 
 
@@ -65,16 +59,6 @@ class Fluid:
             raise ValueError("all scenes of a batch must store their populations alike (fluid.storage)")
         #: how the populations are stored ('fp32', 'fp16s', 'fp16c'; kernels.storage): a compile-time choice
         self.storage = ks.check_storage(storages.pop())
-        streamings = {p.streaming for p in self.parameters}
-        if len(streamings) != 1:
-            raise ValueError("all scenes of a batch must stream alike (fluid.streaming)")
-        #: 'two-buffer' or 'in-place' (one buffer, the AA pattern: kernels.lbm.stream_collide_kernel)
-        self.streaming = streamings.pop()
-        if self.streaming not in lbm.STREAMINGS:
-            raise ValueError(f"streaming = {self.streaming!r}: must be one of {', '.join(lbm.STREAMINGS)}")
-        # the layouts a step reads, by phase: two-buffer always pulls; in-place alternates
-        self._layouts = ("pull", "pull") if self.streaming == "two-buffer" else ("swapped", "local")
-        self._phase = 0  # steps since initialise() modulo 2 (in-place), or which buffer is current (two-buffer)
         intervals = {p.turbulence.update_every for p in self.parameters if p.turbulence is not None}
         if len(intervals) > 1:
             raise ValueError("all scenes of a batch must share turbulence.update_every")
@@ -90,7 +74,8 @@ class Fluid:
         self._reduce_block = math.gcd(256, nx * ny * nz)
         field_shape = (self.batch * nx, ny, nz)
         self._buffers = [wp.zeros((Q, *field_shape), dtype=ks.population_dtype(self.storage), device=device)
-                         for _ in range(2 if self.streaming == "two-buffer" else 1)]
+                         for _ in range(2)]
+        self._first_buffer = self._buffers[0]
         self.force_field = wp.zeros(field_shape if force_field else (0, 0, 0), dtype=wp.vec3, device=device)
         #: callables that clear a force the last step has spent (SphereSystem.release: the IB force stays in the
         #: field until the next step clears it), run before the force field is read between steps
@@ -119,44 +104,22 @@ class Fluid:
         self._statistics_sums = wp.zeros(self.batch * kf.STATISTICS_SUMS, dtype=wp.float64, device=device)
         self._gradient_sums = wp.zeros(self.batch, dtype=wp.float64, device=device)
         self.set_parameters(self.parameters)
+        self._stream_collide = lbm.stream_collide_kernel(self.walls, force_field, self.linear_forcing,
+                                                         storage=self.storage)
+        self._stream_collide_plain = (lbm.stream_collide_kernel(self.walls, force_field, True, reduce_sums=False,
+                                                                storage=self.storage)
+                                      if self.linear_forcing and self.update_every > 1 else self._stream_collide)
         self._no_near = NearSet()  # the "all" launches read no near set
+        self._split_kernels: dict[bool, tuple] = {}  # the split step's (far, near) kernels by reduce_sums, when used
         self._lanes = block_lanes(device, BRICK_NODES)  # the near launch's block (CPU: 1 wide unless kernels.blocks)
-        self._init = lbm.equilibrium_init_kernel(force_field, self.storage, self._layouts[0])
-        #: the phase as a device number, for checkpoints (current_phase, restore_phase)
-        self._phase_number = wp.zeros(1, dtype=wp.int32, device=device)
+        self._moments = lbm.moments_kernel(self.walls, force_field, self.storage)
+        self._init = lbm.equilibrium_init_kernel(force_field, self.storage)
         self.launch_dim = (self.batch, nx, ny, nz)
 
     @property
     def phase(self) -> int:
-        """0 while the first buffer holds the current populations, 1 while the second does (two-buffer); with
-        in-place streaming, 0 while the buffer is "swapped" (after an even number of steps), 1 while "local"."""
-        return self._phase
-
-    @property
-    def layouts(self) -> tuple[str, ...]:
-        """The layouts the buffer takes, each once (kernels compiled for each: the IB's, kernels.ibm)."""
-        return tuple(sorted(set(self._layouts)))
-
-    @property
-    def layout(self) -> str:
-        """How the buffer holds the current populations (kernels.grid.LAYOUTS)."""
-        return self._layouts[self._phase]
-
-    def _kernel(self, reduce: bool, region: str = "all"):
-        """This step's stream-collide kernel (cached by its factory): reducing the forcing sums or not, by region."""
-        return lbm.stream_collide_kernel(self.walls, self.has_force_field, self.linear_forcing, reduce_sums=reduce,
-                                         region=region, storage=self.storage, layout=self.layout)
-
-    @property
-    def current_phase(self):
-        """The phase as a (1,) int32 device array, written now (a checkpoint's field; restore_phase reads it back)."""
-        self._phase_number.fill_(self._phase)
-        return self._phase_number
-
-    def restore_phase(self) -> None:
-        """Take the phase a checkpoint put into current_phase (in-place streaming resumes in its buffer's layout)."""
-        if self.streaming == "in-place":
-            self._phase = int(self._phase_number.numpy()[0])
+        """0 while the first buffer holds the current populations, 1 while the second does."""
+        return 0 if self._buffers[0] is self._first_buffer else 1
 
     @property
     def current_seed(self):
@@ -206,8 +169,6 @@ class Fluid:
         u = np.zeros((*field_shape, 3), np.float32) if velocity is None else np.asarray(velocity, np.float32)
         self.density.assign(rho)
         self.velocity.assign(u)
-        if self.streaming == "in-place":
-            self._phase = 0  # the equilibrium goes in "swapped", as a two-buffer step leaves it (slots swapped)
         wp.launch(self._init, dim=self.launch_dim, device=self.device,
                   inputs=[self.density, self.velocity, self.force_field, self._body_force, self.shape[0],
                           self._buffers[0]])
@@ -257,18 +218,23 @@ class Fluid:
         force field; far_blocks > 0 caps its CUDA blocks of far_block_dim threads, so that kernels of another
         stream find room beside it), then join() (the caller's stream join), then the near launch over near's listed
         bricks (capacity: the list's length)."""
-        src, dst = self._buffers[0], self._buffers[-1]  # in-place: one buffer, read and written
+        src, dst = self._buffers
         update = self.updates_forcing(step)
         reduce = update or not self.linear_forcing
         inputs = [src, dst, self.force_field, self._omega_plus, self._omega_minus, self._body_force,
                   self._wall_lower, self._wall_upper, self.forcing_state, self._step_sums, self.step_counter,
                   self.dither_seed, self.phase, *self.shape]
         if near is None:
-            kernel = self._kernel(reduce)
+            kernel = self._stream_collide if reduce else self._stream_collide_plain
             wp.launch(kernel, dim=self.launch_dim, device=self.device, block_dim=self.block_dim,
                       inputs=[*inputs, self._no_near])
         else:
-            far, near_kernel = self._kernel(reduce, "far"), self._kernel(reduce, "near")
+            if reduce not in self._split_kernels:
+                self._split_kernels[reduce] = tuple(
+                    lbm.stream_collide_kernel(self.walls, self.has_force_field, self.linear_forcing,
+                                              reduce_sums=reduce, region=region, storage=self.storage)
+                    for region in ("far", "near"))
+            far, near_kernel = self._split_kernels[reduce]
             far_dim = math.gcd(far_block_dim, int(np.prod(self.shape))) if self.linear_forcing else far_block_dim
             # far_blocks counts blocks of far_block_dim threads: smaller blocks (a scene size with few factors of 2)
             # get proportionally more, so that the far launch keeps its threads
@@ -279,7 +245,6 @@ class Fluid:
             wp.launch(near_kernel, dim=(capacity, BRICK_NODES), device=self.device, block_dim=self._lanes,
                       inputs=[*inputs, near])
         self._buffers.reverse()
-        self._phase = 1 - self._phase
         if update:
             wp.launch(kf.update_forcing, dim=self.batch, device=self.device,
                       inputs=[self._step_sums, self._forcing_parameters, self.forcing_state,
@@ -299,8 +264,7 @@ class Fluid:
         (kernels.forcing.strain_square_sums; NaN with walls). Leaves the velocity field filled.
         """
         self.settle_forces()
-        kernel = lbm.statistics_kernel(self.walls, self.has_force_field, self.linear_forcing, self.storage,
-                                       self.layout)
+        kernel = lbm.statistics_kernel(self.walls, self.has_force_field, self.linear_forcing, self.storage)
         self._statistics_sums.zero_()
         wp.launch(kernel, dim=self.launch_dim, device=self.device, block_dim=self._reduce_block,
                   inputs=[self._buffers[0], self.force_field, self._body_force, self._wall_lower, self._wall_upper,
@@ -332,7 +296,7 @@ class Fluid:
             raise ValueError("replace_fields needs a fully periodic lattice")
         new_density = wp.array(np.asarray(density, np.float32), dtype=wp.float32, device=self.device)
         new_velocity = wp.array(np.asarray(velocity, np.float32), dtype=wp.vec3, device=self.device)
-        wp.launch(lbm.shift_equilibrium_kernel(self.storage, self.layout), dim=self.launch_dim, device=self.device,
+        wp.launch(lbm.shift_equilibrium_kernel(self.storage), dim=self.launch_dim, device=self.device,
                   inputs=[self.density, self.velocity, new_density, new_velocity, *self.shape, self._buffers[0]])
 
     def remove_acoustic_part(self, scenes: list[int] | None = None) -> None:
@@ -369,8 +333,7 @@ class Fluid:
     def moments(self) -> None:
         """Fill density and velocity from the current populations (the state the next step collides)."""
         self.settle_forces()
-        wp.launch(lbm.moments_kernel(self.walls, self.has_force_field, self.storage, self.layout),
-                  dim=self.launch_dim, device=self.device,
+        wp.launch(self._moments, dim=self.launch_dim, device=self.device,
                   inputs=[self._buffers[0], self.force_field, self._body_force, self._wall_lower, self._wall_upper,
                           *self.shape, self.density, self.velocity])
 
@@ -412,41 +375,7 @@ class Fluid:
             index = [slice(None), rows, slice(None), slice(None)]
             index[axis + 1] = slice(layer, layer + 1) if axis else slice(rows.start + layer, rows.start + layer + 1)
             parts.append(self.decode(self.populations[tuple(index)].numpy()))
-        layers = np.concatenate(parts, axis=axis + 1)
-        if self.layout == "swapped":  # slot opp(i) holds f*_i
-            return layers[list(OPPOSITE)]
-        if self.layout == "local":
-            return self._leaving_from_local(layers, scene, axis)
-        return layers
-
-    def _leaving_from_local(self, layers: np.ndarray, scene: int, axis: int) -> np.ndarray:
-        """The post-collision populations that leave the wall layers toward their walls, from a "local" buffer: the
-        pull step put f*_i, bounced, into slot opp(i) of the node as f*_i - 6 w_i c_i . u_w (u_w the mean velocity
-        of the faces the link crossed), so f*_i = that + 6 w_i c_i . u_w. The other directions are NaN: the
-        momentum exchange reads only these (core.rheology)."""
-        faces = np.array(self.parameters[scene].wall_velocities, float)  # (axis, side, 3)
-        out = np.full(layers.shape, np.nan, np.float64)
-        n = self.shape
-        index = np.indices(layers.shape[1:])  # node indices of the two layers (layer 0 and n - 1 along axis)
-        index[axis] = np.where(index[axis] == 0, 0, n[axis] - 1)
-        for i, c in enumerate(VELOCITIES):
-            for layer, towards in ((0, -1), (1, 1)):
-                if c[axis] != towards:
-                    continue
-                crossed = np.zeros(layers.shape[1:])
-                velocity = np.zeros((*layers.shape[1:], 3))
-                for k in range(3):
-                    if not (self.walls >> k & 1) or c[k] == 0:
-                        continue
-                    beyond = index[k] + c[k] < 0 if c[k] < 0 else index[k] + c[k] >= n[k]
-                    crossed += beyond
-                    velocity += beyond[..., None] * faces[k, 0 if c[k] < 0 else 1]
-                mean = velocity / np.maximum(crossed, 1)[..., None]
-                term = 6.0 * WEIGHTS[i] * (mean @ np.array(c, float))
-                here = [slice(None)] * 3
-                here[axis] = slice(layer, layer + 1)
-                out[(i, *here)] = (layers[OPPOSITE[i]] + term)[tuple(here)]
-        return out
+        return np.concatenate(parts, axis=axis + 1)
 
     def decode(self, stored: np.ndarray) -> np.ndarray:
         """float32 deviations from a host copy of stored populations (any slice of a buffer)."""

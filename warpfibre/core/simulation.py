@@ -265,8 +265,6 @@ class Simulation:
                   StateField("fluid/step_counter", lambda: fluid.step_counter, "batch")]
         if fluid.storage != "fp32":  # the stochastic rounding's seed
             fields.append(StateField("fluid/dither_seed", lambda: fluid.current_seed, "batch"))
-        if fluid.streaming == "in-place":  # the buffer's layout alternates with the steps
-            fields.append(StateField("fluid/phase", lambda: fluid.current_phase, "batch"))
         if fluid.linear_forcing:
             fields.append(StateField("fluid/forcing_state", lambda: fluid.forcing_state, "scene"))
         if self.spheres is not None:

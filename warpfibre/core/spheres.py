@@ -167,8 +167,7 @@ class SphereSystem:
         mk.aux = self.aux_field  # the correction zeroes it over the stencils
         # pre-IB (u0, rho) at each marker's stencil nodes, gathered by the first iteration of a step
         self.stencil_moments = wp.zeros((m_count, ibm.stencil_width(spec.delta) ** 3), dtype=wp.vec4, device=device)
-        self._sums = {layout: ibm.sphere_sums_kernel(fluid.walls, fluid.storage, layout)
-                      for layout in fluid.layouts}
+        self._sums = ibm.sphere_sums_kernel(fluid.walls, fluid.storage)
         self._clear = ibm.clear_stencils_kernel(spec.delta)
         self._correction = ibm.marker_correction_kernel(spec.delta, fluid.walls)
         # the marker kernels run one block of lanes per marker: dim (M, lanes), block_dim = lanes; the sums blocks
@@ -181,9 +180,8 @@ class SphereSystem:
                                                                      self.internal_angular_previous)
         st.internal_linear_start, st.internal_angular_start = self.internal_linear_start, self.internal_angular_start
         # by first iteration: two kernels, so neither carries the other's registers (kernels.ibm)
-        self._iterations = {(first, layout): ibm.marker_iteration_kernel(spec.delta, fluid.walls, first, fluid.storage,
-                                                                         layout)
-                            for first in (True, False) for layout in fluid.layouts}
+        self._iterations = {first: ibm.marker_iteration_kernel(spec.delta, fluid.walls, first, fluid.storage)
+                            for first in (True, False)}
         ld = self.loads = rigid.SphereLoads()  # what both sphere updates read and write (kernels.rigid)
         ld.sums, ld.use_internal, ld.dt = self.sums, int(self.use_internal), 1.0
         ld.internal_linear_previous, ld.internal_angular_previous = (self.internal_linear_previous,
@@ -248,7 +246,7 @@ class SphereSystem:
         stencils."""
         f = self.fluid
         wp.launch(
-            self._iterations[bool(first), f.layout],
+            self._iterations[bool(first)],
             **self._stencil_launch,
             inputs=[
                 int(place),
@@ -282,7 +280,7 @@ class SphereSystem:
     def _sum_loads(self) -> None:
         """This step's per-sphere sums (kernels.ibm.sphere_sums) into self.sums, which the first iteration zeroed."""
         f = self.fluid
-        wp.launch(self._sums[f.layout], **self._sums_launch,
+        wp.launch(self._sums, **self._sums_launch,
                   inputs=[f.populations, f._body_force, f._wall_lower, f._wall_upper, f.force_field, self.position,
                           self.sphere_radius, self.sphere_scene, self.half_width, self.width, *f.shape,
                           self.use_internal, self.marker_position, self.marker_force, self.marker_volume,

@@ -3,8 +3,7 @@
 Contents of checkpoint.h5: the attributes step, format version and the resolved scene (JSON), and one dataset per
 field of the simulation's State (warpfibre.core.state), scene b's part of it, under the field's name:
     /fluid      populations (19, nx, ny, nz) as the scene stores them (the current buffer: float32, float16 for
-                fluid.storage = 'fp16s', uint16 for 'fp16c'), step_counter, phase with in-place streaming (the
-                buffer's layout, kernels.grid.LAYOUTS), dither_seed in 16 bits, and forcing_state
+                fluid.storage = 'fp16s', uint16 for 'fp16c'), step_counter, and forcing_state
                 (1, 9) float64 in turbulence scenes (controller gain, injected energy, ...)
     /spheres    position, velocity, angular_velocity, orientation, internal momenta of the last step, the last
                 hydrodynamic loads (float64), when the scene has spheres or fibres
@@ -137,22 +136,6 @@ def _check_storage(path: Path, dataset, storage: str) -> None:
                               "'checkpoint'), which converts")
 
 
-def stored_layout(h5) -> str:
-    """How an open checkpoint's populations are laid out (kernels.grid.LAYOUTS): 'pull' from two-buffer streaming,
-    'swapped' or 'local' from in-place streaming (its phase)."""
-    if "fluid/phase" not in h5:
-        return "pull"
-    return "local" if int(h5["fluid/phase"][0]) else "swapped"
-
-
-def _check_streaming(path: Path, h5, streaming: str) -> None:
-    """A resumed run continues in the streaming it was written in."""
-    written = "two-buffer" if stored_layout(h5) == "pull" else "in-place"
-    if written != streaming:
-        raise CheckpointError(f"{path} was written with fluid.streaming = '{written}', this scene's is '{streaming}': "
-                              f"resume with '{written}', or start a new run from it (initial.kind = 'checkpoint')")
-
-
 def check_checkpoint(path: str | Path, shape) -> None:
     """Refuse (CheckpointError, saying why) a checkpoint file that is not one, whose populations do not fit the
     lattice `shape` (nx, ny, nz), or whose state holds NaN or inf: checked where a run resumes from it or starts
@@ -175,7 +158,6 @@ def load_checkpoint(view, folder: str | Path) -> int:
             raise CheckpointError(f"{path}: checkpoint format {h5.attrs['format']} is not {FORMAT}")
         _check_state(path, h5, view.fluid.shape)  # (CheckpointError: a ValueError, as before)
         _check_storage(path, h5["fluid/populations"], view.fluid.storage)
-        _check_streaming(path, h5, view.fluid.streaming)
         missing = [field.name for field in state.fields if field.name not in h5]
         if missing:
             raise CheckpointError(f"{path} lacks {', '.join(missing)}, which this scene's state holds: a checkpoint "
@@ -192,7 +174,6 @@ def load_checkpoint(view, folder: str | Path) -> int:
                 raise CheckpointError(f"{path}: {field.name} holds shape {list(stored.shape)}, this scene's state "
                                       f"{list(wanted)}: a checkpoint of another scene, or a damaged file")
             part.assign(np.asarray(stored[...]))
-        view.fluid.restore_phase()  # in-place streaming: the layout the buffer was written in
         view.sim.step_index = step  # (which steps reduce the forcing sums follows from it)
         view.sim.invalidate_particle_state()
     return step
@@ -227,13 +208,6 @@ def check_start_file(scene: Scene) -> None:
         check_checkpoint(path, scene.domain.shape)
     except CheckpointError as error:
         raise SceneError(src, "initial.file", given, f"must be a checkpoint a run can start from ({error})") from None
-    import h5py
-
-    with h5py.File(path, "r") as h5:
-        if stored_layout(h5) == "local":
-            raise SceneError(src, "initial.file", given, "must be a checkpoint of an even step when it was written "
-                             "with in-place streaming: at an odd step its buffer holds the streamed pre-collision "
-                             "populations, which a new run does not start from (take a checkpoint of an even step)")
 
 
 def load_start_fluid(view) -> None:
@@ -255,11 +229,7 @@ def load_start_fluid(view) -> None:
             from ..kernels.storage import decode
 
             populations = fluid.encode(decode(populations, stored_storage(stored)))
-        if stored_layout(h5) != fluid.layout:  # 'pull' and 'swapped' hold the same populations, slots swapped
-            from ..kernels.lattice import OPPOSITE
-
-            populations = populations[list(OPPOSITE)]
-        fluid.populations[:, fluid.scene_rows(b)].assign(np.ascontiguousarray(populations))
+        fluid.populations[:, fluid.scene_rows(b)].assign(populations)
         if fluid.linear_forcing and "fluid/forcing_state" in h5:
             from ..kernels import forcing as kf
 

@@ -10,8 +10,7 @@ per-fibre arrays:
                   flow, turbulence targets and controller, the initial fields (kind, seed, amplitude, checkpoint
                   file), sphere and fibre positions and directions, joint type, bending stiffness, rod ratio,
                   run.seed, the name
-    structure     everything else: the lattice, the walls, fluid.storage and streaming, the [spheres]
-                  section, each fibre table's
+    structure     everything else: the lattice, the walls, fluid.storage, the [spheres] section, each fibre table's
                   count, sphere count and solver options (substeps, baumgarte, projection), the contact parameters,
                   run length and output cadences (each turbulence scene projects its sound waves out at its own
                   interval)
@@ -90,8 +89,7 @@ def structure_key(scene: Scene, derived, substeps: bool = True) -> str:
                 table.pop(k, None)
     data["has_sections"] = sections
     data["wall_axes"] = list(derived.fluid.wall_axes)
-    # [fluid] is run-time but for these two: the kernels compile for them
-    data["storage"], data["streaming"] = derived.fluid.storage, derived.fluid.streaming
+    data["storage"] = derived.fluid.storage  # [fluid] is run-time but for this: the kernels compile for it
     if substeps:
         data["substeps"] = [derived.quiet_substeps, derived.substeps]
     for table in data.get("fibres", []):
@@ -141,16 +139,14 @@ def harmonise_substeps(scenes: list[Scene]) -> list[Scene]:
 
 
 def lattice_bytes_per_node(scene: Scene) -> int:
-    """Device memory per lattice node of a scene, bytes: two population buffers (one in place) as fluid.storage
-    stores them, the
+    """Device memory per lattice node of a scene, bytes: two population buffers as fluid.storage stores them, the
     fields (FIELD_BYTES_PER_NODE), and the second force field of iterated multi-direct forcing where the scene has
     spheres."""
     from .scene import Spheres
 
     particles = scene.spheres is not None or bool(scene.fibres)
     iterated = particles and (scene.spheres or Spheres()).iterations > 1
-    buffers = 2 if scene.fluid.streaming == "two-buffer" else 1
-    populations = buffers * 19 * BYTES_PER_POPULATION[scene.fluid.storage]
+    populations = 2 * 19 * BYTES_PER_POPULATION[scene.fluid.storage]
     return populations + FIELD_BYTES_PER_NODE + (AUX_FIELD_BYTES_PER_NODE if iterated else 0)
 
 

@@ -47,7 +47,6 @@ class FluidParameters:
         expected_max_speed: the largest lattice speed the set-up implies (walls, initial field, Poiseuille peak).
         turbulence: the linear forcing of a turbulence scene, or None.
         storage: how the populations are stored, 'fp32', 'fp16s' or 'fp16c' (warpfibre.kernels.storage).
-        streaming: 'two-buffer' or 'in-place' (warpfibre.kernels.lbm.stream_collide_kernel).
     """
 
     tau: float
@@ -63,7 +62,6 @@ class FluidParameters:
     expected_max_speed: float
     turbulence: TurbulenceParameters | None = None
     storage: str = "fp32"
-    streaming: str = "two-buffer"
 
     @property
     def wall_mask(self) -> int:
@@ -473,8 +471,7 @@ def derive(scene: Scene) -> Derived:
                             body_force=tuple(float(b) for b in body), wall_axes=axes,
                             wall_velocities=tuple((tuple(map(float, lo)), tuple(map(float, hi))) for lo, hi in faces),
                             shear_rate=shear_rate,
-                            expected_max_speed=expected, turbulence=turbulence, storage=scene.fluid.storage,
-                            streaming=scene.fluid.streaming)
+                            expected_max_speed=expected, turbulence=turbulence, storage=scene.fluid.storage)
     return Derived(fluid=fluid, numbers=numbers, warnings=tuple(warnings), sphere_centres=centres,
                    fibres=fibre_parameters, contacts=contacts)
 

@@ -34,8 +34,6 @@ MACH_WARN_SPEED = 0.1
 WALL_CHOICES = ("none", "x", "y", "z", "xy", "xz", "yz", "xyz")
 #: The values of fluid.storage (warpfibre.kernels.storage.STORAGES, which the kernels compile for).
 STORAGE_CHOICES = ("fp32", "fp16s", "fp16c")
-#: The values of fluid.streaming (warpfibre.kernels.lbm.STREAMINGS).
-STREAMING_CHOICES = ("two-buffer", "in-place")
 
 
 def wall_axes(walls: str) -> tuple[int, ...]:
@@ -131,9 +129,6 @@ class Fluid:
                        "from the weights, scaled) or fp16c (a 16-bit code with one more mantissa bit and less range); "
                        "arithmetic is float32 in all three (docs/VALIDATION.md has the error of each)",
                        choices=STORAGE_CHOICES)
-    streaming: str = key("two-buffer", "two-buffer (read one population buffer, write the other) or in-place (one "
-                         "buffer, the AA pattern: the same results, to the bit in fp32, in half the population memory)",
-                         choices=STREAMING_CHOICES)
 
 
 @dataclass(frozen=True)
