@@ -51,10 +51,6 @@ HALF_SMALLEST_NORMAL_BITS = (127 - 14) << 23
 HALF_SMALLEST_NORMAL = 2.0 ** -14
 HALF_OFFSET_CODE = (127 - 15) << 10
 HALF_INFINITY = 0x7C00
-#: binary16 subnormals count steps of 2^-24
-HALF_STEPS_PER_UNIT = float(2 ** 24)
-#: a random word's top 24 bits as a fraction in [0, 1)
-UNIT_FRACTION = 1.0 / float(2 ** 24)
 
 #: Bytes of one stored population.
 BYTES_PER_POPULATION = {"fp32": 4, "fp16s": 2, "fp16c": 2}
@@ -123,26 +119,33 @@ def fp16c_decode(c: wp.uint16):
     code = wp.uint32(c)
     sign = (code & wp.uint32(0x8000)) << wp.uint32(16)
     magnitude = code & wp.uint32(0x7FFF)
-    normal = ((magnitude + wp.uint32(FP16C_OFFSET_CODE)) << wp.uint32(12)) | sign
-    small = bits_float(float_bits(float(magnitude) * float(FP16C_STEP)) | sign)
-    return wp.where(magnitude >= wp.uint32(1 << 11), bits_float(normal), small)
+    normal = (magnitude + wp.uint32(FP16C_OFFSET_CODE)) << wp.uint32(12)
+    # small: the float 2^-16 + magnitude 2^-27 (exact: the code in the mantissa of the smallest normal), less 2^-16
+    # (exact); integer and add instructions only, where a conversion of the code to float would take a slow one
+    small = bits_float((magnitude << wp.uint32(12)) + wp.uint32(FP16C_SMALLEST_NORMAL_BITS)) \
+        - float(FP16C_SMALLEST_NORMAL)
+    unsigned = wp.where(magnitude >= wp.uint32(1 << 11), bits_float(normal), small)
+    return bits_float(float_bits(unsigned) | sign)
 
 
 @wp.func
 def code_dithered(x: float, r: wp.uint32, dropped: wp.uint32, offset_code: wp.uint32, largest: wp.uint32,
-                  smallest_normal_bits: wp.uint32, smallest_normal: float, steps_per_unit: float):
+                  smallest_normal_bits: wp.uint32, smallest_normal: float, mantissa_codes: wp.uint32):
     """The 16-bit code of x rounded stochastically with the random word r, for a format that keeps the float32
-    exponent less offset_code >> (23 - dropped) and 23 - dropped mantissa bits: the dropped bits plus as many of r's
-    top bits carry into the kept ones with probability (dropped bits) / 2^dropped, saturating at `largest`; below
-    the normals, r's top 24 bits dither the fixed step 1 / steps_per_unit. (The top bits: the words come from an LCG,
-    dither_words, whose low bits are poor.)"""
+    exponent less offset_code >> (23 - dropped) and 23 - dropped mantissa bits (mantissa_codes = 2^(23 - dropped)):
+    the dropped bits plus as many of r's top bits carry into the kept ones with probability (dropped bits) /
+    2^dropped, saturating at `largest`. (The top bits: the words come from an LCG, dither_words, whose low bits are
+    poor.) Below the format's smallest normal s, the same carry acts on the bits of |x| + s, the float whose mantissa
+    holds |x| in units of s 2^-23: the format's fixed step 1 / steps_per_unit = s 2^-(23 - dropped) dithered, after
+    the float32 add has rounded |x| to nearest at 2^-dropped of that step. Integer and add instructions only: the
+    conversions to and from float that a scaled floor would take run at a quarter of their rate on a GPU."""
     bits = float_bits(x)
     sign = (bits >> wp.uint32(16)) & wp.uint32(0x8000)
     magnitude = bits & wp.uint32(0x7FFFFFFF)
-    normal = wp.min(((magnitude + (r >> (wp.uint32(32) - dropped))) >> dropped) - offset_code, largest)
-    u = float(r >> wp.uint32(8)) * float(UNIT_FRACTION)
-    small = wp.uint32(wp.floor(wp.min(wp.abs(x), smallest_normal) * steps_per_unit + u))
-    return wp.where(magnitude >= smallest_normal_bits, normal, small) | sign
+    is_normal = magnitude >= smallest_normal_bits
+    aligned = wp.where(is_normal, magnitude, float_bits(wp.abs(x) + smallest_normal))
+    lower = wp.where(is_normal, offset_code, offset_code + mantissa_codes)
+    return wp.min(((aligned + (r >> (wp.uint32(32) - dropped))) >> dropped) - lower, largest) | sign
 
 
 @wp.func
@@ -151,7 +154,7 @@ def fp16s_encode_dithered(d: float, r: wp.uint32):
     value: inf)."""
     return half_from_bits(code_dithered(d * float(FP16S_SCALE), r, wp.uint32(13), wp.uint32(HALF_OFFSET_CODE),
                                         wp.uint32(HALF_INFINITY), wp.uint32(HALF_SMALLEST_NORMAL_BITS),
-                                        float(HALF_SMALLEST_NORMAL), float(HALF_STEPS_PER_UNIT)))
+                                        float(HALF_SMALLEST_NORMAL), wp.uint32(1 << 10)))
 
 
 @wp.func
@@ -159,7 +162,7 @@ def fp16c_encode_dithered(d: float, r: wp.uint32):
     """fp16c of d rounded stochastically with the random word r (12 dropped bits; saturating)."""
     return wp.uint16(code_dithered(d, r, wp.uint32(12), wp.uint32(FP16C_OFFSET_CODE), wp.uint32(FP16C_LARGEST),
                                    wp.uint32(FP16C_SMALLEST_NORMAL_BITS), float(FP16C_SMALLEST_NORMAL),
-                                   float(FP16C_STEPS_PER_UNIT)))
+                                   wp.uint32(1 << 11)))
 
 
 # The hash's and the LCG's constants as uint32 (as int literals, those past 2^31 would compile as int32)
@@ -284,13 +287,13 @@ def encode_dithered(d: np.ndarray, r: np.ndarray, storage: str) -> np.ndarray:
     dropped = 13 if half else 12
     offset, largest = (HALF_OFFSET_CODE, HALF_INFINITY) if half else (FP16C_OFFSET_CODE, FP16C_LARGEST)
     threshold = HALF_SMALLEST_NORMAL_BITS if half else FP16C_SMALLEST_NORMAL_BITS
-    steps = np.float32(HALF_STEPS_PER_UNIT if half else FP16C_STEPS_PER_UNIT)
-    carried = (magnitude.astype(np.int64) + (r >> (32 - dropped))) >> dropped
-    normal = np.minimum(carried - offset, largest)
-    u = (r >> 8).astype(np.float32) * np.float32(UNIT_FRACTION)
-    fine = np.where(magnitude < threshold, np.abs(x), np.float32(0.0)).astype(np.float32)
-    small = np.floor(fine * steps + u).astype(np.int64)
-    code = (np.where(magnitude >= threshold, normal, small).astype(np.uint32) | sign).astype(np.uint16)
+    smallest_normal = np.float32(HALF_SMALLEST_NORMAL if half else FP16C_SMALLEST_NORMAL)
+    is_normal = magnitude >= threshold
+    with np.errstate(over="ignore"):
+        aligned = np.where(is_normal, magnitude, (np.abs(x) + smallest_normal).astype(np.float32).view(np.uint32))
+    lower = np.where(is_normal, offset, offset + (1 << (23 - dropped)))
+    carried = (aligned.astype(np.int64) + (r >> (32 - dropped))) >> dropped
+    code = (np.minimum(carried - lower, largest).astype(np.uint32) | sign).astype(np.uint16)
     return code.view(np.float16) if half else code
 
 
@@ -305,7 +308,7 @@ def decode(stored: np.ndarray, storage: str) -> np.ndarray:
     sign = (code & 0x8000) << 16
     magnitude = code & np.uint32(0x7FFF)
     normal = (((magnitude + np.uint32(FP16C_EXPONENT_OFFSET << 11)) << 12) | sign).astype(np.uint32).view(np.float32)
-    small = magnitude.astype(np.float32) * np.float32(FP16C_STEP)
+    small = magnitude.astype(np.float32) * np.float32(FP16C_STEP)  # exact, as the kernel's
     small = np.where(sign != 0, -small, small)
     return np.where(magnitude >= (1 << 11), normal, small).astype(np.float32)
 
