@@ -22,6 +22,8 @@
 #   precision-sphere validate sphere in fp32, fp16s and fp16c
 #   precision-tables validate doublet, walls, stability and suspension in fp32 and fp16s (the full tables the
 #                    precision axis of docs/VALIDATION.md has not measured on a GPU yet: stability, suspension)
+#   precision-dense  the suspension table's rows that moved in fp16s (the fluid's Couette viscosity, spheres at
+#                    phi = 0.3) in fp32 and fp16s, one after the other on one card
 #   precision-turbulence, precision-study
 #                    validate turbulence / warpfibre study in fp32 and fp16s, one after the other on one card
 #   tests            the tests whose CUDA paths only a GPU runs, on cuda:0 (pytest importable)
@@ -94,6 +96,14 @@ for w in $what; do
       for suite in doublet walls stability suspension; do
         for s in fp32 fp16s; do py validate $suite --storage $s --out "$out"; done
       done 2>&1 | tee "$out/precision-tables.txt" ;;
+    precision-dense)
+      for s in fp32 fp16s; do
+        python3 -c "from warpfibre.apps.validation import storage_of_cases
+from warpfibre.apps.validate_suspension import couette_viscosity, dense_spheres
+with storage_of_cases('$s'):
+    for r in (couette_viscosity(48, 'cuda:0'), dense_spheres(6.0, 96, 0.3, 'cuda:0')):
+        print('$s', r.case, r.value, r.reference, f'{100 * r.error:+.2f} %', r.note, f'{r.wall_seconds:.1f} s')"
+      done 2>&1 | tee "$out/precision-dense.txt" ;;
     precision-turbulence)
       for s in fp32 fp16s; do py validate turbulence --storage $s --out "$out"; done 2>&1 \
         | tee "$out/precision-turbulence.txt" ;;
