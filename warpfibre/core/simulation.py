@@ -41,6 +41,8 @@ DIVERGING_SPEED = 0.3
 #: Largest relative density excursion |rho - <rho>| / <rho> of a healthy run: at the Mach ceiling (|u| = 0.17)
 #: Bernoulli gives 3 u^2 / 2 = 0.04; 0.2 means pressure waves or a collapse the lattice cannot carry.
 DENSITY_EXCURSION_LIMIT = 0.2
+#: Overlap of two spheres (relative to a) that is round-off, not an overlap: touching spheres' gap is 0 to it.
+OVERLAP_ROUNDOFF = 1e-9
 #: Largest weld orientation error |theta_err| of a stiff joint (radians) before the weld counts as broken.
 WELD_DRIFT_LIMIT = 1e-2
 
@@ -627,7 +629,8 @@ class SceneView:
 
         box = np.array(self.scene.domain.shape, float)
         pair, gap = smallest_gaps(state["position"], self.sphere_radius, box, self.derived.fluid.wall_mask)
-        if pair is None or gap >= 0.0:
+        # touching spheres (a fibre's welded neighbours at j/a = 1) sit at a gap of 0 to round-off, either sign
+        if pair is None or gap >= -OVERLAP_ROUNDOFF * float(np.max(self.sphere_radius)):
             return
         i, j = pair
         advice = self._repulsion_advice("nothing keeps them apart: add a [contacts] section (lubrication and "
