@@ -13,6 +13,7 @@ Per particle sub-step (inside the one-block particle kernel, kernels.particle_bl
 partners
     repulsion     F_1 = -k_r (h_r - h) n for h < h_r
     lubrication   F_1 = -zeta / (1 + zeta dt_s / m_s) v*_n n for h < h_c (linearly implicit)
+    cohesion      F_1 = +F(h) n for h < h_a (contacts.cohesion; not between a fibre's joined neighbours)
 with n the unit vector from sphere 1 to 2, h the surface gap, v*_n = (U*_1 - U*_2).n the predicted approach
 velocity (loads and repulsion of both spheres) and m_s the reduced mass with each sphere's mass split over its
 lubrication partners (warpfibre.contacts explains why that update is unconditionally stable). The two spheres of a
@@ -323,7 +324,9 @@ class ContactSet:
     sub-step's soft-sphere force), partners_lubricated (its lubrication-partner count); force: the sub-step's
     total contact force (kept for diagnostics). engage_gap and schedule (B,): the adaptive sub-steps, per scene of a
     batch; schedule[b] ends holding the count scene b's step ran. scene (S,): each sphere's scene; scenes: B (1 for
-    one scene).
+    one scene). cohesion (0 none, 1 constant, 2 van der Waals; warpfibre.setup.derive.ContactParameters.cohesion_at),
+    cohesion_force F_p, cohesion_range h_a; sphere_fibre (S,): each sphere's fibre (-1: free), read with cohesion
+    only, so that the joined neighbours of a fibre do not attract (a length-1 array without).
     """
 
     partner_start: wp.array(dtype=wp.int32)
@@ -346,13 +349,48 @@ class ContactSet:
     schedule: wp.array(dtype=wp.int32)
     scene: wp.array(dtype=wp.int32)
     scenes: int
+    cohesion: int
+    cohesion_force: wp.float64
+    cohesion_range: wp.float64
+    sphere_fibre: wp.array(dtype=wp.int32)
+
+
+@wp.func
+def cohesion_pull(s: int, c: ContactSet, position: wp.array(dtype=wp.vec3d)):
+    """The attraction on sphere s from its partners within the cohesion range h_a, joined neighbours of one fibre
+    excluded: F(h) n towards each partner, F = F_p (constant law) or F_p (1/h_e^2 - 1/h_a^2) / (1/h_r^2 - 1/h_a^2)
+    with h_e = max(h, h_r) (van der Waals). Like the repulsion, the two spheres of a pair compute it with n and -n:
+    the pair's forces cancel exactly."""
+    force = wp.vec3d()
+    h_r = c.repulsion_range
+    h_a = c.cohesion_range
+    scale = c.cohesion_force
+    if c.cohesion == 2:
+        scale = c.cohesion_force / (wp.float64(1.0) / (h_r * h_r) - wp.float64(1.0) / (h_a * h_a))
+    fibre = c.sphere_fibre[s]
+    start = c.partner_start[s]
+    for k in range(c.degree[s]):
+        j = c.partner[start + k]
+        if fibre >= 0 and c.sphere_fibre[j] == fibre and wp.abs(j - s) == 1:
+            continue
+        d = minimum_image(position[j] - position[s], c.box, c.walls)
+        squared = wp.dot(d, d)
+        if gap_below(squared, c.radius[s] + c.radius[j], h_a):
+            distance = wp.sqrt(squared)
+            pull = scale
+            if c.cohesion == 2:
+                he = wp.max(distance - c.radius[s] - c.radius[j], h_r)
+                pull = scale * (wp.float64(1.0) / (he * he) - wp.float64(1.0) / (h_a * h_a))
+            force = force + (pull / distance) * d
+    return force
 
 
 @wp.func
 def contact_repulsion(s: int, c: ContactSet, position: wp.array(dtype=wp.vec3d), velocity: wp.array(dtype=wp.vec3d),
                       mass: wp.array(dtype=wp.float64), dt: wp.float64):
-    """Sphere s's soft-sphere repulsion and lubrication-partner count into the scratch of c (the dashpot, if any,
-    from the start velocities of the sub-step of length dt)."""
+    """Sphere s's soft-sphere repulsion (with the cohesion, if any: the forces of the sub-step's start positions) and
+    lubrication-partner count into the scratch of c (the dashpot, if any, from the start velocities of the sub-step
+    of length dt)."""
     lub_cutoff = wp.where(c.lubrication != 0, c.cutoff, wp.float64(-1.0))
     force, count = repulsion_and_count(s, 0, 1, c.partner_start, c.degree, c.partner, position, velocity, mass,
                                        c.radius, c.box, c.walls, c.repulsion_range, c.stiffness, c.damping,
@@ -363,6 +401,8 @@ def contact_repulsion(s: int, c: ContactSet, position: wp.array(dtype=wp.vec3d),
                                                           lub_cutoff, dt)
         force = force + wall_force
         count += wall_count
+    if c.cohesion != 0:
+        force = force + cohesion_pull(s, c, position)
     c.repulsion[s] = force
     c.partners_lubricated[s] = count
 

@@ -302,9 +302,39 @@ def suspension_turbulence(path):
                  "initial.kind=random", "initial.wavenumber=2"], steps, check, joint_solve="device")
 
 
+def flocculation(path):
+    """suspension_shear's reduced box and fibres (5 welded fibres of three spheres of a = 3, tau 2.5, Re 0.1),
+    cohesive with a pull-off force of one viscous force 6 pi mu a^2 rate, for three times the shipped 10 strain
+    units: 4050 steps. No sphere overlaps another, and the fibres end in flocs: over the second half most of them are
+    in clusters (all five in one by step 400, measured; the same run without cohesion: 0.43 of them, in flocs that
+    part and form again). In this 24-high box the one floc spans the gap between the walls, and at 57 strain units
+    (7720 steps) the plug they shear went unstable (a density excursion at a wall node)."""
+    scene, d = shipped(path)
+    overrides = ["domain.shape=[32,24,24]", "spheres.radius=3.0", "fibres.spheres=3", "shear.length=3.0",
+                 "fluid.tau=2.5", "contacts.cohesion_force=1.0", "run.diagnostics_every=40"]
+    steps = math.ceil(3 * d.fluid.shear_rate * scene.run.steps / derive(load_scene(path, overrides)).fluid.shear_rate)
+    assert 4000 < steps < 4200
+
+    def check(folder, summary, small, d):
+        assert sum(f.count for f in small.fibres) == 5
+        clusters = rows(folder, "clusters.csv")
+        late = clusters[len(clusters) // 2:]
+        assert np.all(clusters["clusters"] <= 5) and np.all(clusters["largest"] <= 5)
+        assert late["clustered_fraction"].mean() > CLUSTERED_FRACTION, late["clustered_fraction"].mean()
+        assert summary["clusters"]["largest"]["mean"] >= 2
+        assert np.nanmin(rows(folder, "suspension.csv")["smallest_gap"]) >= 0.0
+
+    return Case(overrides, steps, check, joint_solve="device")
+
+
+#: The flocculation case's fraction of fibres in flocs over the second half, which the same run without cohesion
+#: stays below (docs/VALIDATION.md: 0.43 without).
+CLUSTERED_FRACTION = 0.7
+
+
 CASES = {f.__name__: f for f in (poiseuille, shear_startup, taylor_green, spinning_sphere, sphere_in_shear,
                                  doublet_in_shear, sphere_settling_in_a_box, turbulence, fibre_turbulence,
-                                 suspension_shear, suspension_turbulence)}
+                                 suspension_shear, suspension_turbulence, flocculation)}
 
 
 def test_every_shipped_scene_has_a_case():

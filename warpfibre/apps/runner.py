@@ -268,9 +268,10 @@ def particle_stress(view, particles: tuple | None = None) -> np.ndarray:
         mass = sim.spheres.translational_mass.numpy()[view.spheres_slice]
         # over one particle sub-step, as the step applies them: the implicit lubrication of a close pair is bounded
         # by m v / dt_s, where the bare zeta v of dt = 0 grows as 1/h
+        sphere_fibre = None if view.fibres is None else view.fibres.sphere_fibre(view.sphere_count)
         forces = contact_pair_forces(state["position"], state["velocity"], np.zeros_like(state["velocity"]), mass,
                                      radius, pairs, view.derived.contacts, np.array(scene.domain.shape, float),
-                                     f.wall_mask, 1.0 / view.derived.substeps)
+                                     f.wall_mask, 1.0 / view.derived.substeps, sphere_fibre)
         total = total + contact_stress(forces.n, forces.h + 2 * view.sphere_radius, forces.along)
     return total / float(scene.node_count)
 
@@ -325,6 +326,35 @@ def suspension_row(view) -> list[dict]:
         else:
             row["lubricated_pairs"], row["smallest_gap"] = 0, float("nan")
     return [row]
+
+
+def clusters_row(view) -> list[dict]:
+    """The clusters.csv row of this step for a scene with [contacts] and at least two fibres or free spheres (a
+    SceneView; [] otherwise): the connected components of the fibres bonded by sphere pairs within
+    contacts.cohesion_range (warpfibre.core.clusters)."""
+    from ..core.clusters import cluster_row, fibre_clusters
+    from ..core.contacts import pair_gaps
+
+    if view.derived.contacts is None or view.spheres is None or view.sphere_count < 2:
+        return []
+    state, _, pairs = scene_particles(view)
+    sphere_fibre = np.full(view.sphere_count, -1)
+    if view.fibres is not None:
+        sphere_fibre = view.fibres.sphere_fibre(view.sphere_count).astype(int)
+    free = sphere_fibre < 0  # free spheres: fibres of one, numbered after the fibres
+    fibres = int(sphere_fibre.max(initial=-1)) + 1
+    sphere_fibre[free] = fibres + np.arange(int(free.sum()))
+    fibres += int(free.sum())
+    if fibres < 2:
+        return []
+    gaps = np.zeros(0)
+    if len(pairs):
+        _, gaps = pair_gaps(state["position"], np.full(view.sphere_count, view.sphere_radius), pairs,
+                            np.array(view.scene.domain.shape, float), view.derived.fluid.wall_mask)
+    bond_gap = view.scene.contacts.cohesion_range
+    between = sphere_fibre[pairs[:, 0]] != sphere_fibre[pairs[:, 1]] if len(pairs) else np.zeros(0, bool)
+    labels = fibre_clusters(pairs, gaps, bond_gap, sphere_fibre, fibres)
+    return [{"step": view.step_index, **cluster_row(labels, int(np.sum((gaps < bond_gap) & between)))}]
 
 
 #: x, y, z -> 0, 1, 2.
@@ -441,7 +471,8 @@ def check_output_folder(scene: Scene, out: Path) -> None:
 
 
 #: The time series of a run folder, written as they are made (warpfibre.io.series).
-SERIES = ("timeseries.csv", "spheres.csv", "fibres.csv", "joints.csv", "turbulence.csv", "suspension.csv")
+SERIES = ("timeseries.csv", "spheres.csv", "fibres.csv", "joints.csv", "turbulence.csv", "suspension.csv",
+          "clusters.csv")
 
 
 class SceneRun:
@@ -529,6 +560,7 @@ class SceneRun:
         self.series["fibres.csv"].append(more_fibres)
         self.series["joints.csv"].append(more_joints)
         self.series["suspension.csv"].append(suspension_row(self.view))
+        self.series["clusters.csv"].append(clusters_row(self.view))
 
     def close(self) -> None:
         for series in self.series.values():
@@ -855,6 +887,8 @@ def _finish_scene(r: SceneRun, setup_seconds: float, run_seconds: float, batch: 
             summary["fibre_lengths"] = length_class_summary(summary["fibres"], lengths)  # chains of one, aside)
     if r.series["suspension.csv"].rows:
         summary["suspension"] = series_summary(r.series["suspension.csv"].rows)
+    if r.series["clusters.csv"].rows:
+        summary["clusters"] = series_summary(r.series["clusters.csv"].rows)
     profile = wall_profile(scene, derived, velocity, float(sim.step_index), with_exact=sim.spheres is None)
     if profile:
         write_csv(run_dir.file("profile.csv"), profile)

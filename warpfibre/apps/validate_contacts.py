@@ -288,6 +288,61 @@ def inelastic_collision(device: str, restitution: float, wall: bool = False, tol
                       f"{smallest:.4g}, {substeps} sub-steps")
 
 
+def cohesive_pair_under_load(device: str, law: str, load_fraction: float, hold: int = 10_000, ramp: int = 2000,
+                             cohesion_force: float = 1.0, cohesion_range: float = 0.5) -> CaseResult:
+    """A resting cohesive pair (contacts.cohesion = law, pull-off force F_p, range h_a, repulsion, no lubrication,
+    no fluid) pulled apart by a load ramped from 0 to load_fraction F_p over `ramp` steps and held for `hold` steps.
+    Below the pull-off force (fraction < 1) it stays together, at the static gap h_r - (F_p - L) / k_r where the
+    repulsion balances the net attraction; value: the mean gap over the hold, against that gap, within 1e-3 of h_r
+    (the ramp's residual oscillation), and no step may reach h_a. Above it (fraction > 1) it must separate: value,
+    the gap when the hold ends or once it is past 2 h_a (the pair is then free; a periodic box would bring its
+    images round), against h_a; the case fails if it is not past h_a."""
+    from ..core.particles import ADVANCE_ARGUMENTS, granular_update
+    from ..setup.derive import COHESION_LAWS
+
+    params, mass = _contact_params(lubrication=False)
+    params = replace(params, cohesion=COHESION_LAWS[law], cohesion_force=cohesion_force,
+                     cohesion_range=cohesion_range)
+    a, h_r, k_r = CONTACT_RADIUS, params.repulsion_range, params.stiffness
+    rest = h_r - cohesion_force / k_r  # the rest gap with the cohesion alone
+    x = np.array([[20.0, 20.0, 20.0], [20.0 + 2 * a + rest, 20.0, 20.0]])
+    update, arrays = granular_update(x, np.full(2, a), np.full(2, mass), (64.0, 40.0, 40.0), params, device,
+                                     params.substeps)
+    args = [arrays[k] for k in ADVANCE_ARGUMENTS]
+    load = load_fraction * cohesion_force
+    start = time.perf_counter()
+    gaps = []
+    steps = 0
+    for step in range(ramp + hold):
+        pull = load * min(1.0, (step + 1) / ramp)
+        arrays["load_force"].assign(np.array([[-pull, 0.0, 0.0], [pull, 0.0, 0.0]]))
+        update.advance(*args, dt=1.0)
+        steps += 1
+        position = arrays["position"].numpy()
+        gap = float(position[1, 0] - position[0, 0] - 2 * a)
+        if step >= ramp:
+            gaps.append(gap)
+        if gap > 2 * cohesion_range:
+            break
+    seconds = time.perf_counter() - start
+    gaps = np.array(gaps) if gaps else np.array([gap])
+    name = f"cohesive pair ({law.replace('_', ' ')}) under {load_fraction:g} of its pull-off force"
+    if load_fraction < 1.0:
+        static = h_r - (cohesion_force - load) / k_r
+        value, reference = float(gaps.mean()), static
+        error = (value - static) / h_r if gaps.max() < cohesion_range else math.inf
+        note = (f"stays together: mean gap {value:.5g} (static {static:.5g}, h_r {h_r:.4g}), largest "
+                f"{gaps.max():.5g} < h_a {cohesion_range:g}")
+        tolerance = 1e-3
+    else:
+        value, reference = gap, cohesion_range
+        error = 0.0 if gap > cohesion_range else math.inf
+        note = f"separates: gap {gap:.4g} > h_a {cohesion_range:g} after {steps} steps"
+        tolerance = 0.0
+    return CaseResult(name, a, value, reference, error, tolerance, steps * params.substeps, 0, seconds, device,
+                      f"{note}; F_p {cohesion_force:g}, k_r {k_r:.4g}, {params.substeps} sub-steps")
+
+
 def contacts_suite(device: str, quick: bool) -> list:
     """Granular contact cases without fluid: head-on restitution, cloud energy, squeeze-film law, approach speeds
     1e-4 .. 0.05 (quick: shorter slow approaches). The steps column counts particle sub-steps. Tolerances:
@@ -295,7 +350,8 @@ def contacts_suite(device: str, quick: bool) -> list:
     phase of entry), 3e-4 at 32 sub-steps, energy 1e-3, squeeze law 1 %, smallest gaps 1 % (measured < 0.1 %), also
     with the adaptive sub-steps; a sphere against a wall: the squeeze law 1 %, restitution 3e-3; a set restitution
     e < 1 (pair and wall): 1 % (measured within 0.13 % at e = 0.5 and 0.9), 2 % at e = 0.2 (+1.0 %: the dashpot's
-    entry impulse, relative to a small e)."""
+    entry impulse, relative to a small e); a cohesive pair under 0.98 and 1.02 of its pull-off force, both laws: stays
+    at its static gap to 1e-3 h_r, separates (quick: a hold of 2000 steps, full 10^4)."""
     slow = 600 if quick else 1500
     return [(head_on_collision, {}),
             (head_on_collision, dict(substeps=32, tolerance=3e-4)),
@@ -311,4 +367,6 @@ def contacts_suite(device: str, quick: bool) -> list:
             (inelastic_collision, dict(restitution=0.5)),
             (inelastic_collision, dict(restitution=0.5, wall=True)),
             (inelastic_collision, dict(restitution=0.9, wall=True)),
-            (inelastic_collision, dict(restitution=0.2, tolerance=0.02))]
+            (inelastic_collision, dict(restitution=0.2, tolerance=0.02)),
+            *((cohesive_pair_under_load, dict(law=law, load_fraction=fraction, hold=2000 if quick else 10_000))
+              for law in ("constant", "van_der_waals") for fraction in (0.98, 1.02))]

@@ -207,13 +207,79 @@ def jeffery_orbit(radius: float, device: str, spheres: int = 3, rod_ratio: float
                       f"j/a {rod_ratio}")
 
 
+def cohesive_encounter(radius: float, device: str, spheres: int = 1, cohesion: bool = True, tau: float = 0.8,
+                       strength: float = 5.0, strains: float = 10.0) -> CaseResult:
+    """Two bodies (free spheres, or welded fibres of `spheres` spheres along the vorticity axis y) in simple shear
+    (walls normal to z, flow along x), one a above the mid-plane and 3a behind the other, a below it: the shear
+    brings them together. Without cohesion the pair meets and parts again (its trajectories are open: lubrication
+    keeps the gap finite, and the pair separates symmetrically); with contacts.cohesion = constant at a pull-off
+    force of `strength` viscous forces 6 pi mu a^2 rate (cohesion_units = stokes) it stays joined and turns as a
+    doublet. Run for `strains` strain units, rate a^2 / nu = 0.18 (Re_p), h_a = 0.5.
+
+    Reported value: the largest surface gap between the bodies after their closest approach (cohesion: it must stay
+    below h_a, so error = 0 then, else inf), or the final gap (without: it must end past h_a). A pair that never
+    comes within h_a fails either way: the encounter did not happen."""
+    from ..core.simulation import Simulation
+
+    a = radius
+    box = [int(16 * a), int(8 * a) if spheres == 1 else int(2 * a * spheres + 6 * a), int(32 * a / 3)]
+    rate = 0.18 * ((tau - 0.5) / 3.0) / a ** 2
+    centre = np.array(box, float) / 2 - 0.5
+    ahead, behind = centre + [1.5 * a, 0.0, -0.5 * a], centre + [-1.5 * a, 0.0, 0.5 * a]
+    contacts = {"cohesion_range": 0.5}
+    if cohesion:
+        contacts.update(cohesion="constant", cohesion_force=strength, cohesion_units="stokes")
+    data = {"domain": {"shape": box, "walls": "z"}, "fluid": {"tau": tau}, "shear": {"rate": rate},
+            "initial": {"kind": "couette"}, "spheres": {"radius": a}, "contacts": contacts}
+    if spheres == 1:
+        data["spheres"]["positions"] = [ahead.tolist(), behind.tolist()]
+    else:
+        data["fibres"] = {"count": 2, "spheres": spheres, "joints": "stiff", "rod_ratio": 1.0,
+                          "positions": [ahead.tolist(), behind.tolist()], "directions": [[0.0, 1.0, 0.0]]}
+    start = time.perf_counter()
+    sim = Simulation(case_scene(data, "validate suspension"), device)
+    steps = int(strains / rate)
+    chunk = max(1, steps // 400)
+    first = spheres  # the second body's first sphere
+    gaps = []
+    for _ in range(steps // chunk):
+        sim.advance(chunk)
+        x = sim.spheres.state()["position"]
+        d = x[first:, None, :] - x[None, :first, :]
+        d[..., :2] -= np.array(box[:2], float) * np.round(d[..., :2] / np.array(box[:2], float))
+        gaps.append(float(np.linalg.norm(d, axis=-1).min() - 2 * a))
+    gaps = np.array(gaps)
+    seconds = time.perf_counter() - start
+    h_a = contacts["cohesion_range"]
+    met = np.nonzero(gaps < h_a)[0]
+    body = "spheres" if spheres == 1 else f"fibres of {spheres}"
+    name = f"two {body} in shear, {'cohesive: stay joined' if cohesion else 'no cohesion: part again'}"
+    if not len(met):
+        value, error, note = float(gaps.min()), math.inf, f"never within h_a = {h_a:g} (smallest gap {gaps.min():.3g})"
+    elif cohesion:
+        closest = int(np.argmin(gaps))
+        value = float(gaps[closest:].max())
+        error = 0.0 if value < h_a else math.inf
+        note = (f"smallest gap {gaps.min():.4g} at strain {(closest + 1) * chunk * rate:.2g}, then at most "
+                f"{value:.4g}: " + (f"< h_a {h_a:g}, joined" if value < h_a else f">= h_a {h_a:g}, parted"))
+    else:
+        value = float(gaps[-1])
+        error = 0.0 if value > h_a else math.inf
+        note = f"smallest gap {gaps.min():.4g}, final {value:.4g} " + ("> h_a: parted" if value > h_a else
+                                                                      "<= h_a: still together")
+    return CaseResult(name, a, value, h_a, error, 0.0, steps, int(np.prod(box)), seconds, device,
+                      f"{note}; pull-off force {strength:g} x 6 pi mu a^2 rate" if cohesion else note)
+
+
 def suspension_suite(device: str, quick: bool) -> list:
     """The suspension validation table (so far): the fluid's relative viscosity from the walls (1 to 1e-4), the
     stresslet of one torque-free sphere in shear against Batchelor (quick: a = 3 and 4 on the CPU at 6 %; full: a = 4
     and 6 at 3 %), that sphere's excess viscosity from the walls against its stresslet's share (1 %), and a rigid
     fibre of three spheres against Jeffery's orbit (quick: a = 3, one flip in the tight box, 2 % of a flip; full:
     a = 6, a period, 1 %), Einstein's [eta] from phi = 0.02 to 0.05 (10 %) and Krieger-Dougherty (15 %; quick: a = 3
-    in 36^3 at phi = 0.1; full: a = 6 in 96^3 at phi = 0.1, 0.2, 0.3)."""
+    in 36^3 at phi = 0.1; full: a = 6 in 96^3 at phi = 0.1, 0.2, 0.3), and two bodies brought together by the shear
+    that stay joined with cohesion and part without (quick: spheres of a = 3; full: spheres and fibres of three,
+    a = 6)."""
     if quick:
         return [(couette_viscosity, {"height": 24}),
                 (sphere_stresslet, {"radius": 3.0, "box": 24, "height": 32, "steps": 2100, "tolerance": 0.06}),
@@ -221,11 +287,15 @@ def suspension_suite(device: str, quick: bool) -> list:
                 (viscosity_two_ways, {"radius": 3.0, "box": 24, "height": 32, "steps": 2400}),
                 (jeffery_orbit, {"radius": 3.0, "flips": 1, "tight": True, "tau": 1.5, "tolerance": 0.02}),
                 (dilute_spheres, {"radius": 3.0, "box": 36, "volume_fractions": (0.02, 0.035, 0.05), "tau": 1.5}),
-                (dense_spheres, {"radius": 3.0, "box": 36, "volume_fraction": 0.1, "tau": 1.5})]
+                (dense_spheres, {"radius": 3.0, "box": 36, "volume_fraction": 0.1, "tau": 1.5}),
+                (cohesive_encounter, {"radius": 3.0, "cohesion": True}),
+                (cohesive_encounter, {"radius": 3.0, "cohesion": False})]
     return [(couette_viscosity, {"height": 48}),
             (sphere_stresslet, {"radius": 4.0, "box": 40, "height": 64}),
             (sphere_stresslet, {"radius": 6.0, "box": 64, "height": 96}),
             (viscosity_two_ways, {"radius": 6.0, "box": 64, "height": 96}),
             (jeffery_orbit, {"radius": 6.0, "flips": 2}),
             (dilute_spheres, {"radius": 6.0, "box": 96, "volume_fractions": (0.02, 0.035, 0.05)}),
-            *((dense_spheres, {"radius": 6.0, "box": 96, "volume_fraction": phi}) for phi in (0.1, 0.2, 0.3))]
+            *((dense_spheres, {"radius": 6.0, "box": 96, "volume_fraction": phi}) for phi in (0.1, 0.2, 0.3)),
+            *((cohesive_encounter, {"radius": 6.0, "spheres": n, "cohesion": c})
+              for n in (1, 3) for c in (True, False))]

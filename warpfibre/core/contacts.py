@@ -11,6 +11,10 @@ with n from 1 to 2 and surface gap h:
                                                                         speed w = (U_1 - U_2).n)
     lubrication  F_1 = -zeta / (1 + zeta dt_s / m_s) v*_n n   for h < h_c,
                  zeta = 6 pi mu a*^2 (1/h_e - 1/h_c), h_e = max(h, h_min), F_2 = -F_1.
+    cohesion     F_1 = +F(h) n                            for h < h_a (contacts.cohesion: constant or van der
+                                                                        Waals, ContactParameters.cohesion_at; not
+                                                                        between a fibre's joined neighbours), taken
+                                                                        with the repulsion at the sub-step's start
 
 v*_n = (U*_1 - U*_2).n is the approach velocity predicted over the sub-step from the current velocities, the
 loads and the repulsion (everything but the joint impulses). Why this form:
@@ -49,7 +53,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ..kernels import contact as kc
-from ..setup.derive import ContactParameters
+from ..setup.derive import COHESION_NONE, ContactParameters
 from .fluid import wp
 
 
@@ -178,9 +182,15 @@ class ContactForces:
     """
 
     def __init__(self, params: ContactParameters, radius: np.ndarray, box, walls: int, device: str,
-                 slots: int | None = None, scene_index: np.ndarray | None = None):
+                 slots: int | None = None, scene_index: np.ndarray | None = None,
+                 sphere_fibre: np.ndarray | None = None):
         self.params, self.device = params, device
         count = len(radius)
+        # each sphere's fibre, for the cohesion's joined neighbours (FibreSet.sphere_fibre; None: every sphere free);
+        # a placeholder without cohesion, which never reads it
+        cohesive = params.cohesion != COHESION_NONE
+        fibre = np.full(count, -1, np.int32) if sphere_fibre is None else np.asarray(sphere_fibre, np.int32)
+        self.sphere_fibre = wp.array(fibre if cohesive else np.full(1, -1, np.int32), dtype=wp.int32, device=device)
         self.pairs = ContactList(radius, box, params.search_range, device,
                                  slots or default_slots(np.asarray(radius, float), params.search_range), walls,
                                  scene_index)
@@ -215,6 +225,8 @@ class ContactForces:
         c.repulsion, c.partners_lubricated, c.force = self.repulsion, self.partners_lubricated, self.contact_force
         c.engage_gap, c.schedule = p.engage_gap, self.schedule
         c.scene, c.scenes = lst.sphere_scene, self.scenes
+        c.cohesion, c.cohesion_force, c.cohesion_range = p.cohesion, p.cohesion_force, p.cohesion_range
+        c.sphere_fibre = self.sphere_fibre
         self._kernel_set = c
         return c
 
@@ -277,12 +289,23 @@ class PairForces(NamedTuple):
     wall_along: np.ndarray
 
 
+def joined_pairs(pairs: np.ndarray, sphere_fibre: np.ndarray | None) -> np.ndarray:
+    """(P,) bool: which pairs (i, j) are neighbours joined in one fibre (no cohesion between them)."""
+    pairs = np.asarray(pairs, int).reshape(-1, 2)
+    if sphere_fibre is None or not len(pairs):
+        return np.zeros(len(pairs), bool)
+    fi, fj = sphere_fibre[pairs[:, 0]], sphere_fibre[pairs[:, 1]]
+    return (fi >= 0) & (fi == fj) & (np.abs(pairs[:, 0] - pairs[:, 1]) == 1)
+
+
 def contact_pair_forces(position: np.ndarray, velocity: np.ndarray, load_force: np.ndarray, mass: np.ndarray,
                         radius: np.ndarray, pairs: np.ndarray, params: ContactParameters, box, walls: int,
-                        dt: float) -> PairForces:
-    """Repulsion + lubrication of every candidate pair and wall contact for a sub-step of length dt (module
-    docstring; contact_forces sums them onto the spheres). position, velocity, load_force: (S, 3); mass, radius:
-    (S,); pairs: (P, 2) candidate pairs (i, j). dt = 0 gives the lubrication of the current velocities."""
+                        dt: float, sphere_fibre: np.ndarray | None = None) -> PairForces:
+    """Repulsion, cohesion and lubrication of every candidate pair and wall contact for a sub-step of length dt
+    (module docstring; contact_forces sums them onto the spheres). position, velocity, load_force: (S, 3); mass,
+    radius: (S,); pairs: (P, 2) candidate pairs (i, j); sphere_fibre: (S,) each sphere's fibre (-1: free; None: all
+    free), which the cohesion reads for the joined neighbours. dt = 0 gives the lubrication of the current
+    velocities."""
     pairs = np.asarray(pairs, int).reshape(-1, 2)
     i, j = pairs[:, 0], pairs[:, 1]
     n, h = pair_gaps(position, radius, pairs, box, walls) if len(pairs) else (np.zeros((0, 3)), np.zeros(0))
@@ -299,6 +322,8 @@ def contact_pair_forces(position: np.ndarray, velocity: np.ndarray, load_force: 
 
             along += dashpot(mass[i] * mass[j] / (mass[i] + mass[j]), h, ((velocity[i] - velocity[j]) * n).sum(1))
             wall_along += dashpot(mass[w], wh, (velocity[w] * wn).sum(axis=1))
+    if params.cohesion != COHESION_NONE:  # the attraction pulls the pair together: negative along
+        along -= np.where(joined_pairs(pairs, sphere_fibre), 0.0, params.cohesion_at(h))
     if params.lubrication:
         near, wall_near = h < params.cutoff, wh < params.cutoff
         partners = (np.bincount(i[near], minlength=len(mass)) + np.bincount(j[near], minlength=len(mass))
@@ -331,9 +356,10 @@ def _summed(forces: PairForces, spheres: int) -> np.ndarray:
 
 def contact_forces(position: np.ndarray, velocity: np.ndarray, load_force: np.ndarray, mass: np.ndarray,
                    radius: np.ndarray, pairs: np.ndarray, params: ContactParameters, box, walls: int,
-                   dt: float) -> np.ndarray:
+                   dt: float, sphere_fibre: np.ndarray | None = None) -> np.ndarray:
     """Repulsion + lubrication on every sphere, (S, 3), for a sub-step of length dt: the reference of the particle
     kernel's contact phases (module docstring; the wall faces of the wall mask are partners of every sphere).
-    position, velocity, load_force: (S, 3); mass, radius: (S,); pairs: (P, 2) candidate pairs (i, j)."""
-    return _summed(contact_pair_forces(position, velocity, load_force, mass, radius, pairs, params, box, walls, dt),
-                   len(mass))
+    position, velocity, load_force: (S, 3); mass, radius: (S,); pairs: (P, 2) candidate pairs (i, j); sphere_fibre
+    as contact_pair_forces'."""
+    return _summed(contact_pair_forces(position, velocity, load_force, mass, radius, pairs, params, box, walls, dt,
+                                       sphere_fibre), len(mass))

@@ -72,12 +72,10 @@ class DeviceFibres:
         t.start, t.length, t.joint_offset, t.joint_type = self.start, self.length, self.joint_offset, self.joint_type
         t.bending_stiffness, t.rod_length = self.bending_stiffness, self.rod_length
         t.b_plus0, t.b_minus0, t.rel0 = self.b_plus0, self.b_minus0, self.rel0
-        sphere_fibre = np.full(sphere_count, -1, np.int32)
         joint_fibre = np.zeros(n_j, np.int32)
-        for f, (first, n) in enumerate(zip(fibres.start, fibres.length, strict=True)):
-            sphere_fibre[first : first + n] = f
+        for f, n in enumerate(fibres.length):
             joint_fibre[offsets[f] : offsets[f] + max(int(n) - 1, 0)] = f
-        t.sphere_fibre, t.joint_fibre = arr(sphere_fibre, wp.int32), arr(joint_fibre, wp.int32)
+        t.sphere_fibre, t.joint_fibre = arr(fibres.sphere_fibre(sphere_count), wp.int32), arr(joint_fibre, wp.int32)
         t.joints = self.joint_count
         # (one thread on the CPU, unless Warp's experimental CPU blocks are on: kernels.blocks)
         self.block_threads = block_lanes(device, min(BLOCK_THREADS, 32 * -(-max(sphere_count, 1) // 32)))

@@ -113,6 +113,13 @@ class FibreSet:
         self.joint_sphere = np.where(k[None, :] < joints[:, None], self.start[:, None] + k[None, :], -1)
         self.joint_fibre = np.repeat(np.arange(len(self.start)), joints)
 
+    def sphere_fibre(self, sphere_count: int) -> np.ndarray:
+        """(sphere_count,) int32: each sphere's fibre, -1 for a sphere in none."""
+        out = np.full(sphere_count, -1, np.int32)
+        for f, (first, n) in enumerate(zip(self.start, self.length, strict=True)):
+            out[first : first + n] = f
+        return out
+
     @property
     def count(self) -> int:
         return len(self.start)

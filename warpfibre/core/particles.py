@@ -56,8 +56,9 @@ class ParticleUpdate:
         self.contacts = None
         if contacts is not None:
             self.box, self.walls = np.asarray(box, float), int(walls)
+            self.sphere_fibre = fibres.sphere_fibre(len(self.radius))
             self.contacts = ContactForces(contacts, self.radius, self.box, self.walls, device,
-                                          scene_index=scene_index)
+                                          scene_index=scene_index, sphere_fibre=self.sphere_fibre)
         self.rebuild_every = contacts.rebuild_every if contacts is not None else 1
         self._list_stale = True
         self.last_step: StepResult | None = None
@@ -124,11 +125,11 @@ class ParticleUpdate:
         force, mass = loads["force"][spheres], loads["mass"][spheres]
         contact = None
         if pairs is not None:
-            radius, params = self.radius[spheres], self.contacts.params
+            radius, params, sphere_fibre = self.radius[spheres], self.contacts.params, self.sphere_fibre[spheres]
 
             def contact(s: ChainState, dts: float) -> np.ndarray:
                 return contact_forces(s.position, s.velocity, force, mass, radius, pairs, params, self.box,
-                                      self.walls, dts)
+                                      self.walls, dts, sphere_fibre)
 
         result = advance_chains(fibres, part, force, loads["torque"][spheres], mass, loads["inertia"][spheres], dt=dt,
                                 substeps=n, baumgarte=self.baumgarte, projection=self.projection,

@@ -159,6 +159,11 @@ class FibreParameters:
     bending_rate: float = 0.0
 
 
+#: contacts.cohesion as the kernels read it (ContactParameters.cohesion).
+COHESION_NONE, COHESION_CONSTANT, COHESION_VAN_DER_WAALS = 0, 1, 2
+COHESION_LAWS = {"none": COHESION_NONE, "constant": COHESION_CONSTANT, "van_der_waals": COHESION_VAN_DER_WAALS}
+
+
 @dataclass(frozen=True)
 class ContactParameters:
     """Lattice parameters of the sphere contacts (METHOD.md §5; warpfibre.contacts).
@@ -175,6 +180,8 @@ class ContactParameters:
         rebuild_every: lattice steps between pair-list rebuilds (pair_list_interval).
         adaptive: the `substeps` run only in lattice steps where a listed pair's gap is below engage_gap (any other
             step takes Derived.quiet_substeps).
+        cohesion: the attraction's law (COHESION_*); cohesion_force: its pull-off force F_p (lattice units);
+            cohesion_range: h_a (absolute), the gap below which it acts (cohesion_at).
     """
 
     lubrication: bool
@@ -192,6 +199,28 @@ class ContactParameters:
     rebuild_every: int = 1
     adaptive: bool = False
     damping_ratio: float = 0.0
+    cohesion: int = COHESION_NONE
+    cohesion_force: float = 0.0
+    cohesion_range: float = 0.0
+
+    def cohesion_at(self, gap):
+        """The attraction of a pair (not joined neighbours) at surface gap h (array or float): 0 at or above h_a;
+        constant law: F_p; van der Waals: F_p (1/h_e^2 - 1/h_a^2) / (1/h_r^2 - 1/h_a^2), h_e = max(h, h_r), which is
+        A a* / 6 (1/h_e^2 - 1/h_a^2) (Derjaguin's sphere-sphere force A a* / 6 h^2, a* = a_1 a_2 / (a_1 + a_2),
+        shifted to zero at the cut-off and saturating inside the repulsion range). Its pull-off force, the largest
+        net attraction against the repulsion, is F_p in both: the attraction is largest at h_r, and inside h_r the
+        repulsion grows while it stays."""
+        import numpy as np
+
+        h = np.asarray(gap, float)
+        if self.cohesion == COHESION_NONE:
+            return np.zeros_like(h)
+        if self.cohesion == COHESION_CONSTANT:
+            shape = np.ones_like(h)
+        else:
+            h_a, h_r = self.cohesion_range, self.repulsion_range
+            shape = (1.0 / np.maximum(h, h_r) ** 2 - 1.0 / h_a ** 2) / (1.0 / h_r ** 2 - 1.0 / h_a ** 2)
+        return np.where(h < self.cohesion_range, self.cohesion_force * shape, 0.0)
 
     @property
     def engage_gap(self) -> float:
@@ -203,7 +232,8 @@ class ContactParameters:
     @property
     def search_range(self) -> float:
         """Gap below which pairs are listed: the largest force range plus the skin."""
-        ranges = ([self.cutoff] if self.lubrication else []) + ([self.repulsion_range] if self.repulsion else [])
+        ranges = ([self.cutoff] if self.lubrication else []) + ([self.repulsion_range] if self.repulsion else []) + (
+            [self.cohesion_range] if self.cohesion != COHESION_NONE else [])
         return max(ranges or [0.0]) + self.skin
 
 
@@ -272,8 +302,9 @@ def damping_ratio(restitution: float) -> float:
     return -log / math.sqrt(math.pi ** 2 + log ** 2)
 
 
-def derive_contacts(scene: Scene, nu: float, expected_speed: float, numbers: dict, warnings: list[str]):
-    """The [contacts] parameters of a scene: k_r from v_max, sub-steps from t_c, with their checks."""
+def derive_contacts(scene: Scene, nu: float, expected_speed: float, numbers: dict, warnings: list[str],
+                    shear_rate: float | None = None):
+    """The [contacts] parameters of a scene: k_r from v_max, sub-steps from t_c, the cohesion, with their checks."""
     from .scene import Spheres
 
     src, spec = scene.source, scene.contacts
@@ -311,11 +342,120 @@ def derive_contacts(scene: Scene, nu: float, expected_speed: float, numbers: dic
                          f"({2.0 * expected_speed:.3g}): a gap may shrink by that much in one step")
     p = replace(p, rebuild_every=pair_list_interval(spec.skin, expected_speed),
                 adaptive=bool(spec.adaptive_substeps and spec.repulsion))
+    for f in scene.fibres:
+        # joined neighbours sit 2 a (j/a - 1) apart: inside h_r the repulsion pushes on every joint, all the time
+        if spec.repulsion and f.spheres > 1 and 2.0 * spheres.radius * (f.rod_ratio - 1.0) < p.repulsion_range:
+            warnings.append(f"fibres.rod_ratio = {f.rod_ratio:g} puts a fibre's joined neighbours "
+                            f"{2.0 * spheres.radius * (f.rod_ratio - 1.0):.3g} apart, inside the repulsion range h_r = "
+                            f"{p.repulsion_range:.3g}: the repulsion pushes on every joint (k_r h_r = "
+                            f"{p.stiffness * p.repulsion_range:.3g}) and can drive the run unstable; use a rod ratio "
+                            f"above {1.0 + p.repulsion_range / (2.0 * spheres.radius):.4g}")
+            break
+    if spec.cohesion != "none":
+        p = derive_cohesion(scene, p, spheres.radius, nu, shear_rate, numbers)
     numbers.update({"contact_stiffness": p.stiffness, "contact_time": p.contact_time,
                     "contact_substeps": p.substeps, "contact_max_approach_speed": v_max,
                     "contact_rebuild_every": p.rebuild_every,
                     "lubrication_prefactor": 6.0 * math.pi * nu * (0.5 * spheres.radius) ** 2})
     return p
+
+
+def derive_cohesion(scene: Scene, p: ContactParameters, radius: float, nu: float, shear_rate: float | None,
+                    numbers: dict) -> ContactParameters:
+    """The cohesion of a [contacts] section (ContactParameters.cohesion_at), with its checks: a pull-off force the
+    repulsion holds (the pair's rest gap stays above h_r / 2), a range between h_r and the skin, and a law no stiffer
+    than the repulsion its sub-steps resolve."""
+    src, spec = scene.source, scene.contacts
+    if spec.cohesion_force is None:
+        raise SceneError(src, "contacts.cohesion_force", None, f"must be given with contacts.cohesion = "
+                         f"'{spec.cohesion}': the pull-off force (> 0, in contacts.cohesion_units)")
+    if not spec.repulsion:
+        raise SceneError(src, "contacts.repulsion", False, "must be true with contacts.cohesion: without the "
+                         "repulsion nothing keeps an attracted pair from overlapping")
+    if spec.cohesion_range <= p.repulsion_range:
+        raise SceneError(src, "contacts.cohesion_range", spec.cohesion_range, f"must exceed the repulsion range h_r "
+                         f"= {p.repulsion_range:.4g} (contacts.repulsion_range times a)")
+    if spec.cohesion_range > spec.skin:
+        raise SceneError(src, "contacts.cohesion_range", spec.cohesion_range, f"must be at most contacts.skin = "
+                         f"{spec.skin:g}: the pair list holds pairs up to the force range plus the skin, and a range "
+                         "past the skin would be missed between rebuilds")
+    viscous = 6.0 * math.pi * nu * radius ** 2 * (shear_rate or 0.0)  # the Stokes force unit, mu = nu (rho = 1)
+    if spec.cohesion_units == "stokes":
+        if shear_rate is None:
+            raise SceneError(src, "contacts.cohesion_units", "stokes", "needs a shear scene (the unit is 6 pi mu a^2 "
+                             "rate): give cohesion_force in lattice units")
+        force = spec.cohesion_force * viscous
+    else:
+        force = spec.cohesion_force
+    p = replace(p, cohesion=COHESION_LAWS[spec.cohesion], cohesion_force=force,
+                cohesion_range=spec.cohesion_range)
+    # at rest the attraction compresses the repulsion by F_p / k_r: past h_r / 2 a pair that is also approaching
+    # could reach contact (k_r was chosen for a penetration of h_r / 2 at v_max)
+    if force > 0.5 * p.stiffness * p.repulsion_range:
+        raise SceneError(src, "contacts.cohesion_force", spec.cohesion_force, f"must give F_p <= k_r h_r / 2 = "
+                         f"{0.5 * p.stiffness * p.repulsion_range:.4g} (now {force:.4g}): the attraction would "
+                         "press the pair through half the repulsion range; raise contacts.stiffness or "
+                         "contacts.max_approach_speed")
+    # the speeds the cohesion gives: a resting pair's peak must stay within the speeds the scene was sized for
+    # (v_max: the repulsion's k_r, and the fluid around the spheres), and a pair that meets at v_max must still be
+    # stopped by the repulsion on top of the attraction's own push
+    peak, _ = cohesive_approach(p, 0.0, radius)
+    _, entry = cohesive_approach(p, p.max_approach_speed, radius)
+    numbers["cohesion_peak_speed"], numbers["cohesion_entry_speed"] = peak, entry
+    lubricated = " and the lubrication" if p.lubrication else ""
+    if peak > p.max_approach_speed:
+        raise SceneError(src, "contacts.cohesion_force", spec.cohesion_force, f"pulls a resting pair together at up "
+                         f"to {peak:.3g} (the pair's equation of motion under the cohesion{lubricated}), faster than "
+                         f"the largest approach speed v_max = {p.max_approach_speed:.3g} the contacts and the fluid "
+                         "were sized for: lower contacts.cohesion_force or contacts.cohesion_range, or raise "
+                         f"contacts.max_approach_speed to {peak:.3g} or more")
+    if entry * math.sqrt(p.reduced_mass / p.stiffness) + force / p.stiffness >= p.repulsion_range:
+        raise SceneError(src, "contacts.cohesion_force", spec.cohesion_force, f"pulls a pair that meets at v_max = "
+                         f"{p.max_approach_speed:.3g} into the repulsion at {entry:.3g} (the pair's equation of "
+                         f"motion under the cohesion{lubricated}), faster than the repulsion (k_r = "
+                         f"{p.stiffness:.4g}) stops it within h_r = {p.repulsion_range:.3g} on top of the attraction: "
+                         "lower contacts.cohesion_force or contacts.cohesion_range, or raise contacts.stiffness")
+    if p.cohesion == COHESION_VAN_DER_WAALS:
+        # the law's stiffness at h_r, 2 C / h_r^3, against the repulsion's k_r that fixed the sub-steps
+        stiffness = 2.0 * force / p.repulsion_range ** 3 / (1.0 / p.repulsion_range ** 2 - 1.0 / p.cohesion_range ** 2)
+        if stiffness > p.stiffness:
+            raise SceneError(src, "contacts.cohesion_force", spec.cohesion_force, f"gives a van der Waals stiffness "
+                             f"{stiffness:.4g} at h_r, above the repulsion's k_r = {p.stiffness:.4g} that the "
+                             "sub-steps resolve: lower it, widen contacts.cohesion_range or raise contacts.stiffness")
+        a_star = 0.5 * radius
+        numbers["cohesion_hamaker"] = 6.0 * force / a_star / (1.0 / p.repulsion_range ** 2
+                                                              - 1.0 / p.cohesion_range ** 2)
+    h_r, h_a = p.repulsion_range, p.cohesion_range
+    if p.cohesion == COHESION_CONSTANT:
+        energy = force * (h_a - h_r)
+    else:  # C (1/h_r - 1/h_a - (h_a - h_r) / h_a^2), C = F_p / (1/h_r^2 - 1/h_a^2)
+        energy = force * (1.0 / h_r - 1.0 / h_a - (h_a - h_r) / h_a ** 2) / (1.0 / h_r ** 2 - 1.0 / h_a ** 2)
+    numbers["cohesion_force"] = force
+    numbers["cohesion_energy"] = energy  # the work to pull a pair from h_r out of range (lattice units)
+    if viscous > 0.0:
+        numbers["cohesion_over_viscous"] = force / viscous
+    return p
+
+
+def cohesive_approach(p: ContactParameters, start_speed: float, radius: float) -> tuple[float, float]:
+    """(peak, entry): the largest approach speed of a pair of equal spheres (radius a, reduced mass m*) pulled in by
+    the cohesion from the gap h_a, where it enters at start_speed, and its speed on reaching the repulsion range h_r:
+    m* dw/dt = F(h) - zeta(h) w, dh/dt = -w, with the cohesion F (ContactParameters.cohesion_at) and, where it is
+    on, the lubrication zeta = 6 pi mu a*^2 (1/h_e - 1/h_c) below h_c (a* = a / 2), in small steps (implicit in the
+    drag, so stable at any zeta dt / m*)."""
+    h, w, peak = p.cohesion_range * (1.0 - 1e-9), start_speed, start_speed  # (just inside: F(h_a) = 0)
+    a_star = 0.5 * radius
+    dt = 0.02
+    for _ in range(2_000_000):
+        if h <= p.repulsion_range:
+            break
+        zeta = 0.0
+        if p.lubrication and h < p.cutoff:
+            zeta = 6.0 * math.pi * p.viscosity * a_star ** 2 * (1.0 / max(h, p.saturation_gap) - 1.0 / p.cutoff)
+        w = (w + dt * float(p.cohesion_at(h)) / p.reduced_mass) / (1.0 + dt * zeta / p.reduced_mass)
+        peak = max(peak, w)
+        h -= dt * w
+    return peak, w
 
 
 def relaxation_rates(tau: float, collision: str, magic: float) -> tuple[float, float]:
@@ -457,7 +597,7 @@ def derive(scene: Scene) -> Derived:
         numbers["substeps"] = substeps
     contacts = None
     if scene.contacts is not None:
-        contacts = derive_contacts(scene, nu, expected, numbers, warnings)
+        contacts = derive_contacts(scene, nu, expected, numbers, warnings, shear_rate)
         numbers["substeps"] = max(int(numbers.get("substeps", 1)), contacts.substeps)
         if contacts.adaptive:  # the fibres keep their own count for the steps without an engaged pair
             numbers["quiet_substeps"] = max([1] + [p.substeps for p in fibre_parameters])

@@ -309,6 +309,17 @@ class Contacts:
                       "twice the largest sphere speed", gt=0.0, le=10.0)
     adaptive_substeps: bool = key(True, "run the repulsion's sub-steps only in lattice steps where some pair can "
                                   "come within the repulsion range; the other steps take the fibres' own count")
+    cohesion: str = key("none", "a short-range attraction between spheres (stickiness; joined neighbours of a fibre "
+                        "excluded): none; constant (the force cohesion_force at every gap below cohesion_range); or "
+                        "van_der_waals (A a* / 6 (1/h^2 - 1/h_a^2), saturating at h_r, A set by its pull-off force "
+                        "cohesion_force)", choices=("none", "constant", "van_der_waals"))
+    cohesion_force: float | None = key(None, "the pull-off force F_p of the cohesion: the largest net attraction of a "
+                                       "pair, in cohesion_units", gt=0.0)
+    cohesion_units: str = key("lattice", "units of cohesion_force: lattice (mass times lattice spacing per step^2), or "
+                              "stokes (times the viscous force 6 pi mu a^2 rate of a shear scene)",
+                              choices=("lattice", "stokes"))
+    cohesion_range: float = key(0.5, "surface gap h_a below which the cohesion acts (lattice spacings); above the "
+                                "repulsion range, at most contacts.skin", gt=0.0, le=10.0)
 
 
 @dataclass(frozen=True)
