@@ -24,6 +24,8 @@
 #                    precision axis of docs/VALIDATION.md has not measured on a GPU yet: stability, suspension)
 #   precision-dense  the suspension table's rows that moved in fp16s (the fluid's Couette viscosity, spheres at
 #                    phi = 0.3) in fp32 and fp16s, one after the other on one card
+#   cohesion         validate contacts (the cohesive pair rows with the rest) and the full table's cohesive encounters
+#                    in shear (spheres and fibres of three, a = 6, with and without cohesion)
 #   precision-turbulence, precision-study
 #                    validate turbulence / warpfibre study in fp32 and fp16s, one after the other on one card
 #   tests            the tests whose CUDA paths only a GPU runs, on cuda:0 (pytest importable)
@@ -104,6 +106,14 @@ with storage_of_cases('$s'):
     for r in (couette_viscosity(48, 'cuda:0'), dense_spheres(6.0, 96, 0.3, 'cuda:0')):
         print('$s', r.case, r.value, r.reference, f'{100 * r.error:+.2f} %', r.note, f'{r.wall_seconds:.1f} s')"
       done 2>&1 | tee "$out/precision-dense.txt" ;;
+    cohesion)
+      { py validate contacts --out "$out"
+        python3 -c "from warpfibre.apps.validate_suspension import cohesive_encounter
+for n in (1, 3):
+    for c in (True, False):
+        r = cohesive_encounter(6.0, 'cuda:0', spheres=n, cohesion=c)
+        print(r.case, r.value, 'ok' if r.passed else 'NO', r.note, f'{r.wall_seconds:.1f} s', r.steps, r.nodes, flush=True)"
+      } 2>&1 | tee "$out/cohesion.txt" ;;
     precision-turbulence)
       for s in fp32 fp16s; do py validate turbulence --storage $s --out "$out"; done 2>&1 \
         | tee "$out/precision-turbulence.txt" ;;
