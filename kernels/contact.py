@@ -132,6 +132,25 @@ def find_partners(position: wp.array(dtype=wp.vec3d), radius: wp.array(dtype=wp.
         wp.atomic_max(most, 0, found)
 
 
+@wp.kernel(enable_backward=False)
+def carry_springs(partner_start: wp.array(dtype=wp.int32), degree: wp.array(dtype=wp.int32),
+                  partner: wp.array(dtype=wp.int32), old_degree: wp.array(dtype=wp.int32),
+                  old_partner: wp.array(dtype=wp.int32), old_spring: wp.array(dtype=wp.vec3d),
+                  spring: wp.array(dtype=wp.vec3d)):
+    """The tangential springs across a rebuild of the partner lists: each new slot of sphere i takes the spring its
+    partner had in i's old list (the same slots, partner_start[i] = i slots), a pair new to the list none. A pair
+    in contact stays listed (the list reaches past h_r by the skin), so no contact loses its spring. Launch: S."""
+    i = wp.tid()
+    first = partner_start[i]
+    for k in range(degree[i]):
+        j = partner[first + k]
+        kept = wp.vec3d()
+        for m in range(old_degree[i]):
+            if old_partner[first + m] == j:
+                kept = old_spring[first + m]
+        spring[first + k] = kept
+
+
 @wp.func
 def wall_gap(p: wp.vec3d, a: wp.float64, box: wp.vec3d, axis: int, side: int):
     """Surface gap of a sphere (centre p, radius a) to the wall face at -1/2 (side 0) or box[axis] - 1/2 (side 1)."""
@@ -326,7 +345,9 @@ class ContactSet:
     batch; schedule[b] ends holding the count scene b's step ran. scene (S,): each sphere's scene; scenes: B (1 for
     one scene). cohesion (0 none, 1 constant, 2 van der Waals; warpfibre.setup.derive.ContactParameters.cohesion_at),
     cohesion_force F_p, cohesion_range h_a; sphere_fibre (S,): each sphere's fibre (-1: free), read with cohesion
-    only, so that the joined neighbours of a fibre do not attract (a length-1 array without).
+    only, so that the joined neighbours of a fibre do not attract (a length-1 array without). friction mu_f (0: none),
+    tangential_stiffness k_t; spring (S slots,): each listed pair's tangential spring in the slot of its partner,
+    torque (S,): the sub-step's contact torque (friction_loads; length-1 arrays without friction).
     """
 
     partner_start: wp.array(dtype=wp.int32)
@@ -353,6 +374,10 @@ class ContactSet:
     cohesion_force: wp.float64
     cohesion_range: wp.float64
     sphere_fibre: wp.array(dtype=wp.int32)
+    friction: wp.float64
+    tangential_stiffness: wp.float64
+    spring: wp.array(dtype=wp.vec3d)
+    torque: wp.array(dtype=wp.vec3d)
 
 
 @wp.func
@@ -385,12 +410,76 @@ def cohesion_pull(s: int, c: ContactSet, position: wp.array(dtype=wp.vec3d)):
     return force
 
 
+#: The reduced mass of the tangential motion of two touching solid spheres is 2/7 of the translational one: a
+#: tangential impulse P changes the contact's slip velocity by P (1/m_1 + 1/m_2) (1 + a^2 / k^2), k^2 = (2/5) a^2.
+TANGENTIAL_MASS_RATIO = wp.constant(wp.float64(2.0 / 7.0))
+
+
+@wp.func
+def friction_loads(s: int, c: ContactSet, position: wp.array(dtype=wp.vec3d), velocity: wp.array(dtype=wp.vec3d),
+                   angular_velocity: wp.array(dtype=wp.vec3d), mass: wp.array(dtype=wp.float64), dt: wp.float64):
+    """The tangential contact force and its torque on sphere s from its partners within the repulsion range h_r
+    (Cundall & Strack 1979). The slip velocity at the contact v_t is the relative surface velocity U_s - U_j +
+    (r_s Omega_s + r_j Omega_j) x n less its normal part, r_s = |d| a_s / (a_s + a_j) the lever to the contact
+    point. The pair's spring xi (kept in s's slot of the partner), turned into the present tangent plane at its
+    length, grows by v_t dt; F_t = -k_t xi - c_t v_t, c_t the dashpot of the restitution's damping ratio with m_t =
+    (2/7) m*, and where |F_t| exceeds mu_f F_n (F_n the repulsion's push, not below 0) it slides: F_t is cut to
+    mu_f F_n and the spring to the length that gives it. The torque r_s n x F_t. A pair leaving h_r forgets its
+    spring. The two spheres of a pair compute mirrored values (n and -n, xi and -xi), so forces cancel exactly and
+    the torques conserve angular momentum (the levers sum to the distance)."""
+    force = wp.vec3d()
+    torque = wp.vec3d()
+    h_r = c.repulsion_range
+    start = c.partner_start[s]
+    for k in range(c.degree[s]):
+        j = c.partner[start + k]
+        d = minimum_image(position[j] - position[s], c.box, c.walls)
+        squared = wp.dot(d, d)
+        if not gap_below(squared, c.radius[s] + c.radius[j], h_r):
+            c.spring[start + k] = wp.vec3d()
+            continue
+        distance = wp.sqrt(squared)
+        n = d * (wp.float64(1.0) / distance)
+        reduced = mass[s] * mass[j] / (mass[s] + mass[j])
+        relative = velocity[s] - velocity[j]
+        push = c.stiffness * (h_r - (distance - c.radius[s] - c.radius[j]))
+        if c.damping > wp.float64(0.0):
+            push = push + implicit_dashpot(c.damping, c.stiffness, reduced, dt) * wp.dot(relative, n)
+        # the contact point divides the line of centres in the ratio of the radii: levers that sum to the distance,
+        # so that the pair's torques conserve angular momentum whatever the gap
+        lever = distance / (c.radius[s] + c.radius[j])
+        slip = relative + wp.cross((lever * c.radius[s]) * angular_velocity[s]
+                                   + (lever * c.radius[j]) * angular_velocity[j], n)
+        slip = slip - wp.dot(slip, n) * n
+        xi = c.spring[start + k]
+        length = wp.length(xi)
+        xi = xi - wp.dot(xi, n) * n
+        turned = wp.length(xi)
+        if turned > wp.float64(0.0):
+            xi = xi * (length / turned)
+        xi = xi + dt * slip
+        tangential_mass = TANGENTIAL_MASS_RATIO * reduced
+        dashpot = wp.float64(0.0)
+        if c.damping > wp.float64(0.0):
+            dashpot = implicit_dashpot(c.damping, c.tangential_stiffness, tangential_mass, dt)
+        f_t = -c.tangential_stiffness * xi - dashpot * slip
+        limit = c.friction * wp.max(push, wp.float64(0.0))
+        magnitude = wp.length(f_t)
+        if magnitude > limit:
+            f_t = f_t * (limit / magnitude)
+            xi = -(f_t + dashpot * slip) * (wp.float64(1.0) / c.tangential_stiffness)
+        c.spring[start + k] = xi
+        force = force + f_t
+        torque = torque + (lever * c.radius[s]) * wp.cross(n, f_t)
+    return force, torque
+
+
 @wp.func
 def contact_repulsion(s: int, c: ContactSet, position: wp.array(dtype=wp.vec3d), velocity: wp.array(dtype=wp.vec3d),
-                      mass: wp.array(dtype=wp.float64), dt: wp.float64):
-    """Sphere s's soft-sphere repulsion (with the cohesion, if any: the forces of the sub-step's start positions) and
-    lubrication-partner count into the scratch of c (the dashpot, if any, from the start velocities of the sub-step
-    of length dt)."""
+                      angular_velocity: wp.array(dtype=wp.vec3d), mass: wp.array(dtype=wp.float64), dt: wp.float64):
+    """Sphere s's soft-sphere repulsion (with the cohesion and the friction, if any: the forces of the sub-step's
+    start state; the friction's torque into c.torque) and lubrication-partner count into the scratch of c (the
+    dashpots, if any, from the start velocities of the sub-step of length dt)."""
     lub_cutoff = wp.where(c.lubrication != 0, c.cutoff, wp.float64(-1.0))
     force, count = repulsion_and_count(s, 0, 1, c.partner_start, c.degree, c.partner, position, velocity, mass,
                                        c.radius, c.box, c.walls, c.repulsion_range, c.stiffness, c.damping,
@@ -403,6 +492,10 @@ def contact_repulsion(s: int, c: ContactSet, position: wp.array(dtype=wp.vec3d),
         count += wall_count
     if c.cohesion != 0:
         force = force + cohesion_pull(s, c, position)
+    if c.friction > wp.float64(0.0):
+        tangential, torque = friction_loads(s, c, position, velocity, angular_velocity, mass, dt)
+        force = force + tangential
+        c.torque[s] = torque
     c.repulsion[s] = force
     c.partners_lubricated[s] = count
 

@@ -438,7 +438,7 @@ def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = Tr
                         n_s, live, dts_s = scene_live(contact, s, sub, dt)
                         if live == 0:
                             continue
-                    contact_repulsion(s, contact, position, velocity, mass, dts_s)
+                    contact_repulsion(s, contact, position, velocity, angular_velocity, mass, dts_s)
                 block_sync()
                 for s in range(lane, spheres, threads):
                     dts_s = dts
@@ -467,9 +467,12 @@ def particle_block_kernel(contacts: bool, coupled: bool = False, ball: bool = Tr
                     if m > 0:
                         bend = bend - bending_torque(topo, f, m - 1, orientation)
                 force = load_force[s]
+                torque = load_torque[s] + bend
                 if wp.static(contacts):
                     force += contact.force[s]
-                du, dom = apply_inverse_mass(w, s, force, load_torque[s] + bend)
+                    if contact.friction > wp.float64(0.0):
+                        torque += contact.torque[s]
+                du, dom = apply_inverse_mass(w, s, force, torque)
                 velocity[s] = velocity[s] + dts_s * du
                 angular_velocity[s] = angular_velocity[s] + dts_s * dom
             block_sync()

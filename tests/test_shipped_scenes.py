@@ -260,15 +260,22 @@ def fibre_turbulence(path):
                  "initial.kind=random", "initial.wavenumber=2"], steps, check, joint_solve="device")
 
 
+def reduced_shear_suspension(path, more: list[str]) -> tuple[list[str], int]:
+    """A shear suspension scene reduced to fibres of three spheres of a = 3 in 32 x 24 x 24 at tau 2.5 (its shear
+    Reynolds number kept), plus `more`: the overrides and the steps of three times the shipped run in strain units."""
+    scene, d = shipped(path)
+    overrides = ["domain.shape=[32,24,24]", "spheres.radius=3.0", "fibres.spheres=3", "shear.length=3.0",
+                 "fluid.tau=2.5", *more]
+    rate = derive(load_scene(path, overrides)).fluid.shear_rate
+    return overrides, math.ceil(3 * d.fluid.shear_rate * scene.run.steps / rate)
+
+
 def suspension_shear(path):
     """Fibres of three welded spheres of a = 3 at the shipped phi = 0.1 in 32 x 24 x 24 (5 fibres), shear Reynolds
     number 0.1 as shipped, tau 2.5 (a shear rate of 7.4e-3 per step), for three times the shipped 10 strain units:
     4090 steps. No sphere overlaps another or a wall, eta_r exceeds 1, and over the second half the walls' eta_r - 1
     and the particle stress's share of it agree (the momentum balance of a suspension in shear)."""
-    scene, d = shipped(path)
-    overrides = ["domain.shape=[32,24,24]", "spheres.radius=3.0", "fibres.spheres=3", "shear.length=3.0",
-                 "fluid.tau=2.5", "run.diagnostics_every=20"]
-    steps = math.ceil(3 * d.fluid.shear_rate * scene.run.steps / derive(load_scene(path, overrides)).fluid.shear_rate)
+    overrides, steps = reduced_shear_suspension(path, ["run.diagnostics_every=20"])
     assert 4000 < steps < 4200
 
     def check(folder, summary, small, d):
@@ -309,10 +316,7 @@ def flocculation(path):
     in clusters (all five in one by step 400, measured; the same run without cohesion: 0.43 of them, in flocs that
     part and form again). In this 24-high box the one floc spans the gap between the walls, and at 57 strain units
     (7720 steps) the plug they shear went unstable (a density excursion at a wall node)."""
-    scene, d = shipped(path)
-    overrides = ["domain.shape=[32,24,24]", "spheres.radius=3.0", "fibres.spheres=3", "shear.length=3.0",
-                 "fluid.tau=2.5", "contacts.cohesion_force=1.0", "run.diagnostics_every=40"]
-    steps = math.ceil(3 * d.fluid.shear_rate * scene.run.steps / derive(load_scene(path, overrides)).fluid.shear_rate)
+    overrides, steps = reduced_shear_suspension(path, ["contacts.cohesion_force=1.0", "run.diagnostics_every=40"])
     assert 4000 < steps < 4200
 
     def check(folder, summary, small, d):

@@ -343,6 +343,71 @@ def cohesive_pair_under_load(device: str, law: str, load_fraction: float, hold: 
                       f"{note}; F_p {cohesion_force:g}, k_r {k_r:.4g}, {params.substeps} sub-steps")
 
 
+def oblique_run(device: str, params, mass: float, normal_speed: float, tangential_speed: float,
+                solver: str = "device") -> dict:
+    """Two equal spheres of radius 6 without fluid, centres on the x axis, meeting at normal speed v_n and with a
+    tangential (y) contact velocity v_t, no spin: stepped until they part. Returns the normal restitution (v_n' / v_n)
+    and the tangential contact velocity after the impact, (U_0 - U_1)_y + a (Omega_0 + Omega_1)_z."""
+    from ..core.particles import ADVANCE_ARGUMENTS, granular_update
+
+    a = CONTACT_RADIUS
+    # entering the repulsion range at the start: the impact begins with the line of centres on x, and the velocities
+    # after it are taken along x and y (the line turns by v_t t_c / 2a while the contact slides, which the
+    # instantaneous impulse law leaves out; contacts sized for ten times the speed keep that below 1e-3 rad)
+    x = np.array([[20.0, 20.0, 20.0], [20.0 + 2 * a + params.repulsion_range, 20.0, 20.0]])
+    v = np.array([[0.5 * normal_speed, 0.5 * tangential_speed, 0.0], [-0.5 * normal_speed, -0.5 * tangential_speed,
+                                                                          0.0]])
+    update, arrays = granular_update(x, np.full(2, a), np.full(2, mass), (64.0, 40.0, 40.0), params, device,
+                                     params.substeps, velocity=v, solver=solver)
+    args = [arrays[k] for k in ADVANCE_ARGUMENTS]
+    steps = 0
+    while steps < 1000:  # until the pair separates out of the repulsion range (the impact may last under a step)
+        update.advance(*args, dt=1.0)
+        steps += 1
+        position, u = arrays["position"].numpy(), arrays["velocity"].numpy()
+        d = position[1] - position[0]
+        if np.linalg.norm(d) - 2 * a > params.repulsion_range and (u[1] - u[0]) @ d > 0.0:
+            break
+    u, omega, position = arrays["velocity"].numpy(), arrays["angular_velocity"].numpy(), arrays["position"].numpy()
+    return {"restitution": (u[1, 0] - u[0, 0]) / normal_speed,
+            "slip": (u[0, 1] - u[1, 1]) + a * (omega[0, 2] + omega[1, 2]), "steps": steps,
+            "momentum": mass * u.sum(axis=0),
+            "angular_momentum": float(mass * np.cross(position, u).sum(axis=0)[2] + 0.4 * mass * a * a
+                                      * omega[:, 2].sum())}
+
+
+def oblique_impact(device: str, ratio: float, friction: float = 0.3, restitution: float = 0.5,
+                   tolerance: float = 0.01) -> CaseResult:
+    """Chung & Ooi's (2011) oblique impact of two equal spheres (their test 6, the rigid-body impulse law): at a
+    tangential-to-normal ratio of contact velocities v_t / v_n = ratio (7/2) mu_f (1 + e), no spin. In gross sliding
+    (ratio >= 1: the contact slides throughout) the slip velocity drops by (7/2) mu_f (1 + e) v_n, e the normal
+    restitution the collision leaves (measured in the run); below the transition the contact sticks for part of it
+    and the drop is smaller (a tangential spring also reverses the slip). Value: the drop over (7/2) mu_f (1 + e) v_n,
+    against 1 for ratio >= 1; for ratio < 1 the case states the drop is below the sliding law's by more than the
+    tolerance (reference: its bound, min(ratio, 1))."""
+    # contacts sized for ten times the impact speed: the line of centres turns by v_t t_c / 2a while the contact
+    # slides, which the instantaneous impulse law leaves out
+    params, mass = _contact_params(lubrication=False, restitution=restitution, v_max=0.1)
+    params = replace(params, friction=friction, tangential_stiffness=2.0 / 7.0 * params.stiffness)
+    v_n = 0.01
+    law = 3.5 * friction * (1.0 + restitution) * v_n
+    start = time.perf_counter()
+    run = oblique_run(device, params, mass, v_n, ratio * law)
+    e = run["restitution"]
+    sliding = 3.5 * friction * (1.0 + e) * v_n
+    drop = (ratio * law - run["slip"]) / sliding
+    seconds = time.perf_counter() - start
+    name = f"oblique impact, v_t / v_n at {ratio:g} x (7/2) mu (1 + e)"
+    note = (f"slip {ratio * law:.4g} -> {run['slip']:.4g}, e {e:.4f}, mu_f {friction:g}, {run['steps']} steps of "
+            f"{params.substeps} sub-steps")
+    if ratio >= 1.0:
+        return CaseResult(name + ": gross sliding", CONTACT_RADIUS, drop, 1.0, drop - 1.0, tolerance,
+                          run["steps"] * params.substeps, 0, seconds, device, note)
+    error = 0.0 if drop < 1.0 - tolerance else math.inf
+    return CaseResult(name + ": sticks, less than the sliding drop", CONTACT_RADIUS, drop, 1.0, error, 0.0,
+                      run["steps"] * params.substeps, 0, seconds, device, note)
+
+
 def contacts_suite(device: str, quick: bool) -> list:
     """Granular contact cases without fluid: head-on restitution, cloud energy, squeeze-film law, approach speeds
     1e-4 .. 0.05 (quick: shorter slow approaches). The steps column counts particle sub-steps. Tolerances:
@@ -351,7 +416,10 @@ def contacts_suite(device: str, quick: bool) -> list:
     with the adaptive sub-steps; a sphere against a wall: the squeeze law 1 %, restitution 3e-3; a set restitution
     e < 1 (pair and wall): 1 % (measured within 0.13 % at e = 0.5 and 0.9), 2 % at e = 0.2 (+1.0 %: the dashpot's
     entry impulse, relative to a small e); a cohesive pair under 0.98 and 1.02 of its pull-off force, both laws: stays
-    at its static gap to 1e-3 h_r, separates (quick: a hold of 2000 steps, full 10^4)."""
+    at its static gap to 1e-3 h_r, separates (quick: a hold of 2000 steps, full 10^4); oblique impacts with friction
+    (Chung & Ooi): in gross sliding the slip drops by (7/2) mu_f (1 + e) v_n to 1 % at e = 1 and 0.9, to 5 % at e =
+    0.5 (+3.3 %: the dashpot's pull at the end of the contact is part of e but pushes no friction), and sticking
+    below the transition drops less."""
     slow = 600 if quick else 1500
     return [(head_on_collision, {}),
             (head_on_collision, dict(substeps=32, tolerance=3e-4)),
@@ -369,4 +437,9 @@ def contacts_suite(device: str, quick: bool) -> list:
             (inelastic_collision, dict(restitution=0.9, wall=True)),
             (inelastic_collision, dict(restitution=0.2, tolerance=0.02)),
             *((cohesive_pair_under_load, dict(law=law, load_fraction=fraction, hold=2000 if quick else 10_000))
-              for law in ("constant", "van_der_waals") for fraction in (0.98, 1.02))]
+              for law in ("constant", "van_der_waals") for fraction in (0.98, 1.02)),
+            (oblique_impact, dict(ratio=2.0, restitution=1.0)),
+            (oblique_impact, dict(ratio=1.5, restitution=0.9)),
+            (oblique_impact, dict(ratio=4.0, restitution=0.9)),
+            (oblique_impact, dict(ratio=0.5, restitution=0.9)),
+            (oblique_impact, dict(ratio=2.0, restitution=0.5, tolerance=0.05))]

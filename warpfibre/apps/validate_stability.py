@@ -446,6 +446,54 @@ def stiff_lubricated_cloud(device: str, steps: int = 60) -> StabilityResult:
                            samples={"energy": energy, "substeps_ran": planned})
 
 
+def _cohesive_pair_data(contacts: dict, gap: float = 0.3) -> dict:
+    a = 3.0
+    return {"scene": {"name": "stability cohesive pair"}, "domain": {"shape": [32, 24, 24]}, "fluid": {"tau": 0.8},
+            "spheres": {"radius": a, "positions": [[12.0, 11.5, 11.5], [12.0 + 2 * a + gap, 11.5, 11.5]]},
+            "contacts": {"cohesion": "constant", "cohesion_range": 0.5, **contacts}}
+
+
+def cohesive_pair_in_fluid(device: str, force: float = 0.05, steps: int = 600) -> StabilityResult:
+    """Two free spheres of a = 3 in quiescent fluid, 0.3 apart, pulled together by a constant cohesion of F_p =
+    force through the lubrication: stable, and resting at the gap where the repulsion balances the attraction,
+    h_r - F_p / k_r, to 1 % of h_r (the lubrication saturates below h_min, so the pair arrives in a few hundred
+    steps)."""
+    data = _cohesive_pair_data({"cohesion_force": force})
+
+    def gap(sim):
+        x = sim.spheres.state()["position"]
+        return float(np.linalg.norm(x[1] - x[0]) - 6.0)
+
+    run = _Run(data, device, steps, every=20, probe=gap)
+    if run.outcome != "finished":
+        return _result("cohesive pair pulled together in fluid", 3.0, run, 32 * 24 * 24, device, "stable")
+    p = run.sim.derived.contacts
+    static = p.repulsion_range - force / p.stiffness
+    value = run.samples[-1]
+    return _result("cohesive pair pulled together in fluid", 3.0, run, 32 * 24 * 24, device, "stable", value, static,
+                   (value - static) / p.repulsion_range, 0.01,
+                   note=f"gap {run.samples[0]:.3g} -> {value:.5g}, static {static:.5g} (h_r {p.repulsion_range:.3g}, "
+                   f"F_p {force:g}, k_r {p.stiffness:.4g})")
+
+
+def cohesion_too_strong(device: str) -> StabilityResult:
+    """A pull-off force past half of what the repulsion holds (k_r h_r / 2): refused before the run, naming
+    contacts.cohesion_force."""
+    run = _Run(_cohesive_pair_data({"cohesion_force": 100.0}), device, 10)
+    return _result("cohesion stronger than the repulsion holds", 3.0, run, 32 * 24 * 24, device, "caught",
+                   keywords=("contacts.cohesion_force", "k_r h_r / 2"))
+
+
+def tangential_spring_too_stiff(device: str) -> StabilityResult:
+    """A friction spring with k_t = k_r (3.5 times the default 2/7): its contact time is not resolved by the
+    contacts' sub-steps, refused before the run with the sub-steps it would need."""
+    data = _cohesive_pair_data({"friction": 0.3, "tangential_stiffness": 1.0})
+    data["contacts"].pop("cohesion")
+    run = _Run(data, device, 10)
+    return _result("friction spring stiffer than the sub-steps resolve", 3.0, run, 32 * 24 * 24, device, "caught",
+                   keywords=("contacts.tangential_stiffness", "sub-steps"))
+
+
 def stability_suite(device: str, quick: bool) -> list:
     """The stability map (docs/STABILITY.md). --quick: a = 3, small boxes, few steps, on the CPU in minutes."""
     cases = [(bent_doublet, dict(gamma_star=g)) for g in STIFFNESS_STARS]
@@ -467,4 +515,5 @@ def stability_suite(device: str, quick: bool) -> list:
     cases += [(dense_suspension, dict(box=48, steps=40, joint_solve=solve) if quick
                else dict(box=64, steps=400, joint_solve=solve)) for solve in ("host", "device")]
     cases += [(stiff_lubricated_cloud, {})]
+    cases += [(cohesive_pair_in_fluid, {}), (cohesion_too_strong, {}), (tangential_spring_too_stiff, {})]
     return cases

@@ -202,17 +202,41 @@ class ContactForces:
         # count it runs alone
         self.scenes = self.pairs.scenes
         self.schedule = wp.full(self.scenes, params.substeps, dtype=wp.int32, device=device)
+        # friction: each listed pair's tangential spring (in its partner slot) and each sphere's contact torque, with
+        # the list's previous state to carry the springs across a rebuild; placeholders without friction
+        self.friction = params.friction > 0.0
+        self.torque = wp.zeros(count if self.friction else 1, dtype=wp.vec3d, device=device)
+        self._allocate_springs()
         self._kernel_set = None
 
+    def _allocate_springs(self) -> None:
+        items = len(self.pairs.partner) if self.friction else 1
+        self.spring = wp.zeros(items, dtype=wp.vec3d, device=self.device)
+        self.old_spring = wp.zeros(items, dtype=wp.vec3d, device=self.device)
+        self.old_partner = wp.zeros(items, dtype=wp.int32, device=self.device)
+        self.old_degree = wp.zeros(self.pairs.count if self.friction else 1, dtype=wp.int32, device=self.device)
+
     def update(self, position) -> None:
-        """Rebuild the pair list (every ContactParameters.rebuild_every lattice steps)."""
-        self.pairs.update(position)
+        """Rebuild the pair list (every ContactParameters.rebuild_every lattice steps), the friction's springs
+        carried to the new slots (kernels.contact.carry_springs; launches only, capturable)."""
+        if not self.friction:
+            self.pairs.update(position)
+            return
+        lst = self.pairs
+        wp.copy(self.old_partner, lst.partner)
+        wp.copy(self.old_degree, lst.degree)
+        wp.copy(self.old_spring, self.spring)
+        lst.update(position)
+        wp.launch(kc.carry_springs, dim=lst.count, device=self.device,
+                  inputs=[lst.partner_start, lst.degree, lst.partner, self.old_degree, self.old_partner,
+                          self.old_spring, self.spring])
 
     def kernel_set(self):
         """The pair lists, parameters and per-sphere scratch as the one-block particle kernel reads them
         (kernels.contact.ContactSet; its force array is contact_force); made again once check() grew the
         buffer, since it holds the arrays of its making."""
-        if self._kernel_set is not None and self._kernel_set.partner is self.pairs.partner:
+        if (self._kernel_set is not None and self._kernel_set.partner is self.pairs.partner
+                and self._kernel_set.spring is self.spring):
             return self._kernel_set
         p, lst = self.params, self.pairs
         c = kc.ContactSet()
@@ -227,12 +251,31 @@ class ContactForces:
         c.scene, c.scenes = lst.sphere_scene, self.scenes
         c.cohesion, c.cohesion_force, c.cohesion_range = p.cohesion, p.cohesion_force, p.cohesion_range
         c.sphere_fibre = self.sphere_fibre
+        c.friction, c.tangential_stiffness = p.friction, p.tangential_stiffness
+        c.spring, c.torque = self.spring, self.torque
         self._kernel_set = c
         return c
 
     def check(self, position) -> bool:
-        """Host check every K steps: grow the partner slots if they overflowed (True: arrays changed, recapture)."""
-        return self.pairs.check_overflow(position)
+        """Host check every K steps: grow the partner slots if they overflowed (True: arrays changed, recapture); with
+        friction the springs move to the grown slots by their partners, on the host."""
+        if not self.friction:
+            return self.pairs.check_overflow(position)
+        lst = self.pairs
+        before = (lst.slots, lst.degree.numpy(), lst.partner.numpy(), self.spring.numpy())
+        grew = lst.check_overflow(position)
+        if grew:
+            slots, degree, partner, spring = before
+            kept = {(i, int(partner[i * slots + k])): spring[i * slots + k]
+                    for i in range(lst.count) for k in range(degree[i])}
+            self._allocate_springs()
+            new_degree, new_partner = lst.degree.numpy(), lst.partner.numpy()
+            moved = np.zeros((len(new_partner), 3))
+            for i in range(lst.count):
+                for k in range(new_degree[i]):
+                    moved[i * lst.slots + k] = kept.get((i, int(new_partner[i * lst.slots + k])), 0.0)
+            self.spring.assign(moved)
+        return grew
 
 
 # --- NumPy reference ---------------------------------------------------------------------------------------------
@@ -300,12 +343,14 @@ def joined_pairs(pairs: np.ndarray, sphere_fibre: np.ndarray | None) -> np.ndarr
 
 def contact_pair_forces(position: np.ndarray, velocity: np.ndarray, load_force: np.ndarray, mass: np.ndarray,
                         radius: np.ndarray, pairs: np.ndarray, params: ContactParameters, box, walls: int,
-                        dt: float, sphere_fibre: np.ndarray | None = None) -> PairForces:
+                        dt: float, sphere_fibre: np.ndarray | None = None,
+                        tangential: np.ndarray | None = None) -> PairForces:
     """Repulsion, cohesion and lubrication of every candidate pair and wall contact for a sub-step of length dt
     (module docstring; contact_forces sums them onto the spheres). position, velocity, load_force: (S, 3); mass,
     radius: (S,); pairs: (P, 2) candidate pairs (i, j); sphere_fibre: (S,) each sphere's fibre (-1: free; None: all
-    free), which the cohesion reads for the joined neighbours. dt = 0 gives the lubrication of the current
-    velocities."""
+    free), which the cohesion reads for the joined neighbours; tangential: (S, 3) the friction's forces of the
+    sub-step (friction_loads), which the lubrication's predicted velocities include as the repulsion's. dt = 0 gives
+    the lubrication of the current velocities."""
     pairs = np.asarray(pairs, int).reshape(-1, 2)
     i, j = pairs[:, 0], pairs[:, 1]
     n, h = pair_gaps(position, radius, pairs, box, walls) if len(pairs) else (np.zeros((0, 3)), np.zeros(0))
@@ -317,8 +362,8 @@ def contact_pair_forces(position: np.ndarray, velocity: np.ndarray, load_force: 
         wall_along += np.where(wh < h_r, params.stiffness * (h_r - wh), 0.0)
         if params.damping_ratio > 0.0:  # the dashpot, in the sub-steps that start within h_r (implicit_dashpot)
             def dashpot(reduced, gap, approach):
-                c = 2 * params.damping_ratio * np.sqrt(params.stiffness * reduced)
-                return np.where(gap < h_r, c / (1 + c * dt / (2 * reduced)) * approach, 0.0)
+                return np.where(gap < h_r, _implicit_dashpot(params.damping_ratio, params.stiffness, reduced, dt)
+                                * approach, 0.0)
 
             along += dashpot(mass[i] * mass[j] / (mass[i] + mass[j]), h, ((velocity[i] - velocity[j]) * n).sum(1))
             wall_along += dashpot(mass[w], wh, (velocity[w] * wn).sum(axis=1))
@@ -329,6 +374,8 @@ def contact_pair_forces(position: np.ndarray, velocity: np.ndarray, load_force: 
         partners = (np.bincount(i[near], minlength=len(mass)) + np.bincount(j[near], minlength=len(mass))
                     + np.bincount(w[wall_near], minlength=len(mass)))
         repulsion = _summed(PairForces(i, j, n, h, along, w, wn, wall_along), len(mass))
+        if tangential is not None:
+            repulsion = repulsion + tangential
         predicted = velocity + dt * (load_force + repulsion) / mass[:, None]
         he = np.maximum(h[near], params.saturation_gap)
         a_star = radius[i[near]] * radius[j[near]] / (radius[i[near]] + radius[j[near]])
@@ -356,10 +403,77 @@ def _summed(forces: PairForces, spheres: int) -> np.ndarray:
 
 def contact_forces(position: np.ndarray, velocity: np.ndarray, load_force: np.ndarray, mass: np.ndarray,
                    radius: np.ndarray, pairs: np.ndarray, params: ContactParameters, box, walls: int,
-                   dt: float, sphere_fibre: np.ndarray | None = None) -> np.ndarray:
+                   dt: float, sphere_fibre: np.ndarray | None = None,
+                   tangential: np.ndarray | None = None) -> np.ndarray:
     """Repulsion + lubrication on every sphere, (S, 3), for a sub-step of length dt: the reference of the particle
     kernel's contact phases (module docstring; the wall faces of the wall mask are partners of every sphere).
     position, velocity, load_force: (S, 3); mass, radius: (S,); pairs: (P, 2) candidate pairs (i, j); sphere_fibre
-    as contact_pair_forces'."""
+    and tangential as contact_pair_forces'."""
     return _summed(contact_pair_forces(position, velocity, load_force, mass, radius, pairs, params, box, walls, dt,
-                                       sphere_fibre), len(mass))
+                                       sphere_fibre, tangential), len(mass))
+
+
+class FrictionHistory:
+    """The tangential springs of the pairs in contact, for the NumPy reference (friction_loads): springs[(i, j)]
+    (i < j) is the pair's spring xi as sphere i sees it (sphere j holds -xi); a pair that leaves the repulsion range
+    is dropped. The device keeps the same springs in the pairs' partner slots (kernels.contact.friction_loads)."""
+
+    def __init__(self):
+        self.springs: dict[tuple[int, int], np.ndarray] = {}
+
+
+def friction_loads(position: np.ndarray, velocity: np.ndarray, angular_velocity: np.ndarray, mass: np.ndarray,
+                   radius: np.ndarray, pairs: np.ndarray, params: ContactParameters, box, walls: int, dt: float,
+                   history: FrictionHistory) -> tuple[np.ndarray, np.ndarray]:
+    """The friction's force and torque on every sphere, (S, 3) each, for a sub-step of length dt from the sub-step's
+    start state, updating the springs of `history`: the reference of kernels.contact.friction_loads (its docstring
+    has the law), pair by pair from the first sphere's side."""
+    force, torque = np.zeros((len(mass), 3)), np.zeros((len(mass), 3))
+    pairs = np.asarray(pairs, int).reshape(-1, 2)
+    kept = {}
+    if len(pairs):
+        n_all, h_all = pair_gaps(position, radius, pairs, box, walls)
+        for (i, j), n, h in zip(pairs, n_all, h_all, strict=True):
+            if h >= params.repulsion_range:
+                continue
+            key = (i, j) if i < j else (j, i)
+            sign = 1.0 if i < j else -1.0
+            reduced = mass[i] * mass[j] / (mass[i] + mass[j])
+            relative = velocity[i] - velocity[j]
+            push = params.stiffness * (params.repulsion_range - h)
+            if params.damping_ratio > 0.0:
+                push += _implicit_dashpot(params.damping_ratio, params.stiffness, reduced, dt) * relative @ n
+            lever = (h + radius[i] + radius[j]) / (radius[i] + radius[j])  # to the contact point: r_i + r_j = |d|
+            slip = relative + np.cross((lever * radius[i]) * angular_velocity[i]
+                                       + (lever * radius[j]) * angular_velocity[j], n)
+            slip = slip - (slip @ n) * n
+            xi = sign * history.springs.get(key, np.zeros(3))
+            length = np.linalg.norm(xi)
+            xi = xi - (xi @ n) * n
+            turned = np.linalg.norm(xi)
+            if turned > 0.0:
+                xi = xi * (length / turned)
+            xi = xi + dt * slip
+            dashpot = 0.0
+            if params.damping_ratio > 0.0:
+                dashpot = _implicit_dashpot(params.damping_ratio, params.tangential_stiffness,
+                                            2.0 / 7.0 * reduced, dt)
+            f_t = -params.tangential_stiffness * xi - dashpot * slip
+            limit = params.friction * max(push, 0.0)
+            magnitude = np.linalg.norm(f_t)
+            if magnitude > limit:
+                f_t = f_t * (limit / magnitude)
+                xi = -(f_t + dashpot * slip) / params.tangential_stiffness
+            kept[key] = sign * xi
+            force[i] += f_t
+            force[j] -= f_t
+            torque[i] += (lever * radius[i]) * np.cross(n, f_t)
+            torque[j] += (lever * radius[j]) * np.cross(n, f_t)
+    history.springs = kept
+    return force, torque
+
+
+def _implicit_dashpot(damping: float, stiffness: float, reduced, dt: float):
+    """kernels.contact.implicit_dashpot: c / (1 + c dt / 2m*), c = 2 zeta sqrt(k m*)."""
+    c = 2.0 * damping * np.sqrt(stiffness * reduced)
+    return c / (1.0 + c * dt / (2.0 * reduced))

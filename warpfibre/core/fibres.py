@@ -342,7 +342,7 @@ def inverse_mass_matrices(mass: np.ndarray, inertia: np.ndarray, moment: np.ndar
 def advance_chains(fibres: FibreSet, state: ChainState, force: np.ndarray, torque: np.ndarray, mass: np.ndarray,
                    inertia: np.ndarray, dt: float = 1.0, substeps: int = 1, baumgarte: float = 0.2,
                    projection: bool = True, moment: np.ndarray | None = None,
-                   contacts: Callable[[ChainState, float], np.ndarray] | None = None) -> StepResult:
+                   contacts: Callable[[ChainState, float], np.ndarray | tuple] | None = None) -> StepResult:
     """Advance every sphere by dt in `substeps` symplectic-Euler sub-steps with the fibre joints enforced.
 
     Args:
@@ -352,8 +352,9 @@ def advance_chains(fibres: FibreSet, state: ChainState, force: np.ndarray, torqu
         projection: project the positions back onto the joints (one Newton pass) after every position update.
         moment: (S, 3) first moments coupling translation and rotation in the generalised mass (the implicit
             immersed-boundary update, kernels.rigid); None for plain rigid bodies.
-        contacts: contacts(state, dt_s) -> (S, 3) contact forces (warpfibre.contacts.contact_forces), evaluated at
-            the start of every sub-step and added to `force`; None: no contacts.
+        contacts: contacts(state, dt_s) -> (S, 3) contact forces (warpfibre.contacts.contact_forces), or a tuple of
+            forces and torques (with friction), evaluated at the start of every sub-step and added to the loads;
+            None: no contacts.
     Returns:
         StepResult with the joint forces lambda/dt_s (on the first sphere of each joint) averaged over sub-steps.
     """
@@ -364,8 +365,12 @@ def advance_chains(fibres: FibreSet, state: ChainState, force: np.ndarray, torqu
     energy = np.zeros(fibres.count)
     for _ in range(substeps):
         bend, energy = bending_torques(fibres, state.orientation, s_count)
-        total = force if contacts is None else force + contacts(state, dts)
-        load = np.concatenate([total, torque + bend], axis=1)
+        total, contact_torque = force, 0.0
+        if contacts is not None:
+            loads = contacts(state, dts)
+            contact_force, contact_torque = loads if isinstance(loads, tuple) else (loads, 0.0)
+            total = force + contact_force
+        load = np.concatenate([total, torque + bend + contact_torque], axis=1)
         v = np.concatenate([state.velocity, state.angular_velocity], axis=1)
         v = v + dts * (w @ load[..., None])[..., 0]
         lam = np.zeros((fibres.count, fibres.max_joints, 6))

@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..setup.derive import ContactParameters
-from .contacts import ContactForces, contact_forces, pair_gaps, wall_gaps
+from .contacts import ContactForces, FrictionHistory, contact_forces, friction_loads, pair_gaps, wall_gaps
 from .fibres import ChainState, FibreSet, StepResult, advance_chains, fibre_subset
 from .fluid import wp
 
@@ -60,6 +60,8 @@ class ParticleUpdate:
             self.contacts = ContactForces(contacts, self.radius, self.box, self.walls, device,
                                           scene_index=scene_index, sphere_fibre=self.sphere_fibre)
         self.rebuild_every = contacts.rebuild_every if contacts is not None else 1
+        #: the host path's tangential springs (contacts.friction), per first sphere of the part a step advances
+        self.friction_history: dict[int, FrictionHistory] = {}
         self._list_stale = True
         self.last_step: StepResult | None = None
 
@@ -126,10 +128,17 @@ class ParticleUpdate:
         contact = None
         if pairs is not None:
             radius, params, sphere_fibre = self.radius[spheres], self.contacts.params, self.sphere_fibre[spheres]
+            history = self.friction_history.setdefault(spheres.start or 0, FrictionHistory())
 
-            def contact(s: ChainState, dts: float) -> np.ndarray:
-                return contact_forces(s.position, s.velocity, force, mass, radius, pairs, params, self.box,
-                                      self.walls, dts, sphere_fibre)
+            def contact(s: ChainState, dts: float):
+                if params.friction == 0.0:
+                    return contact_forces(s.position, s.velocity, force, mass, radius, pairs, params, self.box,
+                                          self.walls, dts, sphere_fibre)
+                tangential, torque = friction_loads(s.position, s.velocity, s.angular_velocity, mass, radius, pairs,
+                                                    params, self.box, self.walls, dts, history)
+                normal = contact_forces(s.position, s.velocity, force, mass, radius, pairs, params, self.box,
+                                        self.walls, dts, sphere_fibre, tangential)
+                return normal + tangential, torque
 
         result = advance_chains(fibres, part, force, loads["torque"][spheres], mass, loads["inertia"][spheres], dt=dt,
                                 substeps=n, baumgarte=self.baumgarte, projection=self.projection,

@@ -182,6 +182,7 @@ class ContactParameters:
             step takes Derived.quiet_substeps).
         cohesion: the attraction's law (COHESION_*); cohesion_force: its pull-off force F_p (lattice units);
             cohesion_range: h_a (absolute), the gap below which it acts (cohesion_at).
+        friction: mu_f of the tangential contact force (0: none); tangential_stiffness: its spring's k_t.
     """
 
     lubrication: bool
@@ -202,6 +203,8 @@ class ContactParameters:
     cohesion: int = COHESION_NONE
     cohesion_force: float = 0.0
     cohesion_range: float = 0.0
+    friction: float = 0.0
+    tangential_stiffness: float = 0.0
 
     def cohesion_at(self, gap):
         """The attraction of a pair (not joined neighbours) at surface gap h (array or float): 0 at or above h_a;
@@ -353,6 +356,8 @@ def derive_contacts(scene: Scene, nu: float, expected_speed: float, numbers: dic
             break
     if spec.cohesion != "none":
         p = derive_cohesion(scene, p, spheres.radius, nu, shear_rate, numbers)
+    if spec.friction > 0.0:
+        p = derive_friction(scene, p, numbers)
     numbers.update({"contact_stiffness": p.stiffness, "contact_time": p.contact_time,
                     "contact_substeps": p.substeps, "contact_max_approach_speed": v_max,
                     "contact_rebuild_every": p.rebuild_every,
@@ -435,6 +440,26 @@ def derive_cohesion(scene: Scene, p: ContactParameters, radius: float, nu: float
     if viscous > 0.0:
         numbers["cohesion_over_viscous"] = force / viscous
     return p
+
+
+def derive_friction(scene: Scene, p: ContactParameters, numbers: dict) -> ContactParameters:
+    """The friction of a [contacts] section: k_t = (k_t / k_r) k_r, with the check that its contact time (pi sqrt(m_t
+    / k_t), m_t = (2/7) m* for solid spheres) is resolved by the contacts' sub-steps as the normal one is."""
+    src, spec = scene.source, scene.contacts
+    if not spec.repulsion:
+        raise SceneError(src, "contacts.repulsion", False, "must be true with contacts.friction: the Coulomb limit is "
+                         "a multiple of the repulsion's push")
+    k_t = spec.tangential_stiffness * p.stiffness
+    per_contact = STEPS_PER_CONTACT if p.damping_ratio == 0.0 else STEPS_PER_DAMPED_CONTACT
+    tangential_time, needed = contact_substeps(2.0 / 7.0 * p.reduced_mass, k_t, per_contact=per_contact)
+    if needed > p.substeps:
+        raise SceneError(src, "contacts.tangential_stiffness", spec.tangential_stiffness, f"gives a tangential "
+                         f"contact time {tangential_time:.3g} that needs {needed} particle sub-steps per step, where "
+                         f"the contacts run {p.substeps}: at most about "
+                         f"{spec.tangential_stiffness * (p.substeps / needed) ** 2:.3g} here "
+                         "(2/7 matches the normal spring)")
+    numbers["friction_tangential_stiffness"] = k_t
+    return replace(p, friction=spec.friction, tangential_stiffness=k_t)
 
 
 def cohesive_approach(p: ContactParameters, start_speed: float, radius: float) -> tuple[float, float]:

@@ -309,6 +309,11 @@ class Contacts:
                       "twice the largest sphere speed", gt=0.0, le=10.0)
     adaptive_substeps: bool = key(True, "run the repulsion's sub-steps only in lattice steps where some pair can "
                                   "come within the repulsion range; the other steps take the fibres' own count")
+    friction: float = key(0.0, "Coulomb friction coefficient mu_f of the tangential contact force (a linear "
+                          "spring-dashpot slipping at mu_f times the repulsion's push, Cundall-Strack) between spheres "
+                          "within the repulsion range; 0: frictionless", ge=0.0, le=10.0)
+    tangential_stiffness: float = key(2.0 / 7.0, "k_t / k_r of the friction's tangential spring; 2/7 (the default) "
+                                      "gives it the normal spring's period for solid spheres", gt=0.0, le=1.0)
     cohesion: str = key("none", "a short-range attraction between spheres (stickiness; joined neighbours of a fibre "
                         "excluded): none; constant (the force cohesion_force at every gap below cohesion_range); or "
                         "van_der_waals (A a* / 6 (1/h^2 - 1/h_a^2), saturating at h_r, A set by its pull-off force "
