@@ -160,3 +160,16 @@ def test_stokes_units_need_a_shear_and_scale_by_the_viscous_force():
     with pytest.raises(SceneError) as error:
         derive(scene_from_dict(data, "test"))
     assert error.value.key == "contacts.cohesion_units"
+
+
+def test_stability_rows_of_the_cohesion(device):
+    """`validate stability`: a cohesive pair pulled together through the fluid's lubrication rests at the gap where
+    the repulsion balances the attraction (to 1 % of h_r; measured 4e-6), and a pull-off force past k_r h_r / 2 is
+    refused before the run, naming the key."""
+    from warpfibre.apps.validate_stability import cohesion_too_strong, cohesive_pair_in_fluid
+
+    rest = cohesive_pair_in_fluid(device)
+    assert rest.passed, rest.note
+    assert rest.value < rest.reference + 1e-4 * 0.009
+    strong = cohesion_too_strong(device)
+    assert strong.passed and strong.outcome == "refused", strong.note

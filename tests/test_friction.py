@@ -193,3 +193,10 @@ def test_two_spheres_sliding_past_each_other_in_fluid_spin_up_with_friction(devi
         assert np.all(np.isfinite(state["angular_velocity"]))
         spins[mu] = np.abs(state["angular_velocity"][:, 2]).max()
     assert spins[0.5] > 3 * spins[0.0], spins
+
+
+def test_a_too_stiff_tangential_spring_is_a_caught_row_of_the_stability_map(device):
+    from warpfibre.apps.validate_stability import tangential_spring_too_stiff
+
+    row = tangential_spring_too_stiff(device)
+    assert row.passed and row.outcome == "refused" and "sub-steps" in row.message, row.note
