@@ -347,7 +347,9 @@ class ContactSet:
     cohesion_force F_p, cohesion_range h_a; sphere_fibre (S,): each sphere's fibre (-1: free), read with cohesion
     only, so that the joined neighbours of a fibre do not attract (a length-1 array without). friction mu_f (0: none),
     tangential_stiffness k_t; spring (S slots,): each listed pair's tangential spring in the slot of its partner,
-    torque (S,): the sub-step's contact torque (friction_loads; length-1 arrays without friction).
+    torque (S,): the sub-step's contact torque (friction_loads; length-1 arrays without friction); with walls,
+    wall_spring (6 S,): each sphere's spring against face 2 axis + side, and wall_velocity (6 B,): each scene's
+    face velocities (the faces of the wall mask; length-1 arrays without friction or walls).
     """
 
     partner_start: wp.array(dtype=wp.int32)
@@ -378,6 +380,8 @@ class ContactSet:
     tangential_stiffness: wp.float64
     spring: wp.array(dtype=wp.vec3d)
     torque: wp.array(dtype=wp.vec3d)
+    wall_spring: wp.array(dtype=wp.vec3d)
+    wall_velocity: wp.array(dtype=wp.vec3d)
 
 
 @wp.func
@@ -416,6 +420,61 @@ TANGENTIAL_MASS_RATIO = wp.constant(wp.float64(2.0 / 7.0))
 
 
 @wp.func
+def coulomb_spring(xi: wp.vec3d, slip: wp.vec3d, push: wp.float64, tangential_mass: wp.float64, c: ContactSet,
+                   dt: wp.float64):
+    """(F_t, xi'): the tangential spring-dashpot force -k_t xi - c_t v_t of a contact whose spring is xi (already
+    grown by the slip v_t dt), cut to the Coulomb limit mu_f max(push, 0) with the spring shortened to match
+    (Cundall-Strack); c_t the restitution's dashpot with the tangential mass."""
+    dashpot = wp.float64(0.0)
+    if c.damping > wp.float64(0.0):
+        dashpot = implicit_dashpot(c.damping, c.tangential_stiffness, tangential_mass, dt)
+    f_t = -c.tangential_stiffness * xi - dashpot * slip
+    limit = c.friction * wp.max(push, wp.float64(0.0))
+    magnitude = wp.length(f_t)
+    if magnitude > limit:
+        f_t = f_t * (limit / magnitude)
+        xi = -(f_t + dashpot * slip) * (wp.float64(1.0) / c.tangential_stiffness)
+    return f_t, xi
+
+
+@wp.func
+def wall_friction(s: int, c: ContactSet, position: wp.array(dtype=wp.vec3d), velocity: wp.array(dtype=wp.vec3d),
+                  angular_velocity: wp.array(dtype=wp.vec3d), mass: wp.array(dtype=wp.float64), dt: wp.float64):
+    """friction_loads' law against each wall face of the wall mask within h_r: the wall of infinite mass moving at
+    its face velocity (m* = m, m_t = (2/7) m), the contact point on the face (lever a + h), the spring in
+    c.wall_spring[6 s + 2 axis + side]."""
+    force = wp.vec3d()
+    torque = wp.vec3d()
+    m = mass[s]
+    a = c.radius[s]
+    scene_faces = c.scene[s] * 6
+    for axis in range(3):
+        if ((c.walls >> axis) & 1) != 0:
+            for side in range(2):
+                face = 2 * axis + side
+                h = wall_gap(position[s], a, c.box, axis, side)
+                if h >= c.repulsion_range:
+                    c.wall_spring[6 * s + face] = wp.vec3d()
+                    continue
+                n = wp.vec3d()
+                n[axis] = wp.where(side == 0, wp.float64(-1.0), wp.float64(1.0))  # towards the face
+                relative = velocity[s] - c.wall_velocity[scene_faces + face]
+                push = c.stiffness * (c.repulsion_range - h)
+                if c.damping > wp.float64(0.0):
+                    push = push + implicit_dashpot(c.damping, c.stiffness, m, dt) * wp.dot(relative, n)
+                lever = a + h
+                slip = relative + wp.cross(lever * angular_velocity[s], n)
+                slip = slip - wp.dot(slip, n) * n
+                xi = c.wall_spring[6 * s + face]
+                xi = xi - wp.dot(xi, n) * n + dt * slip  # (the face's normal never turns)
+                f_t, xi = coulomb_spring(xi, slip, push, TANGENTIAL_MASS_RATIO * m, c, dt)
+                c.wall_spring[6 * s + face] = xi
+                force = force + f_t
+                torque = torque + lever * wp.cross(n, f_t)
+    return force, torque
+
+
+@wp.func
 def friction_loads(s: int, c: ContactSet, position: wp.array(dtype=wp.vec3d), velocity: wp.array(dtype=wp.vec3d),
                    angular_velocity: wp.array(dtype=wp.vec3d), mass: wp.array(dtype=wp.float64), dt: wp.float64):
     """The tangential contact force and its torque on sphere s from its partners within the repulsion range h_r
@@ -426,7 +485,7 @@ def friction_loads(s: int, c: ContactSet, position: wp.array(dtype=wp.vec3d), ve
     (2/7) m*, and where |F_t| exceeds mu_f F_n (F_n the repulsion's push, not below 0) it slides: F_t is cut to
     mu_f F_n and the spring to the length that gives it. The torque r_s n x F_t. A pair leaving h_r forgets its
     spring. The two spheres of a pair compute mirrored values (n and -n, xi and -xi), so forces cancel exactly and
-    the torques conserve angular momentum (the levers sum to the distance)."""
+    the torques conserve angular momentum (the levers sum to the distance). The wall faces: wall_friction."""
     force = wp.vec3d()
     torque = wp.vec3d()
     h_r = c.repulsion_range
@@ -458,20 +517,17 @@ def friction_loads(s: int, c: ContactSet, position: wp.array(dtype=wp.vec3d), ve
         if turned > wp.float64(0.0):
             xi = xi * (length / turned)
         xi = xi + dt * slip
-        tangential_mass = TANGENTIAL_MASS_RATIO * reduced
-        dashpot = wp.float64(0.0)
-        if c.damping > wp.float64(0.0):
-            dashpot = implicit_dashpot(c.damping, c.tangential_stiffness, tangential_mass, dt)
-        f_t = -c.tangential_stiffness * xi - dashpot * slip
-        limit = c.friction * wp.max(push, wp.float64(0.0))
-        magnitude = wp.length(f_t)
-        if magnitude > limit:
-            f_t = f_t * (limit / magnitude)
-            xi = -(f_t + dashpot * slip) * (wp.float64(1.0) / c.tangential_stiffness)
+        f_t, xi = coulomb_spring(xi, slip, push, TANGENTIAL_MASS_RATIO * reduced, c, dt)
         c.spring[start + k] = xi
         force = force + f_t
         torque = torque + (lever * c.radius[s]) * wp.cross(n, f_t)
+    if c.walls != 0:
+        wall_force, wall_torque = wall_friction(s, c, position, velocity, angular_velocity, mass, dt)
+        force = force + wall_force
+        torque = torque + wall_torque
     return force, torque
+
+
 
 
 @wp.func

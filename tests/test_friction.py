@@ -200,3 +200,38 @@ def test_a_too_stiff_tangential_spring_is_a_caught_row_of_the_stability_map(devi
 
     row = tangential_spring_too_stiff(device)
     assert row.passed and row.outcome == "refused" and "sub-steps" in row.message, row.note
+
+
+@pytest.mark.parametrize("angle", [20.0, 60.0])
+def test_a_sphere_on_an_inclined_wall_rolls_or_slides_as_the_law_says(device, angle):
+    """mu_f = 0.3 (transition at tan(theta) = (7/2) mu_f, theta = 46.4 degrees): at 20 degrees it rolls at (5/7) g
+    sin(theta) (measured +0.17 %: the lever to the contact point is a + h, not a), its contact point at rest; at 60
+    it slides at g (sin(theta) - mu_f cos(theta)) (measured to 1e-13)."""
+    result = validate.sphere_on_incline(device, angle)
+    assert result.passed, result.note
+    assert abs(result.error) < (3e-3 if angle < 45 else 1e-9)
+
+
+def test_wall_friction_device_and_host_agree(device):
+    runs = [validate.sphere_on_incline(device, 20.0, steps=200, solver=solver) for solver in ("device", "host")]
+    assert runs[0].value == pytest.approx(runs[1].value, rel=1e-10)
+
+
+@pytest.mark.parametrize("solver", ["device", "host"])
+def test_a_moving_wall_drags_a_resting_sphere_at_mu_g(device, solver):
+    """A sphere resting under gravity g on the lower face of a z wall that moves at U along x slides on it: the
+    friction mu_f m g accelerates it at mu_f g along U and spins it up at (5/2) mu_f g / a, until it rolls."""
+    p, mass = validate._contact_params(lubrication=False)
+    p = replace(p, friction=0.3, tangential_stiffness=2.0 / 7.0 * p.stiffness)
+    g, speed = 1e-6, 0.01
+    faces = np.zeros((6, 3))
+    faces[4] = [speed, 0.0, 0.0]  # face 2 axis + side: z, lower
+    x = np.array([[20.0, 20.0, -0.5 + A + p.repulsion_range - mass * g / p.stiffness]])
+    update, arrays = granular_update(x, np.full(1, A), np.full(1, mass), (40.0, 40.0, 40.0), p, device, p.substeps,
+                                     solver=solver, walls=0b100, wall_velocity=faces)
+    arrays["load_force"].assign(np.array([[0.0, 0.0, -mass * g]]))
+    for _ in range(100):
+        update.advance(*[arrays[k] for k in ADVANCE_ARGUMENTS], dt=1.0)
+    u, omega = arrays["velocity"].numpy()[0], arrays["angular_velocity"].numpy()[0]
+    assert u[0] / 100 == pytest.approx(0.3 * g, rel=0.02)
+    assert -omega[1] / 100 == pytest.approx(2.5 * 0.3 * g / A, rel=0.02)  # the contact at -z: Omega_y < 0

@@ -408,6 +408,45 @@ def oblique_impact(device: str, ratio: float, friction: float = 0.3, restitution
                       run["steps"] * params.substeps, 0, seconds, device, note)
 
 
+def sphere_on_incline(device: str, angle: float, friction: float = 0.3, steps: int = 1500,
+                      tolerance: float = 0.01, solver: str = "device") -> CaseResult:
+    """A sphere resting on the lower face of a z wall (no fluid) under gravity g at `angle` degrees to the face's
+    normal, so that g sin(angle) pulls it along x (Chung & Ooi 2011's sphere on an inclined plane): it rolls without
+    slipping at (5/7) g sin(angle) where tan(angle) <= (7/2) mu_f, and slides at g (sin(angle) - mu_f cos(angle))
+    beyond. Value: the acceleration along the face (a line fitted to the velocity over the second half of the run)
+    against that law; the note gives the slip speed at the contact, ~0 when rolling."""
+    from ..core.particles import ADVANCE_ARGUMENTS, granular_update
+
+    params, mass = _contact_params(lubrication=False)
+    params = replace(params, friction=friction, tangential_stiffness=2.0 / 7.0 * params.stiffness)
+    a, g = CONTACT_RADIUS, 1e-6
+    theta = math.radians(angle)
+    weight = mass * g
+    rest = params.repulsion_range - weight * math.cos(theta) / params.stiffness
+    x = np.array([[20.0, 20.0, -0.5 + a + rest]])
+    update, arrays = granular_update(x, np.full(1, a), np.full(1, mass), (40.0, 40.0, 40.0), params, device,
+                                     params.substeps, solver=solver, walls=0b100)
+    arrays["load_force"].assign(np.array([[weight * math.sin(theta), 0.0, -weight * math.cos(theta)]]))
+    args = [arrays[k] for k in ADVANCE_ARGUMENTS]
+    start = time.perf_counter()
+    speeds, slips = [], []
+    for _ in range(steps):
+        update.advance(*args, dt=1.0)
+        u, omega = arrays["velocity"].numpy()[0], arrays["angular_velocity"].numpy()[0]
+        speeds.append(u[0])
+        slips.append(u[0] - a * omega[1])  # the contact point's speed along x (Omega_y > 0 rolls it forward)
+    seconds = time.perf_counter() - start
+    half = steps // 2
+    acceleration = float(np.polyfit(np.arange(half, steps), speeds[half:], 1)[0])
+    rolls = math.tan(theta) <= 3.5 * friction
+    law = (5.0 / 7.0) * g * math.sin(theta) if rolls else g * (math.sin(theta) - friction * math.cos(theta))
+    how = "rolls" if rolls else "slides"
+    return CaseResult(f"sphere on a wall inclined at {angle:g} degrees, mu_f {friction:g}: {how}", a,
+                      acceleration / g, law / g, acceleration / law - 1.0, tolerance, steps * params.substeps, 0,
+                      seconds, device, f"acceleration over g {acceleration / g:.5f} (law {law / g:.5f}); the "
+                      f"contact's slip speed at the end {slips[-1]:.3g} against the centre's {speeds[-1]:.3g}")
+
+
 def contacts_suite(device: str, quick: bool) -> list:
     """Granular contact cases without fluid: head-on restitution, cloud energy, squeeze-film law, approach speeds
     1e-4 .. 0.05 (quick: shorter slow approaches). The steps column counts particle sub-steps. Tolerances:
@@ -419,7 +458,8 @@ def contacts_suite(device: str, quick: bool) -> list:
     at its static gap to 1e-3 h_r, separates (quick: a hold of 2000 steps, full 10^4); oblique impacts with friction
     (Chung & Ooi): in gross sliding the slip drops by (7/2) mu_f (1 + e) v_n to 1 % at e = 1 and 0.9, to 5 % at e =
     0.5 (+3.3 %: the dashpot's pull at the end of the contact is part of e but pushes no friction), and sticking
-    below the transition drops less."""
+    below the transition drops less; a sphere on an inclined wall rolls at (5/7) g sin(theta) or slides at g (sin -
+    mu cos), 1 %."""
     slow = 600 if quick else 1500
     return [(head_on_collision, {}),
             (head_on_collision, dict(substeps=32, tolerance=3e-4)),
@@ -442,4 +482,6 @@ def contacts_suite(device: str, quick: bool) -> list:
             (oblique_impact, dict(ratio=1.5, restitution=0.9)),
             (oblique_impact, dict(ratio=4.0, restitution=0.9)),
             (oblique_impact, dict(ratio=0.5, restitution=0.9)),
-            (oblique_impact, dict(ratio=2.0, restitution=0.5, tolerance=0.05))]
+            (oblique_impact, dict(ratio=2.0, restitution=0.5, tolerance=0.05)),
+            (sphere_on_incline, dict(angle=20.0)),
+            (sphere_on_incline, dict(angle=60.0))]

@@ -176,6 +176,7 @@ class ContactForces:
         device: Warp device; scene_index: (S,) scene of each sphere in a batch (None: one scene).
     Attributes:
         contact_force: (S,) vec3d, the last sub-step's repulsion + lubrication on each sphere.
+        wall_velocity_host: (B, 6, 3) each scene's wall face velocities (face 2 axis + side; the friction's walls).
         repulsion, partners_lubricated: (S,) scratch of the one-block particle kernel (kernel_set).
         scenes: B, the scenes of a batch (1 for one scene); schedule (B,): the sub-steps each scene's lattice step
         ran (the adaptive sub-steps, planned inside the particle kernel).
@@ -183,7 +184,7 @@ class ContactForces:
 
     def __init__(self, params: ContactParameters, radius: np.ndarray, box, walls: int, device: str,
                  slots: int | None = None, scene_index: np.ndarray | None = None,
-                 sphere_fibre: np.ndarray | None = None):
+                 sphere_fibre: np.ndarray | None = None, wall_velocity: np.ndarray | None = None):
         self.params, self.device = params, device
         count = len(radius)
         # each sphere's fibre, for the cohesion's joined neighbours (FibreSet.sphere_fibre; None: every sphere free);
@@ -207,6 +208,13 @@ class ContactForces:
         self.friction = params.friction > 0.0
         self.torque = wp.zeros(count if self.friction else 1, dtype=wp.vec3d, device=device)
         self._allocate_springs()
+        # against the walls: a spring per sphere and face, and each scene's face velocities (B, 6, 3) (zero: at rest)
+        walled = self.friction and walls != 0
+        self.wall_spring = wp.zeros(6 * count if walled else 1, dtype=wp.vec3d, device=device)
+        faces = np.zeros((self.pairs.scenes, 6, 3)) if wall_velocity is None else np.asarray(wall_velocity, float)
+        self.wall_velocity_host = faces.reshape(self.pairs.scenes, 6, 3)
+        self.wall_velocity = wp.array(self.wall_velocity_host.reshape(-1, 3) if walled else np.zeros((1, 3)),
+                                      dtype=wp.vec3d, device=device)
         self._kernel_set = None
 
     def _allocate_springs(self) -> None:
@@ -253,6 +261,7 @@ class ContactForces:
         c.sphere_fibre = self.sphere_fibre
         c.friction, c.tangential_stiffness = p.friction, p.tangential_stiffness
         c.spring, c.torque = self.spring, self.torque
+        c.wall_spring, c.wall_velocity = self.wall_spring, self.wall_velocity
         self._kernel_set = c
         return c
 
@@ -419,15 +428,18 @@ class FrictionHistory:
     is dropped. The device keeps the same springs in the pairs' partner slots (kernels.contact.friction_loads)."""
 
     def __init__(self):
-        self.springs: dict[tuple[int, int], np.ndarray] = {}
+        self.springs: dict[tuple, np.ndarray] = {}  # (i, j) pairs, ('wall', i, face) wall contacts
 
 
 def friction_loads(position: np.ndarray, velocity: np.ndarray, angular_velocity: np.ndarray, mass: np.ndarray,
                    radius: np.ndarray, pairs: np.ndarray, params: ContactParameters, box, walls: int, dt: float,
-                   history: FrictionHistory) -> tuple[np.ndarray, np.ndarray]:
+                   history: FrictionHistory,
+                   wall_velocity: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The friction's force and torque on every sphere, (S, 3) each, for a sub-step of length dt from the sub-step's
-    start state, updating the springs of `history`: the reference of kernels.contact.friction_loads (its docstring
-    has the law), pair by pair from the first sphere's side."""
+    start state, updating the springs of `history`: the reference of kernels.contact.friction_loads and
+    wall_friction (their docstrings have the law), pair by pair from the first sphere's side, then every sphere
+    against the wall faces. wall_velocity: (S, 6, 3) the velocity of each face as each sphere's scene has it (face 2
+    axis + side; None: at rest)."""
     force, torque = np.zeros((len(mass), 3)), np.zeros((len(mass), 3))
     pairs = np.asarray(pairs, int).reshape(-1, 2)
     kept = {}
@@ -453,24 +465,47 @@ def friction_loads(position: np.ndarray, velocity: np.ndarray, angular_velocity:
             turned = np.linalg.norm(xi)
             if turned > 0.0:
                 xi = xi * (length / turned)
-            xi = xi + dt * slip
-            dashpot = 0.0
-            if params.damping_ratio > 0.0:
-                dashpot = _implicit_dashpot(params.damping_ratio, params.tangential_stiffness,
-                                            2.0 / 7.0 * reduced, dt)
-            f_t = -params.tangential_stiffness * xi - dashpot * slip
-            limit = params.friction * max(push, 0.0)
-            magnitude = np.linalg.norm(f_t)
-            if magnitude > limit:
-                f_t = f_t * (limit / magnitude)
-                xi = -(f_t + dashpot * slip) / params.tangential_stiffness
+            f_t, xi = _coulomb_spring(xi + dt * slip, slip, push, 2.0 / 7.0 * reduced, params, dt)
             kept[key] = sign * xi
             force[i] += f_t
             force[j] -= f_t
             torque[i] += (lever * radius[i]) * np.cross(n, f_t)
             torque[j] += (lever * radius[j]) * np.cross(n, f_t)
+    spheres, normals, gaps = wall_gaps(position, radius, box, walls)
+    faces = [2 * axis + side for axis in range(3) if walls >> axis & 1 for side in (0, 1)]
+    for k, (i, n, h) in enumerate(zip(spheres, normals, gaps, strict=True)):
+        if h >= params.repulsion_range:
+            continue
+        face = faces[k // len(mass)]
+        relative = velocity[i] - (0.0 if wall_velocity is None else wall_velocity[i, face])
+        push = params.stiffness * (params.repulsion_range - h)
+        if params.damping_ratio > 0.0:
+            push += _implicit_dashpot(params.damping_ratio, params.stiffness, mass[i], dt) * relative @ n
+        lever = radius[i] + h
+        slip = relative + np.cross(lever * angular_velocity[i], n)
+        slip = slip - (slip @ n) * n
+        xi = history.springs.get(("wall", i, face), np.zeros(3))
+        f_t, xi = _coulomb_spring(xi - (xi @ n) * n + dt * slip, slip, push, 2.0 / 7.0 * mass[i], params, dt)
+        kept[("wall", i, face)] = xi
+        force[i] += f_t
+        torque[i] += lever * np.cross(n, f_t)
     history.springs = kept
     return force, torque
+
+
+def _coulomb_spring(xi: np.ndarray, slip: np.ndarray, push: float, tangential_mass: float,
+                    params: ContactParameters, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """kernels.contact.coulomb_spring: (F_t, xi') of a grown spring xi, cut to the Coulomb limit."""
+    dashpot = 0.0
+    if params.damping_ratio > 0.0:
+        dashpot = _implicit_dashpot(params.damping_ratio, params.tangential_stiffness, tangential_mass, dt)
+    f_t = -params.tangential_stiffness * xi - dashpot * slip
+    limit = params.friction * max(push, 0.0)
+    magnitude = np.linalg.norm(f_t)
+    if magnitude > limit:
+        f_t = f_t * (limit / magnitude)
+        xi = -(f_t + dashpot * slip) / params.tangential_stiffness
+    return f_t, xi
 
 
 def _implicit_dashpot(damping: float, stiffness: float, reduced, dt: float):

@@ -37,12 +37,14 @@ class ParticleUpdate:
         contacts: contact parameters, or None for no contacts.
         box: (3,) periodic box lengths; walls: the wall mask, bit k for walls normal to axis k (contacts only).
         scene_index: (S,) scene of each sphere in a batch (contacts pair spheres of one scene only).
+        wall_velocity: (B, 6, 3) each scene's wall face velocities (face 2 axis + side), for the friction against
+            the walls; None: at rest.
     """
 
     def __init__(self, fibres: FibreSet, radius: np.ndarray, device: str, substeps: int = 1, baumgarte: float = 0.2,
                  projection: bool = True, solver: str = "host", contacts: ContactParameters | None = None,
                  box=None, walls: int = 0, scene_index: np.ndarray | None = None,
-                 quiet_substeps: int | None = None):
+                 quiet_substeps: int | None = None, wall_velocity: np.ndarray | None = None):
         self.fibres, self.device = fibres, device
         self.radius = np.asarray(radius, float)
         self.substeps, self.baumgarte, self.projection = int(substeps), float(baumgarte), bool(projection)
@@ -58,7 +60,10 @@ class ParticleUpdate:
             self.box, self.walls = np.asarray(box, float), int(walls)
             self.sphere_fibre = fibres.sphere_fibre(len(self.radius))
             self.contacts = ContactForces(contacts, self.radius, self.box, self.walls, device,
-                                          scene_index=scene_index, sphere_fibre=self.sphere_fibre)
+                                          scene_index=scene_index, sphere_fibre=self.sphere_fibre,
+                                          wall_velocity=wall_velocity)
+            # each sphere's wall face velocities, (S, 6, 3), for the host path's friction
+            self.sphere_wall_velocity = self.contacts.wall_velocity_host[self.contacts.pairs.scene_index]
         self.rebuild_every = contacts.rebuild_every if contacts is not None else 1
         #: the host path's tangential springs (contacts.friction), per first sphere of the part a step advances
         self.friction_history: dict[int, FrictionHistory] = {}
@@ -129,13 +134,14 @@ class ParticleUpdate:
         if pairs is not None:
             radius, params, sphere_fibre = self.radius[spheres], self.contacts.params, self.sphere_fibre[spheres]
             history = self.friction_history.setdefault(spheres.start or 0, FrictionHistory())
+            faces = self.sphere_wall_velocity[spheres]
 
             def contact(s: ChainState, dts: float):
                 if params.friction == 0.0:
                     return contact_forces(s.position, s.velocity, force, mass, radius, pairs, params, self.box,
                                           self.walls, dts, sphere_fibre)
                 tangential, torque = friction_loads(s.position, s.velocity, s.angular_velocity, mass, radius, pairs,
-                                                    params, self.box, self.walls, dts, history)
+                                                    params, self.box, self.walls, dts, history, faces)
                 normal = contact_forces(s.position, s.velocity, force, mass, radius, pairs, params, self.box,
                                         self.walls, dts, sphere_fibre, tangential)
                 return normal + tangential, torque
@@ -197,10 +203,11 @@ class ParticleUpdate:
 def granular_update(position: np.ndarray, radius: np.ndarray, mass: np.ndarray, box, contacts: ContactParameters,
                     device: str, substeps: int, solver: str = "device", velocity: np.ndarray | None = None,
                     fibres: FibreSet | None = None, quiet_substeps: int | None = None, projection: bool = True,
-                    walls: int = 0):
+                    walls: int = 0, wall_velocity: np.ndarray | None = None):
     """A ParticleUpdate and its device state for spheres without fluid (tests, validate contacts): every sphere a
     fibre of one unless `fibres` is given; inertia (2/5) M a^2, no IB moment; quiet_substeps, projection and walls
-    (the wall mask: the faces at -1/2 and box - 1/2 of its axes are contact partners) as ParticleUpdate's.
+    (the wall mask: the faces at -1/2 and box - 1/2 of its axes are contact partners) as ParticleUpdate's;
+    wall_velocity: (6, 3) the faces' velocities (face 2 axis + side), which the friction reads.
 
     Returns:
         (update, arrays) with arrays a dict of the state and load arrays advance() takes, by argument name
@@ -213,7 +220,8 @@ def granular_update(position: np.ndarray, radius: np.ndarray, mass: np.ndarray, 
         fibres = build_fibres([(p[None, :], np.empty((0, 3))) for p in position], ["flexible"] * count,
                               [0.0] * count, [1.0] * count)
     update = ParticleUpdate(fibres, radius, device, substeps=substeps, solver=solver, contacts=contacts, box=box,
-                            quiet_substeps=quiet_substeps, projection=projection, walls=walls)
+                            quiet_substeps=quiet_substeps, projection=projection, walls=walls,
+                            wall_velocity=None if wall_velocity is None else np.reshape(wall_velocity, (1, 6, 3)))
 
     def vec(values):
         return wp.array(np.asarray(values, float), dtype=wp.vec3d, device=device)

@@ -195,10 +195,11 @@ class SphereSystem:
         self.particles = None
         if fibres is not None:
             options = dict(self.fibre_options)
+            faces = np.array([q.wall_velocities for q in fluid.parameters], float).reshape(-1, 6, 3)
             self.particles = ParticleUpdate(fibres, np.full(s_count, p.radius), device,
                                             solver=options.pop("solver", "host"), contacts=contacts,
                                             box=fluid.shape[:3] if contacts else None, walls=fluid.walls,
-                                            scene_index=scenes,
+                                            scene_index=scenes, wall_velocity=faces,
                                             **options)
             self.load_force = wp.zeros(s_count, dtype=wp.vec3d, device=device)
             self.load_torque = wp.zeros(s_count, dtype=wp.vec3d, device=device)
