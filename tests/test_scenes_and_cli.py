@@ -214,7 +214,7 @@ def test_bench_spheres_and_fibres_write_json(tmp_path, device):
     assert fibres["bending_stiffness"] == 60.0
     assert {c["joint_solve"] for c in fibres["cases"]} == {"device", "host"}
     contact_rows = [c for c in fibres["cases"] if c["contacts"]]
-    assert len(contact_rows) == 1
+    assert [c["contacts"] for c in contact_rows] == ["plain", "friction", "cohesion"]
     assert all("contact_stage_ms" in c and c["substeps_ran"] >= c["quiet_substeps"] for c in contact_rows)
 
 

@@ -379,12 +379,19 @@ def time_stage(stage, device: str, seconds: float) -> float:
     return elapsed / repeats * 1e3
 
 
+#: The [contacts] of bench fibres' contact rows: frictionless, then with friction and with a weak cohesion (their cost
+#: over the frictionless contacts: the target is at most +30 % of the contact stage).
+CONTACT_VARIANTS = {"plain": {}, "friction": {"friction": 0.3},
+                    "cohesion": {"cohesion": "constant", "cohesion_force": 1e-3, "cohesion_range": 0.5}}
+
+
 def bench_fibres(device: str, size: int, counts: list[int], spheres: int = 6, radius: float = 6.0,
                  seconds: float = 1.0, say=print, bending_stiffness: float = 100.0) -> dict:
     """Whole-step time (IB + joints + fluid) for fibres of `spheres` spheres against the bare LBM step, with the
     joint solve on the device (captured on CUDA; on a GPU also with the other schedule, warpfibre.near) and on the
     host (NumPy, eager: one copy each way per step), and with [contacts] on the device: its whole step, and the
-    contact stage alone (time_contact_stage) against the bare LBM step (target <= 5 %).
+    contact stage alone (time_contact_stage) against the bare LBM step (target <= 5 %); then the same with friction
+    and with cohesion (CONTACT_VARIANTS; each row's "contacts" says which).
 
     bending_stiffness: gamma of the fibres' bending joints (lattice units). The default, 100, is what every figure in
     docs/PERFORMANCE.md ran with: 3 particle sub-steps at a = 6 and tau = 0.52. The study's stiffest bending fibre
@@ -401,9 +408,11 @@ def bench_fibres(device: str, size: int, counts: list[int], spheres: int = 6, ra
         f"a = {radius:g}, bending stiffness {bending_stiffness:g}")
     rows = []
     for count in counts:
-        # (joint solve, contacts, schedule): the automatic schedule, then on a GPU the other one for comparison
-        for joint_solve, contacts, schedule in (("device", False, "auto"), ("device", False, "other"),
-                                                ("host", False, "auto"), ("device", True, "auto")):
+        # (joint solve, contacts, schedule): the automatic schedule, then on a GPU the other one for comparison;
+        # the contacts frictionless, then with friction and with cohesion on (their cost over the plain contacts)
+        for joint_solve, contacts, schedule in (("device", "", "auto"), ("device", "", "other"),
+                                                ("host", "", "auto"), ("device", "plain", "auto"),
+                                                ("device", "friction", "auto"), ("device", "cohesion", "auto")):
             if schedule == "other":
                 if not is_cuda:
                     continue
@@ -419,7 +428,7 @@ def bench_fibres(device: str, size: int, counts: list[int], spheres: int = 6, ra
                                "bending_stiffness": float(bending_stiffness),
                                "positions": centres, "directions": [[1.0, 0.0, 0.0]]}}
             if contacts:
-                data["contacts"] = {}
+                data["contacts"] = CONTACT_VARIANTS[contacts]
             try:
                 sim = Simulation(scene_from_dict(data, "bench"), Execution(device, joint_solve, schedule))
             except SceneError as error:
@@ -441,6 +450,7 @@ def bench_fibres(device: str, size: int, counts: list[int], spheres: int = 6, ra
                    "added_percent_of_lbm": 100 * (per_step - bare_step) / bare_step,
                    "substeps": sim.derived.substeps, **overlap_numbers(sim)}
             label = f"{joint_solve} solve{' + contacts' if contacts else ''}"
+            label += f" ({contacts})" if contacts not in ("", "plain") else ""
             label += ", serial" if schedule == "serial" else (", split" if schedule == "split" else "")
             if contacts:
                 ms, ran = time_contact_stage(sim, device, seconds)
