@@ -173,3 +173,11 @@ def test_stability_rows_of_the_cohesion(device):
     assert rest.value < rest.reference + 1e-4 * 0.009
     strong = cohesion_too_strong(device)
     assert strong.passed and strong.outcome == "refused", strong.note
+
+
+def test_cohesion_on_neutrally_buoyant_spheres_warns():
+    data = flock_scene({})
+    data["spheres"]["density_ratio"] = 1.0
+    assert any("density ratio 1" in w for w in derive(scene_from_dict(data, "test")).warnings)
+    data["spheres"]["density_ratio"] = 3.0
+    assert not any("contacts.cohesion on spheres" in w for w in derive(scene_from_dict(data, "test")).warnings)

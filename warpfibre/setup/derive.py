@@ -356,6 +356,12 @@ def derive_contacts(scene: Scene, nu: float, expected_speed: float, numbers: dic
             break
     if spec.cohesion != "none":
         p = derive_cohesion(scene, p, spheres.radius, nu, shear_rate, numbers)
+        if spheres.density_ratio < LIGHT_COHESIVE_DENSITY_RATIO:
+            warnings.append(f"contacts.cohesion on spheres of density ratio {spheres.density_ratio:g}: near neutral "
+                            "buoyancy the immersed boundary's coupling carries strong contact forces poorly (the "
+                            "reduced flocculation scene at a pull-off force of 5 viscous forces went unstable at step "
+                            "120 at density ratio 1 and ran at 3; docs/STABILITY.md): watch the run's health, or "
+                            "lower contacts.cohesion_force")
     if spec.friction > 0.0:
         p = derive_friction(scene, p, numbers)
     numbers.update({"contact_stiffness": p.stiffness, "contact_time": p.contact_time,
@@ -363,6 +369,10 @@ def derive_contacts(scene: Scene, nu: float, expected_speed: float, numbers: dic
                     "contact_rebuild_every": p.rebuild_every,
                     "lubrication_prefactor": 6.0 * math.pi * nu * (0.5 * spheres.radius) ** 2})
     return p
+
+
+#: Below this density ratio a cohesive scene is warned (derive_contacts): measured unstable at 1, stable at 3.
+LIGHT_COHESIVE_DENSITY_RATIO = 1.5
 
 
 def derive_cohesion(scene: Scene, p: ContactParameters, radius: float, nu: float, shear_rate: float | None,
@@ -466,18 +476,27 @@ def cohesive_approach(p: ContactParameters, start_speed: float, radius: float) -
     """(peak, entry): the largest approach speed of a pair of equal spheres (radius a, reduced mass m*) pulled in by
     the cohesion from the gap h_a, where it enters at start_speed, and its speed on reaching the repulsion range h_r:
     m* dw/dt = F(h) - zeta(h) w, dh/dt = -w, with the cohesion F (ContactParameters.cohesion_at) and, where it is
-    on, the lubrication zeta = 6 pi mu a*^2 (1/h_e - 1/h_c) below h_c (a* = a / 2), in small steps (implicit in the
-    drag, so stable at any zeta dt / m*)."""
+    on, the lubrication zeta = 6 pi mu a*^2 (1/h_e - 1/h_c) below h_c (a* = a / 2). Implicit in the drag (stable at
+    any zeta dt / m*), in steps that move the gap by at most 1 % of itself (and at most 0.02 m* / zeta long where the
+    drag is weak): a few thousand steps whatever the speeds."""
     h, w, peak = p.cohesion_range * (1.0 - 1e-9), start_speed, start_speed  # (just inside: F(h_a) = 0)
     a_star = 0.5 * radius
-    dt = 0.02
-    for _ in range(2_000_000):
-        if h <= p.repulsion_range:
+    h_r, h_a = p.repulsion_range, p.cohesion_range
+    scale = p.cohesion_force
+    if p.cohesion == COHESION_VAN_DER_WAALS:
+        scale = p.cohesion_force / (1.0 / h_r ** 2 - 1.0 / h_a ** 2)
+    for _ in range(100_000):
+        if h <= h_r:
             break
+        force = scale if p.cohesion != COHESION_VAN_DER_WAALS else scale * (1.0 / h ** 2 - 1.0 / h_a ** 2)
         zeta = 0.0
         if p.lubrication and h < p.cutoff:
             zeta = 6.0 * math.pi * p.viscosity * a_star ** 2 * (1.0 / max(h, p.saturation_gap) - 1.0 / p.cutoff)
-        w = (w + dt * float(p.cohesion_at(h)) / p.reduced_mass) / (1.0 + dt * zeta / p.reduced_mass)
+        # the step: the gap moves by at most 1 % of itself, and the attraction alone changes w by at most 1 % of
+        # its terminal or inertial scale
+        terminal = force / zeta if zeta > 0.0 else math.sqrt(2.0 * force * h / p.reduced_mass)
+        dt = min(0.01 * h / max(w, 1e-300), 0.01 * p.reduced_mass * max(terminal, 1e-300) / max(force, 1e-300))
+        w = (w + dt * force / p.reduced_mass) / (1.0 + dt * zeta / p.reduced_mass)
         peak = max(peak, w)
         h -= dt * w
     return peak, w
