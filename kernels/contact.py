@@ -168,6 +168,17 @@ def implicit_dashpot(damping: wp.float64, stiffness: wp.float64, reduced_mass: w
 
 
 @wp.func
+def repulsion_push(gap: wp.float64, approach: wp.float64, reduced_mass: wp.float64, repulsion_range: wp.float64,
+                   stiffness: wp.float64, damping: wp.float64, dt: wp.float64):
+    """The repulsion's push k_r (h_r - h) of a contact at gap h < h_r, with the dashpot implicit_dashpot on its
+    approach speed where the damping ratio is above 0 (m*: the pair's reduced mass, a sphere's mass at a wall)."""
+    push = stiffness * (repulsion_range - gap)
+    if damping > wp.float64(0.0):
+        push = push + implicit_dashpot(damping, stiffness, reduced_mass, dt) * approach
+    return push
+
+
+@wp.func
 def wall_repulsion_and_count(p: wp.vec3d, v: wp.vec3d, m: wp.float64, a: wp.float64, box: wp.vec3d, walls: int,
                              repulsion_range: wp.float64, stiffness: wp.float64, damping: wp.float64,
                              lubrication_cutoff: wp.float64, dt: wp.float64):
@@ -176,18 +187,14 @@ def wall_repulsion_and_count(p: wp.vec3d, v: wp.vec3d, m: wp.float64, a: wp.floa
     how many of them are within the lubrication cut-off."""
     force = wp.vec3d()
     count = int(0)
-    dashpot = wp.float64(0.0)
-    if damping > wp.float64(0.0):
-        dashpot = implicit_dashpot(damping, stiffness, m, dt)
     for axis in range(3):
         if ((walls >> axis) & 1) != 0:
             for side in range(2):
                 h = wall_gap(p, a, box, axis, side)
                 if h < repulsion_range:
                     # away from the face: +axis from the lower one, -axis from the upper one
-                    push = stiffness * (repulsion_range - h)
-                    if damping > wp.float64(0.0):
-                        push = push + dashpot * wp.where(side == 0, -v[axis], v[axis])
+                    push = repulsion_push(h, wp.where(side == 0, -v[axis], v[axis]), m, repulsion_range, stiffness,
+                                          damping, dt)
                     force[axis] = force[axis] + wp.where(side == 0, push, -push)
                 if h < lubrication_cutoff:
                     count += 1
@@ -260,10 +267,9 @@ def repulsion_and_count(i: int, first: int, stride: int, partner_start: wp.array
             distance = wp.sqrt(squared)
             h = distance - radius[i] - radius[j]
             n = d * (wp.float64(1.0) / distance)
-            push = stiffness * (repulsion_range - h)
-            if damping > wp.float64(0.0):
-                reduced = mass[i] * mass[j] / (mass[i] + mass[j])
-                push = push + implicit_dashpot(damping, stiffness, reduced, dt) * wp.dot(velocity[i] - velocity[j], n)
+            reduced = mass[i] * mass[j] / (mass[i] + mass[j])
+            push = repulsion_push(h, wp.dot(velocity[i] - velocity[j], n), reduced, repulsion_range, stiffness,
+                                  damping, dt)
             force = force - push * n
         if gap_below(squared, reach, lubrication_cutoff):
             count += 1
@@ -384,6 +390,11 @@ class ContactSet:
     wall_velocity: wp.array(dtype=wp.vec3d)
 
 
+#: contacts.cohesion's van der Waals law as ContactSet.cohesion holds it (the kernels import no host code:
+#: warpfibre.setup.derive.COHESION_VAN_DER_WAALS is the same number, a test holds them equal)
+COHESION_VAN_DER_WAALS = wp.constant(2)
+
+
 @wp.func
 def cohesion_pull(s: int, c: ContactSet, position: wp.array(dtype=wp.vec3d)):
     """The attraction on sphere s from its partners within the cohesion range h_a, joined neighbours of one fibre
@@ -394,7 +405,7 @@ def cohesion_pull(s: int, c: ContactSet, position: wp.array(dtype=wp.vec3d)):
     h_r = c.repulsion_range
     h_a = c.cohesion_range
     scale = c.cohesion_force
-    if c.cohesion == 2:
+    if c.cohesion == COHESION_VAN_DER_WAALS:
         scale = c.cohesion_force / (wp.float64(1.0) / (h_r * h_r) - wp.float64(1.0) / (h_a * h_a))
     fibre = c.sphere_fibre[s]
     start = c.partner_start[s]
@@ -407,7 +418,7 @@ def cohesion_pull(s: int, c: ContactSet, position: wp.array(dtype=wp.vec3d)):
         if gap_below(squared, c.radius[s] + c.radius[j], h_a):
             distance = wp.sqrt(squared)
             pull = scale
-            if c.cohesion == 2:
+            if c.cohesion == COHESION_VAN_DER_WAALS:
                 he = wp.max(distance - c.radius[s] - c.radius[j], h_r)
                 pull = scale * (wp.float64(1.0) / (he * he) - wp.float64(1.0) / (h_a * h_a))
             force = force + (pull / distance) * d
@@ -459,9 +470,7 @@ def wall_friction(s: int, c: ContactSet, position: wp.array(dtype=wp.vec3d), vel
                 n = wp.vec3d()
                 n[axis] = wp.where(side == 0, wp.float64(-1.0), wp.float64(1.0))  # towards the face
                 relative = velocity[s] - c.wall_velocity[scene_faces + face]
-                push = c.stiffness * (c.repulsion_range - h)
-                if c.damping > wp.float64(0.0):
-                    push = push + implicit_dashpot(c.damping, c.stiffness, m, dt) * wp.dot(relative, n)
+                push = repulsion_push(h, wp.dot(relative, n), m, c.repulsion_range, c.stiffness, c.damping, dt)
                 lever = a + h
                 slip = relative + wp.cross(lever * angular_velocity[s], n)
                 slip = slip - wp.dot(slip, n) * n
@@ -501,9 +510,8 @@ def friction_loads(s: int, c: ContactSet, position: wp.array(dtype=wp.vec3d), ve
         n = d * (wp.float64(1.0) / distance)
         reduced = mass[s] * mass[j] / (mass[s] + mass[j])
         relative = velocity[s] - velocity[j]
-        push = c.stiffness * (h_r - (distance - c.radius[s] - c.radius[j]))
-        if c.damping > wp.float64(0.0):
-            push = push + implicit_dashpot(c.damping, c.stiffness, reduced, dt) * wp.dot(relative, n)
+        push = repulsion_push(distance - c.radius[s] - c.radius[j], wp.dot(relative, n), reduced, h_r, c.stiffness,
+                              c.damping, dt)
         # the contact point divides the line of centres in the ratio of the radii: levers that sum to the distance,
         # so that the pair's torques conserve angular momentum whatever the gap
         lever = distance / (c.radius[s] + c.radius[j])
@@ -526,8 +534,6 @@ def friction_loads(s: int, c: ContactSet, position: wp.array(dtype=wp.vec3d), ve
         force = force + wall_force
         torque = torque + wall_torque
     return force, torque
-
-
 
 
 @wp.func

@@ -181,3 +181,10 @@ def test_cohesion_on_neutrally_buoyant_spheres_warns():
     assert any("density ratio 1" in w for w in derive(scene_from_dict(data, "test")).warnings)
     data["spheres"]["density_ratio"] = 3.0
     assert not any("contacts.cohesion on spheres" in w for w in derive(scene_from_dict(data, "test")).warnings)
+
+
+def test_the_kernels_and_the_scene_number_the_van_der_waals_law_alike():
+    from warpfibre.kernels import contact as kc
+    from warpfibre.setup.derive import COHESION_VAN_DER_WAALS
+
+    assert kc.COHESION_VAN_DER_WAALS == COHESION_VAN_DER_WAALS

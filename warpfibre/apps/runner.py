@@ -276,13 +276,13 @@ def particle_stress(view, particles: tuple | None = None) -> np.ndarray:
     return total / float(scene.node_count)
 
 
-def suspension_row(view) -> list[dict]:
+def suspension_row(view, particles: tuple | None = None) -> list[dict]:
     """The suspension's row of this step for a scene with spheres (a SceneView; [] without): the particle stress
     (the bodies' stresslets, fibres as whole bodies, plus the contact forces' stress, over V; warpfibre.core.rheology),
     in simple shear the relative viscosity read from the walls and the particle stress's share of it,
     Sigma_flow,gradient / (mu rate) (equal to eta_r - 1 in a steady shear); for fibres the orientation tensor <p p>
     of their end-to-end unit vectors p, the mean bend and the joint forces; with [contacts] the pairs within the
-    lubrication cut-off and the smallest gap."""
+    lubrication cut-off and the smallest gap. particles: scene_particles(view), when the caller has it already."""
     if view.spheres is None or view.sphere_count == 0:
         return []
     from ..core.contacts import pair_gaps
@@ -290,7 +290,7 @@ def suspension_row(view) -> list[dict]:
     from ..core.rheology import relative_viscosity
 
     scene, f = view.scene, view.derived.fluid
-    particles = scene_particles(view)
+    particles = particles or scene_particles(view)
     state, offsets, pairs = particles
     stress = particle_stress(view, particles)
     row = {"step": view.step_index}
@@ -328,16 +328,16 @@ def suspension_row(view) -> list[dict]:
     return [row]
 
 
-def clusters_row(view) -> list[dict]:
+def clusters_row(view, particles: tuple | None = None) -> list[dict]:
     """The clusters.csv row of this step for a scene with [contacts] and at least two fibres or free spheres (a
     SceneView; [] otherwise): the connected components of the fibres bonded by sphere pairs within
-    contacts.cohesion_range (warpfibre.core.clusters)."""
+    contacts.cohesion_range (warpfibre.core.clusters). particles: scene_particles(view), when the caller has it."""
     from ..core.clusters import cluster_row, fibre_clusters
     from ..core.contacts import pair_gaps
 
     if view.derived.contacts is None or view.spheres is None or view.sphere_count < 2:
         return []
-    state, _, pairs = scene_particles(view)
+    state, _, pairs = particles or scene_particles(view)
     sphere_fibre = np.full(view.sphere_count, -1)
     if view.fibres is not None:
         sphere_fibre = view.fibres.sphere_fibre(view.sphere_count).astype(int)
@@ -559,8 +559,10 @@ class SceneRun:
         more_fibres, more_joints = fibre_tables(self.view)
         self.series["fibres.csv"].append(more_fibres)
         self.series["joints.csv"].append(more_joints)
-        self.series["suspension.csv"].append(suspension_row(self.view))
-        self.series["clusters.csv"].append(clusters_row(self.view))
+        # the suspension's and the clusters' rows read the same state and pairs: copied from the device once
+        particles = scene_particles(self.view) if self.view.spheres is not None and self.view.sphere_count else None
+        self.series["suspension.csv"].append(suspension_row(self.view, particles))
+        self.series["clusters.csv"].append(clusters_row(self.view, particles))
 
     def close(self) -> None:
         for series in self.series.values():

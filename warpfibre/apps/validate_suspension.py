@@ -234,7 +234,7 @@ def cohesive_encounter(radius: float, device: str, spheres: int = 1, cohesion: b
     if spheres == 1:
         data["spheres"]["positions"] = [ahead.tolist(), behind.tolist()]
     else:
-        data["fibres"] = {"count": 2, "spheres": spheres, "joints": "stiff", "rod_ratio": 1.0,
+        data["fibres"] = {"count": 2, "spheres": spheres, "joints": "stiff", "rod_ratio": 1.05,
                           "positions": [ahead.tolist(), behind.tolist()], "directions": [[0.0, 1.0, 0.0]]}
     start = time.perf_counter()
     sim = Simulation(case_scene(data, "validate suspension"), device)

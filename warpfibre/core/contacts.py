@@ -122,12 +122,17 @@ class ContactList:
                           self.cell_members, cells, wp.vec3d(*self.box.tolist()), self.walls, self.gap_range,
                           self.sphere_scene, self.slots, self.degree, self.partner, self.most])
 
+    def overflow(self) -> tuple[int, int]:
+        """The most spheres a cell, and partners a sphere, has had (kernels.contact.bin_spheres, find_partners): past
+        cell_slots or slots, the last search overflowed."""
+        return int(self.most_in_cell.numpy()[0]), int(self.most.numpy()[0])
+
     def check_overflow(self, position) -> bool:
         """Host check (every K steps): if a cell had more spheres or a sphere more partners than slots, grow them
         with room and search again (True: the arrays changed)."""
         grew = False
         while True:  # a cell that overflowed hid some partners, so a search with more slots may need more still
-            in_cell, partners = int(self.most_in_cell.numpy()[0]), int(self.most.numpy()[0])
+            in_cell, partners = self.overflow()
             if in_cell <= self.cell_slots and partners <= self.slots:
                 self.grown += int(grew)
                 return grew
@@ -271,6 +276,9 @@ class ContactForces:
         if not self.friction:
             return self.pairs.check_overflow(position)
         lst = self.pairs
+        in_cell, partners = lst.overflow()
+        if in_cell <= lst.cell_slots and partners <= lst.slots:
+            return False  # (no copy of the lists to the host where nothing grows)
         before = (lst.slots, lst.degree.numpy(), lst.partner.numpy(), self.spring.numpy())
         grew = lst.check_overflow(position)
         if grew:

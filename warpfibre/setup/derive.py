@@ -213,8 +213,6 @@ class ContactParameters:
         shifted to zero at the cut-off and saturating inside the repulsion range). Its pull-off force, the largest
         net attraction against the repulsion, is F_p in both: the attraction is largest at h_r, and inside h_r the
         repulsion grows while it stays."""
-        import numpy as np
-
         h = np.asarray(gap, float)
         if self.cohesion == COHESION_NONE:
             return np.zeros_like(h)
@@ -477,25 +475,20 @@ def cohesive_approach(p: ContactParameters, start_speed: float, radius: float) -
     the cohesion from the gap h_a, where it enters at start_speed, and its speed on reaching the repulsion range h_r:
     m* dw/dt = F(h) - zeta(h) w, dh/dt = -w, with the cohesion F (ContactParameters.cohesion_at) and, where it is
     on, the lubrication zeta = 6 pi mu a*^2 (1/h_e - 1/h_c) below h_c (a* = a / 2). Implicit in the drag (stable at
-    any zeta dt / m*), in steps that move the gap by at most 1 % of itself (and at most 0.02 m* / zeta long where the
-    drag is weak): a few thousand steps whatever the speeds."""
+    any zeta dt / m*, and at the terminal speed F / zeta for dt >> m* / zeta), in steps that move the gap by at most
+    about 0.3 % of itself: a few thousand steps whatever the speeds (against steps of 0.005: the entry speed within
+    0.2 %, the peak within 1 %)."""
     h, w, peak = p.cohesion_range * (1.0 - 1e-9), start_speed, start_speed  # (just inside: F(h_a) = 0)
     a_star = 0.5 * radius
-    h_r, h_a = p.repulsion_range, p.cohesion_range
-    scale = p.cohesion_force
-    if p.cohesion == COHESION_VAN_DER_WAALS:
-        scale = p.cohesion_force / (1.0 / h_r ** 2 - 1.0 / h_a ** 2)
     for _ in range(100_000):
-        if h <= h_r:
+        if h <= p.repulsion_range:
             break
-        force = scale if p.cohesion != COHESION_VAN_DER_WAALS else scale * (1.0 / h ** 2 - 1.0 / h_a ** 2)
+        force = float(p.cohesion_at(h))
         zeta = 0.0
         if p.lubrication and h < p.cutoff:
             zeta = 6.0 * math.pi * p.viscosity * a_star ** 2 * (1.0 / max(h, p.saturation_gap) - 1.0 / p.cutoff)
-        # the step: the gap moves by at most 1 % of itself, and the attraction alone changes w by at most 1 % of
-        # its terminal or inertial scale
-        terminal = force / zeta if zeta > 0.0 else math.sqrt(2.0 * force * h / p.reduced_mass)
-        dt = min(0.01 * h / max(w, 1e-300), 0.01 * p.reduced_mass * max(terminal, 1e-300) / max(force, 1e-300))
+        # the gap moves by w dt + F dt^2 / m* at most: each term held to 0.3 % of h
+        dt = min(0.003 * h / max(w, 1e-300), math.sqrt(0.003 * h * p.reduced_mass / max(force, 1e-300)))
         w = (w + dt * force / p.reduced_mass) / (1.0 + dt * zeta / p.reduced_mass)
         peak = max(peak, w)
         h -= dt * w
